@@ -1,0 +1,134 @@
+"""The one registry of allocators: built-in families, `module.path:Class` and entry points.
+
+Family modules call `register(AllocatorSpec(...))` at import. They are imported lazily the
+first time the registry is consulted, so `import allocbench` stays cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata as metadata
+import inspect
+from functools import lru_cache
+from typing import Any
+
+from .base import TOLERANCE_PRESETS, Allocator, AllocationProblem, AllocatorError, AllocatorSpec
+
+ENTRY_POINT_GROUP = "allocbench.allocators"
+FAMILY_MODULES = ("pseudoinverse", "admm", "active_set", "native", "qpsolvers_backend")
+
+_SPECS: dict[str, AllocatorSpec] = {}
+_loaded = False
+
+
+def register(spec: AllocatorSpec) -> AllocatorSpec:
+    if spec.name in _SPECS and _SPECS[spec.name].factory is not spec.factory:
+        raise AllocatorError(f"allocator name {spec.name!r} registered twice")
+    _SPECS[spec.name] = spec
+    return spec
+
+
+def _load_families() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in FAMILY_MODULES:
+        try:
+            importlib.import_module(f"{__package__}.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.{module}":
+                raise
+
+
+def specs() -> dict[str, AllocatorSpec]:
+    """Every registered built-in allocator, available or not, by name."""
+    _load_families()
+    return dict(_SPECS)
+
+
+@lru_cache(maxsize=None)
+def backend_version(distribution: str | None) -> str | None:
+    if distribution is None:
+        return None
+    try:
+        return metadata.version(distribution)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def availability(spec: AllocatorSpec) -> tuple[bool, str]:
+    """(usable here, reason when not)."""
+    if spec.backend is None:
+        return True, ""
+    if backend_version(spec.backend) is None:
+        return False, f"package {spec.backend!r} is not installed"
+    probe = spec.extra.get("probe")
+    if probe is not None:
+        try:
+            probe()
+        except Exception as exc:  # a broken install is "unavailable", not a crash
+            return False, f"{spec.backend} does not import: {exc}"
+    return True, ""
+
+
+def available_allocators() -> list[str]:
+    """Names of the built-in allocators usable on this machine, in registry order."""
+    return [name for name, spec in specs().items() if availability(spec)[0]]
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def resolve(name: str) -> tuple[Any, AllocatorSpec | None]:
+    """The factory (class or callable) for `name`, and its spec if it is a built-in."""
+    registry = specs()
+    if name in registry:
+        spec = registry[name]
+        ok, why = availability(spec)
+        if not ok:
+            raise AllocatorError(f"allocator {name!r} is not available here: {why}")
+        return spec.factory, spec
+    plugins = _entry_points()
+    if name in plugins:
+        return plugins[name].load(), None
+    if ":" in name and not name.startswith("qpsolvers:"):
+        module_name, _, attr = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+            return getattr(module, attr), None
+        except (ImportError, AttributeError) as exc:
+            raise AllocatorError(f"cannot load allocator {name!r}: {exc}") from exc
+    known = ", ".join(available_allocators() + sorted(plugins))
+    raise AllocatorError(f"unknown allocator {name!r}; available: {known}")
+
+
+def _accepted_options(factory: Any, spec: AllocatorSpec | None) -> set[str] | None:
+    """Option names the factory takes, or None if it takes any (**kwargs)."""
+    if spec is not None:
+        return set(spec.options)
+    target = factory.__init__ if inspect.isclass(factory) else factory
+    params = list(inspect.signature(target).parameters.values())
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return None
+    return {p.name for p in params if p.name not in ("self", "problem")}
+
+
+def make_allocator(name: str, problem: AllocationProblem, tolerance: str = "default",
+                   **options: Any) -> Allocator:
+    """Build allocator `name` for `problem` with a tolerance preset and its own options."""
+    if tolerance not in TOLERANCE_PRESETS:
+        raise AllocatorError(
+            f"unknown tolerance preset {tolerance!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
+    factory, spec = resolve(name)
+    accepted = _accepted_options(factory, spec)
+    if accepted is not None:
+        unknown = sorted(set(options) - accepted - {"tolerance"})
+        if unknown:
+            valid = ", ".join(sorted(accepted - {"tolerance"})) or "none"
+            raise AllocatorError(
+                f"allocator {name!r}: unknown option(s) {', '.join(unknown)}; valid options: {valid}")
+    if spec is not None or accepted is None or "tolerance" in accepted:
+        options["tolerance"] = tolerance
+    return factory(problem, **options)
