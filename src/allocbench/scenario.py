@@ -6,7 +6,14 @@ message lists one problem per line, each prefixed with its key path.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import difflib
+import hashlib
+import math
+import tomllib
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,3 +57,612 @@ class Vehicle:
     @property
     def weight(self) -> float:
         return self.mass * self.gravity
+
+
+SCHEMA_VERSION = 1
+TRAJECTORY_KINDS = ("helix", "circle", "hold", "waypoints")
+HEADING_MODES = ("tangent", "fixed")
+FAULT_KINDS = ("off", "efficiency", "stuck")
+CONTROLLER_KINDS = ("computed_torque",)
+DEFAULT_ALLOCATORS = ("pinv", "admm", "wls", "daqp", "osqp", "proxqp", "piqp", "clarabel")
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario: `problems` lists every problem as 'key.path: message'."""
+
+    def __init__(self, problems: list[str], source: str | None = None):
+        self.problems = list(problems)
+        self.source = source
+        head = f"{source}: " if source else ""
+        plural = "s" if len(self.problems) != 1 else ""
+        super().__init__(f"{head}{len(self.problems)} problem{plural}\n" + "\n".join(self.problems))
+
+
+@dataclass(frozen=True)
+class Environment:
+    gravity: float = 9.81
+    water_density: float = 1025.0
+
+
+@dataclass(frozen=True, eq=False)
+class Current:
+    """Constant current, paper eq. (3); angles in radians."""
+
+    speed: float = 0.0
+    angle_of_attack: float = 0.0
+    sideslip: float = 0.0
+
+    @property
+    def ned(self) -> np.ndarray:
+        from .rotations import current_ned
+
+        return current_ned(self.speed, self.angle_of_attack, self.sideslip)
+
+
+@dataclass(frozen=True, eq=False)
+class ThrusterUnit:
+    name: str
+    position: np.ndarray
+    direction: np.ndarray          # unit vector
+    min_thrust: float
+    max_thrust: float
+    time_constant: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", frozen_array(self.position, (3,)))
+        object.__setattr__(self, "direction", frozen_array(self.direction, (3,)))
+
+
+@dataclass(frozen=True)
+class PowerModel:
+    """Electrical power P(f) = c_forward |f|^exponent for f > 0, c_reverse |f|^exponent for f < 0."""
+
+    exponent: float = 1.5
+    c_forward: float = 1.163
+    c_reverse: float = 1.774
+
+
+@dataclass(frozen=True)
+class Thrusters:
+    units: tuple[ThrusterUnit, ...]
+    power: PowerModel = PowerModel()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(u.name for u in self.units)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    kind: str
+    duration: float
+    radius: float = 2.0
+    period: float = 40.0
+    vertical_speed: float = 0.0
+    heading: str = "tangent"
+    heading_angle: float = 0.0     # rad, used when heading == "fixed"
+    ramp_time: float = 5.0
+    waypoints: np.ndarray | None = None   # (m, 4): x, y, z [m], heading [rad]
+    segment_time: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Controller:
+    kind: str = "computed_torque"
+    natural_frequency: np.ndarray = field(default_factory=lambda: frozen_array([1.0] * 6))
+    damping_ratio: np.ndarray = field(default_factory=lambda: frozen_array([1.0] * 6))
+    integral_gain: np.ndarray = field(default_factory=lambda: frozen_array([0.0] * 6))
+    model_error: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class AllocationSettings:
+    weights: np.ndarray | None
+    tracking_weight: float = 1000.0
+    allocators: tuple[str, ...] = DEFAULT_ALLOCATORS
+    tolerance: str = "default"
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    dt: float = 0.01
+    substeps: int = 1
+    seed: int = 0
+
+    def steps(self, duration: float) -> int:
+        return int(round(duration / self.dt))
+
+
+@dataclass(frozen=True)
+class Fault:
+    time: float
+    thruster: str
+    kind: str
+    value: float = 0.0
+    known_to_allocator: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    name: str
+    description: str
+    environment: Environment
+    current: Current
+    vehicle: Vehicle
+    thrusters: Thrusters
+    trajectory: Trajectory
+    controller: Controller
+    allocation: AllocationSettings
+    simulation: Simulation
+    faults: tuple[Fault, ...] = ()
+    schema: int = SCHEMA_VERSION
+    source_text: str = ""           # the exact TOML text, for the results copy and its hash
+    source_path: str | None = None
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.source_text.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# Validation: a reader over one TOML table that records every problem with its key path.
+
+_MISSING = object()
+
+
+class _Table:
+    """Typed access to one TOML table; remembers which keys were read, collects problems."""
+
+    def __init__(self, data: Any, path: str, problems: list[str]):
+        self.path = path
+        self.problems = problems
+        self.ok = isinstance(data, dict)
+        if data is not None and not self.ok:
+            self.error(None, f"expected a table, got {_type_name(data)}")
+        self.data: dict = data if self.ok else {}
+        self.read: set[str] = set()
+
+    def key(self, name: str | None) -> str:
+        if name is None:
+            return self.path or "(top level)"
+        return f"{self.path}.{name}" if self.path else name
+
+    def error(self, name: str | None, message: str) -> None:
+        self.problems.append(f"{self.key(name)}: {message}")
+
+    def raw(self, name: str, required: bool = False) -> Any:
+        self.read.add(name)
+        if name not in self.data:
+            if required:
+                self.error(name, "required key is missing")
+            return _MISSING
+        return self.data[name]
+
+    def number(self, name: str, default: Any = _MISSING, *, required: bool = False,
+               positive: bool = False, nonnegative: bool = False, integer: bool = False) -> Any:
+        value = self.raw(name, required)
+        if value is _MISSING:
+            return None if default is _MISSING else default
+        ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+        if isinstance(value, bool) or not ok:
+            self.error(name, f"expected {'an integer' if integer else 'a number'}, got {_type_name(value)}")
+            return None
+        if not math.isfinite(value):
+            self.error(name, "must be finite")
+            return None
+        if positive and value <= 0:
+            self.error(name, f"must be finite and > 0, got {value}")
+            return None
+        if nonnegative and value < 0:
+            self.error(name, f"must be >= 0, got {value}")
+            return None
+        return value
+
+    def string(self, name: str, default: Any = _MISSING, *, required: bool = False,
+               choices: tuple[str, ...] | None = None) -> Any:
+        value = self.raw(name, required)
+        if value is _MISSING:
+            return None if default is _MISSING else default
+        if not isinstance(value, str):
+            self.error(name, f"expected a string, got {_type_name(value)}")
+            return None
+        if choices is not None and value not in choices:
+            self.error(name, f"unknown value {value!r}; expected one of {', '.join(choices)}"
+                       + _suggest(value, choices))
+            return None
+        return value
+
+    def boolean(self, name: str, default: bool) -> bool:
+        value = self.raw(name)
+        if value is _MISSING:
+            return default
+        if not isinstance(value, bool):
+            self.error(name, f"expected true or false, got {_type_name(value)}")
+            return default
+        return value
+
+    def array(self, name: str, shapes: tuple[tuple[int, ...], ...], default: Any = _MISSING, *,
+              required: bool = False, nonnegative: bool = False) -> np.ndarray | None:
+        """A numeric array whose shape is one of `shapes` (e.g. ((3,), (3, 3)))."""
+        value = self.raw(name, required)
+        if value is _MISSING:
+            return None if default is _MISSING else np.array(default, dtype=float)
+        arr = _numeric_array(value)
+        if arr is None:
+            self.error(name, f"expected {_shape_text(shapes)}, got {_describe(value)}")
+            return None
+        if arr.shape not in shapes:
+            self.error(name, f"expected {_shape_text(shapes)}, got {_describe(value)}")
+            return None
+        if not np.all(np.isfinite(arr)):
+            self.error(name, "all entries must be finite")
+            return None
+        if nonnegative and np.any(arr < 0):
+            self.error(name, f"all entries must be >= 0, got {arr.tolist()}")
+            return None
+        return arr
+
+    def table(self, name: str, required: bool = False) -> "_Table":
+        value = self.raw(name, required)
+        return _Table(None if value is _MISSING else value, self.key(name), self.problems)
+
+    def tables(self, name: str, required: bool = False) -> list["_Table"]:
+        value = self.raw(name, required)
+        if value is _MISSING:
+            return []
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            self.error(name, f"expected an array of tables ([[{self.key(name)}]]), got {_type_name(value)}")
+            return []
+        if required and not value:
+            self.error(name, "needs at least one entry")
+        return [_Table(v, f"{self.key(name)}[{i}]", self.problems) for i, v in enumerate(value)]
+
+    def finish(self) -> None:
+        """Report keys that were present but never read: typos must not pass silently."""
+        for name in self.data:
+            if name not in self.read:
+                self.error(name, "unknown key" + _suggest(name, sorted(self.read)))
+
+
+def _type_name(value: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def _suggest(name: str, candidates) -> str:
+    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _numeric_array(value: Any) -> np.ndarray | None:
+    def ok(v):
+        if isinstance(v, list):
+            return all(ok(x) for x in v)
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if not isinstance(value, list) or not ok(value):
+        return None
+    try:
+        return np.array(value, dtype=float)
+    except ValueError:       # ragged
+        return np.empty((0, 0, 0))
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, list):
+        if value and all(isinstance(v, list) for v in value):
+            return f"{len(value)} rows of lengths {[len(v) for v in value]}"
+        return f"{len(value)} number{'s' if len(value) != 1 else ''}"
+    return _type_name(value)
+
+
+def _shape_text(shapes: tuple[tuple[int, ...], ...]) -> str:
+    parts = [f"{s[0]} numbers" if len(s) == 1 else f"a {s[0]}x{s[1]} matrix" for s in shapes]
+    return " or ".join(parts)
+
+
+def _per_dof(t: _Table, name: str, default: float, n: int = 6, **kw) -> np.ndarray | None:
+    """A scalar (broadcast) or n numbers."""
+    value = t.data.get(name, _MISSING)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        x = t.number(name, **kw)
+        return None if x is None else np.full(n, float(x))
+    arr = t.array(name, ((n,),), default=[default] * n, nonnegative=kw.get("nonnegative", False))
+    if arr is not None and kw.get("positive") and np.any(arr <= 0):
+        t.error(name, f"all entries must be > 0, got {arr.tolist()}")
+        return None
+    return arr
+
+
+def _is_spd(m: np.ndarray) -> bool:
+    return bool(np.allclose(m, m.T, rtol=0, atol=1e-12 * max(1.0, np.abs(m).max()))
+                and np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0)
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+
+
+def _read_environment(t: _Table) -> Environment:
+    env = Environment(gravity=t.number("gravity", 9.81, positive=True) or 9.81,
+                      water_density=t.number("water_density", 1025.0, positive=True) or 1025.0)
+    t.finish()
+    return env
+
+
+def _read_current(t: _Table) -> Current:
+    speed = t.number("speed", 0.0, nonnegative=True)
+    alpha = t.number("angle_of_attack_deg", 0.0)
+    beta = t.number("sideslip_deg", 0.0)
+    t.finish()
+    return Current(speed=speed or 0.0, angle_of_attack=math.radians(alpha or 0.0),
+                   sideslip=math.radians(beta or 0.0))
+
+
+def _read_vehicle(t: _Table, env: Environment) -> Vehicle | None:
+    n_before = len(t.problems)
+    name = t.string("name", "vehicle")
+    mass = t.number("mass", required=True, positive=True)
+    has_b, has_v = "buoyancy" in t.data, "volume" in t.data
+    buoyancy = t.number("buoyancy", positive=True)
+    volume = t.number("volume", positive=True)
+    if has_b == has_v:
+        t.error(None, "give exactly one of 'buoyancy' (N) or 'volume' (m³)"
+                + (", not both" if has_b else ""))
+    inertia = t.array("inertia", ((3,), (3, 3)), required=True)
+    if inertia is not None:
+        inertia = np.diag(inertia) if inertia.shape == (3,) else inertia
+        if not _is_spd(inertia):
+            t.error("inertia", "must be symmetric positive definite")
+    r_g = t.array("center_of_gravity", ((3,),), default=[0.0, 0.0, 0.0])
+    r_b = t.array("center_of_buoyancy", ((3,),), default=[0.0, 0.0, 0.0])
+    added = t.array("added_mass", ((6,), (6, 6)), default=[0.0] * 6)
+    if added is not None:
+        if added.shape == (6,):
+            if np.any(added < 0):
+                t.error("added_mass", f"all entries must be >= 0, got {added.tolist()}")
+            added = np.diag(added)
+        elif not np.allclose(added, added.T, atol=1e-12) or np.linalg.eigvalsh(added).min() < -1e-12:
+            t.error("added_mass", "must be symmetric positive semidefinite")
+    lin = t.array("linear_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
+    quad = t.array("quadratic_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
+    t.finish()
+    if len(t.problems) > n_before or not t.ok:
+        return None
+    if volume is not None:
+        buoyancy = env.water_density * env.gravity * volume
+    return Vehicle(name=name, mass=float(mass), inertia=inertia, center_of_gravity=r_g,
+                   center_of_buoyancy=r_b, buoyancy=float(buoyancy), added_mass=added,
+                   linear_damping=lin, quadratic_damping=quad, gravity=env.gravity)
+
+
+def _read_thrusters(t: _Table) -> Thrusters | None:
+    n_before = len(t.problems)
+    f_min = t.number("min_thrust", required=True)
+    f_max = t.number("max_thrust", required=True)
+    if f_min is not None and f_max is not None and f_max <= f_min:
+        t.error(None, f"max_thrust ({f_max:g}) must exceed min_thrust ({f_min:g})")
+    lag = t.number("time_constant", 0.0, nonnegative=True)
+    p = t.table("power")
+    power = PowerModel(exponent=p.number("exponent", 1.5, positive=True) or 1.5,
+                       c_forward=p.number("c_forward", 1.163, nonnegative=True) or 0.0,
+                       c_reverse=p.number("c_reverse", 1.774, nonnegative=True) or 0.0)
+    p.finish()
+    units = []
+    seen: set[str] = set()
+    for i, u in enumerate(t.tables("unit", required=True)):
+        name = u.string("name", f"T{i + 1}")
+        if name in seen:
+            u.error("name", f"duplicate thruster name {name!r}")
+        seen.add(name)
+        pos = u.array("position", ((3,),), required=True)
+        d = u.array("direction", ((3,),), required=True)
+        if d is not None and np.linalg.norm(d) < 1e-9:
+            u.error("direction", "must not be the zero vector")
+            d = None
+        lo = u.number("min_thrust", f_min)
+        hi = u.number("max_thrust", f_max)
+        if lo is not None and hi is not None and hi <= lo:
+            u.error(None, f"max_thrust ({hi:g}) must exceed min_thrust ({lo:g})")
+        tc = u.number("time_constant", lag, nonnegative=True)
+        u.finish()
+        if all(v is not None for v in (name, pos, d, lo, hi, tc)):
+            units.append(ThrusterUnit(name, pos, d / np.linalg.norm(d), float(lo), float(hi), float(tc)))
+    t.finish()
+    if len(t.problems) > n_before:
+        return None
+    return Thrusters(units=tuple(units), power=power)
+
+
+def _read_trajectory(t: _Table, dt: float | None) -> Trajectory | None:
+    n_before = len(t.problems)
+    kind = t.string("kind", required=True, choices=TRAJECTORY_KINDS)
+    duration = t.number("duration", required=True, positive=True)
+    radius = t.number("radius", 2.0, positive=True)
+    period = t.number("period", 40.0, positive=True)
+    vz = t.number("vertical_speed", 0.0)
+    heading = t.string("heading", "tangent", choices=HEADING_MODES)
+    heading_deg = t.number("heading_deg", 0.0)
+    ramp = t.number("ramp_time", 5.0, nonnegative=True)
+    waypoints = None
+    segment_time = t.number("segment_time", None, positive=True)
+    if "waypoints" in t.data or kind == "waypoints":
+        wp = t.raw("waypoints", required=kind == "waypoints")
+        if wp is not _MISSING:
+            arr = _numeric_array(wp)
+            if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
+                t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
+                        f"got {_describe(wp)}")
+            elif not np.all(np.isfinite(arr)):
+                t.error("waypoints", "all entries must be finite")
+            else:
+                if arr.shape[1] == 3:
+                    arr = np.column_stack([arr, np.zeros(len(arr))])
+                arr[:, 3] = np.radians(arr[:, 3])
+                waypoints = frozen_array(arr)
+    t.finish()
+    if duration is not None and dt is not None:
+        steps = duration / dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            t.error("duration", f"must be a whole number of control periods (dt = {dt:g} s); "
+                    f"{duration:g} / {dt:g} = {steps:g}")
+    if len(t.problems) > n_before:
+        return None
+    return Trajectory(kind=kind, duration=float(duration), radius=float(radius), period=float(period),
+                      vertical_speed=float(vz), heading=heading, heading_angle=math.radians(heading_deg),
+                      ramp_time=float(ramp), waypoints=waypoints,
+                      segment_time=None if segment_time is None else float(segment_time))
+
+
+def _read_controller(t: _Table) -> Controller | None:
+    n_before = len(t.problems)
+    kind = t.string("kind", "computed_torque", choices=CONTROLLER_KINDS)
+    wn = _per_dof(t, "natural_frequency", 1.0, positive=True)
+    zeta = _per_dof(t, "damping_ratio", 1.0, positive=True)
+    ki = _per_dof(t, "integral_gain", 0.0, nonnegative=True)
+    model_error = t.number("model_error", 0.0, nonnegative=True)
+    if model_error is not None and model_error >= 1:
+        t.error("model_error", f"must be < 1 (a relative error), got {model_error}")
+    t.finish()
+    if len(t.problems) > n_before:
+        return None
+    return Controller(kind=kind, natural_frequency=frozen_array(wn), damping_ratio=frozen_array(zeta),
+                      integral_gain=frozen_array(ki), model_error=float(model_error))
+
+
+def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings | None:
+    from .allocators.base import TOLERANCE_PRESETS
+
+    n_before = len(t.problems)
+    weights = None
+    if "weights" in t.data:
+        value = t.raw("weights")
+        arr = _numeric_array(value)
+        if arr is None or arr.ndim != 1 or (n_thrusters is not None and arr.shape != (n_thrusters,)):
+            t.error("weights", f"expected {n_thrusters} numbers (one per thruster), got {_describe(value)}")
+        elif not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+            t.error("weights", "all entries must be finite and > 0")
+        else:
+            weights = frozen_array(arr)
+    else:
+        t.raw("weights")
+    w = t.number("tracking_weight", 1000.0, positive=True)
+    names = t.raw("allocators")
+    allocators = DEFAULT_ALLOCATORS
+    if names is not _MISSING:
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            t.error("allocators", "expected a non-empty array of allocator names")
+        else:
+            allocators = tuple(names)
+            for i, name in enumerate(names):
+                problem = allocator_name_problem(name)
+                if problem:
+                    t.error(f"allocators[{i}]", problem)
+    tol = t.string("tolerance", "default", choices=tuple(TOLERANCE_PRESETS))
+    o = t.table("options")
+    options = {}
+    for name, value in o.data.items():
+        o.read.add(name)
+        if not isinstance(value, dict):
+            o.error(name, f"expected a table of options for allocator {name!r}, got {_type_name(value)}")
+            continue
+        options[name] = dict(value)
+    o.finish()
+    t.finish()
+    if len(t.problems) > n_before:
+        return None
+    return AllocationSettings(weights=weights, tracking_weight=float(w), allocators=allocators,
+                              tolerance=tol, options=options)
+
+
+def allocator_name_problem(name: str) -> str | None:
+    """Why `name` cannot be an allocator name, or None. Plug-ins (module:Class) are checked when built."""
+    from .allocators.registry import specs
+
+    known = specs()
+    if name in known or (":" in name and not name.startswith("qpsolvers:")):
+        return None
+    if name.startswith("qpsolvers:"):
+        return (f"unknown allocator {name!r}; qpsolvers solvers here: "
+                + ", ".join(n for n in known if n.startswith("qpsolvers:")))
+    return f"unknown allocator {name!r}; known: {', '.join(known)}" + _suggest(name, known)
+
+
+def _read_simulation(t: _Table) -> Simulation | None:
+    n_before = len(t.problems)
+    dt = t.number("dt", 0.01, positive=True)
+    substeps = t.number("substeps", 1, integer=True, positive=True)
+    seed = t.number("seed", 0, integer=True, nonnegative=True)
+    t.finish()
+    if len(t.problems) > n_before:
+        return None
+    return Simulation(dt=float(dt), substeps=int(substeps), seed=int(seed))
+
+
+def _read_faults(tables: list[_Table], names: tuple[str, ...] | None) -> tuple[Fault, ...]:
+    faults = []
+    for t in tables:
+        n_before = len(t.problems)
+        time = t.number("time", required=True, nonnegative=True)
+        thruster = t.string("thruster", required=True)
+        if thruster is not None and names is not None and thruster not in names:
+            t.error("thruster", f"no thruster named {thruster!r}; thrusters: {', '.join(names)}"
+                    + _suggest(thruster, names))
+        kind = t.string("kind", required=True, choices=FAULT_KINDS)
+        value = t.number("value", 0.0)
+        if kind == "efficiency" and value is not None and not 0 <= value <= 1:
+            t.error("value", f"an efficiency factor must be in [0, 1], got {value}")
+        known = t.boolean("known_to_allocator", True)
+        t.finish()
+        if len(t.problems) == n_before:
+            faults.append(Fault(float(time), thruster, kind, float(value), known))
+    return tuple(faults)
+
+
+def parse_scenario(text: str, source: str | None = None) -> Scenario:
+    """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([f"TOML syntax error: {exc}"], source) from None
+    problems: list[str] = []
+    top = _Table(data, "", problems)
+    schema = top.raw("schema", required=True)
+    if schema is not _MISSING and (schema != SCHEMA_VERSION or isinstance(schema, bool)):
+        top.error("schema", f"unsupported schema {schema!r}; this allocbench reads schema {SCHEMA_VERSION}")
+    name = top.string("name", required=True)
+    description = top.string("description", "")
+    env = _read_environment(top.table("environment"))
+    current = _read_current(top.table("current"))
+    vehicle = _read_vehicle(top.table("vehicle", required=True), env)
+    thrusters = _read_thrusters(top.table("thrusters", required=True))
+    simulation = _read_simulation(top.table("simulation"))
+    trajectory = _read_trajectory(top.table("trajectory", required=True),
+                                  simulation.dt if simulation else None)
+    controller = _read_controller(top.table("controller"))
+    n = len(thrusters.units) if thrusters else None
+    allocation = _read_allocation(top.table("allocation"), n)
+    faults = _read_faults(top.tables("faults"), thrusters.names if thrusters else None)
+    top.finish()
+    if problems:
+        raise ScenarioError(problems, source)
+    sc = Scenario(name=name, description=description, environment=env, current=current,
+                  vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,
+                  allocation=allocation, simulation=simulation, faults=faults, schema=SCHEMA_VERSION,
+                  source_text=text, source_path=source)
+    from .thrusters import uncontrollable_directions
+    lost = uncontrollable_directions(sc)
+    if lost:
+        warnings.warn(f"{source or name}: thruster matrix K has rank {6 - len(lost)} < 6; "
+                      f"uncontrollable: {'; '.join(lost)}", stacklevel=2)
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (DESIGN §3)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError([f"cannot read file: {exc.strerror}"], str(path)) from None
+    return parse_scenario(text, str(path))

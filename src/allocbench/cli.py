@@ -1,0 +1,206 @@
+"""The allocbench command line (typer + rich). Parses, calls the library, renders; no logic."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.")
+out = Console()
+err = Console(stderr=True)
+STATE = {"debug": False}
+
+EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
+
+
+class InputError(Exception):
+    """Bad input already rendered as a list of problems."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+
+
+@app.callback()
+def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")) -> None:
+    STATE["debug"] = debug
+
+
+def _load(paths: list[Path]):
+    """Load every scenario; raise InputError listing every problem of every file."""
+    from .scenario import ScenarioError, load_scenario
+
+    scenarios, problems = [], []
+    for p in paths:
+        try:
+            scenarios.append(load_scenario(p))
+        except ScenarioError as exc:
+            problems += [f"{exc.source}: {line}" for line in exc.problems]
+    if problems:
+        raise InputError(problems)
+    return scenarios
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    import math
+
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if value == 0:
+        return "0"
+    if abs(value) >= 1000 or abs(value) < 1e-3:
+        return f"{value:.2e}"
+    return f"{value:.{digits}g}"
+
+
+RUN_TABLE = [
+    ("position_rmse_m", "pos RMSE\n[m]"), ("position_max_m", "pos max\n[m]"),
+    ("wrench_error_force_rms_N", "wrench err\nF [N]"), ("saturation_fraction", "sat.\nfrac"),
+    ("energy_quadratic_N2s", "∫Σf²\n[N²s]"), ("energy_electrical_J", "E_el\n[J]"),
+    ("solve_time_p50_us", "p50\n[µs]"), ("solve_time_p99_us", "p99\n[µs]"),
+    ("solve_time_max_us", "max\n[µs]"), ("iterations_mean", "iter\nmean"), ("iterations_max", "iter\nmax"),
+    ("failed_steps", "failed"), ("cost_gap_rel_max", "cost gap\nrel max"),
+    ("thrust_error_max_N", "|f−f*|\nmax [N]"),
+]
+
+
+def _run_table(result):
+    from rich.table import Table
+
+    table = Table(title=f"{result.scenario.name}  →  {result.folder}", title_justify="left")
+    table.add_column("allocator", style="bold")
+    table.add_column("outcome")
+    for _, header in RUN_TABLE:
+        table.add_column(header, justify="right")
+    for o in result.outcomes:
+        if o.run is None:
+            table.add_row(o.allocator, f"[red]{o.status}[/]", *["–"] * len(RUN_TABLE))
+            continue
+        style = "" if o.status == "completed" else "[yellow]"
+        table.add_row(o.allocator, f"{style}{o.status}", *[_fmt(o.run.metrics.get(k)) for k, _ in RUN_TABLE])
+    return table
+
+
+@app.command()
+def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
+        allocator: Optional[List[str]] = typer.Option(None, "--allocator", "-a",
+                                                      help="Allocator name (repeatable); default: the scenario's list."),
+        out_dir: Path = typer.Option(Path("results"), "--out", help="Parent folder of the run folders."),
+        tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
+        resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+    """Fly scenarios once per allocator, print the table, write results."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .allocators.base import TOLERANCE_PRESETS
+    from .runner import fly
+
+    if tolerance is not None and tolerance not in TOLERANCE_PRESETS:
+        raise InputError([f"--tolerance: unknown preset {tolerance!r}; expected one of "
+                          + ", ".join(TOLERANCE_PRESETS)])
+    loaded = _load(scenarios)
+    if allocator:
+        from .scenario import allocator_name_problem
+
+        bad = [p for p in (allocator_name_problem(a) for a in allocator) if p]
+        if bad:
+            raise InputError([f"--allocator: {p}" for p in bad])
+    failed = False
+    progress = Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                        TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    with progress:
+        for sc in loaded:
+            task = {"id": None}
+
+            def on_start(name, steps, sc=sc):
+                task["id"] = progress.add_task(f"{sc.name[:14]} {name}"[:28], total=steps)
+
+            def on_progress(k, steps):
+                progress.update(task["id"], completed=k)
+
+            def on_done(outcome):
+                if task["id"] is not None:
+                    progress.remove_task(task["id"])
+                if outcome.status != "completed":
+                    err.print(f"[yellow]{outcome.allocator}: {outcome.status}[/] {outcome.message}")
+
+            result = fly(sc, list(allocator) if allocator else None, out_dir, tolerance=tolerance,
+                         resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
+                         on_done=on_done)
+            out.print(_run_table(result))
+            failed |= not result.ok
+    raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
+
+
+@app.command()
+def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")) -> None:
+    """Check scenario files: print every problem (exit 2) or a one-line summary per file."""
+    import warnings
+
+    from .thrusters import DOF_NAMES, summary
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        loaded = _load(scenarios)
+    for path, sc in zip(scenarios, loaded):
+        s = summary(sc)
+        att = s["attainable"]
+        axes = " ".join(f"{d}[{_fmt(lo)},{_fmt(hi)}]" for d, (lo, hi) in zip(DOF_NAMES, att))
+        line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
+        if s["uncontrollable"]:
+            line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
+        out.print(line, highlight=False, soft_wrap=True)
+
+
+@app.command()
+def allocators() -> None:
+    """List allocators: name, family, backend package and version, availability."""
+    from rich.table import Table
+
+    from .allocators.registry import availability, backend_version, specs
+
+    table = Table(title="allocators")
+    for col in ("name", "family", "backend", "version", "available"):
+        table.add_column(col)
+    for name, spec in specs().items():
+        ok, why = availability(spec)
+        table.add_row(name, spec.family, spec.backend or "allocbench", backend_version(spec.backend) or "–",
+                      "yes" if ok else f"[red]no[/]: {why}")
+    out.print(table)
+
+
+def main() -> None:
+    """Console entry point: maps bad input to exit 2 with one line per problem, no traceback."""
+    from .allocators.base import AllocatorError
+
+    try:
+        app(standalone_mode=False)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except InputError as exc:
+        for p in exc.problems:
+            err.print(f"[red]error:[/] {p}", highlight=False, soft_wrap=True)
+        sys.exit(EXIT_INPUT)
+    except AllocatorError as exc:
+        if STATE["debug"]:
+            raise
+        err.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(EXIT_INPUT)
+    except Exception as exc:
+        if hasattr(exc, "show") and hasattr(exc, "exit_code"):   # typer/click usage errors
+            exc.show()
+            sys.exit(EXIT_INPUT)
+        if type(exc).__name__ == "Abort":
+            err.print("aborted")
+            sys.exit(130)
+        if STATE["debug"]:
+            raise
+        err.print(f"[red]error:[/] {type(exc).__name__}: {exc} (run with --debug for the traceback)")
+        sys.exit(EXIT_FAILED)
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""Shared fixtures: the bundled scenarios and small helpers to mutate them."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+CIRCLE = SCENARIOS / "bluerov2_heavy_circle.toml"
+CIRCLE_CURRENT = SCENARIOS / "bluerov2_heavy_circle_current.toml"
+
+
+def dump_toml(data: dict) -> str:
+    """Minimal TOML writer for test mutations (tables, arrays of tables, scalars, arrays)."""
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, float):
+            return repr(v) if v == v and v not in (float("inf"), float("-inf")) else (
+                "nan" if v != v else ("inf" if v > 0 else "-inf"))
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f'"{k}" = {value(x)}' for k, x in v.items()) + "}"
+        return str(v)
+
+    lines: list[str] = []
+
+    def table(d: dict, prefix: str):
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)
+                   and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v))}
+        for k, v in scalars.items():
+            lines.append(f'"{k}" = {value(v)}')
+        for k, v in d.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                lines.append(f"[{name}]")
+                table(v, name)
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                for item in v:
+                    lines.append(f"[[{name}]]")
+                    table(item, name)
+
+    table(data, "")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture
+def circle_data() -> dict:
+    return tomllib.loads(CIRCLE.read_text())
+
+
+@pytest.fixture
+def circle():
+    import allocbench as ab
+
+    return ab.load_scenario(CIRCLE)
+
+
+def short(data: dict, duration: float = 2.0) -> dict:
+    """A copy of a scenario dict with a short duration (for fast closed-loop tests)."""
+    import copy
+
+    d = copy.deepcopy(data)
+    d["trajectory"]["duration"] = duration
+    d["trajectory"]["ramp_time"] = min(d["trajectory"].get("ramp_time", 5.0), duration / 2)
+    return d
