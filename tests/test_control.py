@@ -1,0 +1,95 @@
+"""References are smooth with exact derivatives; computed torque gives the designed error dynamics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import allocbench as ab
+from allocbench.control import ComputedTorque, Reference, euler_jacobian, euler_jacobian_dot, ramped_time
+from allocbench.dynamics.hydro import body_wrench_fossen
+from allocbench.rotations import rot_zyx
+from allocbench.scenario import Trajectory
+
+TRAJECTORIES = [
+    Trajectory(kind="helix", duration=40, radius=2.5, period=18, vertical_speed=0.1, heading="tangent",
+               ramp_time=5.0),
+    Trajectory(kind="helix", duration=40, radius=2.0, period=30, vertical_speed=-0.05, heading="fixed",
+               heading_angle=0.7, ramp_time=3.0),
+    Trajectory(kind="circle", duration=40, radius=1.0, period=10, ramp_time=0.0),
+    Trajectory(kind="hold", duration=10, heading="fixed", heading_angle=-1.0),
+    Trajectory(kind="waypoints", duration=30, waypoints=np.array(
+        [[0, 0, 0, 0], [2, 1, 0.5, math.radians(170)], [0, 3, 1, math.radians(-170)]])),
+]
+
+
+@pytest.mark.parametrize("traj", TRAJECTORIES, ids=lambda t: t.kind)
+def test_reference_derivatives_match_finite_differences(traj):
+    ref = Reference(traj)
+    h = 1e-5
+    for t in np.linspace(0.01, traj.duration - 0.01, 37):
+        eta, d, dd = ref(t)
+        ep, dp, _ = ref(t + h)
+        em, dm, _ = ref(t - h)
+        assert np.allclose((ep - em) / (2 * h), d, atol=1e-6)
+        assert np.allclose((dp - dm) / (2 * h), dd, atol=1e-5)
+
+
+@pytest.mark.parametrize("traj", TRAJECTORIES[:2] + TRAJECTORIES[3:], ids=lambda t: t.kind)
+def test_reference_starts_at_rest(traj):
+    _, d, dd = Reference(traj)(0.0)
+    assert np.allclose(d, 0.0) and np.allclose(dd, 0.0)
+
+
+def test_ramped_time_is_smooth_and_reaches_unit_rate():
+    T = 4.0
+    s, sd, sdd = ramped_time(T, T)
+    assert (s, sd, sdd) == pytest.approx((T / 2, 1.0, 0.0))
+    # continuity across the end of the ramp
+    a, b = ramped_time(T - 1e-9, T), ramped_time(T + 1e-9, T)
+    assert np.allclose(a, b, atol=1e-6)
+
+
+def test_helix_steady_speed_and_heading():
+    traj = TRAJECTORIES[0]
+    eta, d, _ = Reference(traj)(30.0)
+    w = 2 * math.pi / traj.period
+    assert math.hypot(d[0], d[1]) == pytest.approx(traj.radius * w)
+    assert d[2] == pytest.approx(traj.vertical_speed)
+    assert math.atan2(d[1], d[0]) == pytest.approx(math.remainder(eta[5], 2 * math.pi))
+
+
+def test_euler_jacobian_dot_matches_finite_difference():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        eta = rng.uniform(-1, 1, 6)
+        nu = rng.uniform(-1, 1, 6)
+        h = 1e-6
+        eta_dot = euler_jacobian(eta) @ nu
+        fd = (euler_jacobian(eta + h * eta_dot) - euler_jacobian(eta - h * eta_dot)) / (2 * h)
+        assert np.allclose(fd, euler_jacobian_dot(eta, nu), atol=1e-7)
+
+
+def test_computed_torque_wrench_realises_commanded_acceleration(circle):
+    """tau_des fed to the (perfect) Fossen model gives exactly eta'' = eta_d'' + Kd e' + Kp e."""
+    ctrl = ComputedTorque.from_scenario(circle)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        eta = rng.uniform(-0.5, 0.5, 6)
+        nu = rng.uniform(-0.5, 0.5, 6)
+        eta_d, d, dd = rng.uniform(-0.5, 0.5, (3, 6))
+        ctrl.reset()
+        tau = ctrl.wrench(eta, nu, eta_d, d, dd)
+        from allocbench.dynamics.plant import forward_dynamics
+
+        nu_dot = forward_dynamics(circle.vehicle, rot_zyx(*eta[3:]), nu, tau, np.zeros(3))
+        J = euler_jacobian(eta)
+        eta_ddot = J @ nu_dot + euler_jacobian_dot(eta, nu) @ nu
+        e = eta_d - eta
+        expected = dd + ctrl.kd * (d - J @ nu) + ctrl.kp * e
+        assert np.allclose(eta_ddot, expected, atol=1e-9)
+        assert np.allclose(tau, body_wrench_fossen(circle.vehicle, rot_zyx(*eta[3:]), nu,
+                                                   np.linalg.solve(J, expected - euler_jacobian_dot(eta, nu) @ nu)),
+                           atol=1e-9)
