@@ -111,6 +111,13 @@ class _Recorder:
 
 
 def _build(name: str, problem: AllocationProblem, tolerance: str, options: dict) -> tuple[Any, float]:
+    """Construct (untimed by the step clock) and return (allocator, setup seconds).
+
+    A numeric `tolerance` in the allocator's options table (the paper's ADMM step tolerance)
+    takes the place of the preset."""
+    options = dict(options)
+    if "tolerance" in options:
+        tolerance = options.pop("tolerance")
     start = time.perf_counter()
     alloc = make_allocator(name, problem, tolerance=tolerance, **options)
     return alloc, time.perf_counter() - start
@@ -125,11 +132,12 @@ def allocator_options(scenario: Scenario, name: str, overrides: dict | None = No
 
 def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None,
              progress: Callable[[int, int], None] | None = None, reference: bool = True,
-             **options: Any) -> Run:
+             initial_eta: np.ndarray | None = None, **options: Any) -> Run:
     """Fly `scenario` in closed loop with allocator `allocator` (DESIGN §1) and return the Run.
 
     `options` override the scenario's [allocation.options.<allocator>]; `progress(k, steps)` is
-    called every few steps; `reference=False` skips the exact-reference optimality pass.
+    called every few steps; `reference=False` skips the exact-reference optimality pass;
+    `initial_eta` starts the vehicle (at rest) away from the reference's initial pose.
     """
     from .metrics import compute_metrics
 
@@ -150,7 +158,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     alloc, setup_time = _build(allocator, segments[0].problem, tolerance, options)
     next_switch = [s for s in switches if s > 0.0]
 
-    eta0, _, _ = reference_traj(0.0)
+    eta0 = reference_traj(0.0)[0] if initial_eta is None else np.asarray(initial_eta, dtype=float)
     x = state_from_eta(eta0, np.zeros(6))
     rec = _Recorder(steps, nominal.n)
     f_prev = np.zeros(segments[0].problem.n)

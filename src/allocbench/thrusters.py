@@ -101,10 +101,11 @@ def electrical_power(f: np.ndarray, model: PowerModel) -> np.ndarray:
 
 @dataclass
 class ThrusterBank:
-    """Actual thrust from commands: saturation, faults, then a first-order lag per unit.
+    """Actual thrust from commands: saturation, a first-order lag per unit, then faults.
 
-    f_target = fault(clip(f_cmd, f_min, f_max));  f_act += (1 - exp(-dt/T_i)) (f_target - f_act),
-    the exact discretisation of T_i f' = f_target - f over one control period (T_i = 0: ideal).
+    f_lag += (1 - exp(-dt/T_i)) (clip(f_cmd, f_min, f_max) - f_lag), the exact discretisation of
+    T_i f' = f_cmd - f over one control period (T_i = 0: ideal); f_act = fault(f_lag): an `off`
+    unit gives 0 and a `stuck` one its value from the fault time on, `efficiency` scales f_lag.
     """
 
     f_min: np.ndarray
@@ -118,7 +119,7 @@ class ThrusterBank:
         tc = np.asarray(self.time_constants, dtype=float)
         self.blend = np.where(tc > 0, -np.expm1(-self.dt / np.where(tc > 0, tc, 1.0)), 1.0)
         self.index = {n: i for i, n in enumerate(self.names)}
-        self.f_act = np.zeros(len(self.names))
+        self.f_lag = np.zeros(len(self.names))
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "ThrusterBank":
@@ -139,9 +140,8 @@ class ThrusterBank:
         return f
 
     def step(self, f_cmd: np.ndarray, t: float) -> np.ndarray:
-        target = self.apply_faults(np.clip(f_cmd, self.f_min, self.f_max), t)
-        self.f_act += self.blend * (target - self.f_act)
-        return self.f_act.copy()
+        self.f_lag += self.blend * (np.clip(f_cmd, self.f_min, self.f_max) - self.f_lag)
+        return self.apply_faults(self.f_lag.copy(), t) if self.faults else self.f_lag.copy()
 
 
 def active_faults(faults: tuple[Fault, ...], t: float, known_only: bool = True) -> tuple[Fault, ...]:

@@ -115,10 +115,14 @@ def _accepted_options(factory: Any, spec: AllocatorSpec | None) -> set[str] | No
     return {p.name for p in params if p.name not in ("self", "problem")}
 
 
-def make_allocator(name: str, problem: AllocationProblem, tolerance: str = "default",
+def make_allocator(name: str, problem: AllocationProblem, tolerance: str | float = "default",
                    **options: Any) -> Allocator:
-    """Build allocator `name` for `problem` with a tolerance preset and its own options."""
-    if tolerance not in TOLERANCE_PRESETS:
+    """Build allocator `name` for `problem` with a tolerance preset and its own options.
+
+    `tolerance` is a preset name (default | low | mid | high); allocators with a native numeric
+    tolerance (e.g. the paper's ADMM step tolerance) also accept a number.
+    """
+    if isinstance(tolerance, str) and tolerance not in TOLERANCE_PRESETS:
         raise AllocatorError(
             f"unknown tolerance preset {tolerance!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
     factory, spec = resolve(name)
