@@ -173,6 +173,35 @@ def allocators() -> None:
     out.print(table)
 
 
+@app.command()
+def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+             planes: str = typer.Option("X-Y,X-N,Z-M,Z-K", "--planes", help="Comma-separated DOF pairs."),
+             out_file: Optional[Path] = typer.Option(None, "--out", help="PNG file (default: <name>-envelope.png)."),
+             slices: bool = typer.Option(False, "--slices", help="Also compute slices (other DOFs held at 0)."),
+             directions: int = typer.Option(72, "--directions", min=8, help="LP directions per slice.")) -> None:
+    """Attainable-wrench envelopes {K f : f_min <= f <= f_max} projected on planes (paper Fig. 2)."""
+    from rich.table import Table
+
+    from .envelope import envelopes, parse_planes, plot_envelopes, summary_rows
+
+    try:
+        chosen = parse_planes(planes)
+    except ValueError as exc:
+        raise InputError([f"--planes: {line}" for line in str(exc).splitlines()])
+    (sc,) = _load([scenario])
+    result = envelopes(sc, planes=chosen, slices=slices, directions=directions)
+    path = plot_envelopes(result, out_file or Path(f"{sc.name}-envelope.png"))
+    table = Table(title=f"attainable wrench envelopes: {sc.name}", title_justify="left")
+    for col in ("plane", "1st axis range", "2nd axis range", "area", "unit", "slice area", "degraded/nominal"):
+        table.add_column(col, justify="right")
+    for r in summary_rows(result):
+        (a0, a1), (b0, b1) = r["nominal_extent"]
+        table.add_row(r["plane"], f"{_fmt(a0)}…{_fmt(a1)}", f"{_fmt(b0)}…{_fmt(b1)}", _fmt(r["nominal_area"]),
+                      r["area_unit"], _fmt(r["slice_area"]), _fmt(r["area_ratio"]))
+    out.print(table)
+    err.print(f"figure: {path}")
+
+
 def main() -> None:
     """Console entry point: maps bad input to exit 2 with one line per problem, no traceback."""
     from .allocators.base import AllocatorError
