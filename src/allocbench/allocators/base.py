@@ -57,6 +57,17 @@ class AllocationProblem:
         """Hessian of the QP form: H + 2 w K^T K."""
         return self.H + 2.0 * self.tracking_weight * self.K.T @ self.K
 
+    @property
+    def solver_scale(self) -> float:
+        """Factor 1/(2w) applied to (P, q) before they reach a QP solver.
+
+        Same minimiser; the objective becomes 1/2 ||K f - tau||^2 + f^T H f / (4w), of the order
+        of the squared wrench residual, so that absolute solver tolerances (presets down to
+        1e-9) are meaningful in float64. Unscaled, |J| reaches 1e7-1e9 on saturated steps and a
+        1e-9 absolute duality gap is below one ulp of the objective.
+        """
+        return 1.0 / (2.0 * self.tracking_weight)
+
     def q(self, tau: np.ndarray) -> np.ndarray:
         """Linear term of the QP form: -2 w K^T tau."""
         return -2.0 * self.tracking_weight * (self.K.T @ np.asarray(tau, dtype=float))
