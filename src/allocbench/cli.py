@@ -92,8 +92,9 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         out_dir: Path = typer.Option(Path("results"), "--out", help="Parent folder of the run folders."),
         tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
         resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
+        report: bool = typer.Option(True, "--report/--no-report", help="Write report.md and figures."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
-    """Fly scenarios once per allocator, print the table, write results."""
+    """Fly scenarios once per allocator, print the table, write results and the report."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .allocators.base import TOLERANCE_PRESETS
@@ -132,6 +133,10 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                          resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
                          on_done=on_done)
             out.print(_run_table(result))
+            if report:
+                from .report import write_report
+
+                err.print(f"report: {write_report(result.folder)}")
             failed |= not result.ok
     raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
 
@@ -202,22 +207,53 @@ def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
     err.print(f"figure: {path}")
 
 
+@app.command()
+def compare(results: List[Path] = typer.Argument(..., help="Results folders (or folders of them)."),
+            baseline: Optional[str] = typer.Option(None, "--baseline", help="Add ratios to this allocator."),
+            metric: Optional[List[str]] = typer.Option(None, "--metric", "-m", help="Metric column (repeatable)."),
+            fmt: str = typer.Option("table", "--format", "-f", help="table | markdown | csv | json")) -> None:
+    """One table across runs and scenarios, allocators as rows."""
+    from .compare import compare_table, load_runs, render, rich_table
+
+    if fmt not in ("table", "markdown", "csv", "json"):
+        raise InputError([f"--format: unknown format {fmt!r}; expected table, markdown, csv or json"])
+    table = compare_table(load_runs(results), metrics=metric or None, baseline=baseline)
+    if fmt == "table":
+        out.print(rich_table(table))
+    else:
+        sys.stdout.write(render(table, fmt) + ("" if fmt == "csv" else "\n"))
+
+
+@app.command("report")
+def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders.")) -> None:
+    """Regenerate report.md and figures/*.png from the files of results folders alone."""
+    from .report import write_report
+
+    for folder in results:
+        out.print(f"{write_report(folder)}", highlight=False)
+
+
 def main() -> None:
     """Console entry point: maps bad input to exit 2 with one line per problem, no traceback."""
     from .allocators.base import AllocatorError
+    from .results import ResultsError
 
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        err.print("interrupted: every allocator that finished is kept; the manifest says the run is incomplete")
+        sys.exit(130)
     except InputError as exc:
         for p in exc.problems:
             err.print(f"[red]error:[/] {p}", highlight=False, soft_wrap=True)
         sys.exit(EXIT_INPUT)
-    except AllocatorError as exc:
+    except (AllocatorError, ResultsError) as exc:
         if STATE["debug"]:
             raise
-        err.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        for line in str(exc).splitlines():
+            err.print(f"[red]error:[/] {line}", highlight=False, soft_wrap=True)
         sys.exit(EXIT_INPUT)
     except Exception as exc:
         if hasattr(exc, "show") and hasattr(exc, "exit_code"):   # typer/click usage errors
@@ -230,6 +266,7 @@ def main() -> None:
             raise
         err.print(f"[red]error:[/] {type(exc).__name__}: {exc} (run with --debug for the traceback)")
         sys.exit(EXIT_FAILED)
+    sys.exit(code if isinstance(code, int) else EXIT_OK)
 
 if __name__ == "__main__":
     main()

@@ -67,9 +67,10 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
                 on_start(name, steps)
             try:
                 run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
-            except AllocatorError as exc:
-                outcome = Outcome(name, "error", str(exc))
-                writer.add_failure(name, "error", str(exc))
+            except Exception as exc:            # a broken allocator is recorded, the run goes on
+                message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
+                outcome = Outcome(name, "error", message)
+                writer.add_failure(name, "error", message)
             else:
                 writer.add(run)
                 outcome = Outcome(name, run.status, run.message, run)
