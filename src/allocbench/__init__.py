@@ -16,11 +16,21 @@ _EXPORTS = {
     "available_allocators": "allocators.registry", "make_allocator": "allocators.registry",
     "Allocation": "allocators.base", "AllocationProblem": "allocators.base",
     "AllocatorError": "allocators.base",
-    "body_wrench": "dynamics.dh",
     "simulate": "simulation", "Run": "simulation",
 }
 
-__all__ = sorted(_EXPORTS) + ["__version__"]
+__all__ = sorted(_EXPORTS) + ["body_wrench", "__version__"]
+
+
+def body_wrench(scenario, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)):
+    """Body wrench (6,) about CO that produces nu_dot at (eta, nu): DH Newton–Euler inverse dynamics.
+
+    `scenario` is a Scenario (its vehicle is used) or a Vehicle; `current_ned` a constant NED current.
+    """
+    from .dynamics.dh import body_wrench as _dh_body_wrench
+
+    vehicle = getattr(scenario, "vehicle", scenario)
+    return _dh_body_wrench(vehicle, eta, nu, nu_dot, current_ned)
 
 
 def __getattr__(name: str):
