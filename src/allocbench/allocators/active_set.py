@@ -1,0 +1,299 @@
+"""Active-set weighted least squares (Härkegård's WLS), exact for problem (6).
+
+Problem (6) of the paper,
+
+    min_f  1/2 f^T H f + w ||K f - tau||^2      s.t.  f_min <= f <= f_max,
+
+is the bounded least-squares problem  min 1/2 ||A f - b||^2  with
+
+    A = [H^{1/2}; sqrt(2w) K],   b = [0; sqrt(2w) tau],
+
+whose normal matrix is the QP Hessian  P = A^T A = H + 2w K^T K  and whose gradient is
+g(f) = P f + q  with  q = G tau,  G = -2w K^T.
+
+Working set.  Every thruster is either free or held at one of its bounds; the working set is
+the pair of boolean masks (at lower, at upper).  For a fixed working set the subproblem (free
+thrusters minimise the cost with the others held at their bounds) has the closed-form solution
+
+    f_F = -P_FF^{-1} (P_FW f_W + G_F tau),      f_W = the bound values,
+
+and the bound multipliers are  lambda_i = +g_i  (thruster at its lower bound) and
+lambda_i = -g_i  (at its upper bound); optimality of the working set <=> f_F inside the box and
+every lambda_i >= 0.  Both the candidate f and the multipliers are therefore *affine in tau* for
+a given working set:  [f; lambda] = R_W [tau; 1].  :class:`ActiveSetCache` builds R_W off the
+hot path (Cholesky of the reduced normal matrix P_FF -- a numerically sound solve of the free
+subproblem), for all 3^n working sets in the constructor when n <= 8 (tens of ms) and lazily
+per visited working set otherwise, and looks it up by the bytes of the masks.  One iteration of
+the method is then a single 3n x 7 matvec plus one vectorised comparison: rows [f; -f; lambda]
+against [f_min; -f_max; -tol].
+
+Algorithm (primal active set, Härkegård 2002, "Efficient active set algorithms for solving
+constrained least squares problems in aircraft control allocation"): start from a feasible
+point f and a working set W consistent with it (warm start: the previous step's solution and
+working set; cold start: f = clip(0) with W empty).  Repeat:
+
+1. candidate f_c for W (the matvec above);
+2. if f_c is infeasible: step from f towards f_c as far as the box allows (ratio test), add the
+   blocking thruster to W at the bound it hit;
+3. else f <- f_c; if every multiplier is >= -tol the point is optimal (KKT of (6) hold) -> stop;
+   otherwise release the thruster with the most negative multiplier.
+
+The cost decreases strictly along the way, so no working set repeats and the method terminates
+after finitely many iterations (at most 3^n working sets; in a control loop usually 1: the
+previous working set is still optimal).  ``max_iterations`` (default 100) is a safety cap
+against cycling in degenerate cases caused by rounding; hitting it gives status
+``max_iterations`` and the last feasible iterate.
+
+Thrust: the accepted candidate is exactly inside the box (feasibility is checked with exact
+comparisons, held thrusters are exactly at their bounds), so no clipping is needed on the normal
+path; the capped path clips.  ``iterations`` = number of working sets tried (subproblems solved).
+
+Tolerance presets are accepted and have no effect: the method is exact up to rounding.  The
+multiplier tolerance is fixed at rounding level, 1e-14 * ||P||_inf * max|f_bound| (a wrongly
+held thruster can then cost at most about that divided by lambda_min(P) in thrust).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .registry import register
+
+__all__ = ["ActiveSetCache", "WLSAllocator"]
+
+
+def _preset_only(name: str, tolerance: Any) -> str:
+    """Validate a tolerance that may only be a preset name (exact / closed-form methods)."""
+    if isinstance(tolerance, str) and tolerance in TOLERANCE_PRESETS:
+        return tolerance
+    raise AllocatorError(
+        f"allocator {name!r}: tolerance must be one of {', '.join(TOLERANCE_PRESETS)} "
+        f"(it is exact, the preset has no effect); got {tolerance!r}")
+
+
+def _int_option(name: str, key: str, value: Any, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise AllocatorError(f"allocator {name!r}: {key} must be an integer >= {minimum}; got {value!r}")
+    return int(value)
+
+
+def _bool_option(name: str, key: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise AllocatorError(f"allocator {name!r}: {key} must be true or false; got {value!r}")
+    return bool(value)
+
+
+class ActiveSetCache:
+    """Affine solution maps of problem (6) per working set.
+
+    ``get(key, at_lower, at_upper)`` returns R (3n, 7), C-contiguous, such that for
+    tau1 = [tau; 1]:
+
+        R @ tau1 = [f_c; -f_c; lambda]
+
+    where f_c is the minimiser of (6) with the thrusters in ``at_lower`` / ``at_upper`` held at
+    f_min / f_max and the others free (no bounds), and lambda the bound multipliers at f_c
+    (zero rows for free thrusters).  Rows of held thrusters of f_c are exactly the bound
+    values (zero coefficients on tau, the bound in the constant column).  ``key`` must be
+    ``np.concatenate([at_lower, at_upper]).tobytes()``.
+
+    Construction: for a free set F (held set W, bound values b_W)
+
+        f_F = -P_FF^-1 (G_F tau + P_FW b_W),   lambda_W = sign_W (P_WF f_F + P_WW b_W + G_W tau),
+
+    with P_FF^-1 from a Cholesky factor of the reduced normal matrix (numpy's batched
+    ``cholesky`` and triangular inverse, stacked over all working sets of one size).  When
+    there are at most ``precompute_limit`` working sets (3^n; 6561 for n = 8, ~9 MB, tens of
+    ms) all maps are built in the constructor, so the hot path never factorises; otherwise each
+    map is built the first time its working set is visited and cached (at most ``max_entries``).
+    """
+
+    def __init__(self, problem: AllocationProblem, precompute_limit: int = 6561,
+                 max_entries: int = 20000) -> None:
+        n = problem.n
+        self.n = n
+        self.P = np.array(problem.P)
+        self.G = -2.0 * problem.tracking_weight * np.array(problem.K).T   # q = G tau
+        self.f_min = np.array(problem.f_min)
+        self.f_max = np.array(problem.f_max)
+        self.max_entries = max_entries
+        self._maps: dict[bytes, np.ndarray] = {}
+        self.precomputed = 3 ** n <= precompute_limit
+        if self.precomputed:
+            self._precompute_all()
+
+    def get(self, key: bytes, at_lower: np.ndarray, at_upper: np.ndarray) -> np.ndarray:
+        R = self._maps.get(key)
+        if R is None:
+            R = self.build(at_lower, at_upper)
+            if len(self._maps) < self.max_entries:
+                self._maps[key] = R
+        return R
+
+    def build(self, at_lower: np.ndarray, at_upper: np.ndarray) -> np.ndarray:
+        """The map of one working set (masks of length n, not both True anywhere)."""
+        at_lower = np.asarray(at_lower, dtype=bool)
+        at_upper = np.asarray(at_upper, dtype=bool)
+        if np.any(at_lower & at_upper):
+            raise ValueError("a thruster cannot be held at both bounds")
+        held = np.flatnonzero(at_lower | at_upper)
+        R, _ = self._build_batch(held[None, :], at_upper[held][None, :])
+        return np.ascontiguousarray(R[0, 0])
+
+    def _precompute_all(self) -> None:
+        n = self.n
+        for k in range(n + 1):
+            combos = list(itertools.combinations(range(n), k))
+            sides = list(itertools.product((False, True), repeat=k))
+            R, masks = self._build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
+                                         np.array(sides, dtype=bool).reshape(len(sides), k))
+            R = np.ascontiguousarray(R.reshape(-1, 3 * n, 7))
+            for i, mask in enumerate(masks.reshape(-1, 2 * n)):
+                self._maps[mask.tobytes()] = R[i]
+
+    def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 3n, 7), masks."""
+        n, P, G = self.n, self.P, self.G
+        m, k = W.shape
+        p = upper.shape[0]
+        kf = n - k
+        held = np.zeros((m, n), dtype=bool)
+        held[np.arange(m)[:, None], W] = True
+        F = np.nonzero(~held)[1].reshape(m, kf)
+        P_FW = P[F[:, :, None], W[:, None, :]]                     # (m, kf, k)
+        P_WF = np.swapaxes(P_FW, 1, 2)
+        P_WW = P[W[:, :, None], W[:, None, :]]                     # (m, k, k)
+        if kf:
+            L = np.linalg.cholesky(P[F[:, :, None], F[:, None, :]])  # P_FF = L L^T
+            Li = np.linalg.inv(L)
+            P_FF_inv = np.swapaxes(Li, 1, 2) @ Li
+            X_tau = -P_FF_inv @ G[F]                               # (m, kf, 6)
+            X_W = -P_FF_inv @ P_FW                                 # (m, kf, k)
+        else:
+            X_tau = np.zeros((m, 0, 6))
+            X_W = np.zeros((m, 0, k))
+        b_W = np.where(upper[None], self.f_max[W][:, None, :], self.f_min[W][:, None, :])
+        f_const = np.einsum("mfk,mpk->mpf", X_W, b_W)            # (m, p, kf)
+        g_tau = P_WF @ X_tau + G[W]                                # (m, k, 6)
+        g_const = np.einsum("mjk,mpk->mpj", P_WF @ X_W + P_WW, b_W)  # (m, p, k)
+        sign = np.where(upper, -1.0, 1.0)                          # (p, k)
+        R = np.zeros((m, p, 3 * n, 7))
+        im = np.arange(m)[:, None, None]
+        ip = np.arange(p)[None, :, None]
+        R[im, ip, F[:, None, :], :6] = X_tau[:, None]
+        R[im, ip, F[:, None, :], 6] = f_const
+        R[im, ip, W[:, None, :], 6] = b_W
+        R[im, ip, 2 * n + W[:, None, :], :6] = sign[None, :, :, None] * g_tau[:, None]
+        R[im, ip, 2 * n + W[:, None, :], 6] = sign[None] * g_const
+        R[:, :, n:2 * n] = -R[:, :, :n]
+        masks = np.zeros((m, p, 2 * n), dtype=bool)
+        masks[im, ip, W[:, None, :]] = ~upper[None]
+        masks[im, ip, n + W[:, None, :]] = upper[None]
+        return R, masks
+
+
+class WLSAllocator:
+    """``wls``: Härkegård's active-set weighted least squares, exact for problem (6).
+
+    See the module docstring for the math.  Options: ``max_iterations`` (int, default 100),
+    ``warm_start`` (bool, default True: start from the previous step's working set and
+    solution).  ``tolerance``: a preset name, accepted and without effect (exact method).
+    """
+
+    name: ClassVar[str] = "wls"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
+                 max_iterations: int = 100, warm_start: bool = True) -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        self.max_iterations = _int_option(self.name, "max_iterations", max_iterations)
+        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+        n = problem.n
+        self.n = n
+        self._cache = ActiveSetCache(problem)
+        self._lo = np.array(problem.f_min)
+        self._hi = np.array(problem.f_max)
+        scale = np.abs(self._cache.P).sum(axis=1).max() * max(np.abs(self._lo).max(),
+                                                                np.abs(self._hi).max(), 1.0)
+        self.multiplier_tolerance = 1e-14 * scale
+        # [f_c; -f_c; lambda] < [f_min; -f_max; -tol]  flags a violated condition
+        self._thr = np.concatenate([self._lo, -self._hi, np.full(n, -self.multiplier_tolerance)])
+        self._tau1 = np.zeros(7)
+        self._tau1[6] = 1.0
+        self._outs = (np.empty(3 * n), np.empty(3 * n))   # alternate: the last solution stays
+        self._which = 0
+        self._bad = np.zeros(3 * n, dtype=bool)
+        self._clean = bytes(3 * n)                 # tobytes() of an all-False mask
+        self._clean2 = bytes(2 * n)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start: empty working set, start point clip(0) into the box."""
+        n = self.n
+        self._mask = np.zeros(2 * n, dtype=bool)   # [at lower | at upper]
+        self._f = np.clip(np.zeros(n), self._lo, self._hi)
+        self._key = self._mask.tobytes()
+        self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
+
+    def _set_working_set(self) -> None:
+        n = self.n
+        self._key = self._mask.tobytes()
+        self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        if not self.warm_start:
+            self.reset()
+        n = self.n
+        tau1, bad, thr = self._tau1, self._bad, self._thr
+        out = self._outs[self._which]             # self._f may be a view of the other one
+        tau1[:6] = tau
+        for it in range(1, self.max_iterations + 1):
+            np.dot(self._R, tau1, out=out)
+            np.less(out, thr, out=bad)
+            if bad.tobytes() == self._clean:
+                self._f = out[:n]                  # warm-start point, kept until next solve
+                self._which ^= 1
+                return Allocation(out[:n].copy(), it, "solved")
+            if bad[:2 * n].tobytes() != self._clean2:
+                self._step_to_bound(out[:n], bad)
+            else:                                  # candidate feasible, some multiplier < 0
+                self._f = out[:n].copy()
+                j = int(out[2 * n:].argmin())
+                self._mask[j] = False
+                self._mask[n + j] = False
+                self._set_working_set()
+        return Allocation(np.clip(self._f, self._lo, self._hi), self.max_iterations,
+                          "max_iterations")
+
+    def _step_to_bound(self, fc: np.ndarray, bad: np.ndarray) -> None:
+        """Move from the feasible f towards the infeasible candidate until a bound blocks."""
+        n, f, lo, hi = self.n, self._f, self._lo, self._hi
+        lower = bad[:n]
+        upper = bad[n:2 * n]
+        alpha, j, j_upper = 2.0, -1, False
+        for i in np.flatnonzero(lower | upper):
+            i = int(i)
+            target = lo[i] if lower[i] else hi[i]
+            denom = fc[i] - f[i]
+            a = (target - f[i]) / denom if denom != 0.0 else 0.0
+            if a < alpha:
+                alpha, j, j_upper = a, i, bool(upper[i])
+        alpha = min(max(alpha, 0.0), 1.0)
+        f = f + alpha * (fc - f)
+        np.clip(f, lo, hi, out=f)
+        f[j] = hi[j] if j_upper else lo[j]
+        self._f = f
+        self._mask[n + j if j_upper else j] = True
+        self._set_working_set()
+
+
+register(AllocatorSpec(
+    name="wls", family="active-set", factory=WLSAllocator, backend=None,
+    description="Härkegård active-set weighted least squares: exact solution of (6), "
+                "warm-started from the previous working set",
+    options=("max_iterations", "warm_start"),
+))

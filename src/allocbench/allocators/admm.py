@@ -1,0 +1,451 @@
+"""ADMM allocators: ``admm`` (the paper's eqs. (7)-(11), exactly as written) and ``admm-box``.
+
+``admm`` -- the paper's iteration
+==================================
+
+With c = 2w + rho1 and the constant matrix  Q = H + c K^T K + rho2 I  (factorised once in the
+constructor by Cholesky; its inverse is applied as a precomputed matrix):
+
+    q^k      = c K^T tau + K^T lambda^k - mu^k + rho2 s^k                    (9)
+    f^{k+1}  = Q^-1 q^k                                                       (8)
+    s^{k+1}  = clip(f^{k+1} + mu^k / rho2, f_min, f_max)                      (10)
+    lambda^{k+1} = lambda^k + rho1 (tau - K f^{k+1})                          (11)
+    mu^{k+1}     = mu^k + rho2 (f^{k+1} - s^{k+1})                            (11)
+
+stopping when ||f^{k+1} - f^k||_2 <= step_tolerance * ||f^k||_2 (the paper's "<", with "<="
+only so that an all-zero iterate, tau = 0 from a cold start, counts as converged) or after
+``max_iterations``.  The applied thrust is s (always inside the box).  Warm start (default):
+(f, s, lambda, mu) carry over from the previous control step; cold start / ``reset()``: all
+zero.
+
+What it converges to.  These are the iterations of two-block ADMM for
+
+    min  1/2 f^T H f + w ||K f - tau||^2 + I_box(s)   s.t.  K f = tau  (multiplier lambda),
+                                                           f = s      (multiplier mu),
+
+with the penalty rho1 on the first constraint and rho2 on the second.  At a fixed point
+lambda is stationary, so K f = tau; mu is stationary, so f = s; the f-update then reads
+H f = K^T lambda - mu, and s = clip(s + mu/rho2) puts mu in the normal cone of the box at s.
+Those are exactly the KKT conditions of the paper's problem (5) (hard equality, minimum
+energy), not of (6): on the equality-feasible set the w-term vanishes, so w (and rho1) only
+shape the path, not the limit.  Hence:
+
+- tau attainable (some f in the box has K f = tau): the iteration converges to the solution of
+  (5), but slowly -- the K-directions are corrected by lambda at a rate of about
+  rho1 / (2w + rho1) per iteration (~5e-4 for w = 1000, rho1 = 1): ~2e4 iterations give
+  ~1e-5 N, ~4e4 give ~1e-10 N (BlueROV2, tested).  Early iterates are instead close to the
+  solution of (6) (with w + rho1/2): with lambda ~ 0 the f-update is the x-update of an ADMM
+  on (6).  The relative-step test fires on the slow lambda mode long before convergence, so
+  the paper's setting returns "(6)-ish plus a small integral correction": e.g. ``solved``
+  after 4 iterations, 7e-4 N from the solution of (6) and 0.17 N from its own fixed point (5)
+  (for w = 1000 the two differ by ~0.2 N).  With warm start lambda keeps integrating
+  tau - K f across control steps.
+- tau unattainable: (5) is infeasible and there is no fixed point.  Numerically s converges to
+  a minimiser over the box of (K s - tau)^T (I/rho1 + K K^T/rho2)^-1 (K s - tau) -- the
+  weighted minimal-displacement problem of ADMM on an infeasible problem, independent of H and
+  w and in general not the solution of (6) -- while f -> f_inf, lambda and mu grow linearly
+  without bound (lambda^{k+1} - lambda^k -> rho1 (tau - K f_inf)).  The relative-step test can
+  still fire once ||f|| is large and f has settled (observed after ~1200 iterations), i.e. it
+  may report ``solved`` on a diverging iteration, and with warm start the wound-up multipliers
+  are carried into the next control steps.  This is the method as published; ``admm-box`` is the
+  fix.
+
+Implementation: with v^k = f^k + mu^{k-1}/rho2 (the point projected in (10)), mu^k =
+rho2 (v^k - s^k) and the whole update is one affine map of the state [1, s, lambda, v, f]
+followed by a clip, which is how it is evaluated (one matvec, a clip and two norms per
+iteration).  :func:`paper_admm_reference` is the literal transcription of (7)-(11) used by
+the tests to check that the two agree.
+
+Options: ``rho1`` (1.0), ``rho2`` (5.0), ``max_iterations``, ``warm_start`` (True) and
+``tolerance``: either a preset name or a float, which is then the relative step tolerance
+(the scenario format writes ``[allocation.options.admm] tolerance = 1e-4``).  Presets:
+
+    preset    step tolerance   max_iterations
+    default   1e-4             20        (the paper)
+    low       1e-3             20
+    mid       1e-6             2000
+    high      1e-9             20000
+
+A float tolerance keeps max_iterations = 20 unless given; an explicit ``max_iterations``
+always wins.  Status: ``solved`` when the step test fired, else ``max_iterations``.
+
+``admm-box`` -- ADMM that splits only the box
+=============================================
+
+Solves problem (6) itself: min 1/2 f^T P f + q^T f, P = H + 2w K^T K, q = -2w K^T tau, split as
+x = z, z in the box (OSQP-style, scaled dual u):
+
+    x^{k+1} = (P + rho I)^-1 (rho (z^k - u^k) - q)          (inverse precomputed once)
+    x_r     = alpha x^{k+1} + (1 - alpha) z^k                (over-relaxation, alpha = 1.6)
+    z^{k+1} = clip(x_r + u^k),    u^{k+1} = u^k + x_r - z^{k+1}
+
+Differences from ``admm`` and why: the wrench equation is *not* dualised -- it stays inside
+the quadratic cost of (6) where the x-update handles it exactly -- so every tau, attainable or
+not, gives a well-posed problem with a unique solution to which ADMM converges (P > 0, one
+convex constraint set); no multiplier winds up on unattainable demands, and the limit is the
+solution of (6), the problem the paper states, rather than of (5).
+
+Choices (documented, measured on the BlueROV2 Heavy problem, H = I, w = 1000, whose P has
+eigenvalues 1 ... 8e3 because the 2-dimensional null space of K is penalised only by H):
+
+- ``rho`` = sqrt(lambda_min(P) lambda_max(P)) by default ("auto", ~89 here), the classical
+  optimal step for the unconstrained part.  Plain ADMM still needs ~400-1000 iterations for 1e-6
+  at this conditioning; a residual-balancing adaptive rho was tried and made the tails worse.
+- ``polish`` (default True, as OSQP's polishing): whenever the active set guessed from the
+  iterate (v = x_r + u below f_min / above f_max) differs from the last one tried, the exact
+  solution of (6) for that active set is evaluated (an affine map of tau per active set, built
+  from the same precomputed maps as ``wls``) and accepted if it satisfies the KKT conditions of
+  (6) within eps:
+  free thrusters within eps of the box (then clipped), bound multipliers >= -eps.  The state is
+  then set to the exact ADMM fixed point for that solution (z = f, u = -(P f + q)/rho), which
+  is what the next control step warm-starts from.  ADMM identifies the active set long before
+  it converges, so on a smooth trajectory this ends after 1 iteration most of the time (often
+  even from a cold start) and returns the exact solution; the tolerance presets then only
+  matter when polishing fails and the residual test ends the solve.  ``polish=False`` is the
+  plain ADMM (hundreds of iterations per step at this conditioning).
+- Termination by residuals: primal ||x^{k+1} - z^{k+1}||_inf <= eps and dual
+  rho ||z^{k+1} - z^k||_inf <= eps, checked every ``check_interval`` iterations (default 10,
+  like OSQP's check_termination) to keep the iteration cheap.  eps by preset: default 1e-6,
+  low 1e-3, mid 1e-6, high 1e-9, or a float ``tolerance``.
+- ``max_iterations`` (default 4000) -> status ``max_iterations`` with the last z (in the box).
+- ``warm_start`` (default True): z and u carry over from the previous step.
+
+``iterations`` counts ADMM iterations (polish attempts are not counted).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from .active_set import ActiveSetCache, _bool_option, _int_option
+from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .registry import register
+
+__all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_reference"]
+
+ADMM_PRESETS = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000),
+                "high": (1e-9, 20000)}
+BOX_ADMM_PRESETS = {"default": 1e-6, "low": 1e-3, "mid": 1e-6, "high": 1e-9}
+
+
+def _positive(name: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise AllocatorError(f"allocator {name!r}: {key} must be a positive number; got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise AllocatorError(f"allocator {name!r}: {key} must be finite and > 0; got {value!r}")
+    return value
+
+
+def _tolerance(name: str, tolerance: Any) -> tuple[str | None, float | None]:
+    """(preset, None) for a preset name, (None, value) for a positive float."""
+    if isinstance(tolerance, str):
+        if tolerance not in TOLERANCE_PRESETS:
+            raise AllocatorError(
+                f"allocator {name!r}: unknown tolerance preset {tolerance!r}; expected one of "
+                f"{', '.join(TOLERANCE_PRESETS)} or a positive number")
+        return tolerance, None
+    return None, _positive(name, "tolerance", tolerance)
+
+
+def _spd_inverse(M: np.ndarray) -> np.ndarray:
+    factor = cho_factor(M, lower=True)          # raises LinAlgError if M is not SPD
+    return cho_solve(factor, np.eye(M.shape[0]))
+
+
+def paper_admm_reference(problem: AllocationProblem, tau: np.ndarray, rho1: float = 1.0,
+                         rho2: float = 5.0, step_tolerance: float = 1e-4,
+                         max_iterations: int = 20, state: tuple | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, bool]:
+    """Literal transcription of eqs. (7)-(11) (slow; for tests and documentation).
+
+    state = (f, s, lambda, mu) to start from (zeros if None).  Returns
+    (f, s, lambda, mu, iterations, converged).
+    """
+    K, H, w = np.asarray(problem.K), np.asarray(problem.H), problem.tracking_weight
+    n = problem.n
+    tau = np.asarray(tau, dtype=float)
+    Q = H + (2 * w + rho1) * K.T @ K + rho2 * np.eye(n)
+    if state is None:
+        f, s, lam, mu = np.zeros(n), np.zeros(n), np.zeros(6), np.zeros(n)
+    else:
+        f, s, lam, mu = (np.array(x, dtype=float) for x in state)
+    for k in range(1, max_iterations + 1):
+        q = (2 * w + rho1) * K.T @ tau + K.T @ lam - mu + rho2 * s
+        f_new = np.linalg.solve(Q, q)
+        s = np.clip(f_new + mu / rho2, problem.f_min, problem.f_max)
+        lam = lam + rho1 * (tau - K @ f_new)
+        mu = mu + rho2 * (f_new - s)
+        done = np.linalg.norm(f_new - f) <= step_tolerance * np.linalg.norm(f)
+        f = f_new
+        if done:
+            return f, s, lam, mu, k, True
+    return f, s, lam, mu, max_iterations, False
+
+
+class ADMMAllocator:
+    """``admm``: the paper's ADMM, eqs. (7)-(11) exactly as written (see the module docstring)."""
+
+    name: ClassVar[str] = "admm"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
+                 rho1: float = 1.0, rho2: float = 5.0, max_iterations: int | None = None,
+                 warm_start: bool = True) -> None:
+        self.problem = problem
+        preset, value = _tolerance(self.name, tolerance)
+        step_tol, max_it = ADMM_PRESETS[preset] if preset is not None else (value, 20)
+        self.tolerance = tolerance
+        self.step_tolerance = float(step_tol)
+        self.max_iterations = max_it if max_iterations is None else \
+            _int_option(self.name, "max_iterations", max_iterations)
+        self.rho1 = _positive(self.name, "rho1", rho1)
+        self.rho2 = _positive(self.name, "rho2", rho2)
+        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+
+        n = problem.n
+        self.n = n
+        K, H, w = np.array(problem.K), np.array(problem.H), problem.tracking_weight
+        r1, r2 = self.rho1, self.rho2
+        c = 2.0 * w + r1
+        Qi = _spd_inverse(H + c * K.T @ K + r2 * np.eye(n))          # Q^-1, once
+        I = np.eye(n)
+        Fs, Fl, Fv = 2.0 * r2 * Qi, Qi @ K.T, -r2 * Qi              # f' = a + Fs s + Fl lam + Fv v
+        KFs, KFl, KFv = K @ Fs, K @ Fl, K @ Fv
+        # state X = [1, s, lambda, v, f] -> Y = [lambda', v', f', d = f' - f]
+        W = np.zeros((6 + 3 * n, 3 * n + 7), order="F")
+        rows_lam, rows_v, rows_f, rows_d = (slice(0, 6), slice(6, 6 + n),
+                                            slice(6 + n, 6 + 2 * n), slice(6 + 2 * n, 6 + 3 * n))
+        cs, cl, cv, cf = (slice(1, 1 + n), slice(1 + n, 7 + n), slice(7 + n, 7 + 2 * n),
+                          slice(7 + 2 * n, 7 + 3 * n))
+        W[rows_lam, cs], W[rows_lam, cl], W[rows_lam, cv] = -r1 * KFs, np.eye(6) - r1 * KFl, -r1 * KFv
+        W[rows_v, cs], W[rows_v, cl], W[rows_v, cv] = Fs - I, Fl, Fv + I
+        W[rows_f, cs], W[rows_f, cl], W[rows_f, cv] = Fs, Fl, Fv
+        W[rows_d, cs], W[rows_d, cl], W[rows_d, cv], W[rows_d, cf] = Fs, Fl, Fv, -I
+        a_tau = c * Fl                                                   # a = c Q^-1 K^T tau
+        self._offset = np.ascontiguousarray(np.vstack(
+            [r1 * (np.eye(6) - K @ a_tau), a_tau, a_tau, a_tau]))       # column 0 of W = this @ tau
+        self._W = W
+        self._W0 = W[:, 0]                                               # contiguous (F order)
+        # two state buffers [1 | s | lambda | v | f | d], used alternately
+        self._buf = [np.zeros(4 * n + 7), np.zeros(4 * n + 7)]
+        for b in self._buf:
+            b[0] = 1.0
+        self._views = [self._make_views(b) for b in self._buf]
+        self._lo = np.array(problem.f_min)
+        self._hi = np.array(problem.f_max)
+        self._cur = 0
+        self.reset()
+
+    def _make_views(self, b: np.ndarray) -> tuple[np.ndarray, ...]:
+        n = self.n
+        return (b[:3 * n + 7],                 # input  X = [1, s, lambda, v, f]
+                b[n + 1:],                     # output Y = [lambda, v, f, d]
+                b[1:n + 1],                    # s
+                b[n + 7:2 * n + 7],            # v
+                b[2 * n + 7:])                 # [f, d] for the norms
+
+    def reset(self) -> None:
+        """Cold start: f = s = lambda = mu = 0."""
+        for b in self._buf:
+            b[1:] = 0.0
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Current (f, s, lambda, mu) -- copies; for tests and diagnostics."""
+        n, b = self.n, self._buf[self._cur]
+        s, lam, v, f = b[1:n + 1], b[n + 1:n + 7], b[n + 7:2 * n + 7], b[2 * n + 7:3 * n + 7]
+        return f.copy(), s.copy(), lam.copy(), self.rho2 * (v - s)
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        if not self.warm_start:
+            self.reset()
+        np.dot(self._offset, tau, out=self._W0)
+        W, lo, hi, views, n = self._W, self._lo, self._hi, self._views, self.n
+        tol = self.step_tolerance
+        hypot = math.hypot
+        cur = self._cur
+        norm_f = hypot(*views[cur][4][:n].tolist())          # ||f^k||
+        converged = False
+        k = 0
+        for k in range(1, self.max_iterations + 1):
+            X = views[cur][0]
+            cur ^= 1
+            _, Y, s, v, fd = views[cur]
+            np.dot(W, X, out=Y)                               # lambda', v', f', f' - f
+            np.maximum(v, lo, out=s)                          # s' = clip(v')
+            np.minimum(s, hi, out=s)
+            fd_list = fd.tolist()
+            if hypot(*fd_list[n:]) <= tol * norm_f:          # ||f' - f|| <= tol ||f||
+                converged = True
+                break
+            norm_f = hypot(*fd_list[:n])
+        self._cur = cur
+        return Allocation(views[cur][2].copy(), k, "solved" if converged else "max_iterations")
+
+
+class BoxADMMAllocator:
+    """``admm-box``: ADMM on problem (6) splitting only the box (see the module docstring)."""
+
+    name: ClassVar[str] = "admm-box"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
+                 rho: float | str = "auto", alpha: float = 1.6, max_iterations: int = 4000,
+                 warm_start: bool = True, polish: bool = True, check_interval: int = 10) -> None:
+        self.problem = problem
+        preset, value = _tolerance(self.name, tolerance)
+        self.tolerance = tolerance
+        self.eps = BOX_ADMM_PRESETS[preset] if preset is not None else value
+        self.max_iterations = _int_option(self.name, "max_iterations", max_iterations)
+        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+        self.polish = _bool_option(self.name, "polish", polish)
+        self.check_interval = _int_option(self.name, "check_interval", check_interval)
+        alpha = _positive(self.name, "alpha", alpha)
+        if not alpha < 2.0:
+            raise AllocatorError(f"allocator {self.name!r}: alpha must be in (0, 2); got {alpha!r}")
+        self.alpha = alpha
+
+        n = problem.n
+        self.n = n
+        P = np.array(problem.P)
+        if isinstance(rho, str):
+            if rho != "auto":
+                raise AllocatorError(
+                    f"allocator {self.name!r}: rho must be 'auto' or a positive number; got {rho!r}")
+            ev = np.linalg.eigvalsh(P)
+            rho = float(np.sqrt(ev[0] * ev[-1]))
+        self.rho = _positive(self.name, "rho", rho)
+        r = self.rho
+        M = _spd_inverse(P + r * np.eye(n))                 # (P + rho I)^-1, once
+        I = np.eye(n)
+        C_tau = 2.0 * problem.tracking_weight * M @ np.array(problem.K).T   # -M q = C_tau tau
+        # state X = [1 | z | u] -> Y = [v; -v; x],  v = x_r + u,  x_r = a x + (1 - a) z
+        W = np.zeros((3 * n, 2 * n + 1), order="F")
+        Wx_z, Wx_u = r * M, -r * M
+        Wv_z, Wv_u = alpha * Wx_z + (1.0 - alpha) * I, alpha * Wx_u + I
+        W[:n, 1:n + 1], W[:n, n + 1:] = Wv_z, Wv_u
+        W[n:2 * n, 1:n + 1], W[n:2 * n, n + 1:] = -Wv_z, -Wv_u
+        W[2 * n:, 1:n + 1], W[2 * n:, n + 1:] = Wx_z, Wx_u
+        self._W = W
+        self._W0 = W[:, 0]
+        self._offset = np.ascontiguousarray(np.vstack([alpha * C_tau, -alpha * C_tau, C_tau]))
+        self._lo = np.array(problem.f_min)
+        self._hi = np.array(problem.f_max)
+        self._thr2 = np.concatenate([self._lo, -self._hi])       # [v; -v] < thr2: outside box
+        self._buf = [np.zeros(2 * n + 1), np.zeros(2 * n + 1)]
+        for b in self._buf:
+            b[0] = 1.0
+        self._Y = np.empty(3 * n)
+        self._mask = np.zeros(2 * n, dtype=bool)
+        self._tmp = np.empty(n)
+        # polish: exact active-set maps of (6), KKT acceptance within eps
+        self._cache = ActiveSetCache(problem)
+        self._polish_maps: dict[bytes, np.ndarray] = {}
+        self._P = P
+        self._G = -2.0 * problem.tracking_weight * np.array(problem.K).T
+        scale = np.abs(P).sum(axis=1).max() * max(np.abs(self._lo).max(), np.abs(self._hi).max(), 1.0)
+        tol_mult = max(self.eps, 1e-14 * scale)
+        # rows [f; u; -f; lambda] < [f_min - eps; -inf; -(f_max + eps); -tol]: KKT violated
+        self._pthr = np.concatenate([self._lo - self.eps, np.full(n, -np.inf),
+                                     -(self._hi + self.eps), np.full(n, -tol_mult)])
+        self._tau1 = np.zeros(7)
+        self._tau1[6] = 1.0
+        self._pout = np.empty(4 * n)
+        self._pbad = np.zeros(4 * n, dtype=bool)
+        self._clean4 = bytes(4 * n)
+        self._cur = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Cold start: z = u = 0."""
+        for b in self._buf:
+            b[1:] = 0.0
+
+    def _polish_map(self, key: bytes) -> np.ndarray:
+        """[f; u; -f; lambda] = map @ [tau; 1] for the active set in self._mask (cached)."""
+        M = self._polish_maps.get(key)
+        if M is None:
+            n, m = self.n, self._mask
+            R = self._cache.get(key, m[:n], m[n:])                  # [f; -f; lambda]
+            E = R[:n]
+            grad = self._P @ E
+            grad[:, :6] += self._G
+            u = -grad / self.rho                                   # u = -(P f + q) / rho
+            u[~(m[:n] | m[n:])] = 0.0                              # exactly 0 where free
+            M = np.ascontiguousarray(np.vstack([E, u, R[n:]]))
+            if len(self._polish_maps) < 20000:
+                self._polish_maps[key] = M
+        return M
+
+    def _try_polish(self, key: bytes, state: np.ndarray) -> bool:
+        """Exact solution of (6) for the guessed active set; True (and state set) if KKT hold."""
+        n = self.n
+        out = self._pout
+        np.dot(self._polish_map(key), self._tau1, out=out)
+        np.less(out, self._pthr, out=self._pbad)
+        if self._pbad.tobytes() != self._clean4:
+            return False
+        z = state[1:n + 1]
+        np.maximum(out[:n], self._lo, out=z)      # within eps of the box: clip
+        np.minimum(z, self._hi, out=z)
+        state[n + 1:] = out[n:2 * n]              # the ADMM fixed point's scaled dual
+        return True
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        if not self.warm_start:
+            self.reset()
+        n = self.n
+        np.dot(self._offset, tau, out=self._W0)
+        self._tau1[:6] = tau
+        W, Y, lo, hi, mask, tmp, thr2, buf = (self._W, self._Y, self._lo, self._hi, self._mask,
+                                              self._tmp, self._thr2, self._buf)
+        v, vv, x = Y[:n], Y[:2 * n], Y[2 * n:]
+        eps, rho, check, polish = self.eps, self.rho, self.check_interval, self.polish
+        last_key = None
+        cur = self._cur
+        status = "max_iterations"
+        k = 0
+        for k in range(1, self.max_iterations + 1):
+            X = buf[cur]
+            cur ^= 1
+            B = buf[cur]
+            np.dot(W, X, out=Y)                          # [v; -v; x]
+            if polish:
+                np.less(vv, thr2, out=mask)              # active set guessed from v
+                key = mask.tobytes()
+                if key != last_key:
+                    last_key = key
+                    if self._try_polish(key, B):
+                        status = "solved"
+                        break
+            z = B[1:n + 1]
+            np.maximum(v, lo, out=z)                     # z' = clip(v)
+            np.minimum(z, hi, out=z)
+            np.subtract(v, z, out=B[n + 1:])             # u' = v - z'
+            if k % check == 0:
+                np.subtract(x, z, out=tmp)
+                np.abs(tmp, out=tmp)
+                if tmp[tmp.argmax()] <= eps:
+                    np.subtract(z, X[1:n + 1], out=tmp)
+                    np.abs(tmp, out=tmp)
+                    if rho * tmp[tmp.argmax()] <= eps:
+                        status = "solved"
+                        break
+        self._cur = cur
+        return Allocation(buf[cur][1:n + 1].copy(), k, status)
+
+
+register(AllocatorSpec(
+    name="admm", family="admm", factory=ADMMAllocator, backend=None,
+    description="the paper's ADMM, eqs. (7)-(11) as written (rho1 = 1, rho2 = 5, 1e-4 / 20 "
+                "iterations), Q factorised once, warm-started",
+    options=("rho1", "rho2", "max_iterations", "warm_start"),
+))
+register(AllocatorSpec(
+    name="admm-box", family="admm", factory=BoxADMMAllocator, backend=None,
+    description="ADMM splitting only the box: solves (6) for any tau (rho = sqrt(l_min l_max), "
+                "alpha = 1.6, active-set polish, warm-started)",
+    options=("rho", "alpha", "max_iterations", "warm_start", "polish", "check_interval"),
+))

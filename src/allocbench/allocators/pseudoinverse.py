@@ -1,0 +1,243 @@
+"""Pseudoinverse baselines: ``pinv``, ``pinv-scaled``, ``pinv-redistributed``.
+
+All three start from the H-weighted minimum-norm solution of K f = tau (problem (5) without
+the box),
+
+    f_0 = T tau,   T = H^-1 K^T (K H^-1 K^T)^-1 ,
+
+computed in the constructor as  T = L^-T pinv(K L^-T)  with H = L L^T; for a full-row-rank K
+this is exactly the formula above, for a rank-deficient K (a legitimate study case) it is the
+H-weighted minimum-norm *least-squares* solution.  They ignore the tracking weight w of (6):
+they solve the wrench equation exactly while the box allows, and differ in how they give up
+when it does not.
+
+- ``pinv``: f = clip(f_0) -- the paper's least-squares baseline.
+- ``pinv-scaled``: f = s f_0 with the largest s in [0, 1] such that s f_0 is in the box
+  (direction preserving: K f = s tau).  s = 1 / max(1, max_i u_i), u_i = f0_i / f_max,i for
+  f0_i > 0 and f0_i / f_min,i for f0_i < 0 (the utilisation of thruster i).  A thruster whose
+  box does not contain 0 cannot be scaled into it; it is ignored when computing s and clipped.
+  If f_min,i = 0 and f0_i < 0 then s = 0 (nothing can be produced in that direction).
+- ``pinv-redistributed``: redistributed pseudoinverse / cascaded generalised inverse.  Solve;
+  put every thruster that violates its box on the bound it crossed and remove its column;
+  solve again for the remaining thrusters with the residual demand tau - K_S f_S (H-weighted
+  minimum norm, again with the H_FS coupling for a non-diagonal H); repeat until no free
+  thruster violates its box or none is left (at most n + 1 solves).  When the free columns no
+  longer span R^6 the step is the least-squares solution, so the result is a heuristic for (5),
+  not the solution of (6).  The map from tau to the free thrusters for a given saturated set is
+  affine; all of them are built in the constructor when n <= 8 (batched Cholesky / pinv), else
+  once per set actually met, and cached.
+
+Statuses: all three always report ``solved`` -- each returns exactly what its closed-form
+definition prescribes; the harness measures accuracy, saturation and optimality separately.
+``iterations`` is None for ``pinv`` / ``pinv-scaled`` and the number of generalised-inverse
+solves for ``pinv-redistributed``.  Thrust is always within the box: the final result is clipped
+(a no-op up to rounding for the scaled and redistributed variants).  There is no warm start
+(``reset`` does nothing).  ``tolerance`` must be a preset name and has no effect.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import ClassVar
+
+import numpy as np
+
+from .active_set import _preset_only
+from .base import Allocation, AllocationProblem, AllocatorSpec
+from .registry import register
+
+__all__ = ["PseudoinverseAllocator", "RedistributedPseudoinverseAllocator",
+           "ScaledPseudoinverseAllocator", "weighted_pseudoinverse"]
+
+_RCOND = 1e-12
+
+
+def weighted_pseudoinverse(K: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """T (n, m) with f = T t the H-weighted minimum-norm (least-squares) solution of K f = t."""
+    K = np.asarray(K, dtype=float)
+    if K.shape[1] == 0:
+        return np.zeros((0, K.shape[0]))
+    L = np.linalg.cholesky(np.asarray(H, dtype=float))
+    Linv_T = np.linalg.inv(L).T                       # f = L^-T y,  f^T H f = ||y||^2
+    return Linv_T @ np.linalg.pinv(K @ Linv_T, rcond=_RCOND)
+
+
+class PseudoinverseAllocator:
+    """``pinv``: f = clip(H^-1 K^T (K H^-1 K^T)^-1 tau).  No options."""
+
+    name: ClassVar[str] = "pinv"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        self.T = np.ascontiguousarray(weighted_pseudoinverse(problem.K, problem.H))
+        self._lo = np.array(problem.f_min)
+        self._hi = np.array(problem.f_max)
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        f = self.T.dot(tau)
+        np.maximum(f, self._lo, out=f)
+        np.minimum(f, self._hi, out=f)
+        return Allocation(f, None, "solved")
+
+
+class ScaledPseudoinverseAllocator:
+    """``pinv-scaled``: the pseudoinverse solution scaled down uniformly to fit the box."""
+
+    name: ClassVar[str] = "pinv-scaled"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        n = problem.n
+        T = weighted_pseudoinverse(problem.K, problem.H)
+        lo = np.array(problem.f_min)
+        hi = np.array(problem.f_max)
+        has_zero = (lo <= 0.0) & (hi >= 0.0)
+        big = 1e200                                        # 1 / (+0): any negative f0_i saturates
+        inv_hi = np.where(has_zero, np.divide(1.0, hi, out=np.full(n, big), where=hi > 0), 0.0)
+        inv_lo = np.where(has_zero, np.divide(1.0, lo, out=np.full(n, -big), where=lo < 0), 0.0)
+        # one matvec gives [f0; f0 / f_max; f0 / f_min]; max of the last 2n = max utilisation
+        self._M = np.ascontiguousarray(np.vstack([T, inv_hi[:, None] * T, inv_lo[:, None] * T]))
+        self._n = n
+        self._lo, self._hi = lo, hi
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        n = self._n
+        out = self._M.dot(tau)
+        util = out[n:]
+        u = util[util.argmax()]
+        f = out[:n]
+        if u > 1.0:
+            f = f * (1.0 / u)
+        f = np.maximum(f, self._lo)
+        np.minimum(f, self._hi, out=f)
+        return Allocation(f, None, "solved")
+
+
+class RedistributedPseudoinverseAllocator:
+    """``pinv-redistributed``: fix saturated thrusters at their bounds and re-solve the rest."""
+
+    name: ClassVar[str] = "pinv-redistributed"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        n = problem.n
+        self._n = n
+        self._K = np.array(problem.K)
+        self._H = np.array(problem.H)
+        self._lo = np.array(problem.f_min)
+        self._hi = np.array(problem.f_max)
+        self._thr = np.concatenate([self._lo, -self._hi])
+        self._maps: dict[bytes, np.ndarray] = {}
+        self._tau1 = np.zeros(7)
+        self._tau1[6] = 1.0
+        self._out = np.empty(2 * n)
+        self._bad = np.zeros(2 * n, dtype=bool)
+        self._clean = bytes(2 * n)
+        if 3 ** n <= 6561:                       # n <= 8: every saturated set, ~10 MB
+            self._precompute_all()
+        self._R0 = self._map(np.zeros(2 * n, dtype=bool))
+
+    def _map(self, mask: np.ndarray) -> np.ndarray:
+        """R (2n, 7): R @ [tau; 1] = [f; -f] for the saturated set in mask = [low | high]."""
+        key = mask.tobytes()
+        R = self._maps.get(key)
+        if R is None:
+            n = self._n
+            held = np.flatnonzero(mask[:n] | mask[n:])
+            R = np.ascontiguousarray(self._build_batch(held[None, :], mask[n:][held][None, :])[0][0, 0])
+            if len(self._maps) < 20000:
+                self._maps[key] = R
+        return R
+
+    def _precompute_all(self) -> None:
+        n = self._n
+        for k in range(n + 1):
+            combos = list(itertools.combinations(range(n), k))
+            sides = list(itertools.product((False, True), repeat=k))
+            R, masks = self._build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
+                                         np.array(sides, dtype=bool).reshape(len(sides), k))
+            R = np.ascontiguousarray(R.reshape(-1, 2 * n, 7))
+            for i, mask in enumerate(masks.reshape(-1, 2 * n)):
+                self._maps[mask.tobytes()] = R[i]
+
+    def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 2n, 7), masks.
+
+        Free thrusters F, held W at b_W:  min 1/2 f_F^T H_FF f_F + f_F^T H_FW b_W  subject to
+        K_F f_F = tau - K_W b_W.  With H_FF = L L^T, y = L^T f_F, A = K_F L^-T, A+ = pinv(A):
+        y = A+ (tau - K_W b_W) + (I - A+ A) (-L^-1 H_FW b_W)  (minimum norm, least squares
+        when K_F does not span R^6).
+        """
+        n, K, H = self._n, self._K, self._H
+        m, k = W.shape
+        p = upper.shape[0]
+        kf = n - k
+        held = np.zeros((m, n), dtype=bool)
+        held[np.arange(m)[:, None], W] = True
+        F = np.nonzero(~held)[1].reshape(m, kf)
+        b_W = np.where(upper[None], self._hi[W][:, None, :], self._lo[W][:, None, :])  # (m,p,k)
+        R = np.zeros((m, p, 2 * n, 7))
+        im = np.arange(m)[:, None, None]
+        ip = np.arange(p)[None, :, None]
+        if kf:
+            Li = np.linalg.inv(np.linalg.cholesky(H[F[:, :, None], F[:, None, :]]))  # (m,kf,kf)
+            LiT = np.swapaxes(Li, 1, 2)
+            K_F = np.swapaxes(K.T[F], 1, 2)                            # (m, 6, kf)
+            K_W = np.swapaxes(K.T[W], 1, 2)                            # (m, 6, k)
+            A = K_F @ LiT                                              # (m, 6, kf)
+            A_pinv = np.linalg.pinv(A, rcond=_RCOND)                   # (m, kf, 6)
+            N = np.eye(kf) - A_pinv @ A                                # null-space projector
+            Y_W = -A_pinv @ K_W - N @ (Li @ H[F[:, :, None], W[:, None, :]])   # (m, kf, k)
+            X_tau = LiT @ A_pinv                                       # (m, kf, 6)
+            X_W = LiT @ Y_W                                            # (m, kf, k)
+            R[im, ip, F[:, None, :], :6] = X_tau[:, None]
+            R[im, ip, F[:, None, :], 6] = np.einsum("mfk,mpk->mpf", X_W, b_W)
+        R[im, ip, W[:, None, :], 6] = b_W
+        R[:, :, n:] = -R[:, :, :n]
+        masks = np.zeros((m, p, 2 * n), dtype=bool)
+        masks[im, ip, W[:, None, :]] = ~upper[None]
+        masks[im, ip, n + W[:, None, :]] = upper[None]
+        return R, masks
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        n = self._n
+        tau1, out, bad, thr = self._tau1, self._out, self._bad, self._thr
+        tau1[:6] = tau
+        R = self._R0
+        mask = None
+        for it in range(1, n + 2):
+            np.dot(R, tau1, out=out)
+            np.less(out, thr, out=bad)
+            if bad.tobytes() == self._clean:
+                break
+            # violators are free thrusters (held ones are exactly at their bounds): hold them
+            mask = bad.copy() if mask is None else (mask | bad)
+            R = self._map(mask)
+        f = np.maximum(out[:n], self._lo)
+        np.minimum(f, self._hi, out=f)
+        return Allocation(f, it, "solved")
+
+
+_COMMON = "weighted pseudoinverse H^-1 K^T (K H^-1 K^T)^-1 tau"
+register(AllocatorSpec(name="pinv", family="pseudoinverse", factory=PseudoinverseAllocator,
+                       description=f"{_COMMON}, clipped to the box (the paper's LS baseline)"))
+register(AllocatorSpec(name="pinv-scaled", family="pseudoinverse",
+                       factory=ScaledPseudoinverseAllocator,
+                       description=f"{_COMMON}, scaled down uniformly until it fits the box "
+                                   "(direction preserving)"))
+register(AllocatorSpec(name="pinv-redistributed", family="pseudoinverse",
+                       factory=RedistributedPseudoinverseAllocator,
+                       description="redistributed pseudoinverse / cascaded generalised inverse: "
+                                   "saturated thrusters fixed at their bounds, rest re-solved"))
