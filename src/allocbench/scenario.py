@@ -64,7 +64,7 @@ TRAJECTORY_KINDS = ("helix", "circle", "hold", "waypoints")
 HEADING_MODES = ("tangent", "fixed")
 FAULT_KINDS = ("off", "efficiency", "stuck")
 CONTROLLER_KINDS = ("computed_torque",)
-DEFAULT_ALLOCATORS = ("pinv", "admm", "wls", "daqp", "osqp", "proxqp", "piqp", "clarabel")
+DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
 
 
 class ScenarioError(ValueError):

@@ -41,10 +41,15 @@ def _load_families() -> None:
                 raise
 
 
+FAMILY_ORDER = ("pseudoinverse", "active-set", "admm", "native", "qpsolvers")
+
+
 def specs() -> dict[str, AllocatorSpec]:
-    """Every registered built-in allocator, available or not, by name."""
+    """Every registered built-in allocator, available or not, by name (families in FAMILY_ORDER)."""
     _load_families()
-    return dict(_SPECS)
+    rank = {f: i for i, f in enumerate(FAMILY_ORDER)}
+    ordered = sorted(_SPECS.values(), key=lambda s: rank.get(s.family, len(rank)))
+    return {s.name: s for s in ordered}
 
 
 @lru_cache(maxsize=None)
