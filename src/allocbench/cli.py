@@ -233,6 +233,164 @@ def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders."
         out.print(f"{write_report(folder)}", highlight=False)
 
 
+@app.command("check")
+def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results folders (or folders of them)."),
+              baseline: Path = typer.Option(..., "--baseline", help="The baseline results folder (e.g. results/baseline)."),
+              tolerances: Optional[Path] = typer.Option(None, "--tolerances",
+                                                        help="TOML overrides of the default tolerances."),
+              rerun: bool = typer.Option(False, "--rerun",
+                                         help="Re-fly the baseline's scenarios with its allocators, check those."),
+              rerun_out: Optional[Path] = typer.Option(None, "--out",
+                                                       help="With --rerun: keep the re-flown runs here "
+                                                            "(default: a temporary folder, removed)."),
+              allow_scenario_change: bool = typer.Option(False, "--allow-scenario-change",
+                                                         help="Compare even if a scenario file differs."),
+              update: bool = typer.Option(False, "--update-baseline",
+                                          help="Make RESULTS (or, with --rerun, fresh runs) the new baseline; "
+                                               "print what changed."),
+              retries: int = typer.Option(1, "--retries", min=0,
+                                          help="With --rerun: re-fly an allocator whose median time regressed up "
+                                               "to N more times; it fails only if it regresses every time."),
+              show_all: bool = typer.Option(False, "--all", help="Also list every value within tolerance."),
+              markdown: Optional[Path] = typer.Option(None, "--markdown",
+                                                      help="Append the report as Markdown to this file "
+                                                           "(e.g. $GITHUB_STEP_SUMMARY)."),
+              quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+    """CI regression gate: accuracy against tight tolerances, solve times as ratios to the calibration.
+
+    Exit 0 when every value holds, 1 on any regression, 2 on unusable input.
+    """
+    import shutil
+    import tempfile
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .check import check, confirm_timing, load_tolerances, markdown_report, report_sections, rerun_baseline, \
+        rich_table, update_baseline
+
+    if rerun and results:
+        raise InputError(["give RESULTS or --rerun, not both"])
+    if not rerun and not results:
+        raise InputError(["nothing to check: give RESULTS folders, or --rerun to re-fly the baseline"])
+    if rerun_out is not None and not rerun:
+        raise InputError(["--out is only used with --rerun"])
+    tol = load_tolerances(tolerances)
+    # CI logs are not terminals: rich would wrap the table at 80 columns.
+    console = out if out.is_terminal else Console(width=200)
+    tmp = progress = None
+    try:
+        if rerun:
+            if rerun_out is None:
+                tmp = tempfile.mkdtemp(prefix="allocbench-check-")
+            folder = rerun_out or Path(tmp)
+            progress = Progress(TextColumn("{task.description:<32}"), BarColumn(),
+                                TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), console=err,
+                                disable=quiet, transient=True)
+            task = {"id": None}
+
+            def on_start(scenario, name, steps):
+                task["id"] = progress.add_task(f"{scenario[:16]} {name}"[:32], total=steps)
+
+            def on_progress(k, steps):
+                progress.update(task["id"], completed=k)
+
+            def on_done(scenario, outcome):
+                progress.remove_task(task["id"])
+                task["id"] = None
+                if outcome.status != "completed":
+                    err.print(f"[yellow]{scenario}: {outcome.allocator}: {outcome.status}[/] {outcome.message}")
+
+            callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done)
+            progress.start()
+            results = rerun_baseline(baseline, folder, **callbacks)
+            if rerun_out is not None:
+                err.print(f"re-flown runs: {rerun_out}")
+        if update:
+            if progress is not None:
+                progress.stop()
+            upd = update_baseline(results, baseline, tol)
+            if upd.diff is not None:
+                changes = upd.changes()
+                if changes:
+                    console.print(rich_table(changes, f"changes to the baseline {baseline} "
+                                             "(accuracy: every value not bit-identical; timing: beyond tolerance)"))
+                else:
+                    console.print("no metric changed (timing within tolerance)")
+                for sc, a in upd.added_allocators:
+                    console.print(f"new allocator in the baseline: {sc}: {a}", highlight=False)
+                for n in upd.diff.notes:
+                    err.print(f"note: {n}", highlight=False, soft_wrap=True)
+            for sc in upd.added:
+                console.print(f"added scenario: {sc}", highlight=False)
+            for sc in upd.kept:
+                console.print(f"kept (no new run given): {sc}", highlight=False)
+            console.print(f"baseline updated: {', '.join(map(str, upd.written))}", highlight=False)
+            raise typer.Exit(EXIT_OK)
+        report = check(results, baseline, tol, allow_scenario_change=allow_scenario_change)
+        if rerun and retries and report.regressions:
+            report = confirm_timing(report, baseline, folder, retries=retries, **callbacks)
+    finally:
+        if progress is not None:
+            progress.stop()
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    for title, style, findings in report_sections(report, show_all):
+        console.print(rich_table(findings, title, style))
+    for n in report.notes:
+        err.print(f"note: {n}", highlight=False, soft_wrap=True)
+    if markdown is not None:
+        with open(markdown, "a", encoding="utf-8") as fh:
+            fh.write(markdown_report(report, show_all) + "\n")
+    style = "bold red" if report.regressions else "bold green"
+    console.print(f"[{style}]{report.summary()}[/]", highlight=False)
+    raise typer.Exit(report.exit_code)
+
+
+@app.command()
+def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle, thrusters, weights)."),
+          samples: int = typer.Option(1000, "--samples", min=10, help="Random wrench demands."),
+          tolerance: Optional[List[str]] = typer.Option(None, "--tolerance", help="Preset (repeatable); default: default and high."),
+          allocator: Optional[List[str]] = typer.Option(None, "--allocator", "-a", help="Allocator (repeatable); default: all available."),
+          out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder for bench.csv, summary.csv, bench.md."),
+          outside_share: float = typer.Option(0.2, "--outside-share", min=0.0, max=1.0, help="Share of demands outside the attainable set."),
+          smooth_steps: int = typer.Option(500, "--smooth-steps", min=0, help="Steps of the smooth (warm-start) sequence."),
+          seed: int = typer.Option(0, "--seed"),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+    """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    from .bench import bench_scenario
+    from .compare import fmt_number
+
+    folder = out_dir or Path("results") / f"bench-{scenario.stem}"
+    _load([scenario])
+    progress = Progress(TextColumn("{task.description:<36}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                        console=err, disable=quiet, transient=True)
+    with progress:
+        task = progress.add_task("bench", total=None)
+
+        def on_progress(label, done, total):
+            progress.update(task, description=str(label)[:36], completed=done, total=total)
+
+        _, summary, _ = bench_scenario(scenario, samples=samples, tolerances=tuple(tolerance or ("default", "high")),
+                                       allocators=allocator or None, out=folder, outside_share=outside_share,
+                                       seed=seed, smooth_steps=smooth_steps, progress=on_progress, command=sys.argv)
+    from rich.table import Table
+
+    cols = [c for c in ("allocator", "tolerance", "set", "success_rate_pct", "correct_rate_pct", "time_p50_us", "time_p99_us",
+                        "time_shm_us", "cost_gap_rel_max", "thrust_error_max_N") if c in summary.columns]
+    headers = {"success_rate_pct": "success\n%", "correct_rate_pct": "correct\n%", "time_p50_us": "p50\n[µs]",
+               "time_p99_us": "p99\n[µs]", "time_shm_us": "shm\n[µs]", "cost_gap_rel_max": "cost gap\nrel max",
+               "thrust_error_max_N": "|f−f*|\nmax [N]"}
+    table = Table(title=f"bench: {scenario}  →  {folder}", title_justify="left")
+    for c in cols:
+        table.add_column(headers.get(c, c), justify="left" if c in ("allocator", "tolerance", "set") else "right")
+    for _, row in summary.iterrows():
+        table.add_row(*[str(row[c]) if c in ("allocator", "tolerance", "set") else fmt_number(row[c]) for c in cols])
+    out.print(table)
+
+
 def main() -> None:
     """Console entry point: maps bad input to exit 2 with one line per problem, no traceback."""
     from .allocators.base import AllocatorError
