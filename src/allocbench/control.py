@@ -11,6 +11,10 @@ Computed torque (joint space of the virtual chain = eta space):
     nu'_cmd = J^-1 (eta''_cmd - J' nu)
     tau_des = DH Newton–Euler body wrench(eta, nu, nu'_cmd, current)
 With a perfect model and no saturation the error obeys e'' + K_d e' + K_p e (+ K_i int e) = 0.
+
+ComputedTorque.wrench runs one compiled numba kernel (dynamics.compiled.computed_torque: the same math,
+J^-1 = blockdiag(R^T, T^-1) analytically, then the DH recursion); ComputedTorque.wrench_reference is the
+numpy implementation it is tested against.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .dynamics.dh import body_wrench
+from .dynamics import compiled
+from .dynamics.dh import body_wrench, body_wrench_reference  # noqa: F401  (body_wrench: re-export)
 from .rotations import euler_rate_matrix, euler_rate_matrix_dot, rot_zyx, skew, wrap_angle
 from .scenario import Scenario, Trajectory, Vehicle
 
@@ -144,6 +149,10 @@ class ComputedTorque:
     dt: float
 
     def __post_init__(self) -> None:
+        # float64 arrays of 6 (3 for the current), writable: what the compiled kernel takes without copies
+        for name in ("kp", "kd", "ki"):
+            setattr(self, name, np.array(np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (6,))))
+        self.current_ned = np.array(self.current_ned, dtype=float).reshape(3)
         self.integral = np.zeros(6)
 
     @classmethod
@@ -159,7 +168,13 @@ class ComputedTorque:
 
     def wrench(self, eta: np.ndarray, nu: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray,
                eta_d_ddot: np.ndarray) -> np.ndarray:
-        """tau_des for the current state and reference (advances the integral by dt)."""
+        """tau_des for the current state and reference (advances the integral by dt); compiled kernel."""
+        return compiled.computed_torque(self, eta, nu, eta_d, eta_d_dot, eta_d_ddot)
+
+    def wrench_reference(self, eta: np.ndarray, nu: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray,
+                         eta_d_ddot: np.ndarray) -> np.ndarray:
+        """`wrench` in numpy (np.linalg.solve with J, numpy DH recursion): the tested reference."""
+        eta, nu = np.asarray(eta, dtype=float), np.asarray(nu, dtype=float)
         J = euler_jacobian(eta)
         e = eta_d - eta
         e[3:] = wrap_angle(e[3:])
@@ -167,4 +182,4 @@ class ComputedTorque:
         self.integral += e * self.dt
         eta_ddot = eta_d_ddot + self.kd * e_dot + self.kp * e + self.ki * self.integral
         nu_dot = np.linalg.solve(J, eta_ddot - euler_jacobian_dot(eta, nu) @ nu)
-        return body_wrench(self.vehicle, eta, nu, nu_dot, self.current_ned)
+        return body_wrench_reference(self.vehicle, eta, nu, nu_dot, self.current_ned)

@@ -44,6 +44,27 @@ def rot_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     )
 
 
+def rot_zyx_batch(angles) -> np.ndarray:
+    """R = Rz(psi) Ry(theta) Rx(phi) for each row [phi, theta, psi] of angles (N, 3): (N, 3, 3)."""
+    a = np.asarray(angles, dtype=float).reshape(-1, 3)
+    cphi, sphi = np.cos(a[:, 0]), np.sin(a[:, 0])
+    cth, sth = np.cos(a[:, 1]), np.sin(a[:, 1])
+    cpsi, spsi = np.cos(a[:, 2]), np.sin(a[:, 2])
+    R = np.empty((len(a), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sth, cth * sphi, cth * cphi
+    return R
+
+
+def rotation_angle_between(angles_a, angles_b) -> np.ndarray:
+    """Angle (rad, [0, pi]) of R_a^T R_b per row of zyx Euler angles (N, 3): arccos((tr(R_a^T R_b) - 1) / 2).
+    Vectorised; tr(A^T B) = sum_ij A_ij B_ij."""
+    Ra, Rb = rot_zyx_batch(angles_a), rot_zyx_batch(angles_b)
+    c = (np.einsum("nij,nij->n", Ra, Rb) - 1.0) / 2.0
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
 def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
     """T_zyx with Theta_dot = T omega_body (singular at theta = +-pi/2)."""
     cphi, sphi = math.cos(phi), math.sin(phi)

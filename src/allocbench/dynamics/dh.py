@@ -35,6 +35,7 @@ import numpy as np
 
 from ..rotations import cross, euler_rate_matrix, euler_rate_matrix_dot, rot_zyx
 from ..scenario import Vehicle
+from . import compiled
 from .hydro import ZERO3, current_body, damping_force, restoring_force
 
 PRISMATIC = "P"
@@ -273,5 +274,13 @@ def inverse_dynamics(vehicle: Vehicle, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0
 
 
 def body_wrench(vehicle: Vehicle, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """tau_b (6,): the DH Newton-Euler body wrench about CO that produces nu_dot at (eta, nu)."""
+    """tau_b (6,): the DH Newton-Euler body wrench about CO that produces nu_dot at (eta, nu).
+
+    Runs the compiled kernel (dynamics.kernels: the same recursion over the same DH table, packed as
+    data); body_wrench_reference is this module's numpy implementation it is tested against."""
+    return compiled.body_wrench(vehicle, eta, nu, nu_dot, current_ned)
+
+
+def body_wrench_reference(vehicle: Vehicle, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """body_wrench by the numpy recursion above (inverse_dynamics)."""
     return inverse_dynamics(vehicle, eta, nu, nu_dot, current_ned).body_wrench

@@ -3,6 +3,11 @@
 State x (13,) = [p_ned (3), q (4, unit, scalar first), nu (6)];
 p_ned_dot = R(q) nu_1,  q_dot = 1/2 T(q) omega,  (M_RB + M_A) nu_dot = tau - b(R, nu, U_c),
 where b is everything in hydro.body_wrench_fossen except the mass-matrix term.
+
+`rk4_step` and `eta_from_state` (called every control step by the closed loop) run compiled numba kernels
+(dynamics.compiled / dynamics.kernels); `rk4_step_reference` and `eta_from_state_reference` are the
+readable numpy implementations they are tested against. `forward_dynamics` and `state_derivative` are
+the numpy references (compiled twins: compiled.forward_dynamics, compiled.state_derivative).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import numpy as np
 
 from ..rotations import euler_from_quat, quat_from_euler, quat_rate, rot_from_quat
 from ..scenario import Vehicle
+from . import compiled
 from .hydro import body_wrench_fossen, rigid_body_mass
 
 ZERO6 = np.zeros(6)
@@ -34,7 +40,12 @@ def state_from_eta(eta, nu) -> np.ndarray:
 
 
 def eta_from_state(x) -> np.ndarray:
-    """eta = [x, y, z, phi, theta, psi] with zyx Euler angles from the quaternion."""
+    """eta = [x, y, z, phi, theta, psi] with zyx Euler angles from the quaternion (compiled kernel)."""
+    return compiled.eta_from_state(x)
+
+
+def eta_from_state_reference(x) -> np.ndarray:
+    """eta = [x, y, z, phi, theta, psi] with zyx Euler angles from the quaternion (numpy reference)."""
     x = np.asarray(x)
     return np.concatenate((x[:3], euler_from_quat(x[3:7])))
 
@@ -56,7 +67,12 @@ def state_derivative(vehicle: Vehicle, x, tau, current_ned=(0.0, 0.0, 0.0)) -> n
 
 def rk4_step(vehicle: Vehicle, x, tau, current_ned, dt: float, substeps: int = 1) -> np.ndarray:
     """Classic RK4 over dt in `substeps` equal steps, tau and current held constant;
-    the quaternion is renormalised after each substep."""
+    the quaternion is renormalised after each substep (compiled kernel; returns a new array)."""
+    return compiled.rk4_step(vehicle, x, tau, current_ned, dt, substeps)
+
+
+def rk4_step_reference(vehicle: Vehicle, x, tau, current_ned, dt: float, substeps: int = 1) -> np.ndarray:
+    """rk4_step in numpy (the reference the compiled kernel is tested against)."""
     x = np.array(x, dtype=float)
     h = dt / substeps
     for _ in range(substeps):
