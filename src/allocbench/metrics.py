@@ -38,13 +38,9 @@ def columns(ts: pd.DataFrame, prefix: str) -> np.ndarray:
 
 def attitude_errors_rad(eta_ref: np.ndarray, eta: np.ndarray) -> np.ndarray:
     """Angle of R_ref^T R per row, from zyx Euler angles (rows of 6)."""
-    from .rotations import rot_zyx
+    from .rotations import rotation_angle_between
 
-    out = np.empty(len(eta))
-    for k, (a, b) in enumerate(zip(eta_ref[:, 3:], eta[:, 3:])):
-        c = (np.trace(rot_zyx(*a).T @ rot_zyx(*b)) - 1.0) / 2.0
-        out[k] = np.arccos(np.clip(c, -1.0, 1.0))
-    return out
+    return rotation_angle_between(eta_ref[:, 3:], eta[:, 3:])
 
 
 def count_reversals(f: np.ndarray, band: np.ndarray) -> int:

@@ -24,6 +24,7 @@ import pandas as pd
 from .allocators.base import Allocation, AllocationProblem
 from .allocators.registry import make_allocator
 from .control import ComputedTorque, Reference, euler_jacobian
+from .dynamics import warm_up
 from .dynamics.plant import eta_from_state, rk4_step, state_from_eta
 from .scenario import Scenario
 from .thrusters import (DegradedProblem, ThrusterBank, active_faults, allocation_problem,
@@ -60,19 +61,36 @@ def timeseries_columns(thruster_names: tuple[str, ...]) -> list[str]:
     return cols + ["cost_gap_rel", "thrust_error_N"]
 
 
+class _ResultCheck:
+    """Is an allocator's answer usable? Finite, shape (n,), within the bounds up to BOUND_SLACK.
+
+    `__call__(result) -> (thrust clipped into the box, '')` or `(None, why)`; the bounds and
+    slack are cached per problem because this runs after every timed call.
+    """
+
+    def __init__(self, problem: AllocationProblem):
+        self.n = problem.n
+        self.f_min = np.array(problem.f_min)
+        self.f_max = np.array(problem.f_max)
+        slack = BOUND_SLACK * (self.f_max - self.f_min)
+        self.lo, self.hi = self.f_min - slack, self.f_max + slack
+
+    def __call__(self, result: Any) -> tuple[np.ndarray | None, str]:
+        if not isinstance(result, Allocation):
+            return None, f"returned {type(result).__name__}, not an Allocation"
+        f = np.asarray(result.thrust, dtype=float)
+        if f.shape != (self.n,):
+            return None, f"thrust has shape {f.shape}, expected ({self.n},)"
+        if not math.isfinite(f.sum()):
+            return None, "thrust is not finite"
+        if (f < self.lo).any() or (f > self.hi).any():
+            return None, "thrust outside the bounds"
+        return np.minimum(np.maximum(f, self.f_min), self.f_max), ""
+
+
 def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarray | None, str]:
     """(thrust, '') if the allocator's answer is usable, else (None, why)."""
-    if not isinstance(result, Allocation):
-        return None, f"returned {type(result).__name__}, not an Allocation"
-    f = np.asarray(result.thrust, dtype=float)
-    if f.shape != (problem.n,):
-        return None, f"thrust has shape {f.shape}, expected ({problem.n},)"
-    if not np.all(np.isfinite(f)):
-        return None, "thrust is not finite"
-    slack = BOUND_SLACK * (problem.f_max - problem.f_min)
-    if np.any(f < problem.f_min - slack) or np.any(f > problem.f_max + slack):
-        return None, "thrust outside the bounds"
-    return np.clip(f, problem.f_min, problem.f_max), ""
+    return _ResultCheck(problem)(result)
 
 
 class _Recorder:
@@ -155,7 +173,9 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
 
     switches = fault_switch_times(scenario.faults)
     segments = [DegradedProblem.build(nominal, active_faults(scenario.faults, 0.0))]
+    check = _ResultCheck(segments[0].problem)
     alloc, setup_time = _build(allocator, segments[0].problem, tolerance, options)
+    warm_up()                       # compile the dynamics kernels before anything is timed
     next_switch = [s for s in switches if s > 0.0]
 
     eta0 = reference_traj(0.0)[0] if initial_eta is None else np.asarray(initial_eta, dtype=float)
@@ -173,6 +193,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
             if next_switch and t + 1e-12 >= next_switch[0]:
                 next_switch.pop(0)
                 segments.append(DegradedProblem.build(nominal, active_faults(scenario.faults, t)))
+                check = _ResultCheck(segments[-1].problem)
                 alloc, extra = _build(allocator, segments[-1].problem, tolerance, options)
                 setup_time += extra
                 f_prev = np.clip(np.zeros(segments[-1].problem.n), segments[-1].problem.f_min,
@@ -195,7 +216,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
 
             f_free = None
             if error is None:
-                f_free, error = check_allocation(result, seg.problem)
+                f_free, error = check(result)
             if f_free is None:
                 step_status, iterations, f_free = "failed", None, f_prev
             else:
@@ -237,14 +258,16 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
 
 
 def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
-    if not np.all(np.isfinite(x)):
+    if not math.isfinite(x.sum()):
         return "state is not finite"
-    err = float(np.linalg.norm(x[:3] - eta_d[:3]))
+    d = x[:3] - eta_d[:3]
+    err = math.sqrt(d @ d)
     if err > DIVERGENCE_POSITION_ERROR_M:
         return f"position error {err:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
-    theta = eta_from_state(x)[4]
-    if abs(theta) > DIVERGENCE_PITCH_RAD:
-        return f"pitch {math.degrees(theta):.0f} deg is near the Euler singularity"
+    # pitch from the quaternion (scalar first): sin(theta) = 2 (q0 q2 - q1 q3)
+    s = 2.0 * (x[3] * x[5] - x[4] * x[6])
+    if abs(s) > math.sin(DIVERGENCE_PITCH_RAD):
+        return f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, s)))):.0f} deg is near the Euler singularity"
     return ""
 
 

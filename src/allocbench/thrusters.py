@@ -140,7 +140,7 @@ class ThrusterBank:
         return f
 
     def step(self, f_cmd: np.ndarray, t: float) -> np.ndarray:
-        self.f_lag += self.blend * (np.clip(f_cmd, self.f_min, self.f_max) - self.f_lag)
+        self.f_lag += self.blend * (np.minimum(np.maximum(f_cmd, self.f_min), self.f_max) - self.f_lag)
         return self.apply_faults(self.f_lag.copy(), t) if self.faults else self.f_lag.copy()
 
 
