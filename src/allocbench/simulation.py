@@ -72,8 +72,8 @@ class _ResultCheck:
         self.n = problem.n
         self.f_min = np.array(problem.f_min)
         self.f_max = np.array(problem.f_max)
-        slack = BOUND_SLACK * (self.f_max - self.f_min)
-        self.lo, self.hi = self.f_min - slack, self.f_max + slack
+        self.slack = BOUND_SLACK * (self.f_max - self.f_min)
+        self.fast_limit = float(self.slack.min()) ** 2
 
     def __call__(self, result: Any) -> tuple[np.ndarray | None, str]:
         if not isinstance(result, Allocation):
@@ -81,11 +81,15 @@ class _ResultCheck:
         f = np.asarray(result.thrust, dtype=float)
         if f.shape != (self.n,):
             return None, f"thrust has shape {f.shape}, expected ({self.n},)"
-        if not math.isfinite(f.sum()):
+        clipped = np.minimum(np.maximum(f, self.f_min), self.f_max)
+        d = clipped - f
+        if d @ d <= self.fast_limit:          # in the box up to the slack (NaN fails this test)
+            return clipped, ""
+        if not np.all(np.isfinite(f)):
             return None, "thrust is not finite"
-        if (f < self.lo).any() or (f > self.hi).any():
+        if np.any(np.abs(d) > self.slack):
             return None, "thrust outside the bounds"
-        return np.minimum(np.maximum(f, self.f_min), self.f_max), ""
+        return clipped, ""
 
 
 def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarray | None, str]:
@@ -258,14 +262,14 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
 
 
 def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
-    if not math.isfinite(x.sum()):
+    xs = x.tolist()
+    if not math.isfinite(sum(xs)):
         return "state is not finite"
-    d = x[:3] - eta_d[:3]
-    err = math.sqrt(d @ d)
+    err = math.dist(xs[:3], eta_d[:3].tolist())
     if err > DIVERGENCE_POSITION_ERROR_M:
         return f"position error {err:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
     # pitch from the quaternion (scalar first): sin(theta) = 2 (q0 q2 - q1 q3)
-    s = 2.0 * (x[3] * x[5] - x[4] * x[6])
+    s = 2.0 * (xs[3] * xs[5] - xs[4] * xs[6])
     if abs(s) > math.sin(DIVERGENCE_PITCH_RAD):
         return f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, s)))):.0f} deg is near the Euler singularity"
     return ""
