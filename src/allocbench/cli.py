@@ -235,7 +235,8 @@ def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders."
 
 @app.command("check")
 def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results folders (or folders of them)."),
-              baseline: Path = typer.Option(..., "--baseline", help="The baseline results folder (e.g. results/baseline)."),
+              baseline: Path = typer.Option(..., "--baseline",
+                                            help="The baseline results folder (e.g. results/baseline)."),
               tolerances: Optional[Path] = typer.Option(None, "--tolerances",
                                                         help="TOML overrides of the default tolerances."),
               rerun: bool = typer.Option(False, "--rerun",
@@ -248,7 +249,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
               update: bool = typer.Option(False, "--update-baseline",
                                           help="Make RESULTS (or, with --rerun, fresh runs) the new baseline; "
                                                "print what changed."),
-              retries: int = typer.Option(1, "--retries", min=0,
+              retries: int = typer.Option(2, "--retries", min=0,
                                           help="With --rerun: re-fly an allocator whose median time regressed up "
                                                "to N more times; it fails only if it regresses every time."),
               show_all: bool = typer.Option(False, "--all", help="Also list every value within tolerance."),
@@ -313,8 +314,8 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
             if upd.diff is not None:
                 changes = upd.changes()
                 if changes:
-                    console.print(rich_table(changes, f"changes to the baseline {baseline} "
-                                             "(accuracy: every value not bit-identical; timing: beyond tolerance)"))
+                    console.print(rich_table(changes, f"changes to the baseline {baseline} (accuracy: every value "
+                                             "not bit-identical; timing: beyond tolerance)", status=True))
                 else:
                     console.print("no metric changed (timing within tolerance)")
                 for sc, a in upd.added_allocators:

@@ -27,6 +27,7 @@ from .control import ComputedTorque, Reference, euler_jacobian
 from .dynamics import warm_up
 from .dynamics.plant import eta_from_state, rk4_step, state_from_eta
 from .scenario import Scenario
+from .timing import calibration_ns
 from .thrusters import (DegradedProblem, ThrusterBank, active_faults, allocation_problem,
                         configuration_matrix, fault_switch_times)
 
@@ -189,6 +190,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     status, message = "completed", ""
     report_every = max(1, steps // 100)
 
+    calibration = calibration_ns()          # same process, just before the timed loop (DESIGN §6)
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -258,7 +260,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     metrics = compute_metrics(ts, scenario)
     return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=status,
                message=message, setup_time_s=setup_time,
-               info={"tolerance": tolerance, "options": options})
+               info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
 
 
 def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:

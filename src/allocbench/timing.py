@@ -1,8 +1,11 @@
 """Timing helpers: the calibration kernel that makes solve times comparable across machines.
 
 Regression checks compare solve times as ratios to `calibration_ns()`, measured in the same
-process as the run (DESIGN §6): a fixed small dense workload of the same scale and call pattern
-as one allocation (an 8x6 matvec, a clip and a norm in numpy).
+process as the allocator's run, just before it (DESIGN §6): a fixed small dense workload of the
+same scale and call pattern as one allocation (an 8x6 matvec, a clip and a dot in numpy).
+Each call is timed on its own and the median is taken, exactly as solve times are: a batch
+timing would include the time the process waited for the CPU on a loaded machine, which the
+median of per-call times excludes.
 """
 
 from __future__ import annotations
@@ -11,22 +14,21 @@ import time
 
 import numpy as np
 
-_CALIBRATION_REPEATS = 2000
-_CALIBRATION_BATCHES = 7
+_CALIBRATION_CALLS = 3000
 
 
-def calibration_ns() -> float:
-    """Median time in ns of one call of the fixed calibration kernel (median of 7 batches)."""
+def calibration_ns(calls: int = _CALIBRATION_CALLS) -> float:
+    """Median time in ns of one call of the fixed calibration kernel."""
     rng = np.random.default_rng(12345)
     M = rng.standard_normal((8, 6))
     tau = rng.standard_normal(6)
     lo, hi = -np.ones(8) * 0.5, np.ones(8) * 0.5
-    batches = []
-    for _ in range(_CALIBRATION_BATCHES):
-        start = time.perf_counter_ns()
-        for _ in range(_CALIBRATION_REPEATS):
-            f = M @ tau
-            np.clip(f, lo, hi, out=f)
-            float(f @ f)
-        batches.append((time.perf_counter_ns() - start) / _CALIBRATION_REPEATS)
-    return float(np.median(batches))
+    times = np.empty(calls)
+    clock = time.perf_counter_ns
+    for k in range(calls):
+        start = clock()
+        f = M @ tau
+        np.clip(f, lo, hi, out=f)
+        float(f @ f)
+        times[k] = clock() - start
+    return float(np.median(times))
