@@ -11,7 +11,8 @@ from rich.console import Console
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.")
-out = Console()
+# Tables are wide: when the output is not a terminal (a log, a pipe), do not wrap them at 80 columns.
+out = Console(width=None if sys.stdout.isatty() else 220)
 err = Console(stderr=True)
 STATE = {"debug": False}
 
