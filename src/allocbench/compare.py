@@ -38,16 +38,7 @@ FORMATS = ("markdown", "csv", "json")
 # Direction of every metric: "min" = lower is better. Today every metric is lower-is-better
 # (saturation_fraction included: it is read as "how often the allocator ran out of authority").
 # Columns of metrics missing from this dict are not highlighted by rich_table.
-DIRECTION: dict[str, str] = {
-    "position_rmse_m": "min", "position_max_m": "min", "attitude_rmse_deg": "min",
-    "wrench_error_force_rms_N": "min", "wrench_error_moment_rms_Nm": "min",
-    "saturation_fraction": "min", "energy_quadratic_N2s": "min", "energy_electrical_J": "min",
-    "thrust_variation_N": "min", "thrust_reversals": "min",
-    "solve_time_p50_us": "min", "solve_time_p90_us": "min", "solve_time_p99_us": "min",
-    "solve_time_max_us": "min", "solve_time_mean_us": "min",
-    "iterations_mean": "min", "iterations_max": "min", "failed_steps": "min", "deadline_misses": "min",
-    "cost_gap_rel_max": "min", "thrust_error_max_N": "min", "setup_time_ms": "min",
-}
+DIRECTION: dict[str, str] = dict.fromkeys(UNITS, "min")
 
 
 # --------------------------------------------------------------------------------------------
