@@ -42,3 +42,74 @@ class Garbage(_Base):
         n = self.problem.n
         bad = [np.full(n, np.nan), self.problem.f_max + 10.0, np.zeros(n + 1), self._pinv(tau)]
         return Allocation(bad[self.calls % 4], None, "solved")
+
+
+class Abort(_Base):
+    """A native crash: calls os.abort() (SIGABRT) on its 5th solve."""
+
+    def solve(self, tau):
+        import os
+
+        self.calls += 1
+        if self.calls == 5:
+            os.abort()
+        return Allocation(self._pinv(tau), 1, "solved")
+
+
+class Segfault(_Base):
+    """Dereferences a NULL pointer (SIGSEGV) on its first solve."""
+
+    def solve(self, tau):
+        import ctypes
+
+        ctypes.string_at(0)
+        return Allocation(self._pinv(tau), 1, "solved")
+
+
+class Hang(_Base):
+    """A solver that never returns: sleeps forever on its 3rd solve (writes its pid to `pidfile`)."""
+
+    def __init__(self, problem, tolerance="default", pidfile=None):
+        super().__init__(problem, tolerance)
+        if pidfile:
+            import os
+            from pathlib import Path
+
+            Path(pidfile).write_text(str(os.getpid()))
+
+    def solve(self, tau):
+        import time
+
+        self.calls += 1
+        if self.calls == 3:
+            time.sleep(1e6)
+        return Allocation(self._pinv(tau), 1, "solved")
+
+
+class Interrupt(_Base):
+    """Ctrl-C in the middle of a flight: raises KeyboardInterrupt on its 10th solve."""
+
+    def solve(self, tau):
+        self.calls += 1
+        if self.calls == 10:
+            raise KeyboardInterrupt
+        return Allocation(self._pinv(tau), 1, "solved")
+
+
+class Exit(_Base):
+    """Calls sys.exit(3) from solve (a plug-in must not end the benchmark)."""
+
+    def solve(self, tau):
+        import sys
+
+        sys.exit(3)
+
+
+class BadInit(_Base):
+    """Cannot be built: raises in the constructor."""
+
+    def __init__(self, problem, tolerance="default"):
+        raise RuntimeError("bad plug-in: no solver licence")
+
+    def solve(self, tau):          # pragma: no cover
+        raise AssertionError

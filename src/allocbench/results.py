@@ -23,6 +23,7 @@ import pandas as pd
 
 from . import __version__
 from .metrics import UNITS
+from .scenario import ScenarioError
 
 SOLVER_DISTRIBUTIONS = ("numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "daqp",
                         "quadprog", "highspy", "qpalm", "pandas", "numba")
@@ -31,6 +32,14 @@ METRICS_COLUMNS = ["scenario", "allocator", "metric", "value", "unit"]
 
 class ResultsError(ValueError):
     """A results folder that is missing files or cannot be read."""
+
+
+class ResultsScenarioError(ScenarioError, ResultsError):
+    """A results folder's scenario.toml that does not load: .problems as for any ScenarioError,
+    and str() one line per problem prefixed with the file (the CLI prints each as an error)."""
+
+    def __str__(self) -> str:
+        return "\n".join(f"{self.source}: {p}" for p in self.problems)
 
 
 def file_stem(allocator: str) -> str:
@@ -127,7 +136,11 @@ class RunWriter:
                 f.unlink()
 
     def finished(self) -> set[str]:
-        return {n for n, a in self.manifest["allocators"].items() if a.get("outcome") in ("completed", "diverged")}
+        """Allocators whose results are on disk (a completed or diverged outcome and its timeseries
+        file): what `resume` does not fly again."""
+        return {n for n, a in self.manifest["allocators"].items()
+                if a.get("outcome") in ("completed", "diverged")
+                and (self.folder / "timeseries" / f"{file_stem(n)}.parquet").exists()}
 
     def _write_manifest(self) -> None:
         atomic_write_text(self.folder / "manifest.json", json.dumps(self.manifest, indent=2, default=str) + "\n")
@@ -189,9 +202,24 @@ def read_timeseries(folder: Path, allocator: str) -> pd.DataFrame:
 
 
 def read_scenario(folder: Path):
+    """The scenario a results folder was flown with. A copy that no longer loads raises an error
+    that is both a ScenarioError (its .problems) and a ResultsError (the CLI exits 2, one line
+    per problem). The rank warning is not repeated: it was given when the run was flown, and the
+    report states the uncontrollable directions."""
+    import warnings
+
     from .scenario import parse_scenario
 
     path = Path(folder) / "scenario.toml"
     if not path.exists():
         raise ResultsError(f"{folder}: missing scenario.toml")
-    return parse_scenario(path.read_text(encoding="utf-8"), str(path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ResultsError(f"{path}: cannot read: {exc}") from None
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r".*thruster matrix K has rank", category=UserWarning)
+            return parse_scenario(text, str(path))
+    except ScenarioError as exc:
+        raise ResultsScenarioError(exc.problems, exc.source) from None

@@ -1,16 +1,37 @@
-"""Fly a scenario with a list of allocators and write the results folder (`allocbench run`)."""
+"""Fly a scenario with a list of allocators and write the results folder (`allocbench run`).
+
+Robustness (issue 8):
+- every finished allocator is on disk (atomic writes) before the next one starts; Ctrl-C keeps
+  them and leaves the manifest at complete = false; `resume=True` flies only what is missing;
+- `isolate=True` (the default when more than one allocator is flown) flies each allocator in its
+  own worker process (allocbench.isolate): a segfault or abort is recorded as `crashed` with the
+  signal, a hang past `timeout` seconds as `timeout` with the limit, and the run goes on;
+- a scenario whose timeseries would exceed `max_timeseries_bytes` is refused before anything is
+  flown or any file is touched;
+- faults that take away authority in a wrench direction are written into every allocator's
+  outcome message (the report's outcome table shows it).
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 from .allocators.base import AllocatorError
-from .results import RunWriter
+from .results import ResultsError, RunWriter
 from .scenario import Scenario
-from .simulation import Run, simulate
+from .simulation import Run, simulate, timeseries_columns
 from .timing import calibration_ns
+
+DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3     # 2 GiB per allocator's timeseries
+BYTES_PER_VALUE = 8                            # float64 / int64 per cell
+OUTCOMES = ("completed", "diverged", "error", "crashed", "timeout")
+
+
+class RunRefused(ResultsError):
+    """fly() will not start: a resource limit or an unusable setting (the CLI exits 2)."""
 
 
 @dataclass
@@ -18,7 +39,7 @@ class Outcome:
     """What happened to one allocator in a run."""
 
     allocator: str
-    status: str                 # completed | diverged | error
+    status: str                 # completed | diverged | error | crashed | timeout
     message: str = ""
     run: Run | None = None
 
@@ -46,13 +67,135 @@ def run_folder(out: Path, scenario: Scenario) -> Path:
     return Path(out) / scenario.name
 
 
+# --------------------------------------------------------------------------------------------
+# limits and notes decided before flying
+
+def timeseries_bytes(scenario: Scenario) -> int:
+    """Estimated size of one allocator's timeseries: rows x columns x 8 bytes (in memory, uncompressed)."""
+    rows = scenario.simulation.steps(scenario.trajectory.duration)
+    return rows * len(timeseries_columns(scenario.thrusters.names)) * BYTES_PER_VALUE
+
+
+def _size(n: float) -> str:
+    for unit in ("bytes", "kB", "MB", "GB", "TB"):
+        if abs(n) < 1000 or unit == "TB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n} bytes"
+
+
+def check_resources(scenario: Scenario, max_timeseries_bytes: int | None) -> None:
+    """Refuse (RunRefused) a scenario whose timeseries would exceed the limit; None = no limit."""
+    if max_timeseries_bytes is None:
+        return
+    need = timeseries_bytes(scenario)
+    if need > max_timeseries_bytes:
+        rows = scenario.simulation.steps(scenario.trajectory.duration)
+        cols = len(timeseries_columns(scenario.thrusters.names))
+        raise RunRefused(
+            f"{scenario.name}: the timeseries would be about {_size(need)} per allocator "
+            f"({rows} steps x {cols} columns x {BYTES_PER_VALUE} bytes), over the limit of "
+            f"{_size(max_timeseries_bytes)}; shorten trajectory.duration, raise simulation.dt, "
+            f"or raise the limit")
+
+
+def readable_directions(K) -> list[str]:
+    """The wrench directions K cannot produce, as a readable basis: Gauss-Jordan with full pivoting
+    on an orthonormal basis of the left null space, so each vector leads with its own DOF
+    ('pure Z', '0.085 Y + K', ...) instead of the arbitrary mixtures an SVD basis gives."""
+    import numpy as np
+
+    from .thrusters import _null_left, describe_direction
+
+    A = np.array(_null_left(np.asarray(K, dtype=float)), dtype=float)
+    pivots: list[int] = []
+    for r in range(A.shape[0]):
+        sub = np.abs(A[r:])
+        sub[:, pivots] = 0.0
+        i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
+        A[[r, r + i]] = A[[r + i, r]]
+        A[r] /= A[r, j]
+        for q in range(A.shape[0]):
+            if q != r:
+                A[q] -= A[q, j] * A[r]
+        pivots.append(int(j))
+    A[np.abs(A) < 1e-9] = 0.0
+    order = np.argsort(pivots)
+    return [describe_direction(A[i]) for i in order]
+
+
+def authority_notes(scenario: Scenario) -> list[str]:
+    """One line per fault time at which the thrusters left working lose a wrench direction
+    that the intact set has (physical authority: faults unknown to the allocator count too)."""
+    from .thrusters import DegradedProblem, active_faults, allocation_problem, configuration_matrix
+
+    if not scenario.faults:
+        return []
+    nominal = allocation_problem(scenario)
+    intact = 6 - len(readable_directions(configuration_matrix(scenario)))
+    notes = []
+    for t in sorted({f.time for f in scenario.faults}):
+        active = active_faults(scenario.faults, t, known_only=False)
+        removed = sorted({f.thruster for f in active if f.kind in ("off", "stuck")
+                          or (f.kind == "efficiency" and f.value == 0)},
+                         key=scenario.thrusters.names.index)
+        lost_units = ", ".join(removed) if removed else "degraded thrusters"
+        if len(removed) == nominal.n:
+            notes.append(f"from t = {t:g} s, with {lost_units} lost: no thruster left, rank K = 0")
+            continue
+        try:
+            K = DegradedProblem.build(nominal, active).problem.K
+        except ValueError:
+            continue
+        lost = readable_directions(K)
+        if 6 - len(lost) < intact:
+            notes.append(f"from t = {t:g} s, with {lost_units} lost: rank K = {6 - len(lost)}, "
+                         f"uncontrollable: {'; '.join(lost)}")
+    return notes
+
+
+def _with_notes(message: str, notes: list[str]) -> str:
+    return "; ".join([m for m in [message] if m] + notes)
+
+
+# --------------------------------------------------------------------------------------------
+
 def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, tolerance: str | None = None,
         resume: bool = False, command: list[str] | None = None,
         on_start: Callable[[str, int], None] | None = None,
         on_progress: Callable[[int, int], None] | None = None,
-        on_done: Callable[[Outcome], None] | None = None) -> ScenarioResult:
-    """Fly `scenario` once per allocator, writing each one's results as soon as it finishes."""
-    names = allocators or default_allocators(scenario)
+        on_done: Callable[[Outcome], None] | None = None,
+        isolate: bool | None = None, timeout: float | None = None,
+        max_timeseries_bytes: int | None = DEFAULT_MAX_TIMESERIES_BYTES,
+        start_method: str | None = None) -> ScenarioResult:
+    """Fly `scenario` once per allocator, writing each one's results as soon as it finishes.
+
+    isolate: fly each allocator in a worker process (None: when more than one allocator is
+        requested, or when a timeout is given). timeout: seconds per allocator flight in its
+        worker (start-up excluded); needs isolation. max_timeseries_bytes: refuse a scenario
+        whose per-allocator timeseries estimate (steps x columns x 8 B) exceeds it (None: no
+        limit). start_method: "forkserver" (default where available) or "spawn".
+    Raises RunRefused (a ResultsError) before touching the folder when a limit or a setting
+    rules the run out. KeyboardInterrupt propagates after the manifest is closed incomplete.
+    """
+    names = list(allocators or default_allocators(scenario))
+    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout)
+                                    and timeout > 0):
+        raise RunRefused(f"timeout must be a finite number of seconds > 0, got {timeout!r}")
+    if isolate is None:
+        isolate = len(names) > 1 or timeout is not None
+    if timeout is not None and not isolate:
+        raise RunRefused("a timeout needs isolation (a hung solver can only be stopped in a worker process)")
+    if isolate:
+        from .isolate import context
+
+        try:
+            context(start_method)
+        except ValueError as exc:
+            raise RunRefused(str(exc)) from None
+    check_resources(scenario, max_timeseries_bytes)
+    notes = authority_notes(scenario)
+
     folder = run_folder(out, scenario)
     writer = RunWriter(folder, scenario, calibration_ns(), command, resume=resume)
     done = writer.finished() if resume else set()
@@ -65,15 +208,17 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
                 continue
             if on_start:
                 on_start(name, steps)
-            try:
-                run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
-            except Exception as exc:            # a broken allocator is recorded, the run goes on
-                message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
-                outcome = Outcome(name, "error", message)
-                writer.add_failure(name, "error", message)
+            if isolate:
+                outcome = _fly_isolated(scenario, name, tolerance, timeout, on_progress, start_method)
             else:
-                writer.add(run)
-                outcome = Outcome(name, run.status, run.message, run)
+                outcome = _fly_here(scenario, name, tolerance, on_progress)
+            if outcome.run is not None:
+                outcome.run.message = outcome.message = _with_notes(outcome.run.message, notes)
+                writer.add(outcome.run)
+            else:
+                outcome.message = _with_notes(outcome.message, notes)
+                writer.add_failure(name, outcome.status, outcome.message)
+            done.add(name)
             result.outcomes.append(outcome)
             if on_done:
                 on_done(outcome)
@@ -81,3 +226,32 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     finally:
         writer.close(complete)
     return result
+
+
+def _fly_here(scenario: Scenario, name: str, tolerance: str | None,
+              on_progress: Callable[[int, int], None] | None) -> Outcome:
+    try:
+        run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
+    except Exception as exc:            # a broken allocator is recorded, the run goes on
+        message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
+        return Outcome(name, "error", message)
+    return Outcome(name, run.status, run.message, run)
+
+
+def _fly_isolated(scenario: Scenario, name: str, tolerance: str | None, timeout: float | None,
+                  on_progress: Callable[[int, int], None] | None, start_method: str | None) -> Outcome:
+    from .isolate import fly_one
+
+    res = fly_one(scenario, name, tolerance=tolerance, timeout=timeout, on_progress=on_progress,
+                  start_method=start_method)
+    if res.status != "ok":
+        return Outcome(name, res.status, res.message)
+    run = res.run
+    run.scenario = scenario
+    run.info["worker"] = {"startup_s": round(res.startup_s, 4), "wall_s": round(res.wall_s, 4)}
+    return Outcome(name, run.status, run.message, run)
+
+
+__all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
+           "timeseries_bytes", "check_resources", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
+           "OUTCOMES"]

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import json
 import math
+import re
 import tomllib
 import warnings
 from dataclasses import dataclass, field
@@ -209,6 +211,8 @@ class Scenario:
 # Validation: a reader over one TOML table that records every problem with its key path.
 
 _MISSING = object()
+INT64_MAX = 2**63 - 1
+_FLOAT_MAX = 1.7976931348623157e308
 
 
 class _Table:
@@ -226,6 +230,7 @@ class _Table:
     def key(self, name: str | None) -> str:
         if name is None:
             return self.path or "(top level)"
+        name = _key_text(name)
         return f"{self.path}.{name}" if self.path else name
 
     def error(self, name: str | None, message: str) -> None:
@@ -248,6 +253,11 @@ class _Table:
         if isinstance(value, bool) or not ok:
             self.error(name, f"expected {'an integer' if integer else 'a number'}, got {_type_name(value)}")
             return None
+        if integer and abs(value) > INT64_MAX:
+            self.error(name, f"must be at most {INT64_MAX} in magnitude, got {value}")
+            return None
+        if not integer and isinstance(value, int) and abs(value) > _FLOAT_MAX:
+            value = math.inf if value > 0 else -math.inf    # TOML integers are unbounded here; float() overflows
         if not math.isfinite(value):
             self.error(name, "must be finite")
             return None
@@ -325,6 +335,15 @@ class _Table:
                 self.error(name, "unknown key" + _suggest(name, sorted(self.read)))
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_:+-]+(\[[0-9]+\])*")
+
+
+def _key_text(name: Any) -> str:
+    """A key as it appears in a key path: bare when TOML would allow it, else quoted (one line)."""
+    name = str(name)
+    return name if _BARE_KEY.fullmatch(name) else json.dumps(name)
+
+
 def _type_name(value: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
@@ -340,10 +359,14 @@ def _numeric_array(value: Any) -> np.ndarray | None:
         if isinstance(v, list):
             return all(ok(x) for x in v)
         return isinstance(v, (int, float)) and not isinstance(v, bool)
+    def clamp(v):           # integers beyond float range become +-inf: "must be finite" reports them
+        if isinstance(v, list):
+            return [clamp(x) for x in v]
+        return (math.inf if v > 0 else -math.inf) if isinstance(v, int) and abs(v) > _FLOAT_MAX else v
     if not isinstance(value, list) or not ok(value):
         return None
     try:
-        return np.array(value, dtype=float)
+        return np.array(clamp(value), dtype=float)
     except ValueError:       # ragged
         return np.empty((0, 0, 0))
 
@@ -374,9 +397,21 @@ def _per_dof(t: _Table, name: str, default: float, n: int = 6, **kw) -> np.ndarr
     return arr
 
 
+def _min_eigenvalue_scaled(m: np.ndarray) -> float:
+    """Smallest eigenvalue of sym(m) / max|m| (scaled so that huge entries cannot overflow LAPACK)."""
+    scale = float(np.abs(m).max())
+    if scale == 0.0:
+        return 0.0
+    ms = m / scale
+    try:
+        return float(np.linalg.eigvalsh(0.5 * (ms + ms.T)).min())
+    except np.linalg.LinAlgError:
+        return -math.inf
+
+
 def _is_spd(m: np.ndarray) -> bool:
     return bool(np.allclose(m, m.T, rtol=0, atol=1e-12 * max(1.0, np.abs(m).max()))
-                and np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0)
+                and _min_eigenvalue_scaled(m) > 0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -422,7 +457,8 @@ def _read_vehicle(t: _Table, env: Environment) -> Vehicle | None:
             if np.any(added < 0):
                 t.error("added_mass", f"all entries must be >= 0, got {added.tolist()}")
             added = np.diag(added)
-        elif not np.allclose(added, added.T, atol=1e-12) or np.linalg.eigvalsh(added).min() < -1e-12:
+        elif (not np.allclose(added, added.T, atol=1e-12)
+              or _min_eigenvalue_scaled(added) * float(np.abs(added).max()) < -1e-12):
             t.error("added_mass", "must be symmetric positive semidefinite")
     lin = t.array("linear_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
     quad = t.array("quadratic_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
@@ -452,7 +488,10 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
     seen: set[str] = set()
     for i, u in enumerate(t.tables("unit", required=True)):
         name = u.string("name", f"T{i + 1}")
-        if name in seen:
+        if name is not None and (not name.strip() or not name.isprintable() or len(name) > 64):
+            u.error("name", f"must be 1 to 64 printable characters (it names timeseries columns), got {name!r}")
+            name = None
+        if name is not None and name in seen:
             u.error("name", f"duplicate thruster name {name!r}")
         seen.add(name)
         pos = u.array("position", ((3,),), required=True)
@@ -460,6 +499,12 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
         if d is not None and np.linalg.norm(d) < 1e-9:
             u.error("direction", "must not be the zero vector")
             d = None
+        elif d is not None:
+            d = d / np.abs(d).max()                  # scale first: the norm of huge entries overflows
+            d = d / np.linalg.norm(d)
+            if pos is not None and not np.all(np.isfinite(np.cross(pos, d))):
+                u.error("position", f"too large: the moment arm r x d is not finite, got {pos.tolist()}")
+                pos = None
         lo = u.number("min_thrust", f_min)
         hi = u.number("max_thrust", f_max)
         if lo is not None and hi is not None and hi <= lo:
@@ -467,7 +512,7 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
         tc = u.number("time_constant", lag, nonnegative=True)
         u.finish()
         if all(v is not None for v in (name, pos, d, lo, hi, tc)):
-            units.append(ThrusterUnit(name, pos, d / np.linalg.norm(d), float(lo), float(hi), float(tc)))
+            units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc)))
     t.finish()
     if len(t.problems) > n_before:
         return None
@@ -503,7 +548,11 @@ def _read_trajectory(t: _Table, dt: float | None) -> Trajectory | None:
     t.finish()
     if duration is not None and dt is not None:
         steps = duration / dt
-        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        if not math.isfinite(steps):
+            t.error("duration", f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
+        elif round(steps) < 1:
+            t.error("duration", f"must be at least one control period: {duration:g} s < dt = {dt:g} s")
+        elif abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
             t.error("duration", f"must be a whole number of control periods (dt = {dt:g} s); "
                     f"{duration:g} / {dt:g} = {steps:g}")
     if len(t.problems) > n_before:
@@ -566,6 +615,12 @@ def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings |
         if not isinstance(value, dict):
             o.error(name, f"expected a table of options for allocator {name!r}, got {_type_name(value)}")
             continue
+        problem = allocator_name_problem(name)
+        if problem:
+            o.error(name, problem)
+            continue
+        for key_problem in allocator_option_problems(name, value):
+            o.problems.append(f"{o.key(name)}.{key_problem}")
         options[name] = dict(value)
     o.finish()
     t.finish()
@@ -586,6 +641,23 @@ def allocator_name_problem(name: str) -> str | None:
         return (f"unknown allocator {name!r}; qpsolvers solvers here: "
                 + ", ".join(n for n in known if n.startswith("qpsolvers:")))
     return f"unknown allocator {name!r}; known: {', '.join(known)}" + _suggest(name, known)
+
+
+def allocator_option_problems(name: str, options: dict) -> list[str]:
+    """'key: why' for each option a built-in allocator does not take (plug-ins are checked when built).
+
+    `tolerance` is accepted by every built-in (a number replaces the preset where the allocator
+    has a native tolerance; see simulation._build)."""
+    from .allocators.registry import specs
+
+    spec = specs().get(name)
+    if spec is None:
+        return []
+    valid = sorted(spec.options)
+    listed = ", ".join(valid + ["tolerance"])
+    return [f"{_key_text(key)}: unknown option for allocator {name!r}; valid options: {listed}"
+            + _suggest(key, valid + ["tolerance"])
+            for key in options if key != "tolerance" and key not in spec.options]
 
 
 def _read_simulation(t: _Table) -> Simulation | None:
@@ -619,18 +691,47 @@ def _read_faults(tables: list[_Table], names: tuple[str, ...] | None) -> tuple[F
     return tuple(faults)
 
 
+def _without_echoes(problems: list[str], data: dict) -> list[str]:
+    """A required section that is missing or not a table is one problem, not one per key inside it."""
+    out = list(problems)
+    for section in ("vehicle", "thrusters", "trajectory"):
+        if isinstance(data.get(section), dict):
+            continue
+        head = [p for p in out if p.startswith(f"{section}: ")][:1]
+        out = [p for p in out if p in head or not (p.startswith(f"{section}: ") or p.startswith(f"{section}."))]
+    return out
+
+
+def folder_name_problem(name: str) -> str | None:
+    """Why `name` cannot name a results folder (it becomes results/<name>/), or None."""
+    if not name.strip():
+        return "must not be empty (it names the results folder)"
+    if name in (".", "..") or any(c in name for c in "/\\") or any(ord(c) < 32 or ord(c) == 127 for c in name):
+        return (f"must be usable as a folder name (no '/', '\\', control characters; not '.' or '..'), "
+                f"got {name!r}")
+    if len(name.encode("utf-8", "surrogatepass")) > 200:
+        return f"must be at most 200 bytes long (it names the results folder), got {len(name)} characters"
+    return None
+
+
 def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([f"TOML syntax error: {exc}"], source) from None
+    except RecursionError:
+        raise ScenarioError(["TOML syntax error: arrays or tables nested too deeply"], source) from None
     problems: list[str] = []
     top = _Table(data, "", problems)
     schema = top.raw("schema", required=True)
     if schema is not _MISSING and (schema != SCHEMA_VERSION or isinstance(schema, bool)):
         top.error("schema", f"unsupported schema {schema!r}; this allocbench reads schema {SCHEMA_VERSION}")
     name = top.string("name", required=True)
+    if name is not None:
+        why = folder_name_problem(name)
+        if why:
+            top.error("name", why)
     description = top.string("description", "")
     env = _read_environment(top.table("environment"))
     current = _read_current(top.table("current"))
@@ -645,7 +746,7 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     faults = _read_faults(top.tables("faults"), thrusters.names if thrusters else None)
     top.finish()
     if problems:
-        raise ScenarioError(problems, source)
+        raise ScenarioError(_without_echoes(problems, data), source)
     sc = Scenario(name=name, description=description, environment=env, current=current,
                   vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,
                   allocation=allocation, simulation=simulation, faults=faults, schema=SCHEMA_VERSION,
@@ -665,4 +766,6 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError([f"cannot read file: {exc.strerror}"], str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError([f"not UTF-8 text (byte {exc.start}): a scenario is a TOML file"], str(path)) from None
     return parse_scenario(text, str(path))

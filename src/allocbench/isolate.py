@@ -1,0 +1,326 @@
+"""Fly one allocator in a worker process (`allocbench run --isolate`).
+
+A segfault, an abort or a hang in a native solver then ends only that worker: the parent records
+the allocator as `crashed` (with the signal) or `timeout` (with the limit) and goes on with the
+next one. Every other allocator's Run is the one an in-process flight gives, bit for bit: the
+worker sends the Run back pickled, through a pipe.
+
+Start method: "forkserver" where the platform has it, else "spawn"; never plain "fork", because
+native solver libraries (OpenMP pools, HiGHS threads) and numba's threading layers are not
+fork-safe once used. The fork server is a fresh interpreter that preloads only pure-Python and
+numpy-level modules (the closed loop, the metrics, the exact reference, the compiled dynamics
+kernels) and never runs a solver, so each worker is forked from a clean process in a few tens of
+milliseconds instead of paying a full interpreter start and imports (about 3 s here) per
+allocator. Solver backends are imported in the worker, after the fork.
+
+Protocol on a one-way pipe, worker -> parent:
+    ("ready", pid)            imports done, the timeout clock starts
+    ("progress", k, steps)    throttled to one per PROGRESS_INTERVAL_S, and the last one
+    ("done", run)             the Run, with run.scenario set to None (the parent re-attaches its own)
+    ("error", message)        simulate raised (the allocator could not be built, or a bug)
+End of file without ("done" | "error") means the worker died: its exit code or signal says how.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import faulthandler
+import math
+import multiprocessing as mp
+import os
+import re
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+PROGRESS_INTERVAL_S = 0.1        # at most this often a progress message from the worker
+STARTUP_LIMIT_S = 600.0          # a worker that has not reported "ready" by then is a timeout
+                                 # (generous: a cold numba cache compiles the kernels, minutes)
+POLL_S = 0.05                    # parent's wait granularity (Ctrl-C and deadlines are this prompt)
+DUMP_WAIT_S = 0.5                # after SIGUSR1, how long a hung worker gets to write its stack
+PRELOAD = ("allocbench.isolate", "allocbench.simulation", "allocbench.metrics",
+           "allocbench.allocators.reference", "allocbench.dynamics.kernels")
+GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"     # pid of the process whose helpers must die with it
+
+
+@dataclass
+class WorkerResult:
+    """What one isolated flight gave: status is ok | error | crashed | timeout."""
+
+    status: str
+    run: Any = None                 # the Run when status == "ok"
+    message: str = ""
+    wall_s: float = 0.0             # parent-side wall time, start of the process to its end
+    startup_s: float = 0.0          # process start to "ready"
+
+
+def default_start_method() -> str:
+    return "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+
+
+def context(method: str | None = None):
+    method = method or os.environ.get("ALLOCBENCH_START_METHOD") or default_start_method()
+    if method == "fork":
+        raise ValueError("the 'fork' start method is not safe with native solver libraries; "
+                         "use 'forkserver' or 'spawn'")
+    ctx = mp.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(preload_modules())
+    return ctx
+
+
+def preload_modules() -> list[str]:
+    """PRELOAD and the allocator family modules (pure Python: they import solver packages lazily)."""
+    from .allocators.registry import FAMILY_MODULES
+
+    return list(PRELOAD) + [f"allocbench.allocators.{m}" for m in FAMILY_MODULES]
+
+
+# --------------------------------------------------------------------------------------------
+# worker side
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its parent dies, so a hung solver never outlives the run."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)       # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _guard_helper_process() -> None:
+    """Run at import. In the fork server (started by the flying process, which set GUARD_ENV to its
+    pid), ask to be killed with that process: every worker holds the server's "alive" pipe, so a
+    hung worker would otherwise keep the server, and itself (its death signal is tied to the
+    server), alive for ever after the flying process is killed (SIGTERM/SIGKILL run no cleanup)."""
+    if os.environ.get(GUARD_ENV) == str(os.getppid()):
+        _die_with_parent()
+
+
+_guard_helper_process()
+
+
+def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: str,
+            interval: float) -> None:
+    # Ctrl-C goes to the whole foreground process group; the parent decides, the worker ignores it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    log = open(crash_log, "w", encoding="utf-8")
+    faulthandler.enable(file=log, all_threads=False)           # SIGSEGV/SIGABRT/...: where it died
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, file=log, all_threads=False)   # a hang: where it hangs
+    try:
+        import importlib
+
+        for module in preload_modules():     # already there under the fork server; spawn imports them
+            try:                             # here, so a timeout never counts imports (or numba compiling)
+                importlib.import_module(module)
+            except ImportError:
+                pass
+        from .simulation import simulate
+
+        conn.send(("ready", os.getpid()))
+        last = [-math.inf]
+
+        def progress(k: int, steps: int) -> None:
+            now = time.monotonic()
+            if k >= steps or now - last[0] >= interval:
+                last[0] = now
+                conn.send(("progress", k, steps))
+
+        try:
+            run = simulate(scenario, allocator, tolerance=tolerance, progress=progress)
+        except Exception as exc:                     # same text as an in-process flight records
+            from .allocators.base import AllocatorError
+
+            message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
+            conn.send(("error", message))
+            return
+        except SystemExit as exc:                    # a plug-in calling sys.exit() ends only its worker
+            conn.send(("error", f"SystemExit: {exc.code}"))
+            return
+        run.scenario = None                          # the parent has it; do not ship it back
+        try:
+            conn.send(("done", run))
+        except Exception as exc:                     # e.g. an allocator put something unpicklable in info
+            conn.send(("error", f"cannot send the result back: {type(exc).__name__}: {exc}"))
+    except BrokenPipeError:                          # the parent is gone or gave up on us
+        pass
+    finally:
+        with contextlib.suppress(Exception):
+            conn.close()
+
+
+# --------------------------------------------------------------------------------------------
+# parent side
+
+def signal_name(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+_FRAME = re.compile(r'File "(?P<file>[^"]+)", line (?P<line>\d+) in (?P<func>\S+)')
+
+
+def where(log_text: str) -> str:
+    """The innermost Python frame of a faulthandler dump, as 'file.py:LINE in func', or ''."""
+    m = _FRAME.search(log_text)
+    if not m:
+        return ""
+    return f"{Path(m['file']).name}:{m['line']} in {m['func']}"
+
+
+def _read(path: str) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return ""
+
+
+@contextlib.contextmanager
+def _helper_env():
+    """GUARD_ENV = this pid while a helper process (fork server, spawned worker) is started."""
+    old = os.environ.get(GUARD_ENV)
+    os.environ[GUARD_ENV] = str(os.getpid())
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(GUARD_ENV, None)
+        else:
+            os.environ[GUARD_ENV] = old
+
+
+@contextlib.contextmanager
+def _sigint_ignored(enabled: bool):
+    """Start a spawned child with SIGINT ignored (inherited across exec; Python keeps SIG_IGN)."""
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _stop(proc) -> None:
+    if proc.pid is None:                     # never started (e.g. Ctrl-C while the fork server preloads)
+        return
+    if proc.is_alive():
+        proc.kill()
+    proc.join(5.0)
+
+
+def fly_one(scenario, allocator: str, *, tolerance: str | None = None, timeout: float | None = None,
+            on_progress: Callable[[int, int], None] | None = None, start_method: str | None = None,
+            startup_limit: float = STARTUP_LIMIT_S) -> WorkerResult:
+    """Fly `allocator` on `scenario` in a worker process and wait for it.
+
+    `timeout` (s) limits the flight from the worker's "ready" (start-up and imports are not
+    counted; they have their own `startup_limit`). A worker past its limit is sent SIGUSR1 (its
+    stack goes to the message) and then SIGKILL. `on_progress(k, steps)` is called in this process.
+    KeyboardInterrupt (or any exception from on_progress) kills the worker and propagates.
+    """
+    if timeout is not None and not timeout > 0:
+        raise ValueError(f"timeout must be > 0 s, got {timeout}")
+    ctx = context(start_method)
+    reader, writer = ctx.Pipe(duplex=False)
+    fd, crash_log = tempfile.mkstemp(prefix="allocbench-worker-", suffix=".log")
+    os.close(fd)
+    proc = ctx.Process(target=_worker, name=f"allocbench:{allocator}", daemon=True,
+                       args=(writer, scenario, allocator, tolerance, crash_log, PROGRESS_INTERVAL_S))
+    t_start = time.monotonic()
+    ready_at: float | None = None
+    message: tuple | None = None
+    try:
+        if ctx.get_start_method() == "forkserver":
+            # Start the server (and the resource tracker) with SIGINT ignored, so that Ctrl-C does not
+            # hit them mid-preload; the preload itself is waited for in proc.start(), interruptibly.
+            from multiprocessing import forkserver
+
+            with _sigint_ignored(True), _helper_env():
+                forkserver.ensure_running()
+        with _sigint_ignored(ctx.get_start_method() == "spawn"), _helper_env():
+            proc.start()
+        writer.close()                                # the worker holds the only write end now
+        while message is None:
+            now = time.monotonic()
+            deadline = (t_start + startup_limit if ready_at is None
+                        else (ready_at + timeout if timeout is not None else math.inf))
+            if now >= deadline:
+                return _timed_out(proc, crash_log, ready_at, timeout, startup_limit, t_start)
+            if not reader.poll(min(POLL_S, deadline - now)):
+                continue
+            try:
+                msg = reader.recv()
+            except (EOFError, OSError):               # the worker ended without a result
+                break
+            if msg[0] == "ready":
+                ready_at = time.monotonic()
+            elif msg[0] == "progress":
+                if on_progress is not None:
+                    on_progress(msg[1], msg[2])
+            else:
+                message = msg
+        proc.join(5.0 if message is not None else 10.0)
+        wall = time.monotonic() - t_start
+        startup = (ready_at - t_start) if ready_at is not None else wall
+        if message is not None and message[0] == "done":
+            return WorkerResult("ok", run=message[1], wall_s=wall, startup_s=startup)
+        if message is not None:
+            return WorkerResult("error", message=message[1], wall_s=wall, startup_s=startup)
+        return WorkerResult("crashed", message=_crash_text(proc, crash_log), wall_s=wall, startup_s=startup)
+    finally:
+        _stop(proc)
+        with contextlib.suppress(Exception):
+            reader.close()
+        with contextlib.suppress(Exception):
+            writer.close()
+        Path(crash_log).unlink(missing_ok=True)
+
+
+def _crash_text(proc, crash_log: str) -> str:
+    code = proc.exitcode
+    at = where(_read(crash_log))
+    at = f" at {at}" if at else ""
+    if code is None:
+        return "worker closed its pipe and did not exit"
+    if code < 0:
+        name = signal_name(-code)
+        hint = " (the kernel's out-of-memory killer sends SIGKILL)" if -code == signal.SIGKILL else ""
+        return f"worker killed by {name} (signal {-code}){at}{hint}"
+    return f"worker exited with code {code} without a result{at}"
+
+
+def _timed_out(proc, crash_log: str, ready_at, timeout, startup_limit, t_start) -> WorkerResult:
+    if ready_at is None:
+        text = f"worker did not start within {startup_limit:g} s"
+    else:
+        text = f"no result within the {timeout:g} s limit"
+    if proc.is_alive() and hasattr(signal, "SIGUSR1") and proc.pid:
+        with contextlib.suppress(OSError):
+            os.kill(proc.pid, signal.SIGUSR1)         # faulthandler writes the stack, even in C code
+            end = time.monotonic() + DUMP_WAIT_S
+            while time.monotonic() < end and not _FRAME.search(_read(crash_log)):
+                time.sleep(0.02)
+    at = where(_read(crash_log))
+    _stop(proc)
+    wall = time.monotonic() - t_start
+    return WorkerResult("timeout", message=text + (f"; it was at {at}" if at else "") + "; worker killed",
+                        wall_s=wall, startup_s=(ready_at - t_start) if ready_at is not None else wall)
+
+
+__all__ = ["WorkerResult", "fly_one", "context", "default_start_method", "signal_name", "where",
+           "PRELOAD", "STARTUP_LIMIT_S"]
