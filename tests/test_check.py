@@ -155,18 +155,26 @@ def test_median_four_times_slower_relative_to_calibration_is_a_regression(result
     assert "daqp" in line and "×4.00" in line and "≤ ×2" in line
 
 
+def scale_calibrations(manifest: dict, factor: float) -> None:
+    """Scale the run's calibration and every per-allocator calibration (measured in its worker)."""
+    manifest["calibration_ns"] *= factor
+    for entry in manifest["allocators"].values():
+        if "calibration_ns" in entry:
+            entry["calibration_ns"] *= factor
+
+
 def test_a_machine_twice_as_slow_overall_passes(results, baseline, capsys):
     for a in ALLOCATORS:
         for m in UNITS:
             if m.startswith("solve_time_"):
                 edit_metric(results, a, m, lambda v: v * 2)
-    edit_manifest(results, lambda m: m.update(calibration_ns=m["calibration_ns"] * 2))
+    edit_manifest(results, lambda m: scale_calibrations(m, 2.0))
     report = check([results], baseline)
     assert report.ok, report.regressions
     assert all(f.change == pytest.approx(1.0) for f in report.findings if f.kind == "timing")
     assert run_cli(["check", results, "--baseline", baseline], capsys)[0] == 0
     # the same times without the slower calibration: the ratio doubles, p50 holds (limit 2x) ...
-    edit_manifest(results, lambda m: m.update(calibration_ns=m["calibration_ns"] / 2))
+    edit_manifest(results, lambda m: scale_calibrations(m, 0.5))
     assert check([results], baseline).ok
     # ... and 2.5x slower solves on an unchanged machine fail
     edit_metric(results, "pinv", "solve_time_p50_us", lambda v: v * 1.25)

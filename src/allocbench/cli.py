@@ -94,6 +94,11 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
         resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md and figures."),
+        isolate: Optional[bool] = typer.Option(None, "--isolate/--no-isolate",
+                                               help="Fly each allocator in its own worker process "
+                                                    "(default: on with more than one allocator)."),
+        timeout: Optional[float] = typer.Option(None, "--timeout", min=0.001,
+                                                help="Seconds per allocator flight (start-up not counted)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Fly scenarios once per allocator, print the table, write results and the report."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -128,11 +133,12 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                 if task["id"] is not None:
                     progress.remove_task(task["id"])
                 if outcome.status != "completed":
-                    err.print(f"[yellow]{outcome.allocator}: {outcome.status}[/] {outcome.message}")
+                    err.print(f"[yellow]{outcome.allocator}: {outcome.status}:[/] {outcome.message}",
+                              highlight=False, soft_wrap=True)
 
             result = fly(sc, list(allocator) if allocator else None, out_dir, tolerance=tolerance,
                          resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
-                         on_done=on_done)
+                         on_done=on_done, isolate=isolate, timeout=timeout)
             out.print(_run_table(result))
             if report:
                 from .report import write_report
@@ -395,27 +401,34 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
 
 def main() -> None:
     """Console entry point: maps bad input to exit 2 with one line per problem, no traceback."""
-    from .allocators.base import AllocatorError
-    from .results import ResultsError
+    import warnings
 
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        err.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+
+    warnings.showwarning = one_line_warning
+    interrupted = "interrupted: every allocator that finished is kept; the manifest says the run is incomplete"
     try:
         code = app(standalone_mode=False)
     except typer.Exit as exc:
+        if exc.exit_code == 130:
+            err.print(interrupted)
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
-        err.print("interrupted: every allocator that finished is kept; the manifest says the run is incomplete")
+        err.print(interrupted)
         sys.exit(130)
     except InputError as exc:
         for p in exc.problems:
             err.print(f"[red]error:[/] {p}", highlight=False, soft_wrap=True)
         sys.exit(EXIT_INPUT)
-    except (AllocatorError, ResultsError) as exc:
-        if STATE["debug"]:
-            raise
-        for line in str(exc).splitlines():
-            err.print(f"[red]error:[/] {line}", highlight=False, soft_wrap=True)
-        sys.exit(EXIT_INPUT)
     except Exception as exc:
+        from .allocators.base import AllocatorError     # imported here: numpy/pandas are slow to import
+        from .results import ResultsError
+
+        if isinstance(exc, (AllocatorError, ResultsError)) and not STATE["debug"]:
+            for line in str(exc).splitlines():
+                err.print(f"[red]error:[/] {line}", highlight=False, soft_wrap=True)
+            sys.exit(EXIT_INPUT)
         if hasattr(exc, "show") and hasattr(exc, "exit_code"):   # typer/click usage errors
             exc.show()
             sys.exit(EXIT_INPUT)
@@ -427,6 +440,7 @@ def main() -> None:
         err.print(f"[red]error:[/] {type(exc).__name__}: {exc} (run with --debug for the traceback)")
         sys.exit(EXIT_FAILED)
     sys.exit(code if isinstance(code, int) else EXIT_OK)
+
 
 if __name__ == "__main__":
     main()
