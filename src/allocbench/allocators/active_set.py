@@ -48,6 +48,12 @@ Thrust: the accepted candidate is exactly inside the box (feasibility is checked
 comparisons, held thrusters are exactly at their bounds), so no clipping is needed on the normal
 path; the capped path clips.  ``iterations`` = number of working sets tried (subproblems solved).
 
+Compiled path: when all 3^n maps are precomputed (n <= 8) they also form one table
+(3^n, 3n, 7) indexed by the ternary code of the working set (digit 1 at f_min, 2 at f_max), and
+``solve`` runs the whole loop above in the compiled kernel ``kernels.wls`` (state: f and the
+code); ``_solve_reference`` is the numpy implementation (any n).  ``solve_batch`` solves
+independent demands from the cold start in one compiled loop.
+
 Tolerance presets are accepted and have no effect: the method is exact up to rounding.  The
 multiplier tolerance is fixed at rounding level, 1e-14 * ||P||_inf * max|f_bound| (a wrongly
 held thruster can then cost at most about that divided by lambda_min(P) in thrust).
@@ -56,14 +62,96 @@ held thruster can then cost at most about that divided by lambda_min(P) in thrus
 from __future__ import annotations
 
 import itertools
+import os
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
+                   new_allocation)
 from .registry import register
 
-__all__ = ["ActiveSetCache", "WLSAllocator"]
+__all__ = ["ActiveSetCache", "WLSAllocator", "compiled_kernels", "ternary_codes"]
+
+_KERNELS: Any = None       # allocators.kernels once imported; False if numba is unusable
+_empty = np.empty
+_SOLVED, _MAX_IT = "solved", "max_iterations"
+
+
+def compiled_kernels() -> Any:
+    """The numba kernels module (``allocators.kernels``; imported, i.e. compiled or loaded from
+    numba's cache, on the first call), or None: numba not importable, or the environment variable
+    ``ALLOCBENCH_JIT`` set to 0 / false / off (then every classic allocator built afterwards uses
+    its readable numpy implementation, ``_solve_reference``)."""
+    global _KERNELS
+    if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if _KERNELS is None:
+        try:
+            from . import kernels
+        except ImportError as exc:   # pragma: no cover - numba is a dependency
+            warnings.warn(f"numba unavailable ({exc}); classic allocators use numpy", stacklevel=2)
+            _KERNELS = False
+        else:
+            _KERNELS = kernels
+    return _KERNELS or None
+
+
+def ternary_codes(masks: np.ndarray) -> np.ndarray:
+    """Working-set codes of masks (..., 2n) = [at lower | at upper]: sum_i d_i 3^i, d_i = 0 free,
+    1 at f_min, 2 at f_max (the index into the kernels' tables)."""
+    masks = np.asarray(masks, dtype=bool)
+    n = masks.shape[-1] // 2
+    digits = masks[..., :n].astype(np.int64) + 2 * masks[..., n:].astype(np.int64)
+    return digits @ (3 ** np.arange(n, dtype=np.int64))
+
+
+def _as_taus(taus: Any) -> np.ndarray:
+    """Demands for solve_batch as a C-contiguous float64 (N, 6) array (one (6,) demand -> (1, 6))."""
+    taus = np.array(taus, dtype=float, order="C", ndmin=2)
+    if taus.ndim != 2 or taus.shape[1] != 6:
+        raise ValueError(f"taus must have shape (N, 6), got {taus.shape}")
+    return taus
+
+
+def _split_rows(call: Any, N: int, threads: int) -> None:
+    """call(start, stop) for row ranges covering 0..N, on ``threads`` threads (the kernels release
+    the GIL; rows are independent, so the result does not depend on the split)."""
+    threads = max(1, min(int(threads), N // 1024))
+    if threads == 1:
+        call(0, N)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    edges = np.linspace(0, N, threads + 1).astype(int)
+    with ThreadPoolExecutor(threads) as pool:
+        for f in [pool.submit(call, edges[k], edges[k + 1]) for k in range(threads)]:
+            f.result()
+
+
+def _retry_float(tau: Any) -> np.ndarray:
+    """tau as a fresh C-contiguous float64 array (the kernels' dispatch rejected its type)."""
+    return np.array(tau, dtype=float)
+
+
+class _Mirrored:
+    """An attribute whose value is also kept in ``obj._ws[obj._ws_index[name]]``, the compiled
+    kernel's copy, so that changing it after construction (``a.max_iterations = 7``) reaches the
+    kernel too."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+        self.key = "_" + name + "_value"
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        return self if obj is None else obj.__dict__[self.key]
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        obj.__dict__[self.key] = value
+        ws = obj.__dict__.get("_ws")
+        if ws is not None:
+            ws[obj._ws_index[self.name]] = float(value)
 
 
 def _preset_only(name: str, tolerance: Any) -> str:
@@ -110,6 +198,8 @@ class ActiveSetCache:
     there are at most ``precompute_limit`` working sets (3^n; 6561 for n = 8, ~9 MB, tens of
     ms) all maps are built in the constructor, so the hot path never factorises; otherwise each
     map is built the first time its working set is visited and cached (at most ``max_entries``).
+    When precomputed, ``table`` (3^n, 3n, 7) holds every map at row ``ternary_codes(mask)``
+    (the dict entries are views of it): the compiled kernels index it directly.
     """
 
     def __init__(self, problem: AllocationProblem, precompute_limit: int = 6561,
@@ -122,6 +212,7 @@ class ActiveSetCache:
         self.f_max = np.array(problem.f_max)
         self.max_entries = max_entries
         self._maps: dict[bytes, np.ndarray] = {}
+        self.table: np.ndarray | None = None    # all maps by ternary code, when precomputed
         self.precomputed = 3 ** n <= precompute_limit
         if self.precomputed:
             self._precompute_all()
@@ -145,15 +236,20 @@ class ActiveSetCache:
         return np.ascontiguousarray(R[0, 0])
 
     def _precompute_all(self) -> None:
+        """All 3^n maps into ``self.table`` (3^n, 3n, 7), row = ternary_codes(mask); the dict
+        holds views of it."""
         n = self.n
+        self.table = np.empty((3 ** n, 3 * n, 7))
         for k in range(n + 1):
             combos = list(itertools.combinations(range(n), k))
             sides = list(itertools.product((False, True), repeat=k))
             R, masks = self._build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
                                          np.array(sides, dtype=bool).reshape(len(sides), k))
-            R = np.ascontiguousarray(R.reshape(-1, 3 * n, 7))
-            for i, mask in enumerate(masks.reshape(-1, 2 * n)):
-                self._maps[mask.tobytes()] = R[i]
+            masks = masks.reshape(-1, 2 * n)
+            codes = ternary_codes(masks)
+            self.table[codes] = R.reshape(-1, 3 * n, 7)
+            for code, mask in zip(codes.tolist(), masks):
+                self._maps[mask.tobytes()] = self.table[code]
 
     def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 3n, 7), masks."""
@@ -202,9 +298,14 @@ class WLSAllocator:
     See the module docstring for the math.  Options: ``max_iterations`` (int, default 100),
     ``warm_start`` (bool, default True: start from the previous step's working set and
     solution).  ``tolerance``: a preset name, accepted and without effect (exact method).
+
+    With at most 8 thrusters (all working sets precomputed) ``solve`` runs the compiled kernel
+    ``kernels.wls`` on the table of all maps; ``_solve_reference`` is the numpy implementation
+    (used otherwise).  ``solve_batch`` solves independent demands from the cold start.
     """
 
     name: ClassVar[str] = "wls"
+    max_iterations = _Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  max_iterations: int = 100, warm_start: bool = True) -> None:
@@ -212,6 +313,8 @@ class WLSAllocator:
         self.tolerance = _preset_only(self.name, tolerance)
         self.max_iterations = _int_option(self.name, "max_iterations", max_iterations)
         self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+        self._options = {"tolerance": tolerance, "max_iterations": self.max_iterations,
+                         "warm_start": self.warm_start}
         n = problem.n
         self.n = n
         self._cache = ActiveSetCache(problem)
@@ -229,7 +332,29 @@ class WLSAllocator:
         self._bad = np.zeros(3 * n, dtype=bool)
         self._clean = bytes(3 * n)                 # tobytes() of an all-False mask
         self._clean2 = bytes(2 * n)
+        # compiled path: ws = [f_min | f_max | -tol | max_it | f | code | f_c | lambda]
+        k = compiled_kernels() if self._cache.table is not None else None
+        self._kernel = None if k is None else k.wls
+        self._kernels = k
+        if k is not None:
+            self._ws_index = {"max_iterations": 2 * n + 1}
+            self._ws_state = 2 * n + 2
+            ws = np.zeros(5 * n + 3)
+            ws[:n], ws[n:2 * n], ws[2 * n] = self._lo, self._hi, -self.multiplier_tolerance
+            ws[2 * n + 1] = self.max_iterations
+            self._ws = ws
+            self._table = self._cache.table
         self.reset()
+        if k is not None:                          # warm-up (load / first call), untimed
+            k.wls(self._table, self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _cold_ws(self) -> np.ndarray:
+        """A copy of the kernel workspace in the cold state (after reset())."""
+        ws = self._ws.copy()
+        o, n = self._ws_state, self.n
+        ws[o:o + n] = np.clip(np.zeros(n), self._lo, self._hi)
+        ws[o + n] = 0.0
+        return ws
 
     def reset(self) -> None:
         """Forget the warm start: empty working set, start point clip(0) into the box."""
@@ -238,6 +363,10 @@ class WLSAllocator:
         self._f = np.clip(np.zeros(n), self._lo, self._hi)
         self._key = self._mask.tobytes()
         self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
+        if self._kernel is not None:
+            o = self._ws_state
+            self._ws[o:o + n] = self._f
+            self._ws[o + n] = 0.0
 
     def _set_working_set(self) -> None:
         n = self.n
@@ -245,6 +374,38 @@ class WLSAllocator:
         self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
 
     def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        if not self.warm_start:
+            self.reset()
+        out = _empty(self.n)
+        try:
+            it = kernel(self._table, self._ws, tau, out)
+        except TypeError:
+            it = kernel(self._table, self._ws, _retry_float(tau), out)
+        if it > 0:
+            return new_allocation(out, it, _SOLVED)
+        return new_allocation(out, -it, _MAX_IT)
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Independent demands (N, 6), each from the cold start -> thrust (N, n), iterations (N,),
+        status (N,); the warm-start state is not touched (see base.Allocator).  ``threads``:
+        split the rows over that many threads (same result)."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self.n))
+        its = np.empty(taus.shape[0], dtype=np.int64)
+        ws0 = self._cold_ws()
+        batch, table, state = self._kernels.wls_batch, self._table, self._ws_state
+        _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
+                    taus.shape[0], threads)
+        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
+
+    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+        """The numpy implementation of the method (lazily built maps; any n)."""
         if not self.warm_start:
             self.reset()
         n = self.n
@@ -289,6 +450,24 @@ class WLSAllocator:
         self._f = f
         self._mask[n + j if j_upper else j] = True
         self._set_working_set()
+
+
+def _batch_by_calls(alloc: Any, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """solve_batch without a compiled batch kernel: reset() + solve() per row on a fresh twin of
+    ``alloc`` (same class, problem and options), so alloc's own state is untouched."""
+    twin = type(alloc)(alloc.problem, **alloc._options)
+    N = taus.shape[0]
+    F = np.empty((N, alloc.problem.n))
+    its = np.full(N, -1, dtype=np.int64)
+    status = []
+    for k in range(N):
+        twin.reset()
+        r = twin.solve(taus[k])
+        F[k] = r.thrust
+        if r.iterations is not None:
+            its[k] = r.iterations
+        status.append(r.status)
+    return F, its, np.array(status) if N else np.array([], dtype="<U14")
 
 
 register(AllocatorSpec(

@@ -52,9 +52,15 @@ shape the path, not the limit.  Hence:
 
 Implementation: with v^k = f^k + mu^{k-1}/rho2 (the point projected in (10)), mu^k =
 rho2 (v^k - s^k) and the whole update is one affine map of the state [1, s, lambda, v, f]
-followed by a clip, which is how it is evaluated (one matvec, a clip and two norms per
-iteration).  :func:`paper_admm_reference` is the literal transcription of (7)-(11) used by
-the tests to check that the two agree.
+followed by a clip, which is how the numpy implementation (``_solve_reference``) evaluates it
+(one matvec, a clip and two norms per iteration).  ``solve`` runs the compiled kernel
+``kernels.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
+f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda) (about 160 multiply-adds per iteration for
+n = 8 instead of the 930 of the folded matvec), agreeing with the numpy implementation to
+rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_reference` is the literal
+transcription of (7)-(11) used by the tests to check that they agree with the paper.
+``solve_batch`` solves independent demands from the cold start, several at a time
+(``kernels.admm_paper_lanes``), bit-identical to ``reset(); solve(tau)`` per demand.
 
 Options: ``rho1`` (1.0), ``rho2`` (5.0), ``max_iterations``, ``warm_start`` (True) and
 ``tolerance``: either a preset name or a float, which is then the relative step tolerance
@@ -111,6 +117,12 @@ eigenvalues 1 ... 8e3 because the 2-dimensional null space of K is penalised onl
 - ``warm_start`` (default True): z and u carry over from the previous step.
 
 ``iterations`` counts ADMM iterations (polish attempts are not counted).
+
+Implementation: ``solve`` runs the compiled kernel ``kernels.admm_box`` (x-update as
+rho M (z - u) + C tau, the polish maps of all 3^n working sets in one table indexed by the
+ternary code of the guessed active set; needs n <= 8), ``_solve_reference`` the numpy
+implementation (folded matvec, lazily built polish maps; any n).  ``solve_batch`` solves
+independent demands from the cold start in one compiled loop.
 """
 
 from __future__ import annotations
@@ -121,8 +133,11 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from .active_set import ActiveSetCache, _bool_option, _int_option
-from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls,
+                         _bool_option, _empty, _int_option, _Mirrored, _retry_float,
+                         _split_rows, compiled_kernels, ternary_codes)
+from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
+                   new_allocation)
 from .registry import register
 
 __all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_reference"]
@@ -191,11 +206,15 @@ class ADMMAllocator:
     """``admm``: the paper's ADMM, eqs. (7)-(11) exactly as written (see the module docstring)."""
 
     name: ClassVar[str] = "admm"
+    step_tolerance = _Mirrored()
+    max_iterations = _Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  rho1: float = 1.0, rho2: float = 5.0, max_iterations: int | None = None,
                  warm_start: bool = True) -> None:
         self.problem = problem
+        self._options = {"tolerance": tolerance, "rho1": rho1, "rho2": rho2,
+                         "max_iterations": max_iterations, "warm_start": warm_start}
         preset, value = _tolerance(self.name, tolerance)
         step_tol, max_it = ADMM_PRESETS[preset] if preset is not None else (value, 20)
         self.tolerance = tolerance
@@ -238,7 +257,32 @@ class ADMMAllocator:
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
         self._cur = 0
+        # compiled path (kernels.admm_paper): ws = [rho1, rho2, tol, max_it | Q^-T | K | K^T | A^T |
+        # f_min | f_max | s | lambda | v | f | scratch]; A = c Q^-1 K^T, so that f' = A tau + Q^-1 r
+        k = compiled_kernels()
+        self._kernel = None if k is None else k.admm_paper
+        self._kernels = k
+        if k is not None:
+            self._ws_index = {"step_tolerance": 2, "max_iterations": 3}
+            self._ws_state = 4 + n * n + 18 * n + 2 * n
+            ws = np.concatenate([[r1, r2, self.step_tolerance, self.max_iterations], Qi.T.ravel(),
+                                 K.ravel(), K.T.ravel(), (c * Qi @ K.T).T.ravel(), self._lo,
+                                 self._hi, np.zeros(3 * n + 6 + 3 * n + 6)])
+            self._ws = ws
         self.reset()
+        if k is not None:                     # warm-up (first call), untimed
+            k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _cold_ws(self) -> np.ndarray:
+        ws = self._ws.copy()
+        ws[self._ws_state:] = 0.0
+        return ws
+
+    def _state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(s, lambda, v, f): views of the compiled kernel's state."""
+        n, o, ws = self.n, self._ws_state, self._ws
+        return ws[o:o + n], ws[o + n:o + n + 6], ws[o + n + 6:o + 2 * n + 6], \
+            ws[o + 2 * n + 6:o + 3 * n + 6]
 
     def _make_views(self, b: np.ndarray) -> tuple[np.ndarray, ...]:
         n = self.n
@@ -252,14 +296,50 @@ class ADMMAllocator:
         """Cold start: f = s = lambda = mu = 0."""
         for b in self._buf:
             b[1:] = 0.0
+        if self._kernel is not None:
+            self._ws[self._ws_state:] = 0.0
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Current (f, s, lambda, mu) -- copies; for tests and diagnostics."""
-        n, b = self.n, self._buf[self._cur]
-        s, lam, v, f = b[1:n + 1], b[n + 1:n + 7], b[n + 7:2 * n + 7], b[2 * n + 7:3 * n + 7]
+        if self._kernel is not None:
+            s, lam, v, f = self._state_views()
+        else:
+            n, b = self.n, self._buf[self._cur]
+            s, lam, v, f = b[1:n + 1], b[n + 1:n + 7], b[n + 7:2 * n + 7], b[2 * n + 7:3 * n + 7]
         return f.copy(), s.copy(), lam.copy(), self.rho2 * (v - s)
 
     def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        if not self.warm_start:
+            self.reset()
+        out = _empty(self.n)
+        try:
+            k = kernel(self._ws, tau, out)
+        except TypeError:
+            k = kernel(self._ws, _retry_float(tau), out)
+        if k > 0:
+            return new_allocation(out, k, _SOLVED)
+        return new_allocation(out, -k, _MAX_IT)
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Independent demands (N, 6), each from the cold start (f = s = lambda = mu = 0) ->
+        thrust (N, n), iterations (N,), status (N,); the warm-start state is not touched."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self.n))
+        its = np.empty(taus.shape[0], dtype=np.int64)
+        ws0 = self._cold_ws()
+        lanes = self._kernels.admm_paper_lanes             # = admm_paper_batch, interleaved
+        _split_rows(lambda i, j: lanes(ws0, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
+        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
+
+    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+        """The numpy implementation: the whole update as one affine map of the state (see the
+        module docstring), one matvec, a clip and two norms per iteration."""
         if not self.warm_start:
             self.reset()
         np.dot(self._offset, tau, out=self._W0)
@@ -290,11 +370,18 @@ class BoxADMMAllocator:
     """``admm-box``: ADMM on problem (6) splitting only the box (see the module docstring)."""
 
     name: ClassVar[str] = "admm-box"
+    eps = _Mirrored()
+    max_iterations = _Mirrored()
+    check_interval = _Mirrored()
+    polish = _Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  rho: float | str = "auto", alpha: float = 1.6, max_iterations: int = 4000,
                  warm_start: bool = True, polish: bool = True, check_interval: int = 10) -> None:
         self.problem = problem
+        self._options = {"tolerance": tolerance, "rho": rho, "alpha": alpha,
+                         "max_iterations": max_iterations, "warm_start": warm_start,
+                         "polish": polish, "check_interval": check_interval}
         preset, value = _tolerance(self.name, tolerance)
         self.tolerance = tolerance
         self.eps = BOX_ADMM_PRESETS[preset] if preset is not None else value
@@ -356,15 +443,52 @@ class BoxADMMAllocator:
         self._pbad = np.zeros(4 * n, dtype=bool)
         self._clean4 = bytes(4 * n)
         self._cur = 0
+        # all polish maps by ternary code when every working set is precomputed (n <= 8)
+        self._ptable = self._polish_table() if self._cache.table is not None else None
+        # compiled path (kernels.admm_box, needs the table): ws = [rho, alpha, eps, max_it, check,
+        # polish | M | C | f_min | f_max | polish thresholds | z | u | scratch]
+        k = compiled_kernels() if self._ptable is not None else None
+        self._kernel = None if k is None else k.admm_box
+        self._kernels = k
+        if k is not None:
+            self._ws_index = {"eps": 2, "max_iterations": 3, "check_interval": 4, "polish": 5}
+            self._ws_state = 6 + n * n + 6 * n + 2 * n + 4 * n
+            self._ws = np.concatenate([
+                [r, alpha, self.eps, self.max_iterations, self.check_interval, float(self.polish)],
+                M.ravel(), C_tau.ravel(), self._lo, self._hi, self._pthr, np.zeros(6 * n)])
         self.reset()
+        if k is not None:                      # warm-up (first call), untimed
+            k.admm_box(self._ptable, self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _polish_table(self) -> np.ndarray:
+        """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]."""
+        n = self.n
+        T = self._cache.table                                      # [f; -f; lambda]
+        E = T[:, :n]
+        grad = np.einsum("ij,mjk->mik", self._P, E)
+        grad[:, :, :6] += self._G
+        u = -grad / self.rho
+        codes = np.arange(T.shape[0])
+        free = (codes[:, None] // 3 ** np.arange(n)) % 3 == 0     # (3^n, n)
+        u[free] = 0.0                                              # exactly 0 where free
+        return np.ascontiguousarray(np.concatenate([E, u, T[:, n:]], axis=1))
+
+    def _cold_ws(self) -> np.ndarray:
+        ws = self._ws.copy()
+        ws[self._ws_state:] = 0.0
+        return ws
 
     def reset(self) -> None:
         """Cold start: z = u = 0."""
         for b in self._buf:
             b[1:] = 0.0
+        if self._kernel is not None:
+            self._ws[self._ws_state:] = 0.0
 
     def _polish_map(self, key: bytes) -> np.ndarray:
         """[f; u; -f; lambda] = map @ [tau; 1] for the active set in self._mask (cached)."""
+        if self._ptable is not None:
+            return self._ptable[int(ternary_codes(self._mask))]
         M = self._polish_maps.get(key)
         if M is None:
             n, m = self.n, self._mask
@@ -394,6 +518,37 @@ class BoxADMMAllocator:
         return True
 
     def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        if not self.warm_start:
+            self.reset()
+        out = _empty(self.n)
+        try:
+            k = kernel(self._ptable, self._ws, tau, out)
+        except TypeError:
+            k = kernel(self._ptable, self._ws, _retry_float(tau), out)
+        if k > 0:
+            return new_allocation(out, k, _SOLVED)
+        return new_allocation(out, -k, _MAX_IT)
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Independent demands (N, 6), each from the cold start (z = u = 0) -> thrust (N, n),
+        iterations (N,), status (N,); the warm-start state is not touched."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self.n))
+        its = np.empty(taus.shape[0], dtype=np.int64)
+        ws0 = self._cold_ws()
+        batch, table, state = self._kernels.admm_box_batch, self._ptable, self._ws_state
+        _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
+                    taus.shape[0], threads)
+        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
+
+    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+        """The numpy implementation (any n; polish maps built lazily when n > 8)."""
         if not self.warm_start:
             self.reset()
         n = self.n

@@ -79,13 +79,29 @@ class AllocationProblem:
         return float(0.5 * f @ self.H @ f + self.tracking_weight * r @ r)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Allocation:
     """One allocator answer: thrust within bounds, iteration count if known, status."""
 
     thrust: np.ndarray
     iterations: int | None = None
     status: str = "solved"
+
+
+_new_object = object.__new__
+_set_thrust = Allocation.thrust.__set__           # slot descriptors: bypass the frozen __setattr__
+_set_iterations = Allocation.iterations.__set__
+_set_status = Allocation.status.__set__
+
+
+def new_allocation(thrust: np.ndarray, iterations: int | None, status: str) -> Allocation:
+    """``Allocation(thrust, iterations, status)`` without the dataclass ``__init__`` (which goes
+    through ``object.__setattr__`` three times): for allocators' hot paths; same object."""
+    a = _new_object(Allocation)
+    _set_thrust(a, thrust)
+    _set_iterations(a, iterations)
+    _set_status(a, status)
+    return a
 
 
 @runtime_checkable
@@ -97,6 +113,19 @@ class Allocator(Protocol):
     def solve(self, tau: np.ndarray) -> Allocation: ...
 
     def reset(self) -> None: ...
+
+    # OPTIONAL (not part of the runtime-checked protocol; test with hasattr):
+    #
+    #   def solve_batch(self, taus: np.ndarray, threads: int = 1
+    #                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    #
+    # Solve every row of taus (N, 6) as an independent demand, each from the cold state (the
+    # answer of row k is that of reset(); solve(taus[k])), without touching the allocator's own
+    # warm-start state. Returns thrust (N, n), iterations (N,) int64 (-1 where solve() reports
+    # None) and status (N,) array of STATUSES strings. `threads` may split the rows over threads
+    # (same result). For sweeps and `bench`-style random sets; never used in closed loop (not
+    # causal). The classic allocators (pinv, pinv-scaled, pinv-redistributed, wls, admm,
+    # admm-box) provide it.
 
 
 class AllocatorError(ValueError):

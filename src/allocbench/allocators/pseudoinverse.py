@@ -33,6 +33,12 @@ definition prescribes; the harness measures accuracy, saturation and optimality 
 solves for ``pinv-redistributed``.  Thrust is always within the box: the final result is clipped
 (a no-op up to rounding for the scaled and redistributed variants).  There is no warm start
 (``reset`` does nothing).  ``tolerance`` must be a preset name and has no effect.
+
+Implementation: ``solve`` runs a compiled kernel (allocators.kernels; one call, no temporary
+arrays; the redistributed variant on the table of all saturated sets, so only when n <= 8);
+``_solve_reference`` is the numpy implementation (used when numba is off or n > 8).
+``solve_batch(taus)`` (N, 6) -> (thrust (N, n), iterations (N,), status (N,)) solves many
+demands in one compiled loop (iterations -1 = None for ``pinv`` / ``pinv-scaled``).
 """
 
 from __future__ import annotations
@@ -42,8 +48,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from .active_set import _preset_only
-from .base import Allocation, AllocationProblem, AllocatorSpec
+from .active_set import (_as_taus, _batch_by_calls, _empty, _preset_only, _retry_float,
+                         _split_rows, compiled_kernels, ternary_codes)
+from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
 from .registry import register
 
 __all__ = ["PseudoinverseAllocator", "RedistributedPseudoinverseAllocator",
@@ -73,11 +80,41 @@ class PseudoinverseAllocator:
         self.T = np.ascontiguousarray(weighted_pseudoinverse(problem.K, problem.H))
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
+        self._n = problem.n
+        self._options = {"tolerance": tolerance}
+        self._M = np.ascontiguousarray(np.column_stack([self.T, self._lo, self._hi]))
+        k = compiled_kernels()
+        self._kernel = None if k is None else k.pinv_clip
+        self._kernels = k
+        if k is not None:
+            self._kernel(self._M, np.zeros(6), np.empty(self._n))      # warm-up, untimed
 
     def reset(self) -> None:
         pass
 
     def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        out = _empty(self._n)
+        try:
+            kernel(self._M, tau, out)
+        except TypeError:
+            kernel(self._M, _retry_float(tau), out)
+        return new_allocation(out, None, "solved")
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """clip(T tau) for every row of taus (N, 6); iterations -1 (None), status "solved"."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self._n))
+        batch, M = self._kernels.pinv_clip_batch, self._M
+        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
+        return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
+
+    def _solve_reference(self, tau: np.ndarray) -> Allocation:
         f = self.T.dot(tau)
         np.maximum(f, self._lo, out=f)
         np.minimum(f, self._hi, out=f)
@@ -104,11 +141,43 @@ class ScaledPseudoinverseAllocator:
         self._M = np.ascontiguousarray(np.vstack([T, inv_hi[:, None] * T, inv_lo[:, None] * T]))
         self._n = n
         self._lo, self._hi = lo, hi
+        self._options = {"tolerance": tolerance}
+        # kernel data: the same rows in columns 0-5, f_min / f_max in columns 6 / 7 (first n rows)
+        self._Mk = np.zeros((3 * n, 8))
+        self._Mk[:, :6] = self._M
+        self._Mk[:n, 6], self._Mk[:n, 7] = lo, hi
+        k = compiled_kernels()
+        self._kernel = None if k is None else k.pinv_scaled
+        self._kernels = k
+        if k is not None:
+            self._kernel(self._Mk, np.zeros(6), np.empty(n))          # warm-up, untimed
 
     def reset(self) -> None:
         pass
 
     def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        out = _empty(self._n)
+        try:
+            kernel(self._Mk, tau, out)
+        except TypeError:
+            kernel(self._Mk, _retry_float(tau), out)
+        return new_allocation(out, None, "solved")
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The scaled pseudoinverse of every row of taus (N, 6); iterations -1, status solved."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self._n))
+        batch, M = self._kernels.pinv_scaled_batch, self._Mk
+        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
+        return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
+
+    def _solve_reference(self, tau: np.ndarray) -> Allocation:
         n = self._n
         out = self._M.dot(tau)
         util = out[n:]
@@ -142,9 +211,17 @@ class RedistributedPseudoinverseAllocator:
         self._out = np.empty(2 * n)
         self._bad = np.zeros(2 * n, dtype=bool)
         self._clean = bytes(2 * n)
+        self._options = {"tolerance": tolerance}
+        self._table: np.ndarray | None = None    # all maps by ternary code (n <= 8)
         if 3 ** n <= 6561:                       # n <= 8: every saturated set, ~10 MB
             self._precompute_all()
         self._R0 = self._map(np.zeros(2 * n, dtype=bool))
+        k = compiled_kernels() if self._table is not None else None
+        self._kernel = None if k is None else k.pinv_redistributed
+        self._kernels = k
+        self._ws = np.concatenate([self._lo, self._hi, np.zeros(n)])    # [f_min | f_max | scratch]
+        if k is not None:
+            self._kernel(self._table, self._ws, np.zeros(6), np.empty(n))  # warm-up, untimed
 
     def _map(self, mask: np.ndarray) -> np.ndarray:
         """R (2n, 7): R @ [tau; 1] = [f; -f] for the saturated set in mask = [low | high]."""
@@ -160,14 +237,17 @@ class RedistributedPseudoinverseAllocator:
 
     def _precompute_all(self) -> None:
         n = self._n
+        self._table = np.empty((3 ** n, 2 * n, 7))
         for k in range(n + 1):
             combos = list(itertools.combinations(range(n), k))
             sides = list(itertools.product((False, True), repeat=k))
             R, masks = self._build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
                                          np.array(sides, dtype=bool).reshape(len(sides), k))
-            R = np.ascontiguousarray(R.reshape(-1, 2 * n, 7))
-            for i, mask in enumerate(masks.reshape(-1, 2 * n)):
-                self._maps[mask.tobytes()] = R[i]
+            masks = masks.reshape(-1, 2 * n)
+            codes = ternary_codes(masks)
+            self._table[codes] = R.reshape(-1, 2 * n, 7)
+            for code, mask in zip(codes.tolist(), masks):
+                self._maps[mask.tobytes()] = self._table[code]
 
     def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 2n, 7), masks.
@@ -212,6 +292,30 @@ class RedistributedPseudoinverseAllocator:
         pass
 
     def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        out = _empty(self._n)
+        try:
+            it = kernel(self._table, self._ws, tau, out)
+        except TypeError:
+            it = kernel(self._table, self._ws, _retry_float(tau), out)
+        return new_allocation(out, it, "solved")
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The redistributed pseudoinverse of every row of taus (N, 6): thrust, solves, status."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self._n))
+        its = np.empty(taus.shape[0], dtype=np.int64)
+        batch, table, ws = self._kernels.pinv_redistributed_batch, self._table, self._ws
+        _split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]),
+                    taus.shape[0], threads)
+        return F, its, np.full(taus.shape[0], "solved")
+
+    def _solve_reference(self, tau: np.ndarray) -> Allocation:
         n = self._n
         tau1, out, bad, thr = self._tau1, self._out, self._bad, self._thr
         tau1[:6] = tau

@@ -24,22 +24,43 @@ This module is deliberately independent of ``wls`` / ``admm-box``: it shares no 
 with them (other algorithm, other linear algebra: SVD least squares on A instead of Cholesky of
 P_FF).  It is not registered as an allocator and it is never timed.
 
-``reference_solutions`` solves a sequence of tau (a trajectory): it first tries the bound set
-of the previous solution with the same exact reduced solve, polish and KKT verification, and
-only runs bvls when that fails, so a whole run costs a few tens of microseconds per step.
+``reference_solutions`` solves many tau at once (a trajectory or a random set) by
+certify-then-fallback, vectorised over the steps:
+
+a. a candidate bound set per step: that of a guess -- the allocator's own answer when
+   :func:`optimality` is given it, otherwise the clipped unconstrained minimiser -P^-1 q;
+b. the same exact reduced least-squares solve as step 2 (SVD pseudoinverse of A_F, one step of
+   iterative refinement; the operator of each bound set is built once and applied to all steps
+   that share the set), the same repair rules and the same KKT acceptance (to KKT_ACCEPT), as
+   one vectorised pass per repair round;
+c. steps still uncertified try the bound set of the previous step's certified solution (the
+   trajectory neighbour), again vectorised;
+d. whatever is left goes through the step-by-step path above (polish from the previous step's
+   solution, then bvls, then quadprog).
+
+A step is only ever accepted by the KKT certificate, which holds at one point only (f* is
+unique), so where the candidate set came from -- an allocator under test, a neighbour, bvls --
+cannot change the answer beyond rounding; the guess only decides how fast it is found.
+``_reference_solutions_stepwise`` is the former step-by-step path, kept for comparison.
 """
 
 from __future__ import annotations
+
+from collections import OrderedDict
 
 import numpy as np
 from scipy.optimize import lsq_linear
 
 from .base import AllocationProblem
 
-__all__ = ["KKT_ACCEPT", "kkt_residual", "optimality", "reference_solutions", "solve_reference"]
+__all__ = ["KKT_ACCEPT", "kkt_residual", "kkt_residuals", "optimality", "reference_solutions",
+           "solve_reference"]
 
 KKT_ACCEPT = 1e-12        # accepted reference: scaled KKT residual at most this
 _BOUND_TOL_REL = 1e-9     # a thruster within 1e-9 * (f_max - f_min) of a bound may be active
+_MAX_OPS = 20000          # cached reduced operators per problem
+_BATCH_ROUNDS = 60        # repair rounds of the vectorised pass (as the polish loop)
+_NEIGHBOUR_PASSES = 3     # vectorised passes seeded by neighbouring steps before the stepwise path
 
 
 class _Reference:
@@ -59,6 +80,10 @@ class _Reference:
         self.hi = np.array(problem.f_max)
         self.btol = _BOUND_TOL_REL * (self.hi - self.lo)
         self._ops: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+        self.pow3 = 3 ** np.arange(n, dtype=np.int64)
+        self._full_ops: dict[int, np.ndarray] = {}     # code -> (n, n + 6) padded operator
+        self.u_map = np.linalg.solve(self.P, -self.G)       # unconstrained minimiser = u_map @ tau
 
     def b(self, tau: np.ndarray) -> np.ndarray:
         return np.concatenate([np.zeros(self.n), self.r * tau])
@@ -90,7 +115,8 @@ class _Reference:
         if op is None:
             free = np.flatnonzero(~(at_lo | at_hi))
             op = (free, np.linalg.pinv(self.A[:, free]), self.A[:, free])
-            self._ops[key] = op
+            if len(self._ops) < _MAX_OPS:
+                self._ops[key] = op
         free, A_pinv, _ = op
         f = np.where(at_lo, self.lo, np.where(at_hi, self.hi, 0.0))
         if free.size:
@@ -132,6 +158,115 @@ class _Reference:
             return None
         return None
 
+    # ------------------------------------------------------------------ vectorised over steps
+
+    def _build_full_ops(self, codes: list[int]) -> dict[int, np.ndarray]:
+        """The operator of ``reduced`` for each bound set in codes (ternary: digit 1 at f_min,
+        2 at f_max), padded to (n, n + 6) with zero rows for the held thrusters; one stacked
+        pseudoinverse per number of free thrusters (the same SVD applied to each matrix)."""
+        n = self.n
+        codes_arr = np.array(codes, dtype=np.int64)
+        digits = (codes_arr[:, None] // self.pow3) % 3                     # (m, n)
+        nfree = (digits == 0).sum(axis=1)
+        built: dict[int, np.ndarray] = {}
+        for k in np.unique(nfree):
+            sel = np.flatnonzero(nfree == k)
+            ops = np.zeros((sel.size, n, n + 6))
+            if k:
+                free = np.nonzero(digits[sel] == 0)[1].reshape(sel.size, k)    # ascending
+                A_F = np.swapaxes(self.A.T[free], 1, 2)                       # (s, n + 6, k)
+                ops[np.arange(sel.size)[:, None], free] = np.linalg.pinv(A_F)
+            built.update(zip(codes_arr[sel].tolist(), ops))
+        return built
+
+    def reduced_batch(self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray) -> np.ndarray:
+        """``reduced`` for many steps at once (m, 6), bound sets (m, n) -> f (m, n)."""
+        codes = (at_lo.astype(np.int64) + 2 * at_hi.astype(np.int64)) @ self.pow3
+        uniq, inv = np.unique(codes, return_inverse=True)
+        uniq = uniq.tolist()
+        cache = self._full_ops
+        new = [c for c in uniq if c not in cache]
+        built = self._build_full_ops(new) if new else {}
+        for c in new:
+            if len(cache) >= _MAX_OPS:
+                break
+            cache[c] = built[c]
+        ops = np.stack([cache[c] if c in cache else built[c] for c in uniq])[inv]   # (m, n, n+6)
+        f = np.where(at_lo, self.lo, np.where(at_hi, self.hi, 0.0))
+        b = np.zeros((taus.shape[0], self.n + 6))
+        b[:, self.n:] = self.r * taus
+        f = f + np.einsum("mij,mj->mi", ops, b - f @ self.A.T)
+        f = f + np.einsum("mij,mj->mi", ops, b - f @ self.A.T)            # refinement
+        return f
+
+    def gradient_batch(self, taus: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``gradient`` for many steps: g (m, n) and scale (m,)."""
+        q = taus @ self.G.T
+        g = F @ self.P.T + q
+        scale = np.maximum(np.maximum(1.0, np.abs(q).max(axis=1)),
+                           self.P_norm * np.abs(F).max(axis=1))
+        return g, scale
+
+    def kkt_batch(self, taus: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """``kkt`` for many steps (same definition, vectorised)."""
+        lo, hi = self.lo, self.hi
+        violation = np.maximum(0.0, np.maximum((lo - F).max(axis=1), (F - hi).max(axis=1)))
+        g, scale = self.gradient_batch(taus, F)
+        r = np.abs(g)
+        r = np.where(F - lo <= self.btol, np.maximum(0.0, -g), r)
+        r = np.where(hi - F <= self.btol, np.maximum(0.0, g), r)
+        return np.maximum(violation, r.max(axis=1) / scale)
+
+    def polish_batch(self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray,
+                     max_rounds: int = _BATCH_ROUNDS) -> tuple[np.ndarray, np.ndarray]:
+        """``polish`` for many steps: each round is one vectorised pass over the steps still
+        pending, with the same repair rules and the same KKT acceptance. Returns f (m, n) and
+        the mask (m,) of certified steps (the others gave up or ran out of rounds)."""
+        m, n = at_lo.shape
+        lo, hi = self.lo, self.hi
+        at_lo = at_lo.copy()
+        at_hi = at_hi & ~at_lo
+        out = np.zeros((m, n))
+        ok = np.zeros(m, dtype=bool)
+        pending = np.arange(m)
+        rows = np.arange(m)
+        for _ in range(max_rounds):
+            if pending.size == 0:
+                break
+            T, L, U = taus[pending], at_lo[pending], at_hi[pending]
+            f = self.reduced_batch(T, L, U)
+            below, above = f < lo, f > hi
+            outside = (below | above).any(axis=1)
+            # 1. hold the worst offender (relative to its box) at the bound it crossed
+            if outside.any():
+                excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / (hi - lo)
+                r = rows[:pending.size][outside]
+                i = np.argmax(excess[outside], axis=1)
+                to_lo = below[r, i]
+                at_lo[pending[r[to_lo]], i[to_lo]] = True
+                at_hi[pending[r[~to_lo]], i[~to_lo]] = True
+            inside = ~outside
+            keep = outside.copy()
+            if inside.any():
+                fi, Ti, Li, Ui = f[inside], T[inside], L[inside], U[inside]
+                g, scale = self.gradient_batch(Ti, fi)
+                wrong = np.where(Li, -g, np.where(Ui, g, -np.inf))
+                i = np.argmax(wrong, axis=1)
+                r = rows[:fi.shape[0]]
+                release = wrong[r, i] > KKT_ACCEPT * scale
+                idx = pending[inside]
+                # 2. release the bound thruster with the most wrong-signed multiplier
+                at_lo[idx[release], i[release]] = False
+                at_hi[idx[release], i[release]] = False
+                # 3. stationarity of the free thrusters: certified, else give up
+                stat = np.abs(np.where(Li | Ui, 0.0, g)).max(axis=1) <= KKT_ACCEPT * scale
+                good = ~release & stat
+                out[idx[good]] = fi[good]
+                ok[idx[good]] = True
+                keep[np.flatnonzero(inside)[release]] = True
+            pending = pending[keep]
+        return out, ok
+
     def solve(self, tau: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
         """f* for one tau, certified by the KKT conditions; ``guess`` (a nearby solution, in
         the box) seeds the bound set if given, else bvls, else quadprog."""
@@ -152,6 +287,24 @@ class _Reference:
         raise RuntimeError(f"reference solver could not certify a solution of (6) for tau={tau!r}")
 
 
+_CACHE: OrderedDict[tuple, _Reference] = OrderedDict()
+
+
+def _reference_for(problem: AllocationProblem) -> _Reference:
+    """The _Reference of a problem, cached by content (a few problems: the runs of one
+    scenario, its fault segments), so its reduced operators are built once per process."""
+    key = (problem.K.tobytes(), problem.H.tobytes(), float(problem.tracking_weight),
+           problem.f_min.tobytes(), problem.f_max.tobytes(), problem.K.shape)
+    ref = _CACHE.get(key)
+    if ref is None:
+        ref = _CACHE[key] = _Reference(problem)
+        if len(_CACHE) > 8:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return ref
+
+
 def kkt_residual(problem: AllocationProblem, tau: np.ndarray, f: np.ndarray) -> float:
     """Scaled KKT residual of f for problem (6); 0 at the exact solution (up to rounding).
 
@@ -168,7 +321,16 @@ def kkt_residual(problem: AllocationProblem, tau: np.ndarray, f: np.ndarray) -> 
     BlueROV2 problem with w = 1000: an absolute threshold below ~1e-10 would be below the
     rounding error of evaluating g itself.
     """
-    return _Reference(problem).kkt(np.asarray(tau, dtype=float), np.asarray(f, dtype=float))
+    return _reference_for(problem).kkt(np.asarray(tau, dtype=float), np.asarray(f, dtype=float))
+
+
+def kkt_residuals(problem: AllocationProblem, taus: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """:func:`kkt_residual` of every row: taus (N, 6), F (N, n) -> (N,) (same definition)."""
+    taus = np.atleast_2d(np.asarray(taus, dtype=float))
+    F = np.atleast_2d(np.asarray(F, dtype=float))
+    if taus.shape[0] == 0:
+        return np.zeros(0)
+    return _reference_for(problem).kkt_batch(taus, F)
 
 
 def _quadprog(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
@@ -188,15 +350,63 @@ def solve_reference(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
     return _Reference(problem).solve(tau)
 
 
-def reference_solutions(problem: AllocationProblem, taus: np.ndarray) -> np.ndarray:
-    """f* for every row of taus (N, 6) -> (N, n).
+def reference_solutions(problem: AllocationProblem, taus: np.ndarray,
+                        guesses: np.ndarray | None = None) -> np.ndarray:
+    """f* for every row of taus (N, 6) -> (N, n), each certified by the KKT conditions.
 
-    Each step first tries the bound set of the previous step's solution (exact reduced solve,
-    repaired by the polish loop, KKT-verified) and only then bvls / quadprog, so a smooth
-    trajectory costs one cached least-squares operator application per step."""
+    ``guesses`` (N, n), optional: any nearby thrusts (e.g. an allocator's answers); only their
+    bound sets are used, as the first candidate active sets (see the module docstring: the
+    certificate makes their origin irrelevant to the result)."""
     taus = np.atleast_2d(np.asarray(taus, dtype=float))
     if taus.ndim != 2 or taus.shape[1] != 6:
         raise ValueError(f"taus must have shape (N, 6), got {taus.shape}")
+    N, n = taus.shape[0], problem.n
+    ref = _reference_for(problem)
+    out = np.empty((N, n))
+    if N == 0:
+        return out
+    lo, hi = ref.lo, ref.hi
+    if guesses is not None:
+        G = np.asarray(guesses, dtype=float)
+        if G.shape != (N, n):
+            raise ValueError(f"guesses must have shape ({N}, {n}), got {G.shape}")
+        G = np.where(np.isfinite(G), G, 0.0)
+    else:
+        G = taus @ ref.u_map.T                          # unconstrained minimiser
+    G = np.clip(G, lo, hi)
+    f, ok = ref.polish_batch(taus, G - lo <= ref.btol, hi - G <= ref.btol)
+    out[ok] = f[ok]
+    # a trajectory neighbour's certified set (previous step, then next step), a few passes
+    for _ in range(_NEIGHBOUR_PASSES):
+        progress = False
+        for shift in (1, -1):
+            if ok.all():
+                break
+            if shift == 1:
+                todo = np.flatnonzero(~ok[1:] & ok[:-1]) + 1
+            else:
+                todo = np.flatnonzero(~ok[:-1] & ok[1:])
+            if todo.size == 0:
+                continue
+            nb = out[todo - shift]
+            f, good = ref.polish_batch(taus[todo], nb - lo <= ref.btol, hi - nb <= ref.btol)
+            out[todo[good]] = f[good]
+            ok[todo[good]] = True
+            progress |= bool(good.any())
+        if not progress:
+            break
+    # step by step (bvls, quadprog) for the rest
+    for k in np.flatnonzero(~ok):
+        out[k] = ref.solve(taus[k], guess=out[k - 1] if k > 0 and ok[k - 1] else None)
+        ok[k] = True
+    return out
+
+
+def _reference_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) -> np.ndarray:
+    """The former step-by-step path: each step tries the bound set of the previous step's
+    solution (polish), then bvls / quadprog. Same results as reference_solutions up to rounding;
+    kept for benchmarks/bench_allocators.py and the tests."""
+    taus = np.atleast_2d(np.asarray(taus, dtype=float))
     ref = _Reference(problem)
     out = np.empty((taus.shape[0], problem.n))
     prev: np.ndarray | None = None
@@ -218,7 +428,8 @@ def optimality(problem: AllocationProblem, taus: np.ndarray, thrusts: np.ndarray
     F = np.atleast_2d(np.asarray(thrusts, dtype=float))
     if F.shape != (taus.shape[0], problem.n):
         raise ValueError(f"thrusts must have shape ({taus.shape[0]}, {problem.n}), got {F.shape}")
-    ref = reference_solutions(problem, taus) if reference is None else np.asarray(reference, float)
+    ref = reference_solutions(problem, taus, guesses=F) if reference is None \
+        else np.asarray(reference, float)
 
     def cost(X: np.ndarray) -> np.ndarray:
         R = X @ problem.K.T - taus
