@@ -545,7 +545,7 @@ def test_cli_run_records_a_crash_and_keeps_the_rest(tmp_path):
                           env={**os.environ, "PYTHONPATH": env_path, "COLUMNS": "300"})
     assert proc.returncode == 1, proc.stderr                   # a crashed allocator: the run is not ok
     assert "Traceback" not in proc.stderr
-    assert "plugins:Abort: crashed worker killed by SIGABRT (signal 6)" in proc.stderr
+    assert "plugins:Abort: crashed: worker killed by SIGABRT (signal 6)" in proc.stderr
     manifest = json.loads((tmp_path / "results" / "cli-crash" / "manifest.json").read_text())
     assert manifest["complete"] is True
     assert manifest["allocators"]["plugins:Abort"]["outcome"] == "crashed"
