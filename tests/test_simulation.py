@@ -125,3 +125,26 @@ def test_timeseries_columns(tmp_path, circle):
     for c in ("eta_ref.x", "eta.psi", "nu.r", "tau_des.N", "tau_act.X", "f_cmd.T1", "f_act.T8"):
         assert c in cols
     assert len(run.timeseries) == 100
+
+
+@pytest.mark.parametrize("path", ["bluerov2_heavy_circle.toml", "bluerov2_heavy_circle_current.toml"])
+def test_full_bundled_scenario_with_pinv_and_admm(tmp_path, path):
+    """Both allocators fly the whole bundled circle; the written metrics are those of the written timeseries;
+    the QP allocator tracks more closely than the clipped pseudoinverse, which saturates part of the time."""
+    from conftest import SCENARIOS
+
+    sc = ab.load_scenario(SCENARIOS / path)
+    result = fly(sc, ["pinv", "admm"], tmp_path, isolate=False)
+    assert result.ok
+    written = read_metrics(result.folder)
+    for allocator in ("pinv", "admm"):
+        ts = read_timeseries(result.folder, allocator)
+        assert len(ts) == sc.simulation.steps(sc.trajectory.duration)
+        again = compute_metrics(ts, sc)
+        rows = written[written["allocator"] == allocator]
+        for _, row in rows.iterrows():
+            assert again[row["metric"]] == pytest.approx(row["value"], rel=1e-12, nan_ok=True), row["metric"]
+    value = written.set_index(["allocator", "metric"])["value"]
+    assert 0.1 < value["pinv", "saturation_fraction"] < 0.6
+    assert value["admm", "position_rmse_m"] < value["pinv", "position_rmse_m"]
+    assert value["admm", "iterations_max"] <= 20

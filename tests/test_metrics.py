@@ -1,0 +1,66 @@
+"""Every metric of DESIGN §7 against values computed by hand on a small synthetic timeseries."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from allocbench.metrics import compute_metrics
+from allocbench.simulation import timeseries_columns
+from allocbench.thrusters import configuration_matrix
+
+
+def synthetic(circle) -> pd.DataFrame:
+    """4 steps, dt = 0.01 s; thrust patterns chosen so every metric has an easy hand value."""
+    names = circle.thrusters.names
+    cols = timeseries_columns(names)
+    n = len(names)
+    df = pd.DataFrame(0.0, index=range(4), columns=cols)
+    df["t"] = [0.0, 0.01, 0.02, 0.03]
+    df["solve_time_ns"] = [1000, 2000, 3000, 40_000_000]          # the last misses the 10 ms deadline
+    df["iterations"] = pd.array([1, 3, None, 2], dtype="Int64")
+    df["status"] = ["solved", "solved", "failed", "max_iterations"]
+    df["eta.x"] = [0.0, 3.0, 0.0, 0.0]                              # position errors 0, 3 (x), 4 (y), 0
+    df["eta.y"] = [0.0, 0.0, 4.0, 0.0]
+    df["eta.psi"] = [0.0, 0.0, 0.0, math.radians(10.0)]            # attitude error 10 deg on one step
+    f = np.zeros((4, n))
+    f[:, 0] = [10.0, -10.0, 65.0, 10.0]       # T1: reversal +,-, at the upper bound on step 2, +
+    f[:, 1] = [0.0, 0.5, -0.5, 0.0]           # T2: inside the 1 % dead band (0.65 N): no reversal
+    for name, col in zip(names, f.T):
+        df[f"f_cmd.{name}"] = col
+        df[f"f_act.{name}"] = col
+    K = configuration_matrix(circle)
+    df[[f"tau_des.{c}" for c in "XYZKMN"]] = f @ K.T              # wrench error 0 except step 0
+    df.loc[0, "tau_des.X"] += 3.0
+    df.loc[0, "tau_des.N"] += 4.0
+    df["cost_gap_rel"] = [0.0, 1e-3, 5.0, 2e-3]               # step 2 failed: excluded
+    df["thrust_error_N"] = [0.0, 0.1, 9.0, 0.2]
+    return df
+
+
+def test_every_metric_by_hand(circle):
+    m = compute_metrics(synthetic(circle), circle)
+    dt = 0.01
+    assert m["position_rmse_m"] == pytest.approx(math.sqrt((9 + 16) / 4))
+    assert m["position_max_m"] == pytest.approx(4.0)
+    assert m["attitude_rmse_deg"] == pytest.approx(math.sqrt(100 / 4))
+    assert m["wrench_error_force_rms_N"] == pytest.approx(math.sqrt(9 / 4))
+    assert m["wrench_error_moment_rms_Nm"] == pytest.approx(math.sqrt(16 / 4))
+    assert m["saturation_fraction"] == pytest.approx(0.25)
+    t1, t2 = np.array([10.0, -10.0, 65.0, 10.0]), np.array([0.0, 0.5, -0.5, 0.0])
+    assert m["energy_quadratic_N2s"] == pytest.approx((np.sum(t1**2) + np.sum(t2**2)) * dt)
+    power = lambda f: np.where(f > 0, 1.163, 1.774) * np.abs(f) ** 1.5
+    assert m["energy_electrical_J"] == pytest.approx((power(t1).sum() + power(t2).sum()) * dt)
+    assert m["thrust_variation_N"] == pytest.approx(20 + 75 + 55 + 0.5 + 1.0 + 0.5)
+    assert m["thrust_reversals"] == 2          # T1: + -> - -> + ; T2 never leaves the dead band
+    assert m["solve_time_p50_us"] == pytest.approx(2.5)
+    assert m["solve_time_max_us"] == pytest.approx(40_000.0)
+    assert m["solve_time_mean_us"] == pytest.approx((1 + 2 + 3 + 40_000) / 4)
+    assert m["solve_time_p90_us"] == pytest.approx(np.percentile([1, 2, 3, 40_000], 90))
+    assert m["iterations_mean"] == pytest.approx(2.0) and m["iterations_max"] == 3
+    assert m["failed_steps"] == 1 and m["deadline_misses"] == 1
+    assert m["cost_gap_rel_max"] == pytest.approx(2e-3)
+    assert m["thrust_error_max_N"] == pytest.approx(0.2)
