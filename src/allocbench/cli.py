@@ -399,6 +399,54 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
     out.print(table)
 
 
+@app.command("sweep")
+def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs/sweeps.md)."),
+              executor: str = typer.Option("local", "--executor", help="local | dask"),
+              scheduler: Optional[str] = typer.Option(None, "--scheduler",
+                                                      help="Dask scheduler address (tcp://HOST:PORT); "
+                                                           "default with --executor dask: a LocalCluster."),
+              workers: Optional[int] = typer.Option(None, "--workers", min=1,
+                                                    help="Local processes or LocalCluster workers "
+                                                         "(default: CPU count)."),
+              out_dir: Optional[Path] = typer.Option(None, "--out", help="Sweep folder (default results/sweep-<name>)."),
+              resume: bool = typer.Option(False, "--resume", help="Skip the cells whose folder is complete."),
+              baseline: Optional[str] = typer.Option(None, "--baseline",
+                                                     help="Allocator of the paired differences "
+                                                          "(default: the file's, else the first)."),
+              timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
+              quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+    """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .sweep import SweepError, run_sweep
+
+    progress = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+                        TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    task = {"id": None}
+
+    def on_progress(done, total, cell):
+        if task["id"] is None:
+            task["id"] = progress.add_task("cells", total=total)
+        progress.update(task["id"], completed=done)
+        if cell is not None and cell.status not in ("completed",):
+            bad = ", ".join(f"{a}: {o}" for a, o in cell.outcomes.items() if o != "completed")
+            err.print(f"[yellow]{cell.id}[/] {bad}", highlight=False)
+
+    try:
+        with progress:
+            result = run_sweep(sweep_file, executor=executor, scheduler=scheduler, workers=workers, out=out_dir,
+                               resume=resume, baseline=baseline, progress=on_progress, timeout=timeout,
+                               command=sys.argv)
+    except SweepError as exc:
+        raise InputError([f"{exc.source}: {p}" if exc.source else p for p in exc.problems])
+    for n in result.notes:
+        err.print(f"note: {n}", highlight=False, soft_wrap=True)
+    out.print(f"{result.name}: {len(result.ran)} cells flown in {result.wall_s:.1f} s "
+              f"({result.executor}), {len(result.skipped)} already complete -> {result.folder}", highlight=False)
+    out.print(f"{result.csv}\n{result.markdown}", highlight=False)
+    raise typer.Exit(EXIT_OK if result.ok else EXIT_FAILED)
+
+
 def main() -> None:
     """Console entry point: maps bad input to exit 2 with one line per problem, no traceback."""
     import warnings
