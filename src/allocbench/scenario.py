@@ -714,14 +714,19 @@ def folder_name_problem(name: str) -> str | None:
     return None
 
 
+def parse_toml(text: str, source: str | None = None, error: type = ScenarioError) -> dict:
+    """The TOML document as a dict; a syntax error (with its line) raises `error([message], source)`."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error([f"TOML syntax error: {exc}"], source) from None
+    except RecursionError:
+        raise error(["TOML syntax error: arrays or tables nested too deeply"], source) from None
+
+
 def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([f"TOML syntax error: {exc}"], source) from None
-    except RecursionError:
-        raise ScenarioError(["TOML syntax error: arrays or tables nested too deeply"], source) from None
+    data = parse_toml(text, source)
     problems: list[str] = []
     top = _Table(data, "", problems)
     schema = top.raw("schema", required=True)

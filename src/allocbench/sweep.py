@@ -371,7 +371,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file and its scenario; raise SweepError listing every problem."""
     from .metrics import UNITS
     from .scenario import (FAULT_KINDS, INT64_MAX, ScenarioError, _Table, _suggest, allocator_name_problem,
-                           folder_name_problem, parse_scenario)
+                           folder_name_problem, parse_scenario, parse_toml)
 
     path = Path(path)
     source = str(path)
@@ -381,12 +381,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
         raise SweepError([f"cannot read file: {exc.strerror}"], source) from None
     except UnicodeDecodeError as exc:
         raise SweepError([f"not UTF-8 text (byte {exc.start}): a sweep is a TOML file"], source) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError([f"TOML syntax error: {exc}"], source) from None
-    except RecursionError:
-        raise SweepError(["TOML syntax error: arrays or tables nested too deeply"], source) from None
+    data = parse_toml(text, source, SweepError)
     MISSING = _missing()
     problems: list[str] = []
     top = _Table(data, "", problems)
