@@ -69,7 +69,47 @@ def weighted_pseudoinverse(K: np.ndarray, H: np.ndarray) -> np.ndarray:
     return Linv_T @ np.linalg.pinv(K @ Linv_T, rcond=_RCOND)
 
 
-class PseudoinverseAllocator:
+class _ClosedFormAllocator:
+    """Shared shape of the closed-form allocators: one compiled kernel call per step.
+
+    Subclasses set `_n`, `_kernel_data` (the matrix the kernels read), `_kernel`/`_batch_kernel`
+    (None without numba) and `_solve_reference` (the readable numpy version).
+    """
+
+    def _set_kernels(self, single: str, batch: str) -> None:
+        k = compiled_kernels()
+        self._kernel = None if k is None else getattr(k, single)
+        self._batch_kernel = None if k is None else getattr(k, batch)
+        if k is not None:
+            self._kernel(self._kernel_data, np.zeros(6), np.empty(self._n))      # warm-up, untimed
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        out = _empty(self._n)
+        try:
+            kernel(self._kernel_data, tau, out)
+        except TypeError:
+            kernel(self._kernel_data, _retry_float(tau), out)
+        return new_allocation(out, None, "solved")
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The allocation of every row of taus (N, 6); iterations -1 (None), status "solved"."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self._n))
+        batch, M = self._batch_kernel, self._kernel_data
+        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
+        return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
+
+
+class PseudoinverseAllocator(_ClosedFormAllocator):
     """``pinv``: f = clip(H^-1 K^T (K H^-1 K^T)^-1 tau).  No options."""
 
     name: ClassVar[str] = "pinv"
@@ -82,37 +122,8 @@ class PseudoinverseAllocator:
         self._hi = np.array(problem.f_max)
         self._n = problem.n
         self._options = {"tolerance": tolerance}
-        self._M = np.ascontiguousarray(np.column_stack([self.T, self._lo, self._hi]))
-        k = compiled_kernels()
-        self._kernel = None if k is None else k.pinv_clip
-        self._kernels = k
-        if k is not None:
-            self._kernel(self._M, np.zeros(6), np.empty(self._n))      # warm-up, untimed
-
-    def reset(self) -> None:
-        pass
-
-    def solve(self, tau: np.ndarray) -> Allocation:
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_reference(tau)
-        out = _empty(self._n)
-        try:
-            kernel(self._M, tau, out)
-        except TypeError:
-            kernel(self._M, _retry_float(tau), out)
-        return new_allocation(out, None, "solved")
-
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """clip(T tau) for every row of taus (N, 6); iterations -1 (None), status "solved"."""
-        taus = _as_taus(taus)
-        if self._kernel is None:
-            return _batch_by_calls(self, taus)
-        F = np.empty((taus.shape[0], self._n))
-        batch, M = self._kernels.pinv_clip_batch, self._M
-        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
-        return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
+        self._kernel_data = np.ascontiguousarray(np.column_stack([self.T, self._lo, self._hi]))
+        self._set_kernels("pinv_clip", "pinv_clip_batch")
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:
         f = self.T.dot(tau)
@@ -121,7 +132,7 @@ class PseudoinverseAllocator:
         return Allocation(f, None, "solved")
 
 
-class ScaledPseudoinverseAllocator:
+class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
     """``pinv-scaled``: the pseudoinverse solution scaled down uniformly to fit the box."""
 
     name: ClassVar[str] = "pinv-scaled"
@@ -143,39 +154,11 @@ class ScaledPseudoinverseAllocator:
         self._lo, self._hi = lo, hi
         self._options = {"tolerance": tolerance}
         # kernel data: the same rows in columns 0-5, f_min / f_max in columns 6 / 7 (first n rows)
-        self._Mk = np.zeros((3 * n, 8))
-        self._Mk[:, :6] = self._M
-        self._Mk[:n, 6], self._Mk[:n, 7] = lo, hi
-        k = compiled_kernels()
-        self._kernel = None if k is None else k.pinv_scaled
-        self._kernels = k
-        if k is not None:
-            self._kernel(self._Mk, np.zeros(6), np.empty(n))          # warm-up, untimed
-
-    def reset(self) -> None:
-        pass
-
-    def solve(self, tau: np.ndarray) -> Allocation:
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_reference(tau)
-        out = _empty(self._n)
-        try:
-            kernel(self._Mk, tau, out)
-        except TypeError:
-            kernel(self._Mk, _retry_float(tau), out)
-        return new_allocation(out, None, "solved")
-
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The scaled pseudoinverse of every row of taus (N, 6); iterations -1, status solved."""
-        taus = _as_taus(taus)
-        if self._kernel is None:
-            return _batch_by_calls(self, taus)
-        F = np.empty((taus.shape[0], self._n))
-        batch, M = self._kernels.pinv_scaled_batch, self._Mk
-        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
-        return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
+        Mk = np.zeros((3 * n, 8))
+        Mk[:, :6] = self._M
+        Mk[:n, 6], Mk[:n, 7] = lo, hi
+        self._kernel_data = Mk
+        self._set_kernels("pinv_scaled", "pinv_scaled_batch")
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:
         n = self._n
