@@ -227,3 +227,21 @@ def test_importing_does_not_import_matplotlib():
     code = "import sys, allocbench.report, allocbench.compare; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_figures_drawn_with_a_helper_process_are_the_same_files(reported, tmp_path):
+    """write_report(jobs=2) draws HELPER_FIGURES in another process: byte-identical PNGs."""
+    import shutil
+
+    from allocbench.report import HELPER_FIGURES
+
+    copy = tmp_path / "copy"
+    shutil.copytree(reported, copy)
+    for f in (copy / "figures").glob("*.png"):
+        f.unlink()
+    write_report(copy, jobs=2)
+    names = sorted(p.name for p in (reported / "figures").glob("*.png"))
+    assert names == sorted(f"{key}.png" for key, _, _ in FIGURES) and set(HELPER_FIGURES) < {k for k, _, _ in FIGURES}
+    for name in names:
+        assert (copy / "figures" / name).read_bytes() == (reported / "figures" / name).read_bytes(), name
+    assert (copy / "report.md").read_text() == (reported / "report.md").read_text()

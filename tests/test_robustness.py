@@ -125,6 +125,39 @@ def test_the_report_lists_crashed_and_timed_out_allocators(isolated_run):
     assert "| plugins:Hang | **timeout** |" in text
 
 
+def test_parallel_flights_give_the_same_results_in_the_requested_order(circle_2s, reference_run, tmp_path):
+    """jobs = 2: two workers fly at once; crash and hang are still recorded, the others are bit for
+    bit the in-process flights, and outcomes, manifest and metrics.csv keep the requested order."""
+    names = ["pinv", "plugins:Abort", "plugins:Hang", "wls"]
+    in_flight, most = set(), [0]
+
+    def on_start(allocator, steps):
+        in_flight.add(allocator)
+        most[0] = max(most[0], len(in_flight))
+
+    result = fly(circle_2s, names, tmp_path, isolate=True, timeout=TIMEOUT_S, jobs=2, on_start=on_start,
+                 on_done=lambda o: in_flight.discard(o.allocator))
+    assert most[0] == 2 and not in_flight
+    assert [(o.allocator, o.status) for o in result.outcomes] == [
+        ("pinv", "completed"), ("plugins:Abort", "crashed"), ("plugins:Hang", "timeout"), ("wls", "completed")]
+    manifest = read_manifest(result.folder)
+    assert list(manifest["allocators"]) == names and manifest["jobs"] == 2 and manifest["complete"] is True
+    assert list(dict.fromkeys(read_metrics(result.folder)["allocator"])) == ["pinv", "wls"]
+    reference = {o.allocator: o for o in reference_run.outcomes}
+    for o in result.outcomes:
+        if o.run is not None:
+            assert_same_flight(o.run.timeseries, reference[o.allocator].run.timeseries)
+            assert _untimed(o.run.metrics) == _untimed(reference[o.allocator].run.metrics)
+
+
+def test_jobs_settings_are_checked(circle_2s, tmp_path):
+    with pytest.raises(RunRefused, match="jobs > 1 needs isolation"):
+        fly(circle_2s, ["pinv", "wls"], tmp_path, isolate=False, jobs=2)
+    with pytest.raises(RunRefused, match="jobs must be a whole number >= 1, got 0"):
+        fly(circle_2s, ["pinv", "wls"], tmp_path, jobs=0)
+    assert not (tmp_path / circle_2s.name).exists()
+
+
 def test_segfault_is_recorded_with_its_signal(circle_2s, tmp_path):
     result = fly(circle_2s, ["plugins:Segfault"], tmp_path, isolate=True)
     (o,) = result.outcomes
@@ -140,7 +173,7 @@ def test_exit_and_constructor_errors_in_a_worker_are_errors(circle_2s, tmp_path)
 
 def test_progress_reaches_the_parent_from_the_worker(circle_2s, tmp_path):
     calls = []
-    fly(circle_2s, ["pinv"], tmp_path, isolate=True, on_progress=lambda k, n: calls.append((k, n)))
+    fly(circle_2s, ["pinv"], tmp_path, isolate=True, on_progress=lambda a, k, n: calls.append((k, n)))
     steps = circle_2s.simulation.steps(circle_2s.trajectory.duration)
     assert calls and calls[-1] == (steps, steps)
     assert [k for k, _ in calls] == sorted(k for k, _ in calls)
@@ -178,8 +211,8 @@ def _interrupt_on(name: str):
         state["current"] = allocator
         state["started"].append(allocator)
 
-    def on_progress(k, steps):
-        if state["current"] == name and k > 0:
+    def on_progress(allocator, k, steps):
+        if allocator == name and k > 0:
             raise KeyboardInterrupt
 
     return state, on_start, on_progress
@@ -236,7 +269,7 @@ def test_ctrl_c_kills_a_hung_worker(circle_2s, tmp_path):
         sc = ab.parse_scenario(dump_toml(data) + f'[allocation.options."plugins:Hang"]\npidfile = "{pidfile}"\n')
     assert sc.allocation.options["plugins:Hang"] == {"pidfile": str(pidfile)}
 
-    def on_progress(k, steps):               # the first message comes before the hang
+    def on_progress(allocator, k, steps):    # the first message comes before the hang
         if pidfile.exists():
             raise KeyboardInterrupt
 
@@ -248,6 +281,32 @@ def test_ctrl_c_kills_a_hung_worker(circle_2s, tmp_path):
         time.sleep(0.05)
     assert not _alive(pid), f"worker {pid} survived Ctrl-C"
     assert read_manifest(tmp_path / "out" / sc.name)["complete"] is False
+
+
+def test_ctrl_c_with_parallel_flights_kills_every_worker_and_keeps_what_finished(circle_2s, tmp_path):
+    """jobs = 2: pinv and a hung plug-in fly together; Ctrl-C once wls is under way (pinv is done)."""
+    data = tomllib.loads(circle_2s.source_text)
+    pidfile = tmp_path / "hang.pid"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = ab.parse_scenario(dump_toml(data) + f'[allocation.options."plugins:Hang"]\npidfile = "{pidfile}"\n')
+    done = []
+
+    def on_progress(allocator, k, steps):
+        if allocator == "wls" and pidfile.exists():
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fly(sc, ["pinv", "plugins:Hang", "wls"], tmp_path / "out", jobs=2, on_progress=on_progress,
+            on_done=lambda o: done.append(o.allocator))
+    assert done == ["pinv"]
+    pid = int(pidfile.read_text())
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and _alive(pid):
+        time.sleep(0.05)
+    assert not _alive(pid), f"worker {pid} survived Ctrl-C"
+    manifest = read_manifest(tmp_path / "out" / sc.name)
+    assert manifest["complete"] is False and list(manifest["allocators"]) == ["pinv"]
 
 
 def _alive(pid: int) -> bool:

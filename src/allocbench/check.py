@@ -608,13 +608,14 @@ def check(results: Sequence[Path | str], baseline: Path | str, tolerances: Toler
 def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str, list[str]] | None = None,
                    command: list[str] | None = None,
                    on_start: Callable[[str, str, int], None] | None = None,
-                   on_progress: Callable[[int, int], None] | None = None,
-                   on_done: Callable[[str, Any], None] | None = None) -> list[Path]:
+                   on_progress: Callable[[str, str, int, int], None] | None = None,
+                   on_done: Callable[[str, Any], None] | None = None, jobs: int = 1) -> list[Path]:
     """Re-fly every baseline run's scenario.toml with the baseline's allocators and tolerance presets.
 
     Writes one run folder per scenario under `out_dir` (as `allocbench run --out out_dir` would)
-    and returns them. `only` = {scenario: [allocators]} re-flies just those. Callbacks:
-    on_start(scenario, allocator, steps), on_progress(k, steps), on_done(scenario, Outcome).
+    and returns them. `only` = {scenario: [allocators]} re-flies just those; `jobs` allocators fly
+    at once (runner.fly). Callbacks: on_start(scenario, allocator, steps),
+    on_progress(scenario, allocator, k, steps), on_done(scenario, Outcome).
     """
     from .results import read_scenario
     from .runner import fly
@@ -651,8 +652,9 @@ def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str,
         for i, (tolerance, names) in enumerate(groups.items()):
             result = fly(scenario, names, out_dir, tolerance=tolerance, resume=i > 0, command=command,
                          on_start=(lambda a, steps, s=scenario.name: on_start(s, a, steps)) if on_start else None,
-                         on_progress=on_progress,
-                         on_done=(lambda o, s=scenario.name: on_done(s, o)) if on_done else None)
+                         on_progress=(lambda a, k, n, s=scenario.name: on_progress(s, a, k, n)) if on_progress
+                         else None,
+                         on_done=(lambda o, s=scenario.name: on_done(s, o)) if on_done else None, jobs=jobs)
         written.append(result.folder)
     return written
 

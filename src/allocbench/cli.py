@@ -86,6 +86,34 @@ def _run_table(result):
     return table
 
 
+def _progress_callbacks(progress, width: int = 28):
+    """Callbacks for fly() / rerun_baseline() that keep one progress bar per allocator in flight
+    (several fly at once) and print every outcome that is not `completed`. They take the same
+    leading key as the caller gives: on_start(*key, steps), on_progress(*key, k, steps) and
+    on_done(*prefix, outcome) with key = (*prefix, outcome.allocator), e.g. key = (allocator,)
+    for fly and (scenario, allocator) for rerun_baseline."""
+    tasks: dict[tuple, int] = {}
+
+    def on_start(*args):
+        *key, steps = args
+        tasks[tuple(key)] = progress.add_task(" ".join(k[:16] for k in key)[:width], total=steps)
+
+    def on_progress(*args):
+        *key, k, steps = args
+        progress.update(tasks[tuple(key)], completed=k)
+
+    def on_done(*args):
+        *prefix, outcome = args
+        key = (*prefix, outcome.allocator)
+        if key in tasks:
+            progress.remove_task(tasks.pop(key))
+        if outcome.status != "completed":
+            err.print(f"[yellow]{': '.join(key)}: {outcome.status}:[/] {outcome.message}",
+                      highlight=False, soft_wrap=True)
+
+    return on_start, on_progress, on_done
+
+
 @app.command()
 def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
         allocator: Optional[List[str]] = typer.Option(None, "--allocator", "-a",
@@ -99,6 +127,9 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                                                     "(default: on with more than one allocator)."),
         timeout: Optional[float] = typer.Option(None, "--timeout", min=0.001,
                                                 help="Seconds per allocator flight (start-up not counted)."),
+        jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1,
+                                           help="Allocators flown at once, each in its own worker "
+                                                "(default: the number of cores; 1 for the quietest timing)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Fly scenarios once per allocator, print the table, write results and the report."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -119,31 +150,23 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     failed = False
     progress = Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                         TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    if jobs is None:
+        from .runner import default_jobs
+
+        jobs = default_jobs() if isolate is not False else 1
+    elif jobs > 1 and isolate is False:
+        raise InputError(["--jobs: flying allocators at once needs worker processes; drop --no-isolate"])
     with progress:
         for sc in loaded:
-            task = {"id": None}
-
-            def on_start(name, steps, sc=sc):
-                task["id"] = progress.add_task(f"{sc.name[:14]} {name}"[:28], total=steps)
-
-            def on_progress(k, steps):
-                progress.update(task["id"], completed=k)
-
-            def on_done(outcome):
-                if task["id"] is not None:
-                    progress.remove_task(task["id"])
-                if outcome.status != "completed":
-                    err.print(f"[yellow]{outcome.allocator}: {outcome.status}:[/] {outcome.message}",
-                              highlight=False, soft_wrap=True)
-
+            on_start, on_progress, on_done = _progress_callbacks(progress)
             result = fly(sc, list(allocator) if allocator else None, out_dir, tolerance=tolerance,
                          resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
-                         on_done=on_done, isolate=isolate, timeout=timeout)
+                         on_done=on_done, isolate=isolate, timeout=timeout, jobs=jobs)
             out.print(_run_table(result))
             if report:
                 from .report import write_report
 
-                err.print(f"report: {write_report(result.folder)}")
+                err.print(f"report: {write_report(result.folder, jobs=min(jobs, 2))}")
             failed |= not result.ok
     raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
 
@@ -263,6 +286,9 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
               markdown: Optional[Path] = typer.Option(None, "--markdown",
                                                       help="Append the report as Markdown to this file "
                                                            "(e.g. $GITHUB_STEP_SUMMARY)."),
+              jobs: int = typer.Option(1, "--jobs", "-j", min=1,
+                                       help="With --rerun: allocators re-flown at once (default 1: the "
+                                            "quietest timing; the gate compares timing ratios)."),
               quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """CI regression gate: accuracy against tight tolerances, solve times as ratios to the calibration.
 
@@ -295,21 +321,9 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
             progress = Progress(TextColumn("{task.description:<32}"), BarColumn(),
                                 TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), console=err,
                                 disable=quiet, transient=True)
-            task = {"id": None}
-
-            def on_start(scenario, name, steps):
-                task["id"] = progress.add_task(f"{scenario[:16]} {name}"[:32], total=steps)
-
-            def on_progress(k, steps):
-                progress.update(task["id"], completed=k)
-
-            def on_done(scenario, outcome):
-                progress.remove_task(task["id"])
-                task["id"] = None
-                if outcome.status != "completed":
-                    err.print(f"[yellow]{scenario}: {outcome.allocator}: {outcome.status}[/] {outcome.message}")
-
-            callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done)
+            on_start, on_progress, on_done = _progress_callbacks(progress, width=32)
+            callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done,
+                             jobs=jobs)
             progress.start()
             results = rerun_baseline(baseline, folder, **callbacks)
             if rerun_out is not None:

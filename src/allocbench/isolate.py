@@ -36,7 +36,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 PROGRESS_INTERVAL_S = 0.1        # at most this often a progress message from the worker
 STARTUP_LIMIT_S = 600.0          # a worker that has not reported "ready" by then is a timeout
@@ -44,7 +44,7 @@ STARTUP_LIMIT_S = 600.0          # a worker that has not reported "ready" by the
 POLL_S = 0.05                    # parent's wait granularity (Ctrl-C and deadlines are this prompt)
 DUMP_WAIT_S = 0.5                # after SIGUSR1, how long a hung worker gets to write its stack
 PRELOAD = ("allocbench.isolate", "allocbench.simulation", "allocbench.metrics",
-           "allocbench.allocators.reference", "allocbench.dynamics.kernels")
+           "allocbench.allocators.reference", "allocbench.dynamics.kernels", "allocbench.allocators.kernels")
 GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"     # pid of the process whose helpers must die with it
 
 
@@ -223,72 +223,135 @@ def _stop(proc) -> None:
     proc.join(5.0)
 
 
-def fly_one(scenario, allocator: str, *, tolerance: str | None = None, timeout: float | None = None,
-            on_progress: Callable[[int, int], None] | None = None, start_method: str | None = None,
-            startup_limit: float = STARTUP_LIMIT_S) -> WorkerResult:
-    """Fly `allocator` on `scenario` in a worker process and wait for it.
+class _Flight:
+    """One allocator flying in its worker process, serviced without blocking by fly_many."""
 
-    `timeout` (s) limits the flight from the worker's "ready" (start-up and imports are not
-    counted; they have their own `startup_limit`). A worker past its limit is sent SIGUSR1 (its
-    stack goes to the message) and then SIGKILL. `on_progress(k, steps)` is called in this process.
-    KeyboardInterrupt (or any exception from on_progress) kills the worker and propagates.
-    """
-    if timeout is not None and not timeout > 0:
-        raise ValueError(f"timeout must be > 0 s, got {timeout}")
-    ctx = context(start_method)
-    reader, writer = ctx.Pipe(duplex=False)
-    fd, crash_log = tempfile.mkstemp(prefix="allocbench-worker-", suffix=".log")
-    os.close(fd)
-    proc = ctx.Process(target=_worker, name=f"allocbench:{allocator}", daemon=True,
-                       args=(writer, scenario, allocator, tolerance, crash_log, PROGRESS_INTERVAL_S))
-    t_start = time.monotonic()
-    ready_at: float | None = None
-    message: tuple | None = None
-    try:
-        if ctx.get_start_method() == "forkserver":
-            # Start the server (and the resource tracker) with SIGINT ignored, so that Ctrl-C does not
-            # hit them mid-preload; the preload itself is waited for in proc.start(), interruptibly.
-            from multiprocessing import forkserver
+    def __init__(self, ctx, scenario, allocator: str, tolerance: str | None, timeout: float | None,
+                 startup_limit: float):
+        self.allocator = allocator
+        self.timeout = timeout
+        self.startup_limit = startup_limit
+        self.reader, writer = ctx.Pipe(duplex=False)
+        fd, self.crash_log = tempfile.mkstemp(prefix="allocbench-worker-", suffix=".log")
+        os.close(fd)
+        self.proc = ctx.Process(target=_worker, name=f"allocbench:{allocator}", daemon=True,
+                                args=(writer, scenario, allocator, tolerance, self.crash_log,
+                                      PROGRESS_INTERVAL_S))
+        self.t_start = time.monotonic()
+        self.ready_at: float | None = None
+        try:
+            with _sigint_ignored(ctx.get_start_method() == "spawn"), _helper_env():
+                self.proc.start()
+        finally:
+            writer.close()                            # the worker holds the only write end now
 
-            with _sigint_ignored(True), _helper_env():
-                forkserver.ensure_running()
-        with _sigint_ignored(ctx.get_start_method() == "spawn"), _helper_env():
-            proc.start()
-        writer.close()                                # the worker holds the only write end now
-        while message is None:
-            now = time.monotonic()
-            deadline = (t_start + startup_limit if ready_at is None
-                        else (ready_at + timeout if timeout is not None else math.inf))
-            if now >= deadline:
-                return _timed_out(proc, crash_log, ready_at, timeout, startup_limit, t_start)
-            if not reader.poll(min(POLL_S, deadline - now)):
-                continue
+    @property
+    def deadline(self) -> float:
+        if self.ready_at is None:
+            return self.t_start + self.startup_limit
+        return self.ready_at + self.timeout if self.timeout is not None else math.inf
+
+    def service(self, on_progress: Callable[[int, int], None] | None) -> WorkerResult | None:
+        """Read what the worker sent; the WorkerResult once the flight is over, else None."""
+        if time.monotonic() >= self.deadline:
+            return _timed_out(self.proc, self.crash_log, self.ready_at, self.timeout, self.startup_limit,
+                              self.t_start)
+        while self.reader.poll(0):
             try:
-                msg = reader.recv()
+                msg = self.reader.recv()
             except (EOFError, OSError):               # the worker ended without a result
-                break
+                return self._finish(None)
             if msg[0] == "ready":
-                ready_at = time.monotonic()
+                self.ready_at = time.monotonic()
             elif msg[0] == "progress":
                 if on_progress is not None:
                     on_progress(msg[1], msg[2])
             else:
-                message = msg
-        proc.join(5.0 if message is not None else 10.0)
-        wall = time.monotonic() - t_start
-        startup = (ready_at - t_start) if ready_at is not None else wall
+                return self._finish(msg)
+        return None
+
+    def _finish(self, message: tuple | None) -> WorkerResult:
+        self.proc.join(5.0 if message is not None else 10.0)
+        wall = time.monotonic() - self.t_start
+        startup = (self.ready_at - self.t_start) if self.ready_at is not None else wall
         if message is not None and message[0] == "done":
             return WorkerResult("ok", run=message[1], wall_s=wall, startup_s=startup)
         if message is not None:
             return WorkerResult("error", message=message[1], wall_s=wall, startup_s=startup)
-        return WorkerResult("crashed", message=_crash_text(proc, crash_log), wall_s=wall, startup_s=startup)
+        return WorkerResult("crashed", message=_crash_text(self.proc, self.crash_log), wall_s=wall,
+                            startup_s=startup)
+
+    def close(self) -> None:
+        """Kill the worker if it still runs and release the pipe and the crash log."""
+        _stop(self.proc)
+        with contextlib.suppress(Exception):
+            self.reader.close()
+        Path(self.crash_log).unlink(missing_ok=True)
+
+
+def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str | None = None,
+             timeout: float | None = None, start_method: str | None = None,
+             on_start: Callable[[str], None] | None = None,
+             on_progress: Callable[[str, int, int], None] | None = None,
+             startup_limit: float = STARTUP_LIMIT_S) -> Iterator[tuple[str, WorkerResult]]:
+    """Fly each allocator in its own worker, at most `jobs` at once, started in list order; yield
+    (allocator, WorkerResult) as each flight ends (completion order).
+
+    Everything happens in the calling thread: `on_start(allocator)` just before a worker starts,
+    `on_progress(allocator, k, steps)` as progress arrives. `timeout` (s) limits each flight from
+    its worker's "ready" (start-up and imports are not counted; they have `startup_limit`). A
+    worker past its limit is sent SIGUSR1 (its stack goes to the message) and then SIGKILL.
+    KeyboardInterrupt (or any exception from a callback, or closing the generator early) kills
+    every running worker and propagates.
+    """
+    from multiprocessing.connection import wait
+
+    if timeout is not None and not timeout > 0:
+        raise ValueError(f"timeout must be > 0 s, got {timeout}")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    ctx = context(start_method)
+    if ctx.get_start_method() == "forkserver":
+        # Start the server (and the resource tracker) with SIGINT ignored, so that Ctrl-C does not
+        # hit them mid-preload; the preload itself is waited for in Process.start(), interruptibly.
+        from multiprocessing import forkserver
+
+        with _sigint_ignored(True), _helper_env():
+            forkserver.ensure_running()
+    queue = list(allocators)
+    active: list[_Flight] = []
+    try:
+        while queue or active:
+            while queue and len(active) < jobs:
+                name = queue.pop(0)
+                if on_start is not None:
+                    on_start(name)
+                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit))
+            wait_s = min(POLL_S, max(0.0, min(f.deadline for f in active) - time.monotonic()))
+            wait([f.reader for f in active], timeout=wait_s)
+            for flight in list(active):
+                report = (None if on_progress is None
+                          else lambda k, steps, name=flight.allocator: on_progress(name, k, steps))
+                result = flight.service(report)
+                if result is not None:
+                    active.remove(flight)
+                    flight.close()
+                    yield flight.allocator, result
     finally:
-        _stop(proc)
-        with contextlib.suppress(Exception):
-            reader.close()
-        with contextlib.suppress(Exception):
-            writer.close()
-        Path(crash_log).unlink(missing_ok=True)
+        for flight in active:
+            flight.close()
+
+
+def fly_one(scenario, allocator: str, *, tolerance: str | None = None, timeout: float | None = None,
+            on_progress: Callable[[int, int], None] | None = None, start_method: str | None = None,
+            startup_limit: float = STARTUP_LIMIT_S) -> WorkerResult:
+    """Fly `allocator` on `scenario` in a worker process and wait for it (fly_many with one job);
+    `on_progress(k, steps)` is called in this process."""
+    report = None if on_progress is None else (lambda _name, k, steps: on_progress(k, steps))
+    for _, result in fly_many(scenario, [allocator], tolerance=tolerance, timeout=timeout,
+                              start_method=start_method, on_progress=report, startup_limit=startup_limit):
+        return result
+    raise AssertionError("fly_many yielded no result")
 
 
 def _crash_text(proc, crash_log: str) -> str:
@@ -322,5 +385,5 @@ def _timed_out(proc, crash_log: str, ready_at, timeout, startup_limit, t_start) 
                         wall_s=wall, startup_s=(ready_at - t_start) if ready_at is not None else wall)
 
 
-__all__ = ["WorkerResult", "fly_one", "context", "default_start_method", "signal_name", "where",
+__all__ = ["WorkerResult", "fly_one", "fly_many", "context", "default_start_method", "signal_name", "where",
            "PRELOAD", "STARTUP_LIMIT_S"]

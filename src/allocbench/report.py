@@ -529,16 +529,15 @@ def _save(fig, path: Path) -> None:
     atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=DPI))
 
 
-def write_figures(data: ReportData, history: Sequence[str] | None = None) -> dict[str, Path]:
-    """Write every figure of FIGURES into <folder>/figures; returns name -> path."""
-    if history is None:
-        subset = history_subset(data.flown)
-    else:
-        unknown = [h for h in history if h not in data.timeseries]
-        if unknown:
-            raise ResultsError(f"history: no timeseries for {', '.join(map(repr, unknown))}; "
-                               f"available: {', '.join(data.flown)}")
-        subset = [n for n in data.flown if n in history]
+# With write_figures(jobs > 1) a helper process draws these while this process draws the rest:
+# the helper first imports matplotlib and reads the folder (~1 s), so it gets the lighter share
+# (measured with 22 allocators: trajectory 1.1 s, wrench error 1.2 s, solve time 0.8 s; the other
+# three 3.6 s together).
+HELPER_FIGURES = ("trajectory", "wrench_error", "solve_time")
+
+
+def _draw(data: ReportData, keys: Sequence[str], subset: list[str]) -> dict[str, Path]:
+    """Draw and write the figures `keys` (FIGURES names); returns name -> path."""
     builders = {
         "trajectory": lambda: fig_trajectory(data),
         "thrust_history": lambda: fig_thrust_history(data, subset),
@@ -548,12 +547,57 @@ def write_figures(data: ReportData, history: Sequence[str] | None = None) -> dic
         "wrench_error": lambda: fig_wrench_error(data),
     }
     out = {}
-    for key, _, _ in FIGURES:
+    for key in keys:
         path = data.folder / "figures" / f"{key}.png"
         _save(builders[key](), path)
         out[key] = path
-    data.history = subset
     return out
+
+
+def _draw_in_helper(folder: Path, keys: Sequence[str], subset: list[str]) -> dict[str, Path]:
+    return _draw(load_report_data(folder), keys, subset)
+
+
+def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: int = 1) -> dict[str, Path]:
+    """Write every figure of FIGURES into <folder>/figures; returns name -> path.
+
+    jobs > 1: HELPER_FIGURES are drawn in a helper process (allocbench.isolate's start method;
+    under `allocbench run` its fork server is already up) while this one draws the others; the
+    files are the same as with jobs = 1. If the helper cannot be started, everything is drawn here."""
+    if history is None:
+        subset = history_subset(data.flown)
+    else:
+        unknown = [h for h in history if h not in data.timeseries]
+        if unknown:
+            raise ResultsError(f"history: no timeseries for {', '.join(map(repr, unknown))}; "
+                               f"available: {', '.join(data.flown)}")
+        subset = [n for n in data.flown if n in history]
+    keys = [key for key, _, _ in FIGURES]
+    pool = helper = None
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .isolate import context
+
+        try:
+            pool = ProcessPoolExecutor(1, mp_context=context())
+            helper = pool.submit(_draw_in_helper, data.folder, HELPER_FIGURES, subset)
+        except (OSError, ValueError, RuntimeError):
+            helper = None
+    try:
+        out = _draw(data, [k for k in keys if helper is None or k not in HELPER_FIGURES], subset)
+        if helper is not None:
+            from concurrent.futures.process import BrokenProcessPool
+
+            try:
+                out.update(helper.result())
+            except BrokenProcessPool:            # the helper died: draw its share here
+                out.update(_draw(data, HELPER_FIGURES, subset))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    data.history = subset
+    return {key: out[key] for key in keys}
 
 
 # --------------------------------------------------------------------------------------------
@@ -605,6 +649,7 @@ def _header_rows(data: ReportData) -> list[list[str]]:
         ["Date (UTC)", man.get("date_utc", "–")],
         ["CPU", man.get("cpu_model", "–")],
         ["Cores", str(man.get("cpu_cores", "–"))],
+        ["Flights at once", str(man.get("jobs", 1))],
         ["Python", man.get("python", "–")],
         ["Platform", man.get("platform", "–")],
         ["Scenario", f"`{man.get('scenario_name', sc.name)}`"],
@@ -674,15 +719,15 @@ def render_markdown(data: ReportData, figures: dict[str, Path]) -> str:
     return "\n".join(parts)
 
 
-def write_report(folder: Path, *, history: Sequence[str] | None = None) -> Path:
+def write_report(folder: Path, *, history: Sequence[str] | None = None, jobs: int = 1) -> Path:
     """Regenerate <folder>/report.md and <folder>/figures/*.png from the folder's files alone.
 
     Nothing is re-run. Every file is written atomically; report.md is written last.
-    `history` chooses the allocators of the thrust-history plot (default: see module docstring).
-    Returns the path of report.md.
+    `history` chooses the allocators of the thrust-history plot (default: see module docstring);
+    `jobs` > 1 draws some figures in a helper process (write_figures). Returns the path of report.md.
     """
     data = load_report_data(Path(folder))
-    figures = write_figures(data, history)
+    figures = write_figures(data, history, jobs=jobs)
     path = data.folder / "report.md"
     atomic_write_text(path, render_markdown(data, figures))
     return path

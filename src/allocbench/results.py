@@ -164,7 +164,20 @@ class RunWriter:
         self.manifest["allocators"][allocator] = {"outcome": outcome, "message": message}
         self._write_manifest()
 
-    def close(self, complete: bool) -> None:
+    def close(self, complete: bool, order: list[str] | None = None) -> None:
+        """Mark the run complete (or not). `order`: list the allocators in the manifest and
+        metrics.csv in this order (parallel flights finish in any order); others keep theirs."""
+        if order is not None:
+            rank = {n: i for i, n in enumerate(order)}
+            allocs = self.manifest["allocators"]
+            self.manifest["allocators"] = dict(sorted(allocs.items(), key=lambda kv: rank.get(kv[0], len(rank))))
+            if not self.metrics.empty:
+                sorted_metrics = self.metrics.sort_values(
+                    "allocator", key=lambda col: col.map(lambda a: rank.get(a, len(rank))),
+                    kind="stable", ignore_index=True)
+                if not sorted_metrics.equals(self.metrics):
+                    self.metrics = sorted_metrics
+                    atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
         self.manifest["complete"] = complete
         self._write_manifest()
 

@@ -160,21 +160,50 @@ def _with_notes(message: str, notes: list[str]) -> str:
 
 # --------------------------------------------------------------------------------------------
 
+# Families whose flights take longest: one-shot qpsolvers calls rebuild the solver every step,
+# 2-20x the wall time of any other flight of the same scenario (bench.md, manifest worker wall_s).
+SLOW_FAMILIES = ("qpsolvers",)
+
+
+def flight_order(names: list[str]) -> list[str]:
+    """The order parallel flights start in: the slow families first (longest-first scheduling,
+    so the workers finish together), otherwise as requested. Results keep the requested order."""
+    from .allocators.registry import specs
+
+    known = specs()
+    return sorted(names, key=lambda n: getattr(known.get(n), "family", None) not in SLOW_FAMILIES)
+
+
+def default_jobs() -> int:
+    """Cores this process may use: how many allocators `allocbench run` flies at once by default."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, tolerance: str | None = None,
         resume: bool = False, command: list[str] | None = None,
         on_start: Callable[[str, int], None] | None = None,
-        on_progress: Callable[[int, int], None] | None = None,
+        on_progress: Callable[[str, int, int], None] | None = None,
         on_done: Callable[[Outcome], None] | None = None,
-        isolate: bool | None = None, timeout: float | None = None,
+        isolate: bool | None = None, timeout: float | None = None, jobs: int = 1,
         max_timeseries_bytes: int | None = DEFAULT_MAX_TIMESERIES_BYTES,
         start_method: str | None = None) -> ScenarioResult:
     """Fly `scenario` once per allocator, writing each one's results as soon as it finishes.
 
     isolate: fly each allocator in a worker process (None: when more than one allocator is
-        requested, or when a timeout is given). timeout: seconds per allocator flight in its
-        worker (start-up excluded); needs isolation. max_timeseries_bytes: refuse a scenario
-        whose per-allocator timeseries estimate (steps x columns x 8 B) exceeds it (None: no
-        limit). start_method: "forkserver" (default where available) or "spawn".
+        requested, or when a timeout is given). jobs: how many isolated allocators fly at once
+        (each in its own worker, on its own core; results are identical to jobs = 1, only the
+        wall time changes). timeout: seconds per allocator flight in its worker (start-up
+        excluded); needs isolation. max_timeseries_bytes: refuse a scenario whose per-allocator
+        timeseries estimate (steps x columns x 8 B) exceeds it (None: no limit). start_method:
+        "forkserver" (default where available) or "spawn".
+    Callbacks run in this thread: on_start(allocator, steps), on_progress(allocator, k, steps),
+    on_done(Outcome). Outcomes, the manifest and metrics.csv are in the requested order whatever
+    the order the flights end in.
     Raises RunRefused (a ResultsError) before touching the folder when a limit or a setting
     rules the run out. KeyboardInterrupt propagates after the manifest is closed incomplete.
     """
@@ -182,6 +211,10 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout)
                                     and timeout > 0):
         raise RunRefused(f"timeout must be a finite number of seconds > 0, got {timeout!r}")
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise RunRefused(f"jobs must be a whole number >= 1, got {jobs!r}")
+    if jobs > 1 and isolate is False:
+        raise RunRefused("jobs > 1 needs isolation (parallel flights run in worker processes)")
     if isolate is None:
         isolate = len(names) > 1 or timeout is not None
     if timeout is not None and not isolate:
@@ -201,30 +234,43 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     done = writer.finished() if resume else set()
     result = ScenarioResult(scenario, folder)
     steps = scenario.simulation.steps(scenario.trajectory.duration)
+    todo = [n for n in dict.fromkeys(names) if n not in done]
+    if isolate:
+        writer.manifest["jobs"] = min(jobs, max(1, len(todo)))
+
+    def record(outcome: Outcome) -> None:
+        if outcome.run is not None:
+            outcome.run.message = outcome.message = _with_notes(outcome.run.message, notes)
+            writer.add(outcome.run)
+        else:
+            outcome.message = _with_notes(outcome.message, notes)
+            writer.add_failure(outcome.allocator, outcome.status, outcome.message)
+        result.outcomes.append(outcome)
+        if on_done:
+            on_done(outcome)
+
     complete = False
     try:
-        for name in names:
-            if name in done:
-                continue
-            if on_start:
-                on_start(name, steps)
-            if isolate:
-                outcome = _fly_isolated(scenario, name, tolerance, timeout, on_progress, start_method)
-            else:
-                outcome = _fly_here(scenario, name, tolerance, on_progress)
-            if outcome.run is not None:
-                outcome.run.message = outcome.message = _with_notes(outcome.run.message, notes)
-                writer.add(outcome.run)
-            else:
-                outcome.message = _with_notes(outcome.message, notes)
-                writer.add_failure(name, outcome.status, outcome.message)
-            done.add(name)
-            result.outcomes.append(outcome)
-            if on_done:
-                on_done(outcome)
+        if isolate:
+            from .isolate import fly_many
+
+            flights = fly_many(scenario, flight_order(todo) if jobs > 1 else todo, jobs=jobs, tolerance=tolerance, timeout=timeout,
+                               start_method=start_method,
+                               on_start=(lambda name: on_start(name, steps)) if on_start else None,
+                               on_progress=on_progress)
+            for name, res in flights:
+                record(_isolated_outcome(scenario, name, res))
+        else:
+            for name in todo:
+                if on_start:
+                    on_start(name, steps)
+                record(_fly_here(scenario, name, tolerance,
+                                 (lambda k, n, name=name: on_progress(name, k, n)) if on_progress else None))
         complete = True
     finally:
-        writer.close(complete)
+        order = {n: i for i, n in enumerate(names)}
+        result.outcomes.sort(key=lambda o: order.get(o.allocator, len(order)))
+        writer.close(complete, order=names)
     return result
 
 
@@ -238,12 +284,7 @@ def _fly_here(scenario: Scenario, name: str, tolerance: str | None,
     return Outcome(name, run.status, run.message, run)
 
 
-def _fly_isolated(scenario: Scenario, name: str, tolerance: str | None, timeout: float | None,
-                  on_progress: Callable[[int, int], None] | None, start_method: str | None) -> Outcome:
-    from .isolate import fly_one
-
-    res = fly_one(scenario, name, tolerance=tolerance, timeout=timeout, on_progress=on_progress,
-                  start_method=start_method)
+def _isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
     if res.status != "ok":
         return Outcome(name, res.status, res.message)
     run = res.run
@@ -253,5 +294,5 @@ def _fly_isolated(scenario: Scenario, name: str, tolerance: str | None, timeout:
 
 
 __all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
-           "timeseries_bytes", "check_resources", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
+           "timeseries_bytes", "check_resources", "default_jobs", "flight_order", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
            "OUTCOMES"]
