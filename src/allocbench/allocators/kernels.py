@@ -503,24 +503,39 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
 
 # --------------------------------------------------------------------------- lane-parallel ADMM
 
-_LANES = 4          # demands advanced together in registers (one 256-bit vector of float64)
-_CHUNKS = 8         # lanes in flight = _LANES * _CHUNKS
+_LANES = 8          # demands advanced together in registers (two 256-bit vectors of float64)
+_CHUNKS = 8         # lanes in flight = _LANES * _CHUNKS (measured: 4 x 8 lanes 0.67 us per QP,
+                    # 8 x 8 0.52 us, 16 x 2 0.54 us; two output rows per pass spill registers)
 
 
 @njit(inline="always")
-def _acc4(M, col, X, rows, b):
-    """sum_k M[k, col] * X[k, b + l] for the 4 lanes l, each summed in index order."""
-    a0 = 0.0
-    a1 = 0.0
-    a2 = 0.0
-    a3 = 0.0
+def _acc8(M, col, X, rows, b):
+    """sum_k M[k, col] * X[k, b + l] for the 8 lanes l, each summed in index order."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
     for k in range(rows):
         m = M[k, col]
         a0 += m * X[k, b]
         a1 += m * X[k, b + 1]
         a2 += m * X[k, b + 2]
         a3 += m * X[k, b + 3]
-    return a0, a1, a2, a3
+        a4 += m * X[k, b + 4]
+        a5 += m * X[k, b + 5]
+        a6 += m * X[k, b + 6]
+        a7 += m * X[k, b + 7]
+    return a0, a1, a2, a3, a4, a5, a6, a7
+
+
+@njit(inline="always")
+def _put8(Y, i, b, x0, x1, x2, x3, x4, x5, x6, x7):
+    """Y[i, b:b + 8] = x0..x7 (after every load of the group: see admm_paper_lanes)."""
+    Y[i, b] = x0
+    Y[i, b + 1] = x1
+    Y[i, b + 2] = x2
+    Y[i, b + 3] = x3
+    Y[i, b + 4] = x4
+    Y[i, b + 5] = x5
+    Y[i, b + 6] = x6
+    Y[i, b + 7] = x7
 
 
 @njit(inline="always")
@@ -540,7 +555,7 @@ def _admm_lane_start(AT, taus, row, b, tb, a, n):
 def admm_paper_lanes(ws, taus, F, its):
     """``admm_paper_batch`` with the demands interleaved: _LANES * _CHUNKS lanes (independent
     demands, cold start) advance one iteration per sweep, structure-of-arrays, so that the
-    matrix-vector products run over 4 lanes at a time; a lane whose demand has finished (step
+    matrix-vector products run over 8 lanes at a time; a lane whose demand has finished (step
     test or cap) is refilled with the next row.  Every lane does exactly the arithmetic of
     admm_paper, in the same order: the rows are bit-identical to admm_paper_batch."""
     n = F.shape[1]
@@ -590,31 +605,19 @@ def admm_paper_lanes(ws, taus, F, its):
             # (all loads of a lane group before its stores: the arrays may alias as far as LLVM
             # knows, and a store between the loads stops the SLP vectoriser)
             for i in range(n):                  # r = 2 rho2 s - rho2 v + K^T lambda
-                a0, a1, a2, a3 = _acc4(K, i, lam, 6, b)
-                x0 = two_rho2 * s[i, b] - rho2 * v[i, b] + a0
-                x1 = two_rho2 * s[i, b + 1] - rho2 * v[i, b + 1] + a1
-                x2 = two_rho2 * s[i, b + 2] - rho2 * v[i, b + 2] + a2
-                x3 = two_rho2 * s[i, b + 3] - rho2 * v[i, b + 3] + a3
-                r[i, b] = x0
-                r[i, b + 1] = x1
-                r[i, b + 2] = x2
-                r[i, b + 3] = x3
+                a0, a1, a2, a3, a4, a5, a6, a7 = _acc8(K, i, lam, 6, b)
+                _put8(r, i, b,
+                      two_rho2 * s[i, b] - rho2 * v[i, b] + a0, two_rho2 * s[i, b + 1] - rho2 * v[i, b + 1] + a1,
+                      two_rho2 * s[i, b + 2] - rho2 * v[i, b + 2] + a2, two_rho2 * s[i, b + 3] - rho2 * v[i, b + 3] + a3,
+                      two_rho2 * s[i, b + 4] - rho2 * v[i, b + 4] + a4, two_rho2 * s[i, b + 5] - rho2 * v[i, b + 5] + a5,
+                      two_rho2 * s[i, b + 6] - rho2 * v[i, b + 6] + a6, two_rho2 * s[i, b + 7] - rho2 * v[i, b + 7] + a7)
             for i in range(n):                  # f' = a + Q^-1 r
-                a0, a1, a2, a3 = _acc4(QiT, i, r, n, b)
-                x0 = a[i, b] + a0
-                x1 = a[i, b + 1] + a1
-                x2 = a[i, b + 2] + a2
-                x3 = a[i, b + 3] + a3
-                fn[i, b] = x0
-                fn[i, b + 1] = x1
-                fn[i, b + 2] = x2
-                fn[i, b + 3] = x3
+                a0, a1, a2, a3, a4, a5, a6, a7 = _acc8(QiT, i, r, n, b)
+                _put8(fn, i, b, a[i, b] + a0, a[i, b + 1] + a1, a[i, b + 2] + a2, a[i, b + 3] + a3,
+                      a[i, b + 4] + a4, a[i, b + 5] + a5, a[i, b + 6] + a6, a[i, b + 7] + a7)
             for j in range(6):                  # K f'
-                a0, a1, a2, a3 = _acc4(KT, j, fn, n, b)
-                kf[j, b] = a0
-                kf[j, b + 1] = a1
-                kf[j, b + 2] = a2
-                kf[j, b + 3] = a3
+                a0, a1, a2, a3, a4, a5, a6, a7 = _acc8(KT, j, fn, n, b)
+                _put8(kf, j, b, a0, a1, a2, a3, a4, a5, a6, a7)
         for b in range(B):
             d2[b] = 0.0
             nf2[b] = 0.0
