@@ -324,3 +324,39 @@ def test_main_writes_a_folder(tmp_path, capsys):
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["allocator"]) == {"wls", "pinv"} and set(summary["tolerance"]) == {"default"}
     assert "### Tolerance preset `default`" in capsys.readouterr().out
+
+
+class BatchRaises(ClippedPinvLiar):
+    def solve_batch(self, taus, threads=1):
+        raise RuntimeError("batch boom")
+
+
+@pytest.mark.parametrize("name", ["admm", "wls", "pinv-redistributed"])
+def test_batch_mode_gives_the_per_call_answers_on_the_random_set(problem, name):
+    """--batch: one solve_batch call for the random set; every row is the cold per-call answer
+    (same thrust error and cost gap bit for bit, same iterations and status); each row gets the
+    call's mean time; the smooth set (warm starts) stays per call."""
+    kw = dict(tolerances=("default",), samples=80, smooth_steps=30, seed=3)
+    per_call = bench.run_bench(problem, [name], **kw)
+    batched = bench.run_bench(problem, [name], batch=True, **kw)
+    rnd_c, rnd_b = (d[d["set"] == "random"].reset_index(drop=True) for d in (per_call, batched))
+    assert (rnd_b["mode"] == "batch").all() and (rnd_c["mode"] == "call").all()
+    assert (batched.loc[batched["set"] == "smooth", "mode"] == "call").all()
+    for col in ("thrust_error_N", "cost_gap_rel", "kkt_residual", "success", "correct", "status"):
+        assert rnd_b[col].tolist() == rnd_c[col].tolist(), col
+    np.testing.assert_array_equal(rnd_b["iterations"].to_numpy(), rnd_c["iterations"].to_numpy())
+    assert rnd_b["time_ns"].nunique() == 1 and rnd_b["time_ns"].iloc[0] > 0
+    summary = bench.summarise(batched)
+    row = summary[(summary["set"] == "random")].iloc[0]
+    assert row["mode"] == "batch" and row["time_p50_us"] == row["time_max_us"]
+    assert "random (batch)" in bench.render_markdown(summary, {"scenario": "x"})
+
+
+def test_a_raising_batch_fails_every_row_and_per_call_allocators_are_untouched(problem):
+    df = bench.run_bench(problem, [("batch-raises", BatchRaises), ("liar", ClippedPinvLiar)], batch=True,
+                         samples=20, smooth_steps=0)
+    bad = df[df["allocator"] == "batch-raises"]
+    assert (bad["mode"] == "batch").all() and not bad["usable"].any()
+    assert set(bad["error"]) == {"solve_batch raised RuntimeError: batch boom"}
+    liar = df[df["allocator"] == "liar"]
+    assert (liar["mode"] == "call").all() and liar["usable"].all()

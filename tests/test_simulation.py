@@ -13,7 +13,7 @@ import allocbench as ab
 from allocbench.metrics import compute_metrics
 from allocbench.results import read_metrics, read_timeseries
 from allocbench.runner import fly
-from conftest import dump_toml, short
+from conftest import CIRCLE, dump_toml, short
 
 
 def hold_scenario(circle_data, dt=0.005, duration=6.0):
@@ -148,3 +148,130 @@ def test_full_bundled_scenario_with_pinv_and_admm(tmp_path, path):
     assert 0.1 < value["pinv", "saturation_fraction"] < 0.6
     assert value["admm", "position_rmse_m"] < value["pinv", "position_rmse_m"]
     assert value["admm", "iterations_max"] <= 20
+
+
+# --------------------------------------------------------------------------------------------
+# the compiled loop (dynamics.kernels.loop_prelude / loop_advance) against the numpy loop
+
+def _fly_both(sc, allocator, **kw):
+    """The same flight with simulation._fly_compiled and with the numpy reference loop."""
+    from allocbench import simulation
+
+    compiled = ab.simulate(sc, allocator, **kw)
+    original = simulation._fly_compiled
+    simulation._fly_compiled = simulation._fly_reference
+    try:
+        reference = ab.simulate(sc, allocator, **kw)
+    finally:
+        simulation._fly_compiled = original
+    return compiled, reference
+
+
+def _assert_same_flight(a, b, tol=1e-12):
+    ta, tb = a.timeseries, b.timeseries
+    assert list(ta.columns) == list(tb.columns) and len(ta) == len(tb)
+    assert (a.status, a.message) == (b.status, b.message)
+    assert ta["status"].tolist() == tb["status"].tolist()
+    assert ta["iterations"].astype("float").fillna(-1).tolist() == tb["iterations"].astype("float").fillna(-1).tolist()
+    num = [c for c in ta.columns if c not in ("status", "iterations", "solve_time_ns")]
+    x, y = ta[num].to_numpy(), tb[num].to_numpy()
+    scale = np.maximum(1.0, np.abs(y))
+    assert np.nanmax(np.abs(x - y) / scale) <= tol, num[int(np.nanargmax(np.max(np.abs(x - y) / scale, axis=0)))]
+    for key in a.metrics:
+        if "time" not in key:
+            assert a.metrics[key] == pytest.approx(b.metrics[key], rel=1e-9, abs=1e-12, nan_ok=True), key
+
+
+@pytest.mark.parametrize("faults", [
+    [],
+    [{"time": 1.0, "thruster": "T3", "kind": "off", "known_to_allocator": False}],
+    [{"time": 0.5, "thruster": "T5", "kind": "stuck", "value": 10.0},
+     {"time": 1.5, "thruster": "T2", "kind": "efficiency", "value": 0.5}],
+    [{"time": 0.0, "thruster": "T7", "kind": "efficiency", "value": 0.3, "known_to_allocator": False},
+     {"time": 1.2, "thruster": "T1", "kind": "off"}],
+], ids=["none", "unknown-off", "stuck+efficiency", "efficiency-at-0+off"])
+@pytest.mark.parametrize("allocator", ["pinv", "wls"])
+def test_compiled_loop_is_the_numpy_loop(circle_data, faults, allocator):
+    d = short(circle_data, 2.5)
+    d["faults"] = faults
+    d["current"] = {"speed": 0.3, "angle_of_attack_deg": 0.0, "sideslip_deg": 30.0}
+    sc = ab.parse_scenario(dump_toml(d))
+    _assert_same_flight(*_fly_both(sc, allocator))
+
+
+def test_compiled_loop_is_the_numpy_loop_with_tangent_heading_substeps_and_waypoints(circle_data):
+    d = short(circle_data, 3.0)
+    d["trajectory"]["heading"] = "tangent"
+    d["simulation"]["substeps"] = 3
+    _assert_same_flight(*_fly_both(ab.parse_scenario(dump_toml(d)), "admm"))
+    w = short(circle_data, 3.0)
+    w["trajectory"] = {"kind": "waypoints", "duration": 3.0, "heading": "fixed",
+                       "waypoints": [[0, 0, 0, 0], [1.0, 0.5, 0.2, 90], [0.5, -0.5, 0.0, -170]]}
+    _assert_same_flight(*_fly_both(ab.parse_scenario(dump_toml(w)), "pinv"))
+
+
+def test_compiled_loop_diverges_where_the_numpy_loop_does(circle_data):
+    d = short(circle_data, 10.0)
+    d["thrusters"]["max_thrust"] = -44.0            # every thruster pushes backwards
+    sc = ab.parse_scenario(dump_toml(d))
+    a, b = _fly_both(sc, "pinv", reference=False, initial_eta=[30.0, 0, 0, 0, 0, 0])
+    assert a.status == "diverged" and "position error" in a.message
+    _assert_same_flight(a, b)
+    d = short(circle_data, 20.0)                     # losing T5 and T6 pitches the vehicle over
+    d["faults"] = [{"time": 0.5, "thruster": "T5", "kind": "off"}, {"time": 0.5, "thruster": "T6", "kind": "off"}]
+    a, b = _fly_both(ab.parse_scenario(dump_toml(d)), "pinv", reference=False)
+    assert a.message == "t = 2.52 s: pitch 86 deg is near the Euler singularity"
+    _assert_same_flight(a, b)
+
+
+@pytest.mark.parametrize("kind", ["helix-fixed", "circle-tangent", "no-ramp", "hold", "waypoints"])
+def test_reference_table_is_the_reference_at_every_step(circle_data, kind):
+    from allocbench.control import Reference
+
+    d = copy.deepcopy(circle_data)
+    tr = d["trajectory"]
+    if kind == "circle-tangent":
+        tr.update(kind="circle", heading="tangent")
+    elif kind == "no-ramp":
+        tr["ramp_time"] = 0.0
+    elif kind == "hold":
+        d["trajectory"] = {"kind": "hold", "duration": 5.0, "heading": "fixed", "heading_deg": 30.0}
+    elif kind == "waypoints":
+        d["trajectory"] = {"kind": "waypoints", "duration": 6.0, "heading": "fixed",
+                           "waypoints": [[0, 0, 0, 0], [2, 1, 0.5, 170], [0, 2, 0, -170], [1, 1, 1, 10]]}
+    sc = ab.parse_scenario(dump_toml(d))
+    ref = Reference(sc.trajectory)
+    times = np.arange(sc.simulation.steps(sc.trajectory.duration)) * sc.simulation.dt
+    table = ref.table(times)
+    one_by_one = np.array([np.concatenate(ref(t)) for t in times.tolist()])
+    assert np.array_equal(table[:, :18], one_by_one) and np.array_equal(table[:, 18], times)
+
+
+def test_vectorised_ramped_time_is_the_scalar_one():
+    from allocbench.control import _ramped_times, ramped_time
+
+    for ramp in (0.0, 3.0, 5.0):
+        t = np.linspace(0.0, 12.0, 1201)           # (simulation times are >= 0)
+        vec = np.stack(_ramped_times(t, ramp), axis=1)
+        assert np.array_equal(vec, np.array([ramped_time(x, ramp) for x in t.tolist()]))
+
+
+def test_result_check_kernel_agrees_with_numpy_on_edge_cases():
+    from allocbench.allocators.base import Allocation
+    from allocbench.simulation import BOUND_SLACK, _ResultCheck
+
+    problem = ab.allocation_problem(ab.load_scenario(CIRCLE))
+    check = _ResultCheck(problem)
+    assert check._kernel is not None
+    slack = BOUND_SLACK * 110.0
+    rng = np.random.default_rng(5)
+    cases = [np.full(8, 10.0), np.full(8, 65.0 + 0.5 * slack), np.full(8, 65.0 + 2 * slack),
+             np.full(8, -45.0 - 2 * slack), np.r_[np.nan, np.zeros(7)], np.r_[np.zeros(7), np.inf],
+             np.r_[np.zeros(7), -np.inf]] + [rng.uniform(-46, 66, 8) for _ in range(200)]
+    whys = set()
+    for f in cases:
+        a, b = check(Allocation(f, 1, "solved")), check._numpy(f)
+        assert a[1] == b[1]
+        assert (a[0] is None and b[0] is None) or np.array_equal(a[0], b[0])
+        whys.add(a[1])
+    assert whys == {"", "thrust is not finite", "thrust outside the bounds"}

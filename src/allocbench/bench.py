@@ -34,9 +34,13 @@ Timing (DESIGN §6, reference/solvers.md §5-§6)
   (K f, f uniform in the box; not the timed demands), then `reset()`.
 - The garbage collector is disabled around each timed loop (collected before it).
 - Per-call timing is kept clean by construction: `_time_sequence` only calls and stores the raw
-  answers; everything else happens in `_evaluate`. A batch allocator (one call for many
-  demands) would get its own `_time_sequence` variant that times the batch call and records
-  `time_ns = total / N` per row; the evaluation and the summary would not change.
+  answers; everything else happens in `_evaluate`.
+- Batch mode (`batch=True`, `allocbench bench --batch`): on the random set (independent cold
+  demands) an allocator with `solve_batch(taus) -> (F, iterations, status)` is timed as one
+  call over the whole set (`_time_batch`), each row getting `time_ns = total / N` and
+  `mode = "batch"`; its answers go through the same `_evaluate`. Allocators without
+  `solve_batch`, and the smooth set (warm starts), keep the per-call path (`mode = "call"`).
+  Batch times are throughput, not latency: p50 = p99 = max = the mean.
 
 Reference and metrics (per step, all against the exact reference f* of problem (6) from
 `allocators.reference.reference_solutions`, computed once per demand set, untimed)
@@ -401,6 +405,31 @@ def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
     return raw
 
 
+def _time_batch(alloc: Any, taus: np.ndarray, threads: int = 1) -> _Raw:
+    """One timed call of alloc.solve_batch over every row of taus (each row cold); every row gets
+    the mean time. A raising call fails every row."""
+    n = len(taus)
+    raw = _Raw(results=[None] * n, time_ns=np.zeros(n, dtype=np.int64), errors=[None] * n)
+    taus = np.ascontiguousarray(taus, dtype=float)
+    gc.collect()
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        t0 = time.perf_counter_ns()
+        try:
+            F, iterations, status = alloc.solve_batch(taus, threads=threads)
+        except Exception as exc:
+            raw.time_ns[:] = (time.perf_counter_ns() - t0) // max(n, 1)
+            raw.errors = [f"solve_batch raised {type(exc).__name__}: {exc}"] * n
+            return raw
+        raw.time_ns[:] = (time.perf_counter_ns() - t0) // max(n, 1)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    raw.results = [Allocation(F[k], int(iterations[k]), str(status[k])) for k in range(n)]
+    return raw
+
+
 def _failed_frame(n: int, error: str) -> dict[str, Any]:
     nan = np.full(n, np.nan)
     return {"time_ns": nan, "status": ["failed"] * n, "iterations": nan, "usable": np.zeros(n, bool),
@@ -493,7 +522,8 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
               outside_share: float = 0.2, seed: int = 0, smooth_steps: int = 500,
               progress: Progress | None = None, *,
               options: Mapping[str, Mapping[str, Any]] | None = None,
-              max_steps: Mapping[str, int] | None = None) -> pd.DataFrame:
+              max_steps: Mapping[str, int] | None = None, batch: bool = False,
+              batch_threads: int = 1) -> pd.DataFrame:
     """Benchmark `allocators` on the random and smooth demand sets -> one row per step.
 
     allocators: registry names (anything `make_allocator` takes, e.g. "daqp", "module:Class"),
@@ -504,9 +534,11 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
       random set: N demands with the same share outside (the first ones of each kind); smooth
       set: the first N steps. `step` keeps the index in the full set, so rows stay comparable.
     progress(label, done, total): called after each (allocator, tolerance, set) block.
+    batch: time the random set with one `solve_batch` call where the allocator has one
+      (`_time_batch`, `batch_threads` threads; module docstring); `mode` says which path ran.
 
     Columns: allocator, tolerance, set, step, outside (demand unattainable, by LP), time_ns
-    (perf_counter_ns around solve; NaN when not called), status (the allocator's own; "failed"
+    (perf_counter_ns around solve, or the batch call / N; NaN when not called), mode (call | batch), status (the allocator's own; "failed"
     when it raised or could not be built), iterations, usable, error, thrust_error_N,
     cost_gap_rel, wrench_residual, kkt_residual, success, correct, setup_time_ms.
     See the module docstring for the definitions. An allocator that cannot be built, or raises,
@@ -547,8 +579,15 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
                 idx = _subsample(outside, cap, cold)
                 count = len(idx)
                 taus_k, ref_k = taus[idx], refs[set_name][idx]
+                mode = "batch" if batch and cold and hasattr(alloc, "solve_batch") else "call"
                 if build_error is not None:
                     cols = _failed_frame(count, build_error)
+                elif mode == "batch":
+                    try:
+                        alloc.solve_batch(np.array(warmup))    # warm-up, untimed, ignored
+                    except Exception:
+                        pass
+                    cols = _evaluate(problem, taus_k, ref_k, _time_batch(alloc, taus_k, batch_threads))
                 else:
                     for tau in warmup:                         # warm-up, untimed, ignored
                         try:
@@ -564,7 +603,7 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
                 solved = np.array([s == "solved" for s in cols["status"]], dtype=bool)
                 frame = pd.DataFrame({
                     "allocator": label, "tolerance": tol, "set": set_name,
-                    "step": idx, "outside": outside[idx], **cols,
+                    "step": idx, "outside": outside[idx], "mode": mode, **cols,
                     "success": success, "correct": solved == success, "setup_time_ms": setup_ms})
                 frames.append(frame)
                 done += 1
@@ -580,7 +619,7 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
 # ------------------------------------------------------------------------------------------
 # summary
 
-SUMMARY_COLUMNS = ["allocator", "tolerance", "set", "steps", "success_rate_pct", "correct_rate_pct",
+SUMMARY_COLUMNS = ["allocator", "tolerance", "set", "mode", "steps", "success_rate_pct", "correct_rate_pct",
                    "success_inside_pct", "success_outside_pct", "failed_steps", "time_p50_us",
                    "time_p99_us", "time_max_us", "time_shm_us", "time_shm_ratio", "cost_gap_rel_max",
                    "thrust_error_max_N", "iterations_mean", "setup_time_ms"]
@@ -620,7 +659,8 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
             return float(np.nanmax(v)) if np.any(~np.isnan(v)) else float("nan")
 
         rows.append({
-            "allocator": alloc, "tolerance": tol, "set": set_name, "steps": len(g),
+            "allocator": alloc, "tolerance": tol, "set": set_name,
+            "mode": str(g["mode"].iloc[0]) if "mode" in g else "call", "steps": len(g),
             "success_rate_pct": _pct(success), "correct_rate_pct": _pct(g["correct"].to_numpy(bool)),
             "success_inside_pct": _pct(success[~outside]), "success_outside_pct": _pct(success[outside]),
             "failed_steps": int((~g["usable"].to_numpy(bool)).sum()),
@@ -733,7 +773,7 @@ def render_markdown(summary: pd.DataFrame, meta: Mapping[str, Any]) -> str:
     for tol in dict.fromkeys(summary["tolerance"]):
         tol_f, tol_J = ACCURACY[tol]
         sub = summary[summary["tolerance"] == tol]
-        rows = [[r.allocator, r.set, _fmt(r.success_rate_pct, "pct"), _fmt(r.correct_rate_pct, "pct"),
+        rows = [[r.allocator, r.set if getattr(r, "mode", "call") == "call" else f"{r.set} (batch)", _fmt(r.success_rate_pct, "pct"), _fmt(r.correct_rate_pct, "pct"),
                  f"{_fmt(r.success_inside_pct, 'pct')} / {_fmt(r.success_outside_pct, 'pct')}",
                  _fmt(r.failed_steps, "int"), _fmt(r.time_p50_us, "us"), _fmt(r.time_p99_us, "us"),
                  _fmt(r.time_max_us, "us"), _fmt(r.time_shm_us, "us"), _fmt(r.time_shm_ratio, "ratio"),
@@ -761,7 +801,9 @@ def render_markdown(summary: pd.DataFrame, meta: Mapping[str, Any]) -> str:
         "- **p50 / p99 / max**: over every timed call, successful or not. Timed region: "
         "`perf_counter_ns` around `solve` only; garbage collector off; 5 untimed warm-up calls.\n"
         "- **random** set: every demand solved cold (`reset()` untimed before each solve); "
-        "**smooth** set: one sequence, warm starts kept.\n"
+        "**smooth** set: one sequence, warm starts kept. **(batch)**: the random set solved by one "
+        "`solve_batch` call, every demand from the cold start; its times are the call's wall time / N "
+        "(throughput: p50 = p99 = max).\n"
         "- **inside / outside**: demand attainable or not (exact LP test).\n")
     notes = list(meta.get("notes", []))
     if notes:
@@ -804,7 +846,8 @@ def bench_scenario(scenario_path: Path | str, *, samples: int = 1000,
                    allocators: Sequence[str] | None = None, out: Path | str | None = None,
                    outside_share: float = 0.2, seed: int = 0, smooth_steps: int = 500,
                    max_steps: Mapping[str, int] | None = None, progress: Progress | None = None,
-                   command: Sequence[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+                   command: Sequence[str] | None = None, batch: bool = False
+                   ) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """Load a scenario, bench it, summarise, and write the folder `out` if given.
 
     Raises ScenarioError for a bad scenario and AllocatorError for an unknown or unavailable
@@ -832,7 +875,8 @@ def bench_scenario(scenario_path: Path | str, *, samples: int = 1000,
     start = time.perf_counter()
     calibration = calibration_ns()
     df = run_bench(problem, names, tolerances=tolerances, samples=samples, outside_share=outside_share,
-                   seed=seed, smooth_steps=smooth_steps, progress=progress, max_steps=max_steps)
+                   seed=seed, smooth_steps=smooth_steps, progress=progress, max_steps=max_steps,
+                   batch=batch)
     summary = summarise(df)
     wall = time.perf_counter() - start
     notes = []
@@ -853,6 +897,7 @@ def bench_scenario(scenario_path: Path | str, *, samples: int = 1000,
                       smooth_steps=smooth_steps, tolerances=tolerances, allocators=names,
                       calibration_ns=calibration, command=command, notes=notes)
     meta["wall_time_s"] = wall
+    meta["batch"] = batch
     if out is not None:
         write_bench(out, df, summary, meta)
     return df, summary, meta
@@ -872,6 +917,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--smooth-steps", type=int, default=500)
     p.add_argument("--max-steps", action="append", default=[], metavar="PATTERN[@PRESET]=N",
                    help="cap the steps per set of matching allocators (added to the default caps)")
+    p.add_argument("--batch", action="store_true",
+                   help="random set: one solve_batch call per allocator that has one")
     p.add_argument("--no-default-caps", action="store_true",
                    help=f"do not apply the default caps {DEFAULT_MAX_STEPS}")
     args = p.parse_args(argv)
@@ -888,7 +935,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     _, summary, meta = bench_scenario(
         args.scenario, samples=args.samples, tolerances=args.tolerance or ["default", "high"],
         allocators=args.allocator, out=args.out, outside_share=args.outside_share, seed=args.seed,
-        smooth_steps=args.smooth_steps, max_steps=caps, progress=progress, command=command)
+        smooth_steps=args.smooth_steps, max_steps=caps, progress=progress, command=command,
+        batch=args.batch)
     print(render_markdown(summary, meta))
     print(f"wall time {time.perf_counter() - start:.1f} s", file=sys.stderr)
     return 0

@@ -378,6 +378,9 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
           outside_share: float = typer.Option(0.2, "--outside-share", min=0.0, max=1.0, help="Share of demands outside the attainable set."),
           smooth_steps: int = typer.Option(500, "--smooth-steps", min=0, help="Steps of the smooth (warm-start) sequence."),
           seed: int = typer.Option(0, "--seed"),
+          batch: bool = typer.Option(False, "--batch",
+                                     help="Random set: one solve_batch call per allocator that has one "
+                                          "(throughput; the others per call)."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
     from rich.progress import BarColumn, Progress, TextColumn
@@ -397,19 +400,21 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
 
         _, summary, _ = bench_scenario(scenario, samples=samples, tolerances=tuple(tolerance or ("default", "high")),
                                        allocators=allocator or None, out=folder, outside_share=outside_share,
-                                       seed=seed, smooth_steps=smooth_steps, progress=on_progress, command=sys.argv)
+                                       seed=seed, smooth_steps=smooth_steps, progress=on_progress, command=sys.argv,
+                                       batch=batch)
     from rich.table import Table
 
-    cols = [c for c in ("allocator", "tolerance", "set", "success_rate_pct", "correct_rate_pct", "time_p50_us", "time_p99_us",
+    cols = [c for c in ("allocator", "tolerance", "set", "mode", "success_rate_pct", "correct_rate_pct", "time_p50_us", "time_p99_us",
                         "time_shm_us", "cost_gap_rel_max", "thrust_error_max_N") if c in summary.columns]
     headers = {"success_rate_pct": "success\n%", "correct_rate_pct": "correct\n%", "time_p50_us": "p50\n[µs]",
                "time_p99_us": "p99\n[µs]", "time_shm_us": "shm\n[µs]", "cost_gap_rel_max": "cost gap\nrel max",
                "thrust_error_max_N": "|f−f*|\nmax [N]"}
     table = Table(title=f"bench: {scenario}  →  {folder}", title_justify="left")
     for c in cols:
-        table.add_column(headers.get(c, c), justify="left" if c in ("allocator", "tolerance", "set") else "right")
+        table.add_column(headers.get(c, c), justify="left" if c in ("allocator", "tolerance", "set", "mode") else "right")
     for _, row in summary.iterrows():
-        table.add_row(*[str(row[c]) if c in ("allocator", "tolerance", "set") else fmt_number(row[c]) for c in cols])
+        table.add_row(*[str(row[c]) if c in ("allocator", "tolerance", "set", "mode") else fmt_number(row[c])
+                        for c in cols])
     out.print(table)
 
 

@@ -52,6 +52,22 @@ def ramped_time(t: float, ramp: float) -> tuple[float, float, float]:
     return s, rate, drate / ramp
 
 
+def _ramped_times(t: np.ndarray, ramp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ramped_time at every entry of t (the same operations per element)."""
+    if ramp <= 0.0:
+        return t.copy(), np.ones_like(t), np.zeros_like(t)
+    x = t / ramp
+    inside = (x > 0.0) & (x < 1.0)
+    xi = x[inside]
+    s = np.where(x >= 1.0, t - 0.5 * ramp, 0.0)
+    rate = np.where(x >= 1.0, 1.0, 0.0)
+    drate = np.zeros_like(t)
+    s[inside] = ramp * xi**4 * (2.5 - 3.0 * xi + xi * xi)
+    rate[inside] = xi**3 * (10 - 15 * xi + 6 * xi * xi)
+    drate[inside] = 30 * xi * xi * (1 - xi) ** 2 / ramp
+    return s, rate, drate
+
+
 class Reference:
     """eta_d(t) and its first two derivatives for one Trajectory (see module docstring)."""
 
@@ -67,29 +83,44 @@ class Reference:
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         kind = self.traj.kind
         if kind in ("helix", "circle"):
-            return self._helix(t)
+            row = self.table(np.array([float(t)]))[0]
+            return row[0:6].copy(), row[6:12].copy(), row[12:18].copy()
         if kind == "waypoints":
             return self._waypoints(t)
         eta = np.zeros(6)
         eta[5] = self.traj.heading_angle
         return eta, np.zeros(6), np.zeros(6)
 
-    def _helix(self, t: float):
+    def table(self, times: np.ndarray) -> np.ndarray:
+        """The reference at every time of `times`: (len, 19) rows [eta_d | eta_d' | eta_d'' | t], the
+        same numbers as calling the reference at each t (the same float operations, vectorised)."""
+        t = np.asarray(times, dtype=float)
+        out = np.zeros((t.size, 19))
+        out[:, 18] = t
+        eta, d, dd = out[:, 0:6], out[:, 6:12], out[:, 12:18]
         tr = self.traj
-        w = 2 * math.pi / tr.period
-        s, sd, sdd = ramped_time(t, tr.ramp_time)
-        th, thd, thdd = w * s, w * sd, w * sdd
-        R = tr.radius
-        c, sn = math.cos(th), math.sin(th)
-        vz = tr.vertical_speed if tr.kind == "helix" else 0.0
-        eta = np.array([R * sn, R * (1 - c), vz * s, 0.0, 0.0, 0.0])
-        d = np.array([R * c * thd, R * sn * thd, vz * sd, 0.0, 0.0, 0.0])
-        dd = np.array([-R * sn * thd**2 + R * c * thdd, R * c * thd**2 + R * sn * thdd, vz * sdd, 0, 0, 0])
-        if tr.heading == "tangent":
-            eta[5], d[5], dd[5] = th, thd, thdd
+        if tr.kind in ("helix", "circle"):
+            w = 2 * math.pi / tr.period
+            s, sd, sdd = _ramped_times(t, tr.ramp_time)
+            th, thd, thdd = w * s, w * sd, w * sdd
+            R = tr.radius
+            c, sn = np.cos(th), np.sin(th)
+            vz = tr.vertical_speed if tr.kind == "helix" else 0.0
+            eta[:, 0], eta[:, 1], eta[:, 2] = R * sn, R * (1 - c), vz * s
+            d[:, 0], d[:, 1], d[:, 2] = R * c * thd, R * sn * thd, vz * sd
+            dd[:, 0] = -R * sn * thd**2 + R * c * thdd
+            dd[:, 1] = R * c * thd**2 + R * sn * thdd
+            dd[:, 2] = vz * sdd
+            if tr.heading == "tangent":
+                eta[:, 5], d[:, 5], dd[:, 5] = th, thd, thdd
+            else:
+                eta[:, 5] = tr.heading_angle
+        elif tr.kind == "waypoints":
+            for i, ti in enumerate(t.tolist()):        # piecewise: per time (few thousand rows)
+                out[i, :18] = np.concatenate(self._waypoints(ti))
         else:
-            eta[5] = tr.heading_angle
-        return eta, d, dd
+            eta[:, 5] = tr.heading_angle
+        return out
 
     def _waypoints(self, t: float):
         wp, T = self.waypoints, self.segment_time

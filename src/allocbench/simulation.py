@@ -8,6 +8,12 @@ One control period k (t_k = k dt):
     tau_act = K f_act;  state <- RK4(plant, tau_act, current) over dt in `substeps` steps
 A result that raises, is not finite or leaves the box is recorded as `failed` and the previous
 command is held. A state that is not finite or strays too far ends the run as `diverged`.
+
+Everything but the allocator call runs in two compiled kernels per step (dynamics.kernels.loop_prelude
+and loop_advance: ~25 us per step with pinv instead of ~70 us for the same loop with one numpy-level
+call per operation, which stays as the readable reference `_fly_reference`, used without numba;
+tests/test_simulation.py checks both fly the same to 1e-12). The reference trajectory is sampled for
+all steps at once (control.Reference.table, bit-identical to calling it per step).
 """
 
 from __future__ import annotations
@@ -66,15 +72,22 @@ class _ResultCheck:
     """Is an allocator's answer usable? Finite, shape (n,), within the bounds up to BOUND_SLACK.
 
     `__call__(result) -> (thrust clipped into the box, '')` or `(None, why)`; the bounds and
-    slack are cached per problem because this runs after every timed call.
+    slack are cached per problem because this runs after every timed call (compiled:
+    dynamics.kernels.loop_check; `_numpy` is the same test in numpy).
     """
 
+    WHY = {1: "thrust is not finite", 2: "thrust outside the bounds"}
+
     def __init__(self, problem: AllocationProblem):
+        from .dynamics.compiled import kernels
+
         self.n = problem.n
-        self.f_min = np.array(problem.f_min)
-        self.f_max = np.array(problem.f_max)
+        self.f_min = np.array(problem.f_min, dtype=float)
+        self.f_max = np.array(problem.f_max, dtype=float)
         self.slack = BOUND_SLACK * (self.f_max - self.f_min)
-        self.fast_limit = float(self.slack.min()) ** 2
+        self.fast_limit = float(self.slack.min()) ** 2 if self.n else 0.0
+        k = kernels()
+        self._kernel = k.loop_check if k is not None else None
 
     def __call__(self, result: Any) -> tuple[np.ndarray | None, str]:
         if not isinstance(result, Allocation):
@@ -82,14 +95,21 @@ class _ResultCheck:
         f = np.asarray(result.thrust, dtype=float)
         if f.shape != (self.n,):
             return None, f"thrust has shape {f.shape}, expected ({self.n},)"
+        if self._kernel is None or not f.flags.c_contiguous:
+            return self._numpy(f)
+        out = np.empty(self.n)
+        code = self._kernel(f, self.f_min, self.f_max, self.slack, out)
+        return (out, "") if code == 0 else (None, self.WHY[code])
+
+    def _numpy(self, f: np.ndarray) -> tuple[np.ndarray | None, str]:
         clipped = np.minimum(np.maximum(f, self.f_min), self.f_max)
         d = clipped - f
         if d @ d <= self.fast_limit:          # in the box up to the slack (NaN fails this test)
             return clipped, ""
         if not np.all(np.isfinite(f)):
-            return None, "thrust is not finite"
+            return None, self.WHY[1]
         if np.any(np.abs(d) > self.slack):
-            return None, "thrust outside the bounds"
+            return None, self.WHY[2]
         return clipped, ""
 
 
@@ -98,32 +118,32 @@ def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarra
     return _ResultCheck(problem)(result)
 
 
+# Columns of the recorder's row matrix (the compiled loop's layout, dynamics.kernels.LOOP_*):
+# t | eta_ref | eta | nu | tau_des | tau_alloc | tau_act (6 each) | f_cmd (n) | f_act (n)
+_T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = 0, 1, 7, 13, 19, 25, 31, 37
+
+
 class _Recorder:
-    """Preallocated per-step storage; becomes the timeseries DataFrame."""
+    """Preallocated per-step storage (one float64 row per step, see the column constants above, plus
+    solve times, iterations, statuses and segment indices); becomes the timeseries DataFrame."""
 
     def __init__(self, steps: int, n: int):
-        self.t = np.zeros(steps)
+        self.n = n
+        self.rows = np.zeros((steps, _FCMD + 2 * n))
         self.solve_ns = np.zeros(steps, dtype=np.int64)
         self.iterations = np.full(steps, np.nan)
         self.status: list[str] = []
-        self.eta_ref = np.zeros((steps, 6))
-        self.eta = np.zeros((steps, 6))
-        self.nu = np.zeros((steps, 6))
-        self.tau_des = np.zeros((steps, 6))
-        self.tau_alloc = np.zeros((steps, 6))
-        self.tau_act = np.zeros((steps, 6))
-        self.f_cmd = np.zeros((steps, n))
-        self.f_act = np.zeros((steps, n))
         self.segment = np.zeros(steps, dtype=np.int64)
         self.count = 0
 
+    def column(self, start: int, width: int = 6) -> np.ndarray:
+        return self.rows[:self.count, start:start + width]
+
     def frame(self, names: tuple[str, ...], cost_gap: np.ndarray, thrust_error: np.ndarray) -> pd.DataFrame:
-        k = self.count
-        blocks = [self.t[:k, None], self.eta_ref[:k], self.eta[:k], self.nu[:k], self.tau_des[:k],
-                  self.tau_act[:k], self.f_cmd[:k], self.f_act[:k]]
+        k, n = self.count, self.n
         cols = timeseries_columns(names)
-        numeric = np.hstack(blocks)
-        df = pd.DataFrame(numeric, columns=[cols[0]] + cols[4:-2])
+        keep = np.r_[_T, _EREF:_TALLOC, _TACT:_FCMD + 2 * n]      # tau_alloc is not recorded
+        df = pd.DataFrame(self.rows[:k, keep], columns=[cols[0]] + cols[4:-2])
         df.insert(1, "solve_time_ns", self.solve_ns[:k])
         df.insert(2, "iterations", pd.array(np.where(np.isnan(self.iterations[:k]), None,
                                                      self.iterations[:k]), dtype="Int64"))
@@ -153,6 +173,83 @@ def allocator_options(scenario: Scenario, name: str, overrides: dict | None = No
     return options
 
 
+class _Flight:
+    """What both loops share: the scenario's pieces, the allocator of the current fault segment
+    (rebuilt when a known fault starts), the timed call, the recorder and the outcome."""
+
+    def __init__(self, scenario: Scenario, allocator: str, tolerance: str, options: dict,
+                 progress: Callable[[int, int], None] | None, initial_eta: np.ndarray | None):
+        self.scenario, self.allocator, self.tolerance, self.options = scenario, allocator, tolerance, options
+        self.nominal = allocation_problem(scenario)
+        self.K = configuration_matrix(scenario)
+        self.steps = scenario.simulation.steps(scenario.trajectory.duration)
+        self.dt, self.substeps = scenario.simulation.dt, scenario.simulation.substeps
+        self.reference = Reference(scenario.trajectory)
+        self.controller = ComputedTorque.from_scenario(scenario)
+        self.bank = ThrusterBank.from_scenario(scenario)
+        self.next_switch = [s for s in fault_switch_times(scenario.faults) if s > 0.0]
+        self.segments: list[DegradedProblem] = []
+        self.setup_time = 0.0
+        self.switch(0.0)
+        warm_up()                       # compile the dynamics kernels before anything is timed
+        eta0 = self.reference(0.0)[0] if initial_eta is None else np.asarray(initial_eta, dtype=float)
+        self.x = state_from_eta(eta0, np.zeros(6))
+        self.rec = _Recorder(self.steps, self.nominal.n)
+        self.status, self.message = "completed", ""
+        self.progress = progress
+        self.report_every = max(1, self.steps // 100)
+
+    def switch(self, t: float) -> None:
+        """Start the fault segment of time t: degraded problem, result check, fresh allocator, and
+        the held command f_prev = clip(0)."""
+        seg = DegradedProblem.build(self.nominal, active_faults(self.scenario.faults, t))
+        self.segments.append(seg)
+        self.check = _ResultCheck(seg.problem)
+        self.alloc, extra = _build(self.allocator, seg.problem, self.tolerance, self.options)
+        self.setup_time += extra
+        self.f_prev = np.clip(np.zeros(seg.problem.n), seg.problem.f_min, seg.problem.f_max)
+
+    def switch_due(self, t: float) -> bool:
+        if self.next_switch and t + 1e-12 >= self.next_switch[0]:
+            self.next_switch.pop(0)
+            return True
+        return False
+
+    def call(self, k: int, tau_alloc: np.ndarray) -> np.ndarray:
+        """The timed allocator call of step k and its check; records time, iterations, status and
+        segment; returns the thrust of the free thrusters (the previous one if the answer is unusable)."""
+        t0 = time.perf_counter_ns()
+        try:
+            result = self.alloc.solve(tau_alloc)
+            error = None
+        except Exception as exc:          # a raising allocator fails this step only
+            result, error = None, f"{type(exc).__name__}: {exc}"
+        elapsed = time.perf_counter_ns() - t0
+        f_free = None
+        if error is None:
+            f_free, error = self.check(result)
+        rec = self.rec
+        if f_free is None:
+            rec.status.append("failed")
+            f_free = self.f_prev
+        else:
+            rec.status.append(result.status)
+            if result.iterations is not None:
+                rec.iterations[k] = result.iterations
+        rec.solve_ns[k] = elapsed
+        rec.segment[k] = len(self.segments) - 1
+        rec.count = k + 1
+        self.f_prev = f_free
+        return f_free
+
+    def report(self, k: int) -> None:
+        if self.progress is not None and k % self.report_every == 0:
+            self.progress(k, self.steps)
+
+    def diverged(self, t: float, why: str) -> None:
+        self.status, self.message = "diverged", f"t = {t + self.dt:.2f} s: {why}"
+
+
 def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None,
              progress: Callable[[int, int], None] | None = None, reference: bool = True,
              initial_eta: np.ndarray | None = None, **options: Any) -> Run:
@@ -161,106 +258,118 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     `options` override the scenario's [allocation.options.<allocator>]; `progress(k, steps)` is
     called every few steps; `reference=False` skips the exact-reference optimality pass;
     `initial_eta` starts the vehicle (at rest) away from the reference's initial pose.
+    The loop around the allocator runs in two compiled kernels per step (_fly_compiled); without
+    numba, the same loop in numpy (_fly_reference).
     """
+    from .dynamics.compiled import kernels
     from .metrics import compute_metrics
 
     tolerance = tolerance or scenario.allocation.tolerance
     options = allocator_options(scenario, allocator, options)
-    nominal = allocation_problem(scenario)
-    K = configuration_matrix(scenario)
-    steps = scenario.simulation.steps(scenario.trajectory.duration)
-    dt, substeps = scenario.simulation.dt, scenario.simulation.substeps
-    reference_traj = Reference(scenario.trajectory)
-    controller = ComputedTorque.from_scenario(scenario)
-    bank = ThrusterBank.from_scenario(scenario)
-    current = scenario.current.ned
-    vehicle = scenario.vehicle
-
-    switches = fault_switch_times(scenario.faults)
-    segments = [DegradedProblem.build(nominal, active_faults(scenario.faults, 0.0))]
-    check = _ResultCheck(segments[0].problem)
-    alloc, setup_time = _build(allocator, segments[0].problem, tolerance, options)
-    warm_up()                       # compile the dynamics kernels before anything is timed
-    next_switch = [s for s in switches if s > 0.0]
-
-    eta0 = reference_traj(0.0)[0] if initial_eta is None else np.asarray(initial_eta, dtype=float)
-    x = state_from_eta(eta0, np.zeros(6))
-    rec = _Recorder(steps, nominal.n)
-    f_prev = np.zeros(segments[0].problem.n)
-    status, message = "completed", ""
-    report_every = max(1, steps // 100)
-
+    flight = _Flight(scenario, allocator, tolerance, options, progress, initial_eta)
     calibration = calibration_ns()          # same process, just before the timed loop (DESIGN §6)
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for k in range(steps):
-            t = k * dt
-            if next_switch and t + 1e-12 >= next_switch[0]:
-                next_switch.pop(0)
-                segments.append(DegradedProblem.build(nominal, active_faults(scenario.faults, t)))
-                check = _ResultCheck(segments[-1].problem)
-                alloc, extra = _build(allocator, segments[-1].problem, tolerance, options)
-                setup_time += extra
-                f_prev = np.clip(np.zeros(segments[-1].problem.n), segments[-1].problem.f_min,
-                                 segments[-1].problem.f_max)
-            seg = segments[-1]
-            eta = eta_from_state(x)
-            nu = x[7:13]
-            eta_d, eta_d_dot, eta_d_ddot = reference_traj(t)
-            eta_d[5] = eta[5] + ((eta_d[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
-            tau_des = controller.wrench(eta, nu, eta_d, eta_d_dot, eta_d_ddot)
-            tau_alloc = tau_des - seg.offset_wrench
-
-            t0 = time.perf_counter_ns()
-            try:
-                result = alloc.solve(tau_alloc)
-                error = None
-            except Exception as exc:          # a raising allocator fails this step only
-                result, error = None, f"{type(exc).__name__}: {exc}"
-            elapsed = time.perf_counter_ns() - t0
-
-            f_free = None
-            if error is None:
-                f_free, error = check(result)
-            if f_free is None:
-                step_status, iterations, f_free = "failed", None, f_prev
-            else:
-                step_status, iterations = result.status, result.iterations
-            f_prev = f_free
-            f_cmd = seg.expand(f_free)
-            f_act = bank.step(f_cmd, t)
-            tau_act = K @ f_act
-
-            i = rec.count
-            rec.t[i], rec.solve_ns[i] = t, elapsed
-            rec.iterations[i] = np.nan if iterations is None else iterations
-            rec.status.append(step_status)
-            rec.eta_ref[i], rec.eta[i], rec.nu[i] = eta_d, eta, nu
-            rec.tau_des[i], rec.tau_alloc[i], rec.tau_act[i] = tau_des, tau_alloc, tau_act
-            rec.f_cmd[i], rec.f_act[i], rec.segment[i] = f_cmd, f_act, len(segments) - 1
-            rec.count += 1
-
-            x = rk4_step(vehicle, x, tau_act, current, dt, substeps)
-            if progress is not None and k % report_every == 0:
-                progress(k, steps)
-            why = _divergence(x, eta_d)
-            if why:
-                status, message = "diverged", f"t = {t + dt:.2f} s: {why}"
-                break
+        (_fly_compiled if kernels() is not None else _fly_reference)(flight)
     finally:
         if gc_was_enabled:
             gc.enable()
     if progress is not None:
-        progress(steps, steps)
+        progress(flight.steps, flight.steps)
 
-    cost_gap, thrust_error = _optimality(rec, segments) if reference else (
+    rec = flight.rec
+    cost_gap, thrust_error = _optimality(rec, flight.segments) if reference else (
         np.full(rec.count, np.nan), np.full(rec.count, np.nan))
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
     metrics = compute_metrics(ts, scenario)
-    return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=status,
-               message=message, setup_time_s=setup_time,
+    return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=flight.status,
+               message=flight.message, setup_time_s=flight.setup_time,
                info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
+
+
+def _fly_reference(flight: _Flight) -> None:
+    """The closed loop in numpy with the dynamics wrappers (the readable reference of _fly_compiled)."""
+    rows, dt, K = flight.rec.rows, flight.dt, flight.K
+    ref = flight.reference.table(np.arange(flight.steps) * dt)
+    vehicle, current = flight.scenario.vehicle, flight.scenario.current.ned
+    n = flight.nominal.n
+    x = flight.x
+    for k in range(flight.steps):
+        t = k * dt
+        if k > 0 and flight.switch_due(t):
+            flight.switch(t)
+        seg = flight.segments[-1]
+        row = rows[k]
+        eta = eta_from_state(x)
+        nu = x[7:13]
+        eta_d = ref[k, 0:6].copy()
+        eta_d[5] = eta[5] + ((eta_d[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
+        tau_des = flight.controller.wrench(eta, nu, eta_d, ref[k, 6:12], ref[k, 12:18])
+        row[_T], row[_EREF:_ETA], row[_ETA:_NU], row[_NU:_TDES], row[_TDES:_TALLOC] = t, eta_d, eta, nu, tau_des
+        row[_TALLOC:_TACT] = tau_des - seg.offset_wrench
+        f_cmd = seg.expand(flight.call(k, row[_TALLOC:_TACT].copy()))
+        f_act = flight.bank.step(f_cmd, t)
+        row[_TACT:_FCMD], row[_FCMD:_FCMD + n], row[_FCMD + n:] = K @ f_act, f_cmd, f_act
+        x = rk4_step(vehicle, x, row[_TACT:_FCMD].copy(), current, dt, flight.substeps)
+        flight.report(k)
+        why = _divergence(x, eta_d)
+        if why:
+            flight.diverged(t, why)
+            break
+    flight.x = x
+
+
+def _segment_vector(seg: DegradedProblem, n: int) -> np.ndarray:
+    """kernels.loop_* layout: fixed command (n) | 1.0 where the allocator commands (n) | offset (6)."""
+    free = np.zeros(n)
+    free[seg.free] = 1.0
+    return np.concatenate([seg.fixed_command, free, seg.offset_wrench])
+
+
+def _fly_compiled(flight: _Flight) -> None:
+    """The closed loop with everything but the allocator call in dynamics.kernels.loop_prelude /
+    loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
+    from .dynamics import compiled
+    from .dynamics.kernels import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, \
+        LOOP_POSITION, loop_advance, loop_prelude
+
+    sc, n, dt = flight.scenario, flight.nominal.n, flight.dt
+    ctrl = flight.controller
+    table, tool = compiled.chain_arrays()
+    cparams, pparams = compiled.vehicle_params(ctrl.vehicle), compiled.vehicle_params(sc.vehicle)
+    gains = np.concatenate([np.asarray(sc.current.ned, dtype=float), ctrl.kp, ctrl.kd, ctrl.ki,
+                            [dt, float(flight.substeps)]])
+    bank = np.stack([flight.bank.blend, flight.bank.f_min, flight.bank.f_max, flight.bank.f_lag]).astype(float)
+    kinds = {"off": FAULT_OFF, "efficiency": FAULT_EFFICIENCY, "stuck": FAULT_STUCK}
+    faults = np.array([[flight.bank.index[f.thruster], kinds[f.kind], f.time, f.value] for f in sc.faults],
+                      dtype=float).reshape(-1, 4)
+    K = np.ascontiguousarray(flight.K, dtype=float)
+    ref = flight.reference.table(np.arange(flight.steps) * dt)
+    rows, x, integral = flight.rec.rows, flight.x, ctrl.integral
+    info = np.array([0.0, math.sin(DIVERGENCE_PITCH_RAD)])
+    seg = _segment_vector(flight.segments[-1], n)
+    loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, 0, seg)
+    for k in range(flight.steps):
+        f_free = flight.call(k, rows[k, _TALLOC:_TACT].copy())
+        code = loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg,
+                            f_free, k, DIVERGENCE_POSITION_ERROR_M, info)
+        flight.report(k)
+        if code != LOOP_FINE:
+            why = ("state is not finite" if code == LOOP_NOT_FINITE else
+                   f"position error {info[0]:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
+                   if code == LOOP_POSITION else
+                   f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, info[0])))):.0f} deg is near the "
+                   "Euler singularity")
+            flight.diverged(k * dt, why)
+            break
+        t_next = (k + 1) * dt
+        if k + 1 < flight.steps and flight.switch_due(t_next):
+            flight.switch(t_next)
+            seg = _segment_vector(flight.segments[-1], n)
+            rows[k + 1, _TALLOC:_TACT] = rows[k + 1, _TDES:_TALLOC] - flight.segments[-1].offset_wrench
+    flight.bank.f_lag[:] = bank[3]
+    flight.x = x
 
 
 def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
@@ -288,7 +397,7 @@ def _optimality(rec: _Recorder, segments: list[DegradedProblem]) -> tuple[np.nda
         idx = np.flatnonzero(rec.segment[:k] == s)
         if idx.size == 0:
             continue
-        out = optimality(seg.problem, rec.tau_alloc[idx], rec.f_cmd[idx][:, seg.free])
+        out = optimality(seg.problem, rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD:_FCMD + rec.n][:, seg.free])
         gap[idx], err[idx] = out["cost_gap_rel"], out["thrust_error"]
     return gap, err
 

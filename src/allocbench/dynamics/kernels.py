@@ -10,6 +10,9 @@ formulas and the same operation order where it matters, checked against them in 
     rk4_step             -- classic RK4 with substeps and quaternion renormalisation
     eta_from_state       -- [p, zyx Euler angles of q]
     computed_torque      -- ComputedTorque.wrench: J, J_dot, J^-1 = blockdiag(R^T, T^-1), then the DH wrench
+    loop_prelude / loop_advance / loop_check -- one control period of simulation.simulate around the
+                            allocator call (reference, controller, thrusters, faults, RK4, divergence tests,
+                            recording), twins of simulation._fly_reference and _ResultCheck._numpy
 
 Conventions:
 - Every entry point has one explicit signature (C-contiguous float64 arrays, writable), so the module
@@ -577,3 +580,137 @@ def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu,
                   _mv(_euler_rate_inverse(phi, theta), (tau[3], tau[4], tau[5])))
     t = _dh_wrench(table, _t9(tool), params, _t6(eta), _t6(nu), nu_dot, _t3(cur), tau[:0])  # no tau_q
     tau[0], tau[1], tau[2], tau[3], tau[4], tau[5] = t[0], t[1], t[2], t[3], t[4], t[5]
+
+
+# ------------------------------------------------------------------------------------- closed-loop step
+# One control period of simulation.simulate around the allocator call (which stays in Python and is
+# the only timed part). Readable reference: simulation._fly_reference (the same loop with the numpy-level
+# wrappers); tests/test_simulation.py checks both give the same flight to 1e-12.
+#
+# rows (steps, LOOP_COLS + 2n): one row per control step, columns
+#   t | eta_ref (6) | eta (6) | nu (6) | tau_des (6) | tau_alloc (6) | tau_act (6) | f_cmd (n) | f_act (n)
+# ref (steps, 19): eta_d (6) | eta_d' (6) | eta_d'' (6) | t, the reference sampled at every step
+# gains (21 + 2): current_ned (3) | kp (6) | kd (6) | ki (6) | dt | substeps
+# bank (4, n): lag blend 1 - exp(-dt/T) | f_min | f_max | f_lag (state, updated in place)
+# faults (m, 4): thruster index | kind (FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK) | time | value
+# seg (2n + 6): fixed command of removed thrusters (n) | 1.0 where the allocator commands (n) | offset wrench
+LOOP_T, LOOP_EREF, LOOP_ETA, LOOP_NU, LOOP_TDES, LOOP_TALLOC, LOOP_TACT, LOOP_COLS = 0, 1, 7, 13, 19, 25, 31, 37
+FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK = 0.0, 1.0, 2.0
+LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION, LOOP_PITCH = 0, 1, 2, 3
+
+
+@njit(types.void(_M, _M, _V, _V, _V, _V, _M, _M, _I, _V), **_OPTS)
+def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg):
+    """Row k up to the allocator: t, eta and nu of the state x, eta_ref = the reference with its
+    heading unwrapped to within pi of psi, tau_des = computed torque (advances `integral`), and
+    tau_alloc = tau_des - offset wrench."""
+    row = rows[k]
+    n = (seg.shape[0] - 6) // 2
+    row[LOOP_T] = ref[k, 18]
+    eta = np.empty(6)
+    eta_from_state(x, eta)
+    nu = np.empty(6)
+    eta_d = np.empty(6)
+    eta_d_dot = np.empty(6)
+    eta_d_ddot = np.empty(6)
+    for i in range(6):
+        nu[i] = x[7 + i]
+        eta_d[i] = ref[k, i]
+        eta_d_dot[i] = ref[k, 6 + i]
+        eta_d_ddot[i] = ref[k, 12 + i]
+    eta_d[5] = eta[5] + ((eta_d[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
+    tau = np.empty(6)
+    computed_torque(table, tool, cparams, gains[0:3], gains[3:9], gains[9:15], gains[15:21], gains[21],
+                    integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau)
+    for i in range(6):
+        row[LOOP_EREF + i] = eta_d[i]
+        row[LOOP_ETA + i] = eta[i]
+        row[LOOP_NU + i] = nu[i]
+        row[LOOP_TDES + i] = tau[i]
+        row[LOOP_TALLOC + i] = tau[i] - seg[2 * n + i]
+
+
+@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _V), **_OPTS)
+def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg, f_free,
+                 k, position_limit, info):
+    """The rest of step k from the allocator's f_free, then row k + 1 up to the allocator (loop_prelude,
+    same seg): f_cmd = f_free expanded over the thrusters (removed ones get their fixed command), the
+    lag f_lag += blend (clip(f_cmd) - f_lag), faults on the lagged thrust (off: 0, efficiency: x value,
+    stuck: value, from their time), tau_act = K f_act, x <- RK4 over dt. Returns LOOP_FINE, or why the
+    flight diverged (LOOP_NOT_FINITE, LOOP_POSITION with the error in info[0], LOOP_PITCH with
+    sin(theta) in info[0]); row k + 1 is then not written."""
+    n = K.shape[1]
+    row = rows[k]
+    t = row[LOOP_T]
+    fc = LOOP_COLS
+    fa = LOOP_COLS + n
+    j = 0
+    for i in range(n):
+        if seg[n + i] != 0.0:
+            f = f_free[j]
+            j += 1
+        else:
+            f = seg[i]
+        row[fc + i] = f
+        lag = bank[3, i]
+        lag += bank[0, i] * (min(max(f, bank[1, i]), bank[2, i]) - lag)
+        bank[3, i] = lag
+        row[fa + i] = lag
+    for q in range(faults.shape[0]):
+        if t + 1e-12 >= faults[q, 2]:
+            i = int(faults[q, 0])
+            kind = faults[q, 1]
+            if kind == FAULT_OFF:
+                row[fa + i] = 0.0
+            elif kind == FAULT_EFFICIENCY:
+                row[fa + i] *= faults[q, 3]
+            else:
+                row[fa + i] = faults[q, 3]
+    tau_act = np.empty(6)
+    for r in range(6):
+        s = 0.0
+        for i in range(n):
+            s += K[r, i] * row[fa + i]
+        tau_act[r] = s
+        row[LOOP_TACT + r] = s
+    x_new = np.empty(13)
+    rk4_step(pparams, x, tau_act, gains[0:3], gains[21], int(gains[22]), x_new)
+    total = 0.0
+    for i in range(13):
+        x[i] = x_new[i]
+        total += x_new[i]
+    if not math.isfinite(total):
+        return LOOP_NOT_FINITE
+    dx = x[0] - row[LOOP_EREF]
+    dy = x[1] - row[LOOP_EREF + 1]
+    dz = x[2] - row[LOOP_EREF + 2]
+    err = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if err > position_limit:
+        info[0] = err
+        return LOOP_POSITION
+    s = 2.0 * (x[3] * x[5] - x[4] * x[6])          # sin(theta) of the quaternion (scalar first)
+    if abs(s) > info[1]:
+        info[0] = s
+        return LOOP_PITCH
+    if k + 1 < rows.shape[0]:
+        loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k + 1, seg)
+    return LOOP_FINE
+
+
+@njit(types.int64(_V, _V, _V, _V, _V), **_OPTS)
+def loop_check(f, lo, hi, slack, out):
+    """simulation._ResultCheck on a float64 thrust f: out = clip(f, lo, hi); returns 0 when every
+    |out_i - f_i| <= slack_i, 1 when f is not finite, 2 when it leaves the box by more than the slack."""
+    n = f.shape[0]
+    if lo.shape[0] != n or hi.shape[0] != n or slack.shape[0] != n or out.shape[0] != n:
+        raise ValueError("thrust, bounds, slack and output must have the same length")
+    outside = False
+    for i in range(n):
+        fi = f[i]
+        if not math.isfinite(fi):
+            return 1
+        c = min(max(fi, lo[i]), hi[i])
+        out[i] = c
+        if abs(c - fi) > slack[i]:
+            outside = True
+    return 2 if outside else 0
