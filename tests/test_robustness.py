@@ -555,6 +555,10 @@ def test_run_refuses_bad_input_before_flying(tmp_path):
     (line,) = proc.stderr.splitlines()
     assert line.startswith("error: --allocator: unknown allocator 'admmm'; known: pinv, pinv-scaled, ")
     assert line.endswith("(did you mean 'admm'?)")
+    proc = allocbench("run", good, "-a", "pinv", "-a", "wls", "--jobs", "2", "--no-isolate", "--out", out, "-q")
+    assert proc.returncode == 2 and not out.exists()
+    assert proc.stderr.splitlines() == [
+        "error: --jobs: flying allocators at once needs worker processes; drop --no-isolate"]
 
 
 def test_run_refuses_an_oversized_timeseries(tmp_path):
