@@ -107,6 +107,24 @@ def ternary_codes(masks: np.ndarray) -> np.ndarray:
     return digits @ (3 ** np.arange(n, dtype=np.int64))
 
 
+def all_working_sets(n: int, rows: int, build_batch: Any, maps: dict) -> np.ndarray:
+    """The map of every working set of n thrusters in one table (3^n, rows, 7), row
+    ternary_codes(mask), built with build_batch(held (m, k), upper (p, k)) -> (R (m, p, rows, 7),
+    masks (m, p, 2n)) one held-set size k at a time; maps[mask.tobytes()] gets a view of each row."""
+    table = np.empty((3 ** n, rows, 7))
+    for k in range(n + 1):
+        combos = list(itertools.combinations(range(n), k))
+        sides = list(itertools.product((False, True), repeat=k))
+        R, masks = build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
+                               np.array(sides, dtype=bool).reshape(len(sides), k))
+        masks = masks.reshape(-1, 2 * n)
+        codes = ternary_codes(masks)
+        table[codes] = R.reshape(-1, rows, 7)
+        for code, mask in zip(codes.tolist(), masks):
+            maps[mask.tobytes()] = table[code]
+    return table
+
+
 def _as_taus(taus: Any) -> np.ndarray:
     """Demands for solve_batch as a C-contiguous float64 (N, 6) array (one (6,) demand -> (1, 6))."""
     taus = np.array(taus, dtype=float, order="C", ndmin=2)
@@ -175,6 +193,48 @@ def _bool_option(name: str, key: str, value: Any) -> bool:
     return bool(value)
 
 
+class _TableKernelSolve:
+    """solve / solve_batch shared by the allocators whose compiled kernel is
+    kernel(table, ws, tau, out) -> it (it > 0: solved after it iterations; < 0: the cap -it) with
+    its warm-start state in ws[_ws_state:], and whose batch kernel, named by _batch_kernel, is
+    batch(table, ws, ws0, state, taus, F, its), every row from the cold state of _cold_ws()
+    (see allocators.kernels). Subclasses set _kernel, _kernels, _kernel_table, _ws, _ws_state, n,
+    warm_start and define reset, _cold_ws and _solve_reference (used without a kernel)."""
+
+    _batch_kernel: ClassVar[str]
+
+    def solve(self, tau: np.ndarray) -> Allocation:
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_reference(tau)
+        if not self.warm_start:
+            self.reset()
+        out = _empty(self.n)
+        try:
+            it = kernel(self._kernel_table, self._ws, tau, out)
+        except TypeError:
+            it = kernel(self._kernel_table, self._ws, _retry_float(tau), out)
+        if it > 0:
+            return new_allocation(out, it, _SOLVED)
+        return new_allocation(out, -it, _MAX_IT)
+
+    def solve_batch(self, taus: np.ndarray, threads: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Independent demands (N, 6), each from the cold start -> thrust (N, n), iterations (N,),
+        status (N,); the warm-start state is not touched (see base.Allocator).  ``threads``:
+        split the rows over that many threads (same result)."""
+        taus = _as_taus(taus)
+        if self._kernel is None:
+            return _batch_by_calls(self, taus)
+        F = np.empty((taus.shape[0], self.n))
+        its = np.empty(taus.shape[0], dtype=np.int64)
+        ws0 = self._cold_ws()
+        batch, table, state = getattr(self._kernels, self._batch_kernel), self._kernel_table, self._ws_state
+        _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
+                    taus.shape[0], threads)
+        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
+
+
 class ActiveSetCache:
     """Affine solution maps of problem (6) per working set.
 
@@ -238,18 +298,7 @@ class ActiveSetCache:
     def _precompute_all(self) -> None:
         """All 3^n maps into ``self.table`` (3^n, 3n, 7), row = ternary_codes(mask); the dict
         holds views of it."""
-        n = self.n
-        self.table = np.empty((3 ** n, 3 * n, 7))
-        for k in range(n + 1):
-            combos = list(itertools.combinations(range(n), k))
-            sides = list(itertools.product((False, True), repeat=k))
-            R, masks = self._build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
-                                         np.array(sides, dtype=bool).reshape(len(sides), k))
-            masks = masks.reshape(-1, 2 * n)
-            codes = ternary_codes(masks)
-            self.table[codes] = R.reshape(-1, 3 * n, 7)
-            for code, mask in zip(codes.tolist(), masks):
-                self._maps[mask.tobytes()] = self.table[code]
+        self.table = all_working_sets(self.n, 3 * self.n, self._build_batch, self._maps)
 
     def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 3n, 7), masks."""
@@ -292,7 +341,7 @@ class ActiveSetCache:
         return R, masks
 
 
-class WLSAllocator:
+class WLSAllocator(_TableKernelSolve):
     """``wls``: Härkegård's active-set weighted least squares, exact for problem (6).
 
     See the module docstring for the math.  Options: ``max_iterations`` (int, default 100),
@@ -305,6 +354,7 @@ class WLSAllocator:
     """
 
     name: ClassVar[str] = "wls"
+    _batch_kernel: ClassVar[str] = "wls_batch"
     max_iterations = _Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
@@ -343,10 +393,10 @@ class WLSAllocator:
             ws[:n], ws[n:2 * n], ws[2 * n] = self._lo, self._hi, -self.multiplier_tolerance
             ws[2 * n + 1] = self.max_iterations
             self._ws = ws
-            self._table = self._cache.table
+            self._kernel_table = self._cache.table
         self.reset()
         if k is not None:                          # warm-up (load / first call), untimed
-            k.wls(self._table, self._cold_ws(), np.zeros(6), np.empty(n))
+            k.wls(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _cold_ws(self) -> np.ndarray:
         """A copy of the kernel workspace in the cold state (after reset())."""
@@ -372,37 +422,6 @@ class WLSAllocator:
         n = self.n
         self._key = self._mask.tobytes()
         self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
-
-    def solve(self, tau: np.ndarray) -> Allocation:
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_reference(tau)
-        if not self.warm_start:
-            self.reset()
-        out = _empty(self.n)
-        try:
-            it = kernel(self._table, self._ws, tau, out)
-        except TypeError:
-            it = kernel(self._table, self._ws, _retry_float(tau), out)
-        if it > 0:
-            return new_allocation(out, it, _SOLVED)
-        return new_allocation(out, -it, _MAX_IT)
-
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Independent demands (N, 6), each from the cold start -> thrust (N, n), iterations (N,),
-        status (N,); the warm-start state is not touched (see base.Allocator).  ``threads``:
-        split the rows over that many threads (same result)."""
-        taus = _as_taus(taus)
-        if self._kernel is None:
-            return _batch_by_calls(self, taus)
-        F = np.empty((taus.shape[0], self.n))
-        its = np.empty(taus.shape[0], dtype=np.int64)
-        ws0 = self._cold_ws()
-        batch, table, state = self._kernels.wls_batch, self._table, self._ws_state
-        _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
-                    taus.shape[0], threads)
-        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation of the method (lazily built maps; any n)."""

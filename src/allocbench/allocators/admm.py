@@ -133,7 +133,7 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls,
+from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls, _TableKernelSolve,
                          _bool_option, _empty, _int_option, _Mirrored, _retry_float,
                          _split_rows, compiled_kernels, ternary_codes)
 from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
@@ -366,10 +366,11 @@ class ADMMAllocator:
         return Allocation(views[cur][2].copy(), k, "solved" if converged else "max_iterations")
 
 
-class BoxADMMAllocator:
+class BoxADMMAllocator(_TableKernelSolve):
     """``admm-box``: ADMM on problem (6) splitting only the box (see the module docstring)."""
 
     name: ClassVar[str] = "admm-box"
+    _batch_kernel: ClassVar[str] = "admm_box_batch"
     eps = _Mirrored()
     max_iterations = _Mirrored()
     check_interval = _Mirrored()
@@ -444,10 +445,10 @@ class BoxADMMAllocator:
         self._clean4 = bytes(4 * n)
         self._cur = 0
         # all polish maps by ternary code when every working set is precomputed (n <= 8)
-        self._ptable = self._polish_table() if self._cache.table is not None else None
+        self._kernel_table = self._polish_table() if self._cache.table is not None else None
         # compiled path (kernels.admm_box, needs the table): ws = [rho, alpha, eps, max_it, check,
         # polish | M | C | f_min | f_max | polish thresholds | z | u | scratch]
-        k = compiled_kernels() if self._ptable is not None else None
+        k = compiled_kernels() if self._kernel_table is not None else None
         self._kernel = None if k is None else k.admm_box
         self._kernels = k
         if k is not None:
@@ -458,7 +459,7 @@ class BoxADMMAllocator:
                 M.ravel(), C_tau.ravel(), self._lo, self._hi, self._pthr, np.zeros(6 * n)])
         self.reset()
         if k is not None:                      # warm-up (first call), untimed
-            k.admm_box(self._ptable, self._cold_ws(), np.zeros(6), np.empty(n))
+            k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _polish_table(self) -> np.ndarray:
         """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]."""
@@ -487,8 +488,8 @@ class BoxADMMAllocator:
 
     def _polish_map(self, key: bytes) -> np.ndarray:
         """[f; u; -f; lambda] = map @ [tau; 1] for the active set in self._mask (cached)."""
-        if self._ptable is not None:
-            return self._ptable[int(ternary_codes(self._mask))]
+        if self._kernel_table is not None:
+            return self._kernel_table[int(ternary_codes(self._mask))]
         M = self._polish_maps.get(key)
         if M is None:
             n, m = self.n, self._mask
@@ -516,36 +517,6 @@ class BoxADMMAllocator:
         np.minimum(z, self._hi, out=z)
         state[n + 1:] = out[n:2 * n]              # the ADMM fixed point's scaled dual
         return True
-
-    def solve(self, tau: np.ndarray) -> Allocation:
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_reference(tau)
-        if not self.warm_start:
-            self.reset()
-        out = _empty(self.n)
-        try:
-            k = kernel(self._ptable, self._ws, tau, out)
-        except TypeError:
-            k = kernel(self._ptable, self._ws, _retry_float(tau), out)
-        if k > 0:
-            return new_allocation(out, k, _SOLVED)
-        return new_allocation(out, -k, _MAX_IT)
-
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Independent demands (N, 6), each from the cold start (z = u = 0) -> thrust (N, n),
-        iterations (N,), status (N,); the warm-start state is not touched."""
-        taus = _as_taus(taus)
-        if self._kernel is None:
-            return _batch_by_calls(self, taus)
-        F = np.empty((taus.shape[0], self.n))
-        its = np.empty(taus.shape[0], dtype=np.int64)
-        ws0 = self._cold_ws()
-        batch, table, state = self._kernels.admm_box_batch, self._ptable, self._ws_state
-        _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
-                    taus.shape[0], threads)
-        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation (any n; polish maps built lazily when n > 8)."""

@@ -43,13 +43,12 @@ demands in one compiled loop (iterations -1 = None for ``pinv`` / ``pinv-scaled`
 
 from __future__ import annotations
 
-import itertools
 from typing import ClassVar
 
 import numpy as np
 
-from .active_set import (_as_taus, _batch_by_calls, _empty, _preset_only, _retry_float,
-                         _split_rows, compiled_kernels, ternary_codes)
+from .active_set import (_as_taus, _batch_by_calls, _empty, _preset_only, _retry_float, all_working_sets,
+                         _split_rows, compiled_kernels)
 from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
 from .registry import register
 
@@ -219,18 +218,7 @@ class RedistributedPseudoinverseAllocator:
         return R
 
     def _precompute_all(self) -> None:
-        n = self._n
-        self._table = np.empty((3 ** n, 2 * n, 7))
-        for k in range(n + 1):
-            combos = list(itertools.combinations(range(n), k))
-            sides = list(itertools.product((False, True), repeat=k))
-            R, masks = self._build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
-                                         np.array(sides, dtype=bool).reshape(len(sides), k))
-            masks = masks.reshape(-1, 2 * n)
-            codes = ternary_codes(masks)
-            self._table[codes] = R.reshape(-1, 2 * n, 7)
-            for code, mask in zip(codes.tolist(), masks):
-                self._maps[mask.tobytes()] = self._table[code]
+        self._table = all_working_sets(self._n, 2 * self._n, self._build_batch, self._maps)
 
     def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 2n, 7), masks.
