@@ -148,6 +148,11 @@ def test_parallel_flights_give_the_same_results_in_the_requested_order(circle_2s
         if o.run is not None:
             assert_same_flight(o.run.timeseries, reference[o.allocator].run.timeseries)
             assert _untimed(o.run.metrics) == _untimed(reference[o.allocator].run.metrics)
+    (result.folder / "timeseries" / "wls.parquet").unlink()          # resume flies wls alone
+    resumed = fly(circle_2s, names, tmp_path, isolate=True, timeout=TIMEOUT_S, jobs=2, resume=True)
+    assert [o.allocator for o in resumed.outcomes] == ["plugins:Abort", "plugins:Hang", "wls"]
+    manifest = read_manifest(result.folder)
+    assert list(manifest["allocators"]) == names and manifest["jobs"] == 2
 
 
 def test_jobs_settings_are_checked(circle_2s, tmp_path):

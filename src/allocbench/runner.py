@@ -235,8 +235,8 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     result = ScenarioResult(scenario, folder)
     steps = scenario.simulation.steps(scenario.trajectory.duration)
     todo = [n for n in dict.fromkeys(names) if n not in done]
-    if isolate:
-        writer.manifest["jobs"] = min(jobs, max(1, len(todo)))
+    if isolate:        # flights at once, at most (a resumed run keeps the largest)
+        writer.manifest["jobs"] = max(int(writer.manifest.get("jobs", 1)), min(jobs, max(1, len(todo))))
 
     def record(outcome: Outcome) -> None:
         if outcome.run is not None:
