@@ -275,3 +275,9 @@ def test_result_check_kernel_agrees_with_numpy_on_edge_cases():
         assert (a[0] is None and b[0] is None) or np.array_equal(a[0], b[0])
         whys.add(a[1])
     assert whys == {"", "thrust is not finite", "thrust outside the bounds"}
+    readonly = np.full(8, 10.0)
+    readonly.flags.writeable = False                  # the kernel's signature rejects it: numpy path
+    strided = np.full(16, 70.0)[::2]
+    assert np.array_equal(check(Allocation(readonly, 1, "solved"))[0], readonly)
+    assert check(Allocation(strided, 1, "solved")) == (None, "thrust outside the bounds")
+    assert check(Allocation([10.0] * 8, 1, "solved"))[1] == ""

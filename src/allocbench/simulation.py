@@ -95,10 +95,13 @@ class _ResultCheck:
         f = np.asarray(result.thrust, dtype=float)
         if f.shape != (self.n,):
             return None, f"thrust has shape {f.shape}, expected ({self.n},)"
-        if self._kernel is None or not f.flags.c_contiguous:
+        if self._kernel is None:
             return self._numpy(f)
         out = np.empty(self.n)
-        code = self._kernel(f, self.f_min, self.f_max, self.slack, out)
+        try:
+            code = self._kernel(f, self.f_min, self.f_max, self.slack, out)
+        except TypeError:                 # not a writable C-contiguous float64 array (a view, read-only)
+            return self._numpy(f)
         return (out, "") if code == 0 else (None, self.WHY[code])
 
     def _numpy(self, f: np.ndarray) -> tuple[np.ndarray | None, str]:
