@@ -173,6 +173,11 @@ def test_lane_interleaved_admm_equals_row_by_row():
         k.admm_paper_lanes(ws0, taus, F2, i2)
         np.testing.assert_array_equal(F1, F2)
         np.testing.assert_array_equal(i1, i2)
+        k.admm_paper_lanes8(ws0, taus, F2, i2)          # the 8-thruster specialisation
+        np.testing.assert_array_equal(F1, F2)
+        np.testing.assert_array_equal(i1, i2)
+    with pytest.raises(ValueError, match="needs 8 thrusters"):
+        k.admm_paper_lanes8(a._cold_ws(), np.zeros((2, 6)), np.empty((2, 7)), np.empty(2, np.int64))
 
 
 def test_fast_allocation_constructor():

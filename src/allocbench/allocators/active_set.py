@@ -77,6 +77,13 @@ __all__ = ["ActiveSetCache", "WLSAllocator", "compiled_kernels", "ternary_codes"
 _KERNELS: Any = None       # allocators.kernels once imported; False if numba is unusable
 _empty = np.empty
 _SOLVED, _MAX_IT = "solved", "max_iterations"
+_STATUS_BY_SIGN = np.array([_MAX_IT, _SOLVED])
+
+
+def _batch_status(its: np.ndarray) -> np.ndarray:
+    """Status per row of a batch kernel's signed iteration counts (> 0 solved, else the cap);
+    `take` on a two-entry table is twice as fast as np.where with strings."""
+    return _STATUS_BY_SIGN.take((its > 0).astype(np.intp))
 
 
 def compiled_kernels() -> Any:
@@ -232,7 +239,7 @@ class _TableKernelSolve:
         batch, table, state = getattr(self._kernels, self._batch_kernel), self._kernel_table, self._ws_state
         _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
                     taus.shape[0], threads)
-        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
+        return F, np.abs(its), _batch_status(its)
 
 
 class ActiveSetCache:

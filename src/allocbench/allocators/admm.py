@@ -133,8 +133,8 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls, _TableKernelSolve,
-                         _bool_option, _empty, _int_option, _Mirrored, _retry_float,
+from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls, _batch_status,
+                         _TableKernelSolve, _bool_option, _empty, _int_option, _Mirrored, _retry_float,
                          _split_rows, compiled_kernels, ternary_codes)
 from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
                    new_allocation)
@@ -333,9 +333,10 @@ class ADMMAllocator:
         F = np.empty((taus.shape[0], self.n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         ws0 = self._cold_ws()
-        lanes = self._kernels.admm_paper_lanes             # = admm_paper_batch, interleaved
+        k = self._kernels                                  # = admm_paper_batch, interleaved
+        lanes = k.admm_paper_lanes8 if self.n == 8 else k.admm_paper_lanes
         _split_rows(lambda i, j: lanes(ws0, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
-        return F, np.abs(its), np.where(its > 0, _SOLVED, _MAX_IT)
+        return F, np.abs(its), _batch_status(its)
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation: the whole update as one affine map of the state (see the
