@@ -80,7 +80,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import fnmatch
-import gc
 import json
 import math
 import os
@@ -100,6 +99,7 @@ from .allocators.registry import (available_allocators, backend_version, make_al
 from .compare import markdown_table, shifted_geometric_mean
 from .simulation import check_allocation
 from .thrusters import attainable_maxima
+from .timing import gc_paused
 
 __all__ = ["ACCURACY", "DEFAULT_MAX_STEPS", "FAILURE_PENALTY_US", "SETS", "SHM_SHIFT_US",
            "attainable_scale", "bench_meta", "bench_scenario", "is_attainable", "main", "read_bench",
@@ -375,10 +375,7 @@ def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
     results, times, errors = raw.results, raw.time_ns, raw.errors
     clock = time.perf_counter_ns
     rows = [np.array(t) for t in taus]             # fresh contiguous arrays, built untimed
-    gc.collect()
-    gc_was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused(collect=True):
         for k in range(n):
             if cold:
                 try:
@@ -399,9 +396,6 @@ def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
                 t1 = clock()
             times[k] = t1 - t0
             results[k] = result
-    finally:
-        if gc_was_enabled:
-            gc.enable()
     return raw
 
 
@@ -411,10 +405,7 @@ def _time_batch(alloc: Any, taus: np.ndarray, threads: int = 1) -> _Raw:
     n = len(taus)
     raw = _Raw(results=[None] * n, time_ns=np.zeros(n, dtype=np.int64), errors=[None] * n)
     taus = np.ascontiguousarray(taus, dtype=float)
-    gc.collect()
-    gc_was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused(collect=True):
         t0 = time.perf_counter_ns()
         try:
             F, iterations, status = alloc.solve_batch(taus, threads=threads)
@@ -423,9 +414,6 @@ def _time_batch(alloc: Any, taus: np.ndarray, threads: int = 1) -> _Raw:
             raw.errors = [f"solve_batch raised {type(exc).__name__}: {exc}"] * n
             return raw
         raw.time_ns[:] = (time.perf_counter_ns() - t0) // max(n, 1)
-    finally:
-        if gc_was_enabled:
-            gc.enable()
     raw.results = [Allocation(F[k], int(iterations[k]), str(status[k])) for k in range(n)]
     return raw
 

@@ -129,19 +129,27 @@ def _merge(base: Tolerances | None, data: dict[str, Any], source: str) -> Tolera
         t = data.get(group, {})
         return t if isinstance(t, dict) else {}
 
-    for metric, entry in table("accuracy").items():
-        where = f"accuracy.{metric}"
-        if metric not in accuracy_metrics:
-            hint = " (a timing metric: put it in [timing])" if metric in timing_metrics else ""
-            problems.append(f"{where}: unknown accuracy metric{hint}; valid: {', '.join(accuracy_metrics)}")
-            continue
+    def usable(group: str, metric: str, entry: Any, known, other, other_hint: str, example: str, keys) -> bool:
+        """Record the problems of one [group] entry's name, type and keys; False if it cannot be read."""
+        where = f"{group}.{metric}"
+        if metric not in known:
+            hint = other_hint if metric in other else ""
+            problems.append(f"{where}: unknown {group} metric{hint}; valid: {', '.join(known)}")
+            return False
         if not isinstance(entry, dict):
-            problems.append(f"{where}: expected a table like {{ rel = 1e-4, abs = 1e-6 }}")
-            continue
-        bad = [k for k in entry if k not in ACCURACY_KEYS]
+            problems.append(f"{where}: expected a table like {example}")
+            return False
+        bad = [k for k in entry if k not in keys]
         if bad:
             problems.append(f"{where}: unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)}; "
-                            f"valid: {', '.join(ACCURACY_KEYS)}")
+                            f"valid: {', '.join(keys)}")
+        return True
+
+    for metric, entry in table("accuracy").items():
+        where = f"accuracy.{metric}"
+        if not usable("accuracy", metric, entry, accuracy_metrics, timing_metrics,
+                      " (a timing metric: put it in [timing])", "{ rel = 1e-4, abs = 1e-6 }", ACCURACY_KEYS):
+            continue
         old = accuracy.get(metric)
         rel = _check_number(entry["rel"], f"{where}.rel", problems) if "rel" in entry else (old.rel if old else None)
         ab = _check_number(entry["abs"], f"{where}.abs", problems) if "abs" in entry else (old.abs if old else None)
@@ -160,17 +168,9 @@ def _merge(base: Tolerances | None, data: dict[str, Any], source: str) -> Tolera
 
     for metric, entry in table("timing").items():
         where = f"timing.{metric}"
-        if metric not in timing_metrics:
-            hint = " (not a solve time: put it in [accuracy])" if metric in accuracy_metrics else ""
-            problems.append(f"{where}: unknown timing metric{hint}; valid: {', '.join(timing_metrics)}")
+        if not usable("timing", metric, entry, timing_metrics, accuracy_metrics,
+                      " (not a solve time: put it in [accuracy])", "{ factor = 2.0, gate = true }", TIMING_KEYS):
             continue
-        if not isinstance(entry, dict):
-            problems.append(f"{where}: expected a table like {{ factor = 2.0, gate = true }}")
-            continue
-        bad = [k for k in entry if k not in TIMING_KEYS]
-        if bad:
-            problems.append(f"{where}: unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)}; "
-                            f"valid: {', '.join(TIMING_KEYS)}")
         old = timing.get(metric)
         factor = (_check_number(entry["factor"], f"{where}.factor", problems, minimum=1.0) if "factor" in entry
                   else (old.factor if old else None))

@@ -227,8 +227,9 @@ class _Flight:
     """One allocator flying in its worker process, serviced without blocking by fly_many."""
 
     def __init__(self, ctx, scenario, allocator: str, tolerance: str | None, timeout: float | None,
-                 startup_limit: float):
+                 startup_limit: float, on_progress: Callable[[int, int], None] | None):
         self.allocator = allocator
+        self.on_progress = on_progress
         self.timeout = timeout
         self.startup_limit = startup_limit
         self.reader, writer = ctx.Pipe(duplex=False)
@@ -251,7 +252,7 @@ class _Flight:
             return self.t_start + self.startup_limit
         return self.ready_at + self.timeout if self.timeout is not None else math.inf
 
-    def service(self, on_progress: Callable[[int, int], None] | None) -> WorkerResult | None:
+    def service(self) -> WorkerResult | None:
         """Read what the worker sent; the WorkerResult once the flight is over, else None."""
         if time.monotonic() >= self.deadline:
             return _timed_out(self.proc, self.crash_log, self.ready_at, self.timeout, self.startup_limit,
@@ -264,8 +265,8 @@ class _Flight:
             if msg[0] == "ready":
                 self.ready_at = time.monotonic()
             elif msg[0] == "progress":
-                if on_progress is not None:
-                    on_progress(msg[1], msg[2])
+                if self.on_progress is not None:
+                    self.on_progress(msg[1], msg[2])
             else:
                 return self._finish(msg)
         return None
@@ -326,13 +327,12 @@ def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str |
                 name = queue.pop(0)
                 if on_start is not None:
                     on_start(name)
-                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit))
+                report = None if on_progress is None else (lambda k, steps, name=name: on_progress(name, k, steps))
+                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit, report))
             wait_s = min(POLL_S, max(0.0, min(f.deadline for f in active) - time.monotonic()))
             wait([f.reader for f in active], timeout=wait_s)
             for flight in list(active):
-                report = (None if on_progress is None
-                          else lambda k, steps, name=flight.allocator: on_progress(name, k, steps))
-                result = flight.service(report)
+                result = flight.service()
                 if result is not None:
                     active.remove(flight)
                     flight.close()

@@ -724,19 +724,25 @@ def parse_toml(text: str, source: str | None = None, error: type = ScenarioError
         raise error(["TOML syntax error: arrays or tables nested too deeply"], source) from None
 
 
+def read_header(top: "_Table", schema_version: int, kind: str = "") -> tuple[str | None, bool]:
+    """The `schema` (must equal schema_version; `kind` names the file in the message, e.g. "sweep ")
+    and `name` (required, usable as a folder name) keys of a file's top table: (name, name usable)."""
+    schema = top.raw("schema", required=True)
+    if schema is not _MISSING and (schema != schema_version or isinstance(schema, bool)):
+        top.error("schema", f"unsupported schema {schema!r}; this allocbench reads {kind}schema {schema_version}")
+    name = top.string("name", required=True)
+    why = folder_name_problem(name) if name is not None else None
+    if why:
+        top.error("name", why)
+    return name, name is not None and not why
+
+
 def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
     data = parse_toml(text, source)
     problems: list[str] = []
     top = _Table(data, "", problems)
-    schema = top.raw("schema", required=True)
-    if schema is not _MISSING and (schema != SCHEMA_VERSION or isinstance(schema, bool)):
-        top.error("schema", f"unsupported schema {schema!r}; this allocbench reads schema {SCHEMA_VERSION}")
-    name = top.string("name", required=True)
-    if name is not None:
-        why = folder_name_problem(name)
-        if why:
-            top.error("name", why)
+    name, _ = read_header(top, SCHEMA_VERSION)
     description = top.string("description", "")
     env = _read_environment(top.table("environment"))
     current = _read_current(top.table("current"))

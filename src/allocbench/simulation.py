@@ -18,7 +18,6 @@ all steps at once (control.Reference.table, bit-identical to calling it per step
 
 from __future__ import annotations
 
-import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -33,7 +32,7 @@ from .control import ComputedTorque, Reference, euler_jacobian
 from .dynamics import warm_up
 from .dynamics.plant import eta_from_state, rk4_step, state_from_eta
 from .scenario import Scenario
-from .timing import calibration_ns
+from .timing import calibration_ns, gc_paused
 from .thrusters import (DegradedProblem, ThrusterBank, active_faults, allocation_problem,
                         configuration_matrix, fault_switch_times)
 
@@ -138,9 +137,6 @@ class _Recorder:
         self.status: list[str] = []
         self.segment = np.zeros(steps, dtype=np.int64)
         self.count = 0
-
-    def column(self, start: int, width: int = 6) -> np.ndarray:
-        return self.rows[:self.count, start:start + width]
 
     def frame(self, names: tuple[str, ...], cost_gap: np.ndarray, thrust_error: np.ndarray) -> pd.DataFrame:
         k, n = self.count, self.n
@@ -271,13 +267,8 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     options = allocator_options(scenario, allocator, options)
     flight = _Flight(scenario, allocator, tolerance, options, progress, initial_eta)
     calibration = calibration_ns()          # same process, just before the timed loop (DESIGN §6)
-    gc_was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused():
         (_fly_compiled if kernels() is not None else _fly_reference)(flight)
-    finally:
-        if gc_was_enabled:
-            gc.enable()
     if progress is not None:
         progress(flight.steps, flight.steps)
 
@@ -320,7 +311,6 @@ def _fly_reference(flight: _Flight) -> None:
         if why:
             flight.diverged(t, why)
             break
-    flight.x = x
 
 
 def _segment_vector(seg: DegradedProblem, n: int) -> np.ndarray:
@@ -350,13 +340,13 @@ def _fly_compiled(flight: _Flight) -> None:
     K = np.ascontiguousarray(flight.K, dtype=float)
     ref = flight.reference.table(np.arange(flight.steps) * dt)
     rows, x, integral = flight.rec.rows, flight.x, ctrl.integral
-    info = np.array([0.0, math.sin(DIVERGENCE_PITCH_RAD)])
+    info = np.zeros(1)
     seg = _segment_vector(flight.segments[-1], n)
     loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, 0, seg)
     for k in range(flight.steps):
         f_free = flight.call(k, rows[k, _TALLOC:_TACT].copy())
         code = loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg,
-                            f_free, k, DIVERGENCE_POSITION_ERROR_M, info)
+                            f_free, k, DIVERGENCE_POSITION_ERROR_M, math.sin(DIVERGENCE_PITCH_RAD), info)
         flight.report(k)
         if code != LOOP_FINE:
             why = ("state is not finite" if code == LOOP_NOT_FINITE else
@@ -371,8 +361,6 @@ def _fly_compiled(flight: _Flight) -> None:
             flight.switch(t_next)
             seg = _segment_vector(flight.segments[-1], n)
             rows[k + 1, _TALLOC:_TACT] = rows[k + 1, _TDES:_TALLOC] - flight.segments[-1].offset_wrench
-    flight.bank.f_lag[:] = bank[3]
-    flight.x = x
 
 
 def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:

@@ -371,7 +371,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file and its scenario; raise SweepError listing every problem."""
     from .metrics import UNITS
     from .scenario import (FAULT_KINDS, INT64_MAX, ScenarioError, _Table, _suggest, allocator_name_problem,
-                           folder_name_problem, parse_scenario, parse_toml)
+                           parse_scenario, parse_toml, read_header)
 
     path = Path(path)
     source = str(path)
@@ -385,16 +385,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
     MISSING = _missing()
     problems: list[str] = []
     top = _Table(data, "", problems)
-    schema = top.raw("schema", required=True)
-    if schema is not MISSING and (schema != SWEEP_SCHEMA or isinstance(schema, bool)):
-        top.error("schema", f"unsupported schema {schema!r}; this allocbench reads sweep schema {SWEEP_SCHEMA}")
-    name = top.string("name", required=True)
-    if name is not None:
-        why = folder_name_problem(name)
-        if why:
-            top.error("name", why)
-        elif len(name.encode()) > 160:
-            top.error("name", "must be at most 160 bytes long (cell scenarios are named <name>-<cell id>)")
+    name, name_ok = read_header(top, SWEEP_SCHEMA, "sweep ")
+    if name_ok and len(name.encode()) > 160:
+        top.error("name", "must be at most 160 bytes long (cell scenarios are named <name>-<cell id>)")
     description = top.string("description", "")
     scenario_rel = top.string("scenario", required=True)
     allocators = _string_list(top, "allocators", required=True)

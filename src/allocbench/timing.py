@@ -10,11 +10,28 @@ median of per-call times excludes.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
+from typing import Iterator
 
 import numpy as np
 
 _CALIBRATION_CALLS = 3000
+
+
+@contextlib.contextmanager
+def gc_paused(collect: bool = False) -> Iterator[None]:
+    """The garbage collector off for a timed loop (collected first if `collect`), restored after."""
+    if collect:
+        gc.collect()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def calibration_ns(calls: int = _CALIBRATION_CALLS) -> float:

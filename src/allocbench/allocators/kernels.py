@@ -243,6 +243,22 @@ def wls(table, ws, tau, out):
 # --------------------------------------------------------------------------- ADMM
 
 
+@njit(inline="always")
+def _admm_constants(ws, n):
+    """The constant part of the paper-ADMM workspace (layout in admm_paper): rho1, rho2, tol,
+    max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views, and the offset of the state."""
+    o = 4
+    QiT = ws[o:o + n * n].reshape((n, n))
+    o += n * n
+    K = ws[o:o + 6 * n].reshape((6, n))
+    o += 6 * n
+    KT = ws[o:o + 6 * n].reshape((n, 6))
+    o += 6 * n
+    AT = ws[o:o + 6 * n].reshape((6, n))
+    o += 6 * n
+    return ws[0], ws[1], ws[2], int(ws[3]), QiT, K, KT, AT, ws[o:o + n], ws[o + n:o + 2 * n], o + 2 * n
+
+
 @njit(f"int64({_V}, {_V}, {_V})", **_OPT)
 def admm_paper(ws, tau, out):
     """The paper's ADMM, eqs. (7)-(11) (admm.ADMMAllocator), state [s, lambda, v, f]:
@@ -257,23 +273,8 @@ def admm_paper(ws, tau, out):
     n = out.shape[0]
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
-    rho1 = ws[0]
-    rho2 = ws[1]
+    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi, o = _admm_constants(ws, n)
     two_rho2 = 2.0 * rho2
-    tol = ws[2]
-    max_it = int(ws[3])
-    o = 4
-    QiT = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    K = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    KT = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    AT = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    lo = ws[o:o + n]
-    hi = ws[o + n:o + 2 * n]
-    o += 2 * n
     s = ws[o:o + n]
     lam = ws[o + n:o + n + 6]
     v = ws[o + n + 6:o + 2 * n + 6]
@@ -556,22 +557,8 @@ def _admm_lanes(ws, taus, F, its, n):
     """The body of admm_paper_lanes / admm_paper_lanes8 (n = the thruster count)."""
     N = taus.shape[0]
     B = _LANES * _CHUNKS
-    rho1 = ws[0]
-    rho2 = ws[1]
+    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi, _ = _admm_constants(ws, n)
     two_rho2 = 2.0 * rho2
-    tol = ws[2]
-    max_it = int(ws[3])
-    o = 4
-    QiT = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    K = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    KT = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    AT = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    lo = ws[o:o + n]
-    hi = ws[o + n:o + 2 * n]
     s = np.zeros((n, B))
     v = np.zeros((n, B))
     f = np.zeros((n, B))

@@ -630,9 +630,9 @@ def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg):
         row[LOOP_TALLOC + i] = tau[i] - seg[2 * n + i]
 
 
-@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _V), **_OPTS)
+@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V), **_OPTS)
 def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg, f_free,
-                 k, position_limit, info):
+                 k, position_limit, pitch_limit_sin, info):
     """The rest of step k from the allocator's f_free, then row k + 1 up to the allocator (loop_prelude,
     same seg): f_cmd = f_free expanded over the thrusters (removed ones get their fixed command), the
     lag f_lag += blend (clip(f_cmd) - f_lag), faults on the lagged thrust (off: 0, efficiency: x value,
@@ -689,7 +689,7 @@ def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults
         info[0] = err
         return LOOP_POSITION
     s = 2.0 * (x[3] * x[5] - x[4] * x[6])          # sin(theta) of the quaternion (scalar first)
-    if abs(s) > info[1]:
+    if abs(s) > pitch_limit_sin:
         info[0] = s
         return LOOP_PITCH
     if k + 1 < rows.shape[0]:
