@@ -6,8 +6,9 @@ the fast Allocation constructor and the batched exact reference.
   demands in the same order (warm starts carried); thrust agrees to 1e-12 (relative to the
   thrust range, or for ``admm`` to the multipliers when they are larger), iteration counts and
   statuses are equal, and the ADMM state (f, s, lambda, mu) to 1e-9 of its magnitude (lambda integrates rounding over up to 2000 iterations per step).
-- solve_batch: row k is bit-identical to ``reset(); solve(taus[k])`` and does not touch the warm
-  state; the lane-interleaved paper ADMM equals the row-by-row batch loop.
+- solve_batch: row k is bit-identical to ``reset(); solve(taus[k])`` (for ``admm``, whose batch
+  kernel rearranges the iteration, equal to the same tolerance as above with the same iteration
+  counts) and does not touch the warm state.
 - reference: the batched certify-then-fallback path agrees with the step-by-step one, certifies
   every step to KKT_ACCEPT, and does not depend on the guess (allocator answers, garbage, NaN).
 No timing is asserted anywhere (benchmarks/bench_allocators.py measures).
@@ -71,6 +72,15 @@ def pair(monkeypatch, name: str, p: AllocationProblem, options: dict):
     return compiled, reference
 
 
+def thrust_atol(p: AllocationProblem, name: str, solved_by) -> float:
+    """1e-12 of the thrust range; for ``admm`` of the multipliers of `solved_by` (the allocator
+    that just solved) when they are larger: its f is a difference of terms of their size."""
+    atol = 1e-12 * float(np.max(p.f_max - p.f_min))
+    if name == "admm":
+        atol = max(atol, 1e-12 * max(np.abs(x).max() for x in solved_by.state()[2:]))
+    return atol
+
+
 @pytest.mark.parametrize("geometry", GEOMETRIES)
 @pytest.mark.parametrize("name, options", CASES)
 def test_compiled_equals_reference(monkeypatch, geometry, name, options):
@@ -81,10 +91,7 @@ def test_compiled_equals_reference(monkeypatch, geometry, name, options):
     for tau in taus:
         a, b = compiled.solve(tau), reference.solve(tau)
         assert isinstance(a, Allocation) and a.thrust.shape == (p.n,)
-        scale = 1.0
-        if name == "admm":      # f is a difference of terms the size of the multipliers
-            scale = max(1.0, max(np.abs(x).max() for x in reference.state()[2:]) / atol * 1e-12)
-        np.testing.assert_allclose(a.thrust, b.thrust, rtol=0, atol=atol * scale)
+        np.testing.assert_allclose(a.thrust, b.thrust, rtol=0, atol=thrust_atol(p, name, reference))
         assert (a.iterations, a.status) == (b.iterations, b.status)
         if name == "admm":      # the multipliers integrate rounding over thousands of iterations
             for x, y in zip(compiled.state(), reference.state()):
@@ -149,7 +156,10 @@ def test_solve_batch_is_cold_per_call_and_leaves_state(geometry, name):
     for k, tau in enumerate(taus):
         cold.reset()
         r = cold.solve(tau)
-        np.testing.assert_array_equal(F[k], r.thrust)
+        if name == "admm":          # admm_paper_lanes: the same iteration rearranged (rounding)
+            np.testing.assert_allclose(F[k], r.thrust, rtol=0, atol=thrust_atol(p, name, cold))
+        else:
+            np.testing.assert_array_equal(F[k], r.thrust)
         assert its[k] == (-1 if r.iterations is None else r.iterations)
         assert status[k] == r.status
     for tau in taus[:5]:                                 # the warm state was not touched
@@ -160,24 +170,55 @@ def test_solve_batch_is_cold_per_call_and_leaves_state(geometry, name):
         a.solve_batch(np.zeros((3, 5)))
 
 
-def test_lane_interleaved_admm_equals_row_by_row():
-    k = compiled_kernels()
+@pytest.mark.parametrize("geometry", ["bluerov2", "random8", "random6x10"])
+@pytest.mark.parametrize("options", [{}, {"tolerance": "mid"}, {"rho1": 10.0, "rho2": 2.0}])
+def test_lane_admm_equals_the_per_call_kernel_and_the_numpy_reference(monkeypatch, geometry, options):
+    """admm_paper_lanes (u = K^T lambda carried, first iteration in closed form, fused
+    multiply-adds) against cold per-call solves of the compiled kernel and of the numpy
+    implementation: thrust to 1e-12 of the scale, equal iteration counts and statuses; fewer and
+    more demands than lanes; the 8-thruster specialisation gives the same bits."""
+    p = {"random6x10": random_geometry, **GEOMETRIES}[geometry]()
+    compiled, reference = pair(monkeypatch, "admm", p, options)
+    for count in (1, 3, 40):
+        taus = np.vstack([inside_taus(p, count, 7), outside_taus(p, count, 8)])
+        F, its, status = compiled.solve_batch(taus)
+        for k, tau in enumerate(taus):
+            for a in (compiled, reference):
+                a.reset()
+                r = a.solve(tau)
+                np.testing.assert_allclose(F[k], r.thrust, rtol=0, atol=thrust_atol(p, "admm", a))
+                assert (its[k], status[k]) == (r.iterations, r.status)
+    if p.n == 8:
+        kern, taus = compiled_kernels(), np.ascontiguousarray(outside_taus(p, 70, 9))
+        F1, F2 = np.empty((70, 8)), np.empty((70, 8))
+        i1, i2 = np.empty(70, np.int64), np.empty(70, np.int64)
+        kern.admm_paper_lanes(compiled._batch_ws, taus, F1, i1)
+        kern.admm_paper_lanes8(compiled._batch_ws, taus, F2, i2)
+        np.testing.assert_array_equal(F1, F2)
+        np.testing.assert_array_equal(i1, i2)
+
+
+def test_lane_admm_edge_cases_match_the_per_call_kernel():
+    """Zero demand (solved at iteration 1), a NaN demand (NaN thrust, cap), an iteration cap of 1
+    and a changed tolerance: the batch rows equal the per-call answers; the wrong thruster count
+    for the specialisation is refused."""
     p = bluerov2()
-    a = make_allocator("admm", p)
-    for count in (1, 3, 33, 200):                       # fewer / more rows than lanes
-        taus = np.ascontiguousarray(np.vstack([inside_taus(p, count, 7), outside_taus(p, count, 8)]))
-        F1, F2 = np.empty((len(taus), 8)), np.empty((len(taus), 8))
-        i1, i2 = np.empty(len(taus), np.int64), np.empty(len(taus), np.int64)
-        ws0 = a._cold_ws()
-        k.admm_paper_batch(ws0.copy(), ws0, a._ws_state, taus, F1, i1)
-        k.admm_paper_lanes(ws0, taus, F2, i2)
-        np.testing.assert_array_equal(F1, F2)
-        np.testing.assert_array_equal(i1, i2)
-        k.admm_paper_lanes8(ws0, taus, F2, i2)          # the 8-thruster specialisation
-        np.testing.assert_array_equal(F1, F2)
-        np.testing.assert_array_equal(i1, i2)
+    taus = np.vstack([np.zeros(6), np.full(6, np.nan), outside_taus(p, 3, 4)])
+    for changes in ({}, {"max_iterations": 1}, {"max_iterations": 2}, {"step_tolerance": 0.3}):
+        a = make_allocator("admm", p)
+        for key, value in changes.items():
+            setattr(a, key, value)
+        F, its, status = a.solve_batch(taus)
+        for k, tau in enumerate(taus):
+            a.reset()
+            r = a.solve(tau)
+            np.testing.assert_allclose(F[k], r.thrust, rtol=0, atol=thrust_atol(p, "admm", a))
+            assert (its[k], status[k]) == (r.iterations, r.status), (changes, k)
+        assert (its[0], status[0]) == (1, "solved") and np.all(F[0] == 0.0)
+        assert np.isnan(F[1]).all() and status[1] == "max_iterations"
     with pytest.raises(ValueError, match="needs 8 thrusters"):
-        k.admm_paper_lanes8(a._cold_ws(), np.zeros((2, 6)), np.empty((2, 7)), np.empty(2, np.int64))
+        compiled_kernels().admm_paper_lanes8(a._batch_ws, np.zeros((2, 6)), np.empty((2, 7)),
+                                             np.empty(2, np.int64))
 
 
 def test_fast_allocation_constructor():

@@ -334,7 +334,8 @@ class BatchRaises(ClippedPinvLiar):
 @pytest.mark.parametrize("name", ["admm", "wls", "pinv-redistributed"])
 def test_batch_mode_gives_the_per_call_answers_on_the_random_set(problem, name):
     """--batch: one solve_batch call for the random set; every row is the cold per-call answer
-    (same thrust error and cost gap bit for bit, same iterations and status); each row gets the
+    (same thrust error and cost gap bit for bit -- for admm, whose batch kernel rearranges the
+    iteration, to 1e-9 relative --, same iterations, status and verdicts); each row gets the
     call's mean time; the smooth set (warm starts) stays per call."""
     kw = dict(tolerances=("default",), samples=80, smooth_steps=30, seed=3)
     per_call = bench.run_bench(problem, [name], **kw)
@@ -342,8 +343,13 @@ def test_batch_mode_gives_the_per_call_answers_on_the_random_set(problem, name):
     rnd_c, rnd_b = (d[d["set"] == "random"].reset_index(drop=True) for d in (per_call, batched))
     assert (rnd_b["mode"] == "batch").all() and (rnd_c["mode"] == "call").all()
     assert (batched.loc[batched["set"] == "smooth", "mode"] == "call").all()
-    for col in ("thrust_error_N", "cost_gap_rel", "kkt_residual", "success", "correct", "status"):
+    for col in ("success", "correct", "status"):
         assert rnd_b[col].tolist() == rnd_c[col].tolist(), col
+    for col in ("thrust_error_N", "cost_gap_rel", "kkt_residual"):
+        if name == "admm":
+            np.testing.assert_allclose(rnd_b[col], rnd_c[col], rtol=1e-9, atol=1e-12, err_msg=col)
+        else:
+            assert rnd_b[col].tolist() == rnd_c[col].tolist(), col
     np.testing.assert_array_equal(rnd_b["iterations"].to_numpy(), rnd_c["iterations"].to_numpy())
     assert rnd_b["time_ns"].nunique() == 1 and rnd_b["time_ns"].iloc[0] > 0
     summary = bench.summarise(batched)

@@ -59,8 +59,10 @@ f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda) (about 160 multiply-adds per 
 n = 8 instead of the 930 of the folded matvec), agreeing with the numpy implementation to
 rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_reference` is the literal
 transcription of (7)-(11) used by the tests to check that they agree with the paper.
-``solve_batch`` solves independent demands from the cold start, several at a time
-(``kernels.admm_paper_lanes``), bit-identical to ``reset(); solve(tau)`` per demand.
+``solve_batch`` solves independent demands from the cold start, 32 at a time in vector lanes
+(``kernels.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
+(two n x n products per iteration sharing one pass, the cold first iteration done in closed form),
+so its answers equal ``reset(); solve(tau)`` to rounding, with the same iteration counts.
 
 Options: ``rho1`` (1.0), ``rho2`` (5.0), ``max_iterations``, ``warm_start`` (True) and
 ``tolerance``: either a preset name or a float, which is then the relative step tolerance
@@ -269,9 +271,20 @@ class ADMMAllocator:
                                  K.ravel(), K.T.ravel(), (c * Qi @ K.T).T.ravel(), self._lo,
                                  self._hi, np.zeros(3 * n + 6 + 3 * n + 6)])
             self._ws = ws
+            self._batch_ws = self._lanes_workspace(Qi, K, c * Qi @ K.T)
         self.reset()
         if k is not None:                     # warm-up (first call), untimed
             k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
+        """Constants of kernels.admm_paper_lanes (layout in its docstring): G = -rho1 K^T K Q^-1,
+        E = rho1 K^T (I - K A), [A^T, E^T] zero-padded to a whole number of 8-column groups."""
+        n, r1 = self.n, self.rho1
+        AE = np.zeros((6, 8 * -(-2 * n // 8)))
+        AE[:, :n] = A.T
+        AE[:, n:2 * n] = (r1 * K.T @ (np.eye(6) - K @ A)).T
+        return np.concatenate([[self.rho2, self.step_tolerance, self.max_iterations, n], Qi.ravel(),
+                               (-r1 * K.T @ K @ Qi).ravel(), AE.ravel(), self._lo, self._hi])
 
     def _cold_ws(self) -> np.ndarray:
         ws = self._ws.copy()
@@ -332,10 +345,11 @@ class ADMMAllocator:
             return _batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self.n))
         its = np.empty(taus.shape[0], dtype=np.int64)
-        ws0 = self._cold_ws()
-        k = self._kernels                                  # = admm_paper_batch, interleaved
+        ws = self._batch_ws
+        ws[1], ws[2] = self.step_tolerance, self.max_iterations     # as changed since construction
+        k = self._kernels
         lanes = k.admm_paper_lanes8 if self.n == 8 else k.admm_paper_lanes
-        _split_rows(lambda i, j: lanes(ws0, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
+        _split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
         return F, np.abs(its), _batch_status(its)
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:

@@ -27,7 +27,9 @@ Conventions (chosen for the per-call overhead, which dominates at these sizes):
 
 Batch loops (``*_batch``) solve each row of ``taus`` (N, 6) independently from the cold state:
 before each row the state part ``ws[state:]`` is copied from the cold template ``ws0``; they call
-the same per-call kernel, so a batch row is bit-identical to ``reset(); solve(tau)``.
+the same per-call kernel, so a batch row is bit-identical to ``reset(); solve(tau)``.  The
+paper's ADMM is batched differently (``admm_paper_lanes``): many demands at once in vector lanes,
+with the iteration rearranged for throughput; it agrees with the per-call kernel to rounding.
 """
 
 from __future__ import annotations
@@ -488,13 +490,6 @@ def wls_batch(table, ws, ws0, state, taus, F, its):
         its[k] = wls(table, ws, taus[k], F[k])
 
 
-@njit(f"void({_V}, {_V}, int64, {_M}, {_M}, {_I})", **_OPT)
-def admm_paper_batch(ws, ws0, state, taus, F, its):
-    for k in range(taus.shape[0]):
-        ws[state:] = ws0[state:]
-        its[k] = admm_paper(ws, taus[k], F[k])
-
-
 @njit(f"void({_T}, {_V}, {_V}, int64, {_M}, {_M}, {_I})", **_OPT)
 def admm_box_batch(table, ws, ws0, state, taus, F, its):
     for k in range(taus.shape[0]):
@@ -502,33 +497,22 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
         its[k] = admm_box(table, ws, taus[k], F[k])
 
 
-# --------------------------------------------------------------------------- lane-parallel ADMM
+# --------------------------------------------------------------------------- batch paper ADMM
 
-_LANES = 8          # demands advanced together in registers (two 256-bit vectors of float64)
-_CHUNKS = 8         # lanes in flight = _LANES * _CHUNKS (measured: 4 x 8 lanes 0.67 us per QP,
-                    # 8 x 8 0.52 us, 16 x 2 0.54 us; two output rows per pass spill registers)
+_LANES = 8          # demands advanced together, written out eight-wide below (2 x 256-bit vectors)
+_GROUPS = 4         # lanes in flight = _LANES * _GROUPS (measured per demand: 8 x 2 0.308 us,
+                    # 8 x 4 0.311 us, 8 x 8 0.315 us, 4 x 8 0.39 us)
 
 
 @njit(inline="always")
-def _acc8(M, col, X, rows, b):
-    """sum_k M[k, col] * X[k, b + l] for the 8 lanes l, each summed in index order."""
-    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
-    for k in range(rows):
-        m = M[k, col]
-        a0 += m * X[k, b]
-        a1 += m * X[k, b + 1]
-        a2 += m * X[k, b + 2]
-        a3 += m * X[k, b + 3]
-        a4 += m * X[k, b + 4]
-        a5 += m * X[k, b + 5]
-        a6 += m * X[k, b + 6]
-        a7 += m * X[k, b + 7]
-    return a0, a1, a2, a3, a4, a5, a6, a7
+def _get8(X, i, b):
+    """X[i, b:b + 8] as eight scalars."""
+    return X[i, b], X[i, b + 1], X[i, b + 2], X[i, b + 3], X[i, b + 4], X[i, b + 5], X[i, b + 6], X[i, b + 7]
 
 
 @njit(inline="always")
 def _put8(Y, i, b, x0, x1, x2, x3, x4, x5, x6, x7):
-    """Y[i, b:b + 8] = x0..x7 (after every load of the group: see admm_paper_lanes)."""
+    """Y[i, b:b + 8] = x0..x7."""
     Y[i, b] = x0
     Y[i, b + 1] = x1
     Y[i, b + 2] = x2
@@ -540,136 +524,214 @@ def _put8(Y, i, b, x0, x1, x2, x3, x4, x5, x6, x7):
 
 
 @njit(inline="always")
-def _admm_lane_start(AT, taus, row, b, tb, a, n):
-    """Load demand `row` into lane b, cold: the offset a = A tau as in admm_paper."""
+def _two_rows_times_lanes(M, G, i, X, o, rows, b):
+    """(sum_k M[i, k] X[o + k, b + l], sum_k G[i, k] X[o + k, b + l]) for the 8 lanes l: two
+    output rows from one pass over the lanes' vectors."""
+    m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = 0.0
+    g0 = g1 = g2 = g3 = g4 = g5 = g6 = g7 = 0.0
+    for k in range(rows):
+        m = M[i, k]
+        g = G[i, k]
+        x0, x1, x2, x3, x4, x5, x6, x7 = _get8(X, o + k, b)
+        m0 += m * x0
+        m1 += m * x1
+        m2 += m * x2
+        m3 += m * x3
+        m4 += m * x4
+        m5 += m * x5
+        m6 += m * x6
+        m7 += m * x7
+        g0 += g * x0
+        g1 += g * x1
+        g2 += g * x2
+        g3 += g * x3
+        g4 += g * x4
+        g5 += g * x5
+        g6 += g * x6
+        g7 += g * x7
+    return (m0, m1, m2, m3, m4, m5, m6, m7), (g0, g1, g2, g3, g4, g5, g6, g7)
+
+
+@njit(inline="always")
+def _offsets8(AE, taus, r, c):
+    """sum_j AE[j, c + l] taus[r, j] for l = 0..7: eight entries of [A tau, E tau]."""
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
     for j in range(6):
-        tb[j, b] = taus[row, j]
-    for i in range(n):
-        a[i, b] = 0.0
-    for j in range(6):
-        t = tb[j, b]
-        for i in range(n):
-            a[i, b] += AT[j, i] * t
+        t = taus[r, j]
+        s0 += AE[j, c] * t
+        s1 += AE[j, c + 1] * t
+        s2 += AE[j, c + 2] * t
+        s3 += AE[j, c + 3] * t
+        s4 += AE[j, c + 4] * t
+        s5 += AE[j, c + 5] * t
+        s6 += AE[j, c + 6] * t
+        s7 += AE[j, c + 7] * t
+    return s0, s1, s2, s3, s4, s5, s6, s7
+
+
+@njit(inline="always")
+def _clip(x, lo, hi):
+    """x clipped to [lo, hi] as admm_paper does it (NaN stays NaN)."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@njit(inline="always")
+def _lane_update(qy, gy, a, f, v, u, e, lo, hi, two_rho2, rho2):
+    """Row i of one lane (see admm_paper_lanes): f' = a + (Q^-1 y)_i, v' = f' + v - clip(v),
+    u' = u + e + (G y)_i, y'_i = 2 rho2 clip(v') - rho2 v' + u'; also (f' - f)^2 and f'^2."""
+    x = a + qy
+    d = x - f
+    w = x + v - _clip(v, lo, hi)
+    z = u + e + gy
+    return x, w, z, two_rho2 * _clip(w, lo, hi) - rho2 * w + z, d * d, x * x
 
 
 @njit(inline="always")
 def _admm_lanes(ws, taus, F, its, n):
     """The body of admm_paper_lanes / admm_paper_lanes8 (n = the thruster count)."""
+    rho2, tol, max_it = ws[0], ws[1], int(ws[2])
+    P = 8 * ((2 * n + 7) // 8)
+    o = 4
+    Qi = ws[o:o + n * n].reshape((n, n))
+    o += n * n
+    G = ws[o:o + n * n].reshape((n, n))
+    o += n * n
+    AE = ws[o:o + 6 * P].reshape((6, P))
+    o += 6 * P
+    lo = ws[o:o + n]
+    hi = ws[o + n:o + 2 * n]
     N = taus.shape[0]
-    B = _LANES * _CHUNKS
-    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi, _ = _admm_constants(ws, n)
+    B = _LANES * _GROUPS
     two_rho2 = 2.0 * rho2
-    s = np.zeros((n, B))
+    tol2 = tol * tol
+    a = np.zeros((n, B))                        # per lane: a = A tau, e = E tau (constant)
+    e = np.zeros((n, B))
+    f = np.zeros((n, B))                        # state f, v (s = clip(v)), u = K^T lambda
     v = np.zeros((n, B))
-    f = np.zeros((n, B))
-    fn = np.zeros((n, B))
-    r = np.zeros((n, B))
-    a = np.zeros((n, B))
-    lam = np.zeros((6, B))
-    tb = np.zeros((6, B))
-    kf = np.zeros((6, B))
-    d2 = np.zeros(B)
-    nf2 = np.zeros(B)
-    norm_f = np.zeros(B)
-    kk = np.zeros(B, np.int64)
-    row = np.full(B, -1, np.int64)
+    u = np.zeros((n, B))
+    y = np.zeros((2 * n, B))                    # y of this sweep in rows p.., the next one's in q..
+    d2 = np.zeros((1, B))                       # ||f' - f||^2 and ||f'||^2 of this sweep
+    nf2 = np.zeros((1, B))
+    prev2 = np.zeros(B)                         # ||f||^2 before this sweep
+    ae = np.zeros(P)
+    k = np.zeros(B, np.int64)
+    row = np.full(B, -1, np.int64)              # demand in each lane, -1 = free
     nxt = 0
     active = 0
-    for b in range(B):
-        if nxt < N:
-            row[b] = nxt
-            _admm_lane_start(AT, taus, nxt, b, tb, a, n)
-            nxt += 1
-            active += 1
-    while active > 0:
-        for c in range(_CHUNKS):
-            b = _LANES * c
-            # (all loads of a lane group before its stores: the arrays may alias as far as LLVM
-            # knows, and a store between the loads stops the SLP vectoriser)
-            for i in range(n):                  # r = 2 rho2 s - rho2 v + K^T lambda
-                a0, a1, a2, a3, a4, a5, a6, a7 = _acc8(K, i, lam, 6, b)
-                _put8(r, i, b,
-                      two_rho2 * s[i, b] - rho2 * v[i, b] + a0, two_rho2 * s[i, b + 1] - rho2 * v[i, b + 1] + a1,
-                      two_rho2 * s[i, b + 2] - rho2 * v[i, b + 2] + a2, two_rho2 * s[i, b + 3] - rho2 * v[i, b + 3] + a3,
-                      two_rho2 * s[i, b + 4] - rho2 * v[i, b + 4] + a4, two_rho2 * s[i, b + 5] - rho2 * v[i, b + 5] + a5,
-                      two_rho2 * s[i, b + 6] - rho2 * v[i, b + 6] + a6, two_rho2 * s[i, b + 7] - rho2 * v[i, b + 7] + a7)
-            for i in range(n):                  # f' = a + Q^-1 r
-                a0, a1, a2, a3, a4, a5, a6, a7 = _acc8(QiT, i, r, n, b)
-                _put8(fn, i, b, a[i, b] + a0, a[i, b + 1] + a1, a[i, b + 2] + a2, a[i, b + 3] + a3,
-                      a[i, b + 4] + a4, a[i, b + 5] + a5, a[i, b + 6] + a6, a[i, b + 7] + a7)
-            for j in range(6):                  # K f'
-                a0, a1, a2, a3, a4, a5, a6, a7 = _acc8(KT, j, fn, n, b)
-                _put8(kf, j, b, a0, a1, a2, a3, a4, a5, a6, a7)
-        for b in range(B):
-            d2[b] = 0.0
-            nf2[b] = 0.0
-        for i in range(n):
+    free = True
+    sweep = 0
+    while True:
+        p = (sweep & 1) * n
+        if free:                                # the next demands into the free lanes
+            free = False
             for b in range(B):
-                x = fn[i, b]
-                d = x - f[i, b]
-                d2[b] += d * d
-                nf2[b] += x * x
-        for j in range(6):
-            for b in range(B):
-                lam[j, b] = lam[j, b] + rho1 * (tb[j, b] - kf[j, b])
-        for i in range(n):
-            lo_i = lo[i]
-            hi_i = hi[i]
-            for b in range(B):
-                vi = fn[i, b] + v[i, b] - s[i, b]
-                v[i, b] = vi
-                if vi < lo_i:
-                    vi = lo_i
-                if vi > hi_i:
-                    vi = hi_i
-                s[i, b] = vi
-                f[i, b] = fn[i, b]
-        for b in range(B):                      # (vectorised square roots)
-            d2[b] = math.sqrt(d2[b])
-            nf2[b] = math.sqrt(nf2[b])
-        for b in range(B):                      # step test per lane; finished lanes refilled
-            rw = row[b]
-            if rw < 0:
-                continue
-            kk[b] += 1
-            converged = d2[b] <= tol * norm_f[b]
-            if converged or kk[b] >= max_it:
-                for i in range(n):
-                    F[rw, i] = s[i, b]
-                its[rw] = kk[b] if converged else -kk[b]
-                if nxt < N:
-                    row[b] = nxt
-                    _admm_lane_start(AT, taus, nxt, b, tb, a, n)
-                    for j in range(6):
-                        lam[j, b] = 0.0
-                    for i in range(n):
-                        s[i, b] = 0.0
-                        v[i, b] = 0.0
-                        f[i, b] = 0.0
-                    norm_f[b] = 0.0
-                    kk[b] = 0
+                if row[b] >= 0:
+                    continue
+                while nxt < N:
+                    r = nxt
                     nxt += 1
-                else:
-                    row[b] = -1                 # idle: computes on, never recorded
-                    active -= 1
+                    for c in range(0, P, 8):
+                        ae[c], ae[c + 1], ae[c + 2], ae[c + 3], ae[c + 4], ae[c + 5], ae[c + 6], \
+                            ae[c + 7] = _offsets8(AE, taus, r, c)
+                    sq = 0.0
+                    for i in range(n):          # the cold first iteration: y = 0, so f = v = a, u = e
+                        ai = ae[i]
+                        a[i, b] = ai
+                        e[i, b] = ae[n + i]
+                        f[i, b] = ai
+                        v[i, b] = ai
+                        u[i, b] = ae[n + i]
+                        y[p + i, b] = two_rho2 * _clip(ai, lo[i], hi[i]) - rho2 * ai + ae[n + i]
+                        sq += ai * ai
+                    if sq == 0.0 or max_it <= 1:        # step test of iteration 1 (||f^0|| = 0)
+                        for i in range(n):
+                            F[r, i] = _clip(ae[i], lo[i], hi[i])
+                        its[r] = 1 if sq == 0.0 else -1
+                        continue
+                    row[b] = r
+                    k[b] = 1
+                    prev2[b] = sq
+                    active += 1
+                    break
+            if active == 0:
+                break
+        q = n - p
+        sweep += 1
+        for b in range(B):
+            d2[0, b] = 0.0
+            nf2[0, b] = 0.0
+        for g in range(_GROUPS):
+            b = _LANES * g
+            for i in range(n):
+                # (all loads of a lane group before its stores: the arrays may alias as far as LLVM
+                # knows, and a store between the loads stops the SLP vectoriser)
+                qy, gy = _two_rows_times_lanes(Qi, G, i, y, p, n, b)
+                lo_i, hi_i = lo[i], hi[i]
+                a8, f8, v8, u8, e8 = _get8(a, i, b), _get8(f, i, b), _get8(v, i, b), _get8(u, i, b), _get8(e, i, b)
+                D, S = _get8(d2, 0, b), _get8(nf2, 0, b)
+                x0, w0, z0, y0, dd0, xx0 = _lane_update(qy[0], gy[0], a8[0], f8[0], v8[0], u8[0], e8[0], lo_i, hi_i, two_rho2, rho2)
+                x1, w1, z1, y1, dd1, xx1 = _lane_update(qy[1], gy[1], a8[1], f8[1], v8[1], u8[1], e8[1], lo_i, hi_i, two_rho2, rho2)
+                x2, w2, z2, y2, dd2, xx2 = _lane_update(qy[2], gy[2], a8[2], f8[2], v8[2], u8[2], e8[2], lo_i, hi_i, two_rho2, rho2)
+                x3, w3, z3, y3, dd3, xx3 = _lane_update(qy[3], gy[3], a8[3], f8[3], v8[3], u8[3], e8[3], lo_i, hi_i, two_rho2, rho2)
+                x4, w4, z4, y4, dd4, xx4 = _lane_update(qy[4], gy[4], a8[4], f8[4], v8[4], u8[4], e8[4], lo_i, hi_i, two_rho2, rho2)
+                x5, w5, z5, y5, dd5, xx5 = _lane_update(qy[5], gy[5], a8[5], f8[5], v8[5], u8[5], e8[5], lo_i, hi_i, two_rho2, rho2)
+                x6, w6, z6, y6, dd6, xx6 = _lane_update(qy[6], gy[6], a8[6], f8[6], v8[6], u8[6], e8[6], lo_i, hi_i, two_rho2, rho2)
+                x7, w7, z7, y7, dd7, xx7 = _lane_update(qy[7], gy[7], a8[7], f8[7], v8[7], u8[7], e8[7], lo_i, hi_i, two_rho2, rho2)
+                _put8(f, i, b, x0, x1, x2, x3, x4, x5, x6, x7)
+                _put8(v, i, b, w0, w1, w2, w3, w4, w5, w6, w7)
+                _put8(u, i, b, z0, z1, z2, z3, z4, z5, z6, z7)
+                _put8(y, q + i, b, y0, y1, y2, y3, y4, y5, y6, y7)
+                _put8(d2, 0, b, D[0] + dd0, D[1] + dd1, D[2] + dd2, D[3] + dd3, D[4] + dd4, D[5] + dd5,
+                      D[6] + dd6, D[7] + dd7)
+                _put8(nf2, 0, b, S[0] + xx0, S[1] + xx1, S[2] + xx2, S[3] + xx3, S[4] + xx4, S[5] + xx5,
+                      S[6] + xx6, S[7] + xx7)
+        for b in range(B):                      # step test; finished lanes written out and freed
+            r = row[b]
+            if r < 0:
+                continue
+            k[b] += 1
+            converged = d2[0, b] <= tol2 * prev2[b]
+            if converged or k[b] >= max_it:
+                for i in range(n):
+                    F[r, i] = _clip(v[i, b], lo[i], hi[i])
+                its[r] = k[b] if converged else -k[b]
+                row[b] = -1
+                active -= 1
+                free = True
             else:
-                norm_f[b] = nf2[b]
+                prev2[b] = nf2[0, b]
 
 
-@njit(f"void({_V}, {_M}, {_M}, {_I})", **_OPT)
+@njit(f"void({_V}, {_M}, {_M}, {_I})", fastmath={"contract"}, **_OPT)
 def admm_paper_lanes(ws, taus, F, its):
-    """``admm_paper_batch`` with the demands interleaved: _LANES * _CHUNKS lanes (independent
-    demands, cold start) advance one iteration per sweep, structure-of-arrays, so that the
-    matrix-vector products run over 8 lanes at a time; a lane whose demand has finished (step
-    test or cap) is refilled with the next row.  Every lane does exactly the arithmetic of
-    admm_paper, in the same order: the rows are bit-identical to admm_paper_batch."""
+    """The paper's ADMM (admm_paper) on independent demands, each from the cold start, in
+    _LANES * _GROUPS lanes that advance one iteration per sweep (structure of arrays; a finished
+    lane takes the next demand).  The iteration is admm_paper's rearranged for throughput:
+
+        y = 2 rho2 s - rho2 v + u,   f' = a + Q^-1 y,   u' = u + e + G y,
+        v' = f' + v - s,             s' = clip(v'),     stop if ||f' - f||^2 <= tol^2 ||f||^2,
+
+    with u = K^T lambda carried instead of lambda (u' = u + rho1 K^T (tau - K f')), so
+    G = -rho1 K^T K Q^-1, a = A tau, e = rho1 K^T (tau - K a) = E tau.  Two n x n products per
+    iteration share one pass over y (128 multiply-adds for n = 8 instead of admm_paper's 160),
+    the cold first iteration (y = 0: f = v = a, u = e) is done when the demand is loaded, and
+    multiply-adds may be fused.  Same iterates in exact arithmetic: the answers agree with
+    admm_paper to rounding and the iteration counts are equal (tests/test_allocator_kernels.py).
+
+    ws = [rho2, tol, max_iterations, n | Q^-1 (n, n) | G (n, n) | [A^T, E^T] (6, P) zero-padded
+    to P = 8 ceil(2n / 8) columns | f_min | f_max] (admm.ADMMAllocator._batch_ws)."""
     _admm_lanes(ws, taus, F, its, F.shape[1])
 
 
-@njit(f"void({_V}, {_M}, {_M}, {_I})", **_OPT)
+@njit(f"void({_V}, {_M}, {_M}, {_I})", fastmath={"contract"}, **_OPT)
 def admm_paper_lanes8(ws, taus, F, its):
     """admm_paper_lanes for exactly 8 thrusters: the thruster count is a compile-time constant,
-    so the inner loops are unrolled (measured 0.52 -> 0.47 us per demand; same bits)."""
+    so the products are unrolled (measured 0.42 -> 0.31 us per demand; same bits as
+    admm_paper_lanes)."""
     if F.shape[1] != 8:
         raise ValueError("admm_paper_lanes8 needs 8 thrusters")
     _admm_lanes(ws, taus, F, its, 8)
