@@ -325,7 +325,7 @@ def _fly_compiled(flight: _Flight) -> None:
     loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
     from .dynamics import compiled
     from .dynamics.kernels import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, \
-        LOOP_POSITION, loop_advance, loop_prelude
+        LOOP_POSITION, loop_advance, loop_prelude, loop_scratch
 
     sc, n, dt = flight.scenario, flight.nominal.n, flight.dt
     ctrl = flight.controller
@@ -342,11 +342,12 @@ def _fly_compiled(flight: _Flight) -> None:
     rows, x, integral = flight.rec.rows, flight.x, ctrl.integral
     info = np.zeros(1)
     seg = _segment_vector(flight.segments[-1], n)
-    loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, 0, seg)
+    scratch = loop_scratch(table)
+    loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, 0, seg, scratch)
     for k in range(flight.steps):
         f_free = flight.call(k, rows[k, _TALLOC:_TACT].copy())
         code = loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg,
-                            f_free, k, DIVERGENCE_POSITION_ERROR_M, math.sin(DIVERGENCE_PITCH_RAD), info)
+                            f_free, k, DIVERGENCE_POSITION_ERROR_M, math.sin(DIVERGENCE_PITCH_RAD), info, scratch)
         flight.report(k)
         if code != LOOP_FINE:
             why = ("state is not finite" if code == LOOP_NOT_FINITE else

@@ -21,8 +21,9 @@ Conventions:
   `compiled` then convert the arguments and retry.
 - Results go to caller-provided output arrays (returning a new array from numba costs more than the
   kernel itself). Inside, 3-vectors and 3x3 matrices (row-major 9-tuples) are tuples of floats kept in
-  registers (6x6 matrices are read from views of the parameter vector); the only heap allocations are
-  one scratch buffer per DH / RK4 call.
+  registers (6x6 matrices are read from views of the parameter vector); the public DH, RK4 and
+  controller entry points allocate one scratch buffer per call; the closed-loop kernels take theirs
+  from the caller (loop_scratch, once per flight) and allocate nothing per step.
 - fastmath is off; error_model="numpy" (x / 0 gives inf/nan like numpy arrays instead of raising).
 - Compile cost: ~15 s of CPU the first time on a machine (or after this file changes), ~1-2 s to load
   from the cache in a new process (mostly numba's own start-up); see compiled.warm_up().
@@ -399,11 +400,11 @@ def _joint_rates(table, eta, nu, nu_dot, work):
 
 
 @njit(**_HELPER)
-def _dh_wrench(table, tool, P, eta, nu, nu_dot, cur, tau_q):
+def _dh_wrench(table, tool, P, eta, nu, nu_dot, cur, tau_q, work):
     """dh.inverse_dynamics: the body wrench tau_b (6-tuple); the joint forces into tau_q if it has n
-    entries (skipped if it is empty). tool: R_6B as a 9-tuple; eta, nu, nu_dot 6-tuples, cur a 3-tuple."""
+    entries (skipped if it is empty). tool: R_6B as a 9-tuple; eta, nu, nu_dot 6-tuples, cur a 3-tuple;
+    work: scratch (n, _W_COLS)."""
     n = table.shape[0]
-    work = np.empty((n, _W_COLS))
     _joint_rates(table, eta, nu, nu_dot, work)
     R0n, w, wd, v, vd = _chain_forward(table, work)
     R_nb = _mm(R0n, tool)
@@ -452,7 +453,8 @@ def dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, cur, tau_b, tau_q)
         raise ValueError("current_ned must have 3 entries")
     if tau_q.shape[0] != 0 and tau_q.shape[0] != table.shape[0]:
         raise ValueError("tau_q must be empty or have one entry per joint")
-    t = _dh_wrench(table, _t9(tool), params, _t6(eta), _t6(nu), _t6(nu_dot), _t3(cur), tau_q)
+    t = _dh_wrench(table, _t9(tool), params, _t6(eta), _t6(nu), _t6(nu_dot), _t3(cur), tau_q,
+                   np.empty((table.shape[0], _W_COLS)))
     tau_b[0], tau_b[1], tau_b[2], tau_b[3], tau_b[4], tau_b[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
 
@@ -499,19 +501,11 @@ def state_derivative(params, x, tau, cur, out):
     _derivative(params, x, _t6(tau), _t3(cur), out)
 
 
-@njit(types.void(_V, _V, _V, _V, _F, _I, _V), **_OPTS)
-def rk4_step(params, x, tau, cur, dt, substeps, out):
-    """plant.rk4_step -> out (13,): RK4 over dt in `substeps` steps, quaternion renormalised each substep."""
-    if params.shape[0] != N_PARAMS or x.shape[0] != 13 or out.shape[0] != 13:
-        raise ValueError("the state must have 13 entries")
-    if tau.shape[0] != 6 or cur.shape[0] != 3:
-        raise ValueError("tau needs 6 entries and current_ned 3")
-    if substeps < 1:
-        raise ValueError("substeps must be >= 1")
-    tau_t, cur_t = _t6(tau), _t3(cur)
+@njit(**_HELPER)
+def _rk4(params, x, tau_t, cur_t, dt, substeps, out, k):
+    """rk4_step with tau, cur as tuples and its scratch k (5, 13) = k1..k4, stage state; out may be x."""
     h = dt / substeps
     half, sixth = 0.5 * h, h / 6.0
-    k = np.empty((5, 13))                 # k1..k4, stage state
     k1, k2, k3, k4, xs = k[0], k[1], k[2], k[3], k[4]
     for j in range(13):
         out[j] = x[j]
@@ -533,16 +527,59 @@ def rk4_step(params, x, tau, cur, dt, substeps, out):
             out[j] /= s
 
 
+@njit(types.void(_V, _V, _V, _V, _F, _I, _V), **_OPTS)
+def rk4_step(params, x, tau, cur, dt, substeps, out):
+    """plant.rk4_step -> out (13,): RK4 over dt in `substeps` steps, quaternion renormalised each substep."""
+    if params.shape[0] != N_PARAMS or x.shape[0] != 13 or out.shape[0] != 13:
+        raise ValueError("the state must have 13 entries")
+    if tau.shape[0] != 6 or cur.shape[0] != 3:
+        raise ValueError("tau needs 6 entries and current_ned 3")
+    if substeps < 1:
+        raise ValueError("substeps must be >= 1")
+    _rk4(params, x, _t6(tau), _t3(cur), dt, substeps, out, np.empty((5, 13)))
+
+
+@njit(**_HELPER)
+def _eta_of(x):
+    """eta_from_state as a 6-tuple."""
+    R = _rot_quat(x[3], x[4], x[5], x[6])
+    return (x[0], x[1], x[2], math.atan2(R[7], R[8]), -math.asin(min(1.0, max(-1.0, R[6]))),
+            math.atan2(R[3], R[0]))
+
+
 @njit(types.void(_V, _V), **_OPTS)
 def eta_from_state(x, out):
     """plant.eta_from_state -> out (6,): [x, y, z, phi, theta, psi] (zyx angles of the normalised q)."""
     if x.shape[0] < 7 or out.shape[0] != 6:
         raise ValueError("the state needs at least 7 entries [p, q]")
-    R = _rot_quat(x[3], x[4], x[5], x[6])
-    out[0], out[1], out[2] = x[0], x[1], x[2]
-    out[3] = math.atan2(R[7], R[8])
-    out[4] = -math.asin(min(1.0, max(-1.0, R[6])))
-    out[5] = math.atan2(R[3], R[0])
+    e = _eta_of(x)
+    out[0], out[1], out[2], out[3], out[4], out[5] = e[0], e[1], e[2], e[3], e[4], e[5]
+
+
+@njit(**_HELPER)
+def _computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot,
+                     tau, work):
+    """computed_torque with tool a 9-tuple, cur a 3-tuple, gains, eta, nu and the references 6-tuples,
+    its DH scratch `work` (n, _W_COLS); writes tau (6,), advances `integral` in place."""
+    phi, theta, psi = eta[3], eta[4], eta[5]
+    R = _rot_zyx(phi, theta, psi)
+    T = _euler_rate(phi, theta)
+    v, w = (nu[0], nu[1], nu[2]), (nu[3], nu[4], nu[5])
+    eta_dot = _cat(_mv(R, v), _mv(T, w))
+    # J' nu = [R S(w) v; T'(Theta, Theta') w]
+    jdot_nu = _cat(_mv(R, _cross(w, v)), _mv(_euler_rate_dot(phi, theta, eta_dot[3], eta_dot[4]), w))
+    for i in range(6):
+        e = eta_d[i] - eta[i]
+        if i >= 3:
+            e = _wrap(e)
+        e_dot = eta_d_dot[i] - eta_dot[i]
+        integral[i] += e * dt
+        tau[i] = eta_d_ddot[i] + kd[i] * e_dot + kp[i] * e + ki[i] * integral[i] - jdot_nu[i]
+    # tau holds eta''_cmd - J' nu for now; nu'_cmd = [R^T (.)_1; T^-1 (.)_2]
+    nu_dot = _cat(_mtv(R, (tau[0], tau[1], tau[2])),
+                  _mv(_euler_rate_inverse(phi, theta), (tau[3], tau[4], tau[5])))
+    t = _dh_wrench(table, tool, params, eta, nu, nu_dot, cur, tau[:0], work)  # no tau_q
+    tau[0], tau[1], tau[2], tau[3], tau[4], tau[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
 
 @njit(types.void(_M, _M, _V, _V, _V, _V, _V, _F, _V, _V, _V, _V, _V, _V, _V), **_OPTS)
@@ -561,25 +598,8 @@ def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu,
             or eta.shape[0] != 6 or nu.shape[0] != 6 or eta_d.shape[0] != 6 or eta_d_dot.shape[0] != 6
             or eta_d_ddot.shape[0] != 6 or tau.shape[0] != 6):
         raise ValueError("gains, integral, eta, nu, references and the wrench must have 6 entries")
-    phi, theta, psi = eta[3], eta[4], eta[5]
-    R = _rot_zyx(phi, theta, psi)
-    T = _euler_rate(phi, theta)
-    v, w = (nu[0], nu[1], nu[2]), (nu[3], nu[4], nu[5])
-    eta_dot = _cat(_mv(R, v), _mv(T, w))
-    # J' nu = [R S(w) v; T'(Theta, Theta') w]
-    jdot_nu = _cat(_mv(R, _cross(w, v)), _mv(_euler_rate_dot(phi, theta, eta_dot[3], eta_dot[4]), w))
-    for i in range(6):
-        e = eta_d[i] - eta[i]
-        if i >= 3:
-            e = _wrap(e)
-        e_dot = eta_d_dot[i] - eta_dot[i]
-        integral[i] += e * dt
-        tau[i] = eta_d_ddot[i] + kd[i] * e_dot + kp[i] * e + ki[i] * integral[i] - jdot_nu[i]
-    # tau holds eta''_cmd - J' nu for now; nu'_cmd = [R^T (.)_1; T^-1 (.)_2]
-    nu_dot = _cat(_mtv(R, (tau[0], tau[1], tau[2])),
-                  _mv(_euler_rate_inverse(phi, theta), (tau[3], tau[4], tau[5])))
-    t = _dh_wrench(table, _t9(tool), params, _t6(eta), _t6(nu), nu_dot, _t3(cur), tau[:0])  # no tau_q
-    tau[0], tau[1], tau[2], tau[3], tau[4], tau[5] = t[0], t[1], t[2], t[3], t[4], t[5]
+    _computed_torque(table, _t9(tool), params, _t3(cur), _t6(kp), _t6(kd), _t6(ki), dt, integral, _t6(eta),
+                     _t6(nu), _t6(eta_d), _t6(eta_d_dot), _t6(eta_d_ddot), tau, np.empty((table.shape[0], _W_COLS)))
 
 
 # ------------------------------------------------------------------------------------- closed-loop step
@@ -599,46 +619,46 @@ FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK = 0.0, 1.0, 2.0
 LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION, LOOP_PITCH = 0, 1, 2, 3
 
 
-@njit(types.void(_M, _M, _V, _V, _V, _V, _M, _M, _I, _V), **_OPTS)
-def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg):
+def loop_scratch(table: np.ndarray) -> np.ndarray:
+    """The scratch buffer of loop_prelude / loop_advance for this DH table (allocated once per flight):
+    the DH recursion's (n, _W_COLS) rows, then RK4's (5, 13)."""
+    return np.empty(table.shape[0] * _W_COLS + 5 * 13)
+
+
+@njit(types.void(_M, _M, _V, _V, _V, _V, _M, _M, _I, _V, _V), **_OPTS)
+def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, scratch):
     """Row k up to the allocator: t, eta and nu of the state x, eta_ref = the reference with its
     heading unwrapped to within pi of psi, tau_des = computed torque (advances `integral`), and
-    tau_alloc = tau_des - offset wrench."""
+    tau_alloc = tau_des - offset wrench. No heap allocation (scratch: loop_scratch)."""
     row = rows[k]
     n = (seg.shape[0] - 6) // 2
     row[LOOP_T] = ref[k, 18]
-    eta = np.empty(6)
-    eta_from_state(x, eta)
-    nu = np.empty(6)
-    eta_d = np.empty(6)
-    eta_d_dot = np.empty(6)
-    eta_d_ddot = np.empty(6)
-    for i in range(6):
-        nu[i] = x[7 + i]
-        eta_d[i] = ref[k, i]
-        eta_d_dot[i] = ref[k, 6 + i]
-        eta_d_ddot[i] = ref[k, 12 + i]
-    eta_d[5] = eta[5] + ((eta_d[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
-    tau = np.empty(6)
-    computed_torque(table, tool, cparams, gains[0:3], gains[3:9], gains[9:15], gains[15:21], gains[21],
-                    integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau)
+    eta = _eta_of(x)
+    nu = (x[7], x[8], x[9], x[10], x[11], x[12])
+    r = ref[k]
+    psi_d = eta[5] + ((r[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
+    eta_d = (r[0], r[1], r[2], r[3], r[4], psi_d)
+    tau = row[LOOP_TDES:LOOP_TDES + 6]
+    work = scratch[:table.shape[0] * _W_COLS].reshape((table.shape[0], _W_COLS))
+    _computed_torque(table, _t9(tool), cparams, _t3(gains[0:3]), _t6(gains[3:9]), _t6(gains[9:15]),
+                     _t6(gains[15:21]), gains[21], integral, eta, nu, eta_d, _t6(r[6:12]), _t6(r[12:18]), tau,
+                     work)
     for i in range(6):
         row[LOOP_EREF + i] = eta_d[i]
         row[LOOP_ETA + i] = eta[i]
         row[LOOP_NU + i] = nu[i]
-        row[LOOP_TDES + i] = tau[i]
         row[LOOP_TALLOC + i] = tau[i] - seg[2 * n + i]
 
 
-@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V), **_OPTS)
+@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V, _V), **_OPTS)
 def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg, f_free,
-                 k, position_limit, pitch_limit_sin, info):
+                 k, position_limit, pitch_limit_sin, info, scratch):
     """The rest of step k from the allocator's f_free, then row k + 1 up to the allocator (loop_prelude,
     same seg): f_cmd = f_free expanded over the thrusters (removed ones get their fixed command), the
     lag f_lag += blend (clip(f_cmd) - f_lag), faults on the lagged thrust (off: 0, efficiency: x value,
     stuck: value, from their time), tau_act = K f_act, x <- RK4 over dt. Returns LOOP_FINE, or why the
     flight diverged (LOOP_NOT_FINITE, LOOP_POSITION with the error in info[0], LOOP_PITCH with
-    sin(theta) in info[0]); row k + 1 is then not written."""
+    sin(theta) in info[0]); row k + 1 is then not written. No heap allocation (scratch: loop_scratch)."""
     n = K.shape[1]
     row = rows[k]
     t = row[LOOP_T]
@@ -666,19 +686,18 @@ def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults
                 row[fa + i] *= faults[q, 3]
             else:
                 row[fa + i] = faults[q, 3]
-    tau_act = np.empty(6)
     for r in range(6):
         s = 0.0
         for i in range(n):
             s += K[r, i] * row[fa + i]
-        tau_act[r] = s
         row[LOOP_TACT + r] = s
-    x_new = np.empty(13)
-    rk4_step(pparams, x, tau_act, gains[0:3], gains[21], int(gains[22]), x_new)
+    if int(gains[22]) < 1:
+        raise ValueError("substeps must be >= 1")
+    rk = scratch[table.shape[0] * _W_COLS:table.shape[0] * _W_COLS + 65].reshape((5, 13))
+    _rk4(pparams, x, _t6(row[LOOP_TACT:LOOP_TACT + 6]), _t3(gains[0:3]), gains[21], int(gains[22]), x, rk)
     total = 0.0
     for i in range(13):
-        x[i] = x_new[i]
-        total += x_new[i]
+        total += x[i]
     if not math.isfinite(total):
         return LOOP_NOT_FINITE
     dx = x[0] - row[LOOP_EREF]
@@ -693,7 +712,7 @@ def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults
         info[0] = s
         return LOOP_PITCH
     if k + 1 < rows.shape[0]:
-        loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k + 1, seg)
+        loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k + 1, seg, scratch)
     return LOOP_FINE
 
 
