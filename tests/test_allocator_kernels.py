@@ -221,6 +221,28 @@ def test_lane_admm_edge_cases_match_the_per_call_kernel():
                                              np.empty(2, np.int64))
 
 
+@pytest.mark.parametrize("geometry", GEOMETRIES)
+@pytest.mark.parametrize("options, changes", [
+    ({}, {}), ({"polish": False, "tolerance": "low"}, {}), ({"check_interval": 1}, {}),
+    ({"tolerance": "high"}, {"max_iterations": 3}), ({}, {"polish": False, "check_interval": 7})])
+def test_lane_admm_box_is_bit_identical_to_the_per_call_kernel(geometry, options, changes):
+    """admm_box_batch (32 lanes, polish per lane) on fewer and more demands than lanes, with a zero
+    and a NaN demand, options set at construction and changed afterwards: every row equals a cold
+    per-call solve bit for bit, with the same iteration count and status."""
+    p = GEOMETRIES[geometry]()
+    a = make_allocator("admm-box", p, **options)
+    for key, value in changes.items():
+        setattr(a, key, value)
+    for taus in (inside_taus(p, 2, 3), np.vstack([np.zeros(6), np.full(6, np.nan), inside_taus(p, 30, 5),
+                                                  outside_taus(p, 30, 6)])):
+        F, its, status = a.solve_batch(taus)
+        for k, tau in enumerate(taus):
+            a.reset()
+            r = a.solve(tau)
+            np.testing.assert_array_equal(F[k], r.thrust)
+            assert (its[k], status[k]) == (r.iterations, r.status)
+
+
 def test_fast_allocation_constructor():
     f = np.arange(3.0)
     a, b = new_allocation(f, 4, "solved"), Allocation(f, 4, "solved")

@@ -27,9 +27,10 @@ Conventions (chosen for the per-call overhead, which dominates at these sizes):
 
 Batch loops (``*_batch``) solve each row of ``taus`` (N, 6) independently from the cold state:
 before each row the state part ``ws[state:]`` is copied from the cold template ``ws0``; they call
-the same per-call kernel, so a batch row is bit-identical to ``reset(); solve(tau)``.  The
-paper's ADMM is batched differently (``admm_paper_lanes``): many demands at once in vector lanes,
-with the iteration rearranged for throughput; it agrees with the per-call kernel to rounding.
+the same per-call kernel, so a batch row is bit-identical to ``reset(); solve(tau)``.  The two
+ADMMs run many demands at once in vector lanes instead: ``admm_box_batch`` with admm_box's
+arithmetic (bit-identical too), ``admm_paper_lanes`` with the paper's iteration rearranged for
+throughput (equal to the per-call kernel to rounding).
 """
 
 from __future__ import annotations
@@ -344,6 +345,56 @@ def admm_paper(ws, tau, out):
     return k if converged else -k
 
 
+@njit(inline="always")
+def _box_constants(ws, n):
+    """The constant part of the admm_box workspace (layout in admm_box): rho, alpha, eps,
+    max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views, and
+    the offset of the state."""
+    o = 6
+    M = ws[o:o + n * n].reshape((n, n))
+    o += n * n
+    C = ws[o:o + 6 * n].reshape((n, 6))
+    o += 6 * n
+    return (ws[0], ws[1], ws[2], int(ws[3]), int(ws[4]), ws[5] != 0.0, M, C, ws[o:o + n],
+            ws[o + n:o + 2 * n], ws[o + 2 * n:o + 6 * n], o + 6 * n)
+
+
+@njit(inline="always")
+def _box_polish(R, tau, pthr, n):
+    """admm_box's polish test: the map R (4n, 7) of the current working set gives, at [tau; 1],
+    rows [f; u; -f; lambda] none below its threshold pthr (the u rows are not tested).  A -f row is
+    the negated f row, so f is tested against both bounds from its own row (the same verdict)."""
+    for r in range(n):
+        acc = 0.0
+        for j in range(6):
+            acc += R[r, j] * tau[j]
+        acc += R[r, 6]
+        if acc < pthr[r] or -acc < pthr[2 * n + r]:
+            return False
+    for r in range(3 * n, 4 * n):
+        acc = 0.0
+        for j in range(6):
+            acc += R[r, j] * tau[j]
+        acc += R[r, 6]
+        if acc < pthr[r]:
+            return False
+    return True
+
+
+@njit(inline="always")
+def _box_polished(R, tau, i, lo, hi):
+    """Thrust i of a passed polish: row i of R at [tau; 1], clipped to [lo, hi]."""
+    acc = 0.0
+    for j in range(6):
+        acc += R[i, j] * tau[j]
+    fi = acc + R[i, 6]
+    if fi < lo:
+        fi = lo
+    if fi > hi:
+        fi = hi
+    return fi
+
+
 @njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
 def admm_box(table, ws, tau, out):
     """ADMM splitting only the box, over-relaxed, with active-set polish (admm.BoxADMMAllocator):
@@ -356,22 +407,7 @@ def admm_box(table, ws, tau, out):
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
-    rho = ws[0]
-    alpha = ws[1]
-    eps = ws[2]
-    max_it = int(ws[3])
-    check = int(ws[4])
-    polish = ws[5] != 0.0
-    o = 6
-    M = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    C = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    lo = ws[o:o + n]
-    hi = ws[o + n:o + 2 * n]
-    o += 2 * n
-    pthr = ws[o:o + 4 * n]
-    o += 4 * n
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr, o = _box_constants(ws, n)
     z = ws[o:o + n]
     u = ws[o + n:o + 2 * n]
     o += 2 * n
@@ -406,28 +442,9 @@ def admm_box(table, ws, tau, out):
         if polish and code != last:
             last = code
             R = table[code]
-            ok = True
-            for r in range(4 * n):
-                if n <= r < 2 * n:
-                    continue             # u rows: threshold -inf
-                acc = 0.0
-                for j in range(6):
-                    acc += R[r, j] * tau[j]
-                acc += R[r, 6]
-                if acc < pthr[r]:
-                    ok = False
-                    break
-            if ok:
+            if _box_polish(R, tau, pthr, n):
                 for i in range(n):
-                    acc = 0.0
-                    for j in range(6):
-                        acc += R[i, j] * tau[j]
-                    fi = acc + R[i, 6]
-                    if fi < lo[i]:
-                        fi = lo[i]
-                    if fi > hi[i]:
-                        fi = hi[i]
-                    z[i] = fi
+                    z[i] = _box_polished(R, tau, i, lo[i], hi[i])
                     acc = 0.0
                     for j in range(6):
                         acc += R[n + i, j] * tau[j]
@@ -488,13 +505,6 @@ def wls_batch(table, ws, ws0, state, taus, F, its):
     for k in range(taus.shape[0]):
         ws[state:] = ws0[state:]
         its[k] = wls(table, ws, taus[k], F[k])
-
-
-@njit(f"void({_T}, {_V}, {_V}, int64, {_M}, {_M}, {_I})", **_OPT)
-def admm_box_batch(table, ws, ws0, state, taus, F, its):
-    for k in range(taus.shape[0]):
-        ws[state:] = ws0[state:]
-        its[k] = admm_box(table, ws, taus[k], F[k])
 
 
 # --------------------------------------------------------------------------- batch paper ADMM
@@ -735,6 +745,168 @@ def admm_paper_lanes8(ws, taus, F, its):
     if F.shape[1] != 8:
         raise ValueError("admm_paper_lanes8 needs 8 thrusters")
     _admm_lanes(ws, taus, F, its, 8)
+
+
+# --------------------------------------------------------------------------- batch admm-box
+
+
+@njit(inline="always")
+def _row_times_lanes(M, i, X, rows, b):
+    """sum_k M[i, k] X[k, b + l] for the 8 lanes l, each summed in index order."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+    for k in range(rows):
+        m = M[i, k]
+        x0, x1, x2, x3, x4, x5, x6, x7 = _get8(X, k, b)
+        a0 += m * x0
+        a1 += m * x1
+        a2 += m * x2
+        a3 += m * x3
+        a4 += m * x4
+        a5 += m * x5
+        a6 += m * x6
+        a7 += m * x7
+    return a0, a1, a2, a3, a4, a5, a6, a7
+
+
+@njit(inline="always")
+def _box_lane(acc, c, z, u, rho, alpha, beta, lo, hi, p):
+    """Row i of one lane (see admm_box_batch): x = rho (M (z - u))_i + c_i, v = alpha x + (1 - alpha) z + u,
+    and the lane's working-set digit times p = 3^i."""
+    x = rho * acc + c
+    v = alpha * x + beta * z + u
+    return x, v, (v < lo) * p + (v > hi) * (2.0 * p)
+
+
+@njit(inline="always")
+def _box_step(x, v, z, lo, hi, rho, eps):
+    """z' = clip(v), u' = v - z', and whether |x - z'| <= eps and rho |z' - z| <= eps (1.0 / 0.0)."""
+    zn = _clip(v, lo, hi)
+    return zn, v - zn, 1.0 if abs(x - zn) <= eps else 0.0, 1.0 if rho * abs(zn - z) <= eps else 0.0
+
+
+@njit(f"void({_T}, {_V}, {_V}, int64, {_M}, {_M}, {_I})", **_OPT)
+def admm_box_batch(table, ws, ws0, state, taus, F, its):
+    """admm_box on independent demands, each from the cold state (z = u = 0), in _LANES * _GROUPS
+    lanes that advance one iteration per sweep (a finished lane takes the next demand).  Each lane
+    does admm_box's arithmetic in its order -- the products and updates eight lanes at a time, the
+    polish attempt (`_box_polish`) per lane -- so row k is bit-identical to admm_box from the cold
+    state.  ws: admm_box's workspace, of which only the constants are read (ws0 and state, the
+    other batch loops' cold template, are not needed: every lane starts from z = u = 0)."""
+    n = F.shape[1]
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr, _ = _box_constants(ws, n)
+    beta = 1.0 - alpha
+    N = taus.shape[0]
+    B = _LANES * _GROUPS
+    c = np.zeros((n, B))
+    z = np.zeros((n, B))
+    u = np.zeros((n, B))
+    d = np.zeros((n, B))                        # z - u
+    x = np.zeros((n, B))
+    v = np.zeros((n, B))
+    code = np.zeros((1, B))                     # working set of v (ternary, as a float)
+    ok = np.zeros((2, B))                       # step test parts: all |x - z| <= eps, all rho |dz| <= eps
+    last = np.full(B, -1.0)
+    k = np.zeros(B, np.int64)
+    due = np.zeros(B, np.int64)                 # next iteration with a step test
+    row = np.full(B, -1, np.int64)
+    nxt = 0
+    active = 0
+    free = True
+    while True:
+        if free:
+            free = False
+            for b in range(B):
+                if row[b] >= 0 or nxt >= N:
+                    continue
+                r = nxt
+                nxt += 1
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(6):
+                        acc += C[i, j] * taus[r, j]
+                    c[i, b] = acc
+                    z[i, b] = 0.0
+                    u[i, b] = 0.0
+                    d[i, b] = 0.0
+                last[b] = -1.0
+                k[b] = 0
+                due[b] = check
+                row[b] = r
+                active += 1
+            if active == 0:
+                break
+        for b in range(B):
+            code[0, b] = 0.0
+            ok[0, b] = 1.0
+            ok[1, b] = 1.0
+        for g in range(_GROUPS):
+            b = _LANES * g
+            p = 1.0
+            for i in range(n):
+                s = _row_times_lanes(M, i, d, n, b)
+                lo_i, hi_i = lo[i], hi[i]
+                c8, z8, u8, q8 = _get8(c, i, b), _get8(z, i, b), _get8(u, i, b), _get8(code, 0, b)
+                x0, v0, e0 = _box_lane(s[0], c8[0], z8[0], u8[0], rho, alpha, beta, lo_i, hi_i, p)
+                x1, v1, e1 = _box_lane(s[1], c8[1], z8[1], u8[1], rho, alpha, beta, lo_i, hi_i, p)
+                x2, v2, e2 = _box_lane(s[2], c8[2], z8[2], u8[2], rho, alpha, beta, lo_i, hi_i, p)
+                x3, v3, e3 = _box_lane(s[3], c8[3], z8[3], u8[3], rho, alpha, beta, lo_i, hi_i, p)
+                x4, v4, e4 = _box_lane(s[4], c8[4], z8[4], u8[4], rho, alpha, beta, lo_i, hi_i, p)
+                x5, v5, e5 = _box_lane(s[5], c8[5], z8[5], u8[5], rho, alpha, beta, lo_i, hi_i, p)
+                x6, v6, e6 = _box_lane(s[6], c8[6], z8[6], u8[6], rho, alpha, beta, lo_i, hi_i, p)
+                x7, v7, e7 = _box_lane(s[7], c8[7], z8[7], u8[7], rho, alpha, beta, lo_i, hi_i, p)
+                _put8(x, i, b, x0, x1, x2, x3, x4, x5, x6, x7)
+                _put8(v, i, b, v0, v1, v2, v3, v4, v5, v6, v7)
+                _put8(code, 0, b, q8[0] + e0, q8[1] + e1, q8[2] + e2, q8[3] + e3, q8[4] + e4, q8[5] + e5,
+                      q8[6] + e6, q8[7] + e7)
+                p *= 3.0
+        for g in range(_GROUPS):
+            b = _LANES * g
+            for i in range(n):
+                lo_i, hi_i = lo[i], hi[i]
+                x8, v8, z8 = _get8(x, i, b), _get8(v, i, b), _get8(z, i, b)
+                A, Z = _get8(ok, 0, b), _get8(ok, 1, b)
+                z0, u0, a0, s0 = _box_step(x8[0], v8[0], z8[0], lo_i, hi_i, rho, eps)
+                z1, u1, a1, s1 = _box_step(x8[1], v8[1], z8[1], lo_i, hi_i, rho, eps)
+                z2, u2, a2, s2 = _box_step(x8[2], v8[2], z8[2], lo_i, hi_i, rho, eps)
+                z3, u3, a3, s3 = _box_step(x8[3], v8[3], z8[3], lo_i, hi_i, rho, eps)
+                z4, u4, a4, s4 = _box_step(x8[4], v8[4], z8[4], lo_i, hi_i, rho, eps)
+                z5, u5, a5, s5 = _box_step(x8[5], v8[5], z8[5], lo_i, hi_i, rho, eps)
+                z6, u6, a6, s6 = _box_step(x8[6], v8[6], z8[6], lo_i, hi_i, rho, eps)
+                z7, u7, a7, s7 = _box_step(x8[7], v8[7], z8[7], lo_i, hi_i, rho, eps)
+                _put8(z, i, b, z0, z1, z2, z3, z4, z5, z6, z7)
+                _put8(u, i, b, u0, u1, u2, u3, u4, u5, u6, u7)
+                _put8(d, i, b, z0 - u0, z1 - u1, z2 - u2, z3 - u3, z4 - u4, z5 - u5, z6 - u6, z7 - u7)
+                _put8(ok, 0, b, A[0] * a0, A[1] * a1, A[2] * a2, A[3] * a3, A[4] * a4, A[5] * a5, A[6] * a6,
+                      A[7] * a7)
+                _put8(ok, 1, b, Z[0] * s0, Z[1] * s1, Z[2] * s2, Z[3] * s3, Z[4] * s4, Z[5] * s5, Z[6] * s6,
+                      Z[7] * s7)
+        for b in range(B):                      # per lane: polish attempt when the working set changed,
+            r = row[b]                          # else the step test every check-th iteration, and the cap
+            if r < 0:
+                continue
+            k[b] += 1
+            if polish and code[0, b] != last[b]:
+                last[b] = code[0, b]
+                R = table[int(code[0, b])]
+                if _box_polish(R, taus[r], pthr, n):
+                    for i in range(n):
+                        F[r, i] = _box_polished(R, taus[r], i, lo[i], hi[i])
+                    its[r] = k[b]
+                    row[b] = -1
+                    active -= 1
+                    free = True
+                    continue
+            solved = False
+            if k[b] == due[b]:                  # (a counter: an integer modulo per lane is slow)
+                due[b] += check
+                solved = ok[0, b] * ok[1, b] != 0.0
+            if solved or k[b] >= max_it:
+                for i in range(n):
+                    F[r, i] = z[i, b]
+                its[r] = k[b] if solved else -k[b]
+                row[b] = -1
+                active -= 1
+                free = True
 
 
 numba.config.SLP_VECTORIZE = _SLP_SAVED
