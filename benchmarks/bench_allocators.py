@@ -16,7 +16,8 @@ Targets (issue 7; ratios measured side by side in one process, never asserted in
     untimed before each call, as `bench`'s random set). Throughput ratio = mean per-call time /
     (batch wall time / N) (means: throughput is total time; the iteration counts have tails),
     median over interleaved repetitions, for 1 and 2 threads; the batch answer is checked
-    against the per-call answers (max |difference| printed; 0 = bit-identical).
+    against the per-call answers (max |difference| printed; 0 = bit-identical). The target is
+    the paper's `admm` and the pseudoinverse family; `wls` and `admm-box` are printed too.
 (5) the exact reference: `reference.reference_solutions` per step, the step-by-step path it used
     to be (`reference._reference_solutions_stepwise`) against the batched certify-then-fallback
     path, on the smooth sequence and on the random set, and `optimality(problem, taus, thrusts)`
@@ -46,6 +47,7 @@ SCENARIO = ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml"
 PER_CALL = ("pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box")
 TARGET = {"admm": 0.5}                     # others: 1.0
 BATCH = ("pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box")
+BATCH_TARGET = ("pinv", "pinv-scaled", "pinv-redistributed", "admm")   # "batch ADMM / pseudoinverse"
 
 
 def load_problem():
@@ -182,7 +184,8 @@ def batch(problem, samples, repeats):
         r2 = statistics.median(x / y for x, y in zip(pc, b2))
         it = "" if its[0] < 0 else f"{its.mean():.2f}"
         print(f"{name:22s} {statistics.median(pc):11.2f} {statistics.median(b1):11.3f} {r1:9.1f} "
-              f"{r2:9.1f} {it:>7s} {diff:10.1e}  {'yes' if r1 >= 10 else 'NO'}")
+              f"{r2:9.1f} {it:>7s} {diff:10.1e}  {'yes' if r1 >= 10 else 'NO'}"
+              f"{'' if name in BATCH_TARGET else ' (beyond the target)'}")
 
 
 def reference_cost(problem, steps, samples, repeats):
