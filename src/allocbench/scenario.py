@@ -69,8 +69,9 @@ CONTROLLER_KINDS = ("computed_torque",)
 DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario: `problems` lists every problem as 'key.path: message'."""
+class ProblemsError(ValueError):
+    """Invalid input: `problems` lists every problem, one per line, `source` names the file (the CLI
+    prints them all and exits 2)."""
 
     def __init__(self, problems: list[str], source: str | None = None):
         self.problems = list(problems)
@@ -78,6 +79,10 @@ class ScenarioError(ValueError):
         head = f"{source}: " if source else ""
         plural = "s" if len(self.problems) != 1 else ""
         super().__init__(f"{head}{len(self.problems)} problem{plural}\n" + "\n".join(self.problems))
+
+
+class ScenarioError(ProblemsError):
+    """An invalid scenario: `problems` lists every problem as 'key.path: message'."""
 
 
 @dataclass(frozen=True)

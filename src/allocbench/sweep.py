@@ -77,6 +77,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from .scenario import ProblemsError
+
 SWEEP_SCHEMA = 1
 EXECUTORS = ("local", "dask")
 GENERATORS = ("none", "single_thruster_loss", "double_thruster_loss")
@@ -93,15 +95,8 @@ PLOT_METRICS_MAX = 6
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 
 
-class SweepError(ValueError):
+class SweepError(ProblemsError):
     """An invalid sweep: `problems` lists every problem, one per line (the CLI exits 2)."""
-
-    def __init__(self, problems: list[str], source: str | None = None):
-        self.problems = list(problems)
-        self.source = source
-        head = f"{source}: " if source else ""
-        plural = "s" if len(self.problems) != 1 else ""
-        super().__init__(f"{head}{len(self.problems)} problem{plural}\n" + "\n".join(self.problems))
 
 
 def is_timing(metric: str) -> bool:

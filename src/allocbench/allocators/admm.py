@@ -267,11 +267,12 @@ class ADMMAllocator:
         if k is not None:
             self._ws_index = {"step_tolerance": 2, "max_iterations": 3}
             self._ws_state = 4 + n * n + 18 * n + 2 * n
+            A = c * Qi @ K.T                    # f' = A tau + Q^-1 r (both kernels)
             ws = np.concatenate([[r1, r2, self.step_tolerance, self.max_iterations], Qi.T.ravel(),
-                                 K.ravel(), K.T.ravel(), (c * Qi @ K.T).T.ravel(), self._lo,
+                                 K.ravel(), K.T.ravel(), A.T.ravel(), self._lo,
                                  self._hi, np.zeros(3 * n + 6 + 3 * n + 6)])
             self._ws = ws
-            self._batch_ws = self._lanes_workspace(Qi, K, c * Qi @ K.T)
+            self._batch_ws = self._lanes_workspace(Qi, K, A)
         self.reset()
         if k is not None:                     # warm-up (first call), untimed
             k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
@@ -283,7 +284,7 @@ class ADMMAllocator:
         AE = np.zeros((6, 8 * -(-2 * n // 8)))
         AE[:, :n] = A.T
         AE[:, n:2 * n] = (r1 * K.T @ (np.eye(6) - K @ A)).T
-        return np.concatenate([[self.rho2, self.step_tolerance, self.max_iterations, n], Qi.ravel(),
+        return np.concatenate([[self.rho2, self.step_tolerance, self.max_iterations], Qi.ravel(),
                                (-r1 * K.T @ K @ Qi).ravel(), AE.ravel(), self._lo, self._hi])
 
     def _cold_ws(self) -> np.ndarray:

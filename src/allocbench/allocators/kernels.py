@@ -54,6 +54,34 @@ _M = "float64[:, ::1]"
 _T = "float64[:, :, ::1]"
 _I = "int64[::1]"
 
+# --------------------------------------------------------------------------- shared helpers
+
+
+@njit(inline="always")
+def _clip(x, lo, hi):
+    """x clipped to [lo, hi] (NaN stays NaN)."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@njit(inline="always")
+def _dot6(M, i, tau):
+    """sum_j M[i, j] tau[j] over j = 0..5, in index order."""
+    acc = 0.0
+    for j in range(6):
+        acc += M[i, j] * tau[j]
+    return acc
+
+
+@njit(inline="always")
+def _map_row(R, i, tau):
+    """Row i of an affine map R (., 7) at [tau; 1]: sum_j R[i, j] tau[j] + R[i, 6]."""
+    return _dot6(R, i, tau) + R[i, 6]
+
+
 # --------------------------------------------------------------------------- pseudoinverse family
 
 
@@ -64,14 +92,7 @@ def pinv_clip(M, tau, out):
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     for i in range(n):
-        acc = 0.0
-        for j in range(6):
-            acc += M[i, j] * tau[j]
-        if acc < M[i, 6]:
-            acc = M[i, 6]
-        if acc > M[i, 7]:
-            acc = M[i, 7]
-        out[i] = acc
+        out[i] = _clip(_dot6(M, i, tau), M[i, 6], M[i, 7])
     return 0
 
 
@@ -83,15 +104,10 @@ def pinv_scaled(M, tau, out):
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     for i in range(n):
-        acc = 0.0
-        for j in range(6):
-            acc += M[i, j] * tau[j]
-        out[i] = acc
+        out[i] = _dot6(M, i, tau)
     u = -math.inf                       # = util[util.argmax()]: the first NaN, else the max
     for i in range(n, 3 * n):
-        acc = 0.0
-        for j in range(6):
-            acc += M[i, j] * tau[j]
+        acc = _dot6(M, i, tau)
         if acc != acc:
             u = acc
             break
@@ -102,12 +118,7 @@ def pinv_scaled(M, tau, out):
         for i in range(n):
             out[i] = out[i] * s
     for i in range(n):
-        x = out[i]
-        if x < M[i, 6]:
-            x = M[i, 6]
-        if x > M[i, 7]:
-            x = M[i, 7]
-        out[i] = x
+        out[i] = _clip(out[i], M[i, 6], M[i, 7])
     return 0
 
 
@@ -125,10 +136,7 @@ def pinv_redistributed(table, ws, tau, out):
     for it in range(1, n + 2):
         R = table[code]
         for i in range(n):
-            acc = 0.0
-            for j in range(6):
-                acc += R[i, j] * tau[j]
-            f[i] = acc + R[i, 6]
+            f[i] = _map_row(R, i, tau)
         add = 0
         p = 1
         for i in range(n):
@@ -141,12 +149,7 @@ def pinv_redistributed(table, ws, tau, out):
             break
         code += add                      # violators are free (held rows are exact bounds)
     for i in range(n):
-        x = f[i]
-        if x < ws[i]:
-            x = ws[i]
-        if x > ws[n + i]:
-            x = ws[n + i]
-        out[i] = x
+        out[i] = _clip(f[i], ws[i], ws[n + i])
     return it
 
 
@@ -175,20 +178,13 @@ def wls(table, ws, tau, out):
         R = table[code]
         infeasible = False
         for i in range(n):
-            acc = 0.0
-            for j in range(6):
-                acc += R[i, j] * tau[j]
-            acc += R[i, 6]
+            acc = _map_row(R, i, tau)
             fc[i] = acc
             if acc < lo[i] or acc > hi[i]:
                 infeasible = True
         dual_bad = False
         for i in range(n):
-            r = 2 * n + i
-            acc = 0.0
-            for j in range(6):
-                acc += R[r, j] * tau[j]
-            acc += R[r, 6]
+            acc = _map_row(R, 2 * n + i, tau)
             lam[i] = acc
             if acc < ntol:
                 dual_bad = True
@@ -215,12 +211,7 @@ def wls(table, ws, tau, out):
                         jup = up
             alpha = min(max(alpha, 0.0), 1.0)
             for i in range(n):
-                x = f[i] + alpha * (fc[i] - f[i])
-                if x < lo[i]:
-                    x = lo[i]
-                if x > hi[i]:
-                    x = hi[i]
-                f[i] = x
+                f[i] = _clip(f[i] + alpha * (fc[i] - f[i]), lo[i], hi[i])
             f[jb] = hi[jb] if jup else lo[jb]
             code += (2 if jup else 1) * 3 ** jb
         else:                            # feasible; release the most negative multiplier
@@ -234,12 +225,7 @@ def wls(table, ws, tau, out):
             code -= ((code // p) % 3) * p
     ws[3 * n + 2] = code
     for i in range(n):
-        x = f[i]
-        if x < lo[i]:
-            x = lo[i]
-        if x > hi[i]:
-            x = hi[i]
-        out[i] = x
+        out[i] = _clip(f[i], lo[i], hi[i])
     return -max_it
 
 
@@ -330,11 +316,7 @@ def admm_paper(ws, tau, out):
         for i in range(n):
             vi = fn[i] + v[i] - s[i]
             v[i] = vi
-            if vi < lo[i]:
-                vi = lo[i]
-            if vi > hi[i]:
-                vi = hi[i]
-            s[i] = vi
+            s[i] = _clip(vi, lo[i], hi[i])
             f[i] = fn[i]
         if math.sqrt(d2) <= tol * norm_f:
             converged = True
@@ -365,34 +347,13 @@ def _box_polish(R, tau, pthr, n):
     rows [f; u; -f; lambda] none below its threshold pthr (the u rows are not tested).  A -f row is
     the negated f row, so f is tested against both bounds from its own row (the same verdict)."""
     for r in range(n):
-        acc = 0.0
-        for j in range(6):
-            acc += R[r, j] * tau[j]
-        acc += R[r, 6]
+        acc = _map_row(R, r, tau)
         if acc < pthr[r] or -acc < pthr[2 * n + r]:
             return False
     for r in range(3 * n, 4 * n):
-        acc = 0.0
-        for j in range(6):
-            acc += R[r, j] * tau[j]
-        acc += R[r, 6]
-        if acc < pthr[r]:
+        if _map_row(R, r, tau) < pthr[r]:
             return False
     return True
-
-
-@njit(inline="always")
-def _box_polished(R, tau, i, lo, hi):
-    """Thrust i of a passed polish: row i of R at [tau; 1], clipped to [lo, hi]."""
-    acc = 0.0
-    for j in range(6):
-        acc += R[i, j] * tau[j]
-    fi = acc + R[i, 6]
-    if fi < lo:
-        fi = lo
-    if fi > hi:
-        fi = hi
-    return fi
 
 
 @njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
@@ -416,10 +377,7 @@ def admm_box(table, ws, tau, out):
     v = ws[o + 2 * n:o + 3 * n]
     z_old = ws[o + 3 * n:o + 4 * n]
     for i in range(n):
-        acc = 0.0
-        for j in range(6):
-            acc += C[i, j] * tau[j]
-        c[i] = acc
+        c[i] = _dot6(C, i, tau)
     last = -1
     solved = False
     k = 0
@@ -444,20 +402,13 @@ def admm_box(table, ws, tau, out):
             R = table[code]
             if _box_polish(R, tau, pthr, n):
                 for i in range(n):
-                    z[i] = _box_polished(R, tau, i, lo[i], hi[i])
-                    acc = 0.0
-                    for j in range(6):
-                        acc += R[n + i, j] * tau[j]
-                    u[i] = acc + R[n + i, 6]
+                    z[i] = _clip(_map_row(R, i, tau), lo[i], hi[i])
+                    u[i] = _map_row(R, n + i, tau)
                 solved = True
                 break
         for i in range(n):
             z_old[i] = z[i]
-            zi = v[i]
-            if zi < lo[i]:
-                zi = lo[i]
-            if zi > hi[i]:
-                zi = hi[i]
+            zi = _clip(v[i], lo[i], hi[i])
             z[i] = zi
             u[i] = v[i] - zi
         if k % check == 0:
@@ -580,16 +531,6 @@ def _offsets8(AE, taus, r, c):
 
 
 @njit(inline="always")
-def _clip(x, lo, hi):
-    """x clipped to [lo, hi] as admm_paper does it (NaN stays NaN)."""
-    if x < lo:
-        x = lo
-    if x > hi:
-        x = hi
-    return x
-
-
-@njit(inline="always")
 def _lane_update(qy, gy, a, f, v, u, e, lo, hi, two_rho2, rho2):
     """Row i of one lane (see admm_paper_lanes): f' = a + (Q^-1 y)_i, v' = f' + v - clip(v),
     u' = u + e + (G y)_i, y'_i = 2 rho2 clip(v') - rho2 v' + u'; also (f' - f)^2 and f'^2."""
@@ -605,7 +546,7 @@ def _admm_lanes(ws, taus, F, its, n):
     """The body of admm_paper_lanes / admm_paper_lanes8 (n = the thruster count)."""
     rho2, tol, max_it = ws[0], ws[1], int(ws[2])
     P = 8 * ((2 * n + 7) // 8)
-    o = 4
+    o = 3
     Qi = ws[o:o + n * n].reshape((n, n))
     o += n * n
     G = ws[o:o + n * n].reshape((n, n))
@@ -732,7 +673,7 @@ def admm_paper_lanes(ws, taus, F, its):
     multiply-adds may be fused.  Same iterates in exact arithmetic: the answers agree with
     admm_paper to rounding and the iteration counts are equal (tests/test_allocator_kernels.py).
 
-    ws = [rho2, tol, max_iterations, n | Q^-1 (n, n) | G (n, n) | [A^T, E^T] (6, P) zero-padded
+    ws = [rho2, tol, max_iterations | Q^-1 (n, n) | G (n, n) | [A^T, E^T] (6, P) zero-padded
     to P = 8 ceil(2n / 8) columns | f_min | f_max] (admm.ADMMAllocator._batch_ws)."""
     _admm_lanes(ws, taus, F, its, F.shape[1])
 
@@ -820,11 +761,9 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                     continue
                 r = nxt
                 nxt += 1
+                t = taus[r]
                 for i in range(n):
-                    acc = 0.0
-                    for j in range(6):
-                        acc += C[i, j] * taus[r, j]
-                    c[i, b] = acc
+                    c[i, b] = _dot6(C, i, t)
                     z[i, b] = 0.0
                     u[i, b] = 0.0
                     d[i, b] = 0.0
@@ -890,7 +829,7 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                 R = table[int(code[0, b])]
                 if _box_polish(R, taus[r], pthr, n):
                     for i in range(n):
-                        F[r, i] = _box_polished(R, taus[r], i, lo[i], hi[i])
+                        F[r, i] = _clip(_map_row(R, i, taus[r]), lo[i], hi[i])
                     its[r] = k[b]
                     row[b] = -1
                     active -= 1
