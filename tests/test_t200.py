@@ -35,13 +35,15 @@ def test_sheet_maxima_match_the_published_table(curves, v, f_min, f_max):
 def test_currents_at_full_forward_and_full_reverse(curves):
     """At 1900 us: 13.60 / 23.83 / 31.21 A; the larger 24.30 / 32.17 A at 16 / 20 V are drawn at 1100 us."""
     assert [curves.current(1900, v) for v in (10, 16, 20)] == pytest.approx([13.60, 23.83, 31.21], abs=0.005)
-    assert [curves.current(1100, v) for v in (10, 16, 20)] == pytest.approx([13.617, 24.298, 32.173], abs=0.001)
+    reverse = [curves.current(1100, v) for v in (10, 16, 20)]
+    assert reverse == pytest.approx([13.617, 24.298, 32.173], abs=0.001)
     assert curves.current_table[:, [0, 3, 5]].max(axis=0) == pytest.approx([13.63, 24.30, 32.173], abs=0.001)
 
 
 def test_tables_hit_the_samples_and_pchip_never_overshoots(curves):
     samples = np.searchsorted(curves.pwm_grid, curves.pwm_data)
-    for table, data in ((curves.thrust_table, curves.thrust_data), (curves.current_table, curves.current_data)):
+    for table, data, quantity in ((curves.thrust_table, curves.thrust_data, curves.thrust),
+                                  (curves.current_table, curves.current_data, curves.current)):
         np.testing.assert_allclose(table[samples], data, rtol=0, atol=1e-12)
         i = np.minimum((curves.pwm_grid - 1100).astype(int) // 4, len(curves.pwm_data) - 2)
         lo = np.minimum(data[i], data[i + 1])
@@ -50,14 +52,14 @@ def test_tables_hit_the_samples_and_pchip_never_overshoots(curves):
         fine = np.linspace(1100, 1900, 8001)[1:-1] + 0.05          # non-integer PWM: PCHIP itself
         j = ((fine - 1100) // 4).astype(int)
         for col, v in enumerate(SHEETS):
-            y = (curves.thrust if table is curves.thrust_table else curves.current)(fine, v)
+            y = quantity(fine, v)
             assert np.all(y >= np.minimum(data[j, col], data[j + 1, col]) - 1e-12)
             assert np.all(y <= np.maximum(data[j, col], data[j + 1, col]) + 1e-12)
 
 
 def test_integer_pwm_reads_the_table_non_integer_pwm_interpolates(curves):
     assert curves.thrust(1234, 16) == curves.thrust_table[134, 3]
-    assert curves.thrust([1234.0, 1600], 16).tolist() == [curves.thrust_table[134, 3], curves.thrust_table[500, 3]]
+    assert curves.thrust([1234.0, 1600], 16).tolist() == curves.thrust_table[[134, 500], 3].tolist()
     assert curves.thrust(1234.5, 16) == pytest.approx(curves.thrust_pchip(1234.5)[3], abs=1e-12)
     assert curves.thrust_table[134, 3] < curves.thrust(1234.5, 16) < curves.thrust_table[135, 3]
 
@@ -134,7 +136,8 @@ def test_resolution_grid_is_centred_on_1500_and_clipped(curves):
     assert np.all((inner - 1500) % 3 == 0)
     half = curves.pwm_for_thrust(f, 16, resolution_us=0.5)
     assert np.all((half * 2) % 1 == 0) and np.any(half % 1 == 0.5)
-    np.testing.assert_allclose(curves.produced_thrust(f, 16, 0.5), curves.thrust(half, 16), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(curves.produced_thrust(f, 16, 0.5), curves.thrust(half, 16),
+                               rtol=0, atol=1e-12)
     assert curves.pwm_for_thrust([-21.0, 25.0, 26.0], 16, resolution_us=1000.0).tolist() == [1100, 1500, 1900]
     with pytest.raises(ValueError) as err:
         curves.pwm_for_thrust(1.0, 16, resolution_us=0.0)
@@ -198,7 +201,8 @@ def test_hover_energy_at_16_v_matches_the_csv_by_hand(curves):
     rows = {int(r["pwm_us"]): r for r in csv_rows(16)}
     f0, f1 = rows[1636]["force_kgf"] * KGF_N, rows[1640]["force_kgf"] * KGF_N
     assert f0 < 10.0 < f1
-    current = rows[1636]["current_A"] + (10.0 - f0) / (f1 - f0) * (rows[1640]["current_A"] - rows[1636]["current_A"])
+    i0, i1 = rows[1636]["current_A"], rows[1640]["current_A"]
+    current = i0 + (10.0 - f0) / (f1 - f0) * (i1 - i0)
     energy_j = curves.power_of_thrust(10.0, 16) * 1.0
     assert energy_j == pytest.approx(16 * current, rel=0.01)
     assert 16 * current == pytest.approx(27.66, abs=0.01)

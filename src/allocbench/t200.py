@@ -50,9 +50,9 @@ class InverseTable:
 
     The resolution grid 1500 + k r (clipped to 1100..1900) is reduced to its records: 1500, each forward PWM
     whose thrust exceeds that of every grid PWM between it and 1500, each reverse PWM whose thrust is below
-    that of every grid PWM between it and 1500 (the running max / min outward from the dead band). Skipped are
-    the rest of the dead band (thrust 0, like 1500) and the PWMs from a dip until the thrust recovers (a record
-    nearer to 1500 gives at least as much thrust). `bounds` are the midpoints
+    that of every grid PWM between it and 1500 (the running max / min outward from the dead band). Skipped
+    are the rest of the dead band (thrust 0, like 1500) and the PWMs from a dip until the thrust recovers (a
+    record nearer to 1500 gives at least as much thrust). `bounds` are the midpoints
     between neighbouring thrusts, so `index(f)` is the nearest candidate; a tie goes to the PWM nearer 1500
     (the negative midpoints are moved one float down for that).
     """
