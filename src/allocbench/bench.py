@@ -368,6 +368,16 @@ class _Raw:
     errors: list = field(default_factory=list)
 
 
+def _ignoring_errors(call: Callable[..., Any], *args: Any) -> None:
+    """call(*args), ignoring anything it raises but KeyboardInterrupt (untimed warm-up calls)."""
+    try:
+        call(*args)
+    except KeyboardInterrupt:
+        raise
+    except BaseException:
+        pass
+
+
 def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
     """Call alloc.solve on every row of taus; only the call is timed. cold: reset() before each."""
     n = len(taus)
@@ -380,7 +390,9 @@ def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
             if cold:
                 try:
                     alloc.reset()
-                except Exception as exc:
+                except KeyboardInterrupt:
+                    raise
+                except BaseException as exc:
                     errors[k] = f"reset raised {type(exc).__name__}: {exc}"
                     times[k] = -1
                     continue
@@ -388,9 +400,11 @@ def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
             t0 = clock()
             try:
                 result = alloc.solve(tau)
-            except Exception as exc:      # a raising allocator fails this step only
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:  # a raising allocator (sys.exit too) fails this step only
                 t1 = clock()
-                errors[k] = f"{type(exc).__name__}: {exc}"
+                errors[k] = f"raised {type(exc).__name__}: {exc}"
                 result = None
             else:
                 t1 = clock()
@@ -409,7 +423,9 @@ def _time_batch(alloc: Any, taus: np.ndarray, threads: int = 1) -> _Raw:
         t0 = time.perf_counter_ns()
         try:
             F, iterations, status = alloc.solve_batch(taus, threads=threads)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
             raw.time_ns[:] = (time.perf_counter_ns() - t0) // max(n, 1)
             raw.errors = [f"solve_batch raised {type(exc).__name__}: {exc}"] * n
             return raw
@@ -560,7 +576,9 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
             try:
                 alloc = factory(problem, tolerance=tol, **dict(options.get(label, {})))
                 build_error = None
-            except Exception as exc:
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:
                 alloc, build_error = None, f"construction raised {type(exc).__name__}: {exc}"
             setup_ms = (time.perf_counter() - t0) * 1e3 if build_error is None else np.nan
             for set_name, (taus, outside, cold) in sets.items():
@@ -571,21 +589,12 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
                 if build_error is not None:
                     cols = _failed_frame(count, build_error)
                 elif mode == "batch":
-                    try:
-                        alloc.solve_batch(np.array(warmup))    # warm-up, untimed, ignored
-                    except Exception:
-                        pass
+                    _ignoring_errors(alloc.solve_batch, np.array(warmup))    # warm-up, untimed
                     cols = _evaluate(problem, taus_k, ref_k, _time_batch(alloc, taus_k, batch_threads))
                 else:
-                    for tau in warmup:                         # warm-up, untimed, ignored
-                        try:
-                            alloc.solve(np.array(tau))
-                        except Exception:
-                            pass
-                    try:
-                        alloc.reset()
-                    except Exception:
-                        pass
+                    for tau in warmup:                         # warm-up, untimed
+                        _ignoring_errors(alloc.solve, np.array(tau))
+                    _ignoring_errors(alloc.reset)
                     cols = _evaluate(problem, taus_k, ref_k, _time_sequence(alloc, taus_k, cold))
                 success = _success(problem, tol, cols)
                 solved = np.array([s == "solved" for s in cols["status"]], dtype=bool)

@@ -139,14 +139,13 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
 
         try:
             run = simulate(scenario, allocator, tolerance=tolerance, progress=progress)
-        except Exception as exc:                     # same text as an in-process flight records
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:                 # same text as an in-process flight records
             from .allocators.base import AllocatorError
 
             message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
             conn.send(("error", message))
-            return
-        except SystemExit as exc:                    # a plug-in calling sys.exit() ends only its worker
-            conn.send(("error", f"SystemExit: {exc.code}"))
             return
         run.scenario = None                          # the parent has it; do not ship it back
         try:

@@ -28,6 +28,7 @@ from .scenario import ScenarioError
 SOLVER_DISTRIBUTIONS = ("numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "daqp",
                         "quadprog", "highspy", "qpalm", "pandas", "numba")
 METRICS_COLUMNS = ["scenario", "allocator", "metric", "value", "unit"]
+WITH_DATA = ("completed", "diverged", "failed")     # outcomes whose timeseries and metrics are written
 
 
 class ResultsError(ValueError):
@@ -136,17 +137,18 @@ class RunWriter:
                 f.unlink()
 
     def finished(self) -> set[str]:
-        """Allocators whose results are on disk (a completed or diverged outcome and its timeseries
-        file): what `resume` does not fly again."""
+        """Allocators whose results are on disk (an outcome in WITH_DATA and its timeseries file):
+        what `resume` does not fly again."""
         return {n for n, a in self.manifest["allocators"].items()
-                if a.get("outcome") in ("completed", "diverged")
+                if a.get("outcome") in WITH_DATA
                 and (self.folder / "timeseries" / f"{file_stem(n)}.parquet").exists()}
 
     def _write_manifest(self) -> None:
         atomic_write_text(self.folder / "manifest.json", json.dumps(self.manifest, indent=2, default=str) + "\n")
 
     def add(self, run) -> None:
-        """Store one allocator's timeseries, metrics and outcome."""
+        """Store one allocator's timeseries, metrics and outcome (with its failed steps and the
+        reason of the first)."""
         ts_path = self.folder / "timeseries" / f"{file_stem(run.allocator)}.parquet"
         atomic_write(ts_path, lambda p: run.timeseries.to_parquet(p, index=False))
         rows = pd.DataFrame([{"scenario": self.scenario.name, "allocator": run.allocator, "metric": k,
@@ -155,13 +157,15 @@ class RunWriter:
         self.metrics = rows if keep.empty else pd.concat([keep, rows], ignore_index=True)
         atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
         self.manifest["allocators"][run.allocator] = {
-            "outcome": run.status, "message": run.message, "setup_time_s": run.setup_time_s,
+            "outcome": run.status, "message": run.message, "failed_steps": run.failed_steps,
+            "first_error": run.first_error, "setup_time_s": run.setup_time_s,
             "steps": len(run.timeseries), **run.info}
         self._write_manifest()
 
     def add_failure(self, allocator: str, outcome: str, message: str) -> None:
         """Record an allocator that produced no run (could not be built, crashed, timed out)."""
-        self.manifest["allocators"][allocator] = {"outcome": outcome, "message": message}
+        self.manifest["allocators"][allocator] = {"outcome": outcome, "message": message, "failed_steps": 0,
+                                                  "first_error": ""}
         self._write_manifest()
 
     def close(self, complete: bool, order: list[str] | None = None) -> None:

@@ -9,7 +9,11 @@ Robustness (issue 8):
 - a scenario whose timeseries would exceed `max_timeseries_bytes` is refused before anything is
   flown or any file is touched;
 - faults that take away authority in a wrench direction are written into every allocator's
-  outcome message (the report's outcome table shows it).
+  outcome message (the report's outcome table shows it);
+- an allocator that raises (sys.exit included) or gives unusable answers on more than
+  FAILED_STEP_SHARE of its steps is `failed` (simulation.simulate decides): its data is written
+  like a `diverged` one's, but the run is not ok (the CLI exits 1);
+- anything but KeyboardInterrupt raised while building an allocator is its `error` outcome.
 """
 
 from __future__ import annotations
@@ -22,12 +26,12 @@ from typing import Callable
 from .allocators.base import AllocatorError
 from .results import ResultsError, RunWriter
 from .scenario import Scenario
-from .simulation import Run, simulate, timeseries_columns
+from .simulation import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
 from .timing import calibration_ns
 
 DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3     # 2 GiB per allocator's timeseries
 BYTES_PER_VALUE = 8                            # float64 / int64 per cell
-OUTCOMES = ("completed", "diverged", "error", "crashed", "timeout")
+OUTCOMES = ("completed", "diverged", "failed", "error", "crashed", "timeout")
 
 
 class RunRefused(ResultsError):
@@ -39,7 +43,7 @@ class Outcome:
     """What happened to one allocator in a run."""
 
     allocator: str
-    status: str                 # completed | diverged | error | crashed | timeout
+    status: str                 # one of OUTCOMES
     message: str = ""
     run: Run | None = None
 
@@ -278,7 +282,9 @@ def _fly_here(scenario: Scenario, name: str, tolerance: str | None,
               on_progress: Callable[[int, int], None] | None) -> Outcome:
     try:
         run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
-    except Exception as exc:            # a broken allocator is recorded, the run goes on
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:        # a broken allocator (sys.exit too) is recorded, the run goes on
         message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
         return Outcome(name, "error", message)
     return Outcome(name, run.status, run.message, run)
@@ -295,4 +301,4 @@ def _isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
 
 __all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
            "timeseries_bytes", "check_resources", "default_jobs", "flight_order", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
-           "OUTCOMES"]
+           "OUTCOMES", "FAILED_STEP_SHARE"]

@@ -218,6 +218,11 @@ class Scenario:
 _MISSING = object()
 INT64_MAX = 2**63 - 1
 _FLOAT_MAX = 1.7976931348623157e308
+# Magnitude bounds that keep the costs of problem (6) and their relative gaps meaningful in float64
+# (docs/scenario-format.md states why, next to the keys).
+POSITION_MAX_M = 1e3                # |each coordinate| of thruster, CG and CB positions
+WEIGHT_RANGE = (1e-6, 1e6)          # each entry of allocation.weights (so max / min <= 1e12)
+TRACKING_WEIGHT_RANGE = (1e-9, 1e9)
 
 
 class _Table:
@@ -298,8 +303,9 @@ class _Table:
         return value
 
     def array(self, name: str, shapes: tuple[tuple[int, ...], ...], default: Any = _MISSING, *,
-              required: bool = False, nonnegative: bool = False) -> np.ndarray | None:
-        """A numeric array whose shape is one of `shapes` (e.g. ((3,), (3, 3)))."""
+              required: bool = False, nonnegative: bool = False, bound: float | None = None) -> np.ndarray | None:
+        """A numeric array whose shape is one of `shapes` (e.g. ((3,), (3, 3))); with `bound`,
+        every entry within [-bound, bound]."""
         value = self.raw(name, required)
         if value is _MISSING:
             return None if default is _MISSING else np.array(default, dtype=float)
@@ -315,6 +321,9 @@ class _Table:
             return None
         if nonnegative and np.any(arr < 0):
             self.error(name, f"all entries must be >= 0, got {arr.tolist()}")
+            return None
+        if bound is not None and np.any(np.abs(arr) > bound):
+            self.error(name, f"every entry must be within ±{bound:g}, got {arr.tolist()}")
             return None
         return arr
 
@@ -454,8 +463,8 @@ def _read_vehicle(t: _Table, env: Environment) -> Vehicle | None:
         inertia = np.diag(inertia) if inertia.shape == (3,) else inertia
         if not _is_spd(inertia):
             t.error("inertia", "must be symmetric positive definite")
-    r_g = t.array("center_of_gravity", ((3,),), default=[0.0, 0.0, 0.0])
-    r_b = t.array("center_of_buoyancy", ((3,),), default=[0.0, 0.0, 0.0])
+    r_g = t.array("center_of_gravity", ((3,),), default=[0.0, 0.0, 0.0], bound=POSITION_MAX_M)
+    r_b = t.array("center_of_buoyancy", ((3,),), default=[0.0, 0.0, 0.0], bound=POSITION_MAX_M)
     added = t.array("added_mass", ((6,), (6, 6)), default=[0.0] * 6)
     if added is not None:
         if added.shape == (6,):
@@ -499,7 +508,7 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
         if name is not None and name in seen:
             u.error("name", f"duplicate thruster name {name!r}")
         seen.add(name)
-        pos = u.array("position", ((3,),), required=True)
+        pos = u.array("position", ((3,),), required=True, bound=POSITION_MAX_M)
         d = u.array("direction", ((3,),), required=True)
         if d is not None and np.linalg.norm(d) < 1e-9:
             u.error("direction", "must not be the zero vector")
@@ -507,9 +516,6 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
         elif d is not None:
             d = d / np.abs(d).max()                  # scale first: the norm of huge entries overflows
             d = d / np.linalg.norm(d)
-            if pos is not None and not np.all(np.isfinite(np.cross(pos, d))):
-                u.error("position", f"too large: the moment arm r x d is not finite, got {pos.tolist()}")
-                pos = None
         lo = u.number("min_thrust", f_min)
         hi = u.number("max_thrust", f_max)
         if lo is not None and hi is not None and hi <= lo:
@@ -596,11 +602,16 @@ def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings |
             t.error("weights", f"expected {n_thrusters} numbers (one per thruster), got {_describe(value)}")
         elif not np.all(np.isfinite(arr)) or np.any(arr <= 0):
             t.error("weights", "all entries must be finite and > 0")
+        elif np.any((arr < WEIGHT_RANGE[0]) | (arr > WEIGHT_RANGE[1])):
+            t.error("weights", f"every entry must be in [{WEIGHT_RANGE[0]:g}, {WEIGHT_RANGE[1]:g}], got {arr.tolist()}")
         else:
             weights = frozen_array(arr)
     else:
         t.raw("weights")
     w = t.number("tracking_weight", 1000.0, positive=True)
+    if w is not None and not TRACKING_WEIGHT_RANGE[0] <= w <= TRACKING_WEIGHT_RANGE[1]:
+        t.error("tracking_weight", f"must be in [{TRACKING_WEIGHT_RANGE[0]:g}, {TRACKING_WEIGHT_RANGE[1]:g}], got {w:g}")
+        w = None
     names = t.raw("allocators")
     allocators = DEFAULT_ALLOCATORS
     if names is not _MISSING:

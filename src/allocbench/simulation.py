@@ -6,8 +6,14 @@ One control period k (t_k = k dt):
     f_cmd   = allocator.solve(tau_alloc)      # the only timed call (perf_counter_ns)
     f_act   = thrusters(f_cmd)                # saturation, faults, first-order lag
     tau_act = K f_act;  state <- RK4(plant, tau_act, current) over dt in `substeps` steps
-A result that raises, is not finite or leaves the box is recorded as `failed` and the previous
-command is held. A state that is not finite or strays too far ends the run as `diverged`.
+A result that raises (any exception but KeyboardInterrupt, sys.exit included), is not an Allocation,
+is complex, not finite or leaves the box, or gives an iteration count that is not a whole number in
+[0, 2**63), is recorded as `failed` and the previous command is held; so is a step the allocator itself
+reports as "failed". A state that is not finite or strays too far ends the run as `diverged`.
+Outcome of a flight that did not diverge: `failed` when more than FAILED_STEP_SHARE of its steps
+failed (message "failed N of M steps (P %); first: <reason>"), else `completed` (message
+"N failed steps; first: <reason>" when any did). If the exact reference cannot be computed, the
+flight is kept with NaN optimality columns and the note "optimality metrics unavailable: <reason>".
 
 Everything but the allocator call runs in two compiled kernels per step (dynamics.kernels.loop_prelude
 and loop_advance: ~25 us per step with pinv instead of ~70 us for the same loop with one numpy-level
@@ -42,6 +48,8 @@ WRENCH = ("X", "Y", "Z", "K", "M", "N")
 DIVERGENCE_POSITION_ERROR_M = 25.0
 DIVERGENCE_PITCH_RAD = math.radians(85.0)
 BOUND_SLACK = 1e-6          # relative to the thrust range: what counts as "within bounds"
+FAILED_STEP_SHARE = 0.10    # more failed steps than this share of the flown ones: outcome `failed`
+ITERATIONS_MAX = 2**63 - 1  # iteration counts are recorded as int64
 
 
 @dataclass
@@ -52,8 +60,10 @@ class Run:
     allocator: str
     timeseries: pd.DataFrame
     metrics: dict[str, float]
-    status: str = "completed"          # completed | diverged
+    status: str = "completed"          # completed | failed | diverged
     message: str = ""
+    failed_steps: int = 0
+    first_error: str = ""              # why the first failed step failed ("" if none did)
     setup_time_s: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -68,7 +78,9 @@ def timeseries_columns(thruster_names: tuple[str, ...]) -> list[str]:
 
 
 class _ResultCheck:
-    """Is an allocator's answer usable? Finite, shape (n,), within the bounds up to BOUND_SLACK.
+    """Is an allocator's answer usable? An Allocation whose iterations are None or a whole number
+    in [0, ITERATIONS_MAX] and whose thrust is real, finite, shape (n,) and within the bounds up
+    to BOUND_SLACK.
 
     `__call__(result) -> (thrust clipped into the box, '')` or `(None, why)`; the bounds and
     slack are cached per problem because this runs after every timed call (compiled:
@@ -91,7 +103,22 @@ class _ResultCheck:
     def __call__(self, result: Any) -> tuple[np.ndarray | None, str]:
         if not isinstance(result, Allocation):
             return None, f"returned {type(result).__name__}, not an Allocation"
-        f = np.asarray(result.thrust, dtype=float)
+        it = result.iterations
+        if it is not None and not (type(it) is int and 0 <= it <= ITERATIONS_MAX):
+            why = _iterations_problem(it)
+            if why:
+                return None, why
+        try:
+            f = np.asarray(result.thrust)
+        except (TypeError, ValueError):               # e.g. a ragged list
+            return None, "thrust is not an array of numbers"
+        if f.dtype != np.float64:
+            if f.dtype.kind == "c":
+                return None, "thrust is complex"
+            try:
+                f = f.astype(float)
+            except (TypeError, ValueError):
+                return None, f"thrust is not an array of numbers (dtype {f.dtype})"
         if f.shape != (self.n,):
             return None, f"thrust has shape {f.shape}, expected ({self.n},)"
         if self._kernel is None:
@@ -115,6 +142,19 @@ class _ResultCheck:
         return clipped, ""
 
 
+def _iterations_problem(value: Any) -> str:
+    """'' if `value` is a whole number in [0, ITERATIONS_MAX] (an int, a numpy integer or an
+    integral float), else why it is not."""
+    whole = isinstance(value, (int, np.integer)) or (isinstance(value, (float, np.floating))
+                                                     and float(value).is_integer())
+    shown = repr(value) if isinstance(value, str) else str(value)
+    if isinstance(value, (bool, np.bool_)) or not whole or value < 0:
+        return f"iterations must be a whole number >= 0, got {shown}"
+    if value > ITERATIONS_MAX:
+        return f"iterations must be at most 2**63 - 1, got {shown}"
+    return ""
+
+
 def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarray | None, str]:
     """(thrust, '') if the allocator's answer is usable, else (None, why)."""
     return _ResultCheck(problem)(result)
@@ -127,13 +167,13 @@ _T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = 0, 1, 7, 13, 19, 25, 31, 37
 
 class _Recorder:
     """Preallocated per-step storage (one float64 row per step, see the column constants above, plus
-    solve times, iterations, statuses and segment indices); becomes the timeseries DataFrame."""
+    solve times, iterations (-1: none), statuses and segment indices); becomes the timeseries DataFrame."""
 
     def __init__(self, steps: int, n: int):
         self.n = n
         self.rows = np.zeros((steps, _FCMD + 2 * n))
         self.solve_ns = np.zeros(steps, dtype=np.int64)
-        self.iterations = np.full(steps, np.nan)
+        self.iterations = np.full(steps, -1, dtype=np.int64)
         self.status: list[str] = []
         self.segment = np.zeros(steps, dtype=np.int64)
         self.count = 0
@@ -144,8 +184,8 @@ class _Recorder:
         keep = np.r_[_T, _EREF:_TALLOC, _TACT:_FCMD + 2 * n]      # tau_alloc is not recorded
         df = pd.DataFrame(self.rows[:k, keep], columns=[cols[0]] + cols[4:-2])
         df.insert(1, "solve_time_ns", self.solve_ns[:k])
-        df.insert(2, "iterations", pd.array(np.where(np.isnan(self.iterations[:k]), None,
-                                                     self.iterations[:k]), dtype="Int64"))
+        iterations = self.iterations[:k].copy()
+        df.insert(2, "iterations", pd.arrays.IntegerArray(iterations, iterations < 0))
         df.insert(3, "status", pd.Categorical(self.status[:k]))
         df["cost_gap_rel"] = cost_gap
         df["thrust_error_N"] = thrust_error
@@ -195,6 +235,7 @@ class _Flight:
         self.x = state_from_eta(eta0, np.zeros(6))
         self.rec = _Recorder(self.steps, self.nominal.n)
         self.status, self.message = "completed", ""
+        self.failed_steps, self.first_error = 0, ""
         self.progress = progress
         self.report_every = max(1, self.steps // 100)
 
@@ -221,8 +262,10 @@ class _Flight:
         try:
             result = self.alloc.solve(tau_alloc)
             error = None
-        except Exception as exc:          # a raising allocator fails this step only
-            result, error = None, f"{type(exc).__name__}: {exc}"
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:      # a raising allocator (sys.exit too) fails this step only
+            result, error = None, f"raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter_ns() - t0
         f_free = None
         if error is None:
@@ -235,6 +278,11 @@ class _Flight:
             rec.status.append(result.status)
             if result.iterations is not None:
                 rec.iterations[k] = result.iterations
+            if result.status == "failed":
+                error = "the allocator reported status 'failed'"
+        if error:
+            self.failed_steps += 1
+            self.first_error = self.first_error or error
         rec.solve_ns[k] = elapsed
         rec.segment[k] = len(self.segments) - 1
         rec.count = k + 1
@@ -247,6 +295,17 @@ class _Flight:
 
     def diverged(self, t: float, why: str) -> None:
         self.status, self.message = "diverged", f"t = {t + self.dt:.2f} s: {why}"
+
+    def outcome(self) -> tuple[str, str]:
+        """(status, message) once flown: `failed` when more than FAILED_STEP_SHARE of the flown
+        steps failed and the flight did not diverge; the failed steps are named in any case."""
+        n, flown = self.failed_steps, self.rec.count
+        if not n:
+            return self.status, self.message
+        if self.status == "completed" and n > FAILED_STEP_SHARE * flown:
+            return "failed", f"failed {n} of {flown} steps ({100 * n / flown:.3g} %); first: {self.first_error}"
+        note = f"{n} failed step{'s' if n != 1 else ''}; first: {self.first_error}"
+        return self.status, "; ".join(m for m in (self.message, note) if m)
 
 
 def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None,
@@ -273,12 +332,19 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
         progress(flight.steps, flight.steps)
 
     rec = flight.rec
-    cost_gap, thrust_error = _optimality(rec, flight.segments) if reference else (
-        np.full(rec.count, np.nan), np.full(rec.count, np.nan))
+    status, message = flight.outcome()
+    cost_gap = thrust_error = np.full(rec.count, np.nan)
+    if reference:
+        try:
+            cost_gap, thrust_error = _optimality(rec, flight.segments)
+        except Exception as exc:            # the flight stands; only its optimality columns are lost
+            note = f"optimality metrics unavailable: {type(exc).__name__}: {exc}"
+            message = "; ".join(m for m in (message, note) if m)
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
     metrics = compute_metrics(ts, scenario)
-    return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=flight.status,
-               message=flight.message, setup_time_s=flight.setup_time,
+    return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=status,
+               message=message, failed_steps=flight.failed_steps, first_error=flight.first_error,
+               setup_time_s=flight.setup_time,
                info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
 
 
@@ -394,4 +460,4 @@ def _optimality(rec: _Recorder, segments: list[DegradedProblem]) -> tuple[np.nda
     return gap, err
 
 
-__all__ = ["Run", "simulate", "timeseries_columns", "check_allocation", "euler_jacobian"]
+__all__ = ["Run", "simulate", "timeseries_columns", "check_allocation", "euler_jacobian", "FAILED_STEP_SHARE"]
