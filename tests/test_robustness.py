@@ -100,8 +100,10 @@ def test_abort_and_hang_are_recorded_and_the_others_are_untouched(isolated_run, 
 
     manifest = read_manifest(result.folder)
     assert manifest["complete"] is True
-    assert manifest["allocators"]["plugins:Abort"] == {"outcome": "crashed", "message": abort.message}
-    assert manifest["allocators"]["plugins:Hang"] == {"outcome": "timeout", "message": hang.message}
+    assert manifest["allocators"]["plugins:Abort"] == {"outcome": "crashed", "message": abort.message,
+                                                         "failed_steps": 0, "first_error": ""}
+    assert manifest["allocators"]["plugins:Hang"] == {"outcome": "timeout", "message": hang.message,
+                                                        "failed_steps": 0, "first_error": ""}
     files = sorted(p.name for p in (result.folder / "timeseries").iterdir())
     assert files == ["pinv.parquet", "wls.parquet"]
 
@@ -170,10 +172,11 @@ def test_segfault_is_recorded_with_its_signal(circle_2s, tmp_path):
     assert read_manifest(result.folder)["complete"] is True
 
 
-def test_exit_and_constructor_errors_in_a_worker_are_errors(circle_2s, tmp_path):
+def test_exit_and_constructor_errors_in_a_worker_are_failed_and_error(circle_2s, tmp_path):
     result = fly(circle_2s, ["plugins:Exit", "plugins:BadInit"], tmp_path, isolate=True)
     assert [(o.status, o.message) for o in result.outcomes] == [
-        ("error", "SystemExit: 3"), ("error", "RuntimeError: bad plug-in: no solver licence")]
+        ("failed", "failed 200 of 200 steps (100 %); first: raised SystemExit: 3"),
+        ("error", "RuntimeError: bad plug-in: no solver licence")]
 
 
 def test_progress_reaches_the_parent_from_the_worker(circle_2s, tmp_path):

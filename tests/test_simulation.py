@@ -76,7 +76,8 @@ def test_raising_allocator_fails_a_third_of_steps(circle_data):
     sc = ab.parse_scenario(dump_toml(short(circle_data, 3.0)))
     run = ab.simulate(sc, "plugins:Flaky", reference=False)
     steps = len(run.timeseries)
-    assert run.status == "completed" and steps == 300
+    assert run.status == "failed" and steps == 300            # a third is over the 10 % share
+    assert run.message == "failed 100 of 300 steps (33.3 %); first: raised RuntimeError: flaky allocator: third call"
     assert run.metrics["failed_steps"] == steps // 3
     failed = run.timeseries["status"].astype(str) == "failed"
     # the previous command is held on a failed step
