@@ -50,6 +50,7 @@ DIVERGENCE_PITCH_RAD = math.radians(85.0)
 BOUND_SLACK = 1e-6          # relative to the thrust range: what counts as "within bounds"
 FAILED_STEP_SHARE = 0.10    # more failed steps than this share of the flown ones: outcome `failed`
 ITERATIONS_MAX = 2**63 - 1  # iteration counts are recorded as int64
+_FLOAT64 = np.dtype(np.float64)
 
 
 @dataclass
@@ -112,7 +113,7 @@ class _ResultCheck:
             f = np.asarray(result.thrust)
         except (TypeError, ValueError):               # e.g. a ragged list
             return None, "thrust is not an array of numbers"
-        if f.dtype != np.float64:
+        if f.dtype is not _FLOAT64:                 # identity: the cheap test on every step
             if f.dtype.kind == "c":
                 return None, "thrust is complex"
             try:
