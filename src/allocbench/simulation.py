@@ -306,7 +306,12 @@ class _Flight:
         if self.status == "completed" and n > FAILED_STEP_SHARE * flown:
             return "failed", f"failed {n} of {flown} steps ({100 * n / flown:.3g} %); first: {self.first_error}"
         note = f"{n} failed step{'s' if n != 1 else ''}; first: {self.first_error}"
-        return self.status, "; ".join(m for m in (self.message, note) if m)
+        return self.status, _joined(self.message, note)
+
+
+def _joined(*parts: str) -> str:
+    """The non-empty parts of a message, joined with '; '."""
+    return "; ".join(p for p in parts if p)
 
 
 def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None,
@@ -340,7 +345,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
             cost_gap, thrust_error = _optimality(rec, flight.segments)
         except Exception as exc:            # the flight stands; only its optimality columns are lost
             note = f"optimality metrics unavailable: {type(exc).__name__}: {exc}"
-            message = "; ".join(m for m in (message, note) if m)
+            message = _joined(message, note)
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
     metrics = compute_metrics(ts, scenario)
     return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=status,
