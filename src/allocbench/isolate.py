@@ -19,6 +19,13 @@ Protocol on a one-way pipe, worker -> parent:
     ("done", run)             the Run, with run.scenario set to None (the parent re-attaches its own)
     ("error", message)        simulate raised (the allocator could not be built, or a bug)
 End of file without ("done" | "error") means the worker died: its exit code or signal says how.
+
+No helper outlives the process that started it: on Linux each asks the kernel for SIGKILL when its
+parent dies (prctl PR_SET_PDEATHSIG), elsewhere a watchdog thread ends it once its parent pid
+changes (die_with_parent). The crash log of a flight is `.allocbench-worker-*.log` in `log_dir`
+(the results folder for `allocbench run`), removed when the flight ends; a run that was killed
+leaves it there and the next run into the folder removes it. A warning in a worker is one line on
+stderr, "warning: <allocator>: <message>".
 """
 
 from __future__ import annotations
@@ -46,6 +53,8 @@ DUMP_WAIT_S = 0.5                # after SIGUSR1, how long a hung worker gets to
 PRELOAD = ("allocbench.isolate", "allocbench.simulation", "allocbench.metrics",
            "allocbench.allocators.reference", "allocbench.dynamics.kernels", "allocbench.allocators.kernels")
 GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"     # pid of the process whose helpers must die with it
+WORKER_LOG_PREFIX = ".allocbench-worker-"   # crash logs: <log_dir>/.allocbench-worker-XXXX.log
+WATCHDOG_S = 0.5                            # where prctl is missing: how often a helper checks its parent
 
 
 @dataclass
@@ -84,17 +93,35 @@ def preload_modules() -> list[str]:
 # --------------------------------------------------------------------------------------------
 # worker side
 
-def _die_with_parent() -> None:
-    """Linux: SIGKILL this process when its parent dies, so a hung solver never outlives the run."""
+def die_with_parent(parent: int) -> None:
+    """End this process when `parent` (the pid it was started by) dies: Linux SIGKILLs it
+    (PR_SET_PDEATHSIG), elsewhere a watchdog thread exits once the parent pid changes. A parent
+    already gone (the pid is not our parent any more) ends this process at once."""
+    if not _parent_death_signal():
+        _watch_parent(parent, WATCHDOG_S)
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _parent_death_signal() -> bool:
     if not sys.platform.startswith("linux"):
-        return
+        return False
     try:
         import ctypes
 
         libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGKILL)       # PR_SET_PDEATHSIG
+        return libc.prctl(1, signal.SIGKILL) == 0       # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
-        pass
+        return False
+
+
+def _watch_parent(parent: int, interval: float) -> None:
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="allocbench-parent-watchdog", daemon=True).start()
 
 
 def _guard_helper_process() -> None:
@@ -102,8 +129,25 @@ def _guard_helper_process() -> None:
     pid), ask to be killed with that process: every worker holds the server's "alive" pipe, so a
     hung worker would otherwise keep the server, and itself (its death signal is tied to the
     server), alive for ever after the flying process is killed (SIGTERM/SIGKILL run no cleanup)."""
-    if os.environ.get(GUARD_ENV) == str(os.getppid()):
-        _die_with_parent()
+    parent = os.environ.get(GUARD_ENV)
+    if parent == str(os.getppid()):
+        die_with_parent(int(parent))
+
+
+def remove_worker_logs(folder: Path) -> None:
+    """Remove the crash logs that flights killed with their parent left in `folder`."""
+    for path in Path(folder).glob(f"{WORKER_LOG_PREFIX}*.log"):
+        path.unlink(missing_ok=True)
+
+
+def _one_line_warnings(allocator: str) -> None:
+    """Show each warning as one line on stderr, naming the allocator (no source path or code line)."""
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        sys.stderr.write(f"warning: {allocator}: {message}\n")
+
+    warnings.showwarning = show
 
 
 _guard_helper_process()
@@ -113,7 +157,8 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
             interval: float) -> None:
     # Ctrl-C goes to the whole foreground process group; the parent decides, the worker ignores it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+    die_with_parent(os.getppid())        # the fork server (it dies with the flying process), or that process
+    _one_line_warnings(allocator)
     log = open(crash_log, "w", encoding="utf-8")
     faulthandler.enable(file=log, all_threads=False)           # SIGSEGV/SIGABRT/...: where it died
     if hasattr(signal, "SIGUSR1"):
@@ -227,13 +272,13 @@ class _Flight:
     """One allocator flying in its worker process, serviced without blocking by fly_many."""
 
     def __init__(self, ctx, scenario, allocator: str, tolerance: str | None, timeout: float | None,
-                 startup_limit: float, on_progress: Callable[[int, int], None] | None):
+                 startup_limit: float, on_progress: Callable[[int, int], None] | None, log_dir: Path | None):
         self.allocator = allocator
         self.on_progress = on_progress
         self.timeout = timeout
         self.startup_limit = startup_limit
         self.reader, writer = ctx.Pipe(duplex=False)
-        fd, self.crash_log = tempfile.mkstemp(prefix="allocbench-worker-", suffix=".log")
+        fd, self.crash_log = tempfile.mkstemp(prefix=WORKER_LOG_PREFIX, suffix=".log", dir=log_dir)
         os.close(fd)
         self.proc = ctx.Process(target=_worker, name=f"allocbench:{allocator}", daemon=True,
                                 args=(writer, scenario, allocator, tolerance, self.crash_log,
@@ -294,14 +339,16 @@ def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str |
              timeout: float | None = None, start_method: str | None = None,
              on_start: Callable[[str], None] | None = None,
              on_progress: Callable[[str, int, int], None] | None = None,
-             startup_limit: float = STARTUP_LIMIT_S) -> Iterator[tuple[str, WorkerResult]]:
+             startup_limit: float = STARTUP_LIMIT_S,
+             log_dir: Path | None = None) -> Iterator[tuple[str, WorkerResult]]:
     """Fly each allocator in its own worker, at most `jobs` at once, started in list order; yield
     (allocator, WorkerResult) as each flight ends (completion order).
 
     Everything happens in the calling thread: `on_start(allocator)` just before a worker starts,
     `on_progress(allocator, k, steps)` as progress arrives. `timeout` (s) limits each flight from
     its worker's "ready" (start-up and imports are not counted; they have `startup_limit`). A
-    worker past its limit is sent SIGUSR1 (its stack goes to the message) and then SIGKILL.
+    worker past its limit is sent SIGUSR1 (its stack goes to the message) and then SIGKILL. Crash
+    logs go to `log_dir` (default: the system temporary folder) and are removed as each flight ends.
     KeyboardInterrupt (or any exception from a callback, or closing the generator early) kills
     every running worker and propagates.
     """
@@ -328,7 +375,8 @@ def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str |
                 if on_start is not None:
                     on_start(name)
                 report = None if on_progress is None else (lambda k, steps, name=name: on_progress(name, k, steps))
-                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit, report))
+                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit, report,
+                                      log_dir))
             wait_s = min(POLL_S, max(0.0, min(f.deadline for f in active) - time.monotonic()))
             wait([f.reader for f in active], timeout=wait_s)
             for flight in list(active):
@@ -386,4 +434,4 @@ def _timed_out(proc, crash_log: str, ready_at, timeout, startup_limit, t_start) 
 
 
 __all__ = ["WorkerResult", "fly_one", "fly_many", "context", "default_start_method", "signal_name", "where",
-           "PRELOAD", "STARTUP_LIMIT_S"]
+           "die_with_parent", "remove_worker_logs", "PRELOAD", "STARTUP_LIMIT_S"]

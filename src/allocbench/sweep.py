@@ -883,12 +883,16 @@ def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | N
 _START_QUEUE = None
 
 
-def _pool_init(queue) -> None:
-    """Local pool worker start-up: Ctrl-C is the parent's business; import and warm up once."""
+def _pool_init(queue, parent: int) -> None:
+    """Local pool worker start-up: Ctrl-C is the parent's business, and the worker dies with the
+    sweep process `parent` (isolate.die_with_parent); import and warm up once."""
     import signal
+
+    from .isolate import die_with_parent
 
     global _START_QUEUE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent)
     _START_QUEUE = queue
     from .dynamics import warm_up
     from .simulation import simulate  # noqa: F401
@@ -921,7 +925,7 @@ def _run_local(tasks: list[dict], workers: int, timeout: float | None,
     while pending:
         starts = ctx.SimpleQueue()        # written synchronously: a cell that crashed had said it started
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pool_init,
-                                   initargs=(starts,))
+                                   initargs=(starts, os.getpid()))
         inflight: dict[Any, dict] = {}
         started: dict[str, tuple[int, float]] = {}        # cell -> (pid, monotonic start)
         killed: dict[str, str] = {}                       # cell -> timeout message
