@@ -194,8 +194,8 @@ def test_isolation_is_the_default_for_more_than_one_allocator(circle_2s, tmp_pat
 def test_timeout_settings_are_checked(circle_2s, tmp_path):
     with pytest.raises(RunRefused, match="a timeout needs isolation"):
         fly(circle_2s, ["pinv"], tmp_path, isolate=False, timeout=5)
-    with pytest.raises(RunRefused, match="timeout must be a finite number of seconds > 0"):
-        fly(circle_2s, ["pinv"], tmp_path, timeout=0)
+    with pytest.raises(RunRefused, match=r"timeout must be a finite number of seconds >= 0 \(0: no limit\), got -1"):
+        fly(circle_2s, ["pinv"], tmp_path, timeout=-1)
     assert not (tmp_path / circle_2s.name).exists()
 
 

@@ -121,12 +121,17 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         out_dir: Path = typer.Option(Path("results"), "--out", help="Parent folder of the run folders."),
         tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
         resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
+        force: bool = typer.Option(False, "--force",
+                                   help="Replace the folder's results even if they are of another scenario file "
+                                        "or of allocators not flown now (files allocbench did not write are kept)."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md and figures."),
         isolate: Optional[bool] = typer.Option(None, "--isolate/--no-isolate",
                                                help="Fly each allocator in its own worker process "
                                                     "(default: on with more than one allocator)."),
-        timeout: Optional[float] = typer.Option(None, "--timeout", min=0.001,
-                                                help="Seconds per allocator flight (start-up not counted)."),
+        timeout: Optional[float] = typer.Option(None, "--timeout", min=0,
+                                                help="Seconds per isolated allocator flight (start-up not "
+                                                     "counted); default: 20x the flight time expected from the "
+                                                     "scenario's steps, at least 60 s; 0: no limit."),
         jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1,
                                            help="Allocators flown at once, each in its own worker "
                                                 "(default: the number of cores; 1 for the quietest timing)."),
@@ -147,6 +152,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         bad = [p for p in (allocator_name_problem(a) for a in allocator) if p]
         if bad:
             raise InputError([f"--allocator: {p}" for p in bad])
+    _check_distinct_names(scenarios, loaded)
     failed = False
     progress = Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                         TimeRemainingColumn(), console=err, disable=quiet, transient=True)
@@ -156,19 +162,68 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         jobs = default_jobs() if isolate is not False else 1
     elif jobs > 1 and isolate is False:
         raise InputError(["--jobs: flying allocators at once needs worker processes; drop --no-isolate"])
-    with progress:
-        for sc in loaded:
-            on_start, on_progress, on_done = _progress_callbacks(progress)
-            result = fly(sc, list(allocator) if allocator else None, out_dir, tolerance=tolerance,
-                         resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
-                         on_done=on_done, isolate=isolate, timeout=timeout, jobs=jobs)
-            out.print(_run_table(result))
-            if report:
-                from .report import write_report
+    from .results import ResultsError, folder_lock
+    from .runner import default_allocators, run_folder
 
-                err.print(f"report: {write_report(result.folder, jobs=min(jobs, 2))}")
-            failed |= not result.ok
+    sc = None
+    try:
+        with progress:
+            for sc in loaded:
+                on_start, on_progress, on_done = _progress_callbacks(progress)
+                with folder_lock(run_folder(out_dir, sc)):
+                    result = fly(sc, list(allocator) if allocator else None, out_dir, tolerance=tolerance,
+                                 resume=resume, force=force, command=sys.argv, on_start=on_start,
+                                 on_progress=on_progress, on_done=on_done, isolate=isolate, timeout=timeout,
+                                 jobs=jobs)
+                    out.print(_run_table(result))
+                    failed |= not result.ok
+                    if report and any(o.run is not None for o in result.outcomes):
+                        from .report import write_report
+
+                        try:
+                            err.print(f"report: {write_report(result.folder, jobs=min(jobs, 2))}")
+                        except ResultsError as exc:
+                            err.print(f"[red]error:[/] report: {exc}", highlight=False, soft_wrap=True)
+                            failed = True
+                    elif report:
+                        err.print(f"report: none for {result.folder}: no allocator has results")
+    except KeyboardInterrupt:
+        if sc is None:
+            raise
+        err.print(_interrupted(run_folder(out_dir, sc), list(allocator or default_allocators(sc))),
+                  highlight=False, soft_wrap=True)
+        raise typer.Exit(130)
     raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
+
+
+def _check_distinct_names(paths: list[Path], scenarios) -> None:
+    """Two scenario files with the same name would write the same results folder."""
+    seen: dict[str, Path] = {}
+    problems = []
+    for path, sc in zip(paths, scenarios):
+        if sc.name in seen:
+            problems.append(f"{seen[sc.name]} and {path} have the same name {sc.name!r} (both would write "
+                            f"the same results folder); give one another name")
+        seen.setdefault(sc.name, path)
+    if problems:
+        raise InputError(problems)
+
+
+def _interrupted(folder: Path, names: list[str]) -> str:
+    """The line printed on Ctrl-C: what is kept and the command that flies the rest."""
+    import shlex
+
+    from .results import ResultsError, file_stem, read_manifest
+
+    try:
+        allocs = read_manifest(folder)["allocators"]
+    except ResultsError:
+        allocs = {}
+    kept = sum(1 for n in dict.fromkeys(names) if allocs.get(n, {}).get("outcome") in ("completed", "diverged")
+               and (folder / "timeseries" / f"{file_stem(n)}.parquet").exists())
+    args = sys.argv[1:] + ([] if "--resume" in sys.argv else ["--resume"])
+    return (f"interrupted: kept {kept} of {len(dict.fromkeys(names))} allocators in {folder}; "
+            f"resume with: allocbench {shlex.join(args)}")
 
 
 @app.command()
@@ -474,15 +529,12 @@ def main() -> None:
         err.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
 
     warnings.showwarning = one_line_warning
-    interrupted = "interrupted: every allocator that finished is kept; the manifest says the run is incomplete"
     try:
         code = app(standalone_mode=False)
-    except typer.Exit as exc:
-        if exc.exit_code == 130:
-            err.print(interrupted)
+    except typer.Exit as exc:        # `run` prints its own "interrupted: ..." line before exit 130
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
-        err.print(interrupted)
+        err.print("interrupted")
         sys.exit(130)
     except InputError as exc:
         for p in exc.problems:

@@ -5,10 +5,17 @@ results/<run>/
   scenario.toml   the exact scenario text flown
   metrics.csv     tidy: scenario, allocator, metric, value, unit
   timeseries/<allocator>.parquet   (':' in names replaced by '__')
+
+A run never deletes a file it did not write: replacing a folder's results removes only the
+manifest, metrics.csv, report.md, the figures of report.FIGURES and the timeseries of the
+allocators the old manifest lists. While a run writes a folder it holds an OS lock on
+<folder>/.allocbench.lock (folder_lock); files whose name starts with '.' are the tool's own
+bookkeeping (the lock, worker logs, temporary files).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -25,6 +32,11 @@ from . import __version__
 from .metrics import UNITS
 from .scenario import ScenarioError
 
+try:
+    import fcntl
+except ImportError:                 # Windows: no folder lock
+    fcntl = None
+
 SOLVER_DISTRIBUTIONS = ("numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "daqp",
                         "quadprog", "highspy", "qpalm", "pandas", "numba")
 METRICS_COLUMNS = ["scenario", "allocator", "metric", "value", "unit"]
@@ -40,6 +52,57 @@ class ResultsScenarioError(ScenarioError, ResultsError):
 
     def __str__(self) -> str:
         return "\n".join(f"{self.source}: {p}" for p in self.problems)
+
+
+class FolderInUse(ResultsError):
+    """Another process holds the results folder's lock."""
+
+
+LOCK_FILE = ".allocbench.lock"
+_LOCKED: set[Path] = set()          # folders whose lock this process holds
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path):
+    """Hold an exclusive OS lock (fcntl.flock) on <folder>/.allocbench.lock for the block: another
+    process asking for it fails at once with FolderInUse naming the holder's pid. Re-entrant within
+    this process. The holder removes the file before releasing it, so a process that locked a file
+    already removed (another inode than the path's) opens it again. No lock where fcntl is missing."""
+    key = Path(folder).resolve()
+    if fcntl is None or key in _LOCKED:
+        yield
+        return
+    key.mkdir(parents=True, exist_ok=True)
+    path = key / LOCK_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise FolderInUse(f"results folder {folder} is in use by another allocbench run (pid {holder})") from None
+        try:
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _LOCKED.add(key)
+    try:
+        yield
+    finally:
+        _LOCKED.discard(key)
+        path.unlink(missing_ok=True)
+        os.close(fd)
+
+
+def _foreign_files(folder: Path) -> bool:
+    """Whether `folder` holds a file other than the tool's dot-files (any depth)."""
+    return any(p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)
+               for p in folder.rglob("*"))
 
 
 def file_stem(allocator: str) -> str:
@@ -109,36 +172,83 @@ def new_manifest(scenario, calibration_ns: float, command: list[str] | None = No
 
 
 class RunWriter:
-    """Writes one run folder; every finished allocator is on disk before the next starts."""
+    """Writes one run folder; every finished allocator is on disk before the next starts.
+
+    resume: keep the folder's results and add to them (a folder with no finished allocator is a
+    run to start). Otherwise a new manifest replaces the old one; with `flying` (the allocators this
+    run flies) that is refused (ResultsError) when the folder holds results of another scenario file
+    or of allocators not in `flying`, unless `force`. A folder without manifest.json that holds
+    files is never written into. The folder is locked (folder_lock) from here to close().
+    """
 
     def __init__(self, folder: Path, scenario, calibration_ns: float, command: list[str] | None = None,
-                 resume: bool = False):
+                 resume: bool = False, flying: list[str] | None = None, force: bool = False):
         self.folder = Path(folder)
         self.scenario = scenario
-        manifest_path = self.folder / "manifest.json"
-        if resume and manifest_path.exists():
-            self.manifest = read_manifest(self.folder)
-            self.metrics = read_metrics(self.folder)
+        self._lock = contextlib.ExitStack()
+        self._lock.enter_context(folder_lock(self.folder))
+        try:
+            self._start(calibration_ns, command, resume, flying, force)
+        except BaseException:
+            self._lock.close()
+            raise
+
+    def _start(self, calibration_ns: float, command: list[str] | None, resume: bool, flying: list[str] | None,
+               force: bool) -> None:
+        scenario = self.scenario
+        old = self._previous_manifest()
+        if resume and old is not None and self._finished(old):
+            self.manifest = old
             if self.manifest.get("scenario_sha256") != scenario.sha256:
                 raise ResultsError(f"{self.folder}: cannot resume, the scenario file changed")
+            self.metrics = read_metrics(self.folder)
         else:
+            if old is not None and flying is not None and not (resume or force):
+                self._refuse_replacing(old, flying)
             self.manifest = new_manifest(scenario, calibration_ns, command)
             self.metrics = pd.DataFrame(columns=METRICS_COLUMNS)
-            self._clear()
-        atomic_write_text(self.folder / "scenario.toml", scenario.source_text)
+            if old is not None:
+                self._clear(list(old.get("allocators", {})) + list(flying or []))
         self._write_manifest()
+        atomic_write_text(self.folder / "scenario.toml", scenario.source_text)
 
-    def _clear(self) -> None:
-        for name in ("manifest.json", "metrics.csv", "report.md"):
+    def _previous_manifest(self) -> dict[str, Any] | None:
+        """The manifest of the results already in the folder; None when there are none."""
+        if (self.folder / "manifest.json").exists():
+            return read_manifest(self.folder)
+        if self.folder.is_dir() and _foreign_files(self.folder):
+            raise ResultsError(f"results folder {self.folder} holds files allocbench did not write "
+                               f"(no manifest.json); choose another --out")
+        return None
+
+    def _refuse_replacing(self, old: dict[str, Any], flying: list[str]) -> None:
+        if old.get("scenario_sha256") != self.scenario.sha256:
+            raise ResultsError(f"results folder {self.folder} holds results of another scenario file "
+                               f"(sha256 {str(old.get('scenario_sha256'))[:12]}, this one "
+                               f"{self.scenario.sha256[:12]}); --resume cannot add to them: replace them "
+                               f"with --force or choose another --out")
+        others = [n for n in old.get("allocators", {}) if n not in flying]
+        if others:
+            raise ResultsError(f"results folder {self.folder} holds results of allocators not flown now "
+                               f"({', '.join(others)}); add to them with --resume or replace them with --force")
+
+    def _clear(self, allocators: list[str]) -> None:
+        """Remove the tool's own files of the previous run (never another file)."""
+        from .report import FIGURES
+
+        names = ["manifest.json", "metrics.csv", "report.md"]
+        names += [f"timeseries/{file_stem(a)}.parquet" for a in allocators]
+        names += [f"figures/{key}.png" for key, _, _ in FIGURES]
+        for name in names:
             (self.folder / name).unlink(missing_ok=True)
-        for sub in ("timeseries", "figures"):
-            for f in (self.folder / sub).glob("*"):
-                f.unlink()
 
     def finished(self) -> set[str]:
         """Allocators whose results are on disk (a completed or diverged outcome and its timeseries
         file): what `resume` does not fly again."""
-        return {n for n, a in self.manifest["allocators"].items()
+        return self._finished(self.manifest)
+
+    def _finished(self, manifest: dict[str, Any]) -> set[str]:
+        return {n for n, a in manifest.get("allocators", {}).items()
                 if a.get("outcome") in ("completed", "diverged")
                 and (self.folder / "timeseries" / f"{file_stem(n)}.parquet").exists()}
 
@@ -180,6 +290,7 @@ class RunWriter:
                     atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
         self.manifest["complete"] = complete
         self._write_manifest()
+        self._lock.close()
 
 
 def read_manifest(folder: Path) -> dict[str, Any]:

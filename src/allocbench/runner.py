@@ -5,7 +5,11 @@ Robustness (issue 8):
   them and leaves the manifest at complete = false; `resume=True` flies only what is missing;
 - `isolate=True` (the default when more than one allocator is flown) flies each allocator in its
   own worker process (allocbench.isolate): a segfault or abort is recorded as `crashed` with the
-  signal, a hang past `timeout` seconds as `timeout` with the limit, and the run goes on;
+  signal, a hang past `timeout` seconds as `timeout` with the limit, and the run goes on; without
+  a timeout an isolated flight gets default_timeout(scenario);
+- the results folder is locked for the run (results.folder_lock): a second run into it fails at
+  once; results of another scenario file or of allocators not flown now are not replaced unless
+  `force` (results.RunWriter), and no file the tool did not write is ever deleted;
 - a scenario whose timeseries would exceed `max_timeseries_bytes` is refused before anything is
   flown or any file is touched;
 - faults that take away authority in a wrench direction are written into every allocator's
@@ -26,6 +30,10 @@ from .simulation import Run, simulate, timeseries_columns
 from .timing import calibration_ns
 
 DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3     # 2 GiB per allocator's timeseries
+EXPECTED_STEP_S = 2e-3          # a control step of the slowest built-in allocator (one-shot qpsolvers
+                                # calls, 1.4 ms) and the loop around it, on a loaded 2-core machine
+TIMEOUT_FACTOR = 20             # default timeout: this many times the expected flight time ...
+MIN_TIMEOUT_S = 60.0            # ... and at least this
 BYTES_PER_VALUE = 8                            # float64 / int64 per cell
 OUTCOMES = ("completed", "diverged", "error", "crashed", "timeout")
 
@@ -74,6 +82,13 @@ def timeseries_bytes(scenario: Scenario) -> int:
     """Estimated size of one allocator's timeseries: rows x columns x 8 bytes (in memory, uncompressed)."""
     rows = scenario.simulation.steps(scenario.trajectory.duration)
     return rows * len(timeseries_columns(scenario.thrusters.names)) * BYTES_PER_VALUE
+
+
+def default_timeout(scenario: Scenario) -> float:
+    """Seconds an isolated flight may take when no timeout is given:
+    max(MIN_TIMEOUT_S, TIMEOUT_FACTOR x steps x EXPECTED_STEP_S)."""
+    steps = scenario.simulation.steps(scenario.trajectory.duration)
+    return max(MIN_TIMEOUT_S, TIMEOUT_FACTOR * steps * EXPECTED_STEP_S)
 
 
 def _size(n: float) -> str:
@@ -185,7 +200,7 @@ def default_jobs() -> int:
 
 
 def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, tolerance: str | None = None,
-        resume: bool = False, command: list[str] | None = None,
+        resume: bool = False, force: bool = False, command: list[str] | None = None,
         on_start: Callable[[str, int], None] | None = None,
         on_progress: Callable[[str, int, int], None] | None = None,
         on_done: Callable[[Outcome], None] | None = None,
@@ -198,19 +213,24 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
         requested, or when a timeout is given). jobs: how many isolated allocators fly at once
         (each in its own worker, on its own core; results are identical to jobs = 1, only the
         wall time changes). timeout: seconds per allocator flight in its worker (start-up
-        excluded); needs isolation. max_timeseries_bytes: refuse a scenario whose per-allocator
+        excluded); None: default_timeout(scenario) for isolated flights, none in process; 0: no
+        limit; a limit > 0 needs isolation. resume: fly only the allocators missing from the folder.
+        force: replace the folder's results even if they are of another scenario file or of
+        allocators not flown now (RunWriter). max_timeseries_bytes: refuse a scenario whose per-allocator
         timeseries estimate (steps x columns x 8 B) exceeds it (None: no limit). start_method:
         "forkserver" (default where available) or "spawn".
     Callbacks run in this thread: on_start(allocator, steps), on_progress(allocator, k, steps),
     on_done(Outcome). Outcomes, the manifest and metrics.csv are in the requested order whatever
     the order the flights end in.
     Raises RunRefused (a ResultsError) before touching the folder when a limit or a setting
-    rules the run out. KeyboardInterrupt propagates after the manifest is closed incomplete.
+    rules the run out, FolderInUse when another run holds the folder, ResultsError when the folder's
+    results may not be replaced. KeyboardInterrupt propagates after the manifest is closed incomplete.
     """
     names = list(allocators or default_allocators(scenario))
     if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout)
-                                    and timeout > 0):
-        raise RunRefused(f"timeout must be a finite number of seconds > 0, got {timeout!r}")
+                                    and timeout >= 0):
+        raise RunRefused(f"timeout must be a finite number of seconds >= 0 (0: no limit), got {timeout!r}")
+    limit, timeout = timeout, (None if timeout == 0 else timeout)
     if not (isinstance(jobs, int) and jobs >= 1):
         raise RunRefused(f"jobs must be a whole number >= 1, got {jobs!r}")
     if jobs > 1 and isolate is False:
@@ -226,11 +246,17 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
             context(start_method)
         except ValueError as exc:
             raise RunRefused(str(exc)) from None
+        if limit is None:
+            timeout = default_timeout(scenario)
     check_resources(scenario, max_timeseries_bytes)
     notes = authority_notes(scenario)
 
     folder = run_folder(out, scenario)
-    writer = RunWriter(folder, scenario, calibration_ns(), command, resume=resume)
+    from .isolate import remove_worker_logs
+
+    writer = RunWriter(folder, scenario, calibration_ns(), command, resume=resume,
+                       flying=list(dict.fromkeys(names)), force=force)
+    remove_worker_logs(folder)        # left by a run that was killed (SIGKILL runs no cleanup)
     done = writer.finished() if resume else set()
     result = ScenarioResult(scenario, folder)
     steps = scenario.simulation.steps(scenario.trajectory.duration)
@@ -255,7 +281,7 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
             from .isolate import fly_many
 
             flights = fly_many(scenario, flight_order(todo) if jobs > 1 else todo, jobs=jobs, tolerance=tolerance, timeout=timeout,
-                               start_method=start_method,
+                               start_method=start_method, log_dir=folder,
                                on_start=(lambda name: on_start(name, steps)) if on_start else None,
                                on_progress=on_progress)
             for name, res in flights:
@@ -294,5 +320,5 @@ def _isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
 
 
 __all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
-           "timeseries_bytes", "check_resources", "default_jobs", "flight_order", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
+           "timeseries_bytes", "check_resources", "default_timeout", "default_jobs", "flight_order", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
            "OUTCOMES"]
