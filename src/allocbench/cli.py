@@ -213,16 +213,16 @@ def _interrupted(folder: Path, names: list[str]) -> str:
     """The line printed on Ctrl-C: what is kept and the command that flies the rest."""
     import shlex
 
-    from .results import ResultsError, file_stem, read_manifest
+    from .results import ResultsError, finished_allocators, read_manifest
 
     try:
-        allocs = read_manifest(folder)["allocators"]
+        finished = finished_allocators(folder, read_manifest(folder))
     except ResultsError:
-        allocs = {}
-    kept = sum(1 for n in dict.fromkeys(names) if allocs.get(n, {}).get("outcome") in ("completed", "diverged")
-               and (folder / "timeseries" / f"{file_stem(n)}.parquet").exists())
+        finished = set()
+    names = list(dict.fromkeys(names))
+    kept = sum(1 for n in names if n in finished)
     args = sys.argv[1:] + ([] if "--resume" in sys.argv else ["--resume"])
-    return (f"interrupted: kept {kept} of {len(dict.fromkeys(names))} allocators in {folder}; "
+    return (f"interrupted: kept {kept} of {len(names)} allocators in {folder}; "
             f"resume with: allocbench {shlex.join(args)}")
 
 

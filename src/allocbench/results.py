@@ -197,7 +197,7 @@ class RunWriter:
                force: bool) -> None:
         scenario = self.scenario
         old = self._previous_manifest()
-        if resume and old is not None and self._finished(old):
+        if resume and old is not None and finished_allocators(self.folder, old):
             self.manifest = old
             if self.manifest.get("scenario_sha256") != scenario.sha256:
                 raise ResultsError(f"{self.folder}: cannot resume, the scenario file changed")
@@ -245,12 +245,7 @@ class RunWriter:
     def finished(self) -> set[str]:
         """Allocators whose results are on disk (a completed or diverged outcome and its timeseries
         file): what `resume` does not fly again."""
-        return self._finished(self.manifest)
-
-    def _finished(self, manifest: dict[str, Any]) -> set[str]:
-        return {n for n, a in manifest.get("allocators", {}).items()
-                if a.get("outcome") in ("completed", "diverged")
-                and (self.folder / "timeseries" / f"{file_stem(n)}.parquet").exists()}
+        return finished_allocators(self.folder, self.manifest)
 
     def _write_manifest(self) -> None:
         atomic_write_text(self.folder / "manifest.json", json.dumps(self.manifest, indent=2, default=str) + "\n")
@@ -291,6 +286,14 @@ class RunWriter:
         self.manifest["complete"] = complete
         self._write_manifest()
         self._lock.close()
+
+
+def finished_allocators(folder: Path, manifest: dict[str, Any]) -> set[str]:
+    """The allocators of `manifest` whose results are in `folder`: a completed or diverged outcome
+    and its timeseries file."""
+    return {n for n, a in manifest.get("allocators", {}).items()
+            if a.get("outcome") in ("completed", "diverged")
+            and (Path(folder) / "timeseries" / f"{file_stem(n)}.parquet").exists()}
 
 
 def read_manifest(folder: Path) -> dict[str, Any]:
