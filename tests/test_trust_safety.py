@@ -4,7 +4,6 @@ and no worker, log or hang outlives the run."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -90,14 +89,13 @@ def _wait_dead(pids, limit: float = 15.0) -> set[int]:
 # an existing results folder
 
 def test_results_of_another_scenario_or_allocator_are_not_replaced_and_foreign_files_never_deleted(tmp_path):
-    data, sc = _scenario()
+    _, sc = _scenario()
     folder = tmp_path / sc.name
     fly(sc, ["pinv"], tmp_path, isolate=False)
     foreign = {"figures/diagram.svg": "<svg/>", "timeseries/raw_log.csv": "t,x\n", "notes.md": "mine\n"}
     for name, text in foreign.items():
         (folder / name).parent.mkdir(exist_ok=True)
         (folder / name).write_text(text)
-    data["trajectory"]["duration"] = 0.8
     _, other = _scenario(duration=0.8)
     assert other.name == sc.name and other.sha256 != sc.sha256
 

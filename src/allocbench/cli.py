@@ -122,8 +122,9 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
         resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
         force: bool = typer.Option(False, "--force",
-                                   help="Replace the folder's results even if they are of another scenario file "
-                                        "or of allocators not flown now (files allocbench did not write are kept)."),
+                                   help="Replace the folder's results even if they are of another scenario "
+                                        "file or of allocators not flown now (files allocbench did not write "
+                                        "are kept)."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md and figures."),
         isolate: Optional[bool] = typer.Option(None, "--isolate/--no-isolate",
                                                help="Fly each allocator in its own worker process "

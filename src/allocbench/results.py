@@ -81,7 +81,8 @@ def folder_lock(folder: Path):
         except BlockingIOError:
             holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
             os.close(fd)
-            raise FolderInUse(f"results folder {folder} is in use by another allocbench run (pid {holder})") from None
+            raise FolderInUse(f"results folder {folder} is in use by another allocbench run "
+                              f"(pid {holder})") from None
         try:
             if os.fstat(fd).st_ino == os.stat(path).st_ino:
                 break
