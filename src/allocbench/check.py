@@ -866,6 +866,7 @@ def _rows(findings: Sequence[Finding], status: bool = False) -> list[list[str]]:
 def rich_table(findings: Sequence[Finding], title: str, style: str = "", status: bool = False):
     """A rich Table of findings: scenario, allocator, metric, baseline, new, change, limit (, status)."""
     from rich.table import Table
+    from rich.text import Text
 
     table = Table(title=title, title_justify="left", title_style=style or None)
     for col in COLUMNS + (("status",) if status else ()):
@@ -874,7 +875,7 @@ def rich_table(findings: Sequence[Finding], title: str, style: str = "", status:
                          overflow="fold", no_wrap=not right and col != "change")
     for f, row in zip(findings, _rows(findings, status)):
         if status:
-            row[-1] = f"[{STATUS_STYLE[f.status]}]{row[-1]}[/]" if STATUS_STYLE.get(f.status) else row[-1]
+            row[-1] = Text(row[-1], style=STATUS_STYLE.get(f.status, ""))
         table.add_row(*row)
     return table
 

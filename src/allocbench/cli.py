@@ -8,12 +8,27 @@ from typing import List, Optional
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.")
+
+
+def _console(**kw) -> Console:
+    """A console that prints every string as given: names, messages and file contents come from users
+    and files, so no rich markup (`[/]`, `[x, y, z]`) and no emoji codes (`:x:`) are interpreted.
+    Styled output goes through `_tagged` (or `Text` cells in tables)."""
+    return Console(markup=False, emoji=False, **kw)
+
+
+def _tagged(tag: str, style: str, text: str = "") -> Text:
+    """`tag text` with only the tag styled, e.g. `error: <message>` with `error:` in red."""
+    return Text.assemble((tag, style), " " + text if text else "")
+
+
 # Tables are wide: when the output is not a terminal (a log, a pipe), do not wrap them at 80 columns.
-out = Console(width=None if sys.stdout.isatty() else 220)
-err = Console(stderr=True)
+out = _console(width=None if sys.stdout.isatty() else 220)
+err = _console(stderr=True)
 STATE = {"debug": False}
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
@@ -44,6 +59,15 @@ def _load(paths: list[Path]):
     if problems:
         raise InputError(problems)
     return scenarios
+
+
+def _out_folder(path: Path | None) -> None:
+    """Refuse an `--out` folder that is, or lies inside, an existing file (before anything is computed)."""
+    for p in () if path is None else (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise InputError([f"--out: {p} is an existing file; --out names a folder"])
+            return
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -79,10 +103,10 @@ def _run_table(result):
         table.add_column(header, justify="right")
     for o in result.outcomes:
         if o.run is None:
-            table.add_row(o.allocator, f"[red]{o.status}[/]", *["–"] * len(RUN_TABLE))
+            table.add_row(o.allocator, Text(o.status, style="red"), *["–"] * len(RUN_TABLE))
             continue
-        style = "" if o.status == "completed" else "[yellow]"
-        table.add_row(o.allocator, f"{style}{o.status}", *[_fmt(o.run.metrics.get(k)) for k, _ in RUN_TABLE])
+        style = "" if o.status == "completed" else "yellow"
+        table.add_row(o.allocator, Text(o.status, style=style), *[_fmt(o.run.metrics.get(k)) for k, _ in RUN_TABLE])
     return table
 
 
@@ -108,8 +132,7 @@ def _progress_callbacks(progress, width: int = 28):
         if key in tasks:
             progress.remove_task(tasks.pop(key))
         if outcome.status != "completed":
-            err.print(f"[yellow]{': '.join(key)}: {outcome.status}:[/] {outcome.message}",
-                      highlight=False, soft_wrap=True)
+            err.print(_tagged(f"{': '.join(key)}: {outcome.status}:", "yellow", outcome.message), soft_wrap=True)
 
     return on_start, on_progress, on_done
 
@@ -140,6 +163,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     if tolerance is not None and tolerance not in TOLERANCE_PRESETS:
         raise InputError([f"--tolerance: unknown preset {tolerance!r}; expected one of "
                           + ", ".join(TOLERANCE_PRESETS)])
+    _out_folder(out_dir)
     loaded = _load(scenarios)
     if allocator:
         from .scenario import allocator_name_problem
@@ -148,7 +172,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         if bad:
             raise InputError([f"--allocator: {p}" for p in bad])
     failed = False
-    progress = Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+    progress = Progress(TextColumn("{task.description:<28}", markup=False), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                         TimeRemainingColumn(), console=err, disable=quiet, transient=True)
     if jobs is None:
         from .runner import default_jobs
@@ -204,25 +228,30 @@ def allocators() -> None:
     for name, spec in specs().items():
         ok, why = availability(spec)
         table.add_row(name, spec.family, spec.backend or "allocbench", backend_version(spec.backend) or "–",
-                      "yes" if ok else f"[red]no[/]: {why}")
+                      "yes" if ok else _tagged("no:", "red", why))
     out.print(table)
 
 
 @app.command()
 def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
              planes: str = typer.Option("X-Y,X-N,Z-M,Z-K", "--planes", help="Comma-separated DOF pairs."),
-             out_file: Optional[Path] = typer.Option(None, "--out", help="PNG file (default: <name>-envelope.png)."),
+             out_file: Optional[Path] = typer.Option(None, "--out",
+                                                     help="Figure file: .png, .svg or .pdf (default: <name>-envelope.png)."),
              slices: bool = typer.Option(False, "--slices", help="Also compute slices (other DOFs held at 0)."),
              directions: int = typer.Option(72, "--directions", min=8, help="LP directions per slice.")) -> None:
     """Attainable-wrench envelopes {K f : f_min <= f <= f_max} projected on planes (paper Fig. 2)."""
     from rich.table import Table
 
-    from .envelope import envelopes, parse_planes, plot_envelopes, summary_rows
+    from .envelope import envelopes, figure_format_problem, parse_planes, plot_envelopes, summary_rows
 
     try:
         chosen = parse_planes(planes)
     except ValueError as exc:
         raise InputError([f"--planes: {line}" for line in str(exc).splitlines()])
+    if out_file is not None:
+        if figure_format_problem(out_file):
+            raise InputError([f"--out: {figure_format_problem(out_file)}"])
+        _out_folder(out_file.parent)
     (sc,) = _load([scenario])
     result = envelopes(sc, planes=chosen, slices=slices, directions=directions)
     path = plot_envelopes(result, out_file or Path(f"{sc.name}-envelope.png"))
@@ -297,7 +326,6 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
     import shutil
     import tempfile
 
-    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .check import check, confirm_timing, load_tolerances, markdown_report, report_sections, rerun_baseline, \
@@ -309,16 +337,17 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
         raise InputError(["nothing to check: give RESULTS folders, or --rerun to re-fly the baseline"])
     if rerun_out is not None and not rerun:
         raise InputError(["--out is only used with --rerun"])
+    _out_folder(rerun_out)
     tol = load_tolerances(tolerances)
     # CI logs are not terminals: rich would wrap the table at 80 columns.
-    console = out if out.is_terminal else Console(width=200)
+    console = out if out.is_terminal else _console(width=200)
     tmp = progress = None
     try:
         if rerun:
             if rerun_out is None:
                 tmp = tempfile.mkdtemp(prefix="allocbench-check-")
             folder = rerun_out or Path(tmp)
-            progress = Progress(TextColumn("{task.description:<32}"), BarColumn(),
+            progress = Progress(TextColumn("{task.description:<32}", markup=False), BarColumn(),
                                 TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), console=err,
                                 disable=quiet, transient=True)
             on_start, on_progress, on_done = _progress_callbacks(progress, width=32)
@@ -365,7 +394,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
         with open(markdown, "a", encoding="utf-8") as fh:
             fh.write(markdown_report(report, show_all) + "\n")
     style = "bold red" if report.regressions else "bold green"
-    console.print(f"[{style}]{report.summary()}[/]", highlight=False)
+    console.print(report.summary(), style=style, highlight=False)
     raise typer.Exit(report.exit_code)
 
 
@@ -389,8 +418,9 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
     from .compare import fmt_number
 
     folder = out_dir or Path("results") / f"bench-{scenario.stem}"
+    _out_folder(folder)
     _load([scenario])
-    progress = Progress(TextColumn("{task.description:<36}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+    progress = Progress(TextColumn("{task.description:<36}", markup=False), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                         console=err, disable=quiet, transient=True)
     with progress:
         task = progress.add_task("bench", total=None)
@@ -439,9 +469,10 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
 
     from .sweep import SweepError, run_sweep
 
-    progress = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+    progress = Progress(TextColumn("{task.description:<24}", markup=False), BarColumn(), MofNCompleteColumn(),
                         TimeRemainingColumn(), console=err, disable=quiet, transient=True)
     task = {"id": None}
+    _out_folder(out_dir)
 
     def on_progress(done, total, cell):
         if task["id"] is None:
@@ -449,7 +480,7 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
         progress.update(task["id"], completed=done)
         if cell is not None and cell.status not in ("completed",):
             bad = ", ".join(f"{a}: {o}" for a, o in cell.outcomes.items() if o != "completed")
-            err.print(f"[yellow]{cell.id}[/] {bad}", highlight=False)
+            err.print(_tagged(cell.id, "yellow", bad), highlight=False)
 
     try:
         with progress:
@@ -471,7 +502,7 @@ def main() -> None:
     import warnings
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
-        err.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+        err.print(_tagged("warning:", "yellow", str(message)), highlight=False, soft_wrap=True)
 
     warnings.showwarning = one_line_warning
     interrupted = "interrupted: every allocator that finished is kept; the manifest says the run is incomplete"
@@ -486,7 +517,7 @@ def main() -> None:
         sys.exit(130)
     except InputError as exc:
         for p in exc.problems:
-            err.print(f"[red]error:[/] {p}", highlight=False, soft_wrap=True)
+            err.print(_tagged("error:", "red", p), highlight=False, soft_wrap=True)
         sys.exit(EXIT_INPUT)
     except Exception as exc:
         from .allocators.base import AllocatorError     # imported here: numpy/pandas are slow to import
@@ -494,7 +525,7 @@ def main() -> None:
 
         if isinstance(exc, (AllocatorError, ResultsError)) and not STATE["debug"]:
             for line in str(exc).splitlines():
-                err.print(f"[red]error:[/] {line}", highlight=False, soft_wrap=True)
+                err.print(_tagged("error:", "red", line), highlight=False, soft_wrap=True)
             sys.exit(EXIT_INPUT)
         if hasattr(exc, "show") and hasattr(exc, "exit_code"):   # typer/click usage errors
             exc.show()
@@ -504,7 +535,8 @@ def main() -> None:
             sys.exit(130)
         if STATE["debug"]:
             raise
-        err.print(f"[red]error:[/] {type(exc).__name__}: {exc} (run with --debug for the traceback)")
+        err.print(_tagged("error:", "red", f"{type(exc).__name__}: {exc} (run with --debug for the traceback)"),
+                  soft_wrap=True)
         sys.exit(EXIT_FAILED)
     sys.exit(code if isinstance(code, int) else EXIT_OK)
 

@@ -480,14 +480,33 @@ def _closed(p: np.ndarray) -> np.ndarray:
     return np.vstack([p, p[:1]])
 
 
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def figure_format_problem(path: str | Path) -> str | None:
+    """Why `path` cannot take the envelope figure, or None: its suffix names the format (FIGURE_FORMATS)
+    and it must not be a folder."""
+    path = Path(path)
+    if path.is_dir():
+        return f"{path} is a folder; --out names the figure file (.png, .svg or .pdf)"
+    if path.suffix.lower()[1:] not in FIGURE_FORMATS:
+        return (f"{path}: unknown figure format {path.suffix or '(no suffix)'!r}; "
+                "the suffix must be .png, .svg or .pdf")
+    return None
+
+
 def plot_envelopes(result: dict, path: str | Path) -> Path:
-    """One PNG with a subplot per plane: nominal projection filled, degraded projection over it,
-    slices (if computed) dashed. Written atomically; returns the path."""
+    """One figure with a subplot per plane: nominal projection filled, degraded projection over it,
+    slices (if computed) dashed. The suffix of `path` names the format (png, svg or pdf; ValueError
+    otherwise). Written atomically; returns the path."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from .results import atomic_write
 
+    why = figure_format_problem(path)
+    if why:
+        raise ValueError(why)
     planes = list(result["planes"].items())
     if not planes:
         raise ValueError("no planes to plot")
@@ -546,11 +565,11 @@ def plot_envelopes(result: dict, path: str | Path) -> Path:
     fig.legend([h for h, _ in handles.values()], [t for _, t in handles.values()], loc="outside lower center",
                ncols=min(len(handles), 2), frameon=False, fontsize=9)
     path = Path(path)
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=130))
+    atomic_write(path, lambda p: fig.savefig(p, format=path.suffix.lower()[1:], dpi=130))
     return path
 
 
 __all__ = ["DEFAULT_PLANES", "DOF_UNITS", "dof_index", "parse_planes", "plane_name", "area", "contains",
            "projection_generators", "projection_polygon", "box_vertex_images", "hull_polygon",
            "slice_radii", "slice_polygon", "degraded_box", "envelopes", "summary_rows", "area_unit",
-           "plot_envelopes"]
+           "FIGURE_FORMATS", "figure_format_problem", "plot_envelopes"]

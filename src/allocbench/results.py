@@ -182,14 +182,31 @@ class RunWriter:
         self._write_manifest()
 
 
+def _json_type(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", type(None): "null", bool: "a boolean"}.get(
+        type(value), "a number")
+
+
 def read_manifest(folder: Path) -> dict[str, Any]:
+    """The manifest of a results folder: a JSON object whose `allocators` is an object of one object
+    per allocator (what every reader relies on); anything else raises ResultsError naming the key."""
     path = Path(folder) / "manifest.json"
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        manifest = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ResultsError(f"{folder}: not a results folder (no manifest.json)") from None
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ResultsError(f"{path}: cannot read: {exc}") from None
+    if not isinstance(manifest, dict):
+        raise ResultsError(f"{path}: expected a JSON object, got {_json_type(manifest)}")
+    allocators = manifest.get("allocators")
+    if not isinstance(allocators, dict):
+        why = "is missing" if "allocators" not in manifest else f"must be an object, got {_json_type(allocators)}"
+        raise ResultsError(f"{path}: allocators {why}")
+    for name, entry in allocators.items():
+        if not isinstance(entry, dict):
+            raise ResultsError(f"{path}: allocators[{name!r}] must be an object, got {_json_type(entry)}")
+    return manifest
 
 
 def read_metrics(folder: Path) -> pd.DataFrame:
@@ -203,6 +220,13 @@ def read_metrics(folder: Path) -> pd.DataFrame:
     missing = set(METRICS_COLUMNS) - set(df.columns)
     if missing:
         raise ResultsError(f"{path}: missing columns {', '.join(sorted(missing))}")
+    values = pd.to_numeric(df["value"], errors="coerce")
+    bad = values.isna() & df["value"].notna()        # an empty cell is NaN (a metric without a value)
+    if bad.any():
+        i = int(bad.to_numpy().argmax())
+        raise ResultsError(f"{path}: line {i + 2}: value {df['value'].iloc[i]!r} of {df['metric'].iloc[i]!r} "
+                           f"for {df['allocator'].iloc[i]!r} is not a number")
+    df["value"] = values.astype(float)
     return df
 
 

@@ -720,7 +720,11 @@ def folder_name_problem(name: str) -> str | None:
 
 
 def parse_toml(text: str, source: str | None = None, error: type = ScenarioError) -> dict:
-    """The TOML document as a dict; a syntax error (with its line) raises `error([message], source)`."""
+    """The TOML document as a dict; a syntax error (with its line) raises `error([message], source)`,
+    and so does a leading byte-order mark (TOML is plain UTF-8; tomllib would call it a syntax error)."""
+    if text.startswith("\ufeff"):
+        raise error(["starts with a UTF-8 byte-order mark: remove the byte-order mark (TOML files are plain "
+                     "UTF-8)"], source)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
