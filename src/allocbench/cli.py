@@ -41,9 +41,45 @@ class InputError(Exception):
         self.problems = problems
 
 
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        out.print(f"allocbench {__version__}", highlight=False)
+        raise typer.Exit(EXIT_OK)
+
+
 @app.callback()
-def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")) -> None:
+def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+          version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
     STATE["debug"] = debug
+
+
+def _announce_plugins(names) -> None:
+    """One stderr line naming the plug-in modules that flying `names` imports (code named by a file)."""
+    from .allocators.registry import plugin_modules
+
+    modules = plugin_modules(names)
+    if modules:
+        err.print(f"importing plug-in modules: {', '.join(modules)}", highlight=False, soft_wrap=True)
+
+
+def _plugin_check(sc, check: bool) -> tuple[str, list[str]]:
+    """validate's word on the scenario's plug-in allocators: (note for its summary line, problems).
+    Without `check` nothing is imported and the note says so; with it each plug-in is imported and
+    checked (module, class, options against its constructor's signature)."""
+    from .allocators.registry import is_plugin, plugin_problems
+
+    found = [(i, a) for i, a in enumerate(sc.allocation.allocators) if is_plugin(a)]
+    names = ", ".join(a for _, a in found)
+    if not found:
+        return "", []
+    if not check:
+        return f"; plug-ins not checked: {names} (use --plugins)", []
+    problems = [f"{sc.source_path}: allocation.allocators[{i}]: {p}"
+                for i, a in found for p in plugin_problems(a, sc.allocation.options.get(a, {}))]
+    return f"; plug-ins checked: {names}", problems
 
 
 def _load(paths: list[Path]):
@@ -171,6 +207,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         bad = [p for p in (allocator_name_problem(a) for a in allocator) if p]
         if bad:
             raise InputError([f"--allocator: {p}" for p in bad])
+    _announce_plugins(allocator or [a for sc in loaded for a in sc.allocation.allocators])
     failed = False
     progress = Progress(TextColumn("{task.description:<28}", markup=False), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                         TimeRemainingColumn(), console=err, disable=quiet, transient=True)
@@ -196,7 +233,10 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
 
 
 @app.command()
-def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")) -> None:
+def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
+             plugins: bool = typer.Option(False, "--plugins",
+                                          help="Import the plug-in allocators (module:Class) the files name "
+                                               "and check them (module, class, options).")) -> None:
     """Check scenario files: print every problem (exit 2) or a one-line summary per file."""
     import warnings
 
@@ -205,19 +245,30 @@ def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML fil
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         loaded = _load(scenarios)
-    for path, sc in zip(scenarios, loaded):
+    checked = [_plugin_check(sc, plugins) for sc in loaded]
+    problems = [p for _, found in checked for p in found]
+    if problems:
+        raise InputError(problems)
+    for path, sc, (plugin_note, _) in zip(scenarios, loaded, checked):
         s = summary(sc)
         att = s["attainable"]
         axes = " ".join(f"{d}[{_fmt(lo)},{_fmt(hi)}]" for d, (lo, hi) in zip(DOF_NAMES, att))
         line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
         if s["uncontrollable"]:
             line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
-        out.print(line, highlight=False, soft_wrap=True)
+        out.print(line + plugin_note, highlight=False, soft_wrap=True)
 
 
 @app.command()
-def allocators() -> None:
+def allocators(template: bool = typer.Option(False, "--template",
+                                             help="Print a ready-to-edit plug-in allocator module instead "
+                                                  "(docs/plugins.md).")) -> None:
     """List allocators: name, family, backend package and version, availability."""
+    if template:
+        from importlib.resources import files
+
+        sys.stdout.write(files("allocbench.allocators").joinpath("template.py").read_text(encoding="utf-8"))
+        raise typer.Exit(EXIT_OK)
     from rich.table import Table
 
     from .allocators.registry import availability, backend_version, specs
@@ -353,6 +404,10 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
             on_start, on_progress, on_done = _progress_callbacks(progress, width=32)
             callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done,
                              jobs=jobs)
+            from .compare import _expand
+            from .results import read_manifest
+
+            _announce_plugins([a for f in _expand(baseline) for a in read_manifest(f)["allocators"]])
             progress.start()
             results = rerun_baseline(baseline, folder, **callbacks)
             if rerun_out is not None:

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from .allocators.base import Allocation, AllocationProblem
-from .allocators.registry import make_allocator
+from .allocators.registry import allocator_name, make_allocator
 from .control import ComputedTorque, Reference, euler_jacobian
 from .dynamics import warm_up
 from .dynamics.plant import eta_from_state, rk4_step, state_from_eta
@@ -249,10 +249,13 @@ class _Flight:
         self.status, self.message = "diverged", f"t = {t + self.dt:.2f} s: {why}"
 
 
-def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None,
+def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None = None,
              progress: Callable[[int, int], None] | None = None, reference: bool = True,
              initial_eta: np.ndarray | None = None, **options: Any) -> Run:
     """Fly `scenario` in closed loop with allocator `allocator` (DESIGN §1) and return the Run.
+
+    `allocator` is a name or an allocator class (docs/plugins.md); a class is named `module:QualName`
+    in the Run and takes the scenario's options of that name.
 
     `options` override the scenario's [allocation.options.<allocator>]; `progress(k, steps)` is
     called every few steps; `reference=False` skips the exact-reference optimality pass;
@@ -264,7 +267,8 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     from .metrics import compute_metrics
 
     tolerance = tolerance or scenario.allocation.tolerance
-    options = allocator_options(scenario, allocator, options)
+    name = allocator_name(allocator)
+    options = allocator_options(scenario, name, options)
     flight = _Flight(scenario, allocator, tolerance, options, progress, initial_eta)
     calibration = calibration_ns()          # same process, just before the timed loop (DESIGN §6)
     with gc_paused():
@@ -277,7 +281,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
         np.full(rec.count, np.nan), np.full(rec.count, np.nan))
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
     metrics = compute_metrics(ts, scenario)
-    return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=flight.status,
+    return Run(scenario=scenario, allocator=name, timeseries=ts, metrics=metrics, status=flight.status,
                message=flight.message, setup_time_s=flight.setup_time,
                info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
 

@@ -1,7 +1,9 @@
 """The one registry of allocators: built-in families, `module.path:Class` and entry points.
 
 Family modules call `register(AllocatorSpec(...))` at import. They are imported lazily the
-first time the registry is consulted, so `import allocbench` stays cheap.
+first time the registry is consulted, so `import allocbench` stays cheap. A plug-in named
+`module.path:Class` (docs/plugins.md) is imported only when it is built or checked
+(`plugin_problems`); `plugin_modules` names the modules that flying a list of names imports.
 """
 
 from __future__ import annotations
@@ -86,8 +88,27 @@ def _entry_points() -> dict[str, metadata.EntryPoint]:
     return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
-def resolve(name: str) -> tuple[Any, AllocatorSpec | None]:
-    """The factory (class or callable) for `name`, and its spec if it is a built-in."""
+def allocator_name(allocator: str | Any) -> str:
+    """The name of an allocator given by name or as a class: `module:QualName` for a class, the name
+    a scenario would give it."""
+    return allocator if isinstance(allocator, str) else f"{allocator.__module__}:{allocator.__qualname__}"
+
+
+def is_plugin(name: str) -> bool:
+    """Is `name` a `module.path:Class` plug-in (not a built-in, not a `qpsolvers:` solver)?"""
+    return ":" in name and not name.startswith("qpsolvers:") and name not in specs()
+
+
+def plugin_modules(names) -> list[str]:
+    """The modules that building these allocators imports (each once, in order)."""
+    return list(dict.fromkeys(n.partition(":")[0] for n in names if is_plugin(n)))
+
+
+def resolve(name: str | Any) -> tuple[Any, AllocatorSpec | None]:
+    """The factory (class or callable) for `name`, and its spec if it is a built-in. A class (or
+    any callable) given instead of a name is its own factory."""
+    if not isinstance(name, str):
+        return name, None
     registry = specs()
     if name in registry:
         spec = registry[name]
@@ -120,9 +141,36 @@ def _accepted_options(factory: Any, spec: AllocatorSpec | None) -> set[str] | No
     return {p.name for p in params if p.name not in ("self", "problem")}
 
 
-def make_allocator(name: str, problem: AllocationProblem, tolerance: str | float = "default",
+def _option_problem(name: str, accepted: set[str] | None, options) -> str | None:
+    """Why `options` do not fit a factory taking `accepted` (None: any), or None."""
+    unknown = [] if accepted is None else sorted(set(options) - accepted - {"tolerance"})
+    if not unknown:
+        return None
+    valid = ", ".join(sorted(accepted - {"tolerance"})) or "none"
+    return f"allocator {name!r}: unknown option(s) {', '.join(unknown)}; valid options: {valid}"
+
+
+def plugin_problems(name: str, options: dict) -> list[str]:
+    """Import plug-in `name` and check it can be built: module importable, class found, `options`
+    accepted by its constructor's signature. [] when it can."""
+    try:
+        factory, spec = resolve(name)
+    except AllocatorError as exc:
+        return [str(exc)]
+    except Exception as exc:                                  # the module raised while importing
+        return [f"cannot load allocator {name!r}: {type(exc).__name__}: {exc}"]
+    try:
+        accepted = _accepted_options(factory, spec)
+    except (TypeError, ValueError) as exc:                    # not callable, or no readable signature
+        return [f"allocator {name!r}: {factory!r} cannot be called as a constructor: {exc}"]
+    why = _option_problem(name, accepted, options)
+    return [why] if why else []
+
+
+def make_allocator(name: str | Any, problem: AllocationProblem, tolerance: str | float = "default",
                    **options: Any) -> Allocator:
-    """Build allocator `name` for `problem` with a tolerance preset and its own options.
+    """Build allocator `name` (a registry name, `module.path:Class`, or an allocator class itself)
+    for `problem` with a tolerance preset and its own options.
 
     `tolerance` is a preset name (default | low | mid | high); allocators with a native numeric
     tolerance (e.g. the paper's ADMM step tolerance) also accept a number.
@@ -132,12 +180,9 @@ def make_allocator(name: str, problem: AllocationProblem, tolerance: str | float
             f"unknown tolerance preset {tolerance!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
     factory, spec = resolve(name)
     accepted = _accepted_options(factory, spec)
-    if accepted is not None:
-        unknown = sorted(set(options) - accepted - {"tolerance"})
-        if unknown:
-            valid = ", ".join(sorted(accepted - {"tolerance"})) or "none"
-            raise AllocatorError(
-                f"allocator {name!r}: unknown option(s) {', '.join(unknown)}; valid options: {valid}")
+    why = _option_problem(allocator_name(name), accepted, options)
+    if why:
+        raise AllocatorError(why)
     if spec is not None or accepted is None or "tolerance" in accepted:
         options["tolerance"] = tolerance
     return factory(problem, **options)
