@@ -146,6 +146,16 @@ def _run_table(result):
     return table
 
 
+def _progress(width: int, *columns, quiet: bool):
+    """A transient progress bar on stderr: the task description (allocator and scenario names, shown
+    as given) in `width` characters, a bar, then `columns`. Off with --quiet and when stderr is not a
+    terminal (a log would only get blank lines from it)."""
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    return Progress(TextColumn(f"{{task.description:<{width}}}", markup=False), BarColumn(), *columns,
+                    console=err, disable=quiet or not err.is_terminal, transient=True)
+
+
 def _progress_callbacks(progress, width: int = 28):
     """Callbacks for fly() / rerun_baseline() that keep one progress bar per allocator in flight
     (several fly at once) and print every outcome that is not `completed`. They take the same
@@ -191,7 +201,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                                                 "(default: the number of cores; 1 for the quietest timing)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Fly scenarios once per allocator, print the table, write results and the report."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import TextColumn, TimeRemainingColumn
 
     from .allocators.base import TOLERANCE_PRESETS
     from .runner import fly
@@ -209,8 +219,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
             raise InputError([f"--allocator: {p}" for p in bad])
     _announce_plugins(allocator or [a for sc in loaded for a in sc.allocation.allocators])
     failed = False
-    progress = Progress(TextColumn("{task.description:<28}", markup=False), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                        TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    progress = _progress(28, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
     if jobs is None:
         from .runner import default_jobs
 
@@ -377,7 +386,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
     import shutil
     import tempfile
 
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import TextColumn, TimeRemainingColumn
 
     from .check import check, confirm_timing, load_tolerances, markdown_report, report_sections, rerun_baseline, \
         rich_table, update_baseline
@@ -398,9 +407,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
             if rerun_out is None:
                 tmp = tempfile.mkdtemp(prefix="allocbench-check-")
             folder = rerun_out or Path(tmp)
-            progress = Progress(TextColumn("{task.description:<32}", markup=False), BarColumn(),
-                                TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), console=err,
-                                disable=quiet, transient=True)
+            progress = _progress(32, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
             on_start, on_progress, on_done = _progress_callbacks(progress, width=32)
             callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done,
                              jobs=jobs)
@@ -467,7 +474,7 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
                                           "(throughput; the others per call)."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
-    from rich.progress import BarColumn, Progress, TextColumn
+    from rich.progress import TextColumn
 
     from .bench import bench_scenario
     from .compare import fmt_number
@@ -475,8 +482,7 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
     folder = out_dir or Path("results") / f"bench-{scenario.stem}"
     _out_folder(folder)
     _load([scenario])
-    progress = Progress(TextColumn("{task.description:<36}", markup=False), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                        console=err, disable=quiet, transient=True)
+    progress = _progress(36, TextColumn("{task.completed}/{task.total}"), quiet=quiet)
     with progress:
         task = progress.add_task("bench", total=None)
 
@@ -520,12 +526,11 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
               timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
               quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
     from .sweep import SweepError, run_sweep
 
-    progress = Progress(TextColumn("{task.description:<24}", markup=False), BarColumn(), MofNCompleteColumn(),
-                        TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    progress = _progress(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
     _out_folder(out_dir)
 
