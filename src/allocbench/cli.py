@@ -8,12 +8,27 @@ from typing import List, Optional
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.")
+
+
+def _console(**kw) -> Console:
+    """A console that prints every string as given: names, messages and file contents come from users
+    and files, so no rich markup (`[/]`, `[x, y, z]`) and no emoji codes (`:x:`) are interpreted.
+    Styled output goes through `_tagged` (or `Text` cells in tables)."""
+    return Console(markup=False, emoji=False, **kw)
+
+
+def _tagged(tag: str, style: str, text: str = "") -> Text:
+    """`tag text` with only the tag styled, e.g. `error: <message>` with `error:` in red."""
+    return Text.assemble((tag, style), " " + text if text else "")
+
+
 # Tables are wide: when the output is not a terminal (a log, a pipe), do not wrap them at 80 columns.
-out = Console(width=None if sys.stdout.isatty() else 220)
-err = Console(stderr=True)
+out = _console(width=None if sys.stdout.isatty() else 220)
+err = _console(stderr=True)
 STATE = {"debug": False}
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
@@ -26,9 +41,45 @@ class InputError(Exception):
         self.problems = problems
 
 
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        out.print(f"allocbench {__version__}", highlight=False)
+        raise typer.Exit(EXIT_OK)
+
+
 @app.callback()
-def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")) -> None:
+def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+          version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
     STATE["debug"] = debug
+
+
+def _announce_plugins(names) -> None:
+    """One stderr line naming the plug-in modules that flying `names` imports (code named by a file)."""
+    from .allocators.registry import plugin_modules
+
+    modules = plugin_modules(names)
+    if modules:
+        err.print(f"importing plug-in modules: {', '.join(modules)}", highlight=False, soft_wrap=True)
+
+
+def _plugin_check(sc, check: bool) -> tuple[str, list[str]]:
+    """validate's word on the scenario's plug-in allocators: (note for its summary line, problems).
+    Without `check` nothing is imported and the note says so; with it each plug-in is imported and
+    checked (module, class, options against its constructor's signature)."""
+    from .allocators.registry import is_plugin, plugin_problems
+
+    found = [(i, a) for i, a in enumerate(sc.allocation.allocators) if is_plugin(a)]
+    names = ", ".join(a for _, a in found)
+    if not found:
+        return "", []
+    if not check:
+        return f"; plug-ins not checked: {names} (use --plugins)", []
+    problems = [f"{sc.source_path}: allocation.allocators[{i}]: {p}"
+                for i, a in found for p in plugin_problems(a, sc.allocation.options.get(a, {}))]
+    return f"; plug-ins checked: {names}", problems
 
 
 def _load(paths: list[Path]):
@@ -44,6 +95,15 @@ def _load(paths: list[Path]):
     if problems:
         raise InputError(problems)
     return scenarios
+
+
+def _out_folder(path: Path | None) -> None:
+    """Refuse an `--out` folder that is, or lies inside, an existing file (before anything is computed)."""
+    for p in () if path is None else (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise InputError([f"--out: {p} is an existing file; --out names a folder"])
+            return
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -79,11 +139,21 @@ def _run_table(result):
         table.add_column(header, justify="right")
     for o in result.outcomes:
         if o.run is None:
-            table.add_row(o.allocator, f"[red]{o.status}[/]", *["–"] * len(RUN_TABLE))
+            table.add_row(o.allocator, Text(o.status, style="red"), *["–"] * len(RUN_TABLE))
             continue
-        style = "" if o.status == "completed" else "[yellow]"
-        table.add_row(o.allocator, f"{style}{o.status}", *[_fmt(o.run.metrics.get(k)) for k, _ in RUN_TABLE])
+        style = "" if o.status == "completed" else "yellow"
+        table.add_row(o.allocator, Text(o.status, style=style), *[_fmt(o.run.metrics.get(k)) for k, _ in RUN_TABLE])
     return table
+
+
+def _progress(width: int, *columns, quiet: bool):
+    """A transient progress bar on stderr: the task description (allocator and scenario names, shown
+    as given) in `width` characters, a bar, then `columns`. Off with --quiet and when stderr is not a
+    terminal (a log would only get blank lines from it)."""
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    return Progress(TextColumn(f"{{task.description:<{width}}}", markup=False), BarColumn(), *columns,
+                    console=err, disable=quiet or not err.is_terminal, transient=True)
 
 
 def _progress_callbacks(progress, width: int = 28):
@@ -108,8 +178,7 @@ def _progress_callbacks(progress, width: int = 28):
         if key in tasks:
             progress.remove_task(tasks.pop(key))
         if outcome.status != "completed":
-            err.print(f"[yellow]{': '.join(key)}: {outcome.status}:[/] {outcome.message}",
-                      highlight=False, soft_wrap=True)
+            err.print(_tagged(f"{': '.join(key)}: {outcome.status}:", "yellow", outcome.message), soft_wrap=True)
 
     return on_start, on_progress, on_done
 
@@ -138,7 +207,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                                                 "(default: the number of cores; 1 for the quietest timing)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Fly scenarios once per allocator, print the table, write results and the report."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import TextColumn, TimeRemainingColumn
 
     from .allocators.base import TOLERANCE_PRESETS
     from .runner import fly
@@ -146,6 +215,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     if tolerance is not None and tolerance not in TOLERANCE_PRESETS:
         raise InputError([f"--tolerance: unknown preset {tolerance!r}; expected one of "
                           + ", ".join(TOLERANCE_PRESETS)])
+    _out_folder(out_dir)
     loaded = _load(scenarios)
     if allocator:
         from .scenario import allocator_name_problem
@@ -154,9 +224,9 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
         if bad:
             raise InputError([f"--allocator: {p}" for p in bad])
     _check_distinct_names(scenarios, loaded)
+    _announce_plugins(allocator or [a for sc in loaded for a in sc.allocation.allocators])
     failed = False
-    progress = Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                        TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    progress = _progress(28, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
     if jobs is None:
         from .runner import default_jobs
 
@@ -228,7 +298,10 @@ def _interrupted(folder: Path, names: list[str]) -> str:
 
 
 @app.command()
-def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")) -> None:
+def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
+             plugins: bool = typer.Option(False, "--plugins",
+                                          help="Import the plug-in allocators (module:Class) the files name "
+                                               "and check them (module, class, options).")) -> None:
     """Check scenario files: print every problem (exit 2) or a one-line summary per file."""
     import warnings
 
@@ -237,19 +310,30 @@ def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML fil
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         loaded = _load(scenarios)
-    for path, sc in zip(scenarios, loaded):
+    checked = [_plugin_check(sc, plugins) for sc in loaded]
+    problems = [p for _, found in checked for p in found]
+    if problems:
+        raise InputError(problems)
+    for path, sc, (plugin_note, _) in zip(scenarios, loaded, checked):
         s = summary(sc)
         att = s["attainable"]
         axes = " ".join(f"{d}[{_fmt(lo)},{_fmt(hi)}]" for d, (lo, hi) in zip(DOF_NAMES, att))
         line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
         if s["uncontrollable"]:
             line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
-        out.print(line, highlight=False, soft_wrap=True)
+        out.print(line + plugin_note, highlight=False, soft_wrap=True)
 
 
 @app.command()
-def allocators() -> None:
+def allocators(template: bool = typer.Option(False, "--template",
+                                             help="Print a ready-to-edit plug-in allocator module instead "
+                                                  "(docs/plugins.md).")) -> None:
     """List allocators: name, family, backend package and version, availability."""
+    if template:
+        from importlib.resources import files
+
+        sys.stdout.write(files("allocbench.allocators").joinpath("template.py").read_text(encoding="utf-8"))
+        raise typer.Exit(EXIT_OK)
     from rich.table import Table
 
     from .allocators.registry import availability, backend_version, specs
@@ -260,25 +344,30 @@ def allocators() -> None:
     for name, spec in specs().items():
         ok, why = availability(spec)
         table.add_row(name, spec.family, spec.backend or "allocbench", backend_version(spec.backend) or "–",
-                      "yes" if ok else f"[red]no[/]: {why}")
+                      "yes" if ok else _tagged("no:", "red", why))
     out.print(table)
 
 
 @app.command()
 def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
              planes: str = typer.Option("X-Y,X-N,Z-M,Z-K", "--planes", help="Comma-separated DOF pairs."),
-             out_file: Optional[Path] = typer.Option(None, "--out", help="PNG file (default: <name>-envelope.png)."),
+             out_file: Optional[Path] = typer.Option(None, "--out",
+                                                     help="Figure file: .png, .svg or .pdf (default: <name>-envelope.png)."),
              slices: bool = typer.Option(False, "--slices", help="Also compute slices (other DOFs held at 0)."),
              directions: int = typer.Option(72, "--directions", min=8, help="LP directions per slice.")) -> None:
     """Attainable-wrench envelopes {K f : f_min <= f <= f_max} projected on planes (paper Fig. 2)."""
     from rich.table import Table
 
-    from .envelope import envelopes, parse_planes, plot_envelopes, summary_rows
+    from .envelope import envelopes, figure_format_problem, parse_planes, plot_envelopes, summary_rows
 
     try:
         chosen = parse_planes(planes)
     except ValueError as exc:
         raise InputError([f"--planes: {line}" for line in str(exc).splitlines()])
+    if out_file is not None:
+        if figure_format_problem(out_file):
+            raise InputError([f"--out: {figure_format_problem(out_file)}"])
+        _out_folder(out_file.parent)
     (sc,) = _load([scenario])
     result = envelopes(sc, planes=chosen, slices=slices, directions=directions)
     path = plot_envelopes(result, out_file or Path(f"{sc.name}-envelope.png"))
@@ -353,8 +442,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
     import shutil
     import tempfile
 
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import TextColumn, TimeRemainingColumn
 
     from .check import check, confirm_timing, load_tolerances, markdown_report, report_sections, rerun_baseline, \
         rich_table, update_baseline
@@ -365,21 +453,24 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
         raise InputError(["nothing to check: give RESULTS folders, or --rerun to re-fly the baseline"])
     if rerun_out is not None and not rerun:
         raise InputError(["--out is only used with --rerun"])
+    _out_folder(rerun_out)
     tol = load_tolerances(tolerances)
     # CI logs are not terminals: rich would wrap the table at 80 columns.
-    console = out if out.is_terminal else Console(width=200)
+    console = out if out.is_terminal else _console(width=200)
     tmp = progress = None
     try:
         if rerun:
             if rerun_out is None:
                 tmp = tempfile.mkdtemp(prefix="allocbench-check-")
             folder = rerun_out or Path(tmp)
-            progress = Progress(TextColumn("{task.description:<32}"), BarColumn(),
-                                TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), console=err,
-                                disable=quiet, transient=True)
+            progress = _progress(32, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
             on_start, on_progress, on_done = _progress_callbacks(progress, width=32)
             callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done,
                              jobs=jobs)
+            from .compare import _expand
+            from .results import read_manifest
+
+            _announce_plugins([a for f in _expand(baseline) for a in read_manifest(f)["allocators"]])
             progress.start()
             results = rerun_baseline(baseline, folder, **callbacks)
             if rerun_out is not None:
@@ -421,7 +512,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
         with open(markdown, "a", encoding="utf-8") as fh:
             fh.write(markdown_report(report, show_all) + "\n")
     style = "bold red" if report.regressions else "bold green"
-    console.print(f"[{style}]{report.summary()}[/]", highlight=False)
+    console.print(report.summary(), style=style, highlight=False)
     raise typer.Exit(report.exit_code)
 
 
@@ -439,15 +530,15 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
                                           "(throughput; the others per call)."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
-    from rich.progress import BarColumn, Progress, TextColumn
+    from rich.progress import TextColumn
 
     from .bench import bench_scenario
     from .compare import fmt_number
 
     folder = out_dir or Path("results") / f"bench-{scenario.stem}"
+    _out_folder(folder)
     _load([scenario])
-    progress = Progress(TextColumn("{task.description:<36}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                        console=err, disable=quiet, transient=True)
+    progress = _progress(36, TextColumn("{task.completed}/{task.total}"), quiet=quiet)
     with progress:
         task = progress.add_task("bench", total=None)
 
@@ -491,13 +582,13 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
               timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
               quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
     from .sweep import SweepError, run_sweep
 
-    progress = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
-                        TimeRemainingColumn(), console=err, disable=quiet, transient=True)
+    progress = _progress(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
+    _out_folder(out_dir)
 
     def on_progress(done, total, cell):
         if task["id"] is None:
@@ -505,7 +596,7 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
         progress.update(task["id"], completed=done)
         if cell is not None and cell.status not in ("completed",):
             bad = ", ".join(f"{a}: {o}" for a, o in cell.outcomes.items() if o != "completed")
-            err.print(f"[yellow]{cell.id}[/] {bad}", highlight=False)
+            err.print(_tagged(cell.id, "yellow", bad), highlight=False)
 
     try:
         with progress:
@@ -527,7 +618,7 @@ def main() -> None:
     import warnings
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
-        err.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+        err.print(_tagged("warning:", "yellow", str(message)), highlight=False, soft_wrap=True)
 
     warnings.showwarning = one_line_warning
     try:
@@ -539,7 +630,7 @@ def main() -> None:
         sys.exit(130)
     except InputError as exc:
         for p in exc.problems:
-            err.print(f"[red]error:[/] {p}", highlight=False, soft_wrap=True)
+            err.print(_tagged("error:", "red", p), highlight=False, soft_wrap=True)
         sys.exit(EXIT_INPUT)
     except Exception as exc:
         from .allocators.base import AllocatorError     # imported here: numpy/pandas are slow to import
@@ -547,7 +638,7 @@ def main() -> None:
 
         if isinstance(exc, (AllocatorError, ResultsError)) and not STATE["debug"]:
             for line in str(exc).splitlines():
-                err.print(f"[red]error:[/] {line}", highlight=False, soft_wrap=True)
+                err.print(_tagged("error:", "red", line), highlight=False, soft_wrap=True)
             sys.exit(EXIT_INPUT)
         if hasattr(exc, "show") and hasattr(exc, "exit_code"):   # typer/click usage errors
             exc.show()
@@ -557,7 +648,8 @@ def main() -> None:
             sys.exit(130)
         if STATE["debug"]:
             raise
-        err.print(f"[red]error:[/] {type(exc).__name__}: {exc} (run with --debug for the traceback)")
+        err.print(_tagged("error:", "red", f"{type(exc).__name__}: {exc} (run with --debug for the traceback)"),
+                  soft_wrap=True)
         sys.exit(EXIT_FAILED)
     sys.exit(code if isinstance(code, int) else EXIT_OK)
 

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from .allocators.base import Allocation, AllocationProblem
-from .allocators.registry import make_allocator
+from .allocators.registry import allocator_name, make_allocator
 from .control import ComputedTorque, Reference, euler_jacobian
 from .dynamics import warm_up
 from .dynamics.plant import eta_from_state, rk4_step, state_from_eta
@@ -314,10 +314,13 @@ def _joined(*parts: str) -> str:
     return "; ".join(p for p in parts if p)
 
 
-def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None,
+def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None = None,
              progress: Callable[[int, int], None] | None = None, reference: bool = True,
              initial_eta: np.ndarray | None = None, **options: Any) -> Run:
     """Fly `scenario` in closed loop with allocator `allocator` (DESIGN §1) and return the Run.
+
+    `allocator` is a name or an allocator class (docs/plugins.md); a class is named `module:QualName`
+    in the Run and takes the scenario's options of that name.
 
     `options` override the scenario's [allocation.options.<allocator>]; `progress(k, steps)` is
     called every few steps; `reference=False` skips the exact-reference optimality pass;
@@ -329,7 +332,8 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
     from .metrics import compute_metrics
 
     tolerance = tolerance or scenario.allocation.tolerance
-    options = allocator_options(scenario, allocator, options)
+    name = allocator_name(allocator)
+    options = allocator_options(scenario, name, options)
     flight = _Flight(scenario, allocator, tolerance, options, progress, initial_eta)
     calibration = calibration_ns()          # same process, just before the timed loop (DESIGN §6)
     with gc_paused():
@@ -348,7 +352,7 @@ def simulate(scenario: Scenario, allocator: str, *, tolerance: str | None = None
             message = _joined(message, note)
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
     metrics = compute_metrics(ts, scenario)
-    return Run(scenario=scenario, allocator=allocator, timeseries=ts, metrics=metrics, status=status,
+    return Run(scenario=scenario, allocator=name, timeseries=ts, metrics=metrics, status=status,
                message=message, failed_steps=flight.failed_steps, first_error=flight.first_error,
                setup_time_s=flight.setup_time,
                info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
