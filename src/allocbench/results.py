@@ -217,11 +217,11 @@ def read_timeseries(folder: Path, allocator: str) -> pd.DataFrame:
 def read_scenario(folder: Path):
     """The scenario a results folder was flown with. A copy that no longer loads raises an error
     that is both a ScenarioError (its .problems) and a ResultsError (the CLI exits 2, one line
-    per problem). The rank warning is not repeated: it was given when the run was flown, and the
-    report states the uncontrollable directions."""
+    per problem). The rank and plausibility warnings are not repeated: they were given when the run
+    was flown, and the report states them."""
     import warnings
 
-    from .scenario import parse_scenario
+    from .scenario import PlausibilityWarning, parse_scenario
 
     path = Path(folder) / "scenario.toml"
     if not path.exists():
@@ -233,6 +233,7 @@ def read_scenario(folder: Path):
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=r".*thruster matrix K has rank", category=UserWarning)
+            warnings.filterwarnings("ignore", category=PlausibilityWarning)
             return parse_scenario(text, str(path))
     except ScenarioError as exc:
         raise ResultsScenarioError(exc.problems, exc.source) from None

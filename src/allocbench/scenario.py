@@ -2,6 +2,18 @@
 
 Every problem found in a file is collected and raised at once as a ScenarioError whose
 message lists one problem per line, each prefixed with its key path.
+
+A valid file can still hold a likely slip. These are warnings, not errors (PlausibilityWarning,
+one line each, also kept in Scenario.plausibility_warnings):
+
+- a thruster farther from the origin than POSITION_SCALE_FACTOR (10) times the vehicle's size
+  scale L = (mass / water_density)^(1/3), the side of a cube of water of the vehicle's mass
+  (0.24 m for the BlueROV2 Heavy): positions given in millimetres instead of metres;
+- a `_deg` angle that is used (the current's angles with a non-zero speed; heading_deg with a
+  fixed heading or a hold; the waypoint headings) and looks like radians: non-zero,
+  |value| <= 2 pi and not a multiple of 0.5 degree (for the waypoints: every non-zero heading);
+- a thruster direction whose length differs from 1 by more than DIRECTION_LENGTH_TOL (1e-3):
+  it is normalised, but the file probably meant something else.
 """
 
 from __future__ import annotations
@@ -67,6 +79,12 @@ HEADING_MODES = ("tangent", "fixed")
 FAULT_KINDS = ("off", "efficiency", "stuck")
 CONTROLLER_KINDS = ("computed_torque",)
 DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
+POSITION_SCALE_FACTOR = 10.0
+DIRECTION_LENGTH_TOL = 1e-3
+
+
+class PlausibilityWarning(UserWarning):
+    """A valid scenario value that is probably a slip (see the module docstring)."""
 
 
 class ProblemsError(ValueError):
@@ -206,6 +224,7 @@ class Scenario:
     schema: int = SCHEMA_VERSION
     source_text: str = ""           # the exact TOML text, for the results copy and its hash
     source_path: str | None = None
+    plausibility_warnings: tuple[str, ...] = ()    # 'key.path: message', see the module docstring
 
     @property
     def sha256(self) -> str:
@@ -223,9 +242,10 @@ _FLOAT_MAX = 1.7976931348623157e308
 class _Table:
     """Typed access to one TOML table; remembers which keys were read, collects problems."""
 
-    def __init__(self, data: Any, path: str, problems: list[str]):
+    def __init__(self, data: Any, path: str, problems: list[str], notices: list[str] | None = None):
         self.path = path
         self.problems = problems
+        self.notices = [] if notices is None else notices     # plausibility warnings, 'key.path: message'
         self.ok = isinstance(data, dict)
         if data is not None and not self.ok:
             self.error(None, f"expected a table, got {_type_name(data)}")
@@ -240,6 +260,15 @@ class _Table:
 
     def error(self, name: str | None, message: str) -> None:
         self.problems.append(f"{self.key(name)}: {message}")
+
+    def notice(self, name: str | None, message: str) -> None:
+        self.notices.append(f"{self.key(name)}: {message}")
+
+    def degrees_check(self, name: str, value: float | None) -> None:
+        """Notice a used `_deg` value that looks like radians (see the module docstring)."""
+        if value is not None and _looks_like_radians(value):
+            self.notice(name, f"{value:g} looks like radians (non-zero, at most 2π, not a multiple of 0.5°); "
+                        f"this key is in degrees ({value:g} rad = {math.degrees(value):.4g}°)")
 
     def raw(self, name: str, required: bool = False) -> Any:
         self.read.add(name)
@@ -320,7 +349,7 @@ class _Table:
 
     def table(self, name: str, required: bool = False) -> "_Table":
         value = self.raw(name, required)
-        return _Table(None if value is _MISSING else value, self.key(name), self.problems)
+        return _Table(None if value is _MISSING else value, self.key(name), self.problems, self.notices)
 
     def tables(self, name: str, required: bool = False) -> list["_Table"]:
         value = self.raw(name, required)
@@ -331,7 +360,7 @@ class _Table:
             return []
         if required and not value:
             self.error(name, "needs at least one entry")
-        return [_Table(v, f"{self.key(name)}[{i}]", self.problems) for i, v in enumerate(value)]
+        return [_Table(v, f"{self.key(name)}[{i}]", self.problems, self.notices) for i, v in enumerate(value)]
 
     def finish(self) -> None:
         """Report keys that were present but never read: typos must not pass silently."""
@@ -374,6 +403,10 @@ def _numeric_array(value: Any) -> np.ndarray | None:
         return np.array(clamp(value), dtype=float)
     except ValueError:       # ragged
         return np.empty((0, 0, 0))
+
+
+def _looks_like_radians(value: float) -> bool:
+    return value != 0 and abs(value) <= 2 * math.pi and abs(2 * value - round(2 * value)) > 1e-9
 
 
 def _describe(value: Any) -> str:
@@ -434,6 +467,9 @@ def _read_current(t: _Table) -> Current:
     speed = t.number("speed", 0.0, nonnegative=True)
     alpha = t.number("angle_of_attack_deg", 0.0)
     beta = t.number("sideslip_deg", 0.0)
+    if speed:
+        t.degrees_check("angle_of_attack_deg", alpha)
+        t.degrees_check("sideslip_deg", beta)
     t.finish()
     return Current(speed=speed or 0.0, angle_of_attack=math.radians(alpha or 0.0),
                    sideslip=math.radians(beta or 0.0))
@@ -505,8 +541,13 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
             u.error("direction", "must not be the zero vector")
             d = None
         elif d is not None:
+            raw = d
             d = d / np.abs(d).max()                  # scale first: the norm of huge entries overflows
+            length = float(np.abs(raw).max() * np.linalg.norm(d))
             d = d / np.linalg.norm(d)
+            if not abs(length - 1) <= DIRECTION_LENGTH_TOL:
+                u.notice("direction", f"length {length:.6g}, not 1: normalised to "
+                         f"[{', '.join(f'{x:.6g}' for x in d)}]")
             if pos is not None and not np.all(np.isfinite(np.cross(pos, d))):
                 u.error("position", f"too large: the moment arm r x d is not finite, got {pos.tolist()}")
                 pos = None
@@ -548,8 +589,14 @@ def _read_trajectory(t: _Table, dt: float | None) -> Trajectory | None:
             else:
                 if arr.shape[1] == 3:
                     arr = np.column_stack([arr, np.zeros(len(arr))])
+                used = arr[arr[:, 3] != 0, 3]
+                if used.size and all(_looks_like_radians(h) for h in used):
+                    t.notice("waypoints", f"headings {', '.join(f'{h:g}' for h in used)} look like radians "
+                             "(non-zero, at most 2π, not multiples of 0.5°); the fourth column is in degrees")
                 arr[:, 3] = np.radians(arr[:, 3])
                 waypoints = frozen_array(arr)
+    if kind == "hold" or (kind in ("helix", "circle") and heading == "fixed"):
+        t.degrees_check("heading_deg", heading_deg)
     t.finish()
     if duration is not None and dt is not None:
         steps = duration / dt
@@ -746,7 +793,8 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
     data = parse_toml(text, source)
     problems: list[str] = []
-    top = _Table(data, "", problems)
+    notices: list[str] = []
+    top = _Table(data, "", problems, notices)
     name, _ = read_header(top, SCHEMA_VERSION)
     description = top.string("description", "")
     env = _read_environment(top.table("environment"))
@@ -763,16 +811,32 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     top.finish()
     if problems:
         raise ScenarioError(_without_echoes(problems, data), source)
+    notices += _position_notices(vehicle, thrusters, env)
     sc = Scenario(name=name, description=description, environment=env, current=current,
                   vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,
                   allocation=allocation, simulation=simulation, faults=faults, schema=SCHEMA_VERSION,
-                  source_text=text, source_path=source)
+                  source_text=text, source_path=source, plausibility_warnings=tuple(notices))
+    for notice in notices:
+        warnings.warn(f"{source or name}: {notice}", PlausibilityWarning, stacklevel=2)
     from .thrusters import uncontrollable_directions
     lost = uncontrollable_directions(sc)
     if lost:
         warnings.warn(f"{source or name}: thruster matrix K has rank {6 - len(lost)} < 6; "
                       f"uncontrollable: {'; '.join(lost)}", stacklevel=2)
     return sc
+
+
+def _position_notices(vehicle: Vehicle, thrusters: Thrusters, env: Environment) -> list[str]:
+    """Thrusters farther than POSITION_SCALE_FACTOR x (mass / water_density)^(1/3) from the origin."""
+    size = (vehicle.mass / env.water_density) ** (1 / 3)
+    far = [(float(np.linalg.norm(u.position)), u.name) for u in thrusters.units
+           if np.linalg.norm(u.position) > POSITION_SCALE_FACTOR * size]
+    if not far:
+        return []
+    names = ", ".join(n for _, n in far)
+    return [f"thrusters.unit.position: {len(far)} of {len(thrusters.units)} thrusters ({names}) farther from "
+            f"the origin than {POSITION_SCALE_FACTOR:g} x the vehicle's size (mass / water_density)^(1/3) = "
+            f"{size:.3g} m (up to {max(far)[0]:.4g} m); positions are in metres (millimetres given?)"]
 
 
 def load_scenario(path: str | Path) -> Scenario:
