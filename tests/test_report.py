@@ -137,10 +137,11 @@ def test_report_from_files_alone(reported):
     assert "allocbench run circle.toml" in text
 
     rows = table_rows(text, "allocator")                       # the first metrics table
-    assert set(rows) == {"pinv", "admm", "my.plugin:Alloc"}
+    assert set(rows) == {"pinv", "admm", "my.plugin:Alloc (diverged)"}      # not completed: flagged
     header = next(line for line in text.splitlines() if line.startswith("| allocator | pos RMSE"))
     assert "pos RMSE [m]" in header and "E electrical [J]" in header
-    for name, cells in rows.items():
+    for label, cells in rows.items():
+        name = label.removesuffix(" (diverged)")
         rmse = metrics.query("allocator == @name and metric == 'position_rmse_m'")["value"].iloc[0]
         assert cells[1] == fmt_number(rmse)
 

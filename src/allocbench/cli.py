@@ -163,6 +163,12 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                          resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
                          on_done=on_done, isolate=isolate, timeout=timeout, jobs=jobs)
             out.print(_run_table(result))
+            from .report import saturation_note
+
+            pinv = next((o for o in result.outcomes if o.allocator == "pinv" and o.run is not None), None)
+            note = pinv and saturation_note(pinv.status, pinv.run.metrics.get("saturation_fraction"))
+            if note:
+                err.print(f"[yellow]warning:[/] {sc.name}: {note}", highlight=False, soft_wrap=True)
             if report:
                 from .report import write_report
 
@@ -189,6 +195,8 @@ def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML fil
         if s["uncontrollable"]:
             line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
         out.print(line, highlight=False, soft_wrap=True)
+        for notice in sc.plausibility_warnings:
+            err.print(f"[yellow]warning:[/] {path}: {notice}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -255,12 +263,17 @@ def compare(results: List[Path] = typer.Argument(..., help="Results folders (or 
 
 
 @app.command("report")
-def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders.")) -> None:
+def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders."),
+               fmt: str = typer.Option("png", "--format",
+                                       help="png | svg | pdf: figures as 300 dpi PNG (always, embedded in "
+                                            "report.md), plus an SVG or PDF copy of each.")) -> None:
     """Regenerate report.md and figures/*.png from the files of results folders alone."""
-    from .report import write_report
+    from .report import FORMATS, write_report
 
+    if fmt not in FORMATS:
+        raise InputError([f"--format: unknown format {fmt!r}; expected one of {', '.join(FORMATS)}"])
     for folder in results:
-        out.print(f"{write_report(folder)}", highlight=False)
+        out.print(f"{write_report(folder, formats=(fmt,))}", highlight=False)
 
 
 @app.command("check")
