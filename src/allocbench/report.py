@@ -601,7 +601,8 @@ def _log_errors(ax, t: np.ndarray, err: np.ndarray, kw: dict[str, Any]) -> tuple
     """err over t on a log axis: exact zeros are gaps in the line and ticks on the bottom axis.
     Returns the (min, max) of the positive values (nan, nan if none)."""
     positive = err > 0
-    ax.plot(t, np.where(positive, err, np.nan), **kw)
+    if positive.any():                  # (markevery cannot place markers on a line with no point)
+        ax.plot(t, np.where(positive, err, np.nan), **kw)
     if not positive.all():
         ax.plot(t[~positive], np.zeros(int((~positive).sum())), transform=ax.get_xaxis_transform(),
                 linestyle="none", marker="|", markersize=7, color=kw["color"], clip_on=False)
