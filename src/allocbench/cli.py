@@ -247,6 +247,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                                  on_progress=on_progress, on_done=on_done, isolate=isolate, timeout=timeout,
                                  jobs=jobs)
                     out.print(_run_table(result))
+                    _saturation_warning(sc.name, result)
                     failed |= not result.ok
                     if report and any(o.run is not None for o in result.outcomes):
                         from .report import write_report
@@ -254,7 +255,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                         try:
                             err.print(f"report: {write_report(result.folder, jobs=min(jobs, 2))}")
                         except ResultsError as exc:
-                            err.print(f"[red]error:[/] report: {exc}", highlight=False, soft_wrap=True)
+                            err.print(_tagged("error:", "red", f"report: {exc}"), highlight=False, soft_wrap=True)
                             failed = True
                     elif report:
                         err.print(f"report: none for {result.folder}: no allocator has results")
@@ -265,6 +266,16 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                   highlight=False, soft_wrap=True)
         raise typer.Exit(130)
     raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
+
+
+def _saturation_warning(name: str, result) -> None:
+    """Say so when pinv never saturated: constrained allocators cannot differ from it then."""
+    from .report import saturation_note
+
+    pinv = next((o for o in result.outcomes if o.allocator == "pinv" and o.run is not None), None)
+    note = pinv and saturation_note(pinv.status, pinv.run.metrics.get("saturation_fraction"))
+    if note:
+        err.print(_tagged("warning:", "yellow", f"{name}: {note}"), highlight=False, soft_wrap=True)
 
 
 def _check_distinct_names(paths: list[Path], scenarios) -> None:
@@ -322,6 +333,8 @@ def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML fil
         if s["uncontrollable"]:
             line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
         out.print(line + plugin_note, highlight=False, soft_wrap=True)
+        for notice in sc.plausibility_warnings:
+            err.print(_tagged("warning:", "yellow", f"{path}: {notice}"), highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -400,12 +413,17 @@ def compare(results: List[Path] = typer.Argument(..., help="Results folders (or 
 
 
 @app.command("report")
-def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders.")) -> None:
+def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders."),
+               fmt: str = typer.Option("png", "--format",
+                                       help="png | svg | pdf: figures as 300 dpi PNG (always, embedded in "
+                                            "report.md), plus an SVG or PDF copy of each.")) -> None:
     """Regenerate report.md and figures/*.png from the files of results folders alone."""
-    from .report import write_report
+    from .report import FORMATS, write_report
 
+    if fmt not in FORMATS:
+        raise InputError([f"--format: unknown format {fmt!r}; expected one of {', '.join(FORMATS)}"])
     for folder in results:
-        out.print(f"{write_report(folder)}", highlight=False)
+        out.print(f"{write_report(folder, formats=(fmt,))}", highlight=False)
 
 
 @app.command("check")
