@@ -1,4 +1,4 @@
-"""compare: tidy loading, aggregation across scenarios, baseline ratios, renderers, errors."""
+"""compare: tidy loading, aggregation over shared scenarios, baseline ratios, renderers, errors."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.compare import (DIRECTION, SOLVE_TIME_SHIFT_US, best_rows, compare_table, load_runs, render,
-                                rich_table, shifted_geometric_mean)
+from allocbench.compare import (DIRECTION, SOLVE_TIME_SHIFT_US, aggregate_table, best_rows, compare_table, load_runs,
+                                render, rich_tables, shifted_geometric_mean)
 from allocbench.metrics import UNITS
 from allocbench.results import ResultsError
 
@@ -56,7 +56,8 @@ def two_runs(tmp_path):
 def test_load_runs_is_tidy_and_keeps_the_folder(one_run):
     folder, values = one_run
     df = load_runs([folder])
-    assert list(df.columns) == ["run", "scenario", "allocator", "metric", "value", "unit"]
+    assert list(df.columns) == ["run", "scenario", "allocator", "outcome", "metric", "value", "unit"]
+    assert set(df["outcome"]) == {"completed"}
     assert set(df["run"]) == {str(folder)}
     assert len(df) == sum(len(v) for v in values.values())
 
@@ -116,7 +117,7 @@ def test_shifted_geometric_mean_by_hand():
 
 
 def test_aggregation_across_scenarios(two_runs):
-    table = compare_table(load_runs([two_runs])).set_index("allocator")
+    table = aggregate_table(load_runs([two_runs])).set_index("allocator")
     assert SOLVE_TIME_SHIFT_US == 10.0
     # solve time: shifted geometric mean with a 10 µs shift, not the arithmetic mean (16)
     assert table.loc["pinv", "solve_time_p50_us"] == pytest.approx(math.sqrt(12 * 40) - 10)
@@ -129,9 +130,9 @@ def test_aggregation_across_scenarios(two_runs):
 
 
 def test_baseline_ratios(two_runs):
-    table = compare_table(load_runs([two_runs]), metrics=["position_rmse_m", "solve_time_p50_us"],
-                          baseline="pinv")
-    assert list(table.columns) == ["allocator", "runs", "position_rmse_m", "position_rmse_m/pinv",
+    table = aggregate_table(load_runs([two_runs]), metrics=["position_rmse_m", "solve_time_p50_us"],
+                            baseline="pinv")
+    assert list(table.columns) == ["allocator", "outcome", "runs", "position_rmse_m", "position_rmse_m/pinv",
                                    "solve_time_p50_us", "solve_time_p50_us/pinv"]
     t = table.set_index("allocator")
     assert t.loc["pinv", "position_rmse_m/pinv"] == 1.0
@@ -145,7 +146,7 @@ def test_baseline_ratios(two_runs):
 def test_metric_selection_keeps_the_given_order(one_run):
     folder, _ = one_run
     table = compare_table(load_runs([folder]), metrics=["solve_time_p50_us", "position_rmse_m"])
-    assert list(table.columns) == ["allocator", "runs", "solve_time_p50_us", "position_rmse_m"]
+    assert list(table.columns) == ["scenario", "allocator", "outcome", "runs", "solve_time_p50_us", "position_rmse_m"]
 
 
 def test_unknown_metric_names_the_valid_ones(one_run):
@@ -171,7 +172,7 @@ def test_unknown_format(one_run):
 
 
 def test_markdown_has_title_units_and_rows(two_runs):
-    text = render(compare_table(load_runs([two_runs]), baseline="admm"), "markdown")
+    text = render(aggregate_table(load_runs([two_runs]), baseline="admm"), "markdown")
     lines = text.splitlines()
     header = next(i for i, line in enumerate(lines) if line.startswith("| allocator"))
     assert lines[header - 2].startswith("Table:")             # one-line title before the table
@@ -187,7 +188,7 @@ def test_every_metric_has_a_direction():
 
 
 def test_best_value_is_highlighted(two_runs):
-    table = compare_table(load_runs([two_runs]), baseline="pinv")
+    table = aggregate_table(load_runs([two_runs]), baseline="pinv")
     # pinv has the smaller solve time, admm the smaller position error; energies tie at 2.0
     assert best_rows(table, "solve_time_p50_us") == {0}
     assert best_rows(table, "position_rmse_m") == {1}
@@ -195,9 +196,9 @@ def test_best_value_is_highlighted(two_runs):
     assert best_rows(table, "energy_quadratic_N2s") == {0, 1}
     assert best_rows(table, "allocator") == set()
 
-    rendered = rich_table(table)
+    (rendered,) = rich_tables(table)
     cols = [c.header.plain for c in rendered.columns]
-    col = rendered.columns[cols.index("solve_time_p50_us\n[µs]")]
+    col = rendered.columns[cols.index("p50\n[µs]")]
     cells = list(col.cells)
     assert "green" in str(cells[0].style) and not str(cells[1].style)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -11,8 +12,9 @@ from rich.console import Console
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.")
-# Tables are wide: when the output is not a terminal (a log, a pipe), do not wrap them at 80 columns.
-out = Console(width=None if sys.stdout.isatty() else 220)
+# Tables are wide: when the output is not a terminal (a log, a pipe), do not wrap them at 80 columns
+# (unless COLUMNS says how wide to be).
+out = Console(width=None if sys.stdout.isatty() or os.environ.get("COLUMNS", "").isdigit() else 220)
 err = Console(stderr=True)
 STATE = {"debug": False}
 
@@ -58,45 +60,42 @@ def _fmt(value: float, digits: int = 3) -> str:
     return f"{value:.{digits}g}"
 
 
-RUN_TABLE = [
-    ("position_rmse_m", "pos RMSE\n[m]"), ("position_max_m", "pos max\n[m]"),
-    ("wrench_error_force_rms_N", "wrench err\nF [N]"), ("saturation_fraction", "sat.\nfrac"),
-    ("energy_quadratic_N2s", "∫Σf²\n[N²s]"), ("energy_electrical_J", "E_el\n[J]"),
-    ("solve_time_p50_us", "p50\n[µs]"), ("solve_time_p99_us", "p99\n[µs]"),
-    ("solve_time_max_us", "max\n[µs]"), ("iterations_mean", "iter\nmean"), ("iterations_max", "iter\nmax"),
-    ("failed_steps", "failed"), ("cost_gap_rel_max", "cost gap\nrel max"),
-    ("thrust_error_max_N", "|f−f*|\nmax [N]"),
-]
-
-
 def _run_table(result):
-    from rich.table import Table
+    """The table of one flown scenario: compare's terminal table (its default metrics) of this run."""
+    import pandas as pd
+    from rich.console import Group
 
-    table = Table(title=f"{result.scenario.name}  →  {result.folder}", title_justify="left")
-    table.add_column("allocator", style="bold")
-    table.add_column("outcome")
-    for _, header in RUN_TABLE:
-        table.add_column(header, justify="right")
+    from .compare import DEFAULT_METRICS, compare_table, rich_tables
+
+    rows = []
     for o in result.outcomes:
-        if o.run is None:
-            table.add_row(o.allocator, f"[red]{o.status}[/]", *["–"] * len(RUN_TABLE))
-            continue
-        style = "" if o.status == "completed" else "[yellow]"
-        table.add_row(o.allocator, f"{style}{o.status}", *[_fmt(o.run.metrics.get(k)) for k, _ in RUN_TABLE])
-    return table
+        metrics = o.run.metrics if o.run is not None else {}
+        rows += [(o.allocator, o.status, m, metrics[m]) for m in DEFAULT_METRICS if m in metrics] or \
+            [(o.allocator, o.status, "", float("nan"))]
+    df = pd.DataFrame(rows, columns=["allocator", "outcome", "metric", "value"])
+    df.insert(0, "scenario", result.scenario.name)
+    df.insert(0, "run", str(result.folder))
+    df["unit"] = ""
+    table = compare_table(df)                 # every metric of df: the default ones the run has
+    return Group(*rich_tables(table, width=out.width, title=f"{result.scenario.name}  →  {result.folder}"))
 
 
-def _progress_callbacks(progress, width: int = 28):
+def _progress_callbacks(progress):
     """Callbacks for fly() / rerun_baseline() that keep one progress bar per allocator in flight
     (several fly at once) and print every outcome that is not `completed`. They take the same
     leading key as the caller gives: on_start(*key, steps), on_progress(*key, k, steps) and
     on_done(*prefix, outcome) with key = (*prefix, outcome.allocator), e.g. key = (allocator,)
-    for fly and (scenario, allocator) for rerun_baseline."""
+    for fly and (scenario, allocator) for rerun_baseline. With the bar shown, says so on stderr when the
+    kernels are about to be compiled (a cold numba cache: the bar would sit at 0 % for ~30 s)."""
+    from .dynamics.compiled import kernel_cache_cold
+
+    if not progress.disable and kernel_cache_cold():
+        err.print("compiling kernels (first run only)…", highlight=False)
     tasks: dict[tuple, int] = {}
 
     def on_start(*args):
         *key, steps = args
-        tasks[tuple(key)] = progress.add_task(" ".join(k[:16] for k in key)[:width], total=steps)
+        tasks[tuple(key)] = progress.add_task(" ".join(key), total=steps)      # names never cut
 
     def on_progress(*args):
         *key, k, steps = args
@@ -112,6 +111,15 @@ def _progress_callbacks(progress, width: int = 28):
                       highlight=False, soft_wrap=True)
 
     return on_start, on_progress, on_done
+
+
+def _print_outside(progress, renderable) -> None:
+    """Print to stdout with the progress bars (on stderr) out of the way: stopped (transient bars are
+    erased), printed, restarted. While a bar is live rich redirects stdout through the bar's console,
+    which sends the table to stderr and redraws the bar over it."""
+    progress.stop()
+    out.print(renderable)
+    progress.start()
 
 
 @app.command()
@@ -162,7 +170,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
             result = fly(sc, list(allocator) if allocator else None, out_dir, tolerance=tolerance,
                          resume=resume, command=sys.argv, on_start=on_start, on_progress=on_progress,
                          on_done=on_done, isolate=isolate, timeout=timeout, jobs=jobs)
-            out.print(_run_table(result))
+            _print_outside(progress, _run_table(result))
             if report:
                 from .report import write_report
 
@@ -239,19 +247,46 @@ def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
 
 @app.command()
 def compare(results: List[Path] = typer.Argument(..., help="Results folders (or folders of them)."),
-            baseline: Optional[str] = typer.Option(None, "--baseline", help="Add ratios to this allocator."),
-            metric: Optional[List[str]] = typer.Option(None, "--metric", "-m", help="Metric column (repeatable)."),
+            baseline: Optional[str] = typer.Option(None, "--baseline",
+                                                   help="Add ratios to this allocator (within each scenario)."),
+            metric: Optional[List[str]] = typer.Option(None, "--metric", "-m",
+                                                       help="Metric column (repeatable), or 'all'; default: a "
+                                                            "short set in the terminal, every metric otherwise."),
+            aggregate: bool = typer.Option(False, "--aggregate",
+                                           help="Only the table aggregated over the scenarios every allocator "
+                                                "flew (default: per scenario, then that aggregate)."),
             fmt: str = typer.Option("table", "--format", "-f", help="table | markdown | csv | json")) -> None:
-    """One table across runs and scenarios, allocators as rows."""
-    from .compare import compare_table, load_runs, render, rich_table
+    """Allocators side by side, per scenario, then aggregated over the scenarios they all flew."""
+    from .compare import DEFAULT_METRICS, aggregate_table, compare_table, load_runs, render, rich_tables
 
     if fmt not in ("table", "markdown", "csv", "json"):
         raise InputError([f"--format: unknown format {fmt!r}; expected table, markdown, csv or json"])
-    table = compare_table(load_runs(results), metrics=metric or None, baseline=baseline)
-    if fmt == "table":
-        out.print(rich_table(table))
+    df = load_runs(results)
+    if metric:
+        metrics = list(metric)
+    elif fmt == "table":
+        metrics = [m for m in DEFAULT_METRICS if m in set(df["metric"])] or None
     else:
-        sys.stdout.write(render(table, fmt) + ("" if fmt == "csv" else "\n"))
+        metrics = None
+    agg = aggregate_table(df, metrics=metrics, baseline=baseline)
+    per = None if aggregate else compare_table(df, metrics=metrics, baseline=baseline)
+    if aggregate and agg.empty:
+        raise InputError([f"--aggregate: {agg.attrs['note']}"])
+    show_agg = per is None or len(per.attrs["scenarios"]) > 1
+    tables = ([] if per is None else [per]) + ([agg] if show_agg else [])
+    if fmt == "table":
+        for t in tables:
+            if not t.empty:
+                out.print(*rich_tables(t, width=out.width))
+    elif fmt == "markdown":
+        sys.stdout.write("\n".join(render(t, fmt) for t in tables if not t.empty) + "\n")
+    else:
+        sys.stdout.write(render(tables[0], fmt) + ("" if fmt == "csv" else "\n"))
+    for t in tables:
+        for n in t.attrs["notes"]:
+            err.print(f"note: {n}", highlight=False, soft_wrap=True)
+    if show_agg and (agg.empty or fmt in ("csv", "json")):      # else it is the aggregate's title
+        err.print(agg.attrs["note"], highlight=False, soft_wrap=True)
 
 
 @app.command("report")
@@ -321,7 +356,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
             progress = Progress(TextColumn("{task.description:<32}"), BarColumn(),
                                 TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), console=err,
                                 disable=quiet, transient=True)
-            on_start, on_progress, on_done = _progress_callbacks(progress, width=32)
+            on_start, on_progress, on_done = _progress_callbacks(progress)
             callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done,
                              jobs=jobs)
             progress.start()

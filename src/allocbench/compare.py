@@ -1,22 +1,31 @@
 """Solver tables across results folders (`allocbench compare`), read from the files alone.
 
-load_runs(folders)                  tidy metrics of many results folders (+ a `run` column)
-compare_table(df, metrics, baseline) one row per allocator, one column per metric
-render(table, fmt)                   "markdown" | "csv" | "json" text
-rich_table(table)                    a rich Table with the best value of every column highlighted
+load_runs(folders)                    tidy metrics of many results folders (+ `run` and `outcome` columns)
+compare_table(df, metrics, baseline)  one row per (scenario, allocator), one column per metric
+aggregate_table(df, metrics, baseline) one row per allocator over the scenarios every allocator flew
+render(table, fmt)                    "markdown" | "csv" | "json" text
+rich_tables(table, width)             rich Tables that fit `width` columns, best value per column in bold green
 
-Aggregation (when an allocator has more than one value of a metric, i.e. several scenarios or
-several runs of the same scenario): solve-time metrics (`solve_time_*_us`) use the shifted
+Per scenario first: numbers of different scenarios are never averaged together silently. The
+aggregate covers only the scenarios that every allocator of the results has an entry for in
+its manifest (`shared`); the others are listed as left out, in one line (`table.attrs["note"]`).
+
+Aggregation (when a row has more than one value of a metric: several runs of one scenario, or
+several scenarios in the aggregate): solve-time metrics (`solve_time_*_us`) use the shifted
 geometric mean  shm(v) = exp(mean(log(v + s))) - s  with s = 10 us (qpbenchmark's formula; the
 shift is on the microsecond scale on purpose: qpbenchmark's s = 10 *seconds* would turn shm into
-an arithmetic mean for our microsecond solves, see reference/solvers.md §1.11). Every other
-metric uses the arithmetic mean. NaN values (a metric an allocator does not report, e.g.
-iterations of a pseudoinverse) are skipped; an allocator's single value is reported unchanged,
-so a table of one scenario shows exactly the numbers in metrics.csv. The `runs` column counts
-the (run folder, scenario) pairs that entered an allocator's row.
+an arithmetic mean for our microsecond solves). Every other metric uses the arithmetic mean. NaN
+values (a metric an allocator does not report, e.g. iterations of a pseudoinverse) are skipped;
+a single value is reported unchanged, so a scenario's row shows exactly the numbers in
+metrics.csv. The `runs` column counts the (run folder, scenario) pairs that entered a row.
 
-Baseline ratios: `<metric>/<NAME>` = value / value of allocator NAME (after aggregation): NaN for
-0/0 or a missing value, inf for x/0.
+Outcomes: a row's `outcome` is `completed` when every run in it completed, else the first other
+outcome (failed, diverged, error, crashed, timeout). Only `completed` rows are rankable: the others
+are shown flagged (`daqp (failed)`), never highlighted as best and never used as the baseline.
+
+Baseline ratios: `<metric>/<NAME>` = value / value of allocator NAME in the same scenario (in the
+aggregate: over the same shared scenarios); NaN for 0/0, a missing value or a baseline whose
+outcome is not `completed` there (a note says so), inf for x/0.
 """
 
 from __future__ import annotations
@@ -34,11 +43,30 @@ from .results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
 
 SOLVE_TIME_SHIFT_US = 10.0
 FORMATS = ("markdown", "csv", "json")
+COMPLETED = "completed"
+ALL_METRICS = "all"
 
 # Direction of every metric: "min" = lower is better. Today every metric is lower-is-better
 # (saturation_fraction included: it is read as "how often the allocator ran out of authority").
-# Columns of metrics missing from this dict are not highlighted by rich_table.
+# Columns of metrics missing from this dict are not highlighted.
 DIRECTION: dict[str, str] = dict.fromkeys(UNITS, "min")
+
+# The terminal's default columns (tracking, allocation accuracy, energy, speed, optimality): they
+# fit 100 columns next to the longest allocator names; `-m all` shows every metric.
+DEFAULT_METRICS = ("position_rmse_m", "wrench_error_force_rms_N", "energy_electrical_J", "solve_time_p50_us",
+                   "solve_time_p99_us", "cost_gap_rel_max")
+
+# Short header labels for terminal tables (the unit is added below each label).
+LABELS = {
+    "position_rmse_m": "pos RMSE", "position_max_m": "pos max", "attitude_rmse_deg": "att RMSE",
+    "wrench_error_force_rms_N": "F err rms", "wrench_error_moment_rms_Nm": "M err rms",
+    "saturation_fraction": "sat. frac", "energy_quadratic_N2s": "∫Σf² dt", "energy_electrical_J": "E_el",
+    "thrust_variation_N": "Σ|Δf|", "thrust_reversals": "reversals", "solve_time_p50_us": "p50",
+    "solve_time_p90_us": "p90", "solve_time_p99_us": "p99", "solve_time_max_us": "max", "solve_time_mean_us": "mean",
+    "iterations_mean": "iter mean", "iterations_max": "iter max", "failed_steps": "failed steps",
+    "deadline_misses": "deadline misses", "cost_gap_rel_max": "cost gap rel", "thrust_error_max_N": "|f−f*| max",
+    "setup_time_ms": "setup",
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -59,24 +87,36 @@ def _expand(folder: Path) -> list[Path]:
 
 
 def load_runs(folders: Iterable[Path | str]) -> pd.DataFrame:
-    """Tidy metrics of every results folder: run, scenario, allocator, metric, value, unit.
+    """Tidy metrics of every results folder: run, scenario, allocator, outcome, metric, value, unit.
 
     A folder without manifest.json but with results sub-folders (the `--out` parent of
-    `allocbench run`) stands for all of them. `run` is the folder path as given.
+    `allocbench run`) stands for all of them. `run` is the folder path as given; `outcome` is the
+    allocator's outcome in the manifest (`completed` when the manifest has no entry). An allocator of
+    the manifest without metrics (error, crashed, timeout) has one row with an empty metric.
     """
     frames = []
     for given in folders:
         for folder in _expand(Path(given)):
-            read_manifest(folder)                       # validates it is a results folder
-            df = read_metrics(folder)
-            df = df[METRICS_COLUMNS].copy()
+            manifest = read_manifest(folder)                # validates it is a results folder
+            entries = manifest.get("allocators") if isinstance(manifest.get("allocators"), dict) else {}
+            df = read_metrics(folder)[METRICS_COLUMNS].copy()
+            outcome = {a: str(e.get("outcome", COMPLETED)) if isinstance(e, dict) else COMPLETED
+                       for a, e in entries.items()}
             df.insert(0, "run", str(folder))
+            df.insert(3, "outcome", [outcome.get(a, COMPLETED) for a in df["allocator"]])
+            scenario = str(manifest.get("scenario_name", df["scenario"].iloc[0] if len(df) else folder.name))
+            silent = [a for a in outcome if a not in set(df["allocator"])]
+            if silent:
+                df = pd.concat([df, pd.DataFrame({"run": str(folder), "scenario": scenario, "allocator": silent,
+                                                  "outcome": [outcome[a] for a in silent], "metric": "",
+                                                  "value": math.nan, "unit": ""})], ignore_index=True)
             frames.append(df)
     if not frames:
         raise ResultsError("no results folders given")
     out = pd.concat(frames, ignore_index=True)
     out["value"] = pd.to_numeric(out["value"], errors="coerce")
     out["unit"] = out["unit"].fillna("").astype(str)
+    out["metric"] = out["metric"].fillna("").astype(str)
     return out
 
 
@@ -104,7 +144,7 @@ def is_solve_time(metric: str) -> bool:
 
 
 def aggregate(metric: str, values: Sequence[float]) -> float:
-    """The value of one allocator for one metric over several scenarios/runs (module docstring)."""
+    """The value of one row for one metric over several scenarios/runs (module docstring)."""
     v = np.asarray(values, dtype=float)
     finite = v[~np.isnan(v)]
     if finite.size == 0:
@@ -117,64 +157,127 @@ def aggregate(metric: str, values: Sequence[float]) -> float:
 
 
 def _metric_order(present: Iterable[str]) -> list[str]:
-    present = list(dict.fromkeys(present))
+    present = [m for m in dict.fromkeys(present) if m]
     known = [m for m in UNITS if m in present]
     return known + sorted(m for m in present if m not in UNITS)
 
 
-def compare_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
-                  baseline: str | None = None) -> pd.DataFrame:
-    """One row per allocator (first-seen order): `allocator`, `runs`, then one column per metric.
-
-    `metrics` selects and orders the columns (default: every metric present, in DESIGN §7
-    order); `baseline` adds `<metric>/<baseline>` after each metric. Units, scenarios and the
-    aggregation rule are kept in `table.attrs` for render/rich_table.
-    """
+def _chosen(df: pd.DataFrame, metrics: Sequence[str] | None, baseline: str | None) -> list[str]:
+    """The metric columns asked for (None or "all": every metric present), checked with the baseline."""
     present = _metric_order(df["metric"])
-    if metrics is None:
+    if metrics is None or list(metrics) == [ALL_METRICS]:
         chosen = present
     else:
         chosen = list(dict.fromkeys(metrics))
         unknown = [m for m in chosen if m not in present]
         if unknown:
             raise ResultsError(f"unknown metric{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
-                               f"valid: {', '.join(present)}")
+                               f"valid: {ALL_METRICS}, {', '.join(present)}")
         if not chosen:
-            raise ResultsError(f"no metrics selected; valid: {', '.join(present)}")
+            raise ResultsError(f"no metrics selected; valid: {ALL_METRICS}, {', '.join(present)}")
     allocators = list(dict.fromkeys(df["allocator"]))
     if baseline is not None and baseline not in allocators:
         raise ResultsError(f"unknown baseline allocator {baseline!r}; allocators in these results: "
                            f"{', '.join(allocators)}")
+    return chosen
 
-    sub = df[df["metric"].isin(chosen)]
-    entries = df.groupby("allocator", sort=False)[["run", "scenario"]].apply(
-        lambda g: len(g.drop_duplicates()))
-    grouped = sub.groupby(["allocator", "metric"], sort=False)["value"].apply(list)
+
+def _rows(df: pd.DataFrame, keys: list[str], chosen: list[str]) -> pd.DataFrame:
+    """One row per group of `keys` (scenarios and allocators in first-seen order): outcome, runs, metrics."""
+    order = {k: {v: i for i, v in enumerate(dict.fromkeys(df[k]))} for k in keys}
+    groups = sorted(df.groupby(keys, sort=False), key=lambda kg: [order[k][v] for k, v in zip(keys, kg[0])])
     rows = []
-    for a in allocators:
-        row: dict[str, object] = {"allocator": a, "runs": int(entries.get(a, 0))}
+    for key, g in groups:
+        outcomes = g.drop_duplicates(["run", "scenario"])["outcome"].tolist()
+        row: dict[str, object] = dict(zip(keys, key))
+        row["outcome"] = next((o for o in outcomes if o != COMPLETED), COMPLETED)
+        row["runs"] = len(outcomes)
+        values = g.groupby("metric", sort=False)["value"].apply(list)
         for m in chosen:
-            row[m] = aggregate(m, grouped.get((a, m), []))
+            row[m] = aggregate(m, values.get(m, []))
         rows.append(row)
-    table = pd.DataFrame(rows, columns=["allocator", "runs", *chosen])
+    return pd.DataFrame(rows, columns=[*keys, "outcome", "runs", *chosen])
 
-    if baseline is not None:
-        base = table.set_index("allocator").loc[baseline]
-        cols = ["allocator", "runs"]
+
+def _with_ratios(table: pd.DataFrame, chosen: list[str], baseline: str | None, notes: list[str]) -> pd.DataFrame:
+    """`<metric>/<baseline>` after each metric, against the baseline's row of the same scenario."""
+    if baseline is None:
+        return table
+    scenarios = table["scenario"] if "scenario" in table else pd.Series("", index=table.index)
+    ratios = {m: np.full(len(table), np.nan) for m in chosen}
+    for sc in dict.fromkeys(scenarios):
+        rows = np.flatnonzero((scenarios == sc).to_numpy())
+        base = table.iloc[rows][table["allocator"].iloc[rows] == baseline]
+        where = f"{sc}: " if sc else ""
+        if base.empty:
+            notes.append(f"{where}baseline {baseline} did not fly here: no ratios")
+            continue
+        if base["outcome"].iloc[0] != COMPLETED:
+            notes.append(f"{where}baseline {baseline} is {base['outcome'].iloc[0]}: no ratios")
+            continue
         for m in chosen:
-            name = f"{m}/{baseline}"
             with np.errstate(divide="ignore", invalid="ignore"):
-                table[name] = table[m].to_numpy(dtype=float) / float(base[m])
-            cols += [m, name]
-        table = table[cols]
+                ratios[m][rows] = table[m].to_numpy(dtype=float)[rows] / float(base[m].iloc[0])
+    cols = [c for c in table.columns if c not in chosen]
+    for m in chosen:
+        table[f"{m}/{baseline}"] = ratios[m]
+        cols += [m, f"{m}/{baseline}"]
+    return table[cols]
 
+
+def _finish(table: pd.DataFrame, df: pd.DataFrame, chosen: list[str], baseline: str | None,
+            notes: list[str]) -> pd.DataFrame:
     units = {}
     for m in chosen:
         u = df.loc[df["metric"] == m, "unit"]
         units[m] = str(u.iloc[0]) if len(u) and str(u.iloc[0]) else UNITS.get(m, "")
+    table = _with_ratios(table, chosen, baseline, notes)
+    table.attrs.update({"units": units, "scenarios": list(dict.fromkeys(df["scenario"])), "baseline": baseline,
+                        "runs": list(dict.fromkeys(df["run"])), "notes": notes})
+    return table
+
+
+def compare_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
+                  baseline: str | None = None) -> pd.DataFrame:
+    """One row per (scenario, allocator): `scenario`, `allocator`, `outcome`, `runs`, one column per metric.
+
+    `metrics` selects and orders the columns (default or ["all"]: every metric present, in the
+    order of metrics.UNITS); `baseline` adds `<metric>/<baseline>` after each metric, computed within
+    each scenario. Units, scenarios and notes are kept in `table.attrs` for render/rich_tables.
+    """
+    chosen = _chosen(df, metrics, baseline)
+    return _finish(_rows(df, ["scenario", "allocator"], chosen), df, chosen, baseline, [])
+
+
+def shared_scenarios(df: pd.DataFrame) -> tuple[list[str], list[str]]:
+    """(scenarios every allocator has an entry for, the other scenarios), in first-seen order."""
     scenarios = list(dict.fromkeys(df["scenario"]))
-    table.attrs.update({"units": units, "scenarios": scenarios, "baseline": baseline,
-                        "runs": list(dict.fromkeys(df["run"]))})
+    flown = df.groupby("allocator", sort=False)["scenario"].apply(set)
+    shared = [s for s in scenarios if all(s in f for f in flown)]
+    return shared, [s for s in scenarios if s not in shared]
+
+
+def aggregate_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
+                    baseline: str | None = None) -> pd.DataFrame:
+    """One row per allocator over the shared scenarios only (`allocator`, `outcome`, `runs`, metrics).
+
+    `table.attrs["note"]` says in one line which scenarios entered and which were left out; with no
+    scenario shared by every allocator the table has no rows.
+    """
+    chosen = _chosen(df, metrics, baseline)
+    shared, left_out = shared_scenarios(df)
+    n = len(shared)
+    if shared:
+        note = (f"aggregated over the {n} scenario{'s' if n != 1 else ''} every allocator flew: "
+                f"{', '.join(shared)}")
+    else:
+        note = "nothing aggregated: no scenario was flown by every allocator"
+    if left_out:
+        note += f"; left out: {', '.join(left_out)}"
+    sub = df[df["scenario"].isin(shared)]
+    table = _finish(_rows(sub, ["allocator"], chosen), df, chosen, baseline, [])
+    table.attrs["note"] = note
+    table.attrs["shared"], table.attrs["left_out"] = shared, left_out
     return table
 
 
@@ -208,12 +311,25 @@ def fmt_number(value: object) -> str:
     return f"{x:.4g}"
 
 
+def display_name(allocator: str, outcome: str) -> str:
+    """The allocator as human tables show it: flagged when its outcome is not `completed`."""
+    return allocator if outcome == COMPLETED else f"{allocator} ({outcome})"
+
+
 def _header(col: str, units: dict[str, str]) -> str:
     metric, _, base = col.partition("/")
     if base:
         return f"{metric} / {base}"
     u = pretty_unit(units.get(col, ""))
     return f"{col} [{u}]" if u else col
+
+
+def short_header(col: str, units: dict[str, str]) -> str:
+    """A terminal header: the short label, then its unit in brackets on the next line ([–]: no unit;
+    [× NAME]: a ratio to allocator NAME)."""
+    metric, _, base = col.partition("/")
+    unit = f"× {base}" if base else (pretty_unit(units.get(metric, UNITS.get(metric, ""))) or "–")
+    return f"{LABELS.get(metric, metric)}\n[{unit}]"
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: Sequence[str] | None = None) -> str:
@@ -227,16 +343,38 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: 
 
 
 def aggregation_note(table: pd.DataFrame) -> str:
-    scenarios = table.attrs.get("scenarios", [])
     multi = (table["runs"] > 1).any() if "runs" in table else False
-    text = f"Scenarios: {', '.join(scenarios)}. " if scenarios else ""
+    text = ""
     if multi:
-        text += (f"Where an allocator has several values, solve times are aggregated with the shifted "
+        text += (f"Where a row has several values, solve times are aggregated with the shifted "
                  f"geometric mean (shift {SOLVE_TIME_SHIFT_US:g} µs), other metrics with the arithmetic mean. ")
     base = table.attrs.get("baseline")
     if base:
-        text += f"Columns `<metric> / {base}` are ratios to allocator {base}. "
+        text += f"Columns `<metric> / {base}` are ratios to allocator {base} in the same scenario. "
+    if "outcome" in table and (table["outcome"] != COMPLETED).any():
+        text += "Allocators flagged with their outcome are not ranked. "
     return text + "Lower is better for every metric."
+
+
+def _sections(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    """(title, rows) of the human tables: one per scenario, or the aggregate under its note."""
+    if "scenario" not in table:
+        return [(table.attrs.get("note", "aggregate"), table)]
+    return [(f"scenario {sc}", table[table["scenario"] == sc].reset_index(drop=True))
+            for sc in dict.fromkeys(table["scenario"])]
+
+
+def _shown(table: pd.DataFrame) -> list[str]:
+    """Columns of human tables: the outcome goes into the name, the scenario into the title, `runs`
+    only when the rows differ in it."""
+    hidden = {"scenario", "outcome"} | ({"runs"} if table["runs"].nunique() <= 1 else set())
+    return [c for c in table.columns if c not in hidden]
+
+
+def _cell(table: pd.DataFrame, i: int, col: str) -> str:
+    if col == "allocator":
+        return display_name(str(table["allocator"].iloc[i]), str(table["outcome"].iloc[i]))
+    return fmt_number(table[col].iloc[i])
 
 
 def render(table: pd.DataFrame, fmt: str) -> str:
@@ -257,48 +395,88 @@ def render(table: pd.DataFrame, fmt: str) -> str:
         return json.dumps(records, indent=2) + "\n"
     if fmt == "markdown":
         units = table.attrs.get("units", {})
-        header = [_header(c, units) for c in table.columns]
-        rows = [[fmt_number(v) if c != "allocator" else str(v) for c, v in zip(table.columns, r)]
-                for r in table.itertuples(index=False)]
-        n = len(table.attrs.get("scenarios", [])) or table["runs"].max()
-        title = f"Table: metrics per allocator over {n} scenario{'s' if n != 1 else ''}\n\n"
-        return title + markdown_table(header, rows) + "\n" + aggregation_note(table) + "\n"
+        text = ""
+        for title, rows in _sections(table):
+            cols = _shown(table)
+            body = [[_cell(rows, i, c) for c in cols] for i in range(len(rows))]
+            text += f"Table: {title}\n\n" + markdown_table([_header(c, units) for c in cols], body) + "\n"
+        return text + aggregation_note(table) + "\n"
     raise ResultsError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
 
 
 def best_rows(table: pd.DataFrame, column: str) -> set[int]:
-    """Row positions holding the best value of `column` (by DIRECTION of its metric; ties kept)."""
+    """Row positions holding the best value of `column` among the `completed` rows of the same
+    scenario (by DIRECTION of its metric; ties kept)."""
     metric = column.partition("/")[0]
     direction = DIRECTION.get(metric)
-    if direction is None or column in ("allocator", "runs"):
+    if direction is None or column in ("allocator", "runs", "scenario", "outcome"):
         return set()
     v = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=float)
     ok = ~np.isnan(v)
-    if not ok.any():
-        return set()
-    best = np.nanmin(v) if direction == "min" else np.nanmax(v)
-    return {int(i) for i in np.flatnonzero(ok & (v == best))}
+    if "outcome" in table:
+        ok &= (table["outcome"] == COMPLETED).to_numpy()
+    groups = table["scenario"].to_numpy() if "scenario" in table else np.zeros(len(table))
+    best: set[int] = set()
+    for g in dict.fromkeys(groups):
+        mine = ok & (groups == g)
+        if mine.any():
+            target = np.min(v[mine]) if direction == "min" else np.max(v[mine])
+            best |= {int(i) for i in np.flatnonzero(mine & (v == target))}
+    return best
 
 
-def rich_table(table: pd.DataFrame, title: str | None = None):
-    """A rich Table of compare_table's output; the best value of each metric column in bold green."""
+def _chunks(widths: list[int], fixed: int, width: int | None) -> list[list[int]]:
+    """Column indices split so that each table (the `fixed` first columns repeated) fits `width`
+    (rich: 3 characters of padding and border per column, 1 for the last border)."""
+    head = list(range(fixed))
+    if width is None:
+        return [head + list(range(fixed, len(widths)))]
+    base = 1 + sum(widths[i] + 3 for i in head)
+    out, cur, used = [], [], base
+    for i in range(fixed, len(widths)):
+        if cur and used + widths[i] + 3 > width:
+            out.append(head + cur)
+            cur, used = [], base
+        cur.append(i)
+        used += widths[i] + 3
+    return out + [head + cur] if cur or not out else out
+
+
+def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None = None) -> list:
+    """Rich Tables of compare_table / aggregate_table output: one per scenario (or the aggregate),
+    each split into several when its columns do not fit `width` characters. Allocator names are
+    never cut; the best value of each metric column among the completed rows is bold green."""
     from rich.table import Table
     from rich.text import Text
 
     units = table.attrs.get("units", {})
-    t = Table(title=title or aggregation_note(table), title_justify="left")
-    for c in table.columns:
-        t.add_column(Text(_header(c, units).replace(" [", "\n[")), justify="left" if c == "allocator" else "right",
-                     style="bold" if c == "allocator" else None)
-    best = {c: best_rows(table, c) for c in table.columns}
-    for i, r in enumerate(table.itertuples(index=False)):
-        cells = []
-        for c, v in zip(table.columns, r):
-            s = str(v) if c == "allocator" else fmt_number(v)
-            cells.append(Text(s, style="bold green" if i in best[c] else ""))
-        t.add_row(*cells)
-    return t
+    cols = _shown(table)
+    best = {c: best_rows(table, c) for c in cols}
+    fixed = 1 + int("runs" in cols)
+    out = []
+    offset = 0
+    for heading, rows in _sections(table):
+        cells = [[_cell(rows, i, c) for c in cols] for i in range(len(rows))]
+        headers = ["allocator" if c == "allocator" else "runs" if c == "runs" else short_header(c, units)
+                   for c in cols]
+        widths = [max([len(line) for line in h.split("\n")] + [len(r[j]) for r in cells])
+                  for j, h in enumerate(headers)]
+        parts = _chunks(widths, fixed, width)
+        for k, part in enumerate(parts):
+            name = title or heading
+            t = Table(title=name if len(parts) == 1 else f"{name} ({k + 1}/{len(parts)})", title_justify="left")
+            for j in part:
+                if cols[j] == "allocator":
+                    t.add_column(Text(headers[j]), style="bold", no_wrap=True, min_width=widths[j])
+                else:
+                    t.add_column(Text(headers[j]), justify="right", no_wrap=True, min_width=widths[j])
+            for i, r in enumerate(cells):
+                t.add_row(*[Text(r[j], style="bold green" if offset + i in best[cols[j]] else "") for j in part])
+            out.append(t)
+        offset += len(rows)
+    return out
 
 
-__all__ = ["SOLVE_TIME_SHIFT_US", "DIRECTION", "FORMATS", "load_runs", "shifted_geometric_mean", "aggregate",
-           "compare_table", "render", "rich_table", "markdown_table", "best_rows", "fmt_number", "pretty_unit"]
+__all__ = ["SOLVE_TIME_SHIFT_US", "DIRECTION", "DEFAULT_METRICS", "FORMATS", "COMPLETED", "load_runs",
+           "shifted_geometric_mean", "aggregate", "compare_table", "aggregate_table", "shared_scenarios", "render",
+           "rich_tables", "markdown_table", "best_rows", "fmt_number", "pretty_unit", "display_name"]

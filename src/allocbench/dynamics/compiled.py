@@ -74,6 +74,27 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
+def kernel_cache_cold() -> bool:
+    """True when numba's on-disk cache of the dynamics or allocator kernels is missing or older than
+    their source, i.e. the next process compiles them (~30 s). Cheap: looks for the cache index files
+    (`kernels.*.nbi`) where numba keeps them (NUMBA_CACHE_DIR, else the module's __pycache__ or the
+    user-wide numba cache directory), without importing numba."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    root = Path(os.path.abspath(__file__)).parent.parent        # numba keys its cache on the absolute path
+    user_dir = os.environ.get("NUMBA_CACHE_DIR")
+    for source in (root / "dynamics" / "kernels.py", root / "allocators" / "kernels.py"):
+        sub = f"{source.parent.name}_{hashlib.sha1(str(source.parent).encode()).hexdigest()}"
+        xdg = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
+        dirs = [Path(user_dir) / sub] if user_dir else [source.parent / "__pycache__", xdg / sub]
+        mtime = source.stat().st_mtime
+        if not any(p.stat().st_mtime >= mtime for d in dirs if d.is_dir() for p in d.glob(f"{source.stem}.*.nbi")):
+            return True
+    return False
+
+
 # ------------------------------------------------------------------------------------- packing
 
 
