@@ -20,7 +20,8 @@ folders stands for all of them. Result runs are paired with baseline runs by sce
   reported as warnings. After a re-fly, confirm_timing re-flies allocators with a timing
   regression and keeps the best try (noise only makes runs look slower).
 - outcomes: an allocator that completed in the baseline and is missing, failed or diverged in the
-  results is a regression.
+  results is a regression. With only_present, baseline allocators (and scenarios) absent from the
+  results are skipped instead, and a note names them.
 
 Every metric is lower-is-better (compare.DIRECTION); a change beyond the limit in the good
 direction is an improvement, reported, never failing. Unusable input (a missing file, a metric
@@ -496,9 +497,13 @@ def _settings_differ(b: dict[str, Any], n: dict[str, Any]) -> list[str]:
     return out
 
 
+MISSING = "not in the results (--only-present checks just the allocators present)"
+
+
 def compare_runs(base: RunData, new: RunData, tolerances: Tolerances, *, allow_scenario_change: bool = False,
-                 notes: list[str] | None = None) -> list[Finding]:
-    """Every (allocator, metric) of one scenario present in both runs, plus the baseline's outcomes."""
+                 notes: list[str] | None = None, only_present: bool = False) -> list[Finding]:
+    """Every (allocator, metric) of one scenario present in both runs, plus the baseline's outcomes
+    (only_present: of the baseline allocators the results have)."""
     notes = notes if notes is not None else []
     sc = base.scenario
     if base.sha256 != new.sha256:
@@ -518,11 +523,15 @@ def compare_runs(base: RunData, new: RunData, tolerances: Tolerances, *, allow_s
     run_cal_b = _calibration(base) if needs_cal else math.nan
     run_cal_n = _calibration(new) if needs_cal else math.nan
 
+    skipped = [a for a in base.allocators if a not in new.allocators] if only_present else []
+    if skipped:
+        notes.append(f"{sc}: skipped (not in the results, --only-present): {', '.join(skipped)}")
     for alloc, entry in base.allocators.items():
+        if alloc in skipped:
+            continue
         b_out, n_out = base.outcome(alloc), new.outcome(alloc)
         if b_out == "completed" and n_out != "completed":
-            message = str(new.allocators.get(alloc, {}).get("message", "")) if n_out != "missing" else \
-                "not in the results"
+            message = str(new.allocators.get(alloc, {}).get("message", "")) if n_out != "missing" else MISSING
             findings.append(Finding(sc, alloc, "outcome", "outcome", REGRESSION, b_out, n_out, message=message))
             continue
         if b_out != "completed":
@@ -572,8 +581,11 @@ def compare_runs(base: RunData, new: RunData, tolerances: Tolerances, *, allow_s
 
 
 def check(results: Sequence[Path | str], baseline: Path | str, tolerances: Tolerances | Path | str | None = None,
-          allow_scenario_change: bool = False) -> CheckReport:
+          allow_scenario_change: bool = False, only_present: bool = False) -> CheckReport:
     """Compare result runs with the baseline runs of the same scenarios (module docstring).
+
+    only_present: check just the baseline scenarios and allocators that the results have (the
+    others are named in a note); at least one scenario must pair.
 
     `tolerances`: a Tolerances, a TOML override file merged into the defaults, or None (defaults).
     Raises ResultsError on unusable input; regressions are in the returned report.
@@ -586,15 +598,20 @@ def check(results: Sequence[Path | str], baseline: Path | str, tolerances: Toler
         raise ResultsError(f"baseline run{'s' if len(incomplete) > 1 else ''} "
                            f"{', '.join(map(str, incomplete))} incomplete (interrupted); remake the baseline")
     missing = [s for s in base_runs if s not in new_runs]
-    if missing:
+    report = CheckReport(tolerances=tol)
+    if missing and only_present and len(missing) < len(base_runs):
+        report.notes.append(f"skipped (no results, --only-present): scenario{'s' if len(missing) > 1 else ''} "
+                            f"{', '.join(missing)}")
+    elif missing:
         raise ResultsError(f"no results for baseline scenario{'s' if len(missing) > 1 else ''} "
                            f"{', '.join(missing)} (results have: {', '.join(new_runs) or 'none'})")
-    report = CheckReport(tolerances=tol)
     for sc, base in base_runs.items():
+        if sc not in new_runs:
+            continue
         new = new_runs[sc]
         report.pairs.append(RunPair(sc, base.folder, new.folder))
         report.findings += compare_runs(base, new, tol, allow_scenario_change=allow_scenario_change,
-                                        notes=report.notes)
+                                        notes=report.notes, only_present=only_present)
     unpaired = [s for s in new_runs if s not in base_runs]
     if unpaired:
         report.notes.append(f"not in the baseline, not checked: scenario{'s' if len(unpaired) > 1 else ''} "

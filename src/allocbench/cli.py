@@ -317,6 +317,9 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
               retries: int = typer.Option(2, "--retries", min=0,
                                           help="With --rerun: re-fly an allocator whose median time regressed up "
                                                "to N more times; it fails only if it regresses every time."),
+              only_present: bool = typer.Option(False, "--only-present",
+                                                help="Check just the baseline allocators and scenarios present in "
+                                                     "RESULTS (say which were skipped)."),
               show_all: bool = typer.Option(False, "--all", help="Also list every value within tolerance."),
               markdown: Optional[Path] = typer.Option(None, "--markdown",
                                                       help="Append the report as Markdown to this file "
@@ -344,6 +347,8 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
         raise InputError(["nothing to check: give RESULTS folders, or --rerun to re-fly the baseline"])
     if rerun_out is not None and not rerun:
         raise InputError(["--out is only used with --rerun"])
+    if only_present and rerun:
+        raise InputError(["--only-present is only used with RESULTS (--rerun re-flies every baseline allocator)"])
     tol = load_tolerances(tolerances)
     # CI logs are not terminals: rich would wrap the table at 80 columns.
     console = out if out.is_terminal else Console(width=200)
@@ -384,7 +389,8 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
                 console.print(f"kept (no new run given): {sc}", highlight=False)
             console.print(f"baseline updated: {', '.join(map(str, upd.written))}", highlight=False)
             raise typer.Exit(EXIT_OK)
-        report = check(results, baseline, tol, allow_scenario_change=allow_scenario_change)
+        report = check(results, baseline, tol, allow_scenario_change=allow_scenario_change,
+                       only_present=only_present)
         if rerun and retries and report.regressions:
             report = confirm_timing(report, baseline, folder, retries=retries, **callbacks)
     finally:
