@@ -23,6 +23,8 @@ from allocbench.check import MISSING, check
 from allocbench.compare import aggregate_table, best_rows, compare_table, load_runs, render
 from allocbench.metrics import UNITS
 
+from test_check import run_cli
+
 EASY = {"pinv": {"position_rmse_m": 0.04, "solve_time_p50_us": 2.0},
         "wls": {"position_rmse_m": 0.02, "solve_time_p50_us": 4.0},
         "daqp": {"position_rmse_m": 0.01, "solve_time_p50_us": 8.0}}
@@ -56,18 +58,6 @@ def uneven(tmp_path) -> Path:
     write_folder(tmp_path / "r1" / "hard", "hard", HARD)
     write_folder(tmp_path / "r2" / "easy", "easy", {"daqp": EASY["daqp"]})
     return tmp_path
-
-
-def run_cli(args: list, capsys) -> tuple[int, str, str]:
-    old = sys.argv
-    sys.argv = ["allocbench", *map(str, args)]
-    try:
-        with pytest.raises(SystemExit) as exc:
-            cli.main()
-    finally:
-        sys.argv = old
-    captured = capsys.readouterr()
-    return exc.value.code, captured.out, captured.err
 
 
 def cli_at(columns: int, *args) -> subprocess.CompletedProcess:
