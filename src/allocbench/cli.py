@@ -115,8 +115,8 @@ def _progress_callbacks(progress):
 
 def _print_outside(progress, renderable) -> None:
     """Print to stdout with the progress bars (on stderr) out of the way: stopped (transient bars are
-    erased), printed, restarted. While a bar is live rich redirects stdout through the bar's console,
-    which sends the table to stderr and redraws the bar over it."""
+    erased), printed, restarted. Printed beside a live bar on the same terminal, the table would start
+    on the bar's line and be partly redrawn over."""
     progress.stop()
     out.print(renderable)
     progress.start()
