@@ -196,7 +196,8 @@ def test_best_value_is_highlighted(two_runs):
     assert best_rows(table, "energy_quadratic_N2s") == {0, 1}
     assert best_rows(table, "allocator") == set()
 
-    (rendered,) = rich_tables(table)
+    note, rendered = rich_tables(table)
+    assert note.plain == "aggregated over the 2 scenarios every allocator flew: s1, s2"
     cols = [c.header.plain for c in rendered.columns]
     col = rendered.columns[cols.index("p50\n[µs]")]
     cells = list(col.cells)

@@ -443,8 +443,8 @@ def _chunks(widths: list[int], fixed: int, width: int | None) -> list[list[int]]
 
 
 def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None = None) -> list:
-    """Rich Tables of compare_table / aggregate_table output: one per scenario (or the aggregate),
-    each split into several when its columns do not fit `width` characters. Allocator names are
+    """Rich Tables of compare_table / aggregate_table output: one per scenario (or the aggregate's note
+    line and its table), each split into several when its columns do not fit `width` characters. Allocator names are
     never cut; the best value of each metric column among the completed rows is bold green."""
     from rich.table import Table
     from rich.text import Text
@@ -454,6 +454,9 @@ def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None
     best = {c: best_rows(table, c) for c in cols}
     fixed = 1 + int("runs" in cols)
     out = []
+    if "scenario" not in table and title is None:      # the note on a line of its own (a title wraps at the table)
+        out.append(Text(table.attrs.get("note", "")))
+        title = "aggregate"
     offset = 0
     for heading, rows in _sections(table):
         cells = [[_cell(rows, i, c) for c in cols] for i in range(len(rows))]
