@@ -158,7 +158,7 @@ def test_solve_batch_is_cold_per_call_and_leaves_state(geometry, name):
         r = cold.solve(tau)
         if name == "admm":          # admm_paper_lanes: the same iteration rearranged (rounding)
             np.testing.assert_allclose(F[k], r.thrust, rtol=0, atol=thrust_atol(p, name, cold))
-        else:
+        else:                       # the batch loop calls the same per-call kernel: exact
             np.testing.assert_array_equal(F[k], r.thrust)
         assert its[k] == (-1 if r.iterations is None else r.iterations)
         assert status[k] == r.status
@@ -176,7 +176,8 @@ def test_lane_admm_equals_the_per_call_kernel_and_the_numpy_reference(monkeypatc
     """admm_paper_lanes (u = K^T lambda carried, first iteration in closed form, fused
     multiply-adds) against cold per-call solves of the compiled kernel and of the numpy
     implementation: thrust to 1e-12 of the scale, equal iteration counts and statuses; fewer and
-    more demands than lanes; the 8-thruster specialisation gives the same bits."""
+    more demands than lanes; the 8-thruster specialisation gives the same answers to that tolerance
+    and the same iteration counts."""
     p = {"random6x10": random_geometry, **GEOMETRIES}[geometry]()
     compiled, reference = pair(monkeypatch, "admm", p, options)
     for count in (1, 3, 40):
@@ -194,7 +195,9 @@ def test_lane_admm_equals_the_per_call_kernel_and_the_numpy_reference(monkeypatc
         i1, i2 = np.empty(70, np.int64), np.empty(70, np.int64)
         kern.admm_paper_lanes(compiled._batch_ws, taus, F1, i1)
         kern.admm_paper_lanes8(compiled._batch_ws, taus, F2, i2)
-        np.testing.assert_array_equal(F1, F2)
+        # two compilations with multiply-adds allowed to fuse (the unrolled one may fuse others): thrust to
+        # 1e-12 of the scale as above (multipliers of the last outside demand solved); equal iteration counts
+        np.testing.assert_allclose(F1, F2, rtol=0, atol=thrust_atol(p, "admm", compiled))
         np.testing.assert_array_equal(i1, i2)
 
 
@@ -239,6 +242,8 @@ def test_lane_admm_box_is_bit_identical_to_the_per_call_kernel(geometry, options
         for k, tau in enumerate(taus):
             a.reset()
             r = a.solve(tau)
+            # the same operations in the same order, no reassociation or fused multiply-add (IEEE: the
+            # same bits on any vector width): exact is the contract
             np.testing.assert_array_equal(F[k], r.thrust)
             assert (its[k], status[k]) == (r.iterations, r.status)
 

@@ -348,7 +348,7 @@ def test_batch_mode_gives_the_per_call_answers_on_the_random_set(problem, name):
     for col in ("thrust_error_N", "cost_gap_rel", "kkt_residual"):
         if name == "admm":
             np.testing.assert_allclose(rnd_b[col], rnd_c[col], rtol=1e-9, atol=1e-12, err_msg=col)
-        else:
+        else:               # the batch loop calls the same per-call kernel: exact
             assert rnd_b[col].tolist() == rnd_c[col].tolist(), col
     np.testing.assert_array_equal(rnd_b["iterations"].to_numpy(), rnd_c["iterations"].to_numpy())
     assert rnd_b["time_ns"].nunique() == 1 and rnd_b["time_ns"].iloc[0] > 0

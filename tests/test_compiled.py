@@ -84,7 +84,7 @@ def test_body_wrench_and_joint_forces(vehicle, current):
         ref = dh.inverse_dynamics(veh, eta, nu, nu_dot, U_c)
         tau_b = dh.body_wrench(veh, eta, nu, nu_dot, U_c)
         tau_b2, tau_q = compiled.inverse_dynamics(veh, eta, nu, nu_dot, U_c)
-        np.testing.assert_array_equal(tau_b, tau_b2)
+        np.testing.assert_array_equal(tau_b, tau_b2)        # the same kernel (joint forces skipped): exact
         worst_b = max(worst_b, rel(tau_b, ref.body_wrench))
         worst_q = max(worst_q, rel(tau_q, ref.joint_forces, np.linalg.norm(ref.body_wrench)))
         np.testing.assert_allclose(tau_b, dh.body_wrench_reference(veh, eta, nu, nu_dot, U_c), rtol=0,

@@ -62,7 +62,8 @@ def isolated_run(circle_2s, tmp_path_factory):
 
 
 def assert_same_flight(a: pd.DataFrame, b: pd.DataFrame) -> None:
-    """Equal bit for bit on every column but the solve times."""
+    """Equal bit for bit on every column but the solve times (the same code on the same machine, in
+    another process: exact is the contract)."""
     assert list(a.columns) == list(b.columns) and len(a) == len(b)
     for col in a.columns:
         if col in TIMING_COLUMNS:

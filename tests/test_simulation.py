@@ -244,7 +244,11 @@ def test_reference_table_is_the_reference_at_every_step(circle_data, kind):
     times = np.arange(sc.simulation.steps(sc.trajectory.duration)) * sc.simulation.dt
     table = ref.table(times)
     one_by_one = np.array([np.concatenate(ref(t)) for t in times.tolist()])
-    assert np.array_equal(table[:, :18], one_by_one) and np.array_equal(table[:, 18], times)
+    # numpy's vectorised sin, cos and power (SIMD loops, e.g. on AVX-512) and the scalar math-module calls
+    # may differ in the last bits: 1e-12 relative, and 1e-12 of the table's scale where a value crosses 0
+    scale = max(1.0, float(np.abs(one_by_one).max()))
+    np.testing.assert_allclose(table[:, :18], one_by_one, rtol=1e-12, atol=1e-12 * scale)
+    assert np.array_equal(table[:, 18], times)           # the times themselves: copied, exact
 
 
 def test_vectorised_ramped_time_is_the_scalar_one():
@@ -253,7 +257,9 @@ def test_vectorised_ramped_time_is_the_scalar_one():
     for ramp in (0.0, 3.0, 5.0):
         t = np.linspace(0.0, 12.0, 1201)           # (simulation times are >= 0)
         vec = np.stack(_ramped_times(t, ramp), axis=1)
-        assert np.array_equal(vec, np.array([ramped_time(x, ramp) for x in t.tolist()]))
+        # numpy's vectorised x**4 (SIMD pow on AVX-512 machines) and Python's scalar pow differ in the
+        # last bit on some rows (seen: 59 of 1201 rows, <= 6.7e-16): 1e-12 relative, exact zeros stay 0
+        np.testing.assert_allclose(vec, np.array([ramped_time(x, ramp) for x in t.tolist()]), rtol=1e-12, atol=0)
 
 
 def test_result_check_kernel_agrees_with_numpy_on_edge_cases():
@@ -272,6 +278,7 @@ def test_result_check_kernel_agrees_with_numpy_on_edge_cases():
     for f in cases:
         a, b = check(Allocation(f, 1, "solved")), check._numpy(f)
         assert a[1] == b[1]
+        # clipping rounds nothing (min and max only): the kernel and numpy give the same numbers, exactly
         assert (a[0] is None and b[0] is None) or np.array_equal(a[0], b[0])
         whys.add(a[1])
     assert whys == {"", "thrust is not finite", "thrust outside the bounds"}

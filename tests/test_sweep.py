@@ -57,7 +57,8 @@ def _non_timing(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _same_results(a: Path, b: Path) -> None:
-    """Identical sweep.csv and cell folders (metrics and timeseries), timings excepted."""
+    """Identical sweep.csv and cell folders (metrics and timeseries), timings excepted (the same cells
+    flown by the same code on another executor: exact is the contract)."""
     pd.testing.assert_frame_equal(_non_timing(pd.read_csv(a / "sweep.csv")),
                                   _non_timing(pd.read_csv(b / "sweep.csv")), check_exact=True)
     for cell in sorted(p.name for p in (a / "cells").iterdir()):
