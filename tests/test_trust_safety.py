@@ -199,6 +199,7 @@ def test_every_allocator_failing_exits_1_and_flies_the_other_scenarios(tmp_path)
     proc = _cli("run", tmp_path / "first.toml", tmp_path / "second.toml", "-a", "plugins:BadInit", "--out", out, "-q")
     assert proc.returncode == 1, proc.stderr
     assert proc.stderr.splitlines() == [
+        "importing plug-in modules: plugins",
         "plugins:BadInit: error: RuntimeError: bad plug-in: no solver licence",
         f"report: none for {out / 'first'}: no allocator has results",
         "plugins:BadInit: error: RuntimeError: bad plug-in: no solver licence",
@@ -245,6 +246,7 @@ def test_ctrl_c_says_what_was_kept_and_worker_warnings_are_one_line(tmp_path):
         proc.kill()
     assert proc.returncode == 130
     assert stderr.splitlines() == [
+        "importing plug-in modules: safety_plugins, plugins",
         "warning: safety_plugins:Warn: invalid value encountered in log",
         f"interrupted: kept 1 of 2 allocators in {tmp_path / 'interrupted'}; resume with: allocbench "
         + " ".join(args[:-1] + ["-q", "--resume"])]
