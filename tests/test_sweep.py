@@ -304,14 +304,16 @@ def test_local_sweep_writes_cells_csv_and_report(local_run):
     row = s[(s["kind"] == "mean") & (s["allocator"] == "wls") & (s["metric"] == "position_rmse_m")
             & (s["current.speed"] == 0.25)].iloc[0]
     mean, lo, hi, n = sweep.t_interval(a)
-    assert (row["n"], row["mean"], row["ci_low"], row["ci_high"]) == pytest.approx((2, mean, lo, hi), rel=1e-12)
+    assert (row["n"], row["mean"], row["ci_low"], row["ci_high"]) == pytest.approx(
+        (2, mean, lo, hi), rel=1e-12, nan_ok=True)                 # n = 2: no interval (NaN bounds)
     b = df[(df["allocator"] == "pinv") & (df["current.speed"] == 0.25)]["position_rmse_m"].to_numpy()
     d = s[(s["kind"] == "diff") & (s["allocator"] == "wls") & (s["metric"] == "position_rmse_m")
           & (s["current.speed"] == 0.25)].iloc[0]
     assert d["mean"] == pytest.approx(float(np.mean(a - b)), rel=1e-12)
     md = (out / "sweep.md").read_text()
     assert "## position_rmse_m [m]" in md and "Mean [95 % CI]" in md and "wls − pinv" in md
-    assert "![current.speed](figures/current_speed.png)" in md and "95 % t-interval (band)" in md
+    assert "![current.speed](figures/current_speed.png)" in md
+    assert "95 % t-interval (band, clipped to the metric's range)" in md
     png = out / "figures" / "current_speed.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # sweep.md and the CSVs are rebuilt from the files alone

@@ -171,23 +171,47 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
 
 
+def _sweep_problems(exc) -> list[str]:
+    """A SweepError's problems, one line each, prefixed with its file."""
+    return [f"{exc.source}: {p}" if exc.source else p for p in exc.problems]
+
+
 @app.command()
-def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")) -> None:
-    """Check scenario files: print every problem (exit 2) or a one-line summary per file."""
+def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario or sweep TOML files.")) -> None:
+    """Check scenario and sweep files: print every problem (exit 2) or a one-line summary per file.
+
+    A file with a top-level `scenario` key is a sweep file: its scenario and every cell are checked."""
     import warnings
 
+    from .sweep import SweepError, describe, is_sweep_file, prepare
     from .thrusters import DOF_NAMES, summary
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        loaded = _load(scenarios)
-    for path, sc in zip(scenarios, loaded):
+    lines, problems = [], []
+    for path in scenarios:
+        try:
+            if is_sweep_file(path):
+                spec, cells, _ = prepare(path)
+                lines.append(f"{path}: ok, {describe(spec, cells)}")
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                (sc,) = _load([path])
+        except SweepError as exc:
+            problems += _sweep_problems(exc)
+            continue
+        except InputError as exc:
+            problems += exc.problems
+            continue
         s = summary(sc)
         att = s["attainable"]
         axes = " ".join(f"{d}[{_fmt(lo)},{_fmt(hi)}]" for d, (lo, hi) in zip(DOF_NAMES, att))
         line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
         if s["uncontrollable"]:
             line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
+        lines.append(line)
+    if problems:
+        raise InputError(problems)
+    for line in lines:
         out.print(line, highlight=False, soft_wrap=True)
 
 
@@ -433,11 +457,25 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
                                                      help="Allocator of the paired differences "
                                                           "(default: the file's, else the first)."),
               timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
+              dry_run: bool = typer.Option(False, "--dry-run",
+                                           help="Validate, list the cells (id and parameters, one per line) "
+                                                "and exit without flying or writing anything."),
               quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from .sweep import SweepError, run_sweep
+    from .sweep import SweepError, describe, prepare, run_sweep
+
+    if dry_run:
+        try:
+            spec, cells, _ = prepare(sweep_file)
+        except SweepError as exc:
+            raise InputError(_sweep_problems(exc))
+        for c in cells:
+            out.print(f"{c.id}  {c.label()}", highlight=False, soft_wrap=True)
+        err.print(f"{sweep_file}: {describe(spec, cells)}; --dry-run: nothing flown", highlight=False,
+                  soft_wrap=True)
+        raise typer.Exit(EXIT_OK)
 
     progress = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
                         TimeRemainingColumn(), console=err, disable=quiet, transient=True)
@@ -457,7 +495,7 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
                                resume=resume, baseline=baseline, progress=on_progress, timeout=timeout,
                                command=sys.argv)
     except SweepError as exc:
-        raise InputError([f"{exc.source}: {p}" if exc.source else p for p in exc.problems])
+        raise InputError(_sweep_problems(exc))
     for n in result.notes:
         err.print(f"note: {n}", highlight=False, soft_wrap=True)
     out.print(f"{result.name}: {len(result.ran)} cells flown in {result.wall_s:.1f} s "

@@ -34,8 +34,8 @@ cell. Executors:
   new one), every allocator of the cell.
 
 `--resume` skips the cells whose folder is complete: manifest complete, the same scenario text
-(sha256), and every allocator `completed` or `diverged` (the runner's rule: `error`, `crashed`
-and `timeout` are flown again). Without it a sweep starts over (its `cells/` folder is removed).
+(sha256), and every allocator `completed`, `diverged` or `failed` (the runner's rule: `error`,
+`crashed` and `timeout` are flown again). Without it a sweep starts over (its `cells/` folder is removed).
 
 Outputs, each written atomically: `sweep.json` (the sweep, its cells and their parameters),
 `sweep.csv` (one row per (cell, allocator): cell parameters, outcome, every metric, and for fault
@@ -44,13 +44,19 @@ aggregates below, tidy), `sweep.md` and `figures/<parameter>.png`. sweep.csv, su
 sweep.md are rebuilt from the cell folders and sweep.json alone (`write_sweep_report`).
 
 Aggregates, per allocator and grid point (the swept grid keys and the fault case), over the
-replicates (seeds x random samples): mean and the 95 % t-interval mean +- t(0.975, n-1) s / sqrt(n)
-(n = finite values; no interval for n < 2). Paired differences against a baseline allocator:
+replicates (seeds x random samples) whose flight completed: mean and the 95 % t-interval
+mean +- t(0.975, n-1) s / sqrt(n), clipped to the metric's range (metric_range), none for
+n < MIN_N_INTERVAL (n = finite values). Every other outcome (diverged, failed, error, crashed,
+timeout, missing) is left out of the mean and counted instead (sweep.md's column `not completed`,
+an x with the count in the figures). Paired differences against a baseline allocator:
 d = metric(allocator) - metric(baseline) on the same cell, mean and t-interval of d. Fault sweeps
 with a `none` case add the tracking degradation d = metric(case) - metric(no fault), paired on
 everything else (seed, sample, other grid keys, allocator). One figure per swept parameter: every
 plotted metric against it, one line per allocator (report.allocator_style colours), the 95 %
 band, pooled over the other swept parameters; random parameters are drawn as scatter plots.
+
+`prepare` (load, expand, validate every variant) is all that `allocbench validate` and
+`allocbench sweep --dry-run` do with a sweep file: nothing is flown or written.
 """
 
 from __future__ import annotations
@@ -85,11 +91,12 @@ GENERATORS = ("none", "single_thruster_loss", "double_thruster_loss")
 DISTRIBUTIONS = ("uniform", "normal", "choice")
 DEFAULT_METRICS = ("position_rmse_m", "attitude_rmse_deg", "wrench_error_force_rms_N",
                    "energy_electrical_J", "saturation_fraction", "solve_time_p50_us")
-FAILED_OUTCOMES = ("error", "crashed", "timeout")
-FINISHED_OUTCOMES = ("completed", "diverged")
+NOT_FLOWN_OUTCOMES = ("error", "crashed", "timeout")       # the flight gave no results: the sweep exits 1
+FINISHED_OUTCOMES = ("completed", "diverged", "failed")     # metrics and timeseries on disk
 FORBIDDEN_KEYS = ("schema", "name", "description", "faults", "simulation.seed")
 NO_FAULT = "none"
 CONFIDENCE = 0.95
+MIN_N_INTERVAL = 3               # fewer replicates: the values are shown, no interval
 POLL_S = 0.2                     # how often the executors look at deadlines and Ctrl-C
 PLOT_METRICS_MAX = 6
 DOFS = ("X", "Y", "Z", "K", "M", "N")
@@ -677,6 +684,32 @@ def validate(spec: SweepSpec, cells: list[Cell]) -> dict[int, Any]:
     return parsed
 
 
+def prepare(path: str | Path) -> tuple[SweepSpec, list[Cell], dict[int, Any]]:
+    """Load the sweep file, expand its cells and validate every variant (raises SweepError):
+    (spec, cells, {variant: Scenario})."""
+    spec = load_sweep(path)
+    cells = expand(spec)
+    return spec, cells, validate(spec, cells)
+
+
+def describe(spec: SweepSpec, cells: list[Cell]) -> str:
+    """'sweep file: 48 cells, 3 allocators (pinv, wls, admm); 24 variants x 2 seeds of <scenario>'."""
+    variants = len({c.variant for c in cells})
+    return (f"sweep file: {len(cells)} cells, {len(spec.allocators)} allocators ({', '.join(spec.allocators)}); "
+            f"{variants} variants x {len(spec.seeds)} seeds of {spec.scenario_path}")
+
+
+def is_sweep_file(path: str | Path) -> bool:
+    """A TOML file with a top-level string `scenario` (the scenario it edits) is a sweep file;
+    a scenario file has no such key. Unreadable or invalid TOML: False (the scenario loader names
+    the problem)."""
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+    return isinstance(data.get("scenario"), str)
+
+
 # --------------------------------------------------------------------------------------------
 # The cell function (runs in a worker: plain data in, plain data out)
 
@@ -851,7 +884,7 @@ class CellOutcome:
     id: str
     params: dict[str, Any]
     seed: int
-    status: str                         # completed | diverged | error | crashed | timeout (worst allocator)
+    status: str                         # completed | diverged | failed | error | crashed | timeout (worst)
     outcomes: dict[str, str] = field(default_factory=dict)     # allocator -> outcome
     messages: dict[str, str] = field(default_factory=dict)
     skipped: bool = False               # resumed: already complete, not flown again
@@ -859,7 +892,7 @@ class CellOutcome:
     wall_s: float | None = None
 
 
-_SEVERITY = {"completed": 0, "diverged": 1, "error": 2, "timeout": 3, "crashed": 4}
+_SEVERITY = {"completed": 0, "diverged": 1, "failed": 2, "error": 3, "timeout": 4, "crashed": 5}
 
 
 def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | None = None) -> CellOutcome:
@@ -871,7 +904,7 @@ def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | N
         allocs = {}
     outcomes = {a: e.get("outcome", "missing") for a, e in allocs.items()}
     messages = {a: e.get("message", "") for a, e in allocs.items() if e.get("message")}
-    status = max(outcomes.values(), key=lambda s: _SEVERITY.get(s, 5), default="missing")
+    status = max(outcomes.values(), key=lambda s: _SEVERITY.get(s, len(_SEVERITY)), default="missing")
     machine = (result or {}).get("machine") or {}
     return CellOutcome(cell.id, cell.params, cell.seed, status, outcomes, messages, skipped,
                        machine.get("host"), (result or {}).get("wall_s"))
@@ -1118,8 +1151,9 @@ class SweepResult:
 
     @property
     def ok(self) -> bool:
-        """No allocator in any cell failed to fly (error, crashed, timeout); `diverged` is a result."""
-        return not any(s in FAILED_OUTCOMES for c in self.cells for s in c.outcomes.values())
+        """No allocator in any cell failed to fly (error, crashed, timeout); `diverged` and `failed`
+        (too many failed steps) are results."""
+        return not any(s in NOT_FLOWN_OUTCOMES for c in self.cells for s in c.outcomes.values())
 
 
 def _sweep_index(spec: SweepSpec, cells: list[Cell], attainable: dict[int, dict]) -> dict[str, Any]:
@@ -1189,13 +1223,11 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
         problems.append("--scheduler is only used with --executor dask")
     if problems:
         raise SweepError(problems)
-    spec = load_sweep(path)
+    spec, cells, scenarios = prepare(path)      # raises before anything runs
     if baseline is not None and baseline not in spec.allocators:
         raise SweepError([f"--baseline: {baseline!r} is not one of the sweep's allocators "
                           f"({', '.join(spec.allocators)})"], str(spec.path))
     baseline = baseline or spec.baseline or spec.allocators[0]
-    cells = expand(spec)
-    scenarios = validate(spec, cells)            # raises before anything runs
     out = Path(out) if out is not None else Path("results") / f"sweep-{spec.name}"
     index_path = out / "sweep.json"
     if out.exists() and any(out.iterdir()) and not index_path.exists():
@@ -1279,7 +1311,8 @@ def collect(out: Path, index: dict[str, Any] | None = None):
 
     Columns: cell, variant, seed, [sample], one per parameter (grid and random keys, faults),
     allocator, outcome, message, every metric (DESIGN §7 order), and attainable_* for fault sweeps.
-    A cell without a folder (not flown yet) has outcome `missing`.
+    The outcome and message are the cell manifest's; an allocator the manifest does not list has
+    outcome `missing` and a message saying why (no folder: not flown yet; else interrupted).
     """
     import pandas as pd
 
@@ -1299,9 +1332,13 @@ def collect(out: Path, index: dict[str, Any] | None = None):
         folder = cell_folder(out, c["id"])
         try:
             allocs = read_manifest(folder).get("allocators", {})
+            absent = "not in the cell's manifest: the cell was interrupted before this allocator finished"
+        except ResultsError as exc:
+            allocs, absent = {}, "the cell was not flown (no results folder)" if not folder.exists() else str(exc)
+        try:                                 # no metrics.csv when no allocator of the cell flew
             metrics = read_metrics(folder)
         except ResultsError:
-            allocs, metrics = {}, pd.DataFrame(columns=["allocator", "metric", "value"])
+            metrics = pd.DataFrame(columns=["allocator", "metric", "value"])
         by_alloc = {a: dict(zip(g["metric"], g["value"])) for a, g in metrics.groupby("allocator", sort=False)}
         for a in index["allocators"]:
             row: dict[str, Any] = {"cell": c["id"], "variant": c["variant"], "seed": c["seed"]}
@@ -1313,7 +1350,7 @@ def collect(out: Path, index: dict[str, Any] | None = None):
             entry = allocs.get(a, {})
             row["allocator"] = a
             row["outcome"] = entry.get("outcome", "missing")
-            row["message"] = entry.get("message", "")
+            row["message"] = entry.get("message", "") if entry else absent
             values = by_alloc.get(a, {}) if row["outcome"] in FINISHED_OUTCOMES else {}
             for m, v in values.items():
                 if m not in seen_metrics:
@@ -1339,9 +1376,23 @@ def _t_quantile(q: float, dof: int) -> float:
     return float(stdtrit(dof, q))
 
 
-def t_interval(values, confidence: float = CONFIDENCE) -> tuple[float, float, float, int]:
-    """(mean, low, high, n) of the finite values: mean +- t(1 - a/2, n - 1) s / sqrt(n); NaN bounds
-    for n < 2 (a single value has no interval), all NaN for n = 0."""
+def metric_range(metric: str) -> tuple[float, float]:
+    """The values a metric of metrics.UNITS can take: [0, 1] for saturation_fraction, any value for
+    cost_gap_rel_max ((J(f) - J*) / max(1, |J*|) rounds below 0 at the optimum), [0, inf) for every
+    other (norms, sums of magnitudes, counts, times)."""
+    if metric == "saturation_fraction":
+        return 0.0, 1.0
+    if metric == "cost_gap_rel_max":
+        return -math.inf, math.inf
+    return 0.0, math.inf
+
+
+def t_interval(values, confidence: float = CONFIDENCE,
+               bounds: tuple[float, float] = (-math.inf, math.inf)) -> tuple[float, float, float, int]:
+    """(mean, low, high, n) of the finite values: mean +- t(1 - a/2, n - 1) s / sqrt(n), clipped to
+    `bounds` (the range of the quantity: a mean cannot lie outside it); NaN bounds for
+    n < MIN_N_INTERVAL (two values give t(0.975, 1) = 12.7 s / sqrt(2): no usable interval), all NaN
+    for n = 0."""
     import numpy as np
 
     x = np.asarray([v for v in values if v is not None], dtype=float)
@@ -1350,10 +1401,10 @@ def t_interval(values, confidence: float = CONFIDENCE) -> tuple[float, float, fl
     if n == 0:
         return math.nan, math.nan, math.nan, 0
     mean = float(x.mean())
-    if n < 2:
+    if n < MIN_N_INTERVAL:
         return mean, math.nan, math.nan, n
     half = float(_t_quantile(0.5 + confidence / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
-    return mean, mean - half, mean + half, n
+    return mean, max(mean - half, bounds[0]), min(mean + half, bounds[1]), n
 
 
 def _points(index: dict) -> list[tuple]:
@@ -1373,8 +1424,9 @@ def _point_of(index: dict) -> dict[str, str]:
 
 def summarize(df, index: dict, baseline: str | None):
     """Tidy aggregates: kind (mean | diff | degradation), the point keys, allocator, metric,
-    n, mean, ci_low, ci_high (95 % t-interval over the replicates); `_point` is the grid point's
-    JSON key (dropped from summary.csv). Only completed flights count: n says how many entered."""
+    n, mean, ci_low, ci_high (95 % t-interval over the replicates, the means' clipped to the
+    metric's range); `_point` is the grid point's JSON key (dropped from summary.csv). Only
+    completed flights count: n says how many entered."""
     import pandas as pd
 
     point_keys = index["point_keys"]
@@ -1387,7 +1439,8 @@ def summarize(df, index: dict, baseline: str | None):
     rows = []
 
     def add(kind, point, allocator, metric, values):
-        mean, lo, hi, n = t_interval(values)
+        signed = (-math.inf, math.inf)       # differences take either sign
+        mean, lo, hi, n = t_interval(values, bounds=metric_range(metric) if kind == "mean" else signed)
         rows.append({"kind": kind, **dict(zip(point_keys, point)), "allocator": allocator, "metric": metric,
                      "n": n, "mean": mean, "ci_low": lo, "ci_high": hi,
                      "_point": json.dumps(point, default=str)})
@@ -1440,11 +1493,15 @@ def _interval_text(mean: float, lo: float, hi: float, n: int, signed: bool = Fal
         return ("+" + s) if signed and x > 0 else s
 
     if math.isnan(lo):
-        return f(mean) + (" (n=1)" if n == 1 else "")
+        return f"{f(mean)} ({_too_few(n)})"
     text = f"{f(mean)} [{f(lo)}, {f(hi)}]"
     if signed and (lo > 0 or hi < 0):
         text = f"**{text}**"
     return text
+
+
+def _too_few(n: int) -> str:
+    return f"n = {n}: no interval"
 
 
 def _slug(key: str) -> str:
@@ -1455,69 +1512,117 @@ def _numeric(values: Sequence[Any]) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
-def _plot_parameter(df, index: dict, key: str, metrics: list[str], path: Path) -> Path:
+# Units of the scenario keys a sweep varies, by the key's last name (docs/scenario-format.md); keys
+# ending in _deg are degrees; the others (model_error, iteration caps, weights) are dimensionless.
+PARAMETER_UNITS = {"speed": "m/s", "vertical_speed": "m/s", "duration": "s", "ramp_time": "s", "period": "s",
+                   "segment_time": "s", "dt": "s", "time_constant": "s", "time": "s", "radius": "m",
+                   "min_thrust": "N", "max_thrust": "N", "mass": "kg", "buoyancy": "N", "volume": "m³",
+                   "gravity": "m/s²", "water_density": "kg/m³", "natural_frequency": "rad/s",
+                   "integral_gain": "1/s³"}
+
+
+def parameter_label(key: str) -> str:
+    """Axis label of a swept parameter: 'current.speed [m/s]', 'fault case'."""
+    if key == "faults":
+        return "fault case"
+    name = parse_key(key)[-1][0]
+    unit = "deg" if name.endswith("_deg") else PARAMETER_UNITS.get(name, "")
+    return f"{key} [{unit}]" if unit else key
+
+
+def parameter_figure(df, index: dict, key: str, metrics: list[str]):
+    """Every metric of sweep.csv rows `df` against the swept parameter `key`, one line per allocator:
+    the mean over the completed cells at each value with its 95 % t-interval as a band (clipped to
+    the metric's range), the values themselves where n < MIN_N_INTERVAL (no band, noted in the
+    panel), and an x at the foot of the panel with the count of the allocator's cells at that value
+    that did not complete (not in the mean). A random parameter: every completed cell as a point."""
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.transforms import blended_transform_factory
 
     from .compare import pretty_unit
     from .metrics import UNITS
     from .report import allocator_style
-    from .results import atomic_write
 
     cols = 2 if len(metrics) > 1 else 1
     rows = math.ceil(len(metrics) / cols)
-    fig = Figure(figsize=(6.2 * cols, 3.6 * rows + 0.6), dpi=110, layout="constrained")
+    fig = Figure(figsize=(6.2 * cols, 3.6 * rows + 0.8), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     values_of = {c["id"]: c["params"].get(key) for c in index["cells"]}
     is_random = key in index.get("random", {})
     if is_random:
-        xs = None
+        xs: list = []
+        pos_of = {cid: float(v) for cid, v in values_of.items()}
     else:
-        xs = index["grid"][key] if key in index["grid"] else []
-        if key == "faults":
-            xs = list(dict.fromkeys(c["params"]["faults"] for c in index["cells"]))
-    numeric = xs is not None and _numeric(xs)
+        xs = list(dict.fromkeys(values_of.values())) if key == "faults" else index["grid"][key]
+        at = {json.dumps(v, default=str): float(v) if _numeric(xs) else float(i) for i, v in enumerate(xs)}
+        pos_of = {cid: at[json.dumps(v, default=str)] for cid, v in values_of.items()}
+    cell_pos = df["cell"].map(pos_of)
+    ok = df["outcome"] == "completed"
+    allocators = index["allocators"]
     for ax, m in zip(axes, metrics):
-        for a in index["allocators"]:
+        few: set[int] = set()
+        foot = blended_transform_factory(ax.transData, ax.transAxes)
+        for i, a in enumerate(allocators):
             style = allocator_style(a)
-            ga = df[df["allocator"] == a]
+            mine = df["allocator"] == a
+            done = df[mine & ok]
             if is_random:
-                x = ga["cell"].map(values_of).astype(float)
-                ax.scatter(x, ga[m], s=14, color=style["color"], label=a, alpha=0.8)
-                continue
-            means, los, his = [], [], []
-            keys = ga["cell"].map(lambda c: json.dumps(values_of[c], default=str))
-            for v in xs:
-                sel = ga[keys == json.dumps(v, default=str)]
-                mean, lo, hi, _ = t_interval(sel[m].tolist())
-                means.append(mean)
-                los.append(lo)
-                his.append(hi)
-            pos = np.asarray(xs, dtype=float) if numeric else np.arange(len(xs))
-            ax.plot(pos, means, marker="o", ms=3.5, label=a, color=style["color"], linestyle=style["linestyle"],
-                    lw=1.4)
-            ax.fill_between(pos, np.asarray(los, dtype=float), np.asarray(his, dtype=float),
-                            color=style["color"], alpha=0.18, lw=0)
+                ax.scatter(cell_pos[mine & ok], done[m], s=14, color=style["color"], alpha=0.8)
+            else:
+                groups = dict(list(done.groupby(cell_pos[mine & ok])))
+                pos = sorted(set(pos_of.values()))
+                stats = []                          # (mean, low, high) per value; NaN: nothing completed
+                for p in pos:
+                    values = groups[p][m].tolist() if p in groups else []
+                    mean, lo, hi, n = t_interval(values, bounds=metric_range(m))
+                    stats.append((mean, lo, hi))
+                    if 0 < n < MIN_N_INTERVAL:
+                        few.add(n)
+                        ax.scatter([p] * len(values), values, s=12, facecolors="none", edgecolors=style["color"],
+                                   lw=0.8)
+                means, los, his = (np.asarray(col, dtype=float) for col in zip(*stats))
+                ax.plot(pos, means, marker="o", ms=3.5, color=style["color"], linestyle=style["linestyle"], lw=1.4)
+                ax.fill_between(pos, los, his, color=style["color"], alpha=0.18, lw=0)
+            bad = Counter(cell_pos[mine & ~ok])
+            y = 0.04 + 0.07 * i
+            for p, k in sorted(bad.items()):
+                ax.plot([p], [y], marker="x", ms=5, mew=1.2, ls="none", color=style["color"], transform=foot)
+                ax.annotate(str(k), (p, y), xycoords=foot, xytext=(4, 0), textcoords="offset points",
+                            fontsize=6.5, va="center", color=style["color"])
+        if few:
+            ax.text(0.01, 0.98, "; ".join(_too_few(n) for n in sorted(few)) + " (the values are shown)",
+                    transform=ax.transAxes, fontsize=6.5, va="top", color="0.3")
         unit = pretty_unit(UNITS.get(m, ""))
         ax.set_title(m, fontsize=9)
         ax.set_ylabel(f"{m} [{unit}]" if unit else m, fontsize=8)
-        ax.set_xlabel(key, fontsize=8)
+        ax.set_xlabel(parameter_label(key), fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, alpha=0.3)
-        if xs is not None and not numeric:
+        if xs and not _numeric(xs):
             ax.set_xticks(np.arange(len(xs)))
             ax.set_xticklabels([_show(v) for v in xs], rotation=90 if len(xs) > 6 else 0, fontsize=6)
     for ax in axes[len(metrics):]:
         ax.set_visible(False)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 6), fontsize=8,
+    handles = []
+    for a in allocators:
+        style = allocator_style(a)
+        mine = df["allocator"] == a
+        k = int((mine & ~ok).sum())
+        label = a + (f" ({k} of {int(mine.sum())} cells not completed)" if k else "")
+        handles.append(Line2D([], [], color=style["color"], linestyle="none" if is_random else style["linestyle"],
+                              marker="o", ms=3.5, label=label))
+    if (~ok).any():
+        handles.append(Line2D([], [], color="0.3", marker="x", ls="none", label="x k: k cells not completed "
+                              "at that value (diverged, failed, error, ...), not in the mean"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8,
                title="allocator", title_fontsize=8)
-    what = "each cell" if is_random else "mean and 95 % CI over the replicates"
+    what = "each completed cell" if is_random else "mean and 95 % CI over the completed cells"
     fig.suptitle(f"{index['name']}: metrics vs {key} ({what})", fontsize=10)
-    atomic_write(path, lambda p: fig.savefig(p, format="png"))
-    return path
+    return fig
 
 
 def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str, Any]:
@@ -1540,13 +1645,12 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
 
     metrics = [m for m in index["metrics"] if m in df.columns]
     point_keys = index["point_keys"]
-    completed = df.copy()             # as the tables: a diverged flight's metrics are left out
-    completed.loc[completed["outcome"] != "completed", metrics] = float("nan")
     figures = []
     for key in index["swept"]:
         if metrics:
-            figures.append(_plot_parameter(completed, index, key, metrics[:PLOT_METRICS_MAX],
-                                           out / "figures" / f"{_slug(key)}.png"))
+            fig = parameter_figure(df, index, key, metrics[:PLOT_METRICS_MAX])
+            figures.append(out / "figures" / f"{_slug(key)}.png")
+            atomic_write(figures[-1], lambda p: fig.savefig(p, format="png"))
 
     cells = index["cells"]
     last = index.get("last_run", {})
@@ -1564,7 +1668,9 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
                  if index.get("random_samples") else ""),
               f"- replicates per grid point: {replicates} (seeds"
               + (" x random samples" if index.get("random_samples") else "") + "); "
-              "intervals are 95 % t-intervals over them"]
+              f"intervals are 95 % t-intervals over the completed ones, clipped to the metric's range (>= 0; "
+              f"saturation_fraction <= 1); none for n < {MIN_N_INTERVAL}; cells not completed (diverged, failed, "
+              "error, ...) are not in any mean and are counted in the column *not completed*"]
     fixed = {k: v[0] for k, v in index["grid"].items() if len(v) == 1}
     if fixed:
         lines.append("- fixed settings: " + ", ".join(f"`{k}` = {_show(v)}" for k, v in fixed.items()))
@@ -1589,7 +1695,7 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
 
     # outcomes
     lines += ["## Outcomes", ""]
-    outcome_names = ["completed", "diverged", "error", "crashed", "timeout", "missing"]
+    outcome_names = ["completed", "diverged", "failed", "error", "crashed", "timeout", "missing"]
     counts = df.groupby(["allocator", "outcome"]).size()
     present = [o for o in outcome_names if o in set(df["outcome"])]
     rows = [[a] + [str(int(counts.get((a, o), 0))) for o in present] for a in index["allocators"]]
@@ -1619,17 +1725,32 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
     def interval(r, signed=False) -> str:
         return _interval_text(r["mean"], r["ci_low"], r["ci_high"], r["n"], signed) if r is not None else "–"
 
+    keyed = df.assign(_point=df["cell"].map(_point_of(index)))
+    by_point = {jp: g for jp, g in keyed.groupby("_point", sort=False)}
+
+    def not_completed(point: tuple) -> str:
+        """'admm: 1 diverged, 1 failed; wls: 2 timeout' for the cells of a grid point that did not complete."""
+        g = by_point.get(json.dumps(point, default=str))
+        bad = g[g["outcome"] != "completed"] if g is not None else df.iloc[:0]
+        parts = []
+        for a in index["allocators"]:
+            counts = bad.loc[bad["allocator"] == a, "outcome"].value_counts(sort=False)
+            if len(counts):
+                parts.append(f"{a}: " + ", ".join(f"{n} {o}" for o, n in counts.items()))
+        return "; ".join(parts) or "–"
+
     others = [a for a in index["allocators"] if a != baseline]
     for m in metrics:
         unit = pretty_unit(UNITS.get(m, ""))
         lines += [f"## {m}" + (f" [{unit}]" if unit else ""), "",
-                  "Mean [95 % CI] over the replicates" + (" (timing: machine-dependent)" if is_timing(m) else "")
+                  "Mean [95 % CI] over the completed replicates"
+                  + (" (timing: machine-dependent)" if is_timing(m) else "")
                   + ".", ""]
         t = table("mean", m)
         rows = [point_cells(p) + [interval(t.get(json.dumps(p, default=str), {}).get(a))
-                                  for a in index["allocators"]] for p in points]
-        lines += [markdown_table([*header_points, *index["allocators"]], rows,
-                                 ["l"] * len(header_points) + ["r"] * len(index["allocators"])), ""]
+                                  for a in index["allocators"]] + [not_completed(p)] for p in points]
+        lines += [markdown_table([*header_points, *index["allocators"], "not completed"], rows,
+                                 ["l"] * len(header_points) + ["r"] * len(index["allocators"]) + ["l"]), ""]
         if others:
             t = table("diff", m)
             rows = [point_cells(p) + [interval(t.get(json.dumps(p, default=str), {}).get(a), True) for a in others]
@@ -1651,13 +1772,11 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
                   + (f"; Δ {track} = case − no fault, paired on the seed and the other parameters, "
                      "mean [95 % CI] (bold: the interval excludes 0)" if deg else "")
                   + "; and the flights that did not complete.", ""]
-        pk = _point_of(index)
-        keyed = df.assign(_point=df["cell"].map(pk))
         rows = []
         for p in points:
             jp = json.dumps(p, default=str)
-            g = keyed[keyed["_point"] == jp]
-            if g.empty:
+            g = by_point.get(jp)
+            if g is None:
                 continue
             r = g.iloc[0]
             row = point_cells(p) + [fmt_number(r["attainable_rank"])]
@@ -1666,10 +1785,7 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
                 is_ref = dict(zip(point_keys, p)).get("faults") == NO_FAULT
                 row += ["(reference)" if is_ref else interval(deg.get(jp, {}).get(a), True)
                         for a in index["allocators"]]
-            not_ok = g[g["outcome"] != "completed"]
-            row.append(", ".join(f"{a}: {n} {o}" for (a, o), n in not_ok.groupby(["allocator", "outcome"]).size()
-                                 .items()) or "–")
-            rows.append(row)
+            rows.append(row + [not_completed(p)])
         head = [*point_keys, "rank", *DOFS] + ([f"Δ {track} {a}" for a in index["allocators"]] if deg else [])
         lines += [markdown_table(head + ["not completed"], rows), ""]
 
@@ -1678,11 +1794,17 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
         for key, fig in zip(index["swept"], figures):
             rest = [k for k in index["swept"] if k != key]
             if key in index.get("random", {}):
-                cap = f"Every cell's value against its draw of `{key}`, one colour per allocator."
+                cap = f"Every completed cell's value against its draw of `{key}`, one colour per allocator."
             else:
-                cap = (f"Mean over the cells at each value of `{key}` with its 95 % t-interval (band), one line "
-                       "per allocator" + (f"; pooled over {', '.join(f'`{k}`' for k in rest)} and the seeds"
-                                          if rest else "; over the seeds") + "; completed flights only.")
+                cap = (f"Mean over the completed cells at each value of `{key}` with its 95 % t-interval (band, "
+                       "clipped to the metric's range), one line per allocator"
+                       + (f"; pooled over {', '.join(f'`{k}`' for k in rest)} and the seeds" if rest
+                          else "; over the seeds")
+                       + f". Where fewer than {MIN_N_INTERVAL} cells completed the values are drawn, without a "
+                       "band (noted in the panel).")
+            left_out = "not drawn" if key in index.get("random", {}) else "not in the mean"
+            cap += (" An x at the foot of a panel counts the allocator's cells at that value that did not "
+                    f"complete (diverged, failed, error, ...): they are {left_out}.")
             lines += [f"### {key}", "", f"![{key}](figures/{fig.name})", "", cap, ""]
     lines += ["## Files", "",
               "`sweep.csv`: one row per (cell, allocator), parameters, outcome and every metric; `summary.csv`: "
@@ -1695,6 +1817,7 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
 
 
 __all__ = ["SweepError", "SweepSpec", "SweepResult", "Cell", "CellOutcome", "load_sweep", "expand", "validate",
+           "prepare", "describe", "is_sweep_file", "metric_range", "parameter_figure", "parameter_label",
            "sample_random", "fault_cases", "run_cell", "run_cell_isolated", "write_cell", "cell_complete",
            "run_sweep", "collect", "summarize", "t_interval", "write_sweep_report", "dump_toml", "set_key",
            "parse_key", "attainable_extremes", "is_timing", "EXECUTORS", "DEFAULT_METRICS"]
