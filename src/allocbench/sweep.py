@@ -1,4 +1,4 @@
-"""Parameter sweeps (`allocbench sweep`, issue 9): Monte Carlo over currents, faults, seeds and
+"""Parameter sweeps (`allocbench sweep`): Monte Carlo over currents, faults, seeds and
 settings, on a local process pool or on a Dask cluster, with the same results either way.
 
 A sweep file (TOML, `schema = 1`, docs/sweeps.md) names a scenario and edits it: `[grid]` maps
@@ -9,7 +9,7 @@ point), `[[faults]]` generators add thruster faults (`none`, every `single_thrus
 controller's `model_error`: with `model_error = 0` every seed flies the same flight).
 
   variant = grid point x random sample x fault case      (the scenario's TOML dict, edited)
-  cell    = variant x seed, flown once per allocator     -> <out>/cells/<cell id>/ (DESIGN §8)
+  cell    = variant x seed, flown once per allocator     -> <out>/cells/<cell id>/ (a results folder)
 
 Every cell is built by editing the scenario's TOML dict and validated with parse_scenario (and the
 runner's resource limit) before anything runs; invalid cells raise SweepError naming their
@@ -811,7 +811,7 @@ def cell_folder(out: Path, cell_id: str) -> Path:
 
 
 def write_cell(out: Path, cell: Cell, result: dict[str, Any], command: list[str] | None = None) -> Path:
-    """Write one cell's results folder (DESIGN §8) from run_cell's result, as runner.fly does:
+    """Write one cell's results folder (results.RunWriter) from run_cell's result, as runner.fly does:
     authority notes appended to every outcome message, failures recorded in the manifest."""
     import pandas as pd  # noqa: F401  (timeseries are DataFrames)
 
@@ -1310,7 +1310,7 @@ def collect(out: Path, index: dict[str, Any] | None = None):
     """The sweep.csv table: one row per (cell, allocator), from the cell folders.
 
     Columns: cell, variant, seed, [sample], one per parameter (grid and random keys, faults),
-    allocator, outcome, message, every metric (DESIGN §7 order), and attainable_* for fault sweeps.
+    allocator, outcome, message, every metric (metrics.UNITS order), and attainable_* for fault sweeps.
     The outcome and message are the cell manifest's; an allocator the manifest does not list has
     outcome `missing` and a message saying why (no folder: not flown yet; else interrupted).
     """
