@@ -201,3 +201,19 @@ def test_sweep_dry_run_lists_the_cells_and_flies_nothing(tmp_path, capsys):
     assert (code, stdout) == (2, "")
     assert stderr.splitlines() == [f"error: {bad}: cell 0000-s* (the only variant): current.speed: must be >= 0, "
                                    "got -1.0"]
+
+
+def test_a_random_choice_of_words_is_plotted_as_categories(tmp_path):
+    """A `choice` of strings used to stop the report (float('fixed')); its values are now the ticks."""
+    body = FAKE.replace("[grid]", '[random]\nsamples = 2\nseed = 1\n"trajectory.heading" = '
+                        '{ choice = ["fixed", "tangent"] }\n[grid]')
+    spec = sweep.load_sweep(_write_sweep(tmp_path / "spec", body))
+    results = {c.id: {"pinv": _ok(0.1 + c.sample), "wls": _ok(0.2)} for c in sweep.expand(spec)}
+    out = _fake_sweep(tmp_path / "fake", body, results)
+    figures = sweep.write_sweep_report(out)["figures"]
+    assert [f.name for f in figures] == ["current_speed.png", "trajectory_heading.png"]
+    index = sweep.read_index(out)
+    heading = [c["params"]["trajectory.heading"] for c in index["cells"]]
+    fig = sweep.parameter_figure(sweep.collect(out, index), index, "trajectory.heading", ["position_rmse_m"])
+    assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == list(dict.fromkeys(heading))
+    assert fig.axes[0].get_xlabel() == "trajectory.heading"

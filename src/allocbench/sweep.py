@@ -1553,11 +1553,12 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     values_of = {c["id"]: c["params"].get(key) for c in index["cells"]}
     is_random = key in index.get("random", {})
-    if is_random:
+    if is_random and _numeric(list(values_of.values())):
         xs: list = []
         pos_of = {cid: float(v) for cid, v in values_of.items()}
-    else:
-        xs = list(dict.fromkeys(values_of.values())) if key == "faults" else index["grid"][key]
+    else:                   # grid values in file order; fault cases and random choices as they come
+        xs = index["grid"][key] if key in index["grid"] else list(
+            {json.dumps(v, default=str): v for v in values_of.values()}.values())
         at = {json.dumps(v, default=str): float(v) if _numeric(xs) else float(i) for i, v in enumerate(xs)}
         pos_of = {cid: at[json.dumps(v, default=str)] for cid, v in values_of.items()}
     cell_pos = df["cell"].map(pos_of)
