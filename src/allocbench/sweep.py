@@ -1424,7 +1424,7 @@ def _point_of(index: dict) -> dict[str, str]:
 
 def summarize(df, index: dict, baseline: str | None):
     """Tidy aggregates: kind (mean | diff | degradation), the point keys, allocator, metric,
-    n, mean, ci_low, ci_high (95 % t-interval over the replicates, the means' clipped to the
+    n, mean, ci_low, ci_high (95 % t-interval over the replicates; for kind mean clipped to the
     metric's range); `_point` is the grid point's JSON key (dropped from summary.csv). Only
     completed flights count: n says how many entered."""
     import pandas as pd
@@ -1617,8 +1617,9 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
         handles.append(Line2D([], [], color=style["color"], linestyle="none" if is_random else style["linestyle"],
                               marker="o", ms=3.5, label=label))
     if (~ok).any():
+        left_out = "not drawn" if is_random else "not in the mean"
         handles.append(Line2D([], [], color="0.3", marker="x", ls="none", label="x k: k cells not completed "
-                              "at that value (diverged, failed, error, ...), not in the mean"))
+                              f"at that value (diverged, failed, error, ...), {left_out}"))
     fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8,
                title="allocator", title_fontsize=8)
     what = "each completed cell" if is_random else "mean and 95 % CI over the completed cells"
