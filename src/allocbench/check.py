@@ -44,13 +44,12 @@ from typing import Any, Callable, Iterable, Sequence
 
 from .compare import DIRECTION, _expand, fmt_number, markdown_table, pretty_unit
 from .metrics import UNITS
-from .results import ResultsError, read_manifest, read_metrics
+from .results import WITH_DATA, ResultsError, read_manifest, read_metrics
 
 TOLERANCES_FILE = "tolerances.toml"
 GROUPS = ("accuracy", "timing", "not_compared")
 ACCURACY_KEYS = ("rel", "abs", "gate")
 TIMING_KEYS = ("factor", "gate")
-HAS_METRICS = ("completed", "diverged")       # outcomes whose metrics are in metrics.csv
 
 # Finding.status values
 REGRESSION, WARNING, IMPROVEMENT, OK, NEW = "regression", "warning", "improvement", "ok", "new"
@@ -270,7 +269,7 @@ def load_run(folder: Path) -> RunData:
         cal = float(cal) if cal is not None else None
     except (TypeError, ValueError):
         raise ResultsError(f"{folder}/manifest.json: calibration_ns is not a number: {cal!r}") from None
-    with_metrics = [a for a, e in allocators.items() if isinstance(e, dict) and e.get("outcome") in HAS_METRICS]
+    with_metrics = [a for a, e in allocators.items() if isinstance(e, dict) and e.get("outcome") in WITH_DATA]
     metrics: dict[str, dict[str, float]] = {}
     units: dict[str, str] = {}
     if with_metrics or (folder / "metrics.csv").exists():

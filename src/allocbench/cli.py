@@ -316,33 +316,58 @@ def _interrupted(folder: Path, names: list[str]) -> str:
             f"resume with: allocbench {shlex.join(args)}")
 
 
+def _sweep_problems(exc) -> list[str]:
+    """A SweepError's problems, one line each, prefixed with its file."""
+    return [f"{exc.source}: {p}" if exc.source else p for p in exc.problems]
+
+
 @app.command()
-def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
+def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario or sweep TOML files."),
              plugins: bool = typer.Option(False, "--plugins",
                                           help="Import the plug-in allocators (module:Class) the files name "
                                                "and check them (module, class, options).")) -> None:
-    """Check scenario files: print every problem (exit 2) or a one-line summary per file."""
+    """Check scenario and sweep files: print every problem (exit 2) or a one-line summary per file.
+
+    A file with a top-level `scenario` key is a sweep file: its scenario and every cell are checked."""
     import warnings
 
+    from .sweep import SweepError, describe, is_sweep_file, prepare
     from .thrusters import DOF_NAMES, summary
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        loaded = _load(scenarios)
-    checked = [_plugin_check(sc, plugins) for sc in loaded]
-    problems = [p for _, found in checked for p in found]
-    if problems:
-        raise InputError(problems)
-    for path, sc, (plugin_note, _) in zip(scenarios, loaded, checked):
+    lines, problems, notices = [], [], []
+    for path in scenarios:
+        try:
+            if is_sweep_file(path):
+                spec, cells, _ = prepare(path)
+                lines.append(f"{path}: ok, {describe(spec, cells)}")
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                (sc,) = _load([path])
+        except SweepError as exc:
+            problems += _sweep_problems(exc)
+            continue
+        except InputError as exc:
+            problems += exc.problems
+            continue
+        plugin_note, found = _plugin_check(sc, plugins)
+        if found:
+            problems += found
+            continue
         s = summary(sc)
         att = s["attainable"]
         axes = " ".join(f"{d}[{_fmt(lo)},{_fmt(hi)}]" for d, (lo, hi) in zip(DOF_NAMES, att))
         line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
         if s["uncontrollable"]:
             line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
-        out.print(line + plugin_note, highlight=False, soft_wrap=True)
-        for notice in sc.plausibility_warnings:
-            err.print(_tagged("warning:", "yellow", f"{path}: {notice}"), highlight=False, soft_wrap=True)
+        lines.append(line + plugin_note)
+        notices += [f"{path}: {notice}" for notice in sc.plausibility_warnings]
+    if problems:
+        raise InputError(problems)
+    for line in lines:
+        out.print(line, highlight=False, soft_wrap=True)
+    for notice in notices:
+        err.print(_tagged("warning:", "yellow", notice), highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -639,11 +664,25 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
                                                      help="Allocator of the paired differences "
                                                           "(default: the file's, else the first)."),
               timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
+              dry_run: bool = typer.Option(False, "--dry-run",
+                                           help="Validate, list the cells (id and parameters, one per line) "
+                                                "and exit without flying or writing anything."),
               quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
-    from .sweep import SweepError, run_sweep
+    from .sweep import SweepError, describe, prepare, run_sweep
+
+    if dry_run:
+        try:
+            spec, cells, _ = prepare(sweep_file)
+        except SweepError as exc:
+            raise InputError(_sweep_problems(exc))
+        for c in cells:
+            out.print(f"{c.id}  {c.label()}", highlight=False, soft_wrap=True)
+        err.print(f"{sweep_file}: {describe(spec, cells)}; --dry-run: nothing flown", highlight=False,
+                  soft_wrap=True)
+        raise typer.Exit(EXIT_OK)
 
     progress = _progress(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
@@ -663,7 +702,7 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
                                resume=resume, baseline=baseline, progress=on_progress, timeout=timeout,
                                command=sys.argv)
     except SweepError as exc:
-        raise InputError([f"{exc.source}: {p}" if exc.source else p for p in exc.problems])
+        raise InputError(_sweep_problems(exc))
     for n in result.notes:
         err.print(f"note: {n}", highlight=False, soft_wrap=True)
     out.print(f"{result.name}: {len(result.ran)} cells flown in {result.wall_s:.1f} s "

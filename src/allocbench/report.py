@@ -49,7 +49,7 @@ import pandas as pd
 from .compare import fmt_number as _fmt
 from .compare import markdown_table, pretty_unit
 from .metrics import UNITS, columns
-from .results import (ResultsError, atomic_write, atomic_write_text, file_stem, read_manifest,
+from .results import (WITH_DATA, ResultsError, atomic_write, atomic_write_text, file_stem, read_manifest,
                       read_metrics, read_scenario, read_timeseries)
 
 HISTORY_MAX = 6
@@ -236,7 +236,7 @@ def load_report_data(folder: Path) -> ReportData:
         path = folder / "timeseries" / f"{file_stem(name)}.parquet"
         outcome = manifest.get("allocators", {}).get(name, {}).get("outcome")
         if not path.exists():
-            if outcome in ("completed", "diverged"):
+            if outcome in WITH_DATA:
                 data.notes[name] = "timeseries file missing"
             continue
         try:
