@@ -51,8 +51,8 @@ BATCH_TARGET = ("pinv", "pinv-scaled", "pinv-redistributed", "admm")   # "batch 
 
 
 def load_problem():
-    from allocbench.scenario import load_scenario
-    from allocbench.thrusters import allocation_problem
+    from allocbench.model.scenario import load_scenario
+    from allocbench.model.thrusters import allocation_problem
 
     return allocation_problem(load_scenario(SCENARIO))
 
@@ -240,7 +240,7 @@ def profile(problem, name, steps):
     a = make_allocator(name, problem) if name != "reference" else None
     pr = cProfile.Profile()
     if a is None:
-        from allocbench.allocators.reference import reference_solutions
+        from allocbench.allocators.exact import reference_solutions
         taus = np.array(rows)
         pr.enable()
         reference_solutions(problem, taus)

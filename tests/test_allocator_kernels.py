@@ -26,7 +26,7 @@ import pytest
 from allocbench.allocators import AllocationProblem, make_allocator
 from allocbench.allocators.active_set import compiled_kernels
 from allocbench.allocators.base import Allocation, new_allocation
-from allocbench.allocators.reference import (KKT_ACCEPT, _reference_solutions_stepwise, kkt_residual,
+from allocbench.allocators.exact import (KKT_ACCEPT, _reference_solutions_stepwise, kkt_residual,
                                              kkt_residuals, optimality, reference_solutions)
 from test_allocators_classic import (bluerov2, inside_taus, outside_taus, random_geometry,
                                      smooth_taus)
@@ -260,7 +260,7 @@ def test_fast_allocation_constructor():
 
 def test_allocator_modules_do_not_import_numba():
     code = ("import sys; import allocbench.cli; import allocbench.allocators.registry as r; "
-            "r.specs(); import allocbench.allocators.reference; "
+            "r.specs(); import allocbench.allocators.exact; "
             "bad = [m for m in sys.modules if m.startswith('allocbench.allocators.kernels')]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)

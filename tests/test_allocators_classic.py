@@ -19,7 +19,7 @@ from allocbench.allocators.active_set import WLSAllocator
 from allocbench.allocators.pseudoinverse import (PseudoinverseAllocator,
                                                  RedistributedPseudoinverseAllocator,
                                                  ScaledPseudoinverseAllocator)
-from allocbench.allocators.reference import (kkt_residual, optimality, reference_solutions,
+from allocbench.allocators.exact import (kkt_residual, optimality, reference_solutions,
                                              solve_reference)
 
 S = 0.70710678

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from allocbench.allocators import STATUSES, AllocationProblem, AllocatorError, make_allocator
-from allocbench.allocators.reference import solve_reference
+from allocbench.allocators.exact import solve_reference
 from allocbench.allocators.registry import availability, specs
 from allocbench.allocators.settings import BoxFinish, solver_settings
 

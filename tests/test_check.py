@@ -21,7 +21,7 @@ from allocbench import cli
 from allocbench.check import (REGRESSION, AccuracyTolerance, TimingTolerance, ToleranceError, check,
                               compare_accuracy, compare_timing, default_tolerances, load_tolerances,
                               markdown_report, parse_tolerances, rerun_baseline, update_baseline)
-from allocbench.metrics import UNITS
+from allocbench.sim.metrics import UNITS
 from allocbench.results import ResultsError
 
 from conftest import CIRCLE, dump_toml, short
@@ -36,8 +36,8 @@ SCENARIO = "check-circle"
 @pytest.fixture(scope="module")
 def baseline_root(tmp_path_factory) -> Path:
     """results/<scenario>/ of a real 2 s flight with three fast allocators (flown once)."""
-    from allocbench.runner import fly
-    from allocbench.scenario import parse_scenario
+    from allocbench.execution.runner import fly
+    from allocbench.model.scenario import parse_scenario
 
     data = short(tomllib.loads(CIRCLE.read_text()), duration=2.0)
     data["name"] = SCENARIO

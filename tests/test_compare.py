@@ -10,9 +10,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.compare import (DIRECTION, SOLVE_TIME_SHIFT_US, aggregate_table, best_rows, compare_table, load_runs,
+from allocbench.analysis.compare import (DIRECTION, SOLVE_TIME_SHIFT_US, aggregate_table, best_rows, compare_table, load_runs,
                                 render, rich_tables, shifted_geometric_mean)
-from allocbench.metrics import UNITS
+from allocbench.sim.metrics import UNITS
 from allocbench.results import ResultsError
 
 ALLOCATORS = ("pinv", "admm", "tmp:plug")

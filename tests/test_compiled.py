@@ -14,10 +14,10 @@ import sys
 import numpy as np
 import pytest
 
-from allocbench import rotations as rot
+from allocbench.model import rotations as rot
 from allocbench.control import ComputedTorque
 from allocbench.dynamics import compiled, dh, plant, warm_up
-from allocbench.scenario import Vehicle
+from allocbench.model.scenario import Vehicle
 
 N_STATES = 200
 MAX_PITCH = math.radians(60.0)

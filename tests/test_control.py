@@ -10,8 +10,8 @@ import pytest
 import allocbench as ab
 from allocbench.control import ComputedTorque, Reference, euler_jacobian, euler_jacobian_dot, ramped_time
 from allocbench.dynamics.hydro import body_wrench_fossen
-from allocbench.rotations import rot_zyx
-from allocbench.scenario import Trajectory
+from allocbench.model.rotations import rot_zyx
+from allocbench.model.scenario import Trajectory
 
 TRAJECTORIES = [
     Trajectory(kind="helix", duration=40, radius=2.5, period=18, vertical_speed=0.1, heading="tangent",

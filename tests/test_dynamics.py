@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from allocbench import rotations as rot
+from allocbench.model import rotations as rot
 from allocbench.dynamics import dh, hydro, plant
-from allocbench.scenario import Vehicle
+from allocbench.model.scenario import Vehicle
 
 N_STATES = 60
 MAX_PITCH = math.radians(60.0)

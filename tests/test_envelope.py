@@ -10,9 +10,9 @@ import pytest
 from scipy.optimize import linprog
 
 import allocbench as ab
-from allocbench.envelope import (DEFAULT_PLANES, area, contains, degraded_box, envelopes, hull_polygon,
+from allocbench.analysis.envelope import (DEFAULT_PLANES, area, contains, degraded_box, envelopes, hull_polygon,
                                  parse_planes, plot_envelopes, projection_polygon, slice_polygon)
-from allocbench.thrusters import DOF_NAMES, ThrusterBank, configuration_matrix, thrust_limits
+from allocbench.model.thrusters import DOF_NAMES, ThrusterBank, configuration_matrix, thrust_limits
 from conftest import CIRCLE, dump_toml
 
 REL = 1e-9
@@ -167,7 +167,7 @@ def test_thruster_off_shrinks_and_stays_inside(heavy, circle_data):
     assert xy["degraded"]["area"] == pytest.approx(4 * 55 * 110, rel=REL)
     assert xy["degraded"]["area"] == pytest.approx(xy["nominal"]["area"] / 2, rel=REL)
     # and it equals the brute-force hull of the faulted box
-    Kd, lo, hi = degraded_box(K, f_min, f_max, res["thrusters"], [ab.scenario.Fault(5.0, "T1", "off")])
+    Kd, lo, hi = degraded_box(K, f_min, f_max, res["thrusters"], [ab.model.scenario.Fault(5.0, "T1", "off")])
     assert lo[0] == hi[0] == 0.0
     assert same_vertex_set(xy["degraded"]["projection"], hull_polygon(Kd, lo, hi, ("X", "Y")), 1e-7)
 
@@ -204,10 +204,10 @@ def test_degraded_box_matches_thruster_bank(heavy):
     """The degraded set contains every wrench the faulted ThrusterBank can produce, and its extreme
     points are produced by it (fault composition in file order, as the bank applies it)."""
     sc, K, f_min, f_max = heavy
-    faults = (ab.scenario.Fault(0.0, "T2", "efficiency", 0.5), ab.scenario.Fault(0.0, "T2", "stuck", 30.0),
-              ab.scenario.Fault(0.0, "T3", "efficiency", 0.5),
-              ab.scenario.Fault(0.0, "T5", "stuck", -20.0), ab.scenario.Fault(0.0, "T5", "efficiency", 0.5),
-              ab.scenario.Fault(0.0, "T6", "efficiency", 0.25), ab.scenario.Fault(0.0, "T7", "off"))
+    faults = (ab.model.scenario.Fault(0.0, "T2", "efficiency", 0.5), ab.model.scenario.Fault(0.0, "T2", "stuck", 30.0),
+              ab.model.scenario.Fault(0.0, "T3", "efficiency", 0.5),
+              ab.model.scenario.Fault(0.0, "T5", "stuck", -20.0), ab.model.scenario.Fault(0.0, "T5", "efficiency", 0.5),
+              ab.model.scenario.Fault(0.0, "T6", "efficiency", 0.25), ab.model.scenario.Fault(0.0, "T7", "off"))
     Kd, lo, hi = degraded_box(K, f_min, f_max, sc.thrusters.names, faults)
     assert lo[1] == hi[1] == 30.0 and lo[4] == hi[4] == -10.0 and lo[6] == hi[6] == 0.0
     bank = ThrusterBank(f_min, f_max, np.zeros(8), sc.thrusters.names, faults, 0.01)

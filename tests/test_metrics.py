@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.metrics import compute_metrics
-from allocbench.simulation import timeseries_columns
-from allocbench.thrusters import configuration_matrix
+from allocbench.sim.metrics import compute_metrics
+from allocbench.sim.loop import timeseries_columns
+from allocbench.model.thrusters import configuration_matrix
 
 
 def synthetic(circle) -> pd.DataFrame:

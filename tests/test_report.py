@@ -11,14 +11,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.compare import fmt_number
-from allocbench.metrics import compute_metrics
-from allocbench.report import (FIGURES, HISTORY_MAX, PALETTE, allocator_style, history_subset,
+from allocbench.analysis.compare import fmt_number
+from allocbench.sim.metrics import compute_metrics
+from allocbench.analysis.report import (FIGURES, HISTORY_MAX, PALETTE, allocator_style, history_subset,
                                load_report_data, render_markdown, write_report)
 from allocbench.results import ResultsError, RunWriter, read_manifest
-from allocbench.scenario import parse_scenario
-from allocbench.simulation import Run, timeseries_columns
-from allocbench.thrusters import configuration_matrix, thrust_limits
+from allocbench.model.scenario import parse_scenario
+from allocbench.sim.loop import Run, timeseries_columns
+from allocbench.model.thrusters import configuration_matrix, thrust_limits
 
 from conftest import CIRCLE
 
@@ -78,16 +78,16 @@ def make_results_folder(folder):
 @contextlib.contextmanager
 def no_flying():
     """Fail loudly if the report tries to fly anything."""
-    import allocbench.runner
-    import allocbench.simulation
+    import allocbench.execution.runner
+    import allocbench.sim.loop
 
     def boom(*args, **kwargs):
         raise AssertionError("the report must not re-run anything")
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(allocbench.simulation, "simulate", boom)
-        mp.setattr(allocbench.runner, "simulate", boom)
-        mp.setattr(allocbench.runner, "fly", boom)
+        mp.setattr(allocbench.sim.loop, "simulate", boom)
+        mp.setattr(allocbench.execution.runner, "simulate", boom)
+        mp.setattr(allocbench.execution.runner, "fly", boom)
         yield
 
 
@@ -194,7 +194,7 @@ def test_colours_depend_on_the_name_only():
     assert allocator_style("my.plugin:Alloc") == allocator_style("my.plugin:Alloc")
     assert allocator_style("a:b")["color"] != allocator_style("a:c")["color"]
     # stable across processes (no salted hash())
-    code = "from allocbench.report import allocator_style as s; print(s('my.plugin:Alloc')['color'])"
+    code = "from allocbench.analysis.report import allocator_style as s; print(s('my.plugin:Alloc')['color'])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == allocator_style("my.plugin:Alloc")["color"]
 
@@ -225,7 +225,7 @@ def test_unknown_history_allocator_is_an_error(results_folder):
 
 
 def test_importing_does_not_import_matplotlib():
-    code = "import sys, allocbench.report, allocbench.compare; print('matplotlib' in sys.modules)"
+    code = "import sys, allocbench.analysis.report, allocbench.analysis.compare; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -234,7 +234,7 @@ def test_figures_drawn_with_a_helper_process_are_the_same_files(reported, tmp_pa
     """write_report(jobs=2) draws HELPER_FIGURES in another process: byte-identical PNGs."""
     import shutil
 
-    from allocbench.report import HELPER_FIGURES
+    from allocbench.analysis.report import HELPER_FIGURES
 
     copy = tmp_path / "copy"
     shutil.copytree(reported, copy)

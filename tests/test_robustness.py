@@ -19,7 +19,7 @@ import pytest
 
 import allocbench as ab
 from allocbench.results import read_manifest, read_metrics, read_timeseries
-from allocbench.runner import OUTCOMES, RunRefused, authority_notes, fly, timeseries_bytes
+from allocbench.execution.runner import OUTCOMES, RunRefused, authority_notes, fly, timeseries_bytes
 from allocbench.sweep import is_timing
 from conftest import CIRCLE, SCENARIOS, dump_toml, short
 
@@ -122,7 +122,7 @@ def test_abort_and_hang_are_recorded_and_the_others_are_untouched(isolated_run, 
 
 
 def test_the_report_lists_crashed_and_timed_out_allocators(isolated_run):
-    from allocbench.report import write_report
+    from allocbench.analysis.report import write_report
 
     result, _ = isolated_run
     text = write_report(result.folder).read_text()
@@ -244,7 +244,7 @@ def test_ctrl_c_keeps_finished_allocators_and_resume_flies_only_the_rest(circle_
     assert sorted(p.name for p in (folder / "timeseries").iterdir()) == ["pinv.parquet"]   # no temp files
 
     if not isolate:                           # the report of the interrupted folder says so
-        from allocbench.report import write_report
+        from allocbench.analysis.report import write_report
         assert "**no** (interrupted" in write_report(folder).read_text()
 
     started = []
@@ -341,13 +341,13 @@ def test_bluerov2_standard_loads_with_the_rank_warning():
     with pytest.warns(UserWarning, match=r"rank 5 < 6; uncontrollable: -0.011 X \+ M"):
         sc = ab.load_scenario(STANDARD)
     assert len(sc.thrusters.units) == 6 and sc.trajectory.kind == "hold" and sc.current.speed > 0
-    assert sc.allocation.allocators == ab.scenario.DEFAULT_ALLOCATORS   # no list in the file: the default
+    assert sc.allocation.allocators == ab.model.scenario.DEFAULT_ALLOCATORS   # no list in the file: the default
 
 
 def test_bluerov2_standard_flies_with_the_default_list_and_the_report_names_the_lost_dof(tmp_path):
-    from allocbench.report import write_report
+    from allocbench.analysis.report import write_report
 
-    from allocbench.runner import default_allocators
+    from allocbench.execution.runner import default_allocators
 
     data = short(tomllib.loads(STANDARD.read_text()), 1.0)
     sc = _quiet_parse(data)
@@ -362,7 +362,7 @@ def test_bluerov2_standard_flies_with_the_default_list_and_the_report_names_the_
 
 
 def test_a_fault_that_removes_heave_is_reported_not_crashed_on(tmp_path):
-    from allocbench.report import write_report
+    from allocbench.analysis.report import write_report
 
     data = short(tomllib.loads(CIRCLE.read_text()), 2.0)
     data["faults"] = [{"time": 1.0, "thruster": f"T{i}", "kind": "off"} for i in (5, 6, 7, 8)]
@@ -387,8 +387,8 @@ def test_far_outside_demands_are_handled_by_every_allocator(tmp_path):
     """3x the per-axis attainable maxima, each axis and sign and all axes at once: every available
     allocator answers in bounds or its failure is recorded; nothing escapes fly()."""
     from allocbench.allocators.registry import available_allocators, make_allocator
-    from allocbench.simulation import check_allocation
-    from allocbench.thrusters import allocation_problem, attainable_maxima, configuration_matrix, thrust_limits
+    from allocbench.sim.loop import check_allocation
+    from allocbench.model.thrusters import allocation_problem, attainable_maxima, configuration_matrix, thrust_limits
 
     sc = ab.load_scenario(CIRCLE)
     problem = allocation_problem(sc)
@@ -634,7 +634,7 @@ def test_a_killed_benchmark_leaves_no_hung_worker(circle_2s, tmp_path):
     (tmp_path / "hang.toml").write_text(text)
     script = (
         "import sys, warnings; warnings.simplefilter('ignore')\n"
-        "import allocbench as ab; from allocbench.runner import fly\n"
+        "import allocbench as ab; from allocbench.execution.runner import fly\n"
         f"sc = ab.load_scenario({str(tmp_path / 'hang.toml')!r})\n"
         f"fly(sc, ['plugins:Hang'], {str(tmp_path / 'out')!r}, isolate=True)\n")
     proc = subprocess.Popen([sys.executable, "-c", script], cwd=Path(__file__).parent,

@@ -159,8 +159,8 @@ def _mutate(data: dict, draw) -> dict:
 
 def _check_loaded(sc: ab.Scenario) -> None:
     """A scenario that loads must be usable by what consumes it next."""
-    from allocbench.runner import authority_notes, check_resources
-    from allocbench.thrusters import allocation_problem, configuration_matrix
+    from allocbench.execution.runner import authority_notes, check_resources
+    from allocbench.model.thrusters import allocation_problem, configuration_matrix
 
     K = configuration_matrix(sc)
     assert K.shape == (6, len(sc.thrusters.units)) and np.all(np.isfinite(K))

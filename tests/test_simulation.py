@@ -10,9 +10,9 @@ import pandas as pd
 import pytest
 
 import allocbench as ab
-from allocbench.metrics import compute_metrics
+from allocbench.sim.metrics import compute_metrics
 from allocbench.results import read_metrics, read_timeseries
-from allocbench.runner import fly
+from allocbench.execution.runner import fly
 from allocbench.sweep import is_timing
 from conftest import CIRCLE, dump_toml, short
 
@@ -157,8 +157,7 @@ def test_full_bundled_scenario_with_pinv_and_admm(tmp_path, path):
 
 def _fly_both(sc, allocator, **kw):
     """The same flight with simulation._fly_compiled and with the numpy reference loop."""
-    from allocbench import simulation
-
+    from allocbench.sim import loop as simulation
     compiled = ab.simulate(sc, allocator, **kw)
     original = simulation._fly_compiled
     simulation._fly_compiled = simulation._fly_reference
@@ -266,7 +265,7 @@ def test_vectorised_ramped_time_is_the_scalar_one():
 
 def test_result_check_kernel_agrees_with_numpy_on_edge_cases():
     from allocbench.allocators.base import Allocation
-    from allocbench.simulation import BOUND_SLACK, _ResultCheck
+    from allocbench.sim.loop import BOUND_SLACK, _ResultCheck
 
     problem = ab.allocation_problem(ab.load_scenario(CIRCLE))
     check = _ResultCheck(problem)

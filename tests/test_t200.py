@@ -8,7 +8,7 @@ from importlib.resources import files
 import numpy as np
 import pytest
 
-from allocbench.t200 import KGF_N, VOLTAGES, t200_curves
+from allocbench.model.t200 import KGF_N, VOLTAGES, t200_curves
 
 SHEETS = [float(v) for v in VOLTAGES]
 DIPS = {10: 0.0445, 12: 0.1334, 14: 0.0297, 16: 0.0, 18: 0.1334, 20: 0.0}   # N, largest fall-back

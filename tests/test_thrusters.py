@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import allocbench as ab
-from allocbench.thrusters import ThrusterBank, attainable_maxima, configuration_matrix, electrical_power
+from allocbench.model.thrusters import ThrusterBank, attainable_maxima, configuration_matrix, electrical_power
 from conftest import CIRCLE
 
 # von Benzon et al. 2022 geometry, [vB22] sign convention (vehicle-data.md §3c), rows X Y Z K M N
@@ -54,7 +54,7 @@ def test_first_order_lag_is_exact_discretisation():
 
 
 def test_efficiency_and_stuck_faults():
-    from allocbench.scenario import Fault
+    from allocbench.model.scenario import Fault
 
     faults = (Fault(0.5, "a", "efficiency", 0.25), Fault(0.0, "b", "stuck", -3.0))
     bank = ThrusterBank(np.full(2, -10.0), np.full(2, 10.0), np.zeros(2), ("a", "b"), faults, 0.01)

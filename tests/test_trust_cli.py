@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import allocbench as ab
-from allocbench.envelope import envelopes, plot_envelopes
-from allocbench.runner import fly
+from allocbench.analysis.envelope import envelopes, plot_envelopes
+from allocbench.execution.runner import fly
 from conftest import CIRCLE, ROOT, dump_toml, short
 
 PLUGINS_DOC = ROOT / "docs" / "plugins.md"

@@ -20,8 +20,8 @@ from rich.progress import Progress, TextColumn
 
 from allocbench import cli
 from allocbench.check import MISSING, check
-from allocbench.compare import aggregate_table, best_rows, compare_table, load_runs, render
-from allocbench.metrics import UNITS
+from allocbench.analysis.compare import aggregate_table, best_rows, compare_table, load_runs, render
+from allocbench.sim.metrics import UNITS
 
 from test_check import run_cli
 

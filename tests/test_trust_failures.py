@@ -20,8 +20,8 @@ import allocbench as ab
 from allocbench import bench
 from allocbench.allocators.base import Allocation
 from allocbench.results import RunWriter, read_manifest, read_metrics, read_timeseries
-from allocbench.runner import OUTCOMES, fly
-from allocbench.simulation import FAILED_STEP_SHARE, _ResultCheck
+from allocbench.execution.runner import OUTCOMES, fly
+from allocbench.sim.loop import FAILED_STEP_SHARE, _ResultCheck
 from conftest import CIRCLE, dump_toml, short
 
 HERE = Path(__file__).resolve().parent
@@ -191,7 +191,7 @@ def test_sys_exit_in_the_bench_fails_its_rows_and_the_bench_goes_on():
 # --- 5: reference failures keep the flights; absurd magnitudes are refused --------------------
 
 def test_a_failing_reference_solver_keeps_the_flight(scenario, monkeypatch):
-    import allocbench.allocators.reference as reference
+    import allocbench.allocators.exact as reference
 
     def broken(*args, **kwargs):
         raise RuntimeError("reference solver could not certify a solution of (6)")

@@ -10,13 +10,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.metrics import columns
-from allocbench.report import (FIGURES, NO_SATURATION, ReportData, allocator_style, fig_attitude_error,
+from allocbench.sim.metrics import columns
+from allocbench.analysis.report import (FIGURES, NO_SATURATION, ReportData, allocator_style, fig_attitude_error,
                                fig_energy_total, fig_position_error, fig_solve_time, fig_thrust_history,
                                fig_trajectory, fig_wrench_error, load_report_data, render_markdown,
                                saturation_note, write_report)
-from allocbench.scenario import PlausibilityWarning, parse_scenario
-from allocbench.thrusters import configuration_matrix
+from allocbench.model.scenario import PlausibilityWarning, parse_scenario
+from allocbench.model.thrusters import configuration_matrix
 
 from conftest import SCENARIOS, dump_toml, short
 from test_report import make_results_folder, synthetic_timeseries

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 import allocbench as ab
-from allocbench import runner
+from allocbench.execution import runner
 from allocbench.results import FolderInUse, ResultsError, read_manifest
-from allocbench.runner import fly
+from allocbench.execution.runner import fly
 from conftest import CIRCLE, dump_toml, short
 
 TESTS = Path(__file__).parent

@@ -10,13 +10,13 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "load_scenario": "scenario", "parse_scenario": "scenario", "ScenarioError": "scenario",
-    "Scenario": "scenario",
-    "allocation_problem": "thrusters",
+    "load_scenario": "model.scenario", "parse_scenario": "model.scenario", "ScenarioError": "model.scenario",
+    "Scenario": "model.scenario",
+    "allocation_problem": "model.thrusters",
     "available_allocators": "allocators.registry", "make_allocator": "allocators.registry",
     "Allocation": "allocators.base", "AllocationProblem": "allocators.base",
     "AllocatorError": "allocators.base",
-    "simulate": "simulation", "Run": "simulation",
+    "simulate": "sim.loop", "Run": "sim.loop",
 }
 
 __all__ = sorted(_EXPORTS) + ["body_wrench", "__version__"]

@@ -33,8 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rotations import cross, euler_rate_matrix, euler_rate_matrix_dot, rot_zyx
-from ..scenario import Vehicle
+from ..model.rotations import cross, euler_rate_matrix, euler_rate_matrix_dot, rot_zyx
+from ..model.scenario import Vehicle
 from . import compiled
 from .hydro import ZERO3, current_body, damping_force, restoring_force
 

@@ -12,8 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..rotations import cross, skew
-from ..scenario import Vehicle
+from ..model.rotations import cross, skew
+from ..model.scenario import Vehicle
 
 ZERO3 = np.zeros(3)
 ZERO3.setflags(write=False)

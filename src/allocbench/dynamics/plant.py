@@ -16,8 +16,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..rotations import euler_from_quat, quat_from_euler, quat_rate, rot_from_quat
-from ..scenario import Vehicle
+from ..model.rotations import euler_from_quat, quat_from_euler, quat_rate, rot_from_quat
+from ..model.scenario import Vehicle
 from . import compiled
 from .hydro import body_wrench_fossen, rigid_body_mass
 

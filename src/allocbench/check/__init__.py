@@ -42,9 +42,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-from .compare import DIRECTION, _expand, fmt_number, markdown_table, pretty_unit
-from .metrics import UNITS
-from .results import WITH_DATA, ResultsError, read_manifest, read_metrics
+from ..analysis.compare import DIRECTION, _expand, fmt_number, markdown_table, pretty_unit
+from ..sim.metrics import UNITS
+from ..results import WITH_DATA, ResultsError, read_manifest, read_metrics
 
 TOLERANCES_FILE = "tolerances.toml"
 GROUPS = ("accuracy", "timing", "not_compared")
@@ -215,7 +215,7 @@ def parse_tolerances(text: str, source: str = "<tolerances>", base: Tolerances |
 
 def default_tolerances() -> Tolerances:
     """The packaged defaults (src/allocbench/tolerances.toml)."""
-    text = resources.files("allocbench").joinpath(TOLERANCES_FILE).read_text(encoding="utf-8")
+    text = resources.files("allocbench.check").joinpath(TOLERANCES_FILE).read_text(encoding="utf-8")
     return parse_tolerances(text, f"allocbench/{TOLERANCES_FILE}")
 
 
@@ -633,9 +633,9 @@ def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str,
     at once (runner.fly). Callbacks: on_start(scenario, allocator, steps),
     on_progress(scenario, allocator, k, steps), on_done(scenario, Outcome).
     """
-    from .results import read_scenario
-    from .runner import fly
-    from .scenario import ScenarioError
+    from ..results import read_scenario
+    from ..execution.runner import fly
+    from ..model.scenario import ScenarioError
 
     folders = _expand(Path(baseline))
     plans = []

@@ -28,8 +28,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .scenario import Fault, Scenario
-from .thrusters import DOF_NAMES, configuration_matrix, thrust_limits
+from ..model.scenario import Fault, Scenario
+from ..model.thrusters import DOF_NAMES, configuration_matrix, thrust_limits
 
 DEFAULT_PLANES: tuple[tuple[str, str], ...] = (("X", "Y"), ("X", "N"), ("Z", "M"), ("Z", "K"))
 DOF_UNITS = {"X": "N", "Y": "N", "Z": "N", "K": "N m", "M": "N m", "N": "N m"}
@@ -502,7 +502,7 @@ def plot_envelopes(result: dict, path: str | Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .results import atomic_write
+    from ..results import atomic_write
 
     why = figure_format_problem(path)
     if why:

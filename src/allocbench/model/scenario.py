@@ -638,7 +638,7 @@ def _read_controller(t: _Table) -> Controller | None:
 
 
 def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings | None:
-    from .allocators.base import TOLERANCE_PRESETS
+    from ..allocators.base import TOLERANCE_PRESETS
 
     n_before = len(t.problems)
     weights = None
@@ -695,7 +695,7 @@ def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings |
 
 def allocator_name_problem(name: str) -> str | None:
     """Why `name` cannot be an allocator name, or None. Plug-ins (module:Class) are checked when built."""
-    from .allocators.registry import specs
+    from ..allocators.registry import specs
 
     known = specs()
     if name in known or (":" in name and not name.startswith("qpsolvers:")):
@@ -711,7 +711,7 @@ def allocator_option_problems(name: str, options: dict) -> list[str]:
 
     `tolerance` is accepted by every built-in (a number replaces the preset where the allocator
     has a native tolerance; see simulation._build)."""
-    from .allocators.registry import specs
+    from ..allocators.registry import specs
 
     spec = specs().get(name)
     if spec is None:

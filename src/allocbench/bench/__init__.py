@@ -92,14 +92,14 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from .allocators.base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError
-from .allocators.reference import kkt_residual, optimality, reference_solutions
-from .allocators.registry import (available_allocators, backend_version, make_allocator, resolve,
+from ..allocators.base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError
+from ..allocators.exact import kkt_residual, optimality, reference_solutions
+from ..allocators.registry import (available_allocators, backend_version, make_allocator, resolve,
                                   specs)
-from .compare import markdown_table, shifted_geometric_mean
-from .simulation import check_allocation
-from .thrusters import attainable_maxima
-from .timing import gc_paused
+from ..analysis.compare import markdown_table, shifted_geometric_mean
+from ..sim.loop import check_allocation
+from ..model.thrusters import attainable_maxima
+from ..sim.timing import gc_paused
 
 __all__ = ["ACCURACY", "DEFAULT_MAX_STEPS", "FAILURE_PENALTY_US", "SETS", "SHM_SHIFT_US",
            "attainable_scale", "bench_meta", "bench_scenario", "is_attainable", "main", "read_bench",
@@ -178,7 +178,7 @@ class _ScaleLP:
     def __init__(self, problem: AllocationProblem, tau_c: np.ndarray) -> None:
         import highspy
 
-        from .allocators.native import quiet_highs_banner
+        from ..allocators.native import quiet_highs_banner
 
         quiet_highs_banner()
         self._hs = highspy
@@ -683,8 +683,8 @@ def bench_meta(scenario: str, *, samples: int, outside_share: float, seed: int, 
                tolerances: Sequence[str], allocators: Sequence[str], calibration_ns: float | None,
                command: Sequence[str] | None = None, notes: Sequence[str] = ()) -> dict[str, Any]:
     """Everything the report header needs, gathered once (versions, machine, date, settings)."""
-    from . import __version__
-    from .results import cpu_model, versions
+    from .. import __version__
+    from ..results import cpu_model, versions
 
     return {
         "allocbench_version": __version__,
@@ -722,7 +722,7 @@ def _solver_rows(allocators: Sequence[str]) -> list[list[str]]:
         backend = spec.backend or "allocbench"
         version = backend_version(spec.backend) if spec.backend else None
         if version is None:
-            from . import __version__
+            from .. import __version__
             version = __version__ if spec.backend is None else "–"
         rows.append([name, spec.family, backend, version])
     return rows
@@ -816,7 +816,7 @@ def write_bench(folder: Path | str, df: pd.DataFrame, summary: pd.DataFrame,
 
     bench.md is rendered from summary + meta only, so `read_bench` + `render_markdown` regenerate it.
     """
-    from .results import atomic_write, atomic_write_text
+    from ..results import atomic_write, atomic_write_text
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -855,9 +855,9 @@ def bench_scenario(scenario_path: Path | str, *, samples: int = 1000,
     `DEFAULT_MAX_STEPS` (pass {} to run every allocator on every step); the caps that applied are
     listed in the report's notes.
     """
-    from .scenario import load_scenario
-    from .thrusters import allocation_problem
-    from .timing import calibration_ns
+    from ..model.scenario import load_scenario
+    from ..model.thrusters import allocation_problem
+    from ..sim.timing import calibration_ns
 
     sc = load_scenario(scenario_path)
     problem = allocation_problem(sc)

@@ -4,7 +4,7 @@ Robustness (issue 8):
 - every finished allocator is on disk (atomic writes) before the next one starts; Ctrl-C keeps
   them and leaves the manifest at complete = false; `resume=True` flies only what is missing;
 - `isolate=True` (the default when more than one allocator is flown) flies each allocator in its
-  own worker process (allocbench.isolate): a segfault or abort is recorded as `crashed` with the
+  own worker process (allocbench.execution.isolate): a segfault or abort is recorded as `crashed` with the
   signal, a hang past `timeout` seconds as `timeout` with the limit, and the run goes on; without
   a timeout an isolated flight gets default_timeout(scenario);
 - the results folder is locked for the run (results.folder_lock): a second run into it fails at
@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from .allocators.base import AllocatorError
-from .results import ResultsError, RunWriter
-from .scenario import Scenario
-from .simulation import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
-from .timing import calibration_ns
+from ..allocators.base import AllocatorError
+from ..results import ResultsError, RunWriter
+from ..model.scenario import Scenario
+from ..sim.loop import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
+from ..sim.timing import calibration_ns
 
 DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3     # 2 GiB per allocator's timeseries
 EXPECTED_STEP_S = 2e-3          # a control step of the slowest built-in allocator (one-shot qpsolvers
@@ -69,7 +69,7 @@ class ScenarioResult:
 
 def default_allocators(scenario: Scenario) -> list[str]:
     """The scenario's list, or every available built-in allocator when the file gives none."""
-    from .allocators.registry import available_allocators
+    from ..allocators.registry import available_allocators
 
     listed = scenario.allocation.allocators
     return list(listed) if listed else available_allocators()
@@ -124,7 +124,7 @@ def readable_directions(K) -> list[str]:
     ('pure Z', '0.085 Y + K', ...) instead of the arbitrary mixtures an SVD basis gives."""
     import numpy as np
 
-    from .thrusters import _null_left, describe_direction
+    from ..model.thrusters import _null_left, describe_direction
 
     A = np.array(_null_left(np.asarray(K, dtype=float)), dtype=float)
     pivots: list[int] = []
@@ -146,7 +146,7 @@ def readable_directions(K) -> list[str]:
 def authority_notes(scenario: Scenario) -> list[str]:
     """One line per fault time at which the thrusters left working lose a wrench direction
     that the intact set has (physical authority: faults unknown to the allocator count too)."""
-    from .thrusters import DegradedProblem, active_faults, allocation_problem, configuration_matrix
+    from ..model.thrusters import DegradedProblem, active_faults, allocation_problem, configuration_matrix
 
     if not scenario.faults:
         return []
@@ -187,7 +187,7 @@ SLOW_FAMILIES = ("qpsolvers",)
 def flight_order(names: list[str]) -> list[str]:
     """The order parallel flights start in: the slow families first (longest-first scheduling,
     so the workers finish together), otherwise as requested. Results keep the requested order."""
-    from .allocators.registry import specs
+    from ..allocators.registry import specs
 
     known = specs()
     return sorted(names, key=lambda n: getattr(known.get(n), "family", None) not in SLOW_FAMILIES)

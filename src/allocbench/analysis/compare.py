@@ -38,8 +38,8 @@ from typing import Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from .metrics import UNITS
-from .results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
+from ..sim.metrics import UNITS
+from ..results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
 
 SOLVE_TIME_SHIFT_US = 10.0
 FORMATS = ("markdown", "csv", "json")

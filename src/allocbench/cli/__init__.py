@@ -45,7 +45,7 @@ class InputError(Exception):
 
 def _version(value: bool) -> None:
     if value:
-        from . import __version__
+        from .. import __version__
 
         out.print(f"allocbench {__version__}", highlight=False)
         raise typer.Exit(EXIT_OK)
@@ -60,7 +60,7 @@ def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on 
 
 def _announce_plugins(names) -> None:
     """One stderr line naming the plug-in modules that flying `names` imports (code named by a file)."""
-    from .allocators.registry import plugin_modules
+    from ..allocators.registry import plugin_modules
 
     modules = plugin_modules(names)
     if modules:
@@ -71,7 +71,7 @@ def _plugin_check(sc, check: bool) -> tuple[str, list[str]]:
     """validate's word on the scenario's plug-in allocators: (note for its summary line, problems).
     Without `check` nothing is imported and the note says so; with it each plug-in is imported and
     checked (module, class, options against its constructor's signature)."""
-    from .allocators.registry import is_plugin, plugin_problems
+    from ..allocators.registry import is_plugin, plugin_problems
 
     found = [(i, a) for i, a in enumerate(sc.allocation.allocators) if is_plugin(a)]
     names = ", ".join(a for _, a in found)
@@ -86,7 +86,7 @@ def _plugin_check(sc, check: bool) -> tuple[str, list[str]]:
 
 def _load(paths: list[Path]):
     """Load every scenario; raise InputError listing every problem of every file."""
-    from .scenario import ScenarioError, load_scenario
+    from ..model.scenario import ScenarioError, load_scenario
 
     scenarios, problems = [], []
     for p in paths:
@@ -125,7 +125,7 @@ def _run_table(result):
     import pandas as pd
     from rich.console import Group
 
-    from .compare import DEFAULT_METRICS, compare_table, rich_tables
+    from ..analysis.compare import DEFAULT_METRICS, compare_table, rich_tables
 
     rows = []
     for o in result.outcomes:
@@ -157,7 +157,7 @@ def _progress_callbacks(progress):
     on_done(*prefix, outcome) with key = (*prefix, outcome.allocator), e.g. key = (allocator,)
     for fly and (scenario, allocator) for rerun_baseline. With the bar shown, says so on stderr when the
     kernels are about to be compiled (a cold numba cache: the bar would sit at 0 % for ~30 s)."""
-    from .dynamics.compiled import kernel_cache_cold
+    from ..dynamics.compiled import kernel_cache_cold
 
     if not progress.disable and kernel_cache_cold():
         err.print("compiling kernels (first run only)…", highlight=False)
@@ -217,8 +217,8 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     """Fly scenarios once per allocator, print the table, write results and the report."""
     from rich.progress import TextColumn, TimeRemainingColumn
 
-    from .allocators.base import TOLERANCE_PRESETS
-    from .runner import fly
+    from ..allocators.base import TOLERANCE_PRESETS
+    from ..execution.runner import fly
 
     if tolerance is not None and tolerance not in TOLERANCE_PRESETS:
         raise InputError([f"--tolerance: unknown preset {tolerance!r}; expected one of "
@@ -226,7 +226,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     _out_folder(out_dir)
     loaded = _load(scenarios)
     if allocator:
-        from .scenario import allocator_name_problem
+        from ..model.scenario import allocator_name_problem
 
         bad = [p for p in (allocator_name_problem(a) for a in allocator) if p]
         if bad:
@@ -236,13 +236,13 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
     failed = False
     progress = _progress(28, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
     if jobs is None:
-        from .runner import default_jobs
+        from ..execution.runner import default_jobs
 
         jobs = default_jobs() if isolate is not False else 1
     elif jobs > 1 and isolate is False:
         raise InputError(["--jobs: flying allocators at once needs worker processes; drop --no-isolate"])
-    from .results import ResultsError, folder_lock
-    from .runner import default_allocators, run_folder
+    from ..results import ResultsError, folder_lock
+    from ..execution.runner import default_allocators, run_folder
 
     sc = None
     try:
@@ -258,7 +258,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
                     _saturation_warning(sc.name, result)
                     failed |= not result.ok
                     if report and any(o.run is not None for o in result.outcomes):
-                        from .report import write_report
+                        from ..analysis.report import write_report
 
                         try:
                             err.print(f"report: {write_report(result.folder, jobs=min(jobs, 2))}")
@@ -278,7 +278,7 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
 
 def _saturation_warning(name: str, result) -> None:
     """Say so when pinv never saturated: constrained allocators cannot differ from it then."""
-    from .report import saturation_note
+    from ..analysis.report import saturation_note
 
     pinv = next((o for o in result.outcomes if o.allocator == "pinv" and o.run is not None), None)
     note = pinv and saturation_note(pinv.status, pinv.run.metrics.get("saturation_fraction"))
@@ -303,7 +303,7 @@ def _interrupted(folder: Path, names: list[str]) -> str:
     """The line printed on Ctrl-C: what is kept and the command that flies the rest."""
     import shlex
 
-    from .results import ResultsError, finished_allocators, read_manifest
+    from ..results import ResultsError, finished_allocators, read_manifest
 
     try:
         finished = finished_allocators(folder, read_manifest(folder))
@@ -331,8 +331,8 @@ def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario or sweep
     A file with a top-level `scenario` key is a sweep file: its scenario and every cell are checked."""
     import warnings
 
-    from .sweep import SweepError, describe, is_sweep_file, prepare
-    from .thrusters import DOF_NAMES, summary
+    from ..sweep import SweepError, describe, is_sweep_file, prepare
+    from ..model.thrusters import DOF_NAMES, summary
 
     lines, problems, notices = [], [], []
     for path in scenarios:
@@ -382,7 +382,7 @@ def allocators(template: bool = typer.Option(False, "--template",
         raise typer.Exit(EXIT_OK)
     from rich.table import Table
 
-    from .allocators.registry import availability, backend_version, specs
+    from ..allocators.registry import availability, backend_version, specs
 
     table = Table(title="allocators")
     for col in ("name", "family", "backend", "version", "available"):
@@ -404,7 +404,7 @@ def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
     """Attainable-wrench envelopes {K f : f_min <= f <= f_max} projected on planes (paper Fig. 2)."""
     from rich.table import Table
 
-    from .envelope import envelopes, figure_format_problem, parse_planes, plot_envelopes, summary_rows
+    from ..analysis.envelope import envelopes, figure_format_problem, parse_planes, plot_envelopes, summary_rows
 
     try:
         chosen = parse_planes(planes)
@@ -440,7 +440,7 @@ def compare(results: List[Path] = typer.Argument(..., help="Results folders (or 
                                                 "flew (default: per scenario, then that aggregate)."),
             fmt: str = typer.Option("table", "--format", "-f", help="table | markdown | csv | json")) -> None:
     """Allocators side by side, per scenario, then aggregated over the scenarios they all flew."""
-    from .compare import DEFAULT_METRICS, aggregate_table, compare_table, load_runs, render, rich_tables
+    from ..analysis.compare import DEFAULT_METRICS, aggregate_table, compare_table, load_runs, render, rich_tables
 
     if fmt not in ("table", "markdown", "csv", "json"):
         raise InputError([f"--format: unknown format {fmt!r}; expected table, markdown, csv or json"])
@@ -478,7 +478,7 @@ def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders."
                                        help="png | svg | pdf: figures as 300 dpi PNG (always, embedded in "
                                             "report.md), plus an SVG or PDF copy of each.")) -> None:
     """Regenerate report.md and figures/*.png from the files of results folders alone."""
-    from .report import FORMATS, write_report
+    from ..analysis.report import FORMATS, write_report
 
     if fmt not in FORMATS:
         raise InputError([f"--format: unknown format {fmt!r}; expected one of {', '.join(FORMATS)}"])
@@ -525,7 +525,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
 
     from rich.progress import TextColumn, TimeRemainingColumn
 
-    from .check import check, confirm_timing, load_tolerances, markdown_report, report_sections, rerun_baseline, \
+    from ..check import check, confirm_timing, load_tolerances, markdown_report, report_sections, rerun_baseline, \
         rich_table, update_baseline
 
     if rerun and results:
@@ -550,8 +550,8 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
             on_start, on_progress, on_done = _progress_callbacks(progress)
             callbacks = dict(command=sys.argv, on_start=on_start, on_progress=on_progress, on_done=on_done,
                              jobs=jobs)
-            from .compare import _expand
-            from .results import read_manifest
+            from ..analysis.compare import _expand
+            from ..results import read_manifest
 
             _announce_plugins([a for f in _expand(baseline) for a in read_manifest(f)["allocators"]])
             progress.start()
@@ -616,8 +616,8 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
     from rich.progress import TextColumn
 
-    from .bench import bench_scenario
-    from .compare import fmt_number
+    from ..bench import bench_scenario
+    from ..analysis.compare import fmt_number
 
     folder = out_dir or Path("results") / f"bench-{scenario.stem}"
     _out_folder(folder)
@@ -671,7 +671,7 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
-    from .sweep import SweepError, describe, prepare, run_sweep
+    from ..sweep import SweepError, describe, prepare, run_sweep
 
     if dry_run:
         try:
@@ -731,8 +731,8 @@ def main() -> None:
             err.print(_tagged("error:", "red", p), highlight=False, soft_wrap=True)
         sys.exit(EXIT_INPUT)
     except Exception as exc:
-        from .allocators.base import AllocatorError     # imported here: numpy/pandas are slow to import
-        from .results import ResultsError
+        from ..allocators.base import AllocatorError     # imported here: numpy/pandas are slow to import
+        from ..results import ResultsError
 
         if isinstance(exc, (AllocatorError, ResultsError)) and not STATE["debug"]:
             for line in str(exc).splitlines():

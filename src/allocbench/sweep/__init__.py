@@ -22,7 +22,7 @@ cell. Executors:
 - `local` (default): a ProcessPoolExecutor (spawn, `workers` processes, default os.cpu_count()),
   at most one cell per worker in flight. A worker that dies breaks the pool: the pool is
   recreated, the cells that were running are flown again one allocator per isolated process
-  (allocbench.isolate.fly_one), which names the allocator that crashed (`crashed`, with the
+  (allocbench.execution.isolate.fly_one), which names the allocator that crashed (`crashed`, with the
   signal) and keeps the others' results; the cells that had not started are simply resubmitted.
   A cell running longer than `timeout` seconds (from its start in the worker) has its worker
   killed and is recorded as `timeout` (every allocator of the cell).
@@ -83,8 +83,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from .results import WITH_DATA
-from .scenario import ProblemsError
+from ..results import WITH_DATA
+from ..model.scenario import ProblemsError
 
 SWEEP_SCHEMA = 1
 EXECUTORS = ("local", "dask")
@@ -364,15 +364,15 @@ def _string_list(t, name: str, *, required: bool = False, default=None) -> list[
 
 
 def _missing():
-    from .scenario import _MISSING
+    from ..model.scenario import _MISSING
 
     return _MISSING
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file and its scenario; raise SweepError listing every problem."""
-    from .metrics import UNITS
-    from .scenario import (FAULT_KINDS, INT64_MAX, ScenarioError, _Table, _suggest, allocator_name_problem,
+    from ..sim.metrics import UNITS
+    from ..model.scenario import (FAULT_KINDS, INT64_MAX, ScenarioError, _Table, _suggest, allocator_name_problem,
                            parse_scenario, parse_toml, read_header)
 
     path = Path(path)
@@ -653,8 +653,8 @@ def _cell_text(spec: SweepSpec, cid: str, params: dict, faults: list[dict], seed
 def validate(spec: SweepSpec, cells: list[Cell]) -> dict[int, Any]:
     """Parse every variant (first seed) and apply the runner's resource limit; raise SweepError
     naming each invalid variant by its parameters. Returns {variant: Scenario}."""
-    from .runner import DEFAULT_MAX_TIMESERIES_BYTES, RunRefused, check_resources
-    from .scenario import ScenarioError, parse_scenario
+    from ..execution.runner import DEFAULT_MAX_TIMESERIES_BYTES, RunRefused, check_resources
+    from ..model.scenario import ScenarioError, parse_scenario
 
     first: dict[int, Cell] = {}
     for c in cells:
@@ -714,7 +714,7 @@ def is_sweep_file(path: str | Path) -> bool:
 # The cell function (runs in a worker: plain data in, plain data out)
 
 def _machine() -> dict[str, Any]:
-    from .results import cpu_model
+    from ..results import cpu_model
 
     return {"host": socket.gethostname(), "pid": os.getpid(), "cpu_model": cpu_model(),
             "cpu_cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
@@ -727,7 +727,7 @@ def _run_record(run, wall_s: float) -> dict[str, Any]:
 
 
 def _error_text(exc: BaseException) -> str:
-    from .allocators.base import AllocatorError
+    from ..allocators.base import AllocatorError
 
     return str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
 
@@ -740,9 +740,9 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
     {"allocator", "status", "message"} plus, for a flight, "metrics", "timeseries" (DataFrame),
     "setup_time_s", "info", "wall_s". An allocator that raises is recorded as `error`, as in the runner.
     """
-    from .scenario import parse_scenario
-    from .simulation import simulate
-    from .timing import calibration_ns
+    from ..model.scenario import parse_scenario
+    from ..sim.loop import simulate
+    from ..sim.timing import calibration_ns
 
     start = time.monotonic()
     with warnings.catch_warnings():
@@ -768,11 +768,11 @@ def _cell_failure(task: dict, status: str, message: str) -> dict[str, Any]:
 
 
 def run_cell_isolated(task: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
-    """run_cell with each allocator in its own worker process (allocbench.isolate.fly_one): a crash
+    """run_cell with each allocator in its own worker process (allocbench.execution.isolate.fly_one): a crash
     or hang ends only that allocator's flight (`crashed` / `timeout`), the others are kept."""
-    from .isolate import fly_one
-    from .scenario import parse_scenario
-    from .timing import calibration_ns
+    from ..execution.isolate import fly_one
+    from ..model.scenario import parse_scenario
+    from ..sim.timing import calibration_ns
 
     start = time.monotonic()
     with warnings.catch_warnings():
@@ -796,7 +796,7 @@ def _worker_info() -> dict[str, Any]:
     """Run on every Dask worker before the sweep: imports, warms the compiled dynamics up, reports."""
     import allocbench
 
-    from .dynamics import warm_up
+    from ..dynamics import warm_up
 
     warm_up()
     return {"allocbench": allocbench.__version__, "host": socket.gethostname(),
@@ -815,10 +815,10 @@ def write_cell(out: Path, cell: Cell, result: dict[str, Any], command: list[str]
     authority notes appended to every outcome message, failures recorded in the manifest."""
     import pandas as pd  # noqa: F401  (timeseries are DataFrames)
 
-    from .results import RunWriter
-    from .runner import authority_notes
-    from .scenario import parse_scenario
-    from .simulation import Run
+    from ..results import RunWriter
+    from ..execution.runner import authority_notes
+    from ..model.scenario import parse_scenario
+    from ..sim.loop import Run
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -857,7 +857,7 @@ def write_cell(out: Path, cell: Cell, result: dict[str, Any], command: list[str]
 
 def cell_complete(out: Path, cell: Cell, allocators: Sequence[str]) -> bool:
     """Is the cell's folder complete for `allocators` (the --resume rule, module docstring)?"""
-    from .results import ResultsError, file_stem, read_manifest
+    from ..results import ResultsError, file_stem, read_manifest
 
     folder = cell_folder(out, cell.id)
     try:
@@ -896,7 +896,7 @@ _SEVERITY = {"completed": 0, "diverged": 1, "failed": 2, "error": 3, "timeout": 
 
 
 def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | None = None) -> CellOutcome:
-    from .results import ResultsError, read_manifest
+    from ..results import ResultsError, read_manifest
 
     try:
         allocs = read_manifest(cell_folder(out, cell.id)).get("allocators", {})
@@ -921,14 +921,14 @@ def _pool_init(queue, parent: int) -> None:
     sweep process `parent` (isolate.die_with_parent); import and warm up once."""
     import signal
 
-    from .isolate import die_with_parent
+    from ..execution.isolate import die_with_parent
 
     global _START_QUEUE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent(parent)
     _START_QUEUE = queue
-    from .dynamics import warm_up
-    from .simulation import simulate  # noqa: F401
+    from ..dynamics import warm_up
+    from ..sim.loop import simulate  # noqa: F401
 
     warm_up()
 
@@ -1182,8 +1182,8 @@ def attainable_extremes(scenario) -> dict[str, float]:
     happened (envelope.degraded_box + thrusters.attainable_maxima), and the rank of the working set."""
     import numpy as np
 
-    from .envelope import degraded_box
-    from .thrusters import attainable_maxima, configuration_matrix, thrust_limits
+    from ..analysis.envelope import degraded_box
+    from ..model.thrusters import attainable_maxima, configuration_matrix, thrust_limits
 
     K = configuration_matrix(scenario)
     f_min, f_max = thrust_limits(scenario)
@@ -1213,7 +1213,7 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
     Raises SweepError (every problem, before anything runs or any file is written) for an invalid
     sweep file, invalid cells or options; KeyboardInterrupt after keeping every finished cell.
     """
-    from .results import atomic_write_text
+    from ..results import atomic_write_text
 
     t_start = time.monotonic()
     problems = []
@@ -1299,7 +1299,7 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
 # sweep.csv, aggregates, sweep.md and figures (from the cell folders and sweep.json alone)
 
 def read_index(out: Path) -> dict[str, Any]:
-    from .results import ResultsError
+    from ..results import ResultsError
 
     path = Path(out) / "sweep.json"
     try:
@@ -1320,8 +1320,8 @@ def collect(out: Path, index: dict[str, Any] | None = None):
     """
     import pandas as pd
 
-    from .metrics import UNITS
-    from .results import ResultsError, read_manifest, read_metrics
+    from ..sim.metrics import UNITS
+    from ..results import ResultsError, read_manifest, read_metrics
 
     index = index or read_index(out)
     param_keys: list[str] = []
@@ -1487,7 +1487,7 @@ def summarize(df, index: dict, baseline: str | None):
 
 
 def _interval_text(mean: float, lo: float, hi: float, n: int, signed: bool = False) -> str:
-    from .compare import fmt_number
+    from ..analysis.compare import fmt_number
 
     if n == 0:
         return "–"
@@ -1546,9 +1546,9 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     from matplotlib.lines import Line2D
     from matplotlib.transforms import blended_transform_factory
 
-    from .compare import pretty_unit
-    from .metrics import UNITS
-    from .report import allocator_style
+    from ..analysis.compare import pretty_unit
+    from ..sim.metrics import UNITS
+    from ..analysis.report import allocator_style
 
     cols = 2 if len(metrics) > 1 else 1
     rows = math.ceil(len(metrics) / cols)
@@ -1635,9 +1635,9 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
     """Rebuild sweep.csv, summary.csv, figures/*.png and sweep.md of a sweep folder from its files.
 
     Returns {"csv", "summary_csv", "markdown", "figures"} (paths)."""
-    from .compare import fmt_number, markdown_table, pretty_unit
-    from .metrics import UNITS
-    from .results import atomic_write, atomic_write_text
+    from ..analysis.compare import fmt_number, markdown_table, pretty_unit
+    from ..sim.metrics import UNITS
+    from ..results import atomic_write, atomic_write_text
 
     out = Path(out)
     index = read_index(out)

@@ -24,10 +24,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .dynamics import compiled
-from .dynamics.dh import body_wrench, body_wrench_reference  # noqa: F401  (body_wrench: re-export)
-from .rotations import euler_rate_matrix, euler_rate_matrix_dot, rot_zyx, skew, wrap_angle
-from .scenario import Scenario, Trajectory, Vehicle
+from ..dynamics import compiled
+from ..dynamics.dh import body_wrench, body_wrench_reference  # noqa: F401  (body_wrench: re-export)
+from ..model.rotations import euler_rate_matrix, euler_rate_matrix_dot, rot_zyx, skew, wrap_angle
+from ..model.scenario import Scenario, Trajectory, Vehicle
 
 
 def _smoothstep(x: float) -> tuple[float, float, float]:

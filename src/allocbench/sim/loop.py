@@ -32,14 +32,14 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
-from .allocators.base import Allocation, AllocationProblem
-from .allocators.registry import allocator_name, make_allocator
-from .control import ComputedTorque, Reference, euler_jacobian
-from .dynamics import warm_up
-from .dynamics.plant import eta_from_state, rk4_step, state_from_eta
-from .scenario import Scenario
+from ..allocators.base import Allocation, AllocationProblem
+from ..allocators.registry import allocator_name, make_allocator
+from ..control import ComputedTorque, Reference, euler_jacobian
+from ..dynamics import warm_up
+from ..dynamics.plant import eta_from_state, rk4_step, state_from_eta
+from ..model.scenario import Scenario
 from .timing import calibration_ns, gc_paused
-from .thrusters import (DegradedProblem, ThrusterBank, active_faults, allocation_problem,
+from ..model.thrusters import (DegradedProblem, ThrusterBank, active_faults, allocation_problem,
                         configuration_matrix, fault_switch_times)
 
 ETA = ("x", "y", "z", "phi", "theta", "psi")
@@ -91,7 +91,7 @@ class _ResultCheck:
     WHY = {1: "thrust is not finite", 2: "thrust outside the bounds"}
 
     def __init__(self, problem: AllocationProblem):
-        from .dynamics.compiled import kernels
+        from ..dynamics.compiled import kernels
 
         self.n = problem.n
         self.f_min = np.array(problem.f_min, dtype=float)
@@ -328,7 +328,7 @@ def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None
     The loop around the allocator runs in two compiled kernels per step (_fly_compiled); without
     numba, the same loop in numpy (_fly_reference).
     """
-    from .dynamics.compiled import kernels
+    from ..dynamics.compiled import kernels
     from .metrics import compute_metrics
 
     tolerance = tolerance or scenario.allocation.tolerance
@@ -399,8 +399,8 @@ def _segment_vector(seg: DegradedProblem, n: int) -> np.ndarray:
 def _fly_compiled(flight: _Flight) -> None:
     """The closed loop with everything but the allocator call in dynamics.kernels.loop_prelude /
     loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
-    from .dynamics import compiled
-    from .dynamics.kernels import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, \
+    from ..dynamics import compiled
+    from ..dynamics.kernels import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, \
         LOOP_POSITION, loop_advance, loop_prelude, loop_scratch
 
     sc, n, dt = flight.scenario, flight.nominal.n, flight.dt
@@ -456,7 +456,7 @@ def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
 
 def _optimality(rec: _Recorder, segments: list[DegradedProblem]) -> tuple[np.ndarray, np.ndarray]:
     """Per-step relative cost gap and max |f - f*| against the exact reference of (6)."""
-    from .allocators.reference import optimality
+    from ..allocators.exact import optimality
 
     k = rec.count
     gap = np.zeros(k)

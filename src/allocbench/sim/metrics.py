@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .scenario import Scenario
-from .thrusters import configuration_matrix, electrical_power, thrust_limits
+from ..model.scenario import Scenario
+from ..model.thrusters import configuration_matrix, electrical_power, thrust_limits
 
 UNITS = {
     "position_rmse_m": "m", "position_max_m": "m", "attitude_rmse_deg": "deg",
@@ -38,7 +38,7 @@ def columns(ts: pd.DataFrame, prefix: str) -> np.ndarray:
 
 def attitude_errors_rad(eta_ref: np.ndarray, eta: np.ndarray) -> np.ndarray:
     """Angle of R_ref^T R per row, from zyx Euler angles (rows of 6)."""
-    from .rotations import rotation_angle_between
+    from ..model.rotations import rotation_angle_between
 
     return rotation_angle_between(eta_ref[:, 3:], eta[:, 3:])
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .allocators.base import AllocationProblem
+from ..allocators.base import AllocationProblem
 from .scenario import Fault, PowerModel, Scenario
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")

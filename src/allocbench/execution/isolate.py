@@ -50,8 +50,8 @@ STARTUP_LIMIT_S = 600.0          # a worker that has not reported "ready" by the
                                  # (generous: a cold numba cache compiles the kernels, minutes)
 POLL_S = 0.05                    # parent's wait granularity (Ctrl-C and deadlines are this prompt)
 DUMP_WAIT_S = 0.5                # after SIGUSR1, how long a hung worker gets to write its stack
-PRELOAD = ("allocbench.isolate", "allocbench.simulation", "allocbench.metrics",
-           "allocbench.allocators.reference", "allocbench.dynamics.kernels", "allocbench.allocators.kernels")
+PRELOAD = ("allocbench.execution.isolate", "allocbench.sim.loop", "allocbench.sim.metrics",
+           "allocbench.allocators.exact", "allocbench.dynamics.kernels", "allocbench.allocators.kernels")
 GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"     # pid of the process whose helpers must die with it
 WORKER_LOG_PREFIX = ".allocbench-worker-"   # crash logs: <log_dir>/.allocbench-worker-XXXX.log
 WATCHDOG_S = 0.5                            # where prctl is missing: how often a helper checks its parent
@@ -85,7 +85,7 @@ def context(method: str | None = None):
 
 def preload_modules() -> list[str]:
     """PRELOAD and the allocator family modules (pure Python: they import solver packages lazily)."""
-    from .allocators.registry import FAMILY_MODULES
+    from ..allocators.registry import FAMILY_MODULES
 
     return list(PRELOAD) + [f"allocbench.allocators.{m}" for m in FAMILY_MODULES]
 
@@ -171,7 +171,7 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
                 importlib.import_module(module)
             except ImportError:
                 pass
-        from .simulation import simulate
+        from ..sim.loop import simulate
 
         conn.send(("ready", os.getpid()))
         last = [-math.inf]
@@ -187,7 +187,7 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
         except KeyboardInterrupt:
             raise
         except BaseException as exc:                 # same text as an in-process flight records
-            from .allocators.base import AllocatorError
+            from ..allocators.base import AllocatorError
 
             message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
             conn.send(("error", message))

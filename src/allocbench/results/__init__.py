@@ -28,9 +28,9 @@ from typing import Any, Callable
 
 import pandas as pd
 
-from . import __version__
-from .metrics import UNITS
-from .scenario import ScenarioError
+from .. import __version__
+from ..sim.metrics import UNITS
+from ..model.scenario import ScenarioError
 
 try:
     import fcntl
@@ -149,7 +149,7 @@ def git_commit() -> str | None:
 
 
 def versions() -> dict[str, str | None]:
-    from .allocators.registry import backend_version
+    from ..allocators.registry import backend_version
 
     return {name: backend_version(name) for name in SOLVER_DISTRIBUTIONS}
 
@@ -236,7 +236,7 @@ class RunWriter:
 
     def _clear(self, allocators: list[str]) -> None:
         """Remove the tool's own files of the previous run (never another file)."""
-        from .report import FIGURES
+        from ..analysis.report import FIGURES
 
         names = ["manifest.json", "metrics.csv", "report.md"]
         names += [f"timeseries/{file_stem(a)}.parquet" for a in allocators]
@@ -364,7 +364,7 @@ def read_scenario(folder: Path):
     was flown, and the report states them."""
     import warnings
 
-    from .scenario import PlausibilityWarning, parse_scenario
+    from ..model.scenario import PlausibilityWarning, parse_scenario
 
     path = Path(folder) / "scenario.toml"
     if not path.exists():

@@ -48,8 +48,8 @@ import pandas as pd
 
 from .compare import fmt_number as _fmt
 from .compare import markdown_table, pretty_unit
-from .metrics import UNITS, columns
-from .results import (WITH_DATA, ResultsError, atomic_write, atomic_write_text, file_stem, read_manifest,
+from ..sim.metrics import UNITS, columns
+from ..results import (WITH_DATA, ResultsError, atomic_write, atomic_write_text, file_stem, read_manifest,
                       read_metrics, read_scenario, read_timeseries)
 
 HISTORY_MAX = 6
@@ -378,7 +378,7 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
     hold the legend (no empty panels), else the legend sits outside on the right."""
     from matplotlib.lines import Line2D
 
-    from .thrusters import thrust_limits
+    from ..model.thrusters import thrust_limits
 
     names = list(data.scenario.thrusters.names)
     f_min, f_max = thrust_limits(data.scenario)
@@ -497,7 +497,7 @@ def _metric(data: ReportData, allocator: str, metric: str) -> float:
 
 def _total_energies(data: ReportData) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Totals from metrics.csv (the run's own numbers); computed from the timeseries if absent."""
-    from .thrusters import electrical_power
+    from ..model.thrusters import electrical_power
 
     dt = data.scenario.simulation.dt
     names = [a for a in data.allocators if a in data.timeseries
@@ -589,7 +589,7 @@ def fig_solve_time(data: ReportData):
 
 def wrench_errors(data: ReportData, name: str) -> tuple[np.ndarray, np.ndarray]:
     """‖K f_cmd − τ_des‖ per step, force rows and moment rows (as metrics.py defines it)."""
-    from .thrusters import configuration_matrix
+    from ..model.thrusters import configuration_matrix
 
     K = configuration_matrix(data.scenario)
     ts = data.timeseries[name]
@@ -686,7 +686,7 @@ def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: 
     """Write every figure of FIGURES into <folder>/figures in `formats` (FORMATS; png is always
     written, report.md embeds it); returns name -> png path.
 
-    jobs > 1: HELPER_FIGURES are drawn in a helper process (allocbench.isolate's start method;
+    jobs > 1: HELPER_FIGURES are drawn in a helper process (allocbench.execution.isolate's start method;
     under `allocbench run` its fork server is already up) while this one draws the others; the
     files are the same as with jobs = 1. If the helper cannot be started, everything is drawn here."""
     if history is None:
@@ -706,7 +706,7 @@ def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: 
     if jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
 
-        from .isolate import context
+        from ..execution.isolate import context
 
         try:
             pool = ProcessPoolExecutor(1, mp_context=context())
@@ -792,7 +792,7 @@ def _header_rows(data: ReportData) -> list[list[str]]:
 
 
 def _scenario_lines(data: ReportData) -> list[str]:
-    from .thrusters import thrust_limits, uncontrollable_directions
+    from ..model.thrusters import thrust_limits, uncontrollable_directions
 
     sc = data.scenario
     f_min, f_max = thrust_limits(sc)

@@ -1,0 +1,5 @@
+"""`python -m allocbench.cli`: the same as the `allocbench` command."""
+
+from . import main
+
+main()
