@@ -1,6 +1,6 @@
 """Per-call cost of the classic allocators against DAQP, batch throughput, and the exact reference's cost.
 
-Targets (issue 7; ratios measured side by side in one process, never asserted in tests):
+Targets (ratios measured side by side in one process, never asserted in tests):
 
 (1) per call, on the same smooth wrench sequence (`bench.smooth_sequence` of the bundled current
     scenario's BlueROV2 Heavy problem, warm starts kept, the paper's / default settings):

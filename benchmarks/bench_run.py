@@ -1,4 +1,4 @@
-"""Wall time of the command line: `allocbench --help` and a full `allocbench run` (issue 7, target 3).
+"""Wall time of the command line: `allocbench --help` and a full `allocbench run` of the bundled current scenario.
 
     python benchmarks/bench_run.py                       # --help x 7, then the bundled current scenario
     python benchmarks/bench_run.py --jobs 1              # the run with one flight at a time

@@ -1,4 +1,4 @@
-"""Every metric of DESIGN §7 against values computed by hand on a small synthetic timeseries."""
+"""Every metric of the results format against values computed by hand on a small synthetic timeseries."""
 
 from __future__ import annotations
 

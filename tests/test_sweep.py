@@ -286,7 +286,7 @@ def test_local_sweep_writes_cells_csv_and_report(local_run):
     out = result.folder
     assert result.ok and sorted(result.ran) == ["0000-s0", "0000-s1", "0001-s0", "0001-s1"]
     assert seen[0] == (0, 4, None) and [d for d, _, _ in seen[1:]] == [1, 2, 3, 4]
-    for cell in result.ran:                                  # DESIGN §8 folders
+    for cell in result.ran:                                  # results folders
         folder = out / "cells" / cell
         m = read_manifest(folder)
         assert m["complete"] and set(m["allocators"]) == {"pinv", "wls"}

@@ -1,6 +1,6 @@
 """allocbench: closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.
 
-Public API (DESIGN §4): load_scenario, ScenarioError, allocation_problem, available_allocators,
+Public API (stable: users and tests depend on these names): load_scenario, ScenarioError, allocation_problem, available_allocators,
 make_allocator, body_wrench, simulate, and the Allocation / AllocationProblem types.
 Heavy modules are imported on first use so that `import allocbench` stays fast.
 """

@@ -1,4 +1,4 @@
-"""The results folder (DESIGN §8): written atomically, read back by compare, report and check.
+"""The results folder (its layout is the contract between running and reporting): written atomically, read back by compare, report and check.
 
 results/<run>/
   manifest.json   versions, machine, command, scenario sha256, calibration, per-allocator outcome
