@@ -15,7 +15,7 @@ from typing import Any
 from .base import TOLERANCE_PRESETS, Allocator, AllocationProblem, AllocatorError, AllocatorSpec
 
 ENTRY_POINT_GROUP = "allocbench.allocators"
-FAMILY_MODULES = ("pseudoinverse", "admm", "active_set", "native", "qpsolvers_backend")
+FAMILY_MODULES = ("pseudoinverse", "admm", "active_set", "native", "qpsolvers_backend", "fielded", "power")
 
 _SPECS: dict[str, AllocatorSpec] = {}
 _loaded = False
@@ -41,7 +41,7 @@ def _load_families() -> None:
                 raise
 
 
-FAMILY_ORDER = ("pseudoinverse", "active-set", "admm", "native", "qpsolvers")
+FAMILY_ORDER = ("pseudoinverse", "active-set", "admm", "native", "qpsolvers", "fielded", "power")
 
 
 def specs() -> dict[str, AllocatorSpec]:

@@ -1,0 +1,305 @@
+"""Allocators vehicles fly: ``ardusub``, ``ardusub-vectored``, ``px4-sequential``, ``pinv-uniform``.
+
+``ardusub`` / ``ardusub-vectored``: the ArduSub mixer of ArduPilot's AP_Motors6DOF
+(libraries/AP_Motors/AP_Motors6DOF.cpp), frames VECTORED_6DOF (BlueROV2 Heavy, 8 motors,
+``output_armed_stabilizing_vectored_6dof``) and VECTORED (BlueROV2, 6 motors,
+``output_armed_stabilizing_vectored``). The factor tables are data:
+``data/ardusub/frames.toml``.
+
+- Motor mapping. Firmware motor m with factors a_m = (roll, pitch, yaw, throttle, forward,
+  lateral) expects, per unit of positive output, a wrench whose signs on the axes
+  (K, M, N, -Z, X, Y) (throttle = up = -Z in NED) are sign(a_m) wherever a_m != 0. Scenario
+  thruster i is matched to motor m when sign(K[:, i]) on those axes equals sign(a_m)
+  (reverse r_m = +1) or -sign(a_m) (r_m = -1, the firmware's MOT_n_DIRECTION); entries of K
+  below 1e-9 of the column's largest count as 0. Every thruster must match exactly one motor
+  and every motor exactly one thruster, otherwise AllocatorError.
+- Inputs. The six commands are u_j = tau_j / g_j with tau_j the demand on axis j and g_j the
+  wrench on axis j that the command u_j = +1 (for tau_j > 0) or u_j = -1 (for tau_j < 0)
+  produces through this mixer and this thrust map. That is the mixer's own gain: a demand the
+  vehicle reaches at full command maps to exactly full command, a smaller one in proportion,
+  with f_max on the pushing side and |f_min| on the pulling side as the vehicle really has. An
+  axis the frame does not actuate (g_j = 0, e.g. pitch on VECTORED) gets u_j = 0. Throttle is
+  clamped to [-1, 1] as in the firmware (throttle_thrust_max = 1); the other inputs are not.
+- Mixing, VECTORED_6DOF: rpt_m = a_roll u_roll + a_pitch u_pitch + a_thr u_thr (vertical
+  group), yfl_m = a_yaw u_yaw + a_fwd u_fwd + a_lat u_lat (horizontal group); each group is
+  divided by its own max(1, max_m |out_m|); t_m = clamp(r_m (rpt_m + yfl_m), -1, 1).
+  VECTORED: t_m = clamp(r_m (rpy_m + lin_m), -1, 1) without normalisation, the forward input
+  of the motors with coupling direction c_m != 0 limited to +-max(0, 1 - k |u_thr|) when
+  sign(u_fwd) = sign(c_m) (MOT_FV_CPLNG_K = k, firmware default 1.0, option ``fv_coupling``).
+- Thrust. The firmware's output is linear in PWM (1500 + 400 t); with ideal thrusters
+  f = t f_max for t > 0 and t |f_min| for t < 0. Option ``thrust_expo`` e in [-1, 1]
+  (MOT_THST_EXPO; 0 = linear, the default and ArduSub's own output path) first passes |t|
+  through the multicopter thrust curve of AP_MotorsMulticopter::apply_thrust_curve_and_volt_scaling
+  (lift_max = 1, no battery scaling): x = ((e - 1) + sqrt((1 - e)^2 + 4 e |t|)) / (2 e),
+  clamped to [0, 1], f = sign(t) x f_max (or |f_min|).
+
+``px4-sequential``: PX4's sequential desaturation (PX4-Autopilot, src/modules/control_allocator/
+ControlAllocation/ControlAllocationSequentialDesaturation.cpp, airmode disabled), generalised
+to 6 DOF. With T the H-weighted pseudoinverse (columns T_j), f = sum over j != yaw of T_j tau_j,
+then desaturate along T_Z, T_X, T_Y, T_roll, T_pitch; then add T_N tau_N, desaturate along T_N
+(yaw given up first), then along T_Z, T_X, T_Y again. Desaturating along a vector d is PX4's:
+gain k = k_min + k_max over the thrusters outside the box (k_i = (bound_i - f_i) / d_i, k_min <= 0
+<= k_max), f += k d, then once more with half the new gain. As in water the thrust is
+bidirectional, PX4's "only reduce collective thrust" rule and its 15 % yaw headroom (both for
+propellers that cannot push down) are dropped. The result is clipped to the box.
+
+``pinv-uniform``: UUV Simulator's thruster manager: f0 = T tau scaled by
+s = min(1, min_i m_i / |f0_i|), m_i = min(|f_min,i|, f_max,i): one symmetric maximum per
+thruster. ``pinv-scaled`` differs whenever the limits are asymmetric: it lets a thruster push to
+f_max and pull to |f_min| (here 65 / 45 N), ``pinv-uniform`` caps both directions at 45 N. With
+symmetric limits they are identical.
+
+All report status ``solved``, iterations None, have no warm start; ``tolerance`` must be a preset
+and has no effect.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from functools import lru_cache
+from importlib.resources import files
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .active_set import _preset_only
+from .base import AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .pseudoinverse import weighted_pseudoinverse
+from .registry import register
+
+__all__ = ["ArduSubAllocator", "ArduSubVectoredAllocator", "PX4SequentialAllocator",
+           "UniformPseudoinverseAllocator", "ardusub_frame", "match_motors"]
+
+AXES = ("roll", "pitch", "yaw", "throttle", "forward", "lateral")
+# row of tau (X, Y, Z, K, M, N) and sign for each firmware axis: throttle is up = -Z
+_AXIS_ROW = np.array([3, 4, 5, 2, 0, 1])
+_AXIS_SIGN = np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0])
+
+
+@lru_cache(maxsize=None)
+def ardusub_frame(frame: str) -> dict[str, Any]:
+    """The frame's table from data/ardusub/frames.toml: factors (motors, 6) in AXES order, and
+    for VECTORED the forward coupling direction per motor."""
+    data = tomllib.loads(files("allocbench").joinpath("data/ardusub/frames.toml").read_text())
+    table = data[frame]
+    factors = np.array(table["factors"], dtype=float)
+    factors.setflags(write=False)
+    return {"factors": factors, "coupling": np.array(table.get("forward_coupling_direction",
+                                                               np.zeros(len(factors))), dtype=float)}
+
+
+def match_motors(name: str, frame: str, K: np.ndarray, factors: np.ndarray,
+                 names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(motor index of each thruster, reverse +-1 of each thruster) by the sign rule above."""
+    n, motors = K.shape[1], factors.shape[0]
+    if n != motors:
+        raise AllocatorError(f"{name}: the {frame} frame has {motors} motors; this vehicle has {n} thrusters")
+    axis_wrench = _AXIS_SIGN[:, None] * K[_AXIS_ROW]                       # (6 axes, n)
+    scale = np.abs(axis_wrench).max(axis=0)
+    signs = np.sign(np.where(np.abs(axis_wrench) > 1e-9 * scale, axis_wrench, 0.0))
+    motor_of, reverse = np.full(n, -1), np.zeros(n)
+    for i in range(n):
+        hits = []
+        for m in range(motors):
+            used = factors[m] != 0
+            a = np.sign(factors[m, used])
+            for r in (1.0, -1.0):
+                if np.array_equal(signs[used, i], r * a):
+                    hits.append((m, r))
+        if len(hits) != 1:
+            what = "no" if not hits else "more than one"
+            raise AllocatorError(f"{name}: thruster {names[i]} matches {what} {frame} motor "
+                                 "(its K column signs on roll, pitch, yaw, up, forward, lateral are "
+                                 f"{signs[:, i].astype(int).tolist()})")
+        motor_of[i], reverse[i] = hits[0]
+    taken = np.bincount(motor_of, minlength=motors)
+    if np.any(taken != 1):
+        m = int(np.argmax(taken != 1))
+        raise AllocatorError(f"{name}: {frame} motor {m + 1} is matched by {taken[m]} thrusters, expected 1")
+    return motor_of, reverse
+
+
+def thrust_curve(t: np.ndarray, expo: float) -> np.ndarray:
+    """|t| through the firmware's thrust curve (expo e; identity for e = 0), sign kept."""
+    if expo == 0.0:
+        return t
+    a = np.abs(t)
+    x = ((expo - 1.0) + np.sqrt(np.maximum((1.0 - expo) ** 2 + 4.0 * expo * a, 0.0))) / (2.0 * expo)
+    return np.sign(t) * np.clip(x, 0.0, 1.0)
+
+
+class _ArduSubMixer:
+    """Shared set-up of the two ArduSub frames; subclasses define `frame` and `_mix(u)`."""
+
+    frame: ClassVar[str]
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
+                 thrust_expo: float = 0.0) -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        if isinstance(thrust_expo, bool) or not isinstance(thrust_expo, (int, float)) \
+                or not -1.0 <= thrust_expo <= 1.0:
+            raise AllocatorError(f"allocator {self.name!r}: thrust_expo must be a number in [-1, 1] "
+                                 f"(MOT_THST_EXPO); got {thrust_expo!r}")
+        self.thrust_expo = float(thrust_expo)
+        self._options = {"tolerance": tolerance, "thrust_expo": thrust_expo}
+        table = ardusub_frame(self.frame)
+        K = np.array(problem.K)
+        motor_of, reverse = match_motors(self.name, self.frame, K, table["factors"], problem.names)
+        # factor rows and coupling in the scenario's thruster order, reverse folded into the factors
+        self._A = reverse[:, None] * table["factors"][motor_of]             # (n, 6)
+        self._coupling = table["coupling"][motor_of]
+        self._hi, self._lo = np.array(problem.f_max), np.array(problem.f_min)
+        self._rows, self._signs = _AXIS_ROW, _AXIS_SIGN
+        self._gain_pos, self._gain_neg = np.zeros(6), np.zeros(6)
+        for j in range(6):
+            for sign, gain in ((1.0, self._gain_pos), (-1.0, self._gain_neg)):
+                u = np.zeros(6)
+                u[j] = sign
+                produced = _AXIS_SIGN[j] * (K[_AXIS_ROW[j]] @ self._thrust(self._mix(u)))
+                gain[j] = abs(produced) if sign * produced > 0 else 0.0
+
+    def reset(self) -> None:
+        pass
+
+    def _thrust(self, t: np.ndarray) -> np.ndarray:
+        x = thrust_curve(t, self.thrust_expo)
+        return np.where(x > 0, x * self._hi, x * np.abs(self._lo))
+
+    def inputs(self, tau: np.ndarray) -> np.ndarray:
+        """The six firmware inputs (AXES order) for the demand tau."""
+        d = self._signs * np.asarray(tau, dtype=float)[self._rows]
+        gain = np.where(d > 0, self._gain_pos, self._gain_neg)
+        u = np.divide(d, gain, out=np.zeros(6), where=gain > 0)
+        u[3] = min(1.0, max(-1.0, u[3]))
+        return u
+
+    def solve(self, tau: np.ndarray):
+        f = self._thrust(self._mix(self.inputs(tau)))
+        np.clip(f, self._lo, self._hi, out=f)
+        return new_allocation(f, None, "solved")
+
+
+class ArduSubAllocator(_ArduSubMixer):
+    """``ardusub``: VECTORED_6DOF (BlueROV2 Heavy), two groups each normalised by its largest |out|."""
+
+    name: ClassVar[str] = "ardusub"
+    frame: ClassVar[str] = "VECTORED_6DOF"
+
+    def _mix(self, u: np.ndarray) -> np.ndarray:
+        A = self._A
+        rpt = A[:, 0] * u[0] + A[:, 1] * u[1] + A[:, 3] * u[3]
+        yfl = A[:, 2] * u[2] + A[:, 4] * u[4] + A[:, 5] * u[5]
+        return np.clip(rpt / max(1.0, np.abs(rpt).max()) + yfl / max(1.0, np.abs(yfl).max()), -1.0, 1.0)
+
+
+class ArduSubVectoredAllocator(_ArduSubMixer):
+    """``ardusub-vectored``: VECTORED (BlueROV2, 6 motors), summed and clamped, forward coupling limit."""
+
+    name: ClassVar[str] = "ardusub-vectored"
+    frame: ClassVar[str] = "VECTORED"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
+                 thrust_expo: float = 0.0, fv_coupling: float = 1.0) -> None:
+        if isinstance(fv_coupling, bool) or not isinstance(fv_coupling, (int, float)) or fv_coupling < 0:
+            raise AllocatorError(f"allocator {self.name!r}: fv_coupling must be a number >= 0 "
+                                 f"(MOT_FV_CPLNG_K); got {fv_coupling!r}")
+        self.fv_coupling = float(fv_coupling)
+        super().__init__(problem, tolerance, thrust_expo)
+        self._options["fv_coupling"] = fv_coupling
+
+    def _mix(self, u: np.ndarray) -> np.ndarray:
+        A = self._A
+        limit = max(0.0, 1.0 - self.fv_coupling * abs(u[3]))
+        coupled = (self._coupling != 0) & ((u[4] < 0) == (self._coupling < 0)) & (u[4] != 0)
+        fwd = np.where(coupled, min(limit, max(-limit, u[4])), u[4])
+        out = (A[:, 0] * u[0] + A[:, 1] * u[1] + A[:, 2] * u[2] + A[:, 3] * u[3] + A[:, 4] * fwd
+               + A[:, 5] * u[5])
+        return np.clip(out, -1.0, 1.0)
+
+
+def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """PX4's computeDesaturationGain: k_min + k_max over the thrusters outside [lo, hi]."""
+    k_min = k_max = 0.0
+    for i in range(f.shape[0]):
+        if abs(d[i]) < 1.1920929e-07:                  # FLT_EPSILON: this thruster cannot help
+            continue
+        for bound, out in ((lo[i], f[i] < lo[i]), (hi[i], f[i] > hi[i])):
+            if out:
+                k = (bound - f[i]) / d[i]
+                k_min, k_max = min(k_min, k), max(k_max, k)
+    return k_min + k_max
+
+
+class PX4SequentialAllocator:
+    """``px4-sequential``: pseudoinverse, then PX4's axis-by-axis desaturation (yaw first given up)."""
+
+    name: ClassVar[str] = "px4-sequential"
+    ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)          # Z, X, Y, roll, pitch (rows of tau)
+    ORDER_AFTER_YAW = (5, 2, 0, 1)              # N, then Z, X, Y
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        self._options = {"tolerance": tolerance}
+        self.T = weighted_pseudoinverse(problem.K, problem.H)
+        self._lo, self._hi = np.array(problem.f_min), np.array(problem.f_max)
+
+    def reset(self) -> None:
+        pass
+
+    def _desaturate(self, f: np.ndarray, d: np.ndarray) -> None:
+        f += desaturation_gain(f, d, self._lo, self._hi) * d
+        f += 0.5 * desaturation_gain(f, d, self._lo, self._hi) * d
+
+    def solve(self, tau: np.ndarray):
+        tau = np.asarray(tau, dtype=float)
+        T = self.T
+        f = T[:, :5] @ tau[:5]
+        for j in self.ORDER_BEFORE_YAW:
+            self._desaturate(f, T[:, j])
+        f += T[:, 5] * tau[5]
+        for j in self.ORDER_AFTER_YAW:
+            self._desaturate(f, T[:, j])
+        np.clip(f, self._lo, self._hi, out=f)
+        return new_allocation(f, None, "solved")
+
+
+class UniformPseudoinverseAllocator:
+    """``pinv-uniform``: f0 = T tau scaled so that max_i |f0_i| / min(|f_min,i|, f_max,i) <= 1."""
+
+    name: ClassVar[str] = "pinv-uniform"
+
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
+        self.problem = problem
+        self.tolerance = _preset_only(self.name, tolerance)
+        self._options = {"tolerance": tolerance}
+        self.T = weighted_pseudoinverse(problem.K, problem.H)
+        self._lo, self._hi = np.array(problem.f_min), np.array(problem.f_max)
+        self._inv_max = 1.0 / np.maximum(np.minimum(np.abs(self._lo), self._hi), 1e-300)
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, tau: np.ndarray):
+        f = self.T @ np.asarray(tau, dtype=float)
+        u = float(np.max(np.abs(f) * self._inv_max))
+        if u > 1.0:
+            f *= 1.0 / u
+        np.clip(f, self._lo, self._hi, out=f)
+        return new_allocation(f, None, "solved")
+
+
+_ARDU = "ArduSub AP_Motors6DOF mixer"
+register(AllocatorSpec(name="ardusub", family="fielded", factory=ArduSubAllocator, options=("thrust_expo",),
+                       description=f"{_ARDU}, VECTORED_6DOF frame (BlueROV2 Heavy): vertical and horizontal "
+                                   "groups normalised separately"))
+register(AllocatorSpec(name="ardusub-vectored", family="fielded", factory=ArduSubVectoredAllocator,
+                       options=("thrust_expo", "fv_coupling"),
+                       description=f"{_ARDU}, VECTORED frame (BlueROV2, 6 thrusters): summed and clamped"))
+register(AllocatorSpec(name="px4-sequential", family="fielded", factory=PX4SequentialAllocator,
+                       description="PX4 sequential desaturation: pseudoinverse, then desaturated axis by "
+                                   "axis, yaw given up first"))
+register(AllocatorSpec(name="pinv-uniform", family="fielded", factory=UniformPseudoinverseAllocator,
+                       description="UUV Simulator thruster manager: pseudoinverse scaled uniformly to one "
+                                   "symmetric limit min(|f_min|, f_max) per thruster"))
