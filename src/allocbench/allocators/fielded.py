@@ -32,6 +32,12 @@
   through the multicopter thrust curve of AP_MotorsMulticopter::apply_thrust_curve_and_volt_scaling
   (lift_max = 1, no battery scaling): x = ((e - 1) + sqrt((1 - e)^2 + 4 e |t|)) / (2 e),
   clamped to [0, 1], f = sign(t) x f_max (or |f_min|).
+- What it does not know: the table is the ideal decoupled mixer, the scenario's moment arms enter
+  only through the signs and the per-axis gains. On the bundled Heavy the horizontal thrusters sit
+  8.5 cm below the centre, so 50 N of surge also pitches by 4.25 Nm that the mixer never cancels;
+  with the computed-torque controller (natural frequency 1 rad/s) `ardusub` diverges on
+  scenarios/bluerov2_heavy_circle.toml (pitch 85 deg at t = 2.96 s). With those thrusters moved
+  to z = 0 it completes the circle at 0.032 m position RMSE.
 
 ``px4-sequential``: PX4's sequential desaturation (PX4-Autopilot, src/modules/control_allocator/
 ControlAllocation/ControlAllocationSequentialDesaturation.cpp, airmode disabled), generalised
@@ -231,12 +237,10 @@ def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarr
     return k_min + k_max
 
 
-class PX4SequentialAllocator:
-    """``px4-sequential``: pseudoinverse, then PX4's axis-by-axis desaturation (yaw first given up)."""
+class _FromPseudoinverse:
+    """Shared set-up: T the H-weighted pseudoinverse, the box; no options, no warm start."""
 
-    name: ClassVar[str] = "px4-sequential"
-    ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)          # Z, X, Y, roll, pitch (rows of tau)
-    ORDER_AFTER_YAW = (5, 2, 0, 1)              # N, then Z, X, Y
+    name: ClassVar[str]
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
@@ -247,6 +251,14 @@ class PX4SequentialAllocator:
 
     def reset(self) -> None:
         pass
+
+
+class PX4SequentialAllocator(_FromPseudoinverse):
+    """``px4-sequential``: pseudoinverse, then PX4's axis-by-axis desaturation (yaw first given up)."""
+
+    name: ClassVar[str] = "px4-sequential"
+    ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)          # Z, X, Y, roll, pitch (rows of tau)
+    ORDER_AFTER_YAW = (5, 2, 0, 1)              # N, then Z, X, Y
 
     def _desaturate(self, f: np.ndarray, d: np.ndarray) -> None:
         f += desaturation_gain(f, d, self._lo, self._hi) * d
@@ -265,21 +277,14 @@ class PX4SequentialAllocator:
         return new_allocation(f, None, "solved")
 
 
-class UniformPseudoinverseAllocator:
+class UniformPseudoinverseAllocator(_FromPseudoinverse):
     """``pinv-uniform``: f0 = T tau scaled so that max_i |f0_i| / min(|f_min,i|, f_max,i) <= 1."""
 
     name: ClassVar[str] = "pinv-uniform"
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
-        self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
-        self._options = {"tolerance": tolerance}
-        self.T = weighted_pseudoinverse(problem.K, problem.H)
-        self._lo, self._hi = np.array(problem.f_min), np.array(problem.f_max)
+        super().__init__(problem, tolerance)
         self._inv_max = 1.0 / np.maximum(np.minimum(np.abs(self._lo), self._hi), 1e-300)
-
-    def reset(self) -> None:
-        pass
 
     def solve(self, tau: np.ndarray):
         f = self.T @ np.asarray(tau, dtype=float)

@@ -275,6 +275,22 @@ class PiqpAllocator(_NativeAllocator):
         return res.x, self._status.get(status, "failed"), res.info.iter
 
 
+def clarabel_setup(options: dict[str, Any]) -> tuple[Any, dict[Any, str]]:
+    """Clarabel settings (quiet, no presolve so that data updates are allowed, then `options`) and
+    the map of its statuses to ours (see ClarabelAllocator)."""
+    import clarabel
+
+    S = clarabel.SolverStatus
+    status = {S.Solved: "solved", S.AlmostSolved: "inaccurate", S.InsufficientProgress: "inaccurate",
+              S.MaxIterations: "max_iterations", S.MaxTime: "max_iterations"}
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.presolve_enable = False
+    for key, value in options.items():
+        setattr(settings, key, value)
+    return settings, status
+
+
 class ClarabelAllocator(_NativeAllocator):
     """Clarabel interior point: `DefaultSolver` built once (upper-triangular CSC P,
     box as [I; -I] f <= [f_max; -f_min] in one nonnegative cone, `presolve_enable=False` so
@@ -295,15 +311,7 @@ class ClarabelAllocator(_NativeAllocator):
     def _build(self) -> None:
         import clarabel
 
-        S = clarabel.SolverStatus
-        self._status = {S.Solved: "solved", S.AlmostSolved: "inaccurate",
-                        S.InsufficientProgress: "inaccurate", S.MaxIterations: "max_iterations",
-                        S.MaxTime: "max_iterations"}
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.presolve_enable = False
-        for key, value in self.settings.items():
-            setattr(settings, key, value)
+        settings, self._status = clarabel_setup(self.settings)
         eye = sp.eye(self.n, format="csc")
         self._clarabel = clarabel.DefaultSolver(
             sp.triu(self.P, format="csc"), np.zeros(self.n), sp.vstack([eye, -eye], format="csc"),

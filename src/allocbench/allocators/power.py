@@ -34,6 +34,7 @@ import scipy.sparse as sp
 
 from ..scenario import PowerModel
 from .base import AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .native import clarabel_setup
 from .registry import register
 from .settings import solver_settings
 
@@ -120,16 +121,8 @@ class PowerOptimalAllocator:
         self._ET_KT = np.asarray((E.T @ self._K.T))                       # (vars, 6)
         self._cost = scale * cost
         P = (E.T @ sp.csc_matrix(self._K.T @ self._K) @ E).tocsc()
-        S = clarabel.SolverStatus
-        self._status = {S.Solved: "solved", S.AlmostSolved: "inaccurate",
-                        S.InsufficientProgress: "inaccurate", S.MaxIterations: "max_iterations",
-                        S.MaxTime: "max_iterations"}
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.presolve_enable = False
-        preset = "high" if tolerance == "default" else tolerance
-        for key, value in solver_settings("clarabel", preset).items():
-            setattr(settings, key, value)
+        settings, self._status = clarabel_setup(
+            solver_settings("clarabel", "high" if tolerance == "default" else tolerance))
         self._solver = clarabel.DefaultSolver(sp.triu(P, format="csc"), self._cost.copy(),
                                               sp.vstack(rows, format="csc"), np.concatenate(b), cones,
                                               settings)
