@@ -169,3 +169,12 @@ def test_listed_with_their_families():
                                          "power-optimal")} == {
         "ardusub": "fielded", "ardusub-vectored": "fielded", "px4-sequential": "fielded",
         "pinv-uniform": "fielded", "power-optimal": "power"}
+
+
+def test_the_mixers_are_flown_only_when_named():
+    from allocbench.runner import default_allocators
+
+    sc = ab.load_scenario(HEAVY)
+    names = default_allocators(sc)
+    assert "ardusub" not in names and "ardusub-vectored" not in names
+    assert {"px4-sequential", "pinv-uniform", "power-optimal"} <= set(names)

@@ -56,11 +56,15 @@ class ScenarioResult:
 
 
 def default_allocators(scenario: Scenario) -> list[str]:
-    """The scenario's list, or every available built-in allocator when the file gives none."""
-    from .allocators.registry import available_allocators
+    """The scenario's list, or every available built-in allocator when the file gives none (except
+    those registered with extra["default"] = False: the firmware mixers, flown only when named since
+    they need a vehicle of their frame)."""
+    from .allocators.registry import available_allocators, specs
 
     listed = scenario.allocation.allocators
-    return list(listed) if listed else available_allocators()
+    if listed:
+        return list(listed)
+    return [name for name in available_allocators() if specs()[name].extra.get("default", True)]
 
 
 def run_folder(out: Path, scenario: Scenario) -> Path:

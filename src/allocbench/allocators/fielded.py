@@ -55,6 +55,9 @@ thruster. ``pinv-scaled`` differs whenever the limits are asymmetric: it lets a 
 f_max and pull to |f_min| (here 65 / 45 N), ``pinv-uniform`` caps both directions at 45 N. With
 symmetric limits they are identical.
 
+The two mixers need a vehicle of their frame, so a run without an allocator list leaves them out
+(registered with extra["default"] = False); name them to fly them.
+
 All report status ``solved``, iterations None, have no warm start; ``tolerance`` must be a preset
 and has no effect.
 """
@@ -297,10 +300,11 @@ class UniformPseudoinverseAllocator(_FromPseudoinverse):
 
 _ARDU = "ArduSub AP_Motors6DOF mixer"
 register(AllocatorSpec(name="ardusub", family="fielded", factory=ArduSubAllocator, options=("thrust_expo",),
+                       extra={"default": False},
                        description=f"{_ARDU}, VECTORED_6DOF frame (BlueROV2 Heavy): vertical and horizontal "
                                    "groups normalised separately"))
 register(AllocatorSpec(name="ardusub-vectored", family="fielded", factory=ArduSubVectoredAllocator,
-                       options=("thrust_expo", "fv_coupling"),
+                       options=("thrust_expo", "fv_coupling"), extra={"default": False},
                        description=f"{_ARDU}, VECTORED frame (BlueROV2, 6 thrusters): summed and clamped"))
 register(AllocatorSpec(name="px4-sequential", family="fielded", factory=PX4SequentialAllocator,
                        description="PX4 sequential desaturation: pseudoinverse, then desaturated axis by "
