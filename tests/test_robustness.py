@@ -395,8 +395,11 @@ def test_far_outside_demands_are_handled_by_every_allocator(tmp_path):
     extremes = attainable_maxima(configuration_matrix(sc), *thrust_limits(sc))      # (6, 2)
     demands = [3.0 * extremes[j, c] * np.eye(6)[j] for j in range(6) for c in (0, 1)]
     demands.append(3.0 * extremes[:, 1])
-    names = available_allocators()
-    assert len(names) >= 3
+    from allocbench.allocators.registry import specs
+
+    # a firmware mixer is built only for the vehicle of its frame (the 6-thruster one refuses the Heavy)
+    names = [n for n in available_allocators() if n != "ardusub-vectored"]
+    assert len(names) >= 3 and specs()["ardusub-vectored"].family == "fielded"
     unusable: dict[str, list[str]] = {}
     for name in names:
         alloc = make_allocator(name, problem)
