@@ -316,14 +316,43 @@ def test_bench_scenario_rejects_unknown_names_before_running(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def test_main_writes_a_folder(tmp_path, capsys):
+def run_cli(args: list[str]) -> int:
+    """`allocbench ARGS` in this process (cli.main, exit code mapping included)."""
+    import sys
+
+    from allocbench import cli
+
+    old = sys.argv
+    sys.argv = ["allocbench", *map(str, args)]
+    try:
+        with pytest.raises(SystemExit) as exc:
+            cli.main()
+    finally:
+        sys.argv = old
+    return exc.value.code or 0
+
+
+def test_cli_writes_a_folder_with_the_step_caps_it_is_given(tmp_path, capsys):
     out = tmp_path / "b"
-    assert bench.main([str(CIRCLE), "--samples", "12", "--smooth-steps", "6", "--allocator", "wls",
-                       "--allocator", "pinv", "--tolerance", "default", "--out", str(out)]) == 0
+    assert run_cli(["bench", CIRCLE, "--samples", "12", "--smooth-steps", "6", "--allocator", "wls",
+                    "--allocator", "pinv", "--tolerance", "default", "--out", out, "--quiet",
+                    "--max-steps", "pinv=4", "--no-default-caps"]) == 0
     assert (out / "bench.md").exists()
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["allocator"]) == {"wls", "pinv"} and set(summary["tolerance"]) == {"default"}
-    assert "### Tolerance preset `default`" in capsys.readouterr().out
+    assert dict(zip(summary["allocator"] + "/" + summary["set"], summary["steps"])) == {
+        "wls/random": 12, "wls/smooth": 6, "pinv/random": 4, "pinv/smooth": 4}
+    assert "Subsampled to at most 4 steps" in (out / "bench.md").read_text()
+    assert "pinv" in capsys.readouterr().out
+    assert run_cli(["bench", CIRCLE, "--max-steps", "pinv=many", "--out", tmp_path / "c"]) == 2
+    assert "PATTERN[@PRESET]=N" in capsys.readouterr().err
+
+
+def test_parse_caps_adds_to_the_defaults_unless_told():
+    assert bench.parse_caps(["osqp@high=7"]) == {**bench.DEFAULT_MAX_STEPS, "osqp@high": 7}
+    assert bench.parse_caps(["admm@mid=3"], default_caps=False) == {"admm@mid": 3}
+    with pytest.raises(ValueError, match="PATTERN"):
+        bench.parse_caps(["=3"])
 
 
 class BatchRaises(ClippedPinvLiar):

@@ -612,13 +612,22 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
           batch: bool = typer.Option(False, "--batch",
                                      help="Random set: one solve_batch call per allocator that has one "
                                           "(throughput; the others per call)."),
+          max_steps: Optional[List[str]] = typer.Option(None, "--max-steps", metavar="PATTERN[@PRESET]=N",
+                                                        help="Cap the steps per set of matching allocators "
+                                                             "(repeatable; added to the default caps)."),
+          no_default_caps: bool = typer.Option(False, "--no-default-caps",
+                                               help="Do not apply the default step caps (slow allocators)."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
     from rich.progress import TextColumn
 
-    from ..bench import bench_scenario
+    from ..bench import bench_scenario, parse_caps
     from ..analysis.compare import fmt_number
 
+    try:
+        caps = parse_caps(max_steps or [], default_caps=not no_default_caps)
+    except ValueError as exc:
+        raise InputError([str(exc)])
     folder = out_dir or Path("results") / f"bench-{scenario.stem}"
     _out_folder(folder)
     _load([scenario])
@@ -632,7 +641,7 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
         _, summary, _ = bench_scenario(scenario, samples=samples, tolerances=tuple(tolerance or ("default", "high")),
                                        allocators=allocator or None, out=folder, outside_share=outside_share,
                                        seed=seed, smooth_steps=smooth_steps, progress=on_progress, command=sys.argv,
-                                       batch=batch)
+                                       batch=batch, max_steps=caps)
     from rich.table import Table
 
     cols = [c for c in ("allocator", "tolerance", "set", "mode", "success_rate_pct", "correct_rate_pct", "time_p50_us", "time_p99_us",
