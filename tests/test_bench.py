@@ -16,6 +16,7 @@ import allocbench as ab
 from allocbench import bench
 from allocbench.allocators.base import Allocation
 from conftest import CIRCLE
+from test_check import run_cli
 
 
 @pytest.fixture(scope="module")
@@ -316,36 +317,21 @@ def test_bench_scenario_rejects_unknown_names_before_running(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def run_cli(args: list[str]) -> int:
-    """`allocbench ARGS` in this process (cli.main, exit code mapping included)."""
-    import sys
-
-    from allocbench import cli
-
-    old = sys.argv
-    sys.argv = ["allocbench", *map(str, args)]
-    try:
-        with pytest.raises(SystemExit) as exc:
-            cli.main()
-    finally:
-        sys.argv = old
-    return exc.value.code or 0
-
-
 def test_cli_writes_a_folder_with_the_step_caps_it_is_given(tmp_path, capsys):
     out = tmp_path / "b"
-    assert run_cli(["bench", CIRCLE, "--samples", "12", "--smooth-steps", "6", "--allocator", "wls",
-                    "--allocator", "pinv", "--tolerance", "default", "--out", out, "--quiet",
-                    "--max-steps", "pinv=4", "--no-default-caps"]) == 0
+    code, stdout, _ = run_cli(["bench", CIRCLE, "--samples", "12", "--smooth-steps", "6", "--allocator", "wls",
+                               "--allocator", "pinv", "--tolerance", "default", "--out", out, "--quiet",
+                               "--max-steps", "pinv=4", "--no-default-caps"], capsys)
+    assert code == 0
     assert (out / "bench.md").exists()
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["allocator"]) == {"wls", "pinv"} and set(summary["tolerance"]) == {"default"}
     assert dict(zip(summary["allocator"] + "/" + summary["set"], summary["steps"])) == {
         "wls/random": 12, "wls/smooth": 6, "pinv/random": 4, "pinv/smooth": 4}
     assert "Subsampled to at most 4 steps" in (out / "bench.md").read_text()
-    assert "pinv" in capsys.readouterr().out
-    assert run_cli(["bench", CIRCLE, "--max-steps", "pinv=many", "--out", tmp_path / "c"]) == 2
-    assert "PATTERN[@PRESET]=N" in capsys.readouterr().err
+    assert "pinv" in stdout
+    code, _, stderr = run_cli(["bench", CIRCLE, "--max-steps", "pinv=many", "--out", tmp_path / "c"], capsys)
+    assert code == 2 and "PATTERN[@PRESET]=N" in stderr
 
 
 def test_parse_caps_adds_to_the_defaults_unless_told():

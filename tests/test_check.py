@@ -372,7 +372,7 @@ def test_every_metric_has_exactly_one_default_tolerance():
 def test_the_tolerances_file_is_shipped_and_documented():
     from importlib import resources
 
-    text = resources.files("allocbench").joinpath("tolerances.toml").read_text()
+    text = resources.files("allocbench.check").joinpath("tolerances.toml").read_text()
     for metric in UNITS:
         assert metric in text
     assert text.count("#") > 40                      # every entry explained
@@ -500,6 +500,7 @@ def test_a_calibration_recorded_per_allocator_is_preferred(results, baseline):
 
 def test_timing_regressions_after_a_rerun_must_show_on_every_retry(results, baseline, tmp_path, monkeypatch):
     import allocbench.check as chk
+    import allocbench.check.rerun as chk_rerun
 
     edit_metric(results, "daqp", "solve_time_p50_us", lambda v: v * 4)
     edit_metric(results, "wls", "position_rmse_m", lambda v: v * 2)          # accuracy: never retried
@@ -512,7 +513,7 @@ def test_timing_regressions_after_a_rerun_must_show_on_every_retry(results, base
         edit_metric(Path(out), "daqp", "solve_time_p50_us", lambda v: v * slowdowns.pop(0))
         return [dest]
 
-    monkeypatch.setattr(chk, "rerun_baseline", fake_rerun)
+    monkeypatch.setattr(chk_rerun, "rerun_baseline", fake_rerun)
     slowdowns[:] = [1.2]                                                     # noise: held on the retry
     report = chk.confirm_timing(check([results], baseline), baseline, tmp_path / "r1", retries=2)
     assert names(report.regressions) == {("wls", "position_rmse_m")}

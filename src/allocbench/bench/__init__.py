@@ -12,8 +12,17 @@ Sampling, running, summarising and reporting are separate steps (qpbenchmark sty
 Every step is judged against the exact solution of problem (6), never by the allocator's own status.
 """
 
-from .demands import (INSIDE_SCALE, OUTSIDE_SCALE, SMOOTH_DT, SMOOTH_OUTSIDE_SHARE, attainable_scale,
-                      is_attainable, sample_demands, smooth_demands, smooth_sequence)
+from .demands import (
+                      INSIDE_SCALE,
+                      OUTSIDE_SCALE,
+                      SMOOTH_DT,
+                      SMOOTH_OUTSIDE_SHARE,
+                      attainable_scale,
+                      is_attainable,
+                      sample_demands,
+                      smooth_demands,
+                      smooth_sequence,
+)
 from .report import bench_meta, read_bench, render_markdown, write_bench
 from .run import ACCURACY, DEFAULT_MAX_STEPS, SETS, WARMUP_CALLS, parse_caps, run_bench, step_cap
 from .scenario import bench_scenario

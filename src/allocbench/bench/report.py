@@ -11,8 +11,9 @@ import json
 import math
 import os
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import pandas as pd
 
@@ -33,7 +34,7 @@ def bench_meta(scenario: str, *, samples: int, outside_share: float, seed: int, 
 
     return {
         "allocbench_version": __version__,
-        "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "date_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "cpu_model": cpu_model(), "cpu_cores": os.cpu_count(),
         "scenario": scenario, "samples": samples, "outside_share": outside_share, "seed": seed,
         "smooth_steps": smooth_steps, "tolerances": list(tolerances), "allocators": list(allocators),

@@ -34,6 +34,14 @@ def _pct(mask: np.ndarray) -> float:
     return float(100.0 * mask.mean()) if mask.size else float("nan")
 
 
+def _quantile(timed: np.ndarray, q: float) -> float:
+    return float(np.percentile(timed, q)) if timed.size else float("nan")
+
+
+def _nanmax(v: np.ndarray) -> float:
+    return float(np.nanmax(v)) if np.any(~np.isnan(v)) else float("nan")
+
+
 def summarise(df: pd.DataFrame) -> pd.DataFrame:
     """Per allocator x tolerance x set (in order of appearance): rates, times, accuracy.
 
@@ -57,23 +65,17 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
         gap = g["cost_gap_rel"].to_numpy(float)
         err = g["thrust_error_N"].to_numpy(float)
 
-        def qtile(q: float) -> float:
-            return float(np.percentile(timed, q)) if timed.size else float("nan")
-
-        def nanmax(v: np.ndarray) -> float:
-            return float(np.nanmax(v)) if np.any(~np.isnan(v)) else float("nan")
-
         rows.append({
             "allocator": alloc, "tolerance": tol, "set": set_name,
             "mode": str(g["mode"].iloc[0]) if "mode" in g else "call", "steps": len(g),
             "success_rate_pct": _pct(success), "correct_rate_pct": _pct(g["correct"].to_numpy(bool)),
             "success_inside_pct": _pct(success[~outside]), "success_outside_pct": _pct(success[outside]),
             "failed_steps": int((~g["usable"].to_numpy(bool)).sum()),
-            "time_p50_us": qtile(50), "time_p99_us": qtile(99),
+            "time_p50_us": _quantile(timed, 50), "time_p99_us": _quantile(timed, 99),
             "time_max_us": float(timed.max()) if timed.size else float("nan"),
             "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),
             "time_shm_ratio": float("nan"),
-            "cost_gap_rel_max": nanmax(gap), "thrust_error_max_N": nanmax(err),
+            "cost_gap_rel_max": _nanmax(gap), "thrust_error_max_N": _nanmax(err),
             "iterations_mean": float(np.nanmean(it)) if np.any(~np.isnan(it)) else float("nan"),
             "setup_time_ms": float(g["setup_time_ms"].iloc[0]),
         })
