@@ -369,6 +369,33 @@ def test_every_metric_has_exactly_one_default_tolerance():
     assert [m for m, t in tol.timing.items() if t.gate] == ["solve_time_p50_us"]
 
 
+def test_the_packaged_file_must_name_every_metric_exactly_once():
+    from allocbench.check.tolerances import _listed_once
+
+    full = {"accuracy": {m: {} for m in UNITS if not m.startswith("solve_time_")},
+            "timing": {m: {} for m in UNITS if m.startswith("solve_time_")}}
+    _listed_once(full, "t.toml")
+    del full["accuracy"]["position_rmse_m"]
+    full["not_compared"] = {"solve_time_max_us": "twice"}
+    with pytest.raises(ToleranceError) as exc:
+        _listed_once(full, "t.toml")
+    assert "solve_time_max_us: in more than one group" in str(exc.value)
+    assert "position_rmse_m: in no group" in str(exc.value)
+
+
+def test_a_metric_with_no_better_direction_regresses_either_way(monkeypatch):
+    import allocbench.check.gate as gate
+
+    tol = AccuracyTolerance(0.0, 0.1)
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 0.5, tol).status == "improvement"
+    monkeypatch.setattr(gate, "direction", lambda name: "neither")
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 0.5, tol).status == REGRESSION
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 1.05, tol).status == "ok"
+    monkeypatch.setattr(gate, "direction", lambda name: "higher")
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 0.5, tol).status == REGRESSION
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 1.5, tol).status == "improvement"
+
+
 def test_the_tolerances_file_is_shipped_and_documented():
     from importlib import resources
 
