@@ -369,10 +369,37 @@ def test_every_metric_has_exactly_one_default_tolerance():
     assert [m for m, t in tol.timing.items() if t.gate] == ["solve_time_p50_us"]
 
 
+def test_the_packaged_file_must_name_every_metric_exactly_once():
+    from allocbench.check.tolerances import _listed_once
+
+    full = {"accuracy": {m: {} for m in UNITS if not m.startswith("solve_time_")},
+            "timing": {m: {} for m in UNITS if m.startswith("solve_time_")}}
+    _listed_once(full, "t.toml")
+    del full["accuracy"]["position_rmse_m"]
+    full["not_compared"] = {"solve_time_max_us": "twice"}
+    with pytest.raises(ToleranceError) as exc:
+        _listed_once(full, "t.toml")
+    assert "solve_time_max_us: in more than one group" in str(exc.value)
+    assert "position_rmse_m: in no group" in str(exc.value)
+
+
+def test_a_metric_with_no_better_direction_regresses_either_way(monkeypatch):
+    import allocbench.check.gate as gate
+
+    tol = AccuracyTolerance(0.0, 0.1)
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 0.5, tol).status == "improvement"
+    monkeypatch.setattr(gate, "direction", lambda name: "neither")
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 0.5, tol).status == REGRESSION
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 1.05, tol).status == "ok"
+    monkeypatch.setattr(gate, "direction", lambda name: "higher")
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 0.5, tol).status == REGRESSION
+    assert compare_accuracy("s", "a", "thrust_reversals", 1.0, 1.5, tol).status == "improvement"
+
+
 def test_the_tolerances_file_is_shipped_and_documented():
     from importlib import resources
 
-    text = resources.files("allocbench").joinpath("tolerances.toml").read_text()
+    text = resources.files("allocbench.check").joinpath("tolerances.toml").read_text()
     for metric in UNITS:
         assert metric in text
     assert text.count("#") > 40                      # every entry explained
@@ -500,6 +527,7 @@ def test_a_calibration_recorded_per_allocator_is_preferred(results, baseline):
 
 def test_timing_regressions_after_a_rerun_must_show_on_every_retry(results, baseline, tmp_path, monkeypatch):
     import allocbench.check as chk
+    import allocbench.check.rerun as chk_rerun
 
     edit_metric(results, "daqp", "solve_time_p50_us", lambda v: v * 4)
     edit_metric(results, "wls", "position_rmse_m", lambda v: v * 2)          # accuracy: never retried
@@ -512,7 +540,7 @@ def test_timing_regressions_after_a_rerun_must_show_on_every_retry(results, base
         edit_metric(Path(out), "daqp", "solve_time_p50_us", lambda v: v * slowdowns.pop(0))
         return [dest]
 
-    monkeypatch.setattr(chk, "rerun_baseline", fake_rerun)
+    monkeypatch.setattr(chk_rerun, "rerun_baseline", fake_rerun)
     slowdowns[:] = [1.2]                                                     # noise: held on the retry
     report = chk.confirm_timing(check([results], baseline), baseline, tmp_path / "r1", retries=2)
     assert names(report.regressions) == {("wls", "position_rmse_m")}
