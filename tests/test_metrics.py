@@ -64,3 +64,21 @@ def test_every_metric_by_hand(circle):
     assert m["failed_steps"] == 1 and m["deadline_misses"] == 1
     assert m["cost_gap_rel_max"] == pytest.approx(2e-3)
     assert m["thrust_error_max_N"] == pytest.approx(0.2)
+
+
+def test_metric_records(circle):
+    """One record per metric: compute_metrics returns every computed one, in METRICS order."""
+    from allocbench.sim.metrics import METRICS, UNITS, direction, is_machine_dependent, is_timing
+
+    m = compute_metrics(synthetic(circle), circle)
+    assert list(m) == [name for name, rec in METRICS.items() if rec.compute is not None]
+    assert UNITS == {name: rec.unit for name, rec in METRICS.items()} and "setup_time_ms" in UNITS
+    assert all(rec.name == name and rec.label and rec.direction in ("lower", "higher", "neither")
+               for name, rec in METRICS.items())
+    assert [n for n in METRICS if is_timing(n)] == [n for n in METRICS if n.startswith("solve_time_")]
+    assert {n for n in METRICS if is_machine_dependent(n)} == {
+        *(n for n in METRICS if is_timing(n)), "deadline_misses", "setup_time_ms"}
+    assert not is_timing("nonsense") and direction("nonsense") == "neither"
+    for name, value in m.items():
+        lo, hi = METRICS[name].lower_bound, METRICS[name].upper_bound
+        assert math.isnan(value) or ((lo is None or value >= lo) and (hi is None or value <= hi)), name

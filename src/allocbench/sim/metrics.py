@@ -1,4 +1,10 @@
-"""Run metrics (DESIGN §7), computed from a recorded timeseries alone.
+"""Run metrics: one record (`Metric`) per column of metrics.csv, each computed from the recorded
+timeseries alone.
+
+Metric names, units and definitions are part of the results schema (metrics.csv, the baseline of
+`allocbench check`): renaming one breaks every stored result. Every consumer (compare, report, check,
+sweep, the CLI) reads the records in METRICS (unit, label, which way is better, whether it is a
+solve-time statistic or depends on the machine) instead of keeping its own table.
 
 Conventions: f_cmd is the allocator's command, f_act the thrust produced (after faults and lag).
 - at a bound: |f_cmd - bound| <= 1e-4 (f_max - f_min)
@@ -6,28 +12,75 @@ Conventions: f_cmd is the allocator's command, f_act the thrust produced (after 
 - thrust_reversals: sign changes of f_cmd with hysteresis, ignoring |f| < 1 % of max(|f_min|, f_max)
 - energies integrate f_act with the rectangle rule over the control period dt
 - optimality metrics exclude failed steps (they are counted in failed_steps)
+- solve times are wall times of `allocator.solve(tau)` alone (perf_counter_ns); a deadline miss is a
+  solve slower than the control period dt. Absolute times depend on the machine: `allocbench check`
+  compares them as ratios to a calibration kernel timed in the same process, never as absolute numbers.
+
+Adding a metric: one `Metric` entry in METRICS (with its `compute`), its test in tests/test_metrics.py,
+and its line in check/tolerances.toml (every metric sits in exactly one group there).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
-from ..model.scenario import Scenario
+from ..model.scenario import PowerModel, Scenario
 from ..model.thrusters import configuration_matrix, electrical_power, thrust_limits
 
-UNITS = {
-    "position_rmse_m": "m", "position_max_m": "m", "attitude_rmse_deg": "deg",
-    "wrench_error_force_rms_N": "N", "wrench_error_moment_rms_Nm": "N m",
-    "saturation_fraction": "1", "energy_quadratic_N2s": "N^2 s", "energy_electrical_J": "J",
-    "thrust_variation_N": "N", "thrust_reversals": "1",
-    "solve_time_p50_us": "us", "solve_time_p90_us": "us", "solve_time_p99_us": "us",
-    "solve_time_max_us": "us", "solve_time_mean_us": "us",
-    "iterations_mean": "1", "iterations_max": "1", "failed_steps": "1", "deadline_misses": "1",
-    "cost_gap_rel_max": "1", "thrust_error_max_N": "N", "setup_time_ms": "ms",
-}
 SATURATION_TOL = 1e-4
 REVERSAL_DEAD_BAND = 0.01
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class FlightContext:
+    """The arrays of one recorded flight that the metrics share, computed once (`flight_context`).
+
+    Rows are control steps; per-thruster arrays have one column per thruster (scenario order).
+    """
+
+    steps: int
+    dt: float                     # control period, s
+    f_min: np.ndarray             # per-thruster bounds, N
+    f_max: np.ndarray
+    power: PowerModel             # the scenario's electrical power model
+    position_error: np.ndarray    # ||p - p_ref||, m, per step
+    attitude_error: np.ndarray    # angle of R_ref^T R, rad, per step
+    wrench_error: np.ndarray      # K f_cmd - tau_des, (steps, 6): force rows X Y Z, moment rows K M N
+    f_cmd: np.ndarray             # commanded thrust, N
+    f_act: np.ndarray             # thrust produced, N
+    solve_time_us: np.ndarray     # per step
+    iterations: np.ndarray        # per step, NaN where the allocator does not report them
+    failed: np.ndarray            # bool per step: the allocator reported failure
+    cost_gap_rel: np.ndarray      # per non-failed step, against the exact solution of problem (6)
+    thrust_error: np.ndarray      # |f - f*| per non-failed step, N
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One metric of metrics.csv.
+
+    `timing`: a solve-time statistic (solve_time_*_us), compared as a ratio to the calibration kernel.
+    `machine_dependent`: depends on the machine's clock (the timing ones, deadline_misses, setup_time_ms).
+    `lower_bound` / `upper_bound`: the range of the value (None = unbounded), for intervals.
+    `compute`: the value from a flight's context; None for a metric not computed from a timeseries
+    (setup_time_ms, the constructor's wall time, is measured by the open-loop benchmark).
+    """
+
+    name: str
+    unit: str
+    label: str
+    direction: str                # "lower" | "higher" | "neither": which way is better
+    timing: bool
+    machine_dependent: bool
+    lower_bound: float | None
+    definition: str = ""
+    upper_bound: float | None = None
+    compute: Callable[[FlightContext], float] | None = None
 
 
 def columns(ts: pd.DataFrame, prefix: str) -> np.ndarray:
@@ -53,54 +106,155 @@ def count_reversals(f: np.ndarray, band: np.ndarray) -> int:
     return total
 
 
-def compute_metrics(ts: pd.DataFrame, scenario: Scenario) -> dict[str, float]:
-    """Every DESIGN §7 metric from the timeseries (see module docstring for conventions)."""
-    dt = scenario.simulation.dt
-    K = configuration_matrix(scenario)
+def flight_context(ts: pd.DataFrame, scenario: Scenario) -> FlightContext:
+    """The shared arrays of a recorded timeseries (columns of sim.loop.timeseries_columns)."""
     f_min, f_max = thrust_limits(scenario)
     eta_ref, eta = columns(ts, "eta_ref"), columns(ts, "eta")
-    tau_des = columns(ts, "tau_des")
-    f_cmd, f_act = columns(ts, "f_cmd"), columns(ts, "f_act")
-    steps = len(ts)
-    m: dict[str, float] = {}
-    nan = float("nan")
-
-    pos_err = np.linalg.norm(eta[:, :3] - eta_ref[:, :3], axis=1)
-    m["position_rmse_m"] = float(np.sqrt(np.mean(pos_err**2))) if steps else nan
-    m["position_max_m"] = float(pos_err.max()) if steps else nan
-    att = attitude_errors_rad(eta_ref, eta)
-    m["attitude_rmse_deg"] = float(np.degrees(np.sqrt(np.mean(att**2)))) if steps else nan
-
-    werr = f_cmd @ K.T - tau_des
-    m["wrench_error_force_rms_N"] = float(np.sqrt(np.mean(np.sum(werr[:, :3] ** 2, axis=1)))) if steps else nan
-    m["wrench_error_moment_rms_Nm"] = float(np.sqrt(np.mean(np.sum(werr[:, 3:] ** 2, axis=1)))) if steps else nan
-
-    tol = SATURATION_TOL * (f_max - f_min)
-    at_bound = (f_cmd <= f_min + tol) | (f_cmd >= f_max - tol)
-    m["saturation_fraction"] = float(np.mean(at_bound.any(axis=1))) if steps else nan
-    m["energy_quadratic_N2s"] = float(np.sum(f_act**2) * dt)
-    m["energy_electrical_J"] = float(np.sum(electrical_power(f_act, scenario.thrusters.power)) * dt)
-    m["thrust_variation_N"] = float(np.abs(np.diff(f_cmd, axis=0)).sum())
-    band = REVERSAL_DEAD_BAND * np.maximum(np.abs(f_min), np.abs(f_max))
-    m["thrust_reversals"] = float(count_reversals(f_cmd, band))
-
-    t_us = ts["solve_time_ns"].to_numpy(dtype=float) / 1e3
-    for q, name in ((50, "p50"), (90, "p90"), (99, "p99")):
-        m[f"solve_time_{name}_us"] = float(np.percentile(t_us, q)) if steps else nan
-    m["solve_time_max_us"] = float(t_us.max()) if steps else nan
-    m["solve_time_mean_us"] = float(t_us.mean()) if steps else nan
-
-    it = ts["iterations"].to_numpy(dtype=float, na_value=np.nan)
-    has_it = np.isfinite(it)
-    m["iterations_mean"] = float(it[has_it].mean()) if has_it.any() else nan
-    m["iterations_max"] = float(it[has_it].max()) if has_it.any() else nan
+    f_cmd = columns(ts, "f_cmd")
     failed = (ts["status"].astype(str) == "failed").to_numpy()
-    m["failed_steps"] = float(failed.sum())
-    m["deadline_misses"] = float(np.count_nonzero(t_us > dt * 1e6))
-
     ok = ~failed
-    gap = ts["cost_gap_rel"].to_numpy(dtype=float)[ok]
-    err = ts["thrust_error_N"].to_numpy(dtype=float)[ok]
-    m["cost_gap_rel_max"] = float(np.max(gap)) if gap.size and np.isfinite(gap).all() else nan
-    m["thrust_error_max_N"] = float(np.max(err)) if err.size and np.isfinite(err).all() else nan
-    return m
+    return FlightContext(
+        steps=len(ts), dt=scenario.simulation.dt, f_min=f_min, f_max=f_max, power=scenario.thrusters.power,
+        position_error=np.linalg.norm(eta[:, :3] - eta_ref[:, :3], axis=1),
+        attitude_error=attitude_errors_rad(eta_ref, eta),
+        wrench_error=f_cmd @ configuration_matrix(scenario).T - columns(ts, "tau_des"),
+        f_cmd=f_cmd, f_act=columns(ts, "f_act"),
+        solve_time_us=ts["solve_time_ns"].to_numpy(dtype=float) / 1e3,
+        iterations=ts["iterations"].to_numpy(dtype=float, na_value=np.nan),
+        failed=failed,
+        cost_gap_rel=ts["cost_gap_rel"].to_numpy(dtype=float)[ok],
+        thrust_error=ts["thrust_error_N"].to_numpy(dtype=float)[ok])
+
+
+# --------------------------------------------------------------------------------------------
+# the computations (one per metric; NaN where the run has no data for it)
+
+def _per_step(stat: Callable[[FlightContext], float]) -> Callable[[FlightContext], float]:
+    """`stat`, or NaN for a run without steps."""
+    return lambda c: float(stat(c)) if c.steps else NAN
+
+
+def _rms_norm(rows: np.ndarray) -> float:
+    """sqrt(mean_k ||rows[k]||^2)."""
+    return float(np.sqrt(np.mean(np.sum(rows**2, axis=1))))
+
+
+def _saturation_fraction(c: FlightContext) -> float:
+    tol = SATURATION_TOL * (c.f_max - c.f_min)
+    at_bound = (c.f_cmd <= c.f_min + tol) | (c.f_cmd >= c.f_max - tol)
+    return float(np.mean(at_bound.any(axis=1)))
+
+
+def _thrust_reversals(c: FlightContext) -> float:
+    band = REVERSAL_DEAD_BAND * np.maximum(np.abs(c.f_min), np.abs(c.f_max))
+    return float(count_reversals(c.f_cmd, band))
+
+
+def _iterations(stat: Callable[[np.ndarray], float]) -> Callable[[FlightContext], float]:
+    """`stat` of the reported iteration counts, NaN if the allocator reports none."""
+    def compute(c: FlightContext) -> float:
+        it = c.iterations[np.isfinite(c.iterations)]
+        return float(stat(it)) if it.size else NAN
+    return compute
+
+
+def _finite_max(values: Callable[[FlightContext], np.ndarray]) -> Callable[[FlightContext], float]:
+    """Max over the non-failed steps; NaN if there are none or any value is not finite (the
+    reference comparison failed on a step)."""
+    def compute(c: FlightContext) -> float:
+        v = values(c)
+        return float(np.max(v)) if v.size and np.isfinite(v).all() else NAN
+    return compute
+
+
+def _percentile(q: float) -> Callable[[FlightContext], float]:
+    return _per_step(lambda c: np.percentile(c.solve_time_us, q))
+
+
+# --------------------------------------------------------------------------------------------
+# the records, in the order metrics.csv and the tables report them
+
+def _metric(name, unit, label, definition, compute, *, timing=False, machine_dependent=False,
+            lower_bound: float | None = 0.0, upper_bound: float | None = None, direction="lower") -> Metric:
+    return Metric(name=name, unit=unit, label=label, direction=direction, timing=timing,
+                  machine_dependent=machine_dependent or timing, lower_bound=lower_bound,
+                  definition=definition, upper_bound=upper_bound, compute=compute)
+
+
+def _solve_time(stat: str, label: str, compute) -> Metric:
+    return _metric(f"solve_time_{stat}_us", "us", label, f"{label} of the per-step solve time", compute,
+                   timing=True)
+
+
+_METRICS = [
+    _metric("position_rmse_m", "m", "pos RMSE", "RMS over the run of ||p - p_ref||",
+            _per_step(lambda c: np.sqrt(np.mean(c.position_error**2)))),
+    _metric("position_max_m", "m", "pos max", "max over the run of ||p - p_ref||",
+            _per_step(lambda c: c.position_error.max())),
+    _metric("attitude_rmse_deg", "deg", "att RMSE", "RMS over the run of the angle of R_ref^T R",
+            _per_step(lambda c: np.degrees(np.sqrt(np.mean(c.attitude_error**2))))),
+    _metric("wrench_error_force_rms_N", "N", "F err rms", "RMS of ||K f_cmd - tau_des||, force rows",
+            _per_step(lambda c: _rms_norm(c.wrench_error[:, :3]))),
+    _metric("wrench_error_moment_rms_Nm", "N m", "M err rms", "RMS of ||K f_cmd - tau_des||, moment rows",
+            _per_step(lambda c: _rms_norm(c.wrench_error[:, 3:]))),
+    # lower is better: read as "how often the allocator ran out of authority"
+    _metric("saturation_fraction", "1", "sat. frac", "share of steps with any thruster at a bound",
+            _per_step(_saturation_fraction), upper_bound=1.0),
+    _metric("energy_quadratic_N2s", "N^2 s", "∫Σf² dt", "integral of sum_i f_act_i^2 dt",
+            lambda c: float(np.sum(c.f_act**2) * c.dt)),
+    _metric("energy_electrical_J", "J", "E_el", "integral of sum_i P(f_act_i) dt, the scenario's power model",
+            lambda c: float(np.sum(electrical_power(c.f_act, c.power)) * c.dt)),
+    _metric("thrust_variation_N", "N", "Σ|Δf|", "sum_k sum_i |f_cmd_i[k] - f_cmd_i[k-1]|",
+            lambda c: float(np.abs(np.diff(c.f_cmd, axis=0)).sum())),
+    _metric("thrust_reversals", "1", "reversals", "sign changes of f_cmd beyond a 1 % dead band",
+            _thrust_reversals),
+    _solve_time("p50", "p50", _percentile(50)),
+    _solve_time("p90", "p90", _percentile(90)),
+    _solve_time("p99", "p99", _percentile(99)),
+    _solve_time("max", "max", _per_step(lambda c: c.solve_time_us.max())),
+    _solve_time("mean", "mean", _per_step(lambda c: c.solve_time_us.mean())),
+    _metric("iterations_mean", "1", "iter mean", "mean iterations per step, where the allocator reports them",
+            _iterations(np.mean)),
+    _metric("iterations_max", "1", "iter max", "max iterations per step, where the allocator reports them",
+            _iterations(np.max)),
+    _metric("failed_steps", "1", "failed steps", "steps where the allocator reported failure",
+            lambda c: float(c.failed.sum())),
+    _metric("deadline_misses", "1", "deadline misses", "steps whose solve time exceeds dt",
+            lambda c: float(np.count_nonzero(c.solve_time_us > c.dt * 1e6)), machine_dependent=True),
+    # (J(f) - J*) / max(1, |J*|) rounds below 0 at the optimum: no lower bound
+    _metric("cost_gap_rel_max", "1", "cost gap rel",
+            "max relative cost gap to the exact solution of problem (6) for the same tau",
+            _finite_max(lambda c: c.cost_gap_rel), lower_bound=None),
+    _metric("thrust_error_max_N", "N", "|f−f*| max",
+            "max |f - f*| to the exact solution of problem (6) for the same tau",
+            _finite_max(lambda c: c.thrust_error)),
+    _metric("setup_time_ms", "ms", "setup", "wall time of the allocator's constructor (imports, JIT)",
+            None, machine_dependent=True),
+]
+
+METRICS: dict[str, Metric] = {m.name: m for m in _METRICS}
+UNITS: dict[str, str] = {m.name: m.unit for m in _METRICS}
+
+
+def is_timing(name: str) -> bool:
+    """A solve-time statistic (compared as a ratio to the calibration kernel); False for unknown names."""
+    m = METRICS.get(name)
+    return m is not None and m.timing
+
+
+def is_machine_dependent(name: str) -> bool:
+    """Depends on the machine's clock; False for unknown names."""
+    m = METRICS.get(name)
+    return m is not None and m.machine_dependent
+
+
+def direction(name: str) -> str:
+    """"lower", "higher" or "neither" (also for unknown names): which way is better."""
+    m = METRICS.get(name)
+    return m.direction if m is not None else "neither"
+
+
+def compute_metrics(ts: pd.DataFrame, scenario: Scenario) -> dict[str, float]:
+    """Every metric computed from a timeseries, in METRICS order (see the module docstring)."""
+    ctx = flight_context(ts, scenario)
+    return {m.name: m.compute(ctx) for m in METRICS.values() if m.compute is not None}
