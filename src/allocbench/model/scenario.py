@@ -3,33 +3,41 @@
 Every problem found in a file is collected and raised at once as a ScenarioError whose
 message lists one problem per line, each prefixed with its key path.
 
-A valid file can still hold a likely slip. These are warnings, not errors (PlausibilityWarning,
-one line each, also kept in Scenario.plausibility_warnings):
-
-- a thruster farther from the origin than POSITION_SCALE_FACTOR (10) times the vehicle's size
-  scale L = (mass / water_density)^(1/3), the side of a cube of water of the vehicle's mass
-  (0.24 m for the BlueROV2 Heavy): positions given in millimetres instead of metres;
-- a `_deg` angle that is used (the current's angles with a non-zero speed; heading_deg with a
-  fixed heading or a hold; the waypoint headings) and looks like radians: non-zero,
-  |value| <= 2 pi and not a multiple of 0.5 degree (for the waypoints: every non-zero heading);
-- a thruster direction whose length differs from 1 by more than DIRECTION_LENGTH_TOL (1e-3):
-  it is normalised, but the file probably meant something else.
+A valid file can still hold a likely slip: those are warnings (model/plausibility.py).
+The generic TOML reader (typed accessors that collect problems, unknown-key detection) is model/toml.py,
+shared with sweep files.
 """
 
 from __future__ import annotations
 
-import difflib
 import hashlib
-import json
 import math
-import re
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .plausibility import (
+    PlausibilityWarning,
+    degrees_check,
+    direction_length_check,
+    position_notices,
+    waypoint_headings_check,
+)
+from .toml import (
+    MISSING,
+    ProblemsError,
+    Table,
+    describe,
+    key_text,
+    numeric_array,
+    parse_toml,
+    read_header,
+    suggest,
+    type_name,
+)
 
 
 def frozen_array(a, shape=None) -> np.ndarray:
@@ -79,24 +87,6 @@ HEADING_MODES = ("tangent", "fixed")
 FAULT_KINDS = ("off", "efficiency", "stuck")
 CONTROLLER_KINDS = ("computed_torque",)
 DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
-POSITION_SCALE_FACTOR = 10.0
-DIRECTION_LENGTH_TOL = 1e-3
-
-
-class PlausibilityWarning(UserWarning):
-    """A valid scenario value that is probably a slip (see the module docstring)."""
-
-
-class ProblemsError(ValueError):
-    """Invalid input: `problems` lists every problem, one per line, `source` names the file (the CLI
-    prints them all and exits 2)."""
-
-    def __init__(self, problems: list[str], source: str | None = None):
-        self.problems = list(problems)
-        self.source = source
-        head = f"{source}: " if source else ""
-        plural = "s" if len(self.problems) != 1 else ""
-        super().__init__(f"{head}{len(self.problems)} problem{plural}\n" + "\n".join(self.problems))
 
 
 class ScenarioError(ProblemsError):
@@ -232,11 +222,8 @@ class Scenario:
 
 
 # --------------------------------------------------------------------------------------------
-# Validation: a reader over one TOML table that records every problem with its key path.
+# Validation
 
-_MISSING = object()
-INT64_MAX = 2**63 - 1
-_FLOAT_MAX = 1.7976931348623157e308
 # Magnitude bounds that keep the costs of problem (6) and their relative gaps meaningful in float64
 # (docs/scenario-format.md states why, next to the keys).
 POSITION_MAX_M = 1e3                # |each coordinate| of thruster, CG and CB positions
@@ -244,196 +231,9 @@ WEIGHT_RANGE = (1e-6, 1e6)          # each entry of allocation.weights (so max /
 TRACKING_WEIGHT_RANGE = (1e-9, 1e9)
 
 
-class _Table:
-    """Typed access to one TOML table; remembers which keys were read, collects problems."""
-
-    def __init__(self, data: Any, path: str, problems: list[str], notices: list[str] | None = None):
-        self.path = path
-        self.problems = problems
-        self.notices = [] if notices is None else notices     # plausibility warnings, 'key.path: message'
-        self.ok = isinstance(data, dict)
-        if data is not None and not self.ok:
-            self.error(None, f"expected a table, got {_type_name(data)}")
-        self.data: dict = data if self.ok else {}
-        self.read: set[str] = set()
-
-    def key(self, name: str | None) -> str:
-        if name is None:
-            return self.path or "(top level)"
-        name = _key_text(name)
-        return f"{self.path}.{name}" if self.path else name
-
-    def error(self, name: str | None, message: str) -> None:
-        self.problems.append(f"{self.key(name)}: {message}")
-
-    def notice(self, name: str | None, message: str) -> None:
-        self.notices.append(f"{self.key(name)}: {message}")
-
-    def degrees_check(self, name: str, value: float | None) -> None:
-        """Notice a used `_deg` value that looks like radians (see the module docstring)."""
-        if value is not None and _looks_like_radians(value):
-            self.notice(name, f"{value:g} looks like radians (non-zero, at most 2π, not a multiple of 0.5°); "
-                        f"this key is in degrees ({value:g} rad = {math.degrees(value):.4g}°)")
-
-    def raw(self, name: str, required: bool = False) -> Any:
-        self.read.add(name)
-        if name not in self.data:
-            if required:
-                self.error(name, "required key is missing")
-            return _MISSING
-        return self.data[name]
-
-    def number(self, name: str, default: Any = _MISSING, *, required: bool = False,
-               positive: bool = False, nonnegative: bool = False, integer: bool = False) -> Any:
-        value = self.raw(name, required)
-        if value is _MISSING:
-            return None if default is _MISSING else default
-        ok = isinstance(value, int) if integer else isinstance(value, (int, float))
-        if isinstance(value, bool) or not ok:
-            self.error(name, f"expected {'an integer' if integer else 'a number'}, got {_type_name(value)}")
-            return None
-        if integer and abs(value) > INT64_MAX:
-            self.error(name, f"must be at most {INT64_MAX} in magnitude, got {value}")
-            return None
-        if not integer and isinstance(value, int) and abs(value) > _FLOAT_MAX:
-            value = math.inf if value > 0 else -math.inf    # TOML integers are unbounded here; float() overflows
-        if not math.isfinite(value):
-            self.error(name, "must be finite")
-            return None
-        if positive and value <= 0:
-            self.error(name, f"must be finite and > 0, got {value}")
-            return None
-        if nonnegative and value < 0:
-            self.error(name, f"must be >= 0, got {value}")
-            return None
-        return value
-
-    def string(self, name: str, default: Any = _MISSING, *, required: bool = False,
-               choices: tuple[str, ...] | None = None) -> Any:
-        value = self.raw(name, required)
-        if value is _MISSING:
-            return None if default is _MISSING else default
-        if not isinstance(value, str):
-            self.error(name, f"expected a string, got {_type_name(value)}")
-            return None
-        if choices is not None and value not in choices:
-            self.error(name, f"unknown value {value!r}; expected one of {', '.join(choices)}"
-                       + _suggest(value, choices))
-            return None
-        return value
-
-    def boolean(self, name: str, default: bool) -> bool:
-        value = self.raw(name)
-        if value is _MISSING:
-            return default
-        if not isinstance(value, bool):
-            self.error(name, f"expected true or false, got {_type_name(value)}")
-            return default
-        return value
-
-    def array(self, name: str, shapes: tuple[tuple[int, ...], ...], default: Any = _MISSING, *,
-              required: bool = False, nonnegative: bool = False, bound: float | None = None) -> np.ndarray | None:
-        """A numeric array whose shape is one of `shapes` (e.g. ((3,), (3, 3))); with `bound`,
-        every entry within [-bound, bound]."""
-        value = self.raw(name, required)
-        if value is _MISSING:
-            return None if default is _MISSING else np.array(default, dtype=float)
-        arr = _numeric_array(value)
-        if arr is None:
-            self.error(name, f"expected {_shape_text(shapes)}, got {_describe(value)}")
-            return None
-        if arr.shape not in shapes:
-            self.error(name, f"expected {_shape_text(shapes)}, got {_describe(value)}")
-            return None
-        if not np.all(np.isfinite(arr)):
-            self.error(name, "all entries must be finite")
-            return None
-        if nonnegative and np.any(arr < 0):
-            self.error(name, f"all entries must be >= 0, got {arr.tolist()}")
-            return None
-        if bound is not None and np.any(np.abs(arr) > bound):
-            self.error(name, f"every entry must be within ±{bound:g}, got {arr.tolist()}")
-            return None
-        return arr
-
-    def table(self, name: str, required: bool = False) -> "_Table":
-        value = self.raw(name, required)
-        return _Table(None if value is _MISSING else value, self.key(name), self.problems, self.notices)
-
-    def tables(self, name: str, required: bool = False) -> list["_Table"]:
-        value = self.raw(name, required)
-        if value is _MISSING:
-            return []
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            self.error(name, f"expected an array of tables ([[{self.key(name)}]]), got {_type_name(value)}")
-            return []
-        if required and not value:
-            self.error(name, "needs at least one entry")
-        return [_Table(v, f"{self.key(name)}[{i}]", self.problems, self.notices) for i, v in enumerate(value)]
-
-    def finish(self) -> None:
-        """Report keys that were present but never read: typos must not pass silently."""
-        for name in self.data:
-            if name not in self.read:
-                self.error(name, "unknown key" + _suggest(name, sorted(self.read)))
-
-
-_BARE_KEY = re.compile(r"[A-Za-z0-9_:+-]+(\[[0-9]+\])*")
-
-
-def _key_text(name: Any) -> str:
-    """A key as it appears in a key path: bare when TOML would allow it, else quoted (one line)."""
-    name = str(name)
-    return name if _BARE_KEY.fullmatch(name) else json.dumps(name)
-
-
-def _type_name(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
-
-
-def _suggest(name: str, candidates) -> str:
-    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _numeric_array(value: Any) -> np.ndarray | None:
-    def ok(v):
-        if isinstance(v, list):
-            return all(ok(x) for x in v)
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-    def clamp(v):           # integers beyond float range become +-inf: "must be finite" reports them
-        if isinstance(v, list):
-            return [clamp(x) for x in v]
-        return (math.inf if v > 0 else -math.inf) if isinstance(v, int) and abs(v) > _FLOAT_MAX else v
-    if not isinstance(value, list) or not ok(value):
-        return None
-    try:
-        return np.array(clamp(value), dtype=float)
-    except ValueError:       # ragged
-        return np.empty((0, 0, 0))
-
-
-def _looks_like_radians(value: float) -> bool:
-    return value != 0 and abs(value) <= 2 * math.pi and abs(2 * value - round(2 * value)) > 1e-9
-
-
-def _describe(value: Any) -> str:
-    if isinstance(value, list):
-        if value and all(isinstance(v, list) for v in value):
-            return f"{len(value)} rows of lengths {[len(v) for v in value]}"
-        return f"{len(value)} number{'s' if len(value) != 1 else ''}"
-    return _type_name(value)
-
-
-def _shape_text(shapes: tuple[tuple[int, ...], ...]) -> str:
-    parts = [f"{s[0]} numbers" if len(s) == 1 else f"a {s[0]}x{s[1]} matrix" for s in shapes]
-    return " or ".join(parts)
-
-
-def _per_dof(t: _Table, name: str, default: float, n: int = 6, **kw) -> np.ndarray | None:
+def _per_dof(t: Table, name: str, default: float, n: int = 6, **kw) -> np.ndarray | None:
     """A scalar (broadcast) or n numbers."""
-    value = t.data.get(name, _MISSING)
+    value = t.data.get(name, MISSING)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         x = t.number(name, **kw)
         return None if x is None else np.full(n, float(x))
@@ -465,26 +265,26 @@ def _is_spd(m: np.ndarray) -> bool:
 # Sections
 
 
-def _read_environment(t: _Table) -> Environment:
+def _read_environment(t: Table) -> Environment:
     env = Environment(gravity=t.number("gravity", 9.81, positive=True) or 9.81,
                       water_density=t.number("water_density", 1025.0, positive=True) or 1025.0)
     t.finish()
     return env
 
 
-def _read_current(t: _Table) -> Current:
+def _read_current(t: Table) -> Current:
     speed = t.number("speed", 0.0, nonnegative=True)
     alpha = t.number("angle_of_attack_deg", 0.0)
     beta = t.number("sideslip_deg", 0.0)
     if speed:
-        t.degrees_check("angle_of_attack_deg", alpha)
-        t.degrees_check("sideslip_deg", beta)
+        degrees_check(t, "angle_of_attack_deg", alpha)
+        degrees_check(t, "sideslip_deg", beta)
     t.finish()
     return Current(speed=speed or 0.0, angle_of_attack=math.radians(alpha or 0.0),
                    sideslip=math.radians(beta or 0.0))
 
 
-def _read_vehicle(t: _Table, env: Environment) -> Vehicle | None:
+def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
     n_before = len(t.problems)
     name = t.string("name", "vehicle")
     mass = t.number("mass", required=True, positive=True)
@@ -522,7 +322,7 @@ def _read_vehicle(t: _Table, env: Environment) -> Vehicle | None:
                    linear_damping=lin, quadratic_damping=quad, gravity=env.gravity)
 
 
-def _read_thrusters(t: _Table) -> Thrusters | None:
+def _read_thrusters(t: Table) -> Thrusters | None:
     n_before = len(t.problems)
     f_min = t.number("min_thrust", required=True)
     f_max = t.number("max_thrust", required=True)
@@ -539,7 +339,8 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
     for i, u in enumerate(t.tables("unit", required=True)):
         name = u.string("name", f"T{i + 1}")
         if name is not None and (not name.strip() or not name.isprintable() or len(name) > 64):
-            u.error("name", f"must be 1 to 64 printable characters (it names timeseries columns), got {name!r}")
+            u.error("name", "must be 1 to 64 printable characters (it names timeseries columns), "
+                    f"got {name!r}")
             name = None
         if name is not None and name in seen:
             u.error("name", f"duplicate thruster name {name!r}")
@@ -554,9 +355,7 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
             d = d / np.abs(d).max()                  # scale first: the norm of huge entries overflows
             length = float(np.abs(raw).max() * np.linalg.norm(d))
             d = d / np.linalg.norm(d)
-            if not abs(length - 1) <= DIRECTION_LENGTH_TOL:
-                u.notice("direction", f"length {length:.6g}, not 1: normalised to "
-                         f"[{', '.join(f'{x:.6g}' for x in d)}]")
+            direction_length_check(u, length, d)
         lo = u.number("min_thrust", f_min)
         hi = u.number("max_thrust", f_max)
         if lo is not None and hi is not None and hi <= lo:
@@ -571,7 +370,7 @@ def _read_thrusters(t: _Table) -> Thrusters | None:
     return Thrusters(units=tuple(units), power=power)
 
 
-def _read_trajectory(t: _Table, dt: float | None) -> Trajectory | None:
+def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
     n_before = len(t.problems)
     kind = t.string("kind", required=True, choices=TRAJECTORY_KINDS)
     duration = t.number("duration", required=True, positive=True)
@@ -585,29 +384,27 @@ def _read_trajectory(t: _Table, dt: float | None) -> Trajectory | None:
     segment_time = t.number("segment_time", None, positive=True)
     if "waypoints" in t.data or kind == "waypoints":
         wp = t.raw("waypoints", required=kind == "waypoints")
-        if wp is not _MISSING:
-            arr = _numeric_array(wp)
+        if wp is not MISSING:
+            arr = numeric_array(wp)
             if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
                 t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
-                        f"got {_describe(wp)}")
+                        f"got {describe(wp)}")
             elif not np.all(np.isfinite(arr)):
                 t.error("waypoints", "all entries must be finite")
             else:
                 if arr.shape[1] == 3:
                     arr = np.column_stack([arr, np.zeros(len(arr))])
-                used = arr[arr[:, 3] != 0, 3]
-                if used.size and all(_looks_like_radians(h) for h in used):
-                    t.notice("waypoints", f"headings {', '.join(f'{h:g}' for h in used)} look like radians "
-                             "(non-zero, at most 2π, not multiples of 0.5°); the fourth column is in degrees")
+                waypoint_headings_check(t, arr[:, 3])
                 arr[:, 3] = np.radians(arr[:, 3])
                 waypoints = frozen_array(arr)
     if kind == "hold" or (kind in ("helix", "circle") and heading == "fixed"):
-        t.degrees_check("heading_deg", heading_deg)
+        degrees_check(t, "heading_deg", heading_deg)
     t.finish()
     if duration is not None and dt is not None:
         steps = duration / dt
         if not math.isfinite(steps):
-            t.error("duration", f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
+            t.error("duration",
+                    f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
         elif round(steps) < 1:
             t.error("duration", f"must be at least one control period: {duration:g} s < dt = {dt:g} s")
         elif abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
@@ -621,7 +418,7 @@ def _read_trajectory(t: _Table, dt: float | None) -> Trajectory | None:
                       segment_time=None if segment_time is None else float(segment_time))
 
 
-def _read_controller(t: _Table) -> Controller | None:
+def _read_controller(t: Table) -> Controller | None:
     n_before = len(t.problems)
     kind = t.string("kind", "computed_torque", choices=CONTROLLER_KINDS)
     wn = _per_dof(t, "natural_frequency", 1.0, positive=True)
@@ -637,31 +434,33 @@ def _read_controller(t: _Table) -> Controller | None:
                       integral_gain=frozen_array(ki), model_error=float(model_error))
 
 
-def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings | None:
+def _read_allocation(t: Table, n_thrusters: int | None) -> AllocationSettings | None:
     from ..allocators.base import TOLERANCE_PRESETS
 
     n_before = len(t.problems)
     weights = None
     if "weights" in t.data:
         value = t.raw("weights")
-        arr = _numeric_array(value)
+        arr = numeric_array(value)
         if arr is None or arr.ndim != 1 or (n_thrusters is not None and arr.shape != (n_thrusters,)):
-            t.error("weights", f"expected {n_thrusters} numbers (one per thruster), got {_describe(value)}")
+            t.error("weights", f"expected {n_thrusters} numbers (one per thruster), got {describe(value)}")
         elif not np.all(np.isfinite(arr)) or np.any(arr <= 0):
             t.error("weights", "all entries must be finite and > 0")
         elif np.any((arr < WEIGHT_RANGE[0]) | (arr > WEIGHT_RANGE[1])):
-            t.error("weights", f"every entry must be in [{WEIGHT_RANGE[0]:g}, {WEIGHT_RANGE[1]:g}], got {arr.tolist()}")
+            low, high = WEIGHT_RANGE
+            t.error("weights", f"every entry must be in [{low:g}, {high:g}], got {arr.tolist()}")
         else:
             weights = frozen_array(arr)
     else:
         t.raw("weights")
     w = t.number("tracking_weight", 1000.0, positive=True)
     if w is not None and not TRACKING_WEIGHT_RANGE[0] <= w <= TRACKING_WEIGHT_RANGE[1]:
-        t.error("tracking_weight", f"must be in [{TRACKING_WEIGHT_RANGE[0]:g}, {TRACKING_WEIGHT_RANGE[1]:g}], got {w:g}")
+        low, high = TRACKING_WEIGHT_RANGE
+        t.error("tracking_weight", f"must be in [{low:g}, {high:g}], got {w:g}")
         w = None
     names = t.raw("allocators")
     allocators = DEFAULT_ALLOCATORS
-    if names is not _MISSING:
+    if names is not MISSING:
         if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
             t.error("allocators", "expected a non-empty array of allocator names")
         else:
@@ -676,7 +475,7 @@ def _read_allocation(t: _Table, n_thrusters: int | None) -> AllocationSettings |
     for name, value in o.data.items():
         o.read.add(name)
         if not isinstance(value, dict):
-            o.error(name, f"expected a table of options for allocator {name!r}, got {_type_name(value)}")
+            o.error(name, f"expected a table of options for allocator {name!r}, got {type_name(value)}")
             continue
         problem = allocator_name_problem(name)
         if problem:
@@ -703,7 +502,7 @@ def allocator_name_problem(name: str) -> str | None:
     if name.startswith("qpsolvers:"):
         return (f"unknown allocator {name!r}; qpsolvers solvers here: "
                 + ", ".join(n for n in known if n.startswith("qpsolvers:")))
-    return f"unknown allocator {name!r}; known: {', '.join(known)}" + _suggest(name, known)
+    return f"unknown allocator {name!r}; known: {', '.join(known)}" + suggest(name, known)
 
 
 def allocator_option_problems(name: str, options: dict) -> list[str]:
@@ -718,12 +517,12 @@ def allocator_option_problems(name: str, options: dict) -> list[str]:
         return []
     valid = sorted(spec.options)
     listed = ", ".join(valid + ["tolerance"])
-    return [f"{_key_text(key)}: unknown option for allocator {name!r}; valid options: {listed}"
-            + _suggest(key, valid + ["tolerance"])
+    return [f"{key_text(key)}: unknown option for allocator {name!r}; valid options: {listed}"
+            + suggest(key, valid + ["tolerance"])
             for key in options if key != "tolerance" and key not in spec.options]
 
 
-def _read_simulation(t: _Table) -> Simulation | None:
+def _read_simulation(t: Table) -> Simulation | None:
     n_before = len(t.problems)
     dt = t.number("dt", 0.01, positive=True)
     substeps = t.number("substeps", 1, integer=True, positive=True)
@@ -734,7 +533,7 @@ def _read_simulation(t: _Table) -> Simulation | None:
     return Simulation(dt=float(dt), substeps=int(substeps), seed=int(seed))
 
 
-def _read_faults(tables: list[_Table], names: tuple[str, ...] | None) -> tuple[Fault, ...]:
+def _read_faults(tables: list[Table], names: tuple[str, ...] | None) -> tuple[Fault, ...]:
     faults = []
     for t in tables:
         n_before = len(t.problems)
@@ -742,7 +541,7 @@ def _read_faults(tables: list[_Table], names: tuple[str, ...] | None) -> tuple[F
         thruster = t.string("thruster", required=True)
         if thruster is not None and names is not None and thruster not in names:
             t.error("thruster", f"no thruster named {thruster!r}; thrusters: {', '.join(names)}"
-                    + _suggest(thruster, names))
+                    + suggest(thruster, names))
         kind = t.string("kind", required=True, choices=FAULT_KINDS)
         value = t.number("value", 0.0)
         if kind == "efficiency" and value is not None and not 0 <= value <= 1:
@@ -761,55 +560,17 @@ def _without_echoes(problems: list[str], data: dict) -> list[str]:
         if isinstance(data.get(section), dict):
             continue
         head = [p for p in out if p.startswith(f"{section}: ")][:1]
-        out = [p for p in out if p in head or not (p.startswith(f"{section}: ") or p.startswith(f"{section}."))]
+        inside = (f"{section}: ", f"{section}.")
+        out = [p for p in out if p in head or not p.startswith(inside)]
     return out
-
-
-def folder_name_problem(name: str) -> str | None:
-    """Why `name` cannot name a results folder (it becomes results/<name>/), or None."""
-    if not name.strip():
-        return "must not be empty (it names the results folder)"
-    if name in (".", "..") or any(c in name for c in "/\\") or any(ord(c) < 32 or ord(c) == 127 for c in name):
-        return (f"must be usable as a folder name (no '/', '\\', control characters; not '.' or '..'), "
-                f"got {name!r}")
-    if len(name.encode("utf-8", "surrogatepass")) > 200:
-        return f"must be at most 200 bytes long (it names the results folder), got {len(name)} characters"
-    return None
-
-
-def parse_toml(text: str, source: str | None = None, error: type = ScenarioError) -> dict:
-    """The TOML document as a dict; a syntax error (with its line) raises `error([message], source)`,
-    and so does a leading byte-order mark (TOML is plain UTF-8; tomllib would call it a syntax error)."""
-    if text.startswith("\ufeff"):
-        raise error(["starts with a UTF-8 byte-order mark: remove the byte-order mark (TOML files are plain "
-                     "UTF-8)"], source)
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise error([f"TOML syntax error: {exc}"], source) from None
-    except RecursionError:
-        raise error(["TOML syntax error: arrays or tables nested too deeply"], source) from None
-
-
-def read_header(top: "_Table", schema_version: int, kind: str = "") -> tuple[str | None, bool]:
-    """The `schema` (must equal schema_version; `kind` names the file in the message, e.g. "sweep ")
-    and `name` (required, usable as a folder name) keys of a file's top table: (name, name usable)."""
-    schema = top.raw("schema", required=True)
-    if schema is not _MISSING and (schema != schema_version or isinstance(schema, bool)):
-        top.error("schema", f"unsupported schema {schema!r}; this allocbench reads {kind}schema {schema_version}")
-    name = top.string("name", required=True)
-    why = folder_name_problem(name) if name is not None else None
-    if why:
-        top.error("name", why)
-    return name, name is not None and not why
 
 
 def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
-    data = parse_toml(text, source)
+    data = parse_toml(text, source, ScenarioError)
     problems: list[str] = []
     notices: list[str] = []
-    top = _Table(data, "", problems, notices)
+    top = Table(data, "", problems, notices)
     name, _ = read_header(top, SCHEMA_VERSION)
     description = top.string("description", "")
     env = _read_environment(top.table("environment"))
@@ -826,7 +587,7 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     top.finish()
     if problems:
         raise ScenarioError(_without_echoes(problems, data), source)
-    notices += _position_notices(vehicle, thrusters, env)
+    notices += position_notices(vehicle, thrusters, env)
     sc = Scenario(name=name, description=description, environment=env, current=current,
                   vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,
                   allocation=allocation, simulation=simulation, faults=faults, schema=SCHEMA_VERSION,
@@ -841,26 +602,14 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     return sc
 
 
-def _position_notices(vehicle: Vehicle, thrusters: Thrusters, env: Environment) -> list[str]:
-    """Thrusters farther than POSITION_SCALE_FACTOR x (mass / water_density)^(1/3) from the origin."""
-    size = (vehicle.mass / env.water_density) ** (1 / 3)
-    far = [(float(np.linalg.norm(u.position)), u.name) for u in thrusters.units
-           if np.linalg.norm(u.position) > POSITION_SCALE_FACTOR * size]
-    if not far:
-        return []
-    names = ", ".join(n for _, n in far)
-    return [f"thrusters.unit.position: {len(far)} of {len(thrusters.units)} thrusters ({names}) farther from "
-            f"the origin than {POSITION_SCALE_FACTOR:g} x the vehicle's size (mass / water_density)^(1/3) = "
-            f"{size:.3g} m (up to {max(far)[0]:.4g} m); positions are in metres (millimetres given?)"]
-
-
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file (DESIGN §3)."""
+    """Read and validate a scenario file (docs/scenario-format.md)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError([f"cannot read file: {exc.strerror}"], str(path)) from None
     except UnicodeDecodeError as exc:
-        raise ScenarioError([f"not UTF-8 text (byte {exc.start}): a scenario is a TOML file"], str(path)) from None
+        raise ScenarioError([f"not UTF-8 text (byte {exc.start}): a scenario is a TOML file"],
+                            str(path)) from None
     return parse_scenario(text, str(path))

@@ -122,7 +122,7 @@ class ThrusterBank:
         self.f_lag = np.zeros(len(self.names))
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario) -> "ThrusterBank":
+    def from_scenario(cls, scenario: Scenario) -> ThrusterBank:
         f_min, f_max = thrust_limits(scenario)
         tc = np.array([u.time_constant for u in scenario.thrusters.units])
         return cls(f_min, f_max, tc, scenario.thrusters.names, scenario.faults, scenario.simulation.dt)
@@ -167,7 +167,7 @@ class DegradedProblem:
     fixed_command: np.ndarray        # command sent to removed thrusters
 
     @classmethod
-    def build(cls, nominal: AllocationProblem, faults: tuple[Fault, ...]) -> "DegradedProblem":
+    def build(cls, nominal: AllocationProblem, faults: tuple[Fault, ...]) -> DegradedProblem:
         n = nominal.n
         K = np.array(nominal.K)
         index = {name: i for i, name in enumerate(nominal.names)}

@@ -84,7 +84,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..results import WITH_DATA
-from ..model.scenario import ProblemsError
+from ..model.toml import ProblemsError
 
 SWEEP_SCHEMA = 1
 EXECUTORS = ("local", "dask")
@@ -364,7 +364,7 @@ def _string_list(t, name: str, *, required: bool = False, default=None) -> list[
 
 
 def _missing():
-    from ..model.scenario import _MISSING
+    from ..model.toml import MISSING as _MISSING
 
     return _MISSING
 
@@ -372,8 +372,8 @@ def _missing():
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file and its scenario; raise SweepError listing every problem."""
     from ..sim.metrics import UNITS
-    from ..model.scenario import (FAULT_KINDS, INT64_MAX, ScenarioError, _Table, _suggest, allocator_name_problem,
-                           parse_scenario, parse_toml, read_header)
+    from ..model.scenario import FAULT_KINDS, ScenarioError, allocator_name_problem, parse_scenario
+    from ..model.toml import INT64_MAX, Table as _Table, parse_toml, read_header, suggest as _suggest
 
     path = Path(path)
     source = str(path)
