@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 import pytest
 
 import allocbench as ab
-from allocbench.control import ComputedTorque, Reference, euler_jacobian, euler_jacobian_dot, ramped_time
+from allocbench.control import (TRAJECTORY_KINDS, ComputedTorque, Reference, euler_jacobian, euler_jacobian_dot,
+                                ramped_time)
 from allocbench.dynamics.hydro import body_wrench_fossen
 from allocbench.model.rotations import rot_zyx
 from allocbench.model.scenario import Trajectory
+from conftest import dump_toml
 
 TRAJECTORIES = [
     Trajectory(kind="helix", duration=40, radius=2.5, period=18, vertical_speed=0.1, heading="tangent",
@@ -42,6 +45,20 @@ def test_reference_starts_at_rest(traj):
     _, d, dd = Reference(traj)(0.0)
     assert np.allclose(d, 0.0) and np.allclose(dd, 0.0)
 
+
+def test_every_registered_kind_is_tested_and_validated(circle_data):
+    """TRAJECTORY_KINDS is the one list: every kind has a trajectory above, the loader accepts exactly those
+    kinds, and a kind's required keys are required by the loader."""
+    assert {t.kind for t in TRAJECTORIES} == set(TRAJECTORY_KINDS)
+    d = copy.deepcopy(circle_data)
+    d["trajectory"] = {"kind": "spiral", "duration": 5.0}
+    with pytest.raises(ab.ScenarioError, match="expected one of " + ", ".join(TRAJECTORY_KINDS)):
+        ab.parse_scenario(dump_toml(d))
+    for kind in TRAJECTORY_KINDS.values():
+        for key in kind.required:
+            d["trajectory"] = {"kind": kind.name, "duration": 5.0}
+            with pytest.raises(ab.ScenarioError, match=f"trajectory.{key}: required key is missing"):
+                ab.parse_scenario(dump_toml(d))
 
 def test_ramped_time_is_smooth_and_reaches_unit_rate():
     T = 4.0

@@ -253,7 +253,7 @@ def test_reference_table_is_the_reference_at_every_step(circle_data, kind):
 
 
 def test_vectorised_ramped_time_is_the_scalar_one():
-    from allocbench.control import _ramped_times, ramped_time
+    from allocbench.control.trajectories import _ramped_times, ramped_time
 
     for ramp in (0.0, 3.0, 5.0):
         t = np.linspace(0.0, 12.0, 1201)           # (simulation times are >= 0)

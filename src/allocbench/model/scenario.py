@@ -82,8 +82,6 @@ class Vehicle:
 
 
 SCHEMA_VERSION = 1
-TRAJECTORY_KINDS = ("helix", "circle", "hold", "waypoints")
-HEADING_MODES = ("tangent", "fixed")
 FAULT_KINDS = ("off", "efficiency", "stuck")
 CONTROLLER_KINDS = ("computed_torque",)
 DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
@@ -371,8 +369,13 @@ def _read_thrusters(t: Table) -> Thrusters | None:
 
 
 def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
+    """The [trajectory] table; the valid kinds, their required keys and whether they use heading_deg
+    come from control.trajectories.TRAJECTORY_KINDS."""
+    from ..control.trajectories import HEADING_MODES, TRAJECTORY_KINDS
+
     n_before = len(t.problems)
-    kind = t.string("kind", required=True, choices=TRAJECTORY_KINDS)
+    kind = t.string("kind", required=True, choices=tuple(TRAJECTORY_KINDS))
+    spec = TRAJECTORY_KINDS.get(kind)
     duration = t.number("duration", required=True, positive=True)
     radius = t.number("radius", 2.0, positive=True)
     period = t.number("period", 40.0, positive=True)
@@ -382,22 +385,10 @@ def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
     ramp = t.number("ramp_time", 5.0, nonnegative=True)
     waypoints = None
     segment_time = t.number("segment_time", None, positive=True)
-    if "waypoints" in t.data or kind == "waypoints":
-        wp = t.raw("waypoints", required=kind == "waypoints")
-        if wp is not MISSING:
-            arr = numeric_array(wp)
-            if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
-                t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
-                        f"got {describe(wp)}")
-            elif not np.all(np.isfinite(arr)):
-                t.error("waypoints", "all entries must be finite")
-            else:
-                if arr.shape[1] == 3:
-                    arr = np.column_stack([arr, np.zeros(len(arr))])
-                waypoint_headings_check(t, arr[:, 3])
-                arr[:, 3] = np.radians(arr[:, 3])
-                waypoints = frozen_array(arr)
-    if kind == "hold" or (kind in ("helix", "circle") and heading == "fixed"):
+    required = spec.required if spec is not None else ()
+    if "waypoints" in t.data or "waypoints" in required:
+        waypoints = _read_waypoints(t, required="waypoints" in required)
+    if spec is not None and spec.uses_heading_deg(heading):
         degrees_check(t, "heading_deg", heading_deg)
     t.finish()
     if duration is not None and dt is not None:
@@ -416,6 +407,25 @@ def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
                       vertical_speed=float(vz), heading=heading, heading_angle=math.radians(heading_deg),
                       ramp_time=float(ramp), waypoints=waypoints,
                       segment_time=None if segment_time is None else float(segment_time))
+
+
+def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:
+    """trajectory.waypoints: rows [x, y, z] or [x, y, z, heading_deg], as (m, 4) with heading in rad."""
+    wp = t.raw("waypoints", required=required)
+    if wp is MISSING:
+        return None
+    arr = numeric_array(wp)
+    if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
+        t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], got {describe(wp)}")
+        return None
+    if not np.all(np.isfinite(arr)):
+        t.error("waypoints", "all entries must be finite")
+        return None
+    if arr.shape[1] == 3:
+        arr = np.column_stack([arr, np.zeros(len(arr))])
+    waypoint_headings_check(t, arr[:, 3])
+    arr[:, 3] = np.radians(arr[:, 3])
+    return frozen_array(arr)
 
 
 def _read_controller(t: Table) -> Controller | None:
