@@ -9,8 +9,14 @@ import numpy as np
 import pytest
 
 import allocbench as ab
-from allocbench.control import (TRAJECTORY_KINDS, ComputedTorque, Reference, euler_jacobian, euler_jacobian_dot,
-                                ramped_time)
+from allocbench.control import (
+    TRAJECTORY_KINDS,
+    ComputedTorque,
+    Reference,
+    euler_jacobian,
+    euler_jacobian_dot,
+    ramped_time,
+)
 from allocbench.dynamics.hydro import body_wrench_fossen
 from allocbench.model.rotations import rot_zyx
 from allocbench.model.scenario import Trajectory
