@@ -519,7 +519,7 @@ def allocator_option_problems(name: str, options: dict) -> list[str]:
     """'key: why' for each option a built-in allocator does not take (plug-ins are checked when built).
 
     `tolerance` is accepted by every built-in (a number replaces the preset where the allocator
-    has a native tolerance; see simulation._build)."""
+    has a native tolerance; see sim.loop._build)."""
     from ..allocators.registry import specs
 
     spec = specs().get(name)
