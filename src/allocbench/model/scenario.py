@@ -19,25 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from .plausibility import (
-    PlausibilityWarning,
-    degrees_check,
-    direction_length_check,
-    position_notices,
-    waypoint_headings_check,
-)
-from .toml import (
-    MISSING,
-    ProblemsError,
-    Table,
-    describe,
-    key_text,
-    numeric_array,
-    parse_toml,
-    read_header,
-    suggest,
-    type_name,
-)
+from .plausibility import (PlausibilityWarning, degrees_check, direction_length_check, position_notices,
+                           waypoint_headings_check)
+from .toml import (MISSING, ProblemsError, Table, describe, key_text, numeric_array, parse_toml, read_header, suggest,
+                   type_name, without_echoes)
 
 
 def frozen_array(a, shape=None) -> np.ndarray:
@@ -84,6 +69,7 @@ class Vehicle:
 SCHEMA_VERSION = 1
 FAULT_KINDS = ("off", "efficiency", "stuck")
 CONTROLLER_KINDS = ("computed_torque",)
+REQUIRED_SECTIONS = ("vehicle", "thrusters", "trajectory")
 DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
 
 
@@ -227,19 +213,6 @@ class Scenario:
 POSITION_MAX_M = 1e3                # |each coordinate| of thruster, CG and CB positions
 WEIGHT_RANGE = (1e-6, 1e6)          # each entry of allocation.weights (so max / min <= 1e12)
 TRACKING_WEIGHT_RANGE = (1e-9, 1e9)
-
-
-def _per_dof(t: Table, name: str, default: float, n: int = 6, **kw) -> np.ndarray | None:
-    """A scalar (broadcast) or n numbers."""
-    value = t.data.get(name, MISSING)
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        x = t.number(name, **kw)
-        return None if x is None else np.full(n, float(x))
-    arr = t.array(name, ((n,),), default=[default] * n, nonnegative=kw.get("nonnegative", False))
-    if arr is not None and kw.get("positive") and np.any(arr <= 0):
-        t.error(name, f"all entries must be > 0, got {arr.tolist()}")
-        return None
-    return arr
 
 
 def _min_eigenvalue_scaled(m: np.ndarray) -> float:
@@ -431,9 +404,9 @@ def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:
 def _read_controller(t: Table) -> Controller | None:
     n_before = len(t.problems)
     kind = t.string("kind", "computed_torque", choices=CONTROLLER_KINDS)
-    wn = _per_dof(t, "natural_frequency", 1.0, positive=True)
-    zeta = _per_dof(t, "damping_ratio", 1.0, positive=True)
-    ki = _per_dof(t, "integral_gain", 0.0, nonnegative=True)
+    wn = t.scalar_or_array("natural_frequency", 1.0, positive=True)
+    zeta = t.scalar_or_array("damping_ratio", 1.0, positive=True)
+    ki = t.scalar_or_array("integral_gain", 0.0, nonnegative=True)
     model_error = t.number("model_error", 0.0, nonnegative=True)
     if model_error is not None and model_error >= 1:
         t.error("model_error", f"must be < 1 (a relative error), got {model_error}")
@@ -563,18 +536,6 @@ def _read_faults(tables: list[Table], names: tuple[str, ...] | None) -> tuple[Fa
     return tuple(faults)
 
 
-def _without_echoes(problems: list[str], data: dict) -> list[str]:
-    """A required section that is missing or not a table is one problem, not one per key inside it."""
-    out = list(problems)
-    for section in ("vehicle", "thrusters", "trajectory"):
-        if isinstance(data.get(section), dict):
-            continue
-        head = [p for p in out if p.startswith(f"{section}: ")][:1]
-        inside = (f"{section}: ", f"{section}.")
-        out = [p for p in out if p in head or not p.startswith(inside)]
-    return out
-
-
 def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
     data = parse_toml(text, source, ScenarioError)
@@ -596,7 +557,7 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     faults = _read_faults(top.tables("faults"), thrusters.names if thrusters else None)
     top.finish()
     if problems:
-        raise ScenarioError(_without_echoes(problems, data), source)
+        raise ScenarioError(without_echoes(problems, data, REQUIRED_SECTIONS), source)
     notices += position_notices(vehicle, thrusters, env)
     sc = Scenario(name=name, description=description, environment=env, current=current,
                   vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,

@@ -145,6 +145,18 @@ class Table:
             return None
         return arr
 
+    def scalar_or_array(self, name: str, default: float, n: int = 6, **kw) -> np.ndarray | None:
+        """A scalar (broadcast to n entries) or n numbers; `positive` / `nonnegative` apply to every entry."""
+        value = self.data.get(name, MISSING)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            x = self.number(name, **kw)
+            return None if x is None else np.full(n, float(x))
+        arr = self.array(name, ((n,),), default=[default] * n, nonnegative=kw.get("nonnegative", False))
+        if arr is not None and kw.get("positive") and np.any(arr <= 0):
+            self.error(name, f"all entries must be > 0, got {arr.tolist()}")
+            return None
+        return arr
+
     def table(self, name: str, required: bool = False) -> Table:
         value = self.raw(name, required)
         return Table(None if value is MISSING else value, self.key(name), self.problems, self.notices)
@@ -264,3 +276,14 @@ def read_header(top: Table, schema_version: int, kind: str = "") -> tuple[str | 
         top.error("name", why)
     return name, name is not None and not why
 
+
+def without_echoes(problems: list[str], data: dict, sections: tuple[str, ...]) -> list[str]:
+    """A required section that is missing or not a table is one problem, not one per key inside it."""
+    out = list(problems)
+    for section in sections:
+        if isinstance(data.get(section), dict):
+            continue
+        head = [p for p in out if p.startswith(f"{section}: ")][:1]
+        inside = (f"{section}: ", f"{section}.")
+        out = [p for p in out if p in head or not p.startswith(inside)]
+    return out
