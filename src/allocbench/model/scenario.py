@@ -21,8 +21,8 @@ import numpy as np
 
 from .plausibility import (PlausibilityWarning, degrees_check, direction_length_check, position_notices,
                            waypoint_headings_check)
-from .toml import (MISSING, ProblemsError, Table, describe, key_text, numeric_array, parse_toml, read_header, suggest,
-                   type_name, without_echoes)
+from .toml import (MISSING, ProblemsError, Table, describe, key_text, numeric_array, parse_toml, read_header,
+                   suggest, type_name, without_echoes)
 
 
 def frozen_array(a, shape=None) -> np.ndarray:
@@ -389,7 +389,8 @@ def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:
         return None
     arr = numeric_array(wp)
     if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
-        t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], got {describe(wp)}")
+        t.error("waypoints", "expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
+                f"got {describe(wp)}")
         return None
     if not np.all(np.isfinite(arr)):
         t.error("waypoints", "all entries must be finite")

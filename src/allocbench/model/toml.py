@@ -36,7 +36,6 @@ class ProblemsError(ValueError):
         super().__init__(f"{head}{len(self.problems)} problem{plural}\n" + "\n".join(self.problems))
 
 
-
 class Table:
     """Typed access to one TOML table; remembers which keys were read, collects problems."""
 
