@@ -36,11 +36,7 @@ from ..sim.metrics import UNITS
 from .runs import RunData, load_runs
 from .tolerances import AccuracyTolerance, TimingTolerance, Tolerances, is_timing, load_tolerances
 
-try:
-    from ..sim.metrics import direction
-except ImportError:   # until sim.metrics has the Metric table: every metric is lower-is-better
-    def direction(name: str) -> str:
-        return "lower"
+from ..sim.metrics import direction
 
 __all__ = ["IMPROVEMENT", "MISSING", "NEW", "OK", "REGRESSION", "WARNING", "CheckReport", "Finding", "RunPair",
            "check", "compare_accuracy", "compare_runs", "compare_timing"]

@@ -23,13 +23,7 @@ from typing import Any
 
 from ..results import ResultsError
 
-try:
-    from ..sim.metrics import METRICS, is_timing
-except ImportError:   # until sim.metrics has the Metric table: the same metrics, the same predicate
-    from ..sim.metrics import UNITS as METRICS
-
-    def is_timing(name: str) -> bool:
-        return name.startswith("solve_time_") and name.endswith("_us")
+from ..sim.metrics import METRICS, is_timing
 
 __all__ = ["ACCURACY_KEYS", "GROUPS", "TIMING_KEYS", "TOLERANCES_FILE", "AccuracyTolerance",
            "TimingTolerance", "ToleranceError", "Tolerances", "default_tolerances", "is_timing",
