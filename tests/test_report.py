@@ -13,8 +13,10 @@ import pytest
 
 from allocbench.analysis.compare import fmt_number
 from allocbench.sim.metrics import compute_metrics
-from allocbench.analysis.report import (FIGURES, HISTORY_MAX, PALETTE, allocator_style, history_subset,
-                               load_report_data, render_markdown, write_report)
+from allocbench.analysis.figures import FIGURES
+from allocbench.analysis.report import render_markdown, write_report
+from allocbench.analysis.report_data import load_report_data
+from allocbench.analysis.styles import HISTORY_MAX, PALETTE, allocator_style, history_subset
 from allocbench.results import ResultsError, RunWriter, read_manifest
 from allocbench.model.scenario import parse_scenario
 from allocbench.sim.loop import Run, timeseries_columns
@@ -194,7 +196,7 @@ def test_colours_depend_on_the_name_only():
     assert allocator_style("my.plugin:Alloc") == allocator_style("my.plugin:Alloc")
     assert allocator_style("a:b")["color"] != allocator_style("a:c")["color"]
     # stable across processes (no salted hash())
-    code = "from allocbench.analysis.report import allocator_style as s; print(s('my.plugin:Alloc')['color'])"
+    code = "from allocbench.analysis.styles import allocator_style as s; print(s('my.plugin:Alloc')['color'])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == allocator_style("my.plugin:Alloc")["color"]
 
@@ -234,7 +236,7 @@ def test_figures_drawn_with_a_helper_process_are_the_same_files(reported, tmp_pa
     """write_report(jobs=2) draws HELPER_FIGURES in another process: byte-identical PNGs."""
     import shutil
 
-    from allocbench.analysis.report import HELPER_FIGURES
+    from allocbench.analysis.figures import HELPER_FIGURES
 
     copy = tmp_path / "copy"
     shutil.copytree(reported, copy)

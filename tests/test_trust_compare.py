@@ -18,7 +18,8 @@ import pytest
 from rich.console import Console
 from rich.progress import Progress, TextColumn
 
-from allocbench import cli
+from allocbench.cli import common as cli_common
+from allocbench.cli import run as cli_run
 from allocbench.check import MISSING, check
 from allocbench.analysis.compare import aggregate_table, best_rows, compare_table, load_runs, render
 from allocbench.sim.metrics import UNITS
@@ -202,13 +203,13 @@ def test_every_metric_wraps_into_tables_that_fit(tmp_path):
 
 
 def test_run_table_at_100_columns_keeps_names(monkeypatch):
-    monkeypatch.setattr(cli, "out", Console(width=100, file=io.StringIO(), color_system=None))
+    monkeypatch.setattr(cli_run, "out", Console(width=100, file=io.StringIO(), color_system=None))
     metrics = {m: 1.5 for m in UNITS}
     result = SimpleNamespace(scenario=SimpleNamespace(name="circle"), folder=Path("results/circle"), outcomes=[
         SimpleNamespace(allocator=a, status="completed", run=SimpleNamespace(metrics=metrics)) for a in LONG]
         + [SimpleNamespace(allocator="pinv-scaled", status="crashed", run=None)])
-    cli.out.print(cli._run_table(result))
-    lines = cli.out.file.getvalue().splitlines()
+    cli_run.out.print(cli_run.run_table(result))
+    lines = cli_run.out.file.getvalue().splitlines()
     assert max(len(line) for line in lines) <= 100
     assert lines[0].rstrip() == "circle  →  results/circle"
     assert lines[2] == "┃                       ┃ pos RMSE ┃ F err rms ┃ E_el ┃  p50 ┃  p99 ┃ cost gap rel ┃"
@@ -222,13 +223,13 @@ def test_run_table_at_100_columns_keeps_names(monkeypatch):
 
 def test_table_is_printed_with_the_progress_bar_erased_and_restarted(monkeypatch):
     screen = io.StringIO()            # stdout and stderr on the same terminal
-    monkeypatch.setattr(cli, "out", Console(file=screen, width=80, force_terminal=True, color_system=None))
+    monkeypatch.setattr(cli_common, "out", Console(file=screen, width=80, force_terminal=True, color_system=None))
     progress = Progress(TextColumn("{task.description}"), console=Console(file=screen, width=80, force_terminal=True,
                                                                          color_system=None), transient=True)
     progress.start()
     progress.add_task("flying wls", total=10)
     progress.refresh()
-    cli._print_outside(progress, "TABLE")
+    cli_common.print_outside(progress, "TABLE")
     assert progress.live.is_started
     progress.stop()
     text = screen.getvalue()
@@ -243,8 +244,8 @@ def test_compile_notice_only_when_the_kernel_cache_is_cold(monkeypatch, capsys):
 
     for cold in (True, False):
         monkeypatch.setattr(compiled, "kernel_cache_cold", lambda cold=cold: cold)
-        cli._progress_callbacks(Progress(disable=False))
-        cli._progress_callbacks(Progress(disable=True))          # --quiet: no bar to explain
+        cli_common.progress_callbacks(Progress(disable=False))
+        cli_common.progress_callbacks(Progress(disable=True))          # --quiet: no bar to explain
         assert capsys.readouterr().err == ("compiling kernels (first run only)…\n" if cold else "")
 
 

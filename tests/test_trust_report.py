@@ -11,10 +11,11 @@ import pandas as pd
 import pytest
 
 from allocbench.sim.metrics import columns
-from allocbench.analysis.report import (FIGURES, NO_SATURATION, ReportData, allocator_style, fig_attitude_error,
-                               fig_energy_total, fig_position_error, fig_solve_time, fig_thrust_history,
-                               fig_trajectory, fig_wrench_error, load_report_data, render_markdown,
-                               saturation_note, write_report)
+from allocbench.analysis.figures import (FIGURES, fig_attitude_error, fig_energy_total, fig_position_error,
+                                         fig_solve_time, fig_thrust_history, fig_trajectory, fig_wrench_error)
+from allocbench.analysis.report import render_markdown, write_report
+from allocbench.analysis.report_data import NO_SATURATION, ReportData, load_report_data, saturation_note
+from allocbench.analysis.styles import allocator_style
 from allocbench.model.scenario import PlausibilityWarning, parse_scenario
 from allocbench.model.thrusters import configuration_matrix
 

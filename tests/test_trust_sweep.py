@@ -14,7 +14,7 @@ import pytest
 from matplotlib.collections import PolyCollection
 
 from allocbench import sweep
-from allocbench.analysis.report import allocator_style
+from allocbench.analysis.styles import allocator_style
 from test_check import run_cli
 from test_sweep import SWEEPS, _write_sweep
 

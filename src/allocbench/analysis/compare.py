@@ -281,6 +281,38 @@ def aggregate_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
     return table
 
 
+def comparison(df: pd.DataFrame, metrics: Sequence[str] | None = None, baseline: str | None = None, *,
+               aggregate_only: bool = False, terminal: bool = False) -> tuple[list[pd.DataFrame], pd.DataFrame]:
+    """The tables `allocbench compare` shows, and the aggregate table (shown or not).
+
+    The per-scenario table (unless `aggregate_only`), then the aggregate when it is asked for alone or
+    the results hold more than one scenario (with one scenario it would repeat the scenario's rows).
+    `metrics` None: DEFAULT_METRICS (those present) for a `terminal`, every metric otherwise.
+    """
+    if metrics is None and terminal:
+        metrics = [m for m in DEFAULT_METRICS if m in set(df["metric"])] or None
+    agg = aggregate_table(df, metrics=metrics, baseline=baseline)
+    if aggregate_only:
+        return [agg], agg
+    per = compare_table(df, metrics=metrics, baseline=baseline)
+    return ([per, agg] if len(per.attrs["scenarios"]) > 1 else [per]), agg
+
+
+def flight_table(result) -> pd.DataFrame:
+    """compare_table of one scenario just flown (execution.runner.ScenarioResult, before any file is
+    read back): its DEFAULT_METRICS, one row per allocator; an allocator without a run has one empty row."""
+    rows = []
+    for o in result.outcomes:
+        metrics = o.run.metrics if o.run is not None else {}
+        rows += [(o.allocator, o.status, m, metrics[m]) for m in DEFAULT_METRICS if m in metrics] or \
+            [(o.allocator, o.status, "", float("nan"))]
+    df = pd.DataFrame(rows, columns=["allocator", "outcome", "metric", "value"])
+    df.insert(0, "scenario", result.scenario.name)
+    df.insert(0, "run", str(result.folder))
+    df["unit"] = ""
+    return compare_table(df)                 # every metric of df: the default ones the run has
+
+
 # --------------------------------------------------------------------------------------------
 # rendering
 
@@ -481,5 +513,5 @@ def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None
 
 
 __all__ = ["SOLVE_TIME_SHIFT_US", "DIRECTION", "DEFAULT_METRICS", "FORMATS", "COMPLETED", "load_runs",
-           "shifted_geometric_mean", "aggregate", "compare_table", "aggregate_table", "shared_scenarios", "render",
+           "shifted_geometric_mean", "aggregate", "compare_table", "aggregate_table", "shared_scenarios", "comparison", "flight_table", "render",
            "rich_tables", "markdown_table", "best_rows", "fmt_number", "pretty_unit", "display_name"]

@@ -236,7 +236,7 @@ class RunWriter:
 
     def _clear(self, allocators: list[str]) -> None:
         """Remove the tool's own files of the previous run (never another file)."""
-        from ..analysis.report import FIGURES
+        from ..analysis.figures import FIGURES
 
         names = ["manifest.json", "metrics.csv", "report.md"]
         names += [f"timeseries/{file_stem(a)}.parquet" for a in allocators]

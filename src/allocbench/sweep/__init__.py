@@ -1548,7 +1548,7 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
 
     from ..analysis.compare import pretty_unit
     from ..sim.metrics import UNITS
-    from ..analysis.report import allocator_style
+    from ..analysis.styles import allocator_style
 
     cols = 2 if len(metrics) > 1 else 1
     rows = math.ceil(len(metrics) / cols)

@@ -1,0 +1,540 @@
+"""The figures of a results folder's report, drawn from its files alone (analysis.report_data).
+
+`write_figures(data)` writes, each file atomically, figures/<name>.png (300 dpi; with
+`formats=("png", "svg")` or "pdf" also figures/<name>.svg / .pdf):
+
+  trajectory.png          (a) path in the horizontal plane (north up, east right) and ||p - p_ref||
+  position_error.png      (b) p - p_ref per axis (x north, y east, z down) over time
+  attitude_error.png      (c) roll, pitch and yaw error (wrapped to ±180°) over time
+  thrust_history.png      (d) f_cmd per thruster with the thrust limits
+  energy_per_thruster.png (e) integral of f_act^2 per thruster, grouped by allocator
+  energy_total.png        (f) total quadratic and electrical energy per allocator
+  solve_time.png          (g) ECDF of the solve time per allocator (log x, µs)
+  wrench_error.png        (h) ||K f_cmd - tau_des|| (force and moment rows) over time, log y over the
+                              data's own range; steps with an exact zero are ticks on the bottom axis
+
+Titles do not repeat the scenario name (it is in the folder path and the report). Allocators look
+the same in every figure (analysis.styles). Legends sit outside the axes (two columns beyond 12
+entries). The thrust-history plot overlays at most HISTORY_MAX allocators (styles.history_subset);
+every other figure shows every allocator. Pass `history=[...]` to choose the subset.
+
+matplotlib is imported inside the functions (figures are built with matplotlib.figure.Figure
+and the Agg canvas, without pyplot, so no global backend is changed).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..results import ResultsError, atomic_write
+from ..sim.metrics import columns
+from .report_data import ReportData, load_report_data
+from .styles import allocator_color, allocator_style, history_subset
+
+GROUPED_BARS_MAX = 8
+DPI = 300
+FORMATS = ("png", "svg", "pdf")       # figures/<name>.png always; svg / pdf in addition on request
+LEGEND_TWO_COLUMNS = 12
+
+FIGURES: list[tuple[str, str, str]] = [
+    ("trajectory", "(a) Trajectory", "Left: the path of every allocator in the horizontal plane against the "
+     "reference (black dashed), north up and east to the right; right: the position error ‖p − p_ref‖ over time."),
+    ("position_error", "(b) Position error per axis", "The position error p − p_ref along x (north), y (east) and "
+     "z (down) over time."),
+    ("attitude_error", "(c) Attitude error", "The roll, pitch and yaw error φ − φ_ref, θ − θ_ref, ψ − ψ_ref "
+     "(wrapped to ±180°) over time."),
+    ("thrust_history", "(d) Thruster force histories", "The commanded thrust f_cmd of each thruster over time, "
+     "allocators overlaid, with the thrust limits as dashed grey lines."),
+    ("energy_per_thruster", "(e) Energy per thruster", "The quadratic energy ∫ f_act² dt of each thruster, "
+     "one bar per allocator."),
+    ("energy_total", "(f) Total energy", "The total quadratic energy ∫ Σ f_act² dt and the electrical energy "
+     "∫ Σ P(f_act) dt of each allocator."),
+    ("solve_time", "(g) Solve-time distribution", "The empirical cumulative distribution of the time of one "
+     "allocator.solve call (log scale): the further left, the faster."),
+    ("wrench_error", "(h) Wrench error", "The allocation error ‖K f_cmd − τ_des‖ over time, force rows on top "
+     "and moment rows below (log scale over the data's range; steps where it is exactly zero are ticks on the "
+     "bottom axis)."),
+]
+
+
+def _figure(width: float, height: float):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+
+
+def _legend_columns(entries: int) -> int:
+    return 2 if entries > LEGEND_TWO_COLUMNS else 1
+
+
+def _legend_width(entries: int) -> float:
+    """Extra figure width (inches) for a legend outside the axes."""
+    return 1.9 * _legend_columns(entries) if entries else 0.0
+
+
+def _legend(fig, handles, labels, title: str | None = "allocator") -> None:
+    if not handles:
+        return
+    ncols = _legend_columns(len(labels))
+    fig.legend(handles, labels, loc="outside right upper", ncols=ncols, title=title, fontsize="small",
+               frameon=False)
+
+
+def _no_data(ax, text: str = "no allocator produced a timeseries") -> None:
+    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
+
+
+def _line_kw(data: ReportData, name: str, lw: float = 1.2) -> dict[str, Any]:
+    return {**allocator_style(name), "linewidth": lw, "label": data.label(name)}
+
+
+def _reference_timeseries(data: ReportData) -> pd.DataFrame | None:
+    """The longest flown timeseries: its eta_ref is the reference drawn."""
+    longest = None
+    for name in data.flown:
+        if longest is None or len(data.timeseries[name]) > len(longest):
+            longest = data.timeseries[name]
+    return longest
+
+
+def fig_trajectory(data: ReportData):
+    """(a) path in the horizontal plane (east right, north up) vs reference, and ‖p − p_ref‖ over time."""
+    fig = _figure(11.0 + _legend_width(len(data.flown) + 1), 5.2)
+    ax, ax_err = fig.subplots(1, 2, width_ratios=[1, 1.15])
+    ref = _reference_timeseries(data)
+    if ref is not None:
+        p_ref = columns(ref, "eta_ref")[:, :3]
+        ax.plot(p_ref[:, 1], p_ref[:, 0], color="black", linestyle="--", linewidth=1.8, label="reference",
+                zorder=10)
+        for name in data.flown:
+            ts = data.timeseries[name]
+            p = columns(ts, "eta")[:, :3]
+            ax.plot(p[:, 1], p[:, 0], **_line_kw(data, name, 1.0))
+            ax_err.plot(ts["t"], np.linalg.norm(p - columns(ts, "eta_ref")[:, :3], axis=1), **_line_kw(data, name))
+        ax.set_aspect("equal", adjustable="datalim")
+    else:
+        _no_data(ax_err)
+    ax.set_xlabel("y east [m]")
+    ax.set_ylabel("x north [m]")
+    ax.set_title("horizontal plane (north up)")
+    ax.grid(True, alpha=0.3)
+    ax_err.set_xlabel("t [s]")
+    ax_err.set_ylabel("position error ‖p − p_ref‖ [m]")
+    ax_err.set_title("position tracking error")
+    ax_err.grid(True, alpha=0.3)
+    ax_err.set_ylim(bottom=0)
+    fig.suptitle("trajectory, reference vs allocators")
+    h, lab = ax.get_legend_handles_labels()
+    _legend(fig, h, lab, title=None)
+    return fig
+
+
+def _per_axis_figure(data: ReportData, errors, ylabels: Sequence[str], title: str):
+    """One row per axis of `errors(ts)` ((steps, len(ylabels)) array) over time, allocators overlaid."""
+    rows = len(ylabels)
+    fig = _figure(9.5 + _legend_width(len(data.flown)), 1.9 * rows + 0.9)
+    axes = fig.subplots(rows, 1, sharex=True)
+    for name in data.flown:
+        ts = data.timeseries[name]
+        e = errors(ts)
+        for i, ax in enumerate(axes):
+            ax.plot(ts["t"], e[:, i], **_line_kw(data, name, 0.9))
+    if not data.flown:
+        _no_data(axes[0])
+    for ax, label in zip(axes, ylabels):
+        ax.set_ylabel(label)
+        ax.axhline(0, color="0.5", linewidth=0.6)
+        ax.grid(True, alpha=0.3)
+        ax.tick_params(labelbottom=True)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    h, lab = axes[0].get_legend_handles_labels()
+    _legend(fig, h, lab, title=None)
+    return fig
+
+
+def fig_position_error(data: ReportData):
+    """(b) p − p_ref per axis (NED)."""
+    return _per_axis_figure(data, lambda ts: columns(ts, "eta")[:, :3] - columns(ts, "eta_ref")[:, :3],
+                            ["x (north) error [m]", "y (east) error [m]", "z (down) error [m]"],
+                            "position error per axis, p − p_ref")
+
+
+def attitude_errors_deg(ts: pd.DataFrame) -> np.ndarray:
+    """Roll, pitch, yaw minus their references, wrapped to [−180°, 180°)."""
+    d = columns(ts, "eta")[:, 3:] - columns(ts, "eta_ref")[:, 3:]
+    return np.degrees((d + np.pi) % (2 * np.pi) - np.pi)
+
+
+def fig_attitude_error(data: ReportData):
+    """(c) roll, pitch and yaw error."""
+    return _per_axis_figure(data, attitude_errors_deg,
+                            ["roll error φ − φ_ref [°]", "pitch error θ − θ_ref [°]", "yaw error ψ − ψ_ref [°]"],
+                            "attitude error per axis (zyx Euler angles)")
+
+
+def _thrust_grid(n: int) -> tuple[int, int]:
+    """(rows, columns) for n panels: 4, 3 or 5 columns, the fewest empty slots (they hold the legend)."""
+    ncols = min((c for c in (4, 3, 5)), key=lambda c: -(-n // c) * c - n) if n > 4 else max(n, 1)
+    return -(-n // ncols), ncols
+
+
+def fig_thrust_history(data: ReportData, subset: Sequence[str]):
+    """(d) f_cmd per thruster, allocators of `subset` overlaid, with the limits.
+
+    Every panel has its own time tick labels; the slots a grid leaves over after the last thruster
+    hold the legend (no empty panels), else the legend sits outside on the right."""
+    from matplotlib.lines import Line2D
+
+    from ..model.thrusters import thrust_limits
+
+    names = list(data.scenario.thrusters.names)
+    f_min, f_max = thrust_limits(data.scenario)
+    nrows, ncols = _thrust_grid(len(names))
+    spare = nrows * ncols - len(names)
+    handles = [Line2D([], [], **_line_kw(data, n, 1.6)) for n in subset]
+    handles.append(Line2D([], [], color="0.45", linestyle="--", linewidth=1.0))
+    labels = [data.label(n) for n in subset] + ["thrust limits"]
+    inside = spare > 0 and len(labels) <= 8 * spare          # 8 entries fit a column of one panel
+    fig = _figure(3.4 * ncols + 0.4 + (0 if inside else _legend_width(len(labels))), 2.5 * nrows + 0.8)
+    gs = fig.add_gridspec(nrows, ncols)
+    axes = []
+    for i, thruster in enumerate(names):
+        ax = fig.add_subplot(gs[i // ncols, i % ncols], sharex=axes[0] if axes else None)
+        axes.append(ax)
+        for name in subset:
+            ts = data.timeseries[name]
+            ax.plot(ts["t"], ts[f"f_cmd.{thruster}"], **_line_kw(data, name, 0.9))
+        for bound in (f_min[i], f_max[i]):
+            ax.axhline(bound, color="0.45", linestyle="--", linewidth=1.0)
+        pad = 0.06 * (f_max[i] - f_min[i])
+        ax.set_ylim(f_min[i] - pad, f_max[i] + pad)
+        ax.set_title(thruster, fontsize="medium")
+        ax.grid(True, alpha=0.3)
+        if i % ncols == 0:
+            ax.set_ylabel("f_cmd [N]")
+        if i + ncols >= len(names):
+            ax.set_xlabel("t [s]")
+    if not subset and axes:
+        _no_data(axes[0])
+    omitted = [n for n in data.flown if n not in subset]
+    title = "commanded thrust per thruster"
+    if omitted:
+        title += f" ({len(subset)} of {len(data.flown)} allocators shown)"
+    fig.suptitle(title)
+    if inside:
+        leg = fig.add_subplot(gs[nrows - 1, ncols - spare:])
+        leg.axis("off")
+        leg.legend(handles, labels, loc="center", fontsize="small", frameon=False,
+                   ncols=-(-len(labels) // 8))
+    else:
+        _legend(fig, handles, labels, title=None)
+    return fig
+
+
+def _per_thruster_energy(data: ReportData) -> dict[str, np.ndarray]:
+    dt = data.scenario.simulation.dt
+    return {n: np.sum(columns(data.timeseries[n], "f_act") ** 2, axis=0) * dt for n in data.flown}
+
+
+def fig_energy_per_thruster(data: ReportData):
+    """(e) ∫ f_act² dt per thruster.
+
+    Up to GROUPED_BARS_MAX allocators: one group of bars per thruster, one bar per allocator (the
+    paper's layout). Beyond: small multiples, one panel per thruster with a horizontal bar per
+    allocator, named on the axis (no legend to decode).
+    """
+    from matplotlib.ticker import FuncFormatter
+
+    names = list(data.scenario.thrusters.names)
+    energy = _per_thruster_energy(data)
+    flown = data.flown
+    title = "quadratic energy per thruster ∫ f_act² dt"
+    thousands = FuncFormatter(lambda v, _: f"{v:,.0f}")
+    if len(flown) <= GROUPED_BARS_MAX:
+        fig = _figure(max(8.0, 1.0 + len(names) * (0.35 + 0.16 * len(flown))) + _legend_width(len(flown)), 4.6)
+        ax = fig.add_subplot()
+        x = np.arange(len(names))
+        width = 0.82 / max(1, len(flown))
+        for j, n in enumerate(flown):
+            ax.bar(x - 0.41 + width * (j + 0.5), energy[n], width, color=allocator_color(n), label=data.label(n),
+                   edgecolor="white", linewidth=0.4)
+        if not flown:
+            _no_data(ax)
+        ax.set_xticks(x, names)
+        ax.set_xlabel("thruster")
+        ax.set_ylabel("∫ f_act² dt [N² s]")
+        ax.yaxis.set_major_formatter(thousands)
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.set_axisbelow(True)
+        ax.set_title(title)
+        h, lab = ax.get_legend_handles_labels()
+        _legend(fig, h, lab)
+        return fig
+    ncols = min(4, len(names))
+    nrows = math.ceil(len(names) / ncols)
+    fig = _figure(15.0, nrows * (0.9 + 0.17 * len(flown)) + 0.6)
+    axes = fig.subplots(nrows, ncols, sharey=True, squeeze=False)
+    y = np.arange(len(flown))
+    top = max(float(np.max(energy[n])) for n in flown)
+    for i, ax in enumerate(axes.flat):
+        if i >= len(names):
+            ax.set_visible(False)
+            continue
+        ax.barh(y, [energy[n][i] for n in flown], color=[allocator_color(n) for n in flown], height=0.75)
+        ax.set_title(names[i], fontsize="medium")
+        ax.set_xlim(0, 1.05 * top)
+        ax.xaxis.set_major_formatter(thousands)
+        ax.tick_params(axis="x", labelsize="small", labelrotation=30)
+        ax.grid(True, axis="x", alpha=0.3)
+        ax.set_axisbelow(True)
+        if i % ncols == 0:
+            ax.set_yticks(y, [data.label(n) for n in flown], fontsize="small")
+        if i // ncols == nrows - 1 or i + ncols >= len(names):
+            ax.set_xlabel("[N² s]")
+    axes[0, 0].invert_yaxis()
+    fig.suptitle(title)
+    return fig
+
+
+def _total_energies(data: ReportData) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Totals from metrics.csv (the run's own numbers); computed from the timeseries if absent."""
+    from ..model.thrusters import electrical_power
+
+    dt = data.scenario.simulation.dt
+    names = [a for a in data.allocators if a in data.timeseries
+             or not math.isnan(data.value(a, "energy_quadratic_N2s"))]
+    quad, elec = [], []
+    for a in names:
+        q, e = data.value(a, "energy_quadratic_N2s"), data.value(a, "energy_electrical_J")
+        if a in data.timeseries:
+            f = columns(data.timeseries[a], "f_act")
+            if math.isnan(q):
+                q = float(np.sum(f**2) * dt)
+            if math.isnan(e):
+                e = float(np.sum(electrical_power(f, data.scenario.thrusters.power)) * dt)
+        quad.append(q)
+        elec.append(e)
+    return names, np.array(quad), np.array(elec)
+
+
+def _bar_label(v: float) -> str:
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+
+
+def fig_energy_total(data: ReportData):
+    """(f) total quadratic and electrical energy, horizontal bars, one per allocator."""
+    from matplotlib.ticker import FuncFormatter
+
+    names, quad, elec = _total_energies(data)
+    fig = _figure(12.0, 1.6 + 0.32 * max(3, len(names)))
+    axes = fig.subplots(1, 2, sharey=True)
+    y = np.arange(len(names))
+    for ax, values, label, title in ((axes[0], quad, "∫ Σ f_act² dt [N² s]", "quadratic energy"),
+                                     (axes[1], elec, "∫ Σ P(f_act) dt [J]", "electrical energy")):
+        ax.barh(y, np.nan_to_num(values), color=[allocator_color(n) for n in names], height=0.7)
+        finite = values[np.isfinite(values)]
+        top = float(finite.max()) if finite.size else 1.0
+        for yi, v in zip(y, values):
+            ax.text((0 if not math.isfinite(v) else v) + 0.01 * top, yi, _bar_label(v), va="center",
+                    fontsize="small")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if top >= 100 else f"{v:.3g}"))
+        ax.set_xlim(0, top * 1.18 if top > 0 else 1.0)
+        ax.set_xlabel(label)
+        ax.set_title(title)
+        ax.grid(True, axis="x", alpha=0.3)
+        ax.set_axisbelow(True)
+    axes[0].set_yticks(y, [data.label(n) for n in names])
+    axes[0].invert_yaxis()
+    if not names:
+        _no_data(axes[0])
+    fig.suptitle("total propulsion energy")
+    return fig
+
+
+def fig_solve_time(data: ReportData):
+    """(g) ECDF of the per-step solve time (µs, log x)."""
+    fig = _figure(8.5 + _legend_width(len(data.flown) + 1), 4.8)
+    ax = fig.add_subplot()
+    deadline_us = data.scenario.simulation.dt * 1e6
+    t_max = 0.0
+    for n in data.flown:
+        t_us = np.sort(data.timeseries[n]["solve_time_ns"].to_numpy(dtype=float) / 1e3)
+        if t_us.size == 0:
+            continue
+        t_us = np.maximum(t_us, 1e-3)
+        t_max = max(t_max, float(t_us[-1]))
+        frac = np.arange(1, t_us.size + 1) / t_us.size
+        ax.step(t_us, frac, where="post", **_line_kw(data, n, 1.3))
+    if data.flown:
+        ax.set_xscale("log")
+        if t_max > 0.3 * deadline_us:
+            ax.axvline(deadline_us, color="black", linestyle=":", linewidth=1.2,
+                       label=f"deadline dt = {deadline_us / 1e3:g} ms")
+    else:
+        _no_data(ax)
+    for q in (0.5, 0.99):
+        ax.axhline(q, color="0.6", linewidth=0.7, linestyle=":")
+        ax.text(1.0, q, f" p{int(q * 100)}", transform=ax.get_yaxis_transform(), va="center",
+                fontsize="x-small", color="0.4")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("solve time per control step [µs] (log scale)")
+    ax.set_ylabel("fraction of steps solved within x")
+    ax.grid(True, which="both", alpha=0.25)
+    ax.set_title("solve-time distribution (ECDF)")
+    h, lab = ax.get_legend_handles_labels()
+    _legend(fig, h, lab, title=None)
+    return fig
+
+
+def wrench_errors(data: ReportData, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """‖K f_cmd − τ_des‖ per step, force rows and moment rows (as metrics.py defines it)."""
+    from ..model.thrusters import configuration_matrix
+
+    K = configuration_matrix(data.scenario)
+    ts = data.timeseries[name]
+    err = columns(ts, "f_cmd") @ K.T - columns(ts, "tau_des")
+    return np.linalg.norm(err[:, :3], axis=1), np.linalg.norm(err[:, 3:], axis=1)
+
+
+def _log_errors(ax, t: np.ndarray, err: np.ndarray, kw: dict[str, Any]) -> tuple[float, float]:
+    """err over t on a log axis: exact zeros are gaps in the line and ticks on the bottom axis.
+    Returns the (min, max) of the positive values (nan, nan if none)."""
+    positive = err > 0
+    if positive.any():                  # (markevery cannot place markers on a line with no point)
+        ax.plot(t, np.where(positive, err, np.nan), **kw)
+    if not positive.all():
+        ax.plot(t[~positive], np.zeros(int((~positive).sum())), transform=ax.get_xaxis_transform(),
+                linestyle="none", marker="|", markersize=7, color=kw["color"], clip_on=False)
+    if not positive.any():
+        return math.nan, math.nan
+    return float(err[positive].min()), float(err[positive].max())
+
+
+def fig_wrench_error(data: ReportData):
+    """(h) force and moment wrench error over time (log y over the data's range, zeros marked)."""
+    fig = _figure(9.5 + _legend_width(len(data.flown)), 5.8)
+    axes = fig.subplots(2, 1, sharex=True)
+    ranges: list[list[float]] = [[], []]
+    for n in data.flown:
+        t = data.timeseries[n]["t"].to_numpy(dtype=float)
+        for ax, err, r in zip(axes, wrench_errors(data, n), ranges):
+            r += _log_errors(ax, t, err, _line_kw(data, n, 0.9))
+    if not data.flown:
+        _no_data(axes[0])
+    for ax, label, r in ((axes[0], "‖force error‖ [N]", ranges[0]), (axes[1], "‖moment error‖ [N m]", ranges[1])):
+        if data.flown:
+            ax.set_yscale("log")
+            finite = [v for v in r if math.isfinite(v)]
+            if finite:
+                ax.set_ylim(10 ** math.floor(math.log10(min(finite))), 10 ** math.ceil(math.log10(max(finite))))
+        ax.set_ylabel(label)
+        ax.grid(True, which="major", alpha=0.3)
+        ax.tick_params(labelbottom=True)
+    axes[0].set_title("force rows (X, Y, Z)", fontsize="medium")
+    axes[1].set_title("moment rows (K, M, N)", fontsize="medium")
+    axes[1].set_xlabel("t [s]")
+    fig.suptitle("wrench error ‖K f_cmd − τ_des‖ (ticks on the bottom axis: exactly zero)")
+    h, lab = axes[0].get_legend_handles_labels()
+    _legend(fig, h, lab, title=None)
+    return fig
+
+
+def _save(fig, path: Path) -> None:
+    """Write `fig` in the format of the path's suffix: png at DPI with fast zlib level 1 (level 6 takes a
+    fifth of the whole figure's time at 300 dpi for files only ~20 % smaller)."""
+    fmt = path.suffix[1:]
+    kw = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
+    atomic_write(path, lambda p: fig.savefig(p, format=fmt, dpi=DPI, **kw))
+
+
+# With write_figures(jobs > 1) a helper process draws these while this process draws the rest:
+# the helper first imports matplotlib and reads the folder (~1 s), so it gets the lighter share
+# (measured with 22 allocators: trajectory 1.1 s, wrench error 1.2 s, solve time 0.8 s; the other
+# three 3.6 s together).
+HELPER_FIGURES = ("trajectory", "wrench_error", "solve_time", "attitude_error")
+
+
+def _draw(data: ReportData, keys: Sequence[str], subset: list[str],
+          formats: Sequence[str] = ("png",)) -> dict[str, Path]:
+    """Draw and write the figures `keys` (FIGURES names) in every format; returns name -> png path."""
+    builders = {
+        "trajectory": lambda: fig_trajectory(data),
+        "position_error": lambda: fig_position_error(data),
+        "attitude_error": lambda: fig_attitude_error(data),
+        "thrust_history": lambda: fig_thrust_history(data, subset),
+        "energy_per_thruster": lambda: fig_energy_per_thruster(data),
+        "energy_total": lambda: fig_energy_total(data),
+        "solve_time": lambda: fig_solve_time(data),
+        "wrench_error": lambda: fig_wrench_error(data),
+    }
+    out = {}
+    for key in keys:
+        fig = builders[key]()
+        for fmt in formats:
+            _save(fig, data.folder / "figures" / f"{key}.{fmt}")
+        out[key] = data.folder / "figures" / f"{key}.png"
+    return out
+
+
+def _draw_in_helper(folder: Path, keys: Sequence[str], subset: list[str], formats: Sequence[str]) -> dict[str, Path]:
+    return _draw(load_report_data(folder), keys, subset, formats)
+
+
+def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: int = 1,
+                  formats: Sequence[str] = ("png",)) -> dict[str, Path]:
+    """Write every figure of FIGURES into <folder>/figures in `formats` (FORMATS; png is always
+    written, report.md embeds it); returns name -> png path.
+
+    jobs > 1: HELPER_FIGURES are drawn in a helper process (allocbench.execution.isolate's start method;
+    under `allocbench run` its fork server is already up) while this one draws the others; the
+    files are the same as with jobs = 1. If the helper cannot be started, everything is drawn here."""
+    if history is None:
+        subset = history_subset(data.flown)
+    else:
+        unknown = [h for h in history if h not in data.timeseries]
+        if unknown:
+            raise ResultsError(f"history: no timeseries for {', '.join(map(repr, unknown))}; "
+                               f"available: {', '.join(data.flown)}")
+        subset = [n for n in data.flown if n in history]
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise ResultsError(f"format: unknown {', '.join(map(repr, bad))}; expected one of {', '.join(FORMATS)}")
+    formats = tuple(dict.fromkeys(("png", *formats)))
+    keys = [key for key, _, _ in FIGURES]
+    pool = helper = None
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        from ..execution.isolate import context
+
+        try:
+            pool = ProcessPoolExecutor(1, mp_context=context())
+            helper = pool.submit(_draw_in_helper, data.folder, HELPER_FIGURES, subset, formats)
+        except (OSError, ValueError, RuntimeError):
+            helper = None
+    try:
+        out = _draw(data, [k for k in keys if helper is None or k not in HELPER_FIGURES], subset, formats)
+        if helper is not None:
+            from concurrent.futures.process import BrokenProcessPool
+
+            try:
+                out.update(helper.result())
+            except BrokenProcessPool:            # the helper died: draw its share here
+                out.update(_draw(data, HELPER_FIGURES, subset, formats))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    data.history = subset
+    data.formats = formats
+    return {key: out[key] for key in keys}
+
+
+__all__ = ["FIGURES", "FORMATS", "HELPER_FIGURES", "DPI", "write_figures", "wrench_errors", "attitude_errors_deg"]

@@ -1,0 +1,73 @@
+"""`allocbench validate`: check scenario and sweep files, print every problem or one summary line per file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List
+
+import typer
+
+from .common import InputError, app, fmt, load_scenarios, out, sweep_problems, warn
+
+
+@app.command()
+def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario or sweep TOML files."),
+             plugins: bool = typer.Option(False, "--plugins",
+                                          help="Import the plug-in allocators (module:Class) the files name "
+                                               "and check them (module, class, options).")) -> None:
+    """Check scenario and sweep files: print every problem (exit 2) or a one-line summary per file.
+
+    A file with a top-level `scenario` key is a sweep file: its scenario and every cell are checked."""
+    import warnings
+
+    from ..execution.plan import plugin_check
+    from ..sweep import SweepError, describe, is_sweep_file, prepare
+
+    lines, problems, notices = [], [], []
+    for path in scenarios:
+        try:
+            if is_sweep_file(path):
+                spec, cells, _ = prepare(path)
+                lines.append(f"{path}: ok, {describe(spec, cells)}")
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                (sc,) = load_scenarios([path])
+        except SweepError as exc:
+            problems += sweep_problems(exc)
+            continue
+        except InputError as exc:
+            problems += exc.problems
+            continue
+        found, bad = plugin_check(sc, plugins)
+        if bad:
+            problems += bad
+            continue
+        lines.append(_summary_line(path, sc) + _plugin_note(found, plugins))
+        notices += [f"{path}: {notice}" for notice in sc.plausibility_warnings]
+    if problems:
+        raise InputError(problems)
+    for line in lines:
+        out.print(line, highlight=False, soft_wrap=True)
+    for notice in notices:
+        warn(notice)
+
+
+def _summary_line(path: Path, sc) -> str:
+    """`<path>: ok, n thrusters, rank K, attainable ranges per DOF` (+ the uncontrollable directions)."""
+    from ..model.thrusters import DOF_NAMES, summary
+
+    s = summary(sc)
+    axes = " ".join(f"{d}[{fmt(lo)},{fmt(hi)}]" for d, (lo, hi) in zip(DOF_NAMES, s["attainable"]))
+    line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
+    if s["uncontrollable"]:
+        line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
+    return line
+
+
+def _plugin_note(found: list[str], checked: bool) -> str:
+    if not found:
+        return ""
+    if not checked:
+        return f"; plug-ins not checked: {', '.join(found)} (use --plugins)"
+    return f"; plug-ins checked: {', '.join(found)}"
