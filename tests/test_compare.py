@@ -10,9 +10,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.analysis.compare import (DIRECTION, SOLVE_TIME_SHIFT_US, aggregate_table, best_rows, compare_table, load_runs,
+from allocbench.analysis.compare import (SOLVE_TIME_SHIFT_US, aggregate_table, best_rows, compare_table, load_runs,
                                 render, rich_tables, shifted_geometric_mean)
-from allocbench.sim.metrics import UNITS
+from allocbench.sim.metrics import UNITS, direction
 from allocbench.results import ResultsError
 
 ALLOCATORS = ("pinv", "admm", "tmp:plug")
@@ -183,8 +183,7 @@ def test_markdown_has_title_units_and_rows(two_runs):
 
 
 def test_every_metric_has_a_direction():
-    assert set(UNITS) <= set(DIRECTION)
-    assert set(DIRECTION.values()) <= {"min", "max"}
+    assert {direction(m) for m in UNITS} <= {"lower", "higher"}
 
 
 def test_best_value_is_highlighted(two_runs):

@@ -141,7 +141,7 @@ def test_report_from_files_alone(reported):
     rows = table_rows(text, "allocator")                       # the first metrics table
     assert set(rows) == {"pinv", "admm", "my.plugin:Alloc (diverged)"}      # not completed: flagged
     header = next(line for line in text.splitlines() if line.startswith("| allocator | pos RMSE"))
-    assert "pos RMSE [m]" in header and "E electrical [J]" in header
+    assert "pos RMSE [m]" in header and "E_el [J]" in header
     for label, cells in rows.items():
         name = label.removesuffix(" (diverged)")
         rmse = metrics.query("allocator == @name and metric == 'position_rmse_m'")["value"].iloc[0]

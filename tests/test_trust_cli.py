@@ -78,7 +78,7 @@ def test_markup_and_emoji_codes_in_allocator_names_are_printed_as_given(tiny_pat
     assert "x[/]:Y: error: cannot load allocator 'x[/]:Y': No module named 'x[/]'" in lines
     assert "mod:smile:: error: cannot load allocator 'mod:smile:': No module named 'mod'" in lines
     table = proc.stdout
-    assert re.search(r"│ x\[/\]:Y +│ error +│", table) and re.search(r"│ mod:smile: +│ error +│", table)
+    assert re.search(r"│ x\[/\]:Y \(error\) +│", table) and re.search(r"│ mod:smile: \(error\) +│", table)
     assert "😄" not in table + proc.stderr
     manifest = json.loads((tmp_path / "trust-tiny" / "manifest.json").read_text())
     assert {a: e["outcome"] for a, e in manifest["allocators"].items()} == {

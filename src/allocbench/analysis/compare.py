@@ -38,7 +38,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from ..sim.metrics import UNITS
+from ..sim.metrics import METRICS, UNITS, direction, is_timing
 from ..results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
 
 SOLVE_TIME_SHIFT_US = 10.0
@@ -46,27 +46,11 @@ FORMATS = ("markdown", "csv", "json")
 COMPLETED = "completed"
 ALL_METRICS = "all"
 
-# Direction of every metric: "min" = lower is better. Today every metric is lower-is-better
-# (saturation_fraction included: it is read as "how often the allocator ran out of authority").
-# Columns of metrics missing from this dict are not highlighted.
-DIRECTION: dict[str, str] = dict.fromkeys(UNITS, "min")
-
 # The terminal's default columns (tracking, allocation accuracy, energy, speed, optimality): they
 # fit 100 columns next to the longest allocator names; `-m all` shows every metric.
 DEFAULT_METRICS = ("position_rmse_m", "wrench_error_force_rms_N", "energy_electrical_J", "solve_time_p50_us",
                    "solve_time_p99_us", "cost_gap_rel_max")
 
-# Short header labels for terminal tables (the unit is added below each label).
-LABELS = {
-    "position_rmse_m": "pos RMSE", "position_max_m": "pos max", "attitude_rmse_deg": "att RMSE",
-    "wrench_error_force_rms_N": "F err rms", "wrench_error_moment_rms_Nm": "M err rms",
-    "saturation_fraction": "sat. frac", "energy_quadratic_N2s": "∫Σf² dt", "energy_electrical_J": "E_el",
-    "thrust_variation_N": "Σ|Δf|", "thrust_reversals": "reversals", "solve_time_p50_us": "p50",
-    "solve_time_p90_us": "p90", "solve_time_p99_us": "p99", "solve_time_max_us": "max", "solve_time_mean_us": "mean",
-    "iterations_mean": "iter mean", "iterations_max": "iter max", "failed_steps": "failed steps",
-    "deadline_misses": "deadline misses", "cost_gap_rel_max": "cost gap rel", "thrust_error_max_N": "|f−f*| max",
-    "setup_time_ms": "setup",
-}
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,10 +123,6 @@ def shifted_geometric_mean(values: Sequence[float], shift: float = SOLVE_TIME_SH
     return float(np.exp(np.mean(np.log(v + shift))) - shift)
 
 
-def is_solve_time(metric: str) -> bool:
-    return metric.startswith("solve_time_") and metric.endswith("_us")
-
-
 def aggregate(metric: str, values: Sequence[float]) -> float:
     """The value of one row for one metric over several scenarios/runs (module docstring)."""
     v = np.asarray(values, dtype=float)
@@ -151,7 +131,7 @@ def aggregate(metric: str, values: Sequence[float]) -> float:
         return float("nan")
     if finite.size == 1:
         return float(finite[0])
-    if is_solve_time(metric):
+    if is_timing(metric):
         return shifted_geometric_mean(finite, SOLVE_TIME_SHIFT_US)
     return float(np.mean(finite))
 
@@ -361,7 +341,23 @@ def short_header(col: str, units: dict[str, str]) -> str:
     [× NAME]: a ratio to allocator NAME)."""
     metric, _, base = col.partition("/")
     unit = f"× {base}" if base else (pretty_unit(units.get(metric, UNITS.get(metric, ""))) or "–")
-    return f"{LABELS.get(metric, metric)}\n[{unit}]"
+    return f"{label(metric)}\n[{unit}]"
+
+
+def label(metric: str) -> str:
+    """The metric's short label (sim.metrics.METRICS), or its name when it is not one of them."""
+    m = METRICS.get(metric)
+    return m.label if m is not None else metric
+
+
+def better_clause(metrics: Sequence[str]) -> str:
+    """Which way is better for `metrics` (sim.metrics.direction): "lower is better" when it is for all of
+    them, else "lower is better for a, b; higher is better for c"."""
+    ways = {m: direction(m) for m in metrics}
+    if all(w == "lower" for w in ways.values()):
+        return "lower is better"
+    return "; ".join(f"{w} is better for {', '.join(m for m in ways if ways[m] == w)}" for w in ("lower", "higher")
+                     if w in ways.values())
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: Sequence[str] | None = None) -> str:
@@ -385,7 +381,10 @@ def aggregation_note(table: pd.DataFrame) -> str:
         text += f"Columns `<metric> / {base}` are ratios to allocator {base} in the same scenario. "
     if "outcome" in table and (table["outcome"] != COMPLETED).any():
         text += "Allocators flagged with their outcome are not ranked. "
-    return text + "Lower is better for every metric."
+    clause = better_clause([c for c in table.columns if c in METRICS])
+    if clause == "lower is better":
+        return text + "Lower is better for every metric."
+    return text + clause[0].upper() + clause[1:] + "."
 
 
 def _sections(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
@@ -438,10 +437,10 @@ def render(table: pd.DataFrame, fmt: str) -> str:
 
 def best_rows(table: pd.DataFrame, column: str) -> set[int]:
     """Row positions holding the best value of `column` among the `completed` rows of the same
-    scenario (by DIRECTION of its metric; ties kept)."""
+    scenario (by sim.metrics.direction of its metric; ties kept; none for a metric better neither way)."""
     metric = column.partition("/")[0]
-    direction = DIRECTION.get(metric)
-    if direction is None or column in ("allocator", "runs", "scenario", "outcome"):
+    way = direction(metric)
+    if way == "neither" or column in ("allocator", "runs", "scenario", "outcome"):
         return set()
     v = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=float)
     ok = ~np.isnan(v)
@@ -452,7 +451,7 @@ def best_rows(table: pd.DataFrame, column: str) -> set[int]:
     for g in dict.fromkeys(groups):
         mine = ok & (groups == g)
         if mine.any():
-            target = np.min(v[mine]) if direction == "min" else np.max(v[mine])
+            target = np.min(v[mine]) if way == "lower" else np.max(v[mine])
             best |= {int(i) for i in np.flatnonzero(mine & (v == target))}
     return best
 
@@ -512,6 +511,6 @@ def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None
     return out
 
 
-__all__ = ["SOLVE_TIME_SHIFT_US", "DIRECTION", "DEFAULT_METRICS", "FORMATS", "COMPLETED", "load_runs",
+__all__ = ["SOLVE_TIME_SHIFT_US", "DEFAULT_METRICS", "FORMATS", "COMPLETED", "load_runs",
            "shifted_geometric_mean", "aggregate", "compare_table", "aggregate_table", "shared_scenarios", "comparison", "flight_table", "render",
-           "rich_tables", "markdown_table", "best_rows", "fmt_number", "pretty_unit", "display_name"]
+           "rich_tables", "markdown_table", "best_rows", "fmt_number", "pretty_unit", "display_name", "label", "better_clause"]

@@ -1,4 +1,4 @@
-"""Attainable-wrench envelopes (paper Fig. 2; reference notes dynamics.md §5).
+"""Attainable-wrench envelopes (paper Fig. 2): the wrenches bounded thrusters can produce.
 
 The attainable wrench set of bounded thrusters is the image of a box through K,
 
@@ -164,7 +164,7 @@ def _ccw_simplify(points: np.ndarray, tol: float = _REL_TOL) -> np.ndarray:
         changed = False
         prev, nxt = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
         a, b = p - prev, nxt - p
-        la, lb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+        la = np.linalg.norm(a, axis=1)
         # a vertex is redundant when it coincides with its predecessor, or its distance from the
         # chord prev-next is below eps (collinear)
         chord = nxt - prev

@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from .compare import fmt_number as _fmt
-from .compare import markdown_table, pretty_unit
+from .compare import better_clause, label, markdown_table, pretty_unit
 from .figures import FIGURES, write_figures
 from .report_data import ReportData, load_report_data
 from ..results import atomic_write_text
@@ -32,16 +32,6 @@ REPORT_TABLES: list[tuple[str, list[str]]] = [
         "solve_time_mean_us", "deadline_misses", "iterations_mean", "iterations_max", "failed_steps",
         "cost_gap_rel_max", "thrust_error_max_N"]),
 ]
-SHORT_NAMES = {
-    "position_rmse_m": "pos RMSE", "position_max_m": "pos max", "attitude_rmse_deg": "att RMSE",
-    "wrench_error_force_rms_N": "wrench err F rms", "wrench_error_moment_rms_Nm": "wrench err M rms",
-    "saturation_fraction": "saturated", "energy_quadratic_N2s": "∫Σf²dt", "energy_electrical_J": "E electrical",
-    "thrust_variation_N": "Σ|Δf|", "thrust_reversals": "reversals",
-    "solve_time_p50_us": "p50", "solve_time_p90_us": "p90", "solve_time_p99_us": "p99",
-    "solve_time_max_us": "max", "solve_time_mean_us": "mean", "deadline_misses": "deadline misses",
-    "iterations_mean": "iter mean", "iterations_max": "iter max", "failed_steps": "failed steps",
-    "cost_gap_rel_max": "cost gap rel max", "thrust_error_max_N": "|f − f*| max",
-}
 
 
 def _metrics_tables(data: ReportData) -> list[str]:
@@ -55,9 +45,9 @@ def _metrics_tables(data: ReportData) -> list[str]:
         header = ["allocator"]
         for k in present:
             unit = pretty_unit(UNITS.get(k, ""))
-            header.append(f"{SHORT_NAMES.get(k, k)} [{unit}]" if unit else SHORT_NAMES.get(k, k))
+            header.append(f"{label(k)} [{unit}]" if unit else label(k))
         rows = [[data.label(a)] + [_fmt(data.value(a, k)) for k in present] for a in names]
-        out.append(f"Table: {title} (lower is better)\n\n" + markdown_table(header, rows))
+        out.append(f"Table: {title} ({better_clause(present)})\n\n" + markdown_table(header, rows))
     return out
 
 

@@ -42,8 +42,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-from ..analysis.compare import DIRECTION, _expand, fmt_number, markdown_table, pretty_unit
-from ..sim.metrics import UNITS
+from ..analysis.compare import _expand, fmt_number, markdown_table, pretty_unit
+from ..sim.metrics import UNITS, direction
 from ..results import WITH_DATA, ResultsError, read_manifest, read_metrics
 
 TOLERANCES_FILE = "tolerances.toml"
@@ -424,7 +424,7 @@ def _nan(x: float) -> bool:
 def compare_accuracy(scenario: str, allocator: str, metric: str, b: float, n: float, tol: AccuracyTolerance,
                      unit: str = "") -> Finding:
     """One accuracy value against its baseline (module docstring)."""
-    sign = -1.0 if DIRECTION.get(metric, "min") == "max" else 1.0
+    sign = -1.0 if direction(metric) == "higher" else 1.0
     limit = tol.limit(b) if math.isfinite(b) else math.inf
     worse = REGRESSION if tol.gate else WARNING
     common = dict(scenario=scenario, allocator=allocator, metric=metric, kind="accuracy", baseline=b, new=n,
