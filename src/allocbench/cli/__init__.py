@@ -7,6 +7,3 @@ from .common import app, main
 from . import run, validate, allocators, envelope, compare, report, check, bench, sweep  # noqa: E402,F401
 
 __all__ = ["app", "main"]
-
-if __name__ == "__main__":
-    main()

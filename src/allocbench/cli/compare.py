@@ -1,4 +1,5 @@
-"""`allocbench compare`: allocators side by side, per scenario, then aggregated over the scenarios they all flew."""
+"""`allocbench compare`: allocators side by side, per scenario, then aggregated over the scenarios they
+all flew."""
 
 from __future__ import annotations
 
