@@ -14,6 +14,8 @@ import pytest
 from matplotlib.collections import PolyCollection
 
 from allocbench import sweep
+from allocbench.sweep.cells import _cell_failure, _cell_outcome
+from allocbench.sweep.run import _sweep_index
 from allocbench.analysis.report import allocator_style
 from test_check import run_cli
 from test_sweep import SWEEPS, _write_sweep
@@ -33,7 +35,7 @@ def _sweep_folder(tmp_path: Path, body: str = FAKE) -> tuple:
     cells = sweep.expand(spec)
     out = tmp_path / "out"
     out.mkdir()
-    (out / "sweep.json").write_text(json.dumps(sweep._sweep_index(spec, cells, {}), default=str))
+    (out / "sweep.json").write_text(json.dumps(_sweep_index(spec, cells, {}), default=str))
     return spec, cells, out
 
 
@@ -137,9 +139,9 @@ def test_cells_that_did_not_fly_keep_their_outcome_and_message(tmp_path):
     spec, cells, out = _sweep_folder(tmp_path)
     timeout = "the cell ran past the 6 s limit; its worker process was killed"
     task = {"cell": cells[0].id, "allocators": list(spec.allocators)}
-    sweep.write_cell(out, cells[0], sweep._cell_failure(task, "timeout", timeout))
+    sweep.write_cell(out, cells[0], _cell_failure(task, "timeout", timeout))
     task = {"cell": cells[1].id, "allocators": list(spec.allocators)}
-    sweep.write_cell(out, cells[1], sweep._cell_failure(task, "error", "cell failed: ValueError: boom"))
+    sweep.write_cell(out, cells[1], _cell_failure(task, "error", "cell failed: ValueError: boom"))
     sweep.write_sweep_report(out)
     df = pd.read_csv(out / "sweep.csv", keep_default_na=False)
     rows = list(df[["cell", "allocator", "outcome", "message"]].itertuples(index=False, name=None))
@@ -164,7 +166,7 @@ def test_a_failed_allocator_is_a_result_kept_by_resume(tmp_path):
     for name in ("metrics.csv", "timeseries/pinv.parquet", "timeseries/wls.parquet"):
         (folder / name).write_text("")
     assert sweep.cell_complete(out, cells[0], spec.allocators)
-    outcome = sweep._cell_outcome(out, cells[0])
+    outcome = _cell_outcome(out, cells[0])
     assert outcome.status == "failed"
     result = sweep.SweepResult("x", out, [outcome], [], [], out, out, out, [], "local", 1, 0.0, 0.0)
     assert result.ok

@@ -187,10 +187,9 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
         except KeyboardInterrupt:
             raise
         except BaseException as exc:                 # same text as an in-process flight records
-            from ..allocators.base import AllocatorError
+            from .runner import error_text
 
-            message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
-            conn.send(("error", message))
+            conn.send(("error", error_text(exc)))
             return
         run.scenario = None                          # the parent has it; do not ship it back
         try:

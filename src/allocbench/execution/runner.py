@@ -28,8 +28,8 @@ from pathlib import Path
 from typing import Callable
 
 from ..allocators.base import AllocatorError
-from ..results import ResultsError, RunWriter
 from ..model.scenario import Scenario
+from ..results import ResultsError, RunWriter
 from ..sim.loop import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
 from ..sim.timing import calibration_ns
 
@@ -269,12 +269,7 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
         writer.manifest["jobs"] = max(int(writer.manifest.get("jobs", 1)), min(jobs, max(1, len(todo))))
 
     def record(outcome: Outcome) -> None:
-        if outcome.run is not None:
-            outcome.run.message = outcome.message = _with_notes(outcome.run.message, notes)
-            writer.add(outcome.run)
-        else:
-            outcome.message = _with_notes(outcome.message, notes)
-            writer.add_failure(outcome.allocator, outcome.status, outcome.message)
+        record_outcome(writer, outcome, notes)
         result.outcomes.append(outcome)
         if on_done:
             on_done(outcome)
@@ -289,12 +284,12 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
                                on_start=(lambda name: on_start(name, steps)) if on_start else None,
                                on_progress=on_progress)
             for name, res in flights:
-                record(_isolated_outcome(scenario, name, res))
+                record(isolated_outcome(scenario, name, res))
         else:
             for name in todo:
                 if on_start:
                     on_start(name, steps)
-                record(_fly_here(scenario, name, tolerance,
+                record(fly_here(scenario, name, tolerance,
                                  (lambda k, n, name=name: on_progress(name, k, n)) if on_progress else None))
         complete = True
     finally:
@@ -304,19 +299,30 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     return result
 
 
-def _fly_here(scenario: Scenario, name: str, tolerance: str | None,
-              on_progress: Callable[[int, int], None] | None) -> Outcome:
+# --------------------------------------------------------------------------------------------
+# one allocator's flight and its record: the one path of `allocbench run`, sweep cells and check --rerun
+
+def error_text(exc: BaseException) -> str:
+    """The outcome message of an allocator that raised: an AllocatorError's own text, else 'Type: text'."""
+    return str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
+
+
+def fly_here(scenario: Scenario, name: str, tolerance: str | None,
+             on_progress: Callable[[int, int], None] | None = None) -> Outcome:
+    """Fly one allocator in this process; anything it raises but KeyboardInterrupt (sys.exit too) is
+    its `error` outcome."""
     try:
         run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
     except KeyboardInterrupt:
         raise
     except BaseException as exc:        # a broken allocator (sys.exit too) is recorded, the run goes on
-        message = str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
-        return Outcome(name, "error", message)
+        return Outcome(name, "error", error_text(exc))
     return Outcome(name, run.status, run.message, run)
 
 
-def _isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
+def isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
+    """The Outcome of an isolated flight (isolate.WorkerResult `res`): the Run re-attached to
+    `scenario`, the worker's start-up and wall times in run.info["worker"]."""
     if res.status != "ok":
         return Outcome(name, res.status, res.message)
     run = res.run
@@ -325,6 +331,18 @@ def _isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
     return Outcome(name, run.status, run.message, run)
 
 
+def record_outcome(writer: RunWriter, outcome: Outcome, notes: list[str]) -> None:
+    """Write one allocator's outcome into the results folder: its Run (metrics, timeseries), or the
+    failure of a flight that gave no data; the authority notes appended to its message."""
+    if outcome.run is not None:
+        outcome.run.message = outcome.message = _with_notes(outcome.run.message, notes)
+        writer.add(outcome.run)
+    else:
+        outcome.message = _with_notes(outcome.message, notes)
+        writer.add_failure(outcome.allocator, outcome.status, outcome.message)
+
+
 __all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
-           "timeseries_bytes", "check_resources", "default_timeout", "default_jobs", "flight_order", "authority_notes", "DEFAULT_MAX_TIMESERIES_BYTES",
+           "timeseries_bytes", "check_resources", "default_timeout", "default_jobs", "flight_order", "authority_notes", "fly_here", "isolated_outcome",
+           "record_outcome", "error_text", "DEFAULT_MAX_TIMESERIES_BYTES",
            "OUTCOMES", "FAILED_STEP_SHARE"]

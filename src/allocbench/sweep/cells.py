@@ -1,0 +1,213 @@
+"""One cell: flying it (in a worker, plain data in and out) and writing its results folder (in the
+sweep process), and reading a cell folder back (--resume, outcomes)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import socket
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from ..results import WITH_DATA
+from .expand import Cell
+
+NOT_FLOWN_OUTCOMES = ("error", "crashed", "timeout")       # the flight gave no results: the sweep exits 1
+
+
+def _machine() -> dict[str, Any]:
+    from ..results import cpu_model
+
+    return {"host": socket.gethostname(), "pid": os.getpid(), "cpu_model": cpu_model(),
+            "cpu_cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
+
+
+def _parse(task: dict[str, Any]):
+    from ..model.scenario import parse_scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return parse_scenario(task["text"], f"cell {task['cell']}")
+
+
+def _record(outcome, wall_s: float) -> dict[str, Any]:
+    """The plain-data record of one allocator's Outcome (execution.runner) sent back from the worker."""
+    record = {"allocator": outcome.allocator, "status": outcome.status, "message": outcome.message}
+    run = outcome.run
+    if run is not None:
+        record |= {"metrics": dict(run.metrics), "timeseries": run.timeseries, "setup_time_s": run.setup_time_s,
+                   "info": dict(run.info), "wall_s": wall_s}
+    return record
+
+
+def run_cell(task: dict[str, Any]) -> dict[str, Any]:
+    """Fly one cell: every allocator of `task["allocators"]` on the scenario `task["text"]`, each
+    through the runner's in-process flight (execution.runner.fly_here: an allocator that raises is
+    its `error` outcome, the cell goes on).
+
+    task: {"cell": id, "text": scenario TOML, "allocators": [...], "tolerance": preset or None}.
+    Returns {"cell", "status": "ok", "calibration_ns", "machine", "wall_s", "runs": [...]}, each run
+    {"allocator", "status", "message"} plus, for a flight, "metrics", "timeseries" (DataFrame),
+    "setup_time_s", "info", "wall_s".
+    """
+    from ..execution.runner import fly_here
+    from ..sim.timing import calibration_ns
+
+    start = time.monotonic()
+    scenario = _parse(task)
+    calibration = calibration_ns()
+    runs = []
+    for name in task["allocators"]:
+        t0 = time.monotonic()
+        outcome = fly_here(scenario, name, task.get("tolerance"))
+        runs.append(_record(outcome, time.monotonic() - t0))
+    return {"cell": task["cell"], "status": "ok", "calibration_ns": calibration, "machine": _machine(),
+            "wall_s": time.monotonic() - start, "runs": runs}
+
+
+def _cell_failure(task: dict, status: str, message: str) -> dict[str, Any]:
+    return {"cell": task["cell"], "status": status, "message": message, "machine": None,
+            "runs": [{"allocator": a, "status": status, "message": message} for a in task["allocators"]]}
+
+
+def run_cell_isolated(task: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
+    """run_cell with each allocator in its own worker process (execution.isolate.fly_many, the
+    runner's isolated flight): a crash or hang ends only that allocator's flight (`crashed` /
+    `timeout`), the others are kept."""
+    from ..execution.isolate import fly_many
+    from ..execution.runner import isolated_outcome
+    from ..sim.timing import calibration_ns
+
+    start = time.monotonic()
+    scenario = _parse(task)
+    runs = []
+    for name, res in fly_many(scenario, list(task["allocators"]), tolerance=task.get("tolerance"),
+                              timeout=timeout):
+        runs.append(_record(isolated_outcome(scenario, name, res), res.wall_s))
+    machine = _machine()
+    machine["isolated"] = True
+    return {"cell": task["cell"], "status": "ok", "calibration_ns": calibration_ns(), "machine": machine,
+            "wall_s": time.monotonic() - start, "runs": runs}
+
+
+def _worker_info() -> dict[str, Any]:
+    """Run on every Dask worker before the sweep: imports, warms the compiled dynamics up, reports."""
+    import allocbench
+
+    from ..dynamics import warm_up
+
+    warm_up()
+    return {"allocbench": allocbench.__version__, "host": socket.gethostname(),
+            "python": platform.python_version()}
+
+
+# --------------------------------------------------------------------------------------------
+# Writing and reading cell folders
+
+def cell_folder(out: Path, cell_id: str) -> Path:
+    return Path(out) / "cells" / cell_id
+
+
+def _outcome(scenario, r: dict[str, Any], machine: dict | None):
+    """The runner's Outcome (with its Run, for a flight that gave data) of one record of run_cell;
+    run.info["worker"] names the machine, process and wall time of the flight."""
+    from ..execution.runner import Outcome
+    from ..sim.loop import Run
+
+    if "timeseries" not in r:
+        return Outcome(r["allocator"], r["status"], r.get("message", ""))
+    info = dict(r.get("info", {}))
+    if machine:
+        info["worker"] = {"host": machine["host"], "pid": machine["pid"], "wall_s": round(r.get("wall_s", 0.0), 4)}
+    run = Run(scenario=scenario, allocator=r["allocator"], timeseries=r["timeseries"], metrics=r["metrics"],
+              status=r["status"], message=r.get("message", ""), setup_time_s=r.get("setup_time_s", 0.0),
+              info=info)
+    return Outcome(run.allocator, run.status, run.message, run)
+
+
+def write_cell(out: Path, cell: Cell, result: dict[str, Any], command: list[str] | None = None) -> Path:
+    """Write one cell's results folder (results.RunWriter) from run_cell's result through the
+    runner's record (execution.runner.record_outcome): authority notes appended to every outcome
+    message, failures recorded in the manifest; the manifest describes the machine that flew it."""
+    from ..execution.runner import authority_notes, record_outcome
+    from ..model.scenario import parse_scenario
+    from ..results import RunWriter
+
+    folder = cell_folder(out, cell.id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        scenario = parse_scenario(cell.text, str(folder / "scenario.toml"))
+    notes = authority_notes(scenario)
+    writer = RunWriter(folder, scenario, result.get("calibration_ns") or float("nan"), command)
+    machine = result.get("machine")
+    if machine:
+        for key in ("cpu_model", "cpu_cores", "platform", "python", "host"):
+            writer.manifest[key] = machine[key]
+    writer.manifest["sweep_cell"] = {"id": cell.id, "variant": cell.variant, "seed": cell.seed,
+                                     "sample": cell.sample, "params": cell.params}
+    complete = False
+    try:
+        for r in result["runs"]:
+            record_outcome(writer, _outcome(scenario, r, machine), notes)
+        complete = True
+    finally:
+        writer.close(complete)
+    return folder
+
+
+def cell_complete(out: Path, cell: Cell, allocators: Sequence[str]) -> bool:
+    """Is the cell's folder complete for `allocators` (the --resume rule, module docstring)?"""
+    from ..results import ResultsError, file_stem, read_manifest
+
+    folder = cell_folder(out, cell.id)
+    try:
+        m = read_manifest(folder)
+    except ResultsError:
+        return False
+    if not m.get("complete") or m.get("scenario_sha256") != cell.sha256:
+        return False
+    if not (folder / "metrics.csv").exists():
+        return False
+    for a in allocators:
+        entry = m.get("allocators", {}).get(a)
+        if not entry or entry.get("outcome") not in WITH_DATA:
+            return False
+        if not (folder / "timeseries" / f"{file_stem(a)}.parquet").exists():
+            return False
+    return True
+
+
+@dataclass
+class CellOutcome:
+    """What happened to one cell."""
+
+    id: str
+    params: dict[str, Any]
+    seed: int
+    status: str                         # completed | diverged | failed | error | crashed | timeout (worst)
+    outcomes: dict[str, str] = field(default_factory=dict)     # allocator -> outcome
+    messages: dict[str, str] = field(default_factory=dict)
+    skipped: bool = False               # resumed: already complete, not flown again
+    host: str | None = None
+    wall_s: float | None = None
+
+
+_SEVERITY = {"completed": 0, "diverged": 1, "failed": 2, "error": 3, "timeout": 4, "crashed": 5}
+
+
+def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | None = None) -> CellOutcome:
+    from ..results import ResultsError, read_manifest
+
+    try:
+        allocs = read_manifest(cell_folder(out, cell.id)).get("allocators", {})
+    except ResultsError:
+        allocs = {}
+    outcomes = {a: e.get("outcome", "missing") for a, e in allocs.items()}
+    messages = {a: e.get("message", "") for a, e in allocs.items() if e.get("message")}
+    status = max(outcomes.values(), key=lambda s: _SEVERITY.get(s, len(_SEVERITY)), default="missing")
+    machine = (result or {}).get("machine") or {}
+    return CellOutcome(cell.id, cell.params, cell.seed, status, outcomes, messages, skipped,
+                       machine.get("host"), (result or {}).get("wall_s"))

@@ -1,0 +1,237 @@
+"""Executors: a local process pool or a Dask cluster. Each calls on_result(task, result) in this
+process as cells finish."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from collections import deque
+from typing import Any, Callable
+
+from .cells import _cell_failure, _worker_info, run_cell, run_cell_isolated
+from .spec import SweepError
+
+EXECUTORS = ("local", "dask")
+
+POLL_S = 0.2                     # how often the executors look at deadlines and Ctrl-C
+
+
+_START_QUEUE = None
+
+
+def _pool_init(queue, parent: int) -> None:
+    """Local pool worker start-up: Ctrl-C is the parent's business, and the worker dies with the
+    sweep process `parent` (isolate.die_with_parent); import and warm up once."""
+    import signal
+
+    from ..execution.isolate import die_with_parent
+
+    global _START_QUEUE
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent)
+    _START_QUEUE = queue
+    from ..dynamics import warm_up
+    from ..sim.loop import simulate  # noqa: F401
+
+    warm_up()
+
+
+def _pool_cell(task: dict[str, Any]) -> dict[str, Any]:
+    if _START_QUEUE is not None:
+        _START_QUEUE.put((task["cell"], os.getpid()))
+    return run_cell(task)
+
+
+def _kill(pid: int) -> None:
+    import signal
+
+    with contextlib.suppress(OSError):
+        os.kill(pid, signal.SIGKILL)
+
+
+def _run_local(tasks: list[dict], workers: int, timeout: float | None,
+               on_result: Callable[[dict, dict], None], notes: list[str]) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = mp.get_context("spawn")
+    pending = deque(tasks)
+    dead_pools = 0                        # consecutive pools that broke before any cell started
+    while pending:
+        starts = ctx.SimpleQueue()        # written synchronously: a cell that crashed had said it started
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pool_init,
+                                   initargs=(starts, os.getpid()))
+        inflight: dict[Any, dict] = {}
+        started: dict[str, tuple[int, float]] = {}        # cell -> (pid, monotonic start)
+        killed: dict[str, str] = {}                       # cell -> timeout message
+        suspects: list[dict] = []
+        broken = False
+        try:
+            while (pending and not broken) or inflight:
+                while pending and not broken and len(inflight) < workers:
+                    task = pending.popleft()
+                    inflight[pool.submit(_pool_cell, task)] = task
+                done, _ = wait(list(inflight), timeout=POLL_S, return_when=FIRST_COMPLETED)
+                while not starts.empty():
+                    cid, pid = starts.get()
+                    started[cid] = (pid, time.monotonic())
+                for fut in done:
+                    task = inflight.pop(fut)
+                    cid = task["cell"]
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        if cid in killed:
+                            on_result(task, _cell_failure(task, "timeout", killed[cid]))
+                        elif cid in started and not killed:
+                            suspects.append(task)
+                        else:
+                            pending.appendleft(task)       # had not started, or an innocent bystander
+                        continue
+                    except Exception as exc:               # the cell function itself failed (a bug)
+                        result = _cell_failure(task, "error", f"cell failed: {type(exc).__name__}: {exc}")
+                    on_result(task, result)
+                if timeout is not None:
+                    now = time.monotonic()
+                    for fut, task in inflight.items():
+                        cid = task["cell"]
+                        if cid in started and cid not in killed and now - started[cid][1] > timeout:
+                            killed[cid] = (f"the cell ran past the {timeout:g} s limit; its worker "
+                                           f"process was killed")
+                            _kill(started[cid][0])
+        except BaseException:
+            for cid, (pid, _) in started.items():         # Ctrl-C: no worker outlives the sweep
+                if any(t["cell"] == cid for t in inflight.values()):
+                    _kill(pid)
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True, cancel_futures=True)
+        starts.close()
+        dead_pools = dead_pools + 1 if broken and not started else 0
+        if dead_pools >= 2:
+            raise SweepError(["the local worker processes die at start-up, before running any cell (a "
+                              "script that calls run_sweep needs an `if __name__ == \"__main__\":` guard: "
+                              "workers are spawned and import the main module)"])
+        if suspects:
+            notes.append(f"a local worker process died; {len(suspects)} cell(s) that were running "
+                         f"({', '.join(t['cell'] for t in suspects)}) were flown again one allocator "
+                         f"per isolated process")
+            for task in suspects:
+                on_result(task, run_cell_isolated(task, timeout))
+
+
+def _end_worker_process() -> None:
+    os._exit(75)
+
+
+def _processing_on(key, dask_scheduler=None) -> str | None:
+    ts = dask_scheduler.tasks.get(key)
+    return ts.processing_on.address if ts is not None and ts.processing_on is not None else None
+
+
+def _run_dask(tasks: list[dict], scheduler: str | None, workers: int | None, timeout: float | None,
+              on_result: Callable[[dict, dict], None], notes: list[str]) -> None:
+    try:
+        from distributed import Client, LocalCluster, wait
+        from distributed.scheduler import KilledWorker
+    except ImportError as exc:
+        raise SweepError([f"--executor dask needs dask.distributed ({exc}); install it with "
+                          "pip install 'allocbench[dask]'"]) from None
+    import uuid
+
+    cluster = None
+    try:
+        if scheduler:
+            try:
+                client = Client(scheduler, timeout=30)
+            except (OSError, TimeoutError) as exc:
+                raise SweepError([f"--scheduler {scheduler}: cannot connect: {exc}"]) from None
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None)
+            client = Client(cluster)
+    except BaseException:
+        if cluster is not None:
+            cluster.close()
+        raise
+    try:
+        try:
+            client.wait_for_workers(1, timeout=120)
+        except TimeoutError:
+            raise SweepError([f"no Dask worker joined the scheduler {scheduler or '(LocalCluster)'} "
+                              "within 120 s"]) from None
+        try:
+            infos = client.run(_worker_info)
+        except Exception as exc:
+            raise SweepError([f"the Dask workers cannot run allocbench: {type(exc).__name__}: {exc} "
+                              "(install allocbench, the same version, on every worker)"]) from None
+        import allocbench
+
+        other = sorted({i["allocbench"] for i in infos.values()} - {allocbench.__version__})
+        if other:
+            notes.append(f"some Dask workers run allocbench {', '.join(other)}, this process "
+                         f"{allocbench.__version__}")
+        nthreads = client.nthreads()
+        if any(n > 1 for n in nthreads.values()):
+            notes.append("some Dask workers have more than one thread: cells share a process there, so "
+                         "solve times are less reliable (start workers with --nthreads 1)")
+        pending = deque(tasks)
+        inflight: dict[Any, tuple[dict, float]] = {}
+        tag = uuid.uuid4().hex[:8]
+        while pending or inflight:
+            window = max(1, sum(client.nthreads().values()))
+            while pending and len(inflight) < window:
+                task = pending.popleft()
+                fut = client.submit(run_cell, task, key=f"allocbench-cell-{task['cell']}-{tag}", pure=False)
+                inflight[fut] = (task, time.monotonic())
+            try:
+                done = wait(list(inflight), timeout=POLL_S, return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                done = set()
+            for fut in done:
+                task, _ = inflight.pop(fut)
+                if fut.status == "finished":
+                    result = fut.result()
+                else:
+                    exc = fut.exception() if fut.status == "error" else None
+                    if isinstance(exc, KilledWorker):
+                        first = str(exc).split(". ")[0].replace(f"task {fut.key!r} ", "the cell ")
+                        result = _cell_failure(task, "crashed", f"the Dask worker process died running "
+                                               f"this cell (KilledWorker: {first})")
+                    elif isinstance(exc, KeyboardInterrupt):
+                        raise KeyboardInterrupt
+                    elif exc is not None:
+                        result = _cell_failure(task, "error", f"cell failed on Dask: {type(exc).__name__}: {exc}")
+                    else:
+                        result = _cell_failure(task, "error", f"cell {fut.status} on Dask")
+                fut.release()
+                on_result(task, result)
+            if timeout is not None:
+                now = time.monotonic()
+                for fut, (task, t0) in list(inflight.items()):
+                    if now - t0 <= timeout:
+                        continue
+                    del inflight[fut]
+                    address = None
+                    with contextlib.suppress(Exception):
+                        address = client.run_on_scheduler(_processing_on, fut.key)
+                    fut.cancel()
+                    if address:
+                        # A hung solver holds the worker's only thread: end its process (the nanny
+                        # starts a fresh one). Client.restart_workers waits for the worker to come
+                        # back under its old address, which a LocalCluster worker never does.
+                        with contextlib.suppress(Exception):
+                            client.run(_end_worker_process, workers=[address], wait=False)
+                    what = (f"its worker process ({address}) was ended; its nanny starts a new one" if address
+                            else "it was cancelled")
+                    on_result(task, _cell_failure(task, "timeout", f"the cell ran past the {timeout:g} s "
+                                                  f"limit on Dask; {what}"))
+    finally:
+        with contextlib.suppress(Exception):
+            client.close()
+        if cluster is not None:
+            with contextlib.suppress(Exception):
+                cluster.close()

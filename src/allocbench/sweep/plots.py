@@ -1,0 +1,136 @@
+"""Figures: every plotted metric against one swept parameter, one line per allocator."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections import Counter
+from typing import Any, Sequence
+
+from .edit import _show, parse_key
+from .summary import MIN_N_INTERVAL, _too_few, metric_range, t_interval
+
+PLOT_METRICS_MAX = 6
+
+def _slug(key: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", key).strip("_") or "parameter"
+
+
+def _numeric(values: Sequence[Any]) -> bool:
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+# Units of the scenario keys a sweep varies, by the key's last name (docs/scenario-format.md); keys
+# ending in _deg are degrees; the others (model_error, iteration caps, weights) are dimensionless.
+PARAMETER_UNITS = {"speed": "m/s", "vertical_speed": "m/s", "duration": "s", "ramp_time": "s", "period": "s",
+                   "segment_time": "s", "dt": "s", "time_constant": "s", "time": "s", "radius": "m",
+                   "min_thrust": "N", "max_thrust": "N", "mass": "kg", "buoyancy": "N", "volume": "m³",
+                   "gravity": "m/s²", "water_density": "kg/m³", "natural_frequency": "rad/s",
+                   "integral_gain": "1/s³"}
+
+
+def parameter_label(key: str) -> str:
+    """Axis label of a swept parameter: 'current.speed [m/s]', 'fault case'."""
+    if key == "faults":
+        return "fault case"
+    name = parse_key(key)[-1][0]
+    unit = "deg" if name.endswith("_deg") else PARAMETER_UNITS.get(name, "")
+    return f"{key} [{unit}]" if unit else key
+
+
+def parameter_figure(df, index: dict, key: str, metrics: list[str]):
+    """Every metric of sweep.csv rows `df` against the swept parameter `key`, one line per allocator:
+    the mean over the completed cells at each value with its 95 % t-interval as a band (clipped to
+    the metric's range), the values themselves where n < MIN_N_INTERVAL (no band, noted in the
+    panel), and an x at the foot of the panel with the count of the allocator's cells at that value
+    that did not complete (not in the mean). A random parameter: every completed cell as a point."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.transforms import blended_transform_factory
+
+    from ..analysis.compare import pretty_unit
+    from ..analysis.report import allocator_style
+    from ..sim.metrics import UNITS
+
+    cols = 2 if len(metrics) > 1 else 1
+    rows = math.ceil(len(metrics) / cols)
+    fig = Figure(figsize=(6.2 * cols, 3.6 * rows + 0.8), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    values_of = {c["id"]: c["params"].get(key) for c in index["cells"]}
+    is_random = key in index.get("random", {})
+    if is_random and _numeric(list(values_of.values())):
+        xs: list = []
+        pos_of = {cid: float(v) for cid, v in values_of.items()}
+    else:                   # grid values in file order; fault cases and random choices as they come
+        xs = index["grid"][key] if key in index["grid"] else list(
+            {json.dumps(v, default=str): v for v in values_of.values()}.values())
+        at = {json.dumps(v, default=str): float(v) if _numeric(xs) else float(i) for i, v in enumerate(xs)}
+        pos_of = {cid: at[json.dumps(v, default=str)] for cid, v in values_of.items()}
+    cell_pos = df["cell"].map(pos_of)
+    ok = df["outcome"] == "completed"
+    allocators = index["allocators"]
+    for ax, m in zip(axes, metrics):
+        few: set[int] = set()
+        foot = blended_transform_factory(ax.transData, ax.transAxes)
+        for i, a in enumerate(allocators):
+            style = allocator_style(a)
+            mine = df["allocator"] == a
+            done = df[mine & ok]
+            if is_random:
+                ax.scatter(cell_pos[mine & ok], done[m], s=14, color=style["color"], alpha=0.8)
+            else:
+                groups = dict(list(done.groupby(cell_pos[mine & ok])))
+                pos = sorted(set(pos_of.values()))
+                stats = []                          # (mean, low, high) per value; NaN: nothing completed
+                for p in pos:
+                    values = groups[p][m].tolist() if p in groups else []
+                    mean, lo, hi, n = t_interval(values, bounds=metric_range(m))
+                    stats.append((mean, lo, hi))
+                    if 0 < n < MIN_N_INTERVAL:
+                        few.add(n)
+                        ax.scatter([p] * len(values), values, s=12, facecolors="none", edgecolors=style["color"],
+                                   lw=0.8)
+                means, los, his = (np.asarray(col, dtype=float) for col in zip(*stats))
+                ax.plot(pos, means, marker="o", ms=3.5, color=style["color"], linestyle=style["linestyle"], lw=1.4)
+                ax.fill_between(pos, los, his, color=style["color"], alpha=0.18, lw=0)
+            bad = Counter(cell_pos[mine & ~ok])
+            y = 0.04 + 0.07 * i
+            for p, k in sorted(bad.items()):
+                ax.plot([p], [y], marker="x", ms=5, mew=1.2, ls="none", color=style["color"], transform=foot)
+                ax.annotate(str(k), (p, y), xycoords=foot, xytext=(4, 0), textcoords="offset points",
+                            fontsize=6.5, va="center", color=style["color"])
+        if few:
+            ax.text(0.01, 0.98, "; ".join(_too_few(n) for n in sorted(few)) + " (the values are shown)",
+                    transform=ax.transAxes, fontsize=6.5, va="top", color="0.3")
+        unit = pretty_unit(UNITS.get(m, ""))
+        ax.set_title(m, fontsize=9)
+        ax.set_ylabel(f"{m} [{unit}]" if unit else m, fontsize=8)
+        ax.set_xlabel(parameter_label(key), fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, alpha=0.3)
+        if xs and not _numeric(xs):
+            ax.set_xticks(np.arange(len(xs)))
+            ax.set_xticklabels([_show(v) for v in xs], rotation=90 if len(xs) > 6 else 0, fontsize=6)
+    for ax in axes[len(metrics):]:
+        ax.set_visible(False)
+    handles = []
+    for a in allocators:
+        style = allocator_style(a)
+        mine = df["allocator"] == a
+        k = int((mine & ~ok).sum())
+        label = a + (f" ({k} of {int(mine.sum())} cells not completed)" if k else "")
+        handles.append(Line2D([], [], color=style["color"], linestyle="none" if is_random else style["linestyle"],
+                              marker="o", ms=3.5, label=label))
+    if (~ok).any():
+        left_out = "not drawn" if is_random else "not in the mean"
+        handles.append(Line2D([], [], color="0.3", marker="x", ls="none", label="x k: k cells not completed "
+                              f"at that value (diverged, failed, error, ...), {left_out}"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8,
+               title="allocator", title_fontsize=8)
+    what = "each completed cell" if is_random else "mean and 95 % CI over the completed cells"
+    fig.suptitle(f"{index['name']}: metrics vs {key} ({what})", fontsize=10)
+    return fig

@@ -1,0 +1,160 @@
+"""run_sweep: validate, fly the cells that are not done on an executor, write sweep.json and the report."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .cells import NOT_FLOWN_OUTCOMES, CellOutcome, _cell_outcome, cell_complete, write_cell
+from .executors import EXECUTORS, _run_dask, _run_local
+from .expand import Cell, attainable_extremes, prepare
+from .report import write_sweep_report
+from .spec import SWEEP_SCHEMA, SweepError, SweepSpec
+
+
+@dataclass
+class SweepResult:
+    name: str
+    folder: Path
+    cells: list[CellOutcome]
+    ran: list[str]                      # cells flown by this call, in completion order
+    skipped: list[str]                  # cells already complete (--resume)
+    csv: Path
+    summary_csv: Path
+    markdown: Path
+    figures: list[Path]
+    executor: str
+    workers: int | None
+    wall_s: float                       # executing the cells
+    total_s: float                      # the whole call, validation and report included
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """No allocator in any cell failed to fly (error, crashed, timeout); `diverged` and `failed`
+        (too many failed steps) are results."""
+        return not any(s in NOT_FLOWN_OUTCOMES for c in self.cells for s in c.outcomes.values())
+
+
+def _sweep_index(spec: SweepSpec, cells: list[Cell], attainable: dict[int, dict]) -> dict[str, Any]:
+    return {
+        "schema": SWEEP_SCHEMA, "name": spec.name, "description": spec.description,
+        "sweep_file": str(spec.path), "sweep_sha256": spec.sha256, "scenario": str(spec.scenario_path),
+        "allocators": list(spec.allocators), "seeds": list(spec.seeds), "baseline": spec.baseline,
+        "metrics": list(spec.metrics), "grid": spec.grid,
+        "random": {k: {"distribution": d.describe()} for k, d in spec.random.items()},
+        "random_samples": spec.random_samples if spec.random else None,
+        "random_seed": spec.random_seed if spec.random else None,
+        "faults": [f.__dict__ | {"thrusters": list(f.thrusters) if f.thrusters else None} for f in spec.faults],
+        "swept": spec.swept, "point_keys": spec.point_keys,
+        "cells": [{"id": c.id, "variant": c.variant, "seed": c.seed, "sample": c.sample, "params": c.params,
+                   "scenario_sha256": c.sha256} for c in cells],
+        "attainable": {str(v): a for v, a in attainable.items()},
+    }
+
+
+
+def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None = None,
+              workers: int | None = None, out: str | Path | None = None, resume: bool = False,
+              baseline: str | None = None,
+              progress: Callable[[int, int, CellOutcome | None], None] | None = None, *,
+              timeout: float | None = None, command: list[str] | None = None) -> SweepResult:
+    """Run the sweep file at `path` (module docstring) and write <out>/ (default results/sweep-<name>).
+
+    executor: "local" (process pool of `workers`, default os.cpu_count()) or "dask" (the cluster at
+        `scheduler`, e.g. "tcp://10.0.0.1:8786", or a LocalCluster of `workers` processes).
+    baseline: the allocator of the paired differences (default: the file's `baseline`, else the
+        first allocator). timeout: seconds one cell may run (None: no limit).
+    progress(done, total, cell): called once with (0, total, None), then after every cell flown
+        (total counts the cells to fly, resumed ones excluded).
+    Raises SweepError (every problem, before anything runs or any file is written) for an invalid
+    sweep file, invalid cells or options; KeyboardInterrupt after keeping every finished cell.
+    """
+    from ..results import atomic_write_text
+
+    t_start = time.monotonic()
+    problems = []
+    if executor not in EXECUTORS:
+        problems.append(f"--executor: unknown executor {executor!r}; expected local or dask")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        problems.append(f"--workers: expected an integer >= 1, got {workers!r}")
+    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
+        problems.append(f"--timeout: expected a finite number of seconds > 0, got {timeout!r}")
+    if scheduler is not None and executor != "dask":
+        problems.append("--scheduler is only used with --executor dask")
+    if problems:
+        raise SweepError(problems)
+    spec, cells, scenarios = prepare(path)      # raises before anything runs
+    if baseline is not None and baseline not in spec.allocators:
+        raise SweepError([f"--baseline: {baseline!r} is not one of the sweep's allocators "
+                          f"({', '.join(spec.allocators)})"], str(spec.path))
+    baseline = baseline or spec.baseline or spec.allocators[0]
+    out = Path(out) if out is not None else Path("results") / f"sweep-{spec.name}"
+    index_path = out / "sweep.json"
+    if out.exists() and any(out.iterdir()) and not index_path.exists():
+        raise SweepError([f"--out {out}: the folder exists and is not a sweep folder (no sweep.json); "
+                          "choose another"])
+    notes: list[str] = []
+    if scheduler is not None and workers is not None:
+        notes.append("--workers is ignored with --scheduler: the cluster has its own workers")
+
+    attainable: dict[int, dict] = {}
+    if spec.faults:
+        for v, sc in scenarios.items():
+            attainable[v] = attainable_extremes(sc)
+    if not resume and (out / "cells").exists():
+        shutil.rmtree(out / "cells")
+    out.mkdir(parents=True, exist_ok=True)
+    index = _sweep_index(spec, cells, attainable)
+    atomic_write_text(index_path, json.dumps(index, indent=1, default=str) + "\n")
+
+    todo = [c for c in cells if not (resume and cell_complete(out, c, spec.allocators))]
+    skipped = [c.id for c in cells if c not in todo]
+    by_id = {c.id: c for c in cells}
+    tasks = [{"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None}
+             for c in todo]
+    command = command if command is not None else sys.argv
+    ran: list[str] = []
+    outcomes: dict[str, CellOutcome] = {}
+    if progress is not None:
+        progress(0, len(tasks), None)
+
+    def on_result(task: dict, result: dict) -> None:
+        cell = by_id[task["cell"]]
+        write_cell(out, cell, result, command)
+        ran.append(cell.id)
+        outcomes[cell.id] = _cell_outcome(out, cell, result=result)
+        if progress is not None:
+            progress(len(ran), len(tasks), outcomes[cell.id])
+
+    n_workers = workers or os.cpu_count() or 1
+    if scheduler is None:
+        n_workers = max(1, min(n_workers, len(tasks)))
+    t_run = time.monotonic()
+    if tasks:
+        if executor == "local":
+            _run_local(tasks, n_workers, timeout, on_result, notes)
+        else:
+            _run_dask(tasks, scheduler, None if scheduler else n_workers, timeout, on_result, notes)
+    wall = time.monotonic() - t_run
+    for c in cells:
+        if c.id not in outcomes:
+            outcomes[c.id] = _cell_outcome(out, c, skipped=True)
+    index["last_run"] = {"executor": executor, "scheduler": scheduler,
+                         "workers": None if scheduler else n_workers, "wall_s": round(wall, 3),
+                         "cells_flown": len(ran), "cells_skipped": len(skipped), "timeout_s": timeout,
+                         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                         "notes": notes}
+    atomic_write_text(index_path, json.dumps(index, indent=1, default=str) + "\n")
+    report = write_sweep_report(out, baseline=baseline)
+    return SweepResult(spec.name, out, [outcomes[c.id] for c in cells], ran, skipped, report["csv"],
+                       report["summary_csv"], report["markdown"], report["figures"], executor,
+                       None if scheduler else n_workers, wall, time.monotonic() - t_start, notes)

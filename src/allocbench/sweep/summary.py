@@ -1,0 +1,232 @@
+"""Statistics of a sweep folder: sweep.csv rows from the cell folders, t-intervals, paired differences
+and fault degradation (summary.csv)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ..results import WITH_DATA
+from .cells import cell_folder
+from .spec import NO_FAULT
+
+CONFIDENCE = 0.95
+MIN_N_INTERVAL = 3               # fewer replicates: the values are shown, no interval
+
+
+def is_timing(metric: str) -> bool:
+    """Metrics that depend on the machine's clock (excluded from the executor-identity guarantee)."""
+    return metric.startswith("solve_time_") or metric in ("deadline_misses", "setup_time_ms")
+
+
+def read_index(out: Path) -> dict[str, Any]:
+    from ..results import ResultsError
+
+    path = Path(out) / "sweep.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ResultsError(f"{out}: not a sweep folder (no sweep.json)") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ResultsError(f"{path}: cannot read: {exc}") from None
+
+
+def collect(out: Path, index: dict[str, Any] | None = None):
+    """The sweep.csv table: one row per (cell, allocator), from the cell folders.
+
+    Columns: cell, variant, seed, [sample], one per parameter (grid and random keys, faults),
+    allocator, outcome, message, every metric (metrics.UNITS order), and attainable_* for fault sweeps.
+    The outcome and message are the cell manifest's; an allocator the manifest does not list has
+    outcome `missing` and a message saying why (no folder: not flown yet; else interrupted).
+    """
+    import pandas as pd
+
+    from ..results import ResultsError, read_manifest, read_metrics
+    from ..sim.metrics import UNITS
+
+    index = index or read_index(out)
+    param_keys: list[str] = []
+    for c in index["cells"]:
+        for k in c["params"]:
+            if k not in param_keys:
+                param_keys.append(k)
+    has_sample = any(c["sample"] is not None for c in index["cells"])
+    rows = []
+    seen_metrics: list[str] = []
+    for c in index["cells"]:
+        folder = cell_folder(out, c["id"])
+        try:
+            allocs = read_manifest(folder).get("allocators", {})
+            absent = "not in the cell's manifest: the cell was interrupted before this allocator finished"
+        except ResultsError as exc:
+            allocs, absent = {}, "the cell was not flown (no results folder)" if not folder.exists() else str(exc)
+        try:                                 # no metrics.csv when no allocator of the cell flew
+            metrics = read_metrics(folder)
+        except ResultsError:
+            metrics = pd.DataFrame(columns=["allocator", "metric", "value"])
+        by_alloc = {a: dict(zip(g["metric"], g["value"])) for a, g in metrics.groupby("allocator", sort=False)}
+        for a in index["allocators"]:
+            row: dict[str, Any] = {"cell": c["id"], "variant": c["variant"], "seed": c["seed"]}
+            if has_sample:
+                row["sample"] = c["sample"]
+            for k in param_keys:
+                v = c["params"].get(k)
+                row[k] = v if v is None or isinstance(v, (int, float, str)) else json.dumps(v)
+            entry = allocs.get(a, {})
+            row["allocator"] = a
+            row["outcome"] = entry.get("outcome", "missing")
+            row["message"] = entry.get("message", "") if entry else absent
+            values = by_alloc.get(a, {}) if row["outcome"] in WITH_DATA else {}
+            for m, v in values.items():
+                if m not in seen_metrics:
+                    seen_metrics.append(m)
+                row[m] = float(v)
+            row.update(index.get("attainable", {}).get(str(c["variant"]), {}))
+            rows.append(row)
+    df = pd.DataFrame(rows)
+    metric_cols = [m for m in UNITS if m in seen_metrics] + [m for m in seen_metrics if m not in UNITS]
+    for m in metric_cols:
+        if m not in df:
+            df[m] = float("nan")
+    att = [col for col in df.columns if col.startswith("attainable_")]
+    lead = ["cell", "variant", "seed"] + (["sample"] if has_sample else []) + param_keys + \
+        ["allocator", "outcome", "message"]
+    return df[[col for col in lead if col in df.columns] + metric_cols + att]
+
+
+@functools.lru_cache(maxsize=None)
+def _t_quantile(q: float, dof: int) -> float:
+    from scipy.special import stdtrit  # Student t quantile (lighter than scipy.stats)
+
+    return float(stdtrit(dof, q))
+
+
+def metric_range(metric: str) -> tuple[float, float]:
+    """The values a metric of metrics.UNITS can take: [0, 1] for saturation_fraction, any value for
+    cost_gap_rel_max ((J(f) - J*) / max(1, |J*|) rounds below 0 at the optimum), [0, inf) for every
+    other (norms, sums of magnitudes, counts, times)."""
+    if metric == "saturation_fraction":
+        return 0.0, 1.0
+    if metric == "cost_gap_rel_max":
+        return -math.inf, math.inf
+    return 0.0, math.inf
+
+
+def t_interval(values, confidence: float = CONFIDENCE,
+               bounds: tuple[float, float] = (-math.inf, math.inf)) -> tuple[float, float, float, int]:
+    """(mean, low, high, n) of the finite values: mean +- t(1 - a/2, n - 1) s / sqrt(n), clipped to
+    `bounds` (the range of the quantity: a mean cannot lie outside it); NaN bounds for
+    n < MIN_N_INTERVAL (two values give t(0.975, 1) = 12.7 s / sqrt(2): no usable interval), all NaN
+    for n = 0."""
+    import numpy as np
+
+    x = np.asarray([v for v in values if v is not None], dtype=float)
+    x = x[np.isfinite(x)]
+    n = int(x.size)
+    if n == 0:
+        return math.nan, math.nan, math.nan, 0
+    mean = float(x.mean())
+    if n < MIN_N_INTERVAL:
+        return mean, math.nan, math.nan, n
+    half = float(_t_quantile(0.5 + confidence / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
+    return mean, max(mean - half, bounds[0]), min(mean + half, bounds[1]), n
+
+
+def _points(index: dict) -> list[tuple]:
+    """The grid points (values of point_keys) in cell order."""
+    seen: dict[str, tuple] = {}
+    for c in index["cells"]:
+        p = tuple(c["params"].get(k) for k in index["point_keys"])
+        seen.setdefault(json.dumps(p, default=str), p)
+    return list(seen.values())
+
+
+def _point_of(index: dict) -> dict[str, str]:
+    """cell id -> JSON key of its grid point."""
+    return {c["id"]: json.dumps(tuple(c["params"].get(k) for k in index["point_keys"]), default=str)
+            for c in index["cells"]}
+
+
+def summarize(df, index: dict, baseline: str | None):
+    """Tidy aggregates: kind (mean | diff | degradation), the point keys, allocator, metric,
+    n, mean, ci_low, ci_high (95 % t-interval over the replicates; for kind mean clipped to the
+    metric's range); `_point` is the grid point's JSON key (dropped from summary.csv). Only
+    completed flights count: n says how many entered."""
+    import pandas as pd
+
+    point_keys = index["point_keys"]
+    metrics = [m for m in index["metrics"] if m in df.columns]
+    pk = _point_of(index)
+    df = df.assign(_point=df["cell"].map(pk))
+    for m in metrics:               # a diverged flight's metrics cover only the time before it diverged
+        df.loc[df["outcome"] != "completed", m] = float("nan")
+    points = _points(index)
+    rows = []
+
+    def add(kind, point, allocator, metric, values):
+        signed = (-math.inf, math.inf)       # differences take either sign
+        mean, lo, hi, n = t_interval(values, bounds=metric_range(metric) if kind == "mean" else signed)
+        rows.append({"kind": kind, **dict(zip(point_keys, point)), "allocator": allocator, "metric": metric,
+                     "n": n, "mean": mean, "ci_low": lo, "ci_high": hi,
+                     "_point": json.dumps(point, default=str)})
+
+    groups = {key: g for key, g in df.groupby("_point", sort=False)}
+    for point in points:
+        g = groups.get(json.dumps(point, default=str))
+        if g is None:
+            continue
+        for a in index["allocators"]:
+            ga = g[g["allocator"] == a]
+            for m in metrics:
+                add("mean", point, a, m, ga[m].tolist())
+        if baseline is not None:
+            base = g[g["allocator"] == baseline].set_index("cell")
+            for a in index["allocators"]:
+                if a == baseline:
+                    continue
+                ga = g[g["allocator"] == a].set_index("cell")
+                for m in metrics:
+                    d = (ga[m] - base[m].reindex(ga.index)).tolist()
+                    add("diff", point, a, m, d)
+    if "faults" in point_keys and any(c["params"].get("faults") == NO_FAULT for c in index["cells"]):
+        other = [k for k in point_keys if k != "faults"]
+        pair = ["seed", "sample"] if "sample" in df.columns else ["seed"]
+        key_cols = [*other, *pair, "allocator"]
+        ref = df[df["faults"] == NO_FAULT]
+        for point in points:
+            labels = dict(zip(point_keys, point))
+            if labels["faults"] == NO_FAULT:
+                continue
+            g = df[df["_point"] == json.dumps(point, default=str)]
+            merged = g.merge(ref, on=key_cols, suffixes=("", "_ref"), how="left")
+            for a in index["allocators"]:
+                ga = merged[merged["allocator"] == a]
+                for m in metrics:
+                    add("degradation", point, a, m, (ga[m] - ga[f"{m}_ref"]).tolist())
+    return pd.DataFrame(rows, columns=["kind", *point_keys, "allocator", "metric", "n", "mean", "ci_low",
+                                       "ci_high", "_point"])
+
+
+def _interval_text(mean: float, lo: float, hi: float, n: int, signed: bool = False) -> str:
+    from ..analysis.compare import fmt_number
+
+    if n == 0:
+        return "–"
+
+    def f(x):
+        s = fmt_number(x)
+        return ("+" + s) if signed and x > 0 else s
+
+    if math.isnan(lo):
+        return f"{f(mean)} ({_too_few(n)})"
+    text = f"{f(mean)} [{f(lo)}, {f(hi)}]"
+    if signed and (lo > 0 or hi < 0):
+        text = f"**{text}**"
+    return text
+
+
+def _too_few(n: int) -> str:
+    return f"n = {n}: no interval"
