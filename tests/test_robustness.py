@@ -20,7 +20,7 @@ import pytest
 import allocbench as ab
 from allocbench.results import read_manifest, read_metrics, read_timeseries
 from allocbench.execution.runner import OUTCOMES, RunRefused, authority_notes, fly, timeseries_bytes
-from allocbench.sweep import is_timing
+from allocbench.sim.metrics import is_machine_dependent
 from conftest import CIRCLE, SCENARIOS, dump_toml, short
 
 STANDARD = SCENARIOS / "bluerov2_standard_hold.toml"
@@ -79,7 +79,7 @@ def assert_same_flight(a: pd.DataFrame, b: pd.DataFrame) -> None:
 def _untimed(metrics: dict) -> dict:
     """Metrics without those of the machine's clock (solve times, deadline misses), as bit patterns
     (NaN == NaN, 0.0 != -0.0)."""
-    return {k: np.float64(v).tobytes() for k, v in metrics.items() if not is_timing(k)}
+    return {k: np.float64(v).tobytes() for k, v in metrics.items() if not is_machine_dependent(k)}
 
 
 # --------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import allocbench as ab
 from allocbench.sim.metrics import compute_metrics
 from allocbench.results import read_metrics, read_timeseries
 from allocbench.execution.runner import fly
-from allocbench.sweep import is_timing
+from allocbench.sim.metrics import is_machine_dependent
 from conftest import CIRCLE, dump_toml, short
 
 
@@ -179,7 +179,7 @@ def _assert_same_flight(a, b, tol=1e-12):
     scale = np.maximum(1.0, np.abs(y))
     assert np.nanmax(np.abs(x - y) / scale) <= tol, num[int(np.nanargmax(np.max(np.abs(x - y) / scale, axis=0)))]
     for key in a.metrics:
-        if not is_timing(key):          # solve times and deadline misses depend on the machine's load
+        if not is_machine_dependent(key):          # solve times and deadline misses depend on the machine's load
             assert a.metrics[key] == pytest.approx(b.metrics[key], rel=1e-9, abs=1e-12, nan_ok=True), key
 
 

@@ -21,6 +21,7 @@ import pytest
 
 from allocbench import sweep
 from allocbench.results import read_manifest, read_metrics, read_timeseries
+from allocbench.sim.metrics import is_machine_dependent
 from conftest import CIRCLE_CURRENT, SCENARIOS, dump_toml, short
 
 SWEEPS = SCENARIOS / "sweeps"
@@ -53,7 +54,7 @@ def small(tmp_path_factory) -> Path:
 
 
 def _non_timing(df: pd.DataFrame) -> pd.DataFrame:
-    return df[[c for c in df.columns if not sweep.is_timing(c) and c != "solve_time_ns"]]
+    return df[[c for c in df.columns if not is_machine_dependent(c) and c != "solve_time_ns"]]
 
 
 def _same_results(a: Path, b: Path) -> None:
@@ -64,7 +65,7 @@ def _same_results(a: Path, b: Path) -> None:
     for cell in sorted(p.name for p in (a / "cells").iterdir()):
         fa, fb = a / "cells" / cell, b / "cells" / cell
         ma, mb = read_metrics(fa), read_metrics(fb)
-        keep = ~ma["metric"].map(sweep.is_timing)
+        keep = ~ma["metric"].map(is_machine_dependent)
         pd.testing.assert_frame_equal(ma[keep].reset_index(drop=True), mb[keep].reset_index(drop=True),
                                       check_exact=True)
         assert (fa / "scenario.toml").read_text() == (fb / "scenario.toml").read_text()

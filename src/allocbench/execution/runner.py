@@ -1,6 +1,6 @@
 """Fly a scenario with a list of allocators and write the results folder (`allocbench run`).
 
-Robustness (issue 8):
+Robustness:
 - every finished allocator is on disk (atomic writes) before the next one starts; Ctrl-C keeps
   them and leaves the manifest at complete = false; `resume=True` flies only what is missing;
 - `isolate=True` (the default when more than one allocator is flown) flies each allocator in its

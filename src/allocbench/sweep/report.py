@@ -17,7 +17,6 @@ from .summary import (
     _point_of,
     _points,
     collect,
-    is_timing,
     read_index,
     summarize,
 )
@@ -164,7 +163,7 @@ class _Tables:
     def metric_lines(self, m: str) -> list[str]:
         """## <metric>: mean [95 % CI] per grid point and allocator, then the paired differences."""
         from ..analysis.compare import markdown_table, pretty_unit
-        from ..sim.metrics import UNITS
+        from ..sim.metrics import UNITS, is_machine_dependent
 
         allocators, baseline, points, header_points = (self.index["allocators"], self.baseline, self.points,
                                                        self.header_points)
@@ -172,7 +171,7 @@ class _Tables:
         unit = pretty_unit(UNITS.get(m, ""))
         lines = [f"## {m}" + (f" [{unit}]" if unit else ""), "",
                  "Mean [95 % CI] over the completed replicates"
-                 + (" (timing: machine-dependent)" if is_timing(m) else "")
+                 + (" (timing: machine-dependent)" if is_machine_dependent(m) else "")
                  + ".", ""]
         t = self.table("mean", m)
         rows = [self.point_cells(p) + [self.interval(t.get(json.dumps(p, default=str), {}).get(a))

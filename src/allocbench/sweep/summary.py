@@ -17,11 +17,6 @@ CONFIDENCE = 0.95
 MIN_N_INTERVAL = 3               # fewer replicates: the values are shown, no interval
 
 
-def is_timing(metric: str) -> bool:
-    """Metrics that depend on the machine's clock (excluded from the executor-identity guarantee)."""
-    return metric.startswith("solve_time_") or metric in ("deadline_misses", "setup_time_ms")
-
-
 def read_index(out: Path) -> dict[str, Any]:
     from ..results import ResultsError
 
@@ -105,14 +100,16 @@ def _t_quantile(q: float, dof: int) -> float:
 
 
 def metric_range(metric: str) -> tuple[float, float]:
-    """The values a metric of metrics.UNITS can take: [0, 1] for saturation_fraction, any value for
-    cost_gap_rel_max ((J(f) - J*) / max(1, |J*|) rounds below 0 at the optimum), [0, inf) for every
-    other (norms, sums of magnitudes, counts, times)."""
-    if metric == "saturation_fraction":
-        return 0.0, 1.0
-    if metric == "cost_gap_rel_max":
-        return -math.inf, math.inf
-    return 0.0, math.inf
+    """The values a metric can take (sim.metrics.METRICS: lower_bound, upper_bound; None is unbounded):
+    [0, 1] for saturation_fraction, any value for cost_gap_rel_max, [0, inf) for the others and for
+    a name METRICS does not know."""
+    from ..sim.metrics import METRICS
+
+    m = METRICS.get(metric)
+    if m is None:
+        return 0.0, math.inf
+    return (-math.inf if m.lower_bound is None else float(m.lower_bound),
+            math.inf if m.upper_bound is None else float(m.upper_bound))
 
 
 def t_interval(values, confidence: float = CONFIDENCE,
