@@ -39,6 +39,48 @@ def parameter_label(key: str) -> str:
     return f"{key} [{unit}]" if unit else key
 
 
+def _mean_band(ax, done, cell_pos, pos: list[float], m: str, style: dict) -> set[int]:
+    """One allocator's line of means at the grid values `pos` and its 95 % band; the values
+    themselves where fewer than MIN_N_INTERVAL completed. Returns those small n."""
+    import numpy as np
+
+    few: set[int] = set()
+    groups = dict(list(done.groupby(cell_pos)))
+    stats = []                          # (mean, low, high) per value; NaN: nothing completed
+    for p in pos:
+        values = groups[p][m].tolist() if p in groups else []
+        mean, lo, hi, n = t_interval(values, bounds=metric_range(m))
+        stats.append((mean, lo, hi))
+        if 0 < n < MIN_N_INTERVAL:
+            few.add(n)
+            ax.scatter([p] * len(values), values, s=12, facecolors="none", edgecolors=style["color"], lw=0.8)
+    means, los, his = (np.asarray(col, dtype=float) for col in zip(*stats))
+    ax.plot(pos, means, marker="o", ms=3.5, color=style["color"], linestyle=style["linestyle"], lw=1.4)
+    ax.fill_between(pos, los, his, color=style["color"], alpha=0.18, lw=0)
+    return few
+
+
+def _legend_handles(df, allocators: list[str], ok, is_random: bool) -> list:
+    """One legend entry per allocator (with its count of cells not completed) and the x marker's."""
+    from matplotlib.lines import Line2D
+
+    from ..analysis.report import allocator_style
+
+    handles = []
+    for a in allocators:
+        style = allocator_style(a)
+        mine = df["allocator"] == a
+        k = int((mine & ~ok).sum())
+        label = a + (f" ({k} of {int(mine.sum())} cells not completed)" if k else "")
+        handles.append(Line2D([], [], color=style["color"], linestyle="none" if is_random else style["linestyle"],
+                              marker="o", ms=3.5, label=label))
+    if (~ok).any():
+        left_out = "not drawn" if is_random else "not in the mean"
+        handles.append(Line2D([], [], color="0.3", marker="x", ls="none", label="x k: k cells not completed "
+                              f"at that value (diverged, failed, error, ...), {left_out}"))
+    return handles
+
+
 def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     """Every metric of sweep.csv rows `df` against the swept parameter `key`, one line per allocator:
     the mean over the completed cells at each value with its 95 % t-interval as a band (clipped to
@@ -48,7 +90,6 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
     from matplotlib.transforms import blended_transform_factory
 
     from ..analysis.compare import pretty_unit
@@ -83,20 +124,7 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
             if is_random:
                 ax.scatter(cell_pos[mine & ok], done[m], s=14, color=style["color"], alpha=0.8)
             else:
-                groups = dict(list(done.groupby(cell_pos[mine & ok])))
-                pos = sorted(set(pos_of.values()))
-                stats = []                          # (mean, low, high) per value; NaN: nothing completed
-                for p in pos:
-                    values = groups[p][m].tolist() if p in groups else []
-                    mean, lo, hi, n = t_interval(values, bounds=metric_range(m))
-                    stats.append((mean, lo, hi))
-                    if 0 < n < MIN_N_INTERVAL:
-                        few.add(n)
-                        ax.scatter([p] * len(values), values, s=12, facecolors="none", edgecolors=style["color"],
-                                   lw=0.8)
-                means, los, his = (np.asarray(col, dtype=float) for col in zip(*stats))
-                ax.plot(pos, means, marker="o", ms=3.5, color=style["color"], linestyle=style["linestyle"], lw=1.4)
-                ax.fill_between(pos, los, his, color=style["color"], alpha=0.18, lw=0)
+                few |= _mean_band(ax, done, cell_pos[mine & ok], sorted(set(pos_of.values())), m, style)
             bad = Counter(cell_pos[mine & ~ok])
             y = 0.04 + 0.07 * i
             for p, k in sorted(bad.items()):
@@ -117,18 +145,7 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
             ax.set_xticklabels([_show(v) for v in xs], rotation=90 if len(xs) > 6 else 0, fontsize=6)
     for ax in axes[len(metrics):]:
         ax.set_visible(False)
-    handles = []
-    for a in allocators:
-        style = allocator_style(a)
-        mine = df["allocator"] == a
-        k = int((mine & ~ok).sum())
-        label = a + (f" ({k} of {int(mine.sum())} cells not completed)" if k else "")
-        handles.append(Line2D([], [], color=style["color"], linestyle="none" if is_random else style["linestyle"],
-                              marker="o", ms=3.5, label=label))
-    if (~ok).any():
-        left_out = "not drawn" if is_random else "not in the mean"
-        handles.append(Line2D([], [], color="0.3", marker="x", ls="none", label="x k: k cells not completed "
-                              f"at that value (diverged, failed, error, ...), {left_out}"))
+    handles = _legend_handles(df, allocators, ok, is_random)
     fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8,
                title="allocator", title_fontsize=8)
     what = "each completed cell" if is_random else "mean and 95 % CI over the completed cells"

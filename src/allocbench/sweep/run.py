@@ -62,6 +62,38 @@ def _sweep_index(spec: SweepSpec, cells: list[Cell], attainable: dict[int, dict]
 
 
 
+def _check_options(executor: str, scheduler: str | None, workers: int | None, timeout: float | None) -> None:
+    """SweepError listing every unusable option (before the sweep file is read)."""
+    problems = []
+    if executor not in EXECUTORS:
+        problems.append(f"--executor: unknown executor {executor!r}; expected local or dask")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        problems.append(f"--workers: expected an integer >= 1, got {workers!r}")
+    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
+        problems.append(f"--timeout: expected a finite number of seconds > 0, got {timeout!r}")
+    if scheduler is not None and executor != "dask":
+        problems.append("--scheduler is only used with --executor dask")
+    if problems:
+        raise SweepError(problems)
+
+
+def _start_folder(out: Path, spec: SweepSpec, cells: list[Cell], scenarios: dict[int, Any],
+                  resume: bool) -> dict[str, Any]:
+    """Create the sweep folder (without --resume, its cells/ removed) and write sweep.json; the index."""
+    from ..results import atomic_write_text
+
+    attainable: dict[int, dict] = {}
+    if spec.faults:
+        for v, sc in scenarios.items():
+            attainable[v] = attainable_extremes(sc)
+    if not resume and (out / "cells").exists():
+        shutil.rmtree(out / "cells")
+    out.mkdir(parents=True, exist_ok=True)
+    index = _sweep_index(spec, cells, attainable)
+    atomic_write_text(out / "sweep.json", json.dumps(index, indent=1, default=str) + "\n")
+    return index
+
+
 def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None = None,
               workers: int | None = None, out: str | Path | None = None, resume: bool = False,
               baseline: str | None = None,
@@ -81,17 +113,7 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
     from ..results import atomic_write_text
 
     t_start = time.monotonic()
-    problems = []
-    if executor not in EXECUTORS:
-        problems.append(f"--executor: unknown executor {executor!r}; expected local or dask")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        problems.append(f"--workers: expected an integer >= 1, got {workers!r}")
-    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
-        problems.append(f"--timeout: expected a finite number of seconds > 0, got {timeout!r}")
-    if scheduler is not None and executor != "dask":
-        problems.append("--scheduler is only used with --executor dask")
-    if problems:
-        raise SweepError(problems)
+    _check_options(executor, scheduler, workers, timeout)
     spec, cells, scenarios = prepare(path)      # raises before anything runs
     if baseline is not None and baseline not in spec.allocators:
         raise SweepError([f"--baseline: {baseline!r} is not one of the sweep's allocators "
@@ -105,16 +127,7 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
     notes: list[str] = []
     if scheduler is not None and workers is not None:
         notes.append("--workers is ignored with --scheduler: the cluster has its own workers")
-
-    attainable: dict[int, dict] = {}
-    if spec.faults:
-        for v, sc in scenarios.items():
-            attainable[v] = attainable_extremes(sc)
-    if not resume and (out / "cells").exists():
-        shutil.rmtree(out / "cells")
-    out.mkdir(parents=True, exist_ok=True)
-    index = _sweep_index(spec, cells, attainable)
-    atomic_write_text(index_path, json.dumps(index, indent=1, default=str) + "\n")
+    index = _start_folder(out, spec, cells, scenarios, resume)
 
     todo = [c for c in cells if not (resume and cell_complete(out, c, spec.allocators))]
     skipped = [c.id for c in cells if c not in todo]
