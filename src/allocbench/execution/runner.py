@@ -343,6 +343,6 @@ def record_outcome(writer: RunWriter, outcome: Outcome, notes: list[str]) -> Non
 
 
 __all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
-           "timeseries_bytes", "check_resources", "default_timeout", "default_jobs", "flight_order", "authority_notes", "fly_here", "isolated_outcome",
-           "record_outcome", "error_text", "DEFAULT_MAX_TIMESERIES_BYTES",
-           "OUTCOMES", "FAILED_STEP_SHARE"]
+           "timeseries_bytes", "check_resources", "default_timeout", "default_jobs", "flight_order",
+           "authority_notes", "fly_here", "isolated_outcome", "record_outcome", "error_text",
+           "DEFAULT_MAX_TIMESERIES_BYTES", "OUTCOMES", "FAILED_STEP_SHARE"]

@@ -17,12 +17,15 @@ parameters. The cell function `run_cell(task) -> dict` is a top-level function o
 the cell's scenario TOML text and the allocator list in, metrics, outcomes and timeseries
 (DataFrames) out. The parent process writes each cell's folder with RunWriter as soon as the cell
 comes back, so workers need no shared file system and an interrupted sweep keeps every finished
-cell. Executors:
+cell. A cell flies and is written through the same path as `allocbench run` and `check --rerun`:
+each allocator by execution.runner.fly_here (in process) or execution.isolate.fly_many +
+runner.isolated_outcome (isolated), each outcome written by runner.record_outcome (authority notes
+appended). Executors:
 
 - `local` (default): a ProcessPoolExecutor (spawn, `workers` processes, default os.cpu_count()),
   at most one cell per worker in flight. A worker that dies breaks the pool: the pool is
   recreated, the cells that were running are flown again one allocator per isolated process
-  (allocbench.execution.isolate.fly_one), which names the allocator that crashed (`crashed`, with the
+  (allocbench.execution.isolate.fly_many), which names the allocator that crashed (`crashed`, with the
   signal) and keeps the others' results; the cells that had not started are simply resubmitted.
   A cell running longer than `timeout` seconds (from its start in the worker) has its worker
   killed and is recorded as `timeout` (every allocator of the cell).
@@ -57,6 +60,12 @@ band, pooled over the other swept parameters; random parameters are drawn as sca
 
 `prepare` (load, expand, validate every variant) is all that `allocbench validate` and
 `allocbench sweep --dry-run` do with a sweep file: nothing is flown or written.
+
+Modules, in the order the data flows: spec (the sweep file: schema, validation, distributions,
+fault generators), edit (TOML writer, dotted scenario keys), expand (variants, cells, validation,
+attainable extremes), cells (fly one cell, write and read its folder), executors (local pool,
+Dask), run (run_sweep), summary (sweep.csv rows, t-intervals, paired differences, summary.csv),
+plots (figures), report (write_sweep_report, sweep.md).
 """
 
 from .cells import CellOutcome, cell_complete, cell_folder, run_cell, run_cell_isolated, write_cell
