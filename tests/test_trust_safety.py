@@ -311,7 +311,7 @@ def test_the_watchdog_ends_a_helper_whose_parent_died(tmp_path):
     """Where prctl is missing the helper watches its parent pid (run here on purpose)."""
     script = ("import os, sys, subprocess, time\n"
               "child = subprocess.Popen([sys.executable, '-c', 'import os, time\\n"
-              "from allocbench import isolate\\nisolate._watch_parent(os.getppid(), 0.05)\\n"
+              "from allocbench.execution import isolate\\nisolate._watch_parent(os.getppid(), 0.05)\\n"
               "print(os.getpid(), flush=True)\\ntime.sleep(60)\\n'], stdout=subprocess.PIPE, text=True)\n"
               "print(child.stdout.readline().strip(), flush=True)\n")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(),
