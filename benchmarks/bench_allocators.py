@@ -18,8 +18,8 @@ Targets (issue 7; ratios measured side by side in one process, never asserted in
     median over interleaved repetitions, for 1 and 2 threads; the batch answer is checked
     against the per-call answers (max |difference| printed; 0 = bit-identical). The target is
     the paper's `admm` and the pseudoinverse family; `wls` and `admm-box` are printed too.
-(5) the exact reference: `reference.reference_solutions` per step, the step-by-step path it used
-    to be (`reference._reference_solutions_stepwise`) against the batched certify-then-fallback
+(5) the exact reference: `reference.exact_solutions` per step, the step-by-step path it used
+    to be (`reference._exact_solutions_stepwise`) against the batched certify-then-fallback
     path, on the smooth sequence and on the random set, and `optimality(problem, taus, thrusts)`
     with an allocator's own answers as the active-set guess (what `simulate` does after a run).
 
@@ -189,12 +189,12 @@ def batch(problem, samples, repeats):
 
 
 def reference_cost(problem, steps, samples, repeats):
-    from allocbench.allocators import make_allocator, reference
+    from allocbench.allocators import exact as reference, make_allocator
     from allocbench.bench import sample_demands, smooth_sequence
 
     smooth = smooth_sequence(problem, steps, seed=0)
     rand, _ = sample_demands(problem, samples, outside_share=0.2, seed=1)
-    stepwise = getattr(reference, "_reference_solutions_stepwise", None)
+    stepwise = getattr(reference, "_exact_solutions_stepwise", None)
     batched = stepwise is not None
     print(f"\n(5) exact reference, µs per step, median of {repeats} interleaved repetitions; 'cold' = "
           f"operator cache cleared first (a fresh process), 'warm' = second run of the same problem")
@@ -219,7 +219,7 @@ def reference_cost(problem, steps, samples, repeats):
                 reference._CACHE.clear()
             for out in (cold, warm):
                 t0 = time.perf_counter()
-                F_new = reference.reference_solutions(problem, taus, **kw)
+                F_new = reference.exact_solutions(problem, taus, **kw)
                 out.append((time.perf_counter() - t0) / len(taus) * 1e6)
         if not batched:
             print(f"{label:26s} {statistics.median(cold):9.1f}  (step by step: the code before this change)")
@@ -240,10 +240,10 @@ def profile(problem, name, steps):
     a = make_allocator(name, problem) if name != "reference" else None
     pr = cProfile.Profile()
     if a is None:
-        from allocbench.allocators.exact import reference_solutions
+        from allocbench.allocators.exact import exact_solutions
         taus = np.array(rows)
         pr.enable()
-        reference_solutions(problem, taus)
+        exact_solutions(problem, taus)
         pr.disable()
     else:
         for t in rows[:20]:

@@ -6,7 +6,7 @@
     torque on the Fossen model, J solved with np.linalg.solve), pinv + clip allocation, first-order
     thruster lag, per-step recording into preallocated arrays. Written the way a careful numpy
     programmer would (small vectors built from floats, no np.cross on 3-vectors, nothing recomputed).
-(b) `ab.simulate(scenario, "pinv", reference=False)` (the optimality pass against the exact QP
+(b) `ab.simulate(scenario, "pinv", optimality=False)` (the optimality pass against the exact QP
     reference is post-processing, not the loop), after `allocbench.dynamics.warm_up()`.
 (c) both timed as total wall time / steps, interleaved, median of --repeats runs; ratio a / b.
 
@@ -266,7 +266,7 @@ def time_numpy(sc) -> tuple[float, np.ndarray]:
 def time_simulate(sc, alloc: str) -> tuple[float, object]:
     steps = sc.simulation.steps(sc.trajectory.duration)
     t0 = time.perf_counter()
-    run = ab.simulate(sc, alloc, reference=False)
+    run = ab.simulate(sc, alloc, optimality=False)
     return (time.perf_counter() - t0) / steps, run
 
 
@@ -312,7 +312,7 @@ def components(sc) -> None:
 def profile(sc, alloc: str, top: int = 25) -> None:
     pr = cProfile.Profile()
     pr.enable()
-    ab.simulate(sc, alloc, reference=False)
+    ab.simulate(sc, alloc, optimality=False)
     pr.disable()
     print()
     pstats.Stats(pr, stream=sys.stdout).sort_stats("tottime").print_stats(top)

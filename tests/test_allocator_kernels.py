@@ -26,8 +26,8 @@ import pytest
 from allocbench.allocators import AllocationProblem, make_allocator
 from allocbench.allocators.active_set import compiled_kernels
 from allocbench.allocators.base import Allocation, new_allocation
-from allocbench.allocators.exact import (KKT_ACCEPT, _reference_solutions_stepwise, kkt_residual,
-                                             kkt_residuals, optimality, reference_solutions)
+from allocbench.allocators.exact import (KKT_ACCEPT, _exact_solutions_stepwise, kkt_residual,
+                                             kkt_residuals, optimality, exact_solutions)
 from test_allocators_classic import (bluerov2, inside_taus, outside_taus, random_geometry,
                                      smooth_taus)
 
@@ -273,8 +273,8 @@ def test_batched_reference_matches_stepwise_and_is_certified(geometry):
     p = {"random6x10": random_geometry, **GEOMETRIES}[geometry]()
     taus = np.vstack([smooth_taus(p, steps=150, amplitude=1.0), inside_taus(p, 40, 11),
                       outside_taus(p, 40, 12), np.zeros((1, 6))])
-    F = reference_solutions(p, taus)
-    np.testing.assert_allclose(F, _reference_solutions_stepwise(p, taus), rtol=0, atol=1e-9)
+    F = exact_solutions(p, taus)
+    np.testing.assert_allclose(F, _exact_solutions_stepwise(p, taus), rtol=0, atol=1e-9)
     kkt = kkt_residuals(p, taus, F)
     assert kkt.max() <= KKT_ACCEPT
     np.testing.assert_allclose(kkt, [kkt_residual(p, t, f) for t, f in zip(taus, F)],
@@ -286,7 +286,7 @@ def test_batched_reference_matches_stepwise_and_is_certified(geometry):
 def test_reference_does_not_depend_on_the_guess(geometry):
     p = {"random6x10": random_geometry, **GEOMETRIES}[geometry]()
     taus = np.vstack([smooth_taus(p, steps=80, amplitude=1.0), outside_taus(p, 20, 13)])
-    base = reference_solutions(p, taus)
+    base = exact_solutions(p, taus)
     rng = np.random.default_rng(0)
     garbage = rng.uniform(p.f_min - 20, p.f_max + 20, (len(taus), p.n))
     garbage[::7, 0] = np.nan
@@ -296,14 +296,14 @@ def test_reference_does_not_depend_on_the_guess(geometry):
         a = make_allocator(name, p)
         guesses[name] = np.array([a.solve(t).thrust for t in taus])
     for label, G in guesses.items():
-        F = reference_solutions(p, taus, guesses=G)
+        F = exact_solutions(p, taus, guesses=G)
         np.testing.assert_allclose(F, base, rtol=0, atol=1e-9, err_msg=label)
         assert kkt_residuals(p, taus, F).max() <= KKT_ACCEPT
     pinv = guesses["pinv"]
     o1 = optimality(p, taus, pinv)
-    o2 = optimality(p, taus, pinv, reference=base)
+    o2 = optimality(p, taus, pinv, exact=base)
     np.testing.assert_allclose(o1["thrust_error"], o2["thrust_error"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(o1["cost_gap_rel"], o2["cost_gap_rel"], rtol=0, atol=1e-12)
     with pytest.raises(ValueError):
-        reference_solutions(p, taus, guesses=pinv[:3])
-    assert reference_solutions(p, np.zeros((0, 6))).shape == (0, p.n)
+        exact_solutions(p, taus, guesses=pinv[:3])
+    assert exact_solutions(p, np.zeros((0, 6))).shape == (0, p.n)

@@ -19,8 +19,8 @@ from allocbench.allocators.active_set import WLSAllocator
 from allocbench.allocators.pseudoinverse import (PseudoinverseAllocator,
                                                  RedistributedPseudoinverseAllocator,
                                                  ScaledPseudoinverseAllocator)
-from allocbench.allocators.exact import (kkt_residual, optimality, reference_solutions,
-                                             solve_reference)
+from allocbench.allocators.exact import (kkt_residual, optimality, exact_solutions,
+                                             solve_exact)
 
 S = 0.70710678
 BLUEROV2_K = np.array([
@@ -308,11 +308,11 @@ def _demands(p: AllocationProblem) -> dict[str, np.ndarray]:
 def test_reference_satisfies_kkt_and_agrees_with_quadprog(geometry, region):
     p = GEOMETRIES[geometry]()
     taus = _demands(p)[region]
-    F = reference_solutions(p, taus)
+    F = exact_solutions(p, taus)
     for tau, f in zip(taus, F):
         assert in_box(p, f)
         assert kkt_residual(p, tau, f) < 1e-10
-        np.testing.assert_allclose(solve_reference(p, tau), f, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(solve_exact(p, tau), f, rtol=0, atol=1e-9)
         C = np.hstack([np.eye(p.n), -np.eye(p.n)])
         f_qp = quadprog.solve_qp(np.array(p.P), -p.q(tau), C,
                                  np.concatenate([p.f_min, -p.f_max]), 0)[0]
@@ -322,7 +322,7 @@ def test_reference_satisfies_kkt_and_agrees_with_quadprog(geometry, region):
 def test_kkt_residual_detects_non_optimal_points():
     p = bluerov2()
     tau = outside_taus(p, 1, 9)[0]
-    f_star = solve_reference(p, tau)
+    f_star = solve_exact(p, tau)
     assert kkt_residual(p, tau, f_star) < 1e-12
     assert kkt_residual(p, tau, PseudoinverseAllocator(p).solve(tau).thrust) > 1e-3
     nudged = f_star.copy()
@@ -338,8 +338,8 @@ def test_kkt_residual_detects_non_optimal_points():
 def test_optimality_measures():
     p = bluerov2()
     taus = np.vstack([inside_taus(p, 10, 31), outside_taus(p, 10, 32)])
-    F = reference_solutions(p, taus)
-    ref = optimality(p, taus, F, reference=F)
+    F = exact_solutions(p, taus)
+    ref = optimality(p, taus, F, exact=F)
     assert np.all(ref["thrust_error"] == 0) and np.all(ref["cost_gap_rel"] == 0)
     pinv = np.array([PseudoinverseAllocator(p).solve(t).thrust for t in taus])
     o = optimality(p, taus, pinv)
@@ -364,7 +364,7 @@ def test_exact_allocators_match_reference(geometry, region, name, options):
     taus = _demands(p)[region]
     if name == "admm-box" and not options.get("polish", True):
         taus = taus[:12]                                  # plain ADMM is slow in numpy
-    F = reference_solutions(p, taus)
+    F = exact_solutions(p, taus)
     a = make_allocator(name, p, tolerance="high", **options)
     atol = 1e-6 * (p.f_max - p.f_min)
     for tau, f_star in zip(taus, F):
@@ -398,7 +398,7 @@ def test_wls_rank_deficient_configuration():
     p = AllocationProblem(K=K, H=p0.H, tracking_weight=1000.0, f_min=p0.f_min, f_max=p0.f_max)
     a = WLSAllocator(p)
     for tau in np.vstack([inside_taus(p, 10, 41), outside_taus(p0, 10, 42)]):
-        np.testing.assert_allclose(a.solve(tau).thrust, solve_reference(p, tau), atol=1e-7)
+        np.testing.assert_allclose(a.solve(tau).thrust, solve_exact(p, tau), atol=1e-7)
     assert in_box(p, PseudoinverseAllocator(p).solve(outside_taus(p0, 1, 43)[0]).thrust)
 
 
@@ -407,7 +407,7 @@ def test_wls_rank_deficient_configuration():
 def test_admm_box_presets_low_less_accurate_than_high():
     p = bluerov2()
     taus = np.vstack([inside_taus(p, 10, 51), outside_taus(p, 5, 52)])
-    F = reference_solutions(p, taus)
+    F = exact_solutions(p, taus)
     errors = {}
     for preset in ("low", "high"):
         a = make_allocator("admm-box", p, tolerance=preset, polish=False, warm_start=False)
@@ -502,7 +502,7 @@ def test_paper_admm_converges_to_hard_equality_problem_5(saturated):
     assert np.abs(r.thrust - f5).max() < 1e-8
     assert np.linalg.norm(p.K @ r.thrust - tau) < 1e-8
     # (5) and (6) differ: the limit is not the solution of (6) ...
-    f6 = solve_reference(p, tau)
+    f6 = solve_exact(p, tau)
     assert np.abs(f5 - f6).max() > 1e-5
     # ... and with the paper's settings (20 iterations, relative step 1e-4, cold start) the
     # answer is far from its own fixed point (5) and close to (6): the relative-step test
@@ -519,7 +519,7 @@ def test_paper_admm_on_unattainable_tau():
     p = bluerov2()
     taus = outside_taus(p, 3, 101)
     for tau in taus:
-        f6 = solve_reference(p, tau)
+        f6 = solve_exact(p, tau)
         best_residual = np.linalg.norm(p.K @ f6 - tau)
         assert best_residual > 10.0                         # really unattainable
         r = ADMMAllocator(p, warm_start=False).solve(tau)    # the paper's settings

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from allocbench.allocators import STATUSES, AllocationProblem, AllocatorError, make_allocator
-from allocbench.allocators.exact import solve_reference
+from allocbench.allocators.exact import solve_exact
 from allocbench.allocators.registry import availability, specs
 from allocbench.allocators.settings import BoxFinish, solver_settings
 
@@ -103,7 +103,7 @@ def taus(geometry: str, regime: str, n_steps: int = 60) -> np.ndarray:
 @lru_cache(maxsize=None)
 def references(geometry: str, regime: str) -> np.ndarray:
     p = PROBLEMS[geometry]
-    return np.array([solve_reference(p, tau) for tau in taus(geometry, regime)])
+    return np.array([solve_exact(p, tau) for tau in taus(geometry, regime)])
 
 
 def bound(p: AllocationProblem) -> np.ndarray:

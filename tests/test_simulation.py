@@ -29,7 +29,7 @@ def test_error_decays_as_the_gains_predict(circle_data):
     """Perfect model, ideal thrusters, no saturation: critically damped e(t) = e0 (1 + w t) exp(-w t)."""
     sc = hold_scenario(circle_data)
     e0 = np.array([0.3, -0.2, 0.1, 0.05, -0.05, 0.2])
-    run = ab.simulate(sc, "pinv", initial_eta=-e0, reference=False)
+    run = ab.simulate(sc, "pinv", initial_eta=-e0, optimality=False)
     assert run.metrics["saturation_fraction"] == 0.0
     ts = run.timeseries
     t = ts["t"].to_numpy()
@@ -44,7 +44,7 @@ def test_faster_gains_decay_faster(circle_data):
     d = copy.deepcopy(circle_data)
     d["controller"]["natural_frequency"] = 2.0
     sc = hold_scenario(d, duration=3.0)
-    run = ab.simulate(sc, "pinv", initial_eta=[0.2, 0, 0, 0, 0, 0], reference=False)
+    run = ab.simulate(sc, "pinv", initial_eta=[0.2, 0, 0, 0, 0, 0], optimality=False)
     t = run.timeseries["t"].to_numpy()
     x = run.timeseries["eta.x"].to_numpy()
     predicted = 0.2 * (1 + 2 * t) * np.exp(-2 * t)
@@ -55,7 +55,7 @@ def test_off_fault_gives_zero_actual_thrust(circle_data):
     d = short(circle_data, 3.0)
     d["faults"] = [{"time": 1.0, "thruster": "T3", "kind": "off", "known_to_allocator": False}]
     sc = ab.parse_scenario(dump_toml(d))
-    ts = ab.simulate(sc, "pinv", reference=False).timeseries
+    ts = ab.simulate(sc, "pinv", optimality=False).timeseries
     after = ts["t"] >= 1.0
     assert np.all(ts.loc[after, "f_act.T3"] == 0.0)
     assert np.abs(ts.loc[~after, "f_act.T3"]).max() > 0.1     # it was working before
@@ -75,7 +75,7 @@ def test_known_fault_rebuilds_allocator_without_the_thruster(circle_data):
 
 def test_raising_allocator_fails_a_third_of_steps(circle_data):
     sc = ab.parse_scenario(dump_toml(short(circle_data, 3.0)))
-    run = ab.simulate(sc, "plugins:Flaky", reference=False)
+    run = ab.simulate(sc, "plugins:Flaky", optimality=False)
     steps = len(run.timeseries)
     assert run.status == "failed" and steps == 300            # a third is over the 10 % share
     assert run.message == "failed 100 of 300 steps (33.3 %); first: raised RuntimeError: flaky allocator: third call"
@@ -89,7 +89,7 @@ def test_raising_allocator_fails_a_third_of_steps(circle_data):
 
 def test_garbage_results_are_failed_steps(circle_data):
     sc = ab.parse_scenario(dump_toml(short(circle_data, 2.0)))
-    run = ab.simulate(sc, "plugins:Garbage", reference=False)
+    run = ab.simulate(sc, "plugins:Garbage", optimality=False)
     assert run.metrics["failed_steps"] == 150           # 3 of every 4 calls are unusable
     f = run.timeseries[[c for c in run.timeseries.columns if c.startswith("f_cmd.")]].to_numpy()
     assert np.all(np.isfinite(f)) and f.max() <= 65.0
@@ -99,7 +99,7 @@ def test_diverging_run_ends_cleanly(circle_data):
     d = short(circle_data, 10.0)
     d["thrusters"]["max_thrust"] = -44.0            # a useless thruster set: every thruster pushes backwards
     sc = ab.parse_scenario(dump_toml(d))
-    run = ab.simulate(sc, "pinv", reference=False, initial_eta=[30.0, 0, 0, 0, 0, 0])
+    run = ab.simulate(sc, "pinv", optimality=False, initial_eta=[30.0, 0, 0, 0, 0, 0])
     assert run.status == "diverged"
     assert "position error" in run.message
     assert len(run.timeseries) == 1
@@ -160,12 +160,12 @@ def _fly_both(sc, allocator, **kw):
     from allocbench.sim import loop as simulation
     compiled = ab.simulate(sc, allocator, **kw)
     original = simulation._fly_compiled
-    simulation._fly_compiled = simulation._fly_reference
+    simulation._fly_compiled = simulation._fly_numpy
     try:
-        reference = ab.simulate(sc, allocator, **kw)
+        numpy_run = ab.simulate(sc, allocator, **kw)
     finally:
         simulation._fly_compiled = original
-    return compiled, reference
+    return compiled, numpy_run
 
 
 def _assert_same_flight(a, b, tol=1e-12):
@@ -215,12 +215,12 @@ def test_compiled_loop_diverges_where_the_numpy_loop_does(circle_data):
     d = short(circle_data, 10.0)
     d["thrusters"]["max_thrust"] = -44.0            # every thruster pushes backwards
     sc = ab.parse_scenario(dump_toml(d))
-    a, b = _fly_both(sc, "pinv", reference=False, initial_eta=[30.0, 0, 0, 0, 0, 0])
+    a, b = _fly_both(sc, "pinv", optimality=False, initial_eta=[30.0, 0, 0, 0, 0, 0])
     assert a.status == "diverged" and "position error" in a.message
     _assert_same_flight(a, b)
     d = short(circle_data, 20.0)                     # losing T5 and T6 pitches the vehicle over
     d["faults"] = [{"time": 0.5, "thruster": "T5", "kind": "off"}, {"time": 0.5, "thruster": "T6", "kind": "off"}]
-    a, b = _fly_both(ab.parse_scenario(dump_toml(d)), "pinv", reference=False)
+    a, b = _fly_both(ab.parse_scenario(dump_toml(d)), "pinv", optimality=False)
     assert a.message == "t = 2.52 s: pitch 86 deg is near the Euler singularity"
     _assert_same_flight(a, b)
 

@@ -145,13 +145,13 @@ def test_an_allocator_failing_every_step_is_failed_and_run_exits_1(one_second, t
 
 def test_the_failed_share_decides_the_outcome_and_the_message_names_the_first_failure(scenario):
     limit = int(FAILED_STEP_SHARE * STEPS)
-    at = ab.simulate(scenario, "test_trust_failures:FailFirst", count=limit, reference=False)
+    at = ab.simulate(scenario, "test_trust_failures:FailFirst", count=limit, optimality=False)
     assert (at.status, at.failed_steps) == ("completed", limit)
     assert at.message == "10 failed steps; first: raised RuntimeError: call 1 of the first 10"
-    over = ab.simulate(scenario, "test_trust_failures:FailFirst", count=limit + 1, reference=False)
+    over = ab.simulate(scenario, "test_trust_failures:FailFirst", count=limit + 1, optimality=False)
     assert (over.status, over.failed_steps) == ("failed", limit + 1)
     assert over.message == "failed 11 of 100 steps (11 %); first: raised RuntimeError: call 1 of the first 11"
-    one = ab.simulate(scenario, "test_trust_failures:FailFirst", count=1, reference=False)
+    one = ab.simulate(scenario, "test_trust_failures:FailFirst", count=1, optimality=False)
     assert (one.status, one.message, one.first_error) == (
         "completed", "1 failed step; first: raised RuntimeError: call 1 of the first 1",
         "raised RuntimeError: call 1 of the first 1")
@@ -270,7 +270,7 @@ def test_result_check_rejects_complex_thrust_and_bad_iteration_counts():
 
 
 def test_complex_thrust_fails_every_step(scenario):
-    run = ab.simulate(scenario, "test_trust_failures:ComplexThrust", reference=False)
+    run = ab.simulate(scenario, "test_trust_failures:ComplexThrust", optimality=False)
     assert (run.status, run.failed_steps, run.first_error) == ("failed", STEPS, "thrust is complex")
 
 

@@ -24,7 +24,7 @@ This module is deliberately independent of ``wls`` / ``admm-box``: it shares no 
 with them (other algorithm, other linear algebra: SVD least squares on A instead of Cholesky of
 P_FF).  It is not registered as an allocator and it is never timed.
 
-``reference_solutions`` solves many tau at once (a trajectory or a random set) by
+``exact_solutions`` solves many tau at once (a trajectory or a random set) by
 certify-then-fallback, vectorised over the steps:
 
 a. a candidate bound set per step: that of a guess -- the allocator's own answer when
@@ -41,7 +41,7 @@ d. whatever is left goes through the step-by-step path above (polish from the pr
 A step is only ever accepted by the KKT certificate, which holds at one point only (f* is
 unique), so where the candidate set came from -- an allocator under test, a neighbour, bvls --
 cannot change the answer beyond rounding; the guess only decides how fast it is found.
-``_reference_solutions_stepwise`` is the former step-by-step path, kept for comparison.
+``_exact_solutions_stepwise`` is the former step-by-step path, kept for comparison.
 """
 
 from __future__ import annotations
@@ -53,8 +53,8 @@ from scipy.optimize import lsq_linear
 
 from .base import AllocationProblem
 
-__all__ = ["KKT_ACCEPT", "kkt_residual", "kkt_residuals", "optimality", "reference_solutions",
-           "solve_reference"]
+__all__ = ["KKT_ACCEPT", "kkt_residual", "kkt_residuals", "optimality", "exact_solutions",
+           "solve_exact"]
 
 KKT_ACCEPT = 1e-12        # accepted reference: scaled KKT residual at most this
 _BOUND_TOL_REL = 1e-9     # a thruster within 1e-9 * (f_max - f_min) of a bound may be active
@@ -63,7 +63,7 @@ _BATCH_ROUNDS = 60        # repair rounds of the vectorised pass (as the polish 
 _NEIGHBOUR_PASSES = 3     # vectorised passes seeded by neighbouring steps before the stepwise path
 
 
-class _Reference:
+class _ExactSolver:
     """Problem data in least-squares form plus a cache of reduced least-squares operators."""
 
     def __init__(self, problem: AllocationProblem) -> None:
@@ -287,17 +287,17 @@ class _Reference:
         raise RuntimeError(f"reference solver could not certify a solution of (6) for tau={tau!r}")
 
 
-_CACHE: OrderedDict[tuple, _Reference] = OrderedDict()
+_CACHE: OrderedDict[tuple, _ExactSolver] = OrderedDict()
 
 
-def _reference_for(problem: AllocationProblem) -> _Reference:
-    """The _Reference of a problem, cached by content (a few problems: the runs of one
+def _exact_solver_for(problem: AllocationProblem) -> _ExactSolver:
+    """The _ExactSolver of a problem, cached by content (a few problems: the runs of one
     scenario, its fault segments), so its reduced operators are built once per process."""
     key = (problem.K.tobytes(), problem.H.tobytes(), float(problem.tracking_weight),
            problem.f_min.tobytes(), problem.f_max.tobytes(), problem.K.shape)
     ref = _CACHE.get(key)
     if ref is None:
-        ref = _CACHE[key] = _Reference(problem)
+        ref = _CACHE[key] = _ExactSolver(problem)
         if len(_CACHE) > 8:
             _CACHE.popitem(last=False)
     else:
@@ -321,7 +321,7 @@ def kkt_residual(problem: AllocationProblem, tau: np.ndarray, f: np.ndarray) -> 
     BlueROV2 problem with w = 1000: an absolute threshold below ~1e-10 would be below the
     rounding error of evaluating g itself.
     """
-    return _reference_for(problem).kkt(np.asarray(tau, dtype=float), np.asarray(f, dtype=float))
+    return _exact_solver_for(problem).kkt(np.asarray(tau, dtype=float), np.asarray(f, dtype=float))
 
 
 def kkt_residuals(problem: AllocationProblem, taus: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -330,7 +330,7 @@ def kkt_residuals(problem: AllocationProblem, taus: np.ndarray, F: np.ndarray) -
     F = np.atleast_2d(np.asarray(F, dtype=float))
     if taus.shape[0] == 0:
         return np.zeros(0)
-    return _reference_for(problem).kkt_batch(taus, F)
+    return _exact_solver_for(problem).kkt_batch(taus, F)
 
 
 def _quadprog(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
@@ -342,15 +342,15 @@ def _quadprog(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
     return np.asarray(quadprog.solve_qp(np.array(problem.P), -problem.q(tau), C, lim, 0)[0])
 
 
-def solve_reference(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
+def solve_exact(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
     """The exact solution f* of (6) for one tau (verified: kkt_residual <= KKT_ACCEPT)."""
     tau = np.asarray(tau, dtype=float)
     if tau.shape != (6,):
         raise ValueError(f"tau must have shape (6,), got {tau.shape}")
-    return _Reference(problem).solve(tau)
+    return _ExactSolver(problem).solve(tau)
 
 
-def reference_solutions(problem: AllocationProblem, taus: np.ndarray,
+def exact_solutions(problem: AllocationProblem, taus: np.ndarray,
                         guesses: np.ndarray | None = None) -> np.ndarray:
     """f* for every row of taus (N, 6) -> (N, n), each certified by the KKT conditions.
 
@@ -361,7 +361,7 @@ def reference_solutions(problem: AllocationProblem, taus: np.ndarray,
     if taus.ndim != 2 or taus.shape[1] != 6:
         raise ValueError(f"taus must have shape (N, 6), got {taus.shape}")
     N, n = taus.shape[0], problem.n
-    ref = _reference_for(problem)
+    ref = _exact_solver_for(problem)
     out = np.empty((N, n))
     if N == 0:
         return out
@@ -402,12 +402,12 @@ def reference_solutions(problem: AllocationProblem, taus: np.ndarray,
     return out
 
 
-def _reference_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) -> np.ndarray:
+def _exact_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) -> np.ndarray:
     """The former step-by-step path: each step tries the bound set of the previous step's
-    solution (polish), then bvls / quadprog. Same results as reference_solutions up to rounding;
+    solution (polish), then bvls / quadprog. Same results as exact_solutions up to rounding;
     kept for benchmarks/bench_allocators.py and the tests."""
     taus = np.atleast_2d(np.asarray(taus, dtype=float))
-    ref = _Reference(problem)
+    ref = _ExactSolver(problem)
     out = np.empty((taus.shape[0], problem.n))
     prev: np.ndarray | None = None
     for k, tau in enumerate(taus):
@@ -417,19 +417,19 @@ def _reference_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) 
 
 
 def optimality(problem: AllocationProblem, taus: np.ndarray, thrusts: np.ndarray,
-               reference: np.ndarray | None = None) -> dict[str, np.ndarray]:
+               exact: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-step optimality of an allocator's thrusts against the exact reference of (6).
 
     Returns ``cost_gap_rel`` (N,) = (J(f) - J(f*)) / max(1, |J(f*)|) with J the objective of
-    (6), and ``thrust_error`` (N,) = max_i |f_i - f*_i| in newtons.  ``reference`` (N, n) may be
-    passed to reuse solutions already computed with :func:`reference_solutions`.
+    (6), and ``thrust_error`` (N,) = max_i |f_i - f*_i| in newtons.  ``exact`` (N, n) may be
+    passed to reuse solutions already computed with :func:`exact_solutions`.
     """
     taus = np.atleast_2d(np.asarray(taus, dtype=float))
     F = np.atleast_2d(np.asarray(thrusts, dtype=float))
     if F.shape != (taus.shape[0], problem.n):
         raise ValueError(f"thrusts must have shape ({taus.shape[0]}, {problem.n}), got {F.shape}")
-    ref = reference_solutions(problem, taus, guesses=F) if reference is None \
-        else np.asarray(reference, float)
+    ref = exact_solutions(problem, taus, guesses=F) if exact is None \
+        else np.asarray(exact, float)
 
     def cost(X: np.ndarray) -> np.ndarray:
         R = X @ problem.K.T - taus

@@ -43,7 +43,7 @@ Timing (DESIGN §6, reference/solvers.md §5-§6)
   Batch times are throughput, not latency: p50 = p99 = max = the mean.
 
 Reference and metrics (per step, all against the exact reference f* of problem (6) from
-`allocators.reference.reference_solutions`, computed once per demand set, untimed)
+`allocators.reference.exact_solutions`, computed once per demand set, untimed)
 ----------------------------------------------------------------------------------------------
 thrust_error_N   max_i |f_i - f*_i|
 cost_gap_rel     (J(f) - J*) / max(1, |J*|),  J the objective of (6)
@@ -93,7 +93,7 @@ import numpy as np
 import pandas as pd
 
 from ..allocators.base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError
-from ..allocators.exact import kkt_residual, optimality, reference_solutions
+from ..allocators.exact import kkt_residual, optimality, exact_solutions
 from ..allocators.registry import (available_allocators, backend_version, make_allocator, resolve,
                                   specs)
 from ..analysis.compare import markdown_table, shifted_geometric_mean
@@ -467,7 +467,7 @@ def _evaluate(problem: AllocationProblem, taus: np.ndarray, ref: np.ndarray, raw
         else:
             status.append("failed")
         errors.append(err or "")
-    opt = optimality(problem, taus, np.where(usable[:, None], F, ref), reference=ref)
+    opt = optimality(problem, taus, np.where(usable[:, None], F, ref), exact=ref)
     thrust_error = np.where(usable, opt["thrust_error"], np.nan)
     cost_gap = np.where(usable, opt["cost_gap_rel"], np.nan)
     wrench = np.where(usable, np.linalg.norm(F @ np.asarray(problem.K).T - taus, axis=1), np.nan)
@@ -560,7 +560,7 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
     if smooth_steps > 0:
         smooth_taus, smooth_out = _smooth(problem, smooth_steps, seed, SMOOTH_OUTSIDE_SHARE)
         sets["smooth"] = (smooth_taus, smooth_out, False)
-    refs = {name: reference_solutions(problem, taus) for name, (taus, _, _) in sets.items()}
+    refs = {name: exact_solutions(problem, taus) for name, (taus, _, _) in sets.items()}
     # warm-up demands: K f, f uniform in the box, from their own stream (not the timed demands)
     warm_f = np.random.default_rng(seed + 104729).uniform(problem.f_min, problem.f_max,
                                                           size=(WARMUP_CALLS, problem.n))

@@ -12,7 +12,7 @@ formulas and the same operation order where it matters, checked against them in 
     computed_torque      -- ComputedTorque.wrench: J, J_dot, J^-1 = blockdiag(R^T, T^-1), then the DH wrench
     loop_prelude / loop_advance / loop_check -- one control period of simulation.simulate around the
                             allocator call (reference, controller, thrusters, faults, RK4, divergence tests,
-                            recording), twins of simulation._fly_reference and _ResultCheck._numpy
+                            recording), twins of sim.loop._fly_numpy and _ResultCheck._numpy
 
 Conventions:
 - Every entry point has one explicit signature (C-contiguous float64 arrays, writable), so the module
@@ -604,7 +604,7 @@ def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu,
 
 # ------------------------------------------------------------------------------------- closed-loop step
 # One control period of simulation.simulate around the allocator call (which stays in Python and is
-# the only timed part). Readable reference: simulation._fly_reference (the same loop with the numpy-level
+# the only timed part). Readable reference: sim.loop._fly_numpy (the same loop with the numpy-level
 # wrappers); tests/test_simulation.py checks both give the same flight to 1e-12.
 #
 # rows (steps, LOOP_COLS + 2n): one row per control step, columns

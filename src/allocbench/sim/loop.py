@@ -17,7 +17,7 @@ flight is kept with NaN optimality columns and the note "optimality metrics unav
 
 Everything but the allocator call runs in two compiled kernels per step (dynamics.kernels.loop_prelude
 and loop_advance: ~25 us per step with pinv instead of ~70 us for the same loop with one numpy-level
-call per operation, which stays as the readable reference `_fly_reference`, used without numba;
+call per operation, which stays as the readable numpy twin `_fly_numpy`, used without numba;
 tests/test_simulation.py checks both fly the same to 1e-12). The reference trajectory is sampled for
 all steps at once (control.Reference.table, bit-identical to calling it per step).
 """
@@ -70,7 +70,9 @@ class Run:
 
 
 def timeseries_columns(thruster_names: tuple[str, ...]) -> list[str]:
-    """Column names of the recorded timeseries (DESIGN §8), in order."""
+    """Column names of the recorded timeseries, in order: t, solve_time_ns, iterations, status, then
+    eta_ref.*, eta.*, nu.*, tau_des.*, tau_act.*, f_cmd.*, f_act.* (components or thruster names) and
+    the optimality columns."""
     cols = ["t", "solve_time_ns", "iterations", "status"]
     for prefix, parts in (("eta_ref", ETA), ("eta", ETA), ("nu", NU), ("tau_des", WRENCH),
                           ("tau_act", WRENCH), ("f_cmd", thruster_names), ("f_act", thruster_names)):
@@ -213,7 +215,7 @@ def allocator_options(scenario: Scenario, name: str, overrides: dict | None = No
     return options
 
 
-class _Flight:
+class _FlightState:
     """What both loops share: the scenario's pieces, the allocator of the current fault segment
     (rebuilt when a known fault starts), the timed call, the recorder and the outcome."""
 
@@ -315,18 +317,21 @@ def _joined(*parts: str) -> str:
 
 
 def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None = None,
-             progress: Callable[[int, int], None] | None = None, reference: bool = True,
+             progress: Callable[[int, int], None] | None = None, optimality: bool = True,
              initial_eta: np.ndarray | None = None, **options: Any) -> Run:
-    """Fly `scenario` in closed loop with allocator `allocator` (DESIGN §1) and return the Run.
+    """Fly `scenario` in closed loop with allocator `allocator` and return the Run.
+
+    Per step: trajectory reference -> computed torque on the DH model -> allocator.solve (the only timed
+    call) -> thrusters (faults, lag, saturation) -> plant (Fossen model + current, fixed-step RK4).
 
     `allocator` is a name or an allocator class (docs/plugins.md); a class is named `module:QualName`
     in the Run and takes the scenario's options of that name.
 
     `options` override the scenario's [allocation.options.<allocator>]; `progress(k, steps)` is
-    called every few steps; `reference=False` skips the exact-reference optimality pass;
+    called every few steps; `optimality=False` skips the optimality pass against the exact solution of (6);
     `initial_eta` starts the vehicle (at rest) away from the reference's initial pose.
     The loop around the allocator runs in two compiled kernels per step (_fly_compiled); without
-    numba, the same loop in numpy (_fly_reference).
+    numba, the same loop in numpy (_fly_numpy).
     """
     from ..dynamics.compiled import kernels
     from .metrics import compute_metrics
@@ -334,17 +339,17 @@ def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None
     tolerance = tolerance or scenario.allocation.tolerance
     name = allocator_name(allocator)
     options = allocator_options(scenario, name, options)
-    flight = _Flight(scenario, allocator, tolerance, options, progress, initial_eta)
-    calibration = calibration_ns()          # same process, just before the timed loop (DESIGN §6)
+    flight = _FlightState(scenario, allocator, tolerance, options, progress, initial_eta)
+    calibration = calibration_ns()          # same process, just before the timed loop: times are compared as ratios to it
     with gc_paused():
-        (_fly_compiled if kernels() is not None else _fly_reference)(flight)
+        (_fly_compiled if kernels() is not None else _fly_numpy)(flight)
     if progress is not None:
         progress(flight.steps, flight.steps)
 
     rec = flight.rec
     status, message = flight.outcome()
     cost_gap = thrust_error = np.full(rec.count, np.nan)
-    if reference:
+    if optimality:
         try:
             cost_gap, thrust_error = _optimality(rec, flight.segments)
         except Exception as exc:            # the flight stands; only its optimality columns are lost
@@ -358,7 +363,7 @@ def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None
                info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
 
 
-def _fly_reference(flight: _Flight) -> None:
+def _fly_numpy(flight: _FlightState) -> None:
     """The closed loop in numpy with the dynamics wrappers (the readable reference of _fly_compiled)."""
     rows, dt, K = flight.rec.rows, flight.dt, flight.K
     ref = flight.reference.table(np.arange(flight.steps) * dt)
@@ -396,7 +401,7 @@ def _segment_vector(seg: DegradedProblem, n: int) -> np.ndarray:
     return np.concatenate([seg.fixed_command, free, seg.offset_wrench])
 
 
-def _fly_compiled(flight: _Flight) -> None:
+def _fly_compiled(flight: _FlightState) -> None:
     """The closed loop with everything but the allocator call in dynamics.kernels.loop_prelude /
     loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
     from ..dynamics import compiled

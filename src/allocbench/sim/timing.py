@@ -1,8 +1,8 @@
 """Timing helpers: the calibration kernel that makes solve times comparable across machines.
 
 Regression checks compare solve times as ratios to `calibration_ns()`, measured in the same
-process as the allocator's run, just before it (DESIGN §6): a fixed small dense workload of the
-same scale and call pattern as one allocation (an 8x6 matvec, a clip and a dot in numpy).
+process as the allocator's run, just before it (absolute times are noisy across machines; ratios to
+a kernel timed the same way are not): a fixed small dense workload of the same scale and call pattern as one allocation (an 8x6 matvec, a clip and a dot in numpy).
 Each call is timed on its own and the median is taken, exactly as solve times are: a batch
 timing would include the time the process waited for the CPU on a loaded machine, which the
 median of per-call times excludes.
