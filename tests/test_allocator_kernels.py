@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from allocbench.allocators import AllocationProblem, make_allocator
-from allocbench.allocators.active_set import compiled_kernels
+from allocbench.allocators._common import compiled_kernels
 from allocbench.allocators.base import Allocation, new_allocation
 from allocbench.allocators.exact import (KKT_ACCEPT, _exact_solutions_stepwise, kkt_residual,
                                              kkt_residuals, optimality, exact_solutions)

@@ -61,185 +61,23 @@ held thruster can then cost at most about that divided by lambda_min(P) in thrus
 
 from __future__ import annotations
 
-import itertools
-import os
-import warnings
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
-from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
-                   new_allocation)
+from ._common import (
+    Mirrored,
+    TableKernelSolve,
+    all_working_sets,
+    bool_option,
+    compiled_kernels,
+    int_option,
+    preset_only,
+)
+from .base import Allocation, AllocationProblem, AllocatorSpec
 from .registry import register
 
-__all__ = ["ActiveSetCache", "WLSAllocator", "compiled_kernels", "ternary_codes"]
-
-_KERNELS: Any = None       # allocators.kernels once imported; False if numba is unusable
-_empty = np.empty
-_SOLVED, _MAX_IT = "solved", "max_iterations"
-_STATUS_BY_SIGN = np.array([_MAX_IT, _SOLVED])
-
-
-def _batch_status(its: np.ndarray) -> np.ndarray:
-    """Status per row of a batch kernel's signed iteration counts (> 0 solved, else the cap);
-    `take` on a two-entry table is twice as fast as np.where with strings."""
-    return _STATUS_BY_SIGN.take((its > 0).astype(np.intp))
-
-
-def compiled_kernels() -> Any:
-    """The numba kernels module (``allocators.kernels``; imported, i.e. compiled or loaded from
-    numba's cache, on the first call), or None: numba not importable, or the environment variable
-    ``ALLOCBENCH_JIT`` set to 0 / false / off (then every classic allocator built afterwards uses
-    its readable numpy implementation, ``_solve_reference``)."""
-    global _KERNELS
-    if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
-        return None
-    if _KERNELS is None:
-        try:
-            from . import kernels
-        except ImportError as exc:   # pragma: no cover - numba is a dependency
-            warnings.warn(f"numba unavailable ({exc}); classic allocators use numpy", stacklevel=2)
-            _KERNELS = False
-        else:
-            _KERNELS = kernels
-    return _KERNELS or None
-
-
-def ternary_codes(masks: np.ndarray) -> np.ndarray:
-    """Working-set codes of masks (..., 2n) = [at lower | at upper]: sum_i d_i 3^i, d_i = 0 free,
-    1 at f_min, 2 at f_max (the index into the kernels' tables)."""
-    masks = np.asarray(masks, dtype=bool)
-    n = masks.shape[-1] // 2
-    digits = masks[..., :n].astype(np.int64) + 2 * masks[..., n:].astype(np.int64)
-    return digits @ (3 ** np.arange(n, dtype=np.int64))
-
-
-def all_working_sets(n: int, rows: int, build_batch: Any, maps: dict) -> np.ndarray:
-    """The map of every working set of n thrusters in one table (3^n, rows, 7), row
-    ternary_codes(mask), built with build_batch(held (m, k), upper (p, k)) -> (R (m, p, rows, 7),
-    masks (m, p, 2n)) one held-set size k at a time; maps[mask.tobytes()] gets a view of each row."""
-    table = np.empty((3 ** n, rows, 7))
-    for k in range(n + 1):
-        combos = list(itertools.combinations(range(n), k))
-        sides = list(itertools.product((False, True), repeat=k))
-        R, masks = build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
-                               np.array(sides, dtype=bool).reshape(len(sides), k))
-        masks = masks.reshape(-1, 2 * n)
-        codes = ternary_codes(masks)
-        table[codes] = R.reshape(-1, rows, 7)
-        for code, mask in zip(codes.tolist(), masks):
-            maps[mask.tobytes()] = table[code]
-    return table
-
-
-def _as_taus(taus: Any) -> np.ndarray:
-    """Demands for solve_batch as a C-contiguous float64 (N, 6) array (one (6,) demand -> (1, 6))."""
-    taus = np.array(taus, dtype=float, order="C", ndmin=2)
-    if taus.ndim != 2 or taus.shape[1] != 6:
-        raise ValueError(f"taus must have shape (N, 6), got {taus.shape}")
-    return taus
-
-
-def _split_rows(call: Any, N: int, threads: int) -> None:
-    """call(start, stop) for row ranges covering 0..N, on ``threads`` threads (the kernels release
-    the GIL; rows are independent, so the result does not depend on the split)."""
-    threads = max(1, min(int(threads), N // 1024))
-    if threads == 1:
-        call(0, N)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    edges = np.linspace(0, N, threads + 1).astype(int)
-    with ThreadPoolExecutor(threads) as pool:
-        for f in [pool.submit(call, edges[k], edges[k + 1]) for k in range(threads)]:
-            f.result()
-
-
-def _retry_float(tau: Any) -> np.ndarray:
-    """tau as a fresh C-contiguous float64 array (the kernels' dispatch rejected its type)."""
-    return np.array(tau, dtype=float)
-
-
-class _Mirrored:
-    """An attribute whose value is also kept in ``obj._ws[obj._ws_index[name]]``, the compiled
-    kernel's copy, so that changing it after construction (``a.max_iterations = 7``) reaches the
-    kernel too."""
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name = name
-        self.key = "_" + name + "_value"
-
-    def __get__(self, obj: Any, owner: type | None = None) -> Any:
-        return self if obj is None else obj.__dict__[self.key]
-
-    def __set__(self, obj: Any, value: Any) -> None:
-        obj.__dict__[self.key] = value
-        ws = obj.__dict__.get("_ws")
-        if ws is not None:
-            ws[obj._ws_index[self.name]] = float(value)
-
-
-def _preset_only(name: str, tolerance: Any) -> str:
-    """Validate a tolerance that may only be a preset name (exact / closed-form methods)."""
-    if isinstance(tolerance, str) and tolerance in TOLERANCE_PRESETS:
-        return tolerance
-    raise AllocatorError(
-        f"allocator {name!r}: tolerance must be one of {', '.join(TOLERANCE_PRESETS)} "
-        f"(it is exact, the preset has no effect); got {tolerance!r}")
-
-
-def _int_option(name: str, key: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise AllocatorError(f"allocator {name!r}: {key} must be an integer >= {minimum}; got {value!r}")
-    return int(value)
-
-
-def _bool_option(name: str, key: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise AllocatorError(f"allocator {name!r}: {key} must be true or false; got {value!r}")
-    return bool(value)
-
-
-class _TableKernelSolve:
-    """solve / solve_batch shared by the allocators whose compiled kernel is
-    kernel(table, ws, tau, out) -> it (it > 0: solved after it iterations; < 0: the cap -it) with
-    its warm-start state in ws[_ws_state:], and whose batch kernel, named by _batch_kernel, is
-    batch(table, ws, ws0, state, taus, F, its), every row from the cold state of _cold_ws()
-    (see allocators.kernels). Subclasses set _kernel, _kernels, _kernel_table, _ws, _ws_state, n,
-    warm_start and define reset, _cold_ws and _solve_reference (used without a kernel)."""
-
-    _batch_kernel: ClassVar[str]
-
-    def solve(self, tau: np.ndarray) -> Allocation:
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_reference(tau)
-        if not self.warm_start:
-            self.reset()
-        out = _empty(self.n)
-        try:
-            it = kernel(self._kernel_table, self._ws, tau, out)
-        except TypeError:
-            it = kernel(self._kernel_table, self._ws, _retry_float(tau), out)
-        if it > 0:
-            return new_allocation(out, it, _SOLVED)
-        return new_allocation(out, -it, _MAX_IT)
-
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Independent demands (N, 6), each from the cold start -> thrust (N, n), iterations (N,),
-        status (N,); the warm-start state is not touched (see base.Allocator).  ``threads``:
-        split the rows over that many threads (same result)."""
-        taus = _as_taus(taus)
-        if self._kernel is None:
-            return _batch_by_calls(self, taus)
-        F = np.empty((taus.shape[0], self.n))
-        its = np.empty(taus.shape[0], dtype=np.int64)
-        ws0 = self._cold_ws()
-        batch, table, state = getattr(self._kernels, self._batch_kernel), self._kernel_table, self._ws_state
-        _split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
-                    taus.shape[0], threads)
-        return F, np.abs(its), _batch_status(its)
+__all__ = ["ActiveSetCache", "WLSAllocator"]
 
 
 class ActiveSetCache:
@@ -348,7 +186,7 @@ class ActiveSetCache:
         return R, masks
 
 
-class WLSAllocator(_TableKernelSolve):
+class WLSAllocator(TableKernelSolve):
     """``wls``: Härkegård's active-set weighted least squares, exact for problem (6).
 
     See the module docstring for the math.  Options: ``max_iterations`` (int, default 100),
@@ -362,14 +200,14 @@ class WLSAllocator(_TableKernelSolve):
 
     name: ClassVar[str] = "wls"
     _batch_kernel: ClassVar[str] = "wls_batch"
-    max_iterations = _Mirrored()
+    max_iterations = Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  max_iterations: int = 100, warm_start: bool = True) -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
-        self.max_iterations = _int_option(self.name, "max_iterations", max_iterations)
-        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+        self.tolerance = preset_only(self.name, tolerance)
+        self.max_iterations = int_option(self.name, "max_iterations", max_iterations)
+        self.warm_start = bool_option(self.name, "warm_start", warm_start)
         self._options = {"tolerance": tolerance, "max_iterations": self.max_iterations,
                          "warm_start": self.warm_start}
         n = problem.n
@@ -476,24 +314,6 @@ class WLSAllocator(_TableKernelSolve):
         self._f = f
         self._mask[n + j if j_upper else j] = True
         self._set_working_set()
-
-
-def _batch_by_calls(alloc: Any, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """solve_batch without a compiled batch kernel: reset() + solve() per row on a fresh twin of
-    ``alloc`` (same class, problem and options), so alloc's own state is untouched."""
-    twin = type(alloc)(alloc.problem, **alloc._options)
-    N = taus.shape[0]
-    F = np.empty((N, alloc.problem.n))
-    its = np.full(N, -1, dtype=np.int64)
-    status = []
-    for k in range(N):
-        twin.reset()
-        r = twin.solve(taus[k])
-        F[k] = r.thrust
-        if r.iterations is not None:
-            its[k] = r.iterations
-        status.append(r.status)
-    return F, its, np.array(status) if N else np.array([], dtype="<U14")
 
 
 register(AllocatorSpec(

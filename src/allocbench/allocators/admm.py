@@ -135,14 +135,28 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls, _batch_status,
-                         _TableKernelSolve, _bool_option, _empty, _int_option, _Mirrored, _retry_float,
-                         _split_rows, compiled_kernels, ternary_codes)
-from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
-                   new_allocation)
+from ._common import (
+    MAX_ITERATIONS,
+    SOLVED,
+    Mirrored,
+    TableKernelSolve,
+    as_taus,
+    batch_by_calls,
+    batch_status,
+    bool_option,
+    compiled_kernels,
+    int_option,
+    retry_float,
+    split_rows,
+    ternary_codes,
+)
+from .active_set import ActiveSetCache
+from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
 from .registry import register
 
 __all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_reference"]
+
+_empty = np.empty
 
 ADMM_PRESETS = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000),
                 "high": (1e-9, 20000)}
@@ -208,8 +222,8 @@ class ADMMAllocator:
     """``admm``: the paper's ADMM, eqs. (7)-(11) exactly as written (see the module docstring)."""
 
     name: ClassVar[str] = "admm"
-    step_tolerance = _Mirrored()
-    max_iterations = _Mirrored()
+    step_tolerance = Mirrored()
+    max_iterations = Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  rho1: float = 1.0, rho2: float = 5.0, max_iterations: int | None = None,
@@ -222,10 +236,10 @@ class ADMMAllocator:
         self.tolerance = tolerance
         self.step_tolerance = float(step_tol)
         self.max_iterations = max_it if max_iterations is None else \
-            _int_option(self.name, "max_iterations", max_iterations)
+            int_option(self.name, "max_iterations", max_iterations)
         self.rho1 = _positive(self.name, "rho1", rho1)
         self.rho2 = _positive(self.name, "rho2", rho2)
-        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+        self.warm_start = bool_option(self.name, "warm_start", warm_start)
 
         n = problem.n
         self.n = n
@@ -332,26 +346,26 @@ class ADMMAllocator:
         try:
             k = kernel(self._ws, tau, out)
         except TypeError:
-            k = kernel(self._ws, _retry_float(tau), out)
+            k = kernel(self._ws, retry_float(tau), out)
         if k > 0:
-            return new_allocation(out, k, _SOLVED)
-        return new_allocation(out, -k, _MAX_IT)
+            return new_allocation(out, k, SOLVED)
+        return new_allocation(out, -k, MAX_ITERATIONS)
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent demands (N, 6), each from the cold start (f = s = lambda = mu = 0) ->
         thrust (N, n), iterations (N,), status (N,); the warm-start state is not touched."""
-        taus = _as_taus(taus)
+        taus = as_taus(taus)
         if self._kernel is None:
-            return _batch_by_calls(self, taus)
+            return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self.n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         ws = self._batch_ws
         ws[1], ws[2] = self.step_tolerance, self.max_iterations     # as changed since construction
         k = self._kernels
         lanes = k.admm_paper_lanes8 if self.n == 8 else k.admm_paper_lanes
-        _split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
-        return F, np.abs(its), _batch_status(its)
+        split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
+        return F, np.abs(its), batch_status(its)
 
     def _solve_reference(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation: the whole update as one affine map of the state (see the
@@ -382,15 +396,15 @@ class ADMMAllocator:
         return Allocation(views[cur][2].copy(), k, "solved" if converged else "max_iterations")
 
 
-class BoxADMMAllocator(_TableKernelSolve):
+class BoxADMMAllocator(TableKernelSolve):
     """``admm-box``: ADMM on problem (6) splitting only the box (see the module docstring)."""
 
     name: ClassVar[str] = "admm-box"
     _batch_kernel: ClassVar[str] = "admm_box_batch"
-    eps = _Mirrored()
-    max_iterations = _Mirrored()
-    check_interval = _Mirrored()
-    polish = _Mirrored()
+    eps = Mirrored()
+    max_iterations = Mirrored()
+    check_interval = Mirrored()
+    polish = Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  rho: float | str = "auto", alpha: float = 1.6, max_iterations: int = 4000,
@@ -402,10 +416,10 @@ class BoxADMMAllocator(_TableKernelSolve):
         preset, value = _tolerance(self.name, tolerance)
         self.tolerance = tolerance
         self.eps = BOX_ADMM_PRESETS[preset] if preset is not None else value
-        self.max_iterations = _int_option(self.name, "max_iterations", max_iterations)
-        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
-        self.polish = _bool_option(self.name, "polish", polish)
-        self.check_interval = _int_option(self.name, "check_interval", check_interval)
+        self.max_iterations = int_option(self.name, "max_iterations", max_iterations)
+        self.warm_start = bool_option(self.name, "warm_start", warm_start)
+        self.polish = bool_option(self.name, "polish", polish)
+        self.check_interval = int_option(self.name, "check_interval", check_interval)
         alpha = _positive(self.name, "alpha", alpha)
         if not alpha < 2.0:
             raise AllocatorError(f"allocator {self.name!r}: alpha must be in (0, 2); got {alpha!r}")

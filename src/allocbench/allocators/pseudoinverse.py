@@ -47,8 +47,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .active_set import (_as_taus, _batch_by_calls, _empty, _preset_only, _retry_float, all_working_sets,
-                         _split_rows, compiled_kernels)
+from ._common import all_working_sets, as_taus, batch_by_calls, compiled_kernels, preset_only, retry_float, split_rows
 from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
 from .registry import register
 
@@ -56,6 +55,7 @@ __all__ = ["PseudoinverseAllocator", "RedistributedPseudoinverseAllocator",
            "ScaledPseudoinverseAllocator", "weighted_pseudoinverse"]
 
 _RCOND = 1e-12
+_empty = np.empty
 
 
 def weighted_pseudoinverse(K: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -93,18 +93,18 @@ class _ClosedFormAllocator:
         try:
             kernel(self._kernel_data, tau, out)
         except TypeError:
-            kernel(self._kernel_data, _retry_float(tau), out)
+            kernel(self._kernel_data, retry_float(tau), out)
         return new_allocation(out, None, "solved")
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The allocation of every row of taus (N, 6); iterations -1 (None), status "solved"."""
-        taus = _as_taus(taus)
+        taus = as_taus(taus)
         if self._kernel is None:
-            return _batch_by_calls(self, taus)
+            return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self._n))
         batch, M = self._batch_kernel, self._kernel_data
-        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
+        split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
         return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
 
 
@@ -115,7 +115,7 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         self.T = np.ascontiguousarray(weighted_pseudoinverse(problem.K, problem.H))
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
@@ -138,7 +138,7 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         n = problem.n
         T = weighted_pseudoinverse(problem.K, problem.H)
         lo = np.array(problem.f_min)
@@ -179,7 +179,7 @@ class RedistributedPseudoinverseAllocator:
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         n = problem.n
         self._n = n
         self._K = np.array(problem.K)
@@ -270,19 +270,19 @@ class RedistributedPseudoinverseAllocator:
         try:
             it = kernel(self._table, self._ws, tau, out)
         except TypeError:
-            it = kernel(self._table, self._ws, _retry_float(tau), out)
+            it = kernel(self._table, self._ws, retry_float(tau), out)
         return new_allocation(out, it, "solved")
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The redistributed pseudoinverse of every row of taus (N, 6): thrust, solves, status."""
-        taus = _as_taus(taus)
+        taus = as_taus(taus)
         if self._kernel is None:
-            return _batch_by_calls(self, taus)
+            return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self._n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         batch, table, ws = self._kernels.pinv_redistributed_batch, self._table, self._ws
-        _split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]),
+        split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]),
                     taus.shape[0], threads)
         return F, its, np.full(taus.shape[0], "solved")
 
