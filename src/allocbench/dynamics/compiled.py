@@ -25,14 +25,13 @@ from functools import lru_cache
 
 import numpy as np
 
+from .layout import N_PARAMS, N_TABLE_COLS
+
 _KERNELS = None          # the kernels module once imported; False if numba is unusable
 _CHAIN = None            # chain_arrays() of the vehicle chain
 _F64 = np.float64
 _EMPTY = np.empty(0)     # "no joint forces wanted"
 
-# mirrors of kernels' layout constants (kept here so that importing this module does not import numba)
-N_PARAMS = 174
-N_TABLE_COLS = 7
 
 
 def kernels():
@@ -46,7 +45,6 @@ def kernels():
             warnings.warn(f"numba unavailable ({exc}); using the numpy reference dynamics", stacklevel=2)
             _KERNELS = False
         else:
-            assert (k.N_PARAMS, k.N_TABLE_COLS) == (N_PARAMS, N_TABLE_COLS), "layout constants out of sync"
             _KERNELS = k
     return _KERNELS or None
 
@@ -100,7 +98,7 @@ def kernel_cache_cold() -> bool:
 
 @lru_cache(maxsize=256)
 def vehicle_params(vehicle) -> np.ndarray:
-    """The vehicle packed for the kernels (layout: kernels.MASS ... kernels.N_PARAMS), cached per object."""
+    """The vehicle packed for the kernels (layout: dynamics.layout, MASS ... N_PARAMS), cached per object."""
     from .hydro import rigid_body_mass
     from .plant import mass_matrix_inverse
 

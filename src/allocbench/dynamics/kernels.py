@@ -40,30 +40,53 @@ import math
 import numpy as np
 from numba import njit, types
 
+from .layout import (
+    BUOYANCY,
+    COORD,
+    COS_ALPHA,
+    D_LIN,
+    D_OFFSET,
+    D_QUAD,
+    FAULT_EFFICIENCY,
+    FAULT_OFF,
+    I_G,
+    KIND,
+    LINK_A,
+    LOOP_COLS,
+    LOOP_EREF,
+    LOOP_ETA,
+    LOOP_FINE,
+    LOOP_NOT_FINITE,
+    LOOP_NU,
+    LOOP_PITCH,
+    LOOP_POSITION,
+    LOOP_T,
+    LOOP_TACT,
+    LOOP_TALLOC,
+    LOOP_TDES,
+    M_A,
+    M_A_SYM,
+    M_INV,
+    M_RB_SYM,
+    MASS,
+    N_PARAMS,
+    N_TABLE_COLS,
+    R_B,
+    R_G,
+    REVOLUTE,
+    SIN_ALPHA,
+    THETA_OFFSET,
+    WEIGHT,
+)
+
 _OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 # internal helpers: no Python wrapper, not cached on their own (the entry points' cache holds their code)
 _HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapper=True)
 
 # ------------------------------------------------------------------------------------- data layout
 
-# Packed vehicle parameters (float64 vector of length N_PARAMS)
-MASS, WEIGHT, BUOYANCY = 0, 1, 2
-R_G = 3            # (3,) centre of gravity
-R_B = 6            # (3,) centre of buoyancy
-I_G = 9            # (3, 3) row-major, inertia about the CG
-M_A = 18           # (6, 6) row-major, added mass as given
-D_LIN = 54         # (6,)
-D_QUAD = 60        # (6,)
-M_INV = 66         # (6, 6) (M_RB + M_A)^-1, exactly plant.mass_matrix_inverse
-M_RB_SYM = 102     # (6, 6) 0.5 (M_RB + M_RB^T), as hydro.coriolis uses it
-M_A_SYM = 138      # (6, 6) 0.5 (M_A + M_A^T)
-N_PARAMS = 174
-
-# DH table columns
-KIND, THETA_OFFSET, D_OFFSET, LINK_A, COS_ALPHA, SIN_ALPHA, COORD = 0, 1, 2, 3, 4, 5, 6
-N_TABLE_COLS = 7
-PRISMATIC, REVOLUTE = 0.0, 1.0
-
+# Packed vehicle parameters, DH table columns, loop rows, fault kinds and verdicts: dynamics.layout
+# (one definition, read here as compile-time constants).
 # Per-link scratch row of the DH recursion: ^{i-1}R_i (9, row-major), p*_i (3), q, q_dot, q_ddot
 _W_P, _W_Q, _W_QD, _W_QDD, _W_COLS = 9, 12, 13, 14, 15
 
@@ -607,16 +630,12 @@ def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu,
 # the only timed part). Readable reference: sim.loop._fly_numpy (the same loop with the numpy-level
 # wrappers); tests/test_simulation.py checks both give the same flight to 1e-12.
 #
-# rows (steps, LOOP_COLS + 2n): one row per control step, columns
-#   t | eta_ref (6) | eta (6) | nu (6) | tau_des (6) | tau_alloc (6) | tau_act (6) | f_cmd (n) | f_act (n)
+# rows (steps, LOOP_COLS + 2n): one row per control step (columns: dynamics.layout.LOOP_*)
 # ref (steps, 19): eta_d (6) | eta_d' (6) | eta_d'' (6) | t, the reference sampled at every step
 # gains (21 + 2): current_ned (3) | kp (6) | kd (6) | ki (6) | dt | substeps
 # bank (4, n): lag blend 1 - exp(-dt/T) | f_min | f_max | f_lag (state, updated in place)
 # faults (m, 4): thruster index | kind (FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK) | time | value
 # seg (2n + 6): fixed command of removed thrusters (n) | 1.0 where the allocator commands (n) | offset wrench
-LOOP_T, LOOP_EREF, LOOP_ETA, LOOP_NU, LOOP_TDES, LOOP_TALLOC, LOOP_TACT, LOOP_COLS = 0, 1, 7, 13, 19, 25, 31, 37
-FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK = 0.0, 1.0, 2.0
-LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION, LOOP_PITCH = 0, 1, 2, 3
 
 
 def loop_scratch(table: np.ndarray) -> np.ndarray:

@@ -36,6 +36,8 @@ from ..allocators.base import Allocation, AllocationProblem
 from ..allocators.registry import allocator_name, make_allocator
 from ..control import ComputedTorque, Reference, euler_jacobian
 from ..dynamics import warm_up
+from ..dynamics.layout import (FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_COLS, LOOP_EREF, LOOP_ETA, LOOP_FINE,
+                               LOOP_NOT_FINITE, LOOP_NU, LOOP_POSITION, LOOP_T, LOOP_TACT, LOOP_TALLOC, LOOP_TDES)
 from ..dynamics.plant import eta_from_state, rk4_step, state_from_eta
 from ..model.scenario import Scenario
 from .timing import calibration_ns, gc_paused
@@ -163,9 +165,10 @@ def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarra
     return _ResultCheck(problem)(result)
 
 
-# Columns of the recorder's row matrix (the compiled loop's layout, dynamics.kernels.LOOP_*):
+# Columns of the recorder's row matrix: the compiled loop's layout (dynamics.layout.LOOP_*), short names:
 # t | eta_ref | eta | nu | tau_des | tau_alloc | tau_act (6 each) | f_cmd (n) | f_act (n)
-_T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = 0, 1, 7, 13, 19, 25, 31, 37
+_T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = (LOOP_T, LOOP_EREF, LOOP_ETA, LOOP_NU, LOOP_TDES, LOOP_TALLOC,
+                                                      LOOP_TACT, LOOP_COLS)
 
 
 class _Recorder:
@@ -405,8 +408,7 @@ def _fly_compiled(flight: _FlightState) -> None:
     """The closed loop with everything but the allocator call in dynamics.kernels.loop_prelude /
     loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
     from ..dynamics import compiled
-    from ..dynamics.kernels import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, \
-        LOOP_POSITION, loop_advance, loop_prelude, loop_scratch
+    from ..dynamics.kernels import loop_advance, loop_prelude, loop_scratch
 
     sc, n, dt = flight.scenario, flight.nominal.n, flight.dt
     ctrl = flight.controller
