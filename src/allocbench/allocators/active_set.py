@@ -75,6 +75,7 @@ from ._common import (
     preset_only,
 )
 from .base import Allocation, AllocationProblem, AllocatorSpec
+from .layouts import wls_layout
 from .registry import register
 
 __all__ = ["ActiveSetCache", "WLSAllocator"]
@@ -227,16 +228,17 @@ class WLSAllocator(TableKernelSolve):
         self._bad = np.zeros(3 * n, dtype=bool)
         self._clean = bytes(3 * n)                 # tobytes() of an all-False mask
         self._clean2 = bytes(2 * n)
-        # compiled path: ws = [f_min | f_max | -tol | max_it | f | code | f_c | lambda]
+        # compiled path: workspace laid out by layouts.wls_layout
         k = compiled_kernels() if self._cache.table is not None else None
         self._kernel = None if k is None else k.wls
         self._kernels = k
         if k is not None:
-            self._ws_index = {"max_iterations": 2 * n + 1}
-            self._ws_state = 2 * n + 2
-            ws = np.zeros(5 * n + 3)
-            ws[:n], ws[n:2 * n], ws[2 * n] = self._lo, self._hi, -self.multiplier_tolerance
-            ws[2 * n + 1] = self.max_iterations
+            L = self._layout = wls_layout(n)
+            self._ws_index = {"max_iterations": L.max_it}
+            self._ws_state = L.state
+            ws = np.zeros(L.size)
+            ws[L.lo:L.lo + n], ws[L.hi:L.hi + n], ws[L.ntol] = self._lo, self._hi, -self.multiplier_tolerance
+            ws[L.max_it] = self.max_iterations
             self._ws = ws
             self._kernel_table = self._cache.table
         self.reset()
@@ -246,9 +248,9 @@ class WLSAllocator(TableKernelSolve):
     def _cold_ws(self) -> np.ndarray:
         """A copy of the kernel workspace in the cold state (after reset())."""
         ws = self._ws.copy()
-        o, n = self._ws_state, self.n
-        ws[o:o + n] = np.clip(np.zeros(n), self._lo, self._hi)
-        ws[o + n] = 0.0
+        L, n = self._layout, self.n
+        ws[L.f:L.f + n] = np.clip(np.zeros(n), self._lo, self._hi)
+        ws[L.code] = 0.0
         return ws
 
     def reset(self) -> None:
@@ -259,9 +261,9 @@ class WLSAllocator(TableKernelSolve):
         self._key = self._mask.tobytes()
         self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
         if self._kernel is not None:
-            o = self._ws_state
-            self._ws[o:o + n] = self._f
-            self._ws[o + n] = 0.0
+            L = self._layout
+            self._ws[L.f:L.f + n] = self._f
+            self._ws[L.code] = 0.0
 
     def _set_working_set(self) -> None:
         n = self.n

@@ -152,6 +152,7 @@ from ._common import (
 )
 from .active_set import ActiveSetCache
 from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .layouts import admm_box_layout, admm_lanes_layout, admm_paper_layout
 from .registry import register
 
 __all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_reference"]
@@ -273,18 +274,20 @@ class ADMMAllocator:
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
         self._cur = 0
-        # compiled path (kernels.admm_paper): ws = [rho1, rho2, tol, max_it | Q^-T | K | K^T | A^T |
-        # f_min | f_max | s | lambda | v | f | scratch]; A = c Q^-1 K^T, so that f' = A tau + Q^-1 r
+        # compiled path (kernels.admm_paper), workspace laid out by layouts.admm_paper_layout;
+        # A = c Q^-1 K^T, so that f' = A tau + Q^-1 r
         k = compiled_kernels()
         self._kernel = None if k is None else k.admm_paper
         self._kernels = k
         if k is not None:
-            self._ws_index = {"step_tolerance": 2, "max_iterations": 3}
-            self._ws_state = 4 + n * n + 18 * n + 2 * n
+            L = self._layout = admm_paper_layout(n)
+            self._ws_index = {"step_tolerance": L.tol, "max_iterations": L.max_it}
+            self._ws_state = L.state
             A = c * Qi @ K.T                    # f' = A tau + Q^-1 r (both kernels)
-            ws = np.concatenate([[r1, r2, self.step_tolerance, self.max_iterations], Qi.T.ravel(),
-                                 K.ravel(), K.T.ravel(), A.T.ravel(), self._lo,
-                                 self._hi, np.zeros(3 * n + 6 + 3 * n + 6)])
+            ws = np.zeros(L.size)
+            ws[L.rho1], ws[L.rho2], ws[L.tol], ws[L.max_it] = r1, r2, self.step_tolerance, self.max_iterations
+            for at, X in ((L.qit, Qi.T), (L.k, K), (L.kt, K.T), (L.at, A.T), (L.lo, self._lo), (L.hi, self._hi)):
+                ws[at:at + X.size] = X.ravel()
             self._ws = ws
             self._batch_ws = self._lanes_workspace(Qi, K, A)
         self.reset()
@@ -292,14 +295,18 @@ class ADMMAllocator:
             k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
-        """Constants of kernels.admm_paper_lanes (layout in its docstring): G = -rho1 K^T K Q^-1,
+        """Constants of kernels.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
         E = rho1 K^T (I - K A), [A^T, E^T] zero-padded to a whole number of 8-column groups."""
         n, r1 = self.n, self.rho1
-        AE = np.zeros((6, 8 * -(-2 * n // 8)))
+        L = admm_lanes_layout(n)
+        AE = np.zeros((6, L.p))
         AE[:, :n] = A.T
         AE[:, n:2 * n] = (r1 * K.T @ (np.eye(6) - K @ A)).T
-        return np.concatenate([[self.rho2, self.step_tolerance, self.max_iterations], Qi.ravel(),
-                               (-r1 * K.T @ K @ Qi).ravel(), AE.ravel(), self._lo, self._hi])
+        ws = np.zeros(L.size)
+        ws[L.rho2], ws[L.tol], ws[L.max_it] = self.rho2, self.step_tolerance, self.max_iterations
+        for at, X in ((L.qi, Qi), (L.g, -r1 * K.T @ K @ Qi), (L.ae, AE), (L.lo, self._lo), (L.hi, self._hi)):
+            ws[at:at + X.size] = X.ravel()
+        return ws
 
     def _cold_ws(self) -> np.ndarray:
         ws = self._ws.copy()
@@ -308,9 +315,8 @@ class ADMMAllocator:
 
     def _state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(s, lambda, v, f): views of the compiled kernel's state."""
-        n, o, ws = self.n, self._ws_state, self._ws
-        return ws[o:o + n], ws[o + n:o + n + 6], ws[o + n + 6:o + 2 * n + 6], \
-            ws[o + 2 * n + 6:o + 3 * n + 6]
+        n, L, ws = self.n, self._layout, self._ws
+        return ws[L.s:L.s + n], ws[L.lam:L.lam + 6], ws[L.v:L.v + n], ws[L.f:L.f + n]
 
     def _make_views(self, b: np.ndarray) -> tuple[np.ndarray, ...]:
         n = self.n
@@ -476,17 +482,21 @@ class BoxADMMAllocator(TableKernelSolve):
         self._cur = 0
         # all polish maps by ternary code when every working set is precomputed (n <= 8)
         self._kernel_table = self._polish_table() if self._cache.table is not None else None
-        # compiled path (kernels.admm_box, needs the table): ws = [rho, alpha, eps, max_it, check,
-        # polish | M | C | f_min | f_max | polish thresholds | z | u | scratch]
+        # compiled path (kernels.admm_box, needs the table), workspace laid out by layouts.admm_box_layout
         k = compiled_kernels() if self._kernel_table is not None else None
         self._kernel = None if k is None else k.admm_box
         self._kernels = k
         if k is not None:
-            self._ws_index = {"eps": 2, "max_iterations": 3, "check_interval": 4, "polish": 5}
-            self._ws_state = 6 + n * n + 6 * n + 2 * n + 4 * n
-            self._ws = np.concatenate([
-                [r, alpha, self.eps, self.max_iterations, self.check_interval, float(self.polish)],
-                M.ravel(), C_tau.ravel(), self._lo, self._hi, self._pthr, np.zeros(6 * n)])
+            L = admm_box_layout(n)
+            self._ws_index = {"eps": L.eps, "max_iterations": L.max_it, "check_interval": L.check,
+                              "polish": L.polish}
+            self._ws_state = L.state
+            ws = np.zeros(L.size)
+            ws[[L.rho, L.alpha, L.eps, L.max_it, L.check, L.polish]] = \
+                [r, alpha, self.eps, self.max_iterations, self.check_interval, float(self.polish)]
+            for at, X in ((L.m, M), (L.c, C_tau), (L.lo, self._lo), (L.hi, self._hi), (L.pthr, self._pthr)):
+                ws[at:at + X.size] = X.ravel()
+            self._ws = ws
         self.reset()
         if k is not None:                      # warm-up (first call), untimed
             k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))

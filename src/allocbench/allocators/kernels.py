@@ -41,6 +41,8 @@ import numba
 import numpy as np
 from numba import njit
 
+from . import layouts
+
 _OPT = dict(cache=True, nogil=True, boundscheck=False)
 
 # numba leaves LLVM's SLP (straight-line) vectoriser off by default; the lane-parallel kernels
@@ -53,6 +55,13 @@ _V = "float64[::1]"
 _M = "float64[:, ::1]"
 _T = "float64[:, :, ::1]"
 _I = "int64[::1]"
+
+# the workspace layouts (allocators.layouts), compiled: offsets derived from n inside each kernel
+_redistributed_layout = njit(inline="always")(layouts.redistributed_layout)
+_wls_layout = njit(inline="always")(layouts.wls_layout)
+_admm_paper_layout = njit(inline="always")(layouts.admm_paper_layout)
+_admm_lanes_layout = njit(inline="always")(layouts.admm_lanes_layout)
+_admm_box_layout = njit(inline="always")(layouts.admm_box_layout)
 
 # --------------------------------------------------------------------------- shared helpers
 
@@ -124,13 +133,16 @@ def pinv_scaled(M, tau, out):
 
 @njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
 def pinv_redistributed(table, ws, tau, out):
-    """table (3^n, 2n, 7): [f; -f] = R [tau; 1] per saturated set;  ws = [f_min | f_max | f (n)].
+    """table (3^n, 2n, 7): [f; -f] = R [tau; 1] per saturated set;  ws: layouts.redistributed_layout.
 
     Solve, hold every violator at the bound it crossed, re-solve, at most n + 1 times."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
-    f = ws[2 * n:3 * n]
+    L = _redistributed_layout(n)
+    lo = ws[L.lo:L.lo + n]
+    hi = ws[L.hi:L.hi + n]
+    f = ws[L.f:L.f + n]
     code = 0
     it = 0
     for it in range(1, n + 2):
@@ -140,16 +152,16 @@ def pinv_redistributed(table, ws, tau, out):
         add = 0
         p = 1
         for i in range(n):
-            if f[i] < ws[i]:
+            if f[i] < lo[i]:
                 add += p
-            elif f[i] > ws[n + i]:
+            elif f[i] > hi[i]:
                 add += 2 * p
             p *= 3
         if add == 0:
             break
         code += add                      # violators are free (held rows are exact bounds)
     for i in range(n):
-        out[i] = _clip(f[i], ws[i], ws[n + i])
+        out[i] = _clip(f[i], lo[i], hi[i])
     return it
 
 
@@ -161,19 +173,19 @@ def wls(table, ws, tau, out):
     """Härkegård's active set (active_set.WLSAllocator) with the maps of all 3^n working sets.
 
     table (3^n, 3n, 7): [f_c; -f_c; lambda] = R [tau; 1].
-    ws = [f_min (n) | f_max (n) | -tol | max_iterations | f (n) | code | f_c (n) | lambda (n)],
-    state (warm start) = f and code."""
+    ws: layouts.wls_layout, state (warm start) = f and code."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
-    lo = ws[0:n]
-    hi = ws[n:2 * n]
-    ntol = ws[2 * n]
-    max_it = int(ws[2 * n + 1])
-    f = ws[2 * n + 2:3 * n + 2]
-    code = int(ws[3 * n + 2])
-    fc = ws[3 * n + 3:4 * n + 3]
-    lam = ws[4 * n + 3:5 * n + 3]
+    L = _wls_layout(n)
+    lo = ws[L.lo:L.lo + n]
+    hi = ws[L.hi:L.hi + n]
+    ntol = ws[L.ntol]
+    max_it = int(ws[L.max_it])
+    f = ws[L.f:L.f + n]
+    code = int(ws[L.code])
+    fc = ws[L.fc:L.fc + n]
+    lam = ws[L.lam:L.lam + n]
     for it in range(1, max_it + 1):
         R = table[code]
         infeasible = False
@@ -192,7 +204,7 @@ def wls(table, ws, tau, out):
             for i in range(n):
                 f[i] = fc[i]
                 out[i] = fc[i]
-            ws[3 * n + 2] = code
+            ws[L.code] = code
             return it
         if infeasible:                   # step towards f_c until a bound blocks; hold it
             alpha = 2.0
@@ -223,7 +235,7 @@ def wls(table, ws, tau, out):
                     jm = i
             p = 3 ** jm
             code -= ((code // p) % 3) * p
-    ws[3 * n + 2] = code
+    ws[L.code] = code
     for i in range(n):
         out[i] = _clip(f[i], lo[i], hi[i])
     return -max_it
@@ -234,18 +246,15 @@ def wls(table, ws, tau, out):
 
 @njit(inline="always")
 def _admm_constants(ws, n):
-    """The constant part of the paper-ADMM workspace (layout in admm_paper): rho1, rho2, tol,
-    max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views, and the offset of the state."""
-    o = 4
-    QiT = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    K = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    KT = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    AT = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    return ws[0], ws[1], ws[2], int(ws[3]), QiT, K, KT, AT, ws[o:o + n], ws[o + n:o + 2 * n], o + 2 * n
+    """The constant part of the paper-ADMM workspace (layouts.admm_paper_layout): rho1, rho2, tol,
+    max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views."""
+    L = _admm_paper_layout(n)
+    QiT = ws[L.qit:L.qit + n * n].reshape((n, n))
+    K = ws[L.k:L.k + 6 * n].reshape((6, n))
+    KT = ws[L.kt:L.kt + 6 * n].reshape((n, 6))
+    AT = ws[L.at:L.at + 6 * n].reshape((6, n))
+    return (ws[L.rho1], ws[L.rho2], ws[L.tol], int(ws[L.max_it]), QiT, K, KT, AT, ws[L.lo:L.lo + n],
+            ws[L.hi:L.hi + n])
 
 
 @njit(f"int64({_V}, {_V}, {_V})", **_OPT)
@@ -255,24 +264,23 @@ def admm_paper(ws, tau, out):
         f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda),   v' = f' + v - s,   s' = clip(v'),
         lambda' = lambda + rho1 (tau - K f'),                 stop if ||f' - f|| <= tol ||f||.
 
-    ws = [rho1, rho2, tol, max_iterations | Q^-T (n, n) | K (6, n) | K^T (n, 6) | A^T (6, n) |
-          f_min | f_max | s | lambda (6) | v | f | scratch a, r, f' (n each), K f' (6)].
+    ws: layouts.admm_paper_layout (constants | state s, lambda, v, f | scratch a, r, f', K f').
     Matrix-vector products are accumulated column by column (axpy form: vectorisable inner loops,
     no dependent chain of adds), each entry still summed in index order."""
     n = out.shape[0]
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
-    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi, o = _admm_constants(ws, n)
+    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi = _admm_constants(ws, n)
+    L = _admm_paper_layout(n)
     two_rho2 = 2.0 * rho2
-    s = ws[o:o + n]
-    lam = ws[o + n:o + n + 6]
-    v = ws[o + n + 6:o + 2 * n + 6]
-    f = ws[o + 2 * n + 6:o + 3 * n + 6]
-    o += 3 * n + 6
-    a = ws[o:o + n]
-    r = ws[o + n:o + 2 * n]
-    fn = ws[o + 2 * n:o + 3 * n]
-    kf = ws[o + 3 * n:o + 3 * n + 6]
+    s = ws[L.s:L.s + n]
+    lam = ws[L.lam:L.lam + 6]
+    v = ws[L.v:L.v + n]
+    f = ws[L.f:L.f + n]
+    a = ws[L.a:L.a + n]
+    r = ws[L.r:L.r + n]
+    fn = ws[L.fn:L.fn + n]
+    kf = ws[L.kf:L.kf + 6]
     for i in range(n):
         a[i] = 0.0
     for j in range(6):
@@ -329,16 +337,13 @@ def admm_paper(ws, tau, out):
 
 @njit(inline="always")
 def _box_constants(ws, n):
-    """The constant part of the admm_box workspace (layout in admm_box): rho, alpha, eps,
-    max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views, and
-    the offset of the state."""
-    o = 6
-    M = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    C = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    return (ws[0], ws[1], ws[2], int(ws[3]), int(ws[4]), ws[5] != 0.0, M, C, ws[o:o + n],
-            ws[o + n:o + 2 * n], ws[o + 2 * n:o + 6 * n], o + 6 * n)
+    """The constant part of the admm_box workspace (layouts.admm_box_layout): rho, alpha, eps,
+    max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views."""
+    L = _admm_box_layout(n)
+    M = ws[L.m:L.m + n * n].reshape((n, n))
+    C = ws[L.c:L.c + 6 * n].reshape((n, 6))
+    return (ws[L.rho], ws[L.alpha], ws[L.eps], int(ws[L.max_it]), int(ws[L.check]), ws[L.polish] != 0.0,
+            M, C, ws[L.lo:L.lo + n], ws[L.hi:L.hi + n], ws[L.pthr:L.pthr + 4 * n])
 
 
 @njit(inline="always")
@@ -363,19 +368,19 @@ def admm_box(table, ws, tau, out):
         x = rho M (z - u) + C tau,  v = alpha x + (1 - alpha) z + u,  z' = clip(v),  u' = v - z'.
 
     table (3^n, 4n, 7): [f; u; -f; lambda] = map [tau; 1] per active set (polish), or (1, 1, 7)
-    when polish is off.  ws = [rho, alpha, eps, max_iterations, check_interval, polish |
-    M (n, n) | C (n, 6) | f_min | f_max | polish thresholds (4n) | z | u | scratch c, x, v, z_old]."""
+    when polish is off.  ws: layouts.admm_box_layout (constants | state z, u | scratch c, x, v,
+    z_old)."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
-    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr, o = _box_constants(ws, n)
-    z = ws[o:o + n]
-    u = ws[o + n:o + 2 * n]
-    o += 2 * n
-    c = ws[o:o + n]
-    x = ws[o + n:o + 2 * n]
-    v = ws[o + 2 * n:o + 3 * n]
-    z_old = ws[o + 3 * n:o + 4 * n]
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
+    L = _admm_box_layout(n)
+    z = ws[L.z:L.z + n]
+    u = ws[L.u:L.u + n]
+    c = ws[L.c_tau:L.c_tau + n]
+    x = ws[L.x:L.x + n]
+    v = ws[L.v:L.v + n]
+    z_old = ws[L.z_old:L.z_old + n]
     for i in range(n):
         c[i] = _dot6(C, i, tau)
     last = -1
@@ -544,17 +549,14 @@ def _lane_update(qy, gy, a, f, v, u, e, lo, hi, two_rho2, rho2):
 @njit(inline="always")
 def _admm_lanes(ws, taus, F, its, n):
     """The body of admm_paper_lanes / admm_paper_lanes8 (n = the thruster count)."""
-    rho2, tol, max_it = ws[0], ws[1], int(ws[2])
-    P = 8 * ((2 * n + 7) // 8)
-    o = 3
-    Qi = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    G = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    AE = ws[o:o + 6 * P].reshape((6, P))
-    o += 6 * P
-    lo = ws[o:o + n]
-    hi = ws[o + n:o + 2 * n]
+    L = _admm_lanes_layout(n)
+    rho2, tol, max_it = ws[L.rho2], ws[L.tol], int(ws[L.max_it])
+    P = L.p
+    Qi = ws[L.qi:L.qi + n * n].reshape((n, n))
+    G = ws[L.g:L.g + n * n].reshape((n, n))
+    AE = ws[L.ae:L.ae + 6 * P].reshape((6, P))
+    lo = ws[L.lo:L.lo + n]
+    hi = ws[L.hi:L.hi + n]
     N = taus.shape[0]
     B = _LANES * _GROUPS
     two_rho2 = 2.0 * rho2
@@ -673,8 +675,7 @@ def admm_paper_lanes(ws, taus, F, its):
     multiply-adds may be fused.  Same iterates in exact arithmetic: the answers agree with
     admm_paper to rounding and the iteration counts are equal (tests/test_allocator_kernels.py).
 
-    ws = [rho2, tol, max_iterations | Q^-1 (n, n) | G (n, n) | [A^T, E^T] (6, P) zero-padded
-    to P = 8 ceil(2n / 8) columns | f_min | f_max] (admm.ADMMAllocator._batch_ws)."""
+    ws: layouts.admm_lanes_layout (admm.ADMMAllocator._batch_ws)."""
     _admm_lanes(ws, taus, F, its, F.shape[1])
 
 
@@ -734,7 +735,7 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
     state.  ws: admm_box's workspace, of which only the constants are read (ws0 and state, the
     other batch loops' cold template, are not needed: every lane starts from z = u = 0)."""
     n = F.shape[1]
-    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr, _ = _box_constants(ws, n)
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
     beta = 1.0 - alpha
     N = taus.shape[0]
     B = _LANES * _GROUPS

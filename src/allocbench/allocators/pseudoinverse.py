@@ -49,6 +49,7 @@ import numpy as np
 
 from ._common import all_working_sets, as_taus, batch_by_calls, compiled_kernels, preset_only, retry_float, split_rows
 from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
+from .layouts import redistributed_layout
 from .registry import register
 
 __all__ = ["PseudoinverseAllocator", "RedistributedPseudoinverseAllocator",
@@ -201,7 +202,9 @@ class RedistributedPseudoinverseAllocator:
         k = compiled_kernels() if self._table is not None else None
         self._kernel = None if k is None else k.pinv_redistributed
         self._kernels = k
-        self._ws = np.concatenate([self._lo, self._hi, np.zeros(n)])    # [f_min | f_max | scratch]
+        L = redistributed_layout(n)
+        self._ws = np.zeros(L.size)
+        self._ws[L.lo:L.lo + n], self._ws[L.hi:L.hi + n] = self._lo, self._hi
         if k is not None:
             self._kernel(self._table, self._ws, np.zeros(6), np.empty(n))  # warm-up, untimed
 

@@ -14,7 +14,7 @@ import inspect
 from functools import lru_cache
 from typing import Any
 
-from .base import TOLERANCE_PRESETS, Allocator, AllocationProblem, AllocatorError, AllocatorSpec
+from .base import TOLERANCE_PRESETS, AllocationProblem, Allocator, AllocatorError, AllocatorSpec
 
 ENTRY_POINT_GROUP = "allocbench.allocators"
 FAMILY_MODULES = ("pseudoinverse", "admm", "active_set", "native", "qpsolvers_backend")
