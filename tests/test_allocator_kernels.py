@@ -1,4 +1,4 @@
-"""Compiled allocator kernels (allocators/kernels.py) against their numpy references, batch mode,
+"""Compiled allocator kernels (allocators/compiled_tables.py, compiled_admm.py) against their numpy references, batch mode,
 the fast Allocation constructor and the batched exact reference.
 
 - compiled == reference: for every classic allocator, an instance built with the kernels and one
@@ -261,7 +261,7 @@ def test_fast_allocation_constructor():
 def test_allocator_modules_do_not_import_numba():
     code = ("import sys; import allocbench.cli; import allocbench.allocators.registry as r; "
             "r.specs(); import allocbench.allocators.exact; "
-            "bad = [m for m in sys.modules if m.startswith('allocbench.allocators.kernels')]; "
+            "bad = [m for m in sys.modules if m.startswith('allocbench.allocators.compiled_')]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
 

@@ -257,12 +257,12 @@ def test_kernel_cache_cold_reads_numbas_index_files(tmp_path, monkeypatch):
     assert compiled.kernel_cache_cold()
     root = Path(os.path.abspath(compiled.__file__)).parent.parent
     indexes = []
-    for source in (root / "dynamics" / "kernels.py", root / "allocators" / "kernels.py"):
+    for source in compiled.kernel_sources(root):
         folder = tmp_path / _CacheLocator.get_suitable_cache_subpath(str(source))
-        folder.mkdir()
-        indexes.append(folder / "kernels.rk4_step-1.py311.nbi")
+        folder.mkdir(exist_ok=True)
+        indexes.append(folder / f"{source.stem}.rk4_step-1.py311.nbi")
         indexes[-1].write_bytes(b"")
-        assert compiled.kernel_cache_cold() == (len(indexes) == 1)
+        assert compiled.kernel_cache_cold() == (len(indexes) < 3)
     os.utime(indexes[1], (0, 0))                                 # older than its source: stale
     assert compiled.kernel_cache_cold()
 

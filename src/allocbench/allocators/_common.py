@@ -21,7 +21,7 @@ __all__ = ["MAX_ITERATIONS", "SOLVED", "Mirrored", "TableKernelSolve", "all_work
            "batch_by_calls", "batch_status", "bool_option", "compiled_kernels", "int_option", "preset_only",
            "retry_float", "split_rows", "ternary_codes"]
 
-_KERNELS: Any = None       # allocators.kernels once imported; False if numba is unusable
+_KERNELS: Any = None       # the compiled kernels once imported; False if numba is unusable
 _empty = np.empty
 SOLVED, MAX_ITERATIONS = "solved", "max_iterations"
 _STATUS_BY_SIGN = np.array([MAX_ITERATIONS, SOLVED])
@@ -34,7 +34,8 @@ def batch_status(its: np.ndarray) -> np.ndarray:
 
 
 def compiled_kernels() -> Any:
-    """The numba kernels module (``allocators.kernels``; imported, i.e. compiled or loaded from
+    """The numba kernels (``allocators.compiled_tables`` and ``allocators.compiled_admm`` as one
+    namespace; imported, i.e. compiled or loaded from
     numba's cache, on the first call), or None: numba not importable, or the environment variable
     ``ALLOCBENCH_JIT`` set to 0 / false / off (then every classic allocator built afterwards uses
     its readable numpy implementation, ``_solve_reference``)."""
@@ -43,12 +44,15 @@ def compiled_kernels() -> Any:
         return None
     if _KERNELS is None:
         try:
-            from . import kernels
+            import types
+
+            from . import compiled_admm, compiled_tables
         except ImportError as exc:   # pragma: no cover - numba is a dependency
             warnings.warn(f"numba unavailable ({exc}); classic allocators use numpy", stacklevel=2)
             _KERNELS = False
         else:
-            _KERNELS = kernels
+            _KERNELS = types.SimpleNamespace(**{name: getattr(m, name) for m in (compiled_tables, compiled_admm)
+                                                for name in dir(m) if not name.startswith("_")})
     return _KERNELS or None
 
 
@@ -152,7 +156,7 @@ class TableKernelSolve:
     kernel(table, ws, tau, out) -> it (it > 0: solved after it iterations; < 0: the cap -it) with
     its warm-start state in ws[_ws_state:], and whose batch kernel, named by _batch_kernel, is
     batch(table, ws, ws0, state, taus, F, its), every row from the cold state of _cold_ws()
-    (see allocators.kernels). Subclasses set _kernel, _kernels, _kernel_table, _ws, _ws_state, n,
+    (see allocators.compiled_tables). Subclasses set _kernel, _kernels, _kernel_table, _ws, _ws_state, n,
     warm_start and define reset, _cold_ws and _solve_reference (used without a kernel)."""
 
     _batch_kernel: ClassVar[str]

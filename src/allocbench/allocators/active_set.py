@@ -50,7 +50,7 @@ path; the capped path clips.  ``iterations`` = number of working sets tried (sub
 
 Compiled path: when all 3^n maps are precomputed (n <= 8) they also form one table
 (3^n, 3n, 7) indexed by the ternary code of the working set (digit 1 at f_min, 2 at f_max), and
-``solve`` runs the whole loop above in the compiled kernel ``kernels.wls`` (state: f and the
+``solve`` runs the whole loop above in the compiled kernel ``compiled_tables.wls`` (state: f and the
 code); ``_solve_reference`` is the numpy implementation (any n).  ``solve_batch`` solves
 independent demands from the cold start in one compiled loop.
 
@@ -195,7 +195,7 @@ class WLSAllocator(TableKernelSolve):
     solution).  ``tolerance``: a preset name, accepted and without effect (exact method).
 
     With at most 8 thrusters (all working sets precomputed) ``solve`` runs the compiled kernel
-    ``kernels.wls`` on the table of all maps; ``_solve_reference`` is the numpy implementation
+    ``compiled_tables.wls`` on the table of all maps; ``_solve_reference`` is the numpy implementation
     (used otherwise).  ``solve_batch`` solves independent demands from the cold start.
     """
 

@@ -54,13 +54,13 @@ Implementation: with v^k = f^k + mu^{k-1}/rho2 (the point projected in (10)), mu
 rho2 (v^k - s^k) and the whole update is one affine map of the state [1, s, lambda, v, f]
 followed by a clip, which is how the numpy implementation (``_solve_reference``) evaluates it
 (one matvec, a clip and two norms per iteration).  ``solve`` runs the compiled kernel
-``kernels.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
+``compiled_admm.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
 f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda) (about 160 multiply-adds per iteration for
 n = 8 instead of the 930 of the folded matvec), agreeing with the numpy implementation to
 rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_reference` is the literal
 transcription of (7)-(11) used by the tests to check that they agree with the paper.
 ``solve_batch`` solves independent demands from the cold start, 32 at a time in vector lanes
-(``kernels.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
+(``compiled_admm.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
 (two n x n products per iteration sharing one pass, the cold first iteration done in closed form),
 so its answers equal ``reset(); solve(tau)`` to rounding, with the same iteration counts.
 
@@ -120,7 +120,7 @@ eigenvalues 1 ... 8e3 because the 2-dimensional null space of K is penalised onl
 
 ``iterations`` counts ADMM iterations (polish attempts are not counted).
 
-Implementation: ``solve`` runs the compiled kernel ``kernels.admm_box`` (x-update as
+Implementation: ``solve`` runs the compiled kernel ``compiled_admm.admm_box`` (x-update as
 rho M (z - u) + C tau, the polish maps of all 3^n working sets in one table indexed by the
 ternary code of the guessed active set; needs n <= 8), ``_solve_reference`` the numpy
 implementation (folded matvec, lazily built polish maps; any n).  ``solve_batch`` solves
@@ -274,7 +274,7 @@ class ADMMAllocator:
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
         self._cur = 0
-        # compiled path (kernels.admm_paper), workspace laid out by layouts.admm_paper_layout;
+        # compiled path (compiled_admm.admm_paper), workspace laid out by layouts.admm_paper_layout;
         # A = c Q^-1 K^T, so that f' = A tau + Q^-1 r
         k = compiled_kernels()
         self._kernel = None if k is None else k.admm_paper
@@ -295,7 +295,7 @@ class ADMMAllocator:
             k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
-        """Constants of kernels.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
+        """Constants of compiled_admm.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
         E = rho1 K^T (I - K A), [A^T, E^T] zero-padded to a whole number of 8-column groups."""
         n, r1 = self.n, self.rho1
         L = admm_lanes_layout(n)
@@ -482,7 +482,7 @@ class BoxADMMAllocator(TableKernelSolve):
         self._cur = 0
         # all polish maps by ternary code when every working set is precomputed (n <= 8)
         self._kernel_table = self._polish_table() if self._cache.table is not None else None
-        # compiled path (kernels.admm_box, needs the table), workspace laid out by layouts.admm_box_layout
+        # compiled path (compiled_admm.admm_box, needs the table), workspace laid out by layouts.admm_box_layout
         k = compiled_kernels() if self._kernel_table is not None else None
         self._kernel = None if k is None else k.admm_box
         self._kernels = k

@@ -34,7 +34,7 @@ solves for ``pinv-redistributed``.  Thrust is always within the box: the final r
 (a no-op up to rounding for the scaled and redistributed variants).  There is no warm start
 (``reset`` does nothing).  ``tolerance`` must be a preset name and has no effect.
 
-Implementation: ``solve`` runs a compiled kernel (allocators.kernels; one call, no temporary
+Implementation: ``solve`` runs a compiled kernel (allocators.compiled_tables; one call, no temporary
 arrays; the redistributed variant on the table of all saturated sets, so only when n <= 8);
 ``_solve_reference`` is the numpy implementation (used when numba is off or n > 8).
 ``solve_batch(taus)`` (N, 6) -> (thrust (N, n), iterations (N,), status (N,)) solves many

@@ -72,6 +72,12 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
+def kernel_sources(root) -> tuple:
+    """The source files of the numba kernel modules under the package root `root`."""
+    return (root / "dynamics" / "kernels.py", root / "allocators" / "compiled_tables.py",
+            root / "allocators" / "compiled_admm.py")
+
+
 def kernel_cache_cold() -> bool:
     """True when numba's on-disk cache of the dynamics or allocator kernels is missing or older than
     their source, i.e. the next process compiles them (~30 s). Cheap: looks for the cache index files
@@ -83,7 +89,7 @@ def kernel_cache_cold() -> bool:
 
     root = Path(os.path.abspath(__file__)).parent.parent        # numba keys its cache on the absolute path
     user_dir = os.environ.get("NUMBA_CACHE_DIR")
-    for source in (root / "dynamics" / "kernels.py", root / "allocators" / "kernels.py"):
+    for source in kernel_sources(root):
         sub = f"{source.parent.name}_{hashlib.sha1(str(source.parent).encode()).hexdigest()}"
         xdg = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
         dirs = [Path(user_dir) / sub] if user_dir else [source.parent / "__pycache__", xdg / sub]

@@ -51,7 +51,8 @@ STARTUP_LIMIT_S = 600.0          # a worker that has not reported "ready" by the
 POLL_S = 0.05                    # parent's wait granularity (Ctrl-C and deadlines are this prompt)
 DUMP_WAIT_S = 0.5                # after SIGUSR1, how long a hung worker gets to write its stack
 PRELOAD = ("allocbench.execution.isolate", "allocbench.sim.loop", "allocbench.sim.metrics",
-           "allocbench.allocators.exact", "allocbench.dynamics.kernels", "allocbench.allocators.kernels")
+           "allocbench.allocators.exact", "allocbench.dynamics.kernels", "allocbench.allocators.compiled_tables",
+           "allocbench.allocators.compiled_admm")
 GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"     # pid of the process whose helpers must die with it
 WORKER_LOG_PREFIX = ".allocbench-worker-"   # crash logs: <log_dir>/.allocbench-worker-XXXX.log
 WATCHDOG_S = 0.5                            # where prctl is missing: how often a helper checks its parent
