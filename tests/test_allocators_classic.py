@@ -14,7 +14,7 @@ import quadprog
 from scipy.optimize import lsq_linear
 
 from allocbench.allocators import AllocationProblem, AllocatorError, make_allocator, specs
-from allocbench.allocators.admm import ADMMAllocator, BoxADMMAllocator, paper_admm_reference
+from allocbench.allocators.admm import ADMMAllocator, BoxADMMAllocator, paper_admm_literal
 from allocbench.allocators.active_set import WLSAllocator
 from allocbench.allocators.pseudoinverse import (PseudoinverseAllocator,
                                                  RedistributedPseudoinverseAllocator,
@@ -461,7 +461,7 @@ def test_paper_admm_matches_literal_equations():
     state = None
     for tau in taus:
         r = a.solve(tau)
-        f, s, lam, mu, k, converged = paper_admm_reference(p, tau, state=state)
+        f, s, lam, mu, k, converged = paper_admm_literal(p, tau, state=state)
         state = (f, s, lam, mu)
         assert r.iterations == k
         assert r.status == ("solved" if converged else "max_iterations")

@@ -57,7 +57,7 @@ followed by a clip, which is how the numpy implementation (``_solve_reference``)
 ``compiled_admm.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
 f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda) (about 160 multiply-adds per iteration for
 n = 8 instead of the 930 of the folded matvec), agreeing with the numpy implementation to
-rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_reference` is the literal
+rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_literal` is the literal
 transcription of (7)-(11) used by the tests to check that they agree with the paper.
 ``solve_batch`` solves independent demands from the cold start, 32 at a time in vector lanes
 (``compiled_admm.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
@@ -155,7 +155,7 @@ from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorErr
 from .layouts import admm_box_layout, admm_lanes_layout, admm_paper_layout
 from .registry import register
 
-__all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_reference"]
+__all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_literal"]
 
 _empty = np.empty
 
@@ -189,7 +189,7 @@ def _spd_inverse(M: np.ndarray) -> np.ndarray:
     return cho_solve(factor, np.eye(M.shape[0]))
 
 
-def paper_admm_reference(problem: AllocationProblem, tau: np.ndarray, rho1: float = 1.0,
+def paper_admm_literal(problem: AllocationProblem, tau: np.ndarray, rho1: float = 1.0,
                          rho2: float = 5.0, step_tolerance: float = 1e-4,
                          max_iterations: int = 20, state: tuple | None = None
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, bool]:
@@ -248,24 +248,7 @@ class ADMMAllocator:
         r1, r2 = self.rho1, self.rho2
         c = 2.0 * w + r1
         Qi = _spd_inverse(H + c * K.T @ K + r2 * np.eye(n))          # Q^-1, once
-        I = np.eye(n)
-        Fs, Fl, Fv = 2.0 * r2 * Qi, Qi @ K.T, -r2 * Qi              # f' = a + Fs s + Fl lam + Fv v
-        KFs, KFl, KFv = K @ Fs, K @ Fl, K @ Fv
-        # state X = [1, s, lambda, v, f] -> Y = [lambda', v', f', d = f' - f]
-        W = np.zeros((6 + 3 * n, 3 * n + 7), order="F")
-        rows_lam, rows_v, rows_f, rows_d = (slice(0, 6), slice(6, 6 + n),
-                                            slice(6 + n, 6 + 2 * n), slice(6 + 2 * n, 6 + 3 * n))
-        cs, cl, cv, cf = (slice(1, 1 + n), slice(1 + n, 7 + n), slice(7 + n, 7 + 2 * n),
-                          slice(7 + 2 * n, 7 + 3 * n))
-        W[rows_lam, cs], W[rows_lam, cl], W[rows_lam, cv] = -r1 * KFs, np.eye(6) - r1 * KFl, -r1 * KFv
-        W[rows_v, cs], W[rows_v, cl], W[rows_v, cv] = Fs - I, Fl, Fv + I
-        W[rows_f, cs], W[rows_f, cl], W[rows_f, cv] = Fs, Fl, Fv
-        W[rows_d, cs], W[rows_d, cl], W[rows_d, cv], W[rows_d, cf] = Fs, Fl, Fv, -I
-        a_tau = c * Fl                                                   # a = c Q^-1 K^T tau
-        self._offset = np.ascontiguousarray(np.vstack(
-            [r1 * (np.eye(6) - K @ a_tau), a_tau, a_tau, a_tau]))       # column 0 of W = this @ tau
-        self._W = W
-        self._W0 = W[:, 0]                                               # contiguous (F order)
+        self._build_iteration_matrix(Qi, K, c)
         # two state buffers [1 | s | lambda | v | f | d], used alternately
         self._buf = [np.zeros(4 * n + 7), np.zeros(4 * n + 7)]
         for b in self._buf:
@@ -293,6 +276,28 @@ class ADMMAllocator:
         self.reset()
         if k is not None:                     # warm-up (first call), untimed
             k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _build_iteration_matrix(self, Qi: np.ndarray, K: np.ndarray, c: float) -> None:
+        """The numpy path's one-matrix iteration: W maps X = [1, s, lambda, v, f] to
+        Y = [lambda', v', f', d = f' - f]; its column 0 is _offset @ tau."""
+        n, r1, r2 = self.n, self.rho1, self.rho2
+        I = np.eye(n)
+        Fs, Fl, Fv = 2.0 * r2 * Qi, Qi @ K.T, -r2 * Qi              # f' = a + Fs s + Fl lam + Fv v
+        KFs, KFl, KFv = K @ Fs, K @ Fl, K @ Fv
+        W = np.zeros((6 + 3 * n, 3 * n + 7), order="F")
+        rows_lam, rows_v, rows_f, rows_d = (slice(0, 6), slice(6, 6 + n),
+                                            slice(6 + n, 6 + 2 * n), slice(6 + 2 * n, 6 + 3 * n))
+        cs, cl, cv, cf = (slice(1, 1 + n), slice(1 + n, 7 + n), slice(7 + n, 7 + 2 * n),
+                          slice(7 + 2 * n, 7 + 3 * n))
+        W[rows_lam, cs], W[rows_lam, cl], W[rows_lam, cv] = -r1 * KFs, np.eye(6) - r1 * KFl, -r1 * KFv
+        W[rows_v, cs], W[rows_v, cl], W[rows_v, cv] = Fs - I, Fl, Fv + I
+        W[rows_f, cs], W[rows_f, cl], W[rows_f, cv] = Fs, Fl, Fv
+        W[rows_d, cs], W[rows_d, cl], W[rows_d, cv], W[rows_d, cf] = Fs, Fl, Fv, -I
+        a_tau = c * Fl                                                   # a = c Q^-1 K^T tau
+        self._offset = np.ascontiguousarray(np.vstack(
+            [r1 * (np.eye(6) - K @ a_tau), a_tau, a_tau, a_tau]))       # column 0 of W = this @ tau
+        self._W = W
+        self._W0 = W[:, 0]                                               # contiguous (F order)
 
     def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
         """Constants of compiled_admm.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
