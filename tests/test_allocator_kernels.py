@@ -2,7 +2,7 @@
 the fast Allocation constructor and the batched exact reference.
 
 - compiled == reference: for every classic allocator, an instance built with the kernels and one
-  built with ``ALLOCBENCH_JIT=0`` (the readable numpy ``_solve_reference``) are fed the same
+  built with ``ALLOCBENCH_JIT=0`` (the readable numpy ``_solve_numpy``) are fed the same
   demands in the same order (warm starts carried); thrust agrees to 1e-12 (relative to the
   thrust range, or for ``admm`` to the multipliers when they are larger), iteration counts and
   statuses are equal, and the ADMM state (f, s, lambda, mu) to 1e-9 of its magnitude (lambda integrates rounding over up to 2000 iterations per step).

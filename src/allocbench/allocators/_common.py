@@ -38,7 +38,7 @@ def compiled_kernels() -> Any:
     namespace; imported, i.e. compiled or loaded from
     numba's cache, on the first call), or None: numba not importable, or the environment variable
     ``ALLOCBENCH_JIT`` set to 0 / false / off (then every classic allocator built afterwards uses
-    its readable numpy implementation, ``_solve_reference``)."""
+    its readable numpy implementation, ``_solve_numpy``)."""
     global _KERNELS
     if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
         return None
@@ -157,14 +157,14 @@ class TableKernelSolve:
     its warm-start state in ws[_ws_state:], and whose batch kernel, named by _batch_kernel, is
     batch(table, ws, ws0, state, taus, F, its), every row from the cold state of _cold_ws()
     (see allocators.compiled_tables). Subclasses set _kernel, _kernels, _kernel_table, _ws, _ws_state, n,
-    warm_start and define reset, _cold_ws and _solve_reference (used without a kernel)."""
+    warm_start and define reset, _cold_ws and _solve_numpy (used without a kernel)."""
 
     _batch_kernel: ClassVar[str]
 
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         if not self.warm_start:
             self.reset()
         out = _empty(self.n)

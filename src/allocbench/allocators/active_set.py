@@ -51,7 +51,7 @@ path; the capped path clips.  ``iterations`` = number of working sets tried (sub
 Compiled path: when all 3^n maps are precomputed (n <= 8) they also form one table
 (3^n, 3n, 7) indexed by the ternary code of the working set (digit 1 at f_min, 2 at f_max), and
 ``solve`` runs the whole loop above in the compiled kernel ``compiled_tables.wls`` (state: f and the
-code); ``_solve_reference`` is the numpy implementation (any n).  ``solve_batch`` solves
+code); ``_solve_numpy`` is the numpy implementation (any n).  ``solve_batch`` solves
 independent demands from the cold start in one compiled loop.
 
 Tolerance presets are accepted and have no effect: the method is exact up to rounding.  The
@@ -195,7 +195,7 @@ class WLSAllocator(TableKernelSolve):
     solution).  ``tolerance``: a preset name, accepted and without effect (exact method).
 
     With at most 8 thrusters (all working sets precomputed) ``solve`` runs the compiled kernel
-    ``compiled_tables.wls`` on the table of all maps; ``_solve_reference`` is the numpy implementation
+    ``compiled_tables.wls`` on the table of all maps; ``_solve_numpy`` is the numpy implementation
     (used otherwise).  ``solve_batch`` solves independent demands from the cold start.
     """
 
@@ -270,7 +270,7 @@ class WLSAllocator(TableKernelSolve):
         self._key = self._mask.tobytes()
         self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation of the method (lazily built maps; any n)."""
         if not self.warm_start:
             self.reset()

@@ -52,7 +52,7 @@ shape the path, not the limit.  Hence:
 
 Implementation: with v^k = f^k + mu^{k-1}/rho2 (the point projected in (10)), mu^k =
 rho2 (v^k - s^k) and the whole update is one affine map of the state [1, s, lambda, v, f]
-followed by a clip, which is how the numpy implementation (``_solve_reference``) evaluates it
+followed by a clip, which is how the numpy implementation (``_solve_numpy``) evaluates it
 (one matvec, a clip and two norms per iteration).  ``solve`` runs the compiled kernel
 ``compiled_admm.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
 f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda) (about 160 multiply-adds per iteration for
@@ -122,7 +122,7 @@ eigenvalues 1 ... 8e3 because the 2-dimensional null space of K is penalised onl
 
 Implementation: ``solve`` runs the compiled kernel ``compiled_admm.admm_box`` (x-update as
 rho M (z - u) + C tau, the polish maps of all 3^n working sets in one table indexed by the
-ternary code of the guessed active set; needs n <= 8), ``_solve_reference`` the numpy
+ternary code of the guessed active set; needs n <= 8), ``_solve_numpy`` the numpy
 implementation (folded matvec, lazily built polish maps; any n).  ``solve_batch`` solves
 independent demands from the cold start in one compiled loop.
 """
@@ -350,7 +350,7 @@ class ADMMAllocator:
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         if not self.warm_start:
             self.reset()
         out = _empty(self.n)
@@ -378,7 +378,7 @@ class ADMMAllocator:
         split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
         return F, np.abs(its), batch_status(its)
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation: the whole update as one affine map of the state (see the
         module docstring), one matvec, a clip and two norms per iteration."""
         if not self.warm_start:
@@ -563,7 +563,7 @@ class BoxADMMAllocator(TableKernelSolve):
         state[n + 1:] = out[n:2 * n]              # the ADMM fixed point's scaled dual
         return True
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation (any n; polish maps built lazily when n > 8)."""
         if not self.warm_start:
             self.reset()

@@ -9,7 +9,7 @@ of these modules); later processes load them from numba's on-disk cache (`cache=
 allocators/__pycache__ or NUMBA_CACHE_DIR).
 
 The readable numpy implementation of each kernel stays in its allocator class
-(`_solve_reference`), used when numba is unavailable, when ``ALLOCBENCH_JIT=0``, or when a
+(`_solve_numpy`), used when numba is unavailable, when ``ALLOCBENCH_JIT=0``, or when a
 precomputed table is missing (more than 8 thrusters); tests/test_allocator_kernels.py checks that
 both agree to 1e-12.  The kernels do the same arithmetic in the same order, except that dot
 products are summed left to right instead of by BLAS (last-bit differences).

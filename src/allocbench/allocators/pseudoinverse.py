@@ -36,7 +36,7 @@ solves for ``pinv-redistributed``.  Thrust is always within the box: the final r
 
 Implementation: ``solve`` runs a compiled kernel (allocators.compiled_tables; one call, no temporary
 arrays; the redistributed variant on the table of all saturated sets, so only when n <= 8);
-``_solve_reference`` is the numpy implementation (used when numba is off or n > 8).
+``_solve_numpy`` is the numpy implementation (used when numba is off or n > 8).
 ``solve_batch(taus)`` (N, 6) -> (thrust (N, n), iterations (N,), status (N,)) solves many
 demands in one compiled loop (iterations -1 = None for ``pinv`` / ``pinv-scaled``).
 """
@@ -73,7 +73,7 @@ class _ClosedFormAllocator:
     """Shared shape of the closed-form allocators: one compiled kernel call per step.
 
     Subclasses set `_n`, `_kernel_data` (the matrix the kernels read), `_kernel`/`_batch_kernel`
-    (None without numba) and `_solve_reference` (the readable numpy version).
+    (None without numba) and `_solve_numpy` (the readable numpy version).
     """
 
     def _set_kernels(self, single: str, batch: str) -> None:
@@ -89,7 +89,7 @@ class _ClosedFormAllocator:
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         out = _empty(self._n)
         try:
             kernel(self._kernel_data, tau, out)
@@ -125,7 +125,7 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
         self._kernel_data = np.ascontiguousarray(np.column_stack([self.T, self._lo, self._hi]))
         self._set_kernels("pinv_clip", "pinv_clip_batch")
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         f = self.T.dot(tau)
         np.maximum(f, self._lo, out=f)
         np.minimum(f, self._hi, out=f)
@@ -160,7 +160,7 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         self._kernel_data = Mk
         self._set_kernels("pinv_scaled", "pinv_scaled_batch")
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         n = self._n
         out = self._M.dot(tau)
         util = out[n:]
@@ -268,7 +268,7 @@ class RedistributedPseudoinverseAllocator:
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         out = _empty(self._n)
         try:
             it = kernel(self._table, self._ws, tau, out)
@@ -289,7 +289,7 @@ class RedistributedPseudoinverseAllocator:
                     taus.shape[0], threads)
         return F, its, np.full(taus.shape[0], "solved")
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         n = self._n
         tau1, out, bad, thr = self._tau1, self._out, self._bad, self._thr
         tau1[:6] = tau
