@@ -52,15 +52,15 @@ shape the path, not the limit.  Hence:
 
 Implementation: with v^k = f^k + mu^{k-1}/rho2 (the point projected in (10)), mu^k =
 rho2 (v^k - s^k) and the whole update is one affine map of the state [1, s, lambda, v, f]
-followed by a clip, which is how the numpy implementation (``_solve_reference``) evaluates it
+followed by a clip, which is how the numpy implementation (``_solve_numpy``) evaluates it
 (one matvec, a clip and two norms per iteration).  ``solve`` runs the compiled kernel
-``kernels.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
+``compiled_admm.admm_paper`` instead: the same iteration on [s, lambda, v, f] written out as
 f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda) (about 160 multiply-adds per iteration for
 n = 8 instead of the 930 of the folded matvec), agreeing with the numpy implementation to
-rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_reference` is the literal
+rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_literal` is the literal
 transcription of (7)-(11) used by the tests to check that they agree with the paper.
 ``solve_batch`` solves independent demands from the cold start, 32 at a time in vector lanes
-(``kernels.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
+(``compiled_admm.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
 (two n x n products per iteration sharing one pass, the cold first iteration done in closed form),
 so its answers equal ``reset(); solve(tau)`` to rounding, with the same iteration counts.
 
@@ -120,9 +120,9 @@ eigenvalues 1 ... 8e3 because the 2-dimensional null space of K is penalised onl
 
 ``iterations`` counts ADMM iterations (polish attempts are not counted).
 
-Implementation: ``solve`` runs the compiled kernel ``kernels.admm_box`` (x-update as
+Implementation: ``solve`` runs the compiled kernel ``compiled_admm.admm_box`` (x-update as
 rho M (z - u) + C tau, the polish maps of all 3^n working sets in one table indexed by the
-ternary code of the guessed active set; needs n <= 8), ``_solve_reference`` the numpy
+ternary code of the guessed active set; needs n <= 8), ``_solve_numpy`` the numpy
 implementation (folded matvec, lazily built polish maps; any n).  ``solve_batch`` solves
 independent demands from the cold start in one compiled loop.
 """
@@ -135,14 +135,29 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from .active_set import (_MAX_IT, _SOLVED, ActiveSetCache, _as_taus, _batch_by_calls, _batch_status,
-                         _TableKernelSolve, _bool_option, _empty, _int_option, _Mirrored, _retry_float,
-                         _split_rows, compiled_kernels, ternary_codes)
-from .base import (TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec,
-                   new_allocation)
+from ._common import (
+    MAX_ITERATIONS,
+    SOLVED,
+    Mirrored,
+    TableKernelSolve,
+    as_taus,
+    batch_by_calls,
+    batch_status,
+    bool_option,
+    compiled_kernels,
+    int_option,
+    retry_float,
+    split_rows,
+    ternary_codes,
+)
+from .active_set import ActiveSetCache
+from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .layouts import admm_box_layout, admm_lanes_layout, admm_paper_layout
 from .registry import register
 
-__all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_reference"]
+__all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_literal"]
+
+_empty = np.empty
 
 ADMM_PRESETS = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000),
                 "high": (1e-9, 20000)}
@@ -174,7 +189,7 @@ def _spd_inverse(M: np.ndarray) -> np.ndarray:
     return cho_solve(factor, np.eye(M.shape[0]))
 
 
-def paper_admm_reference(problem: AllocationProblem, tau: np.ndarray, rho1: float = 1.0,
+def paper_admm_literal(problem: AllocationProblem, tau: np.ndarray, rho1: float = 1.0,
                          rho2: float = 5.0, step_tolerance: float = 1e-4,
                          max_iterations: int = 20, state: tuple | None = None
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, bool]:
@@ -208,8 +223,8 @@ class ADMMAllocator:
     """``admm``: the paper's ADMM, eqs. (7)-(11) exactly as written (see the module docstring)."""
 
     name: ClassVar[str] = "admm"
-    step_tolerance = _Mirrored()
-    max_iterations = _Mirrored()
+    step_tolerance = Mirrored()
+    max_iterations = Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  rho1: float = 1.0, rho2: float = 5.0, max_iterations: int | None = None,
@@ -222,10 +237,10 @@ class ADMMAllocator:
         self.tolerance = tolerance
         self.step_tolerance = float(step_tol)
         self.max_iterations = max_it if max_iterations is None else \
-            _int_option(self.name, "max_iterations", max_iterations)
+            int_option(self.name, "max_iterations", max_iterations)
         self.rho1 = _positive(self.name, "rho1", rho1)
         self.rho2 = _positive(self.name, "rho2", rho2)
-        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
+        self.warm_start = bool_option(self.name, "warm_start", warm_start)
 
         n = problem.n
         self.n = n
@@ -233,10 +248,42 @@ class ADMMAllocator:
         r1, r2 = self.rho1, self.rho2
         c = 2.0 * w + r1
         Qi = _spd_inverse(H + c * K.T @ K + r2 * np.eye(n))          # Q^-1, once
+        self._build_iteration_matrix(Qi, K, c)
+        # two state buffers [1 | s | lambda | v | f | d], used alternately
+        self._buf = [np.zeros(4 * n + 7), np.zeros(4 * n + 7)]
+        for b in self._buf:
+            b[0] = 1.0
+        self._views = [self._make_views(b) for b in self._buf]
+        self._lo = np.array(problem.f_min)
+        self._hi = np.array(problem.f_max)
+        self._cur = 0
+        # compiled path (compiled_admm.admm_paper), workspace laid out by layouts.admm_paper_layout;
+        # A = c Q^-1 K^T, so that f' = A tau + Q^-1 r
+        k = compiled_kernels()
+        self._kernel = None if k is None else k.admm_paper
+        self._kernels = k
+        if k is not None:
+            L = self._layout = admm_paper_layout(n)
+            self._ws_index = {"step_tolerance": L.tol, "max_iterations": L.max_it}
+            self._ws_state = L.state
+            A = c * Qi @ K.T                    # f' = A tau + Q^-1 r (both kernels)
+            ws = np.zeros(L.size)
+            ws[L.rho1], ws[L.rho2], ws[L.tol], ws[L.max_it] = r1, r2, self.step_tolerance, self.max_iterations
+            for at, X in ((L.qit, Qi.T), (L.k, K), (L.kt, K.T), (L.at, A.T), (L.lo, self._lo), (L.hi, self._hi)):
+                ws[at:at + X.size] = X.ravel()
+            self._ws = ws
+            self._batch_ws = self._lanes_workspace(Qi, K, A)
+        self.reset()
+        if k is not None:                     # warm-up (first call), untimed
+            k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _build_iteration_matrix(self, Qi: np.ndarray, K: np.ndarray, c: float) -> None:
+        """The numpy path's one-matrix iteration: W maps X = [1, s, lambda, v, f] to
+        Y = [lambda', v', f', d = f' - f]; its column 0 is _offset @ tau."""
+        n, r1, r2 = self.n, self.rho1, self.rho2
         I = np.eye(n)
         Fs, Fl, Fv = 2.0 * r2 * Qi, Qi @ K.T, -r2 * Qi              # f' = a + Fs s + Fl lam + Fv v
         KFs, KFl, KFv = K @ Fs, K @ Fl, K @ Fv
-        # state X = [1, s, lambda, v, f] -> Y = [lambda', v', f', d = f' - f]
         W = np.zeros((6 + 3 * n, 3 * n + 7), order="F")
         rows_lam, rows_v, rows_f, rows_d = (slice(0, 6), slice(6, 6 + n),
                                             slice(6 + n, 6 + 2 * n), slice(6 + 2 * n, 6 + 3 * n))
@@ -251,41 +298,20 @@ class ADMMAllocator:
             [r1 * (np.eye(6) - K @ a_tau), a_tau, a_tau, a_tau]))       # column 0 of W = this @ tau
         self._W = W
         self._W0 = W[:, 0]                                               # contiguous (F order)
-        # two state buffers [1 | s | lambda | v | f | d], used alternately
-        self._buf = [np.zeros(4 * n + 7), np.zeros(4 * n + 7)]
-        for b in self._buf:
-            b[0] = 1.0
-        self._views = [self._make_views(b) for b in self._buf]
-        self._lo = np.array(problem.f_min)
-        self._hi = np.array(problem.f_max)
-        self._cur = 0
-        # compiled path (kernels.admm_paper): ws = [rho1, rho2, tol, max_it | Q^-T | K | K^T | A^T |
-        # f_min | f_max | s | lambda | v | f | scratch]; A = c Q^-1 K^T, so that f' = A tau + Q^-1 r
-        k = compiled_kernels()
-        self._kernel = None if k is None else k.admm_paper
-        self._kernels = k
-        if k is not None:
-            self._ws_index = {"step_tolerance": 2, "max_iterations": 3}
-            self._ws_state = 4 + n * n + 18 * n + 2 * n
-            A = c * Qi @ K.T                    # f' = A tau + Q^-1 r (both kernels)
-            ws = np.concatenate([[r1, r2, self.step_tolerance, self.max_iterations], Qi.T.ravel(),
-                                 K.ravel(), K.T.ravel(), A.T.ravel(), self._lo,
-                                 self._hi, np.zeros(3 * n + 6 + 3 * n + 6)])
-            self._ws = ws
-            self._batch_ws = self._lanes_workspace(Qi, K, A)
-        self.reset()
-        if k is not None:                     # warm-up (first call), untimed
-            k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
-        """Constants of kernels.admm_paper_lanes (layout in its docstring): G = -rho1 K^T K Q^-1,
+        """Constants of compiled_admm.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
         E = rho1 K^T (I - K A), [A^T, E^T] zero-padded to a whole number of 8-column groups."""
         n, r1 = self.n, self.rho1
-        AE = np.zeros((6, 8 * -(-2 * n // 8)))
+        L = admm_lanes_layout(n)
+        AE = np.zeros((6, L.p))
         AE[:, :n] = A.T
         AE[:, n:2 * n] = (r1 * K.T @ (np.eye(6) - K @ A)).T
-        return np.concatenate([[self.rho2, self.step_tolerance, self.max_iterations], Qi.ravel(),
-                               (-r1 * K.T @ K @ Qi).ravel(), AE.ravel(), self._lo, self._hi])
+        ws = np.zeros(L.size)
+        ws[L.rho2], ws[L.tol], ws[L.max_it] = self.rho2, self.step_tolerance, self.max_iterations
+        for at, X in ((L.qi, Qi), (L.g, -r1 * K.T @ K @ Qi), (L.ae, AE), (L.lo, self._lo), (L.hi, self._hi)):
+            ws[at:at + X.size] = X.ravel()
+        return ws
 
     def _cold_ws(self) -> np.ndarray:
         ws = self._ws.copy()
@@ -294,9 +320,8 @@ class ADMMAllocator:
 
     def _state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(s, lambda, v, f): views of the compiled kernel's state."""
-        n, o, ws = self.n, self._ws_state, self._ws
-        return ws[o:o + n], ws[o + n:o + n + 6], ws[o + n + 6:o + 2 * n + 6], \
-            ws[o + 2 * n + 6:o + 3 * n + 6]
+        n, L, ws = self.n, self._layout, self._ws
+        return ws[L.s:L.s + n], ws[L.lam:L.lam + 6], ws[L.v:L.v + n], ws[L.f:L.f + n]
 
     def _make_views(self, b: np.ndarray) -> tuple[np.ndarray, ...]:
         n = self.n
@@ -325,35 +350,35 @@ class ADMMAllocator:
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         if not self.warm_start:
             self.reset()
         out = _empty(self.n)
         try:
             k = kernel(self._ws, tau, out)
         except TypeError:
-            k = kernel(self._ws, _retry_float(tau), out)
+            k = kernel(self._ws, retry_float(tau), out)
         if k > 0:
-            return new_allocation(out, k, _SOLVED)
-        return new_allocation(out, -k, _MAX_IT)
+            return new_allocation(out, k, SOLVED)
+        return new_allocation(out, -k, MAX_ITERATIONS)
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent demands (N, 6), each from the cold start (f = s = lambda = mu = 0) ->
         thrust (N, n), iterations (N,), status (N,); the warm-start state is not touched."""
-        taus = _as_taus(taus)
+        taus = as_taus(taus)
         if self._kernel is None:
-            return _batch_by_calls(self, taus)
+            return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self.n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         ws = self._batch_ws
         ws[1], ws[2] = self.step_tolerance, self.max_iterations     # as changed since construction
         k = self._kernels
         lanes = k.admm_paper_lanes8 if self.n == 8 else k.admm_paper_lanes
-        _split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
-        return F, np.abs(its), _batch_status(its)
+        split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
+        return F, np.abs(its), batch_status(its)
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation: the whole update as one affine map of the state (see the
         module docstring), one matvec, a clip and two norms per iteration."""
         if not self.warm_start:
@@ -382,15 +407,15 @@ class ADMMAllocator:
         return Allocation(views[cur][2].copy(), k, "solved" if converged else "max_iterations")
 
 
-class BoxADMMAllocator(_TableKernelSolve):
+class BoxADMMAllocator(TableKernelSolve):
     """``admm-box``: ADMM on problem (6) splitting only the box (see the module docstring)."""
 
     name: ClassVar[str] = "admm-box"
     _batch_kernel: ClassVar[str] = "admm_box_batch"
-    eps = _Mirrored()
-    max_iterations = _Mirrored()
-    check_interval = _Mirrored()
-    polish = _Mirrored()
+    eps = Mirrored()
+    max_iterations = Mirrored()
+    check_interval = Mirrored()
+    polish = Mirrored()
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  rho: float | str = "auto", alpha: float = 1.6, max_iterations: int = 4000,
@@ -402,10 +427,10 @@ class BoxADMMAllocator(_TableKernelSolve):
         preset, value = _tolerance(self.name, tolerance)
         self.tolerance = tolerance
         self.eps = BOX_ADMM_PRESETS[preset] if preset is not None else value
-        self.max_iterations = _int_option(self.name, "max_iterations", max_iterations)
-        self.warm_start = _bool_option(self.name, "warm_start", warm_start)
-        self.polish = _bool_option(self.name, "polish", polish)
-        self.check_interval = _int_option(self.name, "check_interval", check_interval)
+        self.max_iterations = int_option(self.name, "max_iterations", max_iterations)
+        self.warm_start = bool_option(self.name, "warm_start", warm_start)
+        self.polish = bool_option(self.name, "polish", polish)
+        self.check_interval = int_option(self.name, "check_interval", check_interval)
         alpha = _positive(self.name, "alpha", alpha)
         if not alpha < 2.0:
             raise AllocatorError(f"allocator {self.name!r}: alpha must be in (0, 2); got {alpha!r}")
@@ -462,17 +487,21 @@ class BoxADMMAllocator(_TableKernelSolve):
         self._cur = 0
         # all polish maps by ternary code when every working set is precomputed (n <= 8)
         self._kernel_table = self._polish_table() if self._cache.table is not None else None
-        # compiled path (kernels.admm_box, needs the table): ws = [rho, alpha, eps, max_it, check,
-        # polish | M | C | f_min | f_max | polish thresholds | z | u | scratch]
+        # compiled path (compiled_admm.admm_box, needs the table), workspace laid out by layouts.admm_box_layout
         k = compiled_kernels() if self._kernel_table is not None else None
         self._kernel = None if k is None else k.admm_box
         self._kernels = k
         if k is not None:
-            self._ws_index = {"eps": 2, "max_iterations": 3, "check_interval": 4, "polish": 5}
-            self._ws_state = 6 + n * n + 6 * n + 2 * n + 4 * n
-            self._ws = np.concatenate([
-                [r, alpha, self.eps, self.max_iterations, self.check_interval, float(self.polish)],
-                M.ravel(), C_tau.ravel(), self._lo, self._hi, self._pthr, np.zeros(6 * n)])
+            L = admm_box_layout(n)
+            self._ws_index = {"eps": L.eps, "max_iterations": L.max_it, "check_interval": L.check,
+                              "polish": L.polish}
+            self._ws_state = L.state
+            ws = np.zeros(L.size)
+            ws[[L.rho, L.alpha, L.eps, L.max_it, L.check, L.polish]] = \
+                [r, alpha, self.eps, self.max_iterations, self.check_interval, float(self.polish)]
+            for at, X in ((L.m, M), (L.c, C_tau), (L.lo, self._lo), (L.hi, self._hi), (L.pthr, self._pthr)):
+                ws[at:at + X.size] = X.ravel()
+            self._ws = ws
         self.reset()
         if k is not None:                      # warm-up (first call), untimed
             k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
@@ -534,7 +563,7 @@ class BoxADMMAllocator(_TableKernelSolve):
         state[n + 1:] = out[n:2 * n]              # the ADMM fixed point's scaled dual
         return True
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         """The numpy implementation (any n; polish maps built lazily when n > 8)."""
         if not self.warm_start:
             self.reset()

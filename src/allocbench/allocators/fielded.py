@@ -71,7 +71,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .active_set import _preset_only
+from ._common import preset_only
 from .base import AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
 from .pseudoinverse import weighted_pseudoinverse
 from .registry import register
@@ -145,7 +145,7 @@ class _ArduSubMixer:
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
                  thrust_expo: float = 0.0) -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         if isinstance(thrust_expo, bool) or not isinstance(thrust_expo, (int, float)) \
                 or not -1.0 <= thrust_expo <= 1.0:
             raise AllocatorError(f"allocator {self.name!r}: thrust_expo must be a number in [-1, 1] "
@@ -247,7 +247,7 @@ class _FromPseudoinverse:
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         self._options = {"tolerance": tolerance}
         self.T = weighted_pseudoinverse(problem.K, problem.H)
         self._lo, self._hi = np.array(problem.f_min), np.array(problem.f_max)

@@ -34,9 +34,9 @@ solves for ``pinv-redistributed``.  Thrust is always within the box: the final r
 (a no-op up to rounding for the scaled and redistributed variants).  There is no warm start
 (``reset`` does nothing).  ``tolerance`` must be a preset name and has no effect.
 
-Implementation: ``solve`` runs a compiled kernel (allocators.kernels; one call, no temporary
+Implementation: ``solve`` runs a compiled kernel (allocators.compiled_tables; one call, no temporary
 arrays; the redistributed variant on the table of all saturated sets, so only when n <= 8);
-``_solve_reference`` is the numpy implementation (used when numba is off or n > 8).
+``_solve_numpy`` is the numpy implementation (used when numba is off or n > 8).
 ``solve_batch(taus)`` (N, 6) -> (thrust (N, n), iterations (N,), status (N,)) solves many
 demands in one compiled loop (iterations -1 = None for ``pinv`` / ``pinv-scaled``).
 """
@@ -47,15 +47,16 @@ from typing import ClassVar
 
 import numpy as np
 
-from .active_set import (_as_taus, _batch_by_calls, _empty, _preset_only, _retry_float, all_working_sets,
-                         _split_rows, compiled_kernels)
+from ._common import all_working_sets, as_taus, batch_by_calls, compiled_kernels, preset_only, retry_float, split_rows
 from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
+from .layouts import redistributed_layout
 from .registry import register
 
 __all__ = ["PseudoinverseAllocator", "RedistributedPseudoinverseAllocator",
            "ScaledPseudoinverseAllocator", "weighted_pseudoinverse"]
 
 _RCOND = 1e-12
+_empty = np.empty
 
 
 def weighted_pseudoinverse(K: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -72,7 +73,7 @@ class _ClosedFormAllocator:
     """Shared shape of the closed-form allocators: one compiled kernel call per step.
 
     Subclasses set `_n`, `_kernel_data` (the matrix the kernels read), `_kernel`/`_batch_kernel`
-    (None without numba) and `_solve_reference` (the readable numpy version).
+    (None without numba) and `_solve_numpy` (the readable numpy version).
     """
 
     def _set_kernels(self, single: str, batch: str) -> None:
@@ -88,23 +89,23 @@ class _ClosedFormAllocator:
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         out = _empty(self._n)
         try:
             kernel(self._kernel_data, tau, out)
         except TypeError:
-            kernel(self._kernel_data, _retry_float(tau), out)
+            kernel(self._kernel_data, retry_float(tau), out)
         return new_allocation(out, None, "solved")
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The allocation of every row of taus (N, 6); iterations -1 (None), status "solved"."""
-        taus = _as_taus(taus)
+        taus = as_taus(taus)
         if self._kernel is None:
-            return _batch_by_calls(self, taus)
+            return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self._n))
         batch, M = self._batch_kernel, self._kernel_data
-        _split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
+        split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
         return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
 
 
@@ -115,7 +116,7 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         self.T = np.ascontiguousarray(weighted_pseudoinverse(problem.K, problem.H))
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
@@ -124,7 +125,7 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
         self._kernel_data = np.ascontiguousarray(np.column_stack([self.T, self._lo, self._hi]))
         self._set_kernels("pinv_clip", "pinv_clip_batch")
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         f = self.T.dot(tau)
         np.maximum(f, self._lo, out=f)
         np.minimum(f, self._hi, out=f)
@@ -138,7 +139,7 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         n = problem.n
         T = weighted_pseudoinverse(problem.K, problem.H)
         lo = np.array(problem.f_min)
@@ -159,7 +160,7 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         self._kernel_data = Mk
         self._set_kernels("pinv_scaled", "pinv_scaled_batch")
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         n = self._n
         out = self._M.dot(tau)
         util = out[n:]
@@ -179,7 +180,7 @@ class RedistributedPseudoinverseAllocator:
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         self.problem = problem
-        self.tolerance = _preset_only(self.name, tolerance)
+        self.tolerance = preset_only(self.name, tolerance)
         n = problem.n
         self._n = n
         self._K = np.array(problem.K)
@@ -201,7 +202,9 @@ class RedistributedPseudoinverseAllocator:
         k = compiled_kernels() if self._table is not None else None
         self._kernel = None if k is None else k.pinv_redistributed
         self._kernels = k
-        self._ws = np.concatenate([self._lo, self._hi, np.zeros(n)])    # [f_min | f_max | scratch]
+        L = redistributed_layout(n)
+        self._ws = np.zeros(L.size)
+        self._ws[L.lo:L.lo + n], self._ws[L.hi:L.hi + n] = self._lo, self._hi
         if k is not None:
             self._kernel(self._table, self._ws, np.zeros(6), np.empty(n))  # warm-up, untimed
 
@@ -265,28 +268,28 @@ class RedistributedPseudoinverseAllocator:
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
         if kernel is None:
-            return self._solve_reference(tau)
+            return self._solve_numpy(tau)
         out = _empty(self._n)
         try:
             it = kernel(self._table, self._ws, tau, out)
         except TypeError:
-            it = kernel(self._table, self._ws, _retry_float(tau), out)
+            it = kernel(self._table, self._ws, retry_float(tau), out)
         return new_allocation(out, it, "solved")
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The redistributed pseudoinverse of every row of taus (N, 6): thrust, solves, status."""
-        taus = _as_taus(taus)
+        taus = as_taus(taus)
         if self._kernel is None:
-            return _batch_by_calls(self, taus)
+            return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self._n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         batch, table, ws = self._kernels.pinv_redistributed_batch, self._table, self._ws
-        _split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]),
+        split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]),
                     taus.shape[0], threads)
         return F, its, np.full(taus.shape[0], "solved")
 
-    def _solve_reference(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
         n = self._n
         tau1, out, bad, thr = self._tau1, self._out, self._bad, self._thr
         tau1[:6] = tau

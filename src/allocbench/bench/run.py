@@ -22,7 +22,7 @@ Timing
   Batch times are throughput, not latency: p50 = p99 = max = the mean.
 
 Reference and metrics (per step, all against the exact reference f* of problem (6) from
-`allocators.exact.reference_solutions`, computed once per demand set, untimed)
+`allocators.exact.exact_solutions`, computed once per demand set, untimed)
 ----------------------------------------------------------------------------------------
 thrust_error_N   max_i |f_i - f*_i|
 cost_gap_rel     (J(f) - J*) / max(1, |J*|),  J the objective of (6)
@@ -55,7 +55,7 @@ import numpy as np
 import pandas as pd
 
 from ..allocators.base import TOLERANCE_PRESETS, Allocation, AllocationProblem
-from ..allocators.exact import kkt_residual, optimality, reference_solutions
+from ..allocators.exact import exact_solutions, kkt_residual, optimality
 from ..allocators.registry import make_allocator
 from ..sim.loop import check_allocation
 from ..sim.timing import gc_paused
@@ -209,7 +209,7 @@ def _evaluate(problem: AllocationProblem, taus: np.ndarray, ref: np.ndarray, raw
         else:
             status.append("failed")
         errors.append(err or "")
-    opt = optimality(problem, taus, np.where(usable[:, None], F, ref), reference=ref)
+    opt = optimality(problem, taus, np.where(usable[:, None], F, ref), exact=ref)
     thrust_error = np.where(usable, opt["thrust_error"], np.nan)
     cost_gap = np.where(usable, opt["cost_gap_rel"], np.nan)
     wrench = np.where(usable, np.linalg.norm(F @ np.asarray(problem.K).T - taus, axis=1), np.nan)
@@ -295,7 +295,7 @@ def _demand_sets(problem: AllocationProblem, samples: int, outside_share: float,
     if smooth_steps > 0:
         smooth_taus, smooth_out = smooth_demands(problem, smooth_steps, seed, SMOOTH_OUTSIDE_SHARE)
         sets["smooth"] = (smooth_taus, smooth_out, False)
-    refs = {name: reference_solutions(problem, taus) for name, (taus, _, _) in sets.items()}
+    refs = {name: exact_solutions(problem, taus) for name, (taus, _, _) in sets.items()}
     # warm-up demands: K f, f uniform in the box, from their own stream (not the timed demands)
     warm_f = np.random.default_rng(seed + 104729).uniform(problem.f_min, problem.f_max,
                                                           size=(WARMUP_CALLS, problem.n))

@@ -25,14 +25,13 @@ from functools import lru_cache
 
 import numpy as np
 
+from .layout import N_PARAMS, N_TABLE_COLS
+
 _KERNELS = None          # the kernels module once imported; False if numba is unusable
 _CHAIN = None            # chain_arrays() of the vehicle chain
 _F64 = np.float64
 _EMPTY = np.empty(0)     # "no joint forces wanted"
 
-# mirrors of kernels' layout constants (kept here so that importing this module does not import numba)
-N_PARAMS = 174
-N_TABLE_COLS = 7
 
 
 def kernels():
@@ -46,7 +45,6 @@ def kernels():
             warnings.warn(f"numba unavailable ({exc}); using the numpy reference dynamics", stacklevel=2)
             _KERNELS = False
         else:
-            assert (k.N_PARAMS, k.N_TABLE_COLS) == (N_PARAMS, N_TABLE_COLS), "layout constants out of sync"
             _KERNELS = k
     return _KERNELS or None
 
@@ -74,6 +72,12 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
+def kernel_sources(root) -> tuple:
+    """The source files of the numba kernel modules under the package root `root`."""
+    return (root / "dynamics" / "kernels.py", root / "allocators" / "compiled_tables.py",
+            root / "allocators" / "compiled_admm.py")
+
+
 def kernel_cache_cold() -> bool:
     """True when numba's on-disk cache of the dynamics or allocator kernels is missing or older than
     their source, i.e. the next process compiles them (~30 s). Cheap: looks for the cache index files
@@ -85,7 +89,7 @@ def kernel_cache_cold() -> bool:
 
     root = Path(os.path.abspath(__file__)).parent.parent        # numba keys its cache on the absolute path
     user_dir = os.environ.get("NUMBA_CACHE_DIR")
-    for source in (root / "dynamics" / "kernels.py", root / "allocators" / "kernels.py"):
+    for source in kernel_sources(root):
         sub = f"{source.parent.name}_{hashlib.sha1(str(source.parent).encode()).hexdigest()}"
         xdg = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
         dirs = [Path(user_dir) / sub] if user_dir else [source.parent / "__pycache__", xdg / sub]
@@ -100,7 +104,7 @@ def kernel_cache_cold() -> bool:
 
 @lru_cache(maxsize=256)
 def vehicle_params(vehicle) -> np.ndarray:
-    """The vehicle packed for the kernels (layout: kernels.MASS ... kernels.N_PARAMS), cached per object."""
+    """The vehicle packed for the kernels (layout: dynamics.layout, MASS ... N_PARAMS), cached per object."""
     from .hydro import rigid_body_mass
     from .plant import mass_matrix_inverse
 

@@ -1,36 +1,8 @@
-"""Compiled (numba) kernels of the classic allocators: one per-call kernel and one batch loop each.
+"""Compiled (numba) kernels of the ADMM allocators: admm (the paper's iteration, per call and in
+vector lanes for batches) and admm-box (per call and its lane-parallel batch loop).
 
-Imported lazily: the allocator modules call `active_set.compiled_kernels()` in their constructors
-(never at import), so `import allocbench` and `allocbench --help` do not import numba.  The first
-process on a machine compiles the kernels (explicit signatures, so all of them at the first import
-of this module); later processes load them from numba's on-disk cache (`cache=True`, in
-allocators/__pycache__ or NUMBA_CACHE_DIR).
-
-The readable numpy implementation of each kernel stays in its allocator class
-(`_solve_reference`), used when numba is unavailable, when ``ALLOCBENCH_JIT=0``, or when a
-precomputed table is missing (more than 8 thrusters); tests/test_allocator_kernels.py checks that
-both agree to 1e-12.  The kernels do the same arithmetic in the same order, except that dot
-products are summed left to right instead of by BLAS (last-bit differences).
-
-Conventions (chosen for the per-call overhead, which dominates at these sizes):
-
-- every kernel takes at most four arrays: constant data (and, where stated, the warm-start state)
-  in one float64 workspace ``ws`` laid out by the allocator class, a precomputed table where the
-  method needs one, the demand ``tau`` (6,) and the caller's fresh thrust array ``out`` (n,);
-- the return value is the iteration count, negative if the iteration cap was hit
-  (status ``max_iterations``); 0 for the closed-form methods;
-- explicit signatures (C-contiguous float64 arrays): any other argument type raises TypeError in
-  the dispatcher, and the allocator retries with a float64 copy (never a silent recompile inside a
-  timed call);
-- ternary active-set codes: thruster i contributes digit d_i * 3^i, d_i = 0 free, 1 at f_min, 2 at
-  f_max; ``table[code]`` is the affine map of that working set (see active_set.ActiveSetCache).
-
-Batch loops (``*_batch``) solve each row of ``taus`` (N, 6) independently from the cold state:
-before each row the state part ``ws[state:]`` is copied from the cold template ``ws0``; they call
-the same per-call kernel, so a batch row is bit-identical to ``reset(); solve(tau)``.  The two
-ADMMs run many demands at once in vector lanes instead: ``admm_box_batch`` with admm_box's
-arithmetic (bit-identical too), ``admm_paper_lanes`` with the paper's iteration rearranged for
-throughput (equal to the per-call kernel to rounding).
+Conventions, lazy import and caching as in allocators.compiled_tables (whose inline helpers these
+kernels use); workspaces laid out by allocators.layouts.
 """
 
 from __future__ import annotations
@@ -41,211 +13,32 @@ import numba
 import numpy as np
 from numba import njit
 
-_OPT = dict(cache=True, nogil=True, boundscheck=False)
+from . import layouts
+from .compiled_tables import _I, _M, _OPT, _T, _V, _clip, _dot6, _map_row
 
-# numba leaves LLVM's SLP (straight-line) vectoriser off by default; the lane-parallel kernels
-# need it (4 independent accumulators -> one vector). Switched on while this module compiles,
-# restored at its end; it does not change results (no reassociation, no FMA contraction).
+# the lane-parallel kernels need LLVM's SLP vectoriser (see compiled_tables); on while this module
+# compiles, restored at its end
 _SLP_SAVED = numba.config.SLP_VECTORIZE
 numba.config.SLP_VECTORIZE = 1
 
-_V = "float64[::1]"
-_M = "float64[:, ::1]"
-_T = "float64[:, :, ::1]"
-_I = "int64[::1]"
-
-# --------------------------------------------------------------------------- shared helpers
-
-
-@njit(inline="always")
-def _clip(x, lo, hi):
-    """x clipped to [lo, hi] (NaN stays NaN)."""
-    if x < lo:
-        x = lo
-    if x > hi:
-        x = hi
-    return x
-
-
-@njit(inline="always")
-def _dot6(M, i, tau):
-    """sum_j M[i, j] tau[j] over j = 0..5, in index order."""
-    acc = 0.0
-    for j in range(6):
-        acc += M[i, j] * tau[j]
-    return acc
-
-
-@njit(inline="always")
-def _map_row(R, i, tau):
-    """Row i of an affine map R (., 7) at [tau; 1]: sum_j R[i, j] tau[j] + R[i, 6]."""
-    return _dot6(R, i, tau) + R[i, 6]
-
-
-# --------------------------------------------------------------------------- pseudoinverse family
-
-
-@njit(f"int64({_M}, {_V}, {_V})", **_OPT)
-def pinv_clip(M, tau, out):
-    """out = clip(T tau);  M (n, 8) = [T | f_min | f_max]."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
-    n = out.shape[0]
-    for i in range(n):
-        out[i] = _clip(_dot6(M, i, tau), M[i, 6], M[i, 7])
-    return 0
-
-
-@njit(f"int64({_M}, {_V}, {_V})", **_OPT)
-def pinv_scaled(M, tau, out):
-    """M (3n, 8): rows [T; T / f_max; T / f_min] in columns 0-5, f_min / f_max in columns 6 / 7
-    of the first n rows.  out = clip(s T tau), s = 1 / max(1, max utilisation)."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
-    n = out.shape[0]
-    for i in range(n):
-        out[i] = _dot6(M, i, tau)
-    u = -math.inf                       # = util[util.argmax()]: the first NaN, else the max
-    for i in range(n, 3 * n):
-        acc = _dot6(M, i, tau)
-        if acc != acc:
-            u = acc
-            break
-        if acc > u:
-            u = acc
-    if u > 1.0:
-        s = 1.0 / u
-        for i in range(n):
-            out[i] = out[i] * s
-    for i in range(n):
-        out[i] = _clip(out[i], M[i, 6], M[i, 7])
-    return 0
-
-
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def pinv_redistributed(table, ws, tau, out):
-    """table (3^n, 2n, 7): [f; -f] = R [tau; 1] per saturated set;  ws = [f_min | f_max | f (n)].
-
-    Solve, hold every violator at the bound it crossed, re-solve, at most n + 1 times."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
-    n = out.shape[0]
-    f = ws[2 * n:3 * n]
-    code = 0
-    it = 0
-    for it in range(1, n + 2):
-        R = table[code]
-        for i in range(n):
-            f[i] = _map_row(R, i, tau)
-        add = 0
-        p = 1
-        for i in range(n):
-            if f[i] < ws[i]:
-                add += p
-            elif f[i] > ws[n + i]:
-                add += 2 * p
-            p *= 3
-        if add == 0:
-            break
-        code += add                      # violators are free (held rows are exact bounds)
-    for i in range(n):
-        out[i] = _clip(f[i], ws[i], ws[n + i])
-    return it
-
-
-# --------------------------------------------------------------------------- active-set WLS
-
-
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def wls(table, ws, tau, out):
-    """Härkegård's active set (active_set.WLSAllocator) with the maps of all 3^n working sets.
-
-    table (3^n, 3n, 7): [f_c; -f_c; lambda] = R [tau; 1].
-    ws = [f_min (n) | f_max (n) | -tol | max_iterations | f (n) | code | f_c (n) | lambda (n)],
-    state (warm start) = f and code."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
-    n = out.shape[0]
-    lo = ws[0:n]
-    hi = ws[n:2 * n]
-    ntol = ws[2 * n]
-    max_it = int(ws[2 * n + 1])
-    f = ws[2 * n + 2:3 * n + 2]
-    code = int(ws[3 * n + 2])
-    fc = ws[3 * n + 3:4 * n + 3]
-    lam = ws[4 * n + 3:5 * n + 3]
-    for it in range(1, max_it + 1):
-        R = table[code]
-        infeasible = False
-        for i in range(n):
-            acc = _map_row(R, i, tau)
-            fc[i] = acc
-            if acc < lo[i] or acc > hi[i]:
-                infeasible = True
-        dual_bad = False
-        for i in range(n):
-            acc = _map_row(R, 2 * n + i, tau)
-            lam[i] = acc
-            if acc < ntol:
-                dual_bad = True
-        if not infeasible and not dual_bad:
-            for i in range(n):
-                f[i] = fc[i]
-                out[i] = fc[i]
-            ws[3 * n + 2] = code
-            return it
-        if infeasible:                   # step towards f_c until a bound blocks; hold it
-            alpha = 2.0
-            jb = -1
-            jup = False
-            for i in range(n):
-                low = fc[i] < lo[i]
-                up = fc[i] > hi[i]
-                if low or up:
-                    target = lo[i] if low else hi[i]
-                    denom = fc[i] - f[i]
-                    a = (target - f[i]) / denom if denom != 0.0 else 0.0
-                    if a < alpha:
-                        alpha = a
-                        jb = i
-                        jup = up
-            alpha = min(max(alpha, 0.0), 1.0)
-            for i in range(n):
-                f[i] = _clip(f[i] + alpha * (fc[i] - f[i]), lo[i], hi[i])
-            f[jb] = hi[jb] if jup else lo[jb]
-            code += (2 if jup else 1) * 3 ** jb
-        else:                            # feasible; release the most negative multiplier
-            jm = 0
-            for i in range(n):
-                f[i] = fc[i]
-            for i in range(1, n):
-                if lam[i] < lam[jm]:
-                    jm = i
-            p = 3 ** jm
-            code -= ((code // p) % 3) * p
-    ws[3 * n + 2] = code
-    for i in range(n):
-        out[i] = _clip(f[i], lo[i], hi[i])
-    return -max_it
-
+_admm_paper_layout = njit(inline="always")(layouts.admm_paper_layout)
+_admm_lanes_layout = njit(inline="always")(layouts.admm_lanes_layout)
+_admm_box_layout = njit(inline="always")(layouts.admm_box_layout)
 
 # --------------------------------------------------------------------------- ADMM
 
 
 @njit(inline="always")
 def _admm_constants(ws, n):
-    """The constant part of the paper-ADMM workspace (layout in admm_paper): rho1, rho2, tol,
-    max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views, and the offset of the state."""
-    o = 4
-    QiT = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    K = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    KT = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    AT = ws[o:o + 6 * n].reshape((6, n))
-    o += 6 * n
-    return ws[0], ws[1], ws[2], int(ws[3]), QiT, K, KT, AT, ws[o:o + n], ws[o + n:o + 2 * n], o + 2 * n
+    """The constant part of the paper-ADMM workspace (layouts.admm_paper_layout): rho1, rho2, tol,
+    max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views."""
+    L = _admm_paper_layout(n)
+    QiT = ws[L.qit:L.qit + n * n].reshape((n, n))
+    K = ws[L.k:L.k + 6 * n].reshape((6, n))
+    KT = ws[L.kt:L.kt + 6 * n].reshape((n, 6))
+    AT = ws[L.at:L.at + 6 * n].reshape((6, n))
+    return (ws[L.rho1], ws[L.rho2], ws[L.tol], int(ws[L.max_it]), QiT, K, KT, AT, ws[L.lo:L.lo + n],
+            ws[L.hi:L.hi + n])
 
 
 @njit(f"int64({_V}, {_V}, {_V})", **_OPT)
@@ -255,24 +48,23 @@ def admm_paper(ws, tau, out):
         f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda),   v' = f' + v - s,   s' = clip(v'),
         lambda' = lambda + rho1 (tau - K f'),                 stop if ||f' - f|| <= tol ||f||.
 
-    ws = [rho1, rho2, tol, max_iterations | Q^-T (n, n) | K (6, n) | K^T (n, 6) | A^T (6, n) |
-          f_min | f_max | s | lambda (6) | v | f | scratch a, r, f' (n each), K f' (6)].
+    ws: layouts.admm_paper_layout (constants | state s, lambda, v, f | scratch a, r, f', K f').
     Matrix-vector products are accumulated column by column (axpy form: vectorisable inner loops,
     no dependent chain of adds), each entry still summed in index order."""
     n = out.shape[0]
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
-    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi, o = _admm_constants(ws, n)
+    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi = _admm_constants(ws, n)
+    L = _admm_paper_layout(n)
     two_rho2 = 2.0 * rho2
-    s = ws[o:o + n]
-    lam = ws[o + n:o + n + 6]
-    v = ws[o + n + 6:o + 2 * n + 6]
-    f = ws[o + 2 * n + 6:o + 3 * n + 6]
-    o += 3 * n + 6
-    a = ws[o:o + n]
-    r = ws[o + n:o + 2 * n]
-    fn = ws[o + 2 * n:o + 3 * n]
-    kf = ws[o + 3 * n:o + 3 * n + 6]
+    s = ws[L.s:L.s + n]
+    lam = ws[L.lam:L.lam + 6]
+    v = ws[L.v:L.v + n]
+    f = ws[L.f:L.f + n]
+    a = ws[L.a:L.a + n]
+    r = ws[L.r:L.r + n]
+    fn = ws[L.fn:L.fn + n]
+    kf = ws[L.kf:L.kf + 6]
     for i in range(n):
         a[i] = 0.0
     for j in range(6):
@@ -329,16 +121,13 @@ def admm_paper(ws, tau, out):
 
 @njit(inline="always")
 def _box_constants(ws, n):
-    """The constant part of the admm_box workspace (layout in admm_box): rho, alpha, eps,
-    max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views, and
-    the offset of the state."""
-    o = 6
-    M = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    C = ws[o:o + 6 * n].reshape((n, 6))
-    o += 6 * n
-    return (ws[0], ws[1], ws[2], int(ws[3]), int(ws[4]), ws[5] != 0.0, M, C, ws[o:o + n],
-            ws[o + n:o + 2 * n], ws[o + 2 * n:o + 6 * n], o + 6 * n)
+    """The constant part of the admm_box workspace (layouts.admm_box_layout): rho, alpha, eps,
+    max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views."""
+    L = _admm_box_layout(n)
+    M = ws[L.m:L.m + n * n].reshape((n, n))
+    C = ws[L.c:L.c + 6 * n].reshape((n, 6))
+    return (ws[L.rho], ws[L.alpha], ws[L.eps], int(ws[L.max_it]), int(ws[L.check]), ws[L.polish] != 0.0,
+            M, C, ws[L.lo:L.lo + n], ws[L.hi:L.hi + n], ws[L.pthr:L.pthr + 4 * n])
 
 
 @njit(inline="always")
@@ -363,19 +152,19 @@ def admm_box(table, ws, tau, out):
         x = rho M (z - u) + C tau,  v = alpha x + (1 - alpha) z + u,  z' = clip(v),  u' = v - z'.
 
     table (3^n, 4n, 7): [f; u; -f; lambda] = map [tau; 1] per active set (polish), or (1, 1, 7)
-    when polish is off.  ws = [rho, alpha, eps, max_iterations, check_interval, polish |
-    M (n, n) | C (n, 6) | f_min | f_max | polish thresholds (4n) | z | u | scratch c, x, v, z_old]."""
+    when polish is off.  ws: layouts.admm_box_layout (constants | state z, u | scratch c, x, v,
+    z_old)."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
-    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr, o = _box_constants(ws, n)
-    z = ws[o:o + n]
-    u = ws[o + n:o + 2 * n]
-    o += 2 * n
-    c = ws[o:o + n]
-    x = ws[o + n:o + 2 * n]
-    v = ws[o + 2 * n:o + 3 * n]
-    z_old = ws[o + 3 * n:o + 4 * n]
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
+    L = _admm_box_layout(n)
+    z = ws[L.z:L.z + n]
+    u = ws[L.u:L.u + n]
+    c = ws[L.c_tau:L.c_tau + n]
+    x = ws[L.x:L.x + n]
+    v = ws[L.v:L.v + n]
+    z_old = ws[L.z_old:L.z_old + n]
     for i in range(n):
         c[i] = _dot6(C, i, tau)
     last = -1
@@ -428,34 +217,6 @@ def admm_box(table, ws, tau, out):
     for i in range(n):
         out[i] = z[i]
     return k if solved else -k
-
-
-# --------------------------------------------------------------------------- batch loops
-
-
-@njit(f"void({_M}, {_M}, {_M})", **_OPT)
-def pinv_clip_batch(M, taus, F):
-    for k in range(taus.shape[0]):
-        pinv_clip(M, taus[k], F[k])
-
-
-@njit(f"void({_M}, {_M}, {_M})", **_OPT)
-def pinv_scaled_batch(M, taus, F):
-    for k in range(taus.shape[0]):
-        pinv_scaled(M, taus[k], F[k])
-
-
-@njit(f"void({_T}, {_V}, {_M}, {_M}, {_I})", **_OPT)
-def pinv_redistributed_batch(table, ws, taus, F, its):
-    for k in range(taus.shape[0]):
-        its[k] = pinv_redistributed(table, ws, taus[k], F[k])
-
-
-@njit(f"void({_T}, {_V}, {_V}, int64, {_M}, {_M}, {_I})", **_OPT)
-def wls_batch(table, ws, ws0, state, taus, F, its):
-    for k in range(taus.shape[0]):
-        ws[state:] = ws0[state:]
-        its[k] = wls(table, ws, taus[k], F[k])
 
 
 # --------------------------------------------------------------------------- batch paper ADMM
@@ -544,17 +305,14 @@ def _lane_update(qy, gy, a, f, v, u, e, lo, hi, two_rho2, rho2):
 @njit(inline="always")
 def _admm_lanes(ws, taus, F, its, n):
     """The body of admm_paper_lanes / admm_paper_lanes8 (n = the thruster count)."""
-    rho2, tol, max_it = ws[0], ws[1], int(ws[2])
-    P = 8 * ((2 * n + 7) // 8)
-    o = 3
-    Qi = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    G = ws[o:o + n * n].reshape((n, n))
-    o += n * n
-    AE = ws[o:o + 6 * P].reshape((6, P))
-    o += 6 * P
-    lo = ws[o:o + n]
-    hi = ws[o + n:o + 2 * n]
+    L = _admm_lanes_layout(n)
+    rho2, tol, max_it = ws[L.rho2], ws[L.tol], int(ws[L.max_it])
+    P = L.p
+    Qi = ws[L.qi:L.qi + n * n].reshape((n, n))
+    G = ws[L.g:L.g + n * n].reshape((n, n))
+    AE = ws[L.ae:L.ae + 6 * P].reshape((6, P))
+    lo = ws[L.lo:L.lo + n]
+    hi = ws[L.hi:L.hi + n]
     N = taus.shape[0]
     B = _LANES * _GROUPS
     two_rho2 = 2.0 * rho2
@@ -673,8 +431,7 @@ def admm_paper_lanes(ws, taus, F, its):
     multiply-adds may be fused.  Same iterates in exact arithmetic: the answers agree with
     admm_paper to rounding and the iteration counts are equal (tests/test_allocator_kernels.py).
 
-    ws = [rho2, tol, max_iterations | Q^-1 (n, n) | G (n, n) | [A^T, E^T] (6, P) zero-padded
-    to P = 8 ceil(2n / 8) columns | f_min | f_max] (admm.ADMMAllocator._batch_ws)."""
+    ws: layouts.admm_lanes_layout (admm.ADMMAllocator._batch_ws)."""
     _admm_lanes(ws, taus, F, its, F.shape[1])
 
 
@@ -734,7 +491,7 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
     state.  ws: admm_box's workspace, of which only the constants are read (ws0 and state, the
     other batch loops' cold template, are not needed: every lane starts from z = u = 0)."""
     n = F.shape[1]
-    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr, _ = _box_constants(ws, n)
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
     beta = 1.0 - alpha
     N = taus.shape[0]
     B = _LANES * _GROUPS
@@ -846,6 +603,7 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                 row[b] = -1
                 active -= 1
                 free = True
+
 
 
 numba.config.SLP_VECTORIZE = _SLP_SAVED
