@@ -101,7 +101,9 @@ def update_baseline(results: Sequence[Path | str], baseline: Path | str,
                 diff.pairs.append(RunPair(sc, old_runs[sc].folder, new.folder))
                 diff.findings += compare_runs(old_runs[sc], new, tol, allow_scenario_change=True, notes=diff.notes)
                 added_allocators += [(sc, a) for a in new.allocators if a not in old_runs[sc].allocators]
-    written, added, replaced = [], [], []
+    written: list[Path] = []
+    added: list[str] = []
+    replaced: list[str] = []
     for sc, new in new_runs.items():
         dest = baseline / sc
         old = old_runs.get(sc)

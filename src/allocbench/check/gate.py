@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -154,21 +155,21 @@ def compare_accuracy(scenario: str, allocator: str, metric: str, b: float, n: fl
     better = direction(metric)
     limit = tol.limit(b) if math.isfinite(b) else math.inf
     worse = REGRESSION if tol.gate else WARNING
-    common = dict(scenario=scenario, allocator=allocator, metric=metric, kind="accuracy", baseline=b, new=n,
-                  limit=limit, unit=unit, gate=tol.gate)
+    finding = partial(Finding, scenario=scenario, allocator=allocator, metric=metric, kind="accuracy", baseline=b,
+                      new=n, limit=limit, unit=unit, gate=tol.gate)
     if (_nan(b) and _nan(n)) or b == n:
-        return Finding(status=OK, change=0.0 if b == n else math.nan, **common)
+        return finding(status=OK, change=0.0 if b == n else math.nan)
     if _nan(b):
-        return Finding(status=NEW, message="no baseline value", **common)
+        return finding(status=NEW, message="no baseline value")
     if _nan(n):
-        return Finding(status=worse, message="became NaN", **common)
+        return finding(status=worse, message="became NaN")
     delta = n - b                              # inf - finite is inf; inf == inf was handled above
     toward_worse = -delta if better == "higher" else delta
     if toward_worse > limit or (better == "neither" and abs(delta) > limit):
-        return Finding(status=worse, change=delta, **common)
+        return finding(status=worse, change=delta)
     if -toward_worse > limit:
-        return Finding(status=IMPROVEMENT, change=delta, **common)
-    return Finding(status=OK, change=delta, **common)
+        return finding(status=IMPROVEMENT, change=delta)
+    return finding(status=OK, change=delta)
 
 
 def compare_timing(scenario: str, allocator: str, metric: str, b: float, n: float, cal_b: float, cal_n: float,
@@ -176,24 +177,24 @@ def compare_timing(scenario: str, allocator: str, metric: str, b: float, n: floa
     """One solve-time value as a ratio to its run's calibration against the baseline's ratio."""
     rb, rn = b * 1e3 / cal_b, n * 1e3 / cal_n
     worse = REGRESSION if tol.gate else WARNING
-    common = dict(scenario=scenario, allocator=allocator, metric=metric, kind="timing", baseline=b, new=n,
-                  limit=tol.factor, unit=unit, baseline_ratio=rb, new_ratio=rn, gate=tol.gate,
-                  baseline_calibration_ns=cal_b, new_calibration_ns=cal_n)
+    finding = partial(Finding, scenario=scenario, allocator=allocator, metric=metric, kind="timing", baseline=b,
+                      new=n, limit=tol.factor, unit=unit, baseline_ratio=rb, new_ratio=rn, gate=tol.gate,
+                      baseline_calibration_ns=cal_b, new_calibration_ns=cal_n)
     if _nan(rb) and _nan(rn):
-        return Finding(status=OK, **common)
+        return finding(status=OK)
     if _nan(rb):
-        return Finding(status=NEW, message="no baseline value", **common)
+        return finding(status=NEW, message="no baseline value")
     if _nan(rn):
-        return Finding(status=worse, message="became NaN", **common)
+        return finding(status=worse, message="became NaN")
     if rb <= 0:
         change = 1.0 if rn <= 0 else math.inf
     else:
         change = rn / rb
     if change > tol.factor:
-        return Finding(status=worse, change=change, **common)
+        return finding(status=worse, change=change)
     if change < 1.0 / tol.factor:
-        return Finding(status=IMPROVEMENT, change=change, **common)
-    return Finding(status=OK, change=change, **common)
+        return finding(status=IMPROVEMENT, change=change)
+    return finding(status=OK, change=change)
 
 
 def _calibration(run: RunData) -> float:

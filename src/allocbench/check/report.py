@@ -89,9 +89,10 @@ def rich_table(findings: Sequence[Finding], title: str, style: str = "", status:
         table.add_column(col, justify="right" if right else "left", style="bold" if col == "allocator" else None,
                          overflow="fold", no_wrap=not right and col != "change")
     for f, row in zip(findings, _rows(findings, status)):
+        cells: list[str | Text] = list(row)
         if status:
-            row[-1] = Text(row[-1], style=STATUS_STYLE.get(f.status, ""))
-        table.add_row(*row)
+            cells[-1] = Text(row[-1], style=STATUS_STYLE.get(f.status, ""))
+        table.add_row(*cells)
     return table
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,8 @@ def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str,
             if scenario.name not in only:
                 continue
             allocators = {a: e for a, e in allocators.items() if a in only[scenario.name]}
+            if not allocators:
+                continue
         groups: dict[str | None, list[str]] = {}
         for name, entry in allocators.items():
             groups.setdefault(entry.get("tolerance") if isinstance(entry, dict) else None, []).append(name)
@@ -63,10 +66,10 @@ def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str,
         result = None
         for i, (tolerance, names) in enumerate(groups.items()):
             result = fly(scenario, names, out_dir, tolerance=tolerance, resume=i > 0, command=command,
-                         on_start=(lambda a, steps, s=scenario.name: on_start(s, a, steps)) if on_start else None,
-                         on_progress=(lambda a, k, n, s=scenario.name: on_progress(s, a, k, n)) if on_progress
-                         else None,
-                         on_done=(lambda o, s=scenario.name: on_done(s, o)) if on_done else None, jobs=jobs)
+                         on_start=partial(on_start, scenario.name) if on_start else None,
+                         on_progress=partial(on_progress, scenario.name) if on_progress else None,
+                         on_done=partial(on_done, scenario.name) if on_done else None, jobs=jobs)
+        assert result is not None, "every plan has at least one allocator group"
         written.append(result.folder)
     return written
 
@@ -102,6 +105,7 @@ def confirm_timing(report: CheckReport, baseline: Path | str, out_dir: Path | st
             value = run.metrics.get(f.allocator, {}).get(f.metric, math.nan)
             entry = run.allocators.get(f.allocator, {})
             cal = _allocator_calibration(entry, entry, _calibration(run), _calibration(run))[1]
+            assert isinstance(f.baseline, float), "a timing finding's baseline is a metrics.csv value"
             g = compare_timing(f.scenario, f.allocator, f.metric, f.baseline, value, f.baseline_calibration_ns, cal,
                                tol.timing[f.metric], f.unit)
             best = g if g.change < f.change else f
