@@ -105,9 +105,9 @@ Progress = Callable[[str, int, int], None]
 class _Raw:
     """What the timed loop stores, nothing more: answers, times, errors."""
 
-    results: list = field(default_factory=list)
-    time_ns: np.ndarray | None = None
-    errors: list = field(default_factory=list)
+    results: list[Any] = field(default_factory=list)          # one answer per row (None when it raised)
+    time_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))   # -1: not timed
+    errors: list[str | None] = field(default_factory=list)
 
 
 def _ignoring_errors(call: Callable[..., Any], *args: Any) -> None:
@@ -214,8 +214,8 @@ def _evaluate(problem: AllocationProblem, taus: np.ndarray, ref: np.ndarray, raw
     cost_gap = np.where(usable, opt["cost_gap_rel"], np.nan)
     wrench = np.where(usable, np.linalg.norm(F @ np.asarray(problem.K).T - taus, axis=1), np.nan)
     kkt = np.full(n, np.nan)
-    for k in np.flatnonzero(usable):
-        kkt[k] = kkt_residual(problem, taus[k], F[k])
+    for i in np.flatnonzero(usable):
+        kkt[i] = kkt_residual(problem, taus[i], F[i])
     times = raw.time_ns.astype(float)
     times[times < 0] = np.nan
     return {"time_ns": times, "status": status, "iterations": iterations, "usable": usable,

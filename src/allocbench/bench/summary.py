@@ -73,7 +73,8 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
             "failed_steps": int((~g["usable"].to_numpy(bool)).sum()),
             "time_p50_us": _quantile(timed, 50), "time_p99_us": _quantile(timed, 99),
             "time_max_us": float(timed.max()) if timed.size else float("nan"),
-            "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),
+            # the helper takes any array-like (np.asarray); its annotation says Sequence[float]
+            "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),  # type: ignore[arg-type]
             "time_shm_ratio": float("nan"),
             "cost_gap_rel_max": _nanmax(gap), "thrust_error_max_N": _nanmax(err),
             "iterations_mean": float(np.nanmean(it)) if np.any(~np.isnan(it)) else float("nan"),

@@ -33,11 +33,9 @@ from pathlib import Path
 from typing import Any
 
 from ..results import ResultsError
-from ..sim.metrics import UNITS
+from ..sim.metrics import UNITS, direction
 from .runs import RunData, load_runs
 from .tolerances import AccuracyTolerance, TimingTolerance, Tolerances, is_timing, load_tolerances
-
-from ..sim.metrics import direction
 
 __all__ = ["IMPROVEMENT", "MISSING", "NEW", "OK", "REGRESSION", "WARNING", "CheckReport", "Finding", "RunPair",
            "check", "compare_accuracy", "compare_runs", "compare_timing"]
