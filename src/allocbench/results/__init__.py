@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Callable
 
 import pandas as pd
@@ -32,6 +33,7 @@ from .. import __version__
 from ..sim.metrics import UNITS
 from ..model.scenario import ScenarioError
 
+fcntl: ModuleType | None
 try:
     import fcntl
 except ImportError:                 # Windows: no folder lock
@@ -111,7 +113,7 @@ def file_stem(allocator: str) -> str:
     return allocator.replace(":", "__")
 
 
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
     """Write via a temporary file in the same folder, then rename over `path`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
