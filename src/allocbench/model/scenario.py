@@ -286,6 +286,9 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
     t.finish()
     if len(t.problems) > n_before or not t.ok:
         return None
+    # Table.array returns None only after recording a problem (inertia is required, the rest have defaults)
+    assert inertia is not None and r_g is not None and r_b is not None
+    assert added is not None and lin is not None and quad is not None
     if volume is not None:
         buoyancy = env.water_density * env.gravity * volume
     return Vehicle(name=name, mass=float(mass), inertia=inertia, center_of_gravity=r_g,
@@ -333,7 +336,8 @@ def _read_thrusters(t: Table) -> Thrusters | None:
             u.error(None, f"max_thrust ({hi:g}) must exceed min_thrust ({lo:g})")
         tc = u.number("time_constant", lag, nonnegative=True)
         u.finish()
-        if all(v is not None for v in (name, pos, d, lo, hi, tc)):
+        if name is not None and pos is not None and d is not None and lo is not None and hi is not None \
+                and tc is not None:
             units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc)))
     t.finish()
     if len(t.problems) > n_before:
@@ -559,6 +563,9 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     top.finish()
     if problems:
         raise ScenarioError(without_echoes(problems, data, REQUIRED_SECTIONS), source)
+    # every reader returns None only after recording a problem
+    assert name is not None and vehicle is not None and thrusters is not None and trajectory is not None
+    assert controller is not None and allocation is not None and simulation is not None
     notices += position_notices(vehicle, thrusters, env)
     sc = Scenario(name=name, description=description, environment=env, current=current,
                   vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,
