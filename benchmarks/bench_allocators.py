@@ -45,9 +45,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml"
 
 PER_CALL = ("pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box")
-TARGET = {"admm": 0.5}                     # others: 1.0
+TARGET = {"admm": 0.5}  # others: 1.0
 BATCH = ("pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box")
-BATCH_TARGET = ("pinv", "pinv-scaled", "pinv-redistributed", "admm")   # "batch ADMM / pseudoinverse"
+BATCH_TARGET = ("pinv", "pinv-scaled", "pinv-redistributed", "admm")  # "batch ADMM / pseudoinverse"
 
 
 def load_problem():
@@ -69,8 +69,14 @@ class BareDaqp:
         self._q_of_tau = -np.array(problem.K.T)
         self._model = daqp.Model()
         n = problem.n
-        self._model.setup(P, np.zeros(n), np.zeros((0, n)), np.array(problem.f_max),
-                          np.array(problem.f_min), np.zeros(n, dtype=np.intc))
+        self._model.setup(
+            P,
+            np.zeros(n),
+            np.zeros((0, n)),
+            np.array(problem.f_max),
+            np.array(problem.f_min),
+            np.zeros(n, dtype=np.intc),
+        )
         self.solve_fn = self._make()
 
     def _make(self):
@@ -80,6 +86,7 @@ class BareDaqp:
         def call(tau):
             update(f=Q @ tau)
             return solve()
+
         return call
 
     def reset(self):
@@ -116,13 +123,13 @@ def per_call(problem, steps, repeats):
         built[name] = make_allocator(name, problem)
     entries = [(name, a.solve, a.reset) for name, a in built.items()]
     entries.append((bare.name, bare.solve_fn, bare.reset))
-    for _, fn, reset in entries:                        # warm-up, untimed
+    for _, fn, reset in entries:  # warm-up, untimed
         reset()
         for t in rows[:20]:
             fn(t)
     med = {name: [] for name, _, _ in entries}
     for r in range(repeats):
-        order = entries[r % len(entries):] + entries[:r % len(entries)]
+        order = entries[r % len(entries) :] + entries[: r % len(entries)]
         for name, fn, reset in order:
             reset()
             med[name].append(float(np.median(_time_calls(fn, rows))) / 1e3)
@@ -132,20 +139,25 @@ def per_call(problem, steps, repeats):
         a.reset()
         its = [a.solve(t).iterations for t in rows]
         iters[name] = None if its[0] is None else float(np.mean(its))
-    print(f"\n(1) per call, smooth sequence of {steps} steps, median of {repeats} interleaved repetitions "
-          f"(per-call median within each)")
-    print(f"{'allocator':22s} {'median µs':>10s} {'/daqp':>7s} {'/bare':>7s} {'target':>7s} "
-          f"{'mean it':>8s}  ok vs daqp / vs bare")
+    print(
+        f"\n(1) per call, smooth sequence of {steps} steps, median of {repeats} interleaved repetitions "
+        f"(per-call median within each)"
+    )
+    print(
+        f"{'allocator':22s} {'median µs':>10s} {'/daqp':>7s} {'/bare':>7s} {'target':>7s} "
+        f"{'mean it':>8s}  ok vs daqp / vs bare"
+    )
     for name, _, _ in entries:
         m = statistics.median(med[name])
         r1 = statistics.median(x / y for x, y in zip(med[name], med["daqp"]))
         r2 = statistics.median(x / y for x, y in zip(med[name], med[bare.name]))
         target = TARGET.get(name, 1.0) if name in PER_CALL else None
         it = iters.get(name)
-        ok = "" if target is None else \
-            f"{'yes' if r1 <= target else 'NO'} / {'yes' if r2 <= target else 'NO'}"
-        print(f"{name:22s} {m:10.2f} {r1:7.2f} {r2:7.2f} "
-              f"{'' if target is None else f'{target:.2f}':>7s} {'' if it is None else f'{it:.2f}':>8s}  {ok}")
+        ok = "" if target is None else f"{'yes' if r1 <= target else 'NO'} / {'yes' if r2 <= target else 'NO'}"
+        print(
+            f"{name:22s} {m:10.2f} {r1:7.2f} {r2:7.2f} "
+            f"{'' if target is None else f'{target:.2f}':>7s} {'' if it is None else f'{it:.2f}':>8s}  {ok}"
+        )
     return {name: statistics.median(v) for name, v in med.items()}
 
 
@@ -156,23 +168,27 @@ def batch(problem, samples, repeats):
     taus, _ = sample_demands(problem, samples, outside_share=0.2, seed=1)
     taus = np.ascontiguousarray(taus)
     rows = [np.array(t) for t in taus]
-    print(f"\n(4) batch over {samples} independent demands (20 % unattainable): cold per-call solve() "
-          f"vs solve_batch (1 and 2 threads); median of {repeats} interleaved repetitions")
-    print(f"{'allocator':22s} {'call µs mean':>11s} {'batch µs/QP':>11s} {'x (1 thr)':>9s} "
-          f"{'x (2 thr)':>9s} {'mean it':>7s} {'max |diff|':>10s}  ok (>= 10x, 1 thread)")
+    print(
+        f"\n(4) batch over {samples} independent demands (20 % unattainable): cold per-call solve() "
+        f"vs solve_batch (1 and 2 threads); median of {repeats} interleaved repetitions"
+    )
+    print(
+        f"{'allocator':22s} {'call µs mean':>11s} {'batch µs/QP':>11s} {'x (1 thr)':>9s} "
+        f"{'x (2 thr)':>9s} {'mean it':>7s} {'max |diff|':>10s}  ok (>= 10x, 1 thread)"
+    )
     for name in BATCH:
         a = make_allocator(name, problem)
         if not hasattr(a, "solve_batch"):
             print(f"{name:22s} (no solve_batch)")
             continue
-        a.solve_batch(taus[:10])                        # warm-up, untimed
+        a.solve_batch(taus[:10])  # warm-up, untimed
         m = min(samples, 2000)
         ref = np.array([(a.reset(), a.solve(t))[1].thrust for t in rows[:m]])
         F, its, status = a.solve_batch(taus)
         diff = float(np.abs(F[:m] - ref).max())
         pc, b1, b2 = [], [], []
         for _ in range(repeats):
-            pc.append(float(np.mean(_time_calls(a.solve, rows, a.reset))) / 1e3)   # throughput: mean
+            pc.append(float(np.mean(_time_calls(a.solve, rows, a.reset))) / 1e3)  # throughput: mean
             for threads, out in ((1, b1), (2, b2)):
                 gc.collect()
                 gc.disable()
@@ -183,23 +199,30 @@ def batch(problem, samples, repeats):
         r1 = statistics.median(x / y for x, y in zip(pc, b1))
         r2 = statistics.median(x / y for x, y in zip(pc, b2))
         it = "" if its[0] < 0 else f"{its.mean():.2f}"
-        print(f"{name:22s} {statistics.median(pc):11.2f} {statistics.median(b1):11.3f} {r1:9.1f} "
-              f"{r2:9.1f} {it:>7s} {diff:10.1e}  {'yes' if r1 >= 10 else 'NO'}"
-              f"{'' if name in BATCH_TARGET else ' (beyond the target)'}")
+        print(
+            f"{name:22s} {statistics.median(pc):11.2f} {statistics.median(b1):11.3f} {r1:9.1f} "
+            f"{r2:9.1f} {it:>7s} {diff:10.1e}  {'yes' if r1 >= 10 else 'NO'}"
+            f"{'' if name in BATCH_TARGET else ' (beyond the target)'}"
+        )
 
 
 def reference_cost(problem, steps, samples, repeats):
-    from allocbench.allocators import exact as reference, make_allocator
+    from allocbench.allocators import exact as reference
+    from allocbench.allocators import make_allocator
     from allocbench.bench import sample_demands, smooth_sequence
 
     smooth = smooth_sequence(problem, steps, seed=0)
     rand, _ = sample_demands(problem, samples, outside_share=0.2, seed=1)
     stepwise = getattr(reference, "_exact_solutions_stepwise", None)
     batched = stepwise is not None
-    print(f"\n(5) exact reference, µs per step, median of {repeats} interleaved repetitions; 'cold' = "
-          f"operator cache cleared first (a fresh process), 'warm' = second run of the same problem")
-    print(f"{'demands':26s} {'stepwise':>9s} {'cold':>8s} {'warm':>8s} {'x cold':>7s} {'x warm':>7s} "
-          f"{'max |diff| N':>12s} {'max kkt':>8s}")
+    print(
+        f"\n(5) exact reference, µs per step, median of {repeats} interleaved repetitions; 'cold' = "
+        f"operator cache cleared first (a fresh process), 'warm' = second run of the same problem"
+    )
+    print(
+        f"{'demands':26s} {'stepwise':>9s} {'cold':>8s} {'warm':>8s} {'x cold':>7s} {'x warm':>7s} "
+        f"{'max |diff| N':>12s} {'max kkt':>8s}"
+    )
     guesses = {}
     for name in ("pinv", "admm", "wls"):
         a = make_allocator(name, problem)
@@ -228,8 +251,10 @@ def reference_cost(problem, steps, samples, repeats):
         kkt = float(reference.kkt_residuals(problem, taus, F_new).max())
         x1 = statistics.median(x / y for x, y in zip(old, cold))
         x2 = statistics.median(x / y for x, y in zip(old, warm))
-        print(f"{label:26s} {statistics.median(old):9.1f} {statistics.median(cold):8.2f} "
-              f"{statistics.median(warm):8.2f} {x1:7.1f} {x2:7.1f} {diff:12.1e} {kkt:8.1e}")
+        print(
+            f"{label:26s} {statistics.median(old):9.1f} {statistics.median(cold):8.2f} "
+            f"{statistics.median(warm):8.2f} {x1:7.1f} {x2:7.1f} {diff:12.1e} {kkt:8.1e}"
+        )
 
 
 def profile(problem, name, steps):
@@ -241,6 +266,7 @@ def profile(problem, name, steps):
     pr = cProfile.Profile()
     if a is None:
         from allocbench.allocators.exact import exact_solutions
+
         taus = np.array(rows)
         pr.enable()
         exact_solutions(problem, taus)

@@ -42,12 +42,14 @@ def _wall(cmd: list[str]) -> float:
 
 
 def bench_help(repeats: int) -> float:
-    _wall(_cli() + ["--help"])                         # warm the OS file cache, untimed
+    _wall(_cli() + ["--help"])  # warm the OS file cache, untimed
     runs = [_wall(_cli() + ["--help"]) for _ in range(repeats)]
     median = statistics.median(runs)
-    print(f"(a) allocbench --help: median {median:.3f} s of {repeats} "
-          f"(runs: {', '.join(f'{r:.3f}' for r in runs)}); target < {HELP_TARGET_S:g} s: "
-          f"{'met' if median < HELP_TARGET_S else 'NOT met'}")
+    print(
+        f"(a) allocbench --help: median {median:.3f} s of {repeats} "
+        f"(runs: {', '.join(f'{r:.3f}' for r in runs)}); target < {HELP_TARGET_S:g} s: "
+        f"{'met' if median < HELP_TARGET_S else 'NOT met'}"
+    )
     return median
 
 
@@ -59,15 +61,20 @@ def bench_run(scenario: Path, jobs: int | None) -> float:
             cmd += ["--jobs", str(jobs)]
         wall = _wall(cmd)
         manifest = json.loads(next(out.glob("*/manifest.json")).read_text())
-        flights = {name: entry.get("worker", {}).get("wall_s", float("nan"))
-                   for name, entry in manifest["allocators"].items()}
-        print(f"(b) {' '.join(cmd[1:3])} ... : {wall:.1f} s wall, {len(flights)} allocators, "
-              f"{manifest.get('jobs', 1)} at once; target < {RUN_TARGET_S:g} s: "
-              f"{'met' if wall < RUN_TARGET_S else 'NOT met'}")
+        flights = {
+            name: entry.get("worker", {}).get("wall_s", float("nan")) for name, entry in manifest["allocators"].items()
+        }
+        print(
+            f"(b) {' '.join(cmd[1:3])} ... : {wall:.1f} s wall, {len(flights)} allocators, "
+            f"{manifest.get('jobs', 1)} at once; target < {RUN_TARGET_S:g} s: "
+            f"{'met' if wall < RUN_TARGET_S else 'NOT met'}"
+        )
         total = sum(v for v in flights.values() if v == v)
         slowest = sorted(flights.items(), key=lambda kv: -kv[1])[:5]
-        print(f"    flights: {total:.1f} s summed over the workers; slowest: "
-              + ", ".join(f"{name} {secs:.1f} s" for name, secs in slowest))
+        print(
+            f"    flights: {total:.1f} s summed over the workers; slowest: "
+            + ", ".join(f"{name} {secs:.1f} s" for name, secs in slowest)
+        )
         return wall
     finally:
         shutil.rmtree(out, ignore_errors=True)

@@ -135,8 +135,13 @@ class NumpyLoop:
         down = R[2]
         f_g, f_b = self.W * down, -self.B * down
         g = -np.concatenate((f_g + f_b, _cross(self.rg, f_g) + _cross(self.rb, f_b)))
-        return (self.coriolis_times(self.M_RB_sym, nu) + self.M_A @ nu_r_dot
-                + self.coriolis_times(self.M_A_sym, nu_r) + (self.lin + self.quad * np.abs(nu_r)) * nu_r + g)
+        return (
+            self.coriolis_times(self.M_RB_sym, nu)
+            + self.M_A @ nu_r_dot
+            + self.coriolis_times(self.M_A_sym, nu_r)
+            + (self.lin + self.quad * np.abs(nu_r)) * nu_r
+            + g
+        )
 
     def relative(self, R, nu):
         v_c = R.T @ self.U_c
@@ -149,10 +154,13 @@ class NumpyLoop:
     @staticmethod
     def rot_quat(q):
         e0, e1, e2, e3 = (q / math.sqrt(q @ q)).tolist()
-        return np.array([
-            [1 - 2 * (e2 * e2 + e3 * e3), 2 * (e1 * e2 - e3 * e0), 2 * (e1 * e3 + e2 * e0)],
-            [2 * (e1 * e2 + e3 * e0), 1 - 2 * (e1 * e1 + e3 * e3), 2 * (e2 * e3 - e1 * e0)],
-            [2 * (e1 * e3 - e2 * e0), 2 * (e2 * e3 + e1 * e0), 1 - 2 * (e1 * e1 + e2 * e2)]])
+        return np.array(
+            [
+                [1 - 2 * (e2 * e2 + e3 * e3), 2 * (e1 * e2 - e3 * e0), 2 * (e1 * e3 + e2 * e0)],
+                [2 * (e1 * e2 + e3 * e0), 1 - 2 * (e1 * e1 + e3 * e3), 2 * (e2 * e3 - e1 * e0)],
+                [2 * (e1 * e3 - e2 * e0), 2 * (e2 * e3 + e1 * e0), 1 - 2 * (e1 * e1 + e2 * e2)],
+            ]
+        )
 
     def derivative(self, x, tau):
         q, nu = x[3:7], x[7:]
@@ -161,8 +169,14 @@ class NumpyLoop:
         nu_dot = self.M_inv @ (tau - self.bias(R, nu, nu_r, nu_r_dot))
         e0, e1, e2, e3 = q.tolist()
         p, qq, r = nu[3:].tolist()
-        q_dot = 0.5 * np.array([-e1 * p - e2 * qq - e3 * r, e0 * p + e2 * r - e3 * qq,
-                                e0 * qq + e3 * p - e1 * r, e0 * r + e1 * qq - e2 * p])
+        q_dot = 0.5 * np.array(
+            [
+                -e1 * p - e2 * qq - e3 * r,
+                e0 * p + e2 * r - e3 * qq,
+                e0 * qq + e3 * p - e1 * r,
+                e0 * r + e1 * qq - e2 * p,
+            ]
+        )
         return np.concatenate((R @ nu[:3], q_dot, nu_dot))
 
     def rk4(self, x, tau):
@@ -179,17 +193,29 @@ class NumpyLoop:
     @staticmethod
     def euler(x):
         R = NumpyLoop.rot_quat(x[3:7])
-        return np.array([x[0], x[1], x[2], math.atan2(R[2, 1], R[2, 2]),
-                         -math.asin(min(1.0, max(-1.0, R[2, 0]))), math.atan2(R[1, 0], R[0, 0])])
+        return np.array(
+            [
+                x[0],
+                x[1],
+                x[2],
+                math.atan2(R[2, 1], R[2, 2]),
+                -math.asin(min(1.0, max(-1.0, R[2, 0]))),
+                math.atan2(R[1, 0], R[0, 0]),
+            ]
+        )
 
     # -- controller: PD + feed-forward through the Fossen inverse dynamics
     def control(self, eta, nu, eta_d, d, dd):
         phi, theta, psi = eta[3:].tolist()
         cphi, sphi, cth, sth = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
         cpsi, spsi, tth = math.cos(psi), math.sin(psi), math.tan(theta)
-        R = np.array([[cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth],
-                      [spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi],
-                      [-sth, cth * sphi, cth * cphi]])
+        R = np.array(
+            [
+                [cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth],
+                [spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi],
+                [-sth, cth * sphi, cth * cphi],
+            ]
+        )
         T = np.array([[1.0, sphi * tth, cphi * tth], [0.0, cphi, -sphi], [0.0, sphi / cth, cphi / cth]])
         J = np.zeros((6, 6))
         J[:3, :3], J[3:, 3:] = R, T
@@ -202,9 +228,13 @@ class NumpyLoop:
         rates = T @ w
         pd, td = rates[0], rates[1]
         sec2 = 1.0 / (cth * cth)
-        T_dot = np.array([[0.0, cphi * tth * pd + sphi * sec2 * td, -sphi * tth * pd + cphi * sec2 * td],
-                          [0.0, -sphi * pd, -cphi * pd],
-                          [0.0, cphi / cth * pd + sphi * tth / cth * td, -sphi / cth * pd + cphi * tth / cth * td]])
+        T_dot = np.array(
+            [
+                [0.0, cphi * tth * pd + sphi * sec2 * td, -sphi * tth * pd + cphi * sec2 * td],
+                [0.0, -sphi * pd, -cphi * pd],
+                [0.0, cphi / cth * pd + sphi * tth / cth * td, -sphi / cth * pd + cphi * tth / cth * td],
+            ]
+        )
         jdot_nu = np.concatenate((R @ _cross(w, nu[:3]), T_dot @ w))
         nu_dot = np.linalg.solve(J, acc - jdot_nu)
         nu_r, nu_r_dot = self.relative(R, nu)
@@ -219,10 +249,20 @@ class NumpyLoop:
         f_log, fa_log = np.zeros((steps, len(self.f_min))), np.zeros((steps, len(self.f_min)))
         eta0, _, _ = self.reference(0.0)
         hc = 0.5 * eta0[3:]
-        cx, sx, cy, sy, cz, sz = (math.cos(hc[0]), math.sin(hc[0]), math.cos(hc[1]), math.sin(hc[1]),
-                                  math.cos(hc[2]), math.sin(hc[2]))
-        quat = [cx * cy * cz + sx * sy * sz, sx * cy * cz - cx * sy * sz, cx * sy * cz + sx * cy * sz,
-                cx * cy * sz - sx * sy * cz]
+        cx, sx, cy, sy, cz, sz = (
+            math.cos(hc[0]),
+            math.sin(hc[0]),
+            math.cos(hc[1]),
+            math.sin(hc[1]),
+            math.cos(hc[2]),
+            math.sin(hc[2]),
+        )
+        quat = [
+            cx * cy * cz + sx * sy * sz,
+            sx * cy * cz - cx * sy * sz,
+            cx * sy * cz + sx * cy * sz,
+            cx * cy * sz - sx * sy * cz,
+        ]
         x = np.concatenate((eta0[:3], quat, np.zeros(6)))
         f_act = np.zeros(len(self.f_min))
         self.integral[:] = 0.0
@@ -238,8 +278,7 @@ class NumpyLoop:
                 f = np.clip(self.K_pinv @ tau, self.f_min, self.f_max)
                 f_act = f_act + self.blend * (f - f_act)
                 tau_act = self.K @ f_act
-                eta_log[k], nu_log[k], tau_log[k], act_log[k], f_log[k], fa_log[k] = (eta, nu, tau, tau_act,
-                                                                                     f, f_act)
+                eta_log[k], nu_log[k], tau_log[k], act_log[k], f_log[k], fa_log[k] = (eta, nu, tau, tau_act, f, f_act)
                 x = self.rk4(x, tau_act)
                 if not np.isfinite(x).all():
                     raise FloatingPointError(f"numpy loop diverged at t = {t}")
@@ -289,24 +328,35 @@ def components(sc) -> None:
     ctrl = ComputedTorque.from_scenario(sc)
     dt, sub = sc.simulation.dt, sc.simulation.substeps
     rows = [
-        ("ComputedTorque.wrench", lambda: ctrl.wrench_reference(eta, nu, eta_d, d, dd),
-         lambda: ctrl.wrench(eta, nu, eta_d, d, dd)),
-        ("  of which dh.body_wrench", lambda: dh.body_wrench_reference(veh, eta, nu, dd, U_c),
-         lambda: dh.body_wrench(veh, eta, nu, dd, U_c)),
-        ("plant.rk4_step", lambda: plant.rk4_step_reference(veh, x, tau, U_c, dt, sub),
-         lambda: plant.rk4_step(veh, x, tau, U_c, dt, sub)),
+        (
+            "ComputedTorque.wrench",
+            lambda: ctrl.wrench_reference(eta, nu, eta_d, d, dd),
+            lambda: ctrl.wrench(eta, nu, eta_d, d, dd),
+        ),
+        (
+            "  of which dh.body_wrench",
+            lambda: dh.body_wrench_reference(veh, eta, nu, dd, U_c),
+            lambda: dh.body_wrench(veh, eta, nu, dd, U_c),
+        ),
+        (
+            "plant.rk4_step",
+            lambda: plant.rk4_step_reference(veh, x, tau, U_c, dt, sub),
+            lambda: plant.rk4_step(veh, x, tau, U_c, dt, sub),
+        ),
         ("plant.eta_from_state", lambda: plant.eta_from_state_reference(x), lambda: plant.eta_from_state(x)),
     ]
-    print(f"\nper call, best of 7 (us)           numpy ref   compiled   speed-up")
+    print("\nper call, best of 7 (us)           numpy ref   compiled   speed-up")
     total_ref = total_fast = 0.0
     for name, ref, fast in rows:
         r, f = _per_call(ref, 300), _per_call(fast, 5000)
         if not name.startswith(" "):
-            n = 2 if "eta_from_state" in name else 1      # simulate calls eta_from_state twice per step
+            n = 2 if "eta_from_state" in name else 1  # simulate calls eta_from_state twice per step
             total_ref, total_fast = total_ref + n * r, total_fast + n * f
         print(f"  {name:30s} {r:10.1f} {f:10.2f} {r / f:9.0f}x")
-    print(f"  {'dynamics per control step':30s} {total_ref:10.1f} {total_fast:10.2f} {total_ref / total_fast:9.0f}x"
-          "   (wrench + rk4_step + 2 eta_from_state)")
+    print(
+        f"  {'dynamics per control step':30s} {total_ref:10.1f} {total_fast:10.2f} {total_ref / total_fast:9.0f}x"
+        "   (wrench + rk4_step + 2 eta_from_state)"
+    )
 
 
 def profile(sc, alloc: str, top: int = 25) -> None:
@@ -337,24 +387,27 @@ def main(argv=None) -> int:
 
     from allocbench.dynamics import warm_up
 
-    print(f"scenario {args.scenario.name}: {steps} control steps, dt = {sc.simulation.dt} s, "
-          f"substeps = {sc.simulation.substeps}, allocator {alloc!r}")
+    print(
+        f"scenario {args.scenario.name}: {steps} control steps, dt = {sc.simulation.dt} s, "
+        f"substeps = {sc.simulation.substeps}, allocator {alloc!r}"
+    )
     print(f"warm_up(): {warm_up():.2f} s (numba compile on the first run ever, cache load after)")
     # untimed warm-up of both loops (imports, allocator build, caches)
     _, eta_np = time_numpy(sc)
     _, run = time_simulate(sc, alloc)
     eta_ab = run.timeseries[[f"eta.{c}" for c in ("x", "y", "z", "phi", "theta", "psi")]].to_numpy()
     n = min(len(eta_np), len(eta_ab))
-    print(f"same physics check: max |eta_numpy - eta_simulate| = {np.abs(eta_np[:n] - eta_ab[:n]).max():.2e} "
-          f"over {n} steps (run status: {run.status})")
+    print(
+        f"same physics check: max |eta_numpy - eta_simulate| = {np.abs(eta_np[:n] - eta_ab[:n]).max():.2e} "
+        f"over {n} steps (run status: {run.status})"
+    )
 
     t_np, t_ab = [], []
     for _ in range(max(3, args.repeats)):
         t_np.append(time_numpy(sc)[0])
         t_ab.append(time_simulate(sc, alloc)[0])
     m_np, m_ab = statistics.median(t_np), statistics.median(t_ab)
-    print("\nper control step (total wall / steps), median of "
-          f"{len(t_np)} interleaved runs:")
+    print(f"\nper control step (total wall / steps), median of {len(t_np)} interleaved runs:")
     print(f"  (a) plain-numpy loop        {m_np * 1e6:8.1f} us   runs: {', '.join(f'{t * 1e6:.0f}' for t in t_np)}")
     print(f"  (b) ab.simulate({alloc!r}) {m_ab * 1e6:8.1f} us   runs: {', '.join(f'{t * 1e6:.0f}' for t in t_ab)}")
     print(f"  (c) ratio (a) / (b)         {m_np / m_ab:8.2f}x")

@@ -22,8 +22,11 @@ def dump_toml(data: dict) -> str:
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
         if isinstance(v, float):
-            return repr(v) if v == v and v not in (float("inf"), float("-inf")) else (
-                "nan" if v != v else ("inf" if v > 0 else "-inf"))
+            return (
+                repr(v)
+                if v == v and v not in (float("inf"), float("-inf"))
+                else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+            )
         if isinstance(v, list):
             return "[" + ", ".join(value(x) for x in v) + "]"
         if isinstance(v, dict):
@@ -33,8 +36,11 @@ def dump_toml(data: dict) -> str:
     lines: list[str] = []
 
     def table(d: dict, prefix: str):
-        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)
-                   and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v))}
+        scalars = {
+            k: v
+            for k, v in d.items()
+            if not isinstance(v, dict) and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v))
+        }
         for k, v in scalars.items():
             lines.append(f'"{k}" = {value(v)}')
         for k, v in d.items():

@@ -111,5 +111,5 @@ class BadInit(_Base):
     def __init__(self, problem, tolerance="default"):
         raise RuntimeError("bad plug-in: no solver licence")
 
-    def solve(self, tau):          # pragma: no cover
+    def solve(self, tau):  # pragma: no cover
         raise AssertionError

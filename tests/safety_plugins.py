@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from plugins import _Base
-
 from allocbench.allocators.base import Allocation
+from plugins import _Base
 
 
 class Warn(_Base):

@@ -1,11 +1,12 @@
-"""Compiled allocator kernels (allocators/compiled_tables.py, compiled_admm.py) against their numpy references, batch mode,
-the fast Allocation constructor and the batched exact reference.
+"""Compiled allocator kernels (allocators/compiled_tables.py, compiled_admm.py) against their numpy
+references, batch mode, the fast Allocation constructor and the batched exact reference.
 
 - compiled == reference: for every classic allocator, an instance built with the kernels and one
   built with ``ALLOCBENCH_JIT=0`` (the readable numpy ``_solve_numpy``) are fed the same
   demands in the same order (warm starts carried); thrust agrees to 1e-12 (relative to the
   thrust range, or for ``admm`` to the multipliers when they are larger), iteration counts and
-  statuses are equal, and the ADMM state (f, s, lambda, mu) to 1e-9 of its magnitude (lambda integrates rounding over up to 2000 iterations per step).
+  statuses are equal, and the ADMM state (f, s, lambda, mu) to 1e-9 of its magnitude (lambda
+  integrates rounding over up to 2000 iterations per step).
 - solve_batch: row k is bit-identical to ``reset(); solve(taus[k])`` (for ``admm``, whose batch
   kernel rearranges the iteration, equal to the same tolerance as above with the same iteration
   counts) and does not touch the warm state.
@@ -26,10 +27,15 @@ import pytest
 from allocbench.allocators import AllocationProblem, make_allocator
 from allocbench.allocators._common import compiled_kernels
 from allocbench.allocators.base import Allocation, new_allocation
-from allocbench.allocators.exact import (KKT_ACCEPT, _exact_solutions_stepwise, kkt_residual,
-                                             kkt_residuals, optimality, exact_solutions)
-from test_allocators_classic import (bluerov2, inside_taus, outside_taus, random_geometry,
-                                     smooth_taus)
+from allocbench.allocators.exact import (
+    KKT_ACCEPT,
+    _exact_solutions_stepwise,
+    exact_solutions,
+    kkt_residual,
+    kkt_residuals,
+    optimality,
+)
+from test_allocators_classic import bluerov2, inside_taus, outside_taus, random_geometry, smooth_taus
 
 pytestmark = pytest.mark.skipif(compiled_kernels() is None, reason="numba kernels unavailable")
 
@@ -49,18 +55,32 @@ def random8() -> AllocationProblem:
 GEOMETRIES = {"bluerov2": bluerov2, "random8": random8}
 
 CASES = [
-    ("pinv", {}), ("pinv-scaled", {}), ("pinv-redistributed", {}),
-    ("wls", {}), ("wls", {"warm_start": False}), ("wls", {"max_iterations": 2}),
-    ("admm", {}), ("admm", {"tolerance": "mid"}), ("admm", {"warm_start": False}),
+    ("pinv", {}),
+    ("pinv-scaled", {}),
+    ("pinv-redistributed", {}),
+    ("wls", {}),
+    ("wls", {"warm_start": False}),
+    ("wls", {"max_iterations": 2}),
+    ("admm", {}),
+    ("admm", {"tolerance": "mid"}),
+    ("admm", {"warm_start": False}),
     ("admm", {"rho1": 10.0, "rho2": 2.0}),
-    ("admm-box", {}), ("admm-box", {"tolerance": "high"}), ("admm-box", {"warm_start": False}),
+    ("admm-box", {}),
+    ("admm-box", {"tolerance": "high"}),
+    ("admm-box", {"warm_start": False}),
     ("admm-box", {"polish": False, "tolerance": "low"}),
 ]
 
 
 def demands(p: AllocationProblem, count: int = 30) -> np.ndarray:
-    return np.vstack([smooth_taus(p, steps=count, amplitude=1.0), inside_taus(p, count, 1),
-                      outside_taus(p, count // 2, 2), np.zeros((1, 6))])
+    return np.vstack(
+        [
+            smooth_taus(p, steps=count, amplitude=1.0),
+            inside_taus(p, count, 1),
+            outside_taus(p, count // 2, 2),
+            np.zeros((1, 6)),
+        ]
+    )
 
 
 def pair(monkeypatch, name: str, p: AllocationProblem, options: dict):
@@ -93,17 +113,15 @@ def test_compiled_equals_reference(monkeypatch, geometry, name, options):
         assert isinstance(a, Allocation) and a.thrust.shape == (p.n,)
         np.testing.assert_allclose(a.thrust, b.thrust, rtol=0, atol=thrust_atol(p, name, reference))
         assert (a.iterations, a.status) == (b.iterations, b.status)
-        if name == "admm":      # the multipliers integrate rounding over thousands of iterations
+        if name == "admm":  # the multipliers integrate rounding over thousands of iterations
             for x, y in zip(compiled.state(), reference.state()):
                 np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * (1 + np.abs(y).max()))
     compiled.reset()
     reference.reset()
-    np.testing.assert_allclose(compiled.solve(taus[3]).thrust, reference.solve(taus[3]).thrust,
-                               rtol=0, atol=atol)
+    np.testing.assert_allclose(compiled.solve(taus[3]).thrust, reference.solve(taus[3]).thrust, rtol=0, atol=atol)
 
 
-@pytest.mark.parametrize("name", ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm",
-                                  "admm-box"])
+@pytest.mark.parametrize("name", ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box"])
 def test_tau_types_are_converted_not_recompiled(name):
     p = bluerov2()
     tau = outside_taus(p, 1, 3)[0]
@@ -135,8 +153,7 @@ def test_mirrored_options_reach_the_kernel():
 
 
 @pytest.mark.parametrize("geometry", ["bluerov2", "random8", "random6x10"])
-@pytest.mark.parametrize("name", ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm",
-                                  "admm-box"])
+@pytest.mark.parametrize("name", ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box"])
 def test_solve_batch_is_cold_per_call_and_leaves_state(geometry, name):
     p = {"random6x10": random_geometry, **GEOMETRIES}[geometry]()
     taus = demands(p, 12)
@@ -156,15 +173,15 @@ def test_solve_batch_is_cold_per_call_and_leaves_state(geometry, name):
     for k, tau in enumerate(taus):
         cold.reset()
         r = cold.solve(tau)
-        if name == "admm":          # admm_paper_lanes: the same iteration rearranged (rounding)
+        if name == "admm":  # admm_paper_lanes: the same iteration rearranged (rounding)
             np.testing.assert_allclose(F[k], r.thrust, rtol=0, atol=thrust_atol(p, name, cold))
-        else:                       # the batch loop calls the same per-call kernel: exact
+        else:  # the batch loop calls the same per-call kernel: exact
             np.testing.assert_array_equal(F[k], r.thrust)
         assert its[k] == (-1 if r.iterations is None else r.iterations)
         assert status[k] == r.status
-    for tau in taus[:5]:                                 # the warm state was not touched
+    for tau in taus[:5]:  # the warm state was not touched
         np.testing.assert_array_equal(a.solve(tau).thrust, twin.solve(tau).thrust)
-    F1, _, _ = a.solve_batch(taus[0])                   # one demand -> one row
+    F1, _, _ = a.solve_batch(taus[0])  # one demand -> one row
     assert F1.shape == (1, p.n)
     with pytest.raises(ValueError):
         a.solve_batch(np.zeros((3, 5)))
@@ -220,14 +237,20 @@ def test_lane_admm_edge_cases_match_the_per_call_kernel():
         assert (its[0], status[0]) == (1, "solved") and np.all(F[0] == 0.0)
         assert np.isnan(F[1]).all() and status[1] == "max_iterations"
     with pytest.raises(ValueError, match="needs 8 thrusters"):
-        compiled_kernels().admm_paper_lanes8(a._batch_ws, np.zeros((2, 6)), np.empty((2, 7)),
-                                             np.empty(2, np.int64))
+        compiled_kernels().admm_paper_lanes8(a._batch_ws, np.zeros((2, 6)), np.empty((2, 7)), np.empty(2, np.int64))
 
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
-@pytest.mark.parametrize("options, changes", [
-    ({}, {}), ({"polish": False, "tolerance": "low"}, {}), ({"check_interval": 1}, {}),
-    ({"tolerance": "high"}, {"max_iterations": 3}), ({}, {"polish": False, "check_interval": 7})])
+@pytest.mark.parametrize(
+    "options, changes",
+    [
+        ({}, {}),
+        ({"polish": False, "tolerance": "low"}, {}),
+        ({"check_interval": 1}, {}),
+        ({"tolerance": "high"}, {"max_iterations": 3}),
+        ({}, {"polish": False, "check_interval": 7}),
+    ],
+)
 def test_lane_admm_box_is_bit_identical_to_the_per_call_kernel(geometry, options, changes):
     """admm_box_batch (32 lanes, polish per lane) on fewer and more demands than lanes, with a zero
     and a NaN demand, options set at construction and changed afterwards: every row equals a cold
@@ -236,8 +259,10 @@ def test_lane_admm_box_is_bit_identical_to_the_per_call_kernel(geometry, options
     a = make_allocator("admm-box", p, **options)
     for key, value in changes.items():
         setattr(a, key, value)
-    for taus in (inside_taus(p, 2, 3), np.vstack([np.zeros(6), np.full(6, np.nan), inside_taus(p, 30, 5),
-                                                  outside_taus(p, 30, 6)])):
+    for taus in (
+        inside_taus(p, 2, 3),
+        np.vstack([np.zeros(6), np.full(6, np.nan), inside_taus(p, 30, 5), outside_taus(p, 30, 6)]),
+    ):
         F, its, status = a.solve_batch(taus)
         for k, tau in enumerate(taus):
             a.reset()
@@ -255,30 +280,33 @@ def test_fast_allocation_constructor():
     assert Allocation(f).iterations is None and Allocation(f).status == "solved"
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.status = "failed"
-    assert not hasattr(a, "__dict__")                   # slots
+    assert not hasattr(a, "__dict__")  # slots
 
 
 def test_allocator_modules_do_not_import_numba():
-    code = ("import sys; import allocbench.cli; import allocbench.allocators.registry as r; "
-            "r.specs(); import allocbench.allocators.exact; "
-            "bad = [m for m in sys.modules if m.startswith('allocbench.allocators.compiled_')]; "
-            "assert not bad, bad")
+    code = (
+        "import sys; import allocbench.cli; import allocbench.allocators.registry as r; "
+        "r.specs(); import allocbench.allocators.exact; "
+        "bad = [m for m in sys.modules if m.startswith('allocbench.allocators.compiled_')]; "
+        "assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 # --------------------------------------------------------------------------- exact reference
 
+
 @pytest.mark.parametrize("geometry", ["bluerov2", "random8", "random6x10"])
 def test_batched_reference_matches_stepwise_and_is_certified(geometry):
     p = {"random6x10": random_geometry, **GEOMETRIES}[geometry]()
-    taus = np.vstack([smooth_taus(p, steps=150, amplitude=1.0), inside_taus(p, 40, 11),
-                      outside_taus(p, 40, 12), np.zeros((1, 6))])
+    taus = np.vstack(
+        [smooth_taus(p, steps=150, amplitude=1.0), inside_taus(p, 40, 11), outside_taus(p, 40, 12), np.zeros((1, 6))]
+    )
     F = exact_solutions(p, taus)
     np.testing.assert_allclose(F, _exact_solutions_stepwise(p, taus), rtol=0, atol=1e-9)
     kkt = kkt_residuals(p, taus, F)
     assert kkt.max() <= KKT_ACCEPT
-    np.testing.assert_allclose(kkt, [kkt_residual(p, t, f) for t, f in zip(taus, F)],
-                               rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(kkt, [kkt_residual(p, t, f) for t, f in zip(taus, F)], rtol=1e-6, atol=1e-15)
     assert np.all(F >= p.f_min) and np.all(F <= p.f_max)
 
 
@@ -290,8 +318,7 @@ def test_reference_does_not_depend_on_the_guess(geometry):
     rng = np.random.default_rng(0)
     garbage = rng.uniform(p.f_min - 20, p.f_max + 20, (len(taus), p.n))
     garbage[::7, 0] = np.nan
-    guesses = {"garbage": garbage, "bounds": np.broadcast_to(p.f_max, (len(taus), p.n)),
-               "wrong order": base[::-1]}
+    guesses = {"garbage": garbage, "bounds": np.broadcast_to(p.f_max, (len(taus), p.n)), "wrong order": base[::-1]}
     for name in ("pinv", "admm", "wls"):
         a = make_allocator(name, p)
         guesses[name] = np.array([a.solve(t).thrust for t in taus])

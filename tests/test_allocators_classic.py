@@ -14,30 +14,34 @@ import quadprog
 from scipy.optimize import lsq_linear
 
 from allocbench.allocators import AllocationProblem, AllocatorError, make_allocator, specs
-from allocbench.allocators.admm import ADMMAllocator, BoxADMMAllocator, paper_admm_literal
 from allocbench.allocators.active_set import WLSAllocator
-from allocbench.allocators.pseudoinverse import (PseudoinverseAllocator,
-                                                 RedistributedPseudoinverseAllocator,
-                                                 ScaledPseudoinverseAllocator)
-from allocbench.allocators.exact import (kkt_residual, optimality, exact_solutions,
-                                             solve_exact)
+from allocbench.allocators.admm import ADMMAllocator, BoxADMMAllocator, paper_admm_literal
+from allocbench.allocators.exact import exact_solutions, kkt_residual, optimality, solve_exact
+from allocbench.allocators.pseudoinverse import (
+    PseudoinverseAllocator,
+    RedistributedPseudoinverseAllocator,
+    ScaledPseudoinverseAllocator,
+)
 
 S = 0.70710678
-BLUEROV2_K = np.array([
-    [S, S, -S, -S, 0, 0, 0, 0],
-    [-S, S, -S, S, 0, 0, 0, 0],
-    [0, 0, 0, 0, -1, -1, -1, -1],
-    [0.06010408, -0.06010408, 0.06010408, -0.06010408, -0.218, 0.218, -0.218, 0.218],
-    [0.06010408, 0.06010408, -0.06010408, -0.06010408, 0.12, 0.12, -0.12, -0.12],
-    [-0.18879751, 0.18879751, 0.18879751, -0.18879751, 0, 0, 0, 0],
-])
+BLUEROV2_K = np.array(
+    [
+        [S, S, -S, -S, 0, 0, 0, 0],
+        [-S, S, -S, S, 0, 0, 0, 0],
+        [0, 0, 0, 0, -1, -1, -1, -1],
+        [0.06010408, -0.06010408, 0.06010408, -0.06010408, -0.218, 0.218, -0.218, 0.218],
+        [0.06010408, 0.06010408, -0.06010408, -0.06010408, 0.12, 0.12, -0.12, -0.12],
+        [-0.18879751, 0.18879751, 0.18879751, -0.18879751, 0, 0, 0, 0],
+    ]
+)
 
 CLASSIC = ("pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box")
 
 
 def bluerov2() -> AllocationProblem:
-    return AllocationProblem(K=BLUEROV2_K, H=np.eye(8), tracking_weight=1000.0,
-                             f_min=np.full(8, -45.0), f_max=np.full(8, 65.0))
+    return AllocationProblem(
+        K=BLUEROV2_K, H=np.eye(8), tracking_weight=1000.0, f_min=np.full(8, -45.0), f_max=np.full(8, 65.0)
+    )
 
 
 def random_geometry() -> AllocationProblem:
@@ -45,7 +49,7 @@ def random_geometry() -> AllocationProblem:
     K = rng.normal(size=(6, 10))
     assert np.linalg.matrix_rank(K) == 6
     A = rng.normal(size=(10, 10))
-    H = np.eye(10) + 0.05 * A @ A.T                      # non-diagonal SPD
+    H = np.eye(10) + 0.05 * A @ A.T  # non-diagonal SPD
     f_min = -rng.uniform(10.0, 50.0, 10)
     f_max = rng.uniform(20.0, 80.0, 10)
     return AllocationProblem(K=K, H=H, tracking_weight=300.0, f_min=f_min, f_max=f_max)
@@ -56,8 +60,9 @@ GEOMETRIES = {"bluerov2": bluerov2, "random6x10": random_geometry}
 
 def axis_maxima(p: AllocationProblem) -> np.ndarray:
     """max over the box of each wrench component |K_i f|."""
-    return np.maximum(np.maximum(p.K * p.f_max, p.K * p.f_min).sum(axis=1),
-                      -np.minimum(p.K * p.f_max, p.K * p.f_min).sum(axis=1))
+    return np.maximum(
+        np.maximum(p.K * p.f_max, p.K * p.f_min).sum(axis=1), -np.minimum(p.K * p.f_max, p.K * p.f_min).sum(axis=1)
+    )
 
 
 def inside_taus(p: AllocationProblem, count: int, seed: int) -> np.ndarray:
@@ -102,11 +107,17 @@ def hard_equality_solution(p: AllocationProblem, tau: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- registry, options
 
+
 def test_registered_with_families_and_reference_is_not():
     registry = specs()
-    families = {"pinv": "pseudoinverse", "pinv-scaled": "pseudoinverse",
-                "pinv-redistributed": "pseudoinverse", "wls": "active-set",
-                "admm": "admm", "admm-box": "admm"}
+    families = {
+        "pinv": "pseudoinverse",
+        "pinv-scaled": "pseudoinverse",
+        "pinv-redistributed": "pseudoinverse",
+        "wls": "active-set",
+        "admm": "admm",
+        "admm-box": "admm",
+    }
     for name, family in families.items():
         assert registry[name].family == family
         assert registry[name].backend is None
@@ -125,20 +136,32 @@ def test_unknown_option_names_valid_options(name):
         assert "none" in message
 
 
-@pytest.mark.parametrize("name, options", [
-    ("admm", {"rho1": -1.0}), ("admm", {"rho2": 0.0}), ("admm", {"max_iterations": 0}),
-    ("admm", {"warm_start": "yes"}), ("admm", {"rho1": float("nan")}),
-    ("admm-box", {"alpha": 2.0}), ("admm-box", {"rho": "big"}), ("admm-box", {"rho": -3.0}),
-    ("admm-box", {"max_iterations": 2.5}), ("admm-box", {"check_interval": 0}),
-    ("admm-box", {"polish": 1}), ("wls", {"max_iterations": -1}), ("wls", {"warm_start": None}),
-])
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("admm", {"rho1": -1.0}),
+        ("admm", {"rho2": 0.0}),
+        ("admm", {"max_iterations": 0}),
+        ("admm", {"warm_start": "yes"}),
+        ("admm", {"rho1": float("nan")}),
+        ("admm-box", {"alpha": 2.0}),
+        ("admm-box", {"rho": "big"}),
+        ("admm-box", {"rho": -3.0}),
+        ("admm-box", {"max_iterations": 2.5}),
+        ("admm-box", {"check_interval": 0}),
+        ("admm-box", {"polish": 1}),
+        ("wls", {"max_iterations": -1}),
+        ("wls", {"warm_start": None}),
+    ],
+)
 def test_bad_option_values_raise(name, options):
     with pytest.raises(AllocatorError):
         make_allocator(name, bluerov2(), **options)
 
 
-@pytest.mark.parametrize("cls", [PseudoinverseAllocator, ScaledPseudoinverseAllocator,
-                                 RedistributedPseudoinverseAllocator, WLSAllocator])
+@pytest.mark.parametrize(
+    "cls", [PseudoinverseAllocator, ScaledPseudoinverseAllocator, RedistributedPseudoinverseAllocator, WLSAllocator]
+)
 def test_exact_methods_take_preset_names_only(cls):
     cls(bluerov2(), tolerance="high")
     for bad in ("ultra", 1e-6):
@@ -157,20 +180,19 @@ def test_admm_tolerance_preset_or_float(cls):
 
 def test_admm_presets_map_to_documented_settings():
     p = bluerov2()
-    expected = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000),
-                "high": (1e-9, 20000)}
+    expected = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000), "high": (1e-9, 20000)}
     for preset, (tol, cap) in expected.items():
         a = make_allocator("admm", p, tolerance=preset)
         assert (a.step_tolerance, a.max_iterations) == (tol, cap)
     a = ADMMAllocator(p, tolerance=1e-5)
     assert (a.step_tolerance, a.max_iterations) == (1e-5, 20)
     assert make_allocator("admm", p, tolerance="high", max_iterations=7).max_iterations == 7
-    box = {preset: make_allocator("admm-box", p, tolerance=preset).eps
-           for preset in ("default", "low", "mid", "high")}
+    box = {preset: make_allocator("admm-box", p, tolerance=preset).eps for preset in ("default", "low", "mid", "high")}
     assert box == {"default": 1e-6, "low": 1e-3, "mid": 1e-6, "high": 1e-9}
 
 
 # --------------------------------------------------------------------------- common contract
+
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
 @pytest.mark.parametrize("name", CLASSIC)
@@ -185,7 +207,7 @@ def test_contract_fresh_thrust_in_box_and_reset(geometry, name):
         assert in_box(p, r.thrust)
         assert r.status in ("solved", "max_iterations")
         results.append(r.thrust)
-        r.thrust[:] = 1e6                              # the caller owns the array
+        r.thrust[:] = 1e6  # the caller owns the array
     assert in_box(p, a.solve(taus[0]).thrust)
     a.reset()
     fresh = make_allocator(name, p)
@@ -193,6 +215,7 @@ def test_contract_fresh_thrust_in_box_and_reset(geometry, name):
 
 
 # --------------------------------------------------------------------------- pseudoinverse
+
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
 def test_pinv_is_weighted_minimum_norm_solution(geometry):
@@ -210,9 +233,8 @@ def test_pinv_is_weighted_minimum_norm_solution(geometry):
         np.testing.assert_allclose(p.K @ f, tau, rtol=0, atol=1e-9)
         checked += 1
     assert checked >= 20
-    tau = outside_taus(p, 1, 5)[0]                     # saturated: clip of the same solution
-    np.testing.assert_allclose(a.solve(tau).thrust,
-                               np.clip(min_norm_solution(p, tau), p.f_min, p.f_max), atol=1e-8)
+    tau = outside_taus(p, 1, 5)[0]  # saturated: clip of the same solution
+    np.testing.assert_allclose(a.solve(tau).thrust, np.clip(min_norm_solution(p, tau), p.f_min, p.f_max), atol=1e-8)
 
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
@@ -226,7 +248,7 @@ def test_pinv_scaled_is_largest_fitting_multiple(geometry):
         s = float(f @ f0 / (f0 @ f0))
         assert 0.0 <= s <= 1.0 + 1e-12
         np.testing.assert_allclose(f, s * f0, rtol=0, atol=1e-9 * np.abs(f0).max())
-        if s < 1.0 - 1e-9:   # largest: some thruster sits on a bound
+        if s < 1.0 - 1e-9:  # largest: some thruster sits on a bound
             gap = np.minimum(p.f_max - f, f - p.f_min)
             assert gap.min() <= 1e-9 * (p.f_max - p.f_min).max()
         else:
@@ -239,7 +261,7 @@ def test_pinv_scaled_scales_exactly_to_the_first_bound(utilisation):
     tau0 = inside_taus(p, 1, 13)[0]
     f0 = min_norm_solution(p, tau0)
     u0 = np.max(np.where(f0 > 0, f0 / p.f_max, f0 / p.f_min))
-    tau = tau0 * utilisation / u0                       # pinv utilisation exactly as given
+    tau = tau0 * utilisation / u0  # pinv utilisation exactly as given
     f = ScaledPseudoinverseAllocator(p).solve(tau).thrust
     np.testing.assert_allclose(f, f0 * utilisation / u0 / utilisation, rtol=0, atol=1e-9)
     np.testing.assert_allclose(p.K @ f, tau / utilisation, rtol=0, atol=1e-8)
@@ -268,8 +290,7 @@ def test_pinv_redistributed_reaches_tau_where_clipping_does_not():
     tau_small = 0.02 * tau
     r_small = RedistributedPseudoinverseAllocator(p).solve(tau_small)
     assert r_small.iterations == 1
-    np.testing.assert_allclose(r_small.thrust, PseudoinverseAllocator(p).solve(tau_small).thrust,
-                               atol=1e-12)
+    np.testing.assert_allclose(r_small.thrust, PseudoinverseAllocator(p).solve(tau_small).thrust, atol=1e-12)
 
 
 def test_pinv_redistributed_with_coupled_weights():
@@ -277,7 +298,7 @@ def test_pinv_redistributed_with_coupled_weights():
     p = random_geometry()
     a = RedistributedPseudoinverseAllocator(p)
     checked = 0
-    for tau in inside_taus(p, 80, 11):                 # mostly 0-3 saturated thrusters
+    for tau in inside_taus(p, 80, 11):  # mostly 0-3 saturated thrusters
         r = a.solve(tau)
         f = r.thrust
         held = (f == p.f_min) | (f == p.f_max)
@@ -286,8 +307,7 @@ def test_pinv_redistributed_with_coupled_weights():
         # the free part must be the H-weighted minimum-norm completion with the held part fixed
         free = ~held
         n_f = int(free.sum())
-        kkt = np.block([[p.H[np.ix_(free, free)], p.K[:, free].T],
-                        [p.K[:, free], np.zeros((6, 6))]])
+        kkt = np.block([[p.H[np.ix_(free, free)], p.K[:, free].T], [p.K[:, free], np.zeros((6, 6))]])
         if np.linalg.matrix_rank(p.K[:, free]) < 6:
             continue
         rhs = np.concatenate([-p.H[np.ix_(free, held)] @ f[held], tau - p.K[:, held] @ f[held]])
@@ -298,6 +318,7 @@ def test_pinv_redistributed_with_coupled_weights():
 
 
 # --------------------------------------------------------------------------- exact methods
+
 
 def _demands(p: AllocationProblem) -> dict[str, np.ndarray]:
     return {"inside": inside_taus(p, 40, 21), "outside": outside_taus(p, 40, 22)}
@@ -314,8 +335,7 @@ def test_reference_satisfies_kkt_and_agrees_with_quadprog(geometry, region):
         assert kkt_residual(p, tau, f) < 1e-10
         np.testing.assert_allclose(solve_exact(p, tau), f, rtol=0, atol=1e-9)
         C = np.hstack([np.eye(p.n), -np.eye(p.n)])
-        f_qp = quadprog.solve_qp(np.array(p.P), -p.q(tau), C,
-                                 np.concatenate([p.f_min, -p.f_max]), 0)[0]
+        f_qp = quadprog.solve_qp(np.array(p.P), -p.q(tau), C, np.concatenate([p.f_min, -p.f_max]), 0)[0]
         np.testing.assert_allclose(f, f_qp, rtol=0, atol=1e-6)
 
 
@@ -355,15 +375,20 @@ def test_optimality_measures():
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
 @pytest.mark.parametrize("region", ["inside", "outside"])
-@pytest.mark.parametrize("name, options", [
-    ("wls", {}), ("wls", {"warm_start": False}),
-    ("admm-box", {}), ("admm-box", {"polish": False}),
-])
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("wls", {}),
+        ("wls", {"warm_start": False}),
+        ("admm-box", {}),
+        ("admm-box", {"polish": False}),
+    ],
+)
 def test_exact_allocators_match_reference(geometry, region, name, options):
     p = GEOMETRIES[geometry]()
     taus = _demands(p)[region]
     if name == "admm-box" and not options.get("polish", True):
-        taus = taus[:12]                                  # plain ADMM is slow in numpy
+        taus = taus[:12]  # plain ADMM is slow in numpy
     F = exact_solutions(p, taus)
     a = make_allocator(name, p, tolerance="high", **options)
     atol = 1e-6 * (p.f_max - p.f_min)
@@ -392,8 +417,8 @@ def test_wls_rank_deficient_configuration():
     """A K of rank 5 (one DOF uncontrollable) is a legitimate study case: still exact."""
     p0 = bluerov2()
     K = p0.K.copy()
-    K[:, 4:] = 0.0                                          # vertical thrusters lost
-    K[:, 4] = p0.K[:, 4]                                    # ... except T5
+    K[:, 4:] = 0.0  # vertical thrusters lost
+    K[:, 4] = p0.K[:, 4]  # ... except T5
     assert np.linalg.matrix_rank(K) < 6
     p = AllocationProblem(K=K, H=p0.H, tracking_weight=1000.0, f_min=p0.f_min, f_max=p0.f_max)
     a = WLSAllocator(p)
@@ -403,6 +428,7 @@ def test_wls_rank_deficient_configuration():
 
 
 # --------------------------------------------------------------------------- admm-box specifics
+
 
 def test_admm_box_presets_low_less_accurate_than_high():
     p = bluerov2()
@@ -418,12 +444,11 @@ def test_admm_box_presets_low_less_accurate_than_high():
 
 def test_admm_box_warm_start_reduces_iterations():
     p = bluerov2()
-    taus = smooth_taus(p, steps=150, amplitude=1.0)          # ~50 % of steps saturate
+    taus = smooth_taus(p, steps=150, amplitude=1.0)  # ~50 % of steps saturate
     means = {}
     for polish in (True, False):
         for warm_start in (True, False):
-            a = make_allocator("admm-box", p, tolerance="mid", polish=polish,
-                               warm_start=warm_start)
+            a = make_allocator("admm-box", p, tolerance="mid", polish=polish, warm_start=warm_start)
             means[polish, warm_start] = np.mean([a.solve(t).iterations for t in taus])
     assert means[False, True] < 0.5 * means[False, False]
     # with polishing one iteration usually identifies the active set even from a cold start
@@ -436,7 +461,7 @@ def test_admm_box_polished_state_is_an_admm_fixed_point():
     plain iterations from it terminate at once without moving."""
     p = bluerov2()
     for tau in np.vstack([inside_taus(p, 3, 63), outside_taus(p, 3, 64)]):
-        a = BoxADMMAllocator(p)                            # eps = 1e-6
+        a = BoxADMMAllocator(p)  # eps = 1e-6
         first = a.solve(tau)
         a.polish, a.check_interval = False, 1
         again = a.solve(tau)
@@ -452,6 +477,7 @@ def test_admm_box_iteration_cap():
 
 
 # --------------------------------------------------------------------------- the paper's admm
+
 
 def test_paper_admm_matches_literal_equations():
     """The folded affine-map implementation reproduces eqs. (7)-(11) iterate by iterate."""
@@ -492,7 +518,7 @@ def test_paper_admm_converges_to_hard_equality_problem_5(saturated):
     rng = np.random.default_rng(91)
     f_true = rng.uniform(-40.0, 60.0, 8)
     if saturated:
-        f_true[0] = 64.99                                  # (5) then holds a thruster at 65
+        f_true[0] = 64.99  # (5) then holds a thruster at 65
     tau = p.K @ f_true
     f5 = hard_equality_solution(p, tau)
     assert saturated == bool(np.any(np.isclose(f5, 65.0) | np.isclose(f5, -45.0)))
@@ -521,12 +547,12 @@ def test_paper_admm_on_unattainable_tau():
     for tau in taus:
         f6 = solve_exact(p, tau)
         best_residual = np.linalg.norm(p.K @ f6 - tau)
-        assert best_residual > 10.0                         # really unattainable
-        r = ADMMAllocator(p, warm_start=False).solve(tau)    # the paper's settings
+        assert best_residual > 10.0  # really unattainable
+        r = ADMMAllocator(p, warm_start=False).solve(tau)  # the paper's settings
         assert r.status == "max_iterations" and r.iterations == 20
         assert np.linalg.norm(p.K @ r.thrust - tau) >= best_residual * 0.99
 
-        a = ADMMAllocator(p, tolerance=1e-300, max_iterations=20000)   # cold: fresh object
+        a = ADMMAllocator(p, tolerance=1e-300, max_iterations=20000)  # cold: fresh object
         a.solve(tau)
         lam_1 = a.state()[2]
         a.max_iterations = 1000
@@ -535,15 +561,13 @@ def test_paper_admm_on_unattainable_tau():
         lam_2 = a.state()[2]
         f_inf = a.state()[0]
         # linear growth of lambda: increment per iteration = rho1 (tau - K f_inf)
-        np.testing.assert_allclose((lam_2 - lam_1) / 1000, tau - p.K @ f_inf, rtol=1e-4,
-                                   atol=1e-6 * np.abs(tau).max())
+        np.testing.assert_allclose((lam_2 - lam_1) / 1000, tau - p.K @ f_inf, rtol=1e-4, atol=1e-6 * np.abs(tau).max())
         assert np.linalg.norm(lam_2) > np.linalg.norm(lam_1) + 1000 * 0.5 * best_residual
 
         s_inf = r2.thrust
         W = np.linalg.inv(np.eye(6) / a.rho1 + p.K @ p.K.T / a.rho2)
         L = np.linalg.cholesky(W)
-        lsq = lsq_linear(L.T @ p.K, L.T @ tau, bounds=(p.f_min, p.f_max), method="bvls",
-                         tol=1e-14)
+        lsq = lsq_linear(L.T @ p.K, L.T @ tau, bounds=(p.f_min, p.f_max), method="bvls", tol=1e-14)
 
         def weighted(s):
             d = p.K @ s - tau

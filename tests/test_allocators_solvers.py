@@ -13,7 +13,7 @@ import os
 import subprocess
 import sys
 import textwrap
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +28,23 @@ qpsolvers = pytest.importorskip("qpsolvers")
 
 pytestmark = pytest.mark.filterwarnings(
     # qpsolvers warns when a solver stops short of its tolerance (expected at "high", below)
-    "ignore:OSQP exited with status", "ignore:Clarabel.rs terminated with status")
+    "ignore:OSQP exited with status",
+    "ignore:Clarabel.rs terminated with status",
+)
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 NATIVE = ("daqp", "osqp", "proxqp", "piqp", "clarabel", "quadprog", "highs", "qpalm")
-NATIVE_BACKENDS = {"daqp": "daqp", "osqp": "osqp", "proxqp": "proxsuite", "piqp": "piqp",
-                   "clarabel": "clarabel", "quadprog": "quadprog", "highs": "highspy",
-                   "qpalm": "qpalm"}
+NATIVE_BACKENDS = {
+    "daqp": "daqp",
+    "osqp": "osqp",
+    "proxqp": "proxsuite",
+    "piqp": "piqp",
+    "clarabel": "clarabel",
+    "quadprog": "quadprog",
+    "highs": "highspy",
+    "qpalm": "qpalm",
+}
 QPSOLVERS = tuple(f"qpsolvers:{s}" for s in qpsolvers.available_solvers)
 ALL = NATIVE + QPSOLVERS
 ITERATIVE = ("osqp", "proxqp", "piqp", "clarabel", "qpalm")
@@ -50,21 +59,23 @@ ITERATIVE = ("osqp", "proxqp", "piqp", "clarabel", "qpalm")
 # - HiGHS ignores its feasibility tolerances for QPs (HiGHS #996): its active-set answer is
 #   accurate to about 1e-5 (f_max - f_min) on the scaled problem (1e-7 N unscaled), not 1e-6.
 HIGH_GAP_FLOOR = {"qpsolvers:qpalm"}
-HIGHS_ACCURACY = 10.0     # x 1e-6 (f_max - f_min); measured 8.4 on the random geometry
+HIGHS_ACCURACY = 10.0  # x 1e-6 (f_max - f_min); measured 8.4 on the random geometry
 
 
 # ---------------------------------------------------------------- problems and sequences
 
+
 def bluerov() -> AllocationProblem:
     c, r = 0.70710678, 0.06010408
-    K = [[c, c, -c, -c, 0, 0, 0, 0],
-         [-c, c, -c, c, 0, 0, 0, 0],
-         [0, 0, 0, 0, -1, -1, -1, -1],
-         [r, -r, r, -r, -0.218, 0.218, -0.218, 0.218],
-         [r, r, -r, -r, 0.12, 0.12, -0.12, -0.12],
-         [-0.18879751, 0.18879751, 0.18879751, -0.18879751, 0, 0, 0, 0]]
-    return AllocationProblem(K=K, H=np.eye(8), tracking_weight=1000.0,
-                             f_min=np.full(8, -45.0), f_max=np.full(8, 65.0))
+    K = [
+        [c, c, -c, -c, 0, 0, 0, 0],
+        [-c, c, -c, c, 0, 0, 0, 0],
+        [0, 0, 0, 0, -1, -1, -1, -1],
+        [r, -r, r, -r, -0.218, 0.218, -0.218, 0.218],
+        [r, r, -r, -r, 0.12, 0.12, -0.12, -0.12],
+        [-0.18879751, 0.18879751, 0.18879751, -0.18879751, 0, 0, 0, 0],
+    ]
+    return AllocationProblem(K=K, H=np.eye(8), tracking_weight=1000.0, f_min=np.full(8, -45.0), f_max=np.full(8, 65.0))
 
 
 def random10() -> AllocationProblem:
@@ -73,8 +84,9 @@ def random10() -> AllocationProblem:
     assert np.linalg.matrix_rank(K) == 6
     f_min = -rng.uniform(10.0, 50.0, 10)
     f_max = rng.uniform(20.0, 80.0, 10)
-    return AllocationProblem(K=K, H=np.diag(rng.uniform(0.5, 2.0, 10)), tracking_weight=1000.0,
-                             f_min=f_min, f_max=f_max)
+    return AllocationProblem(
+        K=K, H=np.diag(rng.uniform(0.5, 2.0, 10)), tracking_weight=1000.0, f_min=f_min, f_max=f_max
+    )
 
 
 PROBLEMS = {"bluerov2": bluerov(), "random6x10": random10()}
@@ -89,10 +101,10 @@ def smooth(n_steps: int, dim: int, seed: int) -> np.ndarray:
     return np.mean([np.sin(2 * np.pi * freq[i] * t + phase[i]) for i in range(3)], axis=0)
 
 
-@lru_cache(maxsize=None)
+@cache
 def taus(geometry: str, regime: str, n_steps: int = 60) -> np.ndarray:
     p = PROBLEMS[geometry]
-    if regime == "inside":   # attainable by construction: tau = K f, f in the inner half box
+    if regime == "inside":  # attainable by construction: tau = K f, f in the inner half box
         mid, half = (p.f_min + p.f_max) / 2, (p.f_max - p.f_min) / 2
         return (mid + 0.5 * half * smooth(n_steps, p.n, seed=1)) @ p.K.T
     # per-axis maxima of |K f| over the box, times 3
@@ -100,7 +112,7 @@ def taus(geometry: str, regime: str, n_steps: int = 60) -> np.ndarray:
     return 3.0 * axis_max * smooth(n_steps, 6, seed=2)
 
 
-@lru_cache(maxsize=None)
+@cache
 def references(geometry: str, regime: str) -> np.ndarray:
     p = PROBLEMS[geometry]
     return np.array([solve_exact(p, tau) for tau in taus(geometry, regime)])
@@ -143,6 +155,7 @@ def errors(results, geometry: str, regime: str) -> np.ndarray:
 
 # ---------------------------------------------------------------- registry and settings
 
+
 def test_native_and_qpsolvers_allocators_are_registered():
     registry = specs()
     for name in NATIVE:
@@ -162,13 +175,12 @@ def test_solver_settings_presets():
         assert solver_settings(solver, "default") == {}
         for preset, tol in (("low", 1e-3), ("mid", 1e-6), ("high", 1e-9)):
             s = solver_settings(solver, preset)
-            assert all(v == 0.0 for k, v in s.items() if "rel" in k)   # relative tolerances 0
+            assert all(v == 0.0 for k, v in s.items() if "rel" in k)  # relative tolerances 0
             assert tol in s.values() or solver == "quadprog"
     for solver in ("piqp", "proxqp"):
         s = solver_settings(solver, "mid")
         assert s["check_duality_gap"] is True and s["eps_duality_gap_abs"] == 1e-6
-    assert solver_settings("clarabel", "high") == {"tol_feas": 1e-9, "tol_gap_abs": 1e-9,
-                                                   "tol_gap_rel": 0.0}
+    assert solver_settings("clarabel", "high") == {"tol_feas": 1e-9, "tol_gap_abs": 1e-9, "tol_gap_rel": 0.0}
     assert solver_settings("osqp", "high")["max_iter"] > solver_settings("osqp", "low")["max_iter"]
     with pytest.raises(AllocatorError):
         solver_settings("osqp", "extreme")
@@ -181,11 +193,13 @@ def test_unknown_options_are_rejected():
     with pytest.raises(AllocatorError):
         make_allocator("qpsolvers:daqp", p, warm_start=True)
     from allocbench.allocators.native import DaqpAllocator
+
     with pytest.raises(AllocatorError):
         DaqpAllocator(p, polish=True)
 
 
 # ---------------------------------------------------------------- accuracy
+
 
 @pytest.mark.parametrize("regime", ["inside", "outside"])
 @pytest.mark.parametrize("geometry", list(PROBLEMS))
@@ -226,8 +240,7 @@ def test_gap_floor_solvers_match_reference_at_mid(name, geometry):
     for regime in ("inside", "outside"):
         results = run(name, geometry, regime, "mid")
         err = errors(results, geometry, regime)
-        for k, (r, tau, f_star) in enumerate(zip(results, taus(geometry, regime),
-                                                 references(geometry, regime))):
+        for k, (r, tau, f_star) in enumerate(zip(results, taus(geometry, regime), references(geometry, regime))):
             if r.status == "failed":
                 assert abs(qp_objective(p, tau, f_star)) >= 1e8, (regime, k)
             else:
@@ -257,10 +270,11 @@ def test_presets_order_accuracy(name, geometry):
 @pytest.mark.parametrize("name", ALL)
 def test_default_tolerance_stays_in_bounds(name):
     for geometry in PROBLEMS:
-        run(name, geometry, "outside", "default")   # shape, status and bounds checked inside
+        run(name, geometry, "outside", "default")  # shape, status and bounds checked inside
 
 
 # ---------------------------------------------------------------- copies, reset, warm start
+
 
 @pytest.mark.parametrize("name", ALL)
 def test_results_are_fresh_copies(name):
@@ -272,7 +286,7 @@ def test_results_are_fresh_copies(name):
     previous = alloc.solve(seq[0])
     for tau in seq[1:6]:
         kept = previous.thrust.copy()
-        current = alloc.solve(-tau)   # a very different demand: a different answer
+        current = alloc.solve(-tau)  # a very different demand: a different answer
         assert np.array_equal(previous.thrust, kept)
         assert not np.shares_memory(previous.thrust, current.thrust)
         previous = current
@@ -333,8 +347,13 @@ def test_proxqp_solves_a_new_demand_right_after_construction_and_reset():
                 assert r1.status == r2.status == "solved", (r1, r2)
         print("ok")
     """)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(SRC)}, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(SRC)},
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
 
@@ -360,27 +379,34 @@ def test_solvers_print_nothing(order):
                 a.reset()
                 a.solve(np.full(6, 0.5))
     """)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(SRC)}, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(SRC)},
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout == "" and out.stderr == ""
 
 
 # ---------------------------------------------------------------- shared finishing step
 
+
 def test_box_finish_clips_downgrades_and_holds():
-    p = AllocationProblem(K=np.eye(6, 3), H=np.eye(3), tracking_weight=1.0,
-                          f_min=[-1.0, 0.5, -2.0], f_max=[1.0, 2.0, 2.0])
-    finish = BoxFinish(p, "mid")                       # violation tolerance 1e-6 * 4
+    p = AllocationProblem(
+        K=np.eye(6, 3), H=np.eye(3), tracking_weight=1.0, f_min=[-1.0, 0.5, -2.0], f_max=[1.0, 2.0, 2.0]
+    )
+    finish = BoxFinish(p, "mid")  # violation tolerance 1e-6 * 4
     first_failure = finish(None, "failed")
     assert first_failure.status == "failed"
-    assert np.array_equal(first_failure.thrust, [0.0, 0.5, 0.0])   # zeros clipped
+    assert np.array_equal(first_failure.thrust, [0.0, 0.5, 0.0])  # zeros clipped
     raw = np.array([0.2, 1.0, 1.0])
     ok = finish(raw, "solved", 3)
     assert ok.status == "solved" and ok.iterations == 3 and ok.thrust is not raw
     raw[0] = 9.0
-    assert ok.thrust[0] == 0.2                         # a copy, not the solver's array
-    tiny = finish([1.0 + 1e-7, 1.0, 1.0], "solved")    # within tolerance: still solved
+    assert ok.thrust[0] == 0.2  # a copy, not the solver's array
+    tiny = finish([1.0 + 1e-7, 1.0, 1.0], "solved")  # within tolerance: still solved
     assert tiny.status == "solved" and tiny.thrust[0] == 1.0
     big = finish([1.5, 1.0, 1.0], "solved")
     assert big.status == "inaccurate" and big.thrust[0] == 1.0

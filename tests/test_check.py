@@ -18,12 +18,23 @@ import pandas as pd
 import pytest
 
 from allocbench import cli
-from allocbench.check import (REGRESSION, AccuracyTolerance, TimingTolerance, ToleranceError, check,
-                              compare_accuracy, compare_timing, default_tolerances, load_tolerances,
-                              markdown_report, parse_tolerances, rerun_baseline, update_baseline)
-from allocbench.sim.metrics import UNITS
+from allocbench.check import (
+    REGRESSION,
+    AccuracyTolerance,
+    TimingTolerance,
+    ToleranceError,
+    check,
+    compare_accuracy,
+    compare_timing,
+    default_tolerances,
+    load_tolerances,
+    markdown_report,
+    parse_tolerances,
+    rerun_baseline,
+    update_baseline,
+)
 from allocbench.results import ResultsError
-
+from allocbench.sim.metrics import UNITS
 from conftest import CIRCLE, dump_toml, short
 
 ALLOCATORS = ["pinv", "wls", "daqp"]
@@ -32,6 +43,7 @@ SCENARIO = "check-circle"
 
 # --------------------------------------------------------------------------------------------
 # fixtures and helpers
+
 
 @pytest.fixture(scope="module")
 def baseline_root(tmp_path_factory) -> Path:
@@ -110,6 +122,7 @@ def names(findings) -> set[tuple[str, str]]:
 # --------------------------------------------------------------------------------------------
 # the verdicts the issue asks for
 
+
 def test_unchanged_copy_passes(results, baseline, capsys):
     report = check([results], baseline)
     assert report.ok and report.exit_code == 0
@@ -132,14 +145,15 @@ def test_worse_accuracy_is_a_regression_naming_allocator_and_metric(results, bas
     (f,) = report.regressions
     assert f.scenario == SCENARIO and f.baseline == old and f.new == new
     assert f.relative_change == pytest.approx(factor - 1)
-    assert f.limit == pytest.approx(max(default_tolerances().accuracy[metric].rel * old,
-                                        default_tolerances().accuracy[metric].abs))
+    assert f.limit == pytest.approx(
+        max(default_tolerances().accuracy[metric].rel * old, default_tolerances().accuracy[metric].abs)
+    )
     code, out, _ = run_cli(["check", results, "--baseline", baseline], capsys)
     assert code == 1
     line = next(line for line in out.splitlines() if metric in line)
     assert "wls" in line and SCENARIO in line
-    assert f"+{factor - 1:.1%}" in line                       # by how much
-    assert "≤ +" in line                                      # the limit
+    assert f"+{factor - 1:.1%}" in line  # by how much
+    assert "≤ +" in line  # the limit
     assert "1 regression" in out
 
 
@@ -188,8 +202,9 @@ def test_missing_metric_file_is_unusable_input_exit_2(results, baseline, capsys)
     # through the installed console script: exit 2, one clear message, no traceback
     exe = Path(sys.executable).parent / "allocbench"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "allocbench.cli"]
-    proc = subprocess.run([*cmd, "check", str(results), "--baseline", str(baseline)], capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [*cmd, "check", str(results), "--baseline", str(baseline)], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2, proc.stderr
     assert "missing metrics.csv" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -214,9 +229,11 @@ def test_different_scenario_sha256_needs_allow_scenario_change(results, baseline
 # --------------------------------------------------------------------------------------------
 # outcomes, pairing, directions
 
+
 def test_allocator_missing_or_failed_in_the_results_is_a_regression(results, baseline):
     def drop_daqp(m):
         del m["allocators"]["daqp"]
+
     edit_manifest(results, drop_daqp)
     path = run_folder(results) / "metrics.csv"
     df = pd.read_csv(path)
@@ -330,6 +347,7 @@ def test_a_gated_metric_missing_from_the_results_is_a_regression(results, baseli
 # --------------------------------------------------------------------------------------------
 # comparison rules in isolation
 
+
 def test_accuracy_rule_relative_with_absolute_floor():
     tol = AccuracyTolerance(rel=1e-3, abs=1e-6)
     assert compare_accuracy("s", "a", "position_rmse_m", 1.0, 1.0 + 0.9e-3, tol).status == "ok"
@@ -343,8 +361,9 @@ def test_accuracy_rule_relative_with_absolute_floor():
     assert compare_accuracy("s", "a", "iterations_mean", nan, 3.0, tol).status == "new"
     assert compare_accuracy("s", "a", "cost_gap_rel_max", 0.1, math.inf, tol).status == REGRESSION
     assert compare_accuracy("s", "a", "cost_gap_rel_max", math.inf, math.inf, tol).status == "ok"
-    assert compare_accuracy("s", "a", "position_rmse_m", 1.0, 2.0, AccuracyTolerance(0, 0, gate=False)).status == \
-        "warning"
+    assert (
+        compare_accuracy("s", "a", "position_rmse_m", 1.0, 2.0, AccuracyTolerance(0, 0, gate=False)).status == "warning"
+    )
 
 
 def test_timing_rule_is_a_ratio_to_calibration():
@@ -359,6 +378,7 @@ def test_timing_rule_is_a_ratio_to_calibration():
 # --------------------------------------------------------------------------------------------
 # tolerances file
 
+
 def test_every_metric_has_exactly_one_default_tolerance():
     tol = default_tolerances()
     groups = [set(tol.accuracy), set(tol.timing), set(tol.not_compared)]
@@ -372,8 +392,10 @@ def test_every_metric_has_exactly_one_default_tolerance():
 def test_the_packaged_file_must_name_every_metric_exactly_once():
     from allocbench.check.tolerances import _listed_once
 
-    full = {"accuracy": {m: {} for m in UNITS if not m.startswith("solve_time_")},
-            "timing": {m: {} for m in UNITS if m.startswith("solve_time_")}}
+    full = {
+        "accuracy": {m: {} for m in UNITS if not m.startswith("solve_time_")},
+        "timing": {m: {} for m in UNITS if m.startswith("solve_time_")},
+    }
     _listed_once(full, "t.toml")
     del full["accuracy"]["position_rmse_m"]
     full["not_compared"] = {"solve_time_max_us": "twice"}
@@ -402,14 +424,16 @@ def test_the_tolerances_file_is_shipped_and_documented():
     text = resources.files("allocbench.check").joinpath("tolerances.toml").read_text()
     for metric in UNITS:
         assert metric in text
-    assert text.count("#") > 40                      # every entry explained
+    assert text.count("#") > 40  # every entry explained
 
 
 def test_overrides_merge_key_by_key_and_can_move_metrics(tmp_path, results, baseline):
     path = tmp_path / "tol.toml"
-    path.write_text('[accuracy]\nposition_rmse_m = { rel = 1.0 }\n'
-                    '[timing]\nsolve_time_p99_us = { gate = true }\n'
-                    '[not_compared]\nthrust_reversals = "noisy in my setup"\n')
+    path.write_text(
+        "[accuracy]\nposition_rmse_m = { rel = 1.0 }\n"
+        "[timing]\nsolve_time_p99_us = { gate = true }\n"
+        '[not_compared]\nthrust_reversals = "noisy in my setup"\n'
+    )
     tol = load_tolerances(path)
     d = default_tolerances()
     assert tol.accuracy["position_rmse_m"] == AccuracyTolerance(1.0, d.accuracy["position_rmse_m"].abs, True)
@@ -425,17 +449,21 @@ def test_overrides_merge_key_by_key_and_can_move_metrics(tmp_path, results, base
 
 def test_unknown_keys_and_metrics_are_errors_listing_the_valid_ones(tmp_path, results, baseline, capsys):
     with pytest.raises(ToleranceError) as exc:
-        parse_tolerances('[accuracy]\nposition_rmse_m = { rel = 1e-3, absolute = 1 }\n'
-                         'positon_rmse_m = { rel = 1 }\n'
-                         '[timing]\nsolve_time_p50_us = { factor = 0.5 }\nposition_max_m = { factor = 2 }\n'
-                         '[acuracy]\n', "t.toml", base=default_tolerances())
+        parse_tolerances(
+            "[accuracy]\nposition_rmse_m = { rel = 1e-3, absolute = 1 }\n"
+            "positon_rmse_m = { rel = 1 }\n"
+            "[timing]\nsolve_time_p50_us = { factor = 0.5 }\nposition_max_m = { factor = 2 }\n"
+            "[acuracy]\n",
+            "t.toml",
+            base=default_tolerances(),
+        )
     msg = str(exc.value)
     assert "accuracy.position_rmse_m: unknown key absolute; valid: rel, abs, gate" in msg
     assert "accuracy.positon_rmse_m: unknown accuracy metric; valid: position_rmse_m, " in msg
     assert "timing.solve_time_p50_us.factor: must be >= 1" in msg
     assert "timing.position_max_m: unknown timing metric (not a solve time: put it in [accuracy])" in msg
     assert "unknown group [acuracy]; valid: accuracy, timing, not_compared" in msg
-    assert len(msg.splitlines()) == 5                 # every problem, one line each
+    assert len(msg.splitlines()) == 5  # every problem, one line each
     bad = tmp_path / "bad.toml"
     bad.write_text("[timing]\nsolve_time_p50_us = { factr = 3 }\n")
     code, _, err = run_cli(["check", results, "--baseline", baseline, "--tolerances", bad], capsys)
@@ -445,14 +473,17 @@ def test_unknown_keys_and_metrics_are_errors_listing_the_valid_ones(tmp_path, re
 # --------------------------------------------------------------------------------------------
 # re-fly, update, CLI details
 
+
 def test_rerun_reflies_the_baselines_scenario_and_allocators(baseline, tmp_path):
     out = tmp_path / "rerun"
     folders = rerun_baseline(baseline, out, command=["test"])
     assert folders == [out / SCENARIO]
     manifest = json.loads((out / SCENARIO / "manifest.json").read_text())
     assert list(manifest["allocators"]) == ALLOCATORS
-    assert manifest["scenario_sha256"] == json.loads((run_folder(baseline) / "manifest.json").read_text())[
-        "scenario_sha256"]
+    assert (
+        manifest["scenario_sha256"]
+        == json.loads((run_folder(baseline) / "manifest.json").read_text())["scenario_sha256"]
+    )
     # accuracy is deterministic; timing is machine noise here (tests never assert on time)
     no_timing = tmp_path / "no-timing.toml"
     no_timing.write_text("[timing]\nsolve_time_p50_us = { gate = false }\n")
@@ -478,9 +509,10 @@ def test_update_baseline_installs_the_results_and_says_what_changed(results, bas
     df = pd.read_csv(run_folder(baseline) / "metrics.csv")
     value = df[(df["allocator"] == "wls") & (df["metric"] == "energy_quadratic_N2s")]["value"].iloc[0]
     assert value == new
-    assert check([results], baseline).ok                 # the new baseline is the results
+    assert check([results], baseline).ok  # the new baseline is the results
     assert sorted(p.name for p in run_folder(baseline).iterdir()) == sorted(
-        p.name for p in run_folder(results).iterdir())
+        p.name for p in run_folder(results).iterdir()
+    )
 
 
 def test_update_baseline_creates_a_new_baseline_and_refuses_incomplete_runs(results, tmp_path):
@@ -515,9 +547,11 @@ def test_a_calibration_recorded_per_allocator_is_preferred(results, baseline):
         def fn(m):
             for a in ALLOCATORS:
                 m["allocators"][a]["calibration_ns"] = cal
+
         return fn
+
     edit_manifest(baseline, per_allocator(1000.0))
-    edit_manifest(results, per_allocator(4000.0))            # measured next to daqp: the machine was 4x slower
+    edit_manifest(results, per_allocator(4000.0))  # measured next to daqp: the machine was 4x slower
     edit_metric(results, "daqp", "solve_time_p50_us", lambda v: v * 4)
     report = check([results], baseline)
     assert report.ok, report.regressions
@@ -530,7 +564,7 @@ def test_timing_regressions_after_a_rerun_must_show_on_every_retry(results, base
     import allocbench.check.rerun as chk_rerun
 
     edit_metric(results, "daqp", "solve_time_p50_us", lambda v: v * 4)
-    edit_metric(results, "wls", "position_rmse_m", lambda v: v * 2)          # accuracy: never retried
+    edit_metric(results, "wls", "position_rmse_m", lambda v: v * 2)  # accuracy: never retried
     slowdowns = []
 
     def fake_rerun(base, out, *, only=None, **kw):
@@ -541,12 +575,12 @@ def test_timing_regressions_after_a_rerun_must_show_on_every_retry(results, base
         return [dest]
 
     monkeypatch.setattr(chk_rerun, "rerun_baseline", fake_rerun)
-    slowdowns[:] = [1.2]                                                     # noise: held on the retry
+    slowdowns[:] = [1.2]  # noise: held on the retry
     report = chk.confirm_timing(check([results], baseline), baseline, tmp_path / "r1", retries=2)
     assert names(report.regressions) == {("wls", "position_rmse_m")}
     (f,) = [f for f in report.findings if f.allocator == "daqp" and f.metric == "solve_time_p50_us"]
     assert f.status == "ok" and f.tries == pytest.approx((4.0, 1.2)) and not slowdowns
-    slowdowns[:] = [3.0, 5.0]                                                # real: slow every time
+    slowdowns[:] = [3.0, 5.0]  # real: slow every time
     report = chk.confirm_timing(check([results], baseline), baseline, tmp_path / "r2", retries=2)
     assert names(report.regressions) == {("wls", "position_rmse_m"), ("daqp", "solve_time_p50_us")}
     (f,) = [f for f in report.regressions if f.allocator == "daqp"]
@@ -583,4 +617,4 @@ def test_cli_update_baseline_by_reflying(baseline, capsys):
     manifest = json.loads((run_folder(baseline) / "manifest.json").read_text())
     assert list(manifest["allocators"]) == ALLOCATORS and manifest["complete"]
     assert manifest["date_utc"] >= before
-    assert not [p for p in baseline.iterdir() if p.name.startswith(".")]     # no temporary folders left
+    assert not [p for p in baseline.iterdir() if p.name.startswith(".")]  # no temporary folders left

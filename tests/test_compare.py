@@ -10,10 +10,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.analysis.compare import (SOLVE_TIME_SHIFT_US, aggregate_table, best_rows, compare_table, load_runs,
-                                render, rich_tables, shifted_geometric_mean)
-from allocbench.sim.metrics import UNITS, direction
+from allocbench.analysis.compare import (
+    SOLVE_TIME_SHIFT_US,
+    aggregate_table,
+    best_rows,
+    compare_table,
+    load_runs,
+    render,
+    rich_tables,
+    shifted_geometric_mean,
+)
 from allocbench.results import ResultsError
+from allocbench.sim.metrics import UNITS, direction
 
 ALLOCATORS = ("pinv", "admm", "tmp:plug")
 
@@ -21,33 +29,47 @@ ALLOCATORS = ("pinv", "admm", "tmp:plug")
 def write_folder(path, scenario: str, values: dict[str, dict[str, float]]) -> None:
     """A minimal results folder: manifest.json + metrics.csv (what compare reads)."""
     path.mkdir(parents=True)
-    manifest = {"allocbench_version": "0.1.0", "scenario_name": scenario,
-                "allocators": {a: {"outcome": "completed", "message": ""} for a in values}}
+    manifest = {
+        "allocbench_version": "0.1.0",
+        "scenario_name": scenario,
+        "allocators": {a: {"outcome": "completed", "message": ""} for a in values},
+    }
     (path / "manifest.json").write_text(json.dumps(manifest))
-    rows = [{"scenario": scenario, "allocator": a, "metric": m, "value": v, "unit": UNITS.get(m, "")}
-            for a, ms in values.items() for m, v in ms.items()]
+    rows = [
+        {"scenario": scenario, "allocator": a, "metric": m, "value": v, "unit": UNITS.get(m, "")}
+        for a, ms in values.items()
+        for m, v in ms.items()
+    ]
     pd.DataFrame(rows).to_csv(path / "metrics.csv", index=False)
 
 
 @pytest.fixture
 def one_run(tmp_path):
     rng = np.random.default_rng(3)
-    values = {a: {"position_rmse_m": float(rng.uniform(0.01, 0.1)),
-                  "energy_electrical_J": float(rng.uniform(5e4, 6e4)),
-                  "solve_time_p50_us": float(rng.uniform(5, 90)),
-                  "iterations_mean": float("nan") if a == "pinv" else float(rng.uniform(1, 30)),
-                  "failed_steps": 0.0}
-              for a in ALLOCATORS}
+    values = {
+        a: {
+            "position_rmse_m": float(rng.uniform(0.01, 0.1)),
+            "energy_electrical_J": float(rng.uniform(5e4, 6e4)),
+            "solve_time_p50_us": float(rng.uniform(5, 90)),
+            "iterations_mean": float("nan") if a == "pinv" else float(rng.uniform(1, 30)),
+            "failed_steps": 0.0,
+        }
+        for a in ALLOCATORS
+    }
     write_folder(tmp_path / "circle", "circle", values)
     return tmp_path / "circle", values
 
 
 @pytest.fixture
 def two_runs(tmp_path):
-    a = {"pinv": {"solve_time_p50_us": 2.0, "energy_quadratic_N2s": 1.0, "position_rmse_m": 0.5},
-         "admm": {"solve_time_p50_us": 40.0, "energy_quadratic_N2s": 4.0, "position_rmse_m": 0.25}}
-    b = {"pinv": {"solve_time_p50_us": 30.0, "energy_quadratic_N2s": 3.0, "position_rmse_m": 0.7},
-         "admm": {"solve_time_p50_us": 50.0, "energy_quadratic_N2s": 0.0, "position_rmse_m": 0.35}}
+    a = {
+        "pinv": {"solve_time_p50_us": 2.0, "energy_quadratic_N2s": 1.0, "position_rmse_m": 0.5},
+        "admm": {"solve_time_p50_us": 40.0, "energy_quadratic_N2s": 4.0, "position_rmse_m": 0.25},
+    }
+    b = {
+        "pinv": {"solve_time_p50_us": 30.0, "energy_quadratic_N2s": 3.0, "position_rmse_m": 0.7},
+        "admm": {"solve_time_p50_us": 50.0, "energy_quadratic_N2s": 0.0, "position_rmse_m": 0.35},
+    }
     write_folder(tmp_path / "runs" / "s1", "s1", a)
     write_folder(tmp_path / "runs" / "s2", "s2", b)
     return tmp_path / "runs"
@@ -86,7 +108,7 @@ def test_csv_round_trip_equals_metrics_file(one_run):
         if math.isnan(row["value"]):
             assert math.isnan(got)
         else:
-            assert got == row["value"]             # exact: a single value is not re-aggregated
+            assert got == row["value"]  # exact: a single value is not re-aggregated
 
 
 def test_json_round_trip_equals_metrics_file(one_run):
@@ -98,7 +120,7 @@ def test_json_round_trip_equals_metrics_file(one_run):
     for _, row in source.iterrows():
         got = by_name[row["allocator"]][row["metric"]]
         if math.isnan(row["value"]):
-            assert got is None                       # NaN is written as null (valid JSON)
+            assert got is None  # NaN is written as null (valid JSON)
         else:
             assert got == row["value"]
     assert all(r["runs"] == 1 for r in records)
@@ -130,15 +152,20 @@ def test_aggregation_across_scenarios(two_runs):
 
 
 def test_baseline_ratios(two_runs):
-    table = aggregate_table(load_runs([two_runs]), metrics=["position_rmse_m", "solve_time_p50_us"],
-                            baseline="pinv")
-    assert list(table.columns) == ["allocator", "outcome", "runs", "position_rmse_m", "position_rmse_m/pinv",
-                                   "solve_time_p50_us", "solve_time_p50_us/pinv"]
+    table = aggregate_table(load_runs([two_runs]), metrics=["position_rmse_m", "solve_time_p50_us"], baseline="pinv")
+    assert list(table.columns) == [
+        "allocator",
+        "outcome",
+        "runs",
+        "position_rmse_m",
+        "position_rmse_m/pinv",
+        "solve_time_p50_us",
+        "solve_time_p50_us/pinv",
+    ]
     t = table.set_index("allocator")
     assert t.loc["pinv", "position_rmse_m/pinv"] == 1.0
     assert t.loc["admm", "position_rmse_m/pinv"] == pytest.approx(0.3 / 0.6)
-    assert t.loc["admm", "solve_time_p50_us/pinv"] == pytest.approx(
-        (math.sqrt(3000) - 10) / (math.sqrt(480) - 10))
+    assert t.loc["admm", "solve_time_p50_us/pinv"] == pytest.approx((math.sqrt(3000) - 10) / (math.sqrt(480) - 10))
     back = pd.read_csv(io.StringIO(render(table, "csv")))
     assert back["position_rmse_m/pinv"].tolist() == pytest.approx([1.0, 0.5])
 
@@ -175,7 +202,7 @@ def test_markdown_has_title_units_and_rows(two_runs):
     text = render(aggregate_table(load_runs([two_runs]), baseline="admm"), "markdown")
     lines = text.splitlines()
     header = next(i for i, line in enumerate(lines) if line.startswith("| allocator"))
-    assert lines[header - 2].startswith("Table:")             # one-line title before the table
+    assert lines[header - 2].startswith("Table:")  # one-line title before the table
     assert "solve_time_p50_us [µs]" in lines[header]
     assert "position_rmse_m / admm" in lines[header]
     assert any(line.startswith("| pinv |") for line in lines)
@@ -207,4 +234,4 @@ def test_nan_never_wins(one_run):
     folder, _ = one_run
     table = compare_table(load_runs([folder]))
     best = best_rows(table, "iterations_mean")
-    assert best and 0 not in best                     # pinv reports no iterations (NaN)
+    assert best and 0 not in best  # pinv reports no iterations (NaN)

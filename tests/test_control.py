@@ -23,14 +23,24 @@ from allocbench.model.scenario import Trajectory
 from conftest import dump_toml
 
 TRAJECTORIES = [
-    Trajectory(kind="helix", duration=40, radius=2.5, period=18, vertical_speed=0.1, heading="tangent",
-               ramp_time=5.0),
-    Trajectory(kind="helix", duration=40, radius=2.0, period=30, vertical_speed=-0.05, heading="fixed",
-               heading_angle=0.7, ramp_time=3.0),
+    Trajectory(kind="helix", duration=40, radius=2.5, period=18, vertical_speed=0.1, heading="tangent", ramp_time=5.0),
+    Trajectory(
+        kind="helix",
+        duration=40,
+        radius=2.0,
+        period=30,
+        vertical_speed=-0.05,
+        heading="fixed",
+        heading_angle=0.7,
+        ramp_time=3.0,
+    ),
     Trajectory(kind="circle", duration=40, radius=1.0, period=10, ramp_time=0.0),
     Trajectory(kind="hold", duration=10, heading="fixed", heading_angle=-1.0),
-    Trajectory(kind="waypoints", duration=30, waypoints=np.array(
-        [[0, 0, 0, 0], [2, 1, 0.5, math.radians(170)], [0, 3, 1, math.radians(-170)]])),
+    Trajectory(
+        kind="waypoints",
+        duration=30,
+        waypoints=np.array([[0, 0, 0, 0], [2, 1, 0.5, math.radians(170)], [0, 3, 1, math.radians(-170)]]),
+    ),
 ]
 
 
@@ -65,6 +75,7 @@ def test_every_registered_kind_is_tested_and_validated(circle_data):
             d["trajectory"] = {"kind": kind.name, "duration": 5.0}
             with pytest.raises(ab.ScenarioError, match=f"trajectory.{key}: required key is missing"):
                 ab.parse_scenario(dump_toml(d))
+
 
 def test_ramped_time_is_smooth_and_reaches_unit_rate():
     T = 4.0
@@ -113,6 +124,10 @@ def test_computed_torque_wrench_realises_commanded_acceleration(circle):
         e = eta_d - eta
         expected = dd + ctrl.kd * (d - J @ nu) + ctrl.kp * e
         assert np.allclose(eta_ddot, expected, atol=1e-9)
-        assert np.allclose(tau, body_wrench_fossen(circle.vehicle, rot_zyx(*eta[3:]), nu,
-                                                   np.linalg.solve(J, expected - euler_jacobian_dot(eta, nu) @ nu)),
-                           atol=1e-9)
+        assert np.allclose(
+            tau,
+            body_wrench_fossen(
+                circle.vehicle, rot_zyx(*eta[3:]), nu, np.linalg.solve(J, expected - euler_jacobian_dot(eta, nu) @ nu)
+            ),
+            atol=1e-9,
+        )

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from allocbench.model import rotations as rot
 from allocbench.dynamics import dh, hydro, plant
+from allocbench.model import rotations as rot
 from allocbench.model.scenario import Vehicle
 
 N_STATES = 60

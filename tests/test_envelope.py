@@ -10,8 +10,18 @@ import pytest
 from scipy.optimize import linprog
 
 import allocbench as ab
-from allocbench.analysis.envelope import (DEFAULT_PLANES, area, contains, degraded_box, envelopes, hull_polygon,
-                                 parse_planes, plot_envelopes, projection_polygon, slice_polygon)
+from allocbench.analysis.envelope import (
+    DEFAULT_PLANES,
+    area,
+    contains,
+    degraded_box,
+    envelopes,
+    hull_polygon,
+    parse_planes,
+    plot_envelopes,
+    projection_polygon,
+    slice_polygon,
+)
 from allocbench.model.thrusters import DOF_NAMES, ThrusterBank, configuration_matrix, thrust_limits
 from conftest import CIRCLE, dump_toml
 
@@ -51,8 +61,13 @@ def signed_area(P: np.ndarray) -> float:
 def planar_attainable(K, f_min, f_max, plane, w) -> bool:
     """Is (tau_a, tau_b) = w reachable by some f in the box, the other four DOFs free?"""
     a, b = idx(plane)
-    res = linprog(np.zeros(K.shape[1]), A_eq=K[[a, b], :], b_eq=np.asarray(w, float),
-                  bounds=list(zip(f_min, f_max)), method="highs")
+    res = linprog(
+        np.zeros(K.shape[1]),
+        A_eq=K[[a, b], :],
+        b_eq=np.asarray(w, float),
+        bounds=list(zip(f_min, f_max)),
+        method="highs",
+    )
     assert res.status in (0, 2), res.message
     return res.status == 0
 
@@ -67,14 +82,14 @@ def test_projection_equals_hull_of_box_vertices(heavy, plane):
     P = projection_polygon(K, f_min, f_max, plane)
     H = hull_polygon(K, f_min, f_max, plane)
     assert len(P) >= 4
-    assert signed_area(P) > 0 and signed_area(H) > 0                      # both counter-clockwise
+    assert signed_area(P) > 0 and signed_area(H) > 0  # both counter-clockwise
     assert abs(area(P) - area(H)) <= REL * area(H)
     scale = np.abs(H).max()
     assert same_vertex_set(P, H, REL * scale)
     # no duplicated or collinear vertices
     assert np.linalg.norm(np.roll(P, -1, 0) - P, axis=1).min() > 1e-6 * scale
     e1, e2 = np.roll(P, -1, 0) - P, P - np.roll(P, 1, 0)
-    assert (np.abs(e2[:, 0] * e1[:, 1] - e2[:, 1] * e1[:, 0]) > 1e-6 * scale ** 2).all()
+    assert (np.abs(e2[:, 0] * e1[:, 1] - e2[:, 1] * e1[:, 0]) > 1e-6 * scale**2).all()
 
 
 @pytest.mark.parametrize("plane", DEFAULT_PLANES, ids=lambda p: "-".join(p))
@@ -141,14 +156,14 @@ def test_closed_forms_heavy(heavy):
     assert P[:, 1].max() == pytest.approx(np.abs(gy).sum(), rel=REL)
     diamond = np.array([[0, -x_ext], [x_ext, 0], [0, x_ext], [-x_ext, 0]])
     assert same_vertex_set(P, diamond, REL * x_ext)
-    assert area(P) == pytest.approx(2 * x_ext ** 2, rel=REL) == pytest.approx(220.0 ** 2, rel=REL)
+    assert area(P) == pytest.approx(2 * x_ext**2, rel=REL) == pytest.approx(220.0**2, rel=REL)
     Z = projection_polygon(K, f_min, f_max, ("Z", "M"))[:, 0]
     assert Z.min() == pytest.approx(-260.0, rel=REL) and Z.max() == pytest.approx(180.0, rel=REL)
     # the projection's M range (other DOFs free) exceeds the pure-M slice: 4 (0.12 + 0.085 sin 45°) 55
     M = projection_polygon(K, f_min, f_max, ("Z", "M"))[:, 1]
     assert M.max() == pytest.approx(4 * 55 * (0.12 + 0.085 * math.sqrt(0.5)), rel=1e-6)
-    S = slice_polygon(K, f_min, f_max, ("Z", "M"), directions=4)           # 0°, 90°, 180°, 270°
-    assert S[1, 1] == pytest.approx(21.6, rel=1e-9)                        # pure M: 4 · 0.12 · 45
+    S = slice_polygon(K, f_min, f_max, ("Z", "M"), directions=4)  # 0°, 90°, 180°, 270°
+    assert S[1, 1] == pytest.approx(21.6, rel=1e-9)  # pure M: 4 · 0.12 · 45
 
 
 # ---------------------------------------------------------------------------------------------
@@ -175,15 +190,14 @@ def test_thruster_off_shrinks_and_stays_inside(heavy, circle_data):
 def test_stuck_thruster_shifts_the_set(heavy, circle_data):
     _, K, _, _ = heavy
     off = envelopes(with_faults(circle_data, [{"time": 0.0, "thruster": "T1", "kind": "off"}]))
-    stuck = envelopes(with_faults(circle_data, [{"time": 0.0, "thruster": "T1", "kind": "stuck",
-                                                 "value": 40.0}]))
+    stuck = envelopes(with_faults(circle_data, [{"time": 0.0, "thruster": "T1", "kind": "stuck", "value": 40.0}]))
     for name, e in stuck["planes"].items():
         a, b = idx(e["dofs"])
         shift = 40.0 * K[[a, b], 0]
         P_off, P_stuck = off["planes"][name]["degraded"]["projection"], e["degraded"]["projection"]
         assert same_vertex_set(P_stuck, P_off + shift, 1e-9 * np.abs(P_off).max())
         assert e["degraded"]["area"] == pytest.approx(off["planes"][name]["degraded"]["area"], rel=REL)
-    assert np.linalg.norm(40.0 * K[:2, 0]) > 30                                    # X–Y moves visibly
+    assert np.linalg.norm(40.0 * K[:2, 0]) > 30  # X–Y moves visibly
     xy = stuck["planes"]["X-Y"]["degraded"]["projection"]
     # X = -60 N is reachable nominally and with T1 off, but not with T1 pushing +40 N
     assert contains(stuck["planes"]["X-Y"]["nominal"]["projection"], [-60.0, 0.0])
@@ -192,8 +206,7 @@ def test_stuck_thruster_shifts_the_set(heavy, circle_data):
 
 
 def test_efficiency_scales_column(heavy, circle_data):
-    res = envelopes(with_faults(circle_data, [{"time": 0.0, "thruster": "T1", "kind": "efficiency",
-                                               "value": 0.5}]))
+    res = envelopes(with_faults(circle_data, [{"time": 0.0, "thruster": "T1", "kind": "efficiency", "value": 0.5}]))
     xy = res["planes"]["X-Y"]
     # generators along (1, -1): 55/2 + 55 instead of 110 -> area 4 · 82.5 · 110
     assert xy["degraded"]["area"] == pytest.approx(4 * 82.5 * 110, rel=REL)
@@ -204,16 +217,20 @@ def test_degraded_box_matches_thruster_bank(heavy):
     """The degraded set contains every wrench the faulted ThrusterBank can produce, and its extreme
     points are produced by it (fault composition in file order, as the bank applies it)."""
     sc, K, f_min, f_max = heavy
-    faults = (ab.model.scenario.Fault(0.0, "T2", "efficiency", 0.5), ab.model.scenario.Fault(0.0, "T2", "stuck", 30.0),
-              ab.model.scenario.Fault(0.0, "T3", "efficiency", 0.5),
-              ab.model.scenario.Fault(0.0, "T5", "stuck", -20.0), ab.model.scenario.Fault(0.0, "T5", "efficiency", 0.5),
-              ab.model.scenario.Fault(0.0, "T6", "efficiency", 0.25), ab.model.scenario.Fault(0.0, "T7", "off"))
+    faults = (
+        ab.model.scenario.Fault(0.0, "T2", "efficiency", 0.5),
+        ab.model.scenario.Fault(0.0, "T2", "stuck", 30.0),
+        ab.model.scenario.Fault(0.0, "T3", "efficiency", 0.5),
+        ab.model.scenario.Fault(0.0, "T5", "stuck", -20.0),
+        ab.model.scenario.Fault(0.0, "T5", "efficiency", 0.5),
+        ab.model.scenario.Fault(0.0, "T6", "efficiency", 0.25),
+        ab.model.scenario.Fault(0.0, "T7", "off"),
+    )
     Kd, lo, hi = degraded_box(K, f_min, f_max, sc.thrusters.names, faults)
     assert lo[1] == hi[1] == 30.0 and lo[4] == hi[4] == -10.0 and lo[6] == hi[6] == 0.0
     bank = ThrusterBank(f_min, f_max, np.zeros(8), sc.thrusters.names, faults, 0.01)
     rng = np.random.default_rng(3)
-    cmds = np.vstack([rng.uniform(f_min, f_max, (200, 8)),
-                      np.where(rng.random((200, 8)) < 0.5, f_min, f_max)])
+    cmds = np.vstack([rng.uniform(f_min, f_max, (200, 8)), np.where(rng.random((200, 8)) < 0.5, f_min, f_max)])
     for plane in DEFAULT_PLANES:
         a, b = idx(plane)
         poly = projection_polygon(Kd, lo, hi, plane)
@@ -237,15 +254,15 @@ def test_degraded_box_matches_thruster_bank(heavy):
 def test_projection_random_with_parallel_and_zero_generators(seed):
     rng = np.random.default_rng(seed)
     K = rng.normal(size=(6, 7))
-    K[:, 3] = -2.5 * K[:, 0]              # antiparallel copy
-    K[:, 4] = 0.7 * K[:, 1]               # parallel copy
-    K[[0, 1], 5] = 0.0                    # zero generator in the X-Y plane
+    K[:, 3] = -2.5 * K[:, 0]  # antiparallel copy
+    K[:, 4] = 0.7 * K[:, 1]  # parallel copy
+    K[[0, 1], 5] = 0.0  # zero generator in the X-Y plane
     f_min = -rng.uniform(1, 50, 7)
     f_max = rng.uniform(1, 80, 7)
-    f_min[6] = f_max[6] = 12.0            # zero-width (stuck-like): shifts, no generator
+    f_min[6] = f_max[6] = 12.0  # zero-width (stuck-like): shifts, no generator
     P = projection_polygon(K, f_min, f_max, ("X", "Y"))
     H = hull_polygon(K, f_min, f_max, ("X", "Y"))
-    assert len(P) == 2 * 3                # directions left: {0, 3}, {1, 4}, {2}
+    assert len(P) == 2 * 3  # directions left: {0, 3}, {1, 4}, {2}
     assert signed_area(P) > 0
     assert abs(area(P) - area(H)) <= REL * area(H)
     assert same_vertex_set(P, H, REL * np.abs(H).max())
@@ -253,7 +270,7 @@ def test_projection_random_with_parallel_and_zero_generators(seed):
 
 def test_degenerate_projections():
     K = np.zeros((6, 3))
-    K[0] = [1.0, -2.0, 0.0]               # only X: a segment on the X axis
+    K[0] = [1.0, -2.0, 0.0]  # only X: a segment on the X axis
     P = projection_polygon(K, [-1, -1, -1], [2, 2, 2], ("X", "Y"))
     assert P.shape == (2, 2)
     np.testing.assert_allclose(sorted(P[:, 0]), [-5.0, 4.0])
@@ -299,12 +316,13 @@ def test_envelopes_nominal_only_and_plot(heavy, tmp_path):
     assert res["planes"]["X-Y"]["nominal"]["slice"].shape == (36, 2)
     out = plot_envelopes(res, tmp_path / "fig" / "env.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert [p.name for p in (tmp_path / "fig").iterdir()] == ["env.png"]    # atomic: no temp left
+    assert [p.name for p in (tmp_path / "fig").iterdir()] == ["env.png"]  # atomic: no temp left
 
 
 def test_plot_degraded(circle_data, tmp_path):
-    res = envelopes(with_faults(circle_data, [{"time": 1.0, "thruster": "T5", "kind": "off"}]), slices=True,
-                    directions=24)
+    res = envelopes(
+        with_faults(circle_data, [{"time": 1.0, "thruster": "T5", "kind": "off"}]), slices=True, directions=24
+    )
     assert res["faults"] == ["T5 off"]
     out = plot_envelopes(res, tmp_path / "env.png")
     assert out.stat().st_size > 20_000

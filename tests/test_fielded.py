@@ -12,8 +12,16 @@ HEAVY = "scenarios/bluerov2_heavy_circle.toml"
 STANDARD = "scenarios/bluerov2_standard_hold.toml"
 
 # AP_Motors6DOF.cpp, VECTORED_6DOF: roll, pitch, yaw, throttle, forward, lateral of motors 1..8
-FACTORS = [[0, 0, 1, 0, -1, 1], [0, 0, -1, 0, -1, -1], [0, 0, -1, 0, 1, 1], [0, 0, 1, 0, 1, -1],
-           [1, -1, 0, -1, 0, 0], [-1, -1, 0, -1, 0, 0], [1, 1, 0, -1, 0, 0], [-1, 1, 0, -1, 0, 0]]
+FACTORS = [
+    [0, 0, 1, 0, -1, 1],
+    [0, 0, -1, 0, -1, -1],
+    [0, 0, -1, 0, 1, 1],
+    [0, 0, 1, 0, 1, -1],
+    [1, -1, 0, -1, 0, 0],
+    [-1, -1, 0, -1, 0, 0],
+    [1, 1, 0, -1, 0, 0],
+    [-1, 1, 0, -1, 0, 0],
+]
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +34,7 @@ def _hand_ardusub(tau):
     direction reversed (MOT_i_DIRECTION = -1: every scenario direction is opposite the firmware's)."""
     # full-command wrench per axis, by hand from the geometry: horizontal thrusters at 45 deg,
     # two pushing (65 N) and two pulling (45 N) for every horizontal axis; vertical: 4 x 65 up, 4 x 45 down
-    c = np.sqrt(0.5)                    # the scenario normalises the directions
+    c = np.sqrt(0.5)  # the scenario normalises the directions
     fwd = 2 * 65 * c + 2 * 45 * c
     yaw = 2 * 65 * (0.156 * c + 0.111 * c) + 2 * 45 * (0.156 * c + 0.111 * c)
     roll = 2 * 65 * 0.218 + 2 * 45 * 0.218
@@ -72,7 +80,7 @@ def test_thrust_expo_is_the_firmware_curve():
     x = thrust_curve(np.array([0.5, -0.5, 1.0, 0.0]), 0.5)
     x05 = -0.5 + np.sqrt(1.25)
     np.testing.assert_allclose(x, [x05, -x05, 1.0, 0.0], atol=1e-15)
-    np.testing.assert_allclose(0.5 * x[0] ** 2 + 0.5 * x[0], 0.5, atol=1e-15)   # inverse of (1-e)x + e x^2
+    np.testing.assert_allclose(0.5 * x[0] ** 2 + 0.5 * x[0], 0.5, atol=1e-15)  # inverse of (1-e)x + e x^2
 
 
 def test_ardusub_thrust_expo_option(heavy):
@@ -80,8 +88,7 @@ def test_ardusub_thrust_expo_option(heavy):
     np.testing.assert_allclose(f[4:], 65 * (-0.5 + np.sqrt(1.25)), atol=1e-12)
     with pytest.raises(AllocatorError) as e:
         ab.make_allocator("ardusub", heavy, thrust_expo=1.5)
-    assert str(e.value) == ("allocator 'ardusub': thrust_expo must be a number in [-1, 1] (MOT_THST_EXPO); "
-                            "got 1.5")
+    assert str(e.value) == ("allocator 'ardusub': thrust_expo must be a number in [-1, 1] (MOT_THST_EXPO); got 1.5")
 
 
 def test_ardusub_vectored_forward_coupling():
@@ -108,8 +115,10 @@ def test_ardusub_refuses_a_vehicle_that_is_not_the_frame(heavy):
     bad = AllocationProblem(K, heavy.H, heavy.tracking_weight, heavy.f_min, heavy.f_max, heavy.names)
     with pytest.raises(AllocatorError) as e:
         ab.make_allocator("ardusub", bad)
-    assert str(e.value) == ("ardusub: thruster T1 matches no VECTORED_6DOF motor (its K column signs on "
-                            "roll, pitch, yaw, up, forward, lateral are [0, 0, 0, 0, 1, 0])")
+    assert str(e.value) == (
+        "ardusub: thruster T1 matches no VECTORED_6DOF motor (its K column signs on "
+        "roll, pitch, yaw, up, forward, lateral are [0, 0, 0, 0, 1, 0])"
+    )
     K = np.array(heavy.K)
     K[:, 4] = K[:, 5]
     bad = AllocationProblem(K, heavy.H, heavy.tracking_weight, heavy.f_min, heavy.f_max, heavy.names)
@@ -121,11 +130,10 @@ def test_ardusub_refuses_a_vehicle_that_is_not_the_frame(heavy):
 def test_px4_desaturation_gain_known_case():
     lo, hi = -np.ones(3), np.ones(3)
     f, d = np.array([1.5, 0.2, -1.2]), np.ones(3)
-    assert desaturation_gain(f, d, lo, hi) == pytest.approx(-0.3, abs=1e-15)   # -0.5 + 0.2
-    f = f - 0.3 * d                                                             # [1.2, -0.1, -1.5]
-    assert desaturation_gain(f, d, lo, hi) == pytest.approx(0.3, abs=1e-15)    # -0.2 + 0.5
-    alloc = ab.make_allocator("px4-sequential", AllocationProblem(np.eye(6)[:, :3] @ np.eye(3), np.eye(3),
-                                                                  1.0, lo, hi))
+    assert desaturation_gain(f, d, lo, hi) == pytest.approx(-0.3, abs=1e-15)  # -0.5 + 0.2
+    f = f - 0.3 * d  # [1.2, -0.1, -1.5]
+    assert desaturation_gain(f, d, lo, hi) == pytest.approx(0.3, abs=1e-15)  # -0.2 + 0.5
+    alloc = ab.make_allocator("px4-sequential", AllocationProblem(np.eye(6)[:, :3] @ np.eye(3), np.eye(3), 1.0, lo, hi))
     out = np.array([1.5, 0.2, -1.2])
     alloc._desaturate(out, d)
     np.testing.assert_allclose(out, [1.35, 0.05, -1.35], atol=1e-15)
@@ -137,10 +145,10 @@ def test_px4_gives_up_yaw_first(heavy):
     f = alloc.solve(tau).thrust
     w = heavy.K @ f
     T = np.linalg.pinv(heavy.K)
-    assert np.abs(T @ np.r_[120.0, 0, 0, 0, 0, 0]).max() < 45      # surge alone fits ...
-    assert (T @ tau).min() < -45                                     # ... not with the yaw
-    np.testing.assert_allclose(w[:5], tau[:5], atol=1e-9)            # surge kept in full
-    assert 0 < w[5] < 15.0                                           # yaw reduced
+    assert np.abs(T @ np.r_[120.0, 0, 0, 0, 0, 0]).max() < 45  # surge alone fits ...
+    assert (T @ tau).min() < -45  # ... not with the yaw
+    np.testing.assert_allclose(w[:5], tau[:5], atol=1e-9)  # surge kept in full
+    assert 0 < w[5] < 15.0  # yaw reduced
     assert np.all(f >= heavy.f_min - 1e-12) and np.all(f <= heavy.f_max + 1e-12)
 
 
@@ -149,12 +157,12 @@ def test_pinv_uniform_against_pinv_scaled(heavy):
     taus = rng.uniform(-1, 1, (200, 6)) * np.array([150, 150, 150, 25, 15, 25])
     sym = AllocationProblem(heavy.K, heavy.H, heavy.tracking_weight, np.full(8, -50.0), np.full(8, 50.0))
     u, s = ab.make_allocator("pinv-uniform", sym), ab.make_allocator("pinv-scaled", sym)
-    for tau in taus:      # symmetric limits: identical
+    for tau in taus:  # symmetric limits: identical
         np.testing.assert_allclose(u.solve(tau).thrust, s.solve(tau).thrust, rtol=0, atol=1e-10)
     u, s = ab.make_allocator("pinv-uniform", heavy), ab.make_allocator("pinv-scaled", heavy)
     T = np.linalg.pinv(heavy.K)
     differ = 0
-    for tau in taus:      # -45 / +65: pinv-uniform caps both directions at 45 N
+    for tau in taus:  # -45 / +65: pinv-uniform caps both directions at 45 N
         f0 = T @ tau
         expect = f0 * min(1.0, 45.0 / np.abs(f0).max())
         np.testing.assert_allclose(u.solve(tau).thrust, expect, rtol=0, atol=1e-9)
@@ -164,11 +172,17 @@ def test_pinv_uniform_against_pinv_scaled(heavy):
 
 def test_listed_with_their_families():
     from allocbench.allocators.registry import specs as registry_specs
+
     specs = registry_specs()
-    assert {n: specs[n].family for n in ("ardusub", "ardusub-vectored", "px4-sequential", "pinv-uniform",
-                                         "power-optimal")} == {
-        "ardusub": "fielded", "ardusub-vectored": "fielded", "px4-sequential": "fielded",
-        "pinv-uniform": "fielded", "power-optimal": "power"}
+    assert {
+        n: specs[n].family for n in ("ardusub", "ardusub-vectored", "px4-sequential", "pinv-uniform", "power-optimal")
+    } == {
+        "ardusub": "fielded",
+        "ardusub-vectored": "fielded",
+        "px4-sequential": "fielded",
+        "pinv-uniform": "fielded",
+        "power-optimal": "power",
+    }
 
 
 def test_the_mixers_are_flown_only_when_named():

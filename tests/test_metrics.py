@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.sim.metrics import compute_metrics
-from allocbench.sim.loop import timeseries_columns
 from allocbench.model.thrusters import configuration_matrix
+from allocbench.sim.loop import timeseries_columns
+from allocbench.sim.metrics import compute_metrics
 
 
 def synthetic(circle) -> pd.DataFrame:
@@ -20,23 +20,23 @@ def synthetic(circle) -> pd.DataFrame:
     n = len(names)
     df = pd.DataFrame(0.0, index=range(4), columns=cols)
     df["t"] = [0.0, 0.01, 0.02, 0.03]
-    df["solve_time_ns"] = [1000, 2000, 3000, 40_000_000]          # the last misses the 10 ms deadline
+    df["solve_time_ns"] = [1000, 2000, 3000, 40_000_000]  # the last misses the 10 ms deadline
     df["iterations"] = pd.array([1, 3, None, 2], dtype="Int64")
     df["status"] = ["solved", "solved", "failed", "max_iterations"]
-    df["eta.x"] = [0.0, 3.0, 0.0, 0.0]                              # position errors 0, 3 (x), 4 (y), 0
+    df["eta.x"] = [0.0, 3.0, 0.0, 0.0]  # position errors 0, 3 (x), 4 (y), 0
     df["eta.y"] = [0.0, 0.0, 4.0, 0.0]
-    df["eta.psi"] = [0.0, 0.0, 0.0, math.radians(10.0)]            # attitude error 10 deg on one step
+    df["eta.psi"] = [0.0, 0.0, 0.0, math.radians(10.0)]  # attitude error 10 deg on one step
     f = np.zeros((4, n))
-    f[:, 0] = [10.0, -10.0, 65.0, 10.0]       # T1: reversal +,-, at the upper bound on step 2, +
-    f[:, 1] = [0.0, 0.5, -0.5, 0.0]           # T2: inside the 1 % dead band (0.65 N): no reversal
+    f[:, 0] = [10.0, -10.0, 65.0, 10.0]  # T1: reversal +,-, at the upper bound on step 2, +
+    f[:, 1] = [0.0, 0.5, -0.5, 0.0]  # T2: inside the 1 % dead band (0.65 N): no reversal
     for name, col in zip(names, f.T):
         df[f"f_cmd.{name}"] = col
         df[f"f_act.{name}"] = col
     K = configuration_matrix(circle)
-    df[[f"tau_des.{c}" for c in "XYZKMN"]] = f @ K.T              # wrench error 0 except step 0
+    df[[f"tau_des.{c}" for c in "XYZKMN"]] = f @ K.T  # wrench error 0 except step 0
     df.loc[0, "tau_des.X"] += 3.0
     df.loc[0, "tau_des.N"] += 4.0
-    df["cost_gap_rel"] = [0.0, 1e-3, 5.0, 2e-3]               # step 2 failed: excluded
+    df["cost_gap_rel"] = [0.0, 1e-3, 5.0, 2e-3]  # step 2 failed: excluded
     df["thrust_error_N"] = [0.0, 0.1, 9.0, 0.2]
     return df
 
@@ -55,7 +55,7 @@ def test_every_metric_by_hand(circle):
     power = lambda f: np.where(f > 0, 1.163, 1.774) * np.abs(f) ** 1.5
     assert m["energy_electrical_J"] == pytest.approx((power(t1).sum() + power(t2).sum()) * dt)
     assert m["thrust_variation_N"] == pytest.approx(20 + 75 + 55 + 0.5 + 1.0 + 0.5)
-    assert m["thrust_reversals"] == 2          # T1: + -> - -> + ; T2 never leaves the dead band
+    assert m["thrust_reversals"] == 2  # T1: + -> - -> + ; T2 never leaves the dead band
     assert m["solve_time_p50_us"] == pytest.approx(2.5)
     assert m["solve_time_max_us"] == pytest.approx(40_000.0)
     assert m["solve_time_mean_us"] == pytest.approx((1 + 2 + 3 + 40_000) / 4)
@@ -73,11 +73,16 @@ def test_metric_records(circle):
     m = compute_metrics(synthetic(circle), circle)
     assert list(m) == [name for name, rec in METRICS.items() if rec.compute is not None]
     assert UNITS == {name: rec.unit for name, rec in METRICS.items()} and "setup_time_ms" in UNITS
-    assert all(rec.name == name and rec.label and rec.direction in ("lower", "higher", "neither")
-               for name, rec in METRICS.items())
+    assert all(
+        rec.name == name and rec.label and rec.direction in ("lower", "higher", "neither")
+        for name, rec in METRICS.items()
+    )
     assert [n for n in METRICS if is_timing(n)] == [n for n in METRICS if n.startswith("solve_time_")]
     assert {n for n in METRICS if is_machine_dependent(n)} == {
-        *(n for n in METRICS if is_timing(n)), "deadline_misses", "setup_time_ms"}
+        *(n for n in METRICS if is_timing(n)),
+        "deadline_misses",
+        "setup_time_ms",
+    }
     assert not is_timing("nonsense") and direction("nonsense") == "neither"
     for name, value in m.items():
         lo, hi = METRICS[name].lower_bound, METRICS[name].upper_bound

@@ -27,9 +27,14 @@ def reference(prob, model, tau, starts):
 
     best = None
     for f0 in starts:
-        res = minimize(fun, np.clip(f0, prob.f_min, prob.f_max), jac=True, method="L-BFGS-B",
-                       bounds=list(zip(prob.f_min, prob.f_max)),
-                       options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 20000, "maxcor": 30})
+        res = minimize(
+            fun,
+            np.clip(f0, prob.f_min, prob.f_max),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=list(zip(prob.f_min, prob.f_max)),
+            options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 20000, "maxcor": 30},
+        )
         if best is None or res.fun < best:
             best = res.fun
     return best
@@ -117,5 +122,7 @@ def test_power_optimal_refuses_a_concave_power_law(circle):
     _, prob = circle
     with pytest.raises(AllocatorError) as e:
         ab.make_allocator("power-optimal", prob, power_model=PowerModel(0.8, 1.0, 1.0))
-    assert str(e.value) == ("allocator 'power-optimal': power exponent 0.8 < 1 makes c |f|^exponent concave, "
-                            "so the problem is not convex; use exponent >= 1")
+    assert str(e.value) == (
+        "allocator 'power-optimal': power exponent 0.8 < 1 makes c |f|^exponent concave, "
+        "so the problem is not convex; use exponent >= 1"
+    )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import subprocess
 import sys
 
@@ -12,16 +11,15 @@ import pandas as pd
 import pytest
 
 from allocbench.analysis.compare import fmt_number
-from allocbench.sim.metrics import compute_metrics
 from allocbench.analysis.figures import FIGURES
 from allocbench.analysis.report import render_markdown, write_report
 from allocbench.analysis.report_data import load_report_data
 from allocbench.analysis.styles import HISTORY_MAX, PALETTE, allocator_style, history_subset
-from allocbench.results import ResultsError, RunWriter, read_manifest
 from allocbench.model.scenario import parse_scenario
-from allocbench.sim.loop import Run, timeseries_columns
 from allocbench.model.thrusters import configuration_matrix, thrust_limits
-
+from allocbench.results import ResultsError, RunWriter, read_manifest
+from allocbench.sim.loop import Run, timeseries_columns
+from allocbench.sim.metrics import compute_metrics
 from conftest import CIRCLE
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -38,17 +36,28 @@ def synthetic_timeseries(scenario, seed: int, steps: int = STEPS) -> pd.DataFram
     f_min, f_max = thrust_limits(scenario)
     K = configuration_matrix(scenario)
     phase = 2 * np.pi * t / 20.0
-    eta_ref = np.column_stack([2.5 * np.cos(phase), 2.5 * np.sin(phase), 0.05 * t,
-                               np.zeros(steps), np.zeros(steps), np.zeros(steps)])
+    eta_ref = np.column_stack(
+        [2.5 * np.cos(phase), 2.5 * np.sin(phase), 0.05 * t, np.zeros(steps), np.zeros(steps), np.zeros(steps)]
+    )
     eta = eta_ref + rng.normal(0, 0.01, eta_ref.shape)
     f_cmd = np.clip(rng.normal(0, 20, (steps, len(names))), f_min, f_max)
-    f_cmd[:5, 0] = f_max[0]                                   # a few saturated steps
+    f_cmd[:5, 0] = f_max[0]  # a few saturated steps
     tau_des = f_cmd @ K.T + rng.normal(0, 0.05, (steps, 6))
-    data = {"t": t, "solve_time_ns": rng.integers(5_000, 80_000, steps),
-            "iterations": pd.array(rng.integers(1, 20, steps), dtype="Int64"),
-            "status": pd.Categorical(["solved"] * steps)}
-    blocks = {"eta_ref": eta_ref, "eta": eta, "nu": rng.normal(0, 0.1, (steps, 6)), "tau_des": tau_des,
-              "tau_act": f_cmd @ K.T, "f_cmd": f_cmd, "f_act": f_cmd}
+    data = {
+        "t": t,
+        "solve_time_ns": rng.integers(5_000, 80_000, steps),
+        "iterations": pd.array(rng.integers(1, 20, steps), dtype="Int64"),
+        "status": pd.Categorical(["solved"] * steps),
+    }
+    blocks = {
+        "eta_ref": eta_ref,
+        "eta": eta,
+        "nu": rng.normal(0, 0.1, (steps, 6)),
+        "tau_des": tau_des,
+        "tau_act": f_cmd @ K.T,
+        "f_cmd": f_cmd,
+        "f_act": f_cmd,
+    }
     for c in cols[4:-2]:
         prefix, _, part = c.partition(".")
         idx = [x.partition(".")[2] for x in cols if x.startswith(prefix + ".")].index(part)
@@ -64,14 +73,21 @@ def make_results_folder(folder):
     """A results folder written by the real RunWriter from synthetic timeseries (nothing flown)."""
     scenario = parse_scenario(CIRCLE.read_text(), str(CIRCLE))
     writer = RunWriter(folder, scenario, calibration_ns=12_345.0, command=["allocbench", "run", "circle.toml"])
-    for i, (name, status) in enumerate([("pinv", "completed"), ("admm", "completed"),
-                                        ("my.plugin:Alloc", "diverged")]):
+    for i, (name, status) in enumerate([("pinv", "completed"), ("admm", "completed"), ("my.plugin:Alloc", "diverged")]):
         ts = synthetic_timeseries(scenario, seed=i, steps=STEPS if status == "completed" else STEPS // 2)
         if name == "pinv":
             ts["iterations"] = pd.array([None] * len(ts), dtype="Int64")
-        writer.add(Run(scenario=scenario, allocator=name, timeseries=ts, metrics=compute_metrics(ts, scenario),
-                       status=status, message="t = 0.30 s: state is not finite" if status == "diverged" else "",
-                       setup_time_s=1e-3))
+        writer.add(
+            Run(
+                scenario=scenario,
+                allocator=name,
+                timeseries=ts,
+                metrics=compute_metrics(ts, scenario),
+                status=status,
+                message="t = 0.30 s: state is not finite" if status == "diverged" else "",
+                setup_time_s=1e-3,
+            )
+        )
     writer.add_failure("broken", "error", "could not build: solver missing")
     writer.close(True)
     return folder
@@ -119,7 +135,7 @@ def table_rows(text: str, first_header: str) -> dict[str, list[str]]:
     start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
     assert lines[start - 2].startswith("Table:"), "a one-line title must precede every table"
     rows = {}
-    for line in lines[start + 2:]:
+    for line in lines[start + 2 :]:
         if not line.startswith("|"):
             break
         cells = [c.strip() for c in line.strip("|").split(" | ")]
@@ -135,15 +151,15 @@ def test_report_from_files_alone(reported):
 
     assert text.startswith("# allocbench report: bluerov2-heavy-circle")
     assert manifest["scenario_sha256"] in text
-    assert "12.35 µs" in text                                 # calibration time
+    assert "12.35 µs" in text  # calibration time
     assert "allocbench run circle.toml" in text
 
-    rows = table_rows(text, "allocator")                       # the first metrics table
-    assert set(rows) == {"pinv", "admm", "my.plugin:Alloc (diverged)"}      # not completed: flagged
+    rows = table_rows(text, "allocator")  # the first metrics table
+    assert set(rows) == {"pinv", "admm", "my.plugin:Alloc (diverged)"}  # not completed: flagged
     header = next(line for line in text.splitlines() if line.startswith("| allocator | pos RMSE"))
     assert "pos RMSE [m]" in header and "E_el [J]" in header
     for label, cells in rows.items():
-        name = label.removesuffix(" (diverged)")
+        name = label.removesuffix(" (diverged)")  # noqa: F841 (read by the query string as @name)
         rmse = metrics.query("allocator == @name and metric == 'position_rmse_m'")["value"].iloc[0]
         assert cells[1] == fmt_number(rmse)
 
@@ -191,7 +207,7 @@ def test_report_survives_a_folder_with_no_timeseries(results_folder):
 
 def test_colours_depend_on_the_name_only():
     assert allocator_style("admm") == allocator_style("admm")
-    assert len({PALETTE[n] for n in PALETTE}) == len(PALETTE)        # built-ins all distinct
+    assert len({PALETTE[n] for n in PALETTE}) == len(PALETTE)  # built-ins all distinct
     assert allocator_style("qpsolvers:daqp")["color"] != allocator_style("daqp")["color"]
     assert allocator_style("my.plugin:Alloc") == allocator_style("my.plugin:Alloc")
     assert allocator_style("a:b")["color"] != allocator_style("a:c")["color"]
@@ -207,7 +223,7 @@ def test_history_subset_prefers_the_papers_allocators():
     assert len(subset) == HISTORY_MAX
     assert {"pinv", "admm"} <= set(subset)
     assert "x:one" not in subset and "qpsolvers:osqp" not in subset
-    assert subset == [n for n in names if n in subset]                  # run order kept
+    assert subset == [n for n in names if n in subset]  # run order kept
     assert history_subset(["a", "b"]) == ["a", "b"]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -31,7 +32,7 @@ def test_bundled_scenarios_load():
 
 
 def test_scenario_is_frozen(circle):
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         circle.vehicle.mass = 1.0
     with pytest.raises(ValueError):
         circle.vehicle.inertia[0, 0] = 1.0
@@ -98,7 +99,7 @@ def test_non_positive_mass(circle_data):
 def test_non_spd_inertia_and_added_mass(circle_data):
     circle_data["vehicle"]["inertia"] = [[1, 2, 0], [2, 1, 0], [0, 0, 1]]
     am = np.eye(6).tolist()
-    am[0][1] = 0.5                      # not symmetric
+    am[0][1] = 0.5  # not symmetric
     circle_data["vehicle"]["added_mass"] = am
     probs = problems_of(circle_data)
     assert "vehicle.inertia: must be symmetric positive definite" in probs
@@ -141,8 +142,9 @@ def test_dt_must_divide_duration(circle_data):
 
 def test_unknown_trajectory_kind(circle_data):
     circle_data["trajectory"]["kind"] = "spiral"
-    assert ("trajectory.kind: unknown value 'spiral'; expected one of helix, circle, hold, waypoints"
-            in problems_of(circle_data))
+    assert "trajectory.kind: unknown value 'spiral'; expected one of helix, circle, hold, waypoints" in problems_of(
+        circle_data
+    )
 
 
 def test_unsupported_schema(circle_data):

@@ -23,10 +23,13 @@ from hypothesis import strategies as st
 import allocbench as ab
 from conftest import CIRCLE, CIRCLE_CURRENT, SCENARIOS, dump_toml
 
-settings.register_profile("allocbench", max_examples=int(os.environ.get("ALLOCBENCH_FUZZ_EXAMPLES", 200)),
-                          deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-                          derandomize=bool(os.environ.get("CI")))       # CI: reproducible examples
+settings.register_profile(
+    "allocbench",
+    max_examples=int(os.environ.get("ALLOCBENCH_FUZZ_EXAMPLES", 200)),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    derandomize=bool(os.environ.get("CI")),
+)  # CI: reproducible examples
 FUZZ = settings.get_profile("allocbench")
 
 
@@ -35,17 +38,22 @@ def _bases() -> list[dict]:
     current = tomllib.loads(CIRCLE_CURRENT.read_text())
     standard = tomllib.loads((SCENARIOS / "bluerov2_standard_hold.toml").read_text())
     faults = copy.deepcopy(circle)
-    faults["faults"] = [{"time": 1.0, "thruster": "T5", "kind": "off"},
-                        {"time": 2.0, "thruster": "T2", "kind": "efficiency", "value": 0.5},
-                        {"time": 3.0, "thruster": "T3", "kind": "stuck", "value": 10.0,
-                         "known_to_allocator": False}]
+    faults["faults"] = [
+        {"time": 1.0, "thruster": "T5", "kind": "off"},
+        {"time": 2.0, "thruster": "T2", "kind": "efficiency", "value": 0.5},
+        {"time": 3.0, "thruster": "T3", "kind": "stuck", "value": 10.0, "known_to_allocator": False},
+    ]
     faults["allocation"]["allocators"] = ["pinv", "admm", "plugins:Flaky"]
     faults["controller"]["natural_frequency"] = [1.0, 1.0, 1.5, 2.0, 2.0, 1.0]
     faults["vehicle"]["added_mass"] = np.diag([6.36, 7.12, 18.68, 0.189, 0.135, 0.222]).tolist()
     faults["thrusters"]["unit"][0]["max_thrust"] = 50.0
     waypoints = copy.deepcopy(standard)
-    waypoints["trajectory"] = {"kind": "waypoints", "duration": 4.0, "segment_time": 2.0,
-                               "waypoints": [[0, 0, 0, 0], [1, 0, 0.5, 90], [1, 1, 0.5, 180]]}
+    waypoints["trajectory"] = {
+        "kind": "waypoints",
+        "duration": 4.0,
+        "segment_time": 2.0,
+        "waypoints": [[0, 0, 0, 0], [1, 0, 0.5, 90], [1, 1, 0.5, 180]],
+    }
     waypoints["vehicle"].pop("volume")
     waypoints["vehicle"]["buoyancy"] = 115.9
     waypoints["vehicle"]["inertia"] = [[0.21, 0, 0], [0, 0.245, 0], [0, 0, 0.245]]
@@ -65,18 +73,59 @@ def test_bases_are_valid():
 # --------------------------------------------------------------------------------------------
 # values and mutations
 
-HUGE = (1e308, -1e308, 1.7976931348623157e308, 10**19, 10**400, -10**400, 2**63, 2**63 - 1)
-SPECIAL_FLOATS = st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-308, 5e-324,
-                                  1e-12, 1e12, *[h for h in HUGE if isinstance(h, float)]])
-NUMBERS = st.one_of(st.integers(min_value=-10**6, max_value=10**6), st.sampled_from(HUGE),
-                    st.floats(allow_nan=True, allow_infinity=True), SPECIAL_FLOATS)
+HUGE = (1e308, -1e308, 1.7976931348623157e308, 10**19, 10**400, -(10**400), 2**63, 2**63 - 1)
+SPECIAL_FLOATS = st.sampled_from(
+    [
+        math.nan,
+        math.inf,
+        -math.inf,
+        0.0,
+        -0.0,
+        -1.0,
+        1e-308,
+        5e-324,
+        1e-12,
+        1e12,
+        *[h for h in HUGE if isinstance(h, float)],
+    ]
+)
+NUMBERS = st.one_of(
+    st.integers(min_value=-(10**6), max_value=10**6),
+    st.sampled_from(HUGE),
+    st.floats(allow_nan=True, allow_infinity=True),
+    SPECIAL_FLOATS,
+)
 TEXT = st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=12)
-KEYS = st.one_of(st.from_regex(r"[a-z_]{1,12}", fullmatch=True),
-                 st.sampled_from(["name", "mass", "kind", "time", "unit", "options", "faults", "value",
-                                  "position", "direction", "weights", "allocators", "admm", "pinv",
-                                  "rho1", "tolerance", "waypoints", "schema", "dt", "duration"]))
-SCALARS = st.one_of(NUMBERS, TEXT, st.booleans(),
-                    st.sampled_from(["off", "hold", "helix", "fixed", "pinv", "T1", "default", "stuck"]))
+KEYS = st.one_of(
+    st.from_regex(r"[a-z_]{1,12}", fullmatch=True),
+    st.sampled_from(
+        [
+            "name",
+            "mass",
+            "kind",
+            "time",
+            "unit",
+            "options",
+            "faults",
+            "value",
+            "position",
+            "direction",
+            "weights",
+            "allocators",
+            "admm",
+            "pinv",
+            "rho1",
+            "tolerance",
+            "waypoints",
+            "schema",
+            "dt",
+            "duration",
+        ]
+    ),
+)
+SCALARS = st.one_of(
+    NUMBERS, TEXT, st.booleans(), st.sampled_from(["off", "hold", "helix", "fixed", "pinv", "T1", "default", "stuck"])
+)
 
 
 def _values(depth: int = 2):
@@ -85,13 +134,15 @@ def _values(depth: int = 2):
     inner = _values(depth - 1)
     return st.one_of(
         SCALARS,
-        st.lists(NUMBERS, max_size=8),                               # wrong-length numeric arrays
-        st.lists(st.lists(NUMBERS, min_size=0, max_size=7), max_size=7),   # (ragged) matrices
-        st.builds(lambda n, x: [x] * n, st.integers(0, 8), SPECIAL_FLOATS),   # [nan]*k, [inf]*k, ...
-        st.builds(list), st.builds(dict), st.builds(lambda: [[]]),      # fresh objects: mutations edit them
+        st.lists(NUMBERS, max_size=8),  # wrong-length numeric arrays
+        st.lists(st.lists(NUMBERS, min_size=0, max_size=7), max_size=7),  # (ragged) matrices
+        st.builds(lambda n, x: [x] * n, st.integers(0, 8), SPECIAL_FLOATS),  # [nan]*k, [inf]*k, ...
+        st.builds(list),
+        st.builds(dict),
+        st.builds(lambda: [[]]),  # fresh objects: mutations edit them
         st.lists(inner, max_size=3),
         st.dictionaries(KEYS, inner, max_size=3),
-        st.lists(st.dictionaries(KEYS, inner, max_size=3), min_size=1, max_size=2),   # arrays of tables
+        st.lists(st.dictionaries(KEYS, inner, max_size=3), min_size=1, max_size=2),  # arrays of tables
     )
 
 
@@ -117,19 +168,46 @@ def _is_number(v) -> bool:
 def _extreme(v, draw):
     """A value of the same kind pushed to the edge: NaN, inf, negative, zero, huge, wrong length."""
     if _is_number(v):
-        return draw(st.one_of(SPECIAL_FLOATS, st.sampled_from(HUGE), st.just(-v), st.just(0),
-                              st.just(v * 1e300 if isinstance(v, float) else v * 10**400)))
+        return draw(
+            st.one_of(
+                SPECIAL_FLOATS,
+                st.sampled_from(HUGE),
+                st.just(-v),
+                st.just(0),
+                st.just(v * 1e300 if isinstance(v, float) else v * 10**400),
+            )
+        )
     if isinstance(v, list) and v and all(_is_number(x) for x in v):
         i = draw(st.integers(0, len(v) - 1))
-        return draw(st.sampled_from([v[:i] + [draw(NUMBERS)] + v[i + 1:], v[:-1], v + v[-1:], [],
-                                     [0] * len(v), [-x for x in v], [math.nan] * len(v)]))
+        return draw(
+            st.sampled_from(
+                [
+                    v[:i] + [draw(NUMBERS)] + v[i + 1 :],
+                    v[:-1],
+                    v + v[-1:],
+                    [],
+                    [0] * len(v),
+                    [-x for x in v],
+                    [math.nan] * len(v),
+                ]
+            )
+        )
     if isinstance(v, list) and v and all(isinstance(x, list) and all(_is_number(y) for y in x) for x in v):
         i = draw(st.integers(0, len(v) - 1))
-        return draw(st.sampled_from([v[:-1], v[:i] + [v[i][:-1]] + v[i + 1:], [r + [0] for r in v],
-                                     [[-x for x in r] for r in v], v[:i] + [_extreme(v[i], draw)] + v[i + 1:]]))
+        return draw(
+            st.sampled_from(
+                [
+                    v[:-1],
+                    v[:i] + [v[i][:-1]] + v[i + 1 :],
+                    [r + [0] for r in v],
+                    [[-x for x in r] for r in v],
+                    v[:i] + [_extreme(v[i], draw)] + v[i + 1 :],
+                ]
+            )
+        )
     if isinstance(v, str):
         return draw(st.one_of(TEXT, st.just(v + "x"), st.just(v.upper()), st.just("")))
-    if isinstance(v, list):          # an array of tables
+    if isinstance(v, list):  # an array of tables
         return draw(st.sampled_from([[], v[:-1], v + v[-1:], v[:1] * 3]))
     return draw(VALUES)
 
@@ -148,7 +226,7 @@ def _mutate(data: dict, draw) -> dict:
             parent[key] = draw(VALUES)
         elif op == "delete":
             del parent[key]
-        elif isinstance(parent[key], dict):              # add a key to a table
+        elif isinstance(parent[key], dict):  # add a key to a table
             parent[key][draw(KEYS)] = draw(VALUES)
         elif isinstance(parent, dict):
             parent[draw(KEYS)] = draw(VALUES)
@@ -188,6 +266,7 @@ def _assert_clean(text: str) -> None:
 
 # --------------------------------------------------------------------------------------------
 
+
 @FUZZ
 @given(st.sampled_from(range(len(BASES))), st.data())
 def test_mutated_scenarios_load_or_raise_scenario_error(base, data):
@@ -204,16 +283,21 @@ def test_mutated_toml_text_loads_or_raises_scenario_error(base, data):
         i = data.draw(st.integers(0, len(text)))
         op = data.draw(st.sampled_from(["insert", "delete", "truncate"]))
         if op == "insert":
-            text = text[:i] + data.draw(st.sampled_from(["[", "]", "=", '"', "\n", "nan", "[[x]]", "1e999",
-                                                         ",", "{", "#", "\\", "inf"])) + text[i:]
+            text = (
+                text[:i]
+                + data.draw(
+                    st.sampled_from(["[", "]", "=", '"', "\n", "nan", "[[x]]", "1e999", ",", "{", "#", "\\", "inf"])
+                )
+                + text[i:]
+            )
         elif op == "delete":
-            text = text[:i] + text[i + data.draw(st.integers(1, 20)):]
+            text = text[:i] + text[i + data.draw(st.integers(1, 20)) :]
         else:
             text = text[:i]
     _assert_clean(text)
 
 
-@pytest.mark.parametrize("value", [10**400, -10**400, 10**309, [10**400, 0, 0], [[10**400]]])
+@pytest.mark.parametrize("value", [10**400, -(10**400), 10**309, [10**400, 0, 0], [[10**400]]])
 def test_integers_beyond_float_range_are_problems(value):
     """tomllib reads arbitrarily large integers; float() of them overflowed (OverflowError)."""
     d = copy.deepcopy(BASES[0])

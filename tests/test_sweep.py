@@ -26,7 +26,7 @@ from conftest import CIRCLE_CURRENT, SCENARIOS, dump_toml, short
 
 SWEEPS = SCENARIOS / "sweeps"
 DASK = Path(sys.executable).with_name("dask")
-BOUNDED_S = 120.0                  # every wait on a subprocess or a cluster is bounded
+BOUNDED_S = 120.0  # every wait on a subprocess or a cluster is bounded
 
 
 def _write_sweep(folder: Path, body: str, duration: float = 1.5, name: str = "small") -> Path:
@@ -60,18 +60,21 @@ def _non_timing(df: pd.DataFrame) -> pd.DataFrame:
 def _same_results(a: Path, b: Path) -> None:
     """Identical sweep.csv and cell folders (metrics and timeseries), timings excepted (the same cells
     flown by the same code on another executor: exact is the contract)."""
-    pd.testing.assert_frame_equal(_non_timing(pd.read_csv(a / "sweep.csv")),
-                                  _non_timing(pd.read_csv(b / "sweep.csv")), check_exact=True)
+    pd.testing.assert_frame_equal(
+        _non_timing(pd.read_csv(a / "sweep.csv")), _non_timing(pd.read_csv(b / "sweep.csv")), check_exact=True
+    )
     for cell in sorted(p.name for p in (a / "cells").iterdir()):
         fa, fb = a / "cells" / cell, b / "cells" / cell
         ma, mb = read_metrics(fa), read_metrics(fb)
         keep = ~ma["metric"].map(is_machine_dependent)
-        pd.testing.assert_frame_equal(ma[keep].reset_index(drop=True), mb[keep].reset_index(drop=True),
-                                      check_exact=True)
+        pd.testing.assert_frame_equal(
+            ma[keep].reset_index(drop=True), mb[keep].reset_index(drop=True), check_exact=True
+        )
         assert (fa / "scenario.toml").read_text() == (fb / "scenario.toml").read_text()
         for alloc in ("pinv", "wls"):
-            pd.testing.assert_frame_equal(_non_timing(read_timeseries(fa, alloc)),
-                                          _non_timing(read_timeseries(fb, alloc)), check_exact=True)
+            pd.testing.assert_frame_equal(
+                _non_timing(read_timeseries(fa, alloc)), _non_timing(read_timeseries(fb, alloc)), check_exact=True
+            )
         outcomes = lambda f: {k: (v["outcome"], v["message"]) for k, v in read_manifest(f)["allocators"].items()}
         assert outcomes(fa) == outcomes(fb)
 
@@ -79,32 +82,46 @@ def _same_results(a: Path, b: Path) -> None:
 # --------------------------------------------------------------------------------------------
 # the sweep file, expansion, sampling, validation
 
+
 def test_dump_toml_round_trips_every_bundled_scenario():
     for path in sorted(SCENARIOS.rglob("*.toml")):
         data = tomllib.loads(path.read_text())
         assert tomllib.loads(sweep.dump_toml(data)) == data, path
-    odd = {"a key": 'quote " and \\ and \n\x7f', "x": [1, 2.5, [True, "s"]], "inf": float("inf"),
-           "t": {"u": [{"v": 1e-300, "w": {"deep": -0.0}}, {"v": 2}], "i": {"k": 1}}}
+    odd = {
+        "a key": 'quote " and \\ and \n\x7f',
+        "x": [1, 2.5, [True, "s"]],
+        "inf": float("inf"),
+        "t": {"u": [{"v": 1e-300, "w": {"deep": -0.0}}, {"v": 2}], "i": {"k": 1}},
+    }
     back = tomllib.loads(sweep.dump_toml(odd))
     assert back == odd and math.copysign(1, back["t"]["u"][0]["w"]["deep"]) == -1
 
 
 def test_grid_expansion_is_deterministic_and_ordered(tmp_path):
-    path = _write_sweep(tmp_path, """allocators = ["pinv"]
+    path = _write_sweep(
+        tmp_path,
+        """allocators = ["pinv"]
 seeds = [3, 1]
 [grid]
 "current.speed" = [0.0, 0.1]
 "current.sideslip_deg" = [0, 90, 180]
 "allocation.options.admm.max_iterations" = [7]
 "thrusters.unit[2].max_thrust" = [60.0]
-""")
+""",
+    )
     cells = sweep.expand(sweep.load_sweep(path))
     again = sweep.expand(sweep.load_sweep(path))
     assert [(c.id, c.text) for c in cells] == [(c.id, c.text) for c in again]
     assert len(cells) == 2 * 3 * 2
     assert [c.id for c in cells[:4]] == ["0000-s3", "0000-s1", "0001-s3", "0001-s1"]
     assert [(c.params["current.speed"], c.params["current.sideslip_deg"]) for c in cells[::2]] == [
-        (0.0, 0), (0.0, 90), (0.0, 180), (0.1, 0), (0.1, 90), (0.1, 180)]         # last key fastest
+        (0.0, 0),
+        (0.0, 90),
+        (0.0, 180),
+        (0.1, 0),
+        (0.1, 90),
+        (0.1, 180),
+    ]  # last key fastest
     for c in cells:
         d = tomllib.loads(c.text)
         assert d["current"]["speed"] == c.params["current.speed"]
@@ -136,8 +153,10 @@ seed = {seed}
     spec, a = draws(7, "a")
     _, b = draws(7, "b")
     _, c = draws(8, "c")
-    key = lambda cells: [(x.sample, x.params["current.sideslip_deg"], x.params["controller.model_error"],
-                          x.params["trajectory.heading"]) for x in cells]
+    key = lambda cells: [
+        (x.sample, x.params["current.sideslip_deg"], x.params["controller.model_error"], x.params["trajectory.heading"])
+        for x in cells
+    ]
     assert key(a) == key(b)
     assert key(a) != key(c)
     assert len(a) == 2 * 6
@@ -161,8 +180,10 @@ def test_fault_generators_make_the_full_loss_matrix():
     assert len(cells) == 37 * len(spec.seeds)
     by_label = {c.params["faults"]: tomllib.loads(c.text) for c in cells}
     assert "faults" not in by_label["none"]
-    assert by_label["T3+T6"]["faults"] == [{"time": 2.0, "thruster": "T3", "kind": "off"},
-                                           {"time": 2.0, "thruster": "T6", "kind": "off"}]
+    assert by_label["T3+T6"]["faults"] == [
+        {"time": 2.0, "thruster": "T3", "kind": "off"},
+        {"time": 2.0, "thruster": "T6", "kind": "off"},
+    ]
     sweep.validate(spec, cells)
 
 
@@ -177,7 +198,9 @@ def test_bundled_sweeps_are_valid_and_small():
 
 
 def test_sweep_file_problems_are_all_named_with_their_key_paths(tmp_path):
-    path = _write_sweep(tmp_path, """allocators = ["pinv", "wlss"]
+    path = _write_sweep(
+        tmp_path,
+        """allocators = ["pinv", "wlss"]
 seeds = [0, -1]
 baseline = "admm"
 metrics = ["position_rmse"]
@@ -195,20 +218,28 @@ generator = "triple_thruster_loss"
 [[faults]]
 generator = "single_thruster_loss"
 thrusters = ["T9"]
-""")
+""",
+    )
     with pytest.raises(sweep.SweepError) as info:
         sweep.load_sweep(path)
     text = "\n".join(info.value.problems)
-    for needle in ["allocators[1]: unknown allocator 'wlss'", "seeds: every seed must be in",
-                   "baseline: 'admm' is not one of the sweep's allocators", "metrics[0]: unknown metric",
-                   "gird: unknown key (did you mean 'grid'?)", 'grid."current.speed": expected a non-empty array',
-                   "random.samples: must be finite and > 0",
-                   'random."current.sideslip_deg".uniform: expected [low, high]',
-                   'random."controller.model_error": give exactly one of',
-                   "faults[0].generator: unknown value 'triple_thruster_loss'"]:
+    for needle in [
+        "allocators[1]: unknown allocator 'wlss'",
+        "seeds: every seed must be in",
+        "baseline: 'admm' is not one of the sweep's allocators",
+        "metrics[0]: unknown metric",
+        "gird: unknown key (did you mean 'grid'?)",
+        'grid."current.speed": expected a non-empty array',
+        "random.samples: must be finite and > 0",
+        'random."current.sideslip_deg".uniform: expected [low, high]',
+        'random."controller.model_error": give exactly one of',
+        "faults[0].generator: unknown value 'triple_thruster_loss'",
+    ]:
         assert needle in text, needle
     # structural problems of grid keys are checked against the scenario once the file itself is valid
-    path = _write_sweep(tmp_path / "b", """allocators = ["pinv"]
+    path = _write_sweep(
+        tmp_path / "b",
+        """allocators = ["pinv"]
 [grid]
 "thrusters.unit[9].max_thrust" = [1.0]
 "simulation.seed" = [1]
@@ -216,7 +247,8 @@ thrusters = ["T9"]
 [[faults]]
 generator = "single_thruster_loss"
 thrusters = ["T9"]
-""")
+""",
+    )
     with pytest.raises(sweep.SweepError) as info:
         sweep.load_sweep(path)
     text = "\n".join(info.value.problems)
@@ -227,31 +259,37 @@ thrusters = ["T9"]
 
 
 def test_invalid_cells_are_reported_by_their_parameters_before_anything_runs(tmp_path):
-    path = _write_sweep(tmp_path, """allocators = ["pinv", "wls"]
+    path = _write_sweep(
+        tmp_path,
+        """allocators = ["pinv", "wls"]
 seeds = [0, 1]
 [grid]
 "current.speed" = [0.1, -0.5]
 "simulation.dt" = [0.01, 0.02, 0.04]
 "current.sped" = [1.0]
-""")
+""",
+    )
     calls = []
     out = tmp_path / "out"
     with pytest.raises(sweep.SweepError) as info:
         sweep.run_sweep(path, out=out, progress=lambda *a: calls.append(a))
     problems = info.value.problems
     assert "every cell (6 variants): current.sped: unknown key (did you mean 'speed'?)" in problems
-    assert any(p.startswith("cell 0003-s* (current.speed=-0.5, simulation.dt=0.01): current.speed: must be >= 0")
-               for p in problems), problems
-    assert any("simulation.dt=0.04" in p and "trajectory.duration: must be a whole number of control periods"
-               in p for p in problems), problems
+    assert any(
+        p.startswith("cell 0003-s* (current.speed=-0.5, simulation.dt=0.01): current.speed: must be >= 0")
+        for p in problems
+    ), problems
+    assert any(
+        "simulation.dt=0.04" in p and "trajectory.duration: must be a whole number of control periods" in p
+        for p in problems
+    ), problems
     assert not any("simulation.dt=0.02): trajectory" in p for p in problems)
-    assert not out.exists() and calls == []          # nothing ran, nothing was written
+    assert not out.exists() and calls == []  # nothing ran, nothing was written
 
 
 def test_run_sweep_options_are_checked_before_anything_runs(tmp_path, small):
     with pytest.raises(sweep.SweepError) as info:
-        sweep.run_sweep(small, executor="spark", workers=0, timeout=-1.0, scheduler="tcp://x:1",
-                        out=tmp_path / "o")
+        sweep.run_sweep(small, executor="spark", workers=0, timeout=-1.0, scheduler="tcp://x:1", out=tmp_path / "o")
     assert len(info.value.problems) == 4
     with pytest.raises(sweep.SweepError, match="--baseline: 'admm' is not one of"):
         sweep.run_sweep(small, baseline="admm", out=tmp_path / "o")
@@ -264,7 +302,7 @@ def test_run_sweep_options_are_checked_before_anything_runs(tmp_path, small):
 
 def test_t_interval():
     mean, lo, hi, n = sweep.t_interval([1.0, 2.0, 3.0, float("nan")])
-    p = 0.975                                       # t(p, 2) has a closed form; s = 1
+    p = 0.975  # t(p, 2) has a closed form; s = 1
     half = (2 * p - 1) * math.sqrt(2 / (4 * p * (1 - p))) / math.sqrt(3)
     assert (mean, n) == (2.0, 3) and lo == pytest.approx(2 - half, rel=1e-12) and hi == pytest.approx(2 + half)
     assert math.isnan(sweep.t_interval([5.0])[1]) and sweep.t_interval([5.0])[0] == 5.0
@@ -273,6 +311,7 @@ def test_t_interval():
 
 # --------------------------------------------------------------------------------------------
 # executing: local, Dask LocalCluster, dask CLI cluster
+
 
 @pytest.fixture(scope="module")
 def local_run(small, tmp_path_factory):
@@ -287,7 +326,7 @@ def test_local_sweep_writes_cells_csv_and_report(local_run):
     out = result.folder
     assert result.ok and sorted(result.ran) == ["0000-s0", "0000-s1", "0001-s0", "0001-s1"]
     assert seen[0] == (0, 4, None) and [d for d, _, _ in seen[1:]] == [1, 2, 3, 4]
-    for cell in result.ran:                                  # results folders
+    for cell in result.ran:  # results folders
         folder = out / "cells" / cell
         m = read_manifest(folder)
         assert m["complete"] and set(m["allocators"]) == {"pinv", "wls"}
@@ -303,14 +342,23 @@ def test_local_sweep_writes_cells_csv_and_report(local_run):
     assert a[0] != a[1]
     # aggregates: mean and t-interval over the seeds, paired differences against the baseline (pinv)
     s = pd.read_csv(out / "summary.csv")
-    row = s[(s["kind"] == "mean") & (s["allocator"] == "wls") & (s["metric"] == "position_rmse_m")
-            & (s["current.speed"] == 0.25)].iloc[0]
+    row = s[
+        (s["kind"] == "mean")
+        & (s["allocator"] == "wls")
+        & (s["metric"] == "position_rmse_m")
+        & (s["current.speed"] == 0.25)
+    ].iloc[0]
     mean, lo, hi, n = sweep.t_interval(a)
     assert (row["n"], row["mean"], row["ci_low"], row["ci_high"]) == pytest.approx(
-        (2, mean, lo, hi), rel=1e-12, nan_ok=True)                 # n = 2: no interval (NaN bounds)
+        (2, mean, lo, hi), rel=1e-12, nan_ok=True
+    )  # n = 2: no interval (NaN bounds)
     b = df[(df["allocator"] == "pinv") & (df["current.speed"] == 0.25)]["position_rmse_m"].to_numpy()
-    d = s[(s["kind"] == "diff") & (s["allocator"] == "wls") & (s["metric"] == "position_rmse_m")
-          & (s["current.speed"] == 0.25)].iloc[0]
+    d = s[
+        (s["kind"] == "diff")
+        & (s["allocator"] == "wls")
+        & (s["metric"] == "position_rmse_m")
+        & (s["current.speed"] == 0.25)
+    ].iloc[0]
     assert d["mean"] == pytest.approx(float(np.mean(a - b)), rel=1e-12)
     md = (out / "sweep.md").read_text()
     assert "## position_rmse_m [m]" in md and "Mean [95 % CI]" in md and "wls − pinv" in md
@@ -344,12 +392,24 @@ def dask_cli_cluster(tmp: Path, workers: int = 2):
     def start(args, name):
         log = open(tmp / f"{name}.log", "w")
         logs.append(log)
-        procs.append(subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT,
-                                      cwd=tmp, start_new_session=True))
+        procs.append(
+            subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT, cwd=tmp, start_new_session=True)
+        )
 
     try:
-        start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
-               str(scheduler_file)], "scheduler")
+        start(
+            [
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(scheduler_file),
+            ],
+            "scheduler",
+        )
         deadline = time.monotonic() + BOUNDED_S
         while not scheduler_file.exists():
             assert procs[0].poll() is None, (tmp / "scheduler.log").read_text()
@@ -359,8 +419,24 @@ def dask_cli_cluster(tmp: Path, workers: int = 2):
         address = json.loads(scheduler_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         for i in range(workers):
-            start(["worker", address, "--nthreads", "1", "--nworkers", "1", "--host", "127.0.0.1",
-                   "--no-dashboard", "--death-timeout", "60", "--name", f"w{i}"], f"worker{i}")
+            start(
+                [
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--host",
+                    "127.0.0.1",
+                    "--no-dashboard",
+                    "--death-timeout",
+                    "60",
+                    "--name",
+                    f"w{i}",
+                ],
+                f"worker{i}",
+            )
         with Client(address, timeout=60) as client:
             client.wait_for_workers(workers, timeout=BOUNDED_S)
         yield address
@@ -393,13 +469,14 @@ def test_dask_cli_cluster_gives_the_same_results(local_run, small, tmp_path):
 # --------------------------------------------------------------------------------------------
 # --resume
 
+
 def test_resume_flies_only_the_missing_cells(local_run, small, tmp_path):
     import shutil
 
     out = tmp_path / "out"
     shutil.copytree(local_run[0].folder, out)
-    shutil.rmtree(out / "cells" / "0000-s1")                        # interrupted before it finished
-    manifest = out / "cells" / "0001-s0" / "manifest.json"          # interrupted while writing it
+    shutil.rmtree(out / "cells" / "0000-s1")  # interrupted before it finished
+    manifest = out / "cells" / "0001-s0" / "manifest.json"  # interrupted while writing it
     m = json.loads(manifest.read_text())
     m["complete"] = False
     manifest.write_text(json.dumps(m))
@@ -408,10 +485,10 @@ def test_resume_flies_only_the_missing_cells(local_run, small, tmp_path):
     result = sweep.run_sweep(small, out=out, workers=2, resume=True, progress=lambda d, t, c: seen.append(t))
     assert sorted(result.ran) == ["0000-s1", "0001-s0"] and sorted(result.skipped) == ["0000-s0", "0001-s1"]
     assert set(seen) == {2}
-    for c, text in kept.items():                                    # not flown again
+    for c, text in kept.items():  # not flown again
         assert (out / "cells" / c / "manifest.json").read_bytes() == text
     _same_results(local_run[0].folder, out)
-    again = sweep.run_sweep(small, out=out, resume=True)            # nothing left to fly
+    again = sweep.run_sweep(small, out=out, resume=True)  # nothing left to fly
     assert again.ran == [] and len(again.skipped) == 4
     assert [c.skipped for c in again.cells] == [True] * 4 and again.ok
 
@@ -437,7 +514,7 @@ def test_a_sweep_without_resume_starts_over(local_run, small, tmp_path):
 
     out = tmp_path / "out"
     shutil.copytree(local_run[0].folder, out)
-    (out / "cells" / "9999-s0").mkdir()                             # a stale cell of an older sweep
+    (out / "cells" / "9999-s0").mkdir()  # a stale cell of an older sweep
     result = sweep.run_sweep(small, out=out, workers=2)
     assert len(result.ran) == 4 and not (out / "cells" / "9999-s0").exists()
 
@@ -451,9 +528,13 @@ seeds = [0]
 
 
 def test_local_worker_crash_is_recorded_and_the_others_kept(tmp_path):
-    path = _write_sweep(tmp_path, ONE_CELL.format(plugin="plugins:Segfault") + """[grid]
+    path = _write_sweep(
+        tmp_path,
+        ONE_CELL.format(plugin="plugins:Segfault")
+        + """[grid]
 "current.speed" = [0.0, 0.25]
-""")
+""",
+    )
     result = sweep.run_sweep(path, out=tmp_path / "out", workers=2)
     assert not result.ok
     for cell in result.cells:
@@ -466,9 +547,13 @@ def test_local_worker_crash_is_recorded_and_the_others_kept(tmp_path):
 
 
 def test_local_cell_past_the_timeout_is_recorded(tmp_path):
-    path = _write_sweep(tmp_path, ONE_CELL.format(plugin="plugins:Hang") + """[grid]
+    path = _write_sweep(
+        tmp_path,
+        ONE_CELL.format(plugin="plugins:Hang")
+        + """[grid]
 "current.speed" = [0.0]
-""")
+""",
+    )
     started = time.monotonic()
     result = sweep.run_sweep(path, out=tmp_path / "out", workers=1, timeout=6.0)
     assert time.monotonic() - started < BOUNDED_S
@@ -490,12 +575,16 @@ def test_dask_worker_death_is_recorded(tmp_path):
 
 def test_dask_cell_past_the_timeout_is_recorded_and_its_worker_restarted(tmp_path):
     pytest.importorskip("distributed")
-    path = _write_sweep(tmp_path, ONE_CELL.format(plugin="plugins:Hang") + """[grid]
+    path = _write_sweep(
+        tmp_path,
+        ONE_CELL.format(plugin="plugins:Hang")
+        + """[grid]
 "current.speed" = [0.0, 0.25]
-""")
+""",
+    )
     started = time.monotonic()
     result = sweep.run_sweep(path, executor="dask", workers=1, out=tmp_path / "out", timeout=8.0)
     assert time.monotonic() - started < 2 * BOUNDED_S
-    for cell in result.cells:           # the second one waits for the worker's replacement
+    for cell in result.cells:  # the second one waits for the worker's replacement
         assert set(cell.outcomes.values()) == {"timeout"}
         assert "8 s limit on Dask; its worker process (tcp://127.0.0.1:" in cell.messages["wls"]

@@ -11,7 +11,7 @@ import pytest
 from allocbench.model.t200 import KGF_N, VOLTAGES, t200_curves
 
 SHEETS = [float(v) for v in VOLTAGES]
-DIPS = {10: 0.0445, 12: 0.1334, 14: 0.0297, 16: 0.0, 18: 0.1334, 20: 0.0}   # N, largest fall-back
+DIPS = {10: 0.0445, 12: 0.1334, 14: 0.0297, 16: 0.0, 18: 0.1334, 20: 0.0}  # N, largest fall-back
 
 
 @pytest.fixture(scope="module")
@@ -42,14 +42,16 @@ def test_currents_at_full_forward_and_full_reverse(curves):
 
 def test_tables_hit_the_samples_and_pchip_never_overshoots(curves):
     samples = np.searchsorted(curves.pwm_grid, curves.pwm_data)
-    for table, data, quantity in ((curves.thrust_table, curves.thrust_data, curves.thrust),
-                                  (curves.current_table, curves.current_data, curves.current)):
+    for table, data, quantity in (
+        (curves.thrust_table, curves.thrust_data, curves.thrust),
+        (curves.current_table, curves.current_data, curves.current),
+    ):
         np.testing.assert_allclose(table[samples], data, rtol=0, atol=1e-12)
         i = np.minimum((curves.pwm_grid - 1100).astype(int) // 4, len(curves.pwm_data) - 2)
         lo = np.minimum(data[i], data[i + 1])
         hi = np.maximum(data[i], data[i + 1])
         assert np.all(table >= lo - 1e-12) and np.all(table <= hi + 1e-12)
-        fine = np.linspace(1100, 1900, 8001)[1:-1] + 0.05          # non-integer PWM: PCHIP itself
+        fine = np.linspace(1100, 1900, 8001)[1:-1] + 0.05  # non-integer PWM: PCHIP itself
         j = ((fine - 1100) // 4).astype(int)
         for col, v in enumerate(SHEETS):
             y = quantity(fine, v)
@@ -64,9 +66,19 @@ def test_integer_pwm_reads_the_table_non_integer_pwm_interpolates(curves):
     assert curves.thrust_table[134, 3] < curves.thrust(1234.5, 16) < curves.thrust_table[135, 3]
 
 
-@pytest.mark.parametrize("v, band", [(10, (1460, 1540)), (12, (1464, 1536)), (14, (1468, 1532)),
-                                     (16, (1472, 1528)), (18, (1472, 1528)), (20, (1476, 1528)),
-                                     (15, (1472, 1528)), (19, (1476, 1528))])
+@pytest.mark.parametrize(
+    "v, band",
+    [
+        (10, (1460, 1540)),
+        (12, (1464, 1536)),
+        (14, (1468, 1532)),
+        (16, (1472, 1528)),
+        (18, (1472, 1528)),
+        (20, (1476, 1528)),
+        (15, (1472, 1528)),
+        (19, (1476, 1528)),
+    ],
+)
 def test_dead_band_as_measured(curves, v, band):
     assert curves.dead_band(v) == band
     lo, hi = band
@@ -105,7 +117,7 @@ def test_inverse_round_trip(curves, v):
     best_pwm, best_err = brute_nearest(curves, f, v)
     tol = DIPS[int(v)] if v in SHEETS else max(DIPS.values())
     assert np.all(np.abs(produced - f) <= best_err + tol + 1e-9)
-    if DIPS.get(v, 1) == 0.0:                       # monotone sheet: exactly the nearest 1 us PWM
+    if DIPS.get(v, 1) == 0.0:  # monotone sheet: exactly the nearest 1 us PWM
         assert np.array_equal(pwm, best_pwm)
         col = curves.thrust(curves.pwm_grid, v)
         k = np.clip(np.searchsorted(col, f), 1, len(col) - 1)
@@ -136,8 +148,7 @@ def test_resolution_grid_is_centred_on_1500_and_clipped(curves):
     assert np.all((inner - 1500) % 3 == 0)
     half = curves.pwm_for_thrust(f, 16, resolution_us=0.5)
     assert np.all((half * 2) % 1 == 0) and np.any(half % 1 == 0.5)
-    np.testing.assert_allclose(curves.produced_thrust(f, 16, 0.5), curves.thrust(half, 16),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(curves.produced_thrust(f, 16, 0.5), curves.thrust(half, 16), rtol=0, atol=1e-12)
     assert curves.pwm_for_thrust([-21.0, 25.0, 26.0], 16, resolution_us=1000.0).tolist() == [1100, 1500, 1900]
     with pytest.raises(ValueError) as err:
         curves.pwm_for_thrust(1.0, 16, resolution_us=0.0)
@@ -147,20 +158,25 @@ def test_resolution_grid_is_centred_on_1500_and_clipped(curves):
 def test_voltage_blend_is_linear(curves):
     pwm = np.r_[curves.pwm_grid, 1234.5, 1777.25]
     for quantity in (curves.thrust, curves.current):
-        np.testing.assert_allclose(quantity(pwm, 15), 0.5 * (quantity(pwm, 14) + quantity(pwm, 16)),
-                                   rtol=0, atol=1e-12)
-        np.testing.assert_allclose(quantity(pwm, 19.5), 0.25 * quantity(pwm, 18) + 0.75 * quantity(pwm, 20),
-                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(quantity(pwm, 15), 0.5 * (quantity(pwm, 14) + quantity(pwm, 16)), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            quantity(pwm, 19.5), 0.25 * quantity(pwm, 18) + 0.75 * quantity(pwm, 20), rtol=0, atol=1e-12
+        )
     assert curves.thrust(1900, 20) == curves.thrust_table[-1, 5]
 
 
 @pytest.mark.parametrize("v", [9.5, 20.5, float("nan")])
 def test_voltage_outside_the_data_raises(curves, v):
     expected = f"T200 supply voltage {v:g} V is outside the measured range [10, 20] V"
-    for call in (lambda: curves.thrust(1600, v), lambda: curves.current(1600, v),
-                 lambda: curves.pwm_for_thrust(5.0, v), lambda: curves.produced_thrust(5.0, v),
-                 lambda: curves.thrust_range(v), lambda: curves.power_of_thrust(5.0, v),
-                 lambda: curves.convex_power_envelope(v)):
+    for call in (
+        lambda: curves.thrust(1600, v),
+        lambda: curves.current(1600, v),
+        lambda: curves.pwm_for_thrust(5.0, v),
+        lambda: curves.produced_thrust(5.0, v),
+        lambda: curves.thrust_range(v),
+        lambda: curves.power_of_thrust(5.0, v),
+        lambda: curves.convex_power_envelope(v),
+    ):
         with pytest.raises(ValueError) as err:
             call()
         assert str(err.value) == expected

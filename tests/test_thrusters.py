@@ -7,17 +7,18 @@ import pytest
 
 import allocbench as ab
 from allocbench.model.thrusters import ThrusterBank, attainable_maxima, configuration_matrix, electrical_power
-from conftest import CIRCLE
 
 # von Benzon et al. 2022 geometry, [vB22] sign convention (vehicle-data.md §3c), rows X Y Z K M N
-K_REFERENCE = np.array([
-    [0.7071, 0.7071, -0.7071, -0.7071, 0, 0, 0, 0],
-    [-0.7071, 0.7071, -0.7071, 0.7071, 0, 0, 0, 0],
-    [0, 0, 0, 0, -1, -1, -1, -1],
-    [0.0601, -0.0601, 0.0601, -0.0601, -0.218, 0.218, -0.218, 0.218],
-    [0.0601, 0.0601, -0.0601, -0.0601, 0.12, 0.12, -0.12, -0.12],
-    [-0.1888, 0.1888, 0.1888, -0.1888, 0, 0, 0, 0],
-])
+K_REFERENCE = np.array(
+    [
+        [0.7071, 0.7071, -0.7071, -0.7071, 0, 0, 0, 0],
+        [-0.7071, 0.7071, -0.7071, 0.7071, 0, 0, 0, 0],
+        [0, 0, 0, 0, -1, -1, -1, -1],
+        [0.0601, -0.0601, 0.0601, -0.0601, -0.218, 0.218, -0.218, 0.218],
+        [0.0601, 0.0601, -0.0601, -0.0601, 0.12, 0.12, -0.12, -0.12],
+        [-0.1888, 0.1888, 0.1888, -0.1888, 0, 0, 0, 0],
+    ]
+)
 
 
 def test_configuration_matrix_equals_reference(circle):
@@ -30,8 +31,9 @@ def test_configuration_matrix_equals_reference(circle):
 def test_attainable_per_axis_maxima(circle):
     prob = ab.allocation_problem(circle)
     att = attainable_maxima(np.asarray(prob.K), np.asarray(prob.f_min), np.asarray(prob.f_max))
-    expected = np.array([[-155.6, 155.6], [-155.6, 155.6], [-260.0, 180.0],
-                         [-39.2, 39.2], [-21.6, 21.6], [-41.5, 41.5]])
+    expected = np.array(
+        [[-155.6, 155.6], [-155.6, 155.6], [-260.0, 180.0], [-39.2, 39.2], [-21.6, 21.6], [-41.5, 41.5]]
+    )
     assert np.allclose(att, expected, atol=0.05)
     # closed form for X: two thrusters at +65 and two at -45 along ±45°, cos 45° each
     assert att[0, 1] == pytest.approx((2 * 65 + 2 * 45) * np.sqrt(0.5), rel=1e-6)
@@ -50,7 +52,7 @@ def test_first_order_lag_is_exact_discretisation():
     f = [bank.step(np.array([5.0, 5.0]), k * 0.01)[0] for k in range(100)]
     t = 0.01 * np.arange(1, 101)
     assert np.allclose(f, 5.0 * (1 - np.exp(-t / 0.1)), atol=1e-12)
-    assert bank.step(np.array([50.0, 50.0]), 1.0)[1] == 10.0          # saturated, no lag
+    assert bank.step(np.array([50.0, 50.0]), 1.0)[1] == 10.0  # saturated, no lag
 
 
 def test_efficiency_and_stuck_faults():

@@ -33,8 +33,14 @@ def allocbench(*args, cwd=None, pythonpath: Path | None = None, env: dict | None
     extra = {"COLUMNS": "300", "NO_COLOR": "1", "TERM": "dumb", **(env or {})}
     if pythonpath is not None:
         extra["PYTHONPATH"] = os.pathsep.join(p for p in (str(pythonpath), os.environ.get("PYTHONPATH")) if p)
-    proc = subprocess.run(_cli() + [str(a) for a in args], capture_output=True, text=True, cwd=cwd,
-                          env={**os.environ, **extra}, timeout=300)
+    proc = subprocess.run(
+        _cli() + [str(a) for a in args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, **extra},
+        timeout=300,
+    )
     assert "Traceback" not in proc.stderr, proc.stderr
     return proc
 
@@ -70,10 +76,12 @@ def _copy(folder: Path, dest: Path) -> Path:
 # --------------------------------------------------------------------------------------------
 # 10. names and messages are printed as given
 
+
 def test_markup_and_emoji_codes_in_allocator_names_are_printed_as_given(tiny_path, tmp_path):
-    proc = allocbench("run", tiny_path, "-a", "x[/]:Y", "-a", "pinv", "-a", "mod:smile:", "--out", tmp_path,
-                      "--no-report")
-    assert proc.returncode == 1, proc.stderr              # two allocators could not be built; pinv flew
+    proc = allocbench(
+        "run", tiny_path, "-a", "x[/]:Y", "-a", "pinv", "-a", "mod:smile:", "--out", tmp_path, "--no-report"
+    )
+    assert proc.returncode == 1, proc.stderr  # two allocators could not be built; pinv flew
     lines = proc.stderr.splitlines()
     assert "x[/]:Y: error: cannot load allocator 'x[/]:Y': No module named 'x[/]'" in lines
     assert "mod:smile:: error: cannot load allocator 'mod:smile:': No module named 'mod'" in lines
@@ -82,7 +90,10 @@ def test_markup_and_emoji_codes_in_allocator_names_are_printed_as_given(tiny_pat
     assert "😄" not in table + proc.stderr
     manifest = json.loads((tmp_path / "trust-tiny" / "manifest.json").read_text())
     assert {a: e["outcome"] for a, e in manifest["allocators"].items()} == {
-        "x[/]:Y": "error", "pinv": "completed", "mod:smile:": "error"}
+        "x[/]:Y": "error",
+        "pinv": "completed",
+        "mod:smile:": "error",
+    }
 
 
 def test_validation_messages_keep_their_bracketed_text(tmp_path):
@@ -94,24 +105,29 @@ def test_validation_messages_keep_their_bracketed_text(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [
         f"error: {path}: trajectory.waypoints: expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
-        "got 1 rows of lengths [3]"]
+        "got 1 rows of lengths [3]"
+    ]
 
 
 # --------------------------------------------------------------------------------------------
 # 11. every invalid input exits 2, one line
+
 
 @pytest.mark.parametrize("command", ["run", "bench", "sweep", "check", "envelope"])
 def test_out_naming_an_existing_file_exits_2(command, tiny_path, flown, tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("not a folder")
     sweep = tmp_path / "sweep.toml"
-    sweep.write_text(f'schema = 1\nname = "s"\nscenario = "{tiny_path}"\nallocators = ["pinv"]\n'
-                     '[grid]\n"current.speed" = [0.0]\n')
-    args = {"run": ["run", tiny_path, "-a", "pinv", "--out", a_file],
-            "bench": ["bench", tiny_path, "--out", a_file / "sub"],
-            "sweep": ["sweep", sweep, "--out", a_file],
-            "check": ["check", "--rerun", "--baseline", flown, "--out", a_file],
-            "envelope": ["envelope", tiny_path, "--out", a_file / "env.png"]}[command]
+    sweep.write_text(
+        f'schema = 1\nname = "s"\nscenario = "{tiny_path}"\nallocators = ["pinv"]\n[grid]\n"current.speed" = [0.0]\n'
+    )
+    args = {
+        "run": ["run", tiny_path, "-a", "pinv", "--out", a_file],
+        "bench": ["bench", tiny_path, "--out", a_file / "sub"],
+        "sweep": ["sweep", sweep, "--out", a_file],
+        "check": ["check", "--rerun", "--baseline", flown, "--out", a_file],
+        "envelope": ["envelope", tiny_path, "--out", a_file / "env.png"],
+    }[command]
     proc = allocbench(*args)
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [f"error: --out: {a_file} is an existing file; --out names a folder"]
@@ -122,12 +138,14 @@ def test_envelope_out_must_be_a_png_svg_or_pdf_file(tiny_path, tmp_path):
     proc = allocbench("envelope", tiny_path, "--out", tmp_path)
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [
-        f"error: --out: {tmp_path} is a folder; --out names the figure file (.png, .svg or .pdf)"]
+        f"error: --out: {tmp_path} is a folder; --out names the figure file (.png, .svg or .pdf)"
+    ]
     for name, shown in (("env.jpg", "'.jpg'"), ("env", "'(no suffix)'")):
         proc = allocbench("envelope", tiny_path, "--out", tmp_path / name)
         assert proc.returncode == 2
         assert proc.stderr.splitlines() == [
-            f"error: --out: {tmp_path / name}: unknown figure format {shown}; the suffix must be .png, .svg or .pdf"]
+            f"error: --out: {tmp_path / name}: unknown figure format {shown}; the suffix must be .png, .svg or .pdf"
+        ]
     assert list(tmp_path.iterdir()) == []
 
 
@@ -140,10 +158,15 @@ def test_envelope_writes_the_format_its_suffix_names(tiny_path, tmp_path):
         plot_envelopes(res, tmp_path / "e.eps")
 
 
-@pytest.mark.parametrize("allocators, why", [([], "allocators must be an object, got a list"),
-                                             ("pinv", "allocators must be an object, got a string"),
-                                             (None, "allocators must be an object, got null"),
-                                             ({"pinv": 3}, "allocators['pinv'] must be an object, got a number")])
+@pytest.mark.parametrize(
+    "allocators, why",
+    [
+        ([], "allocators must be an object, got a list"),
+        ("pinv", "allocators must be an object, got a string"),
+        (None, "allocators must be an object, got null"),
+        ({"pinv": 3}, "allocators['pinv'] must be an object, got a number"),
+    ],
+)
 def test_report_on_a_malformed_manifest_exits_2(allocators, why, flown, tmp_path):
     folder = _copy(flown, tmp_path / "run")
     manifest = json.loads((folder / "manifest.json").read_text())
@@ -163,8 +186,9 @@ def test_report_and_compare_refuse_a_non_numeric_metric_value(flown, tmp_path):
     for command in ("report", "compare"):
         proc = allocbench(command, folder)
         assert proc.returncode == 2
-        assert proc.stderr.splitlines() == [f"error: {folder / 'metrics.csv'}: line 4: value 'abc' of "
-                                            "'attitude_rmse_deg' for 'pinv' is not a number"]
+        assert proc.stderr.splitlines() == [
+            f"error: {folder / 'metrics.csv'}: line 4: value 'abc' of 'attitude_rmse_deg' for 'pinv' is not a number"
+        ]
 
 
 def test_a_byte_order_mark_is_named(tiny_path, tmp_path):
@@ -185,6 +209,7 @@ def test_a_byte_order_mark_is_named(tiny_path, tmp_path):
 # --------------------------------------------------------------------------------------------
 # 16. plug-ins: the protocol, the template, validate --plugins, a class for simulate, --version
 
+
 def _doc_example() -> str:
     text = PLUGINS_DOC.read_text(encoding="utf-8")
     section = text.split("## Example", 1)[1]
@@ -200,7 +225,7 @@ def test_the_documented_example_is_the_template_and_flies_like_pinv(tiny_path, t
     import my_allocator
 
     sc = ab.load_scenario(tiny_path)
-    mine = ab.simulate(sc, my_allocator.ClippedPinv)            # a class, not a name
+    mine = ab.simulate(sc, my_allocator.ClippedPinv)  # a class, not a name
     by_name = ab.simulate(sc, "my_allocator:ClippedPinv", rcond=1e-12)
     pinv = ab.simulate(sc, "pinv")
     assert mine.allocator == "my_allocator:ClippedPinv" and mine.status == "completed"
@@ -210,8 +235,11 @@ def test_the_documented_example_is_the_template_and_flies_like_pinv(tiny_path, t
         np.testing.assert_allclose(run.timeseries[cols].to_numpy(), pinv.timeseries[cols].to_numpy(), atol=1e-9)
     prob = ab.allocation_problem(sc)
     assert isinstance(ab.make_allocator(my_allocator.ClippedPinv, prob, rcond=1e-9), my_allocator.ClippedPinv)
-    with pytest.raises(ab.AllocatorError, match=r"^allocator 'my_allocator:ClippedPinv': unknown option\(s\) "
-                                                r"gain; valid options: rcond$"):
+    with pytest.raises(
+        ab.AllocatorError,
+        match=r"^allocator 'my_allocator:ClippedPinv': unknown option\(s\) "
+        r"gain; valid options: rcond$",
+    ):
         ab.make_allocator(my_allocator.ClippedPinv, prob, gain=2.0)
 
 
@@ -223,7 +251,8 @@ def test_validate_says_plugins_were_not_checked_and_checks_them_with_plugins(tmp
     proc = allocbench("validate", path, pythonpath=tests_dir)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.rstrip("\n").endswith(
-        "; plug-ins not checked: plugins:Flaky, plugins:Nope, nomod:X (use --plugins)")
+        "; plug-ins not checked: plugins:Flaky, plugins:Nope, nomod:X (use --plugins)"
+    )
     proc = allocbench("validate", path, "--plugins", pythonpath=tests_dir)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.splitlines() == [
@@ -231,7 +260,8 @@ def test_validate_says_plugins_were_not_checked_and_checks_them_with_plugins(tmp
         "valid options: none",
         f"error: {path}: allocation.allocators[2]: cannot load allocator 'plugins:Nope': "
         "module 'plugins' has no attribute 'Nope'",
-        f"error: {path}: allocation.allocators[3]: cannot load allocator 'nomod:X': No module named 'nomod'"]
+        f"error: {path}: allocation.allocators[3]: cannot load allocator 'nomod:X': No module named 'nomod'",
+    ]
     good = tmp_path / "good.toml"
     good.write_text(dump_toml(_tiny_data(allocators=["pinv", "plugins:Flaky"])))
     proc = allocbench("validate", good, "--plugins", pythonpath=tests_dir)
@@ -247,14 +277,14 @@ def test_version():
 # --------------------------------------------------------------------------------------------
 # 20. plug-in modules are imported only where flying needs them, and said so
 
-MARKER_PLUGIN = '''import os
+MARKER_PLUGIN = """import os
 from pathlib import Path
 
 with open(os.environ["MARKER_FILE"], "a") as fh:      # one line per import
     fh.write("imported\\n")
 
 from allocbench.allocators.template import ClippedPinv as Marked
-'''
+"""
 
 
 def test_plugin_modules_are_imported_only_to_fly_and_named_first(tmp_path):
@@ -275,8 +305,13 @@ def test_plugin_modules_are_imported_only_to_fly_and_named_first(tmp_path):
     assert marker.exists()
     marker.unlink()
     folder = tmp_path / "results" / "marked"
-    for args in (("compare", folder), ("report", folder), ("check", folder, "--baseline", folder),
-                 ("validate", path), ("validate", folder / "scenario.toml")):
+    for args in (
+        ("compare", folder),
+        ("report", folder),
+        ("check", folder, "--baseline", folder),
+        ("validate", path),
+        ("validate", folder / "scenario.toml"),
+    ):
         proc = cli(*args)
         assert proc.returncode == 0, (args, proc.stderr)
         assert "importing plug-in modules" not in proc.stderr
@@ -285,6 +320,6 @@ def test_plugin_modules_are_imported_only_to_fly_and_named_first(tmp_path):
     assert proc.returncode == 0 and marker.read_text() == "imported\n"
     marker.unlink()
     proc = cli("check", "--rerun", "--baseline", folder, "--retries", "0", "-q")
-    assert proc.returncode in (0, 1), proc.stderr          # 1 only for a timing regression on a busy machine
+    assert proc.returncode in (0, 1), proc.stderr  # 1 only for a timing regression on a busy machine
     assert proc.stderr.splitlines()[0] == "importing plug-in modules: marker_plugin"
     assert marker.exists()

@@ -18,37 +18,54 @@ import pytest
 from rich.console import Console
 from rich.progress import Progress, TextColumn
 
+from allocbench.analysis.compare import aggregate_table, best_rows, compare_table, load_runs, render
+from allocbench.check import MISSING, check
 from allocbench.cli import common as cli_common
 from allocbench.cli import run as cli_run
-from allocbench.check import MISSING, check
-from allocbench.analysis.compare import aggregate_table, best_rows, compare_table, load_runs, render
 from allocbench.sim.metrics import UNITS
-
 from test_check import run_cli
 
-EASY = {"pinv": {"position_rmse_m": 0.04, "solve_time_p50_us": 2.0},
-        "wls": {"position_rmse_m": 0.02, "solve_time_p50_us": 4.0},
-        "daqp": {"position_rmse_m": 0.01, "solve_time_p50_us": 8.0}}
-HARD = {"pinv": {"position_rmse_m": 0.5, "solve_time_p50_us": 30.0},
-        "wls": {"position_rmse_m": 0.1, "solve_time_p50_us": 50.0}}
+EASY = {
+    "pinv": {"position_rmse_m": 0.04, "solve_time_p50_us": 2.0},
+    "wls": {"position_rmse_m": 0.02, "solve_time_p50_us": 4.0},
+    "daqp": {"position_rmse_m": 0.01, "solve_time_p50_us": 8.0},
+}
+HARD = {
+    "pinv": {"position_rmse_m": 0.5, "solve_time_p50_us": 30.0},
+    "wls": {"position_rmse_m": 0.1, "solve_time_p50_us": 50.0},
+}
 
 
-def write_folder(path: Path, scenario: str, values: dict[str, dict[str, float]],
-                 outcomes: dict[str, str] | None = None, extra: dict | None = None) -> Path:
+def write_folder(
+    path: Path,
+    scenario: str,
+    values: dict[str, dict[str, float]],
+    outcomes: dict[str, str] | None = None,
+    extra: dict | None = None,
+) -> Path:
     """manifest.json + metrics.csv; `outcomes` overrides "completed" per allocator (an allocator in
     `outcomes` but not in `values` has no metrics, like a crash)."""
     outcomes = outcomes or {}
     path.mkdir(parents=True)
     names = list(dict.fromkeys([*values, *outcomes]))
-    manifest = {"allocbench_version": "0.1.0", "scenario_name": scenario, "scenario_sha256": "ab" * 32,
-                "calibration_ns": 1000.0, "complete": True,
-                "allocators": {a: {"outcome": outcomes.get(a, "completed"), "message": ""} for a in names},
-                **(extra or {})}
+    manifest = {
+        "allocbench_version": "0.1.0",
+        "scenario_name": scenario,
+        "scenario_sha256": "ab" * 32,
+        "calibration_ns": 1000.0,
+        "complete": True,
+        "allocators": {a: {"outcome": outcomes.get(a, "completed"), "message": ""} for a in names},
+        **(extra or {}),
+    }
     (path / "manifest.json").write_text(json.dumps(manifest))
-    rows = [{"scenario": scenario, "allocator": a, "metric": m, "value": v, "unit": UNITS.get(m, "")}
-            for a, ms in values.items() for m, v in ms.items()]
+    rows = [
+        {"scenario": scenario, "allocator": a, "metric": m, "value": v, "unit": UNITS.get(m, "")}
+        for a, ms in values.items()
+        for m, v in ms.items()
+    ]
     pd.DataFrame(rows, columns=["scenario", "allocator", "metric", "value", "unit"]).to_csv(
-        path / "metrics.csv", index=False)
+        path / "metrics.csv", index=False
+    )
     return path
 
 
@@ -63,8 +80,9 @@ def uneven(tmp_path) -> Path:
 
 def cli_at(columns: int, *args) -> subprocess.CompletedProcess:
     env = {**os.environ, "COLUMNS": str(columns), "NO_COLOR": "1", "TERM": "dumb"}
-    proc = subprocess.run([sys.executable, "-m", "allocbench.cli", *map(str, args)], capture_output=True, text=True,
-                          env=env, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "allocbench.cli", *map(str, args)], capture_output=True, text=True, env=env, timeout=300
+    )
     assert "Traceback" not in proc.stderr, proc.stderr
     return proc
 
@@ -72,10 +90,16 @@ def cli_at(columns: int, *args) -> subprocess.CompletedProcess:
 # --------------------------------------------------------------------------------------------
 # compare: per scenario, aggregate over shared scenarios only
 
+
 def test_rows_are_per_scenario_with_the_numbers_of_metrics_csv(uneven):
     table = compare_table(load_runs([uneven / "r1", uneven / "r2"]))
     assert list(zip(table["scenario"], table["allocator"])) == [
-        ("easy", "pinv"), ("easy", "wls"), ("easy", "daqp"), ("hard", "pinv"), ("hard", "wls")]
+        ("easy", "pinv"),
+        ("easy", "wls"),
+        ("easy", "daqp"),
+        ("hard", "pinv"),
+        ("hard", "wls"),
+    ]
     assert table["position_rmse_m"].tolist() == [0.04, 0.02, 0.01, 0.5, 0.1]
     assert table["runs"].tolist() == [1, 1, 1, 1, 1]
 
@@ -104,22 +128,30 @@ def test_no_shared_scenario_aggregates_nothing(tmp_path, capsys):
     assert table.attrs["note"] == "nothing aggregated: no scenario was flown by every allocator; left out: a, b"
     code, _, err = run_cli(["compare", tmp_path, "--aggregate"], capsys)
     assert code == 2
-    assert err.splitlines() == ["error: --aggregate: nothing aggregated: no scenario was flown by every allocator; "
-                                "left out: a, b"]
+    assert err.splitlines() == [
+        "error: --aggregate: nothing aggregated: no scenario was flown by every allocator; left out: a, b"
+    ]
 
 
 def test_baseline_ratios_are_per_scenario(uneven):
     table = compare_table(load_runs([uneven / "r1", uneven / "r2"]), metrics=["position_rmse_m"], baseline="pinv")
-    assert list(table.columns) == ["scenario", "allocator", "outcome", "runs", "position_rmse_m",
-                                   "position_rmse_m/pinv"]
+    assert list(table.columns) == [
+        "scenario",
+        "allocator",
+        "outcome",
+        "runs",
+        "position_rmse_m",
+        "position_rmse_m/pinv",
+    ]
     assert table["position_rmse_m/pinv"].tolist() == pytest.approx([1.0, 0.5, 0.25, 1.0, 0.2])
     agg = aggregate_table(load_runs([uneven / "r1", uneven / "r2"]), metrics=["position_rmse_m"], baseline="pinv")
     assert agg["position_rmse_m/pinv"].tolist() == pytest.approx([1.0, 0.5, 0.25])
 
 
 def test_cli_prints_per_scenario_then_the_aggregate_with_its_line(uneven, capsys):
-    code, out, err = run_cli(["compare", uneven / "r1", uneven / "r2", "-m", "position_rmse_m", "-f", "markdown"],
-                             capsys)
+    code, out, err = run_cli(
+        ["compare", uneven / "r1", uneven / "r2", "-m", "position_rmse_m", "-f", "markdown"], capsys
+    )
     assert code == 0 and err == ""
     assert out.split("\n\n")[:6] == [
         "Table: scenario easy",
@@ -127,16 +159,20 @@ def test_cli_prints_per_scenario_then_the_aggregate_with_its_line(uneven, capsys
         "Table: scenario hard",
         "| allocator | position_rmse_m [m] |\n| :--- | ---: |\n| pinv | 0.5 |\n| wls | 0.1 |",
         "Lower is better for every metric.",
-        "Table: aggregated over the 1 scenario every allocator flew: easy; left out: hard"]
-    code, out, err = run_cli(["compare", uneven / "r1", uneven / "r2", "-m", "position_rmse_m", "-f", "csv",
-                              "--aggregate"], capsys)
-    assert out == ("allocator,outcome,runs,position_rmse_m\npinv,completed,1,0.04\nwls,completed,1,0.02\n"
-                   "daqp,completed,1,0.01\n")
+        "Table: aggregated over the 1 scenario every allocator flew: easy; left out: hard",
+    ]
+    code, out, err = run_cli(
+        ["compare", uneven / "r1", uneven / "r2", "-m", "position_rmse_m", "-f", "csv", "--aggregate"], capsys
+    )
+    assert out == (
+        "allocator,outcome,runs,position_rmse_m\npinv,completed,1,0.04\nwls,completed,1,0.02\ndaqp,completed,1,0.01\n"
+    )
     assert err == "aggregated over the 1 scenario every allocator flew: easy; left out: hard\n"
 
 
 # --------------------------------------------------------------------------------------------
 # outcomes other than completed: flagged, never best, never the baseline
+
 
 @pytest.fixture
 def with_failed(tmp_path) -> Path:
@@ -147,9 +183,13 @@ def with_failed(tmp_path) -> Path:
 def test_failed_and_crashed_rows_are_flagged_and_never_best(with_failed):
     table = compare_table(load_runs([with_failed]))
     assert list(zip(table["allocator"], table["outcome"])) == [
-        ("pinv", "completed"), ("wls", "completed"), ("daqp", "failed"), ("osqp", "crashed")]
-    assert math.isnan(table["position_rmse_m"].iloc[3])              # crashed: no metrics, still a row
-    assert best_rows(table, "position_rmse_m") == {1}                 # wls, not daqp's smaller 0.01
+        ("pinv", "completed"),
+        ("wls", "completed"),
+        ("daqp", "failed"),
+        ("osqp", "crashed"),
+    ]
+    assert math.isnan(table["position_rmse_m"].iloc[3])  # crashed: no metrics, still a row
+    assert best_rows(table, "position_rmse_m") == {1}  # wls, not daqp's smaller 0.01
     text = render(table, "markdown")
     assert "| daqp (failed) | 0.01 | 8 |" in text and "| osqp (crashed) | – | – |" in text
     assert "Allocators flagged with their outcome are not ranked." in text
@@ -181,9 +221,12 @@ def test_compare_at_100_columns_keeps_names_and_units(tmp_path):
         "┏━━━━━━━━━━━━━━━━━━━━━━━━━━━━━┳━━━━━━━━━━┳━━━━━━━━━━━┳━━━━━━━━┳━━━━━━━━┳━━━━━━━━┳━━━━━━━━━━━━━━┓",
         "┃                             ┃ pos RMSE ┃ F err rms ┃   E_el ┃    p50 ┃    p99 ┃ cost gap rel ┃",
         "┃ allocator                   ┃      [m] ┃       [N] ┃    [J] ┃   [µs] ┃   [µs] ┃          [–] ┃",
-        "┡━━━━━━━━━━━━━━━━━━━━━━━━━━━━━╇━━━━━━━━━━╇━━━━━━━━━━━╇━━━━━━━━╇━━━━━━━━╇━━━━━━━━╇━━━━━━━━━━━━━━┩"]
+        "┡━━━━━━━━━━━━━━━━━━━━━━━━━━━━━╇━━━━━━━━━━╇━━━━━━━━━━━╇━━━━━━━━╇━━━━━━━━╇━━━━━━━━╇━━━━━━━━━━━━━━┩",
+    ]
     assert lines[0].rstrip() == "scenario s"
-    assert lines[7] == "│ qpsolvers:clarabel (failed) │   0.0206 │    0.0206 │ 0.0206 │ 0.0206 │ 0.0206 │       0.0206 │"
+    assert (
+        lines[7] == "│ qpsolvers:clarabel (failed) │   0.0206 │    0.0206 │ 0.0206 │ 0.0206 │ 0.0206 │       0.0206 │"
+    )
 
 
 def test_every_metric_wraps_into_tables_that_fit(tmp_path):
@@ -197,35 +240,58 @@ def test_every_metric_wraps_into_tables_that_fit(tmp_path):
         assert max(len(line) for line in proc.stdout.splitlines()) <= columns
         assert "…" not in proc.stdout
         header = "".join(line for line in proc.stdout.splitlines() if line.startswith("┃"))
-        for label in ("pos RMSE", "att RMSE", "M err rms", "∫Σf² dt", "iter max", "deadline misses", "|f−f*| max",
-                      "setup", "[ms]", "[N m]", "[deg]", "[N² s]"):
+        for label in (
+            "pos RMSE",
+            "att RMSE",
+            "M err rms",
+            "∫Σf² dt",
+            "iter max",
+            "deadline misses",
+            "|f−f*| max",
+            "setup",
+            "[ms]",
+            "[N m]",
+            "[deg]",
+            "[N² s]",
+        ):
             assert label in header, (columns, label)
 
 
 def test_run_table_at_100_columns_keeps_names(monkeypatch):
     monkeypatch.setattr(cli_run, "out", Console(width=100, file=io.StringIO(), color_system=None))
     metrics = {m: 1.5 for m in UNITS}
-    result = SimpleNamespace(scenario=SimpleNamespace(name="circle"), folder=Path("results/circle"), outcomes=[
-        SimpleNamespace(allocator=a, status="completed", run=SimpleNamespace(metrics=metrics)) for a in LONG]
-        + [SimpleNamespace(allocator="pinv-scaled", status="crashed", run=None)])
+    result = SimpleNamespace(
+        scenario=SimpleNamespace(name="circle"),
+        folder=Path("results/circle"),
+        outcomes=[SimpleNamespace(allocator=a, status="completed", run=SimpleNamespace(metrics=metrics)) for a in LONG]
+        + [SimpleNamespace(allocator="pinv-scaled", status="crashed", run=None)],
+    )
     cli_run.out.print(cli_run.run_table(result))
     lines = cli_run.out.file.getvalue().splitlines()
     assert max(len(line) for line in lines) <= 100
     assert lines[0].rstrip() == "circle  →  results/circle"
     assert lines[2] == "┃                       ┃ pos RMSE ┃ F err rms ┃ E_el ┃  p50 ┃  p99 ┃ cost gap rel ┃"
     assert [line.split("│")[1].strip() for line in lines[5:9]] == [
-        "pinv", "pinv-redistributed", "qpsolvers:clarabel", "pinv-scaled (crashed)"]
+        "pinv",
+        "pinv-redistributed",
+        "qpsolvers:clarabel",
+        "pinv-scaled (crashed)",
+    ]
     assert lines[8] == "│ pinv-scaled (crashed) │        – │         – │    – │    – │    – │            – │"
 
 
 # --------------------------------------------------------------------------------------------
 # progress bar and compile notice
 
+
 def test_table_is_printed_with_the_progress_bar_erased_and_restarted(monkeypatch):
-    screen = io.StringIO()            # stdout and stderr on the same terminal
+    screen = io.StringIO()  # stdout and stderr on the same terminal
     monkeypatch.setattr(cli_common, "out", Console(file=screen, width=80, force_terminal=True, color_system=None))
-    progress = Progress(TextColumn("{task.description}"), console=Console(file=screen, width=80, force_terminal=True,
-                                                                         color_system=None), transient=True)
+    progress = Progress(
+        TextColumn("{task.description}"),
+        console=Console(file=screen, width=80, force_terminal=True, color_system=None),
+        transient=True,
+    )
     progress.start()
     progress.add_task("flying wls", total=10)
     progress.refresh()
@@ -233,10 +299,10 @@ def test_table_is_printed_with_the_progress_bar_erased_and_restarted(monkeypatch
     assert progress.live.is_started
     progress.stop()
     text = screen.getvalue()
-    before = text[:text.index("TABLE")]
+    before = text[: text.index("TABLE")]
     assert "flying wls" in before
-    assert before.endswith("\x1b[2K")                 # the bar's line erased first: no glue
-    assert text[text.index("TABLE"):].startswith("TABLE\n")
+    assert before.endswith("\x1b[2K")  # the bar's line erased first: no glue
+    assert text[text.index("TABLE") :].startswith("TABLE\n")
 
 
 def test_compile_notice_only_when_the_kernel_cache_is_cold(monkeypatch, capsys):
@@ -245,7 +311,7 @@ def test_compile_notice_only_when_the_kernel_cache_is_cold(monkeypatch, capsys):
     for cold in (True, False):
         monkeypatch.setattr(compiled, "kernel_cache_cold", lambda cold=cold: cold)
         cli_common.progress_callbacks(Progress(disable=False))
-        cli_common.progress_callbacks(Progress(disable=True))          # --quiet: no bar to explain
+        cli_common.progress_callbacks(Progress(disable=True))  # --quiet: no bar to explain
         assert capsys.readouterr().err == ("compiling kernels (first run only)…\n" if cold else "")
 
 
@@ -264,12 +330,13 @@ def test_kernel_cache_cold_reads_numbas_index_files(tmp_path, monkeypatch):
         indexes.append(folder / f"{source.stem}.rk4_step-1.py311.nbi")
         indexes[-1].write_bytes(b"")
         assert compiled.kernel_cache_cold() == (len(indexes) < 3)
-    os.utime(indexes[1], (0, 0))                                 # older than its source: stale
+    os.utime(indexes[1], (0, 0))  # older than its source: stale
     assert compiled.kernel_cache_cold()
 
 
 # --------------------------------------------------------------------------------------------
 # check --only-present
+
 
 @pytest.fixture
 def subset(tmp_path) -> tuple[Path, Path]:
@@ -297,19 +364,26 @@ def test_only_present_checks_just_those_and_names_the_skipped(subset, capsys):
     report = check([results], baseline, only_present=True)
     assert report.ok
     assert {(f.allocator, f.metric) for f in report.findings} == {
-        (a, m) for a in ("pinv", "wls") for m in ("outcome", "position_rmse_m", "solve_time_p50_us")}
-    assert report.notes == ["skipped (no results, --only-present): scenario hard",
-                            "easy: skipped (not in the results, --only-present): daqp, extra0, extra1, extra2"]
+        (a, m) for a in ("pinv", "wls") for m in ("outcome", "position_rmse_m", "solve_time_p50_us")
+    }
+    assert report.notes == [
+        "skipped (no results, --only-present): scenario hard",
+        "easy: skipped (not in the results, --only-present): daqp, extra0, extra1, extra2",
+    ]
     code, out, err = run_cli(["check", results, "--baseline", baseline, "--only-present"], capsys)
     assert code == 0
     assert err.splitlines() == [
         "note: skipped (no results, --only-present): scenario hard",
-        "note: easy: skipped (not in the results, --only-present): daqp, extra0, extra1, extra2"]
-    assert out.splitlines()[-1] == ("1 scenario, 2 allocator runs, 4 values compared: 0 regressions, "
-                                    "0 non-gating warnings, 0 improvements — all hold")
+        "note: easy: skipped (not in the results, --only-present): daqp, extra0, extra1, extra2",
+    ]
+    assert out.splitlines()[-1] == (
+        "1 scenario, 2 allocator runs, 4 values compared: 0 regressions, "
+        "0 non-gating warnings, 0 improvements — all hold"
+    )
     code, _, err = run_cli(["check", "--rerun", "--baseline", baseline, "--only-present"], capsys)
     assert code == 2 and err.splitlines() == [
-        "error: --only-present is only used with RESULTS (--rerun re-flies every baseline allocator)"]
+        "error: --only-present is only used with RESULTS (--rerun re-flies every baseline allocator)"
+    ]
 
 
 def test_only_present_with_no_scenario_in_common_is_unusable(subset, tmp_path):

@@ -19,13 +19,13 @@ import pytest
 import allocbench as ab
 from allocbench import bench
 from allocbench.allocators.base import Allocation
-from allocbench.results import RunWriter, read_manifest, read_metrics, read_timeseries
 from allocbench.execution.runner import OUTCOMES, fly
+from allocbench.results import RunWriter, read_manifest, read_metrics, read_timeseries
 from allocbench.sim.loop import FAILED_STEP_SHARE, _ResultCheck
 from conftest import CIRCLE, dump_toml, short
 
 HERE = Path(__file__).resolve().parent
-STEPS = 100                      # the 1 s scenario below at dt = 0.01 s
+STEPS = 100  # the 1 s scenario below at dt = 0.01 s
 
 
 class _Pinv:
@@ -106,15 +106,27 @@ def scenario(one_second) -> ab.Scenario:
 def _cli(*args, cwd: Path) -> subprocess.CompletedProcess:
     """The real `allocbench` command, with this source tree and this test folder importable."""
     src = Path(ab.__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(src), str(HERE)]), "COLUMNS": "300",
-           "NO_COLOR": "1", "TERM": "dumb"}
-    proc = subprocess.run([sys.executable, "-m", "allocbench.cli", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=600)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(src), str(HERE)]),
+        "COLUMNS": "300",
+        "NO_COLOR": "1",
+        "TERM": "dumb",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-m", "allocbench.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=600,
+    )
     assert "Traceback" not in proc.stderr, proc.stderr
     return proc
 
 
 # --- 1: an allocator failing every step is `failed`, the run exits 1 --------------------------
+
 
 def test_failed_is_an_outcome_with_data_on_disk():
     assert OUTCOMES == ("completed", "diverged", "failed", "error", "crashed", "timeout")
@@ -124,15 +136,32 @@ def test_failed_is_an_outcome_with_data_on_disk():
 def test_an_allocator_failing_every_step_is_failed_and_run_exits_1(one_second, tmp_path):
     path = tmp_path / "trust.toml"
     path.write_text(dump_toml(one_second))
-    proc = _cli("run", path, "-a", "test_trust_failures:BareArray", "-a", "pinv", "--no-isolate",
-                "--out", tmp_path / "results", "-q", "--no-report", cwd=tmp_path)
+    proc = _cli(
+        "run",
+        path,
+        "-a",
+        "test_trust_failures:BareArray",
+        "-a",
+        "pinv",
+        "--no-isolate",
+        "--out",
+        tmp_path / "results",
+        "-q",
+        "--no-report",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 1, proc.stderr
-    assert ("test_trust_failures:BareArray: failed: failed 100 of 100 steps (100 %); first: "
-            "returned ndarray, not an Allocation") in proc.stderr
+    assert (
+        "test_trust_failures:BareArray: failed: failed 100 of 100 steps (100 %); first: "
+        "returned ndarray, not an Allocation"
+    ) in proc.stderr
     folder = tmp_path / "results" / "trust"
     entry = read_manifest(folder)["allocators"]["test_trust_failures:BareArray"]
     assert (entry["outcome"], entry["failed_steps"], entry["first_error"]) == (
-        "failed", 100, "returned ndarray, not an Allocation")
+        "failed",
+        100,
+        "returned ndarray, not an Allocation",
+    )
     assert entry["message"] == "failed 100 of 100 steps (100 %); first: returned ndarray, not an Allocation"
     pinv = read_manifest(folder)["allocators"]["pinv"]
     assert (pinv["outcome"], pinv["message"], pinv["failed_steps"], pinv["first_error"]) == ("completed", "", 0, "")
@@ -153,8 +182,10 @@ def test_the_failed_share_decides_the_outcome_and_the_message_names_the_first_fa
     assert over.message == "failed 11 of 100 steps (11 %); first: raised RuntimeError: call 1 of the first 11"
     one = ab.simulate(scenario, "test_trust_failures:FailFirst", count=1, optimality=False)
     assert (one.status, one.message, one.first_error) == (
-        "completed", "1 failed step; first: raised RuntimeError: call 1 of the first 1",
-        "raised RuntimeError: call 1 of the first 1")
+        "completed",
+        "1 failed step; first: raised RuntimeError: call 1 of the first 1",
+        "raised RuntimeError: call 1 of the first 1",
+    )
 
 
 def test_resume_keeps_a_failed_allocator(scenario, tmp_path):
@@ -166,21 +197,30 @@ def test_resume_keeps_a_failed_allocator(scenario, tmp_path):
 
 # --- 2: SystemExit in a plug-in ends nothing --------------------------------------------------
 
+
 @pytest.mark.parametrize("isolate", [False, True])
 def test_sys_exit_in_solve_is_a_failed_step_and_in_the_constructor_an_error(scenario, tmp_path, isolate):
-    result = fly(scenario, ["test_trust_failures:ExitSolve", "test_trust_failures:ExitInit", "pinv"], tmp_path,
-                 isolate=isolate)
+    result = fly(
+        scenario, ["test_trust_failures:ExitSolve", "test_trust_failures:ExitInit", "pinv"], tmp_path, isolate=isolate
+    )
     assert [(o.status, o.message) for o in result.outcomes] == [
         ("failed", "failed 100 of 100 steps (100 %); first: raised SystemExit: 3"),
-        ("error", "SystemExit: 3"), ("completed", "")]
+        ("error", "SystemExit: 3"),
+        ("completed", ""),
+    ]
     entry = read_manifest(result.folder)["allocators"]["test_trust_failures:ExitInit"]
     assert (entry["outcome"], entry["failed_steps"], entry["first_error"]) == ("error", 0, "")
 
 
 def test_sys_exit_in_the_bench_fails_its_rows_and_the_bench_goes_on():
     problem = ab.allocation_problem(ab.load_scenario(CIRCLE))
-    df = bench.run_bench(problem, [("exit-solve", ExitSolve), ("exit-init", ExitInit), "wls"],
-                         tolerances=("default",), samples=10, smooth_steps=5)
+    df = bench.run_bench(
+        problem,
+        [("exit-solve", ExitSolve), ("exit-init", ExitInit), "wls"],
+        tolerances=("default",),
+        samples=10,
+        smooth_steps=5,
+    )
     for name, why in (("exit-solve", "raised SystemExit: 3"), ("exit-init", "construction raised SystemExit: 3")):
         rows = df[df["allocator"] == name]
         assert len(rows) == 15 and (rows["status"] == "failed").all()
@@ -189,6 +229,7 @@ def test_sys_exit_in_the_bench_fails_its_rows_and_the_bench_goes_on():
 
 
 # --- 5: reference failures keep the flights; absurd magnitudes are refused --------------------
+
 
 def test_a_failing_reference_solver_keeps_the_flight(scenario, monkeypatch):
     import allocbench.allocators.exact as reference
@@ -199,8 +240,9 @@ def test_a_failing_reference_solver_keeps_the_flight(scenario, monkeypatch):
     monkeypatch.setattr(reference, "optimality", broken)
     run = ab.simulate(scenario, "pinv")
     assert run.status == "completed" and len(run.timeseries) == STEPS
-    assert run.message == ("optimality metrics unavailable: RuntimeError: reference solver could not certify "
-                           "a solution of (6)")
+    assert run.message == (
+        "optimality metrics unavailable: RuntimeError: reference solver could not certify a solution of (6)"
+    )
     assert math.isnan(run.metrics["cost_gap_rel_max"]) and math.isnan(run.metrics["thrust_error_max_N"])
     assert run.metrics["position_max_m"] < 1.0
 
@@ -226,13 +268,15 @@ def test_absurd_magnitudes_are_refused_with_their_key(one_second):
         "vehicle.center_of_buoyancy: every entry must be within ±1000, got [0.0, -2000.0, 0.0]",
         "thrusters.unit[0].position: every entry must be within ±1000, got [1e+300, 0.0, 0.0]",
         f"allocation.weights: every entry must be in [1e-06, 1e+06], got [1e+300{', 1.0' * (n - 1)}]",
-        "allocation.tracking_weight: must be in [1e-09, 1e+09], got 1e+300"]
+        "allocation.tracking_weight: must be in [1e-09, 1e+09], got 1e+300",
+    ]
     data = copy.deepcopy(one_second)
     data["allocation"]["weights"] = [1e-7] + [1.0] * (n - 1)
     data["allocation"]["tracking_weight"] = 1e-10
     assert _problems(data) == [
         f"allocation.weights: every entry must be in [1e-06, 1e+06], got [1e-07{', 1.0' * (n - 1)}]",
-        "allocation.tracking_weight: must be in [1e-09, 1e+09], got 1e-10"]
+        "allocation.tracking_weight: must be in [1e-09, 1e+09], got 1e-10",
+    ]
 
 
 @pytest.mark.parametrize("tracking_weight", [1e9, 1e-9])
@@ -253,6 +297,7 @@ def test_the_extreme_accepted_magnitudes_still_give_optimality_metrics(one_secon
 
 # --- 14: odd answers fail their step only -----------------------------------------------------
 
+
 def test_result_check_rejects_complex_thrust_and_bad_iteration_counts():
     problem = ab.allocation_problem(ab.load_scenario(CIRCLE))
     check = _ResultCheck(problem)
@@ -262,9 +307,10 @@ def test_result_check_rejects_complex_thrust_and_bad_iteration_counts():
     assert check(Allocation(f, "many", "solved")) == (None, "iterations must be a whole number >= 0, got 'many'")
     assert check(Allocation(f, 2.5, "solved")) == (None, "iterations must be a whole number >= 0, got 2.5")
     assert check(Allocation(f, 2**70, "solved")) == (
-        None, "iterations must be at most 2**63 - 1, got 1180591620717411303424")
-    assert check(Allocation(["a"] * problem.n, 1, "solved")) == (
-        None, "thrust is not an array of numbers (dtype <U1)")
+        None,
+        "iterations must be at most 2**63 - 1, got 1180591620717411303424",
+    )
+    assert check(Allocation(["a"] * problem.n, 1, "solved")) == (None, "thrust is not an array of numbers (dtype <U1)")
     for ok in (None, 0, np.int64(5), 3.0, 2**63 - 1):
         assert check(Allocation(f, ok, "solved"))[1] == "", ok
 

@@ -10,15 +10,22 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from allocbench.sim.metrics import columns
-from allocbench.analysis.figures import (FIGURES, fig_attitude_error, fig_energy_total, fig_position_error,
-                                         fig_solve_time, fig_thrust_history, fig_trajectory, fig_wrench_error)
+from allocbench.analysis.figures import (
+    FIGURES,
+    fig_attitude_error,
+    fig_energy_total,
+    fig_position_error,
+    fig_solve_time,
+    fig_thrust_history,
+    fig_trajectory,
+    fig_wrench_error,
+)
 from allocbench.analysis.report import render_markdown, write_report
 from allocbench.analysis.report_data import NO_SATURATION, ReportData, load_report_data, saturation_note
 from allocbench.analysis.styles import allocator_style
 from allocbench.model.scenario import PlausibilityWarning, parse_scenario
 from allocbench.model.thrusters import configuration_matrix
-
+from allocbench.sim.metrics import columns
 from conftest import SCENARIOS, dump_toml, short
 from test_report import make_results_folder, synthetic_timeseries
 from test_robustness import allocbench
@@ -51,19 +58,24 @@ def test_plausibility_warnings_exact_text(circle_data):
         sc = parse_scenario(dump_toml(slipped(circle_data)), "slip.toml")
     assert sc.plausibility_warnings == SLIP_WARNINGS
     assert [str(w.message) for w in record if w.category is PlausibilityWarning] == [
-        f"slip.toml: {w}" for w in SLIP_WARNINGS]
+        f"slip.toml: {w}" for w in SLIP_WARNINGS
+    ]
 
 
 def test_waypoint_headings_in_radians_warn(circle_data):
     d = copy.deepcopy(circle_data)
-    d["trajectory"] = {"kind": "waypoints", "duration": 10.0,
-                       "waypoints": [[0, 0, 0, 0], [1, 0, 0, 0.7854], [1, 1, 0, 1.5708]]}
+    d["trajectory"] = {
+        "kind": "waypoints",
+        "duration": 10.0,
+        "waypoints": [[0, 0, 0, 0], [1, 0, 0, 0.7854], [1, 1, 0, 1.5708]],
+    }
     with pytest.warns(PlausibilityWarning):
         sc = parse_scenario(dump_toml(d))
     assert sc.plausibility_warnings == (
         "trajectory.waypoints: headings 0.7854, 1.5708 look like radians (non-zero, at most 2π, not multiples "
-        "of 0.5°); the fourth column is in degrees",)
-    d["trajectory"]["waypoints"][2][3] = 90.0                  # one heading clearly in degrees: no warning
+        "of 0.5°); the fourth column is in degrees",
+    )
+    d["trajectory"]["waypoints"][2][3] = 90.0  # one heading clearly in degrees: no warning
     assert parse_scenario(dump_toml(d)).plausibility_warnings == ()
 
 
@@ -75,11 +87,11 @@ def test_no_plausibility_warning_without_a_slip(circle_data):
             assert parse_scenario(path.read_text(), str(path)).plausibility_warnings == ()
         d = copy.deepcopy(circle_data)
         d["trajectory"]["heading"] = "tangent"
-        d["trajectory"]["heading_deg"] = 0.7854             # not used with a tangent heading
-        d["current"] = {"speed": 0.0, "sideslip_deg": 0.5236}   # not used in still water
+        d["trajectory"]["heading_deg"] = 0.7854  # not used with a tangent heading
+        d["current"] = {"speed": 0.0, "sideslip_deg": 0.5236}  # not used in still water
         assert parse_scenario(dump_toml(d)).plausibility_warnings == ()
-        d["current"] = {"speed": 0.3, "sideslip_deg": 1.0, "angle_of_attack_deg": 2.5}   # round degrees
-        d["thrusters"]["unit"][0]["direction"] = [0.7071, -0.7071, 0.0]                 # |d| - 1 = -5e-5
+        d["current"] = {"speed": 0.3, "sideslip_deg": 1.0, "angle_of_attack_deg": 2.5}  # round degrees
+        d["thrusters"]["unit"][0]["direction"] = [0.7071, -0.7071, 0.0]  # |d| - 1 = -5e-5
         assert parse_scenario(dump_toml(d)).plausibility_warnings == ()
 
 
@@ -107,6 +119,7 @@ def test_run_prints_the_warnings_and_the_no_saturation_note(circle_data, tmp_pat
 # --------------------------------------------------------------------------------------------
 # report
 
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     return make_results_folder(tmp_path_factory.mktemp("trust") / "run")
@@ -121,9 +134,9 @@ def test_saturation_note_only_for_a_completed_unsaturated_pinv(data):
     assert saturation_note("completed", 0.0) == NO_SATURATION
     assert saturation_note("completed", 0.05) is None
     assert saturation_note("diverged", 0.0) is None
-    assert saturation_note(None, math.nan) is None                          # pinv did not fly
+    assert saturation_note(None, math.nan) is None  # pinv did not fly
     figures = {key: data.folder / "figures" / f"{key}.png" for key, _, _ in FIGURES}
-    assert NO_SATURATION not in render_markdown(data, figures)              # the synthetic pinv saturates
+    assert NO_SATURATION not in render_markdown(data, figures)  # the synthetic pinv saturates
     m = data.metrics
     m.loc[(m["allocator"] == "pinv") & (m["metric"] == "saturation_fraction"), "value"] = 0.0
     assert f"**Warnings:**\n\n- {NO_SATURATION}\n" in render_markdown(data, figures)
@@ -145,8 +158,10 @@ def test_report_png_300_dpi_and_vector_copies(folder):
 
 def test_report_format_option(folder):
     proc = allocbench("report", folder, "--format", "gif")
-    assert (proc.returncode, proc.stderr.strip()) == (2, "error: --format: unknown format 'gif'; expected one of "
-                                                          "png, svg, pdf")
+    assert (proc.returncode, proc.stderr.strip()) == (
+        2,
+        "error: --format: unknown format 'gif'; expected one of png, svg, pdf",
+    )
 
 
 def _texts(fig) -> list[str]:
@@ -157,21 +172,33 @@ def _texts(fig) -> list[str]:
 
 
 def _legend_labels(fig) -> list[str]:
-    return [t.get_text() for leg in fig.legends + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
-            for t in leg.get_texts()]
+    return [
+        t.get_text()
+        for leg in fig.legends + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
+        for t in leg.get_texts()
+    ]
 
 
 def test_figures_flag_outcomes_and_leave_the_slug_out(data):
     data.manifest["allocators"]["admm"]["outcome"] = "failed"
     subset = data.flown
-    figs = [fig_trajectory(data), fig_position_error(data), fig_attitude_error(data),
-            fig_thrust_history(data, subset), fig_solve_time(data), fig_wrench_error(data)]
+    figs = [
+        fig_trajectory(data),
+        fig_position_error(data),
+        fig_attitude_error(data),
+        fig_thrust_history(data, subset),
+        fig_solve_time(data),
+        fig_wrench_error(data),
+    ]
     for fig in figs:
         assert all(data.scenario.name not in t for t in _texts(fig))
         assert {"pinv", "admm (failed)", "my.plugin:Alloc (diverged)"} <= set(_legend_labels(fig))
     energy = fig_energy_total(data)
-    assert [t.get_text() for t in energy.axes[0].get_yticklabels()] == ["pinv", "admm (failed)",
-                                                                        "my.plugin:Alloc (diverged)"]
+    assert [t.get_text() for t in energy.axes[0].get_yticklabels()] == [
+        "pinv",
+        "admm (failed)",
+        "my.plugin:Alloc (diverged)",
+    ]
     rows = render_markdown(data, {key: data.folder / "figures" / f"{key}.png" for key, _, _ in FIGURES})
     assert "| admm (failed) |" in rows
 
@@ -179,15 +206,18 @@ def test_figures_flag_outcomes_and_leave_the_slug_out(data):
 def test_trajectory_is_a_horizontal_plane_view(data):
     fig = fig_trajectory(data)
     plane = fig.axes[0]
-    assert plane.name == "rectilinear"                      # no 3-D panel
+    assert plane.name == "rectilinear"  # no 3-D panel
     assert (plane.get_xlabel(), plane.get_ylabel()) == ("y east [m]", "x north [m]")
     assert plane.get_aspect() == 1.0
     ts = data.timeseries["pinv"]
     line = next(ln for ln in plane.get_lines() if ln.get_label() == "pinv")
     assert np.array_equal(line.get_xdata(), ts["eta.y"]) and np.array_equal(line.get_ydata(), ts["eta.x"])
     att = fig_attitude_error(data)
-    assert [ax.get_ylabel() for ax in att.axes] == ["roll error φ − φ_ref [°]", "pitch error θ − θ_ref [°]",
-                                                    "yaw error ψ − ψ_ref [°]"]
+    assert [ax.get_ylabel() for ax in att.axes] == [
+        "roll error φ − φ_ref [°]",
+        "pitch error θ − θ_ref [°]",
+        "yaw error ψ − ψ_ref [°]",
+    ]
 
 
 def test_exact_allocators_get_distinct_markers():
@@ -207,8 +237,13 @@ def _seven_thruster_data(data, circle_data) -> ReportData:
         warnings.simplefilter("ignore")
         sc = parse_scenario(dump_toml(d))
     ts = {n: synthetic_timeseries(sc, seed=i) for i, n in enumerate(["pinv", "admm"])}
-    return ReportData(data.folder, {"allocators": {n: {"outcome": "completed"} for n in ts}},
-                      pd.DataFrame(columns=["scenario", "allocator", "metric", "value", "unit"]), sc, ts)
+    return ReportData(
+        data.folder,
+        {"allocators": {n: {"outcome": "completed"} for n in ts}},
+        pd.DataFrame(columns=["scenario", "allocator", "metric", "value", "unit"]),
+        sc,
+        ts,
+    )
 
 
 def test_thrust_history_ticks_on_every_panel_and_no_empty_panel(data, circle_data):
@@ -224,7 +259,7 @@ def test_thrust_history_ticks_on_every_panel_and_no_empty_panel(data, circle_dat
             assert all(t.get_visible() and t.get_text() for t in ax.get_xticklabels())
         spare = [ax for ax in fig.axes if not ax.axison]
         assert len(spare) == (0 if panels == 8 else 1)
-        if spare:                                           # the spare slot holds the legend
+        if spare:  # the spare slot holds the legend
             assert spare[0].get_legend() is not None and not fig.legends
 
 
@@ -232,7 +267,7 @@ def test_wrench_error_uses_the_data_range_and_marks_exact_zeros(data):
     K = configuration_matrix(data.scenario)
     ts = data.timeseries["pinv"].copy()
     exact = columns(ts, "f_cmd") @ K.T
-    exact[:, 0] += np.where(np.arange(len(ts)) % 2 == 0, 0.0, 3e-13)     # odd steps: 3e-13 N, even: zero
+    exact[:, 0] += np.where(np.arange(len(ts)) % 2 == 0, 0.0, 3e-13)  # odd steps: 3e-13 N, even: zero
     exact[:, 3] += 2e-11
     for i, c in enumerate(c for c in ts.columns if c.startswith("tau_des.")):
         ts[c] = exact[:, i]
@@ -244,4 +279,3 @@ def test_wrench_error_uses_the_data_range_and_marks_exact_zeros(data):
     zeros = [ln for ln in force.get_lines() if ln.get_marker() == "|"]
     assert len(zeros) == 1 and np.array_equal(zeros[0].get_xdata(), ts["t"].to_numpy()[::2])
     assert not [ln for ln in moment.get_lines() if ln.get_marker() == "|"]
-

@@ -17,12 +17,12 @@ import pytest
 
 import allocbench as ab
 from allocbench.execution import runner
-from allocbench.results import FolderInUse, ResultsError, read_manifest
 from allocbench.execution.runner import fly
+from allocbench.results import FolderInUse, ResultsError, read_manifest
 from conftest import CIRCLE, dump_toml, short
 
 TESTS = Path(__file__).parent
-BOUNDED_S = 240.0                      # every wait on a subprocess is bounded (a cold numba cache compiles)
+BOUNDED_S = 240.0  # every wait on a subprocess is bounded (a cold numba cache compiles)
 
 
 def _scenario(name: str = "safe-circle", duration: float = 1.0) -> tuple[dict, ab.Scenario]:
@@ -40,13 +40,24 @@ def _hang_writes(data: dict, pidfile: Path) -> str:
 
 def _env() -> dict[str, str]:
     src = str(Path(ab.__file__).parents[1])
-    return {**os.environ, "PYTHONPATH": os.pathsep.join([src, str(TESTS)]), "COLUMNS": "400", "NO_COLOR": "1",
-            "TERM": "dumb"}
+    return {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([src, str(TESTS)]),
+        "COLUMNS": "400",
+        "NO_COLOR": "1",
+        "TERM": "dumb",
+    }
 
 
 def _cli(*args, **kw) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "allocbench.cli", *map(str, args)], capture_output=True,
-                          text=True, env=_env(), timeout=BOUNDED_S, **kw)
+    proc = subprocess.run(
+        [sys.executable, "-m", "allocbench.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=BOUNDED_S,
+        **kw,
+    )
     assert "Traceback" not in proc.stderr, proc.stderr
     return proc
 
@@ -88,6 +99,7 @@ def _wait_dead(pids, limit: float = 15.0) -> set[int]:
 # --------------------------------------------------------------------------------------------
 # an existing results folder
 
+
 def test_results_of_another_scenario_or_allocator_are_not_replaced_and_foreign_files_never_deleted(tmp_path):
     _, sc = _scenario()
     folder = tmp_path / sc.name
@@ -101,16 +113,20 @@ def test_results_of_another_scenario_or_allocator_are_not_replaced_and_foreign_f
 
     with pytest.raises(ResultsError) as exc:
         fly(other, ["pinv"], tmp_path, isolate=False)
-    assert str(exc.value) == (f"results folder {folder} holds results of another scenario file (sha256 "
-                              f"{sc.sha256[:12]}, this one {other.sha256[:12]}); --resume cannot add to them: "
-                              f"replace them with --force or choose another --out")
+    assert str(exc.value) == (
+        f"results folder {folder} holds results of another scenario file (sha256 "
+        f"{sc.sha256[:12]}, this one {other.sha256[:12]}); --resume cannot add to them: "
+        f"replace them with --force or choose another --out"
+    )
     with pytest.raises(ResultsError) as exc:
         fly(sc, ["wls"], tmp_path, isolate=False)
-    assert str(exc.value) == (f"results folder {folder} holds results of allocators not flown now (pinv); "
-                              f"add to them with --resume or replace them with --force")
-    assert list(read_manifest(folder)["allocators"]) == ["pinv"]       # nothing was touched
+    assert str(exc.value) == (
+        f"results folder {folder} holds results of allocators not flown now (pinv); "
+        f"add to them with --resume or replace them with --force"
+    )
+    assert list(read_manifest(folder)["allocators"]) == ["pinv"]  # nothing was touched
 
-    fly(sc, ["pinv"], tmp_path, isolate=False)                           # the same flight again: fine
+    fly(sc, ["pinv"], tmp_path, isolate=False)  # the same flight again: fine
     fly(other, ["wls"], tmp_path, isolate=False, force=True)
     manifest = read_manifest(folder)
     assert list(manifest["allocators"]) == ["wls"] and manifest["scenario_sha256"] == other.sha256
@@ -127,8 +143,10 @@ def test_a_folder_without_manifest_that_holds_files_is_not_written_into(tmp_path
     (tmp_path / sc.name / "report.md").write_text("my own report\n")
     with pytest.raises(ResultsError) as exc:
         fly(sc, ["pinv"], tmp_path, isolate=False)
-    assert str(exc.value) == (f"results folder {tmp_path / sc.name} holds files allocbench did not write "
-                              f"(no manifest.json); choose another --out")
+    assert str(exc.value) == (
+        f"results folder {tmp_path / sc.name} holds files allocbench did not write "
+        f"(no manifest.json); choose another --out"
+    )
     assert sorted(p.name for p in (tmp_path / sc.name).iterdir()) == ["report.md"]
 
 
@@ -140,15 +158,21 @@ def test_cli_refuses_another_scenario_and_two_files_of_one_name(tmp_path):
     out = tmp_path / "results"
     proc = _cli("run", tmp_path / "a.toml", tmp_path / "b.toml", "-a", "pinv", "--out", out, "-q")
     assert proc.returncode == 2
-    assert proc.stderr == (f"error: {tmp_path / 'a.toml'} and {tmp_path / 'b.toml'} have the same name 'same-name' "
-                           f"(both would write the same results folder); give one another name\n")
+    assert proc.stderr == (
+        f"error: {tmp_path / 'a.toml'} and {tmp_path / 'b.toml'} have the same name 'same-name' "
+        f"(both would write the same results folder); give one another name\n"
+    )
     assert not out.exists()
 
     assert _cli("run", tmp_path / "a.toml", "-a", "pinv", "--out", out, "-q", "--no-report").returncode == 0
     proc = _cli("run", tmp_path / "b.toml", "-a", "pinv", "--out", out, "-q", "--no-report")
     assert proc.returncode == 2
-    assert proc.stderr.startswith(f"error: results folder {out / 'same-name'} holds results of another scenario "
-                                  f"file (sha256 ") and proc.stderr.count("\n") == 1
+    assert (
+        proc.stderr.startswith(
+            f"error: results folder {out / 'same-name'} holds results of another scenario file (sha256 "
+        )
+        and proc.stderr.count("\n") == 1
+    )
     assert proc.stderr.endswith("--resume cannot add to them: replace them with --force or choose another --out\n")
     proc = _cli("run", tmp_path / "b.toml", "-a", "pinv", "--out", out, "-q", "--no-report", "--force")
     assert proc.returncode == 0, proc.stderr
@@ -157,13 +181,21 @@ def test_cli_refuses_another_scenario_and_two_files_of_one_name(tmp_path):
 # --------------------------------------------------------------------------------------------
 # two runs into one folder
 
+
 def test_a_second_run_into_a_folder_in_use_fails_at_once(tmp_path):
     data, sc = _scenario("locked")
     (tmp_path / "locked.toml").write_text(dump_toml(data))
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time\nfrom allocbench.results import folder_lock\n"
-         f"with folder_lock({str(tmp_path / 'locked')!r}):\n    print('held', flush=True)\n    time.sleep(60)\n"],
-        stdout=subprocess.PIPE, text=True, env=_env())
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom allocbench.results import folder_lock\n"
+            f"with folder_lock({str(tmp_path / 'locked')!r}):\n    print('held', flush=True)\n    time.sleep(60)\n",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
     try:
         assert holder.stdout.readline() == "held\n"
         message = f"results folder {tmp_path / 'locked'} is in use by another allocbench run (pid {holder.pid})"
@@ -176,16 +208,17 @@ def test_a_second_run_into_a_folder_in_use_fails_at_once(tmp_path):
     finally:
         holder.kill()
         holder.wait()
-    fly(sc, ["pinv"], tmp_path, isolate=False)                # the lock died with its holder
+    fly(sc, ["pinv"], tmp_path, isolate=False)  # the lock died with its holder
     assert read_manifest(tmp_path / "locked")["complete"] is True
 
 
 # --------------------------------------------------------------------------------------------
 # resume and failures
 
+
 def test_resume_of_a_folder_with_no_finished_allocator_is_a_run_to_start(tmp_path):
     _, sc = _scenario()
-    fly(sc, ["plugins:BadInit"], tmp_path, isolate=False)       # a manifest, no metrics.csv
+    fly(sc, ["plugins:BadInit"], tmp_path, isolate=False)  # a manifest, no metrics.csv
     assert not (tmp_path / sc.name / "metrics.csv").exists()
     result = fly(sc, ["pinv"], tmp_path, isolate=False, resume=True)
     assert [o.status for o in result.outcomes] == ["completed"]
@@ -203,7 +236,8 @@ def test_every_allocator_failing_exits_1_and_flies_the_other_scenarios(tmp_path)
         "plugins:BadInit: error: RuntimeError: bad plug-in: no solver licence",
         f"report: none for {out / 'first'}: no allocator has results",
         "plugins:BadInit: error: RuntimeError: bad plug-in: no solver licence",
-        f"report: none for {out / 'second'}: no allocator has results"]
+        f"report: none for {out / 'second'}: no allocator has results",
+    ]
     for name in ("first", "second"):
         assert read_manifest(out / name)["allocators"]["plugins:BadInit"]["outcome"] == "error"
 
@@ -211,17 +245,18 @@ def test_every_allocator_failing_exits_1_and_flies_the_other_scenarios(tmp_path)
 # --------------------------------------------------------------------------------------------
 # time-out, Ctrl-C and warnings
 
+
 def test_isolated_flights_get_a_default_timeout(monkeypatch, tmp_path):
     _, sc = _scenario()
     assert runner.default_timeout(sc) == 60.0
     _, long = _scenario(duration=2000.0)
     steps = long.simulation.steps(long.trajectory.duration)
     assert runner.default_timeout(long) == pytest.approx(20 * steps * 2e-3)
-    monkeypatch.setattr(runner, "MIN_TIMEOUT_S", 1.0)          # 100 steps: 20 x 100 x 2 ms = 4 s
+    monkeypatch.setattr(runner, "MIN_TIMEOUT_S", 1.0)  # 100 steps: 20 x 100 x 2 ms = 4 s
     result = fly(sc, ["plugins:Hang"], tmp_path, isolate=True)
     assert result.outcomes[0].status == "timeout"
     assert result.outcomes[0].message.startswith("no result within the 4 s limit; it was at plugins.py:")
-    assert fly(sc, ["pinv"], tmp_path / "none", isolate=False, timeout=0).ok     # 0: no limit
+    assert fly(sc, ["pinv"], tmp_path / "none", isolate=False, timeout=0).ok  # 0: no limit
     assert "0: no limit" in _cli("run", "--help").stdout
 
 
@@ -230,10 +265,26 @@ def test_ctrl_c_says_what_was_kept_and_worker_warnings_are_one_line(tmp_path):
     pidfile = tmp_path / "hang.pid"
     path = tmp_path / "int.toml"
     path.write_text(_hang_writes(data, pidfile))
-    args = ["run", str(path), "-a", "safety_plugins:Warn", "-a", "plugins:Hang", "--jobs", "1", "--out",
-            str(tmp_path), "-q"]
-    proc = subprocess.Popen([sys.executable, "-m", "allocbench.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env())
+    args = [
+        "run",
+        str(path),
+        "-a",
+        "safety_plugins:Warn",
+        "-a",
+        "plugins:Hang",
+        "--jobs",
+        "1",
+        "--out",
+        str(tmp_path),
+        "-q",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "allocbench.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
     try:
         deadline = time.monotonic() + BOUNDED_S
         while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
@@ -249,12 +300,14 @@ def test_ctrl_c_says_what_was_kept_and_worker_warnings_are_one_line(tmp_path):
         "importing plug-in modules: safety_plugins, plugins",
         "warning: safety_plugins:Warn: invalid value encountered in log",
         f"interrupted: kept 1 of 2 allocators in {tmp_path / 'interrupted'}; resume with: allocbench "
-        + " ".join(args[:-1] + ["-q", "--resume"])]
+        + " ".join(args[:-1] + ["-q", "--resume"]),
+    ]
     assert read_manifest(tmp_path / "interrupted")["complete"] is False
 
 
 # --------------------------------------------------------------------------------------------
 # nothing outlives the run
+
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path):
@@ -263,9 +316,22 @@ def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path)
     (tmp_path / "killed.toml").write_text(_hang_writes(data, pidfile))
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "allocbench.cli", "run", str(tmp_path / "killed.toml"),
-                             "-a", "plugins:Hang", "--isolate", "--out", str(tmp_path / "out"), "-q"],
-                            env={**_env(), "TMPDIR": str(tmp)})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "allocbench.cli",
+            "run",
+            str(tmp_path / "killed.toml"),
+            "-a",
+            "plugins:Hang",
+            "--isolate",
+            "--out",
+            str(tmp_path / "out"),
+            "-q",
+        ],
+        env={**_env(), "TMPDIR": str(tmp)},
+    )
     try:
         deadline = time.monotonic() + BOUNDED_S
         while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
@@ -279,7 +345,7 @@ def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path)
     folder = tmp_path / "out" / "killed"
     assert len(list(folder.glob(".allocbench-worker-*.log"))) == 1
     _, sc = _scenario("killed")
-    fly(sc, ["pinv"], tmp_path / "out", isolate=False, resume=True)   # the next run removes it
+    fly(sc, ["pinv"], tmp_path / "out", isolate=False, resume=True)  # the next run removes it
     assert not list(folder.glob(".allocbench-worker-*.log"))
 
 
@@ -288,11 +354,26 @@ def test_a_killed_sweep_leaves_no_pool_worker_or_resource_tracker(tmp_path):
     data, _ = _scenario("sweep-circle")
     pidfile = tmp_path / "hang.pid"
     (tmp_path / "scenario.toml").write_text(_hang_writes(data, pidfile))
-    (tmp_path / "hang.toml").write_text('schema = 1\nname = "hang"\nscenario = "scenario.toml"\n'
-                                        'allocators = ["plugins:Hang"]\nseeds = [0]\n[grid]\n'
-                                        '"current.speed" = [0.0, 0.1]\n')
-    proc = subprocess.Popen([sys.executable, "-m", "allocbench.cli", "sweep", str(tmp_path / "hang.toml"),
-                             "--workers", "2", "--out", str(tmp_path / "out"), "-q"], env=_env())
+    (tmp_path / "hang.toml").write_text(
+        'schema = 1\nname = "hang"\nscenario = "scenario.toml"\n'
+        'allocators = ["plugins:Hang"]\nseeds = [0]\n[grid]\n'
+        '"current.speed" = [0.0, 0.1]\n'
+    )
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "allocbench.cli",
+            "sweep",
+            str(tmp_path / "hang.toml"),
+            "--workers",
+            "2",
+            "--out",
+            str(tmp_path / "out"),
+            "-q",
+        ],
+        env=_env(),
+    )
     try:
         deadline = time.monotonic() + BOUNDED_S
         while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
@@ -300,7 +381,7 @@ def test_a_killed_sweep_leaves_no_pool_worker_or_resource_tracker(tmp_path):
         assert pidfile.exists()
         time.sleep(0.5)
         helpers = _descendants(proc.pid)
-        assert len(helpers) >= 3                       # two pool workers and the resource tracker
+        assert len(helpers) >= 3  # two pool workers and the resource tracker
     finally:
         proc.kill()
         proc.wait()
@@ -309,12 +390,13 @@ def test_a_killed_sweep_leaves_no_pool_worker_or_resource_tracker(tmp_path):
 
 def test_the_watchdog_ends_a_helper_whose_parent_died(tmp_path):
     """Where prctl is missing the helper watches its parent pid (run here on purpose)."""
-    script = ("import os, sys, subprocess, time\n"
-              "child = subprocess.Popen([sys.executable, '-c', 'import os, time\\n"
-              "from allocbench.execution import isolate\\nisolate._watch_parent(os.getppid(), 0.05)\\n"
-              "print(os.getpid(), flush=True)\\ntime.sleep(60)\\n'], stdout=subprocess.PIPE, text=True)\n"
-              "print(child.stdout.readline().strip(), flush=True)\n")
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(),
-                          timeout=BOUNDED_S)
+    script = (
+        "import os, sys, subprocess, time\n"
+        "child = subprocess.Popen([sys.executable, '-c', 'import os, time\\n"
+        "from allocbench.execution import isolate\\nisolate._watch_parent(os.getppid(), 0.05)\\n"
+        "print(os.getpid(), flush=True)\\ntime.sleep(60)\\n'], stdout=subprocess.PIPE, text=True)\n"
+        "print(child.stdout.readline().strip(), flush=True)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=BOUNDED_S)
     child = int(proc.stdout.strip())
     assert _wait_dead([child], 10.0) == set()

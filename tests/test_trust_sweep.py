@@ -14,9 +14,9 @@ import pytest
 from matplotlib.collections import PolyCollection
 
 from allocbench import sweep
+from allocbench.analysis.styles import allocator_style
 from allocbench.sweep.cells import _cell_failure, _cell_outcome
 from allocbench.sweep.run import _sweep_index
-from allocbench.analysis.styles import allocator_style
 from test_check import run_cli
 from test_sweep import SWEEPS, _write_sweep
 
@@ -26,7 +26,7 @@ metrics = ["position_rmse_m", "saturation_fraction"]
 [grid]
 "current.speed" = [0.0, 0.25]
 """
-T2 = 4.302652729911275                 # t(0.975, 2)
+T2 = 4.302652729911275  # t(0.975, 2)
 
 
 def _sweep_folder(tmp_path: Path, body: str = FAKE) -> tuple:
@@ -63,13 +63,22 @@ def _ok(rmse: float, sat: float = 0.0) -> tuple:
 def mixed(tmp_path):
     """pinv completes every cell; wls diverges in one cell at speed 0 (its 9 m would not count) and
     fails one cell at 0.25 (zero error: flattering if averaged) and times out in another."""
-    failed = ("failed", "failed 150 of 150 steps (100 %); first: raised RuntimeError: boom",
-              {"position_rmse_m": 0.0, "saturation_fraction": 0.0})
+    failed = (
+        "failed",
+        "failed 150 of 150 steps (100 %); first: raised RuntimeError: boom",
+        {"position_rmse_m": 0.0, "saturation_fraction": 0.0},
+    )
     results = {
         "0000-s0": {"pinv": _ok(0.1, 0.0), "wls": _ok(0.5)},
         "0000-s1": {"pinv": _ok(0.2, 0.0), "wls": _ok(0.6)},
-        "0000-s2": {"pinv": _ok(3.0, 0.9), "wls": ("diverged", "t = 0.50 s: state is not finite",
-                                                   {"position_rmse_m": 9.0, "saturation_fraction": 1.0})},
+        "0000-s2": {
+            "pinv": _ok(3.0, 0.9),
+            "wls": (
+                "diverged",
+                "t = 0.50 s: state is not finite",
+                {"position_rmse_m": 9.0, "saturation_fraction": 1.0},
+            ),
+        },
         "0001-s0": {"pinv": _ok(1.0), "wls": failed},
         "0001-s1": {"pinv": _ok(1.0), "wls": _ok(0.7)},
         "0001-s2": {"pinv": _ok(1.0), "wls": ("timeout", "the cell ran past the 6 s limit", {})},
@@ -86,7 +95,7 @@ def test_t_interval_is_withheld_below_three_values_and_clipped_to_the_range():
     mean, lo, hi, n = sweep.t_interval([0.1, 0.2, 3.0], bounds=sweep.metric_range("position_rmse_m"))
     assert (lo, n) == (0.0, 3) and mean == pytest.approx(1.1) and hi == pytest.approx(1.1 + T2 * s / math.sqrt(3))
     assert sweep.t_interval([0.0, 0.0, 0.9], bounds=sweep.metric_range("saturation_fraction"))[1:3] == (0.0, 1.0)
-    assert sweep.t_interval([0.1, 0.2, 3.0])[1] < 0                     # unbounded: a signed difference
+    assert sweep.t_interval([0.1, 0.2, 3.0])[1] < 0  # unbounded: a signed difference
     assert sweep.metric_range("cost_gap_rel_max") == (-math.inf, math.inf)
 
 
@@ -95,23 +104,32 @@ def test_cells_not_completed_are_counted_per_point_not_averaged(mixed):
     assert "| current.speed | pinv | wls | not completed |" in md
     assert "| 0 | 1.1 [0, 5.189] | 0.55 (n = 2: no interval) | wls: 1 diverged |" in md
     assert "| 0.25 | 1 [1, 1] | 0.7 (n = 1: no interval) | wls: 1 failed, 1 timeout |" in md
-    assert "| 0 | 0.3 [0, 1] | 0 (n = 2: no interval) | wls: 1 diverged |" in md          # saturation_fraction
+    assert "| 0 | 0.3 [0, 1] | 0 (n = 2: no interval) | wls: 1 diverged |" in md  # saturation_fraction
     assert "| allocator | completed | diverged | failed | timeout |" in md
     assert "| pinv | 6 | 0 | 0 | 0 |" in md and "| wls | 3 | 1 | 1 | 1 |" in md
     assert "clipped to the metric's range (>= 0; saturation_fraction <= 1); none for n < 3" in md
     s = pd.read_csv(mixed / "summary.csv")
-    row = s[(s["kind"] == "mean") & (s["allocator"] == "wls") & (s["metric"] == "position_rmse_m")
-            & (s["current.speed"] == 0.0)].iloc[0]
+    row = s[
+        (s["kind"] == "mean")
+        & (s["allocator"] == "wls")
+        & (s["metric"] == "position_rmse_m")
+        & (s["current.speed"] == 0.0)
+    ].iloc[0]
     assert (row["n"], row["mean"]) == (2, pytest.approx(0.55)) and math.isnan(row["ci_low"])
-    row = s[(s["kind"] == "mean") & (s["allocator"] == "pinv") & (s["metric"] == "saturation_fraction")
-            & (s["current.speed"] == 0.0)].iloc[0]
+    row = s[
+        (s["kind"] == "mean")
+        & (s["allocator"] == "pinv")
+        & (s["metric"] == "saturation_fraction")
+        & (s["current.speed"] == 0.0)
+    ].iloc[0]
     assert (row["ci_low"], row["ci_high"]) == (0.0, 1.0)
 
 
 def test_figure_marks_cells_not_completed_and_withholds_small_n_bands(mixed):
     index = sweep.read_index(mixed)
-    fig = sweep.parameter_figure(sweep.collect(mixed, index), index, "current.speed",
-                                 ["position_rmse_m", "saturation_fraction"])
+    fig = sweep.parameter_figure(
+        sweep.collect(mixed, index), index, "current.speed", ["position_rmse_m", "saturation_fraction"]
+    )
     rmse, sat = fig.axes[:2]
     assert rmse.get_xlabel() == "current.speed [m/s]" and rmse.get_ylabel() == "position_rmse_m [m]"
     assert sat.get_ylabel() == "saturation_fraction"
@@ -126,7 +144,9 @@ def test_figure_marks_cells_not_completed_and_withholds_small_n_bands(mixed):
     assert list(wls_line.get_ydata()) == pytest.approx([0.55, 0.7])
     # bands only where n >= 3 (pinv), clipped to [0, inf) and [0, 1]
     for ax, top in ((rmse, math.inf), (sat, 1.0)):
-        ys = [y for c in ax.collections if isinstance(c, PolyCollection) for p in c.get_paths() for y in p.vertices[:, 1]]
+        ys = [
+            y for c in ax.collections if isinstance(c, PolyCollection) for p in c.get_paths() for y in p.vertices[:, 1]
+        ]
         assert ys and min(ys) == 0.0 and max(ys) <= top
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels[:2] == ["pinv", "wls (3 of 6 cells not completed)"]
@@ -145,9 +165,12 @@ def test_cells_that_did_not_fly_keep_their_outcome_and_message(tmp_path):
     sweep.write_sweep_report(out)
     df = pd.read_csv(out / "sweep.csv", keep_default_na=False)
     rows = list(df[["cell", "allocator", "outcome", "message"]].itertuples(index=False, name=None))
-    assert rows[:4] == [("0000-s0", "pinv", "timeout", timeout), ("0000-s0", "wls", "timeout", timeout),
-                        ("0000-s1", "pinv", "error", "cell failed: ValueError: boom"),
-                        ("0000-s1", "wls", "error", "cell failed: ValueError: boom")]
+    assert rows[:4] == [
+        ("0000-s0", "pinv", "timeout", timeout),
+        ("0000-s0", "wls", "timeout", timeout),
+        ("0000-s1", "pinv", "error", "cell failed: ValueError: boom"),
+        ("0000-s1", "wls", "error", "cell failed: ValueError: boom"),
+    ]
     assert rows[4] == ("0000-s2", "pinv", "missing", "the cell was not flown (no results folder)")
     md = (out / "sweep.md").read_text()
     assert f"| 0000-s0 | 0 | 0 | pinv | timeout | {timeout} |" in md
@@ -160,8 +183,11 @@ def test_a_failed_allocator_is_a_result_kept_by_resume(tmp_path):
     spec, cells, out = _sweep_folder(tmp_path)
     folder = out / "cells" / cells[0].id
     (folder / "timeseries").mkdir(parents=True)
-    manifest = {"complete": True, "scenario_sha256": cells[0].sha256,
-                "allocators": {"pinv": {"outcome": "completed"}, "wls": {"outcome": "failed"}}}
+    manifest = {
+        "complete": True,
+        "scenario_sha256": cells[0].sha256,
+        "allocators": {"pinv": {"outcome": "completed"}, "wls": {"outcome": "failed"}},
+    }
     (folder / "manifest.json").write_text(json.dumps(manifest))
     for name in ("metrics.csv", "timeseries/pinv.parquet", "timeseries/wls.parquet"):
         (folder / name).write_text("")
@@ -176,8 +202,10 @@ def test_validate_names_a_sweep_file_and_checks_it_as_one(tmp_path, capsys):
     path = SWEEPS / "circle_current.toml"
     code, stdout, stderr = run_cli(["validate", path], capsys)
     assert (code, stderr) == (0, "")
-    assert stdout == (f"{path}: ok, sweep file: 48 cells, 3 allocators (pinv, wls, admm); 24 variants x 2 seeds "
-                      f"of {SWEEPS / '../bluerov2_heavy_circle_current.toml'}\n")
+    assert stdout == (
+        f"{path}: ok, sweep file: 48 cells, 3 allocators (pinv, wls, admm); 24 variants x 2 seeds "
+        f"of {SWEEPS / '../bluerov2_heavy_circle_current.toml'}\n"
+    )
     bad = _write_sweep(tmp_path, FAKE.replace("[grid]", 'gird = 1\n[grid]\n"current.sped" = [1.0]'))
     code, stdout, stderr = run_cli(["validate", bad, SWEEPS.parent / "bluerov2_heavy_circle.toml"], capsys)
     assert (code, stdout) == (2, "")
@@ -185,8 +213,9 @@ def test_validate_names_a_sweep_file_and_checks_it_as_one(tmp_path, capsys):
     bad.write_text(bad.read_text().replace("gird = 1\n", ""))
     code, stdout, stderr = run_cli(["validate", bad], capsys)
     assert (code, stdout) == (2, "")
-    assert stderr.splitlines() == [f"error: {bad}: every cell (2 variants): current.sped: unknown key "
-                                   "(did you mean 'speed'?)"]
+    assert stderr.splitlines() == [
+        f"error: {bad}: every cell (2 variants): current.sped: unknown key (did you mean 'speed'?)"
+    ]
 
 
 def test_sweep_dry_run_lists_the_cells_and_flies_nothing(tmp_path, capsys):
@@ -194,21 +223,26 @@ def test_sweep_dry_run_lists_the_cells_and_flies_nothing(tmp_path, capsys):
     out = tmp_path / "out"
     code, stdout, stderr = run_cli(["sweep", path, "--dry-run", "--out", out], capsys)
     assert code == 0 and not out.exists()
-    assert stdout.splitlines() == [f"000{v}-s{s}  current.speed={speed}, seed={s}"
-                                   for v, speed in enumerate(["0", "0.25"]) for s in range(3)]
-    assert stderr == (f"{path}: sweep file: 6 cells, 2 allocators (pinv, wls); 2 variants x 3 seeds of "
-                      f"{tmp_path / 'scenario.toml'}; --dry-run: nothing flown\n")
+    assert stdout.splitlines() == [
+        f"000{v}-s{s}  current.speed={speed}, seed={s}" for v, speed in enumerate(["0", "0.25"]) for s in range(3)
+    ]
+    assert stderr == (
+        f"{path}: sweep file: 6 cells, 2 allocators (pinv, wls); 2 variants x 3 seeds of "
+        f"{tmp_path / 'scenario.toml'}; --dry-run: nothing flown\n"
+    )
     bad = _write_sweep(tmp_path / "bad", FAKE.replace('"current.speed" = [0.0, 0.25]', '"current.speed" = [-1.0]'))
     code, stdout, stderr = run_cli(["sweep", bad, "--dry-run"], capsys)
     assert (code, stdout) == (2, "")
-    assert stderr.splitlines() == [f"error: {bad}: cell 0000-s* (the only variant): current.speed: must be >= 0, "
-                                   "got -1.0"]
+    assert stderr.splitlines() == [
+        f"error: {bad}: cell 0000-s* (the only variant): current.speed: must be >= 0, got -1.0"
+    ]
 
 
 def test_a_random_choice_of_words_is_plotted_as_categories(tmp_path):
     """A `choice` of strings used to stop the report (float('fixed')); its values are now the ticks."""
-    body = FAKE.replace("[grid]", '[random]\nsamples = 2\nseed = 1\n"trajectory.heading" = '
-                        '{ choice = ["fixed", "tangent"] }\n[grid]')
+    body = FAKE.replace(
+        "[grid]", '[random]\nsamples = 2\nseed = 1\n"trajectory.heading" = { choice = ["fixed", "tangent"] }\n[grid]'
+    )
     spec = sweep.load_sweep(_write_sweep(tmp_path / "spec", body))
     results = {c.id: {"pinv": _ok(0.1 + c.sample), "wls": _ok(0.2)} for c in sweep.expand(spec)}
     out = _fake_sweep(tmp_path / "fake", body, results)

@@ -1,7 +1,8 @@
 """allocbench: closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.
 
-Public API (stable: users and tests depend on these names): load_scenario, ScenarioError, allocation_problem, available_allocators,
-make_allocator, body_wrench, simulate, and the Allocation / AllocationProblem types.
+Public API (stable: users and tests depend on these names): load_scenario, ScenarioError,
+allocation_problem, available_allocators, make_allocator, body_wrench, simulate, and the Allocation /
+AllocationProblem types.
 Heavy modules are imported on first use so that `import allocbench` stays fast.
 """
 
@@ -10,13 +11,18 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "load_scenario": "model.scenario", "parse_scenario": "model.scenario", "ScenarioError": "model.scenario",
+    "load_scenario": "model.scenario",
+    "parse_scenario": "model.scenario",
+    "ScenarioError": "model.scenario",
     "Scenario": "model.scenario",
     "allocation_problem": "model.thrusters",
-    "available_allocators": "allocators.registry", "make_allocator": "allocators.registry",
-    "Allocation": "allocators.base", "AllocationProblem": "allocators.base",
+    "available_allocators": "allocators.registry",
+    "make_allocator": "allocators.registry",
+    "Allocation": "allocators.base",
+    "AllocationProblem": "allocators.base",
     "AllocatorError": "allocators.base",
-    "simulate": "sim.loop", "Run": "sim.loop",
+    "simulate": "sim.loop",
+    "Run": "sim.loop",
 }
 
 __all__ = sorted(_EXPORTS) + ["body_wrench", "__version__"]

@@ -4,6 +4,15 @@ from .base import STATUSES, TOLERANCE_PRESETS, Allocation, AllocationProblem, Al
 from .registry import available_allocators, make_allocator, register, specs
 
 __all__ = [
-    "STATUSES", "TOLERANCE_PRESETS", "Allocation", "AllocationProblem", "Allocator",
-    "AllocatorError", "AllocatorSpec", "available_allocators", "make_allocator", "register", "specs",
+    "STATUSES",
+    "TOLERANCE_PRESETS",
+    "Allocation",
+    "AllocationProblem",
+    "Allocator",
+    "AllocatorError",
+    "AllocatorSpec",
+    "available_allocators",
+    "make_allocator",
+    "register",
+    "specs",
 ]

@@ -17,11 +17,25 @@ import numpy as np
 
 from .base import TOLERANCE_PRESETS, Allocation, AllocatorError, new_allocation
 
-__all__ = ["MAX_ITERATIONS", "SOLVED", "Mirrored", "TableKernelSolve", "all_working_sets", "as_taus",
-           "batch_by_calls", "batch_status", "bool_option", "compiled_kernels", "int_option", "preset_only",
-           "retry_float", "split_rows", "ternary_codes"]
+__all__ = [
+    "MAX_ITERATIONS",
+    "SOLVED",
+    "Mirrored",
+    "TableKernelSolve",
+    "all_working_sets",
+    "as_taus",
+    "batch_by_calls",
+    "batch_status",
+    "bool_option",
+    "compiled_kernels",
+    "int_option",
+    "preset_only",
+    "retry_float",
+    "split_rows",
+    "ternary_codes",
+]
 
-_KERNELS: Any = None       # the compiled kernels once imported; False if numba is unusable
+_KERNELS: Any = None  # the compiled kernels once imported; False if numba is unusable
 _empty = np.empty
 SOLVED, MAX_ITERATIONS = "solved", "max_iterations"
 _STATUS_BY_SIGN = np.array([MAX_ITERATIONS, SOLVED])
@@ -47,12 +61,18 @@ def compiled_kernels() -> Any:
             import types
 
             from . import compiled_admm, compiled_tables
-        except ImportError as exc:   # pragma: no cover - numba is a dependency
+        except ImportError as exc:  # pragma: no cover - numba is a dependency
             warnings.warn(f"numba unavailable ({exc}); classic allocators use numpy", stacklevel=2)
             _KERNELS = False
         else:
-            _KERNELS = types.SimpleNamespace(**{name: getattr(m, name) for m in (compiled_tables, compiled_admm)
-                                                for name in dir(m) if not name.startswith("_")})
+            _KERNELS = types.SimpleNamespace(
+                **{
+                    name: getattr(m, name)
+                    for m in (compiled_tables, compiled_admm)
+                    for name in dir(m)
+                    if not name.startswith("_")
+                }
+            )
     return _KERNELS or None
 
 
@@ -69,12 +89,13 @@ def all_working_sets(n: int, rows: int, build_batch: Any, maps: dict) -> np.ndar
     """The map of every working set of n thrusters in one table (3^n, rows, 7), row
     ternary_codes(mask), built with build_batch(held (m, k), upper (p, k)) -> (R (m, p, rows, 7),
     masks (m, p, 2n)) one held-set size k at a time; maps[mask.tobytes()] gets a view of each row."""
-    table = np.empty((3 ** n, rows, 7))
+    table = np.empty((3**n, rows, 7))
     for k in range(n + 1):
         combos = list(itertools.combinations(range(n), k))
         sides = list(itertools.product((False, True), repeat=k))
-        R, masks = build_batch(np.array(combos, dtype=np.intp).reshape(len(combos), k),
-                               np.array(sides, dtype=bool).reshape(len(sides), k))
+        R, masks = build_batch(
+            np.array(combos, dtype=np.intp).reshape(len(combos), k), np.array(sides, dtype=bool).reshape(len(sides), k)
+        )
         masks = masks.reshape(-1, 2 * n)
         codes = ternary_codes(masks)
         table[codes] = R.reshape(-1, rows, 7)
@@ -136,7 +157,8 @@ def preset_only(name: str, tolerance: Any) -> str:
         return tolerance
     raise AllocatorError(
         f"allocator {name!r}: tolerance must be one of {', '.join(TOLERANCE_PRESETS)} "
-        f"(it is exact, the preset has no effect); got {tolerance!r}")
+        f"(it is exact, the preset has no effect); got {tolerance!r}"
+    )
 
 
 def int_option(name: str, key: str, value: Any, minimum: int = 1) -> int:
@@ -176,8 +198,7 @@ class TableKernelSolve:
             return new_allocation(out, it, SOLVED)
         return new_allocation(out, -it, MAX_ITERATIONS)
 
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent demands (N, 6), each from the cold start -> thrust (N, n), iterations (N,),
         status (N,); the warm-start state is not touched (see base.Allocator).  ``threads``:
         split the rows over that many threads (same result)."""
@@ -188,8 +209,9 @@ class TableKernelSolve:
         its = np.empty(taus.shape[0], dtype=np.int64)
         ws0 = self._cold_ws()
         batch, table, state = getattr(self._kernels, self._batch_kernel), self._kernel_table, self._ws_state
-        split_rows(lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]),
-                    taus.shape[0], threads)
+        split_rows(
+            lambda i, j: batch(table, ws0.copy(), ws0, state, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads
+        )
         return F, np.abs(its), batch_status(its)
 
 

@@ -108,18 +108,17 @@ class ActiveSetCache:
     (the dict entries are views of it): the compiled kernels index it directly.
     """
 
-    def __init__(self, problem: AllocationProblem, precompute_limit: int = 6561,
-                 max_entries: int = 20000) -> None:
+    def __init__(self, problem: AllocationProblem, precompute_limit: int = 6561, max_entries: int = 20000) -> None:
         n = problem.n
         self.n = n
         self.P = np.array(problem.P)
-        self.G = -2.0 * problem.tracking_weight * np.array(problem.K).T   # q = G tau
+        self.G = -2.0 * problem.tracking_weight * np.array(problem.K).T  # q = G tau
         self.f_min = np.array(problem.f_min)
         self.f_max = np.array(problem.f_max)
         self.max_entries = max_entries
         self._maps: dict[bytes, np.ndarray] = {}
-        self.table: np.ndarray | None = None    # all maps by ternary code, when precomputed
-        self.precomputed = 3 ** n <= precompute_limit
+        self.table: np.ndarray | None = None  # all maps by ternary code, when precomputed
+        self.precomputed = 3**n <= precompute_limit
         if self.precomputed:
             self._precompute_all()
 
@@ -155,23 +154,23 @@ class ActiveSetCache:
         held = np.zeros((m, n), dtype=bool)
         held[np.arange(m)[:, None], W] = True
         F = np.nonzero(~held)[1].reshape(m, kf)
-        P_FW = P[F[:, :, None], W[:, None, :]]                     # (m, kf, k)
+        P_FW = P[F[:, :, None], W[:, None, :]]  # (m, kf, k)
         P_WF = np.swapaxes(P_FW, 1, 2)
-        P_WW = P[W[:, :, None], W[:, None, :]]                     # (m, k, k)
+        P_WW = P[W[:, :, None], W[:, None, :]]  # (m, k, k)
         if kf:
             L = np.linalg.cholesky(P[F[:, :, None], F[:, None, :]])  # P_FF = L L^T
             Li = np.linalg.inv(L)
             P_FF_inv = np.swapaxes(Li, 1, 2) @ Li
-            X_tau = -P_FF_inv @ G[F]                               # (m, kf, 6)
-            X_W = -P_FF_inv @ P_FW                                 # (m, kf, k)
+            X_tau = -P_FF_inv @ G[F]  # (m, kf, 6)
+            X_W = -P_FF_inv @ P_FW  # (m, kf, k)
         else:
             X_tau = np.zeros((m, 0, 6))
             X_W = np.zeros((m, 0, k))
         b_W = np.where(upper[None], self.f_max[W][:, None, :], self.f_min[W][:, None, :])
-        f_const = np.einsum("mfk,mpk->mpf", X_W, b_W)            # (m, p, kf)
-        g_tau = P_WF @ X_tau + G[W]                                # (m, k, 6)
+        f_const = np.einsum("mfk,mpk->mpf", X_W, b_W)  # (m, p, kf)
+        g_tau = P_WF @ X_tau + G[W]  # (m, k, 6)
         g_const = np.einsum("mjk,mpk->mpj", P_WF @ X_W + P_WW, b_W)  # (m, p, k)
-        sign = np.where(upper, -1.0, 1.0)                          # (p, k)
+        sign = np.where(upper, -1.0, 1.0)  # (p, k)
         R = np.zeros((m, p, 3 * n, 7))
         im = np.arange(m)[:, None, None]
         ip = np.arange(p)[None, :, None]
@@ -180,7 +179,7 @@ class ActiveSetCache:
         R[im, ip, W[:, None, :], 6] = b_W
         R[im, ip, 2 * n + W[:, None, :], :6] = sign[None, :, :, None] * g_tau[:, None]
         R[im, ip, 2 * n + W[:, None, :], 6] = sign[None] * g_const
-        R[:, :, n:2 * n] = -R[:, :, :n]
+        R[:, :, n : 2 * n] = -R[:, :, :n]
         masks = np.zeros((m, p, 2 * n), dtype=bool)
         masks[im, ip, W[:, None, :]] = ~upper[None]
         masks[im, ip, n + W[:, None, :]] = upper[None]
@@ -203,30 +202,33 @@ class WLSAllocator(TableKernelSolve):
     _batch_kernel: ClassVar[str] = "wls_batch"
     max_iterations = Mirrored()
 
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
-                 max_iterations: int = 100, warm_start: bool = True) -> None:
+    def __init__(
+        self,
+        problem: AllocationProblem,
+        tolerance: str | float = "default",
+        max_iterations: int = 100,
+        warm_start: bool = True,
+    ) -> None:
         self.problem = problem
         self.tolerance = preset_only(self.name, tolerance)
         self.max_iterations = int_option(self.name, "max_iterations", max_iterations)
         self.warm_start = bool_option(self.name, "warm_start", warm_start)
-        self._options = {"tolerance": tolerance, "max_iterations": self.max_iterations,
-                         "warm_start": self.warm_start}
+        self._options = {"tolerance": tolerance, "max_iterations": self.max_iterations, "warm_start": self.warm_start}
         n = problem.n
         self.n = n
         self._cache = ActiveSetCache(problem)
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
-        scale = np.abs(self._cache.P).sum(axis=1).max() * max(np.abs(self._lo).max(),
-                                                                np.abs(self._hi).max(), 1.0)
+        scale = np.abs(self._cache.P).sum(axis=1).max() * max(np.abs(self._lo).max(), np.abs(self._hi).max(), 1.0)
         self.multiplier_tolerance = 1e-14 * scale
         # [f_c; -f_c; lambda] < [f_min; -f_max; -tol]  flags a violated condition
         self._thr = np.concatenate([self._lo, -self._hi, np.full(n, -self.multiplier_tolerance)])
         self._tau1 = np.zeros(7)
         self._tau1[6] = 1.0
-        self._outs = (np.empty(3 * n), np.empty(3 * n))   # alternate: the last solution stays
+        self._outs = (np.empty(3 * n), np.empty(3 * n))  # alternate: the last solution stays
         self._which = 0
         self._bad = np.zeros(3 * n, dtype=bool)
-        self._clean = bytes(3 * n)                 # tobytes() of an all-False mask
+        self._clean = bytes(3 * n)  # tobytes() of an all-False mask
         self._clean2 = bytes(2 * n)
         # compiled path: workspace laid out by layouts.wls_layout
         k = compiled_kernels() if self._cache.table is not None else None
@@ -237,32 +239,32 @@ class WLSAllocator(TableKernelSolve):
             self._ws_index = {"max_iterations": L.max_it}
             self._ws_state = L.state
             ws = np.zeros(L.size)
-            ws[L.lo:L.lo + n], ws[L.hi:L.hi + n], ws[L.ntol] = self._lo, self._hi, -self.multiplier_tolerance
+            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n], ws[L.ntol] = self._lo, self._hi, -self.multiplier_tolerance
             ws[L.max_it] = self.max_iterations
             self._ws = ws
             self._kernel_table = self._cache.table
         self.reset()
-        if k is not None:                          # warm-up (load / first call), untimed
+        if k is not None:  # warm-up (load / first call), untimed
             k.wls(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _cold_ws(self) -> np.ndarray:
         """A copy of the kernel workspace in the cold state (after reset())."""
         ws = self._ws.copy()
         L, n = self._layout, self.n
-        ws[L.f:L.f + n] = np.clip(np.zeros(n), self._lo, self._hi)
+        ws[L.f : L.f + n] = np.clip(np.zeros(n), self._lo, self._hi)
         ws[L.code] = 0.0
         return ws
 
     def reset(self) -> None:
         """Forget the warm start: empty working set, start point clip(0) into the box."""
         n = self.n
-        self._mask = np.zeros(2 * n, dtype=bool)   # [at lower | at upper]
+        self._mask = np.zeros(2 * n, dtype=bool)  # [at lower | at upper]
         self._f = np.clip(np.zeros(n), self._lo, self._hi)
         self._key = self._mask.tobytes()
         self._R = self._cache.get(self._key, self._mask[:n], self._mask[n:])
         if self._kernel is not None:
             L = self._layout
-            self._ws[L.f:L.f + n] = self._f
+            self._ws[L.f : L.f + n] = self._f
             self._ws[L.code] = 0.0
 
     def _set_working_set(self) -> None:
@@ -276,31 +278,30 @@ class WLSAllocator(TableKernelSolve):
             self.reset()
         n = self.n
         tau1, bad, thr = self._tau1, self._bad, self._thr
-        out = self._outs[self._which]             # self._f may be a view of the other one
+        out = self._outs[self._which]  # self._f may be a view of the other one
         tau1[:6] = tau
         for it in range(1, self.max_iterations + 1):
             np.dot(self._R, tau1, out=out)
             np.less(out, thr, out=bad)
             if bad.tobytes() == self._clean:
-                self._f = out[:n]                  # warm-start point, kept until next solve
+                self._f = out[:n]  # warm-start point, kept until next solve
                 self._which ^= 1
                 return Allocation(out[:n].copy(), it, "solved")
-            if bad[:2 * n].tobytes() != self._clean2:
+            if bad[: 2 * n].tobytes() != self._clean2:
                 self._step_to_bound(out[:n], bad)
-            else:                                  # candidate feasible, some multiplier < 0
+            else:  # candidate feasible, some multiplier < 0
                 self._f = out[:n].copy()
-                j = int(out[2 * n:].argmin())
+                j = int(out[2 * n :].argmin())
                 self._mask[j] = False
                 self._mask[n + j] = False
                 self._set_working_set()
-        return Allocation(np.clip(self._f, self._lo, self._hi), self.max_iterations,
-                          "max_iterations")
+        return Allocation(np.clip(self._f, self._lo, self._hi), self.max_iterations, "max_iterations")
 
     def _step_to_bound(self, fc: np.ndarray, bad: np.ndarray) -> None:
         """Move from the feasible f towards the infeasible candidate until a bound blocks."""
         n, f, lo, hi = self.n, self._f, self._lo, self._hi
         lower = bad[:n]
-        upper = bad[n:2 * n]
+        upper = bad[n : 2 * n]
         alpha, j, j_upper = 2.0, -1, False
         for i in np.flatnonzero(lower | upper):
             i = int(i)
@@ -318,9 +319,14 @@ class WLSAllocator(TableKernelSolve):
         self._set_working_set()
 
 
-register(AllocatorSpec(
-    name="wls", family="active-set", factory=WLSAllocator, backend=None,
-    description="Härkegård active-set weighted least squares: exact solution of (6), "
-                "warm-started from the previous working set",
-    options=("max_iterations", "warm_start"),
-))
+register(
+    AllocatorSpec(
+        name="wls",
+        family="active-set",
+        factory=WLSAllocator,
+        backend=None,
+        description="Härkegård active-set weighted least squares: exact solution of (6), "
+        "warm-started from the previous working set",
+        options=("max_iterations", "warm_start"),
+    )
+)

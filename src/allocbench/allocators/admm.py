@@ -159,8 +159,7 @@ __all__ = ["ADMMAllocator", "BoxADMMAllocator", "paper_admm_literal"]
 
 _empty = np.empty
 
-ADMM_PRESETS = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000),
-                "high": (1e-9, 20000)}
+ADMM_PRESETS = {"default": (1e-4, 20), "low": (1e-3, 20), "mid": (1e-6, 2000), "high": (1e-9, 20000)}
 BOX_ADMM_PRESETS = {"default": 1e-6, "low": 1e-3, "mid": 1e-6, "high": 1e-9}
 
 
@@ -179,20 +178,26 @@ def _tolerance(name: str, tolerance: Any) -> tuple[str | None, float | None]:
         if tolerance not in TOLERANCE_PRESETS:
             raise AllocatorError(
                 f"allocator {name!r}: unknown tolerance preset {tolerance!r}; expected one of "
-                f"{', '.join(TOLERANCE_PRESETS)} or a positive number")
+                f"{', '.join(TOLERANCE_PRESETS)} or a positive number"
+            )
         return tolerance, None
     return None, _positive(name, "tolerance", tolerance)
 
 
 def _spd_inverse(M: np.ndarray) -> np.ndarray:
-    factor = cho_factor(M, lower=True)          # raises LinAlgError if M is not SPD
+    factor = cho_factor(M, lower=True)  # raises LinAlgError if M is not SPD
     return cho_solve(factor, np.eye(M.shape[0]))
 
 
-def paper_admm_literal(problem: AllocationProblem, tau: np.ndarray, rho1: float = 1.0,
-                         rho2: float = 5.0, step_tolerance: float = 1e-4,
-                         max_iterations: int = 20, state: tuple | None = None
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, bool]:
+def paper_admm_literal(
+    problem: AllocationProblem,
+    tau: np.ndarray,
+    rho1: float = 1.0,
+    rho2: float = 5.0,
+    step_tolerance: float = 1e-4,
+    max_iterations: int = 20,
+    state: tuple | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, bool]:
     """Literal transcription of eqs. (7)-(11) (slow; for tests and documentation).
 
     state = (f, s, lambda, mu) to start from (zeros if None).  Returns
@@ -226,18 +231,30 @@ class ADMMAllocator:
     step_tolerance = Mirrored()
     max_iterations = Mirrored()
 
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
-                 rho1: float = 1.0, rho2: float = 5.0, max_iterations: int | None = None,
-                 warm_start: bool = True) -> None:
+    def __init__(
+        self,
+        problem: AllocationProblem,
+        tolerance: str | float = "default",
+        rho1: float = 1.0,
+        rho2: float = 5.0,
+        max_iterations: int | None = None,
+        warm_start: bool = True,
+    ) -> None:
         self.problem = problem
-        self._options = {"tolerance": tolerance, "rho1": rho1, "rho2": rho2,
-                         "max_iterations": max_iterations, "warm_start": warm_start}
+        self._options = {
+            "tolerance": tolerance,
+            "rho1": rho1,
+            "rho2": rho2,
+            "max_iterations": max_iterations,
+            "warm_start": warm_start,
+        }
         preset, value = _tolerance(self.name, tolerance)
         step_tol, max_it = ADMM_PRESETS[preset] if preset is not None else (value, 20)
         self.tolerance = tolerance
         self.step_tolerance = float(step_tol)
-        self.max_iterations = max_it if max_iterations is None else \
-            int_option(self.name, "max_iterations", max_iterations)
+        self.max_iterations = (
+            max_it if max_iterations is None else int_option(self.name, "max_iterations", max_iterations)
+        )
         self.rho1 = _positive(self.name, "rho1", rho1)
         self.rho2 = _positive(self.name, "rho2", rho2)
         self.warm_start = bool_option(self.name, "warm_start", warm_start)
@@ -247,7 +264,7 @@ class ADMMAllocator:
         K, H, w = np.array(problem.K), np.array(problem.H), problem.tracking_weight
         r1, r2 = self.rho1, self.rho2
         c = 2.0 * w + r1
-        Qi = _spd_inverse(H + c * K.T @ K + r2 * np.eye(n))          # Q^-1, once
+        Qi = _spd_inverse(H + c * K.T @ K + r2 * np.eye(n))  # Q^-1, once
         self._build_iteration_matrix(Qi, K, c)
         # two state buffers [1 | s | lambda | v | f | d], used alternately
         self._buf = [np.zeros(4 * n + 7), np.zeros(4 * n + 7)]
@@ -266,15 +283,15 @@ class ADMMAllocator:
             L = self._layout = admm_paper_layout(n)
             self._ws_index = {"step_tolerance": L.tol, "max_iterations": L.max_it}
             self._ws_state = L.state
-            A = c * Qi @ K.T                    # f' = A tau + Q^-1 r (both kernels)
+            A = c * Qi @ K.T  # f' = A tau + Q^-1 r (both kernels)
             ws = np.zeros(L.size)
             ws[L.rho1], ws[L.rho2], ws[L.tol], ws[L.max_it] = r1, r2, self.step_tolerance, self.max_iterations
             for at, X in ((L.qit, Qi.T), (L.k, K), (L.kt, K.T), (L.at, A.T), (L.lo, self._lo), (L.hi, self._hi)):
-                ws[at:at + X.size] = X.ravel()
+                ws[at : at + X.size] = X.ravel()
             self._ws = ws
             self._batch_ws = self._lanes_workspace(Qi, K, A)
         self.reset()
-        if k is not None:                     # warm-up (first call), untimed
+        if k is not None:  # warm-up (first call), untimed
             k.admm_paper(self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _build_iteration_matrix(self, Qi: np.ndarray, K: np.ndarray, c: float) -> None:
@@ -282,22 +299,26 @@ class ADMMAllocator:
         Y = [lambda', v', f', d = f' - f]; its column 0 is _offset @ tau."""
         n, r1, r2 = self.n, self.rho1, self.rho2
         I = np.eye(n)
-        Fs, Fl, Fv = 2.0 * r2 * Qi, Qi @ K.T, -r2 * Qi              # f' = a + Fs s + Fl lam + Fv v
+        Fs, Fl, Fv = 2.0 * r2 * Qi, Qi @ K.T, -r2 * Qi  # f' = a + Fs s + Fl lam + Fv v
         KFs, KFl, KFv = K @ Fs, K @ Fl, K @ Fv
         W = np.zeros((6 + 3 * n, 3 * n + 7), order="F")
-        rows_lam, rows_v, rows_f, rows_d = (slice(0, 6), slice(6, 6 + n),
-                                            slice(6 + n, 6 + 2 * n), slice(6 + 2 * n, 6 + 3 * n))
-        cs, cl, cv, cf = (slice(1, 1 + n), slice(1 + n, 7 + n), slice(7 + n, 7 + 2 * n),
-                          slice(7 + 2 * n, 7 + 3 * n))
+        rows_lam, rows_v, rows_f, rows_d = (
+            slice(0, 6),
+            slice(6, 6 + n),
+            slice(6 + n, 6 + 2 * n),
+            slice(6 + 2 * n, 6 + 3 * n),
+        )
+        cs, cl, cv, cf = (slice(1, 1 + n), slice(1 + n, 7 + n), slice(7 + n, 7 + 2 * n), slice(7 + 2 * n, 7 + 3 * n))
         W[rows_lam, cs], W[rows_lam, cl], W[rows_lam, cv] = -r1 * KFs, np.eye(6) - r1 * KFl, -r1 * KFv
         W[rows_v, cs], W[rows_v, cl], W[rows_v, cv] = Fs - I, Fl, Fv + I
         W[rows_f, cs], W[rows_f, cl], W[rows_f, cv] = Fs, Fl, Fv
         W[rows_d, cs], W[rows_d, cl], W[rows_d, cv], W[rows_d, cf] = Fs, Fl, Fv, -I
-        a_tau = c * Fl                                                   # a = c Q^-1 K^T tau
-        self._offset = np.ascontiguousarray(np.vstack(
-            [r1 * (np.eye(6) - K @ a_tau), a_tau, a_tau, a_tau]))       # column 0 of W = this @ tau
+        a_tau = c * Fl  # a = c Q^-1 K^T tau
+        self._offset = np.ascontiguousarray(
+            np.vstack([r1 * (np.eye(6) - K @ a_tau), a_tau, a_tau, a_tau])
+        )  # column 0 of W = this @ tau
         self._W = W
-        self._W0 = W[:, 0]                                               # contiguous (F order)
+        self._W0 = W[:, 0]  # contiguous (F order)
 
     def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
         """Constants of compiled_admm.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
@@ -306,37 +327,39 @@ class ADMMAllocator:
         L = admm_lanes_layout(n)
         AE = np.zeros((6, L.p))
         AE[:, :n] = A.T
-        AE[:, n:2 * n] = (r1 * K.T @ (np.eye(6) - K @ A)).T
+        AE[:, n : 2 * n] = (r1 * K.T @ (np.eye(6) - K @ A)).T
         ws = np.zeros(L.size)
         ws[L.rho2], ws[L.tol], ws[L.max_it] = self.rho2, self.step_tolerance, self.max_iterations
         for at, X in ((L.qi, Qi), (L.g, -r1 * K.T @ K @ Qi), (L.ae, AE), (L.lo, self._lo), (L.hi, self._hi)):
-            ws[at:at + X.size] = X.ravel()
+            ws[at : at + X.size] = X.ravel()
         return ws
 
     def _cold_ws(self) -> np.ndarray:
         ws = self._ws.copy()
-        ws[self._ws_state:] = 0.0
+        ws[self._ws_state :] = 0.0
         return ws
 
     def _state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(s, lambda, v, f): views of the compiled kernel's state."""
         n, L, ws = self.n, self._layout, self._ws
-        return ws[L.s:L.s + n], ws[L.lam:L.lam + 6], ws[L.v:L.v + n], ws[L.f:L.f + n]
+        return ws[L.s : L.s + n], ws[L.lam : L.lam + 6], ws[L.v : L.v + n], ws[L.f : L.f + n]
 
     def _make_views(self, b: np.ndarray) -> tuple[np.ndarray, ...]:
         n = self.n
-        return (b[:3 * n + 7],                 # input  X = [1, s, lambda, v, f]
-                b[n + 1:],                     # output Y = [lambda, v, f, d]
-                b[1:n + 1],                    # s
-                b[n + 7:2 * n + 7],            # v
-                b[2 * n + 7:])                 # [f, d] for the norms
+        return (
+            b[: 3 * n + 7],  # input  X = [1, s, lambda, v, f]
+            b[n + 1 :],  # output Y = [lambda, v, f, d]
+            b[1 : n + 1],  # s
+            b[n + 7 : 2 * n + 7],  # v
+            b[2 * n + 7 :],
+        )  # [f, d] for the norms
 
     def reset(self) -> None:
         """Cold start: f = s = lambda = mu = 0."""
         for b in self._buf:
             b[1:] = 0.0
         if self._kernel is not None:
-            self._ws[self._ws_state:] = 0.0
+            self._ws[self._ws_state :] = 0.0
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Current (f, s, lambda, mu) -- copies; for tests and diagnostics."""
@@ -344,7 +367,7 @@ class ADMMAllocator:
             s, lam, v, f = self._state_views()
         else:
             n, b = self.n, self._buf[self._cur]
-            s, lam, v, f = b[1:n + 1], b[n + 1:n + 7], b[n + 7:2 * n + 7], b[2 * n + 7:3 * n + 7]
+            s, lam, v, f = b[1 : n + 1], b[n + 1 : n + 7], b[n + 7 : 2 * n + 7], b[2 * n + 7 : 3 * n + 7]
         return f.copy(), s.copy(), lam.copy(), self.rho2 * (v - s)
 
     def solve(self, tau: np.ndarray) -> Allocation:
@@ -362,8 +385,7 @@ class ADMMAllocator:
             return new_allocation(out, k, SOLVED)
         return new_allocation(out, -k, MAX_ITERATIONS)
 
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent demands (N, 6), each from the cold start (f = s = lambda = mu = 0) ->
         thrust (N, n), iterations (N,), status (N,); the warm-start state is not touched."""
         taus = as_taus(taus)
@@ -372,7 +394,7 @@ class ADMMAllocator:
         F = np.empty((taus.shape[0], self.n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         ws = self._batch_ws
-        ws[1], ws[2] = self.step_tolerance, self.max_iterations     # as changed since construction
+        ws[1], ws[2] = self.step_tolerance, self.max_iterations  # as changed since construction
         k = self._kernels
         lanes = k.admm_paper_lanes8 if self.n == 8 else k.admm_paper_lanes
         split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
@@ -388,18 +410,18 @@ class ADMMAllocator:
         tol = self.step_tolerance
         hypot = math.hypot
         cur = self._cur
-        norm_f = hypot(*views[cur][4][:n].tolist())          # ||f^k||
+        norm_f = hypot(*views[cur][4][:n].tolist())  # ||f^k||
         converged = False
         k = 0
         for k in range(1, self.max_iterations + 1):
             X = views[cur][0]
             cur ^= 1
             _, Y, s, v, fd = views[cur]
-            np.dot(W, X, out=Y)                               # lambda', v', f', f' - f
-            np.maximum(v, lo, out=s)                          # s' = clip(v')
+            np.dot(W, X, out=Y)  # lambda', v', f', f' - f
+            np.maximum(v, lo, out=s)  # s' = clip(v')
             np.minimum(s, hi, out=s)
             fd_list = fd.tolist()
-            if hypot(*fd_list[n:]) <= tol * norm_f:          # ||f' - f|| <= tol ||f||
+            if hypot(*fd_list[n:]) <= tol * norm_f:  # ||f' - f|| <= tol ||f||
                 converged = True
                 break
             norm_f = hypot(*fd_list[:n])
@@ -417,13 +439,27 @@ class BoxADMMAllocator(TableKernelSolve):
     check_interval = Mirrored()
     polish = Mirrored()
 
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
-                 rho: float | str = "auto", alpha: float = 1.6, max_iterations: int = 4000,
-                 warm_start: bool = True, polish: bool = True, check_interval: int = 10) -> None:
+    def __init__(
+        self,
+        problem: AllocationProblem,
+        tolerance: str | float = "default",
+        rho: float | str = "auto",
+        alpha: float = 1.6,
+        max_iterations: int = 4000,
+        warm_start: bool = True,
+        polish: bool = True,
+        check_interval: int = 10,
+    ) -> None:
         self.problem = problem
-        self._options = {"tolerance": tolerance, "rho": rho, "alpha": alpha,
-                         "max_iterations": max_iterations, "warm_start": warm_start,
-                         "polish": polish, "check_interval": check_interval}
+        self._options = {
+            "tolerance": tolerance,
+            "rho": rho,
+            "alpha": alpha,
+            "max_iterations": max_iterations,
+            "warm_start": warm_start,
+            "polish": polish,
+            "check_interval": check_interval,
+        }
         preset, value = _tolerance(self.name, tolerance)
         self.tolerance = tolerance
         self.eps = BOX_ADMM_PRESETS[preset] if preset is not None else value
@@ -441,28 +477,27 @@ class BoxADMMAllocator(TableKernelSolve):
         P = np.array(problem.P)
         if isinstance(rho, str):
             if rho != "auto":
-                raise AllocatorError(
-                    f"allocator {self.name!r}: rho must be 'auto' or a positive number; got {rho!r}")
+                raise AllocatorError(f"allocator {self.name!r}: rho must be 'auto' or a positive number; got {rho!r}")
             ev = np.linalg.eigvalsh(P)
             rho = float(np.sqrt(ev[0] * ev[-1]))
         self.rho = _positive(self.name, "rho", rho)
         r = self.rho
-        M = _spd_inverse(P + r * np.eye(n))                 # (P + rho I)^-1, once
+        M = _spd_inverse(P + r * np.eye(n))  # (P + rho I)^-1, once
         I = np.eye(n)
-        C_tau = 2.0 * problem.tracking_weight * M @ np.array(problem.K).T   # -M q = C_tau tau
+        C_tau = 2.0 * problem.tracking_weight * M @ np.array(problem.K).T  # -M q = C_tau tau
         # state X = [1 | z | u] -> Y = [v; -v; x],  v = x_r + u,  x_r = a x + (1 - a) z
         W = np.zeros((3 * n, 2 * n + 1), order="F")
         Wx_z, Wx_u = r * M, -r * M
         Wv_z, Wv_u = alpha * Wx_z + (1.0 - alpha) * I, alpha * Wx_u + I
-        W[:n, 1:n + 1], W[:n, n + 1:] = Wv_z, Wv_u
-        W[n:2 * n, 1:n + 1], W[n:2 * n, n + 1:] = -Wv_z, -Wv_u
-        W[2 * n:, 1:n + 1], W[2 * n:, n + 1:] = Wx_z, Wx_u
+        W[:n, 1 : n + 1], W[:n, n + 1 :] = Wv_z, Wv_u
+        W[n : 2 * n, 1 : n + 1], W[n : 2 * n, n + 1 :] = -Wv_z, -Wv_u
+        W[2 * n :, 1 : n + 1], W[2 * n :, n + 1 :] = Wx_z, Wx_u
         self._W = W
         self._W0 = W[:, 0]
         self._offset = np.ascontiguousarray(np.vstack([alpha * C_tau, -alpha * C_tau, C_tau]))
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
-        self._thr2 = np.concatenate([self._lo, -self._hi])       # [v; -v] < thr2: outside box
+        self._thr2 = np.concatenate([self._lo, -self._hi])  # [v; -v] < thr2: outside box
         self._buf = [np.zeros(2 * n + 1), np.zeros(2 * n + 1)]
         for b in self._buf:
             b[0] = 1.0
@@ -477,8 +512,9 @@ class BoxADMMAllocator(TableKernelSolve):
         scale = np.abs(P).sum(axis=1).max() * max(np.abs(self._lo).max(), np.abs(self._hi).max(), 1.0)
         tol_mult = max(self.eps, 1e-14 * scale)
         # rows [f; u; -f; lambda] < [f_min - eps; -inf; -(f_max + eps); -tol]: KKT violated
-        self._pthr = np.concatenate([self._lo - self.eps, np.full(n, -np.inf),
-                                     -(self._hi + self.eps), np.full(n, -tol_mult)])
+        self._pthr = np.concatenate(
+            [self._lo - self.eps, np.full(n, -np.inf), -(self._hi + self.eps), np.full(n, -tol_mult)]
+        )
         self._tau1 = np.zeros(7)
         self._tau1[6] = 1.0
         self._pout = np.empty(4 * n)
@@ -493,35 +529,40 @@ class BoxADMMAllocator(TableKernelSolve):
         self._kernels = k
         if k is not None:
             L = admm_box_layout(n)
-            self._ws_index = {"eps": L.eps, "max_iterations": L.max_it, "check_interval": L.check,
-                              "polish": L.polish}
+            self._ws_index = {"eps": L.eps, "max_iterations": L.max_it, "check_interval": L.check, "polish": L.polish}
             self._ws_state = L.state
             ws = np.zeros(L.size)
-            ws[[L.rho, L.alpha, L.eps, L.max_it, L.check, L.polish]] = \
-                [r, alpha, self.eps, self.max_iterations, self.check_interval, float(self.polish)]
+            ws[[L.rho, L.alpha, L.eps, L.max_it, L.check, L.polish]] = [
+                r,
+                alpha,
+                self.eps,
+                self.max_iterations,
+                self.check_interval,
+                float(self.polish),
+            ]
             for at, X in ((L.m, M), (L.c, C_tau), (L.lo, self._lo), (L.hi, self._hi), (L.pthr, self._pthr)):
-                ws[at:at + X.size] = X.ravel()
+                ws[at : at + X.size] = X.ravel()
             self._ws = ws
         self.reset()
-        if k is not None:                      # warm-up (first call), untimed
+        if k is not None:  # warm-up (first call), untimed
             k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
 
     def _polish_table(self) -> np.ndarray:
         """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]."""
         n = self.n
-        T = self._cache.table                                      # [f; -f; lambda]
+        T = self._cache.table  # [f; -f; lambda]
         E = T[:, :n]
         grad = np.einsum("ij,mjk->mik", self._P, E)
         grad[:, :, :6] += self._G
         u = -grad / self.rho
         codes = np.arange(T.shape[0])
-        free = (codes[:, None] // 3 ** np.arange(n)) % 3 == 0     # (3^n, n)
-        u[free] = 0.0                                              # exactly 0 where free
+        free = (codes[:, None] // 3 ** np.arange(n)) % 3 == 0  # (3^n, n)
+        u[free] = 0.0  # exactly 0 where free
         return np.ascontiguousarray(np.concatenate([E, u, T[:, n:]], axis=1))
 
     def _cold_ws(self) -> np.ndarray:
         ws = self._ws.copy()
-        ws[self._ws_state:] = 0.0
+        ws[self._ws_state :] = 0.0
         return ws
 
     def reset(self) -> None:
@@ -529,7 +570,7 @@ class BoxADMMAllocator(TableKernelSolve):
         for b in self._buf:
             b[1:] = 0.0
         if self._kernel is not None:
-            self._ws[self._ws_state:] = 0.0
+            self._ws[self._ws_state :] = 0.0
 
     def _polish_map(self, key: bytes) -> np.ndarray:
         """[f; u; -f; lambda] = map @ [tau; 1] for the active set in self._mask (cached)."""
@@ -538,12 +579,12 @@ class BoxADMMAllocator(TableKernelSolve):
         M = self._polish_maps.get(key)
         if M is None:
             n, m = self.n, self._mask
-            R = self._cache.get(key, m[:n], m[n:])                  # [f; -f; lambda]
+            R = self._cache.get(key, m[:n], m[n:])  # [f; -f; lambda]
             E = R[:n]
             grad = self._P @ E
             grad[:, :6] += self._G
-            u = -grad / self.rho                                   # u = -(P f + q) / rho
-            u[~(m[:n] | m[n:])] = 0.0                              # exactly 0 where free
+            u = -grad / self.rho  # u = -(P f + q) / rho
+            u[~(m[:n] | m[n:])] = 0.0  # exactly 0 where free
             M = np.ascontiguousarray(np.vstack([E, u, R[n:]]))
             if len(self._polish_maps) < 20000:
                 self._polish_maps[key] = M
@@ -557,10 +598,10 @@ class BoxADMMAllocator(TableKernelSolve):
         np.less(out, self._pthr, out=self._pbad)
         if self._pbad.tobytes() != self._clean4:
             return False
-        z = state[1:n + 1]
-        np.maximum(out[:n], self._lo, out=z)      # within eps of the box: clip
+        z = state[1 : n + 1]
+        np.maximum(out[:n], self._lo, out=z)  # within eps of the box: clip
         np.minimum(z, self._hi, out=z)
-        state[n + 1:] = out[n:2 * n]              # the ADMM fixed point's scaled dual
+        state[n + 1 :] = out[n : 2 * n]  # the ADMM fixed point's scaled dual
         return True
 
     def _solve_numpy(self, tau: np.ndarray) -> Allocation:
@@ -570,9 +611,17 @@ class BoxADMMAllocator(TableKernelSolve):
         n = self.n
         np.dot(self._offset, tau, out=self._W0)
         self._tau1[:6] = tau
-        W, Y, lo, hi, mask, tmp, thr2, buf = (self._W, self._Y, self._lo, self._hi, self._mask,
-                                              self._tmp, self._thr2, self._buf)
-        v, vv, x = Y[:n], Y[:2 * n], Y[2 * n:]
+        W, Y, lo, hi, mask, tmp, thr2, buf = (
+            self._W,
+            self._Y,
+            self._lo,
+            self._hi,
+            self._mask,
+            self._tmp,
+            self._thr2,
+            self._buf,
+        )
+        v, vv, x = Y[:n], Y[: 2 * n], Y[2 * n :]
         eps, rho, check, polish = self.eps, self.rho, self.check_interval, self.polish
         last_key = None
         cur = self._cur
@@ -582,41 +631,51 @@ class BoxADMMAllocator(TableKernelSolve):
             X = buf[cur]
             cur ^= 1
             B = buf[cur]
-            np.dot(W, X, out=Y)                          # [v; -v; x]
+            np.dot(W, X, out=Y)  # [v; -v; x]
             if polish:
-                np.less(vv, thr2, out=mask)              # active set guessed from v
+                np.less(vv, thr2, out=mask)  # active set guessed from v
                 key = mask.tobytes()
                 if key != last_key:
                     last_key = key
                     if self._try_polish(key, B):
                         status = "solved"
                         break
-            z = B[1:n + 1]
-            np.maximum(v, lo, out=z)                     # z' = clip(v)
+            z = B[1 : n + 1]
+            np.maximum(v, lo, out=z)  # z' = clip(v)
             np.minimum(z, hi, out=z)
-            np.subtract(v, z, out=B[n + 1:])             # u' = v - z'
+            np.subtract(v, z, out=B[n + 1 :])  # u' = v - z'
             if k % check == 0:
                 np.subtract(x, z, out=tmp)
                 np.abs(tmp, out=tmp)
                 if tmp[tmp.argmax()] <= eps:
-                    np.subtract(z, X[1:n + 1], out=tmp)
+                    np.subtract(z, X[1 : n + 1], out=tmp)
                     np.abs(tmp, out=tmp)
                     if rho * tmp[tmp.argmax()] <= eps:
                         status = "solved"
                         break
         self._cur = cur
-        return Allocation(buf[cur][1:n + 1].copy(), k, status)
+        return Allocation(buf[cur][1 : n + 1].copy(), k, status)
 
 
-register(AllocatorSpec(
-    name="admm", family="admm", factory=ADMMAllocator, backend=None,
-    description="the paper's ADMM, eqs. (7)-(11) as written (rho1 = 1, rho2 = 5, 1e-4 / 20 "
-                "iterations), Q factorised once, warm-started",
-    options=("rho1", "rho2", "max_iterations", "warm_start"),
-))
-register(AllocatorSpec(
-    name="admm-box", family="admm", factory=BoxADMMAllocator, backend=None,
-    description="ADMM splitting only the box: solves (6) for any tau (rho = sqrt(l_min l_max), "
-                "alpha = 1.6, active-set polish, warm-started)",
-    options=("rho", "alpha", "max_iterations", "warm_start", "polish", "check_interval"),
-))
+register(
+    AllocatorSpec(
+        name="admm",
+        family="admm",
+        factory=ADMMAllocator,
+        backend=None,
+        description="the paper's ADMM, eqs. (7)-(11) as written (rho1 = 1, rho2 = 5, 1e-4 / 20 "
+        "iterations), Q factorised once, warm-started",
+        options=("rho1", "rho2", "max_iterations", "warm_start"),
+    )
+)
+register(
+    AllocatorSpec(
+        name="admm-box",
+        family="admm",
+        factory=BoxADMMAllocator,
+        backend=None,
+        description="ADMM splitting only the box: solves (6) for any tau (rho = sqrt(l_min l_max), "
+        "alpha = 1.6, active-set polish, warm-started)",
+        options=("rho", "alpha", "max_iterations", "warm_start", "polish", "check_interval"),
+    )
+)

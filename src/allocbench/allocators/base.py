@@ -9,8 +9,9 @@ In standard QP form  min 1/2 f^T P f + q^T f  with  P = H + 2 w K^T K,  q = -2 w
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -89,7 +90,7 @@ class Allocation:
 
 
 _new_object = object.__new__
-_set_thrust = Allocation.thrust.__set__           # slot descriptors: bypass the frozen __setattr__
+_set_thrust = Allocation.thrust.__set__  # slot descriptors: bypass the frozen __setattr__
 _set_iterations = Allocation.iterations.__set__
 _set_status = Allocation.status.__set__
 
@@ -139,7 +140,7 @@ class AllocatorSpec:
     name: str
     family: str
     factory: Callable[..., Allocator]
-    backend: str | None = None      # importable distribution name that must be present
+    backend: str | None = None  # importable distribution name that must be present
     description: str = ""
-    options: tuple[str, ...] = ()   # accepted option names (besides tolerance)
+    options: tuple[str, ...] = ()  # accepted option names (besides tolerance)
     extra: dict[str, Any] = field(default_factory=dict)

@@ -33,12 +33,22 @@ def _admm_constants(ws, n):
     """The constant part of the paper-ADMM workspace (layouts.admm_paper_layout): rho1, rho2, tol,
     max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views."""
     L = _admm_paper_layout(n)
-    QiT = ws[L.qit:L.qit + n * n].reshape((n, n))
-    K = ws[L.k:L.k + 6 * n].reshape((6, n))
-    KT = ws[L.kt:L.kt + 6 * n].reshape((n, 6))
-    AT = ws[L.at:L.at + 6 * n].reshape((6, n))
-    return (ws[L.rho1], ws[L.rho2], ws[L.tol], int(ws[L.max_it]), QiT, K, KT, AT, ws[L.lo:L.lo + n],
-            ws[L.hi:L.hi + n])
+    QiT = ws[L.qit : L.qit + n * n].reshape((n, n))
+    K = ws[L.k : L.k + 6 * n].reshape((6, n))
+    KT = ws[L.kt : L.kt + 6 * n].reshape((n, 6))
+    AT = ws[L.at : L.at + 6 * n].reshape((6, n))
+    return (
+        ws[L.rho1],
+        ws[L.rho2],
+        ws[L.tol],
+        int(ws[L.max_it]),
+        QiT,
+        K,
+        KT,
+        AT,
+        ws[L.lo : L.lo + n],
+        ws[L.hi : L.hi + n],
+    )
 
 
 @njit(f"int64({_V}, {_V}, {_V})", **_OPT)
@@ -57,14 +67,14 @@ def admm_paper(ws, tau, out):
     rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi = _admm_constants(ws, n)
     L = _admm_paper_layout(n)
     two_rho2 = 2.0 * rho2
-    s = ws[L.s:L.s + n]
-    lam = ws[L.lam:L.lam + 6]
-    v = ws[L.v:L.v + n]
-    f = ws[L.f:L.f + n]
-    a = ws[L.a:L.a + n]
-    r = ws[L.r:L.r + n]
-    fn = ws[L.fn:L.fn + n]
-    kf = ws[L.kf:L.kf + 6]
+    s = ws[L.s : L.s + n]
+    lam = ws[L.lam : L.lam + 6]
+    v = ws[L.v : L.v + n]
+    f = ws[L.f : L.f + n]
+    a = ws[L.a : L.a + n]
+    r = ws[L.r : L.r + n]
+    fn = ws[L.fn : L.fn + n]
+    kf = ws[L.kf : L.kf + 6]
     for i in range(n):
         a[i] = 0.0
     for j in range(6):
@@ -78,7 +88,7 @@ def admm_paper(ws, tau, out):
     converged = False
     k = 0
     for k in range(1, max_it + 1):
-        for i in range(n):                          # r = 2 rho2 s - rho2 v + K^T lambda
+        for i in range(n):  # r = 2 rho2 s - rho2 v + K^T lambda
             r[i] = 0.0
         for j in range(6):
             lj = lam[j]
@@ -87,7 +97,7 @@ def admm_paper(ws, tau, out):
         for i in range(n):
             r[i] = two_rho2 * s[i] - rho2 * v[i] + r[i]
             fn[i] = 0.0
-        for j in range(n):                          # f' = a + Q^-1 r
+        for j in range(n):  # f' = a + Q^-1 r
             rj = r[j]
             for i in range(n):
                 fn[i] += QiT[j, i] * rj
@@ -101,7 +111,7 @@ def admm_paper(ws, tau, out):
             d = x - f[i]
             d2 += d * d
             nf2 += x * x
-            for j in range(6):                      # K f'
+            for j in range(6):  # K f'
                 kf[j] += KT[i, j] * x
         for j in range(6):
             lam[j] = lam[j] + rho1 * (tau[j] - kf[j])
@@ -124,10 +134,21 @@ def _box_constants(ws, n):
     """The constant part of the admm_box workspace (layouts.admm_box_layout): rho, alpha, eps,
     max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views."""
     L = _admm_box_layout(n)
-    M = ws[L.m:L.m + n * n].reshape((n, n))
-    C = ws[L.c:L.c + 6 * n].reshape((n, 6))
-    return (ws[L.rho], ws[L.alpha], ws[L.eps], int(ws[L.max_it]), int(ws[L.check]), ws[L.polish] != 0.0,
-            M, C, ws[L.lo:L.lo + n], ws[L.hi:L.hi + n], ws[L.pthr:L.pthr + 4 * n])
+    M = ws[L.m : L.m + n * n].reshape((n, n))
+    C = ws[L.c : L.c + 6 * n].reshape((n, 6))
+    return (
+        ws[L.rho],
+        ws[L.alpha],
+        ws[L.eps],
+        int(ws[L.max_it]),
+        int(ws[L.check]),
+        ws[L.polish] != 0.0,
+        M,
+        C,
+        ws[L.lo : L.lo + n],
+        ws[L.hi : L.hi + n],
+        ws[L.pthr : L.pthr + 4 * n],
+    )
 
 
 @njit(inline="always")
@@ -159,12 +180,12 @@ def admm_box(table, ws, tau, out):
     n = out.shape[0]
     rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
     L = _admm_box_layout(n)
-    z = ws[L.z:L.z + n]
-    u = ws[L.u:L.u + n]
-    c = ws[L.c_tau:L.c_tau + n]
-    x = ws[L.x:L.x + n]
-    v = ws[L.v:L.v + n]
-    z_old = ws[L.z_old:L.z_old + n]
+    z = ws[L.z : L.z + n]
+    u = ws[L.u : L.u + n]
+    c = ws[L.c_tau : L.c_tau + n]
+    x = ws[L.x : L.x + n]
+    v = ws[L.v : L.v + n]
+    z_old = ws[L.z_old : L.z_old + n]
     for i in range(n):
         c[i] = _dot6(C, i, tau)
     last = -1
@@ -221,9 +242,9 @@ def admm_box(table, ws, tau, out):
 
 # --------------------------------------------------------------------------- batch paper ADMM
 
-_LANES = 8          # demands advanced together, written out eight-wide below (2 x 256-bit vectors)
-_GROUPS = 4         # lanes in flight = _LANES * _GROUPS (measured per demand: 8 x 2 0.308 us,
-                    # 8 x 4 0.311 us, 8 x 8 0.315 us, 4 x 8 0.39 us)
+_LANES = 8  # demands advanced together, written out eight-wide below (2 x 256-bit vectors)
+_GROUPS = 4  # lanes in flight = _LANES * _GROUPS (measured per demand: 8 x 2 0.308 us,
+# 8 x 4 0.311 us, 8 x 8 0.315 us, 4 x 8 0.39 us)
 
 
 @njit(inline="always")
@@ -308,34 +329,34 @@ def _admm_lanes(ws, taus, F, its, n):
     L = _admm_lanes_layout(n)
     rho2, tol, max_it = ws[L.rho2], ws[L.tol], int(ws[L.max_it])
     P = L.p
-    Qi = ws[L.qi:L.qi + n * n].reshape((n, n))
-    G = ws[L.g:L.g + n * n].reshape((n, n))
-    AE = ws[L.ae:L.ae + 6 * P].reshape((6, P))
-    lo = ws[L.lo:L.lo + n]
-    hi = ws[L.hi:L.hi + n]
+    Qi = ws[L.qi : L.qi + n * n].reshape((n, n))
+    G = ws[L.g : L.g + n * n].reshape((n, n))
+    AE = ws[L.ae : L.ae + 6 * P].reshape((6, P))
+    lo = ws[L.lo : L.lo + n]
+    hi = ws[L.hi : L.hi + n]
     N = taus.shape[0]
     B = _LANES * _GROUPS
     two_rho2 = 2.0 * rho2
     tol2 = tol * tol
-    a = np.zeros((n, B))                        # per lane: a = A tau, e = E tau (constant)
+    a = np.zeros((n, B))  # per lane: a = A tau, e = E tau (constant)
     e = np.zeros((n, B))
-    f = np.zeros((n, B))                        # state f, v (s = clip(v)), u = K^T lambda
+    f = np.zeros((n, B))  # state f, v (s = clip(v)), u = K^T lambda
     v = np.zeros((n, B))
     u = np.zeros((n, B))
-    y = np.zeros((2 * n, B))                    # y of this sweep in rows p.., the next one's in q..
-    d2 = np.zeros((1, B))                       # ||f' - f||^2 and ||f'||^2 of this sweep
+    y = np.zeros((2 * n, B))  # y of this sweep in rows p.., the next one's in q..
+    d2 = np.zeros((1, B))  # ||f' - f||^2 and ||f'||^2 of this sweep
     nf2 = np.zeros((1, B))
-    prev2 = np.zeros(B)                         # ||f||^2 before this sweep
+    prev2 = np.zeros(B)  # ||f||^2 before this sweep
     ae = np.zeros(P)
     k = np.zeros(B, np.int64)
-    row = np.full(B, -1, np.int64)              # demand in each lane, -1 = free
+    row = np.full(B, -1, np.int64)  # demand in each lane, -1 = free
     nxt = 0
     active = 0
     free = True
     sweep = 0
     while True:
         p = (sweep & 1) * n
-        if free:                                # the next demands into the free lanes
+        if free:  # the next demands into the free lanes
             free = False
             for b in range(B):
                 if row[b] >= 0:
@@ -344,10 +365,11 @@ def _admm_lanes(ws, taus, F, its, n):
                     r = nxt
                     nxt += 1
                     for c in range(0, P, 8):
-                        ae[c], ae[c + 1], ae[c + 2], ae[c + 3], ae[c + 4], ae[c + 5], ae[c + 6], \
-                            ae[c + 7] = _offsets8(AE, taus, r, c)
+                        ae[c], ae[c + 1], ae[c + 2], ae[c + 3], ae[c + 4], ae[c + 5], ae[c + 6], ae[c + 7] = _offsets8(
+                            AE, taus, r, c
+                        )
                     sq = 0.0
-                    for i in range(n):          # the cold first iteration: y = 0, so f = v = a, u = e
+                    for i in range(n):  # the cold first iteration: y = 0, so f = v = a, u = e
                         ai = ae[i]
                         a[i, b] = ai
                         e[i, b] = ae[n + i]
@@ -356,7 +378,7 @@ def _admm_lanes(ws, taus, F, its, n):
                         u[i, b] = ae[n + i]
                         y[p + i, b] = two_rho2 * _clip(ai, lo[i], hi[i]) - rho2 * ai + ae[n + i]
                         sq += ai * ai
-                    if sq == 0.0 or max_it <= 1:        # step test of iteration 1 (||f^0|| = 0)
+                    if sq == 0.0 or max_it <= 1:  # step test of iteration 1 (||f^0|| = 0)
                         for i in range(n):
                             F[r, i] = _clip(ae[i], lo[i], hi[i])
                         its[r] = 1 if sq == 0.0 else -1
@@ -382,23 +404,61 @@ def _admm_lanes(ws, taus, F, its, n):
                 lo_i, hi_i = lo[i], hi[i]
                 a8, f8, v8, u8, e8 = _get8(a, i, b), _get8(f, i, b), _get8(v, i, b), _get8(u, i, b), _get8(e, i, b)
                 D, S = _get8(d2, 0, b), _get8(nf2, 0, b)
-                x0, w0, z0, y0, dd0, xx0 = _lane_update(qy[0], gy[0], a8[0], f8[0], v8[0], u8[0], e8[0], lo_i, hi_i, two_rho2, rho2)
-                x1, w1, z1, y1, dd1, xx1 = _lane_update(qy[1], gy[1], a8[1], f8[1], v8[1], u8[1], e8[1], lo_i, hi_i, two_rho2, rho2)
-                x2, w2, z2, y2, dd2, xx2 = _lane_update(qy[2], gy[2], a8[2], f8[2], v8[2], u8[2], e8[2], lo_i, hi_i, two_rho2, rho2)
-                x3, w3, z3, y3, dd3, xx3 = _lane_update(qy[3], gy[3], a8[3], f8[3], v8[3], u8[3], e8[3], lo_i, hi_i, two_rho2, rho2)
-                x4, w4, z4, y4, dd4, xx4 = _lane_update(qy[4], gy[4], a8[4], f8[4], v8[4], u8[4], e8[4], lo_i, hi_i, two_rho2, rho2)
-                x5, w5, z5, y5, dd5, xx5 = _lane_update(qy[5], gy[5], a8[5], f8[5], v8[5], u8[5], e8[5], lo_i, hi_i, two_rho2, rho2)
-                x6, w6, z6, y6, dd6, xx6 = _lane_update(qy[6], gy[6], a8[6], f8[6], v8[6], u8[6], e8[6], lo_i, hi_i, two_rho2, rho2)
-                x7, w7, z7, y7, dd7, xx7 = _lane_update(qy[7], gy[7], a8[7], f8[7], v8[7], u8[7], e8[7], lo_i, hi_i, two_rho2, rho2)
+                x0, w0, z0, y0, dd0, xx0 = _lane_update(
+                    qy[0], gy[0], a8[0], f8[0], v8[0], u8[0], e8[0], lo_i, hi_i, two_rho2, rho2
+                )
+                x1, w1, z1, y1, dd1, xx1 = _lane_update(
+                    qy[1], gy[1], a8[1], f8[1], v8[1], u8[1], e8[1], lo_i, hi_i, two_rho2, rho2
+                )
+                x2, w2, z2, y2, dd2, xx2 = _lane_update(
+                    qy[2], gy[2], a8[2], f8[2], v8[2], u8[2], e8[2], lo_i, hi_i, two_rho2, rho2
+                )
+                x3, w3, z3, y3, dd3, xx3 = _lane_update(
+                    qy[3], gy[3], a8[3], f8[3], v8[3], u8[3], e8[3], lo_i, hi_i, two_rho2, rho2
+                )
+                x4, w4, z4, y4, dd4, xx4 = _lane_update(
+                    qy[4], gy[4], a8[4], f8[4], v8[4], u8[4], e8[4], lo_i, hi_i, two_rho2, rho2
+                )
+                x5, w5, z5, y5, dd5, xx5 = _lane_update(
+                    qy[5], gy[5], a8[5], f8[5], v8[5], u8[5], e8[5], lo_i, hi_i, two_rho2, rho2
+                )
+                x6, w6, z6, y6, dd6, xx6 = _lane_update(
+                    qy[6], gy[6], a8[6], f8[6], v8[6], u8[6], e8[6], lo_i, hi_i, two_rho2, rho2
+                )
+                x7, w7, z7, y7, dd7, xx7 = _lane_update(
+                    qy[7], gy[7], a8[7], f8[7], v8[7], u8[7], e8[7], lo_i, hi_i, two_rho2, rho2
+                )
                 _put8(f, i, b, x0, x1, x2, x3, x4, x5, x6, x7)
                 _put8(v, i, b, w0, w1, w2, w3, w4, w5, w6, w7)
                 _put8(u, i, b, z0, z1, z2, z3, z4, z5, z6, z7)
                 _put8(y, q + i, b, y0, y1, y2, y3, y4, y5, y6, y7)
-                _put8(d2, 0, b, D[0] + dd0, D[1] + dd1, D[2] + dd2, D[3] + dd3, D[4] + dd4, D[5] + dd5,
-                      D[6] + dd6, D[7] + dd7)
-                _put8(nf2, 0, b, S[0] + xx0, S[1] + xx1, S[2] + xx2, S[3] + xx3, S[4] + xx4, S[5] + xx5,
-                      S[6] + xx6, S[7] + xx7)
-        for b in range(B):                      # step test; finished lanes written out and freed
+                _put8(
+                    d2,
+                    0,
+                    b,
+                    D[0] + dd0,
+                    D[1] + dd1,
+                    D[2] + dd2,
+                    D[3] + dd3,
+                    D[4] + dd4,
+                    D[5] + dd5,
+                    D[6] + dd6,
+                    D[7] + dd7,
+                )
+                _put8(
+                    nf2,
+                    0,
+                    b,
+                    S[0] + xx0,
+                    S[1] + xx1,
+                    S[2] + xx2,
+                    S[3] + xx3,
+                    S[4] + xx4,
+                    S[5] + xx5,
+                    S[6] + xx6,
+                    S[7] + xx7,
+                )
+        for b in range(B):  # step test; finished lanes written out and freed
             r = row[b]
             if r < 0:
                 continue
@@ -498,14 +558,14 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
     c = np.zeros((n, B))
     z = np.zeros((n, B))
     u = np.zeros((n, B))
-    d = np.zeros((n, B))                        # z - u
+    d = np.zeros((n, B))  # z - u
     x = np.zeros((n, B))
     v = np.zeros((n, B))
-    code = np.zeros((1, B))                     # working set of v (ternary, as a float)
-    ok = np.zeros((2, B))                       # step test parts: all |x - z| <= eps, all rho |dz| <= eps
+    code = np.zeros((1, B))  # working set of v (ternary, as a float)
+    ok = np.zeros((2, B))  # step test parts: all |x - z| <= eps, all rho |dz| <= eps
     last = np.full(B, -1.0)
     k = np.zeros(B, np.int64)
-    due = np.zeros(B, np.int64)                 # next iteration with a step test
+    due = np.zeros(B, np.int64)  # next iteration with a step test
     row = np.full(B, -1, np.int64)
     nxt = 0
     active = 0
@@ -552,8 +612,19 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                 x7, v7, e7 = _box_lane(s[7], c8[7], z8[7], u8[7], rho, alpha, beta, lo_i, hi_i, p)
                 _put8(x, i, b, x0, x1, x2, x3, x4, x5, x6, x7)
                 _put8(v, i, b, v0, v1, v2, v3, v4, v5, v6, v7)
-                _put8(code, 0, b, q8[0] + e0, q8[1] + e1, q8[2] + e2, q8[3] + e3, q8[4] + e4, q8[5] + e5,
-                      q8[6] + e6, q8[7] + e7)
+                _put8(
+                    code,
+                    0,
+                    b,
+                    q8[0] + e0,
+                    q8[1] + e1,
+                    q8[2] + e2,
+                    q8[3] + e3,
+                    q8[4] + e4,
+                    q8[5] + e5,
+                    q8[6] + e6,
+                    q8[7] + e7,
+                )
                 p *= 3.0
         for g in range(_GROUPS):
             b = _LANES * g
@@ -572,12 +643,10 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                 _put8(z, i, b, z0, z1, z2, z3, z4, z5, z6, z7)
                 _put8(u, i, b, u0, u1, u2, u3, u4, u5, u6, u7)
                 _put8(d, i, b, z0 - u0, z1 - u1, z2 - u2, z3 - u3, z4 - u4, z5 - u5, z6 - u6, z7 - u7)
-                _put8(ok, 0, b, A[0] * a0, A[1] * a1, A[2] * a2, A[3] * a3, A[4] * a4, A[5] * a5, A[6] * a6,
-                      A[7] * a7)
-                _put8(ok, 1, b, Z[0] * s0, Z[1] * s1, Z[2] * s2, Z[3] * s3, Z[4] * s4, Z[5] * s5, Z[6] * s6,
-                      Z[7] * s7)
-        for b in range(B):                      # per lane: polish attempt when the working set changed,
-            r = row[b]                          # else the step test every check-th iteration, and the cap
+                _put8(ok, 0, b, A[0] * a0, A[1] * a1, A[2] * a2, A[3] * a3, A[4] * a4, A[5] * a5, A[6] * a6, A[7] * a7)
+                _put8(ok, 1, b, Z[0] * s0, Z[1] * s1, Z[2] * s2, Z[3] * s3, Z[4] * s4, Z[5] * s5, Z[6] * s6, Z[7] * s7)
+        for b in range(B):  # per lane: polish attempt when the working set changed,
+            r = row[b]  # else the step test every check-th iteration, and the cap
             if r < 0:
                 continue
             k[b] += 1
@@ -593,7 +662,7 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                     free = True
                     continue
             solved = False
-            if k[b] == due[b]:                  # (a counter: an integer modulo per lane is slow)
+            if k[b] == due[b]:  # (a counter: an integer modulo per lane is slow)
                 due[b] += check
                 solved = ok[0, b] * ok[1, b] != 0.0
             if solved or k[b] >= max_it:
@@ -603,7 +672,6 @@ def admm_box_batch(table, ws, ws0, state, taus, F, its):
                 row[b] = -1
                 active -= 1
                 free = True
-
 
 
 numba.config.SLP_VECTORIZE = _SLP_SAVED

@@ -18,7 +18,8 @@ Conventions (chosen for the per-call overhead, which dominates at these sizes):
 
 - every kernel takes at most four arrays: constant data (and, where stated, the warm-start state)
   in one float64 workspace ``ws`` laid out by allocators.layouts (used by kernel and class alike),
-  a precomputed table where the method needs one, the demand ``tau`` (6,) and the caller's fresh thrust array ``out`` (n,);
+  a precomputed table where the method needs one, the demand ``tau`` (6,) and the caller's fresh thrust
+  array ``out`` (n,);
 - the return value is the iteration count, negative if the iteration cap was hit
   (status ``max_iterations``); 0 for the closed-form methods;
 - explicit signatures (C-contiguous float64 arrays): any other argument type raises TypeError in
@@ -38,7 +39,6 @@ numba's on-disk cache is keyed on each kernel module's own source file: after ed
 allocators.layouts or the helpers here that compiled_admm uses, a stale cache would keep the old
 code, so touch both kernel modules (or clear their __pycache__).
 """
-
 
 from __future__ import annotations
 
@@ -119,7 +119,7 @@ def pinv_scaled(M, tau, out):
     n = out.shape[0]
     for i in range(n):
         out[i] = _dot6(M, i, tau)
-    u = -math.inf                       # = util[util.argmax()]: the first NaN, else the max
+    u = -math.inf  # = util[util.argmax()]: the first NaN, else the max
     for i in range(n, 3 * n):
         acc = _dot6(M, i, tau)
         if acc != acc:
@@ -145,9 +145,9 @@ def pinv_redistributed(table, ws, tau, out):
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     L = _redistributed_layout(n)
-    lo = ws[L.lo:L.lo + n]
-    hi = ws[L.hi:L.hi + n]
-    f = ws[L.f:L.f + n]
+    lo = ws[L.lo : L.lo + n]
+    hi = ws[L.hi : L.hi + n]
+    f = ws[L.f : L.f + n]
     code = 0
     it = 0
     for it in range(1, n + 2):
@@ -164,7 +164,7 @@ def pinv_redistributed(table, ws, tau, out):
             p *= 3
         if add == 0:
             break
-        code += add                      # violators are free (held rows are exact bounds)
+        code += add  # violators are free (held rows are exact bounds)
     for i in range(n):
         out[i] = _clip(f[i], lo[i], hi[i])
     return it
@@ -183,14 +183,14 @@ def wls(table, ws, tau, out):
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     L = _wls_layout(n)
-    lo = ws[L.lo:L.lo + n]
-    hi = ws[L.hi:L.hi + n]
+    lo = ws[L.lo : L.lo + n]
+    hi = ws[L.hi : L.hi + n]
     ntol = ws[L.ntol]
     max_it = int(ws[L.max_it])
-    f = ws[L.f:L.f + n]
+    f = ws[L.f : L.f + n]
     code = int(ws[L.code])
-    fc = ws[L.fc:L.fc + n]
-    lam = ws[L.lam:L.lam + n]
+    fc = ws[L.fc : L.fc + n]
+    lam = ws[L.lam : L.lam + n]
     for it in range(1, max_it + 1):
         R = table[code]
         infeasible = False
@@ -211,7 +211,7 @@ def wls(table, ws, tau, out):
                 out[i] = fc[i]
             ws[L.code] = code
             return it
-        if infeasible:                   # step towards f_c until a bound blocks; hold it
+        if infeasible:  # step towards f_c until a bound blocks; hold it
             alpha = 2.0
             jb = -1
             jup = False
@@ -230,15 +230,15 @@ def wls(table, ws, tau, out):
             for i in range(n):
                 f[i] = _clip(f[i] + alpha * (fc[i] - f[i]), lo[i], hi[i])
             f[jb] = hi[jb] if jup else lo[jb]
-            code += (2 if jup else 1) * 3 ** jb
-        else:                            # feasible; release the most negative multiplier
+            code += (2 if jup else 1) * 3**jb
+        else:  # feasible; release the most negative multiplier
             jm = 0
             for i in range(n):
                 f[i] = fc[i]
             for i in range(1, n):
                 if lam[i] < lam[jm]:
                     jm = i
-            p = 3 ** jm
+            p = 3**jm
             code -= ((code // p) % 3) * p
     ws[L.code] = code
     for i in range(n):
@@ -272,7 +272,6 @@ def wls_batch(table, ws, ws0, state, taus, F, its):
     for k in range(taus.shape[0]):
         ws[state:] = ws0[state:]
         its[k] = wls(table, ws, taus[k], F[k])
-
 
 
 numba.config.SLP_VECTORIZE = _SLP_SAVED

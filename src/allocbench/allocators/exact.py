@@ -53,14 +53,13 @@ from scipy.optimize import lsq_linear
 
 from .base import AllocationProblem
 
-__all__ = ["KKT_ACCEPT", "kkt_residual", "kkt_residuals", "optimality", "exact_solutions",
-           "solve_exact"]
+__all__ = ["KKT_ACCEPT", "kkt_residual", "kkt_residuals", "optimality", "exact_solutions", "solve_exact"]
 
-KKT_ACCEPT = 1e-12        # accepted reference: scaled KKT residual at most this
-_BOUND_TOL_REL = 1e-9     # a thruster within 1e-9 * (f_max - f_min) of a bound may be active
-_MAX_OPS = 20000          # cached reduced operators per problem
-_BATCH_ROUNDS = 60        # repair rounds of the vectorised pass (as the polish loop)
-_NEIGHBOUR_PASSES = 3     # vectorised passes seeded by neighbouring steps before the stepwise path
+KKT_ACCEPT = 1e-12  # accepted reference: scaled KKT residual at most this
+_BOUND_TOL_REL = 1e-9  # a thruster within 1e-9 * (f_max - f_min) of a bound may be active
+_MAX_OPS = 20000  # cached reduced operators per problem
+_BATCH_ROUNDS = 60  # repair rounds of the vectorised pass (as the polish loop)
+_NEIGHBOUR_PASSES = 3  # vectorised passes seeded by neighbouring steps before the stepwise path
 
 
 class _ExactSolver:
@@ -72,7 +71,7 @@ class _ExactSolver:
         self.n = n
         L = np.linalg.cholesky(np.asarray(problem.H))
         self.r = np.sqrt(2.0 * problem.tracking_weight)
-        self.A = np.vstack([L.T, self.r * np.asarray(problem.K)])     # (n + 6, n)
+        self.A = np.vstack([L.T, self.r * np.asarray(problem.K)])  # (n + 6, n)
         self.P = np.array(problem.P)
         self.P_norm = float(np.abs(self.P).sum(axis=1).max())
         self.G = -2.0 * problem.tracking_weight * np.asarray(problem.K).T  # q = G tau
@@ -82,8 +81,8 @@ class _ExactSolver:
         self._ops: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
         self.pow3 = 3 ** np.arange(n, dtype=np.int64)
-        self._full_ops: dict[int, np.ndarray] = {}     # code -> (n, n + 6) padded operator
-        self.u_map = np.linalg.solve(self.P, -self.G)       # unconstrained minimiser = u_map @ tau
+        self._full_ops: dict[int, np.ndarray] = {}  # code -> (n, n + 6) padded operator
+        self.u_map = np.linalg.solve(self.P, -self.G)  # unconstrained minimiser = u_map @ tau
 
     def b(self, tau: np.ndarray) -> np.ndarray:
         return np.concatenate([np.zeros(self.n), self.r * tau])
@@ -121,12 +120,11 @@ class _ExactSolver:
         f = np.where(at_lo, self.lo, np.where(at_hi, self.hi, 0.0))
         if free.size:
             b = self.b(tau)
-            f[free] = A_pinv @ (b - self.A @ f)            # f is zero on the free entries
-            f[free] += A_pinv @ (b - self.A @ f)           # refinement
+            f[free] = A_pinv @ (b - self.A @ f)  # f is zero on the free entries
+            f[free] += A_pinv @ (b - self.A @ f)  # refinement
         return f
 
-    def polish(self, tau: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray,
-               max_rounds: int = 60) -> np.ndarray | None:
+    def polish(self, tau: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, max_rounds: int = 60) -> np.ndarray | None:
         """Exact solution for a guessed bound set, repaired until the KKT conditions hold (to
         KKT_ACCEPT, same scaling as :func:`kkt_residual`); None if it gives up."""
         lo, hi = self.lo, self.hi
@@ -137,7 +135,7 @@ class _ExactSolver:
             held = at_lo | at_hi
             below = f < lo
             above = f > hi
-            if below.any() or above.any():   # only free thrusters can be outside
+            if below.any() or above.any():  # only free thrusters can be outside
                 # hold the single worst offender (relative to its box) at the bound it crossed
                 excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / (hi - lo)
                 i = int(np.argmax(excess))
@@ -147,13 +145,13 @@ class _ExactSolver:
                     at_hi[i] = True
                 continue
             g, scale = self.gradient(tau, f)
-            wrong = np.where(at_lo, -g, np.where(at_hi, g, -np.inf))   # > 0: wrong sign
+            wrong = np.where(at_lo, -g, np.where(at_hi, g, -np.inf))  # > 0: wrong sign
             i = int(np.argmax(wrong))
             if wrong[i] > KKT_ACCEPT * scale:
                 at_lo[i] = False
                 at_hi[i] = False
                 continue
-            if np.abs(np.where(held, 0.0, g)).max() <= KKT_ACCEPT * scale:   # stationarity
+            if np.abs(np.where(held, 0.0, g)).max() <= KKT_ACCEPT * scale:  # stationarity
                 return f
             return None
         return None
@@ -166,15 +164,15 @@ class _ExactSolver:
         pseudoinverse per number of free thrusters (the same SVD applied to each matrix)."""
         n = self.n
         codes_arr = np.array(codes, dtype=np.int64)
-        digits = (codes_arr[:, None] // self.pow3) % 3                     # (m, n)
+        digits = (codes_arr[:, None] // self.pow3) % 3  # (m, n)
         nfree = (digits == 0).sum(axis=1)
         built: dict[int, np.ndarray] = {}
         for k in np.unique(nfree):
             sel = np.flatnonzero(nfree == k)
             ops = np.zeros((sel.size, n, n + 6))
             if k:
-                free = np.nonzero(digits[sel] == 0)[1].reshape(sel.size, k)    # ascending
-                A_F = np.swapaxes(self.A.T[free], 1, 2)                       # (s, n + 6, k)
+                free = np.nonzero(digits[sel] == 0)[1].reshape(sel.size, k)  # ascending
+                A_F = np.swapaxes(self.A.T[free], 1, 2)  # (s, n + 6, k)
                 ops[np.arange(sel.size)[:, None], free] = np.linalg.pinv(A_F)
             built.update(zip(codes_arr[sel].tolist(), ops))
         return built
@@ -191,20 +189,19 @@ class _ExactSolver:
             if len(cache) >= _MAX_OPS:
                 break
             cache[c] = built[c]
-        ops = np.stack([cache[c] if c in cache else built[c] for c in uniq])[inv]   # (m, n, n+6)
+        ops = np.stack([cache[c] if c in cache else built[c] for c in uniq])[inv]  # (m, n, n+6)
         f = np.where(at_lo, self.lo, np.where(at_hi, self.hi, 0.0))
         b = np.zeros((taus.shape[0], self.n + 6))
-        b[:, self.n:] = self.r * taus
+        b[:, self.n :] = self.r * taus
         f = f + np.einsum("mij,mj->mi", ops, b - f @ self.A.T)
-        f = f + np.einsum("mij,mj->mi", ops, b - f @ self.A.T)            # refinement
+        f = f + np.einsum("mij,mj->mi", ops, b - f @ self.A.T)  # refinement
         return f
 
     def gradient_batch(self, taus: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``gradient`` for many steps: g (m, n) and scale (m,)."""
         q = taus @ self.G.T
         g = F @ self.P.T + q
-        scale = np.maximum(np.maximum(1.0, np.abs(q).max(axis=1)),
-                           self.P_norm * np.abs(F).max(axis=1))
+        scale = np.maximum(np.maximum(1.0, np.abs(q).max(axis=1)), self.P_norm * np.abs(F).max(axis=1))
         return g, scale
 
     def kkt_batch(self, taus: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -217,8 +214,9 @@ class _ExactSolver:
         r = np.where(hi - F <= self.btol, np.maximum(0.0, g), r)
         return np.maximum(violation, r.max(axis=1) / scale)
 
-    def polish_batch(self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray,
-                     max_rounds: int = _BATCH_ROUNDS) -> tuple[np.ndarray, np.ndarray]:
+    def polish_batch(
+        self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, max_rounds: int = _BATCH_ROUNDS
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``polish`` for many steps: each round is one vectorised pass over the steps still
         pending, with the same repair rules and the same KKT acceptance. Returns f (m, n) and
         the mask (m,) of certified steps (the others gave up or ran out of rounds)."""
@@ -240,7 +238,7 @@ class _ExactSolver:
             # 1. hold the worst offender (relative to its box) at the bound it crossed
             if outside.any():
                 excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / (hi - lo)
-                r = rows[:pending.size][outside]
+                r = rows[: pending.size][outside]
                 i = np.argmax(excess[outside], axis=1)
                 to_lo = below[r, i]
                 at_lo[pending[r[to_lo]], i[to_lo]] = True
@@ -252,7 +250,7 @@ class _ExactSolver:
                 g, scale = self.gradient_batch(Ti, fi)
                 wrong = np.where(Li, -g, np.where(Ui, g, -np.inf))
                 i = np.argmax(wrong, axis=1)
-                r = rows[:fi.shape[0]]
+                r = rows[: fi.shape[0]]
                 release = wrong[r, i] > KKT_ACCEPT * scale
                 idx = pending[inside]
                 # 2. release the bound thruster with the most wrong-signed multiplier
@@ -277,8 +275,7 @@ class _ExactSolver:
                 return f
         for method in ("bvls", "quadprog"):
             if method == "bvls":
-                start = lsq_linear(self.A, self.b(tau), bounds=(lo, hi), method="bvls",
-                                   tol=1e-14, lsq_solver="exact").x
+                start = lsq_linear(self.A, self.b(tau), bounds=(lo, hi), method="bvls", tol=1e-14, lsq_solver="exact").x
             else:
                 start = _quadprog(self.problem, tau)
             f = self.polish(tau, *self.bound_sets(np.clip(start, lo, hi)))
@@ -293,8 +290,14 @@ _CACHE: OrderedDict[tuple, _ExactSolver] = OrderedDict()
 def _exact_solver_for(problem: AllocationProblem) -> _ExactSolver:
     """The _ExactSolver of a problem, cached by content (a few problems: the runs of one
     scenario, its fault segments), so its reduced operators are built once per process."""
-    key = (problem.K.tobytes(), problem.H.tobytes(), float(problem.tracking_weight),
-           problem.f_min.tobytes(), problem.f_max.tobytes(), problem.K.shape)
+    key = (
+        problem.K.tobytes(),
+        problem.H.tobytes(),
+        float(problem.tracking_weight),
+        problem.f_min.tobytes(),
+        problem.f_max.tobytes(),
+        problem.K.shape,
+    )
     ref = _CACHE.get(key)
     if ref is None:
         ref = _CACHE[key] = _ExactSolver(problem)
@@ -350,8 +353,7 @@ def solve_exact(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
     return _ExactSolver(problem).solve(tau)
 
 
-def exact_solutions(problem: AllocationProblem, taus: np.ndarray,
-                        guesses: np.ndarray | None = None) -> np.ndarray:
+def exact_solutions(problem: AllocationProblem, taus: np.ndarray, guesses: np.ndarray | None = None) -> np.ndarray:
     """f* for every row of taus (N, 6) -> (N, n), each certified by the KKT conditions.
 
     ``guesses`` (N, n), optional: any nearby thrusts (e.g. an allocator's answers); only their
@@ -372,7 +374,7 @@ def exact_solutions(problem: AllocationProblem, taus: np.ndarray,
             raise ValueError(f"guesses must have shape ({N}, {n}), got {G.shape}")
         G = np.where(np.isfinite(G), G, 0.0)
     else:
-        G = taus @ ref.u_map.T                          # unconstrained minimiser
+        G = taus @ ref.u_map.T  # unconstrained minimiser
     G = np.clip(G, lo, hi)
     f, ok = ref.polish_batch(taus, G - lo <= ref.btol, hi - G <= ref.btol)
     out[ok] = f[ok]
@@ -416,8 +418,9 @@ def _exact_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) -> n
     return out
 
 
-def optimality(problem: AllocationProblem, taus: np.ndarray, thrusts: np.ndarray,
-               exact: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def optimality(
+    problem: AllocationProblem, taus: np.ndarray, thrusts: np.ndarray, exact: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Per-step optimality of an allocator's thrusts against the exact reference of (6).
 
     Returns ``cost_gap_rel`` (N,) = (J(f) - J(f*)) / max(1, |J(f*)|) with J the objective of
@@ -428,13 +431,11 @@ def optimality(problem: AllocationProblem, taus: np.ndarray, thrusts: np.ndarray
     F = np.atleast_2d(np.asarray(thrusts, dtype=float))
     if F.shape != (taus.shape[0], problem.n):
         raise ValueError(f"thrusts must have shape ({taus.shape[0]}, {problem.n}), got {F.shape}")
-    ref = exact_solutions(problem, taus, guesses=F) if exact is None \
-        else np.asarray(exact, float)
+    ref = exact_solutions(problem, taus, guesses=F) if exact is None else np.asarray(exact, float)
 
     def cost(X: np.ndarray) -> np.ndarray:
         R = X @ problem.K.T - taus
-        return 0.5 * np.einsum("ij,jk,ik->i", X, problem.H, X) \
-            + problem.tracking_weight * np.einsum("ij,ij->i", R, R)
+        return 0.5 * np.einsum("ij,jk,ik->i", X, problem.H, X) + problem.tracking_weight * np.einsum("ij,ij->i", R, R)
 
     J, J_star = cost(F), cost(ref)
     return {

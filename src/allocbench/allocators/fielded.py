@@ -65,7 +65,7 @@ and has no effect.
 from __future__ import annotations
 
 import tomllib
-from functools import lru_cache
+from functools import cache
 from importlib.resources import files
 from typing import Any, ClassVar
 
@@ -76,8 +76,14 @@ from .base import AllocationProblem, AllocatorError, AllocatorSpec, new_allocati
 from .pseudoinverse import weighted_pseudoinverse
 from .registry import register
 
-__all__ = ["ArduSubAllocator", "ArduSubVectoredAllocator", "PX4SequentialAllocator",
-           "UniformPseudoinverseAllocator", "ardusub_frame", "match_motors"]
+__all__ = [
+    "ArduSubAllocator",
+    "ArduSubVectoredAllocator",
+    "PX4SequentialAllocator",
+    "UniformPseudoinverseAllocator",
+    "ardusub_frame",
+    "match_motors",
+]
 
 AXES = ("roll", "pitch", "yaw", "throttle", "forward", "lateral")
 # row of tau (X, Y, Z, K, M, N) and sign for each firmware axis: throttle is up = -Z
@@ -85,7 +91,7 @@ _AXIS_ROW = np.array([3, 4, 5, 2, 0, 1])
 _AXIS_SIGN = np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0])
 
 
-@lru_cache(maxsize=None)
+@cache
 def ardusub_frame(frame: str) -> dict[str, Any]:
     """The frame's table from data/ardusub/frames.toml: factors (motors, 6) in AXES order, and
     for VECTORED the forward coupling direction per motor."""
@@ -93,17 +99,20 @@ def ardusub_frame(frame: str) -> dict[str, Any]:
     table = data[frame]
     factors = np.array(table["factors"], dtype=float)
     factors.setflags(write=False)
-    return {"factors": factors, "coupling": np.array(table.get("forward_coupling_direction",
-                                                               np.zeros(len(factors))), dtype=float)}
+    return {
+        "factors": factors,
+        "coupling": np.array(table.get("forward_coupling_direction", np.zeros(len(factors))), dtype=float),
+    }
 
 
-def match_motors(name: str, frame: str, K: np.ndarray, factors: np.ndarray,
-                 names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+def match_motors(
+    name: str, frame: str, K: np.ndarray, factors: np.ndarray, names: tuple[str, ...]
+) -> tuple[np.ndarray, np.ndarray]:
     """(motor index of each thruster, reverse +-1 of each thruster) by the sign rule above."""
     n, motors = K.shape[1], factors.shape[0]
     if n != motors:
         raise AllocatorError(f"{name}: the {frame} frame has {motors} motors; this vehicle has {n} thrusters")
-    axis_wrench = _AXIS_SIGN[:, None] * K[_AXIS_ROW]                       # (6 axes, n)
+    axis_wrench = _AXIS_SIGN[:, None] * K[_AXIS_ROW]  # (6 axes, n)
     scale = np.abs(axis_wrench).max(axis=0)
     signs = np.sign(np.where(np.abs(axis_wrench) > 1e-9 * scale, axis_wrench, 0.0))
     motor_of, reverse = np.full(n, -1), np.zeros(n)
@@ -117,9 +126,11 @@ def match_motors(name: str, frame: str, K: np.ndarray, factors: np.ndarray,
                     hits.append((m, r))
         if len(hits) != 1:
             what = "no" if not hits else "more than one"
-            raise AllocatorError(f"{name}: thruster {names[i]} matches {what} {frame} motor "
-                                 "(its K column signs on roll, pitch, yaw, up, forward, lateral are "
-                                 f"{signs[:, i].astype(int).tolist()})")
+            raise AllocatorError(
+                f"{name}: thruster {names[i]} matches {what} {frame} motor "
+                "(its K column signs on roll, pitch, yaw, up, forward, lateral are "
+                f"{signs[:, i].astype(int).tolist()})"
+            )
         motor_of[i], reverse[i] = hits[0]
     taken = np.bincount(motor_of, minlength=motors)
     if np.any(taken != 1):
@@ -142,21 +153,22 @@ class _ArduSubMixer:
 
     frame: ClassVar[str]
 
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
-                 thrust_expo: float = 0.0) -> None:
+    def __init__(
+        self, problem: AllocationProblem, tolerance: str | float = "default", thrust_expo: float = 0.0
+    ) -> None:
         self.problem = problem
         self.tolerance = preset_only(self.name, tolerance)
-        if isinstance(thrust_expo, bool) or not isinstance(thrust_expo, (int, float)) \
-                or not -1.0 <= thrust_expo <= 1.0:
-            raise AllocatorError(f"allocator {self.name!r}: thrust_expo must be a number in [-1, 1] "
-                                 f"(MOT_THST_EXPO); got {thrust_expo!r}")
+        if isinstance(thrust_expo, bool) or not isinstance(thrust_expo, (int, float)) or not -1.0 <= thrust_expo <= 1.0:
+            raise AllocatorError(
+                f"allocator {self.name!r}: thrust_expo must be a number in [-1, 1] (MOT_THST_EXPO); got {thrust_expo!r}"
+            )
         self.thrust_expo = float(thrust_expo)
         self._options = {"tolerance": tolerance, "thrust_expo": thrust_expo}
         table = ardusub_frame(self.frame)
         K = np.array(problem.K)
         motor_of, reverse = match_motors(self.name, self.frame, K, table["factors"], problem.names)
         # factor rows and coupling in the scenario's thruster order, reverse folded into the factors
-        self._A = reverse[:, None] * table["factors"][motor_of]             # (n, 6)
+        self._A = reverse[:, None] * table["factors"][motor_of]  # (n, 6)
         self._coupling = table["coupling"][motor_of]
         self._hi, self._lo = np.array(problem.f_max), np.array(problem.f_min)
         self._rows, self._signs = _AXIS_ROW, _AXIS_SIGN
@@ -208,11 +220,17 @@ class ArduSubVectoredAllocator(_ArduSubMixer):
     name: ClassVar[str] = "ardusub-vectored"
     frame: ClassVar[str] = "VECTORED"
 
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default",
-                 thrust_expo: float = 0.0, fv_coupling: float = 1.0) -> None:
+    def __init__(
+        self,
+        problem: AllocationProblem,
+        tolerance: str | float = "default",
+        thrust_expo: float = 0.0,
+        fv_coupling: float = 1.0,
+    ) -> None:
         if isinstance(fv_coupling, bool) or not isinstance(fv_coupling, (int, float)) or fv_coupling < 0:
-            raise AllocatorError(f"allocator {self.name!r}: fv_coupling must be a number >= 0 "
-                                 f"(MOT_FV_CPLNG_K); got {fv_coupling!r}")
+            raise AllocatorError(
+                f"allocator {self.name!r}: fv_coupling must be a number >= 0 (MOT_FV_CPLNG_K); got {fv_coupling!r}"
+            )
         self.fv_coupling = float(fv_coupling)
         super().__init__(problem, tolerance, thrust_expo)
         self._options["fv_coupling"] = fv_coupling
@@ -222,8 +240,7 @@ class ArduSubVectoredAllocator(_ArduSubMixer):
         limit = max(0.0, 1.0 - self.fv_coupling * abs(u[3]))
         coupled = (self._coupling != 0) & ((u[4] < 0) == (self._coupling < 0)) & (u[4] != 0)
         fwd = np.where(coupled, min(limit, max(-limit, u[4])), u[4])
-        out = (A[:, 0] * u[0] + A[:, 1] * u[1] + A[:, 2] * u[2] + A[:, 3] * u[3] + A[:, 4] * fwd
-               + A[:, 5] * u[5])
+        out = A[:, 0] * u[0] + A[:, 1] * u[1] + A[:, 2] * u[2] + A[:, 3] * u[3] + A[:, 4] * fwd + A[:, 5] * u[5]
         return np.clip(out, -1.0, 1.0)
 
 
@@ -231,7 +248,7 @@ def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarr
     """PX4's computeDesaturationGain: k_min + k_max over the thrusters outside [lo, hi]."""
     k_min = k_max = 0.0
     for i in range(f.shape[0]):
-        if abs(d[i]) < 1.1920929e-07:                  # FLT_EPSILON: this thruster cannot help
+        if abs(d[i]) < 1.1920929e-07:  # FLT_EPSILON: this thruster cannot help
             continue
         for bound, out in ((lo[i], f[i] < lo[i]), (hi[i], f[i] > hi[i])):
             if out:
@@ -260,8 +277,8 @@ class PX4SequentialAllocator(_FromPseudoinverse):
     """``px4-sequential``: pseudoinverse, then PX4's axis-by-axis desaturation (yaw first given up)."""
 
     name: ClassVar[str] = "px4-sequential"
-    ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)          # Z, X, Y, roll, pitch (rows of tau)
-    ORDER_AFTER_YAW = (5, 2, 0, 1)              # N, then Z, X, Y
+    ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)  # Z, X, Y, roll, pitch (rows of tau)
+    ORDER_AFTER_YAW = (5, 2, 0, 1)  # N, then Z, X, Y
 
     def _desaturate(self, f: np.ndarray, d: np.ndarray) -> None:
         f += desaturation_gain(f, d, self._lo, self._hi) * d
@@ -299,16 +316,41 @@ class UniformPseudoinverseAllocator(_FromPseudoinverse):
 
 
 _ARDU = "ArduSub AP_Motors6DOF mixer"
-register(AllocatorSpec(name="ardusub", family="fielded", factory=ArduSubAllocator, options=("thrust_expo",),
-                       extra={"default": False},
-                       description=f"{_ARDU}, VECTORED_6DOF frame (BlueROV2 Heavy): vertical and horizontal "
-                                   "groups normalised separately"))
-register(AllocatorSpec(name="ardusub-vectored", family="fielded", factory=ArduSubVectoredAllocator,
-                       options=("thrust_expo", "fv_coupling"), extra={"default": False},
-                       description=f"{_ARDU}, VECTORED frame (BlueROV2, 6 thrusters): summed and clamped"))
-register(AllocatorSpec(name="px4-sequential", family="fielded", factory=PX4SequentialAllocator,
-                       description="PX4 sequential desaturation: pseudoinverse, then desaturated axis by "
-                                   "axis, yaw given up first"))
-register(AllocatorSpec(name="pinv-uniform", family="fielded", factory=UniformPseudoinverseAllocator,
-                       description="UUV Simulator thruster manager: pseudoinverse scaled uniformly to one "
-                                   "symmetric limit min(|f_min|, f_max) per thruster"))
+register(
+    AllocatorSpec(
+        name="ardusub",
+        family="fielded",
+        factory=ArduSubAllocator,
+        options=("thrust_expo",),
+        extra={"default": False},
+        description=f"{_ARDU}, VECTORED_6DOF frame (BlueROV2 Heavy): vertical and horizontal "
+        "groups normalised separately",
+    )
+)
+register(
+    AllocatorSpec(
+        name="ardusub-vectored",
+        family="fielded",
+        factory=ArduSubVectoredAllocator,
+        options=("thrust_expo", "fv_coupling"),
+        extra={"default": False},
+        description=f"{_ARDU}, VECTORED frame (BlueROV2, 6 thrusters): summed and clamped",
+    )
+)
+register(
+    AllocatorSpec(
+        name="px4-sequential",
+        family="fielded",
+        factory=PX4SequentialAllocator,
+        description="PX4 sequential desaturation: pseudoinverse, then desaturated axis by axis, yaw given up first",
+    )
+)
+register(
+    AllocatorSpec(
+        name="pinv-uniform",
+        family="fielded",
+        factory=UniformPseudoinverseAllocator,
+        description="UUV Simulator thruster manager: pseudoinverse scaled uniformly to one "
+        "symmetric limit min(|f_min|, f_max) per thruster",
+    )
+)

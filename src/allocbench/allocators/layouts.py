@@ -14,15 +14,26 @@ from __future__ import annotations
 
 from collections import namedtuple
 
-__all__ = ["AdmmBoxLayout", "AdmmLanesLayout", "AdmmPaperLayout", "RedistributedLayout", "WlsLayout",
-           "admm_box_layout", "admm_lanes_layout", "admm_paper_layout", "redistributed_layout", "wls_layout"]
+__all__ = [
+    "AdmmBoxLayout",
+    "AdmmLanesLayout",
+    "AdmmPaperLayout",
+    "RedistributedLayout",
+    "WlsLayout",
+    "admm_box_layout",
+    "admm_lanes_layout",
+    "admm_paper_layout",
+    "redistributed_layout",
+    "wls_layout",
+]
 
 RedistributedLayout = namedtuple("RedistributedLayout", "lo hi f size")
 WlsLayout = namedtuple("WlsLayout", "lo hi ntol max_it state f code fc lam size")
 AdmmPaperLayout = namedtuple("AdmmPaperLayout", "rho1 rho2 tol max_it qit k kt at lo hi state s lam v f a r fn kf size")
 AdmmLanesLayout = namedtuple("AdmmLanesLayout", "rho2 tol max_it qi g ae p lo hi size")
-AdmmBoxLayout = namedtuple("AdmmBoxLayout",
-                           "rho alpha eps max_it check polish m c lo hi pthr state z u c_tau x v z_old size")
+AdmmBoxLayout = namedtuple(
+    "AdmmBoxLayout", "rho alpha eps max_it check polish m c lo hi pthr state z u c_tau x v z_old size"
+)
 
 
 def redistributed_layout(n):

@@ -30,7 +30,7 @@ from __future__ import annotations
 import importlib
 import os
 import sys
-from functools import lru_cache
+from functools import cache
 from typing import Any, ClassVar
 
 import numpy as np
@@ -43,18 +43,19 @@ from .settings import DISTRIBUTIONS, BoxFinish, solver_settings
 
 class _NativeAllocator:
     name: ClassVar[str]
-    summary: ClassVar[str]                   # one line for the registry description
-    solver: ClassVar[str]                    # qpsolvers name, key of solver_settings()
+    summary: ClassVar[str]  # one line for the registry description
+    solver: ClassVar[str]  # qpsolvers name, key of solver_settings()
     options: ClassVar[tuple[str, ...]] = ("max_iterations",)
     max_iter_key: ClassVar[str | None] = None  # the solver's own iteration-limit key
-    stateful: ClassVar[bool] = True          # has warm-start state for reset() to clear
+    stateful: ClassVar[bool] = True  # has warm-start state for reset() to clear
 
-    def __init__(self, problem: AllocationProblem, tolerance: str = "default",
-                 **options: Any) -> None:
+    def __init__(self, problem: AllocationProblem, tolerance: str = "default", **options: Any) -> None:
         unknown = sorted(set(options) - set(self.options))
         if unknown:
-            raise AllocatorError(f"allocator {self.name!r}: unknown option(s) "
-                                 f"{', '.join(unknown)}; valid options: {', '.join(self.options)}")
+            raise AllocatorError(
+                f"allocator {self.name!r}: unknown option(s) "
+                f"{', '.join(unknown)}; valid options: {', '.join(self.options)}"
+            )
         self.problem = problem
         self.tolerance = tolerance
         self.warm_start = bool(options.get("warm_start", True))
@@ -62,7 +63,7 @@ class _NativeAllocator:
         if options.get("max_iterations") is not None:
             self.settings[self.max_iter_key] = int(options["max_iterations"])
         self.n = problem.n
-        self.P = np.array(problem.P) * problem.solver_scale   # see AllocationProblem.solver_scale
+        self.P = np.array(problem.P) * problem.solver_scale  # see AllocationProblem.solver_scale
         self.lb = np.array(problem.f_min)
         self.ub = np.array(problem.f_max)
         self._q_of_tau = -np.array(problem.K.T)  # scaled q = solver_scale * (-2w K^T tau) = this @ tau
@@ -109,7 +110,7 @@ class _MutedStdout:
 _MUTED = _MutedStdout()
 
 
-@lru_cache(maxsize=None)
+@cache
 def quiet_highs_banner() -> None:
     """HiGHS prints its banner on C stdout at the first `Highs()` of a process, whatever
     `output_flag` says: create that first instance with file descriptor 1 sent to /dev/null
@@ -152,8 +153,7 @@ class DaqpAllocator(_NativeAllocator):
         if self.settings:
             self._model.settings = self.settings
         sense = np.zeros(self.n, dtype=np.intc)
-        self._model.setup(self.P, np.zeros(self.n), np.zeros((0, self.n)), self.ub.copy(),
-                          self.lb.copy(), sense)
+        self._model.setup(self.P, np.zeros(self.n), np.zeros((0, self.n)), self.ub.copy(), self.lb.copy(), sense)
         self._cold = None if self.warm_start else {"sense": sense}
 
     def _step(self, q):
@@ -184,13 +184,24 @@ class OsqpAllocator(_NativeAllocator):
         import osqp
 
         S = osqp.SolverStatus
-        self._status = {S.OSQP_SOLVED: "solved", S.OSQP_SOLVED_INACCURATE: "inaccurate",
-                        S.OSQP_MAX_ITER_REACHED: "max_iterations",
-                        S.OSQP_TIME_LIMIT_REACHED: "max_iterations"}
+        self._status = {
+            S.OSQP_SOLVED: "solved",
+            S.OSQP_SOLVED_INACCURATE: "inaccurate",
+            S.OSQP_MAX_ITER_REACHED: "max_iterations",
+            S.OSQP_TIME_LIMIT_REACHED: "max_iterations",
+        }
         self._osqp = osqp.OSQP()
-        self._osqp.setup(sp.triu(self.P, format="csc"), np.zeros(self.n),
-                         sp.eye(self.n, format="csc"), self.lb, self.ub, verbose=False,
-                         polishing=True, warm_starting=self.warm_start, **self.settings)
+        self._osqp.setup(
+            sp.triu(self.P, format="csc"),
+            np.zeros(self.n),
+            sp.eye(self.n, format="csc"),
+            self.lb,
+            self.ub,
+            verbose=False,
+            polishing=True,
+            warm_starting=self.warm_start,
+            **self.settings,
+        )
 
     def _step(self, q):
         self._osqp.update(q=q)
@@ -221,16 +232,21 @@ class ProxqpAllocator(_NativeAllocator):
         from proxsuite import proxqp
 
         out = proxqp.QPSolverOutput
-        self._status = {out.PROXQP_SOLVED: "solved", out.PROXQP_MAX_ITER_REACHED: "max_iterations",
-                        out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "inaccurate"}
+        self._status = {
+            out.PROXQP_SOLVED: "solved",
+            out.PROXQP_MAX_ITER_REACHED: "max_iterations",
+            out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "inaccurate",
+        }
         self._qp = proxqp.dense.QP(self.n, 0, 0, True)
         settings = self._qp.settings
         settings.verbose = False
         for key, value in self.settings.items():
             setattr(settings, key, value)
-        settings.initial_guess = (proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-                                  if self.warm_start
-                                  else proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS)
+        settings.initial_guess = (
+            proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            if self.warm_start
+            else proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+        )
         self._qp.init(self.P, np.zeros(self.n), None, None, None, None, None, self.lb, self.ub)
         self._qp.solve()  # required before any update(), see the class docstring
 
@@ -259,14 +275,12 @@ class PiqpAllocator(_NativeAllocator):
     def _build(self) -> None:
         import piqp
 
-        self._status = {piqp.Status.PIQP_SOLVED: "solved",
-                        piqp.Status.PIQP_MAX_ITER_REACHED: "max_iterations"}
+        self._status = {piqp.Status.PIQP_SOLVED: "solved", piqp.Status.PIQP_MAX_ITER_REACHED: "max_iterations"}
         self._piqp = piqp.DenseSolver()
         self._piqp.settings.verbose = False
         for key, value in self.settings.items():
             setattr(self._piqp.settings, key, value)
-        self._piqp.setup(np.asfortranarray(self.P), np.zeros(self.n), None, None, None, None,
-                         None, self.lb, self.ub)
+        self._piqp.setup(np.asfortranarray(self.P), np.zeros(self.n), None, None, None, None, None, self.lb, self.ub)
 
     def _step(self, q):
         self._piqp.update(c=q)
@@ -281,8 +295,13 @@ def clarabel_setup(options: dict[str, Any]) -> tuple[Any, dict[Any, str]]:
     import clarabel
 
     S = clarabel.SolverStatus
-    status = {S.Solved: "solved", S.AlmostSolved: "inaccurate", S.InsufficientProgress: "inaccurate",
-              S.MaxIterations: "max_iterations", S.MaxTime: "max_iterations"}
+    status = {
+        S.Solved: "solved",
+        S.AlmostSolved: "inaccurate",
+        S.InsufficientProgress: "inaccurate",
+        S.MaxIterations: "max_iterations",
+        S.MaxTime: "max_iterations",
+    }
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.presolve_enable = False
@@ -314,8 +333,13 @@ class ClarabelAllocator(_NativeAllocator):
         settings, self._status = clarabel_setup(self.settings)
         eye = sp.eye(self.n, format="csc")
         self._clarabel = clarabel.DefaultSolver(
-            sp.triu(self.P, format="csc"), np.zeros(self.n), sp.vstack([eye, -eye], format="csc"),
-            np.concatenate([self.ub, -self.lb]), [clarabel.NonnegativeConeT(2 * self.n)], settings)
+            sp.triu(self.P, format="csc"),
+            np.zeros(self.n),
+            sp.vstack([eye, -eye], format="csc"),
+            np.concatenate([self.ub, -self.lb]),
+            [clarabel.NonnegativeConeT(2 * self.n)],
+            settings,
+        )
 
     def _step(self, q):
         self._clarabel.update(q=q)
@@ -343,7 +367,7 @@ class QuadprogAllocator(_NativeAllocator):
         import quadprog
 
         self._solve_qp = quadprog.solve_qp
-        R = np.linalg.cholesky(self.P).T   # P = R^T R, R upper triangular
+        R = np.linalg.cholesky(self.P).T  # P = R^T R, R upper triangular
         self._Rinv = np.linalg.solve(R, np.eye(self.n))
         self._C = np.ascontiguousarray(np.hstack([np.eye(self.n), -np.eye(self.n)]))
         self._b = np.concatenate([self.lb, -self.ub])
@@ -373,8 +397,7 @@ class HighsAllocator(_NativeAllocator):
         import highspy
 
         M = highspy.HighsModelStatus
-        self._status = {M.kOptimal: "solved", M.kIterationLimit: "max_iterations",
-                        M.kTimeLimit: "max_iterations"}
+        self._status = {M.kOptimal: "solved", M.kIterationLimit: "max_iterations", M.kTimeLimit: "max_iterations"}
         quiet_highs_banner()
         self._highs = highspy.Highs()
         for key, value in {"output_flag": False, **self.settings}.items():
@@ -399,8 +422,11 @@ class HighsAllocator(_NativeAllocator):
         highs = self._highs
         highs.changeColsCost(self.n, self._idx, q)
         highs.run()
-        return (highs.getSolution().col_value, self._status.get(highs.getModelStatus(), "failed"),
-                highs.getInfo().qp_iteration_count)
+        return (
+            highs.getSolution().col_value,
+            self._status.get(highs.getModelStatus(), "failed"),
+            highs.getInfo().qp_iteration_count,
+        )
 
 
 class QpalmAllocator(_NativeAllocator):
@@ -427,9 +453,12 @@ class QpalmAllocator(_NativeAllocator):
         import qpalm
 
         info = qpalm.Info
-        self._status = {info.SOLVED: "solved", info.DUAL_TERMINATED: "inaccurate",
-                        info.MAX_ITER_REACHED: "max_iterations",
-                        info.TIME_LIMIT_REACHED: "max_iterations"}
+        self._status = {
+            info.SOLVED: "solved",
+            info.DUAL_TERMINATED: "inaccurate",
+            info.MAX_ITER_REACHED: "max_iterations",
+            info.TIME_LIMIT_REACHED: "max_iterations",
+        }
         data = qpalm.Data(self.n, self.n)
         data.Q = sp.csc_matrix(self.P)
         data.q = np.zeros(self.n)
@@ -445,20 +474,42 @@ class QpalmAllocator(_NativeAllocator):
         solver = self._qpalm
         solver.update_q(q)
         solver.solve()
-        return (solver.solution.x, self._status.get(solver.info.status_val, "failed"),
-                solver.info.iter)
+        return (solver.solution.x, self._status.get(solver.info.status_val, "failed"), solver.info.iter)
 
 
 def _probe(module: str):
     return lambda: importlib.import_module(module)
 
 
-_MODULES = {"daqp": "daqp", "osqp": "osqp", "proxqp": "proxsuite", "piqp": "piqp",
-            "clarabel": "clarabel", "quadprog": "quadprog", "highs": "highspy", "qpalm": "qpalm"}
+_MODULES = {
+    "daqp": "daqp",
+    "osqp": "osqp",
+    "proxqp": "proxsuite",
+    "piqp": "piqp",
+    "clarabel": "clarabel",
+    "quadprog": "quadprog",
+    "highs": "highspy",
+    "qpalm": "qpalm",
+}
 
-for _cls in (DaqpAllocator, OsqpAllocator, ProxqpAllocator, PiqpAllocator, ClarabelAllocator,
-             QuadprogAllocator, HighsAllocator, QpalmAllocator):
-    register(AllocatorSpec(
-        name=_cls.name, family="native", factory=_cls, backend=DISTRIBUTIONS[_cls.solver],
-        description=_cls.summary,
-        options=_cls.options, extra={"probe": _probe(_MODULES[_cls.solver])}))
+for _cls in (
+    DaqpAllocator,
+    OsqpAllocator,
+    ProxqpAllocator,
+    PiqpAllocator,
+    ClarabelAllocator,
+    QuadprogAllocator,
+    HighsAllocator,
+    QpalmAllocator,
+):
+    register(
+        AllocatorSpec(
+            name=_cls.name,
+            family="native",
+            factory=_cls,
+            backend=DISTRIBUTIONS[_cls.solver],
+            description=_cls.summary,
+            options=_cls.options,
+            extra={"probe": _probe(_MODULES[_cls.solver])},
+        )
+    )

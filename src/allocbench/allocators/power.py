@@ -54,12 +54,13 @@ class PowerOptimalAllocator:
 
     name: ClassVar[str] = "power-optimal"
 
-    def __init__(self, problem: AllocationProblem, tolerance: str = "default",
-                 power_model: Any = PowerModel()) -> None:
+    def __init__(self, problem: AllocationProblem, tolerance: str = "default", power_model: Any = None) -> None:
         import clarabel
 
         self.problem = problem
         self.tolerance = tolerance
+        if power_model is None:  # the bundled power fit (the scenario format's default)
+            power_model = PowerModel()
         self._options = {"tolerance": tolerance, "power_model": power_model}
         self.power_model = power_model
         n, w = problem.n, problem.tracking_weight
@@ -71,9 +72,11 @@ class PowerOptimalAllocator:
         if _power_law(power_model):
             a = float(power_model.exponent)
             if not a >= 1.0:
-                raise AllocatorError(f"allocator {self.name!r}: power exponent {a:g} < 1 makes "
-                                     "c |f|^exponent concave, so the problem is not convex; "
-                                     "use exponent >= 1")
+                raise AllocatorError(
+                    f"allocator {self.name!r}: power exponent {a:g} < 1 makes "
+                    "c |f|^exponent concave, so the problem is not convex; "
+                    "use exponent >= 1"
+                )
             cf, cr = float(power_model.c_forward), float(power_model.c_reverse)
             # x = [f+, f-, p+, p-];  f = E x
             E = sp.hstack([I, -I, Z, Z], format="csc")
@@ -84,15 +87,19 @@ class PowerOptimalAllocator:
             cones.append(clarabel.NonnegativeConeT(4 * n))
             for c, side in ((cf, 0), (cr, 1)):
                 f_col, p_col = side * n, (2 + side) * n
-                if a == 1.0 or c == 0.0:          # p >= c f± (linear; c = 0 gives p >= 0)
-                    A = sp.csc_matrix((np.r_[np.full(n, c), np.full(n, -1.0)],
-                                       (np.r_[np.arange(n), np.arange(n)],
-                                        np.r_[f_col + np.arange(n), p_col + np.arange(n)])), shape=(n, 4 * n))
+                if a == 1.0 or c == 0.0:  # p >= c f± (linear; c = 0 gives p >= 0)
+                    A = sp.csc_matrix(
+                        (
+                            np.r_[np.full(n, c), np.full(n, -1.0)],
+                            (np.r_[np.arange(n), np.arange(n)], np.r_[f_col + np.arange(n), p_col + np.arange(n)]),
+                        ),
+                        shape=(n, 4 * n),
+                    )
                     rows.append(A)
                     b.append(np.zeros(n))
                     cones.append(clarabel.NonnegativeConeT(n))
                     continue
-                for i in range(n):                # s = (p/c, 1, f) in K_pow(1/a)
+                for i in range(n):  # s = (p/c, 1, f) in K_pow(1/a)
                     A = sp.csc_matrix(([-1.0 / c, -1.0], ([0, 2], [p_col + i, f_col + i])), shape=(3, 4 * n))
                     rows.append(A)
                     b.append(np.array([0.0, 1.0, 0.0]))
@@ -102,8 +109,10 @@ class PowerOptimalAllocator:
             F, P = np.asarray(power_model.thrust, float), np.asarray(power_model.power, float)
             slope = np.diff(P) / np.diff(F)
             if F.size < 2 or np.any(np.diff(F) <= 0) or np.any(np.diff(slope) < -1e-12):
-                raise AllocatorError(f"allocator {self.name!r}: the power envelope must have increasing "
-                                     "thrust vertices and non-decreasing slopes (convex)")
+                raise AllocatorError(
+                    f"allocator {self.name!r}: the power envelope must have increasing "
+                    "thrust vertices and non-decreasing slopes (convex)"
+                )
             icpt = P[:-1] - slope * F[:-1]
             m = slope.size
             # x = [f, p];  s_k f_i + b_k - p_i <= 0 for every segment k
@@ -113,19 +122,27 @@ class PowerOptimalAllocator:
             cones = [clarabel.NonnegativeConeT(2 * n + m * n)]
             cost = np.r_[np.zeros(n), np.ones(n)]
         else:
-            raise AllocatorError(f"allocator {self.name!r}: power_model must be a power law (exponent, "
-                                 "c_forward, c_reverse) or a convex envelope (thrust, power vertices); "
-                                 f"got {type(power_model).__name__}")
+            raise AllocatorError(
+                f"allocator {self.name!r}: power_model must be a power law (exponent, "
+                "c_forward, c_reverse) or a convex envelope (thrust, power vertices); "
+                f"got {type(power_model).__name__}"
+            )
         scale = 1.0 / (2.0 * w)
         self._E = E
-        self._ET_KT = np.asarray((E.T @ self._K.T))                       # (vars, 6)
+        self._ET_KT = np.asarray(E.T @ self._K.T)  # (vars, 6)
         self._cost = scale * cost
         P = (E.T @ sp.csc_matrix(self._K.T @ self._K) @ E).tocsc()
         settings, self._status = clarabel_setup(
-            solver_settings("clarabel", "high" if tolerance == "default" else tolerance))
-        self._solver = clarabel.DefaultSolver(sp.triu(P, format="csc"), self._cost.copy(),
-                                              sp.vstack(rows, format="csc"), np.concatenate(b), cones,
-                                              settings)
+            solver_settings("clarabel", "high" if tolerance == "default" else tolerance)
+        )
+        self._solver = clarabel.DefaultSolver(
+            sp.triu(P, format="csc"),
+            self._cost.copy(),
+            sp.vstack(rows, format="csc"),
+            np.concatenate(b),
+            cones,
+            settings,
+        )
 
     def reset(self) -> None:
         pass
@@ -154,7 +171,14 @@ class PowerOptimalAllocator:
         return self.power_cost(f) + self._w * float(r @ r)
 
 
-register(AllocatorSpec(name="power-optimal", family="power", factory=PowerOptimalAllocator,
-                       backend="clarabel", options=("power_model",),
-                       description="minimum electrical power + w ||K f - tau||^2 in the box "
-                                   "(power cones / piecewise-linear epigraph, Clarabel)"))
+register(
+    AllocatorSpec(
+        name="power-optimal",
+        family="power",
+        factory=PowerOptimalAllocator,
+        backend="clarabel",
+        options=("power_model",),
+        description="minimum electrical power + w ||K f - tau||^2 in the box "
+        "(power cones / piecewise-linear epigraph, Clarabel)",
+    )
+)

@@ -52,8 +52,12 @@ from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
 from .layouts import redistributed_layout
 from .registry import register
 
-__all__ = ["PseudoinverseAllocator", "RedistributedPseudoinverseAllocator",
-           "ScaledPseudoinverseAllocator", "weighted_pseudoinverse"]
+__all__ = [
+    "PseudoinverseAllocator",
+    "RedistributedPseudoinverseAllocator",
+    "ScaledPseudoinverseAllocator",
+    "weighted_pseudoinverse",
+]
 
 _RCOND = 1e-12
 _empty = np.empty
@@ -65,7 +69,7 @@ def weighted_pseudoinverse(K: np.ndarray, H: np.ndarray) -> np.ndarray:
     if K.shape[1] == 0:
         return np.zeros((0, K.shape[0]))
     L = np.linalg.cholesky(np.asarray(H, dtype=float))
-    Linv_T = np.linalg.inv(L).T                       # f = L^-T y,  f^T H f = ||y||^2
+    Linv_T = np.linalg.inv(L).T  # f = L^-T y,  f^T H f = ||y||^2
     return Linv_T @ np.linalg.pinv(K @ Linv_T, rcond=_RCOND)
 
 
@@ -81,7 +85,7 @@ class _ClosedFormAllocator:
         self._kernel = None if k is None else getattr(k, single)
         self._batch_kernel = None if k is None else getattr(k, batch)
         if k is not None:
-            self._kernel(self._kernel_data, np.zeros(6), np.empty(self._n))      # warm-up, untimed
+            self._kernel(self._kernel_data, np.zeros(6), np.empty(self._n))  # warm-up, untimed
 
     def reset(self) -> None:
         pass
@@ -97,8 +101,7 @@ class _ClosedFormAllocator:
             kernel(self._kernel_data, retry_float(tau), out)
         return new_allocation(out, None, "solved")
 
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The allocation of every row of taus (N, 6); iterations -1 (None), status "solved"."""
         taus = as_taus(taus)
         if self._kernel is None:
@@ -145,7 +148,7 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         lo = np.array(problem.f_min)
         hi = np.array(problem.f_max)
         has_zero = (lo <= 0.0) & (hi >= 0.0)
-        big = 1e200                                        # 1 / (+0): any negative f0_i saturates
+        big = 1e200  # 1 / (+0): any negative f0_i saturates
         inv_hi = np.where(has_zero, np.divide(1.0, hi, out=np.full(n, big), where=hi > 0), 0.0)
         inv_lo = np.where(has_zero, np.divide(1.0, lo, out=np.full(n, -big), where=lo < 0), 0.0)
         # one matvec gives [f0; f0 / f_max; f0 / f_min]; max of the last 2n = max utilisation
@@ -195,8 +198,8 @@ class RedistributedPseudoinverseAllocator:
         self._bad = np.zeros(2 * n, dtype=bool)
         self._clean = bytes(2 * n)
         self._options = {"tolerance": tolerance}
-        self._table: np.ndarray | None = None    # all maps by ternary code (n <= 8)
-        if 3 ** n <= 6561:                       # n <= 8: every saturated set, ~10 MB
+        self._table: np.ndarray | None = None  # all maps by ternary code (n <= 8)
+        if 3**n <= 6561:  # n <= 8: every saturated set, ~10 MB
             self._precompute_all()
         self._R0 = self._map(np.zeros(2 * n, dtype=bool))
         k = compiled_kernels() if self._table is not None else None
@@ -204,7 +207,7 @@ class RedistributedPseudoinverseAllocator:
         self._kernels = k
         L = redistributed_layout(n)
         self._ws = np.zeros(L.size)
-        self._ws[L.lo:L.lo + n], self._ws[L.hi:L.hi + n] = self._lo, self._hi
+        self._ws[L.lo : L.lo + n], self._ws[L.hi : L.hi + n] = self._lo, self._hi
         if k is not None:
             self._kernel(self._table, self._ws, np.zeros(6), np.empty(n))  # warm-up, untimed
 
@@ -245,14 +248,14 @@ class RedistributedPseudoinverseAllocator:
         if kf:
             Li = np.linalg.inv(np.linalg.cholesky(H[F[:, :, None], F[:, None, :]]))  # (m,kf,kf)
             LiT = np.swapaxes(Li, 1, 2)
-            K_F = np.swapaxes(K.T[F], 1, 2)                            # (m, 6, kf)
-            K_W = np.swapaxes(K.T[W], 1, 2)                            # (m, 6, k)
-            A = K_F @ LiT                                              # (m, 6, kf)
-            A_pinv = np.linalg.pinv(A, rcond=_RCOND)                   # (m, kf, 6)
-            N = np.eye(kf) - A_pinv @ A                                # null-space projector
-            Y_W = -A_pinv @ K_W - N @ (Li @ H[F[:, :, None], W[:, None, :]])   # (m, kf, k)
-            X_tau = LiT @ A_pinv                                       # (m, kf, 6)
-            X_W = LiT @ Y_W                                            # (m, kf, k)
+            K_F = np.swapaxes(K.T[F], 1, 2)  # (m, 6, kf)
+            K_W = np.swapaxes(K.T[W], 1, 2)  # (m, 6, k)
+            A = K_F @ LiT  # (m, 6, kf)
+            A_pinv = np.linalg.pinv(A, rcond=_RCOND)  # (m, kf, 6)
+            N = np.eye(kf) - A_pinv @ A  # null-space projector
+            Y_W = -A_pinv @ K_W - N @ (Li @ H[F[:, :, None], W[:, None, :]])  # (m, kf, k)
+            X_tau = LiT @ A_pinv  # (m, kf, 6)
+            X_W = LiT @ Y_W  # (m, kf, k)
             R[im, ip, F[:, None, :], :6] = X_tau[:, None]
             R[im, ip, F[:, None, :], 6] = np.einsum("mfk,mpk->mpf", X_W, b_W)
         R[im, ip, W[:, None, :], 6] = b_W
@@ -276,8 +279,7 @@ class RedistributedPseudoinverseAllocator:
             it = kernel(self._table, self._ws, retry_float(tau), out)
         return new_allocation(out, it, "solved")
 
-    def solve_batch(self, taus: np.ndarray, threads: int = 1
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The redistributed pseudoinverse of every row of taus (N, 6): thrust, solves, status."""
         taus = as_taus(taus)
         if self._kernel is None:
@@ -285,8 +287,7 @@ class RedistributedPseudoinverseAllocator:
         F = np.empty((taus.shape[0], self._n))
         its = np.empty(taus.shape[0], dtype=np.int64)
         batch, table, ws = self._kernels.pinv_redistributed_batch, self._table, self._ws
-        split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]),
-                    taus.shape[0], threads)
+        split_rows(lambda i, j: batch(table, ws.copy(), taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
         return F, its, np.full(taus.shape[0], "solved")
 
     def _solve_numpy(self, tau: np.ndarray) -> Allocation:
@@ -309,13 +310,28 @@ class RedistributedPseudoinverseAllocator:
 
 
 _COMMON = "weighted pseudoinverse H^-1 K^T (K H^-1 K^T)^-1 tau"
-register(AllocatorSpec(name="pinv", family="pseudoinverse", factory=PseudoinverseAllocator,
-                       description=f"{_COMMON}, clipped to the box (the paper's LS baseline)"))
-register(AllocatorSpec(name="pinv-scaled", family="pseudoinverse",
-                       factory=ScaledPseudoinverseAllocator,
-                       description=f"{_COMMON}, scaled down uniformly until it fits the box "
-                                   "(direction preserving)"))
-register(AllocatorSpec(name="pinv-redistributed", family="pseudoinverse",
-                       factory=RedistributedPseudoinverseAllocator,
-                       description="redistributed pseudoinverse / cascaded generalised inverse: "
-                                   "saturated thrusters fixed at their bounds, rest re-solved"))
+register(
+    AllocatorSpec(
+        name="pinv",
+        family="pseudoinverse",
+        factory=PseudoinverseAllocator,
+        description=f"{_COMMON}, clipped to the box (the paper's LS baseline)",
+    )
+)
+register(
+    AllocatorSpec(
+        name="pinv-scaled",
+        family="pseudoinverse",
+        factory=ScaledPseudoinverseAllocator,
+        description=f"{_COMMON}, scaled down uniformly until it fits the box (direction preserving)",
+    )
+)
+register(
+    AllocatorSpec(
+        name="pinv-redistributed",
+        family="pseudoinverse",
+        factory=RedistributedPseudoinverseAllocator,
+        description="redistributed pseudoinverse / cascaded generalised inverse: "
+        "saturated thrusters fixed at their bounds, rest re-solved",
+    )
+)

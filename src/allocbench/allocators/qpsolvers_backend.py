@@ -37,36 +37,35 @@ class QpsolversAllocator:
     name: ClassVar[str]
     solver: ClassVar[str]
 
-    def __init__(self, problem: AllocationProblem, tolerance: str = "default",
-                 **options: Any) -> None:
+    def __init__(self, problem: AllocationProblem, tolerance: str = "default", **options: Any) -> None:
         if options:
-            raise AllocatorError(f"allocator {self.name!r} takes no options; got "
-                                 f"{', '.join(sorted(options))}")
+            raise AllocatorError(f"allocator {self.name!r} takes no options; got {', '.join(sorted(options))}")
         import qpsolvers
 
         self._qpsolvers = qpsolvers
         self.problem = problem
         self.tolerance = tolerance
-        self.settings = {**solver_settings(self.solver, tolerance),
-                         **_CALL_KWARGS.get(self.solver, {})}
-        P = np.array(problem.P) * problem.solver_scale   # see AllocationProblem.solver_scale
+        self.settings = {**solver_settings(self.solver, tolerance), **_CALL_KWARGS.get(self.solver, {})}
+        P = np.array(problem.P) * problem.solver_scale  # see AllocationProblem.solver_scale
         if self.solver not in qpsolvers.dense_solvers:
             P = sp.csc_matrix(P)
-        self._qp = qpsolvers.Problem(P, np.zeros(problem.n), lb=np.array(problem.f_min),
-                                     ub=np.array(problem.f_max))
+        self._qp = qpsolvers.Problem(P, np.zeros(problem.n), lb=np.array(problem.f_min), ub=np.array(problem.f_max))
         self._q_of_tau = -np.array(problem.K.T)  # scaled q (AllocationProblem.solver_scale)
         self._finish = BoxFinish(problem, tolerance)
         if self.solver == "highs":
             from .native import quiet_highs_banner
+
             quiet_highs_banner()
 
     def solve(self, tau: np.ndarray) -> Allocation:
         self._qp.q = self._q_of_tau @ tau
         solution = self._qpsolvers.solve_problem(self._qp, self.solver, **self.settings)
         info = solution.extras.get("info") if solution.extras else None
-        return self._finish(solution.x if solution.found else None,
-                            "solved" if solution.found else "failed",
-                            getattr(info, "iter", None))
+        return self._finish(
+            solution.x if solution.found else None,
+            "solved" if solution.found else "failed",
+            getattr(info, "iter", None),
+        )
 
     def reset(self) -> None:
         self._finish.reset()
@@ -77,6 +76,7 @@ def _probe(solver: str):
         qpsolvers = importlib.import_module("qpsolvers")
         if solver not in qpsolvers.available_solvers:
             raise ImportError(f"qpsolvers cannot use {solver}")
+
     return probe
 
 
@@ -86,15 +86,28 @@ def _register_all() -> None:
     except ImportError:  # no qpsolvers: no qpsolvers:* allocators
         return
     for solver in qpsolvers.available_solvers:
-        cls = type(f"Qpsolvers_{solver}", (QpsolversAllocator,),
-                   {"name": f"qpsolvers:{solver}", "solver": solver, "__module__": __name__,
-                    "__doc__": f"qpsolvers.solve_problem(..., solver={solver!r}) per step."})
-        globals()[cls.__name__] = cls   # importable by name, so instances pickle
-        register(AllocatorSpec(
-            name=cls.name, family="qpsolvers", factory=cls,
-            backend=DISTRIBUTIONS.get(solver, solver),
-            description=f"one qpsolvers.solve_problem call per step with solver {solver!r}",
-            options=(), extra={"probe": _probe(solver)}))
+        cls = type(
+            f"Qpsolvers_{solver}",
+            (QpsolversAllocator,),
+            {
+                "name": f"qpsolvers:{solver}",
+                "solver": solver,
+                "__module__": __name__,
+                "__doc__": f"qpsolvers.solve_problem(..., solver={solver!r}) per step.",
+            },
+        )
+        globals()[cls.__name__] = cls  # importable by name, so instances pickle
+        register(
+            AllocatorSpec(
+                name=cls.name,
+                family="qpsolvers",
+                factory=cls,
+                backend=DISTRIBUTIONS.get(solver, solver),
+                description=f"one qpsolvers.solve_problem call per step with solver {solver!r}",
+                options=(),
+                extra={"probe": _probe(solver)},
+            )
+        )
 
 
 _register_all()

@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import importlib.metadata as metadata
 import inspect
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 from .base import TOLERANCE_PRESETS, AllocationProblem, Allocator, AllocatorError, AllocatorSpec
@@ -54,7 +54,7 @@ def specs() -> dict[str, AllocatorSpec]:
     return {s.name: s for s in ordered}
 
 
-@lru_cache(maxsize=None)
+@cache
 def backend_version(distribution: str | None) -> str | None:
     if distribution is None:
         return None
@@ -157,18 +157,19 @@ def plugin_problems(name: str, options: dict) -> list[str]:
         factory, spec = resolve(name)
     except AllocatorError as exc:
         return [str(exc)]
-    except Exception as exc:                                  # the module raised while importing
+    except Exception as exc:  # the module raised while importing
         return [f"cannot load allocator {name!r}: {type(exc).__name__}: {exc}"]
     try:
         accepted = _accepted_options(factory, spec)
-    except (TypeError, ValueError) as exc:                    # not callable, or no readable signature
+    except (TypeError, ValueError) as exc:  # not callable, or no readable signature
         return [f"allocator {name!r}: {factory!r} cannot be called as a constructor: {exc}"]
     why = _option_problem(name, accepted, options)
     return [why] if why else []
 
 
-def make_allocator(name: str | Any, problem: AllocationProblem, tolerance: str | float = "default",
-                   **options: Any) -> Allocator:
+def make_allocator(
+    name: str | Any, problem: AllocationProblem, tolerance: str | float = "default", **options: Any
+) -> Allocator:
     """Build allocator `name` (a registry name, `module.path:Class`, or an allocator class itself)
     for `problem` with a tolerance preset and its own options.
 
@@ -176,8 +177,7 @@ def make_allocator(name: str | Any, problem: AllocationProblem, tolerance: str |
     tolerance (e.g. the paper's ADMM step tolerance) also accept a number.
     """
     if isinstance(tolerance, str) and tolerance not in TOLERANCE_PRESETS:
-        raise AllocatorError(
-            f"unknown tolerance preset {tolerance!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
+        raise AllocatorError(f"unknown tolerance preset {tolerance!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
     factory, spec = resolve(name)
     accepted = _accepted_options(factory, spec)
     why = _option_problem(allocator_name(name), accepted, options)

@@ -48,14 +48,18 @@ def solver_settings(solver: str, tolerance: str) -> dict[str, Any]:
     arguments and as attributes/options of the native solver object.
     """
     if tolerance not in TOLERANCE_PRESETS:
-        raise AllocatorError(f"unknown tolerance preset {tolerance!r}; "
-                             f"expected one of {', '.join(TOLERANCE_PRESETS)}")
+        raise AllocatorError(f"unknown tolerance preset {tolerance!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
     tol = TOLERANCE_PRESETS[tolerance]
     if tol is None:
         return {}
     if solver in ("piqp", "proxqp"):
-        return {"eps_abs": tol, "eps_rel": 0.0, "check_duality_gap": True,
-                "eps_duality_gap_abs": tol, "eps_duality_gap_rel": 0.0}
+        return {
+            "eps_abs": tol,
+            "eps_rel": 0.0,
+            "check_duality_gap": True,
+            "eps_duality_gap_abs": tol,
+            "eps_duality_gap_rel": 0.0,
+        }
     if solver == "osqp":
         return {"eps_abs": tol, "eps_rel": 0.0, "max_iter": _OSQP_MAX_ITER[tolerance]}
     if solver == "qpalm":
@@ -97,7 +101,7 @@ class BoxFinish:
         self.f_max = np.array(problem.f_max)
         rel = TOLERANCE_PRESETS[tolerance] or 1e-6
         self.violation_tol = rel * float(np.max(self.f_max - self.f_min))
-        self._violation_tol2 = self.violation_tol ** 2
+        self._violation_tol2 = self.violation_tol**2
         self.reset()
 
     def reset(self) -> None:
@@ -110,7 +114,7 @@ class BoxFinish:
         if x is None or status == "failed":
             return self.failed(iterations)
         x = np.asarray(x, dtype=float)
-        f = _minimum(_maximum(x, self.f_min), self.f_max)   # the clip, always a new array
+        f = _minimum(_maximum(x, self.f_min), self.f_max)  # the clip, always a new array
         d = f - x
         # One dot product; NaN makes the comparison False and lands in the slow branch.
         if not d @ d <= self._violation_tol2:

@@ -32,14 +32,14 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
 
-from ..sim.metrics import METRICS, UNITS, direction, is_timing
 from ..results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
+from ..sim.metrics import METRICS, UNITS, direction, is_timing
 
 SOLVE_TIME_SHIFT_US = 10.0
 FORMATS = ("markdown", "csv", "json")
@@ -48,13 +48,19 @@ ALL_METRICS = "all"
 
 # The terminal's default columns (tracking, allocation accuracy, energy, speed, optimality): they
 # fit 100 columns next to the longest allocator names; `-m all` shows every metric.
-DEFAULT_METRICS = ("position_rmse_m", "wrench_error_force_rms_N", "energy_electrical_J", "solve_time_p50_us",
-                   "solve_time_p99_us", "cost_gap_rel_max")
-
+DEFAULT_METRICS = (
+    "position_rmse_m",
+    "wrench_error_force_rms_N",
+    "energy_electrical_J",
+    "solve_time_p50_us",
+    "solve_time_p99_us",
+    "cost_gap_rel_max",
+)
 
 
 # --------------------------------------------------------------------------------------------
 # loading
+
 
 def _expand(folder: Path) -> list[Path]:
     """A results folder, or a parent whose direct sub-folders are results folders."""
@@ -81,19 +87,34 @@ def load_runs(folders: Iterable[Path | str]) -> pd.DataFrame:
     frames = []
     for given in folders:
         for folder in _expand(Path(given)):
-            manifest = read_manifest(folder)                # validates it is a results folder
+            manifest = read_manifest(folder)  # validates it is a results folder
             entries = manifest.get("allocators") if isinstance(manifest.get("allocators"), dict) else {}
             df = read_metrics(folder)[METRICS_COLUMNS].copy()
-            outcome = {a: str(e.get("outcome", COMPLETED)) if isinstance(e, dict) else COMPLETED
-                       for a, e in entries.items()}
+            outcome = {
+                a: str(e.get("outcome", COMPLETED)) if isinstance(e, dict) else COMPLETED for a, e in entries.items()
+            }
             df.insert(0, "run", str(folder))
             df.insert(3, "outcome", [outcome.get(a, COMPLETED) for a in df["allocator"]])
             scenario = str(manifest.get("scenario_name", df["scenario"].iloc[0] if len(df) else folder.name))
             silent = [a for a in outcome if a not in set(df["allocator"])]
             if silent:
-                df = pd.concat([df, pd.DataFrame({"run": str(folder), "scenario": scenario, "allocator": silent,
-                                                  "outcome": [outcome[a] for a in silent], "metric": "",
-                                                  "value": math.nan, "unit": ""})], ignore_index=True)
+                df = pd.concat(
+                    [
+                        df,
+                        pd.DataFrame(
+                            {
+                                "run": str(folder),
+                                "scenario": scenario,
+                                "allocator": silent,
+                                "outcome": [outcome[a] for a in silent],
+                                "metric": "",
+                                "value": math.nan,
+                                "unit": "",
+                            }
+                        ),
+                    ],
+                    ignore_index=True,
+                )
             frames.append(df)
     if not frames:
         raise ResultsError("no results folders given")
@@ -106,6 +127,7 @@ def load_runs(folders: Iterable[Path | str]) -> pd.DataFrame:
 
 # --------------------------------------------------------------------------------------------
 # aggregation
+
 
 def shifted_geometric_mean(values: Sequence[float], shift: float = SOLVE_TIME_SHIFT_US) -> float:
     """exp(mean(log(v + shift))) - shift over the finite values; NaN if there are none.
@@ -151,14 +173,17 @@ def _chosen(df: pd.DataFrame, metrics: Sequence[str] | None, baseline: str | Non
         chosen = list(dict.fromkeys(metrics))
         unknown = [m for m in chosen if m not in present]
         if unknown:
-            raise ResultsError(f"unknown metric{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
-                               f"valid: {ALL_METRICS}, {', '.join(present)}")
+            raise ResultsError(
+                f"unknown metric{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
+                f"valid: {ALL_METRICS}, {', '.join(present)}"
+            )
         if not chosen:
             raise ResultsError(f"no metrics selected; valid: {ALL_METRICS}, {', '.join(present)}")
     allocators = list(dict.fromkeys(df["allocator"]))
     if baseline is not None and baseline not in allocators:
-        raise ResultsError(f"unknown baseline allocator {baseline!r}; allocators in these results: "
-                           f"{', '.join(allocators)}")
+        raise ResultsError(
+            f"unknown baseline allocator {baseline!r}; allocators in these results: {', '.join(allocators)}"
+        )
     return chosen
 
 
@@ -205,20 +230,27 @@ def _with_ratios(table: pd.DataFrame, chosen: list[str], baseline: str | None, n
     return table[cols]
 
 
-def _finish(table: pd.DataFrame, df: pd.DataFrame, chosen: list[str], baseline: str | None,
-            notes: list[str]) -> pd.DataFrame:
+def _finish(
+    table: pd.DataFrame, df: pd.DataFrame, chosen: list[str], baseline: str | None, notes: list[str]
+) -> pd.DataFrame:
     units = {}
     for m in chosen:
         u = df.loc[df["metric"] == m, "unit"]
         units[m] = str(u.iloc[0]) if len(u) and str(u.iloc[0]) else UNITS.get(m, "")
     table = _with_ratios(table, chosen, baseline, notes)
-    table.attrs.update({"units": units, "scenarios": list(dict.fromkeys(df["scenario"])), "baseline": baseline,
-                        "runs": list(dict.fromkeys(df["run"])), "notes": notes})
+    table.attrs.update(
+        {
+            "units": units,
+            "scenarios": list(dict.fromkeys(df["scenario"])),
+            "baseline": baseline,
+            "runs": list(dict.fromkeys(df["run"])),
+            "notes": notes,
+        }
+    )
     return table
 
 
-def compare_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
-                  baseline: str | None = None) -> pd.DataFrame:
+def compare_table(df: pd.DataFrame, metrics: Sequence[str] | None = None, baseline: str | None = None) -> pd.DataFrame:
     """One row per (scenario, allocator): `scenario`, `allocator`, `outcome`, `runs`, one column per metric.
 
     `metrics` selects and orders the columns (default or ["all"]: every metric present, in the
@@ -237,8 +269,9 @@ def shared_scenarios(df: pd.DataFrame) -> tuple[list[str], list[str]]:
     return shared, [s for s in scenarios if s not in shared]
 
 
-def aggregate_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
-                    baseline: str | None = None) -> pd.DataFrame:
+def aggregate_table(
+    df: pd.DataFrame, metrics: Sequence[str] | None = None, baseline: str | None = None
+) -> pd.DataFrame:
     """One row per allocator over the shared scenarios only (`allocator`, `outcome`, `runs`, metrics).
 
     `table.attrs["note"]` says in one line which scenarios entered and which were left out; with no
@@ -248,8 +281,7 @@ def aggregate_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
     shared, left_out = shared_scenarios(df)
     n = len(shared)
     if shared:
-        note = (f"aggregated over the {n} scenario{'s' if n != 1 else ''} every allocator flew: "
-                f"{', '.join(shared)}")
+        note = f"aggregated over the {n} scenario{'s' if n != 1 else ''} every allocator flew: {', '.join(shared)}"
     else:
         note = "nothing aggregated: no scenario was flown by every allocator"
     if left_out:
@@ -261,8 +293,14 @@ def aggregate_table(df: pd.DataFrame, metrics: Sequence[str] | None = None,
     return table
 
 
-def comparison(df: pd.DataFrame, metrics: Sequence[str] | None = None, baseline: str | None = None, *,
-               aggregate_only: bool = False, terminal: bool = False) -> tuple[list[pd.DataFrame], pd.DataFrame]:
+def comparison(
+    df: pd.DataFrame,
+    metrics: Sequence[str] | None = None,
+    baseline: str | None = None,
+    *,
+    aggregate_only: bool = False,
+    terminal: bool = False,
+) -> tuple[list[pd.DataFrame], pd.DataFrame]:
     """The tables `allocbench compare` shows, and the aggregate table (shown or not).
 
     The per-scenario table (unless `aggregate_only`), then the aggregate when it is asked for alone or
@@ -284,17 +322,19 @@ def flight_table(result) -> pd.DataFrame:
     rows = []
     for o in result.outcomes:
         metrics = o.run.metrics if o.run is not None else {}
-        rows += [(o.allocator, o.status, m, metrics[m]) for m in DEFAULT_METRICS if m in metrics] or \
-            [(o.allocator, o.status, "", float("nan"))]
+        rows += [(o.allocator, o.status, m, metrics[m]) for m in DEFAULT_METRICS if m in metrics] or [
+            (o.allocator, o.status, "", float("nan"))
+        ]
     df = pd.DataFrame(rows, columns=["allocator", "outcome", "metric", "value"])
     df.insert(0, "scenario", result.scenario.name)
     df.insert(0, "run", str(result.folder))
     df["unit"] = ""
-    return compare_table(df)                 # every metric of df: the default ones the run has
+    return compare_table(df)  # every metric of df: the default ones the run has
 
 
 # --------------------------------------------------------------------------------------------
 # rendering
+
 
 def pretty_unit(unit: str) -> str:
     """A unit of metrics.UNITS for display ("us" -> "µs", "N^2 s" -> "N² s", "1" -> "")."""
@@ -356,16 +396,18 @@ def better_clause(metrics: Sequence[str]) -> str:
     ways = {m: direction(m) for m in metrics}
     if all(w == "lower" for w in ways.values()):
         return "lower is better"
-    return "; ".join(f"{w} is better for {', '.join(m for m in ways if ways[m] == w)}" for w in ("lower", "higher")
-                     if w in ways.values())
+    return "; ".join(
+        f"{w} is better for {', '.join(m for m in ways if ways[m] == w)}"
+        for w in ("lower", "higher")
+        if w in ways.values()
+    )
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: Sequence[str] | None = None) -> str:
     """A GitHub markdown table (no tabulate dependency); `align` items are 'l' or 'r'."""
     align = align or ["l"] + ["r"] * (len(header) - 1)
     esc = [[str(c).replace("|", "\\|").replace("\n", " ") for c in r] for r in [header, *rows]]
-    out = ["| " + " | ".join(esc[0]) + " |",
-           "| " + " | ".join("---:" if a == "r" else ":---" for a in align) + " |"]
+    out = ["| " + " | ".join(esc[0]) + " |", "| " + " | ".join("---:" if a == "r" else ":---" for a in align) + " |"]
     out += ["| " + " | ".join(r) + " |" for r in esc[1:]]
     return "\n".join(out) + "\n"
 
@@ -374,8 +416,10 @@ def aggregation_note(table: pd.DataFrame) -> str:
     multi = (table["runs"] > 1).any() if "runs" in table else False
     text = ""
     if multi:
-        text += (f"Where a row has several values, solve times are aggregated with the shifted "
-                 f"geometric mean (shift {SOLVE_TIME_SHIFT_US:g} µs), other metrics with the arithmetic mean. ")
+        text += (
+            f"Where a row has several values, solve times are aggregated with the shifted "
+            f"geometric mean (shift {SOLVE_TIME_SHIFT_US:g} µs), other metrics with the arithmetic mean. "
+        )
     base = table.attrs.get("baseline")
     if base:
         text += f"Columns `<metric> / {base}` are ratios to allocator {base} in the same scenario. "
@@ -391,8 +435,10 @@ def _sections(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     """(title, rows) of the human tables: one per scenario, or the aggregate under its note."""
     if "scenario" not in table:
         return [(table.attrs.get("note", "aggregate"), table)]
-    return [(f"scenario {sc}", table[table["scenario"] == sc].reset_index(drop=True))
-            for sc in dict.fromkeys(table["scenario"])]
+    return [
+        (f"scenario {sc}", table[table["scenario"] == sc].reset_index(drop=True))
+        for sc in dict.fromkeys(table["scenario"])
+    ]
 
 
 def _shown(table: pd.DataFrame) -> list[str]:
@@ -485,16 +531,16 @@ def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None
     best = {c: best_rows(table, c) for c in cols}
     fixed = 1 + int("runs" in cols)
     out = []
-    if "scenario" not in table and title is None:      # the note on a line of its own (a title wraps at the table)
+    if "scenario" not in table and title is None:  # the note on a line of its own (a title wraps at the table)
         out.append(Text(table.attrs.get("note", "")))
         title = "aggregate"
     offset = 0
     for heading, rows in _sections(table):
         cells = [[_cell(rows, i, c) for c in cols] for i in range(len(rows))]
-        headers = ["allocator" if c == "allocator" else "runs" if c == "runs" else short_header(c, units)
-                   for c in cols]
-        widths = [max([len(line) for line in h.split("\n")] + [len(r[j]) for r in cells])
-                  for j, h in enumerate(headers)]
+        headers = ["allocator" if c == "allocator" else "runs" if c == "runs" else short_header(c, units) for c in cols]
+        widths = [
+            max([len(line) for line in h.split("\n")] + [len(r[j]) for r in cells]) for j, h in enumerate(headers)
+        ]
         parts = _chunks(widths, fixed, width)
         for k, part in enumerate(parts):
             name = title or heading
@@ -511,6 +557,26 @@ def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None
     return out
 
 
-__all__ = ["SOLVE_TIME_SHIFT_US", "DEFAULT_METRICS", "FORMATS", "COMPLETED", "load_runs",
-           "shifted_geometric_mean", "aggregate", "compare_table", "aggregate_table", "shared_scenarios", "comparison", "flight_table", "render",
-           "rich_tables", "markdown_table", "best_rows", "fmt_number", "pretty_unit", "display_name", "label", "better_clause"]
+__all__ = [
+    "SOLVE_TIME_SHIFT_US",
+    "DEFAULT_METRICS",
+    "FORMATS",
+    "COMPLETED",
+    "load_runs",
+    "shifted_geometric_mean",
+    "aggregate",
+    "compare_table",
+    "aggregate_table",
+    "shared_scenarios",
+    "comparison",
+    "flight_table",
+    "render",
+    "rich_tables",
+    "markdown_table",
+    "best_rows",
+    "fmt_number",
+    "pretty_unit",
+    "display_name",
+    "label",
+    "better_clause",
+]

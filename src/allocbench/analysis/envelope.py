@@ -23,8 +23,8 @@ Polygons are (m, 2) float arrays of vertices in counter-clockwise order, without
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -33,10 +33,16 @@ from ..model.thrusters import DOF_NAMES, configuration_matrix, thrust_limits
 
 DEFAULT_PLANES: tuple[tuple[str, str], ...] = (("X", "Y"), ("X", "N"), ("Z", "M"), ("Z", "K"))
 DOF_UNITS = {"X": "N", "Y": "N", "Z": "N", "K": "N m", "M": "N m", "N": "N m"}
-DOF_LABELS = {"X": "surge force X", "Y": "sway force Y", "Z": "heave force Z",
-              "K": "roll moment K", "M": "pitch moment M", "N": "yaw moment N"}
+DOF_LABELS = {
+    "X": "surge force X",
+    "Y": "sway force Y",
+    "Z": "heave force Z",
+    "K": "roll moment K",
+    "M": "pitch moment M",
+    "N": "yaw moment N",
+}
 
-_REL_TOL = 1e-9        # relative tolerance for zero / parallel generators and collinear vertices
+_REL_TOL = 1e-9  # relative tolerance for zero / parallel generators and collinear vertices
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,7 +145,7 @@ def contains(polygon: np.ndarray, point, tol: float = 1e-9) -> bool | np.ndarray
     elif len(poly) <= 2 or area(poly) <= eps * eps:
         # point or segment: distance to the segment through the extreme vertices
         a, b = poly[0], poly[-1] if len(poly) > 1 else poly[0]
-        if len(poly) > 2:                        # collinear: take the two farthest-apart vertices
+        if len(poly) > 2:  # collinear: take the two farthest-apart vertices
             d = np.linalg.norm(poly[:, None] - poly[None], axis=-1)
             i, j = np.unravel_index(np.argmax(d), d.shape)
             a, b = poly[i], poly[j]
@@ -147,7 +153,7 @@ def contains(polygon: np.ndarray, point, tol: float = 1e-9) -> bool | np.ndarray
         t = np.clip(((pts - a) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0) if ab @ ab > 0 else np.zeros(len(pts))
         out = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) <= eps
     else:
-        edges = np.roll(poly, -1, axis=0) - poly                      # (m, 2)
+        edges = np.roll(poly, -1, axis=0) - poly  # (m, 2)
         lengths = np.linalg.norm(edges, axis=1)
         # signed distance to the left of every edge (>= 0 inside for CCW order)
         dist = _cross(edges[None], pts[:, None] - poly[None]) / lengths[None]
@@ -191,8 +197,9 @@ def projection_generators(K, f_min, f_max, dofs) -> tuple[np.ndarray, np.ndarray
     return PK @ ((f_min + f_max) / 2.0), (PK * ((f_max - f_min) / 2.0)).T
 
 
-def projection_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
-                       dofs: tuple[int, int] | tuple[str, str]) -> np.ndarray:
+def projection_polygon(
+    K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, dofs: tuple[int, int] | tuple[str, str]
+) -> np.ndarray:
     """Exact vertices (m, 2), counter-clockwise, of the projection P {K f : f_min <= f <= f_max}.
 
     2-D zonotope with centre c = P K (f_min + f_max)/2 and generators h_i = P k_i (f_max_i -
@@ -215,7 +222,7 @@ def projection_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
     h = np.where((np.abs(u[:, 1]) <= _REL_TOL)[:, None], np.column_stack([h[:, 0], np.zeros(len(h))]), h)
     flip = (h[:, 1] < 0) | ((h[:, 1] == 0) & (h[:, 0] < 0))
     h = np.where(flip[:, None], -h, h)
-    angle = np.arctan2(h[:, 1], h[:, 0])                       # in [0, pi)
+    angle = np.arctan2(h[:, 1], h[:, 0])  # in [0, pi)
     order = np.argsort(angle, kind="stable")
     h = h[order]
     # merge parallel generators (consecutive after sorting): same direction within 1e-9 rad
@@ -230,7 +237,7 @@ def projection_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
     start = c - H.sum(axis=0)
     steps = np.vstack([2 * H, -2 * H])
     vertices = start + np.vstack([np.zeros(2), np.cumsum(steps, axis=0)[:-1]])
-    if len(H) == 1:                                            # a segment: two end points
+    if len(H) == 1:  # a segment: two end points
         return np.vstack([start, start + 2 * H[0]])
     return vertices
 
@@ -246,13 +253,14 @@ def box_vertex_images(K, f_min, f_max, dofs, max_thrusters: int = 20) -> np.ndar
     if n > max_thrusters:
         raise ValueError(f"{n} thrusters: 2^{n} box vertices is too many for the brute-force hull")
     a, b = _plane_indices(dofs)
-    bits = ((np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)
+    bits = ((np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)
     F = np.where(bits, f_max[None, :], f_min[None, :])
     return F @ K[[a, b], :].T
 
 
-def hull_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
-                 dofs: tuple[int, int] | tuple[str, str]) -> np.ndarray:
+def hull_polygon(
+    K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, dofs: tuple[int, int] | tuple[str, str]
+) -> np.ndarray:
     """Vertices (m, 2), counter-clockwise, of the convex hull of the 2^n box-vertex images.
 
     Brute force (scipy.spatial.ConvexHull), the cross-check of `projection_polygon`. Collinear
@@ -274,9 +282,9 @@ def hull_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
         return pts[[int(np.argmin(t)), int(np.argmax(t))]].copy()
     try:
         hull = ConvexHull(pts)
-    except QhullError:                                          # pragma: no cover - guarded above
+    except QhullError:  # pragma: no cover - guarded above
         hull = ConvexHull(pts, qhull_options="QJ")
-    return _ccw_simplify(pts[hull.vertices])                   # 2-D hull vertices are CCW
+    return _ccw_simplify(pts[hull.vertices])  # 2-D hull vertices are CCW
 
 
 # --------------------------------------------------------------------------------------------
@@ -298,12 +306,13 @@ def _fixed_wrench(fixed, plane: tuple[int, int]) -> np.ndarray:
     in_plane = [DOF_NAMES[i] for i in plane if tau[i] != 0.0]
     if in_plane and isinstance(fixed, Mapping):
         raise ValueError(f"fixed values given for the plane's own DOFs: {', '.join(in_plane)}")
-    tau[list(plane)] = 0.0                                      # a 6-vector's plane entries are ignored
+    tau[list(plane)] = 0.0  # a 6-vector's plane entries are ignored
     return tau
 
 
-def slice_radii(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, dofs, directions: int = 180,
-                fixed=None) -> tuple[np.ndarray, np.ndarray]:
+def slice_radii(
+    K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, dofs, directions: int = 180, fixed=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Angles theta_k = 2 pi k / directions and the LP optimum s_k >= 0 along each.
 
     s_k = max s  s.t.  K f = s E d_k + tau_fixed,  f_min <= f <= f_max,  s >= 0,
@@ -322,25 +331,31 @@ def slice_radii(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, dofs, direc
     E = np.zeros((6, 2))
     E[plane[0], 0] = E[plane[1], 1] = 1.0
     cost = np.zeros(n + 1)
-    cost[-1] = -1.0                                             # maximise s
+    cost[-1] = -1.0  # maximise s
     bounds = [(lo, hi) for lo, hi in zip(f_min, f_max)] + [(0.0, None)]
     options = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
     s = np.zeros(len(theta))
     for k, t in enumerate(theta):
         d = E @ np.array([np.cos(t), np.sin(t)])
-        res = linprog(cost, A_eq=np.hstack([K, -d[:, None]]), b_eq=tau_fixed, bounds=bounds,
-                      method="highs", options=options)
+        res = linprog(
+            cost, A_eq=np.hstack([K, -d[:, None]]), b_eq=tau_fixed, bounds=bounds, method="highs", options=options
+        )
         if res.status == 0:
             s[k] = max(0.0, float(res.x[-1]))
-        elif res.status == 3:                                   # unbounded cannot happen with a box
+        elif res.status == 3:  # unbounded cannot happen with a box
             raise RuntimeError(f"slice LP unbounded along theta = {t:.6g}")
         # status 2 (infeasible): no s >= 0 reaches tau_fixed + s E d; keep s = 0
     return theta, s
 
 
-def slice_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
-                  dofs: tuple[int, int] | tuple[str, str], directions: int = 180,
-                  fixed: Mapping[str | int, float] | Sequence[float] | None = None) -> np.ndarray:
+def slice_polygon(
+    K: np.ndarray,
+    f_min: np.ndarray,
+    f_max: np.ndarray,
+    dofs: tuple[int, int] | tuple[str, str],
+    directions: int = 180,
+    fixed: Mapping[str | int, float] | Sequence[float] | None = None,
+) -> np.ndarray:
     """Boundary points (directions, 2) of the slice, in angle (counter-clockwise) order.
 
     For each of `directions` equally spaced unit directions d in the plane, the point s(d) d with
@@ -358,8 +373,9 @@ def slice_polygon(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
 # Degraded problem: effective K and bounds after faults
 
 
-def degraded_box(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, names: Sequence[str],
-                 faults: Iterable[Fault]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def degraded_box(
+    K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, names: Sequence[str], faults: Iterable[Fault]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Effective (K, f_min, f_max) whose box image is the attainable set after `faults`.
 
     Faults compose in the order given, as in thrusters.ThrusterBank (actual thrust = a f + b with
@@ -402,18 +418,22 @@ def _fault_text(f: Fault) -> str:
 
 def _plane_result(K, lo, hi, plane, slices: bool, directions: int) -> dict:
     proj = projection_polygon(K, lo, hi, plane)
-    out = {"projection": proj, "area": area(proj),
-           "extent": np.array([proj.min(axis=0), proj.max(axis=0)]).T,   # rows: DOF a, DOF b
-           "slice": None, "slice_area": None}
+    out = {
+        "projection": proj,
+        "area": area(proj),
+        "extent": np.array([proj.min(axis=0), proj.max(axis=0)]).T,  # rows: DOF a, DOF b
+        "slice": None,
+        "slice_area": None,
+    }
     if slices:
         sl = slice_polygon(K, lo, hi, plane, directions=directions)
         out["slice"], out["slice_area"] = sl, area(sl)
     return out
 
 
-def envelopes(scenario: Scenario,
-              planes: Sequence[tuple[str, str]] = DEFAULT_PLANES,
-              slices: bool = False, directions: int = 180) -> dict:
+def envelopes(
+    scenario: Scenario, planes: Sequence[tuple[str, str]] = DEFAULT_PLANES, slices: bool = False, directions: int = 180
+) -> dict:
     """Projections (and optionally slices) of the scenario's attainable set onto `planes`.
 
     Returns {"scenario", "thrusters", "f_min", "f_max", "faults" (texts), "planes": {name: {
@@ -427,15 +447,24 @@ def envelopes(scenario: Scenario,
     names = scenario.thrusters.names
     faults = tuple(scenario.faults)
     degraded = degraded_box(K, f_min, f_max, names, faults) if faults else None
-    result = {"scenario": scenario.name, "thrusters": names, "f_min": f_min, "f_max": f_max,
-              "faults": [_fault_text(f) for f in faults], "slices": bool(slices), "planes": {}}
+    result = {
+        "scenario": scenario.name,
+        "thrusters": names,
+        "f_min": f_min,
+        "f_max": f_max,
+        "faults": [_fault_text(f) for f in faults],
+        "slices": bool(slices),
+        "planes": {},
+    }
     for plane in planes:
         a, b = _plane_indices(plane)
         dofs = (DOF_NAMES[a], DOF_NAMES[b])
-        entry = {"dofs": dofs, "units": (DOF_UNITS[dofs[0]], DOF_UNITS[dofs[1]]),
-                 "nominal": _plane_result(K, f_min, f_max, dofs, slices, directions),
-                 "degraded": (_plane_result(*degraded, dofs, slices, directions)
-                              if degraded is not None else None)}
+        entry = {
+            "dofs": dofs,
+            "units": (DOF_UNITS[dofs[0]], DOF_UNITS[dofs[1]]),
+            "nominal": _plane_result(K, f_min, f_max, dofs, slices, directions),
+            "degraded": (_plane_result(*degraded, dofs, slices, directions) if degraded is not None else None),
+        }
         result["planes"][plane_name(dofs)] = entry
     return result
 
@@ -451,13 +480,18 @@ def summary_rows(result: dict) -> list[dict]:
     rows = []
     for name, e in result["planes"].items():
         nom, deg = e["nominal"], e["degraded"]
-        row = {"plane": name, "units": e["units"], "area_unit": area_unit(e["units"]),
-               "nominal_area": nom["area"], "nominal_extent": nom["extent"],
-               "slice_area": nom["slice_area"],
-               "degraded_area": deg["area"] if deg else None,
-               "degraded_extent": deg["extent"] if deg else None,
-               "degraded_slice_area": deg["slice_area"] if deg else None,
-               "area_ratio": (deg["area"] / nom["area"] if deg and nom["area"] > 0 else None)}
+        row = {
+            "plane": name,
+            "units": e["units"],
+            "area_unit": area_unit(e["units"]),
+            "nominal_area": nom["area"],
+            "nominal_extent": nom["extent"],
+            "slice_area": nom["slice_area"],
+            "degraded_area": deg["area"] if deg else None,
+            "degraded_extent": deg["extent"] if deg else None,
+            "degraded_slice_area": deg["slice_area"] if deg else None,
+            "area_ratio": (deg["area"] / nom["area"] if deg and nom["area"] > 0 else None),
+        }
         rows.append(row)
     return rows
 
@@ -490,8 +524,7 @@ def figure_format_problem(path: str | Path) -> str | None:
     if path.is_dir():
         return f"{path} is a folder; --out names the figure file (.png, .svg or .pdf)"
     if path.suffix.lower()[1:] not in FIGURE_FORMATS:
-        return (f"{path}: unknown figure format {path.suffix or '(no suffix)'!r}; "
-                "the suffix must be .png, .svg or .pdf")
+        return f"{path}: unknown figure format {path.suffix or '(no suffix)'!r}; the suffix must be .png, .svg or .pdf"
     return None
 
 
@@ -513,10 +546,10 @@ def plot_envelopes(result: dict, path: str | Path) -> Path:
     ncols = min(len(planes), 2)
     nrows = int(np.ceil(len(planes) / ncols))
     fig = Figure(figsize=(5.6 * ncols, 4.9 * nrows + 0.6), layout="constrained")
-    FigureCanvasAgg(fig)                      # Agg explicitly; pyplot's global state is untouched
+    FigureCanvasAgg(fig)  # Agg explicitly; pyplot's global state is untouched
     axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
     nominal_c, degraded_c = "#1f77b4", "#d62728"
-    nominal_slice_c, degraded_slice_c = "#0b2e6b", "#7a0d0d"      # darker: visible on the outlines
+    nominal_slice_c, degraded_slice_c = "#0b2e6b", "#7a0d0d"  # darker: visible on the outlines
     has_deg = any(e["degraded"] is not None for _, e in planes)
     handles = {}
     for ax, (name, e) in zip(axes, planes):
@@ -527,18 +560,32 @@ def plot_envelopes(result: dict, path: str | Path) -> Path:
         handles.setdefault("nominal", (h, "nominal projection"))
         if nom["slice"] is not None:
             s = _closed(nom["slice"])
-            handles.setdefault("nslice", (ax.plot(s[:, 0], s[:, 1], color=nominal_slice_c, lw=1.3,
-                                                  ls=(0, (5, 5)))[0],
-                                          "nominal slice (other DOFs = 0)"))
+            handles.setdefault(
+                "nslice",
+                (
+                    ax.plot(s[:, 0], s[:, 1], color=nominal_slice_c, lw=1.3, ls=(0, (5, 5)))[0],
+                    "nominal slice (other DOFs = 0)",
+                ),
+            )
         if deg is not None:
             q = _closed(deg["projection"])
             ax.fill(q[:, 0], q[:, 1], color=degraded_c, alpha=0.12, lw=0)
-            handles.setdefault("degraded", (ax.plot(q[:, 0], q[:, 1], color=degraded_c, lw=1.8)[0],
-                                            "degraded projection (" + ", ".join(result["faults"]) + ")"))
+            handles.setdefault(
+                "degraded",
+                (
+                    ax.plot(q[:, 0], q[:, 1], color=degraded_c, lw=1.8)[0],
+                    "degraded projection (" + ", ".join(result["faults"]) + ")",
+                ),
+            )
             if deg["slice"] is not None:
                 s = _closed(deg["slice"])
-                handles.setdefault("dslice", (ax.plot(s[:, 0], s[:, 1], color=degraded_slice_c, lw=1.3,
-                                                      ls=(5, (5, 5)))[0], "degraded slice (other DOFs = 0)"))
+                handles.setdefault(
+                    "dslice",
+                    (
+                        ax.plot(s[:, 0], s[:, 1], color=degraded_slice_c, lw=1.3, ls=(5, (5, 5)))[0],
+                        "degraded slice (other DOFs = 0)",
+                    ),
+                )
         ax.axhline(0, color="0.6", lw=0.6, zorder=0)
         ax.axvline(0, color="0.6", lw=0.6, zorder=0)
         ax.plot([0], [0], marker="+", color="0.3", ms=7, zorder=3)
@@ -551,25 +598,57 @@ def plot_envelopes(result: dict, path: str | Path) -> Path:
         text = f"area {_num(nom['area'])} {area_unit(e['units'])}"
         if deg is not None and nom["area"] > 0:
             text += f"\ndegraded {_num(deg['area'])} ({100 * deg['area'] / nom['area']:.0f} %)"
-        ax.text(0.02, 0.98, text, transform=ax.transAxes, va="top", ha="left", fontsize=8.5,
-                bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="0.8", alpha=0.9))
+        ax.text(
+            0.02,
+            0.98,
+            text,
+            transform=ax.transAxes,
+            va="top",
+            ha="left",
+            fontsize=8.5,
+            bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="0.8", alpha=0.9),
+        )
         ax.set_title(f"{a}–{b}", fontsize=11, fontweight="bold")
         ax.grid(True, lw=0.4, alpha=0.5)
         ax.margins(0.08)
-    for ax in axes[len(planes):]:
+    for ax in axes[len(planes) :]:
         ax.set_visible(False)
     title = f"Attainable wrench envelopes — {result['scenario']} ({_limits_text(result['f_min'], result['f_max'])})"
     if has_deg:
         title += "\nfaults: " + ", ".join(result["faults"])
     fig.suptitle(title, fontsize=12)
-    fig.legend([h for h, _ in handles.values()], [t for _, t in handles.values()], loc="outside lower center",
-               ncols=min(len(handles), 2), frameon=False, fontsize=9)
+    fig.legend(
+        [h for h, _ in handles.values()],
+        [t for _, t in handles.values()],
+        loc="outside lower center",
+        ncols=min(len(handles), 2),
+        frameon=False,
+        fontsize=9,
+    )
     path = Path(path)
     atomic_write(path, lambda p: fig.savefig(p, format=path.suffix.lower()[1:], dpi=130))
     return path
 
 
-__all__ = ["DEFAULT_PLANES", "DOF_UNITS", "dof_index", "parse_planes", "plane_name", "area", "contains",
-           "projection_generators", "projection_polygon", "box_vertex_images", "hull_polygon",
-           "slice_radii", "slice_polygon", "degraded_box", "envelopes", "summary_rows", "area_unit",
-           "FIGURE_FORMATS", "figure_format_problem", "plot_envelopes"]
+__all__ = [
+    "DEFAULT_PLANES",
+    "DOF_UNITS",
+    "dof_index",
+    "parse_planes",
+    "plane_name",
+    "area",
+    "contains",
+    "projection_generators",
+    "projection_polygon",
+    "box_vertex_images",
+    "hull_polygon",
+    "slice_radii",
+    "slice_polygon",
+    "degraded_box",
+    "envelopes",
+    "summary_rows",
+    "area_unit",
+    "FIGURE_FORMATS",
+    "figure_format_problem",
+    "plot_envelopes",
+]

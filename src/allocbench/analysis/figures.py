@@ -25,8 +25,9 @@ and the Agg canvas, without pyplot, so no global backend is changed).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -38,27 +39,55 @@ from .styles import allocator_color, allocator_style, history_subset
 
 GROUPED_BARS_MAX = 8
 DPI = 300
-FORMATS = ("png", "svg", "pdf")       # figures/<name>.png always; svg / pdf in addition on request
+FORMATS = ("png", "svg", "pdf")  # figures/<name>.png always; svg / pdf in addition on request
 LEGEND_TWO_COLUMNS = 12
 
 FIGURES: list[tuple[str, str, str]] = [
-    ("trajectory", "(a) Trajectory", "Left: the path of every allocator in the horizontal plane against the "
-     "reference (black dashed), north up and east to the right; right: the position error ‖p − p_ref‖ over time."),
-    ("position_error", "(b) Position error per axis", "The position error p − p_ref along x (north), y (east) and "
-     "z (down) over time."),
-    ("attitude_error", "(c) Attitude error", "The roll, pitch and yaw error φ − φ_ref, θ − θ_ref, ψ − ψ_ref "
-     "(wrapped to ±180°) over time."),
-    ("thrust_history", "(d) Thruster force histories", "The commanded thrust f_cmd of each thruster over time, "
-     "allocators overlaid, with the thrust limits as dashed grey lines."),
-    ("energy_per_thruster", "(e) Energy per thruster", "The quadratic energy ∫ f_act² dt of each thruster, "
-     "one bar per allocator."),
-    ("energy_total", "(f) Total energy", "The total quadratic energy ∫ Σ f_act² dt and the electrical energy "
-     "∫ Σ P(f_act) dt of each allocator."),
-    ("solve_time", "(g) Solve-time distribution", "The empirical cumulative distribution of the time of one "
-     "allocator.solve call (log scale): the further left, the faster."),
-    ("wrench_error", "(h) Wrench error", "The allocation error ‖K f_cmd − τ_des‖ over time, force rows on top "
-     "and moment rows below (log scale over the data's range; steps where it is exactly zero are ticks on the "
-     "bottom axis)."),
+    (
+        "trajectory",
+        "(a) Trajectory",
+        "Left: the path of every allocator in the horizontal plane against the "
+        "reference (black dashed), north up and east to the right; right: the position error ‖p − p_ref‖ over time.",
+    ),
+    (
+        "position_error",
+        "(b) Position error per axis",
+        "The position error p − p_ref along x (north), y (east) and z (down) over time.",
+    ),
+    (
+        "attitude_error",
+        "(c) Attitude error",
+        "The roll, pitch and yaw error φ − φ_ref, θ − θ_ref, ψ − ψ_ref (wrapped to ±180°) over time.",
+    ),
+    (
+        "thrust_history",
+        "(d) Thruster force histories",
+        "The commanded thrust f_cmd of each thruster over time, "
+        "allocators overlaid, with the thrust limits as dashed grey lines.",
+    ),
+    (
+        "energy_per_thruster",
+        "(e) Energy per thruster",
+        "The quadratic energy ∫ f_act² dt of each thruster, one bar per allocator.",
+    ),
+    (
+        "energy_total",
+        "(f) Total energy",
+        "The total quadratic energy ∫ Σ f_act² dt and the electrical energy ∫ Σ P(f_act) dt of each allocator.",
+    ),
+    (
+        "solve_time",
+        "(g) Solve-time distribution",
+        "The empirical cumulative distribution of the time of one "
+        "allocator.solve call (log scale): the further left, the faster.",
+    ),
+    (
+        "wrench_error",
+        "(h) Wrench error",
+        "The allocation error ‖K f_cmd − τ_des‖ over time, force rows on top "
+        "and moment rows below (log scale over the data's range; steps where it is exactly zero are ticks on the "
+        "bottom axis).",
+    ),
 ]
 
 
@@ -81,8 +110,7 @@ def _legend(fig, handles, labels, title: str | None = "allocator") -> None:
     if not handles:
         return
     ncols = _legend_columns(len(labels))
-    fig.legend(handles, labels, loc="outside right upper", ncols=ncols, title=title, fontsize="small",
-               frameon=False)
+    fig.legend(handles, labels, loc="outside right upper", ncols=ncols, title=title, fontsize="small", frameon=False)
 
 
 def _no_data(ax, text: str = "no allocator produced a timeseries") -> None:
@@ -109,8 +137,7 @@ def fig_trajectory(data: ReportData):
     ref = _reference_timeseries(data)
     if ref is not None:
         p_ref = columns(ref, "eta_ref")[:, :3]
-        ax.plot(p_ref[:, 1], p_ref[:, 0], color="black", linestyle="--", linewidth=1.8, label="reference",
-                zorder=10)
+        ax.plot(p_ref[:, 1], p_ref[:, 0], color="black", linestyle="--", linewidth=1.8, label="reference", zorder=10)
         for name in data.flown:
             ts = data.timeseries[name]
             p = columns(ts, "eta")[:, :3]
@@ -160,9 +187,12 @@ def _per_axis_figure(data: ReportData, errors, ylabels: Sequence[str], title: st
 
 def fig_position_error(data: ReportData):
     """(b) p − p_ref per axis (NED)."""
-    return _per_axis_figure(data, lambda ts: columns(ts, "eta")[:, :3] - columns(ts, "eta_ref")[:, :3],
-                            ["x (north) error [m]", "y (east) error [m]", "z (down) error [m]"],
-                            "position error per axis, p − p_ref")
+    return _per_axis_figure(
+        data,
+        lambda ts: columns(ts, "eta")[:, :3] - columns(ts, "eta_ref")[:, :3],
+        ["x (north) error [m]", "y (east) error [m]", "z (down) error [m]"],
+        "position error per axis, p − p_ref",
+    )
 
 
 def attitude_errors_deg(ts: pd.DataFrame) -> np.ndarray:
@@ -173,9 +203,12 @@ def attitude_errors_deg(ts: pd.DataFrame) -> np.ndarray:
 
 def fig_attitude_error(data: ReportData):
     """(c) roll, pitch and yaw error."""
-    return _per_axis_figure(data, attitude_errors_deg,
-                            ["roll error φ − φ_ref [°]", "pitch error θ − θ_ref [°]", "yaw error ψ − ψ_ref [°]"],
-                            "attitude error per axis (zyx Euler angles)")
+    return _per_axis_figure(
+        data,
+        attitude_errors_deg,
+        ["roll error φ − φ_ref [°]", "pitch error θ − θ_ref [°]", "yaw error ψ − ψ_ref [°]"],
+        "attitude error per axis (zyx Euler angles)",
+    )
 
 
 def _thrust_grid(n: int) -> tuple[int, int]:
@@ -200,7 +233,7 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
     handles = [Line2D([], [], **_line_kw(data, n, 1.6)) for n in subset]
     handles.append(Line2D([], [], color="0.45", linestyle="--", linewidth=1.0))
     labels = [data.label(n) for n in subset] + ["thrust limits"]
-    inside = spare > 0 and len(labels) <= 8 * spare          # 8 entries fit a column of one panel
+    inside = spare > 0 and len(labels) <= 8 * spare  # 8 entries fit a column of one panel
     fig = _figure(3.4 * ncols + 0.4 + (0 if inside else _legend_width(len(labels))), 2.5 * nrows + 0.8)
     gs = fig.add_gridspec(nrows, ncols)
     axes = []
@@ -228,10 +261,9 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
         title += f" ({len(subset)} of {len(data.flown)} allocators shown)"
     fig.suptitle(title)
     if inside:
-        leg = fig.add_subplot(gs[nrows - 1, ncols - spare:])
+        leg = fig.add_subplot(gs[nrows - 1, ncols - spare :])
         leg.axis("off")
-        leg.legend(handles, labels, loc="center", fontsize="small", frameon=False,
-                   ncols=-(-len(labels) // 8))
+        leg.legend(handles, labels, loc="center", fontsize="small", frameon=False, ncols=-(-len(labels) // 8))
     else:
         _legend(fig, handles, labels, title=None)
     return fig
@@ -262,8 +294,15 @@ def fig_energy_per_thruster(data: ReportData):
         x = np.arange(len(names))
         width = 0.82 / max(1, len(flown))
         for j, n in enumerate(flown):
-            ax.bar(x - 0.41 + width * (j + 0.5), energy[n], width, color=allocator_color(n), label=data.label(n),
-                   edgecolor="white", linewidth=0.4)
+            ax.bar(
+                x - 0.41 + width * (j + 0.5),
+                energy[n],
+                width,
+                color=allocator_color(n),
+                label=data.label(n),
+                edgecolor="white",
+                linewidth=0.4,
+            )
         if not flown:
             _no_data(ax)
         ax.set_xticks(x, names)
@@ -307,8 +346,9 @@ def _total_energies(data: ReportData) -> tuple[list[str], np.ndarray, np.ndarray
     from ..model.thrusters import electrical_power
 
     dt = data.scenario.simulation.dt
-    names = [a for a in data.allocators if a in data.timeseries
-             or not math.isnan(data.value(a, "energy_quadratic_N2s"))]
+    names = [
+        a for a in data.allocators if a in data.timeseries or not math.isnan(data.value(a, "energy_quadratic_N2s"))
+    ]
     quad, elec = [], []
     for a in names:
         q, e = data.value(a, "energy_quadratic_N2s"), data.value(a, "energy_electrical_J")
@@ -337,15 +377,16 @@ def fig_energy_total(data: ReportData):
     fig = _figure(12.0, 1.6 + 0.32 * max(3, len(names)))
     axes = fig.subplots(1, 2, sharey=True)
     y = np.arange(len(names))
-    for ax, values, label, title in ((axes[0], quad, "∫ Σ f_act² dt [N² s]", "quadratic energy"),
-                                     (axes[1], elec, "∫ Σ P(f_act) dt [J]", "electrical energy")):
+    for ax, values, label, title in (
+        (axes[0], quad, "∫ Σ f_act² dt [N² s]", "quadratic energy"),
+        (axes[1], elec, "∫ Σ P(f_act) dt [J]", "electrical energy"),
+    ):
         ax.barh(y, np.nan_to_num(values), color=[allocator_color(n) for n in names], height=0.7)
         finite = values[np.isfinite(values)]
         top = float(finite.max()) if finite.size else 1.0
         for yi, v in zip(y, values):
-            ax.text((0 if not math.isfinite(v) else v) + 0.01 * top, yi, _bar_label(v), va="center",
-                    fontsize="small")
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if top >= 100 else f"{v:.3g}"))
+            ax.text((0 if not math.isfinite(v) else v) + 0.01 * top, yi, _bar_label(v), va="center", fontsize="small")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _, top=top: f"{v:,.0f}" if top >= 100 else f"{v:.3g}"))
         ax.set_xlim(0, top * 1.18 if top > 0 else 1.0)
         ax.set_xlabel(label)
         ax.set_title(title)
@@ -376,14 +417,26 @@ def fig_solve_time(data: ReportData):
     if data.flown:
         ax.set_xscale("log")
         if t_max > 0.3 * deadline_us:
-            ax.axvline(deadline_us, color="black", linestyle=":", linewidth=1.2,
-                       label=f"deadline dt = {deadline_us / 1e3:g} ms")
+            ax.axvline(
+                deadline_us,
+                color="black",
+                linestyle=":",
+                linewidth=1.2,
+                label=f"deadline dt = {deadline_us / 1e3:g} ms",
+            )
     else:
         _no_data(ax)
     for q in (0.5, 0.99):
         ax.axhline(q, color="0.6", linewidth=0.7, linestyle=":")
-        ax.text(1.0, q, f" p{int(q * 100)}", transform=ax.get_yaxis_transform(), va="center",
-                fontsize="x-small", color="0.4")
+        ax.text(
+            1.0,
+            q,
+            f" p{int(q * 100)}",
+            transform=ax.get_yaxis_transform(),
+            va="center",
+            fontsize="x-small",
+            color="0.4",
+        )
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("solve time per control step [µs] (log scale)")
     ax.set_ylabel("fraction of steps solved within x")
@@ -408,11 +461,19 @@ def _log_errors(ax, t: np.ndarray, err: np.ndarray, kw: dict[str, Any]) -> tuple
     """err over t on a log axis: exact zeros are gaps in the line and ticks on the bottom axis.
     Returns the (min, max) of the positive values (nan, nan if none)."""
     positive = err > 0
-    if positive.any():                  # (markevery cannot place markers on a line with no point)
+    if positive.any():  # (markevery cannot place markers on a line with no point)
         ax.plot(t, np.where(positive, err, np.nan), **kw)
     if not positive.all():
-        ax.plot(t[~positive], np.zeros(int((~positive).sum())), transform=ax.get_xaxis_transform(),
-                linestyle="none", marker="|", markersize=7, color=kw["color"], clip_on=False)
+        ax.plot(
+            t[~positive],
+            np.zeros(int((~positive).sum())),
+            transform=ax.get_xaxis_transform(),
+            linestyle="none",
+            marker="|",
+            markersize=7,
+            color=kw["color"],
+            clip_on=False,
+        )
     if not positive.any():
         return math.nan, math.nan
     return float(err[positive].min()), float(err[positive].max())
@@ -462,8 +523,9 @@ def _save(fig, path: Path) -> None:
 HELPER_FIGURES = ("trajectory", "wrench_error", "solve_time", "attitude_error")
 
 
-def _draw(data: ReportData, keys: Sequence[str], subset: list[str],
-          formats: Sequence[str] = ("png",)) -> dict[str, Path]:
+def _draw(
+    data: ReportData, keys: Sequence[str], subset: list[str], formats: Sequence[str] = ("png",)
+) -> dict[str, Path]:
     """Draw and write the figures `keys` (FIGURES names) in every format; returns name -> png path."""
     builders = {
         "trajectory": lambda: fig_trajectory(data),
@@ -488,8 +550,9 @@ def _draw_in_helper(folder: Path, keys: Sequence[str], subset: list[str], format
     return _draw(load_report_data(folder), keys, subset, formats)
 
 
-def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: int = 1,
-                  formats: Sequence[str] = ("png",)) -> dict[str, Path]:
+def write_figures(
+    data: ReportData, history: Sequence[str] | None = None, jobs: int = 1, formats: Sequence[str] = ("png",)
+) -> dict[str, Path]:
     """Write every figure of FIGURES into <folder>/figures in `formats` (FORMATS; png is always
     written, report.md embeds it); returns name -> png path.
 
@@ -501,8 +564,9 @@ def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: 
     else:
         unknown = [h for h in history if h not in data.timeseries]
         if unknown:
-            raise ResultsError(f"history: no timeseries for {', '.join(map(repr, unknown))}; "
-                               f"available: {', '.join(data.flown)}")
+            raise ResultsError(
+                f"history: no timeseries for {', '.join(map(repr, unknown))}; available: {', '.join(data.flown)}"
+            )
         subset = [n for n in data.flown if n in history]
     bad = [f for f in formats if f not in FORMATS]
     if bad:
@@ -527,7 +591,7 @@ def write_figures(data: ReportData, history: Sequence[str] | None = None, jobs: 
 
             try:
                 out.update(helper.result())
-            except BrokenProcessPool:            # the helper died: draw its share here
+            except BrokenProcessPool:  # the helper died: draw its share here
                 out.update(_draw(data, HELPER_FIGURES, subset, formats))
     finally:
         if pool is not None:

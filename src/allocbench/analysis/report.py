@@ -10,27 +10,50 @@ the solver versions and the figures with their captions.
 from __future__ import annotations
 
 import shlex
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from .compare import fmt_number as _fmt
-from .compare import better_clause, label, markdown_table, pretty_unit
-from .figures import FIGURES, write_figures
-from .report_data import ReportData, load_report_data
 from ..results import atomic_write_text
 from ..sim.metrics import UNITS
+from .compare import better_clause, label, markdown_table, pretty_unit
+from .compare import fmt_number as _fmt
+from .figures import FIGURES, write_figures
+from .report_data import ReportData, load_report_data
 
 REPORT_TABLES: list[tuple[str, list[str]]] = [
-    ("Tracking, wrench error and energy", [
-        "position_rmse_m", "position_max_m", "attitude_rmse_deg", "wrench_error_force_rms_N",
-        "wrench_error_moment_rms_Nm", "saturation_fraction", "energy_quadratic_N2s", "energy_electrical_J",
-        "thrust_variation_N", "thrust_reversals"]),
-    ("Solve time, iterations and optimality", [
-        "solve_time_p50_us", "solve_time_p90_us", "solve_time_p99_us", "solve_time_max_us",
-        "solve_time_mean_us", "deadline_misses", "iterations_mean", "iterations_max", "failed_steps",
-        "cost_gap_rel_max", "thrust_error_max_N"]),
+    (
+        "Tracking, wrench error and energy",
+        [
+            "position_rmse_m",
+            "position_max_m",
+            "attitude_rmse_deg",
+            "wrench_error_force_rms_N",
+            "wrench_error_moment_rms_Nm",
+            "saturation_fraction",
+            "energy_quadratic_N2s",
+            "energy_electrical_J",
+            "thrust_variation_N",
+            "thrust_reversals",
+        ],
+    ),
+    (
+        "Solve time, iterations and optimality",
+        [
+            "solve_time_p50_us",
+            "solve_time_p90_us",
+            "solve_time_p99_us",
+            "solve_time_max_us",
+            "solve_time_mean_us",
+            "deadline_misses",
+            "iterations_mean",
+            "iterations_max",
+            "failed_steps",
+            "cost_gap_rel_max",
+            "thrust_error_max_N",
+        ],
+    ),
 ]
 
 
@@ -61,9 +84,15 @@ def _outcome_rows(data: ReportData) -> list[list[str]]:
         message = info.get("message") or ""
         if a in data.notes:
             message = (message + "; " if message else "") + data.notes[a]
-        rows.append([a, f"**{outcome}**" if outcome != "completed" else outcome,
-                     str(info.get("steps", "–")),
-                     _fmt(setup * 1e3) if isinstance(setup, (int, float)) else "–", message or "–"])
+        rows.append(
+            [
+                a,
+                f"**{outcome}**" if outcome != "completed" else outcome,
+                str(info.get("steps", "–")),
+                _fmt(setup * 1e3) if isinstance(setup, (int, float)) else "–",
+                message or "–",
+            ]
+        )
     return rows
 
 
@@ -101,17 +130,25 @@ def _scenario_lines(data: ReportData) -> list[str]:
     if getattr(sc, "description", ""):
         lines.append(sc.description + ".")
     tr = sc.trajectory
-    lines.append(f"Trajectory `{tr.kind}`, {tr.duration:g} s at dt = {sc.simulation.dt:g} s "
-                 f"({sc.simulation.steps(tr.duration)} control steps); {len(f_min)} thrusters, limits "
-                 + (f"[{f_min[0]:g}, {f_max[0]:g}] N." if np.ptp(f_min) == 0 and np.ptp(f_max) == 0
-                    else "per unit (see scenario.toml)."))
+    lines.append(
+        f"Trajectory `{tr.kind}`, {tr.duration:g} s at dt = {sc.simulation.dt:g} s "
+        f"({sc.simulation.steps(tr.duration)} control steps); {len(f_min)} thrusters, limits "
+        + (
+            f"[{f_min[0]:g}, {f_max[0]:g}] N."
+            if np.ptp(f_min) == 0 and np.ptp(f_max) == 0
+            else "per unit (see scenario.toml)."
+        )
+    )
     cur = getattr(sc, "current", None)
     speed = getattr(cur, "speed", 0.0) if cur is not None else 0.0
     lines.append(f"Ocean current {speed:g} m/s." if speed else "Still water.")
     for f in getattr(sc, "faults", ()):
-        lines.append(f"Fault at t = {f.time:g} s: {f.thruster} {f.kind}"
-                     + (f" ({f.value:g})" if f.kind != "off" else "")
-                     + ("" if f.known_to_allocator else ", unknown to the allocator") + ".")
+        lines.append(
+            f"Fault at t = {f.time:g} s: {f.thruster} {f.kind}"
+            + (f" ({f.value:g})" if f.kind != "off" else "")
+            + ("" if f.known_to_allocator else ", unknown to the allocator")
+            + "."
+        )
     unctl = uncontrollable_directions(sc)
     if unctl:
         lines.append("rank K < 6; uncontrollable wrench directions: " + "; ".join(unctl) + ".")
@@ -122,8 +159,9 @@ def render_markdown(data: ReportData, figures: dict[str, Path]) -> str:
     man = data.manifest
     parts = [f"# allocbench report: {data.scenario.name}\n"]
     parts.append(markdown_table(["", ""], _header_rows(data), align=["l", "l"]))
-    parts.append("Times are absolute and machine-dependent; compare them across machines as ratios to the "
-                 "calibration kernel.\n")
+    parts.append(
+        "Times are absolute and machine-dependent; compare them across machines as ratios to the calibration kernel.\n"
+    )
     parts.append("## Scenario\n")
     parts.append(" ".join(_scenario_lines(data)) + "\n")
     notes = data.notes_on_scenario()
@@ -132,23 +170,31 @@ def render_markdown(data: ReportData, figures: dict[str, Path]) -> str:
     parts.append("## Results\n")
     tables = _metrics_tables(data)
     parts += tables if tables else ["No metrics recorded.\n"]
-    parts.append("Solve times are for one `allocator.solve` call; optimality (cost gap, |f − f*|) is against an "
-                 "exact reference solution of the same QP at every step.\n")
+    parts.append(
+        "Solve times are for one `allocator.solve` call; optimality (cost gap, |f − f*|) is against an "
+        "exact reference solution of the same QP at every step.\n"
+    )
     parts.append("## Allocator outcomes\n")
-    parts.append("Table: outcome of every allocator\n\n" + markdown_table(
-        ["allocator", "outcome", "steps", "setup [ms]", "message"], _outcome_rows(data),
-        align=["l", "l", "r", "r", "l"]))
+    parts.append(
+        "Table: outcome of every allocator\n\n"
+        + markdown_table(
+            ["allocator", "outcome", "steps", "setup [ms]", "message"],
+            _outcome_rows(data),
+            align=["l", "l", "r", "r", "l"],
+        )
+    )
     parts.append("## Solver versions\n")
     versions = [[k, v if v else "not installed"] for k, v in (man.get("versions") or {}).items()]
-    parts.append("Table: solver and library versions\n\n"
-                 + markdown_table(["distribution", "version"], versions or [["–", "–"]], align=["l", "l"]))
+    parts.append(
+        "Table: solver and library versions\n\n"
+        + markdown_table(["distribution", "version"], versions or [["–", "–"]], align=["l", "l"])
+    )
     parts.append("## Figures\n")
     for key, title, caption in FIGURES:
         rel = figures[key].relative_to(data.folder).as_posix()
         omitted = [n for n in data.flown if n not in data.history]
         if key == "thrust_history" and omitted:
-            caption += (f" For readability only {', '.join(data.history)} are drawn; not drawn: "
-                        f"{', '.join(omitted)}.")
+            caption += f" For readability only {', '.join(data.history)} are drawn; not drawn: {', '.join(omitted)}."
         vector = [f"[{fmt.upper()}]({Path(rel).with_suffix('.' + fmt).as_posix()})" for fmt in data.formats[1:]]
         if vector:
             caption += f" Also as {', '.join(vector)}."
@@ -156,8 +202,9 @@ def render_markdown(data: ReportData, figures: dict[str, Path]) -> str:
     return "\n".join(parts)
 
 
-def write_report(folder: Path, *, history: Sequence[str] | None = None, jobs: int = 1,
-                 formats: Sequence[str] = ("png",)) -> Path:
+def write_report(
+    folder: Path, *, history: Sequence[str] | None = None, jobs: int = 1, formats: Sequence[str] = ("png",)
+) -> Path:
     """Regenerate <folder>/report.md and <folder>/figures/*.png from the folder's files alone.
 
     Nothing is re-run. Every file is written atomically; report.md is written last.

@@ -28,9 +28,9 @@ class ReportData:
     metrics: pd.DataFrame
     scenario: Any
     timeseries: dict[str, pd.DataFrame] = field(default_factory=dict)
-    notes: dict[str, str] = field(default_factory=dict)      # allocator -> why it has no timeseries
-    history: list[str] = field(default_factory=list)         # allocators drawn in the thrust history
-    formats: tuple[str, ...] = ("png",)                      # figure files written (png first)
+    notes: dict[str, str] = field(default_factory=dict)  # allocator -> why it has no timeseries
+    history: list[str] = field(default_factory=list)  # allocators drawn in the thrust history
+    formats: tuple[str, ...] = ("png",)  # figure files written (png first)
 
     @property
     def allocators(self) -> list[str]:

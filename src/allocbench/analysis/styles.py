@@ -16,34 +16,35 @@ from __future__ import annotations
 
 import colorsys
 import hashlib
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 HISTORY_MAX = 6
 
 # Built-in allocators, in the priority order used to pick the thrust-history subset.
 PALETTE: dict[str, str] = {
-    "pinv": "#d62728",                # red
-    "admm": "#1f77b4",                # blue
-    "pinv-scaled": "#8c564b",         # brown
+    "pinv": "#d62728",  # red
+    "admm": "#1f77b4",  # blue
+    "pinv-scaled": "#8c564b",  # brown
     "pinv-redistributed": "#e377c2",  # pink
-    "admm-box": "#17becf",            # cyan
-    "wls": "#7f7f7f",                 # grey
-    "daqp": "#2ca02c",                # green
-    "osqp": "#ff7f0e",                # orange
-    "proxqp": "#9467bd",              # purple
-    "piqp": "#bcbd22",                # olive
-    "clarabel": "#393b79",            # indigo
-    "quadprog": "#637939",            # moss
-    "highs": "#843c39",               # maroon
-    "qpalm": "#e7ba52",               # mustard
+    "admm-box": "#17becf",  # cyan
+    "wls": "#7f7f7f",  # grey
+    "daqp": "#2ca02c",  # green
+    "osqp": "#ff7f0e",  # orange
+    "proxqp": "#9467bd",  # purple
+    "piqp": "#bcbd22",  # olive
+    "clarabel": "#393b79",  # indigo
+    "quadprog": "#637939",  # moss
+    "highs": "#843c39",  # maroon
+    "qpalm": "#e7ba52",  # mustard
 }
 QPSOLVERS_PREFIX = "qpsolvers:"
 MARKERS = ("o", "s", "^", "v", "D", "P", "X", "<", ">", "*", "h", "p", "d", "8")
-MARK_EVERY = 0.1            # markers per line: one every tenth of the axes diagonal
+MARK_EVERY = 0.1  # markers per line: one every tenth of the axes diagonal
 
 
 def _lighten(hex_color: str, amount: float) -> str:
-    r, g, b = (int(hex_color[i:i + 2], 16) / 255 for i in (1, 3, 5))
+    r, g, b = (int(hex_color[i : i + 2], 16) / 255 for i in (1, 3, 5))
     mix = [c + (1 - c) * amount for c in (r, g, b)]
     return "#" + "".join(f"{round(c * 255):02x}" for c in mix)
 
@@ -65,12 +66,16 @@ def _markers(index: int) -> dict[str, Any]:
 def allocator_style(name: str) -> dict[str, Any]:
     """Colour, line style and marker of an allocator: a pure function of its name (see module docstring)."""
     rank = list(PALETTE)
-    base = name[len(QPSOLVERS_PREFIX):] if name.startswith(QPSOLVERS_PREFIX) else None
+    base = name[len(QPSOLVERS_PREFIX) :] if name.startswith(QPSOLVERS_PREFIX) else None
     if name in PALETTE:
         return {"color": PALETTE[name], "linestyle": "-", **_markers(rank.index(name))}
     if base in PALETTE:
-        return {"color": _lighten(PALETTE[base], 0.4), "linestyle": (0, (5, 2)),
-                **_markers(rank.index(base) + 5), "markerfacecolor": "none"}
+        return {
+            "color": _lighten(PALETTE[base], 0.4),
+            "linestyle": (0, (5, 2)),
+            **_markers(rank.index(base) + 5),
+            "markerfacecolor": "none",
+        }
     digest = hashlib.md5(name.encode("utf-8")).digest()
     return {"color": _hash_color(name), "linestyle": "-.", **_markers(digest[4])}
 
@@ -85,7 +90,7 @@ def history_subset(names: Sequence[str], limit: int = HISTORY_MAX) -> list[str]:
 
     def key(item):
         i, n = item
-        base = n[len(QPSOLVERS_PREFIX):] if n.startswith(QPSOLVERS_PREFIX) else n
+        base = n[len(QPSOLVERS_PREFIX) :] if n.startswith(QPSOLVERS_PREFIX) else n
         if n in rank:
             return (0, rank[n], i)
         if base in rank:

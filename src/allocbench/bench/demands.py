@@ -22,13 +22,22 @@ import numpy as np
 from ..allocators.base import AllocationProblem
 from ..model.thrusters import attainable_maxima
 
-__all__ = ["INSIDE_SCALE", "OUTSIDE_SCALE", "SMOOTH_DT", "SMOOTH_OUTSIDE_SHARE", "attainable_scale",
-           "is_attainable", "sample_demands", "smooth_demands", "smooth_sequence"]
+__all__ = [
+    "INSIDE_SCALE",
+    "OUTSIDE_SCALE",
+    "SMOOTH_DT",
+    "SMOOTH_OUTSIDE_SHARE",
+    "attainable_scale",
+    "is_attainable",
+    "sample_demands",
+    "smooth_demands",
+    "smooth_sequence",
+]
 
 SMOOTH_DT = 0.01
 SMOOTH_OUTSIDE_SHARE = 0.25
-OUTSIDE_SCALE = (1.25, 3.0)     # outside demands: this many times the boundary distance
-INSIDE_SCALE = (0.3, 0.95)      # inside radial demands
+OUTSIDE_SCALE = (1.25, 3.0)  # outside demands: this many times the boundary distance
+INSIDE_SCALE = (0.3, 0.95)  # inside radial demands
 
 
 def _center(problem: AllocationProblem) -> np.ndarray:
@@ -64,10 +73,9 @@ class _ScaleLP:
         self.n = n
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
-        h.addVars(n + 1, np.concatenate([problem.f_min, [0.0]]),
-                  np.concatenate([problem.f_max, [highspy.kHighsInf]]))
-        h.changeColCost(n, -1.0)                    # minimise -s
-        A = np.hstack([np.asarray(problem.K), -np.ones((6, 1))])   # placeholder s column
+        h.addVars(n + 1, np.concatenate([problem.f_min, [0.0]]), np.concatenate([problem.f_max, [highspy.kHighsInf]]))
+        h.changeColCost(n, -1.0)  # minimise -s
+        A = np.hstack([np.asarray(problem.K), -np.ones((6, 1))])  # placeholder s column
         for i in range(6):
             cols = np.arange(n + 1, dtype=np.int32)
             h.addRow(float(tau_c[i]), float(tau_c[i]), n + 1, cols, A[i])
@@ -88,8 +96,7 @@ class _ScaleLP:
         return math.nan
 
 
-def attainable_scale(problem: AllocationProblem, taus: np.ndarray,
-                     center: np.ndarray | None = None) -> np.ndarray:
+def attainable_scale(problem: AllocationProblem, taus: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
     """s*(tau) (N,) = max {s >= 0 : K f = tau_c + s (tau - tau_c), f_min <= f <= f_max} by LP.
 
     tau_c = K f_c with f_c = `center` (default: clip(0) if 0 is inside every box, else the
@@ -111,8 +118,13 @@ def is_attainable(problem: AllocationProblem, tau: np.ndarray) -> bool:
     """Exact LP feasibility test: is there f in the box with K f = tau?"""
     from scipy.optimize import linprog
 
-    res = linprog(np.zeros(problem.n), A_eq=np.asarray(problem.K), b_eq=np.asarray(tau, dtype=float),
-                  bounds=list(zip(problem.f_min, problem.f_max)), method="highs")
+    res = linprog(
+        np.zeros(problem.n),
+        A_eq=np.asarray(problem.K),
+        b_eq=np.asarray(tau, dtype=float),
+        bounds=list(zip(problem.f_min, problem.f_max)),
+        method="highs",
+    )
     if res.status not in (0, 2):
         raise RuntimeError(f"LP feasibility test failed for tau={tau!r}: {res.message}")
     return res.status == 0
@@ -137,29 +149,31 @@ def _directions(problem: AllocationProblem, rng: np.random.Generator, count: int
         norms = np.linalg.norm(d, axis=1)
         good = norms > 1e-9 * max(1.0, norms.max(initial=0.0))
         d = d[good] / norms[good, None]
-        out[filled:filled + len(d)] = d
+        out[filled : filled + len(d)] = d
         filled += len(d)
     return out
 
 
-def _radial(problem: AllocationProblem, rng: np.random.Generator, count: int,
-            scale: tuple[float, float]) -> np.ndarray:
+def _radial(problem: AllocationProblem, rng: np.random.Generator, count: int, scale: tuple[float, float]) -> np.ndarray:
     """count demands tau_c + c s*(d) d, c uniform in `scale`, d random directions."""
     if count == 0:
         return np.zeros((0, 6))
     f_c = _center(problem)
     tau_c = np.asarray(problem.K) @ f_c
     dirs = _directions(problem, rng, count)
-    s_star = attainable_scale(problem, tau_c + dirs, center=f_c)   # boundary distance along d
+    s_star = attainable_scale(problem, tau_c + dirs, center=f_c)  # boundary distance along d
     if not np.all(np.isfinite(s_star)) or np.any(s_star <= 0.0):
-        raise RuntimeError("cannot sample radial demands: the attainable set has no interior "
-                           "around its centre along some sampled direction")
+        raise RuntimeError(
+            "cannot sample radial demands: the attainable set has no interior "
+            "around its centre along some sampled direction"
+        )
     c = rng.uniform(*scale, size=count)
     return tau_c + (c * s_star)[:, None] * dirs
 
 
-def sample_demands(problem: AllocationProblem, samples: int, outside_share: float = 0.2,
-                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def sample_demands(
+    problem: AllocationProblem, samples: int, outside_share: float = 0.2, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Random wrench demands (samples, 6) and the mask (samples,) of those outside the attainable set.
 
     Exactly round(outside_share * samples) demands are outside: tau_c + c s*(d) d with c uniform in
@@ -189,15 +203,16 @@ def sample_demands(problem: AllocationProblem, samples: int, outside_share: floa
     return taus[order], mask[order]
 
 
-def smooth_demands(problem: AllocationProblem, steps: int, seed: int = 0,
-                   outside_share: float = SMOOTH_OUTSIDE_SHARE) -> tuple[np.ndarray, np.ndarray]:
+def smooth_demands(
+    problem: AllocationProblem, steps: int, seed: int = 0, outside_share: float = SMOOTH_OUTSIDE_SHARE
+) -> tuple[np.ndarray, np.ndarray]:
     """`smooth_sequence` and the mask (steps,) of its unattainable steps (s*(g) below the amplitude)."""
-    rng = np.random.default_rng(seed + 7919)   # another stream than sample_demands(seed)
+    rng = np.random.default_rng(seed + 7919)  # another stream than sample_demands(seed)
     mags = _axis_scales(problem)
     half = 0.5 * (mags[:, 0] + mags[:, 1])
     t = np.arange(steps) * SMOOTH_DT
     harmonics = 3
-    freq = rng.uniform(0.2, 1.0, size=(6, harmonics))            # Hz
+    freq = rng.uniform(0.2, 1.0, size=(6, harmonics))  # Hz
     phase = rng.uniform(0.0, 2.0 * np.pi, size=(6, harmonics))
     weight = rng.uniform(0.5, 1.0, size=(6, harmonics))
     g = np.einsum("jh,tjh->tj", weight, np.sin(2.0 * np.pi * freq[None] * t[:, None, None] + phase[None]))
@@ -221,8 +236,9 @@ def smooth_demands(problem: AllocationProblem, steps: int, seed: int = 0,
     return tau_c + amp * g, s_star < amp
 
 
-def smooth_sequence(problem: AllocationProblem, steps: int, seed: int = 0,
-                    outside_share: float = SMOOTH_OUTSIDE_SHARE) -> np.ndarray:
+def smooth_sequence(
+    problem: AllocationProblem, steps: int, seed: int = 0, outside_share: float = SMOOTH_OUTSIDE_SHARE
+) -> np.ndarray:
     """A smooth wrench sequence (steps, 6) at dt = 0.01 s for warm-start behaviour.
 
     Per axis a sum of 3 sinusoids (0.2-1 Hz, random phases and weights), scaled by the per-axis

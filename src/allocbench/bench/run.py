@@ -105,8 +105,8 @@ Progress = Callable[[str, int, int], None]
 class _Raw:
     """What the timed loop stores, nothing more: answers, times, errors."""
 
-    results: list[Any] = field(default_factory=list)          # one answer per row (None when it raised)
-    time_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))   # -1: not timed
+    results: list[Any] = field(default_factory=list)  # one answer per row (None when it raised)
+    time_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # -1: not timed
     errors: list[str | None] = field(default_factory=list)
 
 
@@ -126,7 +126,7 @@ def _time_sequence(alloc: Any, taus: np.ndarray, cold: bool) -> _Raw:
     raw = _Raw(results=[None] * n, time_ns=np.zeros(n, dtype=np.int64), errors=[None] * n)
     results, times, errors = raw.results, raw.time_ns, raw.errors
     clock = time.perf_counter_ns
-    rows = [np.array(t) for t in taus]             # fresh contiguous arrays, built untimed
+    rows = [np.array(t) for t in taus]  # fresh contiguous arrays, built untimed
     with gc_paused(collect=True):
         for k in range(n):
             if cold:
@@ -178,9 +178,17 @@ def _time_batch(alloc: Any, taus: np.ndarray, threads: int = 1) -> _Raw:
 
 def _failed_frame(n: int, error: str) -> dict[str, Any]:
     nan = np.full(n, np.nan)
-    return {"time_ns": nan, "status": ["failed"] * n, "iterations": nan, "usable": np.zeros(n, bool),
-            "error": [error] * n, "thrust_error_N": nan, "cost_gap_rel": nan,
-            "wrench_residual": nan, "kkt_residual": nan}
+    return {
+        "time_ns": nan,
+        "status": ["failed"] * n,
+        "iterations": nan,
+        "usable": np.zeros(n, bool),
+        "error": [error] * n,
+        "thrust_error_N": nan,
+        "cost_gap_rel": nan,
+        "wrench_residual": nan,
+        "kkt_residual": nan,
+    }
 
 
 def _evaluate(problem: AllocationProblem, taus: np.ndarray, ref: np.ndarray, raw: _Raw) -> dict[str, Any]:
@@ -218,17 +226,24 @@ def _evaluate(problem: AllocationProblem, taus: np.ndarray, ref: np.ndarray, raw
         kkt[i] = kkt_residual(problem, taus[i], F[i])
     times = raw.time_ns.astype(float)
     times[times < 0] = np.nan
-    return {"time_ns": times, "status": status, "iterations": iterations, "usable": usable,
-            "error": errors, "thrust_error_N": thrust_error, "cost_gap_rel": cost_gap,
-            "wrench_residual": wrench, "kkt_residual": kkt}
+    return {
+        "time_ns": times,
+        "status": status,
+        "iterations": iterations,
+        "usable": usable,
+        "error": errors,
+        "thrust_error_N": thrust_error,
+        "cost_gap_rel": cost_gap,
+        "wrench_residual": wrench,
+        "kkt_residual": kkt,
+    }
 
 
 def _success(problem: AllocationProblem, tolerance: str, cols: Mapping[str, Any]) -> np.ndarray:
     tol_f, tol_J = ACCURACY[tolerance]
     span = float(np.max(np.asarray(problem.f_max) - np.asarray(problem.f_min)))
     with np.errstate(invalid="ignore"):
-        ok = (np.asarray(cols["thrust_error_N"]) <= tol_f * span) | \
-             (np.asarray(cols["cost_gap_rel"]) <= tol_J)
+        ok = (np.asarray(cols["thrust_error_N"]) <= tol_f * span) | (np.asarray(cols["cost_gap_rel"]) <= tol_J)
     return np.asarray(cols["usable"], dtype=bool) & ok
 
 
@@ -259,7 +274,7 @@ def _subsample(outside: np.ndarray, cap: int | None, cold: bool) -> np.ndarray:
     if not cold:
         return np.arange(cap)
     n_out = int(round(cap * outside.mean()))
-    idx = np.concatenate([np.flatnonzero(outside)[:n_out], np.flatnonzero(~outside)[:cap - n_out]])
+    idx = np.concatenate([np.flatnonzero(outside)[:n_out], np.flatnonzero(~outside)[: cap - n_out]])
     return np.sort(idx)
 
 
@@ -283,13 +298,14 @@ def parse_caps(items: Iterable[str], default_caps: bool = True) -> dict[str, int
 class _DemandSets:
     """The demand sets of one bench, their exact references and the untimed warm-up demands."""
 
-    sets: dict[str, tuple[np.ndarray, np.ndarray, bool]]     # name -> (taus, outside, cold)
+    sets: dict[str, tuple[np.ndarray, np.ndarray, bool]]  # name -> (taus, outside, cold)
     refs: dict[str, np.ndarray]
     warmup: list[np.ndarray]
 
 
-def _demand_sets(problem: AllocationProblem, samples: int, outside_share: float, seed: int,
-                 smooth_steps: int) -> _DemandSets:
+def _demand_sets(
+    problem: AllocationProblem, samples: int, outside_share: float, seed: int, smooth_steps: int
+) -> _DemandSets:
     random_taus, random_out = sample_demands(problem, samples, outside_share, seed)
     sets: dict[str, tuple[np.ndarray, np.ndarray, bool]] = {"random": (random_taus, random_out, True)}
     if smooth_steps > 0:
@@ -297,14 +313,14 @@ def _demand_sets(problem: AllocationProblem, samples: int, outside_share: float,
         sets["smooth"] = (smooth_taus, smooth_out, False)
     refs = {name: exact_solutions(problem, taus) for name, (taus, _, _) in sets.items()}
     # warm-up demands: K f, f uniform in the box, from their own stream (not the timed demands)
-    warm_f = np.random.default_rng(seed + 104729).uniform(problem.f_min, problem.f_max,
-                                                          size=(WARMUP_CALLS, problem.n))
+    warm_f = np.random.default_rng(seed + 104729).uniform(problem.f_min, problem.f_max, size=(WARMUP_CALLS, problem.n))
     warmup = [np.array(row) for row in warm_f @ np.asarray(problem.K).T]
     return _DemandSets(sets, refs, warmup)
 
 
-def _build(factory: Callable[..., Any], problem: AllocationProblem, tolerance: str,
-           options: Mapping[str, Any]) -> tuple[Any, str | None, float]:
+def _build(
+    factory: Callable[..., Any], problem: AllocationProblem, tolerance: str, options: Mapping[str, Any]
+) -> tuple[Any, str | None, float]:
     """(allocator or None, construction error or None, setup time in ms or NaN)."""
     t0 = time.perf_counter()
     try:
@@ -316,8 +332,16 @@ def _build(factory: Callable[..., Any], problem: AllocationProblem, tolerance: s
     return alloc, None, (time.perf_counter() - t0) * 1e3
 
 
-def _bench_set(problem: AllocationProblem, alloc: Any, build_error: str | None, demands: _DemandSets,
-               set_name: str, idx: np.ndarray, batch: bool, batch_threads: int) -> tuple[str, dict[str, Any]]:
+def _bench_set(
+    problem: AllocationProblem,
+    alloc: Any,
+    build_error: str | None,
+    demands: _DemandSets,
+    set_name: str,
+    idx: np.ndarray,
+    batch: bool,
+    batch_threads: int,
+) -> tuple[str, dict[str, Any]]:
     """(mode, per-step columns) of one allocator on the steps `idx` of one set, warm-up included."""
     taus, _, cold = demands.sets[set_name]
     taus_k, ref_k = taus[idx], demands.refs[set_name][idx]
@@ -325,21 +349,29 @@ def _bench_set(problem: AllocationProblem, alloc: Any, build_error: str | None, 
     if build_error is not None:
         return mode, _failed_frame(len(idx), build_error)
     if mode == "batch":
-        _ignoring_errors(alloc.solve_batch, np.array(demands.warmup))    # warm-up, untimed
+        _ignoring_errors(alloc.solve_batch, np.array(demands.warmup))  # warm-up, untimed
         return mode, _evaluate(problem, taus_k, ref_k, _time_batch(alloc, taus_k, batch_threads))
-    for tau in demands.warmup:                         # warm-up, untimed
+    for tau in demands.warmup:  # warm-up, untimed
         _ignoring_errors(alloc.solve, np.array(tau))
     _ignoring_errors(alloc.reset)
     return mode, _evaluate(problem, taus_k, ref_k, _time_sequence(alloc, taus_k, cold))
 
 
-def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
-              tolerances: Sequence[str] = ("default",), samples: int = 1000,
-              outside_share: float = 0.2, seed: int = 0, smooth_steps: int = 500,
-              progress: Progress | None = None, *,
-              options: Mapping[str, Mapping[str, Any]] | None = None,
-              max_steps: Mapping[str, int] | None = None, batch: bool = False,
-              batch_threads: int = 1) -> pd.DataFrame:
+def run_bench(
+    problem: AllocationProblem,
+    allocators: Sequence[AllocatorEntry],
+    tolerances: Sequence[str] = ("default",),
+    samples: int = 1000,
+    outside_share: float = 0.2,
+    seed: int = 0,
+    smooth_steps: int = 500,
+    progress: Progress | None = None,
+    *,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
+    max_steps: Mapping[str, int] | None = None,
+    batch: bool = False,
+    batch_threads: int = 1,
+) -> pd.DataFrame:
     """Benchmark `allocators` on the random and smooth demand sets -> one row per step.
 
     allocators: registry names (anything `make_allocator` takes, e.g. "daqp", "module:Class"),
@@ -362,8 +394,7 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
     """
     for tol in tolerances:
         if tol not in TOLERANCE_PRESETS:
-            raise ValueError(f"unknown tolerance preset {tol!r}; expected one of "
-                             f"{', '.join(TOLERANCE_PRESETS)}")
+            raise ValueError(f"unknown tolerance preset {tol!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
     entries = [_entry(e) for e in allocators]
     options = options or {}
     max_steps = dict(max_steps or {})
@@ -377,18 +408,36 @@ def run_bench(problem: AllocationProblem, allocators: Sequence[AllocatorEntry],
             alloc, build_error, setup_ms = _build(factory, problem, tol, options.get(label, {}))
             for set_name, (_, outside, cold) in demands.sets.items():
                 idx = _subsample(outside, cap, cold)
-                mode, cols = _bench_set(problem, alloc, build_error, demands, set_name, idx, batch,
-                                        batch_threads)
+                mode, cols = _bench_set(problem, alloc, build_error, demands, set_name, idx, batch, batch_threads)
                 success = _success(problem, tol, cols)
                 solved = np.array([s == "solved" for s in cols["status"]], dtype=bool)
-                frames.append(pd.DataFrame({
-                    "allocator": label, "tolerance": tol, "set": set_name,
-                    "step": idx, "outside": outside[idx], "mode": mode, **cols,
-                    "success": success, "correct": solved == success, "setup_time_ms": setup_ms}))
+                frames.append(
+                    pd.DataFrame(
+                        {
+                            "allocator": label,
+                            "tolerance": tol,
+                            "set": set_name,
+                            "step": idx,
+                            "outside": outside[idx],
+                            "mode": mode,
+                            **cols,
+                            "success": success,
+                            "correct": solved == success,
+                            "setup_time_ms": setup_ms,
+                        }
+                    )
+                )
                 if progress is not None:
                     progress(f"{label} [{tol}, {set_name}]", len(frames), total)
             del alloc
     df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    df.attrs.update({"samples": samples, "outside_share": outside_share, "seed": seed,
-                     "smooth_steps": smooth_steps, "max_steps": max_steps})
+    df.attrs.update(
+        {
+            "samples": samples,
+            "outside_share": outside_share,
+            "seed": seed,
+            "smooth_steps": smooth_steps,
+            "max_steps": max_steps,
+        }
+    )
     return df

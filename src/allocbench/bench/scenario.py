@@ -18,8 +18,9 @@ from .summary import summarise
 __all__ = ["bench_scenario"]
 
 
-def _notes(df: pd.DataFrame, summary: pd.DataFrame, max_steps: Mapping[str, int], samples: int,
-           smooth_steps: int) -> list[str]:
+def _notes(
+    df: pd.DataFrame, summary: pd.DataFrame, max_steps: Mapping[str, int], samples: int, smooth_steps: int
+) -> list[str]:
     """The report's notes: the step caps that applied (per cap) and the allocators with unusable answers."""
     notes = []
     by_cap: dict[str, list[str]] = {}
@@ -29,22 +30,31 @@ def _notes(df: pd.DataFrame, summary: pd.DataFrame, max_steps: Mapping[str, int]
             runs = ", ".join(f"{r.set} {int(r.steps)}" for r in g.itertuples())
             by_cap.setdefault(str(step_cap(max_steps, alloc, tol)), []).append(f"`{alloc}` [{tol}]: {runs}")
     for cap, items in by_cap.items():
-        notes.append(f"Subsampled to at most {cap} steps per set (slow per-call path; random set: "
-                     f"stratified to the same share outside; smooth set: the first steps), steps run: "
-                     + "; ".join(items) + ".")
+        notes.append(
+            f"Subsampled to at most {cap} steps per set (slow per-call path; random set: "
+            f"stratified to the same share outside; smooth set: the first steps), steps run: " + "; ".join(items) + "."
+        )
     failed = df[df["error"].astype(str) != ""].groupby(["allocator", "tolerance"])["error"].first()
     for (alloc, tol), msg in failed.items():
         notes.append(f"`{alloc}` [{tol}]: unusable answers, e.g. {msg}")
     return notes
 
 
-def bench_scenario(scenario_path: Path | str, *, samples: int = 1000,
-                   tolerances: Sequence[str] = ("default", "high"),
-                   allocators: Sequence[str] | None = None, out: Path | str | None = None,
-                   outside_share: float = 0.2, seed: int = 0, smooth_steps: int = 500,
-                   max_steps: Mapping[str, int] | None = None, progress: Progress | None = None,
-                   command: Sequence[str] | None = None, batch: bool = False
-                   ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
+def bench_scenario(
+    scenario_path: Path | str,
+    *,
+    samples: int = 1000,
+    tolerances: Sequence[str] = ("default", "high"),
+    allocators: Sequence[str] | None = None,
+    out: Path | str | None = None,
+    outside_share: float = 0.2,
+    seed: int = 0,
+    smooth_steps: int = 500,
+    max_steps: Mapping[str, int] | None = None,
+    progress: Progress | None = None,
+    command: Sequence[str] | None = None,
+    batch: bool = False,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
     """Load a scenario, bench it, summarise, and write the folder `out` if given.
 
     Raises ScenarioError for a bad scenario and AllocatorError for an unknown or unavailable
@@ -62,24 +72,40 @@ def bench_scenario(scenario_path: Path | str, *, samples: int = 1000,
     sc = load_scenario(scenario_path)
     problem = allocation_problem(sc)
     names = list(allocators) if allocators else available_allocators()
-    for name in names:          # a typo or an unavailable backend is bad input, not a failed row
+    for name in names:  # a typo or an unavailable backend is bad input, not a failed row
         resolve(name)
     for tol in tolerances:
         if tol not in TOLERANCE_PRESETS:
-            raise AllocatorError(f"unknown tolerance preset {tol!r}; expected one of "
-                                 f"{', '.join(TOLERANCE_PRESETS)}")
+            raise AllocatorError(f"unknown tolerance preset {tol!r}; expected one of {', '.join(TOLERANCE_PRESETS)}")
     max_steps = dict(DEFAULT_MAX_STEPS if max_steps is None else max_steps)
     start = time.perf_counter()
     calibration = calibration_ns()
-    df = run_bench(problem, names, tolerances=tolerances, samples=samples, outside_share=outside_share,
-                   seed=seed, smooth_steps=smooth_steps, progress=progress, max_steps=max_steps,
-                   batch=batch)
+    df = run_bench(
+        problem,
+        names,
+        tolerances=tolerances,
+        samples=samples,
+        outside_share=outside_share,
+        seed=seed,
+        smooth_steps=smooth_steps,
+        progress=progress,
+        max_steps=max_steps,
+        batch=batch,
+    )
     summary = summarise(df)
     wall = time.perf_counter() - start
-    meta = bench_meta(sc.name, samples=samples, outside_share=outside_share, seed=seed,
-                      smooth_steps=smooth_steps, tolerances=tolerances, allocators=names,
-                      calibration_ns=calibration, command=command,
-                      notes=_notes(df, summary, max_steps, samples, smooth_steps))
+    meta = bench_meta(
+        sc.name,
+        samples=samples,
+        outside_share=outside_share,
+        seed=seed,
+        smooth_steps=smooth_steps,
+        tolerances=tolerances,
+        allocators=names,
+        calibration_ns=calibration,
+        command=command,
+        notes=_notes(df, summary, max_steps, samples, smooth_steps),
+    )
     meta["wall_time_s"] = wall
     meta["batch"] = batch
     if out is not None:

@@ -24,10 +24,27 @@ __all__ = ["FAILURE_PENALTY_US", "SHM_SHIFT_US", "SUMMARY_COLUMNS", "summarise"]
 SHM_SHIFT_US = 10.0
 FAILURE_PENALTY_US = 1000.0
 
-SUMMARY_COLUMNS = ["allocator", "tolerance", "set", "mode", "steps", "success_rate_pct", "correct_rate_pct",
-                   "success_inside_pct", "success_outside_pct", "failed_steps", "time_p50_us",
-                   "time_p99_us", "time_max_us", "time_shm_us", "time_shm_ratio", "cost_gap_rel_max",
-                   "thrust_error_max_N", "iterations_mean", "setup_time_ms"]
+SUMMARY_COLUMNS = [
+    "allocator",
+    "tolerance",
+    "set",
+    "mode",
+    "steps",
+    "success_rate_pct",
+    "correct_rate_pct",
+    "success_inside_pct",
+    "success_outside_pct",
+    "failed_steps",
+    "time_p50_us",
+    "time_p99_us",
+    "time_max_us",
+    "time_shm_us",
+    "time_shm_ratio",
+    "cost_gap_rel_max",
+    "thrust_error_max_N",
+    "iterations_mean",
+    "setup_time_ms",
+]
 
 
 def _pct(mask: np.ndarray) -> float:
@@ -65,21 +82,30 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
         gap = g["cost_gap_rel"].to_numpy(float)
         err = g["thrust_error_N"].to_numpy(float)
 
-        rows.append({
-            "allocator": alloc, "tolerance": tol, "set": set_name,
-            "mode": str(g["mode"].iloc[0]) if "mode" in g else "call", "steps": len(g),
-            "success_rate_pct": _pct(success), "correct_rate_pct": _pct(g["correct"].to_numpy(bool)),
-            "success_inside_pct": _pct(success[~outside]), "success_outside_pct": _pct(success[outside]),
-            "failed_steps": int((~g["usable"].to_numpy(bool)).sum()),
-            "time_p50_us": _quantile(timed, 50), "time_p99_us": _quantile(timed, 99),
-            "time_max_us": float(timed.max()) if timed.size else float("nan"),
-            # the helper takes any array-like (np.asarray); its annotation says Sequence[float]
-            "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),  # type: ignore[arg-type]
-            "time_shm_ratio": float("nan"),
-            "cost_gap_rel_max": _nanmax(gap), "thrust_error_max_N": _nanmax(err),
-            "iterations_mean": float(np.nanmean(it)) if np.any(~np.isnan(it)) else float("nan"),
-            "setup_time_ms": float(g["setup_time_ms"].iloc[0]),
-        })
+        rows.append(
+            {
+                "allocator": alloc,
+                "tolerance": tol,
+                "set": set_name,
+                "mode": str(g["mode"].iloc[0]) if "mode" in g else "call",
+                "steps": len(g),
+                "success_rate_pct": _pct(success),
+                "correct_rate_pct": _pct(g["correct"].to_numpy(bool)),
+                "success_inside_pct": _pct(success[~outside]),
+                "success_outside_pct": _pct(success[outside]),
+                "failed_steps": int((~g["usable"].to_numpy(bool)).sum()),
+                "time_p50_us": _quantile(timed, 50),
+                "time_p99_us": _quantile(timed, 99),
+                "time_max_us": float(timed.max()) if timed.size else float("nan"),
+                # the helper takes any array-like (np.asarray); its annotation says Sequence[float]
+                "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),  # type: ignore[arg-type]
+                "time_shm_ratio": float("nan"),
+                "cost_gap_rel_max": _nanmax(gap),
+                "thrust_error_max_N": _nanmax(err),
+                "iterations_mean": float(np.nanmean(it)) if np.any(~np.isnan(it)) else float("nan"),
+                "setup_time_ms": float(g["setup_time_ms"].iloc[0]),
+            }
+        )
     out = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
     if not out.empty:
         best = out.groupby(["tolerance", "set"])["time_shm_us"].transform("min")

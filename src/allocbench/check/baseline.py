@@ -19,11 +19,11 @@ __all__ = ["BaselineUpdate", "update_baseline"]
 @dataclass
 class BaselineUpdate:
     baseline: Path
-    written: list[Path]                       # the new baseline run folders
-    added: list[str]                          # scenarios new to the baseline
+    written: list[Path]  # the new baseline run folders
+    added: list[str]  # scenarios new to the baseline
     replaced: list[str]
-    kept: list[str]                           # baseline scenarios without new results, left as they were
-    diff: CheckReport | None                  # old baseline vs new runs (None for a new baseline)
+    kept: list[str]  # baseline scenarios without new results, left as they were
+    diff: CheckReport | None  # old baseline vs new runs (None for a new baseline)
     added_allocators: list[tuple[str, str]] = field(default_factory=list)
 
     def changes(self, include_timing_noise: bool = False) -> list[Finding]:
@@ -71,8 +71,9 @@ def _copy_run(src: Path, dest: Path) -> None:
         raise
 
 
-def update_baseline(results: Sequence[Path | str], baseline: Path | str,
-                    tolerances: Tolerances | Path | str | None = None) -> BaselineUpdate:
+def update_baseline(
+    results: Sequence[Path | str], baseline: Path | str, tolerances: Tolerances | Path | str | None = None
+) -> BaselineUpdate:
     """Make the given runs the baseline of their scenarios (on purpose), and say what changed.
 
     Each result run replaces the baseline run of the same scenario (folder `<baseline>/<scenario>`);
@@ -109,7 +110,7 @@ def update_baseline(results: Sequence[Path | str], baseline: Path | str,
         old = old_runs.get(sc)
         _copy_run(new.folder, dest)
         if old is not None and old.folder.resolve() != dest.resolve():
-            shutil.rmtree(old.folder)                 # the same scenario under another folder name
+            shutil.rmtree(old.folder)  # the same scenario under another folder name
         (replaced if old is not None else added).append(sc)
         written.append(dest)
     kept = [sc for sc in old_runs if sc not in new_runs]

@@ -37,8 +37,21 @@ from ..sim.metrics import UNITS, direction
 from .runs import RunData, load_runs
 from .tolerances import AccuracyTolerance, TimingTolerance, Tolerances, is_timing, load_tolerances
 
-__all__ = ["IMPROVEMENT", "MISSING", "NEW", "OK", "REGRESSION", "WARNING", "CheckReport", "Finding", "RunPair",
-           "check", "compare_accuracy", "compare_runs", "compare_timing"]
+__all__ = [
+    "IMPROVEMENT",
+    "MISSING",
+    "NEW",
+    "OK",
+    "REGRESSION",
+    "WARNING",
+    "CheckReport",
+    "Finding",
+    "RunPair",
+    "check",
+    "compare_accuracy",
+    "compare_runs",
+    "compare_timing",
+]
 
 # Finding.status values
 REGRESSION, WARNING, IMPROVEMENT, OK, NEW = "regression", "warning", "improvement", "ok", "new"
@@ -71,7 +84,7 @@ class Finding:
     message: str = ""
     baseline_calibration_ns: float = math.nan
     new_calibration_ns: float = math.nan
-    tries: tuple[float, ...] = ()            # timing: the change of every try (confirm_timing)
+    tries: tuple[float, ...] = ()  # timing: the change of every try (confirm_timing)
 
     @property
     def relative_change(self) -> float:
@@ -135,11 +148,15 @@ class CheckReport:
         n_pairs = len(self.pairs)
         allocs = len({(f.scenario, f.allocator) for f in self.findings})
         values = sum(1 for f in self.findings if f.kind != "outcome")
-        head = (f"{n_pairs} scenario{'s' if n_pairs != 1 else ''}, {allocs} allocator run{'s' if allocs != 1 else ''}, "
-                f"{values} values compared: ")
-        parts = [f"{len(self.regressions)} regression{'s' if len(self.regressions) != 1 else ''}",
-                 f"{len(self.warnings)} non-gating warning{'s' if len(self.warnings) != 1 else ''}",
-                 f"{len(self.improvements)} improvement{'s' if len(self.improvements) != 1 else ''}"]
+        head = (
+            f"{n_pairs} scenario{'s' if n_pairs != 1 else ''}, {allocs} allocator run{'s' if allocs != 1 else ''}, "
+            f"{values} values compared: "
+        )
+        parts = [
+            f"{len(self.regressions)} regression{'s' if len(self.regressions) != 1 else ''}",
+            f"{len(self.warnings)} non-gating warning{'s' if len(self.warnings) != 1 else ''}",
+            f"{len(self.improvements)} improvement{'s' if len(self.improvements) != 1 else ''}",
+        ]
         return head + ", ".join(parts) + (" — FAILED" if self.regressions else " — all hold")
 
 
@@ -147,21 +164,32 @@ def _nan(x: float) -> bool:
     return isinstance(x, float) and math.isnan(x)
 
 
-def compare_accuracy(scenario: str, allocator: str, metric: str, b: float, n: float, tol: AccuracyTolerance,
-                     unit: str = "") -> Finding:
+def compare_accuracy(
+    scenario: str, allocator: str, metric: str, b: float, n: float, tol: AccuracyTolerance, unit: str = ""
+) -> Finding:
     """One accuracy value against its baseline (module docstring)."""
     better = direction(metric)
     limit = tol.limit(b) if math.isfinite(b) else math.inf
     worse = REGRESSION if tol.gate else WARNING
-    finding = partial(Finding, scenario=scenario, allocator=allocator, metric=metric, kind="accuracy", baseline=b,
-                      new=n, limit=limit, unit=unit, gate=tol.gate)
+    finding = partial(
+        Finding,
+        scenario=scenario,
+        allocator=allocator,
+        metric=metric,
+        kind="accuracy",
+        baseline=b,
+        new=n,
+        limit=limit,
+        unit=unit,
+        gate=tol.gate,
+    )
     if (_nan(b) and _nan(n)) or b == n:
         return finding(status=OK, change=0.0 if b == n else math.nan)
     if _nan(b):
         return finding(status=NEW, message="no baseline value")
     if _nan(n):
         return finding(status=worse, message="became NaN")
-    delta = n - b                              # inf - finite is inf; inf == inf was handled above
+    delta = n - b  # inf - finite is inf; inf == inf was handled above
     toward_worse = -delta if better == "higher" else delta
     if toward_worse > limit or (better == "neither" and abs(delta) > limit):
         return finding(status=worse, change=delta)
@@ -170,14 +198,36 @@ def compare_accuracy(scenario: str, allocator: str, metric: str, b: float, n: fl
     return finding(status=OK, change=delta)
 
 
-def compare_timing(scenario: str, allocator: str, metric: str, b: float, n: float, cal_b: float, cal_n: float,
-                   tol: TimingTolerance, unit: str = "us") -> Finding:
+def compare_timing(
+    scenario: str,
+    allocator: str,
+    metric: str,
+    b: float,
+    n: float,
+    cal_b: float,
+    cal_n: float,
+    tol: TimingTolerance,
+    unit: str = "us",
+) -> Finding:
     """One solve-time value as a ratio to its run's calibration against the baseline's ratio."""
     rb, rn = b * 1e3 / cal_b, n * 1e3 / cal_n
     worse = REGRESSION if tol.gate else WARNING
-    finding = partial(Finding, scenario=scenario, allocator=allocator, metric=metric, kind="timing", baseline=b,
-                      new=n, limit=tol.factor, unit=unit, baseline_ratio=rb, new_ratio=rn, gate=tol.gate,
-                      baseline_calibration_ns=cal_b, new_calibration_ns=cal_n)
+    finding = partial(
+        Finding,
+        scenario=scenario,
+        allocator=allocator,
+        metric=metric,
+        kind="timing",
+        baseline=b,
+        new=n,
+        limit=tol.factor,
+        unit=unit,
+        baseline_ratio=rb,
+        new_ratio=rn,
+        gate=tol.gate,
+        baseline_calibration_ns=cal_b,
+        new_calibration_ns=cal_n,
+    )
     if _nan(rb) and _nan(rn):
         return finding(status=OK)
     if _nan(rb):
@@ -198,8 +248,9 @@ def compare_timing(scenario: str, allocator: str, metric: str, b: float, n: floa
 def _calibration(run: RunData) -> float:
     cal = run.calibration_ns
     if cal is None or not math.isfinite(cal) or cal <= 0:
-        raise ResultsError(f"{run.folder}/manifest.json: no usable calibration_ns ({cal!r}); solve times cannot be "
-                           f"compared without it")
+        raise ResultsError(
+            f"{run.folder}/manifest.json: no usable calibration_ns ({cal!r}); solve times cannot be compared without it"
+        )
     return cal
 
 
@@ -230,21 +281,27 @@ def _run_notes(base: RunData, new: RunData, allow_scenario_change: bool, notes: 
     """Refuse (or note) a changed scenario file; note changed versions and an incomplete run."""
     sc = base.scenario
     if base.sha256 != new.sha256:
-        msg = (f"{sc}: the scenario changed (sha256 {base.sha256[:12]}… in {base.folder}, {new.sha256[:12]}… in "
-               f"{new.folder})")
+        msg = (
+            f"{sc}: the scenario changed (sha256 {base.sha256[:12]}… in {base.folder}, {new.sha256[:12]}… in "
+            f"{new.folder})"
+        )
         if not allow_scenario_change:
             raise ResultsError(msg + "; compare runs of the same scenario file, or pass --allow-scenario-change")
         notes.append(msg + "; compared anyway (--allow-scenario-change)")
-    changed_versions = [f"{k} {base.versions[k]} → {new.versions.get(k)}" for k in base.versions
-                        if k in new.versions and base.versions[k] != new.versions[k]]
+    changed_versions = [
+        f"{k} {base.versions[k]} → {new.versions.get(k)}"
+        for k in base.versions
+        if k in new.versions and base.versions[k] != new.versions[k]
+    ]
     if changed_versions:
         notes.append(f"{sc}: versions differ from the baseline: {', '.join(changed_versions)}")
     if not new.complete:
         notes.append(f"{sc}: {new.folder} is an incomplete run (interrupted); missing allocators count as regressions")
 
 
-def _compare_metrics(base: RunData, new: RunData, alloc: str, tolerances: Tolerances, cal_b: float, cal_n: float,
-                     notes: list[str]) -> list[Finding]:
+def _compare_metrics(
+    base: RunData, new: RunData, alloc: str, tolerances: Tolerances, cal_b: float, cal_n: float, notes: list[str]
+) -> list[Finding]:
     """The metric findings of one allocator that completed in both runs."""
     sc = base.scenario
     findings = []
@@ -255,9 +312,21 @@ def _compare_metrics(base: RunData, new: RunData, alloc: str, tolerances: Tolera
         if group is None or group == "not_compared":
             continue
         if metric not in nm:
-            gate = (tolerances.accuracy[metric].gate if group == "accuracy" else tolerances.timing[metric].gate)
-            findings.append(Finding(sc, alloc, metric, group, REGRESSION if gate else WARNING, b, None,
-                                    unit=unit, gate=gate, message="missing from the results"))
+            gate = tolerances.accuracy[metric].gate if group == "accuracy" else tolerances.timing[metric].gate
+            findings.append(
+                Finding(
+                    sc,
+                    alloc,
+                    metric,
+                    group,
+                    REGRESSION if gate else WARNING,
+                    b,
+                    None,
+                    unit=unit,
+                    gate=gate,
+                    message="missing from the results",
+                )
+            )
             continue
         n = nm[metric]
         if group == "accuracy":
@@ -266,16 +335,24 @@ def _compare_metrics(base: RunData, new: RunData, alloc: str, tolerances: Tolera
             findings.append(compare_timing(sc, alloc, metric, b, n, cal_b, cal_n, tolerances.timing[metric], unit))
     extra = sorted(m for m in nm if m not in bm and tolerances.group(m) not in (None, "not_compared"))
     if extra:
-        notes.append(f"{sc}: {alloc}: metric{'s' if len(extra) > 1 else ''} {', '.join(extra)} not in the "
-                     f"baseline, not compared")
+        notes.append(
+            f"{sc}: {alloc}: metric{'s' if len(extra) > 1 else ''} {', '.join(extra)} not in the baseline, not compared"
+        )
     unknown = sorted(m for m in set(bm) | set(nm) if tolerances.group(m) is None)
     if unknown:
         notes.append(f"{sc}: {alloc}: no tolerance for {', '.join(unknown)}, not compared")
     return findings
 
 
-def compare_runs(base: RunData, new: RunData, tolerances: Tolerances, *, allow_scenario_change: bool = False,
-                 notes: list[str] | None = None, only_present: bool = False) -> list[Finding]:
+def compare_runs(
+    base: RunData,
+    new: RunData,
+    tolerances: Tolerances,
+    *,
+    allow_scenario_change: bool = False,
+    notes: list[str] | None = None,
+    only_present: bool = False,
+) -> list[Finding]:
     """Every (allocator, metric) of one scenario present in both runs, plus the baseline's outcomes
     (only_present: of the baseline allocators the results have)."""
     notes = notes if notes is not None else []
@@ -299,8 +376,9 @@ def compare_runs(base: RunData, new: RunData, tolerances: Tolerances, *, allow_s
             continue
         if b_out != "completed":
             status = IMPROVEMENT if n_out == "completed" else OK
-            findings.append(Finding(sc, alloc, "outcome", "outcome", status, b_out, n_out,
-                                    message=str(entry.get("message", ""))))
+            findings.append(
+                Finding(sc, alloc, "outcome", "outcome", status, b_out, n_out, message=str(entry.get("message", "")))
+            )
             if n_out != "completed":
                 notes.append(f"{sc}: {alloc} was {b_out} in the baseline and is {n_out} now; metrics not compared")
             else:
@@ -321,8 +399,13 @@ def compare_runs(base: RunData, new: RunData, tolerances: Tolerances, *, allow_s
     return findings
 
 
-def check(results: Sequence[Path | str], baseline: Path | str, tolerances: Tolerances | Path | str | None = None,
-          allow_scenario_change: bool = False, only_present: bool = False) -> CheckReport:
+def check(
+    results: Sequence[Path | str],
+    baseline: Path | str,
+    tolerances: Tolerances | Path | str | None = None,
+    allow_scenario_change: bool = False,
+    only_present: bool = False,
+) -> CheckReport:
     """Compare result runs with the baseline runs of the same scenarios (module docstring).
 
     only_present: check just the baseline scenarios and allocators that the results have (the
@@ -336,25 +419,32 @@ def check(results: Sequence[Path | str], baseline: Path | str, tolerances: Toler
     new_runs = load_runs(list(results), "results")
     incomplete = [r.folder for r in base_runs.values() if not r.complete]
     if incomplete:
-        raise ResultsError(f"baseline run{'s' if len(incomplete) > 1 else ''} "
-                           f"{', '.join(map(str, incomplete))} incomplete (interrupted); remake the baseline")
+        raise ResultsError(
+            f"baseline run{'s' if len(incomplete) > 1 else ''} "
+            f"{', '.join(map(str, incomplete))} incomplete (interrupted); remake the baseline"
+        )
     missing = [s for s in base_runs if s not in new_runs]
     report = CheckReport(tolerances=tol)
     if missing and only_present and len(missing) < len(base_runs):
-        report.notes.append(f"skipped (no results, --only-present): scenario{'s' if len(missing) > 1 else ''} "
-                            f"{', '.join(missing)}")
+        report.notes.append(
+            f"skipped (no results, --only-present): scenario{'s' if len(missing) > 1 else ''} {', '.join(missing)}"
+        )
     elif missing:
-        raise ResultsError(f"no results for baseline scenario{'s' if len(missing) > 1 else ''} "
-                           f"{', '.join(missing)} (results have: {', '.join(new_runs) or 'none'})")
+        raise ResultsError(
+            f"no results for baseline scenario{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(missing)} (results have: {', '.join(new_runs) or 'none'})"
+        )
     for sc, base in base_runs.items():
         if sc not in new_runs:
             continue
         new = new_runs[sc]
         report.pairs.append(RunPair(sc, base.folder, new.folder))
-        report.findings += compare_runs(base, new, tol, allow_scenario_change=allow_scenario_change,
-                                        notes=report.notes, only_present=only_present)
+        report.findings += compare_runs(
+            base, new, tol, allow_scenario_change=allow_scenario_change, notes=report.notes, only_present=only_present
+        )
     unpaired = [s for s in new_runs if s not in base_runs]
     if unpaired:
-        report.notes.append(f"not in the baseline, not checked: scenario{'s' if len(unpaired) > 1 else ''} "
-                            f"{', '.join(unpaired)}")
+        report.notes.append(
+            f"not in the baseline, not checked: scenario{'s' if len(unpaired) > 1 else ''} {', '.join(unpaired)}"
+        )
     return report

@@ -9,8 +9,15 @@ from typing import Any
 from ..analysis.compare import fmt_number, markdown_table, pretty_unit
 from .gate import IMPROVEMENT, NEW, OK, REGRESSION, WARNING, CheckReport, Finding
 
-__all__ = ["COLUMNS", "STATUS_STYLE", "STATUS_TEXT", "finding_cells", "markdown_report", "report_sections",
-           "rich_table"]
+__all__ = [
+    "COLUMNS",
+    "STATUS_STYLE",
+    "STATUS_TEXT",
+    "finding_cells",
+    "markdown_report",
+    "report_sections",
+    "rich_table",
+]
 
 
 STATUS_STYLE = {REGRESSION: "bold red", WARNING: "yellow", IMPROVEMENT: "green", OK: "", NEW: "cyan"}
@@ -29,8 +36,12 @@ def _num(x: Any, unit: str = "") -> str:
 def finding_cells(f: Finding) -> dict[str, str]:
     """Display strings: what, baseline, new, change, limit (the same for rich and markdown)."""
     if f.kind == "outcome":
-        return {"baseline": str(f.baseline), "new": str(f.new), "change": f.message or "–",
-                "limit": "completed" if f.baseline == "completed" else "–"}
+        return {
+            "baseline": str(f.baseline),
+            "new": str(f.new),
+            "change": f.message or "–",
+            "limit": "completed" if f.baseline == "completed" else "–",
+        }
     if f.kind == "timing":
         base = f"{_num(f.baseline, f.unit)} ({fmt_number(f.baseline_ratio)} cal)"
         new = f"{_num(f.new, f.unit)} ({fmt_number(f.new_ratio)} cal)" if f.new is not None else "–"
@@ -86,8 +97,13 @@ def rich_table(findings: Sequence[Finding], title: str, style: str = "", status:
     table = Table(title=title, title_justify="left", title_style=style or None)
     for col in COLUMNS + (("status",) if status else ()):
         right = col in ("baseline", "new", "change", "limit")
-        table.add_column(col, justify="right" if right else "left", style="bold" if col == "allocator" else None,
-                         overflow="fold", no_wrap=not right and col != "change")
+        table.add_column(
+            col,
+            justify="right" if right else "left",
+            style="bold" if col == "allocator" else None,
+            overflow="fold",
+            no_wrap=not right and col != "change",
+        )
     for f, row in zip(findings, _rows(findings, status)):
         cells: list[str | Text] = list(row)
         if status:
@@ -99,7 +115,7 @@ def rich_table(findings: Sequence[Finding], title: str, style: str = "", status:
 def report_sections(report: CheckReport, show_all: bool = False) -> list[tuple[str, str, list[Finding]]]:
     """(title, style, findings) of the non-empty sections, most important first."""
     improvements = report.improvements
-    if not show_all:          # faster tails on a noisy machine are not news; gating metrics and accuracy are
+    if not show_all:  # faster tails on a noisy machine are not news; gating metrics and accuracy are
         improvements = [f for f in improvements if f.gate]
     sections = [
         ("regressions (fail the check)", "bold red", report.regressions),

@@ -18,11 +18,17 @@ from .tolerances import default_tolerances
 __all__ = ["confirm_timing", "rerun_baseline"]
 
 
-def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str, list[str]] | None = None,
-                   command: list[str] | None = None,
-                   on_start: Callable[[str, str, int], None] | None = None,
-                   on_progress: Callable[[str, str, int, int], None] | None = None,
-                   on_done: Callable[[str, Any], None] | None = None, jobs: int = 1) -> list[Path]:
+def rerun_baseline(
+    baseline: Path | str,
+    out_dir: Path | str,
+    *,
+    only: dict[str, list[str]] | None = None,
+    command: list[str] | None = None,
+    on_start: Callable[[str, str, int], None] | None = None,
+    on_progress: Callable[[str, str, int, int], None] | None = None,
+    on_done: Callable[[str, Any], None] | None = None,
+    jobs: int = 1,
+) -> list[Path]:
     """Re-fly every baseline run's scenario.toml with the baseline's allocators and tolerance presets.
 
     Writes one run folder per scenario under `out_dir` (as `allocbench run --out out_dir` would)
@@ -44,8 +50,9 @@ def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str,
         except ScenarioError as exc:
             raise ResultsError(f"{folder}/scenario.toml: cannot be flown:\n" + "\n".join(exc.problems)) from None
         if scenario.name in seen:
-            raise ResultsError(f"baseline: scenario {scenario.name!r} appears twice ({seen[scenario.name]} and "
-                               f"{folder})")
+            raise ResultsError(
+                f"baseline: scenario {scenario.name!r} appears twice ({seen[scenario.name]} and {folder})"
+            )
         seen[scenario.name] = folder
         allocators = manifest.get("allocators") or {}
         if not allocators:
@@ -65,17 +72,26 @@ def rerun_baseline(baseline: Path | str, out_dir: Path | str, *, only: dict[str,
     for scenario, groups in plans:
         result = None
         for i, (tolerance, names) in enumerate(groups.items()):
-            result = fly(scenario, names, out_dir, tolerance=tolerance, resume=i > 0, command=command,
-                         on_start=partial(on_start, scenario.name) if on_start else None,
-                         on_progress=partial(on_progress, scenario.name) if on_progress else None,
-                         on_done=partial(on_done, scenario.name) if on_done else None, jobs=jobs)
+            result = fly(
+                scenario,
+                names,
+                out_dir,
+                tolerance=tolerance,
+                resume=i > 0,
+                command=command,
+                on_start=partial(on_start, scenario.name) if on_start else None,
+                on_progress=partial(on_progress, scenario.name) if on_progress else None,
+                on_done=partial(on_done, scenario.name) if on_done else None,
+                jobs=jobs,
+            )
         assert result is not None, "every plan has at least one allocator group"
         written.append(result.folder)
     return written
 
 
-def confirm_timing(report: CheckReport, baseline: Path | str, out_dir: Path | str, *, retries: int = 1,
-                   **rerun_kwargs: Any) -> CheckReport:
+def confirm_timing(
+    report: CheckReport, baseline: Path | str, out_dir: Path | str, *, retries: int = 1, **rerun_kwargs: Any
+) -> CheckReport:
     """Re-fly the allocators with a gating timing regression, up to `retries` more times each.
 
     Shared machines are noisy and noise only makes a run look slower: a timing regression fails
@@ -106,8 +122,17 @@ def confirm_timing(report: CheckReport, baseline: Path | str, out_dir: Path | st
             entry = run.allocators.get(f.allocator, {})
             cal = _allocator_calibration(entry, entry, _calibration(run), _calibration(run))[1]
             assert isinstance(f.baseline, float), "a timing finding's baseline is a metrics.csv value"
-            g = compare_timing(f.scenario, f.allocator, f.metric, f.baseline, value, f.baseline_calibration_ns, cal,
-                               tol.timing[f.metric], f.unit)
+            g = compare_timing(
+                f.scenario,
+                f.allocator,
+                f.metric,
+                f.baseline,
+                value,
+                f.baseline_calibration_ns,
+                cal,
+                tol.timing[f.metric],
+                f.unit,
+            )
             best = g if g.change < f.change else f
             replaced.append(replace(best, tries=(f.tries or (f.change,)) + (g.change,)))
         report.findings = replaced

@@ -28,8 +28,8 @@ class RunData:
     sha256: str
     calibration_ns: float | None
     complete: bool
-    allocators: dict[str, dict[str, Any]]               # manifest entries
-    metrics: dict[str, dict[str, float]]                # allocator -> metric -> value
+    allocators: dict[str, dict[str, Any]]  # manifest entries
+    metrics: dict[str, dict[str, float]]  # allocator -> metric -> value
     units: dict[str, str]
     versions: dict[str, Any]
 
@@ -57,11 +57,12 @@ def load_run(folder: Path) -> RunData:
     metrics: dict[str, dict[str, float]] = {}
     units: dict[str, str] = {}
     if with_metrics or (folder / "metrics.csv").exists():
-        df = read_metrics(folder)          # ResultsError when missing: an allocator finished, so it must be there
+        df = read_metrics(folder)  # ResultsError when missing: an allocator finished, so it must be there
         others = sorted(set(df["scenario"].astype(str)) - {scenario})
         if others:
-            raise ResultsError(f"{folder}/metrics.csv: rows of scenario {', '.join(others)}, but manifest.json "
-                               f"says {scenario!r}")
+            raise ResultsError(
+                f"{folder}/metrics.csv: rows of scenario {', '.join(others)}, but manifest.json says {scenario!r}"
+            )
         dup = df.duplicated(["allocator", "metric"])
         if dup.any():
             a, m = df.loc[dup, ["allocator", "metric"]].iloc[0]
@@ -70,17 +71,28 @@ def load_run(folder: Path) -> RunData:
             try:
                 value = float(rec.value)
             except (TypeError, ValueError):
-                raise ResultsError(f"{folder}/metrics.csv: {rec.allocator} {rec.metric}: not a number: "
-                                   f"{rec.value!r}") from None
+                raise ResultsError(
+                    f"{folder}/metrics.csv: {rec.allocator} {rec.metric}: not a number: {rec.value!r}"
+                ) from None
             metrics.setdefault(str(rec.allocator), {})[str(rec.metric)] = value
             if isinstance(rec.unit, str):
                 units.setdefault(str(rec.metric), rec.unit)
     absent = [a for a in with_metrics if a not in metrics]
     if absent:
-        raise ResultsError(f"{folder}/metrics.csv: no metrics of {', '.join(absent)} (manifest.json says they "
-                           f"finished)")
-    return RunData(folder, scenario, str(manifest["scenario_sha256"]), cal, bool(manifest.get("complete", False)),
-                   allocators, metrics, units, dict(manifest.get("versions") or {}))
+        raise ResultsError(
+            f"{folder}/metrics.csv: no metrics of {', '.join(absent)} (manifest.json says they finished)"
+        )
+    return RunData(
+        folder,
+        scenario,
+        str(manifest["scenario_sha256"]),
+        cal,
+        bool(manifest.get("complete", False)),
+        allocators,
+        metrics,
+        units,
+        dict(manifest.get("versions") or {}),
+    )
 
 
 def load_runs(paths: Iterable[Path | str], what: str) -> dict[str, RunData]:
@@ -93,7 +105,9 @@ def load_runs(paths: Iterable[Path | str], what: str) -> dict[str, RunData]:
         for folder in _expand(Path(p)):
             run = load_run(folder)
             if run.scenario in runs:
-                raise ResultsError(f"{what}: scenario {run.scenario!r} appears twice ({runs[run.scenario].folder} "
-                                   f"and {folder}); give one run per scenario")
+                raise ResultsError(
+                    f"{what}: scenario {run.scenario!r} appears twice ({runs[run.scenario].folder} "
+                    f"and {folder}); give one run per scenario"
+                )
             runs[run.scenario] = run
     return runs

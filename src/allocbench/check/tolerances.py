@@ -22,12 +22,22 @@ from pathlib import Path
 from typing import Any
 
 from ..results import ResultsError
-
 from ..sim.metrics import METRICS, is_timing
 
-__all__ = ["ACCURACY_KEYS", "GROUPS", "TIMING_KEYS", "TOLERANCES_FILE", "AccuracyTolerance",
-           "TimingTolerance", "ToleranceError", "Tolerances", "default_tolerances", "is_timing",
-           "load_tolerances", "parse_tolerances"]
+__all__ = [
+    "ACCURACY_KEYS",
+    "GROUPS",
+    "TIMING_KEYS",
+    "TOLERANCES_FILE",
+    "AccuracyTolerance",
+    "TimingTolerance",
+    "ToleranceError",
+    "Tolerances",
+    "default_tolerances",
+    "is_timing",
+    "load_tolerances",
+    "parse_tolerances",
+]
 
 TOLERANCES_FILE = "tolerances.toml"
 GROUPS = ("accuracy", "timing", "not_compared")
@@ -98,8 +108,17 @@ class _Merge:
             getattr(self, name).pop(metric, None)
         getattr(self, group)[metric] = value
 
-    def usable(self, group: str, metric: str, entry: Any, known: list[str], other: list[str],
-               other_hint: str, example: str, keys: tuple[str, ...]) -> bool:
+    def usable(
+        self,
+        group: str,
+        metric: str,
+        entry: Any,
+        known: list[str],
+        other: list[str],
+        other_hint: str,
+        example: str,
+        keys: tuple[str, ...],
+    ) -> bool:
         """Record the problems of one [group] entry's name, type and keys; False if it cannot be read."""
         where = f"{group}.{metric}"
         if metric not in known:
@@ -111,8 +130,9 @@ class _Merge:
             return False
         bad = [k for k in entry if k not in keys]
         if bad:
-            self.problems.append(f"{where}: unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)}; "
-                                 f"valid: {', '.join(keys)}")
+            self.problems.append(
+                f"{where}: unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)}; valid: {', '.join(keys)}"
+            )
         return True
 
     def gate(self, entry: dict[str, Any], where: str, default: bool) -> bool | None:
@@ -122,12 +142,18 @@ class _Merge:
             return None
         return gate
 
-    def accuracy_entry(self, metric: str, entry: Any, timing_metrics: list[str],
-                       accuracy_metrics: list[str]) -> None:
+    def accuracy_entry(self, metric: str, entry: Any, timing_metrics: list[str], accuracy_metrics: list[str]) -> None:
         where = f"accuracy.{metric}"
-        if not self.usable("accuracy", metric, entry, accuracy_metrics, timing_metrics,
-                           " (a timing metric: put it in [timing])", "{ rel = 1e-4, abs = 1e-6 }",
-                           ACCURACY_KEYS):
+        if not self.usable(
+            "accuracy",
+            metric,
+            entry,
+            accuracy_metrics,
+            timing_metrics,
+            " (a timing metric: put it in [timing])",
+            "{ rel = 1e-4, abs = 1e-6 }",
+            ACCURACY_KEYS,
+        ):
             return
         old = self.accuracy.get(metric)
         p = self.problems
@@ -142,16 +168,25 @@ class _Merge:
         if rel is not None and ab is not None:
             self.place("accuracy", metric, AccuracyTolerance(rel, ab, gate))
 
-    def timing_entry(self, metric: str, entry: Any, timing_metrics: list[str],
-                     accuracy_metrics: list[str]) -> None:
+    def timing_entry(self, metric: str, entry: Any, timing_metrics: list[str], accuracy_metrics: list[str]) -> None:
         where = f"timing.{metric}"
-        if not self.usable("timing", metric, entry, timing_metrics, accuracy_metrics,
-                           " (not a solve time: put it in [accuracy])", "{ factor = 2.0, gate = true }",
-                           TIMING_KEYS):
+        if not self.usable(
+            "timing",
+            metric,
+            entry,
+            timing_metrics,
+            accuracy_metrics,
+            " (not a solve time: put it in [accuracy])",
+            "{ factor = 2.0, gate = true }",
+            TIMING_KEYS,
+        ):
             return
         old = self.timing.get(metric)
-        factor = (_check_number(entry["factor"], f"{where}.factor", self.problems, minimum=1.0)
-                  if "factor" in entry else (old.factor if old else None))
+        factor = (
+            _check_number(entry["factor"], f"{where}.factor", self.problems, minimum=1.0)
+            if "factor" in entry
+            else (old.factor if old else None)
+        )
         gate = self.gate(entry, where, old.gate if old else False)
         if gate is None:
             return
@@ -173,8 +208,9 @@ class _Merge:
 
 def _merge(base: Tolerances | None, data: dict[str, Any], source: str) -> Tolerances:
     """`base` with the groups of one parsed TOML file applied; every problem listed at once."""
-    m = _Merge(dict(base.accuracy) if base else {}, dict(base.timing) if base else {},
-               dict(base.not_compared) if base else {})
+    m = _Merge(
+        dict(base.accuracy) if base else {}, dict(base.timing) if base else {}, dict(base.not_compared) if base else {}
+    )
     timing_metrics = [name for name in METRICS if is_timing(name)]
     accuracy_metrics = [name for name in METRICS if not is_timing(name)]
     for group in data:

@@ -11,9 +11,11 @@ from .common import EXIT_OK, app, out, tagged
 
 
 @app.command()
-def allocators(template: bool = typer.Option(False, "--template",
-                                             help="Print a ready-to-edit plug-in allocator module instead "
-                                                  "(docs/plugins.md).")) -> None:
+def allocators(
+    template: bool = typer.Option(
+        False, "--template", help="Print a ready-to-edit plug-in allocator module instead (docs/plugins.md)."
+    ),
+) -> None:
     """List allocators: name, family, backend package and version, availability."""
     if template:
         from importlib.resources import files
@@ -29,6 +31,11 @@ def allocators(template: bool = typer.Option(False, "--template",
         table.add_column(col)
     for name, spec in specs().items():
         ok, why = availability(spec)
-        table.add_row(name, spec.family, spec.backend or "allocbench", backend_version(spec.backend) or "–",
-                      "yes" if ok else tagged("no:", "red", why))
+        table.add_row(
+            name,
+            spec.family,
+            spec.backend or "allocbench",
+            backend_version(spec.backend) or "–",
+            "yes" if ok else tagged("no:", "red", why),
+        )
     out.print(table)

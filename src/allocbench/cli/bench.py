@@ -12,23 +12,37 @@ from .common import InputError, app, check_out_folder, load_scenarios, out, prog
 
 
 @app.command()
-def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle, thrusters, weights)."),
-          samples: int = typer.Option(1000, "--samples", min=10, help="Random wrench demands."),
-          tolerance: Optional[List[str]] = typer.Option(None, "--tolerance", help="Preset (repeatable); default: default and high."),
-          allocator: Optional[List[str]] = typer.Option(None, "--allocator", "-a", help="Allocator (repeatable); default: all available."),
-          out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder for bench.csv, summary.csv, bench.md."),
-          outside_share: float = typer.Option(0.2, "--outside-share", min=0.0, max=1.0, help="Share of demands outside the attainable set."),
-          smooth_steps: int = typer.Option(500, "--smooth-steps", min=0, help="Steps of the smooth (warm-start) sequence."),
-          seed: int = typer.Option(0, "--seed"),
-          batch: bool = typer.Option(False, "--batch",
-                                     help="Random set: one solve_batch call per allocator that has one "
-                                          "(throughput; the others per call)."),
-          max_steps: Optional[List[str]] = typer.Option(None, "--max-steps", metavar="PATTERN[@PRESET]=N",
-                                                        help="Cap the steps per set of matching allocators "
-                                                             "(repeatable; added to the default caps)."),
-          no_default_caps: bool = typer.Option(False, "--no-default-caps",
-                                               help="Do not apply the default step caps (slow allocators)."),
-          quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+def bench(
+    scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle, thrusters, weights)."),
+    samples: int = typer.Option(1000, "--samples", min=10, help="Random wrench demands."),
+    tolerance: Optional[List[str]] = typer.Option(
+        None, "--tolerance", help="Preset (repeatable); default: default and high."
+    ),
+    allocator: Optional[List[str]] = typer.Option(
+        None, "--allocator", "-a", help="Allocator (repeatable); default: all available."
+    ),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder for bench.csv, summary.csv, bench.md."),
+    outside_share: float = typer.Option(
+        0.2, "--outside-share", min=0.0, max=1.0, help="Share of demands outside the attainable set."
+    ),
+    smooth_steps: int = typer.Option(500, "--smooth-steps", min=0, help="Steps of the smooth (warm-start) sequence."),
+    seed: int = typer.Option(0, "--seed"),
+    batch: bool = typer.Option(
+        False,
+        "--batch",
+        help="Random set: one solve_batch call per allocator that has one (throughput; the others per call).",
+    ),
+    max_steps: Optional[List[str]] = typer.Option(
+        None,
+        "--max-steps",
+        metavar="PATTERN[@PRESET]=N",
+        help="Cap the steps per set of matching allocators (repeatable; added to the default caps).",
+    ),
+    no_default_caps: bool = typer.Option(
+        False, "--no-default-caps", help="Do not apply the default step caps (slow allocators)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
     from rich.progress import TextColumn
 
@@ -50,21 +64,55 @@ def bench(scenario: Path = typer.Argument(..., help="Scenario TOML file (vehicle
         def on_progress(label, done, total):
             progress.update(task, description=str(label), completed=done, total=total)
 
-        _, summary, _ = bench_scenario(scenario, samples=samples, tolerances=tuple(tolerance or ("default", "high")),
-                                       allocators=allocator or None, out=folder, outside_share=outside_share,
-                                       seed=seed, smooth_steps=smooth_steps, progress=on_progress, command=sys.argv,
-                                       batch=batch, max_steps=caps)
+        _, summary, _ = bench_scenario(
+            scenario,
+            samples=samples,
+            tolerances=tuple(tolerance or ("default", "high")),
+            allocators=allocator or None,
+            out=folder,
+            outside_share=outside_share,
+            seed=seed,
+            smooth_steps=smooth_steps,
+            progress=on_progress,
+            command=sys.argv,
+            batch=batch,
+            max_steps=caps,
+        )
     from rich.table import Table
 
-    cols = [c for c in ("allocator", "tolerance", "set", "mode", "success_rate_pct", "correct_rate_pct", "time_p50_us", "time_p99_us",
-                        "time_shm_us", "cost_gap_rel_max", "thrust_error_max_N") if c in summary.columns]
-    headers = {"success_rate_pct": "success\n%", "correct_rate_pct": "correct\n%", "time_p50_us": "p50\n[µs]",
-               "time_p99_us": "p99\n[µs]", "time_shm_us": "shm\n[µs]", "cost_gap_rel_max": "cost gap\nrel max",
-               "thrust_error_max_N": "|f−f*|\nmax [N]"}
+    cols = [
+        c
+        for c in (
+            "allocator",
+            "tolerance",
+            "set",
+            "mode",
+            "success_rate_pct",
+            "correct_rate_pct",
+            "time_p50_us",
+            "time_p99_us",
+            "time_shm_us",
+            "cost_gap_rel_max",
+            "thrust_error_max_N",
+        )
+        if c in summary.columns
+    ]
+    headers = {
+        "success_rate_pct": "success\n%",
+        "correct_rate_pct": "correct\n%",
+        "time_p50_us": "p50\n[µs]",
+        "time_p99_us": "p99\n[µs]",
+        "time_shm_us": "shm\n[µs]",
+        "cost_gap_rel_max": "cost gap\nrel max",
+        "thrust_error_max_N": "|f−f*|\nmax [N]",
+    }
     table = Table(title=f"bench: {scenario}  →  {folder}", title_justify="left")
     for c in cols:
-        table.add_column(headers.get(c, c), justify="left" if c in ("allocator", "tolerance", "set", "mode") else "right")
+        table.add_column(
+            headers.get(c, c), justify="left" if c in ("allocator", "tolerance", "set", "mode") else "right"
+        )
     for _, row in summary.iterrows():
-        table.add_row(*[str(row[c]) if c in ("allocator", "tolerance", "set", "mode") else fmt_number(row[c])
-                        for c in cols])
+        table.add_row(
+            *[str(row[c]) if c in ("allocator", "tolerance", "set", "mode") else fmt_number(row[c]) for c in cols]
+        )
     out.print(table)

@@ -9,40 +9,66 @@ from typing import List, Optional
 
 import typer
 
-from .common import (EXIT_OK, InputError, announce_plugins, app, check_out_folder, err, make_console, note, out,
-                  progress_bar, progress_callbacks)
+from .common import (
+    EXIT_OK,
+    InputError,
+    announce_plugins,
+    app,
+    check_out_folder,
+    err,
+    make_console,
+    note,
+    out,
+    progress_bar,
+    progress_callbacks,
+)
 
 
 @app.command("check")
-def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results folders (or folders of them)."),
-              baseline: Path = typer.Option(..., "--baseline",
-                                            help="The baseline results folder (e.g. results/baseline)."),
-              tolerances: Optional[Path] = typer.Option(None, "--tolerances",
-                                                        help="TOML overrides of the default tolerances."),
-              rerun: bool = typer.Option(False, "--rerun",
-                                         help="Re-fly the baseline's scenarios with its allocators, check those."),
-              rerun_out: Optional[Path] = typer.Option(None, "--out",
-                                                       help="With --rerun: keep the re-flown runs here "
-                                                            "(default: a temporary folder, removed)."),
-              allow_scenario_change: bool = typer.Option(False, "--allow-scenario-change",
-                                                         help="Compare even if a scenario file differs."),
-              update: bool = typer.Option(False, "--update-baseline",
-                                          help="Make RESULTS (or, with --rerun, fresh runs) the new baseline; "
-                                               "print what changed."),
-              retries: int = typer.Option(2, "--retries", min=0,
-                                          help="With --rerun: re-fly an allocator whose median time regressed up "
-                                               "to N more times; it fails only if it regresses every time."),
-              only_present: bool = typer.Option(False, "--only-present",
-                                                help="Check just the baseline allocators and scenarios present in "
-                                                     "RESULTS (say which were skipped)."),
-              show_all: bool = typer.Option(False, "--all", help="Also list every value within tolerance."),
-              markdown: Optional[Path] = typer.Option(None, "--markdown",
-                                                      help="Append the report as Markdown to this file "
-                                                           "(e.g. $GITHUB_STEP_SUMMARY)."),
-              jobs: int = typer.Option(1, "--jobs", "-j", min=1,
-                                       help="With --rerun: allocators re-flown at once (default 1: the "
-                                            "quietest timing; the gate compares timing ratios)."),
-              quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+def check_cmd(
+    results: Optional[List[Path]] = typer.Argument(None, help="Results folders (or folders of them)."),
+    baseline: Path = typer.Option(..., "--baseline", help="The baseline results folder (e.g. results/baseline)."),
+    tolerances: Optional[Path] = typer.Option(None, "--tolerances", help="TOML overrides of the default tolerances."),
+    rerun: bool = typer.Option(
+        False, "--rerun", help="Re-fly the baseline's scenarios with its allocators, check those."
+    ),
+    rerun_out: Optional[Path] = typer.Option(
+        None, "--out", help="With --rerun: keep the re-flown runs here (default: a temporary folder, removed)."
+    ),
+    allow_scenario_change: bool = typer.Option(
+        False, "--allow-scenario-change", help="Compare even if a scenario file differs."
+    ),
+    update: bool = typer.Option(
+        False,
+        "--update-baseline",
+        help="Make RESULTS (or, with --rerun, fresh runs) the new baseline; print what changed.",
+    ),
+    retries: int = typer.Option(
+        2,
+        "--retries",
+        min=0,
+        help="With --rerun: re-fly an allocator whose median time regressed up "
+        "to N more times; it fails only if it regresses every time.",
+    ),
+    only_present: bool = typer.Option(
+        False,
+        "--only-present",
+        help="Check just the baseline allocators and scenarios present in RESULTS (say which were skipped).",
+    ),
+    show_all: bool = typer.Option(False, "--all", help="Also list every value within tolerance."),
+    markdown: Optional[Path] = typer.Option(
+        None, "--markdown", help="Append the report as Markdown to this file (e.g. $GITHUB_STEP_SUMMARY)."
+    ),
+    jobs: int = typer.Option(
+        1,
+        "--jobs",
+        "-j",
+        min=1,
+        help="With --rerun: allocators re-flown at once (default 1: the "
+        "quietest timing; the gate compares timing ratios).",
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
     """CI regression gate: accuracy against tight tolerances, solve times as ratios to the calibration.
 
     Exit 0 when every value holds, 1 on any regression, 2 on unusable input.
@@ -69,8 +95,7 @@ def check_cmd(results: Optional[List[Path]] = typer.Argument(None, help="Results
                 progress.stop()
             _update(console, results, baseline, tol)
             raise typer.Exit(EXIT_OK)
-        report = check(results, baseline, tol, allow_scenario_change=allow_scenario_change,
-                       only_present=only_present)
+        report = check(results, baseline, tol, allow_scenario_change=allow_scenario_change, only_present=only_present)
         if rerun and retries and report.regressions:
             report = confirm_timing(report, baseline, folder, retries=retries, **callbacks)
     finally:
@@ -126,8 +151,14 @@ def _update(console, results, baseline: Path, tol) -> None:
     if upd.diff is not None:
         changes = upd.changes()
         if changes:
-            console.print(rich_table(changes, f"changes to the baseline {baseline} (accuracy: every value "
-                                     "not bit-identical; timing: beyond tolerance)", status=True))
+            console.print(
+                rich_table(
+                    changes,
+                    f"changes to the baseline {baseline} (accuracy: every value "
+                    "not bit-identical; timing: beyond tolerance)",
+                    status=True,
+                )
+            )
         else:
             console.print("no metric changed (timing within tolerance)")
         for sc, a in upd.added_allocators:

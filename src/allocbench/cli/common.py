@@ -13,8 +13,12 @@ import typer
 from rich.console import Console
 from rich.text import Text
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Closed-loop benchmark of thrust allocators for over-actuated underwater vehicles.",
+)
 
 
 def make_console(**kw) -> Console:
@@ -54,9 +58,12 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def _main(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
-          version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                       help="Print the version and exit.")) -> None:
+def _main(
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
     STATE["debug"] = debug
 
 
@@ -127,8 +134,14 @@ def progress_bar(width: int, *columns, quiet: bool):
     terminal (a log would only get blank lines from it)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
-    return Progress(TextColumn(f"{{task.description:<{width}}}", markup=False), BarColumn(), *columns,
-                    console=err, disable=quiet or not err.is_terminal, transient=True)
+    return Progress(
+        TextColumn(f"{{task.description:<{width}}}", markup=False),
+        BarColumn(),
+        *columns,
+        console=err,
+        disable=quiet or not err.is_terminal,
+        transient=True,
+    )
 
 
 def progress_callbacks(progress):
@@ -146,7 +159,7 @@ def progress_callbacks(progress):
 
     def on_start(*args):
         *key, steps = args
-        tasks[tuple(key)] = progress.add_task(" ".join(key), total=steps)      # names never cut
+        tasks[tuple(key)] = progress.add_task(" ".join(key), total=steps)  # names never cut
 
     def on_progress(*args):
         *key, k, steps = args
@@ -179,22 +192,23 @@ def _print_errors(lines) -> None:
 
 def _exit_on(exc: Exception) -> int:
     """The exit code of an exception no command caught (after printing what it says)."""
-    from ..allocators.base import AllocatorError     # imported here: numpy/pandas are slow to import
+    from ..allocators.base import AllocatorError  # imported here: numpy/pandas are slow to import
     from ..results import ResultsError
 
     if isinstance(exc, (AllocatorError, ResultsError)) and not STATE["debug"]:
         _print_errors(str(exc).splitlines())
         return EXIT_INPUT
-    if hasattr(exc, "show") and hasattr(exc, "exit_code"):   # typer/click usage errors
+    if hasattr(exc, "show") and hasattr(exc, "exit_code"):  # typer/click usage errors
         exc.show()
         return EXIT_INPUT
     if type(exc).__name__ == "Abort":
         err.print("aborted")
         return 130
     if STATE["debug"]:
-        raise                                        # main() calls this while handling `exc`
-    err.print(tagged("error:", "red", f"{type(exc).__name__}: {exc} (run with --debug for the traceback)"),
-              soft_wrap=True)
+        raise  # main() calls this while handling `exc`
+    err.print(
+        tagged("error:", "red", f"{type(exc).__name__}: {exc} (run with --debug for the traceback)"), soft_wrap=True
+    )
     return EXIT_FAILED
 
 
@@ -208,7 +222,7 @@ def main() -> None:
     warnings.showwarning = one_line_warning
     try:
         code = app(standalone_mode=False)
-    except typer.Exit as exc:        # `run` prints its own "interrupted: ..." line before exit 130
+    except typer.Exit as exc:  # `run` prints its own "interrupted: ..." line before exit 130
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         err.print("interrupted")

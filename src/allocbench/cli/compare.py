@@ -15,23 +15,33 @@ FORMATS = ("table", "markdown", "csv", "json")
 
 
 @app.command()
-def compare(results: List[Path] = typer.Argument(..., help="Results folders (or folders of them)."),
-            baseline: Optional[str] = typer.Option(None, "--baseline",
-                                                   help="Add ratios to this allocator (within each scenario)."),
-            metric: Optional[List[str]] = typer.Option(None, "--metric", "-m",
-                                                       help="Metric column (repeatable), or 'all'; default: a "
-                                                            "short set in the terminal, every metric otherwise."),
-            aggregate: bool = typer.Option(False, "--aggregate",
-                                           help="Only the table aggregated over the scenarios every allocator "
-                                                "flew (default: per scenario, then that aggregate)."),
-            fmt: str = typer.Option("table", "--format", "-f", help="table | markdown | csv | json")) -> None:
+def compare(
+    results: List[Path] = typer.Argument(..., help="Results folders (or folders of them)."),
+    baseline: Optional[str] = typer.Option(
+        None, "--baseline", help="Add ratios to this allocator (within each scenario)."
+    ),
+    metric: Optional[List[str]] = typer.Option(
+        None,
+        "--metric",
+        "-m",
+        help="Metric column (repeatable), or 'all'; default: a short set in the terminal, every metric otherwise.",
+    ),
+    aggregate: bool = typer.Option(
+        False,
+        "--aggregate",
+        help="Only the table aggregated over the scenarios every allocator "
+        "flew (default: per scenario, then that aggregate).",
+    ),
+    fmt: str = typer.Option("table", "--format", "-f", help="table | markdown | csv | json"),
+) -> None:
     """Allocators side by side, per scenario, then aggregated over the scenarios they all flew."""
     from ..analysis.compare import comparison, load_runs, render, rich_tables
 
     if fmt not in FORMATS:
         raise InputError([f"--format: unknown format {fmt!r}; expected table, markdown, csv or json"])
-    tables, agg = comparison(load_runs(results), metric or None, baseline, aggregate_only=aggregate,
-                             terminal=fmt == "table")
+    tables, agg = comparison(
+        load_runs(results), metric or None, baseline, aggregate_only=aggregate, terminal=fmt == "table"
+    )
     if aggregate and agg.empty:
         raise InputError([f"--aggregate: {agg.attrs['note']}"])
     if fmt == "table":
@@ -45,5 +55,5 @@ def compare(results: List[Path] = typer.Argument(..., help="Results folders (or 
     for t in tables:
         for n in t.attrs["notes"]:
             note(n)
-    if agg is tables[-1] and (agg.empty or fmt in ("csv", "json")):      # else it is the aggregate's title
+    if agg is tables[-1] and (agg.empty or fmt in ("csv", "json")):  # else it is the aggregate's title
         err.print(agg.attrs["note"], highlight=False, soft_wrap=True)

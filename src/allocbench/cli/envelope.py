@@ -11,12 +11,15 @@ from .common import InputError, app, check_out_folder, err, fmt, load_scenarios,
 
 
 @app.command()
-def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
-             planes: str = typer.Option("X-Y,X-N,Z-M,Z-K", "--planes", help="Comma-separated DOF pairs."),
-             out_file: Optional[Path] = typer.Option(None, "--out",
-                                                     help="Figure file: .png, .svg or .pdf (default: <name>-envelope.png)."),
-             slices: bool = typer.Option(False, "--slices", help="Also compute slices (other DOFs held at 0)."),
-             directions: int = typer.Option(72, "--directions", min=8, help="LP directions per slice.")) -> None:
+def envelope(
+    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    planes: str = typer.Option("X-Y,X-N,Z-M,Z-K", "--planes", help="Comma-separated DOF pairs."),
+    out_file: Optional[Path] = typer.Option(
+        None, "--out", help="Figure file: .png, .svg or .pdf (default: <name>-envelope.png)."
+    ),
+    slices: bool = typer.Option(False, "--slices", help="Also compute slices (other DOFs held at 0)."),
+    directions: int = typer.Option(72, "--directions", min=8, help="LP directions per slice."),
+) -> None:
     """Attainable-wrench envelopes {K f : f_min <= f <= f_max} projected on planes (paper Fig. 2)."""
     from rich.table import Table
 
@@ -25,7 +28,7 @@ def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
     try:
         chosen = parse_planes(planes)
     except ValueError as exc:
-        raise InputError([f"--planes: {line}" for line in str(exc).splitlines()])
+        raise InputError([f"--planes: {line}" for line in str(exc).splitlines()]) from None
     if out_file is not None:
         if figure_format_problem(out_file):
             raise InputError([f"--out: {figure_format_problem(out_file)}"])
@@ -38,7 +41,14 @@ def envelope(scenario: Path = typer.Argument(..., help="Scenario TOML file."),
         table.add_column(col, justify="right")
     for r in summary_rows(result):
         (a0, a1), (b0, b1) = r["nominal_extent"]
-        table.add_row(r["plane"], f"{fmt(a0)}…{fmt(a1)}", f"{fmt(b0)}…{fmt(b1)}", fmt(r["nominal_area"]),
-                      r["area_unit"], fmt(r["slice_area"]), fmt(r["area_ratio"]))
+        table.add_row(
+            r["plane"],
+            f"{fmt(a0)}…{fmt(a1)}",
+            f"{fmt(b0)}…{fmt(b1)}",
+            fmt(r["nominal_area"]),
+            r["area_unit"],
+            fmt(r["slice_area"]),
+            fmt(r["area_ratio"]),
+        )
     out.print(table)
     err.print(f"figure: {path}")

@@ -11,10 +11,15 @@ from .common import InputError, app, out
 
 
 @app.command("report")
-def report_cmd(results: List[Path] = typer.Argument(..., help="Results folders."),
-               fmt: str = typer.Option("png", "--format",
-                                       help="png | svg | pdf: figures as 300 dpi PNG (always, embedded in "
-                                            "report.md), plus an SVG or PDF copy of each.")) -> None:
+def report_cmd(
+    results: List[Path] = typer.Argument(..., help="Results folders."),
+    fmt: str = typer.Option(
+        "png",
+        "--format",
+        help="png | svg | pdf: figures as 300 dpi PNG (always, embedded in "
+        "report.md), plus an SVG or PDF copy of each.",
+    ),
+) -> None:
     """Regenerate report.md and figures/*.png from the files of results folders alone."""
     from ..analysis.figures import FORMATS
     from ..analysis.report import write_report

@@ -8,33 +8,64 @@ from typing import List, Optional
 
 import typer
 
-from .common import (EXIT_FAILED, EXIT_OK, InputError, announce_plugins, app, check_out_folder, err, load_scenarios,
-                  out, print_outside, progress_bar, progress_callbacks, tagged, warn)
+from .common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    InputError,
+    announce_plugins,
+    app,
+    check_out_folder,
+    err,
+    load_scenarios,
+    out,
+    print_outside,
+    progress_bar,
+    progress_callbacks,
+    tagged,
+    warn,
+)
 
 
 @app.command()
-def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
-        allocator: Optional[List[str]] = typer.Option(None, "--allocator", "-a",
-                                                      help="Allocator name (repeatable); default: the scenario's list."),
-        out_dir: Path = typer.Option(Path("results"), "--out", help="Parent folder of the run folders."),
-        tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
-        resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
-        force: bool = typer.Option(False, "--force",
-                                   help="Replace the folder's results even if they are of another scenario "
-                                        "file or of allocators not flown now (files allocbench did not write "
-                                        "are kept)."),
-        report: bool = typer.Option(True, "--report/--no-report", help="Write report.md and figures."),
-        isolate: Optional[bool] = typer.Option(None, "--isolate/--no-isolate",
-                                               help="Fly each allocator in its own worker process "
-                                                    "(default: on with more than one allocator)."),
-        timeout: Optional[float] = typer.Option(None, "--timeout", min=0,
-                                                help="Seconds per isolated allocator flight (start-up not "
-                                                     "counted); default: 20x the flight time expected from the "
-                                                     "scenario's steps, at least 60 s; 0: no limit."),
-        jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1,
-                                           help="Allocators flown at once, each in its own worker "
-                                                "(default: the number of cores; 1 for the quietest timing)."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+def run(
+    scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files."),
+    allocator: Optional[List[str]] = typer.Option(
+        None, "--allocator", "-a", help="Allocator name (repeatable); default: the scenario's list."
+    ),
+    out_dir: Path = typer.Option(Path("results"), "--out", help="Parent folder of the run folders."),
+    tolerance: Optional[str] = typer.Option(None, "--tolerance", help="default | low | mid | high"),
+    resume: bool = typer.Option(False, "--resume", help="Fly only the allocators missing from the folder."),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Replace the folder's results even if they are of another scenario "
+        "file or of allocators not flown now (files allocbench did not write "
+        "are kept).",
+    ),
+    report: bool = typer.Option(True, "--report/--no-report", help="Write report.md and figures."),
+    isolate: Optional[bool] = typer.Option(
+        None,
+        "--isolate/--no-isolate",
+        help="Fly each allocator in its own worker process (default: on with more than one allocator).",
+    ),
+    timeout: Optional[float] = typer.Option(
+        None,
+        "--timeout",
+        min=0,
+        help="Seconds per isolated allocator flight (start-up not "
+        "counted); default: 20x the flight time expected from the "
+        "scenario's steps, at least 60 s; 0: no limit.",
+    ),
+    jobs: Optional[int] = typer.Option(
+        None,
+        "--jobs",
+        "-j",
+        min=1,
+        help="Allocators flown at once, each in its own worker "
+        "(default: the number of cores; 1 for the quietest timing).",
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
     """Fly scenarios once per allocator, print the table, write results and the report."""
     from rich.progress import TextColumn, TimeRemainingColumn
 
@@ -60,9 +91,12 @@ def run(scenarios: List[Path] = typer.Argument(..., help="Scenario TOML files.")
             raise
         from ..execution.plan import interrupted_message
 
-        err.print(interrupted_message(run_folder(out_dir, sc), list(allocator or default_allocators(sc)), sys.argv),
-                  highlight=False, soft_wrap=True)
-        raise typer.Exit(130)
+        err.print(
+            interrupted_message(run_folder(out_dir, sc), list(allocator or default_allocators(sc)), sys.argv),
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(130) from None
     raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
 
 
@@ -73,8 +107,9 @@ def _checked_inputs(scenarios: list[Path], allocator, out_dir: Path, tolerance: 
     from ..execution.plan import distinct_name_problems
 
     if tolerance is not None and tolerance not in TOLERANCE_PRESETS:
-        raise InputError([f"--tolerance: unknown preset {tolerance!r}; expected one of "
-                          + ", ".join(TOLERANCE_PRESETS)])
+        raise InputError(
+            [f"--tolerance: unknown preset {tolerance!r}; expected one of " + ", ".join(TOLERANCE_PRESETS)]
+        )
     check_out_folder(out_dir)
     loaded = load_scenarios(scenarios)
     if allocator:
@@ -98,8 +133,16 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
 
     on_start, on_progress, on_done = progress_callbacks(progress)
     with folder_lock(run_folder(out_dir, sc)):
-        result = fly(sc, list(allocator) if allocator else None, out_dir, command=sys.argv, on_start=on_start,
-                     on_progress=on_progress, on_done=on_done, **flight)
+        result = fly(
+            sc,
+            list(allocator) if allocator else None,
+            out_dir,
+            command=sys.argv,
+            on_start=on_start,
+            on_progress=on_progress,
+            on_done=on_done,
+            **flight,
+        )
         print_outside(progress, run_table(result))
         note = flight_saturation_note(result.outcomes)
         if note:
@@ -131,5 +174,6 @@ def run_table(result):
 
     from ..analysis.compare import flight_table, rich_tables
 
-    return Group(*rich_tables(flight_table(result), width=out.width,
-                              title=f"{result.scenario.name}  →  {result.folder}"))
+    return Group(
+        *rich_tables(flight_table(result), width=out.width, title=f"{result.scenario.name}  →  {result.folder}")
+    )

@@ -8,29 +8,46 @@ from typing import Optional
 
 import typer
 
-from .common import EXIT_FAILED, EXIT_OK, InputError, app, check_out_folder, err, note, out, progress_bar, \
-    sweep_problems, tagged
+from .common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    InputError,
+    app,
+    check_out_folder,
+    err,
+    note,
+    out,
+    progress_bar,
+    sweep_problems,
+    tagged,
+)
 
 
 @app.command("sweep")
-def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs/sweeps.md)."),
-              executor: str = typer.Option("local", "--executor", help="local | dask"),
-              scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                                      help="Dask scheduler address (tcp://HOST:PORT); "
-                                                           "default with --executor dask: a LocalCluster."),
-              workers: Optional[int] = typer.Option(None, "--workers", min=1,
-                                                    help="Local processes or LocalCluster workers "
-                                                         "(default: CPU count)."),
-              out_dir: Optional[Path] = typer.Option(None, "--out", help="Sweep folder (default results/sweep-<name>)."),
-              resume: bool = typer.Option(False, "--resume", help="Skip the cells whose folder is complete."),
-              baseline: Optional[str] = typer.Option(None, "--baseline",
-                                                     help="Allocator of the paired differences "
-                                                          "(default: the file's, else the first)."),
-              timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
-              dry_run: bool = typer.Option(False, "--dry-run",
-                                           help="Validate, list the cells (id and parameters, one per line) "
-                                                "and exit without flying or writing anything."),
-              quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")) -> None:
+def sweep_cmd(
+    sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs/sweeps.md)."),
+    executor: str = typer.Option("local", "--executor", help="local | dask"),
+    scheduler: Optional[str] = typer.Option(
+        None,
+        "--scheduler",
+        help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster.",
+    ),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."
+    ),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Sweep folder (default results/sweep-<name>)."),
+    resume: bool = typer.Option(False, "--resume", help="Skip the cells whose folder is complete."),
+    baseline: Optional[str] = typer.Option(
+        None, "--baseline", help="Allocator of the paired differences (default: the file's, else the first)."
+    ),
+    timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
+    dry_run: bool = typer.Option(
+        False,
+        "--dry-run",
+        help="Validate, list the cells (id and parameters, one per line) and exit without flying or writing anything.",
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
@@ -40,11 +57,10 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
         try:
             spec, cells, _ = prepare(sweep_file)
         except SweepError as exc:
-            raise InputError(sweep_problems(exc))
+            raise InputError(sweep_problems(exc)) from None
         for c in cells:
             out.print(f"{c.id}  {c.label()}", highlight=False, soft_wrap=True)
-        err.print(f"{sweep_file}: {describe(spec, cells)}; --dry-run: nothing flown", highlight=False,
-                  soft_wrap=True)
+        err.print(f"{sweep_file}: {describe(spec, cells)}; --dry-run: nothing flown", highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_OK)
 
     progress = progress_bar(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
@@ -61,14 +77,26 @@ def sweep_cmd(sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs
 
     try:
         with progress:
-            result = run_sweep(sweep_file, executor=executor, scheduler=scheduler, workers=workers, out=out_dir,
-                               resume=resume, baseline=baseline, progress=on_progress, timeout=timeout,
-                               command=sys.argv)
+            result = run_sweep(
+                sweep_file,
+                executor=executor,
+                scheduler=scheduler,
+                workers=workers,
+                out=out_dir,
+                resume=resume,
+                baseline=baseline,
+                progress=on_progress,
+                timeout=timeout,
+                command=sys.argv,
+            )
     except SweepError as exc:
-        raise InputError(sweep_problems(exc))
+        raise InputError(sweep_problems(exc)) from None
     for n in result.notes:
         note(n)
-    out.print(f"{result.name}: {len(result.ran)} cells flown in {result.wall_s:.1f} s "
-              f"({result.executor}), {len(result.skipped)} already complete -> {result.folder}", highlight=False)
+    out.print(
+        f"{result.name}: {len(result.ran)} cells flown in {result.wall_s:.1f} s "
+        f"({result.executor}), {len(result.skipped)} already complete -> {result.folder}",
+        highlight=False,
+    )
     out.print(f"{result.csv}\n{result.markdown}", highlight=False)
     raise typer.Exit(EXIT_OK if result.ok else EXIT_FAILED)

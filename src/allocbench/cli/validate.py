@@ -11,10 +11,14 @@ from .common import InputError, app, fmt, load_scenarios, out, sweep_problems, w
 
 
 @app.command()
-def validate(scenarios: List[Path] = typer.Argument(..., help="Scenario or sweep TOML files."),
-             plugins: bool = typer.Option(False, "--plugins",
-                                          help="Import the plug-in allocators (module:Class) the files name "
-                                               "and check them (module, class, options).")) -> None:
+def validate(
+    scenarios: List[Path] = typer.Argument(..., help="Scenario or sweep TOML files."),
+    plugins: bool = typer.Option(
+        False,
+        "--plugins",
+        help="Import the plug-in allocators (module:Class) the files name and check them (module, class, options).",
+    ),
+) -> None:
     """Check scenario and sweep files: print every problem (exit 2) or a one-line summary per file.
 
     A file with a top-level `scenario` key is a sweep file: its scenario and every cell are checked."""

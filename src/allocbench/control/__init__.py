@@ -5,5 +5,14 @@ computed-torque controller that turns the reference and the state into the desir
 from .controller import ComputedTorque, euler_jacobian, euler_jacobian_dot, perturbed_vehicle
 from .trajectories import HEADING_MODES, TRAJECTORY_KINDS, Reference, TrajectoryKind, ramped_time
 
-__all__ = ["ComputedTorque", "euler_jacobian", "euler_jacobian_dot", "perturbed_vehicle", "HEADING_MODES",
-           "TRAJECTORY_KINDS", "Reference", "TrajectoryKind", "ramped_time"]
+__all__ = [
+    "ComputedTorque",
+    "euler_jacobian",
+    "euler_jacobian_dot",
+    "perturbed_vehicle",
+    "HEADING_MODES",
+    "TRAJECTORY_KINDS",
+    "Reference",
+    "TrajectoryKind",
+    "ramped_time",
+]

@@ -50,9 +50,15 @@ def perturbed_vehicle(vehicle: Vehicle, relative_error: float, seed: int) -> Veh
         return vehicle
     signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=6)
     f = 1.0 + relative_error * signs
-    return replace(vehicle, mass=vehicle.mass * f[0], inertia=vehicle.inertia * f[1],
-                   added_mass=vehicle.added_mass * f[2], linear_damping=vehicle.linear_damping * f[3],
-                   quadratic_damping=vehicle.quadratic_damping * f[4], buoyancy=vehicle.buoyancy * f[5])
+    return replace(
+        vehicle,
+        mass=vehicle.mass * f[0],
+        inertia=vehicle.inertia * f[1],
+        added_mass=vehicle.added_mass * f[2],
+        linear_damping=vehicle.linear_damping * f[3],
+        quadratic_damping=vehicle.quadratic_damping * f[4],
+        buoyancy=vehicle.buoyancy * f[5],
+    )
 
 
 @dataclass
@@ -78,19 +84,22 @@ class ComputedTorque:
         c = scenario.controller
         wn, zeta = np.asarray(c.natural_frequency), np.asarray(c.damping_ratio)
         model = perturbed_vehicle(scenario.vehicle, c.model_error, scenario.simulation.seed)
-        return cls(model, scenario.current.ned, wn**2, 2 * zeta * wn, np.asarray(c.integral_gain),
-                   scenario.simulation.dt)
+        return cls(
+            model, scenario.current.ned, wn**2, 2 * zeta * wn, np.asarray(c.integral_gain), scenario.simulation.dt
+        )
 
     def reset(self) -> None:
         self.integral[:] = 0.0
 
-    def wrench(self, eta: np.ndarray, nu: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray,
-               eta_d_ddot: np.ndarray) -> np.ndarray:
+    def wrench(
+        self, eta: np.ndarray, nu: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray, eta_d_ddot: np.ndarray
+    ) -> np.ndarray:
         """tau_des for the current state and reference (advances the integral by dt); compiled kernel."""
         return compiled.computed_torque(self, eta, nu, eta_d, eta_d_dot, eta_d_ddot)
 
-    def wrench_reference(self, eta: np.ndarray, nu: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray,
-                         eta_d_ddot: np.ndarray) -> np.ndarray:
+    def wrench_reference(
+        self, eta: np.ndarray, nu: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray, eta_d_ddot: np.ndarray
+    ) -> np.ndarray:
         """`wrench` in numpy (np.linalg.solve with J, numpy DH recursion): the tested reference."""
         eta, nu = np.asarray(eta, dtype=float), np.asarray(nu, dtype=float)
         J = euler_jacobian(eta)

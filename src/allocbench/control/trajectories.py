@@ -138,7 +138,7 @@ class Waypoints(Path):
 
     def table(self, t: np.ndarray) -> np.ndarray:
         out = np.zeros((t.size, 18))
-        for i, ti in enumerate(t.tolist()):        # piecewise: per time (few thousand rows)
+        for i, ti in enumerate(t.tolist()):  # piecewise: per time (few thousand rows)
             out[i] = np.concatenate(self.at(ti))
         return out
 
@@ -169,12 +169,15 @@ class TrajectoryKind:
     uses_heading_deg: Callable[[str | None], bool] = lambda heading: False
 
 
-TRAJECTORY_KINDS: dict[str, TrajectoryKind] = {k.name: k for k in (
-    TrajectoryKind("helix", Helix, uses_heading_deg=_fixed_heading_only),
-    TrajectoryKind("circle", Circle, uses_heading_deg=_fixed_heading_only),
-    TrajectoryKind("hold", Hold, uses_heading_deg=lambda heading: True),
-    TrajectoryKind("waypoints", Waypoints, required=("waypoints",)),
-)}
+TRAJECTORY_KINDS: dict[str, TrajectoryKind] = {
+    k.name: k
+    for k in (
+        TrajectoryKind("helix", Helix, uses_heading_deg=_fixed_heading_only),
+        TrajectoryKind("circle", Circle, uses_heading_deg=_fixed_heading_only),
+        TrajectoryKind("hold", Hold, uses_heading_deg=lambda heading: True),
+        TrajectoryKind("waypoints", Waypoints, required=("waypoints",)),
+    )
+}
 
 
 class Reference:

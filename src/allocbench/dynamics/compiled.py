@@ -27,11 +27,10 @@ import numpy as np
 
 from .layout import N_PARAMS, N_TABLE_COLS
 
-_KERNELS = None          # the kernels module once imported; False if numba is unusable
-_CHAIN = None            # chain_arrays() of the vehicle chain
+_KERNELS = None  # the kernels module once imported; False if numba is unusable
+_CHAIN = None  # chain_arrays() of the vehicle chain
 _F64 = np.float64
-_EMPTY = np.empty(0)     # "no joint forces wanted"
-
+_EMPTY = np.empty(0)  # "no joint forces wanted"
 
 
 def kernels():
@@ -41,7 +40,7 @@ def kernels():
     if _KERNELS is None:
         try:
             from . import kernels as k
-        except ImportError as exc:   # pragma: no cover - numba is a dependency
+        except ImportError as exc:  # pragma: no cover - numba is a dependency
             warnings.warn(f"numba unavailable ({exc}); using the numpy reference dynamics", stacklevel=2)
             _KERNELS = False
         else:
@@ -67,15 +66,19 @@ def warm_up() -> float:
         k.eta_from_state(x, np.empty(6))
         q = np.zeros(table.shape[0])
         k.dh_chain(table, q, q, q, three, three, np.empty(21), np.empty(table.shape[0]))
-        k.computed_torque(table, tool, params, three, six, six, six, 0.01, np.zeros(6), six, six, six, six,
-                          six, np.empty(6))
+        k.computed_torque(
+            table, tool, params, three, six, six, six, 0.01, np.zeros(6), six, six, six, six, six, np.empty(6)
+        )
     return time.perf_counter() - start
 
 
 def kernel_sources(root) -> tuple:
     """The source files of the numba kernel modules under the package root `root`."""
-    return (root / "dynamics" / "kernels.py", root / "allocators" / "compiled_tables.py",
-            root / "allocators" / "compiled_admm.py")
+    return (
+        root / "dynamics" / "kernels.py",
+        root / "allocators" / "compiled_tables.py",
+        root / "allocators" / "compiled_admm.py",
+    )
 
 
 def kernel_cache_cold() -> bool:
@@ -87,7 +90,7 @@ def kernel_cache_cold() -> bool:
     import os
     from pathlib import Path
 
-    root = Path(os.path.abspath(__file__)).parent.parent        # numba keys its cache on the absolute path
+    root = Path(os.path.abspath(__file__)).parent.parent  # numba keys its cache on the absolute path
     user_dir = os.environ.get("NUMBA_CACHE_DIR")
     for source in kernel_sources(root):
         sub = f"{source.parent.name}_{hashlib.sha1(str(source.parent).encode()).hexdigest()}"
@@ -109,16 +112,20 @@ def vehicle_params(vehicle) -> np.ndarray:
     from .plant import mass_matrix_inverse
 
     M_RB, M_A = rigid_body_mass(vehicle), np.asarray(vehicle.added_mass, dtype=float)
-    p = np.concatenate((
-        [vehicle.mass, vehicle.weight, vehicle.buoyancy],
-        vehicle.center_of_gravity, vehicle.center_of_buoyancy,
-        np.asarray(vehicle.inertia, dtype=float).ravel(),
-        M_A.ravel(),
-        vehicle.linear_damping, vehicle.quadratic_damping,
-        mass_matrix_inverse(vehicle).ravel(),
-        (0.5 * (M_RB + M_RB.T)).ravel(),
-        (0.5 * (M_A + M_A.T)).ravel(),
-    )).astype(float)
+    p = np.concatenate(
+        (
+            [vehicle.mass, vehicle.weight, vehicle.buoyancy],
+            vehicle.center_of_gravity,
+            vehicle.center_of_buoyancy,
+            np.asarray(vehicle.inertia, dtype=float).ravel(),
+            M_A.ravel(),
+            vehicle.linear_damping,
+            vehicle.quadratic_damping,
+            mass_matrix_inverse(vehicle).ravel(),
+            (0.5 * (M_RB + M_RB.T)).ravel(),
+            (0.5 * (M_A + M_A.T)).ravel(),
+        )
+    ).astype(float)
     assert p.shape == (N_PARAMS,)
     return np.ascontiguousarray(p)
 
@@ -131,8 +138,17 @@ def _chain(table, tool_key, coords) -> tuple[np.ndarray, np.ndarray]:
     for joint, c in zip(table, coords):
         if joint.kind not in (PRISMATIC, REVOLUTE):
             raise ValueError(f"unknown DH joint kind {joint.kind!r}")
-        rows.append([0.0 if joint.kind == PRISMATIC else 1.0, joint.theta_offset, joint.d_offset, joint.a,
-                     math.cos(joint.alpha), math.sin(joint.alpha), float(c)])
+        rows.append(
+            [
+                0.0 if joint.kind == PRISMATIC else 1.0,
+                joint.theta_offset,
+                joint.d_offset,
+                joint.a,
+                math.cos(joint.alpha),
+                math.sin(joint.alpha),
+                float(c),
+            ]
+        )
     tool = np.array(tool_key, dtype=float).reshape(3, 3)
     return np.ascontiguousarray(rows, dtype=float).reshape(len(table), N_TABLE_COLS), tool
 
@@ -150,8 +166,7 @@ def chain_arrays(table=None, tool=None, coords=None) -> tuple[np.ndarray, np.nda
     table = dh.DH_TABLE if table is None else tuple(table)
     tool = dh.R_6B if tool is None else tool
     coords = dh.ETA_INDEX if coords is None else coords
-    arrays = _chain(table, tuple(np.asarray(tool, dtype=float).ravel().tolist()),
-                    tuple(int(c) for c in coords))
+    arrays = _chain(table, tuple(np.asarray(tool, dtype=float).ravel().tolist()), tuple(int(c) for c in coords))
     if default:
         _CHAIN = arrays
     return arrays
@@ -173,13 +188,14 @@ def rk4_step(vehicle, x, tau, current_ned, dt: float, substeps: int = 1) -> np.n
     k = _KERNELS or kernels()
     if k is None:
         from .plant import rk4_step_reference
+
         return rk4_step_reference(vehicle, x, tau, current_ned, dt, substeps)
     if type(substeps) is not int:
-        substeps = operator.index(substeps)     # TypeError for 2.5 (numba would truncate), like range()
+        substeps = operator.index(substeps)  # TypeError for 2.5 (numba would truncate), like range()
     out = np.empty(13)
     try:
         k.rk4_step(vehicle_params(vehicle), x, tau, current_ned, dt, substeps, out)
-    except TypeError:   # not float64 C-contiguous writable arrays: convert and retry
+    except TypeError:  # not float64 C-contiguous writable arrays: convert and retry
         k.rk4_step(vehicle_params(vehicle), _vec(x), _vec(tau), _vec(current_ned), float(dt), substeps, out)
     return out
 
@@ -189,6 +205,7 @@ def eta_from_state(x) -> np.ndarray:
     k = _KERNELS or kernels()
     if k is None:
         from .plant import eta_from_state_reference
+
         return eta_from_state_reference(x)
     out = np.empty(6)
     try:
@@ -203,6 +220,7 @@ def state_derivative(vehicle, x, tau, current_ned=(0.0, 0.0, 0.0)) -> np.ndarray
     k = _KERNELS or kernels()
     if k is None:
         from .plant import state_derivative
+
         return state_derivative(vehicle, x, tau, current_ned)
     out = np.empty(13)
     k.state_derivative(vehicle_params(vehicle), _vec(x), _vec(tau), _vec(current_ned), out)
@@ -214,6 +232,7 @@ def forward_dynamics(vehicle, R, nu, tau, current_ned=(0.0, 0.0, 0.0)) -> np.nda
     k = _KERNELS or kernels()
     if k is None:
         from .plant import forward_dynamics
+
         return forward_dynamics(vehicle, R, nu, tau, current_ned)
     out = np.empty(6)
     R = np.array(R, dtype=float, order="C")
@@ -226,12 +245,14 @@ def inverse_dynamics(vehicle, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)) -> t
     k = _KERNELS or kernels()
     if k is None:
         from .dh import inverse_dynamics
+
         res = inverse_dynamics(vehicle, eta, nu, nu_dot, current_ned)
         return res.body_wrench, res.joint_forces
     table, tool = chain_arrays()
     tau_b, tau_q = np.empty(6), np.empty(table.shape[0])
-    k.dh_inverse_dynamics(table, tool, vehicle_params(vehicle), _vec(eta), _vec(nu), _vec(nu_dot),
-                          _vec(current_ned), tau_b, tau_q)
+    k.dh_inverse_dynamics(
+        table, tool, vehicle_params(vehicle), _vec(eta), _vec(nu), _vec(nu_dot), _vec(current_ned), tau_b, tau_q
+    )
     return tau_b, tau_q
 
 
@@ -252,6 +273,7 @@ def body_wrench(vehicle, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)) -> np.nda
     k = _KERNELS or kernels()
     if k is None:
         from .dh import body_wrench_reference
+
         return body_wrench_reference(vehicle, eta, nu, nu_dot, current_ned)
     table, tool = _CHAIN or chain_arrays()
     tau_b = np.empty(6)
@@ -259,8 +281,7 @@ def body_wrench(vehicle, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)) -> np.nda
     try:
         k.dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, current_ned, tau_b, _EMPTY)
     except TypeError:
-        k.dh_inverse_dynamics(table, tool, params, _vec(eta), _vec(nu), _vec(nu_dot), _vec(current_ned),
-                              tau_b, _EMPTY)
+        k.dh_inverse_dynamics(table, tool, params, _vec(eta), _vec(nu), _vec(nu_dot), _vec(current_ned), tau_b, _EMPTY)
     return tau_b
 
 
@@ -273,14 +294,48 @@ def computed_torque(ctrl, eta, nu, eta_d, eta_d_dot, eta_d_ddot) -> np.ndarray:
     tau = np.empty(6)
     params = vehicle_params(ctrl.vehicle)
     try:
-        k.computed_torque(table, tool, params, ctrl.current_ned, ctrl.kp, ctrl.kd, ctrl.ki, ctrl.dt,
-                          ctrl.integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau)
+        k.computed_torque(
+            table,
+            tool,
+            params,
+            ctrl.current_ned,
+            ctrl.kp,
+            ctrl.kd,
+            ctrl.ki,
+            ctrl.dt,
+            ctrl.integral,
+            eta,
+            nu,
+            eta_d,
+            eta_d_dot,
+            eta_d_ddot,
+            tau,
+        )
     except TypeError:
         integral = ctrl.integral
-        if not (isinstance(integral, np.ndarray) and integral.dtype == _F64 and integral.shape == (6,)
-                and integral.flags.c_contiguous and integral.flags.writeable):
-            ctrl.integral = integral = _vec(integral, 6)     # the kernel updates it in place
-        k.computed_torque(table, tool, params, _vec(ctrl.current_ned, 3), _vec(ctrl.kp, 6), _vec(ctrl.kd, 6),
-                          _vec(ctrl.ki, 6), float(ctrl.dt), integral, _vec(eta), _vec(nu), _vec(eta_d),
-                          _vec(eta_d_dot), _vec(eta_d_ddot), tau)
+        if not (
+            isinstance(integral, np.ndarray)
+            and integral.dtype == _F64
+            and integral.shape == (6,)
+            and integral.flags.c_contiguous
+            and integral.flags.writeable
+        ):
+            ctrl.integral = integral = _vec(integral, 6)  # the kernel updates it in place
+        k.computed_torque(
+            table,
+            tool,
+            params,
+            _vec(ctrl.current_ned, 3),
+            _vec(ctrl.kp, 6),
+            _vec(ctrl.kd, 6),
+            _vec(ctrl.ki, 6),
+            float(ctrl.dt),
+            integral,
+            _vec(eta),
+            _vec(nu),
+            _vec(eta_d),
+            _vec(eta_d_dot),
+            _vec(eta_d_ddot),
+            tau,
+        )
     return tau

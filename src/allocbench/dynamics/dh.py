@@ -95,9 +95,7 @@ def joint_rates(eta, nu, nu_dot) -> tuple[np.ndarray, np.ndarray]:
     euler_dot = T @ omega
     T_dot = euler_rate_matrix_dot(phi, theta, euler_dot[0], euler_dot[1])
     eta_dot = np.concatenate((R @ v, euler_dot))
-    eta_ddot = np.concatenate(
-        (R @ (nu_dot[:3] + cross(omega, v)), T @ nu_dot[3:] + T_dot @ omega)
-    )
+    eta_ddot = np.concatenate((R @ (nu_dot[:3] + cross(omega, v)), T @ nu_dot[3:] + T_dot @ omega))
     return eta_dot[ETA_INDEX], eta_ddot[ETA_INDEX]
 
 
@@ -156,12 +154,7 @@ def _propagate(table, rotations, offsets, q_dot, q_ddot):
         else:
             w, wd = Rt @ w, Rt @ wd
             v = Rt @ (v + Z0 * qd) + cross(w, p)
-            vd = (
-                Rt @ (vd + Z0 * qdd)
-                + cross(wd, p)
-                + 2.0 * cross(w, Rt @ Z0 * qd)
-                + cross(w, cross(w, p))
-            )
+            vd = Rt @ (vd + Z0 * qdd) + cross(wd, p) + 2.0 * cross(w, Rt @ Z0 * qd) + cross(w, cross(w, p))
         for lst, val in zip(out, (w, wd, v, vd)):
             lst.append(val)
     return out
@@ -244,12 +237,7 @@ def vehicle_loads(vehicle: Vehicle, R_nb, nu, nu_dot, accel_body, current_ned) -
     nu_r = nu - np.concatenate((v_c, ZERO3))
     nu_r_dot = nu_dot + np.concatenate((cross(w, v_c), ZERO3))
     M_A = vehicle.added_mass
-    tau_hyd = (
-        M_A @ nu_r_dot
-        + _spatial_bias(M_A, nu_r)
-        + damping_force(vehicle, nu_r)
-        + restoring_force(vehicle, R_nb)
-    )
+    tau_hyd = M_A @ nu_r_dot + _spatial_bias(M_A, nu_r) + damping_force(vehicle, nu_r) + restoring_force(vehicle, R_nb)
     return np.concatenate((F_rb, N_rb)) + tau_hyd
 
 

@@ -56,9 +56,7 @@ def restoring_force(vehicle: Vehicle, R) -> np.ndarray:
     down = np.asarray(R)[2]  # R^T e_z: NED down axis in body coordinates
     f_g = vehicle.weight * down
     f_b = -vehicle.buoyancy * down
-    return -np.concatenate(
-        (f_g + f_b, cross(vehicle.center_of_gravity, f_g) + cross(vehicle.center_of_buoyancy, f_b))
-    )
+    return -np.concatenate((f_g + f_b, cross(vehicle.center_of_gravity, f_g) + cross(vehicle.center_of_buoyancy, f_b)))
 
 
 def current_body(R, current_ned) -> np.ndarray:

@@ -141,28 +141,37 @@ def _dot(a, b):
 @njit(**_HELPER)
 def _mv(R, v):
     """R v, R a row-major 9-tuple."""
-    return (R[0] * v[0] + R[1] * v[1] + R[2] * v[2],
-            R[3] * v[0] + R[4] * v[1] + R[5] * v[2],
-            R[6] * v[0] + R[7] * v[1] + R[8] * v[2])
+    return (
+        R[0] * v[0] + R[1] * v[1] + R[2] * v[2],
+        R[3] * v[0] + R[4] * v[1] + R[5] * v[2],
+        R[6] * v[0] + R[7] * v[1] + R[8] * v[2],
+    )
 
 
 @njit(**_HELPER)
 def _mtv(R, v):
     """R^T v."""
-    return (R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
-            R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
-            R[2] * v[0] + R[5] * v[1] + R[8] * v[2])
+    return (
+        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
+    )
 
 
 @njit(**_HELPER)
 def _mm(A, B):
     """A B for row-major 9-tuples."""
-    return (A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
-            A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
-            A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
-            A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
-            A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
-            A[6] * B[2] + A[7] * B[5] + A[8] * B[8])
+    return (
+        A[0] * B[0] + A[1] * B[3] + A[2] * B[6],
+        A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+        A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+        A[3] * B[0] + A[4] * B[3] + A[5] * B[6],
+        A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+        A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+        A[6] * B[0] + A[7] * B[3] + A[8] * B[6],
+        A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+        A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
+    )
 
 
 @njit(**_HELPER)
@@ -192,9 +201,17 @@ def _rot_zyx(phi, theta, psi):
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
     cpsi, spsi = math.cos(psi), math.sin(psi)
-    return (cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth,
-            spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi,
-            -sth, cth * sphi, cth * cphi)
+    return (
+        cpsi * cth,
+        -spsi * cphi + cpsi * sth * sphi,
+        spsi * sphi + cpsi * cphi * sth,
+        spsi * cth,
+        cpsi * cphi + sphi * sth * spsi,
+        -cpsi * sphi + sth * spsi * cphi,
+        -sth,
+        cth * sphi,
+        cth * cphi,
+    )
 
 
 @njit(**_HELPER)
@@ -202,9 +219,7 @@ def _euler_rate(phi, theta):
     """rotations.euler_rate_matrix T_zyx (Theta_dot = T omega)."""
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, tth = math.cos(theta), math.tan(theta)
-    return (1.0, sphi * tth, cphi * tth,
-            0.0, cphi, -sphi,
-            0.0, sphi / cth, cphi / cth)
+    return (1.0, sphi * tth, cphi * tth, 0.0, cphi, -sphi, 0.0, sphi / cth, cphi / cth)
 
 
 @njit(**_HELPER)
@@ -212,9 +227,7 @@ def _euler_rate_inverse(phi, theta):
     """T_zyx^-1 = [[1, 0, -s(theta)], [0, c(phi), c(theta) s(phi)], [0, -s(phi), c(theta) c(phi)]]."""
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
-    return (1.0, 0.0, -sth,
-            0.0, cphi, cth * sphi,
-            0.0, -sphi, cth * cphi)
+    return (1.0, 0.0, -sth, 0.0, cphi, cth * sphi, 0.0, -sphi, cth * cphi)
 
 
 @njit(**_HELPER)
@@ -223,15 +236,17 @@ def _euler_rate_dot(phi, theta, phi_dot, theta_dot):
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, tth = math.cos(theta), math.tan(theta)
     sec2 = 1.0 / (cth * cth)
-    return (0.0,
-            cphi * tth * phi_dot + sphi * sec2 * theta_dot,
-            -sphi * tth * phi_dot + cphi * sec2 * theta_dot,
-            0.0,
-            -sphi * phi_dot,
-            -cphi * phi_dot,
-            0.0,
-            cphi / cth * phi_dot + sphi * tth / cth * theta_dot,
-            -sphi / cth * phi_dot + cphi * tth / cth * theta_dot)
+    return (
+        0.0,
+        cphi * tth * phi_dot + sphi * sec2 * theta_dot,
+        -sphi * tth * phi_dot + cphi * sec2 * theta_dot,
+        0.0,
+        -sphi * phi_dot,
+        -cphi * phi_dot,
+        0.0,
+        cphi / cth * phi_dot + sphi * tth / cth * theta_dot,
+        -sphi / cth * phi_dot + cphi * tth / cth * theta_dot,
+    )
 
 
 @njit(**_HELPER)
@@ -239,9 +254,17 @@ def _rot_quat(q0, q1, q2, q3):
     """rotations.rot_from_quat of the normalised quaternion, row-major 9-tuple."""
     s = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     eta, e1, e2, e3 = q0 / s, q1 / s, q2 / s, q3 / s
-    return (1 - 2 * (e2 * e2 + e3 * e3), 2 * (e1 * e2 - e3 * eta), 2 * (e1 * e3 + e2 * eta),
-            2 * (e1 * e2 + e3 * eta), 1 - 2 * (e1 * e1 + e3 * e3), 2 * (e2 * e3 - e1 * eta),
-            2 * (e1 * e3 - e2 * eta), 2 * (e2 * e3 + e1 * eta), 1 - 2 * (e1 * e1 + e2 * e2))
+    return (
+        1 - 2 * (e2 * e2 + e3 * e3),
+        2 * (e1 * e2 - e3 * eta),
+        2 * (e1 * e3 + e2 * eta),
+        2 * (e1 * e2 + e3 * eta),
+        1 - 2 * (e1 * e1 + e3 * e3),
+        2 * (e2 * e3 - e1 * eta),
+        2 * (e1 * e3 - e2 * eta),
+        2 * (e2 * e3 + e1 * eta),
+        1 - 2 * (e1 * e1 + e2 * e2),
+    )
 
 
 @njit(**_HELPER)
@@ -259,12 +282,14 @@ def _wrap(a):
 @njit(**_HELPER)
 def _damping(P, x):
     """hydro.damping_force: (linear + quadratic |x|) x, elementwise, x a 6-tuple."""
-    return ((P[D_LIN] + P[D_QUAD] * abs(x[0])) * x[0],
-            (P[D_LIN + 1] + P[D_QUAD + 1] * abs(x[1])) * x[1],
-            (P[D_LIN + 2] + P[D_QUAD + 2] * abs(x[2])) * x[2],
-            (P[D_LIN + 3] + P[D_QUAD + 3] * abs(x[3])) * x[3],
-            (P[D_LIN + 4] + P[D_QUAD + 4] * abs(x[4])) * x[4],
-            (P[D_LIN + 5] + P[D_QUAD + 5] * abs(x[5])) * x[5])
+    return (
+        (P[D_LIN] + P[D_QUAD] * abs(x[0])) * x[0],
+        (P[D_LIN + 1] + P[D_QUAD + 1] * abs(x[1])) * x[1],
+        (P[D_LIN + 2] + P[D_QUAD + 2] * abs(x[2])) * x[2],
+        (P[D_LIN + 3] + P[D_QUAD + 3] * abs(x[3])) * x[3],
+        (P[D_LIN + 4] + P[D_QUAD + 4] * abs(x[4])) * x[4],
+        (P[D_LIN + 5] + P[D_QUAD + 5] * abs(x[5])) * x[5],
+    )
 
 
 @njit(**_HELPER)
@@ -296,14 +321,19 @@ def _fossen_bias(P, R, nu, cur):
     nu_r = (nu[0] - v_c[0], nu[1] - v_c[1], nu[2] - v_c[2], nu[3], nu[4], nu[5])
     t = _cross((nu[3], nu[4], nu[5]), v_c)
     nu_r_dot = (t[0], t[1], t[2], 0.0, 0.0, 0.0)
-    c_rb = _coriolis_times(P[M_RB_SYM:M_RB_SYM + 36], nu)
-    m_a = _mv6(P[M_A:M_A + 36], nu_r_dot)
-    c_a = _coriolis_times(P[M_A_SYM:M_A_SYM + 36], nu_r)
+    c_rb = _coriolis_times(P[M_RB_SYM : M_RB_SYM + 36], nu)
+    m_a = _mv6(P[M_A : M_A + 36], nu_r_dot)
+    c_a = _coriolis_times(P[M_A_SYM : M_A_SYM + 36], nu_r)
     d = _damping(P, nu_r)
     g = _restoring(P, R)
-    return (c_rb[0] + m_a[0] + c_a[0] + d[0] + g[0], c_rb[1] + m_a[1] + c_a[1] + d[1] + g[1],
-            c_rb[2] + m_a[2] + c_a[2] + d[2] + g[2], c_rb[3] + m_a[3] + c_a[3] + d[3] + g[3],
-            c_rb[4] + m_a[4] + c_a[4] + d[4] + g[4], c_rb[5] + m_a[5] + c_a[5] + d[5] + g[5])
+    return (
+        c_rb[0] + m_a[0] + c_a[0] + d[0] + g[0],
+        c_rb[1] + m_a[1] + c_a[1] + d[1] + g[1],
+        c_rb[2] + m_a[2] + c_a[2] + d[2] + g[2],
+        c_rb[3] + m_a[3] + c_a[3] + d[3] + g[3],
+        c_rb[4] + m_a[4] + c_a[4] + d[4] + g[4],
+        c_rb[5] + m_a[5] + c_a[5] + d[5] + g[5],
+    )
 
 
 @njit(**_HELPER)
@@ -311,7 +341,7 @@ def _nu_dot(P, R, nu, tau, cur):
     """plant.forward_dynamics: (M_RB + M_A)^-1 (tau - bias), all 6-tuples."""
     b = _fossen_bias(P, R, nu, cur)
     r = (tau[0] - b[0], tau[1] - b[1], tau[2] - b[2], tau[3] - b[3], tau[4] - b[4], tau[5] - b[5])
-    return _mv6(P[M_INV:M_INV + 36], r)
+    return _mv6(P[M_INV : M_INV + 36], r)
 
 
 @njit(**_HELPER)
@@ -319,8 +349,7 @@ def _vehicle_loads(P, R_nb, nu, nu_dot, a_b, cur):
     """dh.vehicle_loads: link-6 rigid-body loads about CO plus hydrodynamics and hydrostatics (6-tuple)."""
     w, wd = (nu[3], nu[4], nu[5]), (nu_dot[3], nu_dot[4], nu_dot[5])
     r_g = (P[R_G], P[R_G + 1], P[R_G + 2])
-    I_g = (P[I_G], P[I_G + 1], P[I_G + 2], P[I_G + 3], P[I_G + 4], P[I_G + 5], P[I_G + 6], P[I_G + 7],
-           P[I_G + 8])
+    I_g = (P[I_G], P[I_G + 1], P[I_G + 2], P[I_G + 3], P[I_G + 4], P[I_G + 5], P[I_G + 6], P[I_G + 7], P[I_G + 8])
     a_cg = _add(_add(a_b, _cross(wd, r_g)), _cross(w, _cross(w, r_g)))
     F_rb = _scale(P[MASS], a_cg)
     N_rb = _add(_add(_mv(I_g, wd), _cross(w, _mv(I_g, w))), _cross(r_g, F_rb))
@@ -329,17 +358,22 @@ def _vehicle_loads(P, R_nb, nu, nu_dot, a_b, cur):
     nu_r = (nu[0] - v_c[0], nu[1] - v_c[1], nu[2] - v_c[2], nu[3], nu[4], nu[5])
     t = _cross(w, v_c)
     nu_r_dot = (nu_dot[0] + t[0], nu_dot[1] + t[1], nu_dot[2] + t[2], nu_dot[3], nu_dot[4], nu_dot[5])
-    M_a = P[M_A:M_A + 36]
+    M_a = P[M_A : M_A + 36]
     m_a = _mv6(M_a, nu_r_dot)
-    p = _mv6(M_a, nu_r)                       # Featherstone bias nu_r x* (M_A nu_r), M_A as given
+    p = _mv6(M_a, nu_r)  # Featherstone bias nu_r x* (M_A nu_r), M_A as given
     p1, p2 = (p[0], p[1], p[2]), (p[3], p[4], p[5])
     v_r, w_r = (nu_r[0], nu_r[1], nu_r[2]), (nu_r[3], nu_r[4], nu_r[5])
     b = _cat(_cross(w_r, p1), _add(_cross(v_r, p1), _cross(w_r, p2)))
     d = _damping(P, nu_r)
     g = _restoring(P, R_nb)
-    return (F_rb[0] + (m_a[0] + b[0] + d[0] + g[0]), F_rb[1] + (m_a[1] + b[1] + d[1] + g[1]),
-            F_rb[2] + (m_a[2] + b[2] + d[2] + g[2]), N_rb[0] + (m_a[3] + b[3] + d[3] + g[3]),
-            N_rb[1] + (m_a[4] + b[4] + d[4] + g[4]), N_rb[2] + (m_a[5] + b[5] + d[5] + g[5]))
+    return (
+        F_rb[0] + (m_a[0] + b[0] + d[0] + g[0]),
+        F_rb[1] + (m_a[1] + b[1] + d[1] + g[1]),
+        F_rb[2] + (m_a[2] + b[2] + d[2] + g[2]),
+        N_rb[0] + (m_a[3] + b[3] + d[3] + g[3]),
+        N_rb[1] + (m_a[4] + b[4] + d[4] + g[4]),
+        N_rb[2] + (m_a[5] + b[5] + d[5] + g[5]),
+    )
 
 
 # ------------------------------------------------------------------------------------- DH chain
@@ -377,9 +411,11 @@ def _chain_forward(table, work):
         else:
             w, wd = _mtv(R, w), _mtv(R, wd)
             v = _add(_mtv(R, (v[0], v[1], v[2] + qd)), _cross(w, p))
-            axis = (R[6] * qd, R[7] * qd, R[8] * qd)         # (R^T z0) qd
-            vd = _add(_add(_add(_mtv(R, (vd[0], vd[1], vd[2] + qdd)), _cross(wd, p)),
-                           _scale(2.0, _cross(w, axis))), _cross(w, _cross(w, p)))
+            axis = (R[6] * qd, R[7] * qd, R[8] * qd)  # (R^T z0) qd
+            vd = _add(
+                _add(_add(_mtv(R, (vd[0], vd[1], vd[2] + qdd)), _cross(wd, p)), _scale(2.0, _cross(w, axis))),
+                _cross(w, _cross(w, p)),
+            )
         R0n = _mm(R0n, R)
     return R0n, w, wd, v, vd
 
@@ -467,8 +503,7 @@ def _derivative(P, x, tau, cur, out):
 @njit(types.void(_M, _M, _V, _V, _V, _V, _V, _V, _V), **_OPTS)
 def dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, cur, tau_b, tau_q):
     """DH Newton-Euler inverse dynamics -> tau_b (6,) [and tau_q (n,) unless tau_q is empty]."""
-    if (table.shape[1] != N_TABLE_COLS or tool.shape[0] != 3 or tool.shape[1] != 3
-            or params.shape[0] != N_PARAMS):
+    if table.shape[1] != N_TABLE_COLS or tool.shape[0] != 3 or tool.shape[1] != 3 or params.shape[0] != N_PARAMS:
         raise ValueError("bad DH table, tool rotation or packed vehicle parameters")
     if eta.shape[0] != 6 or nu.shape[0] != 6 or nu_dot.shape[0] != 6 or tau_b.shape[0] != 6:
         raise ValueError("eta, nu, nu_dot and the body wrench must have 6 entries")
@@ -476,8 +511,9 @@ def dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, cur, tau_b, tau_q)
         raise ValueError("current_ned must have 3 entries")
     if tau_q.shape[0] != 0 and tau_q.shape[0] != table.shape[0]:
         raise ValueError("tau_q must be empty or have one entry per joint")
-    t = _dh_wrench(table, _t9(tool), params, _t6(eta), _t6(nu), _t6(nu_dot), _t3(cur), tau_q,
-                   np.empty((table.shape[0], _W_COLS)))
+    t = _dh_wrench(
+        table, _t9(tool), params, _t6(eta), _t6(nu), _t6(nu_dot), _t3(cur), tau_q, np.empty((table.shape[0], _W_COLS))
+    )
     tau_b[0], tau_b[1], tau_b[2], tau_b[3], tau_b[4], tau_b[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
 
@@ -566,8 +602,7 @@ def rk4_step(params, x, tau, cur, dt, substeps, out):
 def _eta_of(x):
     """eta_from_state as a 6-tuple."""
     R = _rot_quat(x[3], x[4], x[5], x[6])
-    return (x[0], x[1], x[2], math.atan2(R[7], R[8]), -math.asin(min(1.0, max(-1.0, R[6]))),
-            math.atan2(R[3], R[0]))
+    return (x[0], x[1], x[2], math.atan2(R[7], R[8]), -math.asin(min(1.0, max(-1.0, R[6]))), math.atan2(R[3], R[0]))
 
 
 @njit(types.void(_V, _V), **_OPTS)
@@ -580,8 +615,9 @@ def eta_from_state(x, out):
 
 
 @njit(**_HELPER)
-def _computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot,
-                     tau, work):
+def _computed_torque(
+    table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau, work
+):
     """computed_torque with tool a 9-tuple, cur a 3-tuple, gains, eta, nu and the references 6-tuples,
     its DH scratch `work` (n, _W_COLS); writes tau (6,), advances `integral` in place."""
     phi, theta, psi = eta[3], eta[4], eta[5]
@@ -599,30 +635,58 @@ def _computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu
         integral[i] += e * dt
         tau[i] = eta_d_ddot[i] + kd[i] * e_dot + kp[i] * e + ki[i] * integral[i] - jdot_nu[i]
     # tau holds eta''_cmd - J' nu for now; nu'_cmd = [R^T (.)_1; T^-1 (.)_2]
-    nu_dot = _cat(_mtv(R, (tau[0], tau[1], tau[2])),
-                  _mv(_euler_rate_inverse(phi, theta), (tau[3], tau[4], tau[5])))
+    nu_dot = _cat(_mtv(R, (tau[0], tau[1], tau[2])), _mv(_euler_rate_inverse(phi, theta), (tau[3], tau[4], tau[5])))
     t = _dh_wrench(table, tool, params, eta, nu, nu_dot, cur, tau[:0], work)  # no tau_q
     tau[0], tau[1], tau[2], tau[3], tau[4], tau[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
 
 @njit(types.void(_M, _M, _V, _V, _V, _V, _V, _F, _V, _V, _V, _V, _V, _V, _V), **_OPTS)
-def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot,
-                    eta_d_ddot, tau):
+def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau):
     """ComputedTorque.wrench -> tau (6,); advances `integral` in place by e dt.
 
     e = eta_d - eta (angles wrapped), e' = eta_d' - J nu, eta''_cmd = eta_d'' + K_d e' + K_p e + K_i int e,
     nu'_cmd = J^-1 (eta''_cmd - J' nu) with J^-1 = blockdiag(R^T, T^-1), J' nu = [R (w x v); T' w];
     tau = DH Newton-Euler body wrench at (eta, nu, nu'_cmd).
     """
-    if (table.shape[1] != N_TABLE_COLS or tool.shape[0] != 3 or tool.shape[1] != 3
-            or params.shape[0] != N_PARAMS or cur.shape[0] != 3):
+    if (
+        table.shape[1] != N_TABLE_COLS
+        or tool.shape[0] != 3
+        or tool.shape[1] != 3
+        or params.shape[0] != N_PARAMS
+        or cur.shape[0] != 3
+    ):
         raise ValueError("bad DH table, tool rotation, packed vehicle parameters or current")
-    if (kp.shape[0] != 6 or kd.shape[0] != 6 or ki.shape[0] != 6 or integral.shape[0] != 6
-            or eta.shape[0] != 6 or nu.shape[0] != 6 or eta_d.shape[0] != 6 or eta_d_dot.shape[0] != 6
-            or eta_d_ddot.shape[0] != 6 or tau.shape[0] != 6):
+    if (
+        kp.shape[0] != 6
+        or kd.shape[0] != 6
+        or ki.shape[0] != 6
+        or integral.shape[0] != 6
+        or eta.shape[0] != 6
+        or nu.shape[0] != 6
+        or eta_d.shape[0] != 6
+        or eta_d_dot.shape[0] != 6
+        or eta_d_ddot.shape[0] != 6
+        or tau.shape[0] != 6
+    ):
         raise ValueError("gains, integral, eta, nu, references and the wrench must have 6 entries")
-    _computed_torque(table, _t9(tool), params, _t3(cur), _t6(kp), _t6(kd), _t6(ki), dt, integral, _t6(eta),
-                     _t6(nu), _t6(eta_d), _t6(eta_d_dot), _t6(eta_d_ddot), tau, np.empty((table.shape[0], _W_COLS)))
+    _computed_torque(
+        table,
+        _t9(tool),
+        params,
+        _t3(cur),
+        _t6(kp),
+        _t6(kd),
+        _t6(ki),
+        dt,
+        integral,
+        _t6(eta),
+        _t6(nu),
+        _t6(eta_d),
+        _t6(eta_d_dot),
+        _t6(eta_d_ddot),
+        tau,
+        np.empty((table.shape[0], _W_COLS)),
+    )
 
 
 # ------------------------------------------------------------------------------------- closed-loop step
@@ -657,11 +721,26 @@ def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, sc
     r = ref[k]
     psi_d = eta[5] + ((r[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
     eta_d = (r[0], r[1], r[2], r[3], r[4], psi_d)
-    tau = row[LOOP_TDES:LOOP_TDES + 6]
-    work = scratch[:table.shape[0] * _W_COLS].reshape((table.shape[0], _W_COLS))
-    _computed_torque(table, _t9(tool), cparams, _t3(gains[0:3]), _t6(gains[3:9]), _t6(gains[9:15]),
-                     _t6(gains[15:21]), gains[21], integral, eta, nu, eta_d, _t6(r[6:12]), _t6(r[12:18]), tau,
-                     work)
+    tau = row[LOOP_TDES : LOOP_TDES + 6]
+    work = scratch[: table.shape[0] * _W_COLS].reshape((table.shape[0], _W_COLS))
+    _computed_torque(
+        table,
+        _t9(tool),
+        cparams,
+        _t3(gains[0:3]),
+        _t6(gains[3:9]),
+        _t6(gains[9:15]),
+        _t6(gains[15:21]),
+        gains[21],
+        integral,
+        eta,
+        nu,
+        eta_d,
+        _t6(r[6:12]),
+        _t6(r[12:18]),
+        tau,
+        work,
+    )
     for i in range(6):
         row[LOOP_EREF + i] = eta_d[i]
         row[LOOP_ETA + i] = eta[i]
@@ -670,8 +749,27 @@ def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, sc
 
 
 @njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V, _V), **_OPTS)
-def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg, f_free,
-                 k, position_limit, pitch_limit_sin, info, scratch):
+def loop_advance(
+    table,
+    tool,
+    cparams,
+    pparams,
+    gains,
+    integral,
+    x,
+    bank,
+    faults,
+    K,
+    ref,
+    rows,
+    seg,
+    f_free,
+    k,
+    position_limit,
+    pitch_limit_sin,
+    info,
+    scratch,
+):
     """The rest of step k from the allocator's f_free, then row k + 1 up to the allocator (loop_prelude,
     same seg): f_cmd = f_free expanded over the thrusters (removed ones get their fixed command), the
     lag f_lag += blend (clip(f_cmd) - f_lag), faults on the lagged thrust (off: 0, efficiency: x value,
@@ -712,8 +810,8 @@ def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults
         row[LOOP_TACT + r] = s
     if int(gains[22]) < 1:
         raise ValueError("substeps must be >= 1")
-    rk = scratch[table.shape[0] * _W_COLS:table.shape[0] * _W_COLS + 65].reshape((5, 13))
-    _rk4(pparams, x, _t6(row[LOOP_TACT:LOOP_TACT + 6]), _t3(gains[0:3]), gains[21], int(gains[22]), x, rk)
+    rk = scratch[table.shape[0] * _W_COLS : table.shape[0] * _W_COLS + 65].reshape((5, 13))
+    _rk4(pparams, x, _t6(row[LOOP_TACT : LOOP_TACT + 6]), _t3(gains[0:3]), gains[21], int(gains[22]), x, rk)
     total = 0.0
     for i in range(13):
         total += x[i]
@@ -726,7 +824,7 @@ def loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults
     if err > position_limit:
         info[0] = err
         return LOOP_POSITION
-    s = 2.0 * (x[3] * x[5] - x[4] * x[6])          # sin(theta) of the quaternion (scalar first)
+    s = 2.0 * (x[3] * x[5] - x[4] * x[6])  # sin(theta) of the quaternion (scalar first)
     if abs(s) > pitch_limit_sin:
         info[0] = s
         return LOOP_PITCH

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 # Packed vehicle parameters (float64 vector of length N_PARAMS, built by compiled.vehicle_params)
 MASS, WEIGHT, BUOYANCY = 0, 1, 2
-R_G = 3                  # (3,) centre of gravity
-R_B = R_G + 3            # (3,) centre of buoyancy
-I_G = R_B + 3            # (3, 3) row-major, inertia about the CG
-M_A = I_G + 9            # (6, 6) row-major, added mass as given
-D_LIN = M_A + 36         # (6,)
-D_QUAD = D_LIN + 6       # (6,)
-M_INV = D_QUAD + 6       # (6, 6) (M_RB + M_A)^-1, exactly plant.mass_matrix_inverse
-M_RB_SYM = M_INV + 36    # (6, 6) 0.5 (M_RB + M_RB^T), as hydro.coriolis uses it
+R_G = 3  # (3,) centre of gravity
+R_B = R_G + 3  # (3,) centre of buoyancy
+I_G = R_B + 3  # (3, 3) row-major, inertia about the CG
+M_A = I_G + 9  # (6, 6) row-major, added mass as given
+D_LIN = M_A + 36  # (6,)
+D_QUAD = D_LIN + 6  # (6,)
+M_INV = D_QUAD + 6  # (6, 6) (M_RB + M_A)^-1, exactly plant.mass_matrix_inverse
+M_RB_SYM = M_INV + 36  # (6, 6) 0.5 (M_RB + M_RB^T), as hydro.coriolis uses it
 M_A_SYM = M_RB_SYM + 36  # (6, 6) 0.5 (M_A + M_A^T)
 N_PARAMS = M_A_SYM + 36  # 174
 
@@ -33,7 +33,7 @@ LOOP_NU = LOOP_ETA + 6
 LOOP_TDES = LOOP_NU + 6
 LOOP_TALLOC = LOOP_TDES + 6
 LOOP_TACT = LOOP_TALLOC + 6
-LOOP_COLS = LOOP_TACT + 6            # f_cmd starts here, f_act n columns later
+LOOP_COLS = LOOP_TACT + 6  # f_cmd starts here, f_act n columns later
 
 # Fault kinds in the loop's fault table, and the loop kernels' verdicts
 FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK = 0.0, 1.0, 2.0

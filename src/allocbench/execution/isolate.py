@@ -41,21 +41,28 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
-PROGRESS_INTERVAL_S = 0.1        # at most this often a progress message from the worker
-STARTUP_LIMIT_S = 600.0          # a worker that has not reported "ready" by then is a timeout
-                                 # (generous: a cold numba cache compiles the kernels, minutes)
-POLL_S = 0.05                    # parent's wait granularity (Ctrl-C and deadlines are this prompt)
-DUMP_WAIT_S = 0.5                # after SIGUSR1, how long a hung worker gets to write its stack
-PRELOAD = ("allocbench.execution.isolate", "allocbench.sim.loop", "allocbench.sim.metrics",
-           "allocbench.allocators.exact", "allocbench.dynamics.kernels", "allocbench.allocators.compiled_tables",
-           "allocbench.allocators.compiled_admm")
-GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"     # pid of the process whose helpers must die with it
-WORKER_LOG_PREFIX = ".allocbench-worker-"   # crash logs: <log_dir>/.allocbench-worker-XXXX.log
-WATCHDOG_S = 0.5                            # where prctl is missing: how often a helper checks its parent
+PROGRESS_INTERVAL_S = 0.1  # at most this often a progress message from the worker
+STARTUP_LIMIT_S = 600.0  # a worker that has not reported "ready" by then is a timeout
+# (generous: a cold numba cache compiles the kernels, minutes)
+POLL_S = 0.05  # parent's wait granularity (Ctrl-C and deadlines are this prompt)
+DUMP_WAIT_S = 0.5  # after SIGUSR1, how long a hung worker gets to write its stack
+PRELOAD = (
+    "allocbench.execution.isolate",
+    "allocbench.sim.loop",
+    "allocbench.sim.metrics",
+    "allocbench.allocators.exact",
+    "allocbench.dynamics.kernels",
+    "allocbench.allocators.compiled_tables",
+    "allocbench.allocators.compiled_admm",
+)
+GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"  # pid of the process whose helpers must die with it
+WORKER_LOG_PREFIX = ".allocbench-worker-"  # crash logs: <log_dir>/.allocbench-worker-XXXX.log
+WATCHDOG_S = 0.5  # where prctl is missing: how often a helper checks its parent
 
 
 @dataclass
@@ -63,10 +70,10 @@ class WorkerResult:
     """What one isolated flight gave: status is ok | error | crashed | timeout."""
 
     status: str
-    run: Any = None                 # the Run when status == "ok"
+    run: Any = None  # the Run when status == "ok"
     message: str = ""
-    wall_s: float = 0.0             # parent-side wall time, start of the process to its end
-    startup_s: float = 0.0          # process start to "ready"
+    wall_s: float = 0.0  # parent-side wall time, start of the process to its end
+    startup_s: float = 0.0  # process start to "ready"
 
 
 def default_start_method() -> str:
@@ -76,8 +83,9 @@ def default_start_method() -> str:
 def context(method: str | None = None):
     method = method or os.environ.get("ALLOCBENCH_START_METHOD") or default_start_method()
     if method == "fork":
-        raise ValueError("the 'fork' start method is not safe with native solver libraries; "
-                         "use 'forkserver' or 'spawn'")
+        raise ValueError(
+            "the 'fork' start method is not safe with native solver libraries; use 'forkserver' or 'spawn'"
+        )
     ctx = mp.get_context(method)
     if method == "forkserver":
         ctx.set_forkserver_preload(preload_modules())
@@ -93,6 +101,7 @@ def preload_modules() -> list[str]:
 
 # --------------------------------------------------------------------------------------------
 # worker side
+
 
 def die_with_parent(parent: int) -> None:
     """End this process when `parent` (the pid it was started by) dies: Linux SIGKILLs it
@@ -111,7 +120,7 @@ def _parent_death_signal() -> bool:
         import ctypes
 
         libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(1, signal.SIGKILL) == 0       # PR_SET_PDEATHSIG
+        return libc.prctl(1, signal.SIGKILL) == 0  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return False
 
@@ -154,21 +163,20 @@ def _one_line_warnings(allocator: str) -> None:
 _guard_helper_process()
 
 
-def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: str,
-            interval: float) -> None:
+def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: str, interval: float) -> None:
     # Ctrl-C goes to the whole foreground process group; the parent decides, the worker ignores it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent(os.getppid())        # the fork server (it dies with the flying process), or that process
+    die_with_parent(os.getppid())  # the fork server (it dies with the flying process), or that process
     _one_line_warnings(allocator)
     log = open(crash_log, "w", encoding="utf-8")
-    faulthandler.enable(file=log, all_threads=False)           # SIGSEGV/SIGABRT/...: where it died
+    faulthandler.enable(file=log, all_threads=False)  # SIGSEGV/SIGABRT/...: where it died
     if hasattr(signal, "SIGUSR1"):
-        faulthandler.register(signal.SIGUSR1, file=log, all_threads=False)   # a hang: where it hangs
+        faulthandler.register(signal.SIGUSR1, file=log, all_threads=False)  # a hang: where it hangs
     try:
         import importlib
 
-        for module in preload_modules():     # already there under the fork server; spawn imports them
-            try:                             # here, so a timeout never counts imports (or numba compiling)
+        for module in preload_modules():  # already there under the fork server; spawn imports them
+            try:  # here, so a timeout never counts imports (or numba compiling)
                 importlib.import_module(module)
             except ImportError:
                 pass
@@ -187,17 +195,17 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
             run = simulate(scenario, allocator, tolerance=tolerance, progress=progress)
         except KeyboardInterrupt:
             raise
-        except BaseException as exc:                 # same text as an in-process flight records
+        except BaseException as exc:  # same text as an in-process flight records
             from .runner import error_text
 
             conn.send(("error", error_text(exc)))
             return
-        run.scenario = None                          # the parent has it; do not ship it back
+        run.scenario = None  # the parent has it; do not ship it back
         try:
             conn.send(("done", run))
-        except Exception as exc:                     # e.g. an allocator put something unpicklable in info
+        except Exception as exc:  # e.g. an allocator put something unpicklable in info
             conn.send(("error", f"cannot send the result back: {type(exc).__name__}: {exc}"))
-    except BrokenPipeError:                          # the parent is gone or gave up on us
+    except BrokenPipeError:  # the parent is gone or gave up on us
         pass
     finally:
         with contextlib.suppress(Exception):
@@ -206,6 +214,7 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
 
 # --------------------------------------------------------------------------------------------
 # parent side
+
 
 def signal_name(signum: int) -> str:
     try:
@@ -260,7 +269,7 @@ def _sigint_ignored(enabled: bool):
 
 
 def _stop(proc) -> None:
-    if proc.pid is None:                     # never started (e.g. Ctrl-C while the fork server preloads)
+    if proc.pid is None:  # never started (e.g. Ctrl-C while the fork server preloads)
         return
     if proc.is_alive():
         proc.kill()
@@ -270,8 +279,17 @@ def _stop(proc) -> None:
 class _Flight:
     """One allocator flying in its worker process, serviced without blocking by fly_many."""
 
-    def __init__(self, ctx, scenario, allocator: str, tolerance: str | None, timeout: float | None,
-                 startup_limit: float, on_progress: Callable[[int, int], None] | None, log_dir: Path | None):
+    def __init__(
+        self,
+        ctx,
+        scenario,
+        allocator: str,
+        tolerance: str | None,
+        timeout: float | None,
+        startup_limit: float,
+        on_progress: Callable[[int, int], None] | None,
+        log_dir: Path | None,
+    ):
         self.allocator = allocator
         self.on_progress = on_progress
         self.timeout = timeout
@@ -279,16 +297,19 @@ class _Flight:
         self.reader, writer = ctx.Pipe(duplex=False)
         fd, self.crash_log = tempfile.mkstemp(prefix=WORKER_LOG_PREFIX, suffix=".log", dir=log_dir)
         os.close(fd)
-        self.proc = ctx.Process(target=_worker, name=f"allocbench:{allocator}", daemon=True,
-                                args=(writer, scenario, allocator, tolerance, self.crash_log,
-                                      PROGRESS_INTERVAL_S))
+        self.proc = ctx.Process(
+            target=_worker,
+            name=f"allocbench:{allocator}",
+            daemon=True,
+            args=(writer, scenario, allocator, tolerance, self.crash_log, PROGRESS_INTERVAL_S),
+        )
         self.t_start = time.monotonic()
         self.ready_at: float | None = None
         try:
             with _sigint_ignored(ctx.get_start_method() == "spawn"), _helper_env():
                 self.proc.start()
         finally:
-            writer.close()                            # the worker holds the only write end now
+            writer.close()  # the worker holds the only write end now
 
     @property
     def deadline(self) -> float:
@@ -299,12 +320,11 @@ class _Flight:
     def service(self) -> WorkerResult | None:
         """Read what the worker sent; the WorkerResult once the flight is over, else None."""
         if time.monotonic() >= self.deadline:
-            return _timed_out(self.proc, self.crash_log, self.ready_at, self.timeout, self.startup_limit,
-                              self.t_start)
+            return _timed_out(self.proc, self.crash_log, self.ready_at, self.timeout, self.startup_limit, self.t_start)
         while self.reader.poll(0):
             try:
                 msg = self.reader.recv()
-            except (EOFError, OSError):               # the worker ended without a result
+            except (EOFError, OSError):  # the worker ended without a result
                 return self._finish(None)
             if msg[0] == "ready":
                 self.ready_at = time.monotonic()
@@ -323,8 +343,7 @@ class _Flight:
             return WorkerResult("ok", run=message[1], wall_s=wall, startup_s=startup)
         if message is not None:
             return WorkerResult("error", message=message[1], wall_s=wall, startup_s=startup)
-        return WorkerResult("crashed", message=_crash_text(self.proc, self.crash_log), wall_s=wall,
-                            startup_s=startup)
+        return WorkerResult("crashed", message=_crash_text(self.proc, self.crash_log), wall_s=wall, startup_s=startup)
 
     def close(self) -> None:
         """Kill the worker if it still runs and release the pipe and the crash log."""
@@ -334,12 +353,19 @@ class _Flight:
         Path(self.crash_log).unlink(missing_ok=True)
 
 
-def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str | None = None,
-             timeout: float | None = None, start_method: str | None = None,
-             on_start: Callable[[str], None] | None = None,
-             on_progress: Callable[[str, int, int], None] | None = None,
-             startup_limit: float = STARTUP_LIMIT_S,
-             log_dir: Path | None = None) -> Iterator[tuple[str, WorkerResult]]:
+def fly_many(
+    scenario,
+    allocators: list[str],
+    *,
+    jobs: int = 1,
+    tolerance: str | None = None,
+    timeout: float | None = None,
+    start_method: str | None = None,
+    on_start: Callable[[str], None] | None = None,
+    on_progress: Callable[[str, int, int], None] | None = None,
+    startup_limit: float = STARTUP_LIMIT_S,
+    log_dir: Path | None = None,
+) -> Iterator[tuple[str, WorkerResult]]:
     """Fly each allocator in its own worker, at most `jobs` at once, started in list order; yield
     (allocator, WorkerResult) as each flight ends (completion order).
 
@@ -374,8 +400,7 @@ def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str |
                 if on_start is not None:
                     on_start(name)
                 report = None if on_progress is None else (lambda k, steps, name=name: on_progress(name, k, steps))
-                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit, report,
-                                      log_dir))
+                active.append(_Flight(ctx, scenario, name, tolerance, timeout, startup_limit, report, log_dir))
             wait_s = min(POLL_S, max(0.0, min(f.deadline for f in active) - time.monotonic()))
             wait([f.reader for f in active], timeout=wait_s)
             for flight in list(active):
@@ -389,14 +414,28 @@ def fly_many(scenario, allocators: list[str], *, jobs: int = 1, tolerance: str |
             flight.close()
 
 
-def fly_one(scenario, allocator: str, *, tolerance: str | None = None, timeout: float | None = None,
-            on_progress: Callable[[int, int], None] | None = None, start_method: str | None = None,
-            startup_limit: float = STARTUP_LIMIT_S) -> WorkerResult:
+def fly_one(
+    scenario,
+    allocator: str,
+    *,
+    tolerance: str | None = None,
+    timeout: float | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+    start_method: str | None = None,
+    startup_limit: float = STARTUP_LIMIT_S,
+) -> WorkerResult:
     """Fly `allocator` on `scenario` in a worker process and wait for it (fly_many with one job);
     `on_progress(k, steps)` is called in this process."""
     report = None if on_progress is None else (lambda _name, k, steps: on_progress(k, steps))
-    for _, result in fly_many(scenario, [allocator], tolerance=tolerance, timeout=timeout,
-                              start_method=start_method, on_progress=report, startup_limit=startup_limit):
+    for _, result in fly_many(
+        scenario,
+        [allocator],
+        tolerance=tolerance,
+        timeout=timeout,
+        start_method=start_method,
+        on_progress=report,
+        startup_limit=startup_limit,
+    ):
         return result
     raise AssertionError("fly_many yielded no result")
 
@@ -421,16 +460,31 @@ def _timed_out(proc, crash_log: str, ready_at, timeout, startup_limit, t_start) 
         text = f"no result within the {timeout:g} s limit"
     if proc.is_alive() and hasattr(signal, "SIGUSR1") and proc.pid:
         with contextlib.suppress(OSError):
-            os.kill(proc.pid, signal.SIGUSR1)         # faulthandler writes the stack, even in C code
+            os.kill(proc.pid, signal.SIGUSR1)  # faulthandler writes the stack, even in C code
             end = time.monotonic() + DUMP_WAIT_S
             while time.monotonic() < end and not _FRAME.search(_read(crash_log)):
                 time.sleep(0.02)
     at = where(_read(crash_log))
     _stop(proc)
     wall = time.monotonic() - t_start
-    return WorkerResult("timeout", message=text + (f"; it was at {at}" if at else "") + "; worker killed",
-                        wall_s=wall, startup_s=(ready_at - t_start) if ready_at is not None else wall)
+    return WorkerResult(
+        "timeout",
+        message=text + (f"; it was at {at}" if at else "") + "; worker killed",
+        wall_s=wall,
+        startup_s=(ready_at - t_start) if ready_at is not None else wall,
+    )
 
 
-__all__ = ["WorkerResult", "fly_one", "fly_many", "context", "default_start_method", "signal_name", "where",
-           "die_with_parent", "remove_worker_logs", "PRELOAD", "STARTUP_LIMIT_S"]
+__all__ = [
+    "WorkerResult",
+    "fly_one",
+    "fly_many",
+    "context",
+    "default_start_method",
+    "signal_name",
+    "where",
+    "die_with_parent",
+    "remove_worker_logs",
+    "PRELOAD",
+    "STARTUP_LIMIT_S",
+]

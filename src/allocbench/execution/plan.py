@@ -12,8 +12,8 @@ These return text for the CLI to print; nothing here prints.
 from __future__ import annotations
 
 import shlex
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 
 def distinct_name_problems(paths: Sequence[Path], scenarios: Sequence) -> list[str]:
@@ -23,8 +23,10 @@ def distinct_name_problems(paths: Sequence[Path], scenarios: Sequence) -> list[s
     problems = []
     for path, sc in zip(paths, scenarios):
         if sc.name in seen:
-            problems.append(f"{seen[sc.name]} and {path} have the same name {sc.name!r} (both would write "
-                            f"the same results folder); give one another name")
+            problems.append(
+                f"{seen[sc.name]} and {path} have the same name {sc.name!r} (both would write "
+                f"the same results folder); give one another name"
+            )
         seen.setdefault(sc.name, path)
     return problems
 
@@ -38,8 +40,11 @@ def plugin_check(scenario, check: bool) -> tuple[list[str], list[str]]:
     found = [(i, a) for i, a in enumerate(scenario.allocation.allocators) if is_plugin(a)]
     if not check:
         return [a for _, a in found], []
-    problems = [f"{scenario.source_path}: allocation.allocators[{i}]: {p}"
-                for i, a in found for p in plugin_problems(a, scenario.allocation.options.get(a, {}))]
+    problems = [
+        f"{scenario.source_path}: allocation.allocators[{i}]: {p}"
+        for i, a in found
+        for p in plugin_problems(a, scenario.allocation.options.get(a, {}))
+    ]
     return [a for _, a in found], problems
 
 
@@ -55,5 +60,6 @@ def interrupted_message(folder: Path, names: Sequence[str], argv: Sequence[str])
     names = list(dict.fromkeys(names))
     kept = sum(1 for n in names if n in finished)
     args = list(argv[1:]) + ([] if "--resume" in argv else ["--resume"])
-    return (f"interrupted: kept {kept} of {len(names)} allocators in {folder}; "
-            f"resume with: allocbench {shlex.join(args)}")
+    return (
+        f"interrupted: kept {kept} of {len(names)} allocators in {folder}; resume with: allocbench {shlex.join(args)}"
+    )

@@ -23,9 +23,9 @@ Robustness:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from ..allocators.base import AllocatorError
 from ..model.scenario import Scenario
@@ -33,12 +33,12 @@ from ..results import ResultsError, RunWriter
 from ..sim.loop import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
 from ..sim.timing import calibration_ns
 
-DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3     # 2 GiB per allocator's timeseries
-EXPECTED_STEP_S = 2e-3          # a control step of the slowest built-in allocator (one-shot qpsolvers
-                                # calls, 1.4 ms) and the loop around it, on a loaded 2-core machine
-TIMEOUT_FACTOR = 20             # default timeout: this many times the expected flight time ...
-MIN_TIMEOUT_S = 60.0            # ... and at least this
-BYTES_PER_VALUE = 8                            # float64 / int64 per cell
+DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3  # 2 GiB per allocator's timeseries
+EXPECTED_STEP_S = 2e-3  # a control step of the slowest built-in allocator (one-shot qpsolvers
+# calls, 1.4 ms) and the loop around it, on a loaded 2-core machine
+TIMEOUT_FACTOR = 20  # default timeout: this many times the expected flight time ...
+MIN_TIMEOUT_S = 60.0  # ... and at least this
+BYTES_PER_VALUE = 8  # float64 / int64 per cell
 OUTCOMES = ("completed", "diverged", "failed", "error", "crashed", "timeout")
 
 
@@ -51,7 +51,7 @@ class Outcome:
     """What happened to one allocator in a run."""
 
     allocator: str
-    status: str                 # one of OUTCOMES
+    status: str  # one of OUTCOMES
     message: str = ""
     run: Run | None = None
 
@@ -86,6 +86,7 @@ def run_folder(out: Path, scenario: Scenario) -> Path:
 # --------------------------------------------------------------------------------------------
 # limits and notes decided before flying
 
+
 def timeseries_bytes(scenario: Scenario) -> int:
     """Estimated size of one allocator's timeseries: rows x columns x 8 bytes (in memory, uncompressed)."""
     rows = scenario.simulation.steps(scenario.trajectory.duration)
@@ -119,7 +120,8 @@ def check_resources(scenario: Scenario, max_timeseries_bytes: int | None) -> Non
             f"{scenario.name}: the timeseries would be about {_size(need)} per allocator "
             f"({rows} steps x {cols} columns x {BYTES_PER_VALUE} bytes), over the limit of "
             f"{_size(max_timeseries_bytes)}; shorten trajectory.duration, raise simulation.dt, "
-            f"or raise the limit")
+            f"or raise the limit"
+        )
 
 
 def readable_directions(K) -> list[str]:
@@ -159,9 +161,10 @@ def authority_notes(scenario: Scenario) -> list[str]:
     notes = []
     for t in sorted({f.time for f in scenario.faults}):
         active = active_faults(scenario.faults, t, known_only=False)
-        removed = sorted({f.thruster for f in active if f.kind in ("off", "stuck")
-                          or (f.kind == "efficiency" and f.value == 0)},
-                         key=scenario.thrusters.names.index)
+        removed = sorted(
+            {f.thruster for f in active if f.kind in ("off", "stuck") or (f.kind == "efficiency" and f.value == 0)},
+            key=scenario.thrusters.names.index,
+        )
         lost_units = ", ".join(removed) if removed else "degraded thrusters"
         if len(removed) == nominal.n:
             notes.append(f"from t = {t:g} s, with {lost_units} lost: no thruster left, rank K = 0")
@@ -172,8 +175,9 @@ def authority_notes(scenario: Scenario) -> list[str]:
             continue
         lost = readable_directions(K)
         if 6 - len(lost) < intact:
-            notes.append(f"from t = {t:g} s, with {lost_units} lost: rank K = {6 - len(lost)}, "
-                         f"uncontrollable: {'; '.join(lost)}")
+            notes.append(
+                f"from t = {t:g} s, with {lost_units} lost: rank K = {6 - len(lost)}, uncontrollable: {'; '.join(lost)}"
+            )
     return notes
 
 
@@ -207,14 +211,24 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, tolerance: str | None = None,
-        resume: bool = False, force: bool = False, command: list[str] | None = None,
-        on_start: Callable[[str, int], None] | None = None,
-        on_progress: Callable[[str, int, int], None] | None = None,
-        on_done: Callable[[Outcome], None] | None = None,
-        isolate: bool | None = None, timeout: float | None = None, jobs: int = 1,
-        max_timeseries_bytes: int | None = DEFAULT_MAX_TIMESERIES_BYTES,
-        start_method: str | None = None) -> ScenarioResult:
+def fly(
+    scenario: Scenario,
+    allocators: list[str] | None,
+    out: Path,
+    *,
+    tolerance: str | None = None,
+    resume: bool = False,
+    force: bool = False,
+    command: list[str] | None = None,
+    on_start: Callable[[str, int], None] | None = None,
+    on_progress: Callable[[str, int, int], None] | None = None,
+    on_done: Callable[[Outcome], None] | None = None,
+    isolate: bool | None = None,
+    timeout: float | None = None,
+    jobs: int = 1,
+    max_timeseries_bytes: int | None = DEFAULT_MAX_TIMESERIES_BYTES,
+    start_method: str | None = None,
+) -> ScenarioResult:
     """Fly `scenario` once per allocator, writing each one's results as soon as it finishes.
 
     isolate: fly each allocator in a worker process (None: when more than one allocator is
@@ -235,8 +249,7 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     results may not be replaced. KeyboardInterrupt propagates after the manifest is closed incomplete.
     """
     names = list(allocators or default_allocators(scenario))
-    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout)
-                                    and timeout >= 0):
+    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout >= 0):
         raise RunRefused(f"timeout must be a finite number of seconds >= 0 (0: no limit), got {timeout!r}")
     limit, timeout = timeout, (None if timeout == 0 else timeout)
     if not (isinstance(jobs, int) and jobs >= 1):
@@ -262,14 +275,15 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
     folder = run_folder(out, scenario)
     from .isolate import remove_worker_logs
 
-    writer = RunWriter(folder, scenario, calibration_ns(), command, resume=resume,
-                       flying=list(dict.fromkeys(names)), force=force)
-    remove_worker_logs(folder)        # left by a run that was killed (SIGKILL runs no cleanup)
+    writer = RunWriter(
+        folder, scenario, calibration_ns(), command, resume=resume, flying=list(dict.fromkeys(names)), force=force
+    )
+    remove_worker_logs(folder)  # left by a run that was killed (SIGKILL runs no cleanup)
     done = writer.finished() if resume else set()
     result = ScenarioResult(scenario, folder)
     steps = scenario.simulation.steps(scenario.trajectory.duration)
     todo = [n for n in dict.fromkeys(names) if n not in done]
-    if isolate:        # flights at once, at most (a resumed run keeps the largest)
+    if isolate:  # flights at once, at most (a resumed run keeps the largest)
         writer.manifest["jobs"] = max(int(writer.manifest.get("jobs", 1)), min(jobs, max(1, len(todo))))
 
     def record(outcome: Outcome) -> None:
@@ -283,18 +297,31 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
         if isolate:
             from .isolate import fly_many
 
-            flights = fly_many(scenario, flight_order(todo) if jobs > 1 else todo, jobs=jobs, tolerance=tolerance, timeout=timeout,
-                               start_method=start_method, log_dir=folder,
-                               on_start=(lambda name: on_start(name, steps)) if on_start else None,
-                               on_progress=on_progress)
+            flights = fly_many(
+                scenario,
+                flight_order(todo) if jobs > 1 else todo,
+                jobs=jobs,
+                tolerance=tolerance,
+                timeout=timeout,
+                start_method=start_method,
+                log_dir=folder,
+                on_start=(lambda name: on_start(name, steps)) if on_start else None,
+                on_progress=on_progress,
+            )
             for name, res in flights:
                 record(isolated_outcome(scenario, name, res))
         else:
             for name in todo:
                 if on_start:
                     on_start(name, steps)
-                record(fly_here(scenario, name, tolerance,
-                                 (lambda k, n, name=name: on_progress(name, k, n)) if on_progress else None))
+                record(
+                    fly_here(
+                        scenario,
+                        name,
+                        tolerance,
+                        (lambda k, n, name=name: on_progress(name, k, n)) if on_progress else None,
+                    )
+                )
         complete = True
     finally:
         order = {n: i for i, n in enumerate(names)}
@@ -306,20 +333,22 @@ def fly(scenario: Scenario, allocators: list[str] | None, out: Path, *, toleranc
 # --------------------------------------------------------------------------------------------
 # one allocator's flight and its record: the one path of `allocbench run`, sweep cells and check --rerun
 
+
 def error_text(exc: BaseException) -> str:
     """The outcome message of an allocator that raised: an AllocatorError's own text, else 'Type: text'."""
     return str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
 
 
-def fly_here(scenario: Scenario, name: str, tolerance: str | None,
-             on_progress: Callable[[int, int], None] | None = None) -> Outcome:
+def fly_here(
+    scenario: Scenario, name: str, tolerance: str | None, on_progress: Callable[[int, int], None] | None = None
+) -> Outcome:
     """Fly one allocator in this process; anything it raises but KeyboardInterrupt (sys.exit too) is
     its `error` outcome."""
     try:
         run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
     except KeyboardInterrupt:
         raise
-    except BaseException as exc:        # a broken allocator (sys.exit too) is recorded, the run goes on
+    except BaseException as exc:  # a broken allocator (sys.exit too) is recorded, the run goes on
         return Outcome(name, "error", error_text(exc))
     return Outcome(name, run.status, run.message, run)
 
@@ -346,7 +375,24 @@ def record_outcome(writer: RunWriter, outcome: Outcome, notes: list[str]) -> Non
         writer.add_failure(outcome.allocator, outcome.status, outcome.message)
 
 
-__all__ = ["fly", "Outcome", "ScenarioResult", "RunRefused", "default_allocators", "run_folder",
-           "timeseries_bytes", "check_resources", "default_timeout", "default_jobs", "flight_order",
-           "authority_notes", "fly_here", "isolated_outcome", "record_outcome", "error_text",
-           "DEFAULT_MAX_TIMESERIES_BYTES", "OUTCOMES", "FAILED_STEP_SHARE"]
+__all__ = [
+    "fly",
+    "Outcome",
+    "ScenarioResult",
+    "RunRefused",
+    "default_allocators",
+    "run_folder",
+    "timeseries_bytes",
+    "check_resources",
+    "default_timeout",
+    "default_jobs",
+    "flight_order",
+    "authority_notes",
+    "fly_here",
+    "isolated_outcome",
+    "record_outcome",
+    "error_text",
+    "DEFAULT_MAX_TIMESERIES_BYTES",
+    "OUTCOMES",
+    "FAILED_STEP_SHARE",
+]

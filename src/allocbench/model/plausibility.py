@@ -41,33 +41,45 @@ def looks_like_radians(value: float) -> bool:
 def degrees_check(t: Table, name: str, value: float | None) -> None:
     """Notice a used `_deg` value that looks like radians."""
     if value is not None and looks_like_radians(value):
-        t.notice(name, f"{value:g} looks like radians (non-zero, at most 2π, not a multiple of 0.5°); "
-                 f"this key is in degrees ({value:g} rad = {math.degrees(value):.4g}°)")
+        t.notice(
+            name,
+            f"{value:g} looks like radians (non-zero, at most 2π, not a multiple of 0.5°); "
+            f"this key is in degrees ({value:g} rad = {math.degrees(value):.4g}°)",
+        )
 
 
 def waypoint_headings_check(t: Table, headings_deg: np.ndarray) -> None:
     """Notice waypoint headings (degrees) that all look like radians (the zero ones aside)."""
     used = headings_deg[headings_deg != 0]
     if used.size and all(looks_like_radians(h) for h in used):
-        t.notice("waypoints", f"headings {', '.join(f'{h:g}' for h in used)} look like radians "
-                 "(non-zero, at most 2π, not multiples of 0.5°); the fourth column is in degrees")
+        t.notice(
+            "waypoints",
+            f"headings {', '.join(f'{h:g}' for h in used)} look like radians "
+            "(non-zero, at most 2π, not multiples of 0.5°); the fourth column is in degrees",
+        )
 
 
 def direction_length_check(t: Table, length: float, normalised: np.ndarray) -> None:
     """Notice a thruster direction whose length is not 1 (it has been normalised)."""
     if not abs(length - 1) <= DIRECTION_LENGTH_TOL:
-        t.notice("direction", f"length {length:.6g}, not 1: normalised to "
-                 f"[{', '.join(f'{x:.6g}' for x in normalised)}]")
+        t.notice(
+            "direction", f"length {length:.6g}, not 1: normalised to [{', '.join(f'{x:.6g}' for x in normalised)}]"
+        )
 
 
 def position_notices(vehicle: Vehicle, thrusters: Thrusters, env: Environment) -> list[str]:
     """Thrusters farther than POSITION_SCALE_FACTOR x (mass / water_density)^(1/3) from the origin."""
     size = (vehicle.mass / env.water_density) ** (1 / 3)
-    far = [(float(np.linalg.norm(u.position)), u.name) for u in thrusters.units
-           if np.linalg.norm(u.position) > POSITION_SCALE_FACTOR * size]
+    far = [
+        (float(np.linalg.norm(u.position)), u.name)
+        for u in thrusters.units
+        if np.linalg.norm(u.position) > POSITION_SCALE_FACTOR * size
+    ]
     if not far:
         return []
     names = ", ".join(n for _, n in far)
-    return [f"thrusters.unit.position: {len(far)} of {len(thrusters.units)} thrusters ({names}) farther from "
-            f"the origin than {POSITION_SCALE_FACTOR:g} x the vehicle's size (mass / water_density)^(1/3) = "
-            f"{size:.3g} m (up to {max(far)[0]:.4g} m); positions are in metres (millimetres given?)"]
+    return [
+        f"thrusters.unit.position: {len(far)} of {len(thrusters.units)} thrusters ({names}) farther from "
+        f"the origin than {POSITION_SCALE_FACTOR:g} x the vehicle's size (mass / water_density)^(1/3) = "
+        f"{size:.3g} m (up to {max(far)[0]:.4g} m); positions are in metres (millimetres given?)"
+    ]

@@ -19,10 +19,26 @@ from typing import Any
 
 import numpy as np
 
-from .plausibility import (PlausibilityWarning, degrees_check, direction_length_check, position_notices,
-                           waypoint_headings_check)
-from .toml import (MISSING, ProblemsError, Table, describe, key_text, numeric_array, parse_toml, read_header,
-                   suggest, type_name, without_echoes)
+from .plausibility import (
+    PlausibilityWarning,
+    degrees_check,
+    direction_length_check,
+    position_notices,
+    waypoint_headings_check,
+)
+from .toml import (
+    MISSING,
+    ProblemsError,
+    Table,
+    describe,
+    key_text,
+    numeric_array,
+    parse_toml,
+    read_header,
+    suggest,
+    type_name,
+    without_echoes,
+)
 
 
 def frozen_array(a, shape=None) -> np.ndarray:
@@ -70,7 +86,7 @@ SCHEMA_VERSION = 1
 FAULT_KINDS = ("off", "efficiency", "stuck")
 CONTROLLER_KINDS = ("computed_torque",)
 REQUIRED_SECTIONS = ("vehicle", "thrusters", "trajectory")
-DEFAULT_ALLOCATORS: tuple[str, ...] = ()    # empty = every built-in allocator available here
+DEFAULT_ALLOCATORS: tuple[str, ...] = ()  # empty = every built-in allocator available here
 
 
 class ScenarioError(ProblemsError):
@@ -102,7 +118,7 @@ class Current:
 class ThrusterUnit:
     name: str
     position: np.ndarray
-    direction: np.ndarray          # unit vector
+    direction: np.ndarray  # unit vector
     min_thrust: float
     max_thrust: float
     time_constant: float
@@ -139,9 +155,9 @@ class Trajectory:
     period: float = 40.0
     vertical_speed: float = 0.0
     heading: str = "tangent"
-    heading_angle: float = 0.0     # rad, used when heading == "fixed"
+    heading_angle: float = 0.0  # rad, used when heading == "fixed"
     ramp_time: float = 5.0
-    waypoints: np.ndarray | None = None   # (m, 4): x, y, z [m], heading [rad]
+    waypoints: np.ndarray | None = None  # (m, 4): x, y, z [m], heading [rad]
     segment_time: float | None = None
 
 
@@ -196,9 +212,9 @@ class Scenario:
     simulation: Simulation
     faults: tuple[Fault, ...] = ()
     schema: int = SCHEMA_VERSION
-    source_text: str = ""           # the exact TOML text, for the results copy and its hash
+    source_text: str = ""  # the exact TOML text, for the results copy and its hash
     source_path: str | None = None
-    plausibility_warnings: tuple[str, ...] = ()    # 'key.path: message', see the module docstring
+    plausibility_warnings: tuple[str, ...] = ()  # 'key.path: message', see the module docstring
 
     @property
     def sha256(self) -> str:
@@ -210,8 +226,8 @@ class Scenario:
 
 # Magnitude bounds that keep the costs of problem (6) and their relative gaps meaningful in float64
 # (docs/scenario-format.md states why, next to the keys).
-POSITION_MAX_M = 1e3                # |each coordinate| of thruster, CG and CB positions
-WEIGHT_RANGE = (1e-6, 1e6)          # each entry of allocation.weights (so max / min <= 1e12)
+POSITION_MAX_M = 1e3  # |each coordinate| of thruster, CG and CB positions
+WEIGHT_RANGE = (1e-6, 1e6)  # each entry of allocation.weights (so max / min <= 1e12)
 TRACKING_WEIGHT_RANGE = (1e-9, 1e9)
 
 
@@ -228,8 +244,7 @@ def _min_eigenvalue_scaled(m: np.ndarray) -> float:
 
 
 def _is_spd(m: np.ndarray) -> bool:
-    return bool(np.allclose(m, m.T, rtol=0, atol=1e-12 * max(1.0, np.abs(m).max()))
-                and _min_eigenvalue_scaled(m) > 0)
+    return bool(np.allclose(m, m.T, rtol=0, atol=1e-12 * max(1.0, np.abs(m).max())) and _min_eigenvalue_scaled(m) > 0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -237,8 +252,10 @@ def _is_spd(m: np.ndarray) -> bool:
 
 
 def _read_environment(t: Table) -> Environment:
-    env = Environment(gravity=t.number("gravity", 9.81, positive=True) or 9.81,
-                      water_density=t.number("water_density", 1025.0, positive=True) or 1025.0)
+    env = Environment(
+        gravity=t.number("gravity", 9.81, positive=True) or 9.81,
+        water_density=t.number("water_density", 1025.0, positive=True) or 1025.0,
+    )
     t.finish()
     return env
 
@@ -251,8 +268,7 @@ def _read_current(t: Table) -> Current:
         degrees_check(t, "angle_of_attack_deg", alpha)
         degrees_check(t, "sideslip_deg", beta)
     t.finish()
-    return Current(speed=speed or 0.0, angle_of_attack=math.radians(alpha or 0.0),
-                   sideslip=math.radians(beta or 0.0))
+    return Current(speed=speed or 0.0, angle_of_attack=math.radians(alpha or 0.0), sideslip=math.radians(beta or 0.0))
 
 
 def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
@@ -263,8 +279,7 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
     buoyancy = t.number("buoyancy", positive=True)
     volume = t.number("volume", positive=True)
     if has_b == has_v:
-        t.error(None, "give exactly one of 'buoyancy' (N) or 'volume' (m³)"
-                + (", not both" if has_b else ""))
+        t.error(None, "give exactly one of 'buoyancy' (N) or 'volume' (m³)" + (", not both" if has_b else ""))
     inertia = t.array("inertia", ((3,), (3, 3)), required=True)
     if inertia is not None:
         inertia = np.diag(inertia) if inertia.shape == (3,) else inertia
@@ -278,8 +293,10 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
             if np.any(added < 0):
                 t.error("added_mass", f"all entries must be >= 0, got {added.tolist()}")
             added = np.diag(added)
-        elif (not np.allclose(added, added.T, atol=1e-12)
-              or _min_eigenvalue_scaled(added) * float(np.abs(added).max()) < -1e-12):
+        elif (
+            not np.allclose(added, added.T, atol=1e-12)
+            or _min_eigenvalue_scaled(added) * float(np.abs(added).max()) < -1e-12
+        ):
             t.error("added_mass", "must be symmetric positive semidefinite")
     lin = t.array("linear_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
     quad = t.array("quadratic_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
@@ -291,9 +308,18 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
     assert added is not None and lin is not None and quad is not None
     if volume is not None:
         buoyancy = env.water_density * env.gravity * volume
-    return Vehicle(name=name, mass=float(mass), inertia=inertia, center_of_gravity=r_g,
-                   center_of_buoyancy=r_b, buoyancy=float(buoyancy), added_mass=added,
-                   linear_damping=lin, quadratic_damping=quad, gravity=env.gravity)
+    return Vehicle(
+        name=name,
+        mass=float(mass),
+        inertia=inertia,
+        center_of_gravity=r_g,
+        center_of_buoyancy=r_b,
+        buoyancy=float(buoyancy),
+        added_mass=added,
+        linear_damping=lin,
+        quadratic_damping=quad,
+        gravity=env.gravity,
+    )
 
 
 def _read_thrusters(t: Table) -> Thrusters | None:
@@ -304,17 +330,18 @@ def _read_thrusters(t: Table) -> Thrusters | None:
         t.error(None, f"max_thrust ({f_max:g}) must exceed min_thrust ({f_min:g})")
     lag = t.number("time_constant", 0.0, nonnegative=True)
     p = t.table("power")
-    power = PowerModel(exponent=p.number("exponent", 1.5, positive=True) or 1.5,
-                       c_forward=p.number("c_forward", 1.163, nonnegative=True) or 0.0,
-                       c_reverse=p.number("c_reverse", 1.774, nonnegative=True) or 0.0)
+    power = PowerModel(
+        exponent=p.number("exponent", 1.5, positive=True) or 1.5,
+        c_forward=p.number("c_forward", 1.163, nonnegative=True) or 0.0,
+        c_reverse=p.number("c_reverse", 1.774, nonnegative=True) or 0.0,
+    )
     p.finish()
     units = []
     seen: set[str] = set()
     for i, u in enumerate(t.tables("unit", required=True)):
         name = u.string("name", f"T{i + 1}")
         if name is not None and (not name.strip() or not name.isprintable() or len(name) > 64):
-            u.error("name", "must be 1 to 64 printable characters (it names timeseries columns), "
-                    f"got {name!r}")
+            u.error("name", f"must be 1 to 64 printable characters (it names timeseries columns), got {name!r}")
             name = None
         if name is not None and name in seen:
             u.error("name", f"duplicate thruster name {name!r}")
@@ -326,7 +353,7 @@ def _read_thrusters(t: Table) -> Thrusters | None:
             d = None
         elif d is not None:
             raw = d
-            d = d / np.abs(d).max()                  # scale first: the norm of huge entries overflows
+            d = d / np.abs(d).max()  # scale first: the norm of huge entries overflows
             length = float(np.abs(raw).max() * np.linalg.norm(d))
             d = d / np.linalg.norm(d)
             direction_length_check(u, length, d)
@@ -336,8 +363,14 @@ def _read_thrusters(t: Table) -> Thrusters | None:
             u.error(None, f"max_thrust ({hi:g}) must exceed min_thrust ({lo:g})")
         tc = u.number("time_constant", lag, nonnegative=True)
         u.finish()
-        if name is not None and pos is not None and d is not None and lo is not None and hi is not None \
-                and tc is not None:
+        if (
+            name is not None
+            and pos is not None
+            and d is not None
+            and lo is not None
+            and hi is not None
+            and tc is not None
+        ):
             units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc)))
     t.finish()
     if len(t.problems) > n_before:
@@ -371,19 +404,28 @@ def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
     if duration is not None and dt is not None:
         steps = duration / dt
         if not math.isfinite(steps):
-            t.error("duration",
-                    f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
+            t.error("duration", f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
         elif round(steps) < 1:
             t.error("duration", f"must be at least one control period: {duration:g} s < dt = {dt:g} s")
         elif abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            t.error("duration", f"must be a whole number of control periods (dt = {dt:g} s); "
-                    f"{duration:g} / {dt:g} = {steps:g}")
+            t.error(
+                "duration",
+                f"must be a whole number of control periods (dt = {dt:g} s); {duration:g} / {dt:g} = {steps:g}",
+            )
     if len(t.problems) > n_before:
         return None
-    return Trajectory(kind=kind, duration=float(duration), radius=float(radius), period=float(period),
-                      vertical_speed=float(vz), heading=heading, heading_angle=math.radians(heading_deg),
-                      ramp_time=float(ramp), waypoints=waypoints,
-                      segment_time=None if segment_time is None else float(segment_time))
+    return Trajectory(
+        kind=kind,
+        duration=float(duration),
+        radius=float(radius),
+        period=float(period),
+        vertical_speed=float(vz),
+        heading=heading,
+        heading_angle=math.radians(heading_deg),
+        ramp_time=float(ramp),
+        waypoints=waypoints,
+        segment_time=None if segment_time is None else float(segment_time),
+    )
 
 
 def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:
@@ -393,8 +435,7 @@ def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:
         return None
     arr = numeric_array(wp)
     if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
-        t.error("waypoints", "expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
-                f"got {describe(wp)}")
+        t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], got {describe(wp)}")
         return None
     if not np.all(np.isfinite(arr)):
         t.error("waypoints", "all entries must be finite")
@@ -418,8 +459,13 @@ def _read_controller(t: Table) -> Controller | None:
     t.finish()
     if len(t.problems) > n_before:
         return None
-    return Controller(kind=kind, natural_frequency=frozen_array(wn), damping_ratio=frozen_array(zeta),
-                      integral_gain=frozen_array(ki), model_error=float(model_error))
+    return Controller(
+        kind=kind,
+        natural_frequency=frozen_array(wn),
+        damping_ratio=frozen_array(zeta),
+        integral_gain=frozen_array(ki),
+        model_error=float(model_error),
+    )
 
 
 def _read_allocation(t: Table, n_thrusters: int | None) -> AllocationSettings | None:
@@ -476,8 +522,9 @@ def _read_allocation(t: Table, n_thrusters: int | None) -> AllocationSettings | 
     t.finish()
     if len(t.problems) > n_before:
         return None
-    return AllocationSettings(weights=weights, tracking_weight=float(w), allocators=allocators,
-                              tolerance=tol, options=options)
+    return AllocationSettings(
+        weights=weights, tracking_weight=float(w), allocators=allocators, tolerance=tol, options=options
+    )
 
 
 def allocator_name_problem(name: str) -> str | None:
@@ -488,8 +535,9 @@ def allocator_name_problem(name: str) -> str | None:
     if name in known or (":" in name and not name.startswith("qpsolvers:")):
         return None
     if name.startswith("qpsolvers:"):
-        return (f"unknown allocator {name!r}; qpsolvers solvers here: "
-                + ", ".join(n for n in known if n.startswith("qpsolvers:")))
+        return f"unknown allocator {name!r}; qpsolvers solvers here: " + ", ".join(
+            n for n in known if n.startswith("qpsolvers:")
+        )
     return f"unknown allocator {name!r}; known: {', '.join(known)}" + suggest(name, known)
 
 
@@ -505,9 +553,12 @@ def allocator_option_problems(name: str, options: dict) -> list[str]:
         return []
     valid = sorted(spec.options)
     listed = ", ".join(valid + ["tolerance"])
-    return [f"{key_text(key)}: unknown option for allocator {name!r}; valid options: {listed}"
-            + suggest(key, valid + ["tolerance"])
-            for key in options if key != "tolerance" and key not in spec.options]
+    return [
+        f"{key_text(key)}: unknown option for allocator {name!r}; valid options: {listed}"
+        + suggest(key, valid + ["tolerance"])
+        for key in options
+        if key != "tolerance" and key not in spec.options
+    ]
 
 
 def _read_simulation(t: Table) -> Simulation | None:
@@ -528,8 +579,9 @@ def _read_faults(tables: list[Table], names: tuple[str, ...] | None) -> tuple[Fa
         time = t.number("time", required=True, nonnegative=True)
         thruster = t.string("thruster", required=True)
         if thruster is not None and names is not None and thruster not in names:
-            t.error("thruster", f"no thruster named {thruster!r}; thrusters: {', '.join(names)}"
-                    + suggest(thruster, names))
+            t.error(
+                "thruster", f"no thruster named {thruster!r}; thrusters: {', '.join(names)}" + suggest(thruster, names)
+            )
         kind = t.string("kind", required=True, choices=FAULT_KINDS)
         value = t.number("value", 0.0)
         if kind == "efficiency" and value is not None and not 0 <= value <= 1:
@@ -554,8 +606,7 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     vehicle = _read_vehicle(top.table("vehicle", required=True), env)
     thrusters = _read_thrusters(top.table("thrusters", required=True))
     simulation = _read_simulation(top.table("simulation"))
-    trajectory = _read_trajectory(top.table("trajectory", required=True),
-                                  simulation.dt if simulation else None)
+    trajectory = _read_trajectory(top.table("trajectory", required=True), simulation.dt if simulation else None)
     controller = _read_controller(top.table("controller"))
     n = len(thrusters.units) if thrusters else None
     allocation = _read_allocation(top.table("allocation"), n)
@@ -567,17 +618,33 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     assert name is not None and vehicle is not None and thrusters is not None and trajectory is not None
     assert controller is not None and allocation is not None and simulation is not None
     notices += position_notices(vehicle, thrusters, env)
-    sc = Scenario(name=name, description=description, environment=env, current=current,
-                  vehicle=vehicle, thrusters=thrusters, trajectory=trajectory, controller=controller,
-                  allocation=allocation, simulation=simulation, faults=faults, schema=SCHEMA_VERSION,
-                  source_text=text, source_path=source, plausibility_warnings=tuple(notices))
+    sc = Scenario(
+        name=name,
+        description=description,
+        environment=env,
+        current=current,
+        vehicle=vehicle,
+        thrusters=thrusters,
+        trajectory=trajectory,
+        controller=controller,
+        allocation=allocation,
+        simulation=simulation,
+        faults=faults,
+        schema=SCHEMA_VERSION,
+        source_text=text,
+        source_path=source,
+        plausibility_warnings=tuple(notices),
+    )
     for notice in notices:
         warnings.warn(f"{source or name}: {notice}", PlausibilityWarning, stacklevel=2)
     from .thrusters import uncontrollable_directions
+
     lost = uncontrollable_directions(sc)
     if lost:
-        warnings.warn(f"{source or name}: thruster matrix K has rank {6 - len(lost)} < 6; "
-                      f"uncontrollable: {'; '.join(lost)}", stacklevel=2)
+        warnings.warn(
+            f"{source or name}: thruster matrix K has rank {6 - len(lost)} < 6; uncontrollable: {'; '.join(lost)}",
+            stacklevel=2,
+        )
     return sc
 
 
@@ -589,6 +656,5 @@ def load_scenario(path: str | Path) -> Scenario:
     except OSError as exc:
         raise ScenarioError([f"cannot read file: {exc.strerror}"], str(path)) from None
     except UnicodeDecodeError as exc:
-        raise ScenarioError([f"not UTF-8 text (byte {exc.start}): a scenario is a TOML file"],
-                            str(path)) from None
+        raise ScenarioError([f"not UTF-8 text (byte {exc.start}): a scenario is a TOML file"], str(path)) from None
     return parse_scenario(text, str(path))

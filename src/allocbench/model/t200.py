@@ -57,10 +57,10 @@ class InverseTable:
     (the negative midpoints are moved one float down for that).
     """
 
-    pwm: np.ndarray          # (m,) us
-    thrust: np.ndarray       # (m,) N, strictly increasing
-    current: np.ndarray      # (m,) A
-    bounds: np.ndarray       # (m - 1,) N
+    pwm: np.ndarray  # (m,) us
+    thrust: np.ndarray  # (m,) N, strictly increasing
+    current: np.ndarray  # (m,) A
+    bounds: np.ndarray  # (m - 1,) N
 
     def index(self, f):
         """Index of the candidate nearest to thrust f (array or scalar)."""
@@ -75,8 +75,8 @@ class PowerEnvelope:
     the data's largest power at that supply.
     """
 
-    thrust: np.ndarray       # (m,) N, increasing, contains 0
-    power: np.ndarray        # (m,) W
+    thrust: np.ndarray  # (m,) N, increasing, contains 0
+    power: np.ndarray  # (m,) W
     max_gap_w: float
     max_gap_pct: float
 
@@ -88,13 +88,13 @@ class PowerEnvelope:
 class T200Curves:
     """The six measured sheets and their 1 us PCHIP tables; columns follow `voltages`."""
 
-    voltages: np.ndarray         # (6,) V
-    pwm_data: np.ndarray         # (201,) us, measured PWMs
-    thrust_data: np.ndarray      # (201, 6) N
-    current_data: np.ndarray     # (201, 6) A
-    pwm_grid: np.ndarray         # (801,) us, 1100..1900
-    thrust_table: np.ndarray     # (801, 6) N
-    current_table: np.ndarray    # (801, 6) A
+    voltages: np.ndarray  # (6,) V
+    pwm_data: np.ndarray  # (201,) us, measured PWMs
+    thrust_data: np.ndarray  # (201, 6) N
+    current_data: np.ndarray  # (201, 6) A
+    pwm_grid: np.ndarray  # (801,) us, 1100..1900
+    thrust_table: np.ndarray  # (801, 6) N
+    current_table: np.ndarray  # (801, 6) A
     thrust_pchip: PchipInterpolator
     current_pchip: PchipInterpolator
 
@@ -178,8 +178,7 @@ class T200Curves:
 
 def _check_voltage(v: float) -> None:
     if not VOLTAGES[0] <= v <= VOLTAGES[-1]:
-        raise ValueError(f"T200 supply voltage {v:g} V is outside the measured range "
-                         f"[{VOLTAGES[0]}, {VOLTAGES[-1]}] V")
+        raise ValueError(f"T200 supply voltage {v:g} V is outside the measured range [{VOLTAGES[0]}, {VOLTAGES[-1]}] V")
 
 
 def _lower_hull(x: np.ndarray, y: np.ndarray) -> list[int]:
@@ -212,8 +211,9 @@ def _inverse_table(curves: T200Curves, v: float, resolution_us: float) -> Invers
     pwm, thrust = grid[keep], f[keep]
     mid = 0.5 * (thrust[:-1] + thrust[1:])
     bounds = np.where(mid < 0.0, np.nextafter(mid, -np.inf), mid)
-    return InverseTable(pwm=_frozen(pwm), thrust=_frozen(thrust), current=_frozen(curves.current(pwm, v)),
-                        bounds=_frozen(bounds))
+    return InverseTable(
+        pwm=_frozen(pwm), thrust=_frozen(thrust), current=_frozen(curves.current(pwm, v)), bounds=_frozen(bounds)
+    )
 
 
 def _read_sheet(volts: int) -> dict[str, np.ndarray]:
@@ -241,7 +241,13 @@ def t200_curves() -> T200Curves:
     current_pchip = PchipInterpolator(pwm, current, axis=0)
     grid = np.arange(PWM_MIN, PWM_MAX + 1, dtype=float)
     return T200Curves(
-        voltages=_frozen(np.array(VOLTAGES, dtype=float)), pwm_data=_frozen(pwm),
-        thrust_data=_frozen(thrust), current_data=_frozen(current), pwm_grid=_frozen(grid),
-        thrust_table=_frozen(thrust_pchip(grid)), current_table=_frozen(current_pchip(grid)),
-        thrust_pchip=thrust_pchip, current_pchip=current_pchip)
+        voltages=_frozen(np.array(VOLTAGES, dtype=float)),
+        pwm_data=_frozen(pwm),
+        thrust_data=_frozen(thrust),
+        current_data=_frozen(current),
+        pwm_grid=_frozen(grid),
+        thrust_table=_frozen(thrust_pchip(grid)),
+        current_table=_frozen(current_pchip(grid)),
+        thrust_pchip=thrust_pchip,
+        current_pchip=current_pchip,
+    )

@@ -18,8 +18,7 @@ DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 
 def configuration_matrix(scenario: Scenario) -> np.ndarray:
     """K (6, n): columns [d_i; r_i x d_i]."""
-    cols = [np.concatenate([u.direction, np.cross(u.position, u.direction)])
-            for u in scenario.thrusters.units]
+    cols = [np.concatenate([u.direction, np.cross(u.position, u.direction)]) for u in scenario.thrusters.units]
     return np.column_stack(cols)
 
 
@@ -35,8 +34,14 @@ def allocation_problem(scenario: Scenario) -> AllocationProblem:
     n = K.shape[1]
     weights = scenario.allocation.weights
     H = np.diag(weights) if weights is not None else np.eye(n)
-    return AllocationProblem(K=K, H=H, tracking_weight=scenario.allocation.tracking_weight,
-                             f_min=f_min, f_max=f_max, names=scenario.thrusters.names)
+    return AllocationProblem(
+        K=K,
+        H=H,
+        tracking_weight=scenario.allocation.tracking_weight,
+        f_min=f_min,
+        f_max=f_max,
+        names=scenario.thrusters.names,
+    )
 
 
 def _null_left(K: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -84,7 +89,7 @@ def attainable_maxima(K: np.ndarray, f_min: np.ndarray, f_max: np.ndarray) -> np
         A_eq = np.hstack([K, -e[:, None]])
         for col, sign in ((0, 1.0), (1, -1.0)):
             c = np.zeros(n + 1)
-            c[-1] = sign           # minimise s (col 0) or maximise s (col 1)
+            c[-1] = sign  # minimise s (col 0) or maximise s (col 1)
             res = linprog(c, A_eq=A_eq, b_eq=np.zeros(6), bounds=bounds, method="highs")
             if res.status == 0:
                 out[j, col] = res.x[-1]
@@ -135,7 +140,7 @@ class ThrusterBank:
                     f[i] = 0.0
                 elif fault.kind == "efficiency":
                     f[i] *= fault.value
-                else:                                   # stuck
+                else:  # stuck
                     f[i] = fault.value
         return f
 
@@ -162,9 +167,9 @@ class DegradedProblem:
     """
 
     problem: AllocationProblem
-    free: np.ndarray                 # indices of the thrusters the allocator commands
-    offset_wrench: np.ndarray        # wrench of stuck thrusters
-    fixed_command: np.ndarray        # command sent to removed thrusters
+    free: np.ndarray  # indices of the thrusters the allocator commands
+    offset_wrench: np.ndarray  # wrench of stuck thrusters
+    fixed_command: np.ndarray  # command sent to removed thrusters
 
     @classmethod
     def build(cls, nominal: AllocationProblem, faults: tuple[Fault, ...]) -> DegradedProblem:
@@ -185,10 +190,14 @@ class DegradedProblem:
             else:
                 K[:, i] *= fault.value
         free = np.flatnonzero(~removed)
-        problem = AllocationProblem(K=K[:, free], H=nominal.H[np.ix_(free, free)],
-                                    tracking_weight=nominal.tracking_weight,
-                                    f_min=nominal.f_min[free], f_max=nominal.f_max[free],
-                                    names=tuple(nominal.names[i] for i in free))
+        problem = AllocationProblem(
+            K=K[:, free],
+            H=nominal.H[np.ix_(free, free)],
+            tracking_weight=nominal.tracking_weight,
+            f_min=nominal.f_min[free],
+            f_max=nominal.f_max[free],
+            names=tuple(nominal.names[i] for i in free),
+        )
         return cls(problem, free, offset, fixed)
 
     def expand(self, f_free: np.ndarray) -> np.ndarray:
@@ -201,11 +210,25 @@ def summary(scenario: Scenario) -> dict:
     """Thruster count, rank of K, uncontrollable directions and per-axis attainable extremes."""
     K = configuration_matrix(scenario)
     f_min, f_max = thrust_limits(scenario)
-    return {"thrusters": K.shape[1], "rank": int(np.linalg.matrix_rank(K, tol=1e-9)),
-            "uncontrollable": uncontrollable_directions(scenario),
-            "attainable": attainable_maxima(K, f_min, f_max)}
+    return {
+        "thrusters": K.shape[1],
+        "rank": int(np.linalg.matrix_rank(K, tol=1e-9)),
+        "uncontrollable": uncontrollable_directions(scenario),
+        "attainable": attainable_maxima(K, f_min, f_max),
+    }
 
 
-__all__ = ["DOF_NAMES", "configuration_matrix", "thrust_limits", "allocation_problem",
-           "uncontrollable_directions", "attainable_maxima", "electrical_power", "ThrusterBank",
-           "DegradedProblem", "active_faults", "fault_switch_times", "summary"]
+__all__ = [
+    "DOF_NAMES",
+    "configuration_matrix",
+    "thrust_limits",
+    "allocation_problem",
+    "uncontrollable_directions",
+    "attainable_maxima",
+    "electrical_power",
+    "ThrusterBank",
+    "DegradedProblem",
+    "active_faults",
+    "fault_switch_times",
+    "summary",
+]

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-MISSING = object()       # a key that is absent (distinct from any TOML value)
+MISSING = object()  # a key that is absent (distinct from any TOML value)
 INT64_MAX = 2**63 - 1
 FLOAT_MAX = 1.7976931348623157e308
 
@@ -42,7 +42,7 @@ class Table:
     def __init__(self, data: Any, path: str, problems: list[str], notices: list[str] | None = None):
         self.path = path
         self.problems = problems
-        self.notices = [] if notices is None else notices     # plausibility warnings, 'key.path: message'
+        self.notices = [] if notices is None else notices  # plausibility warnings, 'key.path: message'
         self.ok = isinstance(data, dict)
         if data is not None and not self.ok:
             self.error(None, f"expected a table, got {type_name(data)}")
@@ -69,8 +69,16 @@ class Table:
             return MISSING
         return self.data[name]
 
-    def number(self, name: str, default: Any = MISSING, *, required: bool = False,
-               positive: bool = False, nonnegative: bool = False, integer: bool = False) -> Any:
+    def number(
+        self,
+        name: str,
+        default: Any = MISSING,
+        *,
+        required: bool = False,
+        positive: bool = False,
+        nonnegative: bool = False,
+        integer: bool = False,
+    ) -> Any:
         value = self.raw(name, required)
         if value is MISSING:
             return None if default is MISSING else default
@@ -95,8 +103,9 @@ class Table:
             return None
         return value
 
-    def string(self, name: str, default: Any = MISSING, *, required: bool = False,
-               choices: tuple[str, ...] | None = None) -> Any:
+    def string(
+        self, name: str, default: Any = MISSING, *, required: bool = False, choices: tuple[str, ...] | None = None
+    ) -> Any:
         value = self.raw(name, required)
         if value is MISSING:
             return None if default is MISSING else default
@@ -104,8 +113,7 @@ class Table:
             self.error(name, f"expected a string, got {type_name(value)}")
             return None
         if choices is not None and value not in choices:
-            self.error(name, f"unknown value {value!r}; expected one of {', '.join(choices)}"
-                       + suggest(value, choices))
+            self.error(name, f"unknown value {value!r}; expected one of {', '.join(choices)}" + suggest(value, choices))
             return None
         return value
 
@@ -118,9 +126,16 @@ class Table:
             return default
         return value
 
-    def array(self, name: str, shapes: tuple[tuple[int, ...], ...], default: Any = MISSING, *,
-              required: bool = False, nonnegative: bool = False,
-              bound: float | None = None) -> np.ndarray | None:
+    def array(
+        self,
+        name: str,
+        shapes: tuple[tuple[int, ...], ...],
+        default: Any = MISSING,
+        *,
+        required: bool = False,
+        nonnegative: bool = False,
+        bound: float | None = None,
+    ) -> np.ndarray | None:
         """A numeric array whose shape is one of `shapes` (e.g. ((3,), (3, 3))); with `bound`,
         every entry within [-bound, bound]."""
         value = self.raw(name, required)
@@ -178,7 +193,6 @@ class Table:
                 self.error(name, "unknown key" + suggest(name, sorted(self.read)))
 
 
-
 BARE_KEY = re.compile(r"[A-Za-z0-9_:+-]+(\[[0-9]+\])*")
 
 
@@ -190,12 +204,18 @@ def key_text(name: Any) -> str:
 
 def type_name(value: Any) -> str:
     """The TOML type of a value, for messages ("an integer", "a table", ...)."""
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
 
 
 def suggest(name: str, candidates) -> str:
-    """" (did you mean 'x'?)" for the closest candidate, or ""."""
+    """ " (did you mean 'x'?)" for the closest candidate, or ""."""
     close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
@@ -203,19 +223,22 @@ def suggest(name: str, candidates) -> str:
 def numeric_array(value: Any) -> np.ndarray | None:
     """A TOML array of numbers (nested for a matrix) as floats; None if it holds anything else, an empty
     3-d array if it is ragged (so that no expected shape matches)."""
+
     def ok(v):
         if isinstance(v, list):
             return all(ok(x) for x in v)
         return isinstance(v, (int, float)) and not isinstance(v, bool)
-    def clamp(v):           # integers beyond float range become +-inf: "must be finite" reports them
+
+    def clamp(v):  # integers beyond float range become +-inf: "must be finite" reports them
         if isinstance(v, list):
             return [clamp(x) for x in v]
         return (math.inf if v > 0 else -math.inf) if isinstance(v, int) and abs(v) > FLOAT_MAX else v
+
     if not isinstance(value, list) or not ok(value):
         return None
     try:
         return np.array(clamp(value), dtype=float)
-    except ValueError:       # ragged
+    except ValueError:  # ragged
         return np.empty((0, 0, 0))
 
 
@@ -234,15 +257,13 @@ def shape_text(shapes: tuple[tuple[int, ...], ...]) -> str:
     return " or ".join(parts)
 
 
-
 def folder_name_problem(name: str) -> str | None:
     """Why `name` cannot name a results folder (it becomes results/<name>/), or None."""
     if not name.strip():
         return "must not be empty (it names the results folder)"
     control = any(ord(c) < 32 or ord(c) == 127 for c in name)
     if name in (".", "..") or any(c in name for c in "/\\") or control:
-        return (f"must be usable as a folder name (no '/', '\\', control characters; not '.' or '..'), "
-                f"got {name!r}")
+        return f"must be usable as a folder name (no '/', '\\', control characters; not '.' or '..'), got {name!r}"
     if len(name.encode("utf-8", "surrogatepass")) > 200:
         return f"must be at most 200 bytes long (it names the results folder), got {len(name)} characters"
     return None
@@ -252,8 +273,9 @@ def parse_toml(text: str, source: str | None = None, error: type = ProblemsError
     """The TOML document as a dict; a syntax error (with its line) raises `error([message], source)`,
     and so does a leading byte-order mark (TOML is plain UTF-8; tomllib would call it a syntax error)."""
     if text.startswith("\ufeff"):
-        raise error(["starts with a UTF-8 byte-order mark: remove the byte-order mark (TOML files are plain "
-                     "UTF-8)"], source)
+        raise error(
+            ["starts with a UTF-8 byte-order mark: remove the byte-order mark (TOML files are plain UTF-8)"], source
+        )
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -267,8 +289,7 @@ def read_header(top: Table, schema_version: int, kind: str = "") -> tuple[str | 
     and `name` (required, usable as a folder name) keys of a file's top table: (name, name usable)."""
     schema = top.raw("schema", required=True)
     if schema is not MISSING and (schema != schema_version or isinstance(schema, bool)):
-        top.error("schema",
-                  f"unsupported schema {schema!r}; this allocbench reads {kind}schema {schema_version}")
+        top.error("schema", f"unsupported schema {schema!r}; this allocbench reads {kind}schema {schema_version}")
     name = top.string("name", required=True)
     why = folder_name_problem(name) if name is not None else None
     if why:

@@ -1,4 +1,5 @@
-"""The results folder (its layout is the contract between running and reporting): written atomically, read back by compare, report and check.
+"""The results folder (its layout is the contract between running and reporting): written atomically,
+read back by compare, report and check.
 
 results/<run>/
   manifest.json   versions, machine, command, scenario sha256, calibration, per-allocator outcome
@@ -23,26 +24,40 @@ import platform
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Callable
+from typing import Any
 
 import pandas as pd
 
 from .. import __version__
-from ..sim.metrics import UNITS
 from ..model.scenario import ScenarioError
+from ..sim.metrics import UNITS
 
 fcntl: ModuleType | None
 try:
     import fcntl
-except ImportError:                 # Windows: no folder lock
+except ImportError:  # Windows: no folder lock
     fcntl = None
 
-SOLVER_DISTRIBUTIONS = ("numpy", "scipy", "qpsolvers", "osqp", "clarabel", "piqp", "proxsuite", "daqp",
-                        "quadprog", "highspy", "qpalm", "pandas", "numba")
+SOLVER_DISTRIBUTIONS = (
+    "numpy",
+    "scipy",
+    "qpsolvers",
+    "osqp",
+    "clarabel",
+    "piqp",
+    "proxsuite",
+    "daqp",
+    "quadprog",
+    "highspy",
+    "qpalm",
+    "pandas",
+    "numba",
+)
 METRICS_COLUMNS = ["scenario", "allocator", "metric", "value", "unit"]
-WITH_DATA = ("completed", "diverged", "failed")     # outcomes whose timeseries and metrics are written
+WITH_DATA = ("completed", "diverged", "failed")  # outcomes whose timeseries and metrics are written
 
 
 class ResultsError(ValueError):
@@ -62,7 +77,7 @@ class FolderInUse(ResultsError):
 
 
 LOCK_FILE = ".allocbench.lock"
-_LOCKED: set[Path] = set()          # folders whose lock this process holds
+_LOCKED: set[Path] = set()  # folders whose lock this process holds
 
 
 @contextlib.contextmanager
@@ -84,8 +99,7 @@ def folder_lock(folder: Path):
         except BlockingIOError:
             holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
             os.close(fd)
-            raise FolderInUse(f"results folder {folder} is in use by another allocbench run "
-                              f"(pid {holder})") from None
+            raise FolderInUse(f"results folder {folder} is in use by another allocbench run (pid {holder})") from None
         try:
             if os.fstat(fd).st_ino == os.stat(path).st_ino:
                 break
@@ -105,8 +119,9 @@ def folder_lock(folder: Path):
 
 def _foreign_files(folder: Path) -> bool:
     """Whether `folder` holds a file other than the tool's dot-files (any depth)."""
-    return any(p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)
-               for p in folder.rglob("*"))
+    return any(
+        p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts) for p in folder.rglob("*")
+    )
 
 
 def file_stem(allocator: str) -> str:
@@ -120,7 +135,7 @@ def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
     os.close(fd)
     try:
         write(Path(tmp))
-        os.chmod(tmp, 0o644)        # mkstemp creates 0600; results are meant to be shared
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -143,8 +158,9 @@ def cpu_model() -> str:
 
 def git_commit() -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                             text=True, timeout=5)
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
+        )
         return out.stdout.strip() or None if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
@@ -164,7 +180,7 @@ def new_manifest(scenario, calibration_ns: float, command: list[str] | None = No
         "platform": platform.platform(),
         "cpu_model": cpu_model(),
         "cpu_cores": os.cpu_count(),
-        "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "date_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "command": command if command is not None else sys.argv,
         "scenario_name": scenario.name,
         "scenario_sha256": scenario.sha256,
@@ -185,8 +201,16 @@ class RunWriter:
     files is never written into. The folder is locked (folder_lock) from here to close().
     """
 
-    def __init__(self, folder: Path, scenario, calibration_ns: float, command: list[str] | None = None,
-                 resume: bool = False, flying: list[str] | None = None, force: bool = False):
+    def __init__(
+        self,
+        folder: Path,
+        scenario,
+        calibration_ns: float,
+        command: list[str] | None = None,
+        resume: bool = False,
+        flying: list[str] | None = None,
+        force: bool = False,
+    ):
         self.folder = Path(folder)
         self.scenario = scenario
         self._lock = contextlib.ExitStack()
@@ -197,8 +221,9 @@ class RunWriter:
             self._lock.close()
             raise
 
-    def _start(self, calibration_ns: float, command: list[str] | None, resume: bool, flying: list[str] | None,
-               force: bool) -> None:
+    def _start(
+        self, calibration_ns: float, command: list[str] | None, resume: bool, flying: list[str] | None, force: bool
+    ) -> None:
         scenario = self.scenario
         old = self._previous_manifest()
         if resume and old is not None and finished_allocators(self.folder, old):
@@ -221,20 +246,26 @@ class RunWriter:
         if (self.folder / "manifest.json").exists():
             return read_manifest(self.folder)
         if self.folder.is_dir() and _foreign_files(self.folder):
-            raise ResultsError(f"results folder {self.folder} holds files allocbench did not write "
-                               f"(no manifest.json); choose another --out")
+            raise ResultsError(
+                f"results folder {self.folder} holds files allocbench did not write "
+                f"(no manifest.json); choose another --out"
+            )
         return None
 
     def _refuse_replacing(self, old: dict[str, Any], flying: list[str]) -> None:
         if old.get("scenario_sha256") != self.scenario.sha256:
-            raise ResultsError(f"results folder {self.folder} holds results of another scenario file "
-                               f"(sha256 {str(old.get('scenario_sha256'))[:12]}, this one "
-                               f"{self.scenario.sha256[:12]}); --resume cannot add to them: replace them "
-                               f"with --force or choose another --out")
+            raise ResultsError(
+                f"results folder {self.folder} holds results of another scenario file "
+                f"(sha256 {str(old.get('scenario_sha256'))[:12]}, this one "
+                f"{self.scenario.sha256[:12]}); --resume cannot add to them: replace them "
+                f"with --force or choose another --out"
+            )
         others = [n for n in old.get("allocators", {}) if n not in flying]
         if others:
-            raise ResultsError(f"results folder {self.folder} holds results of allocators not flown now "
-                               f"({', '.join(others)}); add to them with --resume or replace them with --force")
+            raise ResultsError(
+                f"results folder {self.folder} holds results of allocators not flown now "
+                f"({', '.join(others)}); add to them with --resume or replace them with --force"
+            )
 
     def _clear(self, allocators: list[str]) -> None:
         """Remove the tool's own files of the previous run (never another file)."""
@@ -259,21 +290,40 @@ class RunWriter:
         reason of the first)."""
         ts_path = self.folder / "timeseries" / f"{file_stem(run.allocator)}.parquet"
         atomic_write(ts_path, lambda p: run.timeseries.to_parquet(p, index=False))
-        rows = pd.DataFrame([{"scenario": self.scenario.name, "allocator": run.allocator, "metric": k,
-                              "value": v, "unit": UNITS.get(k, "")} for k, v in run.metrics.items()])
+        rows = pd.DataFrame(
+            [
+                {
+                    "scenario": self.scenario.name,
+                    "allocator": run.allocator,
+                    "metric": k,
+                    "value": v,
+                    "unit": UNITS.get(k, ""),
+                }
+                for k, v in run.metrics.items()
+            ]
+        )
         keep = self.metrics[self.metrics["allocator"] != run.allocator]
         self.metrics = rows if keep.empty else pd.concat([keep, rows], ignore_index=True)
         atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
         self.manifest["allocators"][run.allocator] = {
-            "outcome": run.status, "message": run.message, "failed_steps": run.failed_steps,
-            "first_error": run.first_error, "setup_time_s": run.setup_time_s,
-            "steps": len(run.timeseries), **run.info}
+            "outcome": run.status,
+            "message": run.message,
+            "failed_steps": run.failed_steps,
+            "first_error": run.first_error,
+            "setup_time_s": run.setup_time_s,
+            "steps": len(run.timeseries),
+            **run.info,
+        }
         self._write_manifest()
 
     def add_failure(self, allocator: str, outcome: str, message: str) -> None:
         """Record an allocator that produced no run (could not be built, crashed, timed out)."""
-        self.manifest["allocators"][allocator] = {"outcome": outcome, "message": message, "failed_steps": 0,
-                                                  "first_error": ""}
+        self.manifest["allocators"][allocator] = {
+            "outcome": outcome,
+            "message": message,
+            "failed_steps": 0,
+            "first_error": "",
+        }
         self._write_manifest()
 
     def close(self, complete: bool, order: list[str] | None = None) -> None:
@@ -285,8 +335,11 @@ class RunWriter:
             self.manifest["allocators"] = dict(sorted(allocs.items(), key=lambda kv: rank.get(kv[0], len(rank))))
             if not self.metrics.empty:
                 sorted_metrics = self.metrics.sort_values(
-                    "allocator", key=lambda col: col.map(lambda a: rank.get(a, len(rank))),
-                    kind="stable", ignore_index=True)
+                    "allocator",
+                    key=lambda col: col.map(lambda a: rank.get(a, len(rank))),
+                    kind="stable",
+                    ignore_index=True,
+                )
                 if not sorted_metrics.equals(self.metrics):
                     self.metrics = sorted_metrics
                     atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
@@ -298,14 +351,17 @@ class RunWriter:
 def finished_allocators(folder: Path, manifest: dict[str, Any]) -> set[str]:
     """The allocators of `manifest` whose results are in `folder`: an outcome in WITH_DATA and its
     timeseries file."""
-    return {n for n, a in manifest.get("allocators", {}).items()
-            if a.get("outcome") in WITH_DATA
-            and (Path(folder) / "timeseries" / f"{file_stem(n)}.parquet").exists()}
+    return {
+        n
+        for n, a in manifest.get("allocators", {}).items()
+        if a.get("outcome") in WITH_DATA and (Path(folder) / "timeseries" / f"{file_stem(n)}.parquet").exists()
+    }
 
 
 def _json_type(value: Any) -> str:
     return {dict: "an object", list: "a list", str: "a string", type(None): "null", bool: "a boolean"}.get(
-        type(value), "a number")
+        type(value), "a number"
+    )
 
 
 def read_manifest(folder: Path) -> dict[str, Any]:
@@ -342,11 +398,13 @@ def read_metrics(folder: Path) -> pd.DataFrame:
     if missing:
         raise ResultsError(f"{path}: missing columns {', '.join(sorted(missing))}")
     values = pd.to_numeric(df["value"], errors="coerce")
-    bad = values.isna() & df["value"].notna()        # an empty cell is NaN (a metric without a value)
+    bad = values.isna() & df["value"].notna()  # an empty cell is NaN (a metric without a value)
     if bad.any():
         i = int(bad.to_numpy().argmax())
-        raise ResultsError(f"{path}: line {i + 2}: value {df['value'].iloc[i]!r} of {df['metric'].iloc[i]!r} "
-                           f"for {df['allocator'].iloc[i]!r} is not a number")
+        raise ResultsError(
+            f"{path}: line {i + 2}: value {df['value'].iloc[i]!r} of {df['metric'].iloc[i]!r} "
+            f"for {df['allocator'].iloc[i]!r} is not a number"
+        )
     df["value"] = values.astype(float)
     return df
 

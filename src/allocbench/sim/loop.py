@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -36,21 +37,41 @@ from ..allocators.base import Allocation, AllocationProblem
 from ..allocators.registry import allocator_name, make_allocator
 from ..control import ComputedTorque, Reference, euler_jacobian
 from ..dynamics import warm_up
-from ..dynamics.layout import (FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_COLS, LOOP_EREF, LOOP_ETA, LOOP_FINE,
-                               LOOP_NOT_FINITE, LOOP_NU, LOOP_POSITION, LOOP_T, LOOP_TACT, LOOP_TALLOC, LOOP_TDES)
+from ..dynamics.layout import (
+    FAULT_EFFICIENCY,
+    FAULT_OFF,
+    FAULT_STUCK,
+    LOOP_COLS,
+    LOOP_EREF,
+    LOOP_ETA,
+    LOOP_FINE,
+    LOOP_NOT_FINITE,
+    LOOP_NU,
+    LOOP_POSITION,
+    LOOP_T,
+    LOOP_TACT,
+    LOOP_TALLOC,
+    LOOP_TDES,
+)
 from ..dynamics.plant import eta_from_state, rk4_step, state_from_eta
 from ..model.scenario import Scenario
+from ..model.thrusters import (
+    DegradedProblem,
+    ThrusterBank,
+    active_faults,
+    allocation_problem,
+    configuration_matrix,
+    fault_switch_times,
+)
 from .timing import calibration_ns, gc_paused
-from ..model.thrusters import (DegradedProblem, ThrusterBank, active_faults, allocation_problem,
-                        configuration_matrix, fault_switch_times)
 
 ETA = ("x", "y", "z", "phi", "theta", "psi")
 NU = ("u", "v", "w", "p", "q", "r")
 WRENCH = ("X", "Y", "Z", "K", "M", "N")
 DIVERGENCE_POSITION_ERROR_M = 25.0
 DIVERGENCE_PITCH_RAD = math.radians(85.0)
-BOUND_SLACK = 1e-6          # relative to the thrust range: what counts as "within bounds"
-FAILED_STEP_SHARE = 0.10    # more failed steps than this share of the flown ones: outcome `failed`
+BOUND_SLACK = 1e-6  # relative to the thrust range: what counts as "within bounds"
+FAILED_STEP_SHARE = 0.10  # more failed steps than this share of the flown ones: outcome `failed`
 ITERATIONS_MAX = 2**63 - 1  # iteration counts are recorded as int64
 _FLOAT64 = np.dtype(np.float64)
 
@@ -63,10 +84,10 @@ class Run:
     allocator: str
     timeseries: pd.DataFrame
     metrics: dict[str, float]
-    status: str = "completed"          # completed | failed | diverged
+    status: str = "completed"  # completed | failed | diverged
     message: str = ""
     failed_steps: int = 0
-    first_error: str = ""              # why the first failed step failed ("" if none did)
+    first_error: str = ""  # why the first failed step failed ("" if none did)
     setup_time_s: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -76,8 +97,15 @@ def timeseries_columns(thruster_names: tuple[str, ...]) -> list[str]:
     eta_ref.*, eta.*, nu.*, tau_des.*, tau_act.*, f_cmd.*, f_act.* (components or thruster names) and
     the optimality columns."""
     cols = ["t", "solve_time_ns", "iterations", "status"]
-    for prefix, parts in (("eta_ref", ETA), ("eta", ETA), ("nu", NU), ("tau_des", WRENCH),
-                          ("tau_act", WRENCH), ("f_cmd", thruster_names), ("f_act", thruster_names)):
+    for prefix, parts in (
+        ("eta_ref", ETA),
+        ("eta", ETA),
+        ("nu", NU),
+        ("tau_des", WRENCH),
+        ("tau_act", WRENCH),
+        ("f_cmd", thruster_names),
+        ("f_act", thruster_names),
+    ):
         cols += [f"{prefix}.{p}" for p in parts]
     return cols + ["cost_gap_rel", "thrust_error_N"]
 
@@ -115,9 +143,9 @@ class _ResultCheck:
                 return None, why
         try:
             f = np.asarray(result.thrust)
-        except (TypeError, ValueError):               # e.g. a ragged list
+        except (TypeError, ValueError):  # e.g. a ragged list
             return None, "thrust is not an array of numbers"
-        if f.dtype is not _FLOAT64:                 # identity: the cheap test on every step
+        if f.dtype is not _FLOAT64:  # identity: the cheap test on every step
             if f.dtype.kind == "c":
                 return None, "thrust is complex"
             try:
@@ -131,14 +159,14 @@ class _ResultCheck:
         out = np.empty(self.n)
         try:
             code = self._kernel(f, self.f_min, self.f_max, self.slack, out)
-        except TypeError:                 # not a writable C-contiguous float64 array (a view, read-only)
+        except TypeError:  # not a writable C-contiguous float64 array (a view, read-only)
             return self._numpy(f)
         return (out, "") if code == 0 else (None, self.WHY[code])
 
     def _numpy(self, f: np.ndarray) -> tuple[np.ndarray | None, str]:
         clipped = np.minimum(np.maximum(f, self.f_min), self.f_max)
         d = clipped - f
-        if d @ d <= self.fast_limit:          # in the box up to the slack (NaN fails this test)
+        if d @ d <= self.fast_limit:  # in the box up to the slack (NaN fails this test)
             return clipped, ""
         if not np.all(np.isfinite(f)):
             return None, self.WHY[1]
@@ -150,8 +178,9 @@ class _ResultCheck:
 def _iterations_problem(value: Any) -> str:
     """'' if `value` is a whole number in [0, ITERATIONS_MAX] (an int, a numpy integer or an
     integral float), else why it is not."""
-    whole = isinstance(value, (int, np.integer)) or (isinstance(value, (float, np.floating))
-                                                     and float(value).is_integer())
+    whole = isinstance(value, (int, np.integer)) or (
+        isinstance(value, (float, np.floating)) and float(value).is_integer()
+    )
     shown = repr(value) if isinstance(value, str) else str(value)
     if isinstance(value, (bool, np.bool_)) or not whole or value < 0:
         return f"iterations must be a whole number >= 0, got {shown}"
@@ -167,8 +196,16 @@ def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarra
 
 # Columns of the recorder's row matrix: the compiled loop's layout (dynamics.layout.LOOP_*), short names:
 # t | eta_ref | eta | nu | tau_des | tau_alloc | tau_act (6 each) | f_cmd (n) | f_act (n)
-_T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = (LOOP_T, LOOP_EREF, LOOP_ETA, LOOP_NU, LOOP_TDES, LOOP_TALLOC,
-                                                      LOOP_TACT, LOOP_COLS)
+_T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = (
+    LOOP_T,
+    LOOP_EREF,
+    LOOP_ETA,
+    LOOP_NU,
+    LOOP_TDES,
+    LOOP_TALLOC,
+    LOOP_TACT,
+    LOOP_COLS,
+)
 
 
 class _Recorder:
@@ -187,7 +224,7 @@ class _Recorder:
     def frame(self, names: tuple[str, ...], cost_gap: np.ndarray, thrust_error: np.ndarray) -> pd.DataFrame:
         k, n = self.count, self.n
         cols = timeseries_columns(names)
-        keep = np.r_[_T, _EREF:_TALLOC, _TACT:_FCMD + 2 * n]      # tau_alloc is not recorded
+        keep = np.r_[_T, _EREF:_TALLOC, _TACT : _FCMD + 2 * n]  # tau_alloc is not recorded
         df = pd.DataFrame(self.rows[:k, keep], columns=[cols[0]] + cols[4:-2])
         df.insert(1, "solve_time_ns", self.solve_ns[:k])
         iterations = self.iterations[:k].copy()
@@ -222,8 +259,15 @@ class _FlightState:
     """What both loops share: the scenario's pieces, the allocator of the current fault segment
     (rebuilt when a known fault starts), the timed call, the recorder and the outcome."""
 
-    def __init__(self, scenario: Scenario, allocator: str, tolerance: str, options: dict,
-                 progress: Callable[[int, int], None] | None, initial_eta: np.ndarray | None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        allocator: str,
+        tolerance: str,
+        options: dict,
+        progress: Callable[[int, int], None] | None,
+        initial_eta: np.ndarray | None,
+    ):
         self.scenario, self.allocator, self.tolerance, self.options = scenario, allocator, tolerance, options
         self.nominal = allocation_problem(scenario)
         self.K = configuration_matrix(scenario)
@@ -236,7 +280,7 @@ class _FlightState:
         self.segments: list[DegradedProblem] = []
         self.setup_time = 0.0
         self.switch(0.0)
-        warm_up()                       # compile the dynamics kernels before anything is timed
+        warm_up()  # compile the dynamics kernels before anything is timed
         eta0 = self.reference(0.0)[0] if initial_eta is None else np.asarray(initial_eta, dtype=float)
         self.x = state_from_eta(eta0, np.zeros(6))
         self.rec = _Recorder(self.steps, self.nominal.n)
@@ -270,7 +314,7 @@ class _FlightState:
             error = None
         except KeyboardInterrupt:
             raise
-        except BaseException as exc:      # a raising allocator (sys.exit too) fails this step only
+        except BaseException as exc:  # a raising allocator (sys.exit too) fails this step only
             result, error = None, f"raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter_ns() - t0
         f_free = None
@@ -319,9 +363,16 @@ def _joined(*parts: str) -> str:
     return "; ".join(p for p in parts if p)
 
 
-def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None = None,
-             progress: Callable[[int, int], None] | None = None, optimality: bool = True,
-             initial_eta: np.ndarray | None = None, **options: Any) -> Run:
+def simulate(
+    scenario: Scenario,
+    allocator: str | type,
+    *,
+    tolerance: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    optimality: bool = True,
+    initial_eta: np.ndarray | None = None,
+    **options: Any,
+) -> Run:
     """Fly `scenario` in closed loop with allocator `allocator` and return the Run.
 
     Per step: trajectory reference -> computed torque on the DH model -> allocator.solve (the only timed
@@ -343,7 +394,7 @@ def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None
     name = allocator_name(allocator)
     options = allocator_options(scenario, name, options)
     flight = _FlightState(scenario, allocator, tolerance, options, progress, initial_eta)
-    calibration = calibration_ns()          # same process, just before the timed loop: times are compared as ratios to it
+    calibration = calibration_ns()  # same process, just before the timed loop: times are compared as ratios to it
     with gc_paused():
         (_fly_compiled if kernels() is not None else _fly_numpy)(flight)
     if progress is not None:
@@ -355,15 +406,23 @@ def simulate(scenario: Scenario, allocator: str | type, *, tolerance: str | None
     if optimality:
         try:
             cost_gap, thrust_error = _optimality(rec, flight.segments)
-        except Exception as exc:            # the flight stands; only its optimality columns are lost
+        except Exception as exc:  # the flight stands; only its optimality columns are lost
             note = f"optimality metrics unavailable: {type(exc).__name__}: {exc}"
             message = _joined(message, note)
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
     metrics = compute_metrics(ts, scenario)
-    return Run(scenario=scenario, allocator=name, timeseries=ts, metrics=metrics, status=status,
-               message=message, failed_steps=flight.failed_steps, first_error=flight.first_error,
-               setup_time_s=flight.setup_time,
-               info={"tolerance": tolerance, "options": options, "calibration_ns": calibration})
+    return Run(
+        scenario=scenario,
+        allocator=name,
+        timeseries=ts,
+        metrics=metrics,
+        status=status,
+        message=message,
+        failed_steps=flight.failed_steps,
+        first_error=flight.first_error,
+        setup_time_s=flight.setup_time,
+        info={"tolerance": tolerance, "options": options, "calibration_ns": calibration},
+    )
 
 
 def _fly_numpy(flight: _FlightState) -> None:
@@ -388,7 +447,7 @@ def _fly_numpy(flight: _FlightState) -> None:
         row[_TALLOC:_TACT] = tau_des - seg.offset_wrench
         f_cmd = seg.expand(flight.call(k, row[_TALLOC:_TACT].copy()))
         f_act = flight.bank.step(f_cmd, t)
-        row[_TACT:_FCMD], row[_FCMD:_FCMD + n], row[_FCMD + n:] = K @ f_act, f_cmd, f_act
+        row[_TACT:_FCMD], row[_FCMD : _FCMD + n], row[_FCMD + n :] = K @ f_act, f_cmd, f_act
         x = rk4_step(vehicle, x, row[_TACT:_FCMD].copy(), current, dt, flight.substeps)
         flight.report(k)
         why = _divergence(x, eta_d)
@@ -414,12 +473,14 @@ def _fly_compiled(flight: _FlightState) -> None:
     ctrl = flight.controller
     table, tool = compiled.chain_arrays()
     cparams, pparams = compiled.vehicle_params(ctrl.vehicle), compiled.vehicle_params(sc.vehicle)
-    gains = np.concatenate([np.asarray(sc.current.ned, dtype=float), ctrl.kp, ctrl.kd, ctrl.ki,
-                            [dt, float(flight.substeps)]])
+    gains = np.concatenate(
+        [np.asarray(sc.current.ned, dtype=float), ctrl.kp, ctrl.kd, ctrl.ki, [dt, float(flight.substeps)]]
+    )
     bank = np.stack([flight.bank.blend, flight.bank.f_min, flight.bank.f_max, flight.bank.f_lag]).astype(float)
     kinds = {"off": FAULT_OFF, "efficiency": FAULT_EFFICIENCY, "stuck": FAULT_STUCK}
-    faults = np.array([[flight.bank.index[f.thruster], kinds[f.kind], f.time, f.value] for f in sc.faults],
-                      dtype=float).reshape(-1, 4)
+    faults = np.array(
+        [[flight.bank.index[f.thruster], kinds[f.kind], f.time, f.value] for f in sc.faults], dtype=float
+    ).reshape(-1, 4)
     K = np.ascontiguousarray(flight.K, dtype=float)
     ref = flight.reference.table(np.arange(flight.steps) * dt)
     rows, x, integral = flight.rec.rows, flight.x, ctrl.integral
@@ -429,15 +490,37 @@ def _fly_compiled(flight: _FlightState) -> None:
     loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, 0, seg, scratch)
     for k in range(flight.steps):
         f_free = flight.call(k, rows[k, _TALLOC:_TACT].copy())
-        code = loop_advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, ref, rows, seg,
-                            f_free, k, DIVERGENCE_POSITION_ERROR_M, math.sin(DIVERGENCE_PITCH_RAD), info, scratch)
+        code = loop_advance(
+            table,
+            tool,
+            cparams,
+            pparams,
+            gains,
+            integral,
+            x,
+            bank,
+            faults,
+            K,
+            ref,
+            rows,
+            seg,
+            f_free,
+            k,
+            DIVERGENCE_POSITION_ERROR_M,
+            math.sin(DIVERGENCE_PITCH_RAD),
+            info,
+            scratch,
+        )
         flight.report(k)
         if code != LOOP_FINE:
-            why = ("state is not finite" if code == LOOP_NOT_FINITE else
-                   f"position error {info[0]:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
-                   if code == LOOP_POSITION else
-                   f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, info[0])))):.0f} deg is near the "
-                   "Euler singularity")
+            why = (
+                "state is not finite"
+                if code == LOOP_NOT_FINITE
+                else f"position error {info[0]:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
+                if code == LOOP_POSITION
+                else f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, info[0])))):.0f} deg is near the "
+                "Euler singularity"
+            )
             flight.diverged(k * dt, why)
             break
         t_next = (k + 1) * dt
@@ -472,7 +555,7 @@ def _optimality(rec: _Recorder, segments: list[DegradedProblem]) -> tuple[np.nda
         idx = np.flatnonzero(rec.segment[:k] == s)
         if idx.size == 0:
             continue
-        out = optimality(seg.problem, rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD:_FCMD + rec.n][:, seg.free])
+        out = optimality(seg.problem, rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD : _FCMD + rec.n][:, seg.free])
         gap[idx], err[idx] = out["cost_gap_rel"], out["thrust_error"]
     return gap, err
 

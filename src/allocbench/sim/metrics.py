@@ -44,20 +44,20 @@ class FlightContext:
     """
 
     steps: int
-    dt: float                     # control period, s
-    f_min: np.ndarray             # per-thruster bounds, N
+    dt: float  # control period, s
+    f_min: np.ndarray  # per-thruster bounds, N
     f_max: np.ndarray
-    power: PowerModel             # the scenario's electrical power model
-    position_error: np.ndarray    # ||p - p_ref||, m, per step
-    attitude_error: np.ndarray    # angle of R_ref^T R, rad, per step
-    wrench_error: np.ndarray      # K f_cmd - tau_des, (steps, 6): force rows X Y Z, moment rows K M N
-    f_cmd: np.ndarray             # commanded thrust, N
-    f_act: np.ndarray             # thrust produced, N
-    solve_time_us: np.ndarray     # per step
-    iterations: np.ndarray        # per step, NaN where the allocator does not report them
-    failed: np.ndarray            # bool per step: the allocator reported failure
-    cost_gap_rel: np.ndarray      # per non-failed step, against the exact solution of problem (6)
-    thrust_error: np.ndarray      # |f - f*| per non-failed step, N
+    power: PowerModel  # the scenario's electrical power model
+    position_error: np.ndarray  # ||p - p_ref||, m, per step
+    attitude_error: np.ndarray  # angle of R_ref^T R, rad, per step
+    wrench_error: np.ndarray  # K f_cmd - tau_des, (steps, 6): force rows X Y Z, moment rows K M N
+    f_cmd: np.ndarray  # commanded thrust, N
+    f_act: np.ndarray  # thrust produced, N
+    solve_time_us: np.ndarray  # per step
+    iterations: np.ndarray  # per step, NaN where the allocator does not report them
+    failed: np.ndarray  # bool per step: the allocator reported failure
+    cost_gap_rel: np.ndarray  # per non-failed step, against the exact solution of problem (6)
+    thrust_error: np.ndarray  # |f - f*| per non-failed step, N
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ class Metric:
     name: str
     unit: str
     label: str
-    direction: str                # "lower" | "higher" | "neither": which way is better
+    direction: str  # "lower" | "higher" | "neither": which way is better
     timing: bool
     machine_dependent: bool
     lower_bound: float | None
@@ -114,20 +114,27 @@ def flight_context(ts: pd.DataFrame, scenario: Scenario) -> FlightContext:
     failed = (ts["status"].astype(str) == "failed").to_numpy()
     ok = ~failed
     return FlightContext(
-        steps=len(ts), dt=scenario.simulation.dt, f_min=f_min, f_max=f_max, power=scenario.thrusters.power,
+        steps=len(ts),
+        dt=scenario.simulation.dt,
+        f_min=f_min,
+        f_max=f_max,
+        power=scenario.thrusters.power,
         position_error=np.linalg.norm(eta[:, :3] - eta_ref[:, :3], axis=1),
         attitude_error=attitude_errors_rad(eta_ref, eta),
         wrench_error=f_cmd @ configuration_matrix(scenario).T - columns(ts, "tau_des"),
-        f_cmd=f_cmd, f_act=columns(ts, "f_act"),
+        f_cmd=f_cmd,
+        f_act=columns(ts, "f_act"),
         solve_time_us=ts["solve_time_ns"].to_numpy(dtype=float) / 1e3,
         iterations=ts["iterations"].to_numpy(dtype=float, na_value=np.nan),
         failed=failed,
         cost_gap_rel=ts["cost_gap_rel"].to_numpy(dtype=float)[ok],
-        thrust_error=ts["thrust_error_N"].to_numpy(dtype=float)[ok])
+        thrust_error=ts["thrust_error_N"].to_numpy(dtype=float)[ok],
+    )
 
 
 # --------------------------------------------------------------------------------------------
 # the computations (one per metric; NaN where the run has no data for it)
+
 
 def _per_step(stat: Callable[[FlightContext], float]) -> Callable[[FlightContext], float]:
     """`stat`, or NaN for a run without steps."""
@@ -152,18 +159,22 @@ def _thrust_reversals(c: FlightContext) -> float:
 
 def _iterations(stat: Callable[[np.ndarray], float]) -> Callable[[FlightContext], float]:
     """`stat` of the reported iteration counts, NaN if the allocator reports none."""
+
     def compute(c: FlightContext) -> float:
         it = c.iterations[np.isfinite(c.iterations)]
         return float(stat(it)) if it.size else NAN
+
     return compute
 
 
 def _finite_max(values: Callable[[FlightContext], np.ndarray]) -> Callable[[FlightContext], float]:
     """Max over the non-failed steps; NaN if there are none or any value is not finite (the
     reference comparison failed on a step)."""
+
     def compute(c: FlightContext) -> float:
         v = values(c)
         return float(np.max(v)) if v.size and np.isfinite(v).all() else NAN
+
     return compute
 
 
@@ -174,62 +185,163 @@ def _percentile(q: float) -> Callable[[FlightContext], float]:
 # --------------------------------------------------------------------------------------------
 # the records, in the order metrics.csv and the tables report them
 
-def _metric(name, unit, label, definition, compute, *, timing=False, machine_dependent=False,
-            lower_bound: float | None = 0.0, upper_bound: float | None = None, direction="lower") -> Metric:
-    return Metric(name=name, unit=unit, label=label, direction=direction, timing=timing,
-                  machine_dependent=machine_dependent or timing, lower_bound=lower_bound,
-                  definition=definition, upper_bound=upper_bound, compute=compute)
+
+def _metric(
+    name,
+    unit,
+    label,
+    definition,
+    compute,
+    *,
+    timing=False,
+    machine_dependent=False,
+    lower_bound: float | None = 0.0,
+    upper_bound: float | None = None,
+    direction="lower",
+) -> Metric:
+    return Metric(
+        name=name,
+        unit=unit,
+        label=label,
+        direction=direction,
+        timing=timing,
+        machine_dependent=machine_dependent or timing,
+        lower_bound=lower_bound,
+        definition=definition,
+        upper_bound=upper_bound,
+        compute=compute,
+    )
 
 
 def _solve_time(stat: str, label: str, compute) -> Metric:
-    return _metric(f"solve_time_{stat}_us", "us", label, f"{label} of the per-step solve time", compute,
-                   timing=True)
+    return _metric(f"solve_time_{stat}_us", "us", label, f"{label} of the per-step solve time", compute, timing=True)
 
 
 _METRICS = [
-    _metric("position_rmse_m", "m", "pos RMSE", "RMS over the run of ||p - p_ref||",
-            _per_step(lambda c: np.sqrt(np.mean(c.position_error**2)))),
-    _metric("position_max_m", "m", "pos max", "max over the run of ||p - p_ref||",
-            _per_step(lambda c: c.position_error.max())),
-    _metric("attitude_rmse_deg", "deg", "att RMSE", "RMS over the run of the angle of R_ref^T R",
-            _per_step(lambda c: np.degrees(np.sqrt(np.mean(c.attitude_error**2))))),
-    _metric("wrench_error_force_rms_N", "N", "F err rms", "RMS of ||K f_cmd - tau_des||, force rows",
-            _per_step(lambda c: _rms_norm(c.wrench_error[:, :3]))),
-    _metric("wrench_error_moment_rms_Nm", "N m", "M err rms", "RMS of ||K f_cmd - tau_des||, moment rows",
-            _per_step(lambda c: _rms_norm(c.wrench_error[:, 3:]))),
+    _metric(
+        "position_rmse_m",
+        "m",
+        "pos RMSE",
+        "RMS over the run of ||p - p_ref||",
+        _per_step(lambda c: np.sqrt(np.mean(c.position_error**2))),
+    ),
+    _metric(
+        "position_max_m",
+        "m",
+        "pos max",
+        "max over the run of ||p - p_ref||",
+        _per_step(lambda c: c.position_error.max()),
+    ),
+    _metric(
+        "attitude_rmse_deg",
+        "deg",
+        "att RMSE",
+        "RMS over the run of the angle of R_ref^T R",
+        _per_step(lambda c: np.degrees(np.sqrt(np.mean(c.attitude_error**2)))),
+    ),
+    _metric(
+        "wrench_error_force_rms_N",
+        "N",
+        "F err rms",
+        "RMS of ||K f_cmd - tau_des||, force rows",
+        _per_step(lambda c: _rms_norm(c.wrench_error[:, :3])),
+    ),
+    _metric(
+        "wrench_error_moment_rms_Nm",
+        "N m",
+        "M err rms",
+        "RMS of ||K f_cmd - tau_des||, moment rows",
+        _per_step(lambda c: _rms_norm(c.wrench_error[:, 3:])),
+    ),
     # lower is better: read as "how often the allocator ran out of authority"
-    _metric("saturation_fraction", "1", "sat. frac", "share of steps with any thruster at a bound",
-            _per_step(_saturation_fraction), upper_bound=1.0),
-    _metric("energy_quadratic_N2s", "N^2 s", "∫Σf² dt", "integral of sum_i f_act_i^2 dt",
-            lambda c: float(np.sum(c.f_act**2) * c.dt)),
-    _metric("energy_electrical_J", "J", "E_el", "integral of sum_i P(f_act_i) dt, the scenario's power model",
-            lambda c: float(np.sum(electrical_power(c.f_act, c.power)) * c.dt)),
-    _metric("thrust_variation_N", "N", "Σ|Δf|", "sum_k sum_i |f_cmd_i[k] - f_cmd_i[k-1]|",
-            lambda c: float(np.abs(np.diff(c.f_cmd, axis=0)).sum())),
-    _metric("thrust_reversals", "1", "reversals", "sign changes of f_cmd beyond a 1 % dead band",
-            _thrust_reversals),
+    _metric(
+        "saturation_fraction",
+        "1",
+        "sat. frac",
+        "share of steps with any thruster at a bound",
+        _per_step(_saturation_fraction),
+        upper_bound=1.0,
+    ),
+    _metric(
+        "energy_quadratic_N2s",
+        "N^2 s",
+        "∫Σf² dt",
+        "integral of sum_i f_act_i^2 dt",
+        lambda c: float(np.sum(c.f_act**2) * c.dt),
+    ),
+    _metric(
+        "energy_electrical_J",
+        "J",
+        "E_el",
+        "integral of sum_i P(f_act_i) dt, the scenario's power model",
+        lambda c: float(np.sum(electrical_power(c.f_act, c.power)) * c.dt),
+    ),
+    _metric(
+        "thrust_variation_N",
+        "N",
+        "Σ|Δf|",
+        "sum_k sum_i |f_cmd_i[k] - f_cmd_i[k-1]|",
+        lambda c: float(np.abs(np.diff(c.f_cmd, axis=0)).sum()),
+    ),
+    _metric("thrust_reversals", "1", "reversals", "sign changes of f_cmd beyond a 1 % dead band", _thrust_reversals),
     _solve_time("p50", "p50", _percentile(50)),
     _solve_time("p90", "p90", _percentile(90)),
     _solve_time("p99", "p99", _percentile(99)),
     _solve_time("max", "max", _per_step(lambda c: c.solve_time_us.max())),
     _solve_time("mean", "mean", _per_step(lambda c: c.solve_time_us.mean())),
-    _metric("iterations_mean", "1", "iter mean", "mean iterations per step, where the allocator reports them",
-            _iterations(np.mean)),
-    _metric("iterations_max", "1", "iter max", "max iterations per step, where the allocator reports them",
-            _iterations(np.max)),
-    _metric("failed_steps", "1", "failed steps", "steps where the allocator reported failure",
-            lambda c: float(c.failed.sum())),
-    _metric("deadline_misses", "1", "deadline misses", "steps whose solve time exceeds dt",
-            lambda c: float(np.count_nonzero(c.solve_time_us > c.dt * 1e6)), machine_dependent=True),
+    _metric(
+        "iterations_mean",
+        "1",
+        "iter mean",
+        "mean iterations per step, where the allocator reports them",
+        _iterations(np.mean),
+    ),
+    _metric(
+        "iterations_max",
+        "1",
+        "iter max",
+        "max iterations per step, where the allocator reports them",
+        _iterations(np.max),
+    ),
+    _metric(
+        "failed_steps",
+        "1",
+        "failed steps",
+        "steps where the allocator reported failure",
+        lambda c: float(c.failed.sum()),
+    ),
+    _metric(
+        "deadline_misses",
+        "1",
+        "deadline misses",
+        "steps whose solve time exceeds dt",
+        lambda c: float(np.count_nonzero(c.solve_time_us > c.dt * 1e6)),
+        machine_dependent=True,
+    ),
     # (J(f) - J*) / max(1, |J*|) rounds below 0 at the optimum: no lower bound
-    _metric("cost_gap_rel_max", "1", "cost gap rel",
-            "max relative cost gap to the exact solution of problem (6) for the same tau",
-            _finite_max(lambda c: c.cost_gap_rel), lower_bound=None),
-    _metric("thrust_error_max_N", "N", "|f−f*| max",
-            "max |f - f*| to the exact solution of problem (6) for the same tau",
-            _finite_max(lambda c: c.thrust_error)),
-    _metric("setup_time_ms", "ms", "setup", "wall time of the allocator's constructor (imports, JIT)",
-            None, machine_dependent=True),
+    _metric(
+        "cost_gap_rel_max",
+        "1",
+        "cost gap rel",
+        "max relative cost gap to the exact solution of problem (6) for the same tau",
+        _finite_max(lambda c: c.cost_gap_rel),
+        lower_bound=None,
+    ),
+    _metric(
+        "thrust_error_max_N",
+        "N",
+        "|f−f*| max",
+        "max |f - f*| to the exact solution of problem (6) for the same tau",
+        _finite_max(lambda c: c.thrust_error),
+    ),
+    _metric(
+        "setup_time_ms",
+        "ms",
+        "setup",
+        "wall time of the allocator's constructor (imports, JIT)",
+        None,
+        machine_dependent=True,
+    ),
 ]
 
 METRICS: dict[str, Metric] = {m.name: m for m in _METRICS}
@@ -249,7 +361,7 @@ def is_machine_dependent(name: str) -> bool:
 
 
 def direction(name: str) -> str:
-    """"lower", "higher" or "neither" (also for unknown names): which way is better."""
+    """ "lower", "higher" or "neither" (also for unknown names): which way is better."""
     m = METRICS.get(name)
     return m.direction if m is not None else "neither"
 

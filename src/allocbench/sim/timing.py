@@ -2,7 +2,8 @@
 
 Regression checks compare solve times as ratios to `calibration_ns()`, measured in the same
 process as the allocator's run, just before it (absolute times are noisy across machines; ratios to
-a kernel timed the same way are not): a fixed small dense workload of the same scale and call pattern as one allocation (an 8x6 matvec, a clip and a dot in numpy).
+a kernel timed the same way are not): a fixed small dense workload of the same scale and call
+pattern as one allocation (an 8x6 matvec, a clip and a dot in numpy).
 Each call is timed on its own and the median is taken, exactly as solve times are: a batch
 timing would include the time the process waited for the CPU on a loaded machine, which the
 median of per-call times excludes.
@@ -13,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 

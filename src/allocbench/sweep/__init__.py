@@ -72,15 +72,15 @@ from .cells import CellOutcome, cell_complete, cell_folder, run_cell, run_cell_i
 from .edit import dump_toml, parse_key, set_key
 from .executors import EXECUTORS
 from .expand import (
-           Cell,
-           attainable_extremes,
-           describe,
-           expand,
-           fault_cases,
-           is_sweep_file,
-           prepare,
-           sample_random,
-           validate,
+    Cell,
+    attainable_extremes,
+    describe,
+    expand,
+    fault_cases,
+    is_sweep_file,
+    prepare,
+    sample_random,
+    validate,
 )
 from .plots import parameter_figure, parameter_label
 from .report import write_sweep_report
@@ -88,9 +88,38 @@ from .run import SweepResult, run_sweep
 from .spec import DEFAULT_METRICS, SweepError, SweepSpec, load_sweep
 from .summary import collect, metric_range, read_index, summarize, t_interval
 
-__all__ = ["SweepError", "SweepSpec", "SweepResult", "Cell", "CellOutcome", "load_sweep", "expand", "validate",
-           "prepare", "describe", "is_sweep_file", "metric_range", "parameter_figure", "parameter_label",
-           "sample_random", "fault_cases", "run_cell", "run_cell_isolated", "write_cell", "cell_complete",
-           "run_sweep", "collect", "summarize", "t_interval", "write_sweep_report", "dump_toml", "set_key",
-           "parse_key", "attainable_extremes", "EXECUTORS", "DEFAULT_METRICS", "read_index",
-           "cell_folder"]
+__all__ = [
+    "SweepError",
+    "SweepSpec",
+    "SweepResult",
+    "Cell",
+    "CellOutcome",
+    "load_sweep",
+    "expand",
+    "validate",
+    "prepare",
+    "describe",
+    "is_sweep_file",
+    "metric_range",
+    "parameter_figure",
+    "parameter_label",
+    "sample_random",
+    "fault_cases",
+    "run_cell",
+    "run_cell_isolated",
+    "write_cell",
+    "cell_complete",
+    "run_sweep",
+    "collect",
+    "summarize",
+    "t_interval",
+    "write_sweep_report",
+    "dump_toml",
+    "set_key",
+    "parse_key",
+    "attainable_extremes",
+    "EXECUTORS",
+    "DEFAULT_METRICS",
+    "read_index",
+    "cell_folder",
+]

@@ -8,21 +8,28 @@ import platform
 import socket
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from ..results import WITH_DATA
 from .expand import Cell
 
-NOT_FLOWN_OUTCOMES = ("error", "crashed", "timeout")       # the flight gave no results: the sweep exits 1
+NOT_FLOWN_OUTCOMES = ("error", "crashed", "timeout")  # the flight gave no results: the sweep exits 1
 
 
 def _machine() -> dict[str, Any]:
     from ..results import cpu_model
 
-    return {"host": socket.gethostname(), "pid": os.getpid(), "cpu_model": cpu_model(),
-            "cpu_cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
+    return {
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "cpu_model": cpu_model(),
+        "cpu_cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+    }
 
 
 def _parse(task: dict[str, Any]):
@@ -38,8 +45,13 @@ def _record(outcome, wall_s: float) -> dict[str, Any]:
     record = {"allocator": outcome.allocator, "status": outcome.status, "message": outcome.message}
     run = outcome.run
     if run is not None:
-        record |= {"metrics": dict(run.metrics), "timeseries": run.timeseries, "setup_time_s": run.setup_time_s,
-                   "info": dict(run.info), "wall_s": wall_s}
+        record |= {
+            "metrics": dict(run.metrics),
+            "timeseries": run.timeseries,
+            "setup_time_s": run.setup_time_s,
+            "info": dict(run.info),
+            "wall_s": wall_s,
+        }
     return record
 
 
@@ -64,13 +76,24 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
         t0 = time.monotonic()
         outcome = fly_here(scenario, name, task.get("tolerance"))
         runs.append(_record(outcome, time.monotonic() - t0))
-    return {"cell": task["cell"], "status": "ok", "calibration_ns": calibration, "machine": _machine(),
-            "wall_s": time.monotonic() - start, "runs": runs}
+    return {
+        "cell": task["cell"],
+        "status": "ok",
+        "calibration_ns": calibration,
+        "machine": _machine(),
+        "wall_s": time.monotonic() - start,
+        "runs": runs,
+    }
 
 
 def _cell_failure(task: dict, status: str, message: str) -> dict[str, Any]:
-    return {"cell": task["cell"], "status": status, "message": message, "machine": None,
-            "runs": [{"allocator": a, "status": status, "message": message} for a in task["allocators"]]}
+    return {
+        "cell": task["cell"],
+        "status": status,
+        "message": message,
+        "machine": None,
+        "runs": [{"allocator": a, "status": status, "message": message} for a in task["allocators"]],
+    }
 
 
 def run_cell_isolated(task: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
@@ -84,13 +107,18 @@ def run_cell_isolated(task: dict[str, Any], timeout: float | None = None) -> dic
     start = time.monotonic()
     scenario = _parse(task)
     runs = []
-    for name, res in fly_many(scenario, list(task["allocators"]), tolerance=task.get("tolerance"),
-                              timeout=timeout):
+    for name, res in fly_many(scenario, list(task["allocators"]), tolerance=task.get("tolerance"), timeout=timeout):
         runs.append(_record(isolated_outcome(scenario, name, res), res.wall_s))
     machine = _machine()
     machine["isolated"] = True
-    return {"cell": task["cell"], "status": "ok", "calibration_ns": calibration_ns(), "machine": machine,
-            "wall_s": time.monotonic() - start, "runs": runs}
+    return {
+        "cell": task["cell"],
+        "status": "ok",
+        "calibration_ns": calibration_ns(),
+        "machine": machine,
+        "wall_s": time.monotonic() - start,
+        "runs": runs,
+    }
 
 
 def _worker_info() -> dict[str, Any]:
@@ -100,12 +128,12 @@ def _worker_info() -> dict[str, Any]:
     from ..dynamics import warm_up
 
     warm_up()
-    return {"allocbench": allocbench.__version__, "host": socket.gethostname(),
-            "python": platform.python_version()}
+    return {"allocbench": allocbench.__version__, "host": socket.gethostname(), "python": platform.python_version()}
 
 
 # --------------------------------------------------------------------------------------------
 # Writing and reading cell folders
+
 
 def cell_folder(out: Path, cell_id: str) -> Path:
     return Path(out) / "cells" / cell_id
@@ -122,9 +150,16 @@ def _outcome(scenario, r: dict[str, Any], machine: dict | None):
     info = dict(r.get("info", {}))
     if machine:
         info["worker"] = {"host": machine["host"], "pid": machine["pid"], "wall_s": round(r.get("wall_s", 0.0), 4)}
-    run = Run(scenario=scenario, allocator=r["allocator"], timeseries=r["timeseries"], metrics=r["metrics"],
-              status=r["status"], message=r.get("message", ""), setup_time_s=r.get("setup_time_s", 0.0),
-              info=info)
+    run = Run(
+        scenario=scenario,
+        allocator=r["allocator"],
+        timeseries=r["timeseries"],
+        metrics=r["metrics"],
+        status=r["status"],
+        message=r.get("message", ""),
+        setup_time_s=r.get("setup_time_s", 0.0),
+        info=info,
+    )
     return Outcome(run.allocator, run.status, run.message, run)
 
 
@@ -146,8 +181,13 @@ def write_cell(out: Path, cell: Cell, result: dict[str, Any], command: list[str]
     if machine:
         for key in ("cpu_model", "cpu_cores", "platform", "python", "host"):
             writer.manifest[key] = machine[key]
-    writer.manifest["sweep_cell"] = {"id": cell.id, "variant": cell.variant, "seed": cell.seed,
-                                     "sample": cell.sample, "params": cell.params}
+    writer.manifest["sweep_cell"] = {
+        "id": cell.id,
+        "variant": cell.variant,
+        "seed": cell.seed,
+        "sample": cell.sample,
+        "params": cell.params,
+    }
     complete = False
     try:
         for r in result["runs"]:
@@ -187,10 +227,10 @@ class CellOutcome:
     id: str
     params: dict[str, Any]
     seed: int
-    status: str                         # completed | diverged | failed | error | crashed | timeout (worst)
-    outcomes: dict[str, str] = field(default_factory=dict)     # allocator -> outcome
+    status: str  # completed | diverged | failed | error | crashed | timeout (worst)
+    outcomes: dict[str, str] = field(default_factory=dict)  # allocator -> outcome
     messages: dict[str, str] = field(default_factory=dict)
-    skipped: bool = False               # resumed: already complete, not flown again
+    skipped: bool = False  # resumed: already complete, not flown again
     host: str | None = None
     wall_s: float | None = None
 
@@ -209,5 +249,14 @@ def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | N
     messages = {a: e.get("message", "") for a, e in allocs.items() if e.get("message")}
     status = max(outcomes.values(), key=lambda s: _SEVERITY.get(s, len(_SEVERITY)), default="missing")
     machine = (result or {}).get("machine") or {}
-    return CellOutcome(cell.id, cell.params, cell.seed, status, outcomes, messages, skipped,
-                       machine.get("host"), (result or {}).get("wall_s"))
+    return CellOutcome(
+        cell.id,
+        cell.params,
+        cell.seed,
+        status,
+        outcomes,
+        messages,
+        skipped,
+        machine.get("host"),
+        (result or {}).get("wall_s"),
+    )

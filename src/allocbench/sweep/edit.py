@@ -18,7 +18,7 @@ def _toml_key(key: str) -> str:
 
 
 def _toml_string(s: str) -> str:
-    return json.dumps(s).replace("\x7f", "\\u007f")       # JSON escapes are TOML basic-string escapes
+    return json.dumps(s).replace("\x7f", "\\u007f")  # JSON escapes are TOML basic-string escapes
 
 
 def _toml_value(v: Any) -> str:
@@ -31,7 +31,7 @@ def _toml_value(v: Any) -> str:
             return "nan"
         if math.isinf(v):
             return "inf" if v > 0 else "-inf"
-        return repr(v)                                      # shortest exact round trip
+        return repr(v)  # shortest exact round trip
     if isinstance(v, str):
         return _toml_string(v)
     if isinstance(v, (list, tuple)):
@@ -85,7 +85,6 @@ def parse_key(path: str) -> list[tuple[str, int | None]] | None:
             return None
         parts.append((m["name"], None if m["index"] is None else int(m["index"])))
     return parts
-
 
 
 def set_key(data: dict, path: str, value: Any) -> None:

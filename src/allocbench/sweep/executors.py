@@ -7,14 +7,15 @@ import contextlib
 import os
 import time
 from collections import deque
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from .cells import _cell_failure, _worker_info, run_cell, run_cell_isolated
 from .spec import SweepError
 
 EXECUTORS = ("local", "dask")
 
-POLL_S = 0.2                     # how often the executors look at deadlines and Ctrl-C
+POLL_S = 0.2  # how often the executors look at deadlines and Ctrl-C
 
 
 _START_QUEUE = None
@@ -50,22 +51,24 @@ def _kill(pid: int) -> None:
         os.kill(pid, signal.SIGKILL)
 
 
-def _run_local(tasks: list[dict], workers: int, timeout: float | None,
-               on_result: Callable[[dict, dict], None], notes: list[str]) -> None:
+def _run_local(
+    tasks: list[dict], workers: int, timeout: float | None, on_result: Callable[[dict, dict], None], notes: list[str]
+) -> None:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     ctx = mp.get_context("spawn")
     pending = deque(tasks)
-    dead_pools = 0                        # consecutive pools that broke before any cell started
+    dead_pools = 0  # consecutive pools that broke before any cell started
     while pending:
-        starts = ctx.SimpleQueue()        # written synchronously: a cell that crashed had said it started
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pool_init,
-                                   initargs=(starts, os.getpid()))
+        starts = ctx.SimpleQueue()  # written synchronously: a cell that crashed had said it started
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_pool_init, initargs=(starts, os.getpid())
+        )
         inflight: dict[Any, dict] = {}
-        started: dict[str, tuple[int, float]] = {}        # cell -> (pid, monotonic start)
-        killed: dict[str, str] = {}                       # cell -> timeout message
+        started: dict[str, tuple[int, float]] = {}  # cell -> (pid, monotonic start)
+        killed: dict[str, str] = {}  # cell -> timeout message
         suspects: list[dict] = []
         broken = False
         try:
@@ -89,9 +92,9 @@ def _run_local(tasks: list[dict], workers: int, timeout: float | None,
                         elif cid in started and not killed:
                             suspects.append(task)
                         else:
-                            pending.appendleft(task)       # had not started, or an innocent bystander
+                            pending.appendleft(task)  # had not started, or an innocent bystander
                         continue
-                    except Exception as exc:               # the cell function itself failed (a bug)
+                    except Exception as exc:  # the cell function itself failed (a bug)
                         result = _cell_failure(task, "error", f"cell failed: {type(exc).__name__}: {exc}")
                     on_result(task, result)
                 if timeout is not None:
@@ -99,11 +102,10 @@ def _run_local(tasks: list[dict], workers: int, timeout: float | None,
                     for fut, task in inflight.items():
                         cid = task["cell"]
                         if cid in started and cid not in killed and now - started[cid][1] > timeout:
-                            killed[cid] = (f"the cell ran past the {timeout:g} s limit; its worker "
-                                           f"process was killed")
+                            killed[cid] = f"the cell ran past the {timeout:g} s limit; its worker process was killed"
                             _kill(started[cid][0])
         except BaseException:
-            for cid, (pid, _) in started.items():         # Ctrl-C: no worker outlives the sweep
+            for cid, (pid, _) in started.items():  # Ctrl-C: no worker outlives the sweep
                 if any(t["cell"] == cid for t in inflight.values()):
                     _kill(pid)
             pool.shutdown(wait=False, cancel_futures=True)
@@ -112,13 +114,19 @@ def _run_local(tasks: list[dict], workers: int, timeout: float | None,
         starts.close()
         dead_pools = dead_pools + 1 if broken and not started else 0
         if dead_pools >= 2:
-            raise SweepError(["the local worker processes die at start-up, before running any cell (a "
-                              "script that calls run_sweep needs an `if __name__ == \"__main__\":` guard: "
-                              "workers are spawned and import the main module)"])
+            raise SweepError(
+                [
+                    "the local worker processes die at start-up, before running any cell (a "
+                    'script that calls run_sweep needs an `if __name__ == "__main__":` guard: '
+                    "workers are spawned and import the main module)"
+                ]
+            )
         if suspects:
-            notes.append(f"a local worker process died; {len(suspects)} cell(s) that were running "
-                         f"({', '.join(t['cell'] for t in suspects)}) were flown again one allocator "
-                         f"per isolated process")
+            notes.append(
+                f"a local worker process died; {len(suspects)} cell(s) that were running "
+                f"({', '.join(t['cell'] for t in suspects)}) were flown again one allocator "
+                f"per isolated process"
+            )
             for task in suspects:
                 on_result(task, run_cell_isolated(task, timeout))
 
@@ -143,8 +151,9 @@ def _dask_client(scheduler: str | None, workers: int | None):
                 return Client(scheduler, timeout=30), None
             except (OSError, TimeoutError) as exc:
                 raise SweepError([f"--scheduler {scheduler}: cannot connect: {exc}"]) from None
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        )
         return Client(cluster), cluster
     except BaseException:
         if cluster is not None:
@@ -157,23 +166,29 @@ def _check_dask_workers(client, scheduler: str | None, notes: list[str]) -> None
     try:
         client.wait_for_workers(1, timeout=120)
     except TimeoutError:
-        raise SweepError([f"no Dask worker joined the scheduler {scheduler or '(LocalCluster)'} "
-                          "within 120 s"]) from None
+        raise SweepError(
+            [f"no Dask worker joined the scheduler {scheduler or '(LocalCluster)'} within 120 s"]
+        ) from None
     try:
         infos = client.run(_worker_info)
     except Exception as exc:
-        raise SweepError([f"the Dask workers cannot run allocbench: {type(exc).__name__}: {exc} "
-                          "(install allocbench, the same version, on every worker)"]) from None
+        raise SweepError(
+            [
+                f"the Dask workers cannot run allocbench: {type(exc).__name__}: {exc} "
+                "(install allocbench, the same version, on every worker)"
+            ]
+        ) from None
     import allocbench
 
     other = sorted({i["allocbench"] for i in infos.values()} - {allocbench.__version__})
     if other:
-        notes.append(f"some Dask workers run allocbench {', '.join(other)}, this process "
-                     f"{allocbench.__version__}")
+        notes.append(f"some Dask workers run allocbench {', '.join(other)}, this process {allocbench.__version__}")
     nthreads = client.nthreads()
     if any(n > 1 for n in nthreads.values()):
-        notes.append("some Dask workers have more than one thread: cells share a process there, so "
-                     "solve times are less reliable (start workers with --nthreads 1)")
+        notes.append(
+            "some Dask workers have more than one thread: cells share a process there, so "
+            "solve times are less reliable (start workers with --nthreads 1)"
+        )
 
 
 def _dask_result(fut, task: dict) -> dict[str, Any]:
@@ -185,8 +200,7 @@ def _dask_result(fut, task: dict) -> dict[str, Any]:
     exc = fut.exception() if fut.status == "error" else None
     if isinstance(exc, KilledWorker):
         first = str(exc).split(". ")[0].replace(f"task {fut.key!r} ", "the cell ")
-        return _cell_failure(task, "crashed", f"the Dask worker process died running "
-                             f"this cell (KilledWorker: {first})")
+        return _cell_failure(task, "crashed", f"the Dask worker process died running this cell (KilledWorker: {first})")
     if isinstance(exc, KeyboardInterrupt):
         raise KeyboardInterrupt
     if exc is not None:
@@ -211,19 +225,26 @@ def _end_overdue(client, inflight: dict, timeout: float, on_result: Callable[[di
             # back under its old address, which a LocalCluster worker never does.
             with contextlib.suppress(Exception):
                 client.run(_end_worker_process, workers=[address], wait=False)
-        what = (f"its worker process ({address}) was ended; its nanny starts a new one" if address
-                else "it was cancelled")
-        on_result(task, _cell_failure(task, "timeout", f"the cell ran past the {timeout:g} s "
-                                      f"limit on Dask; {what}"))
+        what = (
+            f"its worker process ({address}) was ended; its nanny starts a new one" if address else "it was cancelled"
+        )
+        on_result(task, _cell_failure(task, "timeout", f"the cell ran past the {timeout:g} s limit on Dask; {what}"))
 
 
-def _run_dask(tasks: list[dict], scheduler: str | None, workers: int | None, timeout: float | None,
-              on_result: Callable[[dict, dict], None], notes: list[str]) -> None:
+def _run_dask(
+    tasks: list[dict],
+    scheduler: str | None,
+    workers: int | None,
+    timeout: float | None,
+    on_result: Callable[[dict, dict], None],
+    notes: list[str],
+) -> None:
     try:
         from distributed import wait
     except ImportError as exc:
-        raise SweepError([f"--executor dask needs dask.distributed ({exc}); install it with "
-                          "pip install 'allocbench[dask]'"]) from None
+        raise SweepError(
+            [f"--executor dask needs dask.distributed ({exc}); install it with pip install 'allocbench[dask]'"]
+        ) from None
     import uuid
 
     client, cluster = _dask_client(scheduler, workers)

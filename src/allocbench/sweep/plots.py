@@ -6,12 +6,14 @@ import json
 import math
 import re
 from collections import Counter
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from .edit import _show, parse_key
 from .summary import MIN_N_INTERVAL, _too_few, metric_range, t_interval
 
 PLOT_METRICS_MAX = 6
+
 
 def _slug(key: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", key).strip("_") or "parameter"
@@ -23,11 +25,27 @@ def _numeric(values: Sequence[Any]) -> bool:
 
 # Units of the scenario keys a sweep varies, by the key's last name (docs/scenario-format.md); keys
 # ending in _deg are degrees; the others (model_error, iteration caps, weights) are dimensionless.
-PARAMETER_UNITS = {"speed": "m/s", "vertical_speed": "m/s", "duration": "s", "ramp_time": "s", "period": "s",
-                   "segment_time": "s", "dt": "s", "time_constant": "s", "time": "s", "radius": "m",
-                   "min_thrust": "N", "max_thrust": "N", "mass": "kg", "buoyancy": "N", "volume": "m³",
-                   "gravity": "m/s²", "water_density": "kg/m³", "natural_frequency": "rad/s",
-                   "integral_gain": "1/s³"}
+PARAMETER_UNITS = {
+    "speed": "m/s",
+    "vertical_speed": "m/s",
+    "duration": "s",
+    "ramp_time": "s",
+    "period": "s",
+    "segment_time": "s",
+    "dt": "s",
+    "time_constant": "s",
+    "time": "s",
+    "radius": "m",
+    "min_thrust": "N",
+    "max_thrust": "N",
+    "mass": "kg",
+    "buoyancy": "N",
+    "volume": "m³",
+    "gravity": "m/s²",
+    "water_density": "kg/m³",
+    "natural_frequency": "rad/s",
+    "integral_gain": "1/s³",
+}
 
 
 def parameter_label(key: str) -> str:
@@ -46,7 +64,7 @@ def _mean_band(ax, done, cell_pos, pos: list[float], m: str, style: dict) -> set
 
     few: set[int] = set()
     groups = dict(list(done.groupby(cell_pos)))
-    stats = []                          # (mean, low, high) per value; NaN: nothing completed
+    stats = []  # (mean, low, high) per value; NaN: nothing completed
     for p in pos:
         values = groups[p][m].tolist() if p in groups else []
         mean, lo, hi, n = t_interval(values, bounds=metric_range(m))
@@ -72,12 +90,29 @@ def _legend_handles(df, allocators: list[str], ok, is_random: bool) -> list:
         mine = df["allocator"] == a
         k = int((mine & ~ok).sum())
         label = a + (f" ({k} of {int(mine.sum())} cells not completed)" if k else "")
-        handles.append(Line2D([], [], color=style["color"], linestyle="none" if is_random else style["linestyle"],
-                              marker="o", ms=3.5, label=label))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=style["color"],
+                linestyle="none" if is_random else style["linestyle"],
+                marker="o",
+                ms=3.5,
+                label=label,
+            )
+        )
     if (~ok).any():
         left_out = "not drawn" if is_random else "not in the mean"
-        handles.append(Line2D([], [], color="0.3", marker="x", ls="none", label="x k: k cells not completed "
-                              f"at that value (diverged, failed, error, ...), {left_out}"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="0.3",
+                marker="x",
+                ls="none",
+                label=f"x k: k cells not completed at that value (diverged, failed, error, ...), {left_out}",
+            )
+        )
     return handles
 
 
@@ -106,9 +141,12 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     if is_random and _numeric(list(values_of.values())):
         xs: list = []
         pos_of = {cid: float(v) for cid, v in values_of.items()}
-    else:                   # grid values in file order; fault cases and random choices as they come
-        xs = index["grid"][key] if key in index["grid"] else list(
-            {json.dumps(v, default=str): v for v in values_of.values()}.values())
+    else:  # grid values in file order; fault cases and random choices as they come
+        xs = (
+            index["grid"][key]
+            if key in index["grid"]
+            else list({json.dumps(v, default=str): v for v in values_of.values()}.values())
+        )
         at = {json.dumps(v, default=str): float(v) if _numeric(xs) else float(i) for i, v in enumerate(xs)}
         pos_of = {cid: at[json.dumps(v, default=str)] for cid, v in values_of.items()}
     cell_pos = df["cell"].map(pos_of)
@@ -129,11 +167,26 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
             y = 0.04 + 0.07 * i
             for p, k in sorted(bad.items()):
                 ax.plot([p], [y], marker="x", ms=5, mew=1.2, ls="none", color=style["color"], transform=foot)
-                ax.annotate(str(k), (p, y), xycoords=foot, xytext=(4, 0), textcoords="offset points",
-                            fontsize=6.5, va="center", color=style["color"])
+                ax.annotate(
+                    str(k),
+                    (p, y),
+                    xycoords=foot,
+                    xytext=(4, 0),
+                    textcoords="offset points",
+                    fontsize=6.5,
+                    va="center",
+                    color=style["color"],
+                )
         if few:
-            ax.text(0.01, 0.98, "; ".join(_too_few(n) for n in sorted(few)) + " (the values are shown)",
-                    transform=ax.transAxes, fontsize=6.5, va="top", color="0.3")
+            ax.text(
+                0.01,
+                0.98,
+                "; ".join(_too_few(n) for n in sorted(few)) + " (the values are shown)",
+                transform=ax.transAxes,
+                fontsize=6.5,
+                va="top",
+                color="0.3",
+            )
         unit = pretty_unit(UNITS.get(m, ""))
         ax.set_title(m, fontsize=9)
         ax.set_ylabel(f"{m} [{unit}]" if unit else m, fontsize=8)
@@ -143,11 +196,17 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
         if xs and not _numeric(xs):
             ax.set_xticks(np.arange(len(xs)))
             ax.set_xticklabels([_show(v) for v in xs], rotation=90 if len(xs) > 6 else 0, fontsize=6)
-    for ax in axes[len(metrics):]:
+    for ax in axes[len(metrics) :]:
         ax.set_visible(False)
     handles = _legend_handles(df, allocators, ok, is_random)
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8,
-               title="allocator", title_fontsize=8)
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=min(len(handles), 4),
+        fontsize=8,
+        title="allocator",
+        title_fontsize=8,
+    )
     what = "each completed cell" if is_random else "mean and 95 % CI over the completed cells"
     fig.suptitle(f"{index['name']}: metrics vs {key} ({what})", fontsize=10)
     return fig

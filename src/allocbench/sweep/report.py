@@ -44,7 +44,7 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
         if metrics:
             fig = parameter_figure(df, index, key, metrics[:PLOT_METRICS_MAX])
             figures.append(out / "figures" / f"{_slug(key)}.png")
-            atomic_write(figures[-1], lambda p: fig.savefig(p, format="png"))
+            atomic_write(figures[-1], lambda p, fig=fig: fig.savefig(p, format="png"))
 
     tables = _Tables(df, summary, index, baseline)
     lines = _header_lines(index, baseline) + _outcome_lines(df, index)
@@ -64,19 +64,23 @@ def _header_lines(index: dict, baseline: str) -> list[str]:
     lines = [f"# Sweep {index['name']}", ""]
     if index.get("description"):
         lines += [index["description"], ""]
-    lines += [f"- sweep file: `{index['sweep_file']}` (sha256 {index['sweep_sha256'][:12]}); "
-              f"scenario: `{index['scenario']}`",
-              f"- allocators: {', '.join(index['allocators'])}; baseline of the paired differences: "
-              f"**{baseline}**",
-              f"- {len(cells)} cells = {len({c['variant'] for c in cells})} variants x "
-              f"{len(index['seeds'])} seeds ({', '.join(map(str, index['seeds']))})"
-              + (f" ; {index['random_samples']} random samples (seed {index['random_seed']}) per grid point"
-                 if index.get("random_samples") else ""),
-              f"- replicates per grid point: {replicates} (seeds"
-              + (" x random samples" if index.get("random_samples") else "") + "); "
-              f"intervals are 95 % t-intervals over the completed ones, clipped to the metric's range (>= 0; "
-              f"saturation_fraction <= 1); none for n < {MIN_N_INTERVAL}; cells not completed (diverged, failed, "
-              "error, ...) are not in any mean and are counted in the column *not completed*"]
+    lines += [
+        f"- sweep file: `{index['sweep_file']}` (sha256 {index['sweep_sha256'][:12]}); scenario: `{index['scenario']}`",
+        f"- allocators: {', '.join(index['allocators'])}; baseline of the paired differences: **{baseline}**",
+        f"- {len(cells)} cells = {len({c['variant'] for c in cells})} variants x "
+        f"{len(index['seeds'])} seeds ({', '.join(map(str, index['seeds']))})"
+        + (
+            f" ; {index['random_samples']} random samples (seed {index['random_seed']}) per grid point"
+            if index.get("random_samples")
+            else ""
+        ),
+        f"- replicates per grid point: {replicates} (seeds"
+        + (" x random samples" if index.get("random_samples") else "")
+        + "); "
+        f"intervals are 95 % t-intervals over the completed ones, clipped to the metric's range (>= 0; "
+        f"saturation_fraction <= 1); none for n < {MIN_N_INTERVAL}; cells not completed (diverged, failed, "
+        "error, ...) are not in any mean and are counted in the column *not completed*",
+    ]
     fixed = {k: v[0] for k, v in index["grid"].items() if len(v) == 1}
     if fixed:
         lines.append("- fixed settings: " + ", ".join(f"`{k}` = {_show(v)}" for k, v in fixed.items()))
@@ -86,15 +90,19 @@ def _header_lines(index: dict, baseline: str) -> list[str]:
     for k, d in index.get("random", {}).items():
         lines.append(f"- random: `{k}` {d['distribution']}")
     if index.get("faults"):
-        gens = [f"{f['generator']}" + ("" if f["generator"] == NO_FAULT else
-                                       f" ({f['kind']} at t = {f['time']:g} s)") for f in index["faults"]]
+        gens = [
+            f"{f['generator']}" + ("" if f["generator"] == NO_FAULT else f" ({f['kind']} at t = {f['time']:g} s)")
+            for f in index["faults"]
+        ]
         n_cases = len({c["params"].get("faults") for c in cells})
         lines.append(f"- fault cases: {n_cases} from {', '.join(gens)}")
     if last:
         where = last.get("scheduler") or f"{last.get('workers')} worker(s)"
-        lines.append(f"- last run: executor {last.get('executor')} ({where}), {last.get('cells_flown')} cells "
-                     f"flown in {last.get('wall_s')} s, {last.get('cells_skipped')} already complete, "
-                     f"{last.get('date_utc')}")
+        lines.append(
+            f"- last run: executor {last.get('executor')} ({where}), {last.get('cells_flown')} cells "
+            f"flown in {last.get('wall_s')} s, {last.get('cells_skipped')} already complete, "
+            f"{last.get('date_utc')}"
+        )
         for n in last.get("notes", []):
             lines.append(f"- note: {n}")
     lines.append("")
@@ -116,11 +124,24 @@ def _outcome_lines(df, index: dict) -> list[str]:
     if not bad.empty:
         shown = bad.head(40)
         lines += ["Cells not completed" + (f" (first 40 of {len(bad)})" if len(bad) > 40 else "") + ":", ""]
-        lines += [markdown_table(["cell", *point_keys, "seed", "allocator", "outcome", "message"],
-                                 align=["l"] * (len(point_keys) + 5),
-                                 rows=[[r["cell"], *[_show(r[k]) for k in point_keys], str(r["seed"]),
-                                        r["allocator"], r["outcome"], str(r["message"])[:200]]
-                                       for _, r in shown.iterrows()]), ""]
+        lines += [
+            markdown_table(
+                ["cell", *point_keys, "seed", "allocator", "outcome", "message"],
+                align=["l"] * (len(point_keys) + 5),
+                rows=[
+                    [
+                        r["cell"],
+                        *[_show(r[k]) for k in point_keys],
+                        str(r["seed"]),
+                        r["allocator"],
+                        r["outcome"],
+                        str(r["message"])[:200],
+                    ]
+                    for _, r in shown.iterrows()
+                ],
+            ),
+            "",
+        ]
     return lines
 
 
@@ -165,27 +186,54 @@ class _Tables:
         from ..analysis.compare import markdown_table, pretty_unit
         from ..sim.metrics import UNITS, is_machine_dependent
 
-        allocators, baseline, points, header_points = (self.index["allocators"], self.baseline, self.points,
-                                                       self.header_points)
+        allocators, baseline, points, header_points = (
+            self.index["allocators"],
+            self.baseline,
+            self.points,
+            self.header_points,
+        )
         others = [a for a in allocators if a != baseline]
         unit = pretty_unit(UNITS.get(m, ""))
-        lines = [f"## {m}" + (f" [{unit}]" if unit else ""), "",
-                 "Mean [95 % CI] over the completed replicates"
-                 + (" (timing: machine-dependent)" if is_machine_dependent(m) else "")
-                 + ".", ""]
+        lines = [
+            f"## {m}" + (f" [{unit}]" if unit else ""),
+            "",
+            "Mean [95 % CI] over the completed replicates"
+            + (" (timing: machine-dependent)" if is_machine_dependent(m) else "")
+            + ".",
+            "",
+        ]
         t = self.table("mean", m)
-        rows = [self.point_cells(p) + [self.interval(t.get(json.dumps(p, default=str), {}).get(a))
-                                       for a in allocators] + [self.not_completed(p)] for p in points]
-        lines += [markdown_table([*header_points, *allocators, "not completed"], rows,
-                                 ["l"] * len(header_points) + ["r"] * len(allocators) + ["l"]), ""]
+        rows = [
+            self.point_cells(p)
+            + [self.interval(t.get(json.dumps(p, default=str), {}).get(a)) for a in allocators]
+            + [self.not_completed(p)]
+            for p in points
+        ]
+        lines += [
+            markdown_table(
+                [*header_points, *allocators, "not completed"],
+                rows,
+                ["l"] * len(header_points) + ["r"] * len(allocators) + ["l"],
+            ),
+            "",
+        ]
         if others:
             t = self.table("diff", m)
-            rows = [self.point_cells(p) + [self.interval(t.get(json.dumps(p, default=str), {}).get(a), True)
-                                           for a in others] for p in points]
-            lines += [f"Paired difference allocator − {baseline} (same cell), mean [95 % CI]; bold: the "
-                      "interval excludes 0.", "",
-                      markdown_table([*header_points, *[f"{a} − {baseline}" for a in others]], rows,
-                                     ["l"] * len(header_points) + ["r"] * len(others)), ""]
+            rows = [
+                self.point_cells(p)
+                + [self.interval(t.get(json.dumps(p, default=str), {}).get(a), True) for a in others]
+                for p in points
+            ]
+            lines += [
+                f"Paired difference allocator − {baseline} (same cell), mean [95 % CI]; bold: the interval excludes 0.",
+                "",
+                markdown_table(
+                    [*header_points, *[f"{a} − {baseline}" for a in others]],
+                    rows,
+                    ["l"] * len(header_points) + ["r"] * len(others),
+                ),
+                "",
+            ]
         return lines
 
     def fault_lines(self, metrics: list[str]) -> list[str]:
@@ -198,13 +246,21 @@ class _Tables:
             return []
         track = "position_rmse_m" if "position_rmse_m" in metrics else (metrics[0] if metrics else None)
         deg = self.table("degradation", track) if track else {}
-        lines = ["## Fault cases", "",
-                 "Per case: the rank of the working thrusters' K and the per-axis extremes of the attainable "
-                 "pure wrench (min…max; N for X Y Z, N m for K M N; – where no pure wrench exists along the "
-                 "axis) once the faults have happened"
-                 + (f"; Δ {track} = case − no fault, paired on the seed and the other parameters, "
-                    "mean [95 % CI] (bold: the interval excludes 0)" if deg else "")
-                 + "; and the flights that did not complete.", ""]
+        lines = [
+            "## Fault cases",
+            "",
+            "Per case: the rank of the working thrusters' K and the per-axis extremes of the attainable "
+            "pure wrench (min…max; N for X Y Z, N m for K M N; – where no pure wrench exists along the "
+            "axis) once the faults have happened"
+            + (
+                f"; Δ {track} = case − no fault, paired on the seed and the other parameters, "
+                "mean [95 % CI] (bold: the interval excludes 0)"
+                if deg
+                else ""
+            )
+            + "; and the flights that did not complete.",
+            "",
+        ]
         rows = []
         for p in self.points:
             jp = json.dumps(p, default=str)
@@ -213,12 +269,10 @@ class _Tables:
                 continue
             r = g.iloc[0]
             row = self.point_cells(p) + [fmt_number(r["attainable_rank"])]
-            row += [f"{fmt_number(r[f'attainable_{d}_min'])}…{fmt_number(r[f'attainable_{d}_max'])}"
-                    for d in DOFS]
+            row += [f"{fmt_number(r[f'attainable_{d}_min'])}…{fmt_number(r[f'attainable_{d}_max'])}" for d in DOFS]
             if deg:
                 is_ref = dict(zip(point_keys, p)).get("faults") == NO_FAULT
-                row += ["(reference)" if is_ref else self.interval(deg.get(jp, {}).get(a), True)
-                        for a in allocators]
+                row += ["(reference)" if is_ref else self.interval(deg.get(jp, {}).get(a), True) for a in allocators]
             rows.append(row + [self.not_completed(p)])
         head = [*point_keys, "rank", *DOFS] + ([f"Δ {track} {a}" for a in allocators] if deg else [])
         return lines + [markdown_table(head + ["not completed"], rows), ""]
@@ -234,21 +288,28 @@ def _figure_lines(index: dict, figures: list[Path]) -> list[str]:
         if key in index.get("random", {}):
             cap = f"Every completed cell's value against its draw of `{key}`, one colour per allocator."
         else:
-            cap = (f"Mean over the completed cells at each value of `{key}` with its 95 % t-interval (band, "
-                   "clipped to the metric's range), one line per allocator"
-                   + (f"; pooled over {', '.join(f'`{k}`' for k in rest)} and the seeds" if rest
-                      else "; over the seeds")
-                   + f". Where fewer than {MIN_N_INTERVAL} cells completed the values are drawn, without a "
-                   "band (noted in the panel).")
+            cap = (
+                f"Mean over the completed cells at each value of `{key}` with its 95 % t-interval (band, "
+                "clipped to the metric's range), one line per allocator"
+                + (f"; pooled over {', '.join(f'`{k}`' for k in rest)} and the seeds" if rest else "; over the seeds")
+                + f". Where fewer than {MIN_N_INTERVAL} cells completed the values are drawn, without a "
+                "band (noted in the panel)."
+            )
         left_out = "not drawn" if key in index.get("random", {}) else "not in the mean"
-        cap += (" An x at the foot of a panel counts the allocator's cells at that value that did not "
-                f"complete (diverged, failed, error, ...): they are {left_out}.")
+        cap += (
+            " An x at the foot of a panel counts the allocator's cells at that value that did not "
+            f"complete (diverged, failed, error, ...): they are {left_out}."
+        )
         lines += [f"### {key}", "", f"![{key}](figures/{fig.name})", "", cap, ""]
     return lines
 
 
-_FILES_LINES = ["## Files", "",
-                "`sweep.csv`: one row per (cell, allocator), parameters, outcome and every metric; `summary.csv`: "
-                "the aggregates above (kind mean | diff | degradation); `cells/<cell>/`: each cell's results "
-                "folder (`allocbench report` / `allocbench compare` read them); `sweep.json`: the cells and their "
-                "parameters.", ""]
+_FILES_LINES = [
+    "## Files",
+    "",
+    "`sweep.csv`: one row per (cell, allocator), parameters, outcome and every metric; `summary.csv`: "
+    "the aggregates above (kind mean | diff | degradation); `cells/<cell>/`: each cell's results "
+    "folder (`allocbench report` / `allocbench compare` read them); `sweep.json`: the cells and their "
+    "parameters.",
+    "",
+]

@@ -9,9 +9,10 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from .cells import NOT_FLOWN_OUTCOMES, CellOutcome, _cell_outcome, cell_complete, write_cell
 from .executors import EXECUTORS, _run_dask, _run_local
@@ -25,16 +26,16 @@ class SweepResult:
     name: str
     folder: Path
     cells: list[CellOutcome]
-    ran: list[str]                      # cells flown by this call, in completion order
-    skipped: list[str]                  # cells already complete (--resume)
+    ran: list[str]  # cells flown by this call, in completion order
+    skipped: list[str]  # cells already complete (--resume)
     csv: Path
     summary_csv: Path
     markdown: Path
     figures: list[Path]
     executor: str
     workers: int | None
-    wall_s: float                       # executing the cells
-    total_s: float                      # the whole call, validation and report included
+    wall_s: float  # executing the cells
+    total_s: float  # the whole call, validation and report included
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -46,20 +47,36 @@ class SweepResult:
 
 def _sweep_index(spec: SweepSpec, cells: list[Cell], attainable: dict[int, dict]) -> dict[str, Any]:
     return {
-        "schema": SWEEP_SCHEMA, "name": spec.name, "description": spec.description,
-        "sweep_file": str(spec.path), "sweep_sha256": spec.sha256, "scenario": str(spec.scenario_path),
-        "allocators": list(spec.allocators), "seeds": list(spec.seeds), "baseline": spec.baseline,
-        "metrics": list(spec.metrics), "grid": spec.grid,
+        "schema": SWEEP_SCHEMA,
+        "name": spec.name,
+        "description": spec.description,
+        "sweep_file": str(spec.path),
+        "sweep_sha256": spec.sha256,
+        "scenario": str(spec.scenario_path),
+        "allocators": list(spec.allocators),
+        "seeds": list(spec.seeds),
+        "baseline": spec.baseline,
+        "metrics": list(spec.metrics),
+        "grid": spec.grid,
         "random": {k: {"distribution": d.describe()} for k, d in spec.random.items()},
         "random_samples": spec.random_samples if spec.random else None,
         "random_seed": spec.random_seed if spec.random else None,
         "faults": [f.__dict__ | {"thrusters": list(f.thrusters) if f.thrusters else None} for f in spec.faults],
-        "swept": spec.swept, "point_keys": spec.point_keys,
-        "cells": [{"id": c.id, "variant": c.variant, "seed": c.seed, "sample": c.sample, "params": c.params,
-                   "scenario_sha256": c.sha256} for c in cells],
+        "swept": spec.swept,
+        "point_keys": spec.point_keys,
+        "cells": [
+            {
+                "id": c.id,
+                "variant": c.variant,
+                "seed": c.seed,
+                "sample": c.sample,
+                "params": c.params,
+                "scenario_sha256": c.sha256,
+            }
+            for c in cells
+        ],
         "attainable": {str(v): a for v, a in attainable.items()},
     }
-
 
 
 def _check_options(executor: str, scheduler: str | None, workers: int | None, timeout: float | None) -> None:
@@ -77,8 +94,9 @@ def _check_options(executor: str, scheduler: str | None, workers: int | None, ti
         raise SweepError(problems)
 
 
-def _start_folder(out: Path, spec: SweepSpec, cells: list[Cell], scenarios: dict[int, Any],
-                  resume: bool) -> dict[str, Any]:
+def _start_folder(
+    out: Path, spec: SweepSpec, cells: list[Cell], scenarios: dict[int, Any], resume: bool
+) -> dict[str, Any]:
     """Create the sweep folder (without --resume, its cells/ removed) and write sweep.json; the index."""
     from ..results import atomic_write_text
 
@@ -94,11 +112,19 @@ def _start_folder(out: Path, spec: SweepSpec, cells: list[Cell], scenarios: dict
     return index
 
 
-def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None = None,
-              workers: int | None = None, out: str | Path | None = None, resume: bool = False,
-              baseline: str | None = None,
-              progress: Callable[[int, int, CellOutcome | None], None] | None = None, *,
-              timeout: float | None = None, command: list[str] | None = None) -> SweepResult:
+def run_sweep(
+    path: str | Path,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    out: str | Path | None = None,
+    resume: bool = False,
+    baseline: str | None = None,
+    progress: Callable[[int, int, CellOutcome | None], None] | None = None,
+    *,
+    timeout: float | None = None,
+    command: list[str] | None = None,
+) -> SweepResult:
     """Run the sweep file at `path` (module docstring) and write <out>/ (default results/sweep-<name>).
 
     executor: "local" (process pool of `workers`, default os.cpu_count()) or "dask" (the cluster at
@@ -114,16 +140,17 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
 
     t_start = time.monotonic()
     _check_options(executor, scheduler, workers, timeout)
-    spec, cells, scenarios = prepare(path)      # raises before anything runs
+    spec, cells, scenarios = prepare(path)  # raises before anything runs
     if baseline is not None and baseline not in spec.allocators:
-        raise SweepError([f"--baseline: {baseline!r} is not one of the sweep's allocators "
-                          f"({', '.join(spec.allocators)})"], str(spec.path))
+        raise SweepError(
+            [f"--baseline: {baseline!r} is not one of the sweep's allocators ({', '.join(spec.allocators)})"],
+            str(spec.path),
+        )
     baseline = baseline or spec.baseline or spec.allocators[0]
     out = Path(out) if out is not None else Path("results") / f"sweep-{spec.name}"
     index_path = out / "sweep.json"
     if out.exists() and any(out.iterdir()) and not index_path.exists():
-        raise SweepError([f"--out {out}: the folder exists and is not a sweep folder (no sweep.json); "
-                          "choose another"])
+        raise SweepError([f"--out {out}: the folder exists and is not a sweep folder (no sweep.json); choose another"])
     notes: list[str] = []
     if scheduler is not None and workers is not None:
         notes.append("--workers is ignored with --scheduler: the cluster has its own workers")
@@ -132,8 +159,7 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
     todo = [c for c in cells if not (resume and cell_complete(out, c, spec.allocators))]
     skipped = [c.id for c in cells if c not in todo]
     by_id = {c.id: c for c in cells}
-    tasks = [{"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None}
-             for c in todo]
+    tasks = [{"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo]
     command = command if command is not None else sys.argv
     ran: list[str] = []
     outcomes: dict[str, CellOutcome] = {}
@@ -161,13 +187,32 @@ def run_sweep(path: str | Path, executor: str = "local", scheduler: str | None =
     for c in cells:
         if c.id not in outcomes:
             outcomes[c.id] = _cell_outcome(out, c, skipped=True)
-    index["last_run"] = {"executor": executor, "scheduler": scheduler,
-                         "workers": None if scheduler else n_workers, "wall_s": round(wall, 3),
-                         "cells_flown": len(ran), "cells_skipped": len(skipped), "timeout_s": timeout,
-                         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                         "notes": notes}
+    index["last_run"] = {
+        "executor": executor,
+        "scheduler": scheduler,
+        "workers": None if scheduler else n_workers,
+        "wall_s": round(wall, 3),
+        "cells_flown": len(ran),
+        "cells_skipped": len(skipped),
+        "timeout_s": timeout,
+        "date_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "notes": notes,
+    }
     atomic_write_text(index_path, json.dumps(index, indent=1, default=str) + "\n")
     report = write_sweep_report(out, baseline=baseline)
-    return SweepResult(spec.name, out, [outcomes[c.id] for c in cells], ran, skipped, report["csv"],
-                       report["summary_csv"], report["markdown"], report["figures"], executor,
-                       None if scheduler else n_workers, wall, time.monotonic() - t_start, notes)
+    return SweepResult(
+        spec.name,
+        out,
+        [outcomes[c.id] for c in cells],
+        ran,
+        skipped,
+        report["csv"],
+        report["summary_csv"],
+        report["markdown"],
+        report["figures"],
+        executor,
+        None if scheduler else n_workers,
+        wall,
+        time.monotonic() - t_start,
+        notes,
+    )

@@ -11,9 +11,10 @@ import math
 import tomllib
 import warnings
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from ..model.toml import ProblemsError
 from .edit import _is_table_array, _show, parse_key
@@ -22,8 +23,14 @@ SWEEP_SCHEMA = 1
 
 GENERATORS = ("none", "single_thruster_loss", "double_thruster_loss")
 DISTRIBUTIONS = ("uniform", "normal", "choice")
-DEFAULT_METRICS = ("position_rmse_m", "attitude_rmse_deg", "wrench_error_force_rms_N",
-                   "energy_electrical_J", "saturation_fraction", "solve_time_p50_us")
+DEFAULT_METRICS = (
+    "position_rmse_m",
+    "attitude_rmse_deg",
+    "wrench_error_force_rms_N",
+    "energy_electrical_J",
+    "saturation_fraction",
+    "solve_time_p50_us",
+)
 
 FORBIDDEN_KEYS = ("schema", "name", "description", "faults", "simulation.seed")
 NO_FAULT = "none"
@@ -33,13 +40,11 @@ class SweepError(ProblemsError):
     """An invalid sweep: `problems` lists every problem, one per line (the CLI exits 2)."""
 
 
-
-
 @dataclass(frozen=True)
 class Distribution:
-    kind: str                                 # uniform | normal | choice
-    args: tuple = ()                          # (low, high) | (mean, std) | the choices
-    low: float | None = None                  # normal only: clip into [low, high]
+    kind: str  # uniform | normal | choice
+    args: tuple = ()  # (low, high) | (mean, std) | the choices
+    low: float | None = None  # normal only: clip into [low, high]
     high: float | None = None
 
     def draw(self, rng) -> Any:
@@ -58,16 +63,21 @@ class Distribution:
         if self.kind == "uniform":
             return f"uniform on [{self.args[0]:g}, {self.args[1]:g}]"
         if self.kind == "normal":
-            clip = "" if self.low is None and self.high is None else (
-                f", clipped to [{'-inf' if self.low is None else f'{self.low:g}'}, "
-                f"{'inf' if self.high is None else f'{self.high:g}'}]")
+            clip = (
+                ""
+                if self.low is None and self.high is None
+                else (
+                    f", clipped to [{'-inf' if self.low is None else f'{self.low:g}'}, "
+                    f"{'inf' if self.high is None else f'{self.high:g}'}]"
+                )
+            )
             return f"normal, mean {self.args[0]:g}, std {self.args[1]:g}{clip}"
         return "one of " + ", ".join(_show(v) for v in self.args)
 
 
 @dataclass(frozen=True)
 class FaultGenerator:
-    generator: str                           # none | single_thruster_loss | double_thruster_loss
+    generator: str  # none | single_thruster_loss | double_thruster_loss
     time: float = 0.0
     kind: str = "off"
     value: float = 0.0
@@ -80,8 +90,11 @@ class FaultGenerator:
             return [(NO_FAULT, [])]
         pool = list(self.thrusters) if self.thrusters is not None else list(names)
         size = 1 if self.generator == "single_thruster_loss" else 2
-        suffix = "" if self.kind == "off" else (
-            f" stuck at {self.value:g} N" if self.kind == "stuck" else f" at {100 * self.value:g} %")
+        suffix = (
+            ""
+            if self.kind == "off"
+            else (f" stuck at {self.value:g} N" if self.kind == "stuck" else f" at {100 * self.value:g} %")
+        )
         if not self.known_to_allocator:
             suffix += " (unknown to the allocator)"
         out = []
@@ -171,8 +184,11 @@ def _read_seeds(top) -> list[int]:
     seeds_raw = top.raw("seeds")
     if seeds_raw is _missing():
         return [0]
-    if (not isinstance(seeds_raw, list) or not seeds_raw
-            or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds_raw)):
+    if (
+        not isinstance(seeds_raw, list)
+        or not seeds_raw
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds_raw)
+    ):
         top.error("seeds", "expected a non-empty array of integers")
     elif any(s < 0 or s > INT64_MAX for s in seeds_raw):
         top.error("seeds", f"every seed must be in [0, {INT64_MAX}]")
@@ -203,15 +219,25 @@ def _read_header(top) -> dict[str, Any]:
     seeds = _read_seeds(top)
     baseline = top.string("baseline")
     if baseline is not None and allocators is not None and baseline not in allocators:
-        top.error("baseline", f"{baseline!r} is not one of the sweep's allocators ({', '.join(allocators)})"
-                  + _suggest(baseline, allocators))
+        top.error(
+            "baseline",
+            f"{baseline!r} is not one of the sweep's allocators ({', '.join(allocators)})"
+            + _suggest(baseline, allocators),
+        )
     known_metrics = [m for m in UNITS if m != "setup_time_ms"]
     metrics = _string_list(top, "metrics", default=list(DEFAULT_METRICS))
     for i, m in enumerate(metrics or []):
         if m not in known_metrics:
             top.error(f"metrics[{i}]", f"unknown metric {m!r}" + _suggest(m, known_metrics))
-    return {"name": name, "description": description, "scenario_rel": scenario_rel, "allocators": allocators,
-            "seeds": seeds, "baseline": baseline, "metrics": metrics}
+    return {
+        "name": name,
+        "description": description,
+        "scenario_rel": scenario_rel,
+        "allocators": allocators,
+        "seeds": seeds,
+        "baseline": baseline,
+        "metrics": metrics,
+    }
 
 
 def _read_grid(top) -> dict[str, list]:
@@ -220,7 +246,7 @@ def _read_grid(top) -> dict[str, list]:
     for key, values in g.data.items():
         g.read.add(key)
         if parse_key(key) is None:
-            g.error(key, "expected a dotted scenario key such as \"current.speed\"")
+            g.error(key, 'expected a dotted scenario key such as "current.speed"')
             continue
         if not isinstance(values, list) or not values:
             g.error(key, "expected a non-empty array of values")
@@ -238,17 +264,19 @@ def _read_distribution(d) -> Distribution | None:
     """One [random.<key>] table: exactly one of uniform, normal (with optional min / max), choice."""
     kinds = [k for k in DISTRIBUTIONS if k in d.data]
     if len(kinds) != 1:
-        d.error(None, "give exactly one of uniform = [low, high], normal = [mean, std], "
-                "choice = [values...]")
+        d.error(None, "give exactly one of uniform = [low, high], normal = [mean, std], choice = [values...]")
         for k in d.data:
             d.read.add(k)
         d.finish()
         return None
     kind = kinds[0]
     value = d.raw(kind)
-    numeric = (isinstance(value, list) and len(value) == 2
-               and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
-               and all(math.isfinite(x) for x in value))
+    numeric = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+        and all(math.isfinite(x) for x in value)
+    )
     low = high = None
     if kind == "uniform":
         if not numeric or value[0] > value[1]:
@@ -268,8 +296,7 @@ def _read_distribution(d) -> Distribution | None:
     d.finish()
     if value is None:
         return None
-    return Distribution(kind, tuple(value), None if low is None else float(low),
-                        None if high is None else float(high))
+    return Distribution(kind, tuple(value), None if low is None else float(low), None if high is None else float(high))
 
 
 def _read_random(top, data: dict, grid: dict, problems: list[str]) -> tuple[dict[str, Distribution], int, int]:
@@ -290,7 +317,7 @@ def _read_random(top, data: dict, grid: dict, problems: list[str]) -> tuple[dict
             continue
         r.read.add(key)
         if parse_key(key) is None:
-            r.error(key, "expected a dotted scenario key such as \"current.speed\"")
+            r.error(key, 'expected a dotted scenario key such as "current.speed"')
             continue
         if key in grid:
             r.error(key, "is also in [grid]: a key is either swept on the grid or drawn at random")
@@ -324,8 +351,9 @@ def _read_faults(top) -> list[FaultGenerator]:
                 f.error(None, f"generator 'none' takes no {', '.join(extra)}")
         f.finish()
         if gen is not None and time_ is not None and kind is not None and value is not None:
-            generators.append(FaultGenerator(gen, float(time_), kind, float(value), known,
-                                             None if thr is None else tuple(thr)))
+            generators.append(
+                FaultGenerator(gen, float(time_), kind, float(value), known, None if thr is None else tuple(thr))
+            )
     return generators
 
 
@@ -353,8 +381,14 @@ def _read_scenario(path: Path, scenario_rel: str | None, problems: list[str]):
         return scenario_path, scenario_text, None, ()
 
 
-def _check_against_scenario(scenario_data: dict, names: tuple[str, ...], grid: dict, random: dict,
-                            generators: list[FaultGenerator], problems: list[str]) -> None:
+def _check_against_scenario(
+    scenario_data: dict,
+    names: tuple[str, ...],
+    grid: dict,
+    random: dict,
+    generators: list[FaultGenerator],
+    problems: list[str],
+) -> None:
     """Swept keys the scenario can take, fault thrusters it has, no fault case made twice."""
     from ..model.toml import suggest as _suggest
 
@@ -366,13 +400,17 @@ def _check_against_scenario(scenario_data: dict, names: tuple[str, ...], grid: d
     for i, gen in enumerate(generators):
         for t in gen.thrusters or ():
             if t not in names:
-                problems.append(f"faults[{i}].thrusters: no thruster named {t!r}; thrusters: "
-                                f"{', '.join(names)}" + _suggest(t, names))
+                problems.append(
+                    f"faults[{i}].thrusters: no thruster named {t!r}; thrusters: "
+                    f"{', '.join(names)}" + _suggest(t, names)
+                )
     labels = Counter(label for gen in generators for label, _ in gen.cases(names))
     dup = [label for label, c in labels.items() if c > 1]
     if dup:
-        problems.append(f"faults: the generators make the same case more than once: {', '.join(dup[:5])}"
-                        + (f" and {len(dup) - 5} more" if len(dup) > 5 else ""))
+        problems.append(
+            f"faults: the generators make the same case more than once: {', '.join(dup[:5])}"
+            + (f" and {len(dup) - 5} more" if len(dup) > 5 else "")
+        )
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -396,19 +434,32 @@ def load_sweep(path: str | Path) -> SweepSpec:
         _check_against_scenario(scenario_data, names, grid, random, generators, problems)
     if problems:
         raise SweepError(problems, source)
-    return SweepSpec(name=h["name"], description=h["description"], path=path, text=text,
-                     scenario_path=scenario_path, scenario_text=scenario_text, scenario_data=scenario_data,
-                     thruster_names=names, allocators=tuple(h["allocators"]), seeds=tuple(h["seeds"]), grid=grid,
-                     random=random, random_samples=samples if random else 1, random_seed=rseed,
-                     faults=tuple(generators), baseline=h["baseline"], metrics=tuple(h["metrics"]))
+    return SweepSpec(
+        name=h["name"],
+        description=h["description"],
+        path=path,
+        text=text,
+        scenario_path=scenario_path,
+        scenario_text=scenario_text,
+        scenario_data=scenario_data,
+        thruster_names=names,
+        allocators=tuple(h["allocators"]),
+        seeds=tuple(h["seeds"]),
+        grid=grid,
+        random=random,
+        random_samples=samples if random else 1,
+        random_seed=rseed,
+        faults=tuple(generators),
+        baseline=h["baseline"],
+        metrics=tuple(h["metrics"]),
+    )
 
 
 def _key_problem(data: dict, path: str) -> str | None:
     """Why `path` cannot be set in the scenario dict `data`, or None (missing tables are created)."""
     parts = parse_key(path)
     if parts is None:
-        return ("expected a dotted scenario key such as \"current.speed\" or "
-                "\"thrusters.unit[2].max_thrust\"")
+        return 'expected a dotted scenario key such as "current.speed" or "thrusters.unit[2].max_thrust"'
     if path in FORBIDDEN_KEYS or parts[0][0] in ("schema", "name", "description", "faults"):
         what = {"simulation.seed": "use `seeds`", "faults": "use [[faults]] generators"}
         return f"cannot be swept ({what.get(path, what.get(parts[0][0], 'set by the sweep'))})"

@@ -14,7 +14,7 @@ from .cells import cell_folder
 from .spec import NO_FAULT
 
 CONFIDENCE = 0.95
-MIN_N_INTERVAL = 3               # fewer replicates: the values are shown, no interval
+MIN_N_INTERVAL = 3  # fewer replicates: the values are shown, no interval
 
 
 def read_index(out: Path) -> dict[str, Any]:
@@ -58,7 +58,7 @@ def collect(out: Path, index: dict[str, Any] | None = None):
             absent = "not in the cell's manifest: the cell was interrupted before this allocator finished"
         except ResultsError as exc:
             allocs, absent = {}, "the cell was not flown (no results folder)" if not folder.exists() else str(exc)
-        try:                                 # no metrics.csv when no allocator of the cell flew
+        try:  # no metrics.csv when no allocator of the cell flew
             metrics = read_metrics(folder)
         except ResultsError:
             metrics = pd.DataFrame(columns=["allocator", "metric", "value"])
@@ -87,12 +87,16 @@ def collect(out: Path, index: dict[str, Any] | None = None):
         if m not in df:
             df[m] = float("nan")
     att = [col for col in df.columns if col.startswith("attainable_")]
-    lead = ["cell", "variant", "seed"] + (["sample"] if has_sample else []) + param_keys + \
-        ["allocator", "outcome", "message"]
+    lead = (
+        ["cell", "variant", "seed"]
+        + (["sample"] if has_sample else [])
+        + param_keys
+        + ["allocator", "outcome", "message"]
+    )
     return df[[col for col in lead if col in df.columns] + metric_cols + att]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _t_quantile(q: float, dof: int) -> float:
     from scipy.special import stdtrit  # Student t quantile (lighter than scipy.stats)
 
@@ -108,12 +112,15 @@ def metric_range(metric: str) -> tuple[float, float]:
     m = METRICS.get(metric)
     if m is None:
         return 0.0, math.inf
-    return (-math.inf if m.lower_bound is None else float(m.lower_bound),
-            math.inf if m.upper_bound is None else float(m.upper_bound))
+    return (
+        -math.inf if m.lower_bound is None else float(m.lower_bound),
+        math.inf if m.upper_bound is None else float(m.upper_bound),
+    )
 
 
-def t_interval(values, confidence: float = CONFIDENCE,
-               bounds: tuple[float, float] = (-math.inf, math.inf)) -> tuple[float, float, float, int]:
+def t_interval(
+    values, confidence: float = CONFIDENCE, bounds: tuple[float, float] = (-math.inf, math.inf)
+) -> tuple[float, float, float, int]:
     """(mean, low, high, n) of the finite values: mean +- t(1 - a/2, n - 1) s / sqrt(n), clipped to
     `bounds` (the range of the quantity: a mean cannot lie outside it); NaN bounds for
     n < MIN_N_INTERVAL (two values give t(0.975, 1) = 12.7 s / sqrt(2): no usable interval), all NaN
@@ -143,8 +150,9 @@ def _points(index: dict) -> list[tuple]:
 
 def _point_of(index: dict) -> dict[str, str]:
     """cell id -> JSON key of its grid point."""
-    return {c["id"]: json.dumps(tuple(c["params"].get(k) for k in index["point_keys"]), default=str)
-            for c in index["cells"]}
+    return {
+        c["id"]: json.dumps(tuple(c["params"].get(k) for k in index["point_keys"]), default=str) for c in index["cells"]
+    }
 
 
 def summarize(df, index: dict, baseline: str | None):
@@ -158,17 +166,27 @@ def summarize(df, index: dict, baseline: str | None):
     metrics = [m for m in index["metrics"] if m in df.columns]
     pk = _point_of(index)
     df = df.assign(_point=df["cell"].map(pk))
-    for m in metrics:               # a diverged flight's metrics cover only the time before it diverged
+    for m in metrics:  # a diverged flight's metrics cover only the time before it diverged
         df.loc[df["outcome"] != "completed", m] = float("nan")
     points = _points(index)
     rows = []
 
     def add(kind, point, allocator, metric, values):
-        signed = (-math.inf, math.inf)       # differences take either sign
+        signed = (-math.inf, math.inf)  # differences take either sign
         mean, lo, hi, n = t_interval(values, bounds=metric_range(metric) if kind == "mean" else signed)
-        rows.append({"kind": kind, **dict(zip(point_keys, point)), "allocator": allocator, "metric": metric,
-                     "n": n, "mean": mean, "ci_low": lo, "ci_high": hi,
-                     "_point": json.dumps(point, default=str)})
+        rows.append(
+            {
+                "kind": kind,
+                **dict(zip(point_keys, point)),
+                "allocator": allocator,
+                "metric": metric,
+                "n": n,
+                "mean": mean,
+                "ci_low": lo,
+                "ci_high": hi,
+                "_point": json.dumps(point, default=str),
+            }
+        )
 
     groups = {key: g for key, g in df.groupby("_point", sort=False)}
     for point in points:
@@ -203,8 +221,9 @@ def summarize(df, index: dict, baseline: str | None):
                 ga = merged[merged["allocator"] == a]
                 for m in metrics:
                     add("degradation", point, a, m, (ga[m] - ga[f"{m}_ref"]).tolist())
-    return pd.DataFrame(rows, columns=["kind", *point_keys, "allocator", "metric", "n", "mean", "ci_low",
-                                       "ci_high", "_point"])
+    return pd.DataFrame(
+        rows, columns=["kind", *point_keys, "allocator", "metric", "n", "mean", "ci_low", "ci_high", "_point"]
+    )
 
 
 def _interval_text(mean: float, lo: float, hi: float, n: int, signed: bool = False) -> str:
