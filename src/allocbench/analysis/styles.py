@@ -37,6 +37,11 @@ PALETTE: dict[str, str] = {
     "quadprog": "#637939",  # moss
     "highs": "#843c39",  # maroon
     "qpalm": "#e7ba52",  # mustard
+    "power-optimal": "#00a087",  # teal
+    "ardusub": "#b15928",  # rust
+    "ardusub-vectored": "#fb9a99",  # salmon
+    "px4-sequential": "#6a3d9a",  # dark purple
+    "pinv-uniform": "#a6761d",  # ochre
 }
 QPSOLVERS_PREFIX = "qpsolvers:"
 MARKERS = ("o", "s", "^", "v", "D", "P", "X", "<", ">", "*", "h", "p", "d", "8")
