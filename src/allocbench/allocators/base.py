@@ -90,9 +90,12 @@ class Allocation:
 
 
 _new_object = object.__new__
-_set_thrust = Allocation.thrust.__set__  # slot descriptors: bypass the frozen __setattr__
-_set_iterations = Allocation.iterations.__set__
-_set_status = Allocation.status.__set__
+# The slot descriptors bypass the frozen __setattr__; typed Any because mypy sees the class
+# attributes as the fields' values, not as the member descriptors they are.
+_slots: Any = Allocation
+_set_thrust = _slots.thrust.__set__
+_set_iterations = _slots.iterations.__set__
+_set_status = _slots.status.__set__
 
 
 def new_allocation(thrust: np.ndarray, iterations: int | None, status: str) -> Allocation:
