@@ -11,7 +11,8 @@ from __future__ import annotations
 import itertools
 import os
 import warnings
-from typing import Any, ClassVar
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -182,6 +183,20 @@ class TableKernelSolve:
     warm_start and define reset, _cold_ws and _solve_numpy (used without a kernel)."""
 
     _batch_kernel: ClassVar[str]
+    # What the subclasses provide, declared for the type checker only: bare annotations and
+    # TYPE_CHECKING stubs create no class attributes, so they shadow nothing at run time.
+    _kernel: Callable[..., int] | None
+    _kernels: Any
+    _kernel_table: np.ndarray | None  # None without numba (or without an enumerable table)
+    _ws: np.ndarray
+    _ws_state: int
+    n: int
+    warm_start: bool
+    if TYPE_CHECKING:
+
+        def reset(self) -> None: ...
+        def _cold_ws(self) -> np.ndarray: ...
+        def _solve_numpy(self, tau: np.ndarray) -> Allocation: ...
 
     def solve(self, tau: np.ndarray) -> Allocation:
         kernel = self._kernel
