@@ -43,7 +43,8 @@ demands in one compiled loop (iterations -1 = None for ``pinv`` / ``pinv-scaled`
 
 from __future__ import annotations
 
-from typing import ClassVar
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -80,12 +81,21 @@ class _ClosedFormAllocator:
     (None without numba) and `_solve_numpy` (the readable numpy version).
     """
 
+    # Declared for the type checker only (no class attributes, nothing shadowed at run time).
+    _n: int
+    _kernel_data: np.ndarray
+    _kernel: Callable[..., Any] | None
+    _batch_kernel: Callable[..., Any] | None
+    if TYPE_CHECKING:
+
+        def _solve_numpy(self, tau: np.ndarray) -> Allocation: ...
+
     def _set_kernels(self, single: str, batch: str) -> None:
         k = compiled_kernels()
         self._kernel = None if k is None else getattr(k, single)
         self._batch_kernel = None if k is None else getattr(k, batch)
         if k is not None:
-            self._kernel(self._kernel_data, np.zeros(6), np.empty(self._n))  # warm-up, untimed
+            getattr(k, single)(self._kernel_data, np.zeros(6), np.empty(self._n))  # warm-up, untimed
 
     def reset(self) -> None:
         pass
@@ -108,6 +118,7 @@ class _ClosedFormAllocator:
             return batch_by_calls(self, taus)
         F = np.empty((taus.shape[0], self._n))
         batch, M = self._batch_kernel, self._kernel_data
+        assert batch is not None  # set together with _kernel
         split_rows(lambda i, j: batch(M, taus[i:j], F[i:j]), taus.shape[0], threads)
         return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
 
