@@ -67,7 +67,7 @@ from __future__ import annotations
 import tomllib
 from functools import cache
 from importlib.resources import files
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -152,6 +152,10 @@ class _ArduSubMixer:
     """Shared set-up of the two ArduSub frames; subclasses define `frame` and `_mix(u)`."""
 
     frame: ClassVar[str]
+    name: ClassVar[str]  # set by the subclasses, like `frame`
+    if TYPE_CHECKING:  # a stub for the type checker only: shadows no subclass at run time
+
+        def _mix(self, u: np.ndarray) -> np.ndarray: ...
 
     def __init__(
         self, problem: AllocationProblem, tolerance: str | float = "default", thrust_expo: float = 0.0
