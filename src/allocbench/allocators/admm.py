@@ -130,7 +130,7 @@ independent demands from the cold start in one compiled loop.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -249,7 +249,7 @@ class ADMMAllocator:
             "warm_start": warm_start,
         }
         preset, value = _tolerance(self.name, tolerance)
-        step_tol, max_it = ADMM_PRESETS[preset] if preset is not None else (value, 20)
+        step_tol, max_it = ADMM_PRESETS[preset] if preset is not None else (cast(float, value), 20)  # value: no preset
         self.tolerance = tolerance
         self.step_tolerance = float(step_tol)
         self.max_iterations = (
@@ -551,6 +551,7 @@ class BoxADMMAllocator(TableKernelSolve):
         """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]."""
         n = self.n
         T = self._cache.table  # [f; -f; lambda]
+        assert T is not None  # called only when the cache has its table
         E = T[:, :n]
         grad = np.einsum("ij,mjk->mik", self._P, E)
         grad[:, :, :6] += self._G
