@@ -143,7 +143,9 @@ def _accepted_options(factory: Any, spec: AllocatorSpec | None) -> set[str] | No
 
 def _option_problem(name: str, accepted: set[str] | None, options) -> str | None:
     """Why `options` do not fit a factory taking `accepted` (None: any), or None."""
-    unknown = [] if accepted is None else sorted(set(options) - accepted - {"tolerance"})
+    if accepted is None:
+        return None
+    unknown = sorted(set(options) - accepted - {"tolerance"})
     if not unknown:
         return None
     valid = ", ".join(sorted(accepted - {"tolerance"})) or "none"
