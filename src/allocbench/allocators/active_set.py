@@ -303,8 +303,8 @@ class WLSAllocator(TableKernelSolve):
         lower = bad[:n]
         upper = bad[n : 2 * n]
         alpha, j, j_upper = 2.0, -1, False
-        for i in np.flatnonzero(lower | upper):
-            i = int(i)
+        for i_ in np.flatnonzero(lower | upper):
+            i = int(i_)
             target = lo[i] if lower[i] else hi[i]
             denom = fc[i] - f[i]
             a = (target - f[i]) / denom if denom != 0.0 else 0.0

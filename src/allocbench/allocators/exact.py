@@ -47,6 +47,7 @@ cannot change the answer beyond rounding; the guess only decides how fast it is 
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import cast
 
 import numpy as np
 from scipy.optimize import lsq_linear
@@ -234,7 +235,7 @@ class _ExactSolver:
             T, L, U = taus[pending], at_lo[pending], at_hi[pending]
             f = self.reduced_batch(T, L, U)
             below, above = f < lo, f > hi
-            outside = (below | above).any(axis=1)
+            outside = cast(np.ndarray, (below | above).any(axis=1))  # (m,): f is 2-D, never a scalar
             # 1. hold the worst offender (relative to its box) at the bound it crossed
             if outside.any():
                 excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / (hi - lo)
