@@ -60,7 +60,8 @@ class _NativeAllocator:
         self.tolerance = tolerance
         self.warm_start = bool(options.get("warm_start", True))
         self.settings = solver_settings(self.solver, tolerance)
-        if options.get("max_iterations") is not None:
+        # every class offering "max_iterations" names its max_iter_key (quadprog offers neither)
+        if options.get("max_iterations") is not None and self.max_iter_key is not None:
             self.settings[self.max_iter_key] = int(options["max_iterations"])
         self.n = problem.n
         self.P = np.array(problem.P) * problem.solver_scale  # see AllocationProblem.solver_scale

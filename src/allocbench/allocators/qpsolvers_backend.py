@@ -86,11 +86,12 @@ def _register_all() -> None:
     except ImportError:  # no qpsolvers: no qpsolvers:* allocators
         return
     for solver in qpsolvers.available_solvers:
+        name = f"qpsolvers:{solver}"
         cls = type(
             f"Qpsolvers_{solver}",
             (QpsolversAllocator,),
             {
-                "name": f"qpsolvers:{solver}",
+                "name": name,
                 "solver": solver,
                 "__module__": __name__,
                 "__doc__": f"qpsolvers.solve_problem(..., solver={solver!r}) per step.",
@@ -99,7 +100,7 @@ def _register_all() -> None:
         globals()[cls.__name__] = cls  # importable by name, so instances pickle
         register(
             AllocatorSpec(
-                name=cls.name,
+                name=name,
                 family="qpsolvers",
                 factory=cls,
                 backend=DISTRIBUTIONS.get(solver, solver),
