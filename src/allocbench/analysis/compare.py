@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 
 from ..results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
 from ..sim.metrics import METRICS, UNITS, direction, is_timing
@@ -88,7 +89,9 @@ def load_runs(folders: Iterable[Path | str]) -> pd.DataFrame:
     for given in folders:
         for folder in _expand(Path(given)):
             manifest = read_manifest(folder)  # validates it is a results folder
-            entries = manifest.get("allocators") if isinstance(manifest.get("allocators"), dict) else {}
+            entries = manifest.get("allocators")
+            if not isinstance(entries, dict):
+                entries = {}
             df = read_metrics(folder)[METRICS_COLUMNS].copy()
             outcome = {
                 a: str(e.get("outcome", COMPLETED)) if isinstance(e, dict) else COMPLETED for a, e in entries.items()
@@ -129,7 +132,7 @@ def load_runs(folders: Iterable[Path | str]) -> pd.DataFrame:
 # aggregation
 
 
-def shifted_geometric_mean(values: Sequence[float], shift: float = SOLVE_TIME_SHIFT_US) -> float:
+def shifted_geometric_mean(values: ArrayLike, shift: float = SOLVE_TIME_SHIFT_US) -> float:
     """exp(mean(log(v + shift))) - shift over the finite values; NaN if there are none.
 
     Values must be >= 0 and shift > 0 (in the unit of the values).
@@ -347,7 +350,7 @@ def fmt_number(value: object) -> str:
         return "–"
     if isinstance(value, (int, np.integer)):
         return str(int(value))
-    x = float(value)
+    x = float(value)  # type: ignore[arg-type]  # any cell of a table: numbers, numpy scalars, numeric strings
     if math.isnan(x):
         return "–"
     if math.isinf(x):
@@ -509,7 +512,9 @@ def _chunks(widths: list[int], fixed: int, width: int | None) -> list[list[int]]
     if width is None:
         return [head + list(range(fixed, len(widths)))]
     base = 1 + sum(widths[i] + 3 for i in head)
-    out, cur, used = [], [], base
+    out: list[list[int]] = []
+    cur: list[int] = []
+    used = base
     for i in range(fixed, len(widths)):
         if cur and used + widths[i] + 3 > width:
             out.append(head + cur)
@@ -530,7 +535,7 @@ def rich_tables(table: pd.DataFrame, width: int | None = None, title: str | None
     cols = _shown(table)
     best = {c: best_rows(table, c) for c in cols}
     fixed = 1 + int("runs" in cols)
-    out = []
+    out: list[Table | Text] = []
     if "scenario" not in table and title is None:  # the note on a line of its own (a title wraps at the table)
         out.append(Text(table.attrs.get("note", "")))
         title = "aggregate"

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -447,7 +448,7 @@ def envelopes(
     names = scenario.thrusters.names
     faults = tuple(scenario.faults)
     degraded = degraded_box(K, f_min, f_max, names, faults) if faults else None
-    result = {
+    result: dict[str, Any] = {
         "scenario": scenario.name,
         "thrusters": names,
         "f_min": f_min,
@@ -551,7 +552,7 @@ def plot_envelopes(result: dict, path: str | Path) -> Path:
     nominal_c, degraded_c = "#1f77b4", "#d62728"
     nominal_slice_c, degraded_slice_c = "#0b2e6b", "#7a0d0d"  # darker: visible on the outlines
     has_deg = any(e["degraded"] is not None for _, e in planes)
-    handles = {}
+    handles: dict[str, tuple[Any, str]] = {}  # legend entry -> (artist, label), first drawn wins
     for ax, (name, e) in zip(axes, planes):
         nom, deg = e["nominal"], e["degraded"]
         p = _closed(nom["projection"])

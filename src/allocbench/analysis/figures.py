@@ -236,7 +236,7 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
     inside = spare > 0 and len(labels) <= 8 * spare  # 8 entries fit a column of one panel
     fig = _figure(3.4 * ncols + 0.4 + (0 if inside else _legend_width(len(labels))), 2.5 * nrows + 0.8)
     gs = fig.add_gridspec(nrows, ncols)
-    axes = []
+    axes: list[Any] = []
     for i, thruster in enumerate(names):
         ax = fig.add_subplot(gs[i // ncols, i % ncols], sharex=axes[0] if axes else None)
         axes.append(ax)

@@ -98,7 +98,7 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
                 "time_p99_us": _quantile(timed, 99),
                 "time_max_us": float(timed.max()) if timed.size else float("nan"),
                 # the helper takes any array-like (np.asarray); its annotation says Sequence[float]
-                "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),  # type: ignore[arg-type]
+                "time_shm_us": shifted_geometric_mean(charged, SHM_SHIFT_US),
                 "time_shm_ratio": float("nan"),
                 "cost_gap_rel_max": _nanmax(gap),
                 "thrust_error_max_N": _nanmax(err),

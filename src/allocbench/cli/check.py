@@ -87,9 +87,12 @@ def check_cmd(
         if rerun:
             if rerun_out is None:
                 tmp = tempfile.mkdtemp(prefix="allocbench-check-")
-            folder = rerun_out or Path(tmp)
+                folder = Path(tmp)
+            else:
+                folder = rerun_out
             progress, callbacks = _rerun_progress(quiet, jobs)
             results = _rerun(baseline, folder, rerun_out, progress, callbacks)
+        assert results is not None  # _check_arguments: RESULTS were given, or --rerun re-flew them
         if update:
             if progress is not None:
                 progress.stop()

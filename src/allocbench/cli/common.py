@@ -7,11 +7,16 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 from rich.text import Text
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 app = typer.Typer(
     add_completion=False,
@@ -144,7 +149,9 @@ def progress_bar(width: int, *columns, quiet: bool):
     )
 
 
-def progress_callbacks(progress):
+def progress_callbacks(
+    progress: Progress,
+) -> tuple[Callable[..., None], Callable[..., None], Callable[..., None]]:
     """Callbacks for fly() / rerun_baseline() that keep one progress bar per allocator in flight
     (several fly at once) and print every outcome that is not `completed`. They take the same
     leading key as the caller gives: on_start(*key, steps), on_progress(*key, k, steps) and

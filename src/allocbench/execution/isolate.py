@@ -200,7 +200,9 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
 
             conn.send(("error", error_text(exc)))
             return
-        run.scenario = None  # the parent has it; do not ship it back
+        # The parent has it and re-attaches its own (fly_here): do not ship it back. Run.scenario stays typed
+        # Scenario since every Run a caller sees has one.
+        run.scenario = None  # type: ignore[assignment]
         try:
             conn.send(("done", run))
         except Exception as exc:  # e.g. an allocator put something unpicklable in info

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from ..allocators.base import AllocatorError
@@ -137,7 +138,7 @@ def readable_directions(K) -> list[str]:
     for r in range(A.shape[0]):
         sub = np.abs(A[r:])
         sub[:, pivots] = 0.0
-        i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
+        i, j = map(int, np.unravel_index(int(np.argmax(sub)), sub.shape))
         A[[r, r + i]] = A[[r + i, r]]
         A[r] /= A[r, j]
         for q in range(A.shape[0]):
@@ -319,7 +320,7 @@ def fly(
                         scenario,
                         name,
                         tolerance,
-                        (lambda k, n, name=name: on_progress(name, k, n)) if on_progress else None,
+                        partial(on_progress, name) if on_progress else None,
                     )
                 )
         complete = True

@@ -235,7 +235,7 @@ class _Recorder:
         return df
 
 
-def _build(name: str, problem: AllocationProblem, tolerance: str, options: dict) -> tuple[Any, float]:
+def _build(name: str | type, problem: AllocationProblem, tolerance: str, options: dict) -> tuple[Any, float]:
     """Construct (untimed by the step clock) and return (allocator, setup seconds).
 
     A numeric `tolerance` in the allocator's options table (the paper's ADMM step tolerance)
@@ -262,7 +262,7 @@ class _FlightState:
     def __init__(
         self,
         scenario: Scenario,
-        allocator: str,
+        allocator: str | type,
         tolerance: str,
         options: dict,
         progress: Callable[[int, int], None] | None,

@@ -8,7 +8,7 @@ import datetime as _dt
 import json
 import math
 import re
-from typing import Any
+from typing import Any, TypeGuard
 
 _TOML_BARE = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -43,7 +43,7 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
-def _is_table_array(v: Any) -> bool:
+def _is_table_array(v: Any) -> TypeGuard[list[dict]]:
     return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
 
 

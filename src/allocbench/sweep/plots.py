@@ -52,7 +52,9 @@ def parameter_label(key: str) -> str:
     """Axis label of a swept parameter: 'current.speed [m/s]', 'fault case'."""
     if key == "faults":
         return "fault case"
-    name = parse_key(key)[-1][0]
+    parts = parse_key(key)
+    assert parts is not None, key  # swept keys are validated dotted keys
+    name = parts[-1][0]
     unit = "deg" if name.endswith("_deg") else PARAMETER_UNITS.get(name, "")
     return f"{key} [{unit}]" if unit else key
 

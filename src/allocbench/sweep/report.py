@@ -4,6 +4,7 @@ folders and sweep.json alone."""
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +45,7 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
         if metrics:
             fig = parameter_figure(df, index, key, metrics[:PLOT_METRICS_MAX])
             figures.append(out / "figures" / f"{_slug(key)}.png")
-            atomic_write(figures[-1], lambda p, fig=fig: fig.savefig(p, format="png"))
+            atomic_write(figures[-1], partial(fig.savefig, format="png"))
 
     tables = _Tables(df, summary, index, baseline)
     lines = _header_lines(index, baseline) + _outcome_lines(df, index)

@@ -207,7 +207,7 @@ def _read_header(top) -> dict[str, Any]:
     from ..sim.metrics import UNITS
 
     name, name_ok = read_header(top, SWEEP_SCHEMA, "sweep ")
-    if name_ok and len(name.encode()) > 160:
+    if name_ok and name is not None and len(name.encode()) > 160:
         top.error("name", "must be at most 160 bytes long (cell scenarios are named <name>-<cell id>)")
     description = top.string("description", "")
     scenario_rel = top.string("scenario", required=True)
