@@ -15,7 +15,8 @@ from scipy.optimize import lsq_linear
 
 from allocbench.allocators import AllocationProblem, AllocatorError, make_allocator, specs
 from allocbench.allocators.active_set import WLSAllocator
-from allocbench.allocators.admm import ADMMAllocator, BoxADMMAllocator, paper_admm_literal
+from allocbench.allocators.admm import ADMMAllocator, paper_admm_literal
+from allocbench.allocators.admm_box import BoxADMMAllocator
 from allocbench.allocators.exact import exact_solutions, kkt_residual, optimality, solve_exact
 from allocbench.allocators.pseudoinverse import (
     PseudoinverseAllocator,

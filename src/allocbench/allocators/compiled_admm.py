@@ -168,7 +168,7 @@ def _box_polish(R, tau, pthr, n):
 
 @njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
 def admm_box(table, ws, tau, out):
-    """ADMM splitting only the box, over-relaxed, with active-set polish (admm.BoxADMMAllocator):
+    """ADMM splitting only the box, over-relaxed, with active-set polish (admm_box.BoxADMMAllocator):
 
         x = rho M (z - u) + C tau,  v = alpha x + (1 - alpha) z + u,  z' = clip(v),  u' = v - z'.
 

@@ -17,7 +17,7 @@ from typing import Any
 from .base import TOLERANCE_PRESETS, AllocationProblem, Allocator, AllocatorError, AllocatorSpec
 
 ENTRY_POINT_GROUP = "allocbench.allocators"
-FAMILY_MODULES = ("pseudoinverse", "admm", "active_set", "native", "qpsolvers_backend", "fielded", "power")
+FAMILY_MODULES = ("pseudoinverse", "admm", "admm_box", "active_set", "native", "qpsolvers_backend", "fielded", "power")
 
 _SPECS: dict[str, AllocatorSpec] = {}
 _loaded = False
