@@ -119,18 +119,8 @@ class BoxADMMAllocator(TableKernelSolve):
         self.rho = _positive(self.name, "rho", rho)
         r = self.rho
         M = _spd_inverse(P + r * np.eye(n))  # (P + rho I)^-1, once
-        I = np.eye(n)
         C_tau = 2.0 * problem.tracking_weight * M @ np.array(problem.K).T  # -M q = C_tau tau
-        # state X = [1 | z | u] -> Y = [v; -v; x],  v = x_r + u,  x_r = a x + (1 - a) z
-        W = np.zeros((3 * n, 2 * n + 1), order="F")
-        Wx_z, Wx_u = r * M, -r * M
-        Wv_z, Wv_u = alpha * Wx_z + (1.0 - alpha) * I, alpha * Wx_u + I
-        W[:n, 1 : n + 1], W[:n, n + 1 :] = Wv_z, Wv_u
-        W[n : 2 * n, 1 : n + 1], W[n : 2 * n, n + 1 :] = -Wv_z, -Wv_u
-        W[2 * n :, 1 : n + 1], W[2 * n :, n + 1 :] = Wx_z, Wx_u
-        self._W = W
-        self._W0 = W[:, 0]
-        self._offset = np.ascontiguousarray(np.vstack([alpha * C_tau, -alpha * C_tau, C_tau]))
+        self._build_iteration_matrix(M, C_tau)
         self._lo = np.array(problem.f_min)
         self._hi = np.array(problem.f_max)
         self._thr2 = np.concatenate([self._lo, -self._hi])  # [v; -v] < thr2: outside box
@@ -140,7 +130,24 @@ class BoxADMMAllocator(TableKernelSolve):
         self._Y = np.empty(3 * n)
         self._mask = np.zeros(2 * n, dtype=bool)
         self._tmp = np.empty(n)
-        # polish: exact active-set maps of (6), KKT acceptance within eps
+        self._init_polish(problem, P)
+        self._cur = 0
+        # all polish maps by ternary code when every working set is precomputed (n <= 8)
+        self._kernel_table = self._polish_table() if self._cache.table is not None else None
+        # compiled path (compiled_admm.admm_box, needs the table), workspace laid out by layouts.admm_box_layout
+        k = compiled_kernels() if self._kernel_table is not None else None
+        self._kernel = None if k is None else k.admm_box
+        self._kernels = k
+        if k is not None:
+            self._build_workspace(M, C_tau)
+        self.reset()
+        if k is not None:  # warm-up (first call), untimed
+            k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _init_polish(self, problem: AllocationProblem, P: np.ndarray) -> None:
+        """The polish step's state: exact active-set maps of (6), KKT acceptance within eps."""
+        n = self.n
+        # exact active-set maps of (6), KKT acceptance within eps
         self._cache = ActiveSetCache(problem)
         self._polish_maps: dict[bytes, np.ndarray] = {}
         self._P = P
@@ -156,32 +163,39 @@ class BoxADMMAllocator(TableKernelSolve):
         self._pout = np.empty(4 * n)
         self._pbad = np.zeros(4 * n, dtype=bool)
         self._clean4 = bytes(4 * n)
-        self._cur = 0
-        # all polish maps by ternary code when every working set is precomputed (n <= 8)
-        self._kernel_table = self._polish_table() if self._cache.table is not None else None
-        # compiled path (compiled_admm.admm_box, needs the table), workspace laid out by layouts.admm_box_layout
-        k = compiled_kernels() if self._kernel_table is not None else None
-        self._kernel = None if k is None else k.admm_box
-        self._kernels = k
-        if k is not None:
-            L = admm_box_layout(n)
-            self._ws_index = {"eps": L.eps, "max_iterations": L.max_it, "check_interval": L.check, "polish": L.polish}
-            self._ws_state = L.state
-            ws = np.zeros(L.size)
-            ws[[L.rho, L.alpha, L.eps, L.max_it, L.check, L.polish]] = [
-                r,
-                alpha,
-                self.eps,
-                self.max_iterations,
-                self.check_interval,
-                float(self.polish),
-            ]
-            for at, X in ((L.m, M), (L.c, C_tau), (L.lo, self._lo), (L.hi, self._hi), (L.pthr, self._pthr)):
-                ws[at : at + X.size] = X.ravel()
-            self._ws = ws
-        self.reset()
-        if k is not None:  # warm-up (first call), untimed
-            k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
+
+    def _build_iteration_matrix(self, M: np.ndarray, C_tau: np.ndarray) -> None:
+        """The numpy path's one-matrix iteration: W maps X = [1 | z | u] to Y = [v; -v; x]; column 0 = _offset @ tau."""
+        n, r, alpha = self.n, self.rho, self.alpha
+        I = np.eye(n)
+        # state X = [1 | z | u] -> Y = [v; -v; x],  v = x_r + u,  x_r = a x + (1 - a) z
+        W = np.zeros((3 * n, 2 * n + 1), order="F")
+        Wx_z, Wx_u = r * M, -r * M
+        Wv_z, Wv_u = alpha * Wx_z + (1.0 - alpha) * I, alpha * Wx_u + I
+        W[:n, 1 : n + 1], W[:n, n + 1 :] = Wv_z, Wv_u
+        W[n : 2 * n, 1 : n + 1], W[n : 2 * n, n + 1 :] = -Wv_z, -Wv_u
+        W[2 * n :, 1 : n + 1], W[2 * n :, n + 1 :] = Wx_z, Wx_u
+        self._W = W
+        self._W0 = W[:, 0]
+        self._offset = np.ascontiguousarray(np.vstack([alpha * C_tau, -alpha * C_tau, C_tau]))
+
+    def _build_workspace(self, M: np.ndarray, C_tau: np.ndarray) -> None:
+        """The compiled kernel's workspace (layouts.admm_box_layout): options, M, C_tau, box, polish thresholds."""
+        L = admm_box_layout(self.n)
+        self._ws_index = {"eps": L.eps, "max_iterations": L.max_it, "check_interval": L.check, "polish": L.polish}
+        self._ws_state = L.state
+        ws = np.zeros(L.size)
+        ws[[L.rho, L.alpha, L.eps, L.max_it, L.check, L.polish]] = [
+            self.rho,
+            self.alpha,
+            self.eps,
+            self.max_iterations,
+            self.check_interval,
+            float(self.polish),
+        ]
+        for at, X in ((L.m, M), (L.c, C_tau), (L.lo, self._lo), (L.hi, self._hi), (L.pthr, self._pthr)):
+            ws[at : at + X.size] = X.ravel()
+        self._ws = ws
 
     def _polish_table(self) -> np.ndarray:
         """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]."""
