@@ -106,21 +106,7 @@ class PowerOptimalAllocator:
                     cones.append(clarabel.PowerConeT(1.0 / a))
             cost = np.r_[np.zeros(2 * n), np.ones(2 * n)]
         elif _envelope(power_model):
-            F, P = np.asarray(power_model.thrust, float), np.asarray(power_model.power, float)
-            slope = np.diff(P) / np.diff(F)
-            if F.size < 2 or np.any(np.diff(F) <= 0) or np.any(np.diff(slope) < -1e-12):
-                raise AllocatorError(
-                    f"allocator {self.name!r}: the power envelope must have increasing "
-                    "thrust vertices and non-decreasing slopes (convex)"
-                )
-            icpt = P[:-1] - slope * F[:-1]
-            m = slope.size
-            # x = [f, p];  s_k f_i + b_k - p_i <= 0 for every segment k
-            E = sp.hstack([I, Z], format="csc")
-            seg = sp.hstack([sp.kron(slope[:, None], I), -sp.kron(np.ones((m, 1)), I)], format="csc")
-            rows, b = [E, -E, seg], [hi, -lo, -np.repeat(icpt, n)]
-            cones = [clarabel.NonnegativeConeT(2 * n + m * n)]
-            cost = np.r_[np.zeros(n), np.ones(n)]
+            E, rows, b, cones, cost = self._envelope_problem(power_model, I, Z, clarabel)
         else:
             raise AllocatorError(
                 f"allocator {self.name!r}: power_model must be a power law (exponent, "
@@ -143,6 +129,26 @@ class PowerOptimalAllocator:
             cones,
             settings,
         )
+
+    def _envelope_problem(self, power_model: Any, I: Any, Z: Any, clarabel: Any) -> tuple[Any, list, list, list, Any]:
+        """(E, constraint rows, right-hand sides, cones, cost) of the convex-envelope power model, x = [f, p]."""
+        n, lo, hi = self._n, self._lo, self._hi
+        F, P = np.asarray(power_model.thrust, float), np.asarray(power_model.power, float)
+        slope = np.diff(P) / np.diff(F)
+        if F.size < 2 or np.any(np.diff(F) <= 0) or np.any(np.diff(slope) < -1e-12):
+            raise AllocatorError(
+                f"allocator {self.name!r}: the power envelope must have increasing "
+                "thrust vertices and non-decreasing slopes (convex)"
+            )
+        icpt = P[:-1] - slope * F[:-1]
+        m = slope.size
+        # x = [f, p];  s_k f_i + b_k - p_i <= 0 for every segment k
+        E = sp.hstack([I, Z], format="csc")
+        seg = sp.hstack([sp.kron(slope[:, None], I), -sp.kron(np.ones((m, 1)), I)], format="csc")
+        rows, b = [E, -E, seg], [hi, -lo, -np.repeat(icpt, n)]
+        cones = [clarabel.NonnegativeConeT(2 * n + m * n)]
+        cost = np.r_[np.zeros(n), np.ones(n)]
+        return E, rows, b, cones, cost
 
     def reset(self) -> None:
         pass
