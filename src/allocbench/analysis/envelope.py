@@ -17,20 +17,20 @@ Two 2-D views of it are computed for a plane of two DOFs (a, b), P = rows a and 
 
 `envelopes(scenario)` computes both for a set of planes, nominal and after the scenario's faults
 (all of them, as the thrusters physically behave: off -> thrust 0, stuck at v -> thrust v,
-efficiency e -> column scaled by e); `plot_envelopes` draws them in one figure.
+efficiency e -> column scaled by e); `plot_envelopes` (envelope_figures, re-exported here) draws them.
 Polygons are (m, 2) float arrays of vertices in counter-clockwise order, without repetition.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..model.scenario import Fault, Scenario
 from ..model.thrusters import DOF_NAMES, configuration_matrix, thrust_limits
+from .envelope_figures import FIGURE_FORMATS, figure_format_problem, plot_envelopes
 
 DEFAULT_PLANES: tuple[tuple[str, str], ...] = (("X", "Y"), ("X", "N"), ("Z", "M"), ("Z", "K"))
 DOF_UNITS = {"X": "N", "Y": "N", "Z": "N", "K": "N m", "M": "N m", "N": "N m"}
@@ -495,140 +495,6 @@ def summary_rows(result: dict) -> list[dict]:
         }
         rows.append(row)
     return rows
-
-
-# --------------------------------------------------------------------------------------------
-# Figure
-
-
-def _limits_text(f_min: np.ndarray, f_max: np.ndarray) -> str:
-    if np.all(f_min == f_min[0]) and np.all(f_max == f_max[0]):
-        return f"limits {f_min[0]:g} / +{f_max[0]:g} N per thruster"
-    return f"limits {f_min.min():g}…{f_min.max():g} / {f_max.min():g}…{f_max.max():g} N"
-
-
-def _num(x: float) -> str:
-    return f"{x:,.0f}".replace(",", "\u2009") if abs(x) >= 100 else f"{x:.3g}"
-
-
-def _closed(p: np.ndarray) -> np.ndarray:
-    return np.vstack([p, p[:1]])
-
-
-FIGURE_FORMATS = ("png", "svg", "pdf")
-
-
-def figure_format_problem(path: str | Path) -> str | None:
-    """Why `path` cannot take the envelope figure, or None: its suffix names the format (FIGURE_FORMATS)
-    and it must not be a folder."""
-    path = Path(path)
-    if path.is_dir():
-        return f"{path} is a folder; --out names the figure file (.png, .svg or .pdf)"
-    if path.suffix.lower()[1:] not in FIGURE_FORMATS:
-        return f"{path}: unknown figure format {path.suffix or '(no suffix)'!r}; the suffix must be .png, .svg or .pdf"
-    return None
-
-
-def plot_envelopes(result: dict, path: str | Path) -> Path:
-    """One figure with a subplot per plane: nominal projection filled, degraded projection over it,
-    slices (if computed) dashed. The suffix of `path` names the format (png, svg or pdf; ValueError
-    otherwise). Written atomically; returns the path."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from ..results import atomic_write
-
-    why = figure_format_problem(path)
-    if why:
-        raise ValueError(why)
-    planes = list(result["planes"].items())
-    if not planes:
-        raise ValueError("no planes to plot")
-    ncols = min(len(planes), 2)
-    nrows = int(np.ceil(len(planes) / ncols))
-    fig = Figure(figsize=(5.6 * ncols, 4.9 * nrows + 0.6), layout="constrained")
-    FigureCanvasAgg(fig)  # Agg explicitly; pyplot's global state is untouched
-    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
-    nominal_c, degraded_c = "#1f77b4", "#d62728"
-    nominal_slice_c, degraded_slice_c = "#0b2e6b", "#7a0d0d"  # darker: visible on the outlines
-    has_deg = any(e["degraded"] is not None for _, e in planes)
-    handles: dict[str, tuple[Any, str]] = {}  # legend entry -> (artist, label), first drawn wins
-    for ax, (name, e) in zip(axes, planes):
-        nom, deg = e["nominal"], e["degraded"]
-        p = _closed(nom["projection"])
-        h = ax.fill(p[:, 0], p[:, 1], color=nominal_c, alpha=0.18, lw=0)[0]
-        ax.plot(p[:, 0], p[:, 1], color=nominal_c, lw=1.6)
-        handles.setdefault("nominal", (h, "nominal projection"))
-        if nom["slice"] is not None:
-            s = _closed(nom["slice"])
-            handles.setdefault(
-                "nslice",
-                (
-                    ax.plot(s[:, 0], s[:, 1], color=nominal_slice_c, lw=1.3, ls=(0, (5, 5)))[0],
-                    "nominal slice (other DOFs = 0)",
-                ),
-            )
-        if deg is not None:
-            q = _closed(deg["projection"])
-            ax.fill(q[:, 0], q[:, 1], color=degraded_c, alpha=0.12, lw=0)
-            handles.setdefault(
-                "degraded",
-                (
-                    ax.plot(q[:, 0], q[:, 1], color=degraded_c, lw=1.8)[0],
-                    "degraded projection (" + ", ".join(result["faults"]) + ")",
-                ),
-            )
-            if deg["slice"] is not None:
-                s = _closed(deg["slice"])
-                handles.setdefault(
-                    "dslice",
-                    (
-                        ax.plot(s[:, 0], s[:, 1], color=degraded_slice_c, lw=1.3, ls=(5, (5, 5)))[0],
-                        "degraded slice (other DOFs = 0)",
-                    ),
-                )
-        ax.axhline(0, color="0.6", lw=0.6, zorder=0)
-        ax.axvline(0, color="0.6", lw=0.6, zorder=0)
-        ax.plot([0], [0], marker="+", color="0.3", ms=7, zorder=3)
-        a, b = e["dofs"]
-        ua, ub = e["units"]
-        ax.set_xlabel(f"{DOF_LABELS[a]} [{ua}]")
-        ax.set_ylabel(f"{DOF_LABELS[b]} [{ub}]")
-        if ua == ub:
-            ax.set_aspect("equal", adjustable="datalim")
-        text = f"area {_num(nom['area'])} {area_unit(e['units'])}"
-        if deg is not None and nom["area"] > 0:
-            text += f"\ndegraded {_num(deg['area'])} ({100 * deg['area'] / nom['area']:.0f} %)"
-        ax.text(
-            0.02,
-            0.98,
-            text,
-            transform=ax.transAxes,
-            va="top",
-            ha="left",
-            fontsize=8.5,
-            bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="0.8", alpha=0.9),
-        )
-        ax.set_title(f"{a}–{b}", fontsize=11, fontweight="bold")
-        ax.grid(True, lw=0.4, alpha=0.5)
-        ax.margins(0.08)
-    for ax in axes[len(planes) :]:
-        ax.set_visible(False)
-    title = f"Attainable wrench envelopes — {result['scenario']} ({_limits_text(result['f_min'], result['f_max'])})"
-    if has_deg:
-        title += "\nfaults: " + ", ".join(result["faults"])
-    fig.suptitle(title, fontsize=12)
-    fig.legend(
-        [h for h, _ in handles.values()],
-        [t for _, t in handles.values()],
-        loc="outside lower center",
-        ncols=min(len(handles), 2),
-        frameon=False,
-        fontsize=9,
-    )
-    path = Path(path)
-    atomic_write(path, lambda p: fig.savefig(p, format=path.suffix.lower()[1:], dpi=130))
-    return path
 
 
 __all__ = [
