@@ -46,7 +46,6 @@ def bench(
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
     from rich.progress import TextColumn
 
-    from ..analysis.compare import fmt_number
     from ..bench import bench_scenario, parse_caps
 
     try:
@@ -78,7 +77,14 @@ def bench(
             batch=batch,
             max_steps=caps,
         )
+    out.print(_summary_table(summary, f"bench: {scenario}  →  {folder}"))
+
+
+def _summary_table(summary, title: str):
+    """The rich table of the bench summary: the key columns present in `summary`, one row per set."""
     from rich.table import Table
+
+    from ..analysis.compare import fmt_number
 
     cols = [
         c
@@ -106,7 +112,7 @@ def bench(
         "cost_gap_rel_max": "cost gap\nrel max",
         "thrust_error_max_N": "|f−f*|\nmax [N]",
     }
-    table = Table(title=f"bench: {scenario}  →  {folder}", title_justify="left")
+    table = Table(title=title, title_justify="left")
     for c in cols:
         table.add_column(
             headers.get(c, c), justify="left" if c in ("allocator", "tolerance", "set", "mode") else "right"
@@ -115,4 +121,4 @@ def bench(
         table.add_row(
             *[str(row[c]) if c in ("allocator", "tolerance", "set", "mode") else fmt_number(row[c]) for c in cols]
         )
-    out.print(table)
+    return table
