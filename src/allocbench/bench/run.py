@@ -357,6 +357,36 @@ def _bench_set(
     return mode, _evaluate(problem, taus_k, ref_k, _time_sequence(alloc, taus_k, cold))
 
 
+def _block_frame(
+    problem: AllocationProblem,
+    label: str,
+    tol: str,
+    set_name: str,
+    idx: np.ndarray,
+    outside: np.ndarray,
+    mode: str,
+    cols: dict[str, Any],
+    setup_ms: float,
+) -> pd.DataFrame:
+    """The rows of one (allocator, tolerance, set) block, with its success and correct columns."""
+    success = _success(problem, tol, cols)
+    solved = np.array([s == "solved" for s in cols["status"]], dtype=bool)
+    return pd.DataFrame(
+        {
+            "allocator": label,
+            "tolerance": tol,
+            "set": set_name,
+            "step": idx,
+            "outside": outside[idx],
+            "mode": mode,
+            **cols,
+            "success": success,
+            "correct": solved == success,
+            "setup_time_ms": setup_ms,
+        }
+    )
+
+
 def run_bench(
     problem: AllocationProblem,
     allocators: Sequence[AllocatorEntry],
@@ -409,24 +439,7 @@ def run_bench(
             for set_name, (_, outside, cold) in demands.sets.items():
                 idx = _subsample(outside, cap, cold)
                 mode, cols = _bench_set(problem, alloc, build_error, demands, set_name, idx, batch, batch_threads)
-                success = _success(problem, tol, cols)
-                solved = np.array([s == "solved" for s in cols["status"]], dtype=bool)
-                frames.append(
-                    pd.DataFrame(
-                        {
-                            "allocator": label,
-                            "tolerance": tol,
-                            "set": set_name,
-                            "step": idx,
-                            "outside": outside[idx],
-                            "mode": mode,
-                            **cols,
-                            "success": success,
-                            "correct": solved == success,
-                            "setup_time_ms": setup_ms,
-                        }
-                    )
-                )
+                frames.append(_block_frame(problem, label, tol, set_name, idx, outside, mode, cols, setup_ms))
                 if progress is not None:
                     progress(f"{label} [{tol}, {set_name}]", len(frames), total)
             del alloc
