@@ -212,6 +212,85 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _flight_settings(
+    scenario: Scenario,
+    names: list[str],
+    isolate: bool | None,
+    timeout: float | None,
+    jobs: int,
+    start_method: str | None,
+) -> tuple[bool, float | None]:
+    """Check fly's isolation settings (RunRefused when they rule the run out); return (isolate, timeout)."""
+    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout >= 0):
+        raise RunRefused(f"timeout must be a finite number of seconds >= 0 (0: no limit), got {timeout!r}")
+    limit, timeout = timeout, (None if timeout == 0 else timeout)
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise RunRefused(f"jobs must be a whole number >= 1, got {jobs!r}")
+    if jobs > 1 and isolate is False:
+        raise RunRefused("jobs > 1 needs isolation (parallel flights run in worker processes)")
+    if isolate is None:
+        isolate = len(names) > 1 or timeout is not None
+    if timeout is not None and not isolate:
+        raise RunRefused("a timeout needs isolation (a hung solver can only be stopped in a worker process)")
+    if isolate:
+        from .isolate import context
+
+        try:
+            context(start_method)
+        except ValueError as exc:
+            raise RunRefused(str(exc)) from None
+        if limit is None:
+            timeout = default_timeout(scenario)
+    return isolate, timeout
+
+
+def _fly_isolated(
+    scenario: Scenario,
+    todo: list[str],
+    steps: int,
+    record: Callable[[Outcome], None],
+    jobs: int,
+    tolerance: str | None,
+    timeout: float | None,
+    start_method: str | None,
+    folder: Path,
+    on_start: Callable[[str, int], None] | None,
+    on_progress: Callable[[str, int, int], None] | None,
+) -> None:
+    """Fly the allocators `todo` in worker processes (`jobs` at once), recording each outcome as it ends."""
+    from .isolate import fly_many
+
+    flights = fly_many(
+        scenario,
+        flight_order(todo) if jobs > 1 else todo,
+        jobs=jobs,
+        tolerance=tolerance,
+        timeout=timeout,
+        start_method=start_method,
+        log_dir=folder,
+        on_start=(lambda name: on_start(name, steps)) if on_start else None,
+        on_progress=on_progress,
+    )
+    for name, res in flights:
+        record(isolated_outcome(scenario, name, res))
+
+
+def _fly_in_process(
+    scenario: Scenario,
+    todo: list[str],
+    steps: int,
+    record: Callable[[Outcome], None],
+    tolerance: str | None,
+    on_start: Callable[[str, int], None] | None,
+    on_progress: Callable[[str, int, int], None] | None,
+) -> None:
+    """Fly the allocators `todo` one after another in this process, recording each outcome."""
+    for name in todo:
+        if on_start:
+            on_start(name, steps)
+        record(fly_here(scenario, name, tolerance, partial(on_progress, name) if on_progress else None))
+
+
 def fly(
     scenario: Scenario,
     allocators: list[str] | None,
@@ -250,26 +329,7 @@ def fly(
     results may not be replaced. KeyboardInterrupt propagates after the manifest is closed incomplete.
     """
     names = list(allocators or default_allocators(scenario))
-    if timeout is not None and not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout >= 0):
-        raise RunRefused(f"timeout must be a finite number of seconds >= 0 (0: no limit), got {timeout!r}")
-    limit, timeout = timeout, (None if timeout == 0 else timeout)
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise RunRefused(f"jobs must be a whole number >= 1, got {jobs!r}")
-    if jobs > 1 and isolate is False:
-        raise RunRefused("jobs > 1 needs isolation (parallel flights run in worker processes)")
-    if isolate is None:
-        isolate = len(names) > 1 or timeout is not None
-    if timeout is not None and not isolate:
-        raise RunRefused("a timeout needs isolation (a hung solver can only be stopped in a worker process)")
-    if isolate:
-        from .isolate import context
-
-        try:
-            context(start_method)
-        except ValueError as exc:
-            raise RunRefused(str(exc)) from None
-        if limit is None:
-            timeout = default_timeout(scenario)
+    isolate, timeout = _flight_settings(scenario, names, isolate, timeout, jobs, start_method)
     check_resources(scenario, max_timeseries_bytes)
     notes = authority_notes(scenario)
 
@@ -296,33 +356,11 @@ def fly(
     complete = False
     try:
         if isolate:
-            from .isolate import fly_many
-
-            flights = fly_many(
-                scenario,
-                flight_order(todo) if jobs > 1 else todo,
-                jobs=jobs,
-                tolerance=tolerance,
-                timeout=timeout,
-                start_method=start_method,
-                log_dir=folder,
-                on_start=(lambda name: on_start(name, steps)) if on_start else None,
-                on_progress=on_progress,
+            _fly_isolated(
+                scenario, todo, steps, record, jobs, tolerance, timeout, start_method, folder, on_start, on_progress
             )
-            for name, res in flights:
-                record(isolated_outcome(scenario, name, res))
         else:
-            for name in todo:
-                if on_start:
-                    on_start(name, steps)
-                record(
-                    fly_here(
-                        scenario,
-                        name,
-                        tolerance,
-                        partial(on_progress, name) if on_progress else None,
-                    )
-                )
+            _fly_in_process(scenario, todo, steps, record, tolerance, on_start, on_progress)
         complete = True
     finally:
         order = {n: i for i, n in enumerate(names)}
