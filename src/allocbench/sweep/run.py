@@ -112,6 +112,68 @@ def _start_folder(
     return index
 
 
+def _baseline_and_folder(spec: SweepSpec, baseline: str | None, out: str | Path | None) -> tuple[str, Path, Path]:
+    """Check --baseline and --out (SweepError); return (baseline, the sweep folder, its sweep.json)."""
+    if baseline is not None and baseline not in spec.allocators:
+        raise SweepError(
+            [f"--baseline: {baseline!r} is not one of the sweep's allocators ({', '.join(spec.allocators)})"],
+            str(spec.path),
+        )
+    baseline = baseline or spec.baseline or spec.allocators[0]
+    out = Path(out) if out is not None else Path("results") / f"sweep-{spec.name}"
+    index_path = out / "sweep.json"
+    if out.exists() and any(out.iterdir()) and not index_path.exists():
+        raise SweepError([f"--out {out}: the folder exists and is not a sweep folder (no sweep.json); choose another"])
+    return baseline, out, index_path
+
+
+def _fly_tasks(
+    tasks: list[dict],
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    timeout: float | None,
+    on_result: Callable[[dict, dict], None],
+    notes: list[str],
+) -> tuple[int, float]:
+    """Fly the cells' tasks on the local pool or on Dask; return (the workers used, the wall time in s)."""
+    n_workers = workers or os.cpu_count() or 1
+    if scheduler is None:
+        n_workers = max(1, min(n_workers, len(tasks)))
+    t_run = time.monotonic()
+    if tasks:
+        if executor == "local":
+            _run_local(tasks, n_workers, timeout, on_result, notes)
+        else:
+            _run_dask(tasks, scheduler, None if scheduler else n_workers, timeout, on_result, notes)
+    wall = time.monotonic() - t_run
+    return n_workers, wall
+
+
+def _last_run(
+    executor: str,
+    scheduler: str | None,
+    n_workers: int,
+    wall: float,
+    ran: list[str],
+    skipped: list[str],
+    timeout: float | None,
+    notes: list[str],
+) -> dict:
+    """The sweep.json "last_run" record of this run: where and how long it flew, how many cells."""
+    return {
+        "executor": executor,
+        "scheduler": scheduler,
+        "workers": None if scheduler else n_workers,
+        "wall_s": round(wall, 3),
+        "cells_flown": len(ran),
+        "cells_skipped": len(skipped),
+        "timeout_s": timeout,
+        "date_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "notes": notes,
+    }
+
+
 def run_sweep(
     path: str | Path,
     executor: str = "local",
@@ -141,16 +203,7 @@ def run_sweep(
     t_start = time.monotonic()
     _check_options(executor, scheduler, workers, timeout)
     spec, cells, scenarios = prepare(path)  # raises before anything runs
-    if baseline is not None and baseline not in spec.allocators:
-        raise SweepError(
-            [f"--baseline: {baseline!r} is not one of the sweep's allocators ({', '.join(spec.allocators)})"],
-            str(spec.path),
-        )
-    baseline = baseline or spec.baseline or spec.allocators[0]
-    out = Path(out) if out is not None else Path("results") / f"sweep-{spec.name}"
-    index_path = out / "sweep.json"
-    if out.exists() and any(out.iterdir()) and not index_path.exists():
-        raise SweepError([f"--out {out}: the folder exists and is not a sweep folder (no sweep.json); choose another"])
+    baseline, out, index_path = _baseline_and_folder(spec, baseline, out)
     notes: list[str] = []
     if scheduler is not None and workers is not None:
         notes.append("--workers is ignored with --scheduler: the cluster has its own workers")
@@ -174,30 +227,11 @@ def run_sweep(
         if progress is not None:
             progress(len(ran), len(tasks), outcomes[cell.id])
 
-    n_workers = workers or os.cpu_count() or 1
-    if scheduler is None:
-        n_workers = max(1, min(n_workers, len(tasks)))
-    t_run = time.monotonic()
-    if tasks:
-        if executor == "local":
-            _run_local(tasks, n_workers, timeout, on_result, notes)
-        else:
-            _run_dask(tasks, scheduler, None if scheduler else n_workers, timeout, on_result, notes)
-    wall = time.monotonic() - t_run
+    n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes)
     for c in cells:
         if c.id not in outcomes:
             outcomes[c.id] = _cell_outcome(out, c, skipped=True)
-    index["last_run"] = {
-        "executor": executor,
-        "scheduler": scheduler,
-        "workers": None if scheduler else n_workers,
-        "wall_s": round(wall, 3),
-        "cells_flown": len(ran),
-        "cells_skipped": len(skipped),
-        "timeout_s": timeout,
-        "date_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "notes": notes,
-    }
+    index["last_run"] = _last_run(executor, scheduler, n_workers, wall, ran, skipped, timeout, notes)
     atomic_write_text(index_path, json.dumps(index, indent=1, default=str) + "\n")
     report = write_sweep_report(out, baseline=baseline)
     return SweepResult(
