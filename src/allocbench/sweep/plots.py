@@ -118,6 +118,41 @@ def _legend_handles(df, allocators: list[str], ok, is_random: bool) -> list:
     return handles
 
 
+def _positions(index: dict, key: str) -> tuple[list, dict, bool]:
+    """The x axis of parameter `key`: (its values in order, or [] for a numeric random one; {cell id: x};
+    whether it is random)."""
+    values_of = {c["id"]: c["params"].get(key) for c in index["cells"]}
+    is_random = key in index.get("random", {})
+    if is_random and _numeric(list(values_of.values())):
+        xs: list = []
+        pos_of = {cid: float(v) for cid, v in values_of.items()}
+    else:  # grid values in file order; fault cases and random choices as they come
+        xs = (
+            index["grid"][key]
+            if key in index["grid"]
+            else list({json.dumps(v, default=str): v for v in values_of.values()}.values())
+        )
+        at = {json.dumps(v, default=str): float(v) if _numeric(xs) else float(i) for i, v in enumerate(xs)}
+        pos_of = {cid: at[json.dumps(v, default=str)] for cid, v in values_of.items()}
+    return xs, pos_of, is_random
+
+
+def _mark_not_completed(ax, bad: Counter, y: float, color, foot) -> None:
+    """At height `y` (axes fraction), an x with its count at each x position of `bad` (cells not completed)."""
+    for p, k in sorted(bad.items()):
+        ax.plot([p], [y], marker="x", ms=5, mew=1.2, ls="none", color=color, transform=foot)
+        ax.annotate(
+            str(k),
+            (p, y),
+            xycoords=foot,
+            xytext=(4, 0),
+            textcoords="offset points",
+            fontsize=6.5,
+            va="center",
+            color=color,
+        )
+
+
 def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     """Every metric of sweep.csv rows `df` against the swept parameter `key`, one line per allocator:
     the mean over the completed cells at each value with its 95 % t-interval as a band (clipped to
@@ -138,19 +173,7 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
     fig = Figure(figsize=(6.2 * cols, 3.6 * rows + 0.8), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
-    values_of = {c["id"]: c["params"].get(key) for c in index["cells"]}
-    is_random = key in index.get("random", {})
-    if is_random and _numeric(list(values_of.values())):
-        xs: list = []
-        pos_of = {cid: float(v) for cid, v in values_of.items()}
-    else:  # grid values in file order; fault cases and random choices as they come
-        xs = (
-            index["grid"][key]
-            if key in index["grid"]
-            else list({json.dumps(v, default=str): v for v in values_of.values()}.values())
-        )
-        at = {json.dumps(v, default=str): float(v) if _numeric(xs) else float(i) for i, v in enumerate(xs)}
-        pos_of = {cid: at[json.dumps(v, default=str)] for cid, v in values_of.items()}
+    xs, pos_of, is_random = _positions(index, key)
     cell_pos = df["cell"].map(pos_of)
     ok = df["outcome"] == "completed"
     allocators = index["allocators"]
@@ -165,20 +188,7 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
                 ax.scatter(cell_pos[mine & ok], done[m], s=14, color=style["color"], alpha=0.8)
             else:
                 few |= _mean_band(ax, done, cell_pos[mine & ok], sorted(set(pos_of.values())), m, style)
-            bad = Counter(cell_pos[mine & ~ok])
-            y = 0.04 + 0.07 * i
-            for p, k in sorted(bad.items()):
-                ax.plot([p], [y], marker="x", ms=5, mew=1.2, ls="none", color=style["color"], transform=foot)
-                ax.annotate(
-                    str(k),
-                    (p, y),
-                    xycoords=foot,
-                    xytext=(4, 0),
-                    textcoords="offset points",
-                    fontsize=6.5,
-                    va="center",
-                    color=style["color"],
-                )
+            _mark_not_completed(ax, Counter(cell_pos[mine & ~ok]), 0.04 + 0.07 * i, style["color"], foot)
         if few:
             ax.text(
                 0.01,
