@@ -84,6 +84,8 @@ class Vehicle:
 
 SCHEMA_VERSION = 1
 FAULT_KINDS = ("off", "efficiency", "stuck")
+THRUSTER_MODELS = ("ideal", "t200")
+PWM_RESOLUTION_MAX_US = 100
 CONTROLLER_KINDS = ("computed_torque",)
 REQUIRED_SECTIONS = ("vehicle", "thrusters", "trajectory")
 DEFAULT_ALLOCATORS: tuple[str, ...] = ()  # empty = every built-in allocator available here
@@ -119,9 +121,11 @@ class ThrusterUnit:
     name: str
     position: np.ndarray
     direction: np.ndarray  # unit vector
-    min_thrust: float
+    min_thrust: float  # N; for a T200 the attainable range at the flight's highest voltage, cut by the file's keys
     max_thrust: float
     time_constant: float
+    model: str = "ideal"  # THRUSTER_MODELS
+    rate_limit: float = 0.0  # N/s on the command, 0 = none
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", frozen_array(self.position, (3,)))
@@ -138,13 +142,32 @@ class PowerModel:
 
 
 @dataclass(frozen=True)
+class Battery:
+    """Supply of the T200s: bus voltage = voltage - internal_resistance * (total current), in V, Ω, A."""
+
+    voltage: float  # open-circuit
+    internal_resistance: float = 0.0
+    capacity_Ah: float | None = None  # reports the state of charge when given
+
+
+@dataclass(frozen=True)
 class Thrusters:
     units: tuple[ThrusterUnit, ...]
     power: PowerModel = PowerModel()
+    pwm_resolution_us: int = 1  # T200 ESC command step
+    voltage: float | None = None  # stiff supply of the T200s when there is no [battery]
 
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(u.name for u in self.units)
+
+    @property
+    def has_t200(self) -> bool:
+        return any(u.model == "t200" for u in self.units)
+
+    @property
+    def rate_limited(self) -> bool:
+        return any(u.rate_limit > 0 for u in self.units)
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,6 +234,7 @@ class Scenario:
     allocation: AllocationSettings
     simulation: Simulation
     faults: tuple[Fault, ...] = ()
+    battery: Battery | None = None
     schema: int = SCHEMA_VERSION
     source_text: str = ""  # the exact TOML text, for the results copy and its hash
     source_path: str | None = None
@@ -219,6 +243,18 @@ class Scenario:
     @property
     def sha256(self) -> str:
         return hashlib.sha256(self.source_text.encode()).hexdigest()
+
+    @property
+    def supply_voltage(self) -> float:
+        """The T200s' highest (no-load) supply in V: the battery's open-circuit voltage, else thrusters.voltage."""
+        if self.battery is not None:
+            return self.battery.voltage
+        return self.thrusters.voltage if self.thrusters.voltage is not None else math.nan
+
+    @property
+    def uses_step_bounds(self) -> bool:
+        """Whether the loop gives the allocator per-step bounds: a T200, a rate limit or a battery."""
+        return self.thrusters.has_t200 or self.thrusters.rate_limited or self.battery is not None
 
 
 # --------------------------------------------------------------------------------------------
@@ -322,13 +358,73 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
     )
 
 
-def _read_thrusters(t: Table) -> Thrusters | None:
+def _supply_voltage_check(t: Table, name: str, volts: float | None) -> float | None:
+    """A T200 supply must lie in the measured range (no extrapolation): `volts`, or None after an error."""
+    from .t200 import VOLTAGES
+
+    if volts is not None and not VOLTAGES[0] <= volts <= VOLTAGES[-1]:
+        t.error(name, f"{volts:g} V is outside the T200 data's range [{VOLTAGES[0]}, {VOLTAGES[-1]}] V")
+        return None
+    return volts
+
+
+def _read_battery(t: Table) -> Battery | None:
     n_before = len(t.problems)
-    f_min = t.number("min_thrust", required=True)
-    f_max = t.number("max_thrust", required=True)
+    volts = _supply_voltage_check(t, "voltage", t.number("voltage", required=True, positive=True))
+    resistance = t.number("internal_resistance", 0.0, nonnegative=True)
+    capacity = t.number("capacity_Ah", None, positive=True)
+    t.finish()
+    if len(t.problems) > n_before or volts is None or resistance is None:
+        return None
+    return Battery(float(volts), float(resistance), None if capacity is None else float(capacity))
+
+
+def _declares_t200(t: Table, model: str | None) -> bool:
+    """Does any unit (by its own `model` or the table's) use the T200 model? Read from the raw table."""
+    raw = t.data.get("unit") if isinstance(t.data, dict) else None
+    units = [u for u in raw if isinstance(u, dict)] if isinstance(raw, list) else []
+    return any(u.get("model", model) == "t200" for u in units) or (model == "t200" and not units)
+
+
+def _t200_range(u: Table, lo: float | None, hi: float | None, supply: float, resolution: int):
+    """A T200 unit's box: the attainable range at `supply` (PWM grid of `resolution`), cut by the file's
+    min_thrust / max_thrust, which must keep 0 N (1500 us) inside; (None, None) after an error."""
+    from .t200 import t200_curves
+
+    if lo is not None and lo > 0:
+        u.error("min_thrust", f"must be <= 0 for a T200 (1500 us gives 0 N), got {lo:g}")
+        return None, None
+    if hi is not None and hi < 0:
+        u.error("max_thrust", f"must be >= 0 for a T200 (1500 us gives 0 N), got {hi:g}")
+        return None, None
+    thrust = t200_curves().inverse_table(supply, float(resolution)).thrust
+    return (float(thrust[0]) if lo is None else max(lo, float(thrust[0])),
+            float(thrust[-1]) if hi is None else min(hi, float(thrust[-1])))
+
+
+def _read_thrusters(t: Table, battery_voltage: float | None) -> Thrusters | None:
+    """[thrusters]; `battery_voltage` is the [battery] open-circuit voltage (NaN: a battery whose voltage is
+    invalid, None: no battery), the T200s' supply instead of thrusters.voltage."""
+    n_before = len(t.problems)
+    model = t.string("model", "ideal", choices=THRUSTER_MODELS)
+    t200 = _declares_t200(t, model)
+    all_ideal = model == "ideal" and not t200
+    f_min = t.number("min_thrust", required=all_ideal)
+    f_max = t.number("max_thrust", required=all_ideal)
     if f_min is not None and f_max is not None and f_max <= f_min:
         t.error(None, f"max_thrust ({f_max:g}) must exceed min_thrust ({f_min:g})")
     lag = t.number("time_constant", 0.0, nonnegative=True)
+    rate = t.number("rate_limit", 0.0, nonnegative=True)
+    resolution = t.number("pwm_resolution_us", 1, integer=True, positive=True)
+    if resolution is not None and resolution > PWM_RESOLUTION_MAX_US:
+        t.error("pwm_resolution_us", f"must be at most {PWM_RESOLUTION_MAX_US} us, got {resolution}")
+        resolution = None
+    volts = _supply_voltage_check(t, "voltage", t.number("voltage", None, positive=True))
+    if "voltage" in t.data and battery_voltage is not None:
+        t.error("voltage", "not used with a [battery] table: battery.voltage supplies the T200s")
+    elif "voltage" not in t.data and battery_voltage is None and t200:
+        t.error("voltage", "required for T200 thrusters without a [battery] table (their supply in V)")
+    supply = battery_voltage if battery_voltage is not None else volts
     p = t.table("power")
     power = PowerModel(
         exponent=p.number("exponent", 1.5, positive=True) or 1.5,
@@ -346,6 +442,7 @@ def _read_thrusters(t: Table) -> Thrusters | None:
         if name is not None and name in seen:
             u.error("name", f"duplicate thruster name {name!r}")
         seen.add(name)
+        unit_model = u.string("model", model, choices=THRUSTER_MODELS)
         pos = u.array("position", ((3,),), required=True, bound=POSITION_MAX_M)
         d = u.array("direction", ((3,),), required=True)
         if d is not None and np.linalg.norm(d) < 1e-9:
@@ -361,21 +458,54 @@ def _read_thrusters(t: Table) -> Thrusters | None:
         hi = u.number("max_thrust", f_max)
         if lo is not None and hi is not None and hi <= lo:
             u.error(None, f"max_thrust ({hi:g}) must exceed min_thrust ({lo:g})")
+        elif unit_model == "ideal" and not all_ideal:
+            for key, value in (("min_thrust", lo), ("max_thrust", hi)):
+                if value is None and key not in t.data:
+                    u.error(key, f"required for an ideal thruster (here or as thrusters.{key})")
+        elif unit_model == "t200" and supply is not None and math.isfinite(supply) and resolution is not None:
+            lo, hi = _t200_range(u, lo, hi, supply, int(resolution))
         tc = u.number("time_constant", lag, nonnegative=True)
+        unit_rate = u.number("rate_limit", rate, nonnegative=True)
         u.finish()
         if (
             name is not None
+            and unit_model is not None
             and pos is not None
             and d is not None
             and lo is not None
             and hi is not None
             and tc is not None
+            and unit_rate is not None
         ):
-            units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc)))
+            units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc), unit_model, float(unit_rate)))
     t.finish()
     if len(t.problems) > n_before:
         return None
-    return Thrusters(units=tuple(units), power=power)
+    return Thrusters(units=tuple(units), power=power, pwm_resolution_us=int(resolution), voltage=volts)
+
+
+def supply_notices(thrusters: Thrusters, battery: Battery | None, dt: float) -> list[str]:
+    """Warnings on the T200 supply: a rate limit finer than one PWM step (r dt below the largest thrust
+    step between neighbouring PWM commands at the supply voltage), a battery without a T200 to feed."""
+    from .t200 import t200_curves
+
+    out = []
+    if battery is not None and not thrusters.has_t200:
+        out.append('battery: no thruster has model = "t200"; only T200s draw from the battery')
+    volts = battery.voltage if battery is not None else thrusters.voltage
+    resolution = thrusters.pwm_resolution_us
+    for i, u in enumerate(thrusters.units):
+        if u.model != "t200" or u.rate_limit <= 0 or volts is None:
+            continue
+        step = float(np.diff(t200_curves().inverse_table(volts, float(resolution)).thrust).max())
+        per_step = u.rate_limit * dt
+        if per_step < step:
+            out.append(
+                f"thrusters.unit[{i}].rate_limit: r dt = {per_step:.3g} N per control period is below the thrust "
+                f"step of one PWM step ({step:.3g} N at {volts:g} V, {resolution} us): "
+                "rate-limited commands round to the same PWM"
+            )
+    return out
 
 
 def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
@@ -604,7 +734,9 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     env = _read_environment(top.table("environment"))
     current = _read_current(top.table("current"))
     vehicle = _read_vehicle(top.table("vehicle", required=True), env)
-    thrusters = _read_thrusters(top.table("thrusters", required=True))
+    battery = _read_battery(top.table("battery")) if "battery" in top.data else None
+    battery_voltage = battery.voltage if battery else (math.nan if "battery" in top.data else None)
+    thrusters = _read_thrusters(top.table("thrusters", required=True), battery_voltage)
     simulation = _read_simulation(top.table("simulation"))
     trajectory = _read_trajectory(top.table("trajectory", required=True), simulation.dt if simulation else None)
     controller = _read_controller(top.table("controller"))
@@ -617,7 +749,7 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
     # every reader returns None only after recording a problem
     assert name is not None and vehicle is not None and thrusters is not None and trajectory is not None
     assert controller is not None and allocation is not None and simulation is not None
-    notices += position_notices(vehicle, thrusters, env)
+    notices += position_notices(vehicle, thrusters, env) + supply_notices(thrusters, battery, simulation.dt)
     sc = Scenario(
         name=name,
         description=description,
@@ -630,6 +762,7 @@ def parse_scenario(text: str, source: str | None = None) -> Scenario:
         allocation=allocation,
         simulation=simulation,
         faults=faults,
+        battery=battery,
         schema=SCHEMA_VERSION,
         source_text=text,
         source_path=source,
