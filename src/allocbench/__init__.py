@@ -21,6 +21,7 @@ _EXPORTS = {
     "Allocation": "allocators.base",
     "AllocationProblem": "allocators.base",
     "AllocatorError": "allocators.base",
+    "StepBounds": "allocators.base",
     "simulate": "sim.loop",
     "Run": "sim.loop",
 }

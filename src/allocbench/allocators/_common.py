@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from .base import TOLERANCE_PRESETS, Allocation, AllocatorError, new_allocation
+from .base import TOLERANCE_PRESETS, Allocation, AllocatorError, StepBounds, new_allocation
 
 __all__ = [
     "MAX_ITERATIONS",
@@ -198,7 +198,7 @@ class TableKernelSolve:
         def _cold_ws(self) -> np.ndarray: ...
         def _solve_numpy(self, tau: np.ndarray) -> Allocation: ...
 
-    def solve(self, tau: np.ndarray) -> Allocation:
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)

@@ -96,7 +96,15 @@ from ._common import (
     retry_float,
     split_rows,
 )
-from .base import TOLERANCE_PRESETS, Allocation, AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .base import (
+    TOLERANCE_PRESETS,
+    Allocation,
+    AllocationProblem,
+    AllocatorError,
+    AllocatorSpec,
+    StepBounds,
+    new_allocation,
+)
 from .layouts import admm_lanes_layout, admm_paper_layout
 from .registry import register
 
@@ -314,7 +322,7 @@ class ADMMAllocator:
             s, lam, v, f = b[1 : n + 1], b[n + 1 : n + 7], b[n + 7 : 2 * n + 7], b[2 * n + 7 : 3 * n + 7]
         return f.copy(), s.copy(), lam.copy(), self.rho2 * (v - s)
 
-    def solve(self, tau: np.ndarray) -> Allocation:
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)

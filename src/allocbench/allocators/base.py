@@ -9,14 +9,17 @@ In standard QP form  min 1/2 f^T P f + q^T f  with  P = H + 2 w K^T K,  q = -2 w
 
 from __future__ import annotations
 
+import inspect
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
 STATUSES = ("solved", "max_iterations", "inaccurate", "failed")
 TOLERANCE_PRESETS = {"default": None, "low": 1e-3, "mid": 1e-6, "high": 1e-9}
+THRUSTER_MODELS = ("ideal", "t200")
 
 
 def _frozen(a: Any) -> np.ndarray:
@@ -27,7 +30,11 @@ def _frozen(a: Any) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class AllocationProblem:
-    """K (6, n), H (n, n) SPD, tracking weight w > 0, bounds f_min < f_max (n,)."""
+    """K (6, n), H (n, n) SPD, tracking weight w > 0, bounds f_min < f_max (n,).
+
+    `thruster_models` names the model of each thruster, "ideal" or "t200" (the T200's published
+    curves); () means every thruster is ideal.
+    """
 
     K: np.ndarray
     H: np.ndarray
@@ -35,6 +42,7 @@ class AllocationProblem:
     f_min: np.ndarray
     f_max: np.ndarray
     names: tuple[str, ...] = ()
+    thruster_models: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("K", "H", "f_min", "f_max"):
@@ -48,6 +56,13 @@ class AllocationProblem:
             raise ValueError("f_min must be < f_max for every thruster")
         if not self.names:
             object.__setattr__(self, "names", tuple(f"T{i + 1}" for i in range(n)))
+        models = tuple(self.thruster_models)
+        if models and len(models) != n:
+            raise ValueError(f"thruster_models must be () or have one entry per thruster ({n}); got {len(models)}")
+        for i, m in enumerate(models):
+            if m not in THRUSTER_MODELS:
+                raise ValueError(f"thruster_models[{i}] must be one of {', '.join(THRUSTER_MODELS)}; got {m!r}")
+        object.__setattr__(self, "thruster_models", models)
 
     @property
     def n(self) -> int:
@@ -80,13 +95,32 @@ class AllocationProblem:
         return float(0.5 * f @ self.H @ f + self.tracking_weight * r @ r)
 
 
+class StepBounds(NamedTuple):
+    """The thrust bounds of one closed-loop step, inside the problem's box.
+
+    problem.f_min <= lo <= hi <= problem.f_max (n,) each; lo == hi is allowed (a collapsed
+    thruster, e.g. a battery sagged to nothing: its thrust is lo). `voltage` is the bus voltage
+    of the step in V, NaN when every thruster is ideal.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    voltage: float = math.nan
+
+
 @dataclass(frozen=True, slots=True)
 class Allocation:
-    """One allocator answer: thrust within bounds, iteration count if known, status."""
+    """One allocator answer: thrust within bounds, iteration count if known, status.
+
+    `pwm` (optional, (n,) in microseconds) is the ESC command of the t200 thrusters when the
+    allocator computes it itself (the ArduSub mixer sends PWM = 1500 + 400 t straight to the
+    ESC); the loop then uses it for t200 units instead of inverting the thrust curve.
+    """
 
     thrust: np.ndarray
     iterations: int | None = None
     status: str = "solved"
+    pwm: np.ndarray | None = None
 
 
 _new_object = object.__new__
@@ -96,15 +130,19 @@ _slots: Any = Allocation
 _set_thrust = _slots.thrust.__set__
 _set_iterations = _slots.iterations.__set__
 _set_status = _slots.status.__set__
+_set_pwm = _slots.pwm.__set__
 
 
-def new_allocation(thrust: np.ndarray, iterations: int | None, status: str) -> Allocation:
-    """``Allocation(thrust, iterations, status)`` without the dataclass ``__init__`` (which goes
-    through ``object.__setattr__`` three times): for allocators' hot paths; same object."""
+def new_allocation(
+    thrust: np.ndarray, iterations: int | None, status: str, pwm: np.ndarray | None = None
+) -> Allocation:
+    """``Allocation(thrust, iterations, status, pwm)`` without the dataclass ``__init__`` (which
+    goes through ``object.__setattr__`` per field): for allocators' hot paths; same object."""
     a = _new_object(Allocation)
     _set_thrust(a, thrust)
     _set_iterations(a, iterations)
     _set_status(a, status)
+    _set_pwm(a, pwm)
     return a
 
 
@@ -114,7 +152,15 @@ class Allocator(Protocol):
 
     def __init__(self, problem: AllocationProblem, **options: Any) -> None: ...
 
-    def solve(self, tau: np.ndarray) -> Allocation: ...
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        """Allocate the wrench demand tau (6,).
+
+        `bounds` None means the problem's box [f_min, f_max] (the fast path). Otherwise the
+        answer's thrust lies in [bounds.lo, bounds.hi], which lie within the box; lo == hi is
+        allowed and yields thrust lo for that thruster. Plug-ins written as solve(tau) remain
+        valid (see accepts_bounds): the loop then clips their answer into the step's bounds.
+        """
+        ...
 
     def reset(self) -> None: ...
 
@@ -130,6 +176,31 @@ class Allocator(Protocol):
     # (same result). For sweeps and `bench`-style random sets; never used in closed loop (not
     # causal). The classic allocators (pinv, pinv-scaled, pinv-redistributed, wls, admm,
     # admm-box) provide it.
+
+
+_ACCEPTS_BOUNDS: dict[type, bool] = {}
+
+
+def accepts_bounds(allocator: Any) -> bool:
+    """Does ``allocator.solve`` take a ``bounds`` argument (StepBounds)?
+
+    Decided once per class from the signature of its solve: a parameter named ``bounds``, a
+    second positional parameter, or ``**kwargs``. Plug-ins written for solve(tau) do not.
+    """
+    cls = type(allocator)
+    known = _ACCEPTS_BOUNDS.get(cls)
+    if known is not None:
+        return known
+    try:
+        params = list(inspect.signature(cls.solve).parameters.values())[1:]  # drop self
+    except (AttributeError, TypeError, ValueError):
+        params = []
+    kinds = inspect.Parameter
+    ok = any(p.name == "bounds" or p.kind in (kinds.VAR_KEYWORD, kinds.VAR_POSITIONAL) for p in params) or (
+        sum(p.kind in (kinds.POSITIONAL_ONLY, kinds.POSITIONAL_OR_KEYWORD) for p in params) >= 2
+    )
+    _ACCEPTS_BOUNDS[cls] = ok
+    return ok
 
 
 class AllocatorError(ValueError):

@@ -72,7 +72,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from ._common import preset_only
-from .base import AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds, new_allocation
 from .pseudoinverse import weighted_pseudoinverse
 from .registry import register
 
@@ -199,7 +199,7 @@ class _ArduSubMixer:
         u[3] = min(1.0, max(-1.0, u[3]))
         return u
 
-    def solve(self, tau: np.ndarray):
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         f = self._thrust(self._mix(self.inputs(tau)))
         np.clip(f, self._lo, self._hi, out=f)
         return new_allocation(f, None, "solved")
@@ -288,7 +288,7 @@ class PX4SequentialAllocator(_FromPseudoinverse):
         f += desaturation_gain(f, d, self._lo, self._hi) * d
         f += 0.5 * desaturation_gain(f, d, self._lo, self._hi) * d
 
-    def solve(self, tau: np.ndarray):
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         tau = np.asarray(tau, dtype=float)
         T = self.T
         f = T[:, :5] @ tau[:5]
@@ -310,7 +310,7 @@ class UniformPseudoinverseAllocator(_FromPseudoinverse):
         super().__init__(problem, tolerance)
         self._inv_max = 1.0 / np.maximum(np.minimum(np.abs(self._lo), self._hi), 1e-300)
 
-    def solve(self, tau: np.ndarray):
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         f = self.T @ np.asarray(tau, dtype=float)
         u = float(np.max(np.abs(f) * self._inv_max))
         if u > 1.0:

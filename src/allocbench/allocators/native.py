@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 
-from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds
 from .registry import register
 from .settings import DISTRIBUTIONS, BoxFinish, solver_settings
 
@@ -71,7 +71,7 @@ class _NativeAllocator:
         self._finish = BoxFinish(problem, tolerance)
         self._build()
 
-    def solve(self, tau: np.ndarray) -> Allocation:
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         return self._finish(*self._step(self._q_of_tau @ tau))
 
     def reset(self) -> None:

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model.scenario import PowerModel
-from .base import AllocationProblem, AllocatorError, AllocatorSpec, new_allocation
+from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds, new_allocation
 from .native import clarabel_setup
 from .registry import register
 from .settings import solver_settings
@@ -153,7 +153,7 @@ class PowerOptimalAllocator:
     def reset(self) -> None:
         pass
 
-    def solve(self, tau: np.ndarray):
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         self._solver.update(q=self._cost - self._ET_KT @ np.asarray(tau, dtype=float))
         res = self._solver.solve()
         f = self._E @ np.asarray(res.x)

@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from ._common import all_working_sets, as_taus, batch_by_calls, compiled_kernels, preset_only, retry_float, split_rows
-from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
+from .base import Allocation, AllocationProblem, AllocatorSpec, StepBounds, new_allocation
 from .layouts import redistributed_layout
 from .registry import register
 
@@ -100,7 +100,7 @@ class _ClosedFormAllocator:
     def reset(self) -> None:
         pass
 
-    def solve(self, tau: np.ndarray) -> Allocation:
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)
@@ -279,7 +279,7 @@ class RedistributedPseudoinverseAllocator:
     def reset(self) -> None:
         pass
 
-    def solve(self, tau: np.ndarray) -> Allocation:
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)

@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 
-from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds
 from .registry import register
 from .settings import DISTRIBUTIONS, BoxFinish, solver_settings
 
@@ -57,7 +57,7 @@ class QpsolversAllocator:
 
             quiet_highs_banner()
 
-    def solve(self, tau: np.ndarray) -> Allocation:
+    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         self._qp.q = self._q_of_tau @ tau
         solution = self._qpsolvers.solve_problem(self._qp, self.solver, **self.settings)
         info = solution.extras.get("info") if solution.extras else None
