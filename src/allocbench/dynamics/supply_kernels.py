@@ -54,7 +54,7 @@ def t200_candidates(v, resolution, thrust_table, cand_pwm, cand_thrust, mids):
     n_rev = 0
     low = 0.0
     for k in range(1, k_max + 1):
-        p = max(PWM_STOP - k * resolution, PWM_MIN)
+        p = int(max(PWM_STOP - k * resolution, PWM_MIN))
         f = (1.0 - w) * thrust_table[p - PWM_MIN, j] + w * thrust_table[p - PWM_MIN, j + 1]
         if f < low:
             low = f
@@ -73,7 +73,7 @@ def t200_candidates(v, resolution, thrust_table, cand_pwm, cand_thrust, mids):
     m += 1
     high = 0.0
     for k in range(1, k_max + 1):
-        p = min(PWM_STOP + k * resolution, PWM_MAX)
+        p = int(min(PWM_STOP + k * resolution, PWM_MAX))
         f = (1.0 - w) * thrust_table[p - PWM_MIN, j] + w * thrust_table[p - PWM_MIN, j + 1]
         if f > high:
             high = f

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..allocators.base import THRUSTER_MODELS
 from .plausibility import (
     PlausibilityWarning,
     degrees_check,
@@ -84,7 +85,6 @@ class Vehicle:
 
 SCHEMA_VERSION = 1
 FAULT_KINDS = ("off", "efficiency", "stuck")
-THRUSTER_MODELS = ("ideal", "t200")
 PWM_RESOLUTION_MAX_US = 100
 CONTROLLER_KINDS = ("computed_torque",)
 REQUIRED_SECTIONS = ("vehicle", "thrusters", "trajectory")

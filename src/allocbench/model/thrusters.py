@@ -28,7 +28,9 @@ def thrust_limits(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
 
 def allocation_problem(scenario: Scenario) -> AllocationProblem:
-    """Problem (6) of the scenario: K, H = diag(weights) (identity by default), w, bounds."""
+    """Problem (6) of the scenario: K, H = diag(weights) (identity by default), w, bounds (a T200's box is
+    its attainable range at the flight's highest supply voltage, see ThrusterUnit), thruster models
+    (() when every thruster is ideal, as before thruster models existed)."""
     K = configuration_matrix(scenario)
     f_min, f_max = thrust_limits(scenario)
     n = K.shape[1]
@@ -41,6 +43,7 @@ def allocation_problem(scenario: Scenario) -> AllocationProblem:
         f_min=f_min,
         f_max=f_max,
         names=scenario.thrusters.names,
+        thruster_models=tuple(u.model for u in scenario.thrusters.units) if scenario.thrusters.has_t200 else (),
     )
 
 
@@ -111,6 +114,8 @@ class ThrusterBank:
     f_lag += (1 - exp(-dt/T_i)) (clip(f_cmd, f_min, f_max) - f_lag), the exact discretisation of
     T_i f' = f_cmd - f over one control period (T_i = 0: ideal); f_act = fault(f_lag): an `off`
     unit gives 0 and a `stuck` one its value from the fault time on, `efficiency` scales f_lag.
+    A T200 unit is not clipped here (f_min = -inf, f_max = inf): its input is the thrust its PWM
+    produces (sim.supply), which is physical as it is.
     """
 
     f_min: np.ndarray
@@ -129,6 +134,8 @@ class ThrusterBank:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> ThrusterBank:
         f_min, f_max = thrust_limits(scenario)
+        t200 = np.array([u.model == "t200" for u in scenario.thrusters.units], dtype=bool)
+        f_min, f_max = np.where(t200, -np.inf, f_min), np.where(t200, np.inf, f_max)
         tc = np.array([u.time_constant for u in scenario.thrusters.units])
         return cls(f_min, f_max, tc, scenario.thrusters.names, scenario.faults, scenario.simulation.dt)
 
@@ -197,6 +204,7 @@ class DegradedProblem:
             f_min=nominal.f_min[free],
             f_max=nominal.f_max[free],
             names=tuple(nominal.names[i] for i in free),
+            thruster_models=tuple(nominal.thruster_models[i] for i in free) if nominal.thruster_models else (),
         )
         return cls(problem, free, offset, fixed)
 

@@ -4,10 +4,12 @@ One control period k (t_k = k dt):
     eta_d, eta_d', eta_d'' = reference(t_k)
     tau_des = computed torque on the DH model at the measured state
     f_cmd   = allocator.solve(tau_alloc)      # the only timed call (perf_counter_ns)
-    f_act   = thrusters(f_cmd)                # saturation, faults, first-order lag
+              (solve(tau_alloc, bounds) with the step's StepBounds when the scenario has T200s, rate limits
+              or a battery: sim.supply; otherwise exactly the call above)
+    f_act   = thrusters(f_cmd)                # [T200: PWM, produced thrust], saturation, faults, first-order lag
     tau_act = K f_act;  state <- RK4(plant, tau_act, current) over dt in `substeps` steps
 A result that raises (any exception but KeyboardInterrupt, sys.exit included), is not an Allocation,
-is complex, not finite or leaves the box, or gives an iteration count that is not a whole number in
+is complex, not finite or leaves the box (the step's bounds when it takes them), or gives an iteration count that is not a whole number in
 [0, 2**63), is recorded as `failed` and the previous command is held; so is a step the allocator itself
 reports as "failed". A state that is not finite or strays too far ends the run as `diverged`.
 Outcome of a flight that did not diverge: `failed` when more than FAILED_STEP_SHARE of its steps
@@ -33,7 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..allocators.base import Allocation, AllocationProblem
+from ..allocators.base import Allocation, AllocationProblem, StepBounds, accepts_bounds
 from ..allocators.registry import allocator_name, make_allocator
 from ..control import ComputedTorque, Reference, euler_jacobian
 from ..dynamics import warm_up
@@ -63,6 +65,7 @@ from ..model.thrusters import (
     configuration_matrix,
     fault_switch_times,
 )
+from .supply import Supply
 from .timing import calibration_ns, gc_paused
 
 ETA = ("x", "y", "z", "phi", "theta", "psi")
@@ -92,10 +95,12 @@ class Run:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def timeseries_columns(thruster_names: tuple[str, ...]) -> list[str]:
+def timeseries_columns(thruster_names: tuple[str, ...], scenario: Scenario | None = None) -> list[str]:
     """Column names of the recorded timeseries, in order: t, solve_time_ns, iterations, status, then
     eta_ref.*, eta.*, nu.*, tau_des.*, tau_act.*, f_cmd.*, f_act.* (components or thruster names) and
-    the optimality columns."""
+    the optimality columns; then, for a `scenario` with per-step bounds, the supply's columns
+    (sim.supply.Supply.columns: f_min.*, f_max.*, and with a T200 pwm_us.*, current_A.*, bus_voltage_V,
+    state_of_charge with a battery capacity)."""
     cols = ["t", "solve_time_ns", "iterations", "status"]
     for prefix, parts in (
         ("eta_ref", ETA),
@@ -107,7 +112,13 @@ def timeseries_columns(thruster_names: tuple[str, ...]) -> list[str]:
         ("f_act", thruster_names),
     ):
         cols += [f"{prefix}.{p}" for p in parts]
-    return cols + ["cost_gap_rel", "thrust_error_N"]
+    cols += ["cost_gap_rel", "thrust_error_N"]
+    if scenario is not None and scenario.uses_step_bounds:
+        cols += [f"{p}.{name}" for p in ("f_min", "f_max") for name in thruster_names]
+        if scenario.thrusters.has_t200:
+            cols += [f"{p}.{name}" for p in ("pwm_us", "current_A") for name in thruster_names]
+            cols += ["bus_voltage_V"] + (["state_of_charge"] if scenario.battery and scenario.battery.capacity_Ah else [])
+    return cols
 
 
 class _ResultCheck:
@@ -223,7 +234,7 @@ class _Recorder:
 
     def frame(self, names: tuple[str, ...], cost_gap: np.ndarray, thrust_error: np.ndarray) -> pd.DataFrame:
         k, n = self.count, self.n
-        cols = timeseries_columns(names)
+        cols = timeseries_columns(names)  # the core columns; the supply's follow (simulate)
         keep = np.r_[_T, _EREF:_TALLOC, _TACT : _FCMD + 2 * n]  # tau_alloc is not recorded
         df = pd.DataFrame(self.rows[:k, keep], columns=[cols[0]] + cols[4:-2])
         df.insert(1, "solve_time_ns", self.solve_ns[:k])
@@ -276,6 +287,8 @@ class _FlightState:
         self.reference = Reference(scenario.trajectory)
         self.controller = ComputedTorque.from_scenario(scenario)
         self.bank = ThrusterBank.from_scenario(scenario)
+        self.supply = Supply(scenario, self.nominal, self.steps) if scenario.uses_step_bounds else None
+        self.pwm: np.ndarray | None = None  # the last answer's own ESC command (Allocation.pwm)
         self.next_switch = [s for s in fault_switch_times(scenario.faults) if s > 0.0]
         self.segments: list[DegradedProblem] = []
         self.setup_time = 0.0
@@ -296,6 +309,7 @@ class _FlightState:
         self.segments.append(seg)
         self.check = _ResultCheck(seg.problem)
         self.alloc, extra = _build(self.allocator, seg.problem, self.tolerance, self.options)
+        self.takes_bounds = accepts_bounds(self.alloc)
         self.setup_time += extra
         self.f_prev = np.clip(np.zeros(seg.problem.n), seg.problem.f_min, seg.problem.f_max)
 
@@ -307,10 +321,19 @@ class _FlightState:
 
     def call(self, k: int, tau_alloc: np.ndarray) -> np.ndarray:
         """The timed allocator call of step k and its check; records time, iterations, status and
-        segment; returns the thrust of the free thrusters (the previous one if the answer is unusable)."""
+        segment; returns the thrust of the free thrusters (the previous one if the answer is unusable).
+        With a supply: the call gets the step's bounds and the answer is checked against them (an
+        allocator that takes none is checked against the box, then clipped into them; so is a held
+        command)."""
+        step_bounds = given = None
+        if self.supply is not None:
+            step_bounds = self.supply.bounds(k, self.segments[-1])
+            if self.takes_bounds:
+                given = step_bounds
+                self.check.f_min[:], self.check.f_max[:] = step_bounds.lo, step_bounds.hi
         t0 = time.perf_counter_ns()
         try:
-            result = self.alloc.solve(tau_alloc)
+            result = self.alloc.solve(tau_alloc) if given is None else self.alloc.solve(tau_alloc, given)
             error = None
         except KeyboardInterrupt:
             raise
@@ -321,11 +344,13 @@ class _FlightState:
         if error is None:
             f_free, error = self.check(result)
         rec = self.rec
+        self.pwm = None
         if f_free is None:
             rec.status.append("failed")
             f_free = self.f_prev
         else:
             rec.status.append(result.status)
+            self.pwm = result.pwm
             if result.iterations is not None:
                 rec.iterations[k] = result.iterations
             if result.status == "failed":
@@ -336,8 +361,24 @@ class _FlightState:
         rec.solve_ns[k] = elapsed
         rec.segment[k] = len(self.segments) - 1
         rec.count = k + 1
+        if step_bounds is not None:
+            f_free = self._into(step_bounds, f_free)
         self.f_prev = f_free
         return f_free
+
+    def _into(self, bounds: StepBounds, f_free: np.ndarray) -> np.ndarray:
+        clipped = np.minimum(np.maximum(f_free, bounds.lo), bounds.hi)
+        if not self.takes_bounds and not np.array_equal(clipped, f_free):
+            assert self.supply is not None
+            self.supply.clipped_steps += 1
+        return clipped
+
+    def deliver(self, k: int, f_cmd: np.ndarray) -> np.ndarray:
+        """The thrust that reaches the thruster lag for the command f_cmd (all n): f_cmd itself, or what
+        the supply's T200 stage produces."""
+        if self.supply is None:
+            return f_cmd
+        return self.supply.deliver(k, k * self.dt, f_cmd, self.pwm, self.segments[-1])
 
     def report(self, k: int) -> None:
         if self.progress is not None and k % self.report_every == 0:
@@ -405,11 +446,14 @@ def simulate(
     cost_gap = thrust_error = np.full(rec.count, np.nan)
     if optimality:
         try:
-            cost_gap, thrust_error = _optimality(rec, flight.segments)
+            cost_gap, thrust_error = _optimality(rec, flight.segments, flight.supply)
         except Exception as exc:  # the flight stands; only its optimality columns are lost
             note = f"optimality metrics unavailable: {type(exc).__name__}: {exc}"
             message = _joined(message, note)
     ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
+    if flight.supply is not None:
+        ts = pd.concat([ts, pd.DataFrame(flight.supply.columns(scenario.thrusters.names, rec.count))], axis=1)
+        message = _joined(message, flight.supply.note())
     metrics = compute_metrics(ts, scenario)
     return Run(
         scenario=scenario,
@@ -446,7 +490,7 @@ def _fly_numpy(flight: _FlightState) -> None:
         row[_T], row[_EREF:_ETA], row[_ETA:_NU], row[_NU:_TDES], row[_TDES:_TALLOC] = t, eta_d, eta, nu, tau_des
         row[_TALLOC:_TACT] = tau_des - seg.offset_wrench
         f_cmd = seg.expand(flight.call(k, row[_TALLOC:_TACT].copy()))
-        f_act = flight.bank.step(f_cmd, t)
+        f_act = flight.bank.step(flight.deliver(k, f_cmd), t)
         row[_TACT:_FCMD], row[_FCMD : _FCMD + n], row[_FCMD + n :] = K @ f_act, f_cmd, f_act
         x = rk4_step(vehicle, x, row[_TACT:_FCMD].copy(), current, dt, flight.substeps)
         flight.report(k)
@@ -488,8 +532,12 @@ def _fly_compiled(flight: _FlightState) -> None:
     seg = _segment_vector(flight.segments[-1], n)
     scratch = loop_scratch(table)
     loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, 0, seg, scratch)
+    supply = flight.supply
     for k in range(flight.steps):
         f_free = flight.call(k, rows[k, _TALLOC:_TACT].copy())
+        if supply is not None:
+            f_cmd = flight.segments[-1].expand(f_free)
+            f_free = flight.deliver(k, f_cmd)[flight.segments[-1].free]
         code = loop_advance(
             table,
             tool,
@@ -511,6 +559,8 @@ def _fly_compiled(flight: _FlightState) -> None:
             info,
             scratch,
         )
+        if supply is not None:
+            rows[k, _FCMD : _FCMD + n] = f_cmd  # loop_advance recorded the produced thrust there
         flight.report(k)
         if code != LOOP_FINE:
             why = (
@@ -544,8 +594,11 @@ def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
     return ""
 
 
-def _optimality(rec: _Recorder, segments: list[DegradedProblem]) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step relative cost gap and max |f - f*| against the exact reference of (6)."""
+def _optimality(
+    rec: _Recorder, segments: list[DegradedProblem], supply: Supply | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step relative cost gap and max |f - f*| against the exact reference of (6), each step solved
+    against its own bounds when the flight has a supply."""
     from ..allocators.exact import optimality
 
     k = rec.count
@@ -555,7 +608,9 @@ def _optimality(rec: _Recorder, segments: list[DegradedProblem]) -> tuple[np.nda
         idx = np.flatnonzero(rec.segment[:k] == s)
         if idx.size == 0:
             continue
-        out = optimality(seg.problem, rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD : _FCMD + rec.n][:, seg.free])
+        taus, f = rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD : _FCMD + rec.n][:, seg.free]
+        bounds = None if supply is None else (supply.lo[idx][:, seg.free], supply.hi[idx][:, seg.free])
+        out = optimality(seg.problem, taus, f) if bounds is None else optimality(seg.problem, taus, f, bounds=bounds)
         gap[idx], err[idx] = out["cost_gap_rel"], out["thrust_error"]
     return gap, err
 
