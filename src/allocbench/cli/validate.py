@@ -66,7 +66,31 @@ def _summary_line(path: Path, sc) -> str:
     line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
     if s["uncontrollable"]:
         line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
+    if sc.uses_step_bounds:
+        line += "\n  thrusters: " + "; ".join(_thruster_ranges(sc))
     return line
+
+
+def _thruster_ranges(sc) -> list[str]:
+    """Each run of consecutive thrusters with one model and range: `T1..T8 t200 [-42.0, 54.5] N at 16.8 V`
+    (a T200's range is the attainable one at the no-load supply voltage, cut by min/max_thrust)."""
+    groups: list[list] = []
+    for u in sc.thrusters.units:
+        key = (u.model, u.min_thrust, u.max_thrust, u.rate_limit)
+        if groups and groups[-1][0] == key:
+            groups[-1][1].append(u.name)
+        else:
+            groups.append([key, [u.name]])
+    out = []
+    for (model, lo, hi, rate), names in groups:
+        text = f"{names[0]}..{names[-1]}" if len(names) > 1 else names[0]
+        text += f" {model} [{lo:.1f}, {hi:.1f}] N"
+        if model == "t200":
+            text += f" at {sc.supply_voltage:g} V"
+        if rate > 0:
+            text += f", rate limit {rate:g} N/s"
+        out.append(text)
+    return out
 
 
 def _plugin_note(found: list[str], checked: bool) -> str:

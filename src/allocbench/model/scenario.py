@@ -479,8 +479,8 @@ def _read_thrusters(t: Table, battery_voltage: float | None) -> Thrusters | None
         ):
             units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc), unit_model, float(unit_rate)))
     t.finish()
-    if len(t.problems) > n_before:
-        return None
+    if len(t.problems) > n_before or len(units) < len(t.data.get("unit", [])):
+        return None  # a T200 without a valid supply: the supply's problem is recorded
     return Thrusters(units=tuple(units), power=power, pwm_resolution_us=int(resolution), voltage=volts)
 
 

@@ -10,7 +10,14 @@ Conventions: f_cmd is the allocator's command, f_act the thrust produced (after 
 - at a bound: |f_cmd - bound| <= 1e-4 (f_max - f_min)
 - thrust_variation_N = sum_k sum_i |f_cmd[k] - f_cmd[k-1]|
 - thrust_reversals: sign changes of f_cmd with hysteresis, ignoring |f| < 1 % of max(|f_min|, f_max)
-- energies integrate f_act with the rectangle rule over the control period dt
+- energies integrate f_act with the rectangle rule over the control period dt; on a flight with T200
+  thrusters energy_electrical_J is instead the integral of V_bus * sum_i I_i over the T200s (the measured
+  current curve at the recorded PWM and bus voltage) plus the power model over the ideal units
+- T200 metrics (charge_used_Ah, peak_current_A, thrust_delivery_error_rms_N, dead_band_steps) are NaN on a
+  flight without T200 thrusters (no current or PWM is modelled there); the thrust a T200 delivers is the
+  curve's thrust at the recorded PWM and bus voltage; a command sits in the dead band when it asks for
+  thrust (|f_cmd| >= DEAD_BAND_COMMAND_N) and the thruster delivers exactly 0
+- at a bound uses the per-step bounds (f_min.*, f_max.*) where the flight recorded them
 - optimality metrics exclude failed steps (they are counted in failed_steps)
 - solve times are wall times of `allocator.solve(tau)` alone (perf_counter_ns); a deadline miss is a
   solve slower than the control period dt. Absolute times depend on the machine: `allocbench check`
@@ -32,6 +39,7 @@ from ..model.scenario import PowerModel, Scenario
 from ..model.thrusters import configuration_matrix, electrical_power, thrust_limits
 
 SATURATION_TOL = 1e-4
+DEAD_BAND_COMMAND_N = 1e-6
 REVERSAL_DEAD_BAND = 0.01
 NAN = float("nan")
 
@@ -58,6 +66,12 @@ class FlightContext:
     failed: np.ndarray  # bool per step: the allocator reported failure
     cost_gap_rel: np.ndarray  # per non-failed step, against the exact solution of problem (6)
     thrust_error: np.ndarray  # |f - f*| per non-failed step, N
+    step_lo: np.ndarray  # per-step bounds (steps, n), or the box (n,) where none were recorded
+    step_hi: np.ndarray
+    t200: np.ndarray  # bool (n,): T200 units
+    current: np.ndarray  # A (steps, n) of the T200 units, 0 for ideal ones
+    bus_voltage: np.ndarray  # V per step (NaN without a T200)
+    delivered: np.ndarray  # thrust the T200s deliver for their PWM (steps, n), f_cmd for ideal units
 
 
 @dataclass(frozen=True)
@@ -113,6 +127,13 @@ def flight_context(ts: pd.DataFrame, scenario: Scenario) -> FlightContext:
     f_cmd = columns(ts, "f_cmd")
     failed = (ts["status"].astype(str) == "failed").to_numpy()
     ok = ~failed
+    bounded = "f_min." + scenario.thrusters.names[0] in ts.columns
+    t200 = np.array([u.model == "t200" for u in scenario.thrusters.units], dtype=bool)
+    current, volts, delivered = np.zeros_like(f_cmd), np.full(len(ts), NAN), f_cmd
+    if t200.any() and "bus_voltage_V" in ts.columns:
+        volts = ts["bus_voltage_V"].to_numpy(dtype=float)
+        current = np.where(t200, np.nan_to_num(columns(ts, "current_A")), 0.0)
+        delivered = np.where(t200, _t200_thrust(np.nan_to_num(columns(ts, "pwm_us"), nan=1500.0), volts), f_cmd)
     return FlightContext(
         steps=len(ts),
         dt=scenario.simulation.dt,
@@ -129,7 +150,25 @@ def flight_context(ts: pd.DataFrame, scenario: Scenario) -> FlightContext:
         failed=failed,
         cost_gap_rel=ts["cost_gap_rel"].to_numpy(dtype=float)[ok],
         thrust_error=ts["thrust_error_N"].to_numpy(dtype=float)[ok],
+        step_lo=columns(ts, "f_min") if bounded else f_min,
+        step_hi=columns(ts, "f_max") if bounded else f_max,
+        t200=t200,
+        current=current,
+        bus_voltage=volts,
+        delivered=delivered,
     )
+
+
+def _t200_thrust(pwm: np.ndarray, volts: np.ndarray) -> np.ndarray:
+    """T200 thrust (steps, n) of whole-microsecond PWMs at each step's bus voltage (model.t200, row by row
+    the same interpolation as the loop's)."""
+    from ..model.t200 import t200_curves
+
+    curves = t200_curves()
+    out = np.zeros(pwm.shape)
+    for k, v in enumerate(volts):
+        out[k] = curves.thrust(pwm[k], float(v))
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -148,7 +187,7 @@ def _rms_norm(rows: np.ndarray) -> float:
 
 def _saturation_fraction(c: FlightContext) -> float:
     tol = SATURATION_TOL * (c.f_max - c.f_min)
-    at_bound = (c.f_cmd <= c.f_min + tol) | (c.f_cmd >= c.f_max - tol)
+    at_bound = (c.f_cmd <= c.step_lo + tol) | (c.f_cmd >= c.step_hi - tol)
     return float(np.mean(at_bound.any(axis=1)))
 
 
@@ -176,6 +215,24 @@ def _finite_max(values: Callable[[FlightContext], np.ndarray]) -> Callable[[Flig
         return float(np.max(v)) if v.size and np.isfinite(v).all() else NAN
 
     return compute
+
+
+def _t200_only(stat: Callable[[FlightContext], float]) -> Callable[[FlightContext], float]:
+    """`stat`, or NaN for a run without steps or without T200 thrusters."""
+    return lambda c: float(stat(c)) if c.steps and c.t200.any() else NAN
+
+
+def _electrical_energy(c: FlightContext) -> float:
+    """The power model over the ideal units; V I over the T200s (see the module docstring)."""
+    power = electrical_power(c.f_act, c.power)
+    if not c.t200.any():
+        return float(np.sum(power) * c.dt)
+    return float((np.sum(power[:, ~c.t200]) + np.sum(c.bus_voltage * c.current.sum(axis=1))) * c.dt)
+
+
+def _dead_band(c: FlightContext) -> float:
+    asked = np.abs(c.f_cmd[:, c.t200]) >= DEAD_BAND_COMMAND_N
+    return float(np.mean(asked & (c.delivered[:, c.t200] == 0.0)))
 
 
 def _percentile(q: float) -> Callable[[FlightContext], float]:
@@ -273,8 +330,37 @@ _METRICS = [
         "energy_electrical_J",
         "J",
         "E_el",
-        "integral of sum_i P(f_act_i) dt, the scenario's power model",
-        lambda c: float(np.sum(electrical_power(c.f_act, c.power)) * c.dt),
+        "integral of sum_i P(f_act_i) dt, the scenario's power model; T200s: integral of V I dt",
+        _electrical_energy,
+    ),
+    _metric(
+        "charge_used_Ah",
+        "Ah",
+        "charge",
+        "integral of the T200s' total current dt, in Ah",
+        _t200_only(lambda c: c.current.sum() * c.dt / 3600.0),
+    ),
+    _metric(
+        "peak_current_A",
+        "A",
+        "I peak",
+        "largest total current of the T200s in one step",
+        _t200_only(lambda c: c.current.sum(axis=1).max()),
+    ),
+    _metric(
+        "thrust_delivery_error_rms_N",
+        "N",
+        "delivery rms",
+        "RMS over T200 thruster-steps of f_cmd - the thrust its PWM delivers (quantisation, dead band, sag)",
+        _t200_only(lambda c: np.sqrt(np.mean((c.f_cmd - c.delivered)[:, c.t200] ** 2))),
+    ),
+    _metric(
+        "dead_band_steps",
+        "1",
+        "dead band",
+        "share of T200 thruster-steps whose non-zero command delivers no thrust (the PWM is in the dead band)",
+        _t200_only(_dead_band),
+        upper_bound=1.0,
     ),
     _metric(
         "thrust_variation_N",

@@ -1,0 +1,325 @@
+"""T200 thrusters in the closed loop: scenario keys, per-step bounds, the PWM stage, the battery, metrics."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import warnings
+
+import numpy as np
+import pytest
+from conftest import SCENARIOS, dump_toml
+from scipy.interpolate import PchipInterpolator
+
+import allocbench as ab
+from allocbench.dynamics import supply_kernels as sk
+from allocbench.model.plausibility import PlausibilityWarning
+from allocbench.model.scenario import ScenarioError, parse_scenario
+from allocbench.model.t200 import t200_curves
+from allocbench.sim.loop import simulate, timeseries_columns
+
+T200_CIRCLE = SCENARIOS / "bluerov2_heavy_t200_circle_current.toml"
+T200_RATE = SCENARIOS / "bluerov2_heavy_t200_rate_limited.toml"
+HOLD = SCENARIOS / "bluerov2_standard_hold.toml"
+DATA = SCENARIOS.parent / "src" / "allocbench" / "data" / "t200"
+
+
+def _data(path=T200_CIRCLE) -> dict:
+    return tomllib.loads(path.read_text())
+
+
+def _scenario(data: dict, duration: float | None = None):
+    if duration is not None:
+        data["trajectory"]["duration"] = duration
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return parse_scenario(dump_toml(data))
+
+
+def _problems(data: dict) -> list[str]:
+    with pytest.raises(ScenarioError) as info:
+        _scenario(data)
+    return info.value.problems
+
+
+def _t200_hold(**battery) -> dict:
+    """The standard hold on T200s (curves instead of boxes), fed by `battery` or a stiff 16 V."""
+    data = _data(HOLD)
+    thr = data["thrusters"]
+    for key in ("min_thrust", "max_thrust"):
+        del thr[key]
+    thr["model"] = "t200"
+    if battery:
+        data["battery"] = battery
+    else:
+        thr["voltage"] = 16.0
+    return data
+
+
+# ------------------------------------------------------------------------------- scenario keys
+
+
+def test_defaults_keep_every_existing_scenario_ideal():
+    sc = _scenario(_data(SCENARIOS / "bluerov2_heavy_circle_current.toml"))
+    assert {u.model for u in sc.thrusters.units} == {"ideal"}
+    assert not sc.uses_step_bounds and sc.battery is None and math.isnan(sc.supply_voltage)
+    assert ab.allocation_problem(sc).thruster_models == ()
+
+
+def test_t200_box_is_the_attainable_range_at_the_open_circuit_voltage_cut_by_max_thrust():
+    data = _data()
+    data["thrusters"]["unit"][0]["max_thrust"] = 40.0
+    sc = _scenario(data)
+    table = t200_curves().inverse_table(16.8, 1.0)
+    u0, u1 = sc.thrusters.units[:2]
+    assert (u0.min_thrust, u0.max_thrust) == (table.thrust[0], 40.0)
+    assert (u1.min_thrust, u1.max_thrust) == (table.thrust[0], table.thrust[-1])
+    assert ab.allocation_problem(sc).thruster_models == ("t200",) * 8
+
+
+def test_per_unit_model_override_needs_the_ideal_limits():
+    data = _data()
+    data["thrusters"]["unit"][7]["model"] = "ideal"
+    assert _problems(data) == [
+        "thrusters.unit[7].min_thrust: required for an ideal thruster (here or as thrusters.min_thrust)",
+        "thrusters.unit[7].max_thrust: required for an ideal thruster (here or as thrusters.max_thrust)",
+    ]
+    data["thrusters"]["unit"][7].update(min_thrust=-30.0, max_thrust=30.0)
+    sc = _scenario(data)
+    assert [u.model for u in sc.thrusters.units] == ["t200"] * 7 + ["ideal"]
+
+
+@pytest.mark.parametrize(
+    "edit, problem",
+    [
+        (lambda d: d["thrusters"].update(model="t20"), "thrusters.model: unknown value 't20'; expected one of ideal, t200 (did you mean 't200'?)"),
+        (lambda d: d["battery"].update(voltage=21.0), "battery.voltage: 21 V is outside the T200 data's range [10, 20] V"),
+        (lambda d: d["battery"].update(internal_resistance=-0.1), "battery.internal_resistance: must be >= 0, got -0.1"),
+        (lambda d: d.pop("battery"), "thrusters.voltage: required for T200 thrusters without a [battery] table (their supply in V)"),
+        (lambda d: d["thrusters"].update(voltage=16.0), "thrusters.voltage: not used with a [battery] table: battery.voltage supplies the T200s"),
+        (lambda d: d["thrusters"].update(pwm_resolution_us=0), "thrusters.pwm_resolution_us: must be finite and > 0, got 0"),
+        (lambda d: d["thrusters"].update(pwm_resolution_us=2.5), "thrusters.pwm_resolution_us: expected an integer, got a number"),
+        (lambda d: d["thrusters"]["unit"][2].update(min_thrust=1.0), "thrusters.unit[2].min_thrust: must be <= 0 for a T200 (1500 us gives 0 N), got 1"),
+        (lambda d: d["thrusters"].update(rate_limit=-5.0), "thrusters.rate_limit: must be >= 0, got -5.0"),
+    ],
+)  # fmt: skip
+def test_bad_supply_keys_name_the_key(edit, problem):
+    data = _data()
+    edit(data)
+    assert problem in _problems(data)
+
+
+def test_stiff_supply_outside_the_data_is_an_error():
+    data = _t200_hold()
+    data["thrusters"]["voltage"] = 9.0
+    assert _problems(data) == ["thrusters.voltage: 9 V is outside the T200 data's range [10, 20] V"]
+
+
+def test_rate_limit_finer_than_one_pwm_step_warns():
+    data = _data()
+    data["thrusters"]["rate_limit"] = 10.0
+    with pytest.warns(PlausibilityWarning) as rec:
+        parse_scenario(dump_toml(data))
+    step = float(np.diff(t200_curves().inverse_table(16.8, 1.0).thrust).max())
+    expected = (
+        f"thrusters.unit[0].rate_limit: r dt = 0.1 N per control period is below the thrust step of one PWM "
+        f"step ({step:.3g} N at 16.8 V, 1 us): rate-limited commands round to the same PWM"
+    )
+    assert any(str(w.message).endswith(expected) for w in rec)
+
+
+def test_validate_prints_each_thrusters_attainable_range(tmp_path):
+    from test_trust_cli import allocbench
+
+    proc = allocbench("validate", T200_RATE)
+    assert proc.returncode == 0, proc.stderr
+    table = t200_curves().inverse_table(16.8, 1.0)
+    line = f"  thrusters: T1..T8 t200 [{table.thrust[0]:.1f}, {table.thrust[-1]:.1f}] N at 16.8 V, rate limit 50 N/s"
+    assert line in proc.stdout.splitlines()
+    bad = tmp_path / "bad.toml"
+    data = _data()
+    data["battery"]["voltage"] = 25.0
+    bad.write_text(dump_toml(data))
+    proc = allocbench("validate", bad)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"error: {bad}: battery.voltage: 25 V is outside the T200 data's range [10, 20] V"]
+
+
+# ------------------------------------------------------------------------------- the compiled stage
+
+
+@pytest.mark.parametrize("volts, resolution", [(16.8, 1), (12.3, 1), (20.0, 4), (10.0, 7), (14.0, 25)])
+def test_kernel_inverse_matches_the_model(volts, resolution):
+    """The per-step candidates and nearest-PWM search equal model.t200's InverseTable (ties included)."""
+    curves = t200_curves()
+    table = curves.inverse_table(volts, float(resolution))
+    pwm, thrust, mids = sk.scratch()
+    m = sk.t200_candidates(volts, float(resolution), np.ascontiguousarray(curves.thrust_table), pwm, thrust, mids)
+    np.testing.assert_array_equal(pwm[:m], table.pwm)
+    np.testing.assert_allclose(thrust[:m], table.thrust, rtol=0, atol=1e-12)
+    f = np.concatenate([np.linspace(-60, 70, 501), 0.5 * (table.thrust[:-1] + table.thrust[1:])])
+    n = f.size
+    out_pwm, out_f, out_i = np.zeros(n), np.zeros(n), np.zeros(n)
+    v = sk.t200_deliver(
+        f, np.full(n, np.nan), np.ones(n), float(resolution), pwm, thrust, mids, m, volts, 0.0,
+        np.ascontiguousarray(curves.thrust_table), np.ascontiguousarray(curves.current_table), out_pwm, out_f, out_i,
+    )  # fmt: skip
+    assert v == volts
+    np.testing.assert_array_equal(out_pwm, curves.pwm_for_thrust(f, volts, float(resolution)))
+    np.testing.assert_allclose(out_f, curves.produced_thrust(f, volts, float(resolution)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out_i, curves.current(out_pwm, volts), rtol=0, atol=1e-12)
+
+
+def test_bus_voltage_solves_the_battery_equation():
+    curves = t200_curves()
+    n = 8
+    f = np.array([50.0, -40.0, 30.0, 20.0, -10.0, 5.0, 45.0, -35.0])
+    pwm, thrust, mids = sk.scratch()
+    tables = np.ascontiguousarray(curves.thrust_table), np.ascontiguousarray(curves.current_table)
+    m = sk.t200_candidates(16.8, 1.0, tables[0], pwm, thrust, mids)
+    out_pwm, out_f, out_i = np.zeros(n), np.zeros(n), np.zeros(n)
+    v = sk.t200_deliver(f, np.full(n, np.nan), np.ones(n), 1.0, pwm, thrust, mids, m, 16.8, 0.05, *tables, out_pwm, out_f, out_i)
+    total = float(curves.current(out_pwm, v).sum())
+    assert 10.0 < v < 16.8
+    assert v == pytest.approx(16.8 - 0.05 * total, abs=1e-12)
+    np.testing.assert_allclose(out_f, curves.thrust(out_pwm, v), rtol=0, atol=1e-12)
+    # the allocator's own PWM is quantised to the resolution grid and clipped to 1100..1900
+    own = np.array([1523.4, 1525.1, 2000.0, 1000.0, 1500.0, 1611.0, np.nan, 1402.6])
+    sk.t200_deliver(f, own, np.ones(n), 5.0, pwm, thrust, mids, m, 16.8, 0.0, *tables, out_pwm, out_f, out_i)
+    assert out_pwm[:6].tolist() == [1525.0, 1525.0, 1900.0, 1100.0, 1500.0, 1610.0]
+    assert out_pwm[7] == 1405.0
+    # an impossible load: no V >= 10 V satisfies V = V_oc - R I(V)
+    assert sk.t200_deliver(f, own, np.ones(n), 1.0, pwm, thrust, mids, m, 16.8, 10.0, *tables, out_pwm, out_f, out_i) == sk.BROWN_OUT
+
+
+# ------------------------------------------------------------------------------- flights
+
+
+def test_ideal_flight_records_no_supply_columns_and_nan_t200_metrics():
+    sc = _scenario(_data(SCENARIOS / "bluerov2_heavy_circle_current.toml"), duration=0.5)
+    run = simulate(sc, "pinv")
+    assert list(run.timeseries.columns) == timeseries_columns(sc.thrusters.names, sc)
+    assert not any(c.startswith(("f_min.", "pwm_us.", "bus_voltage")) for c in run.timeseries.columns)
+    for name in ("charge_used_Ah", "peak_current_A", "thrust_delivery_error_rms_N", "dead_band_steps"):
+        assert math.isnan(run.metrics[name])
+
+
+def _hand_integral(ts, names, dt) -> float:
+    """sum_k V_k sum_i I(PWM_ik, V_k) dt from the CSVs alone: PCHIP in PWM per sheet, linear in V."""
+    sheets = {}
+    for v in (10, 12, 14, 16, 18, 20):
+        raw = np.genfromtxt(DATA / f"T200-{v}V.csv", delimiter=",", names=True)
+        sheets[v] = PchipInterpolator(raw["pwm_us"], raw["current_A"])
+    total = 0.0
+    for _, row in ts.iterrows():
+        v = row["bus_voltage_V"]
+        lo = min(int((v - 10) // 2) * 2 + 10, 18)
+        w = (v - lo) / 2
+        pwm = np.array([row[f"pwm_us.{n}"] for n in names])
+        current = (1 - w) * sheets[lo](pwm) + w * sheets[lo + 2](pwm)
+        total += v * current.sum() * dt
+    return total
+
+
+@pytest.mark.parametrize("battery", [{}, {"voltage": 16.8, "internal_resistance": 0.05, "capacity_Ah": 18.0}])
+def test_hold_energy_is_the_integral_of_v_i_from_the_published_curves(battery):
+    sc = _scenario(_t200_hold(**battery), duration=2.0)
+    run = simulate(sc, "pinv", optimality=False)
+    ts = run.timeseries
+    hand = _hand_integral(ts, sc.thrusters.names, sc.simulation.dt)
+    assert hand > 0
+    assert run.metrics["energy_electrical_J"] == pytest.approx(hand, rel=0.01)
+    current = ts[[f"current_A.{n}" for n in sc.thrusters.names]].to_numpy().sum(axis=1)
+    assert run.metrics["charge_used_Ah"] == pytest.approx(current.sum() * sc.simulation.dt / 3600, rel=1e-12)
+    assert run.metrics["peak_current_A"] == pytest.approx(current.max(), rel=1e-12)
+    if battery:
+        np.testing.assert_allclose(ts["bus_voltage_V"], 16.8 - 0.05 * current, rtol=0, atol=1e-9)
+        soc = 1 - np.cumsum(current) * sc.simulation.dt / 3600 / 18.0
+        np.testing.assert_allclose(ts["state_of_charge"], soc, rtol=0, atol=1e-12)
+    else:
+        assert (ts["bus_voltage_V"] == 16.0).all()
+
+
+def test_delivered_thrust_and_dead_band_metrics():
+    sc = _scenario(_t200_hold(), duration=2.0)
+    run = simulate(sc, "pinv", optimality=False)
+    ts, names = run.timeseries, sc.thrusters.names
+    curves = t200_curves()
+    f_cmd = ts[[f"f_cmd.{n}" for n in names]].to_numpy()
+    pwm = ts[[f"pwm_us.{n}" for n in names]].to_numpy()
+    delivered = curves.thrust(pwm, 16.0)
+    np.testing.assert_array_equal(pwm, curves.pwm_for_thrust(f_cmd, 16.0))
+    rms = float(np.sqrt(np.mean((f_cmd - delivered) ** 2)))
+    assert run.metrics["thrust_delivery_error_rms_N"] == pytest.approx(rms, rel=1e-12)
+    lo, hi = curves.dead_band(16.0)
+    in_band = (np.abs(f_cmd) >= 1e-6) & (pwm >= lo) & (pwm <= hi)
+    assert run.metrics["dead_band_steps"] == pytest.approx(in_band.mean(), abs=1e-15)
+
+
+def _assert_within_step_bounds(run):
+    names = run.scenario.thrusters.names
+    ts = run.timeseries
+    f = ts[[f"f_cmd.{n}" for n in names]].to_numpy()
+    lo = ts[[f"f_min.{n}" for n in names]].to_numpy()
+    hi = ts[[f"f_max.{n}" for n in names]].to_numpy()
+    assert (lo <= hi).all()
+    assert (f >= lo).all() and (f <= hi).all()
+    return f, lo, hi
+
+
+@pytest.mark.parametrize("name", ["pinv", "wls", "daqp"])
+def test_rate_limited_flight_respects_the_step_bounds(name):
+    sc = _scenario(_data(T200_RATE), duration=3.0)
+    run = simulate(sc, name)
+    f, lo, hi = _assert_within_step_bounds(run)
+    r_dt = 50.0 * sc.simulation.dt
+    assert np.abs(np.diff(f, axis=0)).max() <= r_dt * (1 + 1e-9)
+    assert (hi - lo).min() <= 2 * r_dt + 1e-12  # the rate box is what binds
+    assert run.failed_steps == 0, run.first_error
+
+
+def test_exact_allocators_stay_on_the_reference_under_rate_limits():
+    sc = _scenario(_data(T200_RATE), duration=3.0)
+    for name in ("daqp", "wls"):
+        run = simulate(sc, name)
+        assert run.failed_steps == 0, run.first_error
+        assert run.metrics["thrust_error_max_N"] <= 1e-6, name
+
+
+class NoBounds:
+    """A plug-in written for solve(tau): the unconstrained weighted least squares answer."""
+
+    def __init__(self, problem, tolerance=None):
+        self.problem = problem
+        self.pinv = np.linalg.pinv(problem.K)
+
+    def solve(self, tau):
+        f = np.clip(self.pinv @ tau, self.problem.f_min, self.problem.f_max)
+        return ab.Allocation(f)
+
+
+def test_plugin_without_bounds_is_clipped_into_them_and_says_so():
+    sc = _scenario(_data(T200_RATE), duration=1.0)
+    run = simulate(sc, NoBounds, optimality=False)
+    _assert_within_step_bounds(run)
+    assert run.failed_steps == 0
+    assert "the allocator takes no per-step bounds: its thrust was clipped into them on " in run.message
+
+
+def test_battery_sagging_to_nothing_collapses_the_bounds_and_the_flight_goes_on():
+    data = _data()
+    data["battery"].update(voltage=11.0, internal_resistance=0.5)
+    sc = _scenario(data, duration=3.0)
+    run = simulate(sc, "pinv", optimality=False)
+    ts = run.timeseries
+    assert len(ts) == 300  # flown to the end (or diverged later), never crashed
+    start = run.message.index("battery sagged below 10 V at t = ")
+    t_cut = float(run.message[start:].split("t = ")[1].split(" s")[0])
+    names = sc.thrusters.names
+    after = ts[ts["t"] > t_cut + 1e-9]
+    assert len(after) > 0
+    for n in names:
+        assert (after[f"f_min.{n}"] == 0).all() and (after[f"f_max.{n}"] == 0).all()
+        assert (after[f"pwm_us.{n}"] == 1500).all() and (after[f"current_A.{n}"] == 0).all()
+        assert (after[f"f_cmd.{n}"] == 0).all()
+    assert (after["bus_voltage_V"] == 11.0).all()
