@@ -54,6 +54,9 @@ from scipy.optimize import lsq_linear
 
 from .base import AllocationProblem
 
+Bound = np.ndarray | None  # per-step bounds: (n,) or (m, n); None = the problem's box
+StepwiseBounds = tuple[np.ndarray, np.ndarray] | None  # (lo (N, n), hi (N, n)) of N steps; None = box
+
 __all__ = ["KKT_ACCEPT", "kkt_residual", "kkt_residuals", "optimality", "exact_solutions", "solve_exact"]
 
 KKT_ACCEPT = 1e-12  # accepted reference: scaled KKT residual at most this
@@ -95,19 +98,24 @@ class _ExactSolver:
         scale = max(1.0, float(np.abs(q).max()), self.P_norm * float(np.abs(f).max()))
         return g, scale
 
-    def kkt(self, tau: np.ndarray, f: np.ndarray) -> float:
-        lo, hi = self.lo, self.hi
+    def kkt(self, tau: np.ndarray, f: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> float:
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
         violation = float(max(0.0, np.max(lo - f), np.max(f - hi)))
         g, scale = self.gradient(tau, f)
         r = np.abs(g)
         r = np.where(f - lo <= self.btol, np.maximum(0.0, -g), r)
         r = np.where(hi - f <= self.btol, np.maximum(0.0, g), r)
+        if lo is not self.lo:
+            r = np.where(hi - lo <= self.btol, 0.0, r)  # a collapsed thruster: any multiplier sign
         return max(violation, float(r.max()) / scale)
 
-    def bound_sets(self, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return f - self.lo <= self.btol, self.hi - f <= self.btol
+    def bound_sets(self, f: np.ndarray, lo: Bound = None, hi: Bound = None) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
+        return f - lo <= self.btol, hi - f <= self.btol
 
-    def reduced(self, tau: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray) -> np.ndarray:
+    def reduced(
+        self, tau: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, lo: Bound = None, hi: Bound = None
+    ) -> np.ndarray:
         """min ||A f - b|| over the free thrusters, the others at their bounds (SVD pinv of A_F,
         cached per bound set, plus one step of iterative refinement)."""
         key = at_lo.tobytes() + at_hi.tobytes()
@@ -118,27 +126,38 @@ class _ExactSolver:
             if len(self._ops) < _MAX_OPS:
                 self._ops[key] = op
         free, A_pinv, _ = op
-        f = np.where(at_lo, self.lo, np.where(at_hi, self.hi, 0.0))
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
+        f = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
         if free.size:
             b = self.b(tau)
             f[free] = A_pinv @ (b - self.A @ f)  # f is zero on the free entries
             f[free] += A_pinv @ (b - self.A @ f)  # refinement
         return f
 
-    def polish(self, tau: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, max_rounds: int = 60) -> np.ndarray | None:
+    def polish(
+        self,
+        tau: np.ndarray,
+        at_lo: np.ndarray,
+        at_hi: np.ndarray,
+        max_rounds: int = 60,
+        lo: Bound = None,
+        hi: Bound = None,
+    ) -> np.ndarray | None:
         """Exact solution for a guessed bound set, repaired until the KKT conditions hold (to
-        KKT_ACCEPT, same scaling as :func:`kkt_residual`); None if it gives up."""
-        lo, hi = self.lo, self.hi
+        KKT_ACCEPT, same scaling as :func:`kkt_residual`); None if it gives up. ``lo``/``hi``
+        (n,): the step's bounds (None: the box)."""
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
+        width = self.hi - self.lo  # of the box: a step's bounds may be collapsed
         at_lo = at_lo.copy()
         at_hi = at_hi & ~at_lo
         for _ in range(max_rounds):
-            f = self.reduced(tau, at_lo, at_hi)
+            f = self.reduced(tau, at_lo, at_hi, lo, hi)
             held = at_lo | at_hi
             below = f < lo
             above = f > hi
             if below.any() or above.any():  # only free thrusters can be outside
                 # hold the single worst offender (relative to its box) at the bound it crossed
-                excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / (hi - lo)
+                excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / width
                 i = int(np.argmax(excess))
                 if below[i]:
                     at_lo[i] = True
@@ -178,8 +197,11 @@ class _ExactSolver:
             built.update(zip(codes_arr[sel].tolist(), ops))
         return built
 
-    def reduced_batch(self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray) -> np.ndarray:
-        """``reduced`` for many steps at once (m, 6), bound sets (m, n) -> f (m, n)."""
+    def reduced_batch(
+        self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, lo: Bound = None, hi: Bound = None
+    ) -> np.ndarray:
+        """``reduced`` for many steps at once (m, 6), bound sets (m, n) -> f (m, n); lo/hi (m, n)
+        per step or (n,) (None: the box)."""
         codes = (at_lo.astype(np.int64) + 2 * at_hi.astype(np.int64)) @ self.pow3
         uniq, inv = np.unique(codes, return_inverse=True)
         uniq = uniq.tolist()
@@ -191,7 +213,8 @@ class _ExactSolver:
                 break
             cache[c] = built[c]
         ops = np.stack([cache[c] if c in cache else built[c] for c in uniq])[inv]  # (m, n, n+6)
-        f = np.where(at_lo, self.lo, np.where(at_hi, self.hi, 0.0))
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
+        f = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
         b = np.zeros((taus.shape[0], self.n + 6))
         b[:, self.n :] = self.r * taus
         f = f + np.einsum("mij,mj->mi", ops, b - f @ self.A.T)
@@ -205,24 +228,35 @@ class _ExactSolver:
         scale = np.maximum(np.maximum(1.0, np.abs(q).max(axis=1)), self.P_norm * np.abs(F).max(axis=1))
         return g, scale
 
-    def kkt_batch(self, taus: np.ndarray, F: np.ndarray) -> np.ndarray:
-        """``kkt`` for many steps (same definition, vectorised)."""
-        lo, hi = self.lo, self.hi
+    def kkt_batch(self, taus: np.ndarray, F: np.ndarray, lo: Bound = None, hi: Bound = None) -> np.ndarray:
+        """``kkt`` for many steps (same definition, vectorised; lo/hi (m, n) per step or None)."""
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
         violation = np.maximum(0.0, np.maximum((lo - F).max(axis=1), (F - hi).max(axis=1)))
         g, scale = self.gradient_batch(taus, F)
         r = np.abs(g)
         r = np.where(F - lo <= self.btol, np.maximum(0.0, -g), r)
         r = np.where(hi - F <= self.btol, np.maximum(0.0, g), r)
+        if lo is not self.lo:
+            r = np.where(hi - lo <= self.btol, 0.0, r)  # a collapsed thruster: any multiplier sign
         return np.maximum(violation, r.max(axis=1) / scale)
 
     def polish_batch(
-        self, taus: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, max_rounds: int = _BATCH_ROUNDS
+        self,
+        taus: np.ndarray,
+        at_lo: np.ndarray,
+        at_hi: np.ndarray,
+        max_rounds: int = _BATCH_ROUNDS,
+        lo: Bound = None,
+        hi: Bound = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``polish`` for many steps: each round is one vectorised pass over the steps still
         pending, with the same repair rules and the same KKT acceptance. Returns f (m, n) and
-        the mask (m,) of certified steps (the others gave up or ran out of rounds)."""
+        the mask (m,) of certified steps (the others gave up or ran out of rounds). lo/hi
+        (m, n): per-step bounds (None: the box)."""
         m, n = at_lo.shape
-        lo, hi = self.lo, self.hi
+        per_step = lo is not None and hi is not None
+        LO, HI = (lo, hi) if per_step else (self.lo, self.hi)
+        width = self.hi - self.lo  # of the box: a step's bounds may be collapsed
         at_lo = at_lo.copy()
         at_hi = at_hi & ~at_lo
         out = np.zeros((m, n))
@@ -233,12 +267,13 @@ class _ExactSolver:
             if pending.size == 0:
                 break
             T, L, U = taus[pending], at_lo[pending], at_hi[pending]
-            f = self.reduced_batch(T, L, U)
+            lo, hi = (LO[pending], HI[pending]) if per_step else (LO, HI)
+            f = self.reduced_batch(T, L, U, lo, hi)
             below, above = f < lo, f > hi
             outside = cast(np.ndarray, (below | above).any(axis=1))  # (m,): f is 2-D, never a scalar
             # 1. hold the worst offender (relative to its box) at the bound it crossed
             if outside.any():
-                excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / (hi - lo)
+                excess = np.where(below, lo - f, np.where(above, f - hi, -np.inf)) / width
                 r = rows[: pending.size][outside]
                 i = np.argmax(excess[outside], axis=1)
                 to_lo = below[r, i]
@@ -266,21 +301,27 @@ class _ExactSolver:
             pending = pending[keep]
         return out, ok
 
-    def solve(self, tau: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+    def solve(self, tau: np.ndarray, guess: np.ndarray | None = None, lo: Bound = None, hi: Bound = None) -> np.ndarray:
         """f* for one tau, certified by the KKT conditions; ``guess`` (a nearby solution, in
-        the box) seeds the bound set if given, else bvls, else quadprog."""
-        lo, hi = self.lo, self.hi
+        the bounds) seeds the bound set if given, else bvls, else quadprog. lo/hi (n,): the
+        step's bounds (None: the box)."""
+        lo, hi = (self.lo, self.hi) if lo is None or hi is None else (lo, hi)
         if guess is not None:
-            f = self.polish(tau, *self.bound_sets(guess))
+            f = self.polish(tau, *self.bound_sets(guess, lo, hi), lo=lo, hi=hi)
             if f is not None:
                 return f
         for method in ("bvls", "quadprog"):
             if method == "bvls":
-                start = lsq_linear(self.A, self.b(tau), bounds=(lo, hi), method="bvls", tol=1e-14, lsq_solver="exact").x
+                # bvls needs lo < hi: a collapsed thruster gets a sliver; only the start's bound set is used
+                hi_open = np.maximum(hi, lo + 1e-12 * (self.hi - self.lo))
+                bvls = lsq_linear(
+                    self.A, self.b(tau), bounds=(lo, hi_open), method="bvls", tol=1e-14, lsq_solver="exact"
+                )
+                start = bvls.x
             else:
-                start = _quadprog(self.problem, tau)
-            f = self.polish(tau, *self.bound_sets(np.clip(start, lo, hi)))
-            if f is not None and self.kkt(tau, f) <= KKT_ACCEPT:
+                start = _quadprog(self.problem, tau, lo, hi)
+            f = self.polish(tau, *self.bound_sets(np.clip(start, lo, hi), lo, hi), lo=lo, hi=hi)
+            if f is not None and self.kkt(tau, f, lo, hi) <= KKT_ACCEPT:
                 return f
         raise RuntimeError(f"reference solver could not certify a solution of (6) for tau={tau!r}")
 
@@ -309,7 +350,22 @@ def _exact_solver_for(problem: AllocationProblem) -> _ExactSolver:
     return ref
 
 
-def kkt_residual(problem: AllocationProblem, tau: np.ndarray, f: np.ndarray) -> float:
+def _per_step(problem: AllocationProblem, bounds: StepwiseBounds, N: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Validated per-step bounds (lo (N, n), hi (N, n)) inside the box with lo <= hi, or None."""
+    if bounds is None:
+        return None
+    lo, hi = (np.atleast_2d(np.asarray(b, dtype=float)) for b in bounds)
+    shape = (N, problem.n)
+    if lo.shape != shape or hi.shape != shape:
+        raise ValueError(f"bounds must be (lo, hi) of shape {shape} each, got {lo.shape} and {hi.shape}")
+    if not (np.all(lo <= hi) and np.all(problem.f_min <= lo) and np.all(hi <= problem.f_max)):
+        raise ValueError("bounds must satisfy f_min <= lo <= hi <= f_max on every step")
+    return lo, hi
+
+
+def kkt_residual(
+    problem: AllocationProblem, tau: np.ndarray, f: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None
+) -> float:
     """Scaled KKT residual of f for problem (6); 0 at the exact solution (up to rounding).
 
     With g = P f + q and s = max(1, ||q||_inf, ||P||_inf ||f||_inf) (the size of the terms
@@ -324,25 +380,38 @@ def kkt_residual(problem: AllocationProblem, tau: np.ndarray, f: np.ndarray) -> 
     The gradient part is relative because g is a difference of terms of size ~1e5-1e6 for the
     BlueROV2 problem with w = 1000: an absolute threshold below ~1e-10 would be below the
     rounding error of evaluating g itself.
+
+    ``bounds`` = (lo, hi) (n,) each: the step's bounds instead of the box ("at a bound" keeps the
+    box's 1e-9 * (f_max - f_min)).
     """
-    return _exact_solver_for(problem).kkt(np.asarray(tau, dtype=float), np.asarray(f, dtype=float))
+    tau, f = np.asarray(tau, dtype=float), np.asarray(f, dtype=float)
+    lohi = None if bounds is None else _per_step(problem, bounds, 1)
+    if lohi is None:
+        return _exact_solver_for(problem).kkt(tau, f)
+    return _exact_solver_for(problem).kkt(tau, f, lohi[0][0], lohi[1][0])
 
 
-def kkt_residuals(problem: AllocationProblem, taus: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """:func:`kkt_residual` of every row: taus (N, 6), F (N, n) -> (N,) (same definition)."""
+def kkt_residuals(
+    problem: AllocationProblem, taus: np.ndarray, F: np.ndarray, bounds: StepwiseBounds = None
+) -> np.ndarray:
+    """:func:`kkt_residual` of every row: taus (N, 6), F (N, n) -> (N,) (same definition);
+    ``bounds`` = (lo (N, n), hi (N, n)) per step, or None (the box)."""
     taus = np.atleast_2d(np.asarray(taus, dtype=float))
     F = np.atleast_2d(np.asarray(F, dtype=float))
     if taus.shape[0] == 0:
         return np.zeros(0)
-    return _exact_solver_for(problem).kkt_batch(taus, F)
+    lohi = _per_step(problem, bounds, taus.shape[0])
+    if lohi is None:
+        return _exact_solver_for(problem).kkt_batch(taus, F)
+    return _exact_solver_for(problem).kkt_batch(taus, F, *lohi)
 
 
-def _quadprog(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
+def _quadprog(problem: AllocationProblem, tau: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     import quadprog  # a hard dependency of allocbench; imported only on this fallback path
 
     n = problem.n
     C = np.hstack([np.eye(n), -np.eye(n)])
-    lim = np.concatenate([problem.f_min, -problem.f_max])
+    lim = np.concatenate([lo, -hi])
     return np.asarray(quadprog.solve_qp(np.array(problem.P), -problem.q(tau), C, lim, 0)[0])
 
 
@@ -354,12 +423,16 @@ def solve_exact(problem: AllocationProblem, tau: np.ndarray) -> np.ndarray:
     return _ExactSolver(problem).solve(tau)
 
 
-def exact_solutions(problem: AllocationProblem, taus: np.ndarray, guesses: np.ndarray | None = None) -> np.ndarray:
+def exact_solutions(
+    problem: AllocationProblem, taus: np.ndarray, guesses: np.ndarray | None = None, bounds: StepwiseBounds = None
+) -> np.ndarray:
     """f* for every row of taus (N, 6) -> (N, n), each certified by the KKT conditions.
 
     ``guesses`` (N, n), optional: any nearby thrusts (e.g. an allocator's answers); only their
     bound sets are used, as the first candidate active sets (see the module docstring: the
-    certificate makes their origin irrelevant to the result)."""
+    certificate makes their origin irrelevant to the result).  ``bounds`` = (lo (N, n), hi (N, n)):
+    each step solved against its own bounds f_min <= lo <= hi <= f_max (lo == hi allowed);
+    None = the box (the same path as before, no per-step arrays)."""
     taus = np.atleast_2d(np.asarray(taus, dtype=float))
     if taus.ndim != 2 or taus.shape[1] != 6:
         raise ValueError(f"taus must have shape (N, 6), got {taus.shape}")
@@ -368,6 +441,9 @@ def exact_solutions(problem: AllocationProblem, taus: np.ndarray, guesses: np.nd
     out = np.empty((N, n))
     if N == 0:
         return out
+    lohi = _per_step(problem, bounds, N)
+    if lohi is not None:
+        return _exact_solutions_bounded(ref, taus, guesses, *lohi)
     lo, hi = ref.lo, ref.hi
     if guesses is not None:
         G = np.asarray(guesses, dtype=float)
@@ -405,6 +481,28 @@ def exact_solutions(problem: AllocationProblem, taus: np.ndarray, guesses: np.nd
     return out
 
 
+def _exact_solutions_bounded(
+    ref: _ExactSolver, taus: np.ndarray, guesses: np.ndarray | None, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """exact_solutions with per-step bounds lo, hi (N, n): the vectorised polish from the guesses'
+    (or the clipped unconstrained minimiser's) bound sets, then step by step for the rest."""
+    N, n = taus.shape[0], ref.n
+    if guesses is not None:
+        G = np.asarray(guesses, dtype=float)
+        if G.shape != (N, n):
+            raise ValueError(f"guesses must have shape ({N}, {n}), got {G.shape}")
+        G = np.where(np.isfinite(G), G, 0.0)
+    else:
+        G = taus @ ref.u_map.T
+    G = np.clip(G, lo, hi)
+    out, ok = ref.polish_batch(taus, G - lo <= ref.btol, hi - G <= ref.btol, lo=lo, hi=hi)
+    for k in np.flatnonzero(~ok):
+        guess = np.clip(out[k - 1], lo[k], hi[k]) if k > 0 and ok[k - 1] else None
+        out[k] = ref.solve(taus[k], guess=guess, lo=lo[k], hi=hi[k])
+        ok[k] = True
+    return out
+
+
 def _exact_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) -> np.ndarray:
     """The former step-by-step path: each step tries the bound set of the previous step's
     solution (polish), then bvls / quadprog. Same results as exact_solutions up to rounding;
@@ -420,19 +518,25 @@ def _exact_solutions_stepwise(problem: AllocationProblem, taus: np.ndarray) -> n
 
 
 def optimality(
-    problem: AllocationProblem, taus: np.ndarray, thrusts: np.ndarray, exact: np.ndarray | None = None
+    problem: AllocationProblem,
+    taus: np.ndarray,
+    thrusts: np.ndarray,
+    bounds: StepwiseBounds = None,
+    exact: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-step optimality of an allocator's thrusts against the exact reference of (6).
 
     Returns ``cost_gap_rel`` (N,) = (J(f) - J(f*)) / max(1, |J(f*)|) with J the objective of
-    (6), and ``thrust_error`` (N,) = max_i |f_i - f*_i| in newtons.  ``exact`` (N, n) may be
-    passed to reuse solutions already computed with :func:`exact_solutions`.
+    (6), and ``thrust_error`` (N,) = max_i |f_i - f*_i| in newtons.  ``bounds`` = (lo (N, n),
+    hi (N, n)): f* of each step is the exact solution against that step's own bounds (None: the
+    box).  ``exact`` (N, n) may be passed to reuse solutions already computed with
+    :func:`exact_solutions` (with the same bounds).
     """
     taus = np.atleast_2d(np.asarray(taus, dtype=float))
     F = np.atleast_2d(np.asarray(thrusts, dtype=float))
     if F.shape != (taus.shape[0], problem.n):
         raise ValueError(f"thrusts must have shape ({taus.shape[0]}, {problem.n}), got {F.shape}")
-    ref = exact_solutions(problem, taus, guesses=F) if exact is None else np.asarray(exact, float)
+    ref = exact_solutions(problem, taus, guesses=F, bounds=bounds) if exact is None else np.asarray(exact, float)
 
     def cost(X: np.ndarray) -> np.ndarray:
         R = X @ problem.K.T - taus

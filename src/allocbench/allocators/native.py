@@ -14,6 +14,16 @@ Every class has the same shape (`_NativeAllocator`):
 - `reset()` forgets warm-start state by rebuilding the solver object; for solvers without
   warm start (`stateful = False`: quadprog, piqp, clarabel, qpalm) it only clears the held
   thrust.
+- `solve(tau, bounds)` with a step's bounds (base.StepBounds) updates the solver's bounds in
+  place together with q, without rebuilding or refactorising anything: daqp
+  `update(f=, blower=, bupper=)` (the active set carries over), osqp `update(q=, l=, u=)`,
+  proxqp `update(g=, l_box=, u_box=)`, piqp `update(c=, x_l=, x_u=)`, clarabel
+  `update(q=, b=)` (the cone's right-hand side [f_max; -f_min] -> [hi; -lo]), quadprog the
+  constraint vector of the call, highs `changeColsBounds`, qpalm `update_bounds(bmin=, bmax=)`.
+  The next step without bounds writes the box back once. A step whose bounds are all
+  collapsed (lo == hi) is answered lo without calling the solver; a partly collapsed one goes
+  to the solver as equality bounds (quadprog: equality constraints; piqp: see its class) and
+  the clip makes those thrusters exactly lo.
 
 Options (besides `tolerance`): `warm_start: bool = True` for daqp, osqp and proxqp (the
 solvers with a usable warm start; False = cold start every step), and
@@ -69,21 +79,40 @@ class _NativeAllocator:
         self.ub = np.array(problem.f_max)
         self._q_of_tau = -np.array(problem.K.T)  # scaled q = solver_scale * (-2w K^T tau) = this @ tau
         self._finish = BoxFinish(problem, tolerance)
+        self._bounded = False  # the solver holds a step's bounds, not the box
         self._build()
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        return self._finish(*self._step(self._q_of_tau @ tau))
+        if bounds is None and not self._bounded:
+            return self._finish(*self._step(self._q_of_tau @ tau))
+        return self._solve_bounded(tau, bounds)
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds | None) -> Allocation:
+        """solve() with a step's bounds, or the first step back to the box after such steps."""
+        if bounds is None:
+            lo, hi = self.lb, self.ub
+        else:
+            lo, hi = np.array(bounds.lo, dtype=float), np.array(bounds.hi, dtype=float)
+            if np.array_equal(lo, hi):  # nothing left to choose
+                self._finish.last = lo
+                return Allocation(lo.copy(), 0, "solved")
+        self._bounded = bounds is not None
+        return self._finish(*self._step(self._q_of_tau @ tau, lo, hi), lo, hi)
 
     def reset(self) -> None:
         self._finish.reset()
         if self.stateful:
             self._build()
+            self._bounded = False
 
-    # Per backend: build the solver object once; one step for a new linear term q.
+    # Per backend: build the solver object once; one step for a new linear term q (and, when
+    # lo/hi are given, new bounds lo <= f <= hi, updated in place).
     def _build(self) -> None:
         raise NotImplementedError
 
-    def _step(self, q: np.ndarray) -> tuple[Any, str, int | None]:
+    def _step(
+        self, q: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None
+    ) -> tuple[Any, str, int | None]:
         raise NotImplementedError
 
 
@@ -157,11 +186,12 @@ class DaqpAllocator(_NativeAllocator):
         self._model.setup(self.P, np.zeros(self.n), np.zeros((0, self.n)), self.ub.copy(), self.lb.copy(), sense)
         self._cold = None if self.warm_start else {"sense": sense}
 
-    def _step(self, q):
+    def _step(self, q, lo=None, hi=None):
+        data = {} if lo is None else {"bupper": hi.copy(), "blower": lo.copy()}
         if self._cold is None:
-            self._model.update(f=q)
+            self._model.update(f=q, **data)
         else:
-            self._model.update(f=q, **self._cold)
+            self._model.update(f=q, **self._cold, **data)
         x, _, flag, info = self._model.solve()
         return x, self._STATUS.get(flag, "failed"), info["iterations"]
 
@@ -204,8 +234,11 @@ class OsqpAllocator(_NativeAllocator):
             **self.settings,
         )
 
-    def _step(self, q):
-        self._osqp.update(q=q)
+    def _step(self, q, lo=None, hi=None):
+        if lo is None:
+            self._osqp.update(q=q)
+        else:
+            self._osqp.update(q=q, l=lo, u=hi)
         with _MUTED:  # "Polishing not needed - no active set detected" ignores verbose
             res = self._osqp.solve(raise_error=False)
         return res.x, self._status.get(res.info.status_val, "failed"), res.info.iter
@@ -251,8 +284,11 @@ class ProxqpAllocator(_NativeAllocator):
         self._qp.init(self.P, np.zeros(self.n), None, None, None, None, None, self.lb, self.ub)
         self._qp.solve()  # required before any update(), see the class docstring
 
-    def _step(self, q):
-        self._qp.update(g=q)
+    def _step(self, q, lo=None, hi=None):
+        if lo is None:
+            self._qp.update(g=q)
+        else:
+            self._qp.update(g=q, l_box=lo, u_box=hi)
         self._qp.solve()
         res = self._qp.results
         return res.x, self._status.get(res.info.status, "failed"), res.info.iter
@@ -261,7 +297,10 @@ class ProxqpAllocator(_NativeAllocator):
 class PiqpAllocator(_NativeAllocator):
     """PIQP proximal interior point: `DenseSolver` set up once (native x_l/x_u box),
     `update(c=q)`, `solve()`; `result.x` is a view of solver memory, copied by the clip.
-    No warm start in piqp 0.7 (reset() only clears the held thrust).
+    No warm start in piqp 0.7 (reset() only clears the held thrust). With a step's bounds,
+    a collapsed thruster (lo == hi) is passed as [lo - d, hi + d], d = 1e-10 (f_max - f_min):
+    piqp 0.7 was seen to return "solved" 30 N away from the solution on x_l == x_u (random
+    6 x 10 geometry); the clip then makes it exactly lo (the others move by ~d).
 
     Status: PIQP_SOLVED -> solved; MAX_ITER_REACHED -> max_iterations; anything else
     (infeasible, numerics, unsolved, invalid settings) -> failed.
@@ -281,10 +320,16 @@ class PiqpAllocator(_NativeAllocator):
         self._piqp.settings.verbose = False
         for key, value in self.settings.items():
             setattr(self._piqp.settings, key, value)
+        self._sliver = 1e-10 * (self.ub - self.lb)
         self._piqp.setup(np.asfortranarray(self.P), np.zeros(self.n), None, None, None, None, None, self.lb, self.ub)
 
-    def _step(self, q):
-        self._piqp.update(c=q)
+    def _step(self, q, lo=None, hi=None):
+        if lo is None:
+            self._piqp.update(c=q)
+        else:
+            eq = lo == hi  # widened by a sliver: piqp 0.7 can report "solved" far off on x_l == x_u
+            sliver = np.where(eq, self._sliver, 0.0)
+            self._piqp.update(c=q, x_l=lo - sliver, x_u=hi + sliver)
         status = self._piqp.solve()
         res = self._piqp.result
         return res.x, self._status.get(status, "failed"), res.info.iter
@@ -342,8 +387,11 @@ class ClarabelAllocator(_NativeAllocator):
             settings,
         )
 
-    def _step(self, q):
-        self._clarabel.update(q=q)
+    def _step(self, q, lo=None, hi=None):
+        if lo is None:
+            self._clarabel.update(q=q)
+        else:
+            self._clarabel.update(q=q, b=np.concatenate([hi, -lo]))
         res = self._clarabel.solve()
         return res.x, self._status.get(res.status, "failed"), res.iterations
 
@@ -353,6 +401,10 @@ class QuadprogAllocator(_NativeAllocator):
     C = [I, -I] and b = [f_min, -f_max] prebuilt, per step
     `solve_qp(Rinv, -q, C, b, 0, factorized=True)`. No warm start, no tolerance, no options
     (reset() only clears the held thrust).
+
+    With a step's bounds the constraint vector of the call changes (no refactorisation);
+    collapsed thrusters (lo == hi) become equality constraints (quadprog calls the pair of
+    bounds inconsistent).
 
     Status: always solved (quadprog raises ValueError on an inconsistent or non-convex
     problem, which cannot happen for a box QP with P > 0; the exception propagates).
@@ -373,8 +425,17 @@ class QuadprogAllocator(_NativeAllocator):
         self._C = np.ascontiguousarray(np.hstack([np.eye(self.n), -np.eye(self.n)]))
         self._b = np.concatenate([self.lb, -self.ub])
 
-    def _step(self, q):
-        x, _, _, iterations, _, _ = self._solve_qp(self._Rinv, -q, self._C, self._b, 0, True)
+    def _step(self, q, lo=None, hi=None):
+        if lo is None:
+            x, _, _, iterations, _, _ = self._solve_qp(self._Rinv, -q, self._C, self._b, 0, True)
+            return x, "solved", int(iterations[0])
+        # collapsed thrusters (lo == hi) as equalities first (meq), the rest as the two bounds:
+        # the pair lo <= f_i <= hi with lo == hi is "inconsistent" to quadprog
+        eq = lo == hi
+        I = np.eye(self.n)
+        C = np.hstack([I[:, eq], I[:, ~eq], -I[:, ~eq]])
+        b = np.concatenate([lo[eq], lo[~eq], -hi[~eq]])
+        x, _, _, iterations, _, _ = self._solve_qp(self._Rinv, -q, C, b, int(eq.sum()), True)
         return x, "solved", int(iterations[0])
 
 
@@ -419,8 +480,10 @@ class HighsAllocator(_NativeAllocator):
             raise AllocatorError("HiGHS rejected the QP model")
         self._idx = np.arange(self.n, dtype=np.int32)
 
-    def _step(self, q):
+    def _step(self, q, lo=None, hi=None):
         highs = self._highs
+        if lo is not None:
+            highs.changeColsBounds(self.n, self._idx, lo, hi)
         highs.changeColsCost(self.n, self._idx, q)
         highs.run()
         return (
@@ -471,8 +534,10 @@ class QpalmAllocator(_NativeAllocator):
             setattr(settings, key, value)
         self._qpalm = qpalm.Solver(data, settings)
 
-    def _step(self, q):
+    def _step(self, q, lo=None, hi=None):
         solver = self._qpalm
+        if lo is not None:
+            solver.update_bounds(bmin=lo, bmax=hi)
         solver.update_q(q)
         solver.solve()
         return (solver.solution.x, self._status.get(solver.info.status_val, "failed"), solver.info.iter)

@@ -15,6 +15,11 @@ shared `BoxFinish` clips into the box and downgrades "solved" to "inaccurate" on
 violation above the tolerance. Iterations come from `Solution.extras["info"].iter` where the
 qpsolvers interface provides it (osqp, proxqp, piqp, qpalm), else None. reset() only
 clears the held thrust (there is no warm-start state).
+
+With a step's bounds (base.StepBounds) the call's problem gets them as lb/ub (and the clip of
+`BoxFinish` uses them); without, the box. Collapsed thrusters (lo == hi) become equality rows
+A f = b with their lb/ub left at the box; a step with every thruster collapsed is answered lo
+without a call.
 """
 
 from __future__ import annotations
@@ -49,7 +54,8 @@ class QpsolversAllocator:
         P = np.array(problem.P) * problem.solver_scale  # see AllocationProblem.solver_scale
         if self.solver not in qpsolvers.dense_solvers:
             P = sp.csc_matrix(P)
-        self._qp = qpsolvers.Problem(P, np.zeros(problem.n), lb=np.array(problem.f_min), ub=np.array(problem.f_max))
+        self._box = (np.array(problem.f_min), np.array(problem.f_max))
+        self._qp = qpsolvers.Problem(P, np.zeros(problem.n), lb=self._box[0], ub=self._box[1])
         self._q_of_tau = -np.array(problem.K.T)  # scaled q (AllocationProblem.solver_scale)
         self._finish = BoxFinish(problem, tolerance)
         if self.solver == "highs":
@@ -58,13 +64,32 @@ class QpsolversAllocator:
             quiet_highs_banner()
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        self._qp.q = self._q_of_tau @ tau
-        solution = self._qpsolvers.solve_problem(self._qp, self.solver, **self.settings)
+        qp = self._qp
+        qp.q = self._q_of_tau @ tau
+        lo = hi = None
+        qp.A = qp.b = None
+        if bounds is None:
+            qp.lb, qp.ub = self._box
+        else:  # the step's bounds go into this call's problem (a new array each: nothing kept is overwritten)
+            lo, hi = np.array(bounds.lo, dtype=float), np.array(bounds.hi, dtype=float)
+            if np.array_equal(lo, hi):  # nothing left to choose
+                self._finish.last = lo
+                return Allocation(lo.copy(), 0, "solved")
+            eq = lo == hi
+            if eq.any():  # collapsed thrusters as equality rows, their box bounds inactive (quadprog
+                # calls lb == ub inconsistent, interior points struggle with a zero-width box)
+                qp.A, qp.b = np.eye(lo.size)[eq], lo[eq]
+                qp.lb, qp.ub = np.where(eq, self._box[0], lo), np.where(eq, self._box[1], hi)
+            else:
+                qp.lb, qp.ub = lo, hi
+        solution = self._qpsolvers.solve_problem(qp, self.solver, **self.settings)
         info = solution.extras.get("info") if solution.extras else None
         return self._finish(
             solution.x if solution.found else None,
             "solved" if solution.found else "failed",
             getattr(info, "iter", None),
+            lo,
+            hi,
         )
 
     def reset(self) -> None:

@@ -94,6 +94,9 @@ class BoxFinish:
     - if `x` is None or not finite, or `status` is "failed", the status is "failed" and the
       thrust is the previous returned thrust (clip of zeros before the first success or
       after `reset()`).
+
+    With a step's bounds (`lo`, `hi`) the same holds with [lo, hi] in place of the box (the
+    held thrust of a failed step is clipped into them).
     """
 
     def __init__(self, problem: AllocationProblem, tolerance: str) -> None:
@@ -107,19 +110,26 @@ class BoxFinish:
     def reset(self) -> None:
         self.last = np.clip(np.zeros_like(self.f_min), self.f_min, self.f_max)
 
-    def failed(self, iterations: int | None = None) -> Allocation:
-        return Allocation(self.last.copy(), iterations, "failed")
+    def failed(self, iterations: int | None = None, lo: Any = None, hi: Any = None) -> Allocation:
+        last = self.last.copy() if lo is None else _minimum(_maximum(self.last, lo), hi)
+        return Allocation(last, iterations, "failed")
 
-    def __call__(self, x: Any, status: str, iterations: int | None = None) -> Allocation:
+    def __call__(
+        self, x: Any, status: str, iterations: int | None = None, lo: Any = None, hi: Any = None
+    ) -> Allocation:
+        """``lo``/``hi`` (n,): a step's bounds (within the box) to clip into instead of the box;
+        a failed step then holds the previous thrust clipped into them."""
         if x is None or status == "failed":
-            return self.failed(iterations)
+            return self.failed(iterations, lo, hi)
+        if lo is None:
+            lo, hi = self.f_min, self.f_max
         x = np.asarray(x, dtype=float)
-        f = _minimum(_maximum(x, self.f_min), self.f_max)  # the clip, always a new array
+        f = _minimum(_maximum(x, lo), hi)  # the clip, always a new array
         d = f - x
         # One dot product; NaN makes the comparison False and lands in the slow branch.
         if not d @ d <= self._violation_tol2:
             if not np.all(np.isfinite(x)):
-                return self.failed(iterations)
+                return self.failed(iterations, lo, hi)
             if status == "solved":
                 status = "inaccurate"
         self.last = f
