@@ -12,6 +12,10 @@
   solve_time.png          (g) ECDF of the solve time per allocator (log x, µs)
   wrench_error.png        (h) ||K f_cmd - tau_des|| (force and moment rows) over time, log y over the
                               data's own range; steps with an exact zero are ticks on the bottom axis
+and, when the run has T200 thrusters (timeseries with bus_voltage_V; T200_FIGURES):
+  pwm_current.png         (i) ESC command (PWM, with the dead band at the no-load supply shaded) and
+                              current per thruster over time
+  bus_voltage.png         (j) bus voltage and total current over time
 
 Titles do not repeat the scenario name (it is in the folder path and the report). Allocators look
 the same in every figure (analysis.styles). Legends sit outside the axes (two columns beyond 12
@@ -89,6 +93,27 @@ FIGURES: list[tuple[str, str, str]] = [
         "bottom axis).",
     ),
 ]
+
+
+T200_FIGURES: list[tuple[str, str, str]] = [
+    (
+        "pwm_current",
+        "(i) PWM and current per thruster",
+        "For each T200: the ESC command in µs (top; the grey band is the dead band at the no-load supply "
+        "voltage, where the thruster produces nothing) and the current it draws (bottom), allocators overlaid.",
+    ),
+    (
+        "bus_voltage",
+        "(j) Bus voltage",
+        "The bus voltage (top; it sags by the battery's internal resistance times the current) and the total "
+        "current of the T200s (bottom) over time.",
+    ),
+]
+
+
+def has_t200(data: ReportData) -> bool:
+    """Does any flight of the folder record the T200 stage (bus_voltage_V)?"""
+    return any("bus_voltage_V" in ts.columns for ts in data.timeseries.values())
 
 
 def _figure(width: float, height: float):
@@ -266,6 +291,74 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
         leg.legend(handles, labels, loc="center", fontsize="small", frameon=False, ncols=-(-len(labels) // 8))
     else:
         _legend(fig, handles, labels, title=None)
+    return fig
+
+
+def _t200_flights(data: ReportData, subset: Sequence[str]) -> list[str]:
+    return [n for n in subset if "bus_voltage_V" in data.timeseries[n].columns]
+
+
+def fig_pwm_current(data: ReportData, subset: Sequence[str]):
+    """(i) PWM (dead band shaded) and current per T200, allocators of `subset` overlaid."""
+    from matplotlib.lines import Line2D
+
+    from ..model.t200 import t200_curves
+
+    sc = data.scenario
+    names = [u.name for u in sc.thrusters.units if u.model == "t200"]
+    flights = _t200_flights(data, subset)
+    band = t200_curves().dead_band(sc.supply_voltage)
+    nrows, ncols = _thrust_grid(len(names))
+    labels = [data.label(n) for n in flights]
+    fig = _figure(3.4 * ncols + 0.4 + _legend_width(len(labels)), 4.4 * nrows + 0.8)
+    gs = fig.add_gridspec(2 * nrows, ncols)
+    first = None
+    for i, thruster in enumerate(names):
+        row, col = 2 * (i // ncols), i % ncols
+        top = fig.add_subplot(gs[row, col], sharex=first)
+        first = first or top
+        bottom = fig.add_subplot(gs[row + 1, col], sharex=first)
+        top.axhspan(band[0], band[1], color="0.85", linewidth=0)
+        for name in flights:
+            ts = data.timeseries[name]
+            top.plot(ts["t"], ts[f"pwm_us.{thruster}"], **_line_kw(data, name, 0.8))
+            bottom.plot(ts["t"], ts[f"current_A.{thruster}"], **_line_kw(data, name, 0.8))
+        top.set_title(thruster, fontsize="medium")
+        for ax in (top, bottom):
+            ax.grid(True, alpha=0.3)
+        if col == 0:
+            top.set_ylabel("PWM [µs]")
+            bottom.set_ylabel("current [A]")
+        if i + ncols >= len(names):
+            bottom.set_xlabel("t [s]")
+    if not flights and first is not None:
+        _no_data(first)
+    fig.suptitle("ESC command and current per thruster")
+    _legend(fig, [Line2D([], [], **_line_kw(data, n, 1.6)) for n in flights], labels)
+    return fig
+
+
+def fig_bus_voltage(data: ReportData, subset: Sequence[str]):
+    """(j) bus voltage and total T200 current over time, allocators of `subset` overlaid."""
+    flights = _t200_flights(data, subset)
+    fig = _figure(7.5 + _legend_width(len(flights)), 5.0)
+    top = fig.add_subplot(2, 1, 1)
+    bottom = fig.add_subplot(2, 1, 2, sharex=top)
+    for name in flights:
+        ts = data.timeseries[name]
+        total = np.nansum(columns(ts, "current_A"), axis=1)
+        top.plot(ts["t"], ts["bus_voltage_V"], **_line_kw(data, name, 0.9))
+        bottom.plot(ts["t"], total, **_line_kw(data, name, 0.9))
+    if not flights:
+        _no_data(top)
+    top.set_ylabel("bus voltage [V]")
+    bottom.set_ylabel("total current [A]")
+    bottom.set_xlabel("t [s]")
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("supply of the T200 thrusters")
+    h, lab = top.get_legend_handles_labels()
+    _legend(fig, h, lab)
     return fig
 
 
@@ -536,6 +629,8 @@ def _draw(
         "energy_total": lambda: fig_energy_total(data),
         "solve_time": lambda: fig_solve_time(data),
         "wrench_error": lambda: fig_wrench_error(data),
+        "pwm_current": lambda: fig_pwm_current(data, subset),
+        "bus_voltage": lambda: fig_bus_voltage(data, subset),
     }
     out = {}
     for key in keys:
@@ -554,7 +649,8 @@ def write_figures(
     data: ReportData, history: Sequence[str] | None = None, jobs: int = 1, formats: Sequence[str] = ("png",)
 ) -> dict[str, Path]:
     """Write every figure of FIGURES into <folder>/figures in `formats` (FORMATS; png is always
-    written, report.md embeds it); returns name -> png path.
+    written, report.md embeds it), and T200_FIGURES when the run has T200 thrusters; returns name -> png
+    path.
 
     jobs > 1: HELPER_FIGURES are drawn in a helper process (allocbench.execution.isolate's start method;
     under `allocbench run` its fork server is already up) while this one draws the others; the
@@ -572,7 +668,7 @@ def write_figures(
     if bad:
         raise ResultsError(f"format: unknown {', '.join(map(repr, bad))}; expected one of {', '.join(FORMATS)}")
     formats = tuple(dict.fromkeys(("png", *formats)))
-    keys = [key for key, _, _ in FIGURES]
+    keys = [key for key, _, _ in FIGURES + (T200_FIGURES if has_t200(data) else [])]
     pool = helper = None
     if jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
@@ -601,4 +697,4 @@ def write_figures(
     return {key: out[key] for key in keys}
 
 
-__all__ = ["FIGURES", "FORMATS", "HELPER_FIGURES", "DPI", "write_figures", "wrench_errors", "attitude_errors_deg"]
+__all__ = ["FIGURES", "T200_FIGURES", "FORMATS", "HELPER_FIGURES", "DPI", "write_figures", "wrench_errors", "attitude_errors_deg"]

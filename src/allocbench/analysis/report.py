@@ -19,7 +19,7 @@ from ..results import atomic_write_text
 from ..sim.metrics import UNITS
 from .compare import better_clause, label, markdown_table, pretty_unit
 from .compare import fmt_number as _fmt
-from .figures import FIGURES, write_figures
+from .figures import FIGURES, T200_FIGURES, write_figures
 from .report_data import ReportData, load_report_data
 
 REPORT_TABLES: list[tuple[str, list[str]]] = [
@@ -34,6 +34,10 @@ REPORT_TABLES: list[tuple[str, list[str]]] = [
             "saturation_fraction",
             "energy_quadratic_N2s",
             "energy_electrical_J",
+            "charge_used_Ah",
+            "peak_current_A",
+            "thrust_delivery_error_rms_N",
+            "dead_band_steps",
             "thrust_variation_N",
             "thrust_reversals",
         ],
@@ -57,12 +61,20 @@ REPORT_TABLES: list[tuple[str, list[str]]] = [
 ]
 
 
+T200_METRICS = ("charge_used_Ah", "peak_current_A", "thrust_delivery_error_rms_N", "dead_band_steps")
+
+
+def _all_nan_t200(data: ReportData, metric: str) -> bool:
+    """A T200 metric of a run without T200 thrusters (NaN for every allocator): not shown."""
+    return metric in T200_METRICS and all(np.isnan(data.value(a, metric)) for a in data.allocators)
+
+
 def _metrics_tables(data: ReportData) -> list[str]:
     m = data.metrics
     names = [a for a in data.allocators if a in set(m["allocator"])]
     out = []
     for title, metrics in REPORT_TABLES:
-        present = [k for k in metrics if k in set(m["metric"])]
+        present = [k for k in metrics if k in set(m["metric"]) and not _all_nan_t200(data, k)]
         if not present:
             continue
         header = ["allocator"]
@@ -139,6 +151,7 @@ def _scenario_lines(data: ReportData) -> list[str]:
             else "per unit (see scenario.toml)."
         )
     )
+    lines += _supply_lines(sc)
     cur = getattr(sc, "current", None)
     speed = getattr(cur, "speed", 0.0) if cur is not None else 0.0
     lines.append(f"Ocean current {speed:g} m/s." if speed else "Still water.")
@@ -152,6 +165,29 @@ def _scenario_lines(data: ReportData) -> list[str]:
     unctl = uncontrollable_directions(sc)
     if unctl:
         lines.append("rank K < 6; uncontrollable wrench directions: " + "; ".join(unctl) + ".")
+    return lines
+
+
+def _supply_lines(sc) -> list[str]:
+    """The T200s, their supply and rate limits in a sentence each (nothing for ideal thrusters)."""
+    units = sc.thrusters.units
+    t200 = [u.name for u in units if u.model == "t200"]
+    lines = []
+    if t200:
+        who = "All thrusters are" if len(t200) == len(units) else f"{', '.join(t200)} are"
+        battery = sc.battery
+        supply = (
+            f"a battery of {battery.voltage:g} V open circuit and {battery.internal_resistance * 1e3:g} mΩ internal "
+            "resistance (the bus voltage sags with the current)"
+            if battery is not None
+            else f"a stiff {sc.supply_voltage:g} V supply"
+        )
+        lines.append(
+            f"{who} T200s (measured thrust and current vs PWM, {sc.thrusters.pwm_resolution_us} µs steps) on {supply}."
+        )
+    rates = sorted({u.rate_limit for u in units if u.rate_limit > 0})
+    if rates:
+        lines.append(f"Thrust commands are rate-limited to {', '.join(f'{r:g}' for r in rates)} N/s.")
     return lines
 
 
@@ -190,7 +226,9 @@ def render_markdown(data: ReportData, figures: dict[str, Path]) -> str:
         + markdown_table(["distribution", "version"], versions or [["–", "–"]], align=["l", "l"])
     )
     parts.append("## Figures\n")
-    for key, title, caption in FIGURES:
+    for key, title, caption in FIGURES + T200_FIGURES:
+        if key not in figures:  # a T200 figure of a run without T200s
+            continue
         rel = figures[key].relative_to(data.folder).as_posix()
         omitted = [n for n in data.flown if n not in data.history]
         if key == "thrust_history" and omitted:
