@@ -13,10 +13,12 @@ from scipy.interpolate import PchipInterpolator
 
 import allocbench as ab
 from allocbench.dynamics import supply_kernels as sk
+from allocbench.model.thrusters import DegradedProblem
 from allocbench.model.plausibility import PlausibilityWarning
 from allocbench.model.scenario import ScenarioError, parse_scenario
 from allocbench.model.t200 import t200_curves
 from allocbench.sim.loop import simulate, timeseries_columns
+from allocbench.sim.supply import Supply
 
 T200_CIRCLE = SCENARIOS / "bluerov2_heavy_t200_circle_current.toml"
 T200_RATE = SCENARIOS / "bluerov2_heavy_t200_rate_limited.toml"
@@ -148,48 +150,60 @@ def test_validate_prints_each_thrusters_attainable_range(tmp_path):
 # ------------------------------------------------------------------------------- the compiled stage
 
 
+def _supply(steps: int, resolution: int = 1, volts: float = 16.0, **battery):
+    """The supply stage of the T200 hold (6 thrusters) on a stiff `volts` or on `battery`."""
+    data = _t200_hold(**battery)
+    data["thrusters"]["pwm_resolution_us"] = resolution
+    if not battery:
+        data["thrusters"]["voltage"] = volts
+    sc = _scenario(data)
+    problem = ab.allocation_problem(sc)
+    return Supply(sc, problem, steps), DegradedProblem.build(problem, ())
+
+
 @pytest.mark.parametrize("volts, resolution", [(16.8, 1), (12.3, 1), (20.0, 4), (10.0, 7), (14.0, 25)])
-def test_kernel_inverse_matches_the_model(volts, resolution):
+def test_compiled_inverse_matches_the_model(volts, resolution):
     """The per-step candidates and nearest-PWM search equal model.t200's InverseTable (ties included)."""
     curves = t200_curves()
     table = curves.inverse_table(volts, float(resolution))
-    pwm, thrust, mids = sk.scratch()
-    m = sk.t200_candidates(volts, float(resolution), np.ascontiguousarray(curves.thrust_table), pwm, thrust, mids)
-    np.testing.assert_array_equal(pwm[:m], table.pwm)
-    np.testing.assert_allclose(thrust[:m], table.thrust, rtol=0, atol=1e-12)
-    f = np.concatenate([np.linspace(-60, 70, 501), 0.5 * (table.thrust[:-1] + table.thrust[1:])])
-    n = f.size
-    out_pwm, out_f, out_i = np.zeros(n), np.zeros(n), np.zeros(n)
-    v = sk.t200_deliver(
-        f, np.full(n, np.nan), np.ones(n), float(resolution), pwm, thrust, mids, m, volts, 0.0,
-        np.ascontiguousarray(curves.thrust_table), np.ascontiguousarray(curves.current_table), out_pwm, out_f, out_i,
-    )  # fmt: skip
-    assert v == volts
-    np.testing.assert_array_equal(out_pwm, curves.pwm_for_thrust(f, volts, float(resolution)))
-    np.testing.assert_allclose(out_f, curves.produced_thrust(f, volts, float(resolution)), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(out_i, curves.current(out_pwm, volts), rtol=0, atol=1e-12)
+    f = np.concatenate([np.linspace(-60, 70, 504), 0.5 * (table.thrust[:-1] + table.thrust[1:]), table.thrust])
+    f = f[: f.size // 6 * 6].reshape(-1, 6)
+    supply, seg = _supply(len(f), resolution, volts)
+    assert supply.rec[0, sk.REC_LO].tolist() == [table.thrust[0]] * 6
+    assert supply.rec[0, sk.REC_HI].tolist() == [table.thrust[-1]] * 6
+    for k, row in enumerate(f):
+        delivered = supply.deliver(k, 0.0, row.copy(), None, seg)
+        np.testing.assert_array_equal(supply.rec[k, sk.REC_PWM], curves.pwm_for_thrust(row, volts, float(resolution)))
+        np.testing.assert_allclose(delivered, curves.produced_thrust(row, volts, float(resolution)), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(supply.rec[k, sk.REC_I], curves.current(supply.rec[k, sk.REC_PWM], volts), atol=1e-12)
+    assert (supply.bus == volts).all()
 
 
-def test_bus_voltage_solves_the_battery_equation():
+def test_bus_voltage_solves_the_battery_equation_and_own_pwm_is_quantised():
     curves = t200_curves()
-    n = 8
-    f = np.array([50.0, -40.0, 30.0, 20.0, -10.0, 5.0, 45.0, -35.0])
-    pwm, thrust, mids = sk.scratch()
-    tables = np.ascontiguousarray(curves.thrust_table), np.ascontiguousarray(curves.current_table)
-    m = sk.t200_candidates(16.8, 1.0, tables[0], pwm, thrust, mids)
-    out_pwm, out_f, out_i = np.zeros(n), np.zeros(n), np.zeros(n)
-    v = sk.t200_deliver(f, np.full(n, np.nan), np.ones(n), 1.0, pwm, thrust, mids, m, 16.8, 0.05, *tables, out_pwm, out_f, out_i)
-    total = float(curves.current(out_pwm, v).sum())
-    assert 10.0 < v < 16.8
-    assert v == pytest.approx(16.8 - 0.05 * total, abs=1e-12)
-    np.testing.assert_allclose(out_f, curves.thrust(out_pwm, v), rtol=0, atol=1e-12)
+    supply, seg = _supply(3, 5, voltage=16.8, internal_resistance=0.05)
+    f = np.array([50.0, -40.0, 30.0, 20.0, -10.0, 5.0])
+    delivered = supply.deliver(0, 0.0, f, None, seg)
+    pwm, v = supply.rec[0, sk.REC_PWM], supply.bus[0]
+    assert 10.0 < v < 16.8 and supply.voltage == v
+    assert v == pytest.approx(16.8 - 0.05 * float(curves.current(pwm, v).sum()), abs=1e-12)
+    np.testing.assert_allclose(delivered, curves.thrust(pwm, v), rtol=0, atol=1e-12)
+    # the next step's bounds are the range of the candidates at that voltage
+    table = curves.inverse_table(v, 5.0)
+    assert supply.rec[1, sk.REC_HI].tolist() == [table.thrust[-1]] * 6
     # the allocator's own PWM is quantised to the resolution grid and clipped to 1100..1900
-    own = np.array([1523.4, 1525.1, 2000.0, 1000.0, 1500.0, 1611.0, np.nan, 1402.6])
-    sk.t200_deliver(f, own, np.ones(n), 5.0, pwm, thrust, mids, m, 16.8, 0.0, *tables, out_pwm, out_f, out_i)
-    assert out_pwm[:6].tolist() == [1525.0, 1525.0, 1900.0, 1100.0, 1500.0, 1610.0]
-    assert out_pwm[7] == 1405.0
-    # an impossible load: no V >= 10 V satisfies V = V_oc - R I(V)
-    assert sk.t200_deliver(f, own, np.ones(n), 1.0, pwm, thrust, mids, m, 16.8, 10.0, *tables, out_pwm, out_f, out_i) == sk.BROWN_OUT
+    own = np.array([1523.4, 1526.1, 2000.0, 1000.0, 1500.0, np.nan])
+    supply.deliver(1, 0.01, f, own, seg)
+    assert supply.rec[1, sk.REC_PWM].tolist()[:5] == [1525.0, 1525.0, 1900.0, 1100.0, 1500.0]
+    assert supply.rec[1, sk.REC_PWM][5] == curves.pwm_for_thrust(5.0, supply.bus[0], 5.0)
+
+
+def test_an_impossible_load_cuts_the_escs_out():
+    supply, seg = _supply(3, voltage=12.0, internal_resistance=5.0)
+    supply.deliver(0, 0.0, np.full(6, 20.0), None, seg)
+    assert supply.brown_out == 0.0
+    assert supply.rec[0, sk.REC_PWM].tolist() == [1500.0] * 6 and supply.bus[0] == 12.0
+    assert supply.rec[1, sk.REC_LO].tolist() == [0.0] * 6 and supply.rec[1, sk.REC_HI].tolist() == [0.0] * 6
 
 
 # ------------------------------------------------------------------------------- flights

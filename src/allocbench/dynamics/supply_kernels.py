@@ -1,19 +1,28 @@
-"""Compiled T200 stage of the closed loop: per-step PWM candidates, bounds, inverse, bus voltage.
+"""Compiled T200 stage of the closed loop (sim.supply): per-step candidates, bounds, inverse, bus voltage.
 
-The twin of model.t200 (T200Curves.inverse_table / thrust / current) on the raw 1 us tables, for one
-voltage per control step without building an InverseTable (~0.6 ms) each step:
+The twin of model.t200 (T200Curves.inverse_table / thrust / current) on the raw 1 us tables, for a new
+voltage every control step without building an InverseTable (~0.6 ms) each time. One call per step:
 
-    t200_candidates  -- the inverse's candidate PWMs at supply v and resolution r (the records of the
-                        thrust outward from 1500 us, sorted by thrust) and the midpoints between them
-    t200_bounds      -- per-step bounds: attainable range at v (T200 units) or the box (ideal units),
-                        cut by the box and by the rate limit [f_prev - r dt, f_prev + r dt]
-    t200_deliver     -- f_cmd -> PWM (nearest candidate, or the allocator's own PWM quantised), then the
-                        bus voltage V = V_oc - R sum_i I_i(PWM_i, V) solved exactly (the current is
-                        piecewise linear in V between the measured sheets: one linear equation on the
-                        sheet interval holding the root, scanned down from V_oc), then the thrust and
-                        current each PWM gives at V
+    supply_step(k, ...)  -- step k: f_cmd -> PWM (the allocator's own PWM quantised to 1500 + k r, else the
+                            candidate nearest to f_cmd at the present voltage), bus voltage
+                            V = V_oc - R sum_i I_i(PWM_i, V) solved exactly (the current is piecewise linear
+                            in V between the measured sheets: one linear equation on the sheet interval
+                            holding the root, scanned down from V_oc), thrust and current of each PWM at V;
+                            then the candidates at V and the bounds of step k + 1
+    supply_start(...)    -- the candidates at the no-load supply and the bounds of step 0
 
-Tables are (801, 6): rows PWM 1100..1900 us, columns the sheets 10, 12, ..., 20 V (model.t200).
+Candidates at v: the records of the thrust outward from 1500 us on the grid 1500 + k r (running max
+forward, running min in reverse), sorted by thrust, and the midpoints between neighbours (nearest
+candidate; a tie goes to the PWM nearer 1500). Bounds per thruster: the candidates' extremes (T200) or
+the box (ideal), cut by the box, then by the rate box [f_prev - r dt, f_prev + r dt] clipped into them.
+
+Packed buffers (float64, C order; built by sim.supply):
+    units  (4, n)        UNIT_T200 (1.0 = T200), UNIT_LO, UNIT_HI (the box), UNIT_RATE (r dt, 0 = none)
+    tables (2, 6, 801)   thrust, current: [sheet 10, 12, ..., 20 V, PWM - 1100]
+    work   (4, 801)      WORK_COL (thrust at v), WORK_PWM, WORK_THRUST (candidates), WORK_MIDS
+    state  (8,)          STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V (present), STATE_LOW, STATE_HIGH,
+                         STATE_OUT (1.0 once the ESCs cut out)
+    rec    (steps, 5, n) REC_LO, REC_HI (bounds), REC_PWM, REC_I, REC_F (delivered thrust)
 Without numba the same functions run as Python (slow, same numbers).
 """
 
@@ -32,62 +41,68 @@ except ImportError:  # pragma: no cover - numba is a dependency
 
 
 _OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_HELPER = dict(fastmath=False, error_model="numpy", nogil=True)
 PWM_MIN, PWM_STOP, PWM_MAX = 1100, 1500, 1900
 V_LOW, V_STEP, N_SHEETS = 10.0, 2.0, 6
-BROWN_OUT = -1.0  # t200_deliver's verdict when no voltage >= V_LOW satisfies the battery equation
+UNIT_T200, UNIT_LO, UNIT_HI, UNIT_RATE = 0, 1, 2, 3
+WORK_COL, WORK_PWM, WORK_THRUST, WORK_MIDS = 0, 1, 2, 3
+STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V, STATE_LOW, STATE_HIGH, STATE_OUT = range(8)
+REC_LO, REC_HI, REC_PWM, REC_I, REC_F = range(5)
 
 
-@njit(**_OPTS)
+@njit(**_HELPER)
 def _weights(v):
-    """(j, w): X(v) = (1 - w) X[:, j] + w X[:, j + 1], v in [10, 20] V (model.t200.voltage_weights)."""
+    """(j, w): X(v) = (1 - w) X[j] + w X[j + 1], v in [10, 20] V (model.t200.voltage_weights)."""
     j = min(int(math.floor((v - V_LOW) / V_STEP)), N_SHEETS - 2)
     return j, (v - (V_LOW + V_STEP * j)) / V_STEP
 
 
-@njit(**_OPTS)
-def t200_candidates(v, resolution, thrust_table, cand_pwm, cand_thrust, mids):
-    """Fill the candidates at v (cand_pwm / cand_thrust, thrust strictly increasing) and the m - 1
-    midpoints between neighbours (a tie goes to the PWM nearer 1500); returns m."""
-    j, w = _weights(v)
-    k_max = int(math.ceil((PWM_STOP - PWM_MIN) / resolution))
-    # reverse records, outward from 1500 us (stored from the most negative thrust inward, see below)
+@njit(**_HELPER)
+def _candidates(state, tables, work):
+    """The candidates at state[STATE_V] (see the module docstring); their extremes into STATE_LOW / HIGH."""
+    if state[STATE_OUT] != 0.0:
+        state[STATE_LOW] = state[STATE_HIGH] = 0.0
+        return
+    j, w = _weights(state[STATE_V])
+    a, b = tables[0, j], tables[0, j + 1]
+    col, cand_pwm, cand_f, mids = work[WORK_COL], work[WORK_PWM], work[WORK_THRUST], work[WORK_MIDS]
+    for p in range(PWM_MAX - PWM_MIN + 1):
+        col[p] = (1.0 - w) * a[p] + w * b[p]
+    res = int(state[STATE_RES])
+    k_max = (PWM_STOP - PWM_MIN + res - 1) // res
     n_rev = 0
     low = 0.0
     for k in range(1, k_max + 1):
-        p = int(max(PWM_STOP - k * resolution, PWM_MIN))
-        f = (1.0 - w) * thrust_table[p - PWM_MIN, j] + w * thrust_table[p - PWM_MIN, j + 1]
-        if f < low:
-            low = f
-            cand_pwm[n_rev] = p
-            cand_thrust[n_rev] = f
+        p = max(PWM_STOP - PWM_MIN - k * res, 0)
+        if col[p] < low:
+            low = col[p]
+            cand_pwm[n_rev] = p + PWM_MIN
+            cand_f[n_rev] = low
             n_rev += 1
-        if p == PWM_MIN:
-            break
-    for a in range(n_rev // 2):
-        b = n_rev - 1 - a
-        cand_pwm[a], cand_pwm[b] = cand_pwm[b], cand_pwm[a]
-        cand_thrust[a], cand_thrust[b] = cand_thrust[b], cand_thrust[a]
+    for q in range(n_rev // 2):  # the reverse records, most negative first
+        r = n_rev - 1 - q
+        cand_pwm[q], cand_pwm[r] = cand_pwm[r], cand_pwm[q]
+        cand_f[q], cand_f[r] = cand_f[r], cand_f[q]
     m = n_rev
     cand_pwm[m] = PWM_STOP
-    cand_thrust[m] = 0.0
+    cand_f[m] = 0.0
     m += 1
     high = 0.0
     for k in range(1, k_max + 1):
-        p = int(min(PWM_STOP + k * resolution, PWM_MAX))
-        f = (1.0 - w) * thrust_table[p - PWM_MIN, j] + w * thrust_table[p - PWM_MIN, j + 1]
-        if f > high:
-            high = f
-            cand_pwm[m] = p
-            cand_thrust[m] = f
+        p = min(PWM_STOP - PWM_MIN + k * res, PWM_MAX - PWM_MIN)
+        if col[p] > high:
+            high = col[p]
+            cand_pwm[m] = p + PWM_MIN
+            cand_f[m] = high
             m += 1
-        if p == PWM_MAX:
-            break
     for i in range(m - 1):
-        mids[i] = 0.5 * (cand_thrust[i] + cand_thrust[i + 1])
-    return m
+        mids[i] = 0.5 * (cand_f[i] + cand_f[i + 1])
+    state[STATE_M] = m
+    state[STATE_LOW] = cand_f[0]
+    state[STATE_HIGH] = cand_f[m - 1]
 
 
-@njit(**_OPTS)
+@njit(**_HELPER)
 def _nearest(f, mids, m):
     """Index of the candidate nearest to f: the number of midpoints below f (at or below a negative one)."""
     lo, hi = 0, m - 1
@@ -101,78 +116,114 @@ def _nearest(f, mids, m):
     return lo
 
 
-@njit(**_OPTS)
-def t200_bounds(is_t200, f_low, f_high, box_lo, box_hi, rate_dt, f_prev, lo_out, hi_out):
-    """Per thruster: [a_lo, a_hi] = [f_low, f_high] (the candidates' extremes at this step's voltage) cut
-    by the box for a T200, the box for an ideal unit; then, where rate_dt > 0, the rate box
-    [f_prev - rate_dt, f_prev + rate_dt] clipped into [a_lo, a_hi] (never empty)."""
-    for i in range(is_t200.shape[0]):
-        a_lo, a_hi = box_lo[i], box_hi[i]
-        if is_t200[i] != 0.0:
-            a_lo = max(a_lo, f_low)
-            a_hi = min(a_hi, f_high)
-        if rate_dt[i] > 0.0:
-            lo_out[i] = min(max(f_prev[i] - rate_dt[i], a_lo), a_hi)
-            hi_out[i] = min(max(f_prev[i] + rate_dt[i], a_lo), a_hi)
+@njit(**_HELPER)
+def _bounds(units, state, f_prev, lo, hi):
+    for i in range(units.shape[1]):
+        a_lo, a_hi = units[UNIT_LO, i], units[UNIT_HI, i]
+        if units[UNIT_T200, i] != 0.0:
+            a_lo = max(a_lo, state[STATE_LOW])
+            a_hi = min(a_hi, state[STATE_HIGH])
+        r = units[UNIT_RATE, i]
+        if r > 0.0:
+            lo[i] = min(max(f_prev[i] - r, a_lo), a_hi)
+            hi[i] = min(max(f_prev[i] + r, a_lo), a_hi)
         else:
-            lo_out[i] = a_lo
-            hi_out[i] = a_hi
+            lo[i] = a_lo
+            hi[i] = a_hi
+
+
+@njit(**_HELPER)
+def _bus_voltage(units, state, tables, pwm):
+    """V solving V = V_oc - R sum_i I_i(pwm_i, V) for V >= 10 V, or -1.0 when none does."""
+    v_oc, resistance = state[STATE_VOC], state[STATE_R]
+    if resistance == 0.0:
+        return v_oc
+    top = v_oc  # g(V) = V + R S(V) - V_oc is linear on each sheet interval and g(V_oc) >= 0
+    while True:
+        j = max(int(math.ceil((top - V_LOW) / V_STEP)) - 1, 0)
+        bottom = V_LOW + V_STEP * j
+        w_hi = (top - bottom) / V_STEP
+        s_lo, s_hi = 0.0, 0.0
+        for i in range(units.shape[1]):
+            if units[UNIT_T200, i] != 0.0:
+                r = int(pwm[i]) - PWM_MIN
+                a, b = tables[1, j, r], tables[1, j + 1, r]
+                s_lo += a
+                s_hi += (1.0 - w_hi) * a + w_hi * b
+        g_lo = bottom + resistance * s_lo - v_oc
+        g_hi = top + resistance * s_hi - v_oc
+        if g_lo <= 0.0:
+            return top if g_hi == g_lo else bottom + (top - bottom) * (-g_lo) / (g_hi - g_lo)
+        if j == 0:
+            return -1.0
+        top = bottom
 
 
 @njit(**_OPTS)
-def t200_deliver(
-    f_cmd, pwm_in, is_t200, resolution, cand_pwm, cand_thrust, mids, m, v_oc, resistance,
-    thrust_table, current_table, pwm_out, f_out, i_out,
-):  # fmt: skip
-    """T200 units: PWM = pwm_in quantised to 1500 + k resolution in [1100, 1900] where pwm_in is finite
-    (the allocator's own command), else the candidate nearest to f_cmd; bus voltage V from
-    V = V_oc - R sum I(PWM, V); f_out, i_out = thrust and current of each PWM at V. Ideal units:
-    pwm NaN, f_out = f_cmd, i_out = 0. Returns V, or BROWN_OUT (outputs then untouched) when even
-    V = 10 V leaves V_oc - R sum I(PWM, 10) below 10 V."""
+def supply_start(units, tables, work, state, f_prev, rec):
+    """Candidates at state[STATE_V] and the bounds of step 0 (f_prev: the initial command). A flight
+    without T200s has STATE_VOC = NaN: only the bounds are computed, each step."""
+    if math.isfinite(state[STATE_VOC]):
+        _candidates(state, tables, work)
+    _bounds(units, state, f_prev, rec[0, REC_LO], rec[0, REC_HI])
+
+
+@njit(**_OPTS)
+def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
+    """Step k (module docstring): rec[k] PWM, current, delivered thrust; bus[k]; state[STATE_V] = V; the
+    bounds of step k + 1 into rec[k + 1]. Returns 1 when the ESCs cut out at this step (no V >= 10 V
+    solves the battery equation: from then on PWM 1500, no thrust or current, V = V_oc, bounds [0, 0]),
+    else 0. Ideal units: PWM NaN, current 0, delivered = f_cmd."""
     n = f_cmd.shape[0]
+    row = rec[k]
+    pwm = row[REC_PWM]
+    res = state[STATE_RES]
+    m = int(state[STATE_M])
+    mids, cand_pwm = work[WORK_MIDS], work[WORK_PWM]
+    out = state[STATE_OUT] != 0.0
     for i in range(n):
-        if is_t200[i] == 0.0:
-            pwm_out[i] = math.nan
+        if units[UNIT_T200, i] == 0.0:
+            pwm[i] = math.nan
+        elif out:
+            pwm[i] = PWM_STOP
         elif math.isfinite(pwm_in[i]):
-            q = PWM_STOP + resolution * math.floor((pwm_in[i] - PWM_STOP) / resolution + 0.5)
-            pwm_out[i] = min(max(q, PWM_MIN), PWM_MAX)
+            q = PWM_STOP + res * math.floor((pwm_in[i] - PWM_STOP) / res + 0.5)
+            pwm[i] = min(max(q, PWM_MIN), PWM_MAX)
         else:
-            pwm_out[i] = cand_pwm[_nearest(f_cmd[i], mids, m)]
-    volts = v_oc
-    if resistance > 0.0:
-        # g(V) = V + R S(V) - V_oc is linear on each sheet interval and g(V_oc) >= 0: scan down to the root
-        top = v_oc
-        while True:
-            j = max(int(math.ceil((top - V_LOW) / V_STEP)) - 1, 0)
-            bottom = V_LOW + V_STEP * j
-            w_lo, w_hi = (bottom - bottom) / V_STEP, (top - bottom) / V_STEP
-            s_lo, s_hi = 0.0, 0.0
-            for i in range(n):
-                if is_t200[i] != 0.0:
-                    r = int(pwm_out[i]) - PWM_MIN
-                    a, b = current_table[r, j], current_table[r, j + 1]
-                    s_lo += (1.0 - w_lo) * a + w_lo * b
-                    s_hi += (1.0 - w_hi) * a + w_hi * b
-            g_lo = bottom + resistance * s_lo - v_oc
-            g_hi = top + resistance * s_hi - v_oc
-            if g_lo <= 0.0:
-                volts = top if g_hi == g_lo else bottom + (top - bottom) * (-g_lo) / (g_hi - g_lo)
-                break
-            if j == 0:
-                return BROWN_OUT
-            top = bottom
+            pwm[i] = cand_pwm[_nearest(f_cmd[i], mids, m)]
+    cut = 0
+    volts = state[STATE_VOC]
+    if not math.isfinite(volts):  # no T200
+        for i in range(n):
+            row[REC_F, i] = f_cmd[i]
+            row[REC_I, i] = 0.0
+        if k + 1 < rec.shape[0]:
+            _bounds(units, state, f_cmd, rec[k + 1, REC_LO], rec[k + 1, REC_HI])
+        return 0
+    if not out:
+        volts = _bus_voltage(units, state, tables, pwm)
+        if volts < 0.0:
+            cut = 1
+            out = True
+            state[STATE_OUT] = 1.0
+            volts = state[STATE_VOC]
     j, w = _weights(volts)
     for i in range(n):
-        if is_t200[i] == 0.0:
-            f_out[i] = f_cmd[i]
-            i_out[i] = 0.0
+        if units[UNIT_T200, i] == 0.0:
+            row[REC_F, i] = f_cmd[i]
+            row[REC_I, i] = 0.0
+        elif out:
+            pwm[i] = PWM_STOP
+            row[REC_F, i] = 0.0
+            row[REC_I, i] = 0.0
         else:
-            r = int(pwm_out[i]) - PWM_MIN
-            f_out[i] = (1.0 - w) * thrust_table[r, j] + w * thrust_table[r, j + 1]
-            i_out[i] = (1.0 - w) * current_table[r, j] + w * current_table[r, j + 1]
-    return volts
-
-
-def scratch(rows: int = 801) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Candidate buffers (pwm, thrust, midpoints) for t200_candidates."""
-    return np.zeros(rows), np.zeros(rows), np.zeros(rows)
+            r = int(pwm[i]) - PWM_MIN
+            row[REC_F, i] = (1.0 - w) * tables[0, j, r] + w * tables[0, j + 1, r]
+            row[REC_I, i] = (1.0 - w) * tables[1, j, r] + w * tables[1, j + 1, r]
+    bus[k] = volts
+    if volts != state[STATE_V] or cut:
+        state[STATE_V] = volts
+        _candidates(state, tables, work)
+    if k + 1 < rec.shape[0]:
+        _bounds(units, state, f_cmd, rec[k + 1, REC_LO], rec[k + 1, REC_HI])
+    return cut

@@ -361,14 +361,16 @@ class _FlightState:
         rec.solve_ns[k] = elapsed
         rec.segment[k] = len(self.segments) - 1
         rec.count = k + 1
-        if step_bounds is not None:
-            f_free = self._into(step_bounds, f_free)
+        if step_bounds is not None and (given is None or f_free is self.f_prev):
+            f_free = self._into(step_bounds, f_free, counted=given is None and f_free is not self.f_prev)
         self.f_prev = f_free
         return f_free
 
-    def _into(self, bounds: StepBounds, f_free: np.ndarray) -> np.ndarray:
+    def _into(self, bounds: StepBounds, f_free: np.ndarray, counted: bool) -> np.ndarray:
+        """f_free clipped into the step's bounds (the answer of an allocator that takes none, when
+        `counted`, or a held command); the checked answer of one that takes them is already inside."""
         clipped = np.minimum(np.maximum(f_free, bounds.lo), bounds.hi)
-        if not self.takes_bounds and not np.array_equal(clipped, f_free):
+        if counted and (clipped != f_free).any():
             assert self.supply is not None
             self.supply.clipped_steps += 1
         return clipped
@@ -609,7 +611,10 @@ def _optimality(
         if idx.size == 0:
             continue
         taus, f = rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD : _FCMD + rec.n][:, seg.free]
-        bounds = None if supply is None else (supply.lo[idx][:, seg.free], supply.hi[idx][:, seg.free])
+        bounds = None
+        if supply is not None:
+            lo, hi = supply.step_bounds(k)
+            bounds = (lo[idx][:, seg.free], hi[idx][:, seg.free])
         out = optimality(seg.problem, taus, f) if bounds is None else optimality(seg.problem, taus, f, bounds=bounds)
         gap[idx], err[idx] = out["cost_gap_rel"], out["thrust_error"]
     return gap, err

@@ -160,15 +160,17 @@ def flight_context(ts: pd.DataFrame, scenario: Scenario) -> FlightContext:
 
 
 def _t200_thrust(pwm: np.ndarray, volts: np.ndarray) -> np.ndarray:
-    """T200 thrust (steps, n) of whole-microsecond PWMs at each step's bus voltage (model.t200, row by row
-    the same interpolation as the loop's)."""
-    from ..model.t200 import t200_curves
+    """T200 thrust (steps, n) of whole-microsecond PWMs at each step's bus voltage: the loop's
+    interpolation (model.t200: the 1 us table, linear between the two neighbouring sheets), vectorised."""
+    from ..model.t200 import PWM_MIN, t200_curves
 
     curves = t200_curves()
-    out = np.zeros(pwm.shape)
-    for k, v in enumerate(volts):
-        out[k] = curves.thrust(pwm[k], float(v))
-    return out
+    V = curves.voltages
+    j = np.clip(np.searchsorted(V, volts, side="right") - 1, 0, len(V) - 2)
+    w = ((volts - V[j]) / (V[j + 1] - V[j]))[:, None]
+    rows = curves.thrust_table[(pwm - PWM_MIN).astype(np.intp)]  # (steps, n, sheets)
+    k = np.arange(len(volts))
+    return (1.0 - w) * rows[k, :, j] + w * rows[k, :, j + 1]
 
 
 # --------------------------------------------------------------------------------------------

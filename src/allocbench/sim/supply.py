@@ -33,94 +33,72 @@ from ..model.thrusters import DegradedProblem
 
 
 class Supply:
-    """The bounds and T200 stage of one flight, with its recorded columns (one row per step)."""
+    """The bounds and T200 stage of one flight, with its recorded columns (one row per step); the packed
+    buffers of dynamics.supply_kernels."""
 
     def __init__(self, scenario: Scenario, problem: AllocationProblem, steps: int):
         units = scenario.thrusters.units
         n = len(units)
         self.dt = scenario.simulation.dt
-        self.is_t200 = np.array([u.model == "t200" for u in units], dtype=float)
-        self.has_t200 = bool(self.is_t200.any())
-        self.box_lo = np.array(problem.f_min, dtype=float)
-        self.box_hi = np.array(problem.f_max, dtype=float)
-        self.rate_dt = np.array([u.rate_limit for u in units], dtype=float) * self.dt
-        self.resolution = float(scenario.thrusters.pwm_resolution_us)
+        self.t200 = np.array([u.model == "t200" for u in units], dtype=bool)
+        self.has_t200 = bool(self.t200.any())
+        self.units = np.ascontiguousarray(
+            np.stack(
+                [
+                    self.t200.astype(float),
+                    problem.f_min,
+                    problem.f_max,
+                    np.array([u.rate_limit for u in units], dtype=float) * self.dt,
+                ]
+            )
+        )
         battery = scenario.battery
-        self.v_oc = scenario.supply_voltage if self.has_t200 else math.nan
-        self.resistance = battery.internal_resistance if battery is not None else 0.0
         self.capacity = battery.capacity_Ah if battery is not None else None
-        if self.has_t200:
-            from ..model.t200 import t200_curves
-
-            curves = t200_curves()
-            self.thrust_table = np.ascontiguousarray(curves.thrust_table)
-            self.current_table = np.ascontiguousarray(curves.current_table)
-        else:
-            self.thrust_table = self.current_table = np.zeros((1, 6))
-        self.cand_pwm, self.cand_thrust, self.mids = sk.scratch()
-        self.m, self.cand_voltage = 0, math.nan
-        self.f_low = self.f_high = 0.0
-        self.voltage = self.v_oc
-        self.f_prev = np.clip(np.zeros(n), self.box_lo, self.box_hi)
-        self.pwm_in = np.full(n, np.nan)
-        self.produced = np.zeros(n)
+        v_oc = scenario.supply_voltage if self.has_t200 else math.nan
+        self.state = np.zeros(8)
+        self.state[[sk.STATE_VOC, sk.STATE_V]] = v_oc
+        self.state[sk.STATE_R] = battery.internal_resistance if battery is not None else 0.0
+        self.state[sk.STATE_RES] = scenario.thrusters.pwm_resolution_us
+        self.tables = _tables() if self.has_t200 else np.zeros((2, 6, 801))
+        self.work = np.zeros((4, 801))
+        self.rec = np.zeros((steps, 5, n))
+        self.bus = np.zeros(steps)
+        self.pwm_in = np.full(n, np.nan)  # the allocator's own PWM of the step (NaN: invert the curve)
+        self.own_pwm = False
         self.brown_out: float | None = None  # time of the cut-out
         self.clipped_steps = 0  # steps whose answer (an allocator without bounds) was clipped into them
-        self.lo, self.hi = np.zeros((steps, n)), np.zeros((steps, n))
-        self.pwm, self.current = np.zeros((steps, n)), np.zeros((steps, n))
-        self.bus = np.zeros(steps)
-        self._candidates()
+        if steps:
+            f0 = np.clip(np.zeros(n), problem.f_min, problem.f_max)
+            sk.supply_start(self.units, self.tables, self.work, self.state, f0, self.rec)
 
-    def _candidates(self) -> None:
-        """The inverse's candidates at the present voltage (rebuilt only when it changed)."""
-        if not self.has_t200 or self.voltage == self.cand_voltage or self.brown_out is not None:
-            return
-        self.m = sk.t200_candidates(
-            self.voltage, self.resolution, self.thrust_table, self.cand_pwm, self.cand_thrust, self.mids
-        )
-        self.cand_voltage = self.voltage
-        self.f_low, self.f_high = float(self.cand_thrust[0]), float(self.cand_thrust[self.m - 1])
+    @property
+    def voltage(self) -> float:
+        """The present bus voltage (NaN without a T200)."""
+        return float(self.state[sk.STATE_V])
 
     def bounds(self, k: int, seg: DegradedProblem) -> StepBounds:
         """The bounds of step k for the allocator of segment `seg` (its free thrusters); recorded for all."""
-        lo, hi = self.lo[k], self.hi[k]
-        sk.t200_bounds(self.is_t200, self.f_low, self.f_high, self.box_lo, self.box_hi, self.rate_dt, self.f_prev, lo, hi)
-        if seg.free.size < lo.size:
-            removed = np.ones(lo.size, dtype=bool)
-            removed[seg.free] = False
-            lo[removed] = hi[removed] = seg.fixed_command[removed]
-        return StepBounds(lo[seg.free], hi[seg.free], self.voltage)
+        lo, hi = self.rec[k, sk.REC_LO], self.rec[k, sk.REC_HI]
+        if seg.free.size == lo.size:
+            return StepBounds(lo, hi, self.state[sk.STATE_V])  # views of the recorded rows
+        removed = np.ones(lo.size, dtype=bool)
+        removed[seg.free] = False
+        lo[removed] = hi[removed] = seg.fixed_command[removed]
+        return StepBounds(lo[seg.free], hi[seg.free], self.state[sk.STATE_V])
 
     def deliver(self, k: int, t: float, f_cmd: np.ndarray, pwm: np.ndarray | None, seg: DegradedProblem) -> np.ndarray:
-        """The thrust produced for the full command f_cmd (n) of step k; `pwm` the allocator's own ESC
-        command of its free thrusters (or None). Records PWM, current and bus voltage."""
-        self.f_prev = f_cmd
-        if not self.has_t200:
-            return f_cmd
-        self.pwm_in.fill(np.nan)
+        """The thrust delivered for the full command f_cmd (n) of step k; `pwm` the allocator's own ESC
+        command of its free thrusters (or None). Records PWM, current and bus voltage, and the next bounds."""
         if pwm is not None:
+            self.pwm_in.fill(np.nan)
             self.pwm_in[seg.free] = pwm
-        pwm_row, current_row = self.pwm[k], self.current[k]
-        volts = sk.BROWN_OUT
-        if self.brown_out is None:
-            volts = sk.t200_deliver(
-                f_cmd, self.pwm_in, self.is_t200, self.resolution, self.cand_pwm, self.cand_thrust, self.mids,
-                self.m, self.v_oc, self.resistance, self.thrust_table, self.current_table,
-                pwm_row, self.produced, current_row,
-            )  # fmt: skip
-        if volts == sk.BROWN_OUT:
-            if self.brown_out is None:
-                self.brown_out = t
-                self.f_low = self.f_high = 0.0
-            t200 = self.is_t200 != 0.0
-            pwm_row[:] = np.where(t200, sk.PWM_STOP, np.nan)
-            current_row[:] = 0.0
-            self.produced[:] = np.where(t200, 0.0, f_cmd)
-            volts = self.v_oc
-        self.bus[k] = volts
-        self.voltage = volts
-        self._candidates()
-        return self.produced
+            self.own_pwm = True
+        elif self.own_pwm:
+            self.pwm_in.fill(np.nan)
+            self.own_pwm = False
+        if sk.supply_step(k, f_cmd, self.pwm_in, self.units, self.tables, self.work, self.state, self.rec, self.bus):
+            self.brown_out = t
+        return self.rec[k, sk.REC_F]
 
     def note(self) -> str:
         """What the run message says about this flight's supply ('' if nothing)."""
@@ -136,21 +114,30 @@ class Supply:
             )
         return "; ".join(notes)
 
+    def step_bounds(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), each (count, n): the bounds of the first `count` steps."""
+        return self.rec[:count, sk.REC_LO], self.rec[:count, sk.REC_HI]
+
     def columns(self, names: tuple[str, ...], count: int) -> dict[str, np.ndarray]:
         """Timeseries columns of the first `count` steps: f_min.<T>, f_max.<T> (every step-bounds flight);
         pwm_us.<T>, current_A.<T> (NaN for ideal units), bus_voltage_V and, with a battery capacity,
         state_of_charge = 1 - (charge drawn up to the end of the step) / capacity (flights with a T200)."""
-        out: dict[str, np.ndarray] = {}
-        for prefix, block in (("f_min", self.lo), ("f_max", self.hi)):
-            out.update({f"{prefix}.{name}": block[:count, i] for i, name in enumerate(names)})
-        if not self.has_t200:
-            return out
-        ideal = self.is_t200 == 0.0
-        for prefix, block in (("pwm_us", self.pwm), ("current_A", self.current)):
-            values = np.where(ideal, np.nan, block[:count])
-            out.update({f"{prefix}.{name}": values[:, i] for i, name in enumerate(names)})
-        out["bus_voltage_V"] = self.bus[:count].copy()
-        if self.capacity is not None:
-            drawn_Ah = np.cumsum(self.current[:count].sum(axis=1)) * self.dt / 3600.0
-            out["state_of_charge"] = 1.0 - drawn_Ah / self.capacity
+        rec = self.rec[:count]
+        blocks = [("f_min", rec[:, sk.REC_LO]), ("f_max", rec[:, sk.REC_HI])]
+        if self.has_t200:
+            blocks += [(p, np.where(self.t200, rec[:, r], np.nan)) for p, r in (("pwm_us", sk.REC_PWM), ("current_A", sk.REC_I))]
+        out = {f"{prefix}.{name}": block[:, i].copy() for prefix, block in blocks for i, name in enumerate(names)}
+        if self.has_t200:
+            out["bus_voltage_V"] = self.bus[:count].copy()
+            if self.capacity is not None:
+                drawn_Ah = np.cumsum(rec[:, sk.REC_I].sum(axis=1)) * self.dt / 3600.0
+                out["state_of_charge"] = 1.0 - drawn_Ah / self.capacity
         return out
+
+
+def _tables() -> np.ndarray:
+    """(2, 6, 801): the T200's thrust and current tables, sheet-major (dynamics.supply_kernels)."""
+    from ..model.t200 import t200_curves
+
+    curves = t200_curves()
+    return np.ascontiguousarray(np.stack([curves.thrust_table.T, curves.current_table.T]))
