@@ -135,7 +135,7 @@ def test_px4_desaturation_gain_known_case():
     assert desaturation_gain(f, d, lo, hi) == pytest.approx(0.3, abs=1e-15)  # -0.2 + 0.5
     alloc = ab.make_allocator("px4-sequential", AllocationProblem(np.eye(6)[:, :3] @ np.eye(3), np.eye(3), 1.0, lo, hi))
     out = np.array([1.5, 0.2, -1.2])
-    alloc._desaturate(out, d)
+    alloc._desaturate(out, d, lo, hi)
     np.testing.assert_allclose(out, [1.35, 0.05, -1.35], atol=1e-15)
 
 

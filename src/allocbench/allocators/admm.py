@@ -73,6 +73,11 @@ Options: ``rho1`` (1.0), ``rho2`` (5.0), ``max_iterations``, ``warm_start`` (Tru
 
 A float tolerance keeps max_iterations = 20 unless given; an explicit ``max_iterations``
 always wins.  Status: ``solved`` when the step test fired, else ``max_iterations``.
+
+Per-step bounds (``solve(tau, bounds)``): the projection (10) clips to the step's [lo, hi]
+instead of the box (the kernel's copy of the bounds is swapped for the call), so the applied
+s lies in them; the warm-start state carries over unchanged (lambda and mu keep integrating
+whatever the bounds were). A collapsed thruster (lo == hi) has s = lo.
 """
 
 from __future__ import annotations
@@ -323,6 +328,8 @@ class ADMMAllocator:
         return f.copy(), s.copy(), lam.copy(), self.rho2 * (v - s)
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is not None:
+            return self._solve_bounded(tau, bounds)
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)
@@ -336,6 +343,19 @@ class ADMMAllocator:
         if k > 0:
             return new_allocation(out, k, SOLVED)
         return new_allocation(out, -k, MAX_ITERATIONS)
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        """The same iteration with the step's [lo, hi] in the projection (10) instead of the box:
+        the kernel's copy of the bounds is swapped in for this call and the box written back."""
+        lo, hi = np.asarray(bounds.lo, dtype=float), np.asarray(bounds.hi, dtype=float)
+        if self._kernel is None:
+            return self._solve_numpy(tau, lo, hi)
+        L, n, ws = self._layout, self.n, self._ws
+        ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = lo, hi
+        try:
+            return self.solve(np.asarray(tau, dtype=float))
+        finally:
+            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = self._lo, self._hi
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent demands (N, 6), each from the cold start (f = s = lambda = mu = 0) ->
@@ -352,13 +372,16 @@ class ADMMAllocator:
         split_rows(lambda i, j: lanes(ws, taus[i:j], F[i:j], its[i:j]), taus.shape[0], threads)
         return F, np.abs(its), batch_status(its)
 
-    def _solve_numpy(self, tau: np.ndarray) -> Allocation:
+    def _solve_numpy(self, tau: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> Allocation:
         """The numpy implementation: the whole update as one affine map of the state (see the
-        module docstring), one matvec, a clip and two norms per iteration."""
+        module docstring), one matvec, a clip and two norms per iteration; lo/hi: the step's
+        bounds (None: the box)."""
         if not self.warm_start:
             self.reset()
         np.dot(self._offset, tau, out=self._W0)
-        W, lo, hi, views, n = self._W, self._lo, self._hi, self._views, self.n
+        if lo is None or hi is None:
+            lo, hi = self._lo, self._hi
+        W, views, n = self._W, self._views, self.n
         tol = self.step_tolerance
         hypot = math.hypot
         cur = self._cur

@@ -60,6 +60,22 @@ The two mixers need a vehicle of their frame, so a run without an allocator list
 
 All report status ``solved``, iterations None, have no warm start; ``tolerance`` must be a preset
 and has no effect.
+
+Per-step bounds (base.StepBounds: battery sag, rate limits, the T200 at the bus voltage), each
+the way its firmware meets its limits:
+
+- ``ardusub`` / ``ardusub-vectored``: the mixer knows only its normalised range [-1, 1] (its gains
+  are the box's); the step's bounds clamp each motor's thrust at the end, as the firmware's last
+  constrain of every motor output, the mixing itself is unchanged. On a problem with T200 thrusters
+  (``thruster_models``) the answer also carries the ESC command the firmware sends, PWM =
+  1500 + 400 x us with x the actuator output after the thrust curve (x = t for thrust_expo = 0),
+  not clamped by the step (the ESC gets the command; the thruster delivers what the bus allows);
+  on ideal thrusters ``pwm`` is None.
+- ``px4-sequential``: PX4 reads its actuator limits at every update, so the desaturation runs
+  against the step's [lo, hi] (gains k_i = (bound_i - f_i) / d_i with the step's bounds), then the
+  clip into them.
+- ``pinv-uniform``: UUV Simulator's manager scales by its configured maximum thrust (the box's
+  m_i), then the step's bounds clamp each thruster.
 """
 
 from __future__ import annotations
@@ -175,6 +191,7 @@ class _ArduSubMixer:
         self._A = reverse[:, None] * table["factors"][motor_of]  # (n, 6)
         self._coupling = table["coupling"][motor_of]
         self._hi, self._lo = np.array(problem.f_max), np.array(problem.f_min)
+        self._pwm = "t200" in problem.thruster_models  # the ESC command goes with the answer
         self._rows, self._signs = _AXIS_ROW, _AXIS_SIGN
         self._gain_pos, self._gain_neg = np.zeros(6), np.zeros(6)
         for j in range(6):
@@ -200,9 +217,13 @@ class _ArduSubMixer:
         return u
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        f = self._thrust(self._mix(self.inputs(tau)))
-        np.clip(f, self._lo, self._hi, out=f)
-        return new_allocation(f, None, "solved")
+        x = thrust_curve(self._mix(self.inputs(tau)), self.thrust_expo)  # the actuator output in [-1, 1]
+        f = np.where(x > 0, x * self._hi, x * np.abs(self._lo))
+        if bounds is None:
+            np.clip(f, self._lo, self._hi, out=f)
+        else:
+            np.clip(f, bounds.lo, bounds.hi, out=f)
+        return new_allocation(f, None, "solved", 1500.0 + 400.0 * x if self._pwm else None)
 
 
 class ArduSubAllocator(_ArduSubMixer):
@@ -284,20 +305,22 @@ class PX4SequentialAllocator(_FromPseudoinverse):
     ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)  # Z, X, Y, roll, pitch (rows of tau)
     ORDER_AFTER_YAW = (5, 2, 0, 1)  # N, then Z, X, Y
 
-    def _desaturate(self, f: np.ndarray, d: np.ndarray) -> None:
-        f += desaturation_gain(f, d, self._lo, self._hi) * d
-        f += 0.5 * desaturation_gain(f, d, self._lo, self._hi) * d
+    @staticmethod
+    def _desaturate(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        f += desaturation_gain(f, d, lo, hi) * d
+        f += 0.5 * desaturation_gain(f, d, lo, hi) * d
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         tau = np.asarray(tau, dtype=float)
+        lo, hi = (self._lo, self._hi) if bounds is None else (bounds.lo, bounds.hi)
         T = self.T
         f = T[:, :5] @ tau[:5]
         for j in self.ORDER_BEFORE_YAW:
-            self._desaturate(f, T[:, j])
+            self._desaturate(f, T[:, j], lo, hi)
         f += T[:, 5] * tau[5]
         for j in self.ORDER_AFTER_YAW:
-            self._desaturate(f, T[:, j])
-        np.clip(f, self._lo, self._hi, out=f)
+            self._desaturate(f, T[:, j], lo, hi)
+        np.clip(f, lo, hi, out=f)
         return new_allocation(f, None, "solved")
 
 
@@ -315,7 +338,10 @@ class UniformPseudoinverseAllocator(_FromPseudoinverse):
         u = float(np.max(np.abs(f) * self._inv_max))
         if u > 1.0:
             f *= 1.0 / u
-        np.clip(f, self._lo, self._hi, out=f)
+        if bounds is None:
+            np.clip(f, self._lo, self._hi, out=f)
+        else:
+            np.clip(f, bounds.lo, bounds.hi, out=f)
         return new_allocation(f, None, "solved")
 
 

@@ -23,10 +23,27 @@ Status: Solved -> solved, AlmostSolved / InsufficientProgress -> inaccurate, Max
 MaxTime -> max_iterations, anything else -> failed (the thrust is then the clipped answer).
 
 ``power_cost(f)`` evaluates sum_i P_i(f_i); ``objective(f, tau)`` the whole objective.
+
+Per-step bounds (``solve(tau, bounds)``): the bound constraints are the right-hand side
+[f_max; -f_min] of the program's first linear rows, so the step's [hi; -lo] is written there with
+Clarabel's ``update(b=)`` (no rebuild; the box is written back on the next step without bounds).
+T200 thrusters (``problem.thruster_models`` entries "t200") on a step with a finite
+``bounds.voltage``: their power term is the T200's convex power envelope at that voltage,
+``t200_envelope(voltage)`` (= ``t200_curves().convex_power_envelope(v)`` with v the voltage
+rounded to ``ENVELOPE_STEP_V`` = 0.01 V and clamped to the measured 10-20 V; one envelope per
+rounded voltage, cached), the ideal thrusters keep ``power_model``. The envelope changes the
+constraint matrix, so each rounded voltage has its own Clarabel program, built on first use (a
+few ms) and cached (the last ``PROGRAMS_KEPT`` = 64 voltages); its bounds are then updated in
+place like the main program's. ``power_cost(f, voltage)`` / ``objective(f, tau, voltage)``
+evaluate the same per-thruster terms. Steps without bounds, or with a NaN voltage, use
+``power_model`` for every thruster, as before.
 """
 
 from __future__ import annotations
 
+import math
+from collections import OrderedDict
+from functools import lru_cache
 from typing import Any, ClassVar
 
 import numpy as np
@@ -38,7 +55,45 @@ from .native import clarabel_setup
 from .registry import register
 from .settings import solver_settings
 
-__all__ = ["PowerOptimalAllocator"]
+__all__ = ["ENVELOPE_STEP_V", "PowerOptimalAllocator", "t200_envelope"]
+
+ENVELOPE_STEP_V = 0.01  # T200 envelopes are taken at the step's voltage rounded to this
+PROGRAMS_KEPT = 64  # Clarabel programs kept, one per rounded voltage
+
+
+@lru_cache(maxsize=512)
+def _envelope_at(v: float) -> Any:
+    from ..model.t200 import VOLTAGES, t200_curves
+
+    return t200_curves().convex_power_envelope(min(max(v, float(VOLTAGES[0])), float(VOLTAGES[-1])))
+
+
+def rounded_voltage(voltage: float) -> float:
+    """The voltage the T200 envelope is taken at: rounded to ENVELOPE_STEP_V (0.01 V)."""
+    return round(round(float(voltage) / ENVELOPE_STEP_V) * ENVELOPE_STEP_V, 6)
+
+
+def t200_envelope(voltage: float) -> Any:
+    """The T200's convex power envelope (t200.PowerEnvelope) used for a step at `voltage` V:
+    at the voltage rounded to ENVELOPE_STEP_V and clamped to the measured 10-20 V; cached."""
+    return _envelope_at(rounded_voltage(voltage))
+
+
+def _segments(model: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(slopes, intercepts) of a convex piecewise-linear power model's segments."""
+    F, P = np.asarray(model.thrust, float), np.asarray(model.power, float)
+    slope = np.diff(P) / np.diff(F)
+    return slope, P[:-1] - slope * F[:-1]
+
+
+class _Program:
+    """One Clarabel program of the allocator: f = E x, q(tau) = cost - ET_KT tau, the bound
+    constraints' right-hand side [hi; -lo] at b[box_at : box_at + 2n]."""
+
+    def __init__(self, solver: Any, E: Any, ET_KT: np.ndarray, cost: np.ndarray, b: np.ndarray, box_at: int) -> None:
+        self.solver, self.E, self.ET_KT, self.cost = solver, E, ET_KT, cost
+        self.b, self.box_at = b, box_at
+        self.bounded = False  # the solver holds a step's bounds, not the box
 
 
 def _power_law(model: Any) -> bool:
@@ -113,22 +168,88 @@ class PowerOptimalAllocator:
                 "c_forward, c_reverse) or a convex envelope (thrust, power vertices); "
                 f"got {type(power_model).__name__}"
             )
-        scale = 1.0 / (2.0 * w)
-        self._E = E
-        self._ET_KT = np.asarray(E.T @ self._K.T)  # (vars, 6)
-        self._cost = scale * cost
-        P = (E.T @ sp.csc_matrix(self._K.T @ self._K) @ E).tocsc()
-        settings, self._status = clarabel_setup(
+        self._settings, self._status = clarabel_setup(
             solver_settings("clarabel", "high" if tolerance == "default" else tolerance)
         )
-        self._solver = clarabel.DefaultSolver(
-            sp.triu(P, format="csc"),
-            self._cost.copy(),
-            sp.vstack(rows, format="csc"),
-            np.concatenate(b),
-            cones,
-            settings,
+        self._main = self._program(E, rows, b, cones, cost, 2 * n if _power_law(power_model) else 0)
+        self._t200 = np.array([m == "t200" for m in problem.thruster_models] or [False] * n)
+        self._programs: OrderedDict[float, _Program] = OrderedDict()  # per rounded voltage
+
+    def _program(self, E: Any, rows: list, b: list, cones: list, cost: np.ndarray, box_at: int) -> _Program:
+        """The Clarabel program of (E, rows, b, cones, cost), objective scaled by 1/(2w)."""
+        import clarabel
+
+        scale = 1.0 / (2.0 * self._w)
+        P = (E.T @ sp.csc_matrix(self._K.T @ self._K) @ E).tocsc()
+        b_all = np.concatenate(b)
+        solver = clarabel.DefaultSolver(
+            sp.triu(P, format="csc"), scale * cost, sp.vstack(rows, format="csc"), b_all.copy(), cones, self._settings
         )
+        return _Program(solver, E, np.asarray(E.T @ self._K.T), scale * cost, b_all, box_at)
+
+    def _mixed_program(self, env: Any) -> _Program:
+        """The program with the T200 thrusters' power term the envelope `env` and the others'
+        power_model; x = [f+, f-, p+, p-], f = f+ - f-. A thruster with a piecewise-linear term has
+        f+ free, f- = p- = 0 (zero cone) and p+ >= s_k f+ + b_k per segment; one with a power law
+        has f+, f- >= 0 and the cones of the power-law build."""
+        import clarabel
+
+        n, lo, hi, m = self._n, self._lo, self._hi, self.power_model
+        law = _power_law(m)
+        pwl = self._t200 | (not law)  # thrusters with a piecewise-linear power term
+        I = sp.eye(n, format="csc")
+        Z = sp.csc_matrix((n, n))
+        sel = sp.eye(n, format="csc")
+        E = sp.hstack([I, -I, Z, Z], format="csc")
+        ideal = np.flatnonzero(~pwl)
+        S_ideal = sel[ideal]
+        rows: list = [-sp.hstack([S_ideal, S_ideal * 0, S_ideal * 0, S_ideal * 0])]
+        rows.append(-sp.hstack([S_ideal * 0, S_ideal, S_ideal * 0, S_ideal * 0]))
+        b: list = [np.zeros(ideal.size), np.zeros(ideal.size), hi, -lo]
+        rows += [E, -E]
+        nonneg = 2 * ideal.size + 2 * n
+        for i in np.flatnonzero(pwl):
+            slope, icpt = _segments(env if self._t200[i] else m)
+            A = sp.lil_matrix((slope.size, 4 * n))
+            A[:, i], A[:, 2 * n + i] = slope[:, None], -1.0
+            rows.append(A.tocsc())
+            b.append(-icpt)
+            nonneg += slope.size
+        cones: list = [clarabel.NonnegativeConeT(nonneg)]
+        if ideal.size:
+            a, cf, cr = float(m.exponent), float(m.c_forward), float(m.c_reverse)
+            for c, side in ((cf, 0), (cr, 1)):
+                for i in ideal:
+                    f_col, p_col = side * n + i, (2 + side) * n + i
+                    if a == 1.0 or c == 0.0:  # p >= c f±
+                        rows.append(sp.csc_matrix(([c, -1.0], ([0, 0], [f_col, p_col])), shape=(1, 4 * n)))
+                        b.append(np.zeros(1))
+                        cones.append(clarabel.NonnegativeConeT(1))
+                    else:  # (p/c, 1, f) in K_pow(1/a)
+                        rows.append(sp.csc_matrix(([-1.0 / c, -1.0], ([0, 2], [p_col, f_col])), shape=(3, 4 * n)))
+                        b.append(np.array([0.0, 1.0, 0.0]))
+                        cones.append(clarabel.PowerConeT(1.0 / a))
+        fixed = np.flatnonzero(pwl)
+        rows.append(sp.vstack([sel[fixed] @ sp.hstack([Z, I, Z, Z]), sel[fixed] @ sp.hstack([Z, Z, Z, I])]))
+        b.append(np.zeros(2 * fixed.size))
+        cones.append(clarabel.ZeroConeT(2 * fixed.size))
+        cost = np.r_[np.zeros(2 * n), np.ones(2 * n)]
+        return self._program(E, rows, b, cones, cost, 2 * ideal.size)
+
+    def _program_for(self, voltage: float) -> _Program:
+        """The main program, or with T200 thrusters and a finite voltage the cached program of
+        the rounded voltage."""
+        if not (self._t200.any() and math.isfinite(voltage)):
+            return self._main
+        v = rounded_voltage(voltage)
+        prog = self._programs.get(v)
+        if prog is None:
+            prog = self._programs[v] = self._mixed_program(t200_envelope(v))
+            if len(self._programs) > PROGRAMS_KEPT:
+                self._programs.popitem(last=False)
+        else:
+            self._programs.move_to_end(v)
+        return prog
 
     def _envelope_problem(self, power_model: Any, I: Any, Z: Any, clarabel: Any) -> tuple[Any, list, list, list, Any]:
         """(E, constraint rows, right-hand sides, cones, cost) of the convex-envelope power model, x = [f, p]."""
@@ -154,27 +275,43 @@ class PowerOptimalAllocator:
         pass
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        self._solver.update(q=self._cost - self._ET_KT @ np.asarray(tau, dtype=float))
-        res = self._solver.solve()
-        f = self._E @ np.asarray(res.x)
-        np.clip(f, self._lo, self._hi, out=f)
+        prog = self._main if bounds is None else self._program_for(bounds.voltage)
+        tau = np.asarray(tau, dtype=float)
+        if bounds is None and not prog.bounded:
+            prog.solver.update(q=prog.cost - prog.ET_KT @ tau)
+            lo, hi = self._lo, self._hi
+        else:
+            lo, hi = (self._lo, self._hi) if bounds is None else (bounds.lo, bounds.hi)
+            b = prog.b.copy()
+            n, at = self._n, prog.box_at
+            b[at : at + n], b[at + n : at + 2 * n] = hi, -np.asarray(lo)
+            prog.solver.update(q=prog.cost - prog.ET_KT @ tau, b=b)
+            prog.bounded = bounds is not None
+        res = prog.solver.solve()
+        f = prog.E @ np.asarray(res.x)
+        np.clip(f, lo, hi, out=f)
         return new_allocation(f, res.iterations, self._status.get(res.status, "failed"))
 
-    def power_cost(self, f: np.ndarray) -> float:
-        """sum_i P_i(f_i) in W."""
+    def power_cost(self, f: np.ndarray, voltage: float = math.nan) -> float:
+        """sum_i P_i(f_i) in W; with a finite `voltage`, the T200 thrusters' terms are
+        t200_envelope(voltage) (as in solve with that step's voltage)."""
         f = np.asarray(f, dtype=float)
         m = self.power_model
         if _power_law(m):
             c = np.where(f > 0, m.c_forward, m.c_reverse)
-            return float(np.sum(c * np.abs(f) ** m.exponent))
-        F, P = np.asarray(m.thrust, float), np.asarray(m.power, float)
-        slope = np.diff(P) / np.diff(F)
-        return float(np.sum(np.max(slope[:, None] * f[None, :] + (P[:-1] - slope * F[:-1])[:, None], axis=0)))
+            terms = c * np.abs(f) ** m.exponent
+        else:
+            slope, icpt = _segments(m)
+            terms = np.max(slope[:, None] * f[None, :] + icpt[:, None], axis=0)
+        if self._t200.any() and math.isfinite(voltage):
+            slope, icpt = _segments(t200_envelope(voltage))
+            terms = np.where(self._t200, np.max(slope[:, None] * f[None, :] + icpt[:, None], axis=0), terms)
+        return float(np.sum(terms))
 
-    def objective(self, f: np.ndarray, tau: np.ndarray) -> float:
-        """sum_i P_i(f_i) + w ||K f - tau||^2."""
+    def objective(self, f: np.ndarray, tau: np.ndarray, voltage: float = math.nan) -> float:
+        """sum_i P_i(f_i) + w ||K f - tau||^2 (P_i of the T200 thrusters at `voltage`, see power_cost)."""
         r = self._K @ np.asarray(f, dtype=float) - np.asarray(tau, dtype=float)
-        return self.power_cost(f) + self._w * float(r @ r)
+        return self.power_cost(f, voltage) + self._w * float(r @ r)
 
 
 register(

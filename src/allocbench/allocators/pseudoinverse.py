@@ -101,6 +101,8 @@ class _ClosedFormAllocator:
         pass
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is not None:
+            return self._solve_bounded(np.asarray(tau, dtype=float), bounds)
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)
@@ -110,6 +112,9 @@ class _ClosedFormAllocator:
         except TypeError:
             kernel(self._kernel_data, retry_float(tau), out)
         return new_allocation(out, None, "solved")
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        raise NotImplementedError
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The allocation of every row of taus (N, 6); iterations -1 (None), status "solved"."""
@@ -144,6 +149,13 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
         np.maximum(f, self._lo, out=f)
         np.minimum(f, self._hi, out=f)
         return Allocation(f, None, "solved")
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        """clip(T tau) into the step's bounds (within the box, so clip(clip_box(x)) = clip(x))."""
+        f = self.T.dot(tau)
+        np.maximum(f, bounds.lo, out=f)
+        np.minimum(f, bounds.hi, out=f)
+        return new_allocation(f, None, "solved")
 
 
 class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
@@ -185,6 +197,22 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         f = np.maximum(f, self._lo)
         np.minimum(f, self._hi, out=f)
         return Allocation(f, None, "solved")
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        """The same rule with the step's bounds in place of the box: s from the utilisation
+        against lo/hi of the thrusters whose [lo, hi] contains 0, then the clip."""
+        lo, hi = np.asarray(bounds.lo, dtype=float), np.asarray(bounds.hi, dtype=float)
+        f = self._M[: self._n].dot(tau)
+        has_zero = (lo <= 0.0) & (hi >= 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            util = np.where(f != 0.0, np.abs(f) / np.where(f > 0, hi, np.abs(lo)), 0.0)  # bound 0: +inf
+        util = np.where(has_zero, util, 0.0)
+        u = float(util.max()) if util.size else 0.0
+        if u > 1.0:
+            f = f * (0.0 if u == np.inf else 1.0 / u)
+        np.maximum(f, lo, out=f)
+        np.minimum(f, hi, out=f)
+        return new_allocation(f, None, "solved")
 
 
 class RedistributedPseudoinverseAllocator:
