@@ -8,17 +8,17 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS, dump_toml
 from scipy.interpolate import PchipInterpolator
 
 import allocbench as ab
 from allocbench.dynamics import supply_kernels as sk
-from allocbench.model.thrusters import DegradedProblem
 from allocbench.model.plausibility import PlausibilityWarning
 from allocbench.model.scenario import ScenarioError, parse_scenario
 from allocbench.model.t200 import t200_curves
+from allocbench.model.thrusters import DegradedProblem
 from allocbench.sim.loop import simulate, timeseries_columns
 from allocbench.sim.supply import Supply
+from conftest import SCENARIOS, dump_toml
 
 T200_CIRCLE = SCENARIOS / "bluerov2_heavy_t200_circle_current.toml"
 T200_RATE = SCENARIOS / "bluerov2_heavy_t200_rate_limited.toml"
@@ -91,23 +91,44 @@ def test_per_unit_model_override_needs_the_ideal_limits():
     assert [u.model for u in sc.thrusters.units] == ["t200"] * 7 + ["ideal"]
 
 
-@pytest.mark.parametrize(
-    "edit, problem",
-    [
-        (lambda d: d["thrusters"].update(model="t20"), "thrusters.model: unknown value 't20'; expected one of ideal, t200 (did you mean 't200'?)"),
-        (lambda d: d["battery"].update(voltage=21.0), "battery.voltage: 21 V is outside the T200 data's range [10, 20] V"),
-        (lambda d: d["battery"].update(internal_resistance=-0.1), "battery.internal_resistance: must be >= 0, got -0.1"),
-        (lambda d: d.pop("battery"), "thrusters.voltage: required for T200 thrusters without a [battery] table (their supply in V)"),
-        (lambda d: d["thrusters"].update(voltage=16.0), "thrusters.voltage: not used with a [battery] table: battery.voltage supplies the T200s"),
-        (lambda d: d["thrusters"].update(pwm_resolution_us=0), "thrusters.pwm_resolution_us: must be finite and > 0, got 0"),
-        (lambda d: d["thrusters"].update(pwm_resolution_us=2.5), "thrusters.pwm_resolution_us: expected an integer, got a number"),
-        (lambda d: d["thrusters"]["unit"][2].update(min_thrust=1.0), "thrusters.unit[2].min_thrust: must be <= 0 for a T200 (1500 us gives 0 N), got 1"),
-        (lambda d: d["thrusters"].update(rate_limit=-5.0), "thrusters.rate_limit: must be >= 0, got -5.0"),
-    ],
-)  # fmt: skip
-def test_bad_supply_keys_name_the_key(edit, problem):
+RANGE = "outside the T200 data's range [10, 20] V"
+BAD_SUPPLY = [
+    (
+        "thrusters",
+        "model",
+        "t20",
+        "thrusters.model: unknown value 't20'; expected one of ideal, t200 (did you mean 't200'?)",
+    ),
+    ("battery", "voltage", 21.0, f"battery.voltage: 21 V is {RANGE}"),
+    ("battery", "internal_resistance", -0.1, "battery.internal_resistance: must be >= 0, got -0.1"),
+    (
+        "",
+        "battery",
+        None,
+        "thrusters.voltage: required for T200 thrusters without a [battery] table (their supply in V)",
+    ),
+    (
+        "thrusters",
+        "voltage",
+        16.0,
+        "thrusters.voltage: not used with a [battery] table: battery.voltage supplies the T200s",
+    ),
+    ("thrusters", "pwm_resolution_us", 0, "thrusters.pwm_resolution_us: must be finite and > 0, got 0"),
+    ("thrusters", "pwm_resolution_us", 2.5, "thrusters.pwm_resolution_us: expected an integer, got a number"),
+    ("thrusters", "pwm_resolution_us", 101, "thrusters.pwm_resolution_us: must be at most 100 us, got 101"),
+    ("unit2", "min_thrust", 1.0, "thrusters.unit[2].min_thrust: must be <= 0 for a T200 (1500 us gives 0 N), got 1"),
+    ("thrusters", "rate_limit", -5.0, "thrusters.rate_limit: must be >= 0, got -5.0"),
+]
+
+
+@pytest.mark.parametrize("table, key, value, problem", BAD_SUPPLY)
+def test_bad_supply_keys_name_the_key(table, key, value, problem):
     data = _data()
-    edit(data)
+    target = data if not table else data["thrusters"]["unit"][2] if table == "unit2" else data[table]
+    if value is None:
+        del target[key]
+    else:
+        target[key] = value
     assert problem in _problems(data)
 
 
@@ -144,7 +165,9 @@ def test_validate_prints_each_thrusters_attainable_range(tmp_path):
     bad.write_text(dump_toml(data))
     proc = allocbench("validate", bad)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [f"error: {bad}: battery.voltage: 25 V is outside the T200 data's range [10, 20] V"]
+    assert proc.stderr.strip().splitlines() == [
+        f"error: {bad}: battery.voltage: 25 V is outside the T200 data's range [10, 20] V"
+    ]
 
 
 # ------------------------------------------------------------------------------- the compiled stage
@@ -175,7 +198,9 @@ def test_compiled_inverse_matches_the_model(volts, resolution):
         delivered = supply.deliver(k, 0.0, row.copy(), None, seg)
         np.testing.assert_array_equal(supply.rec[k, sk.REC_PWM], curves.pwm_for_thrust(row, volts, float(resolution)))
         np.testing.assert_allclose(delivered, curves.produced_thrust(row, volts, float(resolution)), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(supply.rec[k, sk.REC_I], curves.current(supply.rec[k, sk.REC_PWM], volts), atol=1e-12)
+        np.testing.assert_allclose(
+            supply.rec[k, sk.REC_I], curves.current(supply.rec[k, sk.REC_PWM], volts), atol=1e-12
+        )
     assert (supply.bus == volts).all()
 
 

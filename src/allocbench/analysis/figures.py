@@ -697,4 +697,13 @@ def write_figures(
     return {key: out[key] for key in keys}
 
 
-__all__ = ["FIGURES", "T200_FIGURES", "FORMATS", "HELPER_FIGURES", "DPI", "write_figures", "wrench_errors", "attitude_errors_deg"]
+__all__ = [
+    "FIGURES",
+    "T200_FIGURES",
+    "FORMATS",
+    "HELPER_FIGURES",
+    "DPI",
+    "write_figures",
+    "wrench_errors",
+    "attitude_errors_deg",
+]

@@ -38,3 +38,9 @@ LOOP_COLS = LOOP_TACT + 6  # f_cmd starts here, f_act n columns later
 # Fault kinds in the loop's fault table, and the loop kernels' verdicts
 FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK = 0.0, 1.0, 2.0
 LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION, LOOP_PITCH = 0, 1, 2, 3
+
+# T200 supply stage (dynamics.supply_kernels, sim.supply): rows of the packed buffers
+UNIT_T200, UNIT_LO, UNIT_HI, UNIT_RATE = 0, 1, 2, 3  # units (4, n)
+WORK_COL, WORK_PWM, WORK_THRUST, WORK_MIDS = 0, 1, 2, 3  # work (4, 801)
+STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V, STATE_LOW, STATE_HIGH, STATE_OUT = range(8)  # state (8,)
+REC_LO, REC_HI, REC_PWM, REC_I, REC_F = range(5)  # rec (steps, 5, n)

@@ -23,41 +23,54 @@ Packed buffers (float64, C order; built by sim.supply):
     state  (8,)          STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V (present), STATE_LOW, STATE_HIGH,
                          STATE_OUT (1.0 once the ESCs cut out)
     rec    (steps, 5, n) REC_LO, REC_HI (bounds), REC_PWM, REC_I, REC_F (delivered thrust)
-Without numba the same functions run as Python (slow, same numbers).
+(the indices live in dynamics.layout, which does not import numba). Imported by sim.supply only for a
+flight with per-step bounds.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
+from numba import njit
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a dependency
+from .layout import (
+    REC_F,
+    REC_HI,
+    REC_I,
+    REC_LO,
+    REC_PWM,
+    STATE_HIGH,
+    STATE_LOW,
+    STATE_M,
+    STATE_OUT,
+    STATE_R,
+    STATE_RES,
+    STATE_V,
+    STATE_VOC,
+    UNIT_HI,
+    UNIT_LO,
+    UNIT_RATE,
+    UNIT_T200,
+    WORK_COL,
+    WORK_MIDS,
+    WORK_PWM,
+    WORK_THRUST,
+)
 
-    def njit(**_kw):
-        return lambda f: f
-
-
-_OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-_HELPER = dict(fastmath=False, error_model="numpy", nogil=True)
 PWM_MIN, PWM_STOP, PWM_MAX = 1100, 1500, 1900
 V_LOW, V_STEP, N_SHEETS = 10.0, 2.0, 6
-UNIT_T200, UNIT_LO, UNIT_HI, UNIT_RATE = 0, 1, 2, 3
-WORK_COL, WORK_PWM, WORK_THRUST, WORK_MIDS = 0, 1, 2, 3
-STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V, STATE_LOW, STATE_HIGH, STATE_OUT = range(8)
-REC_LO, REC_HI, REC_PWM, REC_I, REC_F = range(5)
+_kernel = njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_helper = njit(fastmath=False, error_model="numpy", nogil=True)
 
 
-@njit(**_HELPER)
+@_helper
 def _weights(v):
     """(j, w): X(v) = (1 - w) X[j] + w X[j + 1], v in [10, 20] V (model.t200.voltage_weights)."""
     j = min(int(math.floor((v - V_LOW) / V_STEP)), N_SHEETS - 2)
     return j, (v - (V_LOW + V_STEP * j)) / V_STEP
 
 
-@njit(**_HELPER)
+@_helper
 def _candidates(state, tables, work):
     """The candidates at state[STATE_V] (see the module docstring); their extremes into STATE_LOW / HIGH."""
     if state[STATE_OUT] != 0.0:
@@ -102,7 +115,7 @@ def _candidates(state, tables, work):
     state[STATE_HIGH] = cand_f[m - 1]
 
 
-@njit(**_HELPER)
+@_helper
 def _nearest(f, mids, m):
     """Index of the candidate nearest to f: the number of midpoints below f (at or below a negative one)."""
     lo, hi = 0, m - 1
@@ -116,7 +129,7 @@ def _nearest(f, mids, m):
     return lo
 
 
-@njit(**_HELPER)
+@_helper
 def _bounds(units, state, f_prev, lo, hi):
     for i in range(units.shape[1]):
         a_lo, a_hi = units[UNIT_LO, i], units[UNIT_HI, i]
@@ -132,7 +145,7 @@ def _bounds(units, state, f_prev, lo, hi):
             hi[i] = a_hi
 
 
-@njit(**_HELPER)
+@_helper
 def _bus_voltage(units, state, tables, pwm):
     """V solving V = V_oc - R sum_i I_i(pwm_i, V) for V >= 10 V, or -1.0 when none does."""
     v_oc, resistance = state[STATE_VOC], state[STATE_R]
@@ -159,7 +172,7 @@ def _bus_voltage(units, state, tables, pwm):
         top = bottom
 
 
-@njit(**_OPTS)
+@_kernel
 def supply_start(units, tables, work, state, f_prev, rec):
     """Candidates at state[STATE_V] and the bounds of step 0 (f_prev: the initial command). A flight
     without T200s has STATE_VOC = NaN: only the bounds are computed, each step."""
@@ -168,7 +181,7 @@ def supply_start(units, tables, work, state, f_prev, rec):
     _bounds(units, state, f_prev, rec[0, REC_LO], rec[0, REC_HI])
 
 
-@njit(**_OPTS)
+@_kernel
 def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
     """Step k (module docstring): rec[k] PWM, current, delivered thrust; bus[k]; state[STATE_V] = V; the
     bounds of step k + 1 into rec[k + 1]. Returns 1 when the ESCs cut out at this step (no V >= 10 V

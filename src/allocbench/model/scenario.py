@@ -398,8 +398,10 @@ def _t200_range(u: Table, lo: float | None, hi: float | None, supply: float, res
         u.error("max_thrust", f"must be >= 0 for a T200 (1500 us gives 0 N), got {hi:g}")
         return None, None
     thrust = t200_curves().inverse_table(supply, float(resolution)).thrust
-    return (float(thrust[0]) if lo is None else max(lo, float(thrust[0])),
-            float(thrust[-1]) if hi is None else min(hi, float(thrust[-1])))
+    return (
+        float(thrust[0]) if lo is None else max(lo, float(thrust[0])),
+        float(thrust[-1]) if hi is None else min(hi, float(thrust[-1])),
+    )
 
 
 def _read_thrusters(t: Table, battery_voltage: float | None) -> Thrusters | None:

@@ -8,10 +8,10 @@ One control period k (t_k = k dt):
               or a battery: sim.supply; otherwise exactly the call above)
     f_act   = thrusters(f_cmd)                # [T200: PWM, produced thrust], saturation, faults, first-order lag
     tau_act = K f_act;  state <- RK4(plant, tau_act, current) over dt in `substeps` steps
-A result that raises (any exception but KeyboardInterrupt, sys.exit included), is not an Allocation,
-is complex, not finite or leaves the box (the step's bounds when it takes them), or gives an iteration count that is not a whole number in
-[0, 2**63), is recorded as `failed` and the previous command is held; so is a step the allocator itself
-reports as "failed". A state that is not finite or strays too far ends the run as `diverged`.
+A result that raises (any exception but KeyboardInterrupt, sys.exit included), is not an Allocation, is
+complex, not finite or leaves the box (the step's bounds when it takes them), or gives an iteration count that
+is not a whole number in [0, 2**63), is recorded as `failed` and the previous command is held; so is a step
+the allocator itself reports as "failed". A state that is not finite or strays too far ends the run as `diverged`.
 Outcome of a flight that did not diverge: `failed` when more than FAILED_STEP_SHARE of its steps
 failed (message "failed N of M steps (P %); first: <reason>"), else `completed` (message
 "N failed steps; first: <reason>" when any did). If the exact reference cannot be computed, the
@@ -117,7 +117,9 @@ def timeseries_columns(thruster_names: tuple[str, ...], scenario: Scenario | Non
         cols += [f"{p}.{name}" for p in ("f_min", "f_max") for name in thruster_names]
         if scenario.thrusters.has_t200:
             cols += [f"{p}.{name}" for p in ("pwm_us", "current_A") for name in thruster_names]
-            cols += ["bus_voltage_V"] + (["state_of_charge"] if scenario.battery and scenario.battery.capacity_Ah else [])
+            cols += ["bus_voltage_V"] + (
+                ["state_of_charge"] if scenario.battery and scenario.battery.capacity_Ah else []
+            )
     return cols
 
 

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from ..allocators.base import AllocationProblem, StepBounds
-from ..dynamics import supply_kernels as sk
+from ..dynamics import layout as sk
 from ..model.scenario import Scenario
 from ..model.thrusters import DegradedProblem
 
@@ -67,9 +67,12 @@ class Supply:
         self.own_pwm = False
         self.brown_out: float | None = None  # time of the cut-out
         self.clipped_steps = 0  # steps whose answer (an allocator without bounds) was clipped into them
+        from ..dynamics.supply_kernels import supply_start, supply_step
+
+        self._step = supply_step
         if steps:
             f0 = np.clip(np.zeros(n), problem.f_min, problem.f_max)
-            sk.supply_start(self.units, self.tables, self.work, self.state, f0, self.rec)
+            supply_start(self.units, self.tables, self.work, self.state, f0, self.rec)
 
     @property
     def voltage(self) -> float:
@@ -96,7 +99,7 @@ class Supply:
         elif self.own_pwm:
             self.pwm_in.fill(np.nan)
             self.own_pwm = False
-        if sk.supply_step(k, f_cmd, self.pwm_in, self.units, self.tables, self.work, self.state, self.rec, self.bus):
+        if self._step(k, f_cmd, self.pwm_in, self.units, self.tables, self.work, self.state, self.rec, self.bus):
             self.brown_out = t
         return self.rec[k, sk.REC_F]
 
@@ -110,7 +113,8 @@ class Supply:
             )
         if self.clipped_steps:
             notes.append(
-                f"the allocator takes no per-step bounds: its thrust was clipped into them on {self.clipped_steps} steps"
+                "the allocator takes no per-step bounds: its thrust was clipped into them on "
+                f"{self.clipped_steps} steps"
             )
         return "; ".join(notes)
 
@@ -125,7 +129,10 @@ class Supply:
         rec = self.rec[:count]
         blocks = [("f_min", rec[:, sk.REC_LO]), ("f_max", rec[:, sk.REC_HI])]
         if self.has_t200:
-            blocks += [(p, np.where(self.t200, rec[:, r], np.nan)) for p, r in (("pwm_us", sk.REC_PWM), ("current_A", sk.REC_I))]
+            blocks += [
+                (p, np.where(self.t200, rec[:, r], np.nan))
+                for p, r in (("pwm_us", sk.REC_PWM), ("current_A", sk.REC_I))
+            ]
         out = {f"{prefix}.{name}": block[:, i].copy() for prefix, block in blocks for i, name in enumerate(names)}
         if self.has_t200:
             out["bus_voltage_V"] = self.bus[:count].copy()
