@@ -28,6 +28,10 @@ __all__ = [
     "batch_by_calls",
     "batch_status",
     "bool_option",
+    "bound_values",
+    "effective_map",
+    "place",
+    "step_bounds",
     "compiled_kernels",
     "int_option",
     "preset_only",
@@ -86,11 +90,13 @@ def ternary_codes(masks: np.ndarray) -> np.ndarray:
     return digits @ (3 ** np.arange(n, dtype=np.int64))
 
 
-def all_working_sets(n: int, rows: int, build_batch: Any, maps: dict) -> np.ndarray:
-    """The map of every working set of n thrusters in one table (3^n, rows, 7), row
-    ternary_codes(mask), built with build_batch(held (m, k), upper (p, k)) -> (R (m, p, rows, 7),
-    masks (m, p, 2n)) one held-set size k at a time; maps[mask.tobytes()] gets a view of each row."""
-    table = np.empty((3**n, rows, 7))
+def all_working_sets(n: int, rows: int, build_batch: Any, maps: dict, width: int = 7) -> np.ndarray:
+    """The map of every working set of n thrusters in one table (3^n, rows, width), row
+    ternary_codes(mask), built with build_batch(held (m, k), upper (p, k)) -> (R (m, p, rows, width),
+    masks (m, p, 2n)) one held-set size k at a time; maps[mask.tobytes()] gets a view of each row.
+    width 7: maps of [tau; 1] (the box's bound values folded in); 6 + n: general maps of [tau; b]
+    (see general_map_columns)."""
+    table = np.empty((3**n, rows, width))
     for k in range(n + 1):
         combos = list(itertools.combinations(range(n), k))
         sides = list(itertools.product((False, True), repeat=k))
@@ -99,10 +105,48 @@ def all_working_sets(n: int, rows: int, build_batch: Any, maps: dict) -> np.ndar
         )
         masks = masks.reshape(-1, 2 * n)
         codes = ternary_codes(masks)
-        table[codes] = R.reshape(-1, rows, 7)
+        table[codes] = R.reshape(-1, rows, width)
         for code, mask in zip(codes.tolist(), masks):
             maps[mask.tobytes()] = table[code]
     return table
+
+
+# --------------------------------------------------------------------------- per-step bounds
+#
+# A working set's map is affine in tau AND in the values b_W the held thrusters are held at. The
+# tables above fold the box's values into one constant column (7 columns: [tau; 1]). For per-step
+# bounds the "general" maps keep b as n more columns: R_g @ [tau; b] with b_i = lo_i (held at the
+# lower bound), hi_i (at the upper) or 0 (free), so one table serves every step's bounds.
+
+
+def place(R: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: Any) -> None:
+    """R[m, p, rows[m, a], cols[m, b]] = values (broadcast to (m, p, a, b)) for every m, p."""
+    m, p = R.shape[:2]
+    R[
+        np.arange(m)[:, None, None, None],
+        np.arange(p)[None, :, None, None],
+        rows[:, None, :, None],
+        cols[:, None, None, :],
+    ] = values
+
+
+def bound_values(mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """b (n,) of a working set mask = [at lower | at upper]: lo_i, hi_i or 0 (free)."""
+    n = lo.shape[0]
+    return np.where(mask[:n], lo, np.where(mask[n:], hi, 0.0))
+
+
+def effective_map(general: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The 7-column map [tau; 1] of a general map (rows, 6 + n) at bound values b (n,)."""
+    out = np.empty((general.shape[0], 7))
+    out[:, :6] = general[:, :6]
+    out[:, 6] = general[:, 6:] @ b
+    return out
+
+
+def step_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of a StepBounds as C-contiguous float64 arrays."""
+    return np.ascontiguousarray(bounds.lo, dtype=float), np.ascontiguousarray(bounds.hi, dtype=float)
 
 
 def as_taus(taus: Any) -> np.ndarray:
@@ -192,13 +236,19 @@ class TableKernelSolve:
     _ws_state: int
     n: int
     warm_start: bool
+    # the warm-start state was left for a step's bounds: the next step without bounds goes through
+    # _solve_bounded(tau, None) once, which moves it back into the box
+    _bounded = False
     if TYPE_CHECKING:
 
         def reset(self) -> None: ...
         def _cold_ws(self) -> np.ndarray: ...
         def _solve_numpy(self, tau: np.ndarray) -> Allocation: ...
+        def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds | None) -> Allocation: ...
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is not None or self._bounded:
+            return self._solve_bounded(tau, bounds)
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)

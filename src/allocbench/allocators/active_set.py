@@ -66,15 +66,21 @@ from typing import ClassVar
 import numpy as np
 
 from ._common import (
+    MAX_ITERATIONS,
+    SOLVED,
     Mirrored,
     TableKernelSolve,
     all_working_sets,
     bool_option,
+    bound_values,
     compiled_kernels,
+    effective_map,
     int_option,
+    place,
     preset_only,
+    step_bounds,
 )
-from .base import Allocation, AllocationProblem, AllocatorSpec
+from .base import Allocation, AllocationProblem, AllocatorSpec, StepBounds, new_allocation
 from .layouts import wls_layout
 from .registry import register
 
@@ -118,6 +124,8 @@ class ActiveSetCache:
         self.max_entries = max_entries
         self._maps: dict[bytes, np.ndarray] = {}
         self.table: np.ndarray | None = None  # all maps by ternary code, when precomputed
+        self._general_table: np.ndarray | None = None  # general maps (per-step bounds), built on first use
+        self._general_maps: dict[bytes, np.ndarray] = {}
         self.precomputed = 3**n <= precompute_limit
         if self.precomputed:
             self._precompute_all()
@@ -145,11 +153,11 @@ class ActiveSetCache:
         holds views of it."""
         self.table = all_working_sets(self.n, 3 * self.n, self._build_batch, self._maps)
 
-    def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 3n, 7), masks."""
+    def _blocks(self, W: np.ndarray) -> tuple[np.ndarray, ...]:
+        """For held sets W (m, k): free sets F (m, kf), f_F = X_tau tau + X_W b_W (X_tau (m, kf, 6),
+        X_W (m, kf, k)), P_WF (m, k, kf), P_WW (m, k, k)."""
         n, P, G = self.n, self.P, self.G
         m, k = W.shape
-        p = upper.shape[0]
         kf = n - k
         held = np.zeros((m, n), dtype=bool)
         held[np.arange(m)[:, None], W] = True
@@ -166,6 +174,14 @@ class ActiveSetCache:
         else:
             X_tau = np.zeros((m, 0, 6))
             X_W = np.zeros((m, 0, k))
+        return F, X_tau, X_W, P_WF, P_WW
+
+    def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 3n, 7), masks."""
+        n, G = self.n, self.G
+        m, k = W.shape
+        p = upper.shape[0]
+        F, X_tau, X_W, P_WF, P_WW = self._blocks(W)
         b_W = np.where(upper[None], self.f_max[W][:, None, :], self.f_min[W][:, None, :])
         f_const = np.einsum("mfk,mpk->mpf", X_W, b_W)  # (m, p, kf)
         g_tau = P_WF @ X_tau + G[W]  # (m, k, 6)
@@ -184,6 +200,49 @@ class ActiveSetCache:
         masks[im, ip, W[:, None, :]] = ~upper[None]
         masks[im, ip, n + W[:, None, :]] = upper[None]
         return R, masks
+
+    def _build_batch_general(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """General maps (see _common): R (m, p, 3n, 6 + n) with R @ [tau; b] = [f_c; -f_c; lambda]
+        for held values b (b_W in the columns 6 + W), and the masks."""
+        n, G = self.n, self.G
+        m, k = W.shape
+        p = upper.shape[0]
+        F, X_tau, X_W, P_WF, P_WW = self._blocks(W)
+        g_tau = P_WF @ X_tau + G[W]  # (m, k, 6)
+        g_b = P_WF @ X_W + P_WW  # (m, k, k)
+        sign = np.where(upper, -1.0, 1.0)  # (p, k)
+        R = np.zeros((m, p, 3 * n, 6 + n))
+        im = np.arange(m)[:, None, None]
+        ip = np.arange(p)[None, :, None]
+        R[im, ip, F[:, None, :], :6] = X_tau[:, None]
+        place(R, F, 6 + W, X_W[:, None])
+        place(R, W, 6 + W, np.eye(k))
+        R[im, ip, 2 * n + W[:, None, :], :6] = sign[None, :, :, None] * g_tau[:, None]
+        place(R, 2 * n + W, 6 + W, sign[None, :, :, None] * g_b[:, None])
+        R[:, :, n : 2 * n] = -R[:, :, :n]
+        masks = np.zeros((m, p, 2 * n), dtype=bool)
+        masks[im, ip, W[:, None, :]] = ~upper[None]
+        masks[im, ip, n + W[:, None, :]] = upper[None]
+        return R, masks
+
+    def general_table(self) -> np.ndarray | None:
+        """All general maps (3^n, 3n, 6 + n) by ternary code (built on first use, when the box
+        maps are precomputed; None otherwise)."""
+        if self._general_table is None and self.precomputed:
+            self._general_table = all_working_sets(
+                self.n, 3 * self.n, self._build_batch_general, self._general_maps, width=6 + self.n
+            )
+        return self._general_table
+
+    def get_general(self, key: bytes, at_lower: np.ndarray, at_upper: np.ndarray) -> np.ndarray:
+        """The general map (3n, 6 + n) of one working set (cached like get)."""
+        R = self._general_maps.get(key)
+        if R is None:
+            held = np.flatnonzero(at_lower | at_upper)
+            R = np.ascontiguousarray(self._build_batch_general(held[None, :], at_upper[held][None, :])[0][0, 0])
+            if len(self._general_maps) < self.max_entries:
+                self._general_maps[key] = R
+        return R
 
 
 class WLSAllocator(TableKernelSolve):
@@ -246,6 +305,8 @@ class WLSAllocator(TableKernelSolve):
         self.reset()
         if k is not None:  # warm-up (load / first call), untimed
             k.wls(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
+            if "t200" in problem.thruster_models:  # T200 steps come with bounds: their maps now, untimed
+                self._cache.general_table()
 
     def _cold_ws(self) -> np.ndarray:
         """A copy of the kernel workspace in the cold state (after reset())."""
@@ -296,6 +357,50 @@ class WLSAllocator(TableKernelSolve):
                 self._mask[n + j] = False
                 self._set_working_set()
         return Allocation(np.clip(self._f, self._lo, self._hi), self.max_iterations, "max_iterations")
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds | None) -> Allocation:
+        """A step with its own bounds (or, bounds None, the first step back in the box): the warm
+        point is moved into them (held thrusters onto their bound values, the rest clipped), then
+        the same method runs on the general maps at those values (kernel: compiled_tables.wls_bounds)."""
+        lo, hi = (self._lo, self._hi) if bounds is None else step_bounds(bounds)
+        self._bounded = bounds is not None
+        if not self.warm_start:
+            self.reset()
+        n = self.n
+        table = self._cache.general_table() if self._kernel is not None else None
+        if table is not None:
+            L, ws = self._layout, self._ws
+            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = lo, hi
+            out = np.empty(n)
+            try:
+                it = self._kernels.wls_bounds(table, ws, np.ascontiguousarray(tau, dtype=float), out)
+            finally:
+                ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = self._lo, self._hi
+            return new_allocation(out, abs(it), SOLVED if it > 0 else MAX_ITERATIONS)
+        m = self._mask
+        f = np.clip(self._f, lo, hi)
+        f[m[:n]], f[m[n:]] = lo[m[:n]], hi[m[n:]]
+        self._f = f
+        if bounds is None:
+            self._set_working_set()
+            return self._solve_numpy(tau)
+        saved = self._lo, self._hi, self._thr
+        cache = self._cache
+
+        def set_working_set() -> None:  # the general map at this step's bound values
+            mask = self._mask
+            self._key = mask.tobytes()
+            self._R = effective_map(cache.get_general(self._key, mask[:n], mask[n:]), bound_values(mask, lo, hi))
+
+        self._lo, self._hi = lo, hi
+        self._thr = np.concatenate([lo, -hi, np.full(n, -self.multiplier_tolerance)])
+        self._set_working_set = set_working_set  # type: ignore[method-assign]
+        try:
+            set_working_set()
+            return self._solve_numpy(tau)
+        finally:
+            del self._set_working_set
+            self._lo, self._hi, self._thr = saved
 
     def _step_to_bound(self, fc: np.ndarray, bad: np.ndarray) -> None:
         """Move from the feasible f towards the infeasible candidate until a bound blocks."""

@@ -53,10 +53,22 @@ from typing import ClassVar
 
 import numpy as np
 
-from ._common import Mirrored, TableKernelSolve, bool_option, compiled_kernels, int_option, ternary_codes
+from ._common import (
+    MAX_ITERATIONS,
+    SOLVED,
+    Mirrored,
+    TableKernelSolve,
+    bool_option,
+    bound_values,
+    compiled_kernels,
+    effective_map,
+    int_option,
+    step_bounds,
+    ternary_codes,
+)
 from .active_set import ActiveSetCache
 from .admm import _positive, _spd_inverse, _tolerance
-from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec
+from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds, new_allocation
 from .layouts import admm_box_layout
 from .registry import register
 
@@ -74,6 +86,7 @@ class BoxADMMAllocator(TableKernelSolve):
     max_iterations = Mirrored()
     check_interval = Mirrored()
     polish = Mirrored()
+    _general_polish: np.ndarray | None
 
     def __init__(
         self,
@@ -143,6 +156,10 @@ class BoxADMMAllocator(TableKernelSolve):
         self.reset()
         if k is not None:  # warm-up (first call), untimed
             k.admm_box(self._kernel_table, self._cold_ws(), np.zeros(6), np.empty(n))
+            if "t200" in problem.thruster_models:  # T200 steps come with bounds: their maps now, untimed
+                general = self._cache.general_table()
+                assert general is not None
+                self._general_polish = self._polish_table(general)
 
     def _init_polish(self, problem: AllocationProblem, P: np.ndarray) -> None:
         """The polish step's state: exact active-set maps of (6), KKT acceptance within eps."""
@@ -154,10 +171,12 @@ class BoxADMMAllocator(TableKernelSolve):
         self._G = -2.0 * problem.tracking_weight * np.array(problem.K).T
         scale = np.abs(P).sum(axis=1).max() * max(np.abs(self._lo).max(), np.abs(self._hi).max(), 1.0)
         tol_mult = max(self.eps, 1e-14 * scale)
+        self._tol_mult = tol_mult
         # rows [f; u; -f; lambda] < [f_min - eps; -inf; -(f_max + eps); -tol]: KKT violated
         self._pthr = np.concatenate(
             [self._lo - self.eps, np.full(n, -np.inf), -(self._hi + self.eps), np.full(n, -tol_mult)]
         )
+        self._general_polish = None  # general polish maps (per-step bounds), built on first use
         self._tau1 = np.zeros(7)
         self._tau1[6] = 1.0
         self._pout = np.empty(4 * n)
@@ -197,10 +216,12 @@ class BoxADMMAllocator(TableKernelSolve):
             ws[at : at + X.size] = X.ravel()
         self._ws = ws
 
-    def _polish_table(self) -> np.ndarray:
-        """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]."""
+    def _polish_table(self, T: np.ndarray | None = None) -> np.ndarray:
+        """(3^n, 4n, 7): the polish map of every working set, rows [f; u; -f; lambda]; from the
+        cache's table T (3^n, 3n, 7) = [f; -f; lambda], or from its general table (3^n, 3n, 6 + n)
+        -> general polish maps (3^n, 4n, 6 + n)."""
         n = self.n
-        T = self._cache.table  # [f; -f; lambda]
+        T = self._cache.table if T is None else T  # [f; -f; lambda]
         assert T is not None  # called only when the cache has its table
         E = T[:, :n]
         grad = np.einsum("ij,mjk->mik", self._P, E)
@@ -222,6 +243,49 @@ class BoxADMMAllocator(TableKernelSolve):
             b[1:] = 0.0
         if self._kernel is not None:
             self._ws[self._ws_state :] = 0.0
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds | None) -> Allocation:
+        """The same ADMM with the step's bounds in the projection, the active-set guess and the
+        polish test (kernel compiled_admm.admm_box_bounds on the general polish maps at the guessed
+        set's bound values); the warm state z, u carries over (z is projected at every iteration)."""
+        assert bounds is not None  # _bounded stays False: the next step without bounds is the box's
+        lo, hi = step_bounds(bounds)
+        n, eps = self.n, self.eps
+        pthr = np.concatenate([lo - eps, np.full(n, -np.inf), -(hi + eps), np.full(n, -self._tol_mult)])
+        if self._kernel is not None:
+            if not self.warm_start:
+                self.reset()
+            if self._general_polish is None:
+                general = self._cache.general_table()
+                assert general is not None  # the kernel exists only with the precomputed table
+                self._general_polish = self._polish_table(general)
+            L, ws = admm_box_layout(n), self._ws
+            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n], ws[L.pthr : L.pthr + 4 * n] = lo, hi, pthr
+            out = np.empty(n)
+            try:
+                it = self._kernels.admm_box_bounds(self._general_polish, ws, np.ascontiguousarray(tau, float), out)
+            finally:
+                ws[L.lo : L.lo + n], ws[L.hi : L.hi + n], ws[L.pthr : L.pthr + 4 * n] = self._lo, self._hi, self._pthr
+            return new_allocation(out, abs(it), SOLVED if it > 0 else MAX_ITERATIONS)
+        saved = self._lo, self._hi, self._thr2, self._pthr
+        self._lo, self._hi, self._thr2, self._pthr = lo, hi, np.concatenate([lo, -hi]), pthr
+        self._polish_map = lambda key: effective_map(self._general_polish_map(), bound_values(self._mask, lo, hi))  # type: ignore[method-assign]
+        try:
+            return self._solve_numpy(tau)
+        finally:
+            del self._polish_map
+            self._lo, self._hi, self._thr2, self._pthr = saved
+
+    def _general_polish_map(self) -> np.ndarray:
+        """The general polish map (4n, 6 + n) of the active set in self._mask."""
+        n, m = self.n, self._mask
+        R = self._cache.get_general(m.tobytes(), m[:n], m[n:])  # [f; -f; lambda] at [tau; b]
+        E = R[:n]
+        grad = self._P @ E
+        grad[:, :6] += self._G
+        u = -grad / self.rho
+        u[~(m[:n] | m[n:])] = 0.0
+        return np.vstack([E, u, R[n:]])
 
     def _polish_map(self, key: bytes) -> np.ndarray:
         """[f; u; -f; lambda] = map @ [tau; 1] for the active set in self._mask (cached)."""

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from . import layouts
-from .compiled_tables import _I, _M, _OPT, _T, _V, _clip, _dot6, _map_row
+from .compiled_tables import _I, _M, _OPT, _T, _V, _clip, _dot6, _map_row, _map_row_b
 
 # the lane-parallel kernels need LLVM's SLP vectoriser (see compiled_tables); on while this module
 # compiles, restored at its end
@@ -214,6 +214,93 @@ def admm_box(table, ws, tau, out):
                 for i in range(n):
                     z[i] = _clip(_map_row(R, i, tau), lo[i], hi[i])
                     u[i] = _map_row(R, n + i, tau)
+                solved = True
+                break
+        for i in range(n):
+            z_old[i] = z[i]
+            zi = _clip(v[i], lo[i], hi[i])
+            z[i] = zi
+            u[i] = v[i] - zi
+        if k % check == 0:
+            ok = True
+            for i in range(n):
+                if not abs(x[i] - z[i]) <= eps:
+                    ok = False
+                    break
+            if ok:
+                for i in range(n):
+                    if not rho * abs(z[i] - z_old[i]) <= eps:
+                        ok = False
+                        break
+                if ok:
+                    solved = True
+                    break
+    for i in range(n):
+        out[i] = z[i]
+    return k if solved else -k
+
+
+@njit(inline="always")
+def _box_polish_b(R, tau, b, pthr, n):
+    """_box_polish on a general map (4n, 6 + n) at [tau; b]."""
+    for r in range(n):
+        acc = _map_row_b(R, r, tau, b)
+        if acc < pthr[r] or -acc < pthr[2 * n + r]:
+            return False
+    for r in range(3 * n, 4 * n):
+        if _map_row_b(R, r, tau, b) < pthr[r]:
+            return False
+    return True
+
+
+@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
+def admm_box_bounds(table, ws, tau, out):
+    """admm_box with the step's bounds (and polish thresholds) in ws and the general polish maps
+    (3^n, 4n, 6 + n) at [tau; b], b the guessed active set's bound values."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
+    L = _admm_box_layout(n)
+    z = ws[L.z : L.z + n]
+    u = ws[L.u : L.u + n]
+    c = ws[L.c_tau : L.c_tau + n]
+    x = ws[L.x : L.x + n]
+    v = ws[L.v : L.v + n]
+    z_old = ws[L.z_old : L.z_old + n]
+    b = np.zeros(n)
+    for i in range(n):
+        c[i] = _dot6(C, i, tau)
+    last = -1
+    solved = False
+    k = 0
+    for k in range(1, max_it + 1):
+        code = 0
+        p = 1
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += M[i, j] * (z[j] - u[j])
+            xi = rho * acc + c[i]
+            x[i] = xi
+            vi = alpha * xi + (1.0 - alpha) * z[i] + u[i]
+            v[i] = vi
+            if vi < lo[i]:
+                code += p
+                b[i] = lo[i]
+            elif vi > hi[i]:
+                code += 2 * p
+                b[i] = hi[i]
+            else:
+                b[i] = 0.0
+            p *= 3
+        if polish and code != last:
+            last = code
+            R = table[code]
+            if _box_polish_b(R, tau, b, pthr, n):
+                for i in range(n):
+                    z[i] = _clip(_map_row_b(R, i, tau, b), lo[i], hi[i])
+                    u[i] = _map_row_b(R, n + i, tau, b)
                 solved = True
                 break
         for i in range(n):

@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 from numba import njit
 
 from . import layouts
@@ -240,6 +241,143 @@ def wls(table, ws, tau, out):
                     jm = i
             p = 3**jm
             code -= ((code // p) % 3) * p
+    ws[L.code] = code
+    for i in range(n):
+        out[i] = _clip(f[i], lo[i], hi[i])
+    return -max_it
+
+
+# --------------------------------------------------------------------------- per-step bounds
+#
+# The same methods on the general maps (allocators._common: (3^n, rows, 6 + n), R @ [tau; b] with b_i
+# the value held thruster i is held at, 0 if free), with the step's bounds in the workspace's lo/hi
+# (written there by the allocator for the call). b follows the working set as it changes.
+
+
+@njit(inline="always")
+def _map_row_b(R, i, tau, b):
+    """Row i of a general map R (., 6 + n) at [tau; b]."""
+    acc = _dot6(R, i, tau)
+    for j in range(b.shape[0]):
+        acc += R[i, 6 + j] * b[j]
+    return acc
+
+
+@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
+def pinv_redistributed_bounds(table, ws, tau, out):
+    """pinv_redistributed on the general maps (3^n, 2n, 6 + n), bounds in ws (the step's)."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    L = _redistributed_layout(n)
+    lo = ws[L.lo : L.lo + n]
+    hi = ws[L.hi : L.hi + n]
+    f = ws[L.f : L.f + n]
+    b = np.zeros(n)
+    code = 0
+    it = 0
+    for it in range(1, n + 2):
+        R = table[code]
+        for i in range(n):
+            f[i] = _map_row_b(R, i, tau, b)
+        add = 0
+        p = 1
+        for i in range(n):
+            if f[i] < lo[i]:
+                add += p
+                b[i] = lo[i]
+            elif f[i] > hi[i]:
+                add += 2 * p
+                b[i] = hi[i]
+            p *= 3
+        if add == 0:
+            break
+        code += add
+    for i in range(n):
+        out[i] = _clip(f[i], lo[i], hi[i])
+    return it
+
+
+@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
+def wls_bounds(table, ws, tau, out):
+    """wls on the general maps (3^n, 3n, 6 + n), the step's bounds in ws.  The warm point is first
+    made feasible for them: held thrusters onto their (new) bound values, the others clipped."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    L = _wls_layout(n)
+    lo = ws[L.lo : L.lo + n]
+    hi = ws[L.hi : L.hi + n]
+    ntol = ws[L.ntol]
+    max_it = int(ws[L.max_it])
+    f = ws[L.f : L.f + n]
+    code = int(ws[L.code])
+    fc = ws[L.fc : L.fc + n]
+    lam = ws[L.lam : L.lam + n]
+    b = np.zeros(n)
+    p = 1
+    for i in range(n):
+        d = (code // p) % 3
+        if d == 1:
+            b[i] = lo[i]
+            f[i] = lo[i]
+        elif d == 2:
+            b[i] = hi[i]
+            f[i] = hi[i]
+        else:
+            f[i] = _clip(f[i], lo[i], hi[i])
+        p *= 3
+    for it in range(1, max_it + 1):
+        R = table[code]
+        infeasible = False
+        for i in range(n):
+            acc = _map_row_b(R, i, tau, b)
+            fc[i] = acc
+            if acc < lo[i] or acc > hi[i]:
+                infeasible = True
+        dual_bad = False
+        for i in range(n):
+            acc = _map_row_b(R, 2 * n + i, tau, b)
+            lam[i] = acc
+            if acc < ntol:
+                dual_bad = True
+        if not infeasible and not dual_bad:
+            for i in range(n):
+                f[i] = fc[i]
+                out[i] = fc[i]
+            ws[L.code] = code
+            return it
+        if infeasible:  # step towards f_c until a bound blocks; hold it
+            alpha = 2.0
+            jb = -1
+            jup = False
+            for i in range(n):
+                low = fc[i] < lo[i]
+                up = fc[i] > hi[i]
+                if low or up:
+                    target = lo[i] if low else hi[i]
+                    denom = fc[i] - f[i]
+                    a = (target - f[i]) / denom if denom != 0.0 else 0.0
+                    if a < alpha:
+                        alpha = a
+                        jb = i
+                        jup = up
+            alpha = min(max(alpha, 0.0), 1.0)
+            for i in range(n):
+                f[i] = _clip(f[i] + alpha * (fc[i] - f[i]), lo[i], hi[i])
+            f[jb] = hi[jb] if jup else lo[jb]
+            b[jb] = f[jb]
+            code += (2 if jup else 1) * 3**jb
+        else:  # feasible; release the most negative multiplier
+            jm = 0
+            for i in range(n):
+                f[i] = fc[i]
+            for i in range(1, n):
+                if lam[i] < lam[jm]:
+                    jm = i
+            p = 3**jm
+            code -= ((code // p) % 3) * p
+            b[jm] = 0.0
     ws[L.code] = code
     for i in range(n):
         out[i] = _clip(f[i], lo[i], hi[i])

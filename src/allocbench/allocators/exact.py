@@ -255,7 +255,8 @@ class _ExactSolver:
         (m, n): per-step bounds (None: the box)."""
         m, n = at_lo.shape
         per_step = lo is not None and hi is not None
-        LO, HI = (lo, hi) if per_step else (self.lo, self.hi)
+        LO: np.ndarray = self.lo if lo is None or hi is None else lo
+        HI: np.ndarray = self.hi if lo is None or hi is None else hi
         width = self.hi - self.lo  # of the box: a step's bounds may be collapsed
         at_lo = at_lo.copy()
         at_hi = at_hi & ~at_lo

@@ -48,7 +48,19 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from ._common import all_working_sets, as_taus, batch_by_calls, compiled_kernels, preset_only, retry_float, split_rows
+from ._common import (
+    all_working_sets,
+    as_taus,
+    batch_by_calls,
+    bound_values,
+    compiled_kernels,
+    effective_map,
+    place,
+    preset_only,
+    retry_float,
+    split_rows,
+    step_bounds,
+)
 from .base import Allocation, AllocationProblem, AllocatorSpec, StepBounds, new_allocation
 from .layouts import redistributed_layout
 from .registry import register
@@ -247,8 +259,13 @@ class RedistributedPseudoinverseAllocator:
         L = redistributed_layout(n)
         self._ws = np.zeros(L.size)
         self._ws[L.lo : L.lo + n], self._ws[L.hi : L.hi + n] = self._lo, self._hi
+        self._general_maps: dict[bytes, np.ndarray] = {}  # per-step bounds: general maps (lazily)
+        self._general_table: np.ndarray | None = None  # ... all of them (kernel path, first bounded step)
+        self._ws_bounds = self._ws.copy()  # the kernel's workspace with a step's bounds
         if k is not None:
             self._kernel(self._table, self._ws, np.zeros(6), np.empty(n))  # warm-up, untimed
+            if "t200" in problem.thruster_models:  # T200 steps come with bounds: their maps now, untimed
+                self._general_table = all_working_sets(n, 2 * n, self._build_batch_general, {}, width=6 + n)
 
     def _map(self, mask: np.ndarray) -> np.ndarray:
         """R (2n, 7): R @ [tau; 1] = [f; -f] for the saturated set in mask = [low | high]."""
@@ -265,6 +282,81 @@ class RedistributedPseudoinverseAllocator:
     def _precompute_all(self) -> None:
         self._table = all_working_sets(self._n, 2 * self._n, self._build_batch, self._maps)
 
+    def _blocks(self, W: np.ndarray) -> tuple[np.ndarray, Any, Any]:
+        """For held sets W (m, k): free sets F (m, kf) and f_F = X_tau tau + X_W b_W (None, None
+        when nothing is free); see _build_batch."""
+        n, K, H = self._n, self._K, self._H
+        m, k = W.shape
+        kf = n - k
+        held = np.zeros((m, n), dtype=bool)
+        held[np.arange(m)[:, None], W] = True
+        F = np.nonzero(~held)[1].reshape(m, kf)
+        if not kf:
+            return F, None, None
+        Li = np.linalg.inv(np.linalg.cholesky(H[F[:, :, None], F[:, None, :]]))  # (m,kf,kf)
+        LiT = np.swapaxes(Li, 1, 2)
+        K_F = np.swapaxes(K.T[F], 1, 2)  # (m, 6, kf)
+        K_W = np.swapaxes(K.T[W], 1, 2)  # (m, 6, k)
+        A = K_F @ LiT  # (m, 6, kf)
+        A_pinv = np.linalg.pinv(A, rcond=_RCOND)  # (m, kf, 6)
+        N = np.eye(kf) - A_pinv @ A  # null-space projector
+        Y_W = -A_pinv @ K_W - N @ (Li @ H[F[:, :, None], W[:, None, :]])  # (m, kf, k)
+        return F, LiT @ A_pinv, LiT @ Y_W  # X_tau (m, kf, 6), X_W (m, kf, k)
+
+    def _build_batch_general(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """General maps (see _common): R (m, p, 2n, 6 + n), R @ [tau; b] = [f; -f], and the masks."""
+        n = self._n
+        m, k = W.shape
+        p = upper.shape[0]
+        F, X_tau, X_W = self._blocks(W)
+        R = np.zeros((m, p, 2 * n, 6 + n))
+        if X_tau is not None:
+            R[np.arange(m)[:, None, None], np.arange(p)[None, :, None], F[:, None, :], :6] = X_tau[:, None]
+            place(R, F, 6 + W, X_W[:, None])
+        place(R, W, 6 + W, np.eye(k))
+        R[:, :, n:] = -R[:, :, :n]
+        masks = np.zeros((m, p, 2 * n), dtype=bool)
+        im, ip = np.arange(m)[:, None, None], np.arange(p)[None, :, None]
+        masks[im, ip, W[:, None, :]] = ~upper[None]
+        masks[im, ip, n + W[:, None, :]] = upper[None]
+        return R, masks
+
+    def _general(self, mask: np.ndarray) -> np.ndarray:
+        """The general map (2n, 6 + n) of a saturated set (cached)."""
+        key = mask.tobytes()
+        R = self._general_maps.get(key)
+        if R is None:
+            n = self._n
+            held = np.flatnonzero(mask[:n] | mask[n:])
+            R = np.ascontiguousarray(self._build_batch_general(held[None, :], mask[n:][held][None, :])[0][0, 0])
+            if len(self._general_maps) < 20000:
+                self._general_maps[key] = R
+        return R
+
+    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        """The same cascade against the step's bounds: on the general maps at the held values
+        (kernel compiled_tables.pinv_redistributed_bounds with the table of all sets, n <= 8)."""
+        lo, hi = step_bounds(bounds)
+        n = self._n
+        if self._kernel is not None:
+            if self._general_table is None:
+                self._general_table = all_working_sets(n, 2 * n, self._build_batch_general, {}, width=6 + n)
+            ws = self._ws_bounds
+            ws[:n], ws[n : 2 * n] = lo, hi
+            out = _empty(n)
+            it = self._kernels.pinv_redistributed_bounds(
+                self._general_table, ws, np.ascontiguousarray(tau, dtype=float), out
+            )
+            return new_allocation(out, it, "solved")
+        saved = self._lo, self._hi, self._thr
+        self._lo, self._hi, self._thr = lo, hi, np.concatenate([lo, -hi])
+        self._map = lambda mask: effective_map(self._general(mask), bound_values(mask, lo, hi))  # type: ignore[method-assign]
+        try:
+            return self._solve_numpy(np.asarray(tau, dtype=float))
+        finally:
+            del self._map
+            self._lo, self._hi, self._thr = saved
+
     def _build_batch(self, W: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Maps for held sets W (m, k) x bound patterns upper (p, k) -> R (m, p, 2n, 7), masks.
 
@@ -273,28 +365,15 @@ class RedistributedPseudoinverseAllocator:
         y = A+ (tau - K_W b_W) + (I - A+ A) (-L^-1 H_FW b_W)  (minimum norm, least squares
         when K_F does not span R^6).
         """
-        n, K, H = self._n, self._K, self._H
+        n = self._n
         m, k = W.shape
         p = upper.shape[0]
-        kf = n - k
-        held = np.zeros((m, n), dtype=bool)
-        held[np.arange(m)[:, None], W] = True
-        F = np.nonzero(~held)[1].reshape(m, kf)
+        F, X_tau, X_W = self._blocks(W)
         b_W = np.where(upper[None], self._hi[W][:, None, :], self._lo[W][:, None, :])  # (m,p,k)
         R = np.zeros((m, p, 2 * n, 7))
         im = np.arange(m)[:, None, None]
         ip = np.arange(p)[None, :, None]
-        if kf:
-            Li = np.linalg.inv(np.linalg.cholesky(H[F[:, :, None], F[:, None, :]]))  # (m,kf,kf)
-            LiT = np.swapaxes(Li, 1, 2)
-            K_F = np.swapaxes(K.T[F], 1, 2)  # (m, 6, kf)
-            K_W = np.swapaxes(K.T[W], 1, 2)  # (m, 6, k)
-            A = K_F @ LiT  # (m, 6, kf)
-            A_pinv = np.linalg.pinv(A, rcond=_RCOND)  # (m, kf, 6)
-            N = np.eye(kf) - A_pinv @ A  # null-space projector
-            Y_W = -A_pinv @ K_W - N @ (Li @ H[F[:, :, None], W[:, None, :]])  # (m, kf, k)
-            X_tau = LiT @ A_pinv  # (m, kf, 6)
-            X_W = LiT @ Y_W  # (m, kf, k)
+        if X_tau is not None:
             R[im, ip, F[:, None, :], :6] = X_tau[:, None]
             R[im, ip, F[:, None, :], 6] = np.einsum("mfk,mpk->mpf", X_W, b_W)
         R[im, ip, W[:, None, :], 6] = b_W
@@ -308,6 +387,8 @@ class RedistributedPseudoinverseAllocator:
         pass
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is not None:
+            return self._solve_bounded(tau, bounds)
         kernel = self._kernel
         if kernel is None:
             return self._solve_numpy(tau)
