@@ -221,6 +221,11 @@ def test_bus_voltage_solves_the_battery_equation_and_own_pwm_is_quantised():
     supply.deliver(1, 0.01, f, own, seg)
     assert supply.rec[1, sk.REC_PWM].tolist()[:5] == [1525.0, 1525.0, 1900.0, 1100.0, 1500.0]
     assert supply.rec[1, sk.REC_PWM][5] == curves.pwm_for_thrust(5.0, supply.bus[0], 5.0)
+    # an own PWM whose thrust leaves the step's bounds is replaced by the PWM of the clipped thrust
+    supply.rec[2, sk.REC_HI] = 10.0
+    supply.deliver(2, 0.02, f, own, seg)
+    assert supply.rec[2, sk.REC_PWM][2] == curves.pwm_for_thrust(10.0, supply.bus[1], 5.0)
+    assert supply.rec[2, sk.REC_PWM][3] == 1100.0  # full reverse is inside [lo, 10]
 
 
 def test_an_impossible_load_cuts_the_escs_out():

@@ -3,8 +3,9 @@
 The twin of model.t200 (T200Curves.inverse_table / thrust / current) on the raw 1 us tables, for a new
 voltage every control step without building an InverseTable (~0.6 ms) each time. One call per step:
 
-    supply_step(k, ...)  -- step k: f_cmd -> PWM (the allocator's own PWM quantised to 1500 + k r, else the
-                            candidate nearest to f_cmd at the present voltage), bus voltage
+    supply_step(k, ...)  -- step k: f_cmd -> PWM (the allocator's own PWM quantised to 1500 + k r while its
+                            thrust at the present voltage lies in the step's bounds, else the candidate
+                            nearest to f_cmd, or to that thrust clipped into the bounds), bus voltage
                             V = V_oc - R sum_i I_i(PWM_i, V) solved exactly (the current is piecewise linear
                             in V between the measured sheets: one linear equation on the sheet interval
                             holding the root, scanned down from V_oc), thrust and current of each PWM at V;
@@ -192,7 +193,7 @@ def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
     pwm = row[REC_PWM]
     res = state[STATE_RES]
     m = int(state[STATE_M])
-    mids, cand_pwm = work[WORK_MIDS], work[WORK_PWM]
+    mids, cand_pwm, col = work[WORK_MIDS], work[WORK_PWM], work[WORK_COL]
     out = state[STATE_OUT] != 0.0
     for i in range(n):
         if units[UNIT_T200, i] == 0.0:
@@ -200,8 +201,12 @@ def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
         elif out:
             pwm[i] = PWM_STOP
         elif math.isfinite(pwm_in[i]):
-            q = PWM_STOP + res * math.floor((pwm_in[i] - PWM_STOP) / res + 0.5)
-            pwm[i] = min(max(q, PWM_MIN), PWM_MAX)
+            q = min(max(PWM_STOP + res * math.floor((pwm_in[i] - PWM_STOP) / res + 0.5), PWM_MIN), PWM_MAX)
+            f_q = col[int(q) - PWM_MIN]
+            if row[REC_LO, i] <= f_q <= row[REC_HI, i]:
+                pwm[i] = q
+            else:  # the own PWM leaves the step's bounds: the PWM of its thrust clipped into them
+                pwm[i] = cand_pwm[_nearest(min(max(f_q, row[REC_LO, i]), row[REC_HI, i]), mids, m)]
         else:
             pwm[i] = cand_pwm[_nearest(f_cmd[i], mids, m)]
     cut = 0
