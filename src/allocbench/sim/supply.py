@@ -7,8 +7,9 @@ no-load supply: battery.voltage or thrusters.voltage):
              the box), cut by the box, then by the rate limit [f_prev - r dt, f_prev + r dt] (clipped
              into the range, so never empty); f_prev = the previous command. Thrusters the allocator
              does not command (known off / stuck faults) get lo = hi = their fixed command.
-    command  the allocator's f_cmd (within lo, hi) -> PWM: its own Allocation.pwm where given, else the
-             PWM whose thrust at V_k is nearest to f_cmd (model.t200's inverse at pwm_resolution_us)
+    command  the allocator's f_cmd (within lo, hi) -> PWM: the PWM whose thrust at V_k is nearest to
+             f_cmd (model.t200's inverse at pwm_resolution_us), or its own Allocation.pwm (quantised)
+             as long as that PWM's thrust at V_k lies in [lo, hi] (else the PWM nearest to it clipped)
     supply   bus voltage V = V_oc - R sum_i I_i(PWM_i, V), solved exactly (dynamics.supply_kernels:
              the current is piecewise linear in V between the measured sheets, the root is found on
              the sheet interval that holds it, to round-off); without a battery V = thrusters.voltage
