@@ -367,3 +367,14 @@ def test_battery_sagging_to_nothing_collapses_the_bounds_and_the_flight_goes_on(
         assert (after[f"pwm_us.{n}"] == 1500).all() and (after[f"current_A.{n}"] == 0).all()
         assert (after[f"f_cmd.{n}"] == 0).all()
     assert (after["bus_voltage_V"] == 11.0).all()
+
+
+def test_compiled_and_numpy_loops_fly_the_same_t200_flight():
+    from test_simulation import _assert_same_flight, _fly_both
+
+    data = _data(T200_RATE)
+    data["thrusters"]["unit"][3]["model"] = "ideal"
+    data["thrusters"]["unit"][3].update(min_thrust=-40.0, max_thrust=50.0)
+    compiled, numpy_run = _fly_both(_scenario(data, duration=1.5), "daqp")
+    assert "pwm_us.T1" in compiled.timeseries.columns and compiled.timeseries["pwm_us.T4"].isna().all()
+    _assert_same_flight(compiled, numpy_run)

@@ -76,7 +76,6 @@ def kernel_sources(root) -> tuple:
     """The source files of the numba kernel modules under the package root `root`."""
     return (
         root / "dynamics" / "kernels.py",
-        root / "dynamics" / "supply_kernels.py",
         root / "allocators" / "compiled_tables.py",
         root / "allocators" / "compiled_admm.py",
     )
