@@ -22,7 +22,8 @@ Every class has the same shape (`_NativeAllocator`):
   constraint vector of the call, highs `changeColsBounds`, qpalm `update_bounds(bmin=, bmax=)`.
   The next step without bounds writes the box back once. A step whose bounds are all
   collapsed (lo == hi) is answered lo without calling the solver; a partly collapsed one goes
-  to the solver as equality bounds (quadprog: equality constraints; piqp: see its class) and
+  to the solver as equality bounds (quadprog: equality constraints; piqp: a reduced problem, see
+  its class) and
   the clip makes those thrusters exactly lo.
 
 Options (besides `tolerance`): `warm_start: bool = True` for daqp, osqp and proxqp (the
@@ -297,10 +298,12 @@ class ProxqpAllocator(_NativeAllocator):
 class PiqpAllocator(_NativeAllocator):
     """PIQP proximal interior point: `DenseSolver` set up once (native x_l/x_u box),
     `update(c=q)`, `solve()`; `result.x` is a view of solver memory, copied by the clip.
-    No warm start in piqp 0.7 (reset() only clears the held thrust). With a step's bounds,
-    a collapsed thruster (lo == hi) is passed as [lo - d, hi + d], d = 1e-10 (f_max - f_min):
-    piqp 0.7 was seen to return "solved" 30 N away from the solution on x_l == x_u (random
-    6 x 10 geometry); the clip then makes it exactly lo (the others move by ~d).
+    No warm start in piqp 0.7 (reset() only clears the held thrust). Bounds are
+    updated in place (`x_l`, `x_u`), except on a step with a collapsed thruster (lo == hi):
+    piqp 0.7 fails or returns "solved" 30 N from the solution on x_l == x_u (and still fails
+    with the interval widened to 1e-9 (f_max - f_min)), so that step solves the free
+    thrusters' problem (P_FF, q_F + P_FC lo_C) in a solver set up for it (a rebuild, only on
+    such steps).
 
     Status: PIQP_SOLVED -> solved; MAX_ITER_REACHED -> max_iterations; anything else
     (infeasible, numerics, unsolved, invalid settings) -> failed.
@@ -320,19 +323,40 @@ class PiqpAllocator(_NativeAllocator):
         self._piqp.settings.verbose = False
         for key, value in self.settings.items():
             setattr(self._piqp.settings, key, value)
-        self._sliver = 1e-10 * (self.ub - self.lb)
         self._piqp.setup(np.asfortranarray(self.P), np.zeros(self.n), None, None, None, None, None, self.lb, self.ub)
 
     def _step(self, q, lo=None, hi=None):
         if lo is None:
             self._piqp.update(c=q)
+        elif np.any(lo == hi):
+            return self._step_reduced(q, lo, hi)
         else:
-            eq = lo == hi  # widened by a sliver: piqp 0.7 can report "solved" far off on x_l == x_u
-            sliver = np.where(eq, self._sliver, 0.0)
-            self._piqp.update(c=q, x_l=lo - sliver, x_u=hi + sliver)
+            self._piqp.update(c=q, x_l=lo, x_u=hi)
         status = self._piqp.solve()
         res = self._piqp.result
         return res.x, self._status.get(status, "failed"), res.info.iter
+
+    def _step_reduced(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Any, str, int | None]:
+        """A step with collapsed thrusters: the free ones' problem (P_FF, q_F + P_FC lo_C) in a
+        solver built for it (piqp 0.7 fails or lands 30 N off on x_l == x_u, even widened to 1e-9)."""
+        import piqp
+
+        free = lo != hi
+        x = lo.copy()
+        if free.any():
+            solver = piqp.DenseSolver()
+            solver.settings.verbose = False
+            for key, value in self.settings.items():
+                setattr(solver.settings, key, value)
+            P_FF = np.asfortranarray(self.P[np.ix_(free, free)])
+            c = q[free] + self.P[np.ix_(free, ~free)] @ lo[~free]
+            solver.setup(P_FF, c, None, None, None, None, None, lo[free], hi[free])
+            status = solver.solve()
+            if status != piqp.Status.PIQP_SOLVED:
+                return None, self._status.get(status, "failed"), solver.result.info.iter
+            x[free] = solver.result.x
+            return x, "solved", solver.result.info.iter
+        return x, "solved", 0
 
 
 def clarabel_setup(options: dict[str, Any]) -> tuple[Any, dict[Any, str]]:
