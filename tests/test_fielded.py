@@ -192,3 +192,40 @@ def test_the_mixers_are_flown_only_when_named():
     names = default_allocators(sc)
     assert "ardusub" not in names and "ardusub-vectored" not in names
     assert {"px4-sequential", "pinv-uniform", "power-optimal"} <= set(names)
+
+
+@pytest.mark.parametrize("expo", [0.0, 0.5])
+def test_ardusub_sends_pwm_on_t200_thrusters_and_clamps_to_the_step_bounds(heavy, expo):
+    from allocbench.allocators.base import StepBounds
+
+    t200 = AllocationProblem(
+        heavy.K, heavy.H, heavy.tracking_weight, heavy.f_min, heavy.f_max, heavy.names, ("t200",) * 8
+    )
+    alloc = ab.make_allocator("ardusub", t200, thrust_expo=expo)
+    assert ab.make_allocator("ardusub", heavy, thrust_expo=expo).solve(np.ones(6)).pwm is None  # ideal: none
+    rng = np.random.default_rng(3)
+    for tau in rng.uniform(-1, 1, (20, 6)) * np.array([120, 120, 120, 20, 10, 20]):
+        r = alloc.solve(tau)
+        x = (r.pwm - 1500.0) / 400.0  # the actuator output after the thrust curve, |x| <= 1
+        assert np.all(np.abs(x) <= 1.0)
+        np.testing.assert_allclose(r.thrust, np.where(x > 0, x * 65.0, x * 45.0), rtol=0, atol=1e-9)
+        t = alloc._mix(alloc.inputs(tau))
+        np.testing.assert_allclose(x, thrust_curve(t, expo), rtol=0, atol=1e-12)
+        lo, hi = np.full(8, -10.0), np.full(8, 20.0)
+        lo[3] = hi[3] = 5.0
+        rb = alloc.solve(tau, StepBounds(lo, hi, 14.0))
+        np.testing.assert_allclose(rb.thrust, np.clip(r.thrust, lo, hi), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(rb.pwm, r.pwm)  # the firmware's command ignores the step's bounds
+
+
+def test_px4_sequential_desaturates_against_the_step_bounds(heavy):
+    from allocbench.allocators.base import StepBounds
+
+    alloc = ab.make_allocator("px4-sequential", heavy)
+    lo, hi = np.full(8, -20.0), np.full(8, 30.0)
+    narrow = AllocationProblem(heavy.K, heavy.H, heavy.tracking_weight, lo, hi)
+    ref = ab.make_allocator("px4-sequential", narrow)
+    rng = np.random.default_rng(4)
+    for tau in rng.uniform(-1, 1, (20, 6)) * np.array([150, 150, 150, 20, 10, 20]):
+        # the same arithmetic as an allocator whose box is the step's bounds
+        np.testing.assert_allclose(alloc.solve(tau, StepBounds(lo, hi)).thrust, ref.solve(tau).thrust, atol=1e-12)

@@ -126,3 +126,71 @@ def test_power_optimal_refuses_a_concave_power_law(circle):
         "allocator 'power-optimal': power exponent 0.8 < 1 makes c |f|^exponent concave, "
         "so the problem is not convex; use exponent >= 1"
     )
+
+
+def _epigraph_reference(prob, segments, tau, lo, hi):
+    """min sum_i p_i + w ||K f - tau||^2, p_i >= s_ik f_i + b_ik, lo <= f <= hi, by DAQP on the
+    epigraph QP in (f, p) (an active-set method: independent of Clarabel's interior point)."""
+    import qpsolvers
+
+    K, w, n = np.array(prob.K), prob.tracking_weight, prob.n
+    P = np.zeros((2 * n, 2 * n))
+    P[:n, :n] = K.T @ K  # scaled by 1/(2w) like the allocator's
+    q = np.r_[-(K.T @ tau), np.full(n, 1.0 / (2.0 * w))]
+    G, h = [], []
+    for i, (slope, icpt) in enumerate(segments):
+        for s, b in zip(slope, icpt):
+            row = np.zeros(2 * n)
+            row[i], row[n + i] = s, -1.0
+            G.append(row)
+            h.append(-b)
+    big = np.full(n, 1e4)
+    x = qpsolvers.solve_qp(P, q, np.array(G), np.array(h), lb=np.r_[lo, -big], ub=np.r_[hi, big], solver="daqp")
+    return x[:n]
+
+
+def test_power_optimal_on_t200_thrusters_uses_the_envelope_at_each_steps_voltage(circle):
+    """Four T200 thrusters (the envelope at the step's voltage), four ideal ones with a linear power
+    law: on random demands, bounds (one thruster collapsed now and then) and voltages, the objective
+    is within 1e-6 relative of an independent solve with the same per-step envelopes."""
+    pytest.importorskip("daqp")
+    from allocbench.allocators import AllocationProblem, StepBounds
+    from allocbench.allocators.power import _segments, t200_envelope
+
+    _, base = circle
+    models = ("t200",) * 4 + ("ideal",) * 4
+    prob = AllocationProblem(base.K, base.H, base.tracking_weight, base.f_min, base.f_max, base.names, models)
+    law = PowerModel(1.0, 1.0, 2.0)
+    alloc = ab.make_allocator("power-optimal", prob, power_model=law)
+    ideal = (np.array([-law.c_reverse, law.c_forward]), np.zeros(2))
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for k in range(30):
+        tau = rng.uniform(-1, 1, 6) * np.array([150, 150, 150, 25, 15, 25])
+        a, b = rng.uniform(prob.f_min, prob.f_max, (2, prob.n))
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        if k % 5 == 0:
+            lo[2] = hi[2]
+        v = rng.uniform(10.0, 20.0)
+        f = alloc.solve(tau, StepBounds(lo, hi, v)).thrust
+        assert np.all(f >= lo) and np.all(f <= hi)
+        env = _segments(t200_envelope(v))
+        ref = _epigraph_reference(prob, [env if m == "t200" else ideal for m in models], tau, lo, hi)
+        got, best = alloc.objective(f, tau, v), alloc.objective(ref, tau, v)
+        worst = max(worst, (got - best) / abs(best))
+    assert worst <= 1e-6
+    # the envelope is the T200's at the rounded voltage, and power_cost uses it for the T200 units only
+    env = t200_envelope(15.004)
+    assert env.thrust.tolist() == t200_curves_envelope(15.0).thrust.tolist()
+    f = np.linspace(-30, 40, 8)
+    expected = float(np.sum(env(f[:4]))) + float(np.sum(np.where(f[4:] > 0, 1.0, 2.0) * np.abs(f[4:])))
+    assert alloc.power_cost(f, 15.004) == pytest.approx(expected, rel=1e-9)
+    # without bounds (or with a NaN voltage) every thruster keeps the power law, as before
+    plain = ab.make_allocator("power-optimal", base, power_model=law)
+    np.testing.assert_allclose(alloc.solve(tau).thrust, plain.solve(tau).thrust, rtol=0, atol=1e-9)
+
+
+def t200_curves_envelope(v):
+    from allocbench.model.t200 import t200_curves
+
+    return t200_curves().convex_power_envelope(v)
