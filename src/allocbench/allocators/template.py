@@ -11,7 +11,7 @@ from allocbench.allocators.base import Allocation
 
 
 class ClippedPinv:
-    """Weighted pseudoinverse f = H^-1 K^T (K H^-1 K^T)^+ tau, clipped to f_min <= f <= f_max."""
+    """Weighted pseudoinverse f = H^-1 K^T (K H^-1 K^T)^+ tau, clipped to the step's bounds."""
 
     name = "clipped-pinv"
 
@@ -22,9 +22,11 @@ class ClippedPinv:
         self.M = H_inv @ problem.K.T @ np.linalg.pinv(problem.K @ H_inv @ problem.K.T, rcond=rcond)
         self.f_min, self.f_max = problem.f_min, problem.f_max
 
-    def solve(self, tau):
-        """The thrust (n,) for the wrench demand tau (6,): the only timed call."""
-        return Allocation(np.clip(self.M @ tau, self.f_min, self.f_max), iterations=None, status="solved")
+    def solve(self, tau, bounds=None):
+        """The thrust (n,) for the wrench demand tau (6,): the only timed call. `bounds`, when
+        given, are this step's thrust limits (bounds.lo, bounds.hi (n,), inside f_min/f_max)."""
+        lo, hi = (self.f_min, self.f_max) if bounds is None else (bounds.lo, bounds.hi)
+        return Allocation(np.clip(self.M @ tau, lo, hi), iterations=None, status="solved")
 
     def reset(self):
         """Forget any warm-start state (`allocbench bench` calls it before each cold demand); none here."""
