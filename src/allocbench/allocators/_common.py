@@ -42,6 +42,7 @@ __all__ = [
 
 _KERNELS: Any = None  # the compiled kernels once imported; False if numba is unusable
 _empty = np.empty
+_F64 = np.dtype(np.float64)
 SOLVED, MAX_ITERATIONS = "solved", "max_iterations"
 _STATUS_BY_SIGN = np.array([MAX_ITERATIONS, SOLVED])
 
@@ -145,8 +146,12 @@ def effective_map(general: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def step_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) of a StepBounds as C-contiguous float64 arrays."""
-    return np.ascontiguousarray(bounds.lo, dtype=float), np.ascontiguousarray(bounds.hi, dtype=float)
+    """(lo, hi) of a StepBounds as C-contiguous float64 arrays (as given when they are already)."""
+    lo, hi = bounds.lo, bounds.hi
+    if type(lo) is np.ndarray and type(hi) is np.ndarray and lo.dtype == _F64 and hi.dtype == _F64:
+        if lo.flags.c_contiguous and hi.flags.c_contiguous:
+            return lo, hi
+    return np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)
 
 
 def as_taus(taus: Any) -> np.ndarray:

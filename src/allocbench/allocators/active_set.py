@@ -277,6 +277,7 @@ class WLSAllocator(TableKernelSolve):
         self.n = n
         self._cache = ActiveSetCache(problem)
         self._lo = np.array(problem.f_min)
+        self._bounded = False  # an instance attribute: read on every solve (faster than the class's)
         self._hi = np.array(problem.f_max)
         scale = np.abs(self._cache.P).sum(axis=1).max() * max(np.abs(self._lo).max(), np.abs(self._hi).max(), 1.0)
         self.multiplier_tolerance = 1e-14 * scale
@@ -369,13 +370,11 @@ class WLSAllocator(TableKernelSolve):
         n = self.n
         table = self._cache.general_table() if self._kernel is not None else None
         if table is not None:
-            L, ws = self._layout, self._ws
-            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = lo, hi
             out = np.empty(n)
             try:
-                it = self._kernels.wls_bounds(table, ws, np.ascontiguousarray(tau, dtype=float), out)
-            finally:
-                ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = self._lo, self._hi
+                it = self._kernels.wls_bounds(table, self._ws, tau, lo, hi, out)
+            except TypeError:
+                it = self._kernels.wls_bounds(table, self._ws, np.array(tau, dtype=float), lo, hi, out)
             return new_allocation(out, abs(it), SOLVED if it > 0 else MAX_ITERATIONS)
         m = self._mask
         f = np.clip(self._f, lo, hi)

@@ -75,7 +75,7 @@ A float tolerance keeps max_iterations = 20 unless given; an explicit ``max_iter
 always wins.  Status: ``solved`` when the step test fired, else ``max_iterations``.
 
 Per-step bounds (``solve(tau, bounds)``): the projection (10) clips to the step's [lo, hi]
-instead of the box (the kernel's copy of the bounds is swapped for the call), so the applied
+instead of the box (kernel ``compiled_admm.admm_paper_bounds``), so the applied
 s lies in them; the warm-start state carries over unchanged (lambda and mu keep integrating
 whatever the bounds were). A collapsed thruster (lo == hi) has s = lo.
 """
@@ -100,6 +100,7 @@ from ._common import (
     int_option,
     retry_float,
     split_rows,
+    step_bounds,
 )
 from .base import (
     TOLERANCE_PRESETS,
@@ -347,15 +348,17 @@ class ADMMAllocator:
     def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
         """The same iteration with the step's [lo, hi] in the projection (10) instead of the box:
         the kernel's copy of the bounds is swapped in for this call and the box written back."""
-        lo, hi = np.asarray(bounds.lo, dtype=float), np.asarray(bounds.hi, dtype=float)
+        lo, hi = step_bounds(bounds)
         if self._kernel is None:
             return self._solve_numpy(tau, lo, hi)
-        L, n, ws = self._layout, self.n, self._ws
-        ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = lo, hi
+        if not self.warm_start:
+            self.reset()
+        out = _empty(self.n)
         try:
-            return self.solve(np.asarray(tau, dtype=float))
-        finally:
-            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n] = self._lo, self._hi
+            k = self._kernels.admm_paper_bounds(self._ws, tau, lo, hi, out)
+        except TypeError:
+            k = self._kernels.admm_paper_bounds(self._ws, retry_float(tau), lo, hi, out)
+        return new_allocation(out, abs(k), SOLVED if k > 0 else MAX_ITERATIONS)
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Independent demands (N, 6), each from the cold start (f = s = lambda = mu = 0) ->

@@ -116,6 +116,7 @@ class BoxADMMAllocator(TableKernelSolve):
         self.warm_start = bool_option(self.name, "warm_start", warm_start)
         self.polish = bool_option(self.name, "polish", polish)
         self.check_interval = int_option(self.name, "check_interval", check_interval)
+        self._bounded = False  # an instance attribute: read on every solve (faster than the class's)
         alpha = _positive(self.name, "alpha", alpha)
         if not alpha < 2.0:
             raise AllocatorError(f"allocator {self.name!r}: alpha must be in (0, 2); got {alpha!r}")
@@ -251,7 +252,6 @@ class BoxADMMAllocator(TableKernelSolve):
         assert bounds is not None  # _bounded stays False: the next step without bounds is the box's
         lo, hi = step_bounds(bounds)
         n, eps = self.n, self.eps
-        pthr = np.concatenate([lo - eps, np.full(n, -np.inf), -(hi + eps), np.full(n, -self._tol_mult)])
         if self._kernel is not None:
             if not self.warm_start:
                 self.reset()
@@ -259,14 +259,14 @@ class BoxADMMAllocator(TableKernelSolve):
                 general = self._cache.general_table()
                 assert general is not None  # the kernel exists only with the precomputed table
                 self._general_polish = self._polish_table(general)
-            L, ws = admm_box_layout(n), self._ws
-            ws[L.lo : L.lo + n], ws[L.hi : L.hi + n], ws[L.pthr : L.pthr + 4 * n] = lo, hi, pthr
             out = np.empty(n)
+            kernel, table = self._kernels.admm_box_bounds, self._general_polish
             try:
-                it = self._kernels.admm_box_bounds(self._general_polish, ws, np.ascontiguousarray(tau, float), out)
-            finally:
-                ws[L.lo : L.lo + n], ws[L.hi : L.hi + n], ws[L.pthr : L.pthr + 4 * n] = self._lo, self._hi, self._pthr
+                it = kernel(table, self._ws, tau, lo, hi, out)
+            except TypeError:
+                it = kernel(table, self._ws, np.array(tau, dtype=float), lo, hi, out)
             return new_allocation(out, abs(it), SOLVED if it > 0 else MAX_ITERATIONS)
+        pthr = np.concatenate([lo - eps, np.full(n, -np.inf), -(hi + eps), np.full(n, -self._tol_mult)])
         saved = self._lo, self._hi, self._thr2, self._pthr
         self._lo, self._hi, self._thr2, self._pthr = lo, hi, np.concatenate([lo, -hi]), pthr
         self._polish_map = lambda key: effective_map(self._general_polish_map(), bound_values(self._mask, lo, hi))  # type: ignore[method-assign]

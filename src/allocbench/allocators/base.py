@@ -122,6 +122,13 @@ class Allocation:
     status: str = "solved"
     pwm: np.ndarray | None = None
 
+    def __getattr__(self, name: str) -> Any:
+        # Only reached for an unset slot: new_allocation leaves `pwm` unset when it is None (one
+        # slot write less on every allocator's hot path); it then reads as None.
+        if name == "pwm":
+            return None
+        raise AttributeError(f"'Allocation' object has no attribute {name!r}")
+
 
 _new_object = object.__new__
 # The slot descriptors bypass the frozen __setattr__; typed Any because mypy sees the class
@@ -142,7 +149,8 @@ def new_allocation(
     _set_thrust(a, thrust)
     _set_iterations(a, iterations)
     _set_status(a, status)
-    _set_pwm(a, pwm)
+    if pwm is not None:  # unset reads as None (Allocation.__getattr__)
+        _set_pwm(a, pwm)
     return a
 
 

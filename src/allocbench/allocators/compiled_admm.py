@@ -253,14 +253,18 @@ def _box_polish_b(R, tau, b, pthr, n):
     return True
 
 
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def admm_box_bounds(table, ws, tau, out):
-    """admm_box with the step's bounds (and polish thresholds) in ws and the general polish maps
-    (3^n, 4n, 6 + n) at [tau; b], b the guessed active set's bound values."""
+@njit(f"int64({_T}, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def admm_box_bounds(table, ws, tau, lo, hi, out):
+    """admm_box with the step's bounds lo, hi (the polish thresholds of f follow them) and the
+    general polish maps (3^n, 4n, 6 + n) at [tau; b], b the guessed active set's bound values."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
-    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
+    rho, alpha, eps, max_it, check, polish, M, C, _, _, box_pthr = _box_constants(ws, n)
+    pthr = box_pthr.copy()
+    for i in range(n):
+        pthr[i] = lo[i] - eps
+        pthr[2 * n + i] = -(hi[i] + eps)
     L = _admm_box_layout(n)
     z = ws[L.z : L.z + n]
     u = ws[L.u : L.u + n]
@@ -325,6 +329,19 @@ def admm_box_bounds(table, ws, tau, out):
     for i in range(n):
         out[i] = z[i]
     return k if solved else -k
+
+
+@njit(f"int64({_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def admm_paper_bounds(ws, tau, lo, hi, out):
+    """admm_paper projecting onto the step's bounds lo, hi: swapped into ws for the call."""
+    n = out.shape[0]
+    L = _admm_paper_layout(n)
+    box = ws[L.lo : L.hi + n].copy()
+    ws[L.lo : L.lo + n] = lo
+    ws[L.hi : L.hi + n] = hi
+    k = admm_paper(ws, tau, out)
+    ws[L.lo : L.hi + n] = box
+    return k
 
 
 # --------------------------------------------------------------------------- batch paper ADMM

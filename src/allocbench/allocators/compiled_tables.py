@@ -250,8 +250,42 @@ def wls(table, ws, tau, out):
 # --------------------------------------------------------------------------- per-step bounds
 #
 # The same methods on the general maps (allocators._common: (3^n, rows, 6 + n), R @ [tau; b] with b_i
-# the value held thruster i is held at, 0 if free), with the step's bounds in the workspace's lo/hi
-# (written there by the allocator for the call). b follows the working set as it changes.
+# the value held thruster i is held at, 0 if free), with the step's bounds lo, hi passed as arrays (the
+# workspace keeps the box). b follows the working set as it changes.
+
+
+@njit(f"int64({_M}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def pinv_clip_bounds(M, tau, lo, hi, out):
+    """pinv_clip with the step's bounds: out = clip(T tau, lo, hi), M as pinv_clip's."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    for i in range(out.shape[0]):
+        out[i] = _clip(_dot6(M, i, tau), lo[i], hi[i])
+    return 0
+
+
+@njit(f"int64({_M}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def pinv_scaled_bounds(M, tau, lo, hi, out):
+    """pinv_scaled with the step's bounds: s = 1 / max(1, max_i |f0_i| / bound_i) over the thrusters
+    whose [lo_i, hi_i] holds 0 (bound hi_i for f0_i > 0, -lo_i for f0_i < 0; a bound 0 gives s = 0),
+    out = clip(s f0, lo, hi); M as pinv_scaled's (its first n rows, columns 0-5: T)."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    u = 0.0
+    for i in range(n):
+        f = _dot6(M, i, tau)
+        out[i] = f
+        if lo[i] <= 0.0 <= hi[i] and f != 0.0:
+            bound = hi[i] if f > 0.0 else -lo[i]
+            if bound <= 0.0:
+                u = math.inf
+            elif abs(f) / bound > u:
+                u = abs(f) / bound
+    s = 1.0 if u <= 1.0 else (0.0 if u == math.inf else 1.0 / u)
+    for i in range(n):
+        out[i] = _clip(out[i] * s, lo[i], hi[i])
+    return 0
 
 
 @njit(inline="always")
@@ -263,15 +297,13 @@ def _map_row_b(R, i, tau, b):
     return acc
 
 
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def pinv_redistributed_bounds(table, ws, tau, out):
-    """pinv_redistributed on the general maps (3^n, 2n, 6 + n), bounds in ws (the step's)."""
+@njit(f"int64({_T}, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def pinv_redistributed_bounds(table, ws, tau, lo, hi, out):
+    """pinv_redistributed on the general maps (3^n, 2n, 6 + n) with the step's bounds lo, hi."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     L = _redistributed_layout(n)
-    lo = ws[L.lo : L.lo + n]
-    hi = ws[L.hi : L.hi + n]
     f = ws[L.f : L.f + n]
     b = np.zeros(n)
     code = 0
@@ -298,16 +330,14 @@ def pinv_redistributed_bounds(table, ws, tau, out):
     return it
 
 
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def wls_bounds(table, ws, tau, out):
-    """wls on the general maps (3^n, 3n, 6 + n), the step's bounds in ws.  The warm point is first
-    made feasible for them: held thrusters onto their (new) bound values, the others clipped."""
+@njit(f"int64({_T}, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def wls_bounds(table, ws, tau, lo, hi, out):
+    """wls on the general maps (3^n, 3n, 6 + n) with the step's bounds lo, hi.  The warm point is
+    first made feasible for them: held thrusters onto their (new) bound values, the others clipped."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     L = _wls_layout(n)
-    lo = ws[L.lo : L.lo + n]
-    hi = ws[L.hi : L.hi + n]
     ntol = ws[L.ntol]
     max_it = int(ws[L.max_it])
     f = ws[L.f : L.f + n]

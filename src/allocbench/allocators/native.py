@@ -188,11 +188,12 @@ class DaqpAllocator(_NativeAllocator):
         self._cold = None if self.warm_start else {"sense": sense}
 
     def _step(self, q, lo=None, hi=None):
-        data = {} if lo is None else {"bupper": hi.copy(), "blower": lo.copy()}
-        if self._cold is None:
-            self._model.update(f=q, **data)
+        if lo is not None:
+            self._model.update(f=q, bupper=hi.copy(), blower=lo.copy(), **(self._cold or {}))
+        elif self._cold is None:
+            self._model.update(f=q)
         else:
-            self._model.update(f=q, **self._cold, **data)
+            self._model.update(f=q, **self._cold)
         x, _, flag, info = self._model.solve()
         return x, self._STATUS.get(flag, "failed"), info["iterations"]
 

@@ -98,6 +98,7 @@ class _ClosedFormAllocator:
     _kernel_data: np.ndarray
     _kernel: Callable[..., Any] | None
     _batch_kernel: Callable[..., Any] | None
+    _bounds_kernel: Callable[..., Any] | None
     if TYPE_CHECKING:
 
         def _solve_numpy(self, tau: np.ndarray) -> Allocation: ...
@@ -106,6 +107,7 @@ class _ClosedFormAllocator:
         k = compiled_kernels()
         self._kernel = None if k is None else getattr(k, single)
         self._batch_kernel = None if k is None else getattr(k, batch)
+        self._bounds_kernel = None if k is None else getattr(k, single + "_bounds")
         if k is not None:
             getattr(k, single)(self._kernel_data, np.zeros(6), np.empty(self._n))  # warm-up, untimed
 
@@ -126,6 +128,19 @@ class _ClosedFormAllocator:
         return new_allocation(out, None, "solved")
 
     def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        """The method with the step's bounds: the compiled kernel `_bounds_kernel` (lo, hi as arrays),
+        else the numpy implementation `_solve_numpy_bounded`."""
+        kernel = self._bounds_kernel
+        if kernel is None:
+            return self._solve_numpy_bounded(tau, bounds)
+        out = _empty(self._n)
+        try:
+            kernel(self._kernel_data, tau, bounds.lo, bounds.hi, out)
+        except TypeError:
+            kernel(self._kernel_data, retry_float(tau), *step_bounds(bounds), out)
+        return new_allocation(out, None, "solved")
+
+    def _solve_numpy_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
         raise NotImplementedError
 
     def solve_batch(self, taus: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -162,8 +177,8 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
         np.minimum(f, self._hi, out=f)
         return Allocation(f, None, "solved")
 
-    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
-        """clip(T tau) into the step's bounds (within the box, so clip(clip_box(x)) = clip(x))."""
+    def _solve_numpy_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+        """clip(T tau) into the step's bounds."""
         f = self.T.dot(tau)
         np.maximum(f, bounds.lo, out=f)
         np.minimum(f, bounds.hi, out=f)
@@ -210,7 +225,7 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         np.minimum(f, self._hi, out=f)
         return Allocation(f, None, "solved")
 
-    def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
+    def _solve_numpy_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
         """The same rule with the step's bounds in place of the box: s from the utilisation
         against lo/hi of the thrusters whose [lo, hi] contains 0, then the clip."""
         lo, hi = np.asarray(bounds.lo, dtype=float), np.asarray(bounds.hi, dtype=float)
@@ -261,7 +276,6 @@ class RedistributedPseudoinverseAllocator:
         self._ws[L.lo : L.lo + n], self._ws[L.hi : L.hi + n] = self._lo, self._hi
         self._general_maps: dict[bytes, np.ndarray] = {}  # per-step bounds: general maps (lazily)
         self._general_table: np.ndarray | None = None  # ... all of them (kernel path, first bounded step)
-        self._ws_bounds = self._ws.copy()  # the kernel's workspace with a step's bounds
         if k is not None:
             self._kernel(self._table, self._ws, np.zeros(6), np.empty(n))  # warm-up, untimed
             if "t200" in problem.thruster_models:  # T200 steps come with bounds: their maps now, untimed
@@ -341,12 +355,12 @@ class RedistributedPseudoinverseAllocator:
         if self._kernel is not None:
             if self._general_table is None:
                 self._general_table = all_working_sets(n, 2 * n, self._build_batch_general, {}, width=6 + n)
-            ws = self._ws_bounds
-            ws[:n], ws[n : 2 * n] = lo, hi
             out = _empty(n)
-            it = self._kernels.pinv_redistributed_bounds(
-                self._general_table, ws, np.ascontiguousarray(tau, dtype=float), out
-            )
+            kernel, table = self._kernels.pinv_redistributed_bounds, self._general_table
+            try:
+                it = kernel(table, self._ws, tau, lo, hi, out)
+            except TypeError:
+                it = kernel(table, self._ws, retry_float(tau), lo, hi, out)
             return new_allocation(out, it, "solved")
         saved = self._lo, self._hi, self._thr
         self._lo, self._hi, self._thr = lo, hi, np.concatenate([lo, -hi])
