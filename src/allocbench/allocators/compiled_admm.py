@@ -166,80 +166,6 @@ def _box_polish(R, tau, pthr, n):
     return True
 
 
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def admm_box(table, ws, tau, out):
-    """ADMM splitting only the box, over-relaxed, with active-set polish (admm_box.BoxADMMAllocator):
-
-        x = rho M (z - u) + C tau,  v = alpha x + (1 - alpha) z + u,  z' = clip(v),  u' = v - z'.
-
-    table (3^n, 4n, 7): [f; u; -f; lambda] = map [tau; 1] per active set (polish), or (1, 1, 7)
-    when polish is off.  ws: layouts.admm_box_layout (constants | state z, u | scratch c, x, v,
-    z_old)."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
-    n = out.shape[0]
-    rho, alpha, eps, max_it, check, polish, M, C, lo, hi, pthr = _box_constants(ws, n)
-    L = _admm_box_layout(n)
-    z = ws[L.z : L.z + n]
-    u = ws[L.u : L.u + n]
-    c = ws[L.c_tau : L.c_tau + n]
-    x = ws[L.x : L.x + n]
-    v = ws[L.v : L.v + n]
-    z_old = ws[L.z_old : L.z_old + n]
-    for i in range(n):
-        c[i] = _dot6(C, i, tau)
-    last = -1
-    solved = False
-    k = 0
-    for k in range(1, max_it + 1):
-        code = 0
-        p = 1
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += M[i, j] * (z[j] - u[j])
-            xi = rho * acc + c[i]
-            x[i] = xi
-            vi = alpha * xi + (1.0 - alpha) * z[i] + u[i]
-            v[i] = vi
-            if vi < lo[i]:
-                code += p
-            elif vi > hi[i]:
-                code += 2 * p
-            p *= 3
-        if polish and code != last:
-            last = code
-            R = table[code]
-            if _box_polish(R, tau, pthr, n):
-                for i in range(n):
-                    z[i] = _clip(_map_row(R, i, tau), lo[i], hi[i])
-                    u[i] = _map_row(R, n + i, tau)
-                solved = True
-                break
-        for i in range(n):
-            z_old[i] = z[i]
-            zi = _clip(v[i], lo[i], hi[i])
-            z[i] = zi
-            u[i] = v[i] - zi
-        if k % check == 0:
-            ok = True
-            for i in range(n):
-                if not abs(x[i] - z[i]) <= eps:
-                    ok = False
-                    break
-            if ok:
-                for i in range(n):
-                    if not rho * abs(z[i] - z_old[i]) <= eps:
-                        ok = False
-                        break
-                if ok:
-                    solved = True
-                    break
-    for i in range(n):
-        out[i] = z[i]
-    return k if solved else -k
-
-
 @njit(inline="always")
 def _box_polish_b(R, tau, b, pthr, n):
     """_box_polish on a general map (4n, 6 + n) at [tau; b]."""
@@ -253,18 +179,12 @@ def _box_polish_b(R, tau, b, pthr, n):
     return True
 
 
-@njit(f"int64({_T}, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
-def admm_box_bounds(table, ws, tau, lo, hi, out):
-    """admm_box with the step's bounds lo, hi (the polish thresholds of f follow them) and the
-    general polish maps (3^n, 4n, 6 + n) at [tau; b], b the guessed active set's bound values."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
+@njit(inline="always")
+def _admm_box_run(table, ws, tau, out, lo, hi, pthr, b, general):
+    """The iteration of admm_box / admm_box_bounds; `general` (a constant of each caller): the polish
+    maps are general ones evaluated at [tau; b], b the guessed active set's bound values."""
     n = out.shape[0]
-    rho, alpha, eps, max_it, check, polish, M, C, _, _, box_pthr = _box_constants(ws, n)
-    pthr = box_pthr.copy()
-    for i in range(n):
-        pthr[i] = lo[i] - eps
-        pthr[2 * n + i] = -(hi[i] + eps)
+    rho, alpha, eps, max_it, check, polish, M, C, _, _, _ = _box_constants(ws, n)
     L = _admm_box_layout(n)
     z = ws[L.z : L.z + n]
     u = ws[L.u : L.u + n]
@@ -272,7 +192,6 @@ def admm_box_bounds(table, ws, tau, lo, hi, out):
     x = ws[L.x : L.x + n]
     v = ws[L.v : L.v + n]
     z_old = ws[L.z_old : L.z_old + n]
-    b = np.zeros(n)
     for i in range(n):
         c[i] = _dot6(C, i, tau)
     last = -1
@@ -291,20 +210,26 @@ def admm_box_bounds(table, ws, tau, lo, hi, out):
             v[i] = vi
             if vi < lo[i]:
                 code += p
-                b[i] = lo[i]
+                if general:
+                    b[i] = lo[i]
             elif vi > hi[i]:
                 code += 2 * p
-                b[i] = hi[i]
-            else:
+                if general:
+                    b[i] = hi[i]
+            elif general:
                 b[i] = 0.0
             p *= 3
         if polish and code != last:
             last = code
             R = table[code]
-            if _box_polish_b(R, tau, b, pthr, n):
+            if _box_polish_b(R, tau, b, pthr, n) if general else _box_polish(R, tau, pthr, n):
                 for i in range(n):
-                    z[i] = _clip(_map_row_b(R, i, tau, b), lo[i], hi[i])
-                    u[i] = _map_row_b(R, n + i, tau, b)
+                    if general:
+                        z[i] = _clip(_map_row_b(R, i, tau, b), lo[i], hi[i])
+                        u[i] = _map_row_b(R, n + i, tau, b)
+                    else:
+                        z[i] = _clip(_map_row(R, i, tau), lo[i], hi[i])
+                        u[i] = _map_row(R, n + i, tau)
                 solved = True
                 break
         for i in range(n):
@@ -329,6 +254,37 @@ def admm_box_bounds(table, ws, tau, lo, hi, out):
     for i in range(n):
         out[i] = z[i]
     return k if solved else -k
+
+
+@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
+def admm_box(table, ws, tau, out):
+    """ADMM splitting only the box, over-relaxed, with active-set polish (admm_box.BoxADMMAllocator):
+
+        x = rho M (z - u) + C tau,  v = alpha x + (1 - alpha) z + u,  z' = clip(v),  u' = v - z'.
+
+    table (3^n, 4n, 7): [f; u; -f; lambda] = map [tau; 1] per active set (polish), or (1, 1, 7)
+    when polish is off.  ws: layouts.admm_box_layout (constants | state z, u | scratch c, x, v,
+    z_old)."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    _, _, _, _, _, _, _, _, lo, hi, pthr = _box_constants(ws, n)
+    return _admm_box_run(table, ws, tau, out, lo, hi, pthr, lo, False)
+
+
+@njit(f"int64({_T}, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def admm_box_bounds(table, ws, tau, lo, hi, out):
+    """admm_box with the step's bounds lo, hi (the polish thresholds of f follow them) and the
+    general polish maps (3^n, 4n, 6 + n) at [tau; b], b the guessed active set's bound values."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    _, _, eps, _, _, _, _, _, _, _, box_pthr = _box_constants(ws, n)
+    pthr = box_pthr.copy()
+    for i in range(n):
+        pthr[i] = lo[i] - eps
+        pthr[2 * n + i] = -(hi[i] + eps)
+    return _admm_box_run(table, ws, tau, out, lo, hi, pthr, np.zeros(n), True)
 
 
 @njit(f"int64({_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)

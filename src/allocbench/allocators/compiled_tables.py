@@ -174,18 +174,21 @@ def pinv_redistributed(table, ws, tau, out):
 # --------------------------------------------------------------------------- active-set WLS
 
 
-@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
-def wls(table, ws, tau, out):
-    """Härkegård's active set (active_set.WLSAllocator) with the maps of all 3^n working sets.
+@njit(inline="always")
+def _map_row_b(R, i, tau, b):
+    """Row i of a general map R (., 6 + n) at [tau; b] (the per-step bounds below)."""
+    acc = _dot6(R, i, tau)
+    for j in range(b.shape[0]):
+        acc += R[i, 6 + j] * b[j]
+    return acc
 
-    table (3^n, 3n, 7): [f_c; -f_c; lambda] = R [tau; 1].
-    ws: layouts.wls_layout, state (warm start) = f and code."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
+
+@njit(inline="always")
+def _wls_run(table, ws, tau, out, lo, hi, b, general):
+    """The active-set loop of wls / wls_bounds from the state in ws; `general` (a constant of each
+    caller): the table holds general maps evaluated at [tau; b], b kept equal to the held values."""
     n = out.shape[0]
     L = _wls_layout(n)
-    lo = ws[L.lo : L.lo + n]
-    hi = ws[L.hi : L.hi + n]
     ntol = ws[L.ntol]
     max_it = int(ws[L.max_it])
     f = ws[L.f : L.f + n]
@@ -196,13 +199,13 @@ def wls(table, ws, tau, out):
         R = table[code]
         infeasible = False
         for i in range(n):
-            acc = _map_row(R, i, tau)
+            acc = _map_row_b(R, i, tau, b) if general else _map_row(R, i, tau)
             fc[i] = acc
             if acc < lo[i] or acc > hi[i]:
                 infeasible = True
         dual_bad = False
         for i in range(n):
-            acc = _map_row(R, 2 * n + i, tau)
+            acc = _map_row_b(R, 2 * n + i, tau, b) if general else _map_row(R, 2 * n + i, tau)
             lam[i] = acc
             if acc < ntol:
                 dual_bad = True
@@ -231,6 +234,8 @@ def wls(table, ws, tau, out):
             for i in range(n):
                 f[i] = _clip(f[i] + alpha * (fc[i] - f[i]), lo[i], hi[i])
             f[jb] = hi[jb] if jup else lo[jb]
+            if general:
+                b[jb] = f[jb]
             code += (2 if jup else 1) * 3**jb
         else:  # feasible; release the most negative multiplier
             jm = 0
@@ -241,10 +246,26 @@ def wls(table, ws, tau, out):
                     jm = i
             p = 3**jm
             code -= ((code // p) % 3) * p
+            if general:
+                b[jm] = 0.0
     ws[L.code] = code
     for i in range(n):
         out[i] = _clip(f[i], lo[i], hi[i])
     return -max_it
+
+
+@njit(f"int64({_T}, {_V}, {_V}, {_V})", **_OPT)
+def wls(table, ws, tau, out):
+    """Härkegård's active set (active_set.WLSAllocator) with the maps of all 3^n working sets.
+
+    table (3^n, 3n, 7): [f_c; -f_c; lambda] = R [tau; 1].
+    ws: layouts.wls_layout, state (warm start) = f and code."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    L = _wls_layout(n)
+    lo = ws[L.lo : L.lo + n]
+    return _wls_run(table, ws, tau, out, lo, ws[L.hi : L.hi + n], lo, False)
 
 
 # --------------------------------------------------------------------------- per-step bounds
@@ -288,15 +309,6 @@ def pinv_scaled_bounds(M, tau, lo, hi, out):
     return 0
 
 
-@njit(inline="always")
-def _map_row_b(R, i, tau, b):
-    """Row i of a general map R (., 6 + n) at [tau; b]."""
-    acc = _dot6(R, i, tau)
-    for j in range(b.shape[0]):
-        acc += R[i, 6 + j] * b[j]
-    return acc
-
-
 @njit(f"int64({_T}, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
 def pinv_redistributed_bounds(table, ws, tau, lo, hi, out):
     """pinv_redistributed on the general maps (3^n, 2n, 6 + n) with the step's bounds lo, hi."""
@@ -338,12 +350,8 @@ def wls_bounds(table, ws, tau, lo, hi, out):
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
     L = _wls_layout(n)
-    ntol = ws[L.ntol]
-    max_it = int(ws[L.max_it])
     f = ws[L.f : L.f + n]
     code = int(ws[L.code])
-    fc = ws[L.fc : L.fc + n]
-    lam = ws[L.lam : L.lam + n]
     b = np.zeros(n)
     p = 1
     for i in range(n):
@@ -357,61 +365,7 @@ def wls_bounds(table, ws, tau, lo, hi, out):
         else:
             f[i] = _clip(f[i], lo[i], hi[i])
         p *= 3
-    for it in range(1, max_it + 1):
-        R = table[code]
-        infeasible = False
-        for i in range(n):
-            acc = _map_row_b(R, i, tau, b)
-            fc[i] = acc
-            if acc < lo[i] or acc > hi[i]:
-                infeasible = True
-        dual_bad = False
-        for i in range(n):
-            acc = _map_row_b(R, 2 * n + i, tau, b)
-            lam[i] = acc
-            if acc < ntol:
-                dual_bad = True
-        if not infeasible and not dual_bad:
-            for i in range(n):
-                f[i] = fc[i]
-                out[i] = fc[i]
-            ws[L.code] = code
-            return it
-        if infeasible:  # step towards f_c until a bound blocks; hold it
-            alpha = 2.0
-            jb = -1
-            jup = False
-            for i in range(n):
-                low = fc[i] < lo[i]
-                up = fc[i] > hi[i]
-                if low or up:
-                    target = lo[i] if low else hi[i]
-                    denom = fc[i] - f[i]
-                    a = (target - f[i]) / denom if denom != 0.0 else 0.0
-                    if a < alpha:
-                        alpha = a
-                        jb = i
-                        jup = up
-            alpha = min(max(alpha, 0.0), 1.0)
-            for i in range(n):
-                f[i] = _clip(f[i] + alpha * (fc[i] - f[i]), lo[i], hi[i])
-            f[jb] = hi[jb] if jup else lo[jb]
-            b[jb] = f[jb]
-            code += (2 if jup else 1) * 3**jb
-        else:  # feasible; release the most negative multiplier
-            jm = 0
-            for i in range(n):
-                f[i] = fc[i]
-            for i in range(1, n):
-                if lam[i] < lam[jm]:
-                    jm = i
-            p = 3**jm
-            code -= ((code // p) % 3) * p
-            b[jm] = 0.0
-    ws[L.code] = code
-    for i in range(n):
-        out[i] = _clip(f[i], lo[i], hi[i])
-    return -max_it
+    return _wls_run(table, ws, tau, out, lo, hi, b, True)
 
 
 # --------------------------------------------------------------------------- batch loops

@@ -443,9 +443,14 @@ def exact_solutions(
     if N == 0:
         return out
     lohi = _per_step(problem, bounds, N)
-    if lohi is not None:
-        return _exact_solutions_bounded(ref, taus, guesses, *lohi)
-    lo, hi = ref.lo, ref.hi
+    lo, hi = (ref.lo, ref.hi) if lohi is None else lohi
+
+    def at(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # the bounds of some steps
+        return (lo, hi) if lohi is None else (lo[idx], hi[idx])
+
+    def given(b: tuple[np.ndarray, np.ndarray]) -> tuple[Bound, Bound]:  # None, None: the box's own path
+        return (None, None) if lohi is None else b
+
     if guesses is not None:
         G = np.asarray(guesses, dtype=float)
         if G.shape != (N, n):
@@ -454,7 +459,7 @@ def exact_solutions(
     else:
         G = taus @ ref.u_map.T  # unconstrained minimiser
     G = np.clip(G, lo, hi)
-    f, ok = ref.polish_batch(taus, G - lo <= ref.btol, hi - G <= ref.btol)
+    f, ok = ref.polish_batch(taus, G - lo <= ref.btol, hi - G <= ref.btol, _BATCH_ROUNDS, *given((lo, hi)))
     out[ok] = f[ok]
     # a trajectory neighbour's certified set (previous step, then next step), a few passes
     for _ in range(_NEIGHBOUR_PASSES):
@@ -468,8 +473,11 @@ def exact_solutions(
                 todo = np.flatnonzero(~ok[:-1] & ok[1:])
             if todo.size == 0:
                 continue
-            nb = out[todo - shift]
-            f, good = ref.polish_batch(taus[todo], nb - lo <= ref.btol, hi - nb <= ref.btol)
+            lo_t, hi_t = at(todo)
+            nb = np.clip(out[todo - shift], lo_t, hi_t)
+            f, good = ref.polish_batch(
+                taus[todo], nb - lo_t <= ref.btol, hi_t - nb <= ref.btol, _BATCH_ROUNDS, *given((lo_t, hi_t))
+            )
             out[todo[good]] = f[good]
             ok[todo[good]] = True
             progress |= bool(good.any())
@@ -477,29 +485,9 @@ def exact_solutions(
             break
     # step by step (bvls, quadprog) for the rest
     for k in np.flatnonzero(~ok):
-        out[k] = ref.solve(taus[k], guess=out[k - 1] if k > 0 and ok[k - 1] else None)
-        ok[k] = True
-    return out
-
-
-def _exact_solutions_bounded(
-    ref: _ExactSolver, taus: np.ndarray, guesses: np.ndarray | None, lo: np.ndarray, hi: np.ndarray
-) -> np.ndarray:
-    """exact_solutions with per-step bounds lo, hi (N, n): the vectorised polish from the guesses'
-    (or the clipped unconstrained minimiser's) bound sets, then step by step for the rest."""
-    N, n = taus.shape[0], ref.n
-    if guesses is not None:
-        G = np.asarray(guesses, dtype=float)
-        if G.shape != (N, n):
-            raise ValueError(f"guesses must have shape ({N}, {n}), got {G.shape}")
-        G = np.where(np.isfinite(G), G, 0.0)
-    else:
-        G = taus @ ref.u_map.T
-    G = np.clip(G, lo, hi)
-    out, ok = ref.polish_batch(taus, G - lo <= ref.btol, hi - G <= ref.btol, lo=lo, hi=hi)
-    for k in np.flatnonzero(~ok):
-        guess = np.clip(out[k - 1], lo[k], hi[k]) if k > 0 and ok[k - 1] else None
-        out[k] = ref.solve(taus[k], guess=guess, lo=lo[k], hi=hi[k])
+        lo_k, hi_k = at(np.array(k))
+        guess = np.clip(out[k - 1], lo_k, hi_k) if k > 0 and ok[k - 1] else None
+        out[k] = ref.solve(taus[k], guess, *given((lo_k, hi_k)))
         ok[k] = True
     return out
 
