@@ -30,6 +30,7 @@ __all__ = [
     "bool_option",
     "bound_values",
     "effective_map",
+    "free_sets",
     "place",
     "step_bounds",
     "compiled_kernels",
@@ -129,6 +130,14 @@ def place(R: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: Any) -> Non
         rows[:, None, :, None],
         cols[:, None, None, :],
     ] = values
+
+
+def free_sets(W: np.ndarray, n: int) -> np.ndarray:
+    """The free thrusters F (m, n - k), ascending, of held sets W (m, k)."""
+    m, k = W.shape
+    held = np.zeros((m, n), dtype=bool)
+    held[np.arange(m)[:, None], W] = True
+    return np.nonzero(~held)[1].reshape(m, n - k)
 
 
 def bound_values(mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -75,6 +75,7 @@ from ._common import (
     bound_values,
     compiled_kernels,
     effective_map,
+    free_sets,
     int_option,
     place,
     preset_only,
@@ -156,12 +157,10 @@ class ActiveSetCache:
     def _blocks(self, W: np.ndarray) -> tuple[np.ndarray, ...]:
         """For held sets W (m, k): free sets F (m, kf), f_F = X_tau tau + X_W b_W (X_tau (m, kf, 6),
         X_W (m, kf, k)), P_WF (m, k, kf), P_WW (m, k, k)."""
-        n, P, G = self.n, self.P, self.G
+        P, G = self.P, self.G
         m, k = W.shape
-        kf = n - k
-        held = np.zeros((m, n), dtype=bool)
-        held[np.arange(m)[:, None], W] = True
-        F = np.nonzero(~held)[1].reshape(m, kf)
+        F = free_sets(W, self.n)
+        kf = F.shape[1]
         P_FW = P[F[:, :, None], W[:, None, :]]  # (m, kf, k)
         P_WF = np.swapaxes(P_FW, 1, 2)
         P_WW = P[W[:, :, None], W[:, None, :]]  # (m, k, k)

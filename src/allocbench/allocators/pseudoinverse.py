@@ -55,6 +55,7 @@ from ._common import (
     bound_values,
     compiled_kernels,
     effective_map,
+    free_sets,
     place,
     preset_only,
     retry_float,
@@ -299,12 +300,9 @@ class RedistributedPseudoinverseAllocator:
     def _blocks(self, W: np.ndarray) -> tuple[np.ndarray, Any, Any]:
         """For held sets W (m, k): free sets F (m, kf) and f_F = X_tau tau + X_W b_W (None, None
         when nothing is free); see _build_batch."""
-        n, K, H = self._n, self._K, self._H
-        m, k = W.shape
-        kf = n - k
-        held = np.zeros((m, n), dtype=bool)
-        held[np.arange(m)[:, None], W] = True
-        F = np.nonzero(~held)[1].reshape(m, kf)
+        K, H = self._K, self._H
+        F = free_sets(W, self._n)
+        kf = F.shape[1]
         if not kf:
             return F, None, None
         Li = np.linalg.inv(np.linalg.cholesky(H[F[:, :, None], F[:, None, :]]))  # (m,kf,kf)
