@@ -30,6 +30,7 @@ __all__ = [
     "bool_option",
     "bound_values",
     "effective_map",
+    "free_sets",
     "place",
     "step_bounds",
     "compiled_kernels",
@@ -42,6 +43,7 @@ __all__ = [
 
 _KERNELS: Any = None  # the compiled kernels once imported; False if numba is unusable
 _empty = np.empty
+_F64 = np.dtype(np.float64)
 SOLVED, MAX_ITERATIONS = "solved", "max_iterations"
 _STATUS_BY_SIGN = np.array([MAX_ITERATIONS, SOLVED])
 
@@ -130,6 +132,14 @@ def place(R: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: Any) -> Non
     ] = values
 
 
+def free_sets(W: np.ndarray, n: int) -> np.ndarray:
+    """The free thrusters F (m, n - k), ascending, of held sets W (m, k)."""
+    m, k = W.shape
+    held = np.zeros((m, n), dtype=bool)
+    held[np.arange(m)[:, None], W] = True
+    return np.nonzero(~held)[1].reshape(m, n - k)
+
+
 def bound_values(mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """b (n,) of a working set mask = [at lower | at upper]: lo_i, hi_i or 0 (free)."""
     n = lo.shape[0]
@@ -145,8 +155,12 @@ def effective_map(general: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def step_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) of a StepBounds as C-contiguous float64 arrays."""
-    return np.ascontiguousarray(bounds.lo, dtype=float), np.ascontiguousarray(bounds.hi, dtype=float)
+    """(lo, hi) of a StepBounds as C-contiguous float64 arrays (as given when they are already)."""
+    lo, hi = bounds.lo, bounds.hi
+    if type(lo) is np.ndarray and type(hi) is np.ndarray and lo.dtype == _F64 and hi.dtype == _F64:
+        if lo.flags.c_contiguous and hi.flags.c_contiguous:
+            return lo, hi
+    return np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)
 
 
 def as_taus(taus: Any) -> np.ndarray:
