@@ -377,4 +377,5 @@ def test_compiled_and_numpy_loops_fly_the_same_t200_flight():
     data["thrusters"]["unit"][3].update(min_thrust=-40.0, max_thrust=50.0)
     compiled, numpy_run = _fly_both(_scenario(data, duration=1.5), "daqp")
     assert "pwm_us.T1" in compiled.timeseries.columns and compiled.timeseries["pwm_us.T4"].isna().all()
-    _assert_same_flight(compiled, numpy_run)
+    # the states agree to 1e-12; |f - f*| to 1e-10 N (the per-step exact reference's own round-off)
+    _assert_same_flight(compiled, numpy_run, tol=1e-10)
