@@ -13,6 +13,17 @@ CIRCLE = SCENARIOS / "bluerov2_heavy_circle.toml"
 CIRCLE_CURRENT = SCENARIOS / "bluerov2_heavy_circle_current.toml"
 
 
+def scenario_data(path: Path) -> dict:
+    """A scenario file's TOML dict with its vehicle file merged in (the text that flies, Scenario.source_text)."""
+    import warnings
+
+    import allocbench as ab
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return tomllib.loads(ab.load_scenario(path).source_text)
+
+
 def dump_toml(data: dict) -> str:
     """Minimal TOML writer for test mutations (tables, arrays of tables, scalars, arrays)."""
 
@@ -59,7 +70,7 @@ def dump_toml(data: dict) -> str:
 
 @pytest.fixture
 def circle_data() -> dict:
-    return tomllib.loads(CIRCLE.read_text())
+    return scenario_data(CIRCLE)
 
 
 @pytest.fixture

@@ -35,7 +35,7 @@ from allocbench.check import (
 )
 from allocbench.results import ResultsError
 from allocbench.sim.metrics import UNITS
-from conftest import CIRCLE, dump_toml, short
+from conftest import CIRCLE, dump_toml, scenario_data, short
 
 ALLOCATORS = ["pinv", "wls", "daqp"]
 SCENARIO = "check-circle"
@@ -51,7 +51,7 @@ def baseline_root(tmp_path_factory) -> Path:
     from allocbench.execution.runner import fly
     from allocbench.model.scenario import parse_scenario
 
-    data = short(tomllib.loads(CIRCLE.read_text()), duration=2.0)
+    data = short(scenario_data(CIRCLE), duration=2.0)
     data["name"] = SCENARIO
     data["allocation"]["allocators"] = ALLOCATORS
     root = tmp_path_factory.mktemp("baseline")
@@ -592,7 +592,7 @@ def test_ci_scenarios_are_the_bundled_ones_shortened():
     root = CIRCLE.parent
     for bundled in (CIRCLE, root / "bluerov2_heavy_circle_current.toml"):
         ci = root / "ci" / bundled.name
-        a, b = tomllib.loads(bundled.read_text()), tomllib.loads(ci.read_text())
+        a, b = scenario_data(bundled), scenario_data(ci)  # vehicle files merged in
         assert b["name"] == a["name"] + "-ci"
         assert "CI-SIZED COPY" in ci.read_text().splitlines()[0]
         for d in (a, b):

@@ -21,7 +21,7 @@ import allocbench as ab
 from allocbench.execution.runner import OUTCOMES, RunRefused, authority_notes, fly, timeseries_bytes
 from allocbench.results import read_manifest, read_metrics, read_timeseries
 from allocbench.sim.metrics import is_machine_dependent
-from conftest import CIRCLE, SCENARIOS, dump_toml, short
+from conftest import CIRCLE, SCENARIOS, dump_toml, scenario_data, short
 
 STANDARD = SCENARIOS / "bluerov2_standard_hold.toml"
 TIMING_COLUMNS = ["solve_time_ns"]
@@ -39,7 +39,7 @@ def _quiet_parse(data: dict, source: str | None = None) -> ab.Scenario:
 
 @pytest.fixture(scope="module")
 def circle_2s() -> ab.Scenario:
-    data = short(tomllib.loads(CIRCLE.read_text()), 2.0)
+    data = short(scenario_data(CIRCLE), 2.0)
     data["name"] = "robust-circle"
     return _quiet_parse(data)
 
@@ -377,7 +377,7 @@ def test_bluerov2_standard_flies_with_the_default_list_and_the_report_names_the_
     from allocbench.analysis.report import write_report
     from allocbench.execution.runner import default_allocators
 
-    data = short(tomllib.loads(STANDARD.read_text()), 1.0)
+    data = short(scenario_data(STANDARD), 1.0)
     sc = _quiet_parse(data)
     result = fly(sc, None, tmp_path, isolate=False)
     flown = [o.allocator for o in result.outcomes]
@@ -392,7 +392,7 @@ def test_bluerov2_standard_flies_with_the_default_list_and_the_report_names_the_
 def test_a_fault_that_removes_heave_is_reported_not_crashed_on(tmp_path):
     from allocbench.analysis.report import write_report
 
-    data = short(tomllib.loads(CIRCLE.read_text()), 2.0)
+    data = short(scenario_data(CIRCLE), 2.0)
     data["faults"] = [{"time": 1.0, "thruster": f"T{i}", "kind": "off"} for i in (5, 6, 7, 8)]
     sc = _quiet_parse(data)
     note = "from t = 1 s, with T5, T6, T7, T8 lost: rank K = 3, uncontrollable: pure Z; 0.085 Y + K; -0.085 X + M"
@@ -442,7 +442,7 @@ def test_far_outside_demands_are_handled_by_every_allocator(tmp_path):
                 assert np.all(f >= problem.f_min) and np.all(f <= problem.f_max)
                 assert np.all(np.isfinite(f))
     # In closed loop: a reference far too fast for the thrusters (4 s laps of an 8 m circle).
-    data = short(tomllib.loads(CIRCLE.read_text()), 1.0)
+    data = short(scenario_data(CIRCLE), 1.0)
     data["trajectory"].update(radius=8.0, period=4.0, ramp_time=0.0)
     fast = _quiet_parse(data)
     result = fly(fast, names, tmp_path, isolate=False)
@@ -500,7 +500,7 @@ def allocbench(*args, cwd=None) -> subprocess.CompletedProcess:
 
 def _bad_files(tmp_path: Path) -> dict[str, tuple[Path, list[str]]]:
     """name -> (file, the exact problem lines expected after 'error: <file>: ')."""
-    base = tomllib.loads(CIRCLE.read_text())
+    base = scenario_data(CIRCLE)
     files: dict[str, tuple[Path, list[str]]] = {}
 
     def add(name, mutate, expected, text=None):
@@ -654,7 +654,7 @@ def test_run_refuses_bad_input_before_flying(tmp_path):
     assert len(proc.stderr.splitlines()) == 3 and "rho_1: unknown option" in proc.stderr
     assert not out.exists()
     good = tmp_path / "good.toml"
-    good.write_text(dump_toml(short(tomllib.loads(CIRCLE.read_text()), 0.5)))
+    good.write_text(dump_toml(short(scenario_data(CIRCLE), 0.5)))
     proc = allocbench("run", good, "-a", "pinv", "-a", "admmm", "--out", out, "-q")
     assert proc.returncode == 2 and not out.exists()
     (line,) = proc.stderr.splitlines()
@@ -668,7 +668,7 @@ def test_run_refuses_bad_input_before_flying(tmp_path):
 
 
 def test_run_refuses_an_oversized_timeseries(tmp_path):
-    data = short(tomllib.loads(CIRCLE.read_text()), 3600.0)
+    data = short(scenario_data(CIRCLE), 3600.0)
     data["simulation"]["dt"] = 0.0001  # 36 M steps x 52 columns x 8 B = 15 GB
     path = tmp_path / "huge.toml"
     path.write_text(dump_toml(data))
@@ -707,7 +707,7 @@ def test_bad_results_folders_exit_2(tmp_path, circle_2s):
 
 def test_cli_run_records_a_crash_and_keeps_the_rest(tmp_path):
     """The real `allocbench run` with two allocators isolates by default (fly's default)."""
-    data = short(tomllib.loads(CIRCLE.read_text()), 1.0)
+    data = short(scenario_data(CIRCLE), 1.0)
     data["name"] = "cli-crash"
     path = tmp_path / "crash.toml"
     path.write_text(dump_toml(data))

@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import allocbench as ab
-from conftest import CIRCLE, CIRCLE_CURRENT, SCENARIOS, dump_toml
+from conftest import CIRCLE, CIRCLE_CURRENT, SCENARIOS, dump_toml, scenario_data
 
 settings.register_profile(
     "allocbench",
@@ -34,9 +34,9 @@ FUZZ = settings.get_profile("allocbench")
 
 
 def _bases() -> list[dict]:
-    circle = tomllib.loads(CIRCLE.read_text())
-    current = tomllib.loads(CIRCLE_CURRENT.read_text())
-    standard = tomllib.loads((SCENARIOS / "bluerov2_standard_hold.toml").read_text())
+    circle = scenario_data(CIRCLE)
+    current = scenario_data(CIRCLE_CURRENT)
+    standard = scenario_data(SCENARIOS / "bluerov2_standard_hold.toml")
     faults = copy.deepcopy(circle)
     faults["faults"] = [
         {"time": 1.0, "thruster": "T5", "kind": "off"},

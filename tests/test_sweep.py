@@ -22,7 +22,7 @@ import pytest
 from allocbench import sweep
 from allocbench.results import read_manifest, read_metrics, read_timeseries
 from allocbench.sim.metrics import is_machine_dependent
-from conftest import CIRCLE_CURRENT, SCENARIOS, dump_toml, short
+from conftest import CIRCLE_CURRENT, SCENARIOS, dump_toml, scenario_data, short
 
 SWEEPS = SCENARIOS / "sweeps"
 DASK = Path(sys.executable).with_name("dask")
@@ -32,7 +32,7 @@ BOUNDED_S = 120.0  # every wait on a subprocess or a cluster is bounded
 def _write_sweep(folder: Path, body: str, duration: float = 1.5, name: str = "small") -> Path:
     """A short copy of the current circle next to a sweep file that points at it."""
     folder.mkdir(parents=True, exist_ok=True)
-    data = short(tomllib.loads(CIRCLE_CURRENT.read_text()), duration)
+    data = short(scenario_data(CIRCLE_CURRENT), duration)
     data["name"] = "short-circle"
     (folder / "scenario.toml").write_text(dump_toml(data))
     path = folder / f"{name}.toml"

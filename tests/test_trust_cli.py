@@ -19,7 +19,7 @@ import pytest
 import allocbench as ab
 from allocbench.analysis.envelope import envelopes, plot_envelopes
 from allocbench.execution.runner import fly
-from conftest import CIRCLE, ROOT, dump_toml, short
+from conftest import CIRCLE, ROOT, dump_toml, scenario_data, short
 
 PLUGINS_DOC = ROOT / "docs" / "plugins.md"
 
@@ -46,7 +46,7 @@ def allocbench(*args, cwd=None, pythonpath: Path | None = None, env: dict | None
 
 
 def _tiny_data(name: str = "trust-tiny", allocators: list[str] | None = None) -> dict:
-    data = short(tomllib.loads(CIRCLE.read_text()), 0.5)
+    data = short(scenario_data(CIRCLE), 0.5)
     data["name"] = name
     if allocators is not None:
         data["allocation"]["allocators"] = allocators

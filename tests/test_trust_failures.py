@@ -22,7 +22,7 @@ from allocbench.allocators.base import Allocation
 from allocbench.execution.runner import OUTCOMES, fly
 from allocbench.results import RunWriter, read_manifest, read_metrics, read_timeseries
 from allocbench.sim.loop import FAILED_STEP_SHARE, _ResultCheck
-from conftest import CIRCLE, dump_toml, short
+from conftest import CIRCLE, dump_toml, scenario_data, short
 
 HERE = Path(__file__).resolve().parent
 STEPS = 100  # the 1 s scenario below at dt = 0.01 s
@@ -92,7 +92,7 @@ class OddIterations(_Pinv):
 
 @pytest.fixture(scope="module")
 def one_second() -> dict:
-    data = short(tomllib.loads(CIRCLE.read_text()), 1.0)
+    data = short(scenario_data(CIRCLE), 1.0)
     data["name"] = "trust"
     data["allocation"].pop("allocators", None)
     return data

@@ -19,14 +19,14 @@ import allocbench as ab
 from allocbench.execution import runner
 from allocbench.execution.runner import fly
 from allocbench.results import FolderInUse, ResultsError, read_manifest
-from conftest import CIRCLE, dump_toml, short
+from conftest import CIRCLE, dump_toml, scenario_data, short
 
 TESTS = Path(__file__).parent
 BOUNDED_S = 240.0  # every wait on a subprocess is bounded (a cold numba cache compiles)
 
 
 def _scenario(name: str = "safe-circle", duration: float = 1.0) -> tuple[dict, ab.Scenario]:
-    data = short(tomllib.loads(CIRCLE.read_text()), duration)
+    data = short(scenario_data(CIRCLE), duration)
     data["name"] = name
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

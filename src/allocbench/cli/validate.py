@@ -47,7 +47,7 @@ def validate(
         if bad:
             problems += bad
             continue
-        lines.append(_summary_line(path, sc) + _plugin_note(found, plugins))
+        lines.append(_summary_line(path, sc) + _plugin_note(found, plugins) + _vehicle_note(path))
         notices += [f"{path}: {notice}" for notice in sc.plausibility_warnings]
     if problems:
         raise InputError(problems)
@@ -67,6 +67,16 @@ def _summary_line(path: Path, sc) -> str:
     if s["uncontrollable"]:
         line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
     return line
+
+
+def _vehicle_note(path: Path) -> str:
+    """`; vehicle file <path>` (and its base files), or "" for a scenario that holds its vehicle itself."""
+    import os
+
+    from ..model.vehicle_files import vehicle_files_of
+
+    files = [os.path.normpath(p) for p in vehicle_files_of(path)]
+    return f"; vehicle file {' <- '.join(files)}" if files else ""
 
 
 def _plugin_note(found: list[str], checked: bool) -> str:

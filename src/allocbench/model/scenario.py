@@ -596,6 +596,9 @@ def _read_faults(tables: list[Table], names: tuple[str, ...] | None) -> tuple[Fa
 def parse_scenario(text: str, source: str | None = None) -> Scenario:
     """Validate TOML text and build a Scenario; raise ScenarioError listing every problem."""
     data = parse_toml(text, source, ScenarioError)
+    from .vehicle_files import apply as apply_vehicle_file
+
+    data, text = apply_vehicle_file(data, text, source)  # merges `vehicle.file` in (model/vehicle_files.py)
     problems: list[str] = []
     notices: list[str] = []
     top = Table(data, "", problems, notices)

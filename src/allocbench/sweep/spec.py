@@ -375,7 +375,8 @@ def _read_scenario(path: Path, scenario_rel: str | None, problems: list[str]):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             base = parse_scenario(scenario_text, str(scenario_path))
-        return scenario_path, scenario_text, tomllib.loads(scenario_text), base.thrusters.names
+        # base.source_text: the scenario with its vehicle file merged in (model/vehicle_files.py)
+        return scenario_path, scenario_text, tomllib.loads(base.source_text), base.thrusters.names
     except ScenarioError as exc:
         problems += [f"scenario ({scenario_path}): {p}" for p in exc.problems]
         return scenario_path, scenario_text, None, ()
