@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import math
 import os
-import tomllib
 import warnings
 
 import numpy as np

@@ -17,7 +17,7 @@ import allocbench as ab
 from allocbench.model.scenario import ScenarioError, parse_scenario
 from allocbench.model.thrusters import configuration_matrix
 from allocbench.model.vehicle_files import bundled_vehicles, vehicle_files_of
-from conftest import ROOT, SCENARIOS, scenario_data
+from conftest import ROOT, SCENARIOS
 
 VEHICLES = ROOT / "vehicles"
 HEAVY = VEHICLES / "bluerov2_heavy.toml"
@@ -132,7 +132,8 @@ def test_the_text_that_flies_is_self_contained_and_names_the_files(tmp_path):
 
 
 def test_scenario_keys_override_the_file_key_by_key(tmp_path):
-    extra = '[thrusters]\nmax_thrust = 50.0\n[thrusters.power]\nc_forward = 2.0\n[[thrusters.unit]]\nname = "T3"\nmin_thrust = -20.0\n'
+    extra = '[thrusters]\nmax_thrust = 50.0\n[thrusters.power]\nc_forward = 2.0\n'
+    extra += '[[thrusters.unit]]\nname = "T3"\nmin_thrust = -20.0\n'
     sc = load(scenario(tmp_path, 'file = "bluerov2_heavy"\nmass = 14.0', extra))
     ref = load(scenario(tmp_path, 'file = "bluerov2_heavy"', name="ref.toml"))
     assert sc.vehicle.mass == 14.0
