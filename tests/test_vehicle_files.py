@@ -132,7 +132,7 @@ def test_the_text_that_flies_is_self_contained_and_names_the_files(tmp_path):
 
 
 def test_scenario_keys_override_the_file_key_by_key(tmp_path):
-    extra = '[thrusters]\nmax_thrust = 50.0\n[thrusters.power]\nc_forward = 2.0\n'
+    extra = "[thrusters]\nmax_thrust = 50.0\n[thrusters.power]\nc_forward = 2.0\n"
     extra += '[[thrusters.unit]]\nname = "T3"\nmin_thrust = -20.0\n'
     sc = load(scenario(tmp_path, 'file = "bluerov2_heavy"\nmass = 14.0', extra))
     ref = load(scenario(tmp_path, 'file = "bluerov2_heavy"', name="ref.toml"))
