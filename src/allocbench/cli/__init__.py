@@ -3,7 +3,7 @@ calling the library and rendering what it returns (no logic of its own). cli/com
 app, the consoles and main(); importing a command module registers its command, in the order below
 (the order of `allocbench --help`)."""
 
-from . import allocators, bench, check, compare, envelope, report, run, sweep, validate  # noqa: E402,F401
+from . import allocators, bench, check, compare, envelope, examples, report, run, suite, sweep, validate  # noqa: E402,F401
 from .common import app, main
 
 __all__ = ["app", "main"]

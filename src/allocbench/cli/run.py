@@ -71,6 +71,9 @@ def run(
 
     from ..execution.runner import default_allocators, run_folder
 
+    from .examples import bundled_names
+
+    scenarios = bundled_names(scenarios)  # a bare bundled name (no such file here): the bundled scenario
     loaded = _checked_inputs(scenarios, allocator, out_dir, tolerance)
     if jobs is None:
         from ..execution.runner import default_jobs

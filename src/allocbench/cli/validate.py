@@ -27,8 +27,10 @@ def validate(
     from ..execution.plan import plugin_check
     from ..sweep import SweepError, describe, is_sweep_file, prepare
 
+    from .examples import bundled_names
+
     lines, problems, notices = [], [], []
-    for path in scenarios:
+    for path in bundled_names(scenarios):
         try:
             if is_sweep_file(path):
                 spec, cells, _ = prepare(path)

@@ -228,3 +228,64 @@ def vehicle_files_of(path: str | Path) -> list[Path]:
         return merge_vehicle_file(data, str(path))[1]
     except (OSError, UnicodeDecodeError, ProblemsError):
         return []
+
+
+# --------------------------------------------------------------------------------------------
+# The bundled examples: scenarios (with their sweeps), vehicles and suites, package data under EXAMPLES_DIR
+# (in a clone, EXAMPLES_DIR/scenarios, /vehicles and /suites are links to the folders of the repository
+# root, so there is one copy of each file: docs/suite.md).
+
+EXAMPLE_FOLDERS = ("scenarios", "vehicles", "suites")
+
+
+def examples() -> list[tuple[str, str]]:
+    """(path relative to EXAMPLES_DIR, one-line description) of every bundled TOML file, sorted."""
+    out = []
+    for folder in EXAMPLE_FOLDERS:
+        for path in sorted((EXAMPLES_DIR / folder).rglob("*.toml")):
+            out.append((path.relative_to(EXAMPLES_DIR).as_posix(), _describe(path)))
+    return out
+
+
+def _describe(path: Path) -> str:
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        return f"(does not read: {exc})"
+    if "scenario" in data:
+        return f"sweep of {data['scenario']}: {data.get('description', '')}"
+    if "suite" in data or "scenarios" in data:
+        return f"suite: {data.get('description', '')}"
+    if set(data) <= set(VEHICLE_TABLES):
+        v, t = data.get("vehicle", {}), data.get("thrusters", {})
+        units = len(t.get("unit", [])) if isinstance(t, dict) else 0
+        return f"vehicle: {v.get('name', path.stem)}, {units} thrusters"
+    return data.get("description", "")
+
+
+def bundled_scenario(name: str) -> Path | None:
+    """The bundled scenario (or sweep) file a bare name means: `bluerov2_heavy_circle`,
+    `ci/bluerov2_heavy_circle`, with or without `.toml` and a leading `scenarios/`; None if there is none."""
+    rel = name.removeprefix("scenarios/").removesuffix(".toml")
+    if not rel or rel.startswith(("/", ".")) or ".." in rel.split("/"):
+        return None
+    path = EXAMPLES_DIR / "scenarios" / f"{rel}.toml"
+    return path if path.is_file() else None
+
+
+def copy_examples(dest: Path, force: bool = False) -> list[Path]:
+    """Copy every bundled example into `dest` (its scenarios/, vehicles/, suites/), keeping the relative
+    paths between them; refuse (FileExistsError naming them) to overwrite files unless `force`."""
+    import shutil
+
+    pairs = [(EXAMPLES_DIR / rel, dest / rel) for rel, _ in examples()]
+    pairs += [(p, dest / p.relative_to(EXAMPLES_DIR)) for p in sorted((EXAMPLES_DIR / "vehicles").glob("*.md"))]
+    clash = [str(d) for _, d in pairs if d.exists()]
+    if clash and not force:
+        raise FileExistsError(clash)
+    for src, dst in pairs:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+    return [d for _, d in pairs]
