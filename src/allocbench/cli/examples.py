@@ -45,8 +45,12 @@ def copy_cmd(
         written = copy_examples(dest, force=force)
     except FileExistsError as exc:
         clash = exc.args[0]
-        raise InputError([f"{dest}: {len(clash)} files exist already (first: {clash[0]}); --force overwrites"]) from None
-    note(f"examples: {len(written)} files written to {dest} (e.g. allocbench run {dest / 'scenarios' / 'bluerov2_standard_hold.toml'})")
+        raise InputError(
+            [f"{dest}: {len(clash)} files exist already (first: {clash[0]}); --force overwrites"]
+        ) from None
+    note(
+        f"examples: {len(written)} files written to {dest} (e.g. allocbench run {dest / 'scenarios' / 'bluerov2_standard_hold.toml'})"
+    )
 
 
 def bundled_names(paths: Optional[List[Path]]) -> list[Path]:

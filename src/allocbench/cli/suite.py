@@ -20,7 +20,9 @@ def suite_cmd(
     ),
     executor: str = typer.Option("local", "--executor", help="local | dask"),
     scheduler: Optional[str] = typer.Option(
-        None, "--scheduler", help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster."
+        None,
+        "--scheduler",
+        help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster.",
     ),
     workers: Optional[int] = typer.Option(
         None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."

@@ -133,7 +133,9 @@ def _factor(f: float, v: float, unit: str) -> str:
 
 
 def standings_lines(table: pd.DataFrame) -> list[str]:
-    head = ["allocator", "steps within tolerance", "flights completed"] + [label for label, _, _ in SGM_METRICS.values()]
+    head = ["allocator", "steps within tolerance", "flights completed"] + [
+        label for label, _, _ in SGM_METRICS.values()
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for a, r in table.iterrows():
         done = f"{int(r['flights_completed'])}/{int(r['flights'])}"
@@ -165,7 +167,7 @@ def leaderboard_markdown(df: pd.DataFrame, info: dict[str, Any]) -> str:
         "Other columns: shifted geometric mean over the scenarios, sgm(v) = exp(mean(log(v + s))) − s "
         "(qpbenchmark's convention; shift s = "
         + ", ".join(f"{s:g} {u} for {label}" for label, s, u in SGM_METRICS.values())
-        + f"), as a factor of the best allocator (bold = best), the best's value in parentheses; a flight that "
+        + f"), as a factor of the best allocator's (bold = the best), the allocator's own mean in parentheses; a flight that "
         f"did not complete takes {PENALTY:g}× the largest value of a completed flight of that scenario. Solve "
         "times are of this machine.",
         "",

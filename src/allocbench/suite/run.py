@@ -137,7 +137,9 @@ def run_suite(
         bad = [f"--allocator: {p}" for p in (allocator_name_problem(a) for a in allocators) if p]
         if bad:
             raise SuiteError(bad)
-        suite = Suite(suite.name, suite.description, suite.path, suite.text, tuple(allocators), suite.seeds, suite.entries)
+        suite = Suite(
+            suite.name, suite.description, suite.path, suite.text, tuple(allocators), suite.seeds, suite.entries
+        )
     try:
         _check_options(executor, scheduler, workers, timeout)
     except SweepError as exc:
