@@ -48,9 +48,8 @@ def copy_cmd(
         raise InputError(
             [f"{dest}: {len(clash)} files exist already (first: {clash[0]}); --force overwrites"]
         ) from None
-    note(
-        f"examples: {len(written)} files written to {dest} (e.g. allocbench run {dest / 'scenarios' / 'bluerov2_standard_hold.toml'})"
-    )
+    example = dest / "scenarios" / "bluerov2_standard_hold.toml"
+    note(f"examples: {len(written)} files written to {dest} (e.g. allocbench run {example})")
 
 
 def bundled_names(paths: Optional[List[Path]]) -> list[Path]:

@@ -70,7 +70,6 @@ def run(
     from rich.progress import TextColumn, TimeRemainingColumn
 
     from ..execution.runner import default_allocators, run_folder
-
     from .examples import bundled_names
 
     scenarios = bundled_names(scenarios)  # a bare bundled name (no such file here): the bundled scenario

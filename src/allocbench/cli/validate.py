@@ -26,7 +26,6 @@ def validate(
 
     from ..execution.plan import plugin_check
     from ..sweep import SweepError, describe, is_sweep_file, prepare
-
     from .examples import bundled_names
 
     lines, problems, notices = [], [], []

@@ -98,6 +98,7 @@ def failure_rows(scenario: str, vehicle: str, message: str, allocators) -> list[
 def standings(df: pd.DataFrame, allocators) -> pd.DataFrame:
     """Per allocator over the scenarios of `df`: success rates and the SGM factors (index: allocator)."""
     wide = df.pivot_table(index=["scenario", "allocator"], columns="metric", values="value", aggfunc="first")
+    wide = wide.reindex(columns=list(ROW_METRICS))  # a metric that is NaN everywhere is still a column
     out = pd.DataFrame(index=list(allocators))
     for a in allocators:
         mine = wide.xs(a, level="allocator") if a in wide.index.get_level_values("allocator") else None
@@ -167,9 +168,9 @@ def leaderboard_markdown(df: pd.DataFrame, info: dict[str, Any]) -> str:
         "Other columns: shifted geometric mean over the scenarios, sgm(v) = exp(mean(log(v + s))) − s "
         "(qpbenchmark's convention; shift s = "
         + ", ".join(f"{s:g} {u} for {label}" for label, s, u in SGM_METRICS.values())
-        + f"), as a factor of the best allocator's (bold = the best), the allocator's own mean in parentheses; a flight that "
-        f"did not complete takes {PENALTY:g}× the largest value of a completed flight of that scenario. Solve "
-        "times are of this machine.",
+        + "), as a factor of the best allocator's (bold = the best), the allocator's own mean in parentheses; a "
+        f"flight that did not complete takes {PENALTY:g}× the largest value of a completed flight of that "
+        "scenario. Solve times are of this machine.",
         "",
         "## All scenarios",
         "",
