@@ -100,12 +100,13 @@ def standings(df: pd.DataFrame, allocators) -> pd.DataFrame:
     wide = df.pivot_table(index=["scenario", "allocator"], columns="metric", values="value", aggfunc="first")
     wide = wide.reindex(columns=list(ROW_METRICS))  # a metric that is NaN everywhere is still a column
     out = pd.DataFrame(index=list(allocators))
+    flown = set(wide.index.get_level_values("allocator"))
     for a in allocators:
-        mine = wide.xs(a, level="allocator") if a in wide.index.get_level_values("allocator") else None
-        steps = float(mine["steps"].sum()) if mine is not None else 0.0
+        mine = wide.xs(a, level="allocator") if a in flown else wide.iloc[:0]
+        steps = float(mine["steps"].sum())
         out.loc[a, "step_success"] = float(mine["steps_within_tolerance"].sum()) / steps if steps else math.nan
-        out.loc[a, "flights_completed"] = float(mine["completed"].sum()) if mine is not None else 0.0
-        out.loc[a, "flights"] = float(len(mine)) if mine is not None else 0.0
+        out.loc[a, "flights_completed"] = float(mine["completed"].sum())
+        out.loc[a, "flights"] = float(len(mine))
     for m, (_, shift, _) in SGM_METRICS.items():
         values: dict[str, list[float]] = {a: [] for a in allocators}
         for _, group in wide.groupby(level="scenario"):
