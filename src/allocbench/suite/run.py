@@ -144,7 +144,8 @@ def run_suite(
     except SweepError as exc:
         raise SuiteError(exc.problems) from None
     out = Path(out) if out is not None else Path("results") / f"suite-{suite.name}"
-    if out.exists() and any(out.iterdir()) and not (out / "suite.json").exists():
+    visible = [p for p in out.iterdir() if not p.name.startswith(".")] if out.is_dir() else []
+    if visible and not (out / "suite.json").exists():
         raise SuiteError([f"--out {out}: the folder exists and is not a suite folder (no suite.json); choose another"])
     command = command if command is not None else sys.argv
     groups = _build(suite, out)
