@@ -116,11 +116,14 @@ def test_bare_name_and_relative_path_give_the_same_scenario(tmp_path):
     assert by_name.vehicle.mass == 13.5 and len(by_name.thrusters.units) == 8
 
 
-def test_the_text_that_flies_is_self_contained_and_names_the_files(tmp_path):
+def test_the_text_that_flies_is_self_contained_and_names_the_files(tmp_path, monkeypatch):
     sc = load(scenario(tmp_path, 'file = "bluerov2_heavy"'))
     head = sc.source_text.splitlines()[:2]
-    assert head[0].startswith(f"# {tmp_path / 's.toml'} (sha256 ") and "vehicle file" in head[0]
-    assert head[1].startswith(f"#   vehicle file {HEAVY.resolve()} (sha256 ")
+    assert head[0].startswith("# s.toml (sha256 ") and "vehicle file" in head[0]
+    assert head[1].startswith("#   vehicle file bluerov2_heavy.toml (sha256 ")
+    # the same file loaded through another path flies the same text (same sha256)
+    monkeypatch.chdir(tmp_path)
+    assert load(Path("s.toml")).source_text == sc.source_text
     data = tomllib.loads(sc.source_text)
     assert "file" not in data["vehicle"] and len(data["thrusters"]["unit"]) == 8
     again = parse_scenario(sc.source_text, str(tmp_path / "elsewhere" / "scenario.toml"))

@@ -203,15 +203,17 @@ def merge_vehicle_file(data: dict, source: str | None) -> tuple[dict, list[Path]
 
 
 def merged_text(data: dict, text: str, source: str | None, files: list[Path]) -> str:
-    """The self-contained TOML of a merged scenario: a header naming the scenario and vehicle files (with
-    their sha256), then every table. This is the text that flies and is copied into results folders."""
+    """The self-contained TOML of a merged scenario: a header naming the scenario and vehicle files (their
+    file names and sha256), then every table. This is the text that flies and is copied into results folders."""
     from ..sweep.edit import dump_toml
 
     def digest(s: str) -> str:
         return hashlib.sha256(s.encode()).hexdigest()[:12]
 
-    head = [f"# {source or 'scenario'} (sha256 {digest(text)}) with its vehicle file merged in by allocbench:"]
-    head += [f"#   vehicle file {f} (sha256 {digest(f.read_text(encoding='utf-8'))})" for f in files]
+    # file names, not paths: the text (and its sha256) must not depend on the folder it was loaded from
+    name = Path(source).name if source else "scenario"
+    head = [f"# {name} (sha256 {digest(text)}) with its vehicle file merged in by allocbench:"]
+    head += [f"#   vehicle file {f.name} (sha256 {digest(f.read_text(encoding='utf-8'))})" for f in files]
     return "\n".join(head) + "\n" + dump_toml(data)
 
 

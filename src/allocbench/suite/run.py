@@ -154,7 +154,7 @@ def run_suite(
     tasks = []
     for g in groups:
         for c in g.cells:
-            key = f"{g.name}:{c.id}"
+            key = f"{g.name}__{c.id}"  # unique over the suite (cell ids repeat from sweep to sweep)
             by_key[key] = (g, c)
             tasks.append({"cell": key, "text": c.text, "allocators": list(suite.allocators), "tolerance": None})
     done = 0
