@@ -186,11 +186,15 @@ def test_a_cycle_of_files(tmp_path):
 
 
 def test_an_override_of_a_key_the_vehicle_does_not_have(tmp_path):
-    extra = '[[thrusters.unit]]\nname = "T9"\nmax_thrust = 1.0\n'
+    extra = '[[thrusters.unit]]\nname = "T9"\nmax_thrust = 1.0\n[[thrusters.unit]]\nname = "T2"\nmax_thrus = 1.0\n'
+    extra += "[[thrusters.unit]]\nmax_thrust = 1.0\n"
     assert problems(scenario(tmp_path, 'file = "bluerov2_heavy"\nmas = 14.0\nbuoyancy = 130.0', extra)) == [
         f"{tmp_path / 's.toml'}: vehicle.mas: vehicle file {HEAVY} has no such key to override",
         f"{tmp_path / 's.toml'}: vehicle.buoyancy: vehicle file {HEAVY} has no such key to override",
         f"{tmp_path / 's.toml'}: thrusters.unit[0].name: no unit named 'T9' in vehicle file {HEAVY} "
+        "(units: T1, T2, T3, T4, T5, T6, T7, T8)",
+        f"{tmp_path / 's.toml'}: thrusters.unit[1].max_thrus: vehicle file {HEAVY} has no such key to override",
+        f"{tmp_path / 's.toml'}: thrusters.unit[2].name: required, the unit of vehicle file {HEAVY} to override "
         "(units: T1, T2, T3, T4, T5, T6, T7, T8)",
     ]
 

@@ -113,16 +113,16 @@ class _Merge:
         for j, u in enumerate(over):
             key = f"thrusters.unit[{j}]"
             name = u.get("name") if isinstance(u, dict) else None
-            if name not in names:
-                why = "name which unit of the vehicle file it overrides" if name is None else "no unit named"
-                self.problems.append(
-                    f"{key}.name: {why}{f' {name!r}' if name is not None else ''} in vehicle file {base_file}"
-                    + (suggest(str(name), [n for n in names if n]) if name is not None else "")
-                    + f" (units: {', '.join(str(n) for n in names)})"
-                )
+            listed = f"(units: {', '.join(str(n) for n in names)})"
+            if name is None:
+                self.problems.append(f"{key}.name: required, the unit of vehicle file {base_file} to override {listed}")
                 continue
-            i = names.index(name)
-            self.table(units[i], u, f"thrusters.unit[{i}]", file, base_file, inherited=defaults)
+            if name not in names:
+                close = suggest(str(name), [n for n in names if n])
+                self.problems.append(f"{key}.name: no unit named {name!r} in vehicle file {base_file}{close} {listed}")
+                continue
+            # error paths name the scenario's own entry (key); the unit it changes is the file's names.index(name)
+            self.table(units[names.index(name)], u, key, file, base_file, inherited=defaults)
 
 
 def _resolve(path: Path, referrer: str | None, chain: tuple[Path, ...], merge: _Merge) -> dict:
