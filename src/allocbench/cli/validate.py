@@ -26,9 +26,10 @@ def validate(
 
     from ..execution.plan import plugin_check
     from ..sweep import SweepError, describe, is_sweep_file, prepare
+    from .examples import bundled_names
 
     lines, problems, notices = [], [], []
-    for path in scenarios:
+    for path in bundled_names(scenarios):
         try:
             if is_sweep_file(path):
                 spec, cells, _ = prepare(path)
@@ -47,7 +48,7 @@ def validate(
         if bad:
             problems += bad
             continue
-        lines.append(_summary_line(path, sc) + _plugin_note(found, plugins))
+        lines.append(_summary_line(path, sc, _plugin_note(found, plugins) + _vehicle_note(path)))
         notices += [f"{path}: {notice}" for notice in sc.plausibility_warnings]
     if problems:
         raise InputError(problems)
@@ -57,8 +58,9 @@ def validate(
         warn(notice)
 
 
-def _summary_line(path: Path, sc) -> str:
-    """`<path>: ok, n thrusters, rank K, attainable ranges per DOF` (+ the uncontrollable directions)."""
+def _summary_line(path: Path, sc, notes: str = "") -> str:
+    """`<path>: ok, n thrusters, rank K, attainable ranges per DOF` (+ the uncontrollable directions), then
+    `notes`, then (for thrusters with per-step bounds) a line of each thruster's range."""
     from ..model.thrusters import DOF_NAMES, summary
 
     s = summary(sc)
@@ -66,6 +68,7 @@ def _summary_line(path: Path, sc) -> str:
     line = f"{path}: ok, {s['thrusters']} thrusters, rank K = {s['rank']}, attainable {axes} (N, N m)"
     if s["uncontrollable"]:
         line += f"; uncontrollable: {'; '.join(s['uncontrollable'])}"
+    line += notes
     if sc.uses_step_bounds:
         line += "\n  thrusters: " + "; ".join(_thruster_ranges(sc))
     return line
@@ -91,6 +94,16 @@ def _thruster_ranges(sc) -> list[str]:
             text += f", rate limit {rate:g} N/s"
         out.append(text)
     return out
+
+
+def _vehicle_note(path: Path) -> str:
+    """`; vehicle file <path>` (and its base files), or "" for a scenario that holds its vehicle itself."""
+    import os
+
+    from ..model.vehicle_files import vehicle_files_of
+
+    files = [os.path.normpath(p) for p in vehicle_files_of(path)]
+    return f"; vehicle file {' <- '.join(files)}" if files else ""
 
 
 def _plugin_note(found: list[str], checked: bool) -> str:
