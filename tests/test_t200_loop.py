@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import tomllib
 import warnings
 
 import numpy as np
@@ -18,7 +17,7 @@ from allocbench.model.t200 import t200_curves
 from allocbench.model.thrusters import DegradedProblem
 from allocbench.sim.loop import simulate, timeseries_columns
 from allocbench.sim.supply import Supply
-from conftest import SCENARIOS, dump_toml
+from conftest import SCENARIOS, dump_toml, scenario_data
 
 T200_CIRCLE = SCENARIOS / "bluerov2_heavy_t200_circle_current.toml"
 T200_RATE = SCENARIOS / "bluerov2_heavy_t200_rate_limited.toml"
@@ -27,7 +26,7 @@ DATA = SCENARIOS.parent / "src" / "allocbench" / "data" / "t200"
 
 
 def _data(path=T200_CIRCLE) -> dict:
-    return tomllib.loads(path.read_text())
+    return scenario_data(path)
 
 
 def _scenario(data: dict, duration: float | None = None):
@@ -81,6 +80,8 @@ def test_t200_box_is_the_attainable_range_at_the_open_circuit_voltage_cut_by_max
 
 def test_per_unit_model_override_needs_the_ideal_limits():
     data = _data()
+    for key in ("min_thrust", "max_thrust"):  # the vehicle file's box: here the T200s' curves alone
+        del data["thrusters"][key]
     data["thrusters"]["unit"][7]["model"] = "ideal"
     assert _problems(data) == [
         "thrusters.unit[7].min_thrust: required for an ideal thruster (here or as thrusters.min_thrust)",

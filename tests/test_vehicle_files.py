@@ -16,7 +16,7 @@ import pytest
 import allocbench as ab
 from allocbench.model.scenario import ScenarioError, parse_scenario
 from allocbench.model.thrusters import configuration_matrix
-from allocbench.model.vehicle_files import bundled_vehicles, vehicle_files_of
+from allocbench.model.vehicle_files import ADDABLE, bundled_vehicles, vehicle_files_of
 from conftest import ROOT, SCENARIOS
 
 VEHICLES = ROOT / "vehicles"
@@ -87,7 +87,8 @@ def test_ci_scenarios_with_vehicle_files_equal_the_baseline_copies(name):
 def test_every_bundled_scenario_uses_a_vehicle_file():
     for path in sorted(SCENARIOS.glob("*.toml")) + sorted((SCENARIOS / "ci").glob("*.toml")):
         data = tomllib.loads(path.read_text())
-        assert set(data["vehicle"]) == {"file"} and "thrusters" not in data, path
+        # the T200 scenarios add only the thruster-model keys to the file's [thrusters]; no scenario copies units
+        assert set(data["vehicle"]) == {"file"} and set(data.get("thrusters", {})) <= set(ADDABLE["thrusters"]), path
         assert vehicle_files_of(path)[0].resolve().parent == VEHICLES.resolve(), path
 
 
@@ -226,3 +227,17 @@ def test_validate_names_the_vehicle_file_and_bad_input_exits_2(tmp_path):
     bad = subprocess.run([*exe, "validate", str(scenario(tmp_path, 'file = "nope"'))], capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert f"{tmp_path / 's.toml'}: vehicle.file: no bundled vehicle 'nope'" in bad.stderr
+
+
+def test_a_scenario_may_add_thruster_model_keys_but_not_unknown_ones(tmp_path):
+    """The T200 keys are optional with defaults: a scenario adds them to a vehicle file that lacks them;
+    any other key the file does not have stays an error naming the file."""
+    src = (SCENARIOS / "bluerov2_heavy_t200_rate_limited.toml").read_text()
+    vehicle = (VEHICLES / "bluerov2_heavy.toml").resolve()
+    text = src.replace('file = "../vehicles/bluerov2_heavy.toml"', f'file = "{vehicle}"')
+    (tmp_path / "ok.toml").write_text(text)
+    assert load(tmp_path / "ok.toml").thrusters.units[0].rate_limit == 50.0
+    (tmp_path / "bad.toml").write_text(text.replace("rate_limit = 50.0", "rate_limt = 50.0"))
+    with pytest.raises(ScenarioError) as exc:
+        load(tmp_path / "bad.toml")
+    assert f"thrusters.rate_limt: vehicle file {vehicle} has no such key to override" in str(exc.value)

@@ -9,7 +9,9 @@ TOML before validation (`merge_vehicle_file`):
   with `vehicle.file` (a cycle of files is an error);
 - every key the scenario gives itself in `[vehicle]` or `[thrusters]` replaces the file's, table by table
   (`[thrusters.power]` key by key); a key the vehicle file does not have is an error (a typo or a wrong file
-  must not pass as an addition);
+  must not pass as an addition), except the optional thruster-model keys a scenario adds to fly the same
+  vehicle on other thrusters or supply (ADDABLE: `model`, `pwm_resolution_us`, `rate_limit`, `voltage`,
+  `time_constant` in `[thrusters]`, `model`, `rate_limit`, `time_constant` in a unit);
 - `[[thrusters.unit]]` entries in the scenario override units of the file by `name` (each must name one):
   `{ name = "T3", max_thrust = 20.0 }` changes that unit's limit. A unit may take the keys its file's unit
   has and the per-unit defaults of the file's `[thrusters]` table (`min_thrust`, `max_thrust`, ...).
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -31,6 +34,11 @@ from typing import Any
 from .toml import ProblemsError, Table, parse_toml, suggest
 
 VEHICLE_TABLES = ("vehicle", "thrusters")
+# optional keys with defaults that a scenario may add to a vehicle file's table without the file having them
+ADDABLE = {
+    "thrusters": ("model", "pwm_resolution_us", "rate_limit", "voltage", "time_constant"),
+    "unit": ("model", "rate_limit", "time_constant"),
+}
 BARE_NAME = re.compile(r"[A-Za-z0-9_-]+")
 EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "examples"  # the bundled scenarios, vehicles, suites
 
@@ -94,11 +102,12 @@ class _Merge:
                 self.mark(x, f"{path}[{i}]", file)
 
     def table(self, base: dict, over: dict, path: str, file: str, base_file: str, inherited=()) -> None:
+        addable = ADDABLE.get("unit" if path.startswith("thrusters.unit") else path, ())
         for k, v in over.items():
             key = f"{path}.{k}"
             if path == "thrusters" and k == "unit" and isinstance(v, list) and isinstance(base.get(k), list):
                 self.units(base, v, file, base_file)
-            elif k not in base and k not in inherited:
+            elif k not in base and k not in inherited and k not in addable:
                 self.problems.append(f"{key}: vehicle file {base_file} has no such key to override")
             elif isinstance(v, dict) and isinstance(base.get(k), dict):
                 self.table(base[k], v, key, file, base_file)
@@ -161,16 +170,20 @@ def _overlay(base: dict, over: dict, file: str, base_file: str, merge: _Merge) -
         raise _error(merge.problems, file)
 
 
-def _check_alone(data: dict, env: Any, merge: _Merge, source: str | None, top_file: Path) -> None:
-    """Validate the vehicle files' tables on their own; name the file that holds each bad key."""
+def _check_alone(data: dict, scenario: dict, merge: _Merge, source: str | None, top_file: Path) -> None:
+    """Validate the vehicle files' tables on their own; name the file that holds each bad key. The T200s'
+    supply (thrusters.voltage or the scenario's [battery]) is checked once merged, where either may be."""
     from .scenario import _read_environment, _read_thrusters, _read_vehicle
 
     problems: list[str] = []
     top = Table(data, "", problems, [])
-    _read_vehicle(top.table("vehicle", required=True), _read_environment(Table(env, "environment", [], [])))
-    _read_thrusters(top.table("thrusters", required=True))
+    env = _read_environment(Table(scenario.get("environment"), "environment", [], []))
+    _read_vehicle(top.table("vehicle", required=True), env)
+    _read_thrusters(top.table("thrusters", required=True), math.nan if "battery" in scenario else None)
     lines = []
     for p in problems:
+        if p.startswith("thrusters.voltage:"):
+            continue
         key = p.split(": ", 1)[0]
         while key and key not in merge.origin:
             key = key.rsplit(".", 1)[0] if "." in key else re.sub(r"\[\d+\]$", "", key) if "[" in key else ""
@@ -192,7 +205,7 @@ def merge_vehicle_file(data: dict, source: str | None) -> tuple[dict, list[Path]
     assert path is not None
     merge = _Merge()
     merged = _resolve(path, source, (), merge)
-    _check_alone(merged, data.get("environment"), merge, source, path)
+    _check_alone(merged, data, merge, source, path)
     over = {k: v for k, v in data.items() if k in VEHICLE_TABLES}
     over["vehicle"] = {k: v for k, v in vehicle.items() if k != "file"}
     _overlay(merged, over, source or "scenario", str(path), merge)
