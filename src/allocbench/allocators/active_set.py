@@ -54,6 +54,16 @@ Compiled path: when all 3^n maps are precomputed (n <= 8) they also form one tab
 code); ``_solve_numpy`` is the numpy implementation (any n).  ``solve_batch`` solves
 independent demands from the cold start in one compiled loop.
 
+Per-step bounds (``solve(tau, bounds)``, base.StepBounds): the maps above are affine in the held
+thrusters' values too, so :meth:`ActiveSetCache.general_table` keeps those values as n more columns
+(R_g @ [tau; b], b_i = lo_i / hi_i for a thruster held at its lower / upper bound, 0 if free) and
+one table serves every step's bounds. The warm point is first moved into the step's [lo, hi]
+(held thrusters onto their new bound values, the others clipped), then the same method runs
+(kernel ``compiled_tables.wls_bounds``); the first step without bounds afterwards moves it back
+into the box the same way. The general table is built on the first step with bounds (about 0.1 s
+for n = 8), in the constructor when the problem has T200 thrusters. A collapsed thruster
+(lo == hi) ends up held, its thrust exactly lo.
+
 Tolerance presets are accepted and have no effect: the method is exact up to rounding.  The
 multiplier tolerance is fixed at rounding level, 1e-14 * ||P||_inf * max|f_bound| (a wrongly
 held thruster can then cost at most about that divided by lambda_min(P) in thrust).

@@ -40,6 +40,11 @@ eigenvalues 1 ... 8e3 because the 2-dimensional null space of K is penalised onl
 
 ``iterations`` counts ADMM iterations (polish attempts are not counted).
 
+Per-step bounds (``solve(tau, bounds)``): the projection, the active-set guess and the polish's KKT
+test use the step's [lo, hi]; the polish maps are the general ones of ``wls`` (bound values as
+inputs) evaluated at the guessed set's values (kernel ``compiled_admm.admm_box_bounds``). z, u carry
+over (z is projected every iteration, so nothing needs moving back into the box afterwards).
+
 Implementation: ``solve`` runs the compiled kernel ``compiled_admm.admm_box`` (x-update as
 rho M (z - u) + C tau, the polish maps of all 3^n working sets in one table indexed by the
 ternary code of the guessed active set; needs n <= 8), ``_solve_numpy`` the numpy

@@ -34,6 +34,12 @@ solves for ``pinv-redistributed``.  Thrust is always within the box: the final r
 (a no-op up to rounding for the scaled and redistributed variants).  There is no warm start
 (``reset`` does nothing).  ``tolerance`` must be a preset name and has no effect.
 
+Per-step bounds (``solve(tau, bounds)``): the step's [lo, hi] take the place of the box in each
+rule -- ``pinv`` clips into them, ``pinv-scaled`` scales against them (the thrusters whose [lo, hi]
+holds 0), ``pinv-redistributed`` holds violators at the step's bounds, on maps that take the held
+values as inputs (see active_set; kernel ``compiled_tables.pinv_redistributed_bounds``, its table
+built on the first bounded step or, with T200 thrusters, in the constructor).
+
 Implementation: ``solve`` runs a compiled kernel (allocators.compiled_tables; one call, no temporary
 arrays; the redistributed variant on the table of all saturated sets, so only when n <= 8);
 ``_solve_numpy`` is the numpy implementation (used when numba is off or n > 8).
