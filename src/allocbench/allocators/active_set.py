@@ -65,6 +65,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from . import lanes
 from ._common import (
     Mirrored,
     TableKernelSolve,
@@ -317,6 +318,14 @@ class WLSAllocator(TableKernelSolve):
         self._f = f
         self._mask[n + j if j_upper else j] = True
         self._set_working_set()
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.table_kernel_spec(self, lanes.WLS)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(

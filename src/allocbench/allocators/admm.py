@@ -83,6 +83,7 @@ from typing import Any, ClassVar, cast
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from . import lanes
 from ._common import (
     MAX_ITERATIONS,
     SOLVED,
@@ -371,6 +372,14 @@ class ADMMAllocator:
             norm_f = hypot(*fd_list[:n])
         self._cur = cur
         return Allocation(views[cur][2].copy(), k, "solved" if converged else "max_iterations")
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.admm_spec(self)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(

@@ -53,6 +53,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from . import lanes
 from ._common import Mirrored, TableKernelSolve, bool_option, compiled_kernels, int_option, ternary_codes
 from .active_set import ActiveSetCache
 from .admm import _positive, _spd_inverse, _tolerance
@@ -306,6 +307,14 @@ class BoxADMMAllocator(TableKernelSolve):
                         break
         self._cur = cur
         return Allocation(buf[cur][1 : n + 1].copy(), k, status)
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.table_kernel_spec(self, lanes.ADMM_BOX)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(

@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from . import lanes
 from ._common import all_working_sets, as_taus, batch_by_calls, compiled_kernels, preset_only, retry_float, split_rows
 from .base import Allocation, AllocationProblem, AllocatorSpec, new_allocation
 from .layouts import redistributed_layout
@@ -145,6 +146,14 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
         np.minimum(f, self._hi, out=f)
         return Allocation(f, None, "solved")
 
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.closed_form_spec(self, lanes.PINV)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
+
 
 class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
     """``pinv-scaled``: the pseudoinverse solution scaled down uniformly to fit the box."""
@@ -185,6 +194,14 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         f = np.maximum(f, self._lo)
         np.minimum(f, self._hi, out=f)
         return Allocation(f, None, "solved")
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.closed_form_spec(self, lanes.PINV_SCALED)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 class RedistributedPseudoinverseAllocator:
@@ -318,6 +335,14 @@ class RedistributedPseudoinverseAllocator:
         f = np.maximum(out[:n], self._lo)
         np.minimum(f, self._hi, out=f)
         return Allocation(f, it, "solved")
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.redistributed_spec(self)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 _COMMON = "weighted pseudoinverse H^-1 K^T (K H^-1 K^T)^-1 tau"

@@ -388,7 +388,6 @@ def simulate(
     numba, the same loop in numpy (_fly_numpy).
     """
     from ..dynamics.compiled import kernels
-    from .metrics import compute_metrics
 
     tolerance = tolerance or scenario.allocation.tolerance
     name = allocator_name(allocator)
@@ -400,6 +399,17 @@ def simulate(
     if progress is not None:
         progress(flight.steps, flight.steps)
 
+    return finished_run(flight, name, tolerance, options, calibration, optimality)
+
+
+def finished_run(
+    flight: _FlightState, name: str, tolerance: str, options: dict, calibration: float, optimality: bool
+) -> Run:
+    """The Run of a flown flight: outcome, optimality pass, timeseries frame and metrics (shared with
+    sim.lockstep)."""
+    from .metrics import compute_metrics
+
+    scenario = flight.scenario
     rec = flight.rec
     status, message = flight.outcome()
     cost_gap = thrust_error = np.full(rec.count, np.nan)
@@ -513,21 +523,24 @@ def _fly_compiled(flight: _FlightState) -> None:
         )
         flight.report(k)
         if code != LOOP_FINE:
-            why = (
-                "state is not finite"
-                if code == LOOP_NOT_FINITE
-                else f"position error {info[0]:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
-                if code == LOOP_POSITION
-                else f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, info[0])))):.0f} deg is near the "
-                "Euler singularity"
-            )
-            flight.diverged(k * dt, why)
+            flight.diverged(k * dt, divergence_why(code, info[0]))
             break
         t_next = (k + 1) * dt
         if k + 1 < flight.steps and flight.switch_due(t_next):
             flight.switch(t_next)
             seg = _segment_vector(flight.segments[-1], n)
             rows[k + 1, _TALLOC:_TACT] = rows[k + 1, _TDES:_TALLOC] - flight.segments[-1].offset_wrench
+
+
+def divergence_why(code: int, info: float) -> str:
+    """Why loop_advance's verdict `code` (not LOOP_FINE) ended a flight; info = its info[0]."""
+    return (
+        "state is not finite"
+        if code == LOOP_NOT_FINITE
+        else f"position error {info:.1f} m exceeds {DIVERGENCE_POSITION_ERROR_M:g} m"
+        if code == LOOP_POSITION
+        else f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, info)))):.0f} deg is near the Euler singularity"
+    )
 
 
 def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
