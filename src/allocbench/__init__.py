@@ -22,6 +22,7 @@ _EXPORTS = {
     "AllocationProblem": "allocators.base",
     "AllocatorError": "allocators.base",
     "simulate": "sim.loop",
+    "simulate_many": "sim.lockstep",
     "Run": "sim.loop",
 }
 

@@ -47,6 +47,9 @@ def sweep_cmd(
         help="Validate, list the cells (id and parameters, one per line) and exit without flying or writing anything.",
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    no_lockstep: bool = typer.Option(
+        False, "--no-lockstep", help="One cell per task (per-call solve times) instead of lockstep batches."
+    ),
 ) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
@@ -88,6 +91,7 @@ def sweep_cmd(
                 progress=on_progress,
                 timeout=timeout,
                 command=sys.argv,
+                lockstep=not no_lockstep,
             )
     except SweepError as exc:
         raise InputError(sweep_problems(exc)) from None

@@ -148,6 +148,7 @@ def simulate_many(
     optimality: bool = True,
     progress: Callable[[int, int], None] | None = None,
     notes: list[str] | None = None,
+    parallel: bool = True,
     **options: Any,
 ) -> list[Run]:
     """Fly every scenario with `allocator` in lockstep batches and return their Runs, in order: each
@@ -156,7 +157,8 @@ def simulate_many(
 
     Scenarios that do not share a structure are grouped (one batch per group; a one-line note in
     `notes` if given, else a warning); those outside the lockstep scope are flown by `simulate`.
-    `progress(k, steps)` is called every few steps of each batch."""
+    `progress(k, steps)` is called every few steps of each batch; `parallel=False` keeps every batch
+    on one thread (a sweep's worker processes already use every core)."""
     from ..dynamics.compiled import kernels
 
     scenarios = list(scenarios)
@@ -183,7 +185,7 @@ def simulate_many(
         run.info["lockstep"] = {"path": "simulate", "batch": 1}
         runs[i] = run
     for b, idx in enumerate(batches):
-        batch = _fly_batch([scenarios[i] for i in idx], allocator, tolerance, optimality, progress, options)
+        batch = _fly_batch([scenarios[i] for i in idx], allocator, tolerance, optimality, progress, parallel, options)
         for i, run in zip(idx, batch):
             run.info["lockstep"]["batch_index"] = b
             runs[i] = run
@@ -311,12 +313,14 @@ def _fly_batch(
     tolerance: str | None,
     optimality: bool,
     progress: Callable[[int, int], None] | None,
+    parallel: bool,
     overrides: dict,
 ) -> list[Run]:
     """Fly one batch of scenarios sharing a structure; return their Runs."""
     from ..dynamics import lockstep_kernels as lk
 
     name = allocator_name(allocator)
+    start = time.perf_counter()
     pool = _AllocatorPool(allocator)
     flights, settings = [], []
     for sc in scenarios:
@@ -338,10 +342,11 @@ def _fly_batch(
     B.count[:] = steps
     live = B.N
     perf = time.perf_counter_ns
+    loop_start = time.perf_counter()
     with gc_paused():
         lk.lanes_prelude(B.table, B.tool, B.cparams, B.gains, B.integral, B.x, B.refs, B.ref_of, B.rows, B.seg, B.scratch)
         for k in range(steps):
-            par = live >= PARALLEL_MIN_LANES
+            par = parallel and live >= PARALLEL_MIN_LANES
             if lanes:
                 t0 = perf()
                 (lk.lanes_allocate_parallel if par else lk.lanes_allocate)(
@@ -368,6 +373,7 @@ def _fly_batch(
                 _switch(B, switches[k + 1], k + 1)
             if progress is not None and k % every == 0:
                 progress(k, steps)
+    loop_s = time.perf_counter() - loop_start
     if progress is not None:
         progress(steps, steps)
     runs = []
@@ -383,7 +389,12 @@ def _fly_batch(
             f.first_error = _ResultCheck.WHY.get(int(B.why[lane]), "")
         tol, opts = settings[lane]
         run = finished_run(f, name, tol, opts, calibration, optimality)
-        run.info["lockstep"] = {"path": "lanes" if lanes else "per-flight calls", "batch": B.N}
+        run.info["lockstep"] = {
+            "path": "lanes" if lanes else "per-flight calls",
+            "batch": B.N,
+            "setup_s": round(loop_start - start, 6),  # the whole batch's, shared by its flights
+            "loop_s": round(loop_s, 6),
+        }
         if lanes:
             _relabel_timing(run)
         runs.append(run)

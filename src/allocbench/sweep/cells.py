@@ -260,3 +260,74 @@ def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | N
         machine.get("host"),
         (result or {}).get("wall_s"),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Lockstep batches: one task = many cells, each allocator flown over all of them by simulate_many
+
+
+def run_batch(task: dict[str, Any]) -> dict[str, Any]:
+    """Fly a batch of cells: for every allocator of `task["allocators"]`, all the cells' scenarios in
+    lockstep (sim.lockstep.simulate_many: batches by structure, equal to the per-cell flights to 1e-9).
+    If an allocator raises for some flight of the batch (its constructor on a degraded problem, say),
+    that allocator is flown cell by cell instead, so each cell gets its own outcome, as in run_cell.
+
+    task: {"cells": [run_cell tasks], "allocators": [...], "tolerance": ...}.
+    Returns {"batch": [run_cell's result of each cell, in order], "notes": [...]}."""
+    from ..execution.runner import Outcome, fly_here
+    from ..sim.lockstep import simulate_many
+    from ..sim.timing import calibration_ns
+
+    start = time.monotonic()
+    subs = task["cells"]
+    scenarios = [_parse(sub) for sub in subs]
+    calibration = calibration_ns()
+    notes: list[str] = []
+    per_cell: list[list[dict[str, Any]]] = [[] for _ in subs]
+    for name in task["allocators"]:
+        t0 = time.monotonic()
+        try:
+            runs = simulate_many(scenarios, name, tolerance=task.get("tolerance"), notes=notes, parallel=False)
+        except KeyboardInterrupt:
+            raise
+        except BaseException:  # one flight's error must not take the batch: fly this allocator per cell
+            for i, sc in enumerate(scenarios):
+                t1 = time.monotonic()
+                per_cell[i].append(_record(fly_here(sc, name, task.get("tolerance")), time.monotonic() - t1))
+            continue
+        wall = (time.monotonic() - t0) / max(1, len(runs))
+        for i, run in enumerate(runs):
+            per_cell[i].append(_record(Outcome(name, run.status, run.message, run), wall))
+    machine = _machine()
+    wall_s = (time.monotonic() - start) / max(1, len(subs))
+    results = [
+        {
+            "cell": sub["cell"],
+            "status": "ok",
+            "calibration_ns": calibration,
+            "machine": machine,
+            "wall_s": wall_s,
+            "runs": runs,
+        }
+        for sub, runs in zip(subs, per_cell)
+    ]
+    return {"batch": results, "notes": sorted(set(notes))}
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """A sweep task: a lockstep batch of cells (run_batch) or one cell (run_cell)."""
+    return run_batch(task) if "cells" in task else run_cell(task)
+
+
+def run_task_isolated(task: dict[str, Any], timeout: float | None = None) -> dict[str, Any]:
+    """run_cell_isolated for a cell, or for every cell of a batch (the batch result shape)."""
+    if "cells" not in task:
+        return run_cell_isolated(task, timeout)
+    return {"batch": [run_cell_isolated(sub, timeout) for sub in task["cells"]], "notes": []}
+
+
+def batch_failure(task: dict, status: str, message: str) -> dict[str, Any]:
+    """_cell_failure of every cell of a task (a batch's failure is each of its cells' failure)."""
+    if "cells" not in task:
+        return _cell_failure(task, status, message)
+    return {"batch": [_cell_failure(sub, status, message) for sub in task["cells"]], "notes": []}

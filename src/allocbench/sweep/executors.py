@@ -10,7 +10,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from .cells import _cell_failure, _worker_info, run_cell, run_cell_isolated
+from .cells import _worker_info, run_task, run_task_isolated
+from .cells import batch_failure as _cell_failure
 from .spec import SweepError
 
 EXECUTORS = ("local", "dask")
@@ -41,7 +42,7 @@ def _pool_init(queue, parent: int) -> None:
 def _pool_cell(task: dict[str, Any]) -> dict[str, Any]:
     if _START_QUEUE is not None:
         _START_QUEUE.put((task["cell"], os.getpid()))
-    return run_cell(task)
+    return run_task(task)
 
 
 def _kill(pid: int) -> None:
@@ -128,7 +129,7 @@ def _run_local(
                 f"per isolated process"
             )
             for task in suspects:
-                on_result(task, run_cell_isolated(task, timeout))
+                on_result(task, run_task_isolated(task, timeout))
 
 
 def _end_worker_process() -> None:
@@ -257,7 +258,7 @@ def _run_dask(
             window = max(1, sum(client.nthreads().values()))
             while pending and len(inflight) < window:
                 task = pending.popleft()
-                fut = client.submit(run_cell, task, key=f"allocbench-cell-{task['cell']}-{tag}", pure=False)
+                fut = client.submit(run_task, task, key=f"allocbench-cell-{task['cell']}-{tag}", pure=False)
                 inflight[fut] = (task, time.monotonic())
             try:
                 done = wait(list(inflight), timeout=POLL_S, return_when="FIRST_COMPLETED").done

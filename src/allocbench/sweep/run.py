@@ -150,6 +150,27 @@ def _fly_tasks(
     return n_workers, wall
 
 
+BATCH_MAX = 64  # cells per lockstep task: a 10,000-cell sweep is ~160 tasks
+
+
+def lockstep_tasks(tasks: list[dict], workers: int) -> list[dict]:
+    """The cells' tasks grouped into lockstep batches of at most BATCH_MAX cells, at least two batches
+    per worker when there are enough cells (cells of one variant adjacent: they share a structure)."""
+    size = max(1, min(BATCH_MAX, math.ceil(len(tasks) / (2 * workers))))
+    batches = []
+    for i in range(0, len(tasks), size):
+        part = tasks[i : i + size]
+        batches.append(
+            {
+                "cell": f"batch-{part[0]['cell']}-{len(part)}",
+                "cells": part,
+                "allocators": part[0]["allocators"],
+                "tolerance": part[0]["tolerance"],
+            }
+        )
+    return batches
+
+
 def _last_run(
     executor: str,
     scheduler: str | None,
@@ -186,11 +207,16 @@ def run_sweep(
     *,
     timeout: float | None = None,
     command: list[str] | None = None,
+    lockstep: bool = True,
 ) -> SweepResult:
     """Run the sweep file at `path` (module docstring) and write <out>/ (default results/sweep-<name>).
 
     executor: "local" (process pool of `workers`, default os.cpu_count()) or "dask" (the cluster at
         `scheduler`, e.g. "tcp://10.0.0.1:8786", or a LocalCluster of `workers` processes).
+    lockstep: fly the cells in lockstep batches (lockstep_tasks; a task is a batch of cells, each
+        allocator flown over them by sim.lockstep.simulate_many, results equal to the per-cell path to
+        1e-9, solve times recorded as batch allocation time / N under batch_solve_time_*). False, or a
+        `timeout` (which is per cell), flies one cell per task.
     baseline: the allocator of the paired differences (default: the file's `baseline`, else the
         first allocator). timeout: seconds one cell may run (None: no limit).
     progress(done, total, cell): called once with (0, total, None), then after every cell flown
@@ -213,19 +239,31 @@ def run_sweep(
     skipped = [c.id for c in cells if c not in todo]
     by_id = {c.id: c for c in cells}
     tasks = [{"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo]
+    if lockstep and timeout is not None and len(tasks) > 1:
+        notes.append("--timeout is per cell: the cells were flown one per task, not in lockstep batches")
+    elif lockstep and len(tasks) > 1:
+        tasks = lockstep_tasks(tasks, workers or os.cpu_count() or 1)
     command = command if command is not None else sys.argv
     ran: list[str] = []
     outcomes: dict[str, CellOutcome] = {}
     if progress is not None:
-        progress(0, len(tasks), None)
+        progress(0, len(todo), None)
 
     def on_result(task: dict, result: dict) -> None:
+        if "cells" in task:  # a lockstep batch: each of its cells in turn
+            notes.extend(n for n in result.get("notes", []) if n not in notes)
+            for sub, res in zip(task["cells"], result["batch"]):
+                on_cell(sub, res)
+        else:
+            on_cell(task, result)
+
+    def on_cell(task: dict, result: dict) -> None:
         cell = by_id[task["cell"]]
         write_cell(out, cell, result, command)
         ran.append(cell.id)
         outcomes[cell.id] = _cell_outcome(out, cell, result=result)
         if progress is not None:
-            progress(len(ran), len(tasks), outcomes[cell.id])
+            progress(len(ran), len(todo), outcomes[cell.id])
 
     n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes)
     for c in cells:
