@@ -1,0 +1,187 @@
+"""Lockstep flights (sim.lockstep.simulate_many) against N separate `simulate` calls, the lane
+interface of the compiled allocators, and the sweep's lockstep batches."""
+
+from __future__ import annotations
+
+import tomllib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import allocbench as ab
+from allocbench.allocators.base import Allocation
+from allocbench.sim.lockstep import TIMING_LABEL, group_scenarios
+from allocbench.sweep.edit import dump_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = tomllib.loads((ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml").read_text())
+LANE_ALLOCATORS = ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box"]
+REL = 1e-9  # the contract: equal to simulate to 1e-9 relative (module docstring of sim.lockstep)
+
+
+def scenario(i: int, duration: float = 3.0, **edits) -> ab.Scenario:
+    """Variant i of the current helix: its own current direction, controller model and faults."""
+    d = tomllib.loads(dump_toml(BASE))
+    d["trajectory"]["duration"], d["trajectory"]["ramp_time"] = duration, 1.0
+    d["current"]["sideslip_deg"] = float((67 * i) % 360)
+    d["controller"]["model_error"] = 0.1 if i % 2 else 0.0
+    d["simulation"]["seed"] = i
+    if i % 4 == 1:  # one thruster off at 1 s, the allocator told
+        d["faults"] = [{"time": 1.0, "thruster": f"T{1 + i % 8}", "kind": "off"}]
+    elif i % 4 == 2:  # stuck, then a weaker one: two fault segments
+        d["faults"] = [
+            {"time": 0.5, "thruster": "T5", "kind": "stuck", "value": 10.0},
+            {"time": 1.5, "thruster": "T2", "kind": "efficiency", "value": 0.5},
+        ]
+    elif i % 4 == 3 and i > 4:  # both right vertical thrusters lost early: rank 5, diverges with some allocators
+        d["faults"] = [{"time": 0.3, "thruster": "T5", "kind": "off"}, {"time": 0.3, "thruster": "T7", "kind": "off"}]
+    for key, value in edits.items():
+        section, name = key.split("__")
+        d[section][name] = value
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ab.parse_scenario(dump_toml(d))
+
+
+def assert_same_run(lock: ab.Run, single: ab.Run) -> None:
+    """Equal to 1e-9 relative on every timeseries column and metric but the solve times."""
+    assert (lock.status, lock.message, lock.failed_steps, lock.first_error) == (
+        single.status,
+        single.message,
+        single.failed_steps,
+        single.first_error,
+    )
+    timing = "batch_solve_time_ns" if "batch_solve_time_ns" in lock.timeseries else "solve_time_ns"
+    a = lock.timeseries.drop(columns=[timing, "status", "iterations"])
+    b = single.timeseries.drop(columns=["solve_time_ns", "status", "iterations"])
+    assert list(a.columns) == list(b.columns)
+    np.testing.assert_allclose(a.to_numpy(float), b.to_numpy(float), rtol=REL, atol=0.0)
+    assert lock.timeseries["status"].astype(str).tolist() == single.timeseries["status"].astype(str).tolist()
+    assert lock.timeseries["iterations"].equals(single.timeseries["iterations"])
+    for key, value in single.metrics.items():
+        if key.startswith("solve_time_") or key == "deadline_misses":
+            continue
+        np.testing.assert_allclose(lock.metrics[key], value, rtol=REL, atol=0.0, err_msg=key)
+
+
+@pytest.fixture(scope="module")
+def batch() -> list[ab.Scenario]:
+    return [scenario(i) for i in range(8)]
+
+
+@pytest.mark.parametrize("name", LANE_ALLOCATORS)
+def test_lanes_equal_simulate(name, batch):
+    runs = ab.simulate_many(batch, name)
+    assert len(runs) == len(batch)
+    for sc, run in zip(batch, runs):
+        assert run.info["lockstep"]["path"] == "lanes"
+        assert run.info["lockstep"]["batch"] == len(batch)
+        assert_same_run(run, ab.simulate(sc, name))
+
+
+def test_a_diverging_lane_is_retired_alone(batch):
+    runs = ab.simulate_many(batch, "wls", optimality=False)
+    statuses = [r.status for r in runs]
+    assert "diverged" in statuses and "completed" in statuses  # the double loss at 0.3 s diverges, the rest fly
+    for sc, run in zip(batch, runs):
+        single = ab.simulate(sc, "wls", optimality=False)
+        assert len(run.timeseries) == len(single.timeseries)
+        assert_same_run(run, single)
+
+
+def test_solve_time_is_labelled_batch_time(batch):
+    run = ab.simulate_many(batch[:3], "admm", optimality=False)[0]
+    assert "solve_time_ns" not in run.timeseries and "batch_solve_time_ns" in run.timeseries
+    assert not any(k.startswith("solve_time_") for k in run.metrics) and "deadline_misses" not in run.metrics
+    assert {"batch_solve_time_p50_us", "batch_solve_time_max_us", "batch_deadline_misses"} <= set(run.metrics)
+    assert run.info["lockstep"]["timing"] == TIMING_LABEL == "batch allocation time / N"
+    assert (run.timeseries["batch_solve_time_ns"] >= 0).all()
+
+
+class HalfBroken:
+    """A plug-in without lanes: pinv + clip, but every 7th call leaves the box (a failed step)."""
+
+    name = "half-broken"
+
+    def __init__(self, problem, tolerance="default"):
+        self.T = np.linalg.pinv(problem.K)
+        self.lo, self.hi = np.array(problem.f_min), np.array(problem.f_max)
+        self.calls = 0
+
+    def solve(self, tau):
+        self.calls += 1
+        f = np.clip(self.T @ tau, self.lo, self.hi)
+        if self.calls % 7 == 0:
+            f = f + 2.0 * (self.hi - self.lo)
+        return Allocation(f, None, "solved")
+
+    def reset(self):
+        self.calls = 0
+
+
+def test_plugin_without_lanes_flies_per_flight_calls(batch):
+    runs = ab.simulate_many(batch[:4], HalfBroken, optimality=False)
+    for sc, run in zip(batch[:4], runs):
+        assert run.info["lockstep"]["path"] == "per-flight calls"
+        assert "solve_time_ns" in run.timeseries  # per-call times: the per-call column
+        single = ab.simulate(sc, HalfBroken, optimality=False)
+        assert run.failed_steps == single.failed_steps > 0
+        assert run.first_error == "thrust outside the bounds"
+        assert_same_run(run, single)
+
+
+def test_scenarios_of_other_structures_are_grouped():
+    scs = [scenario(0, 2.0), scenario(1, 3.0), scenario(2, 2.0)]
+    assert group_scenarios(scs) == ([[0, 2], [1]], [])
+    notes: list[str] = []
+    runs = ab.simulate_many(scs, "pinv", optimality=False, notes=notes)
+    assert notes == [
+        "simulate_many: 3 flights in 2 lockstep batches (thruster count, dt, substeps or duration differ)"
+    ]
+    assert [r.info["lockstep"]["batch"] for r in runs] == [2, 1, 2]
+    assert [len(r.timeseries) for r in runs] == [200, 300, 200]
+    with pytest.warns(UserWarning, match="2 lockstep batches"):
+        ab.simulate_many(scs, "pinv", optimality=False)
+    assert ab.simulate_many([], "pinv") == []
+
+
+@pytest.mark.parametrize("name", ["wls", "admm", "admm-box", "pinv-redistributed", "pinv-scaled"])
+def test_solve_lanes_continue_each_lanes_state(name):
+    sc = scenario(0)
+    problem = ab.allocation_problem(sc)
+    rng = np.random.default_rng(3)
+    taus = rng.normal(scale=[40, 40, 40, 5, 5, 5], size=(5, 3, 6))  # 5 steps x 3 lanes
+    alloc = ab.make_allocator(name, problem)
+    state = [alloc.lane_spec().ws.copy() for _ in range(3)]
+    fresh = [ab.make_allocator(name, problem) for _ in range(3)]
+    for step in taus:
+        F, its, status = alloc.solve_lanes(step, None, state)
+        for lane in range(3):
+            r = fresh[lane].solve(step[lane])
+            np.testing.assert_allclose(F[lane], r.thrust, rtol=1e-12, atol=1e-12)
+            assert its[lane] == (-1 if r.iterations is None else r.iterations)
+            assert status[lane] == r.status
+    with pytest.raises(ValueError, match="per-step bounds are not supported"):
+        alloc.solve_lanes(taus[0], object(), state)
+
+
+def test_sweep_batches_equal_cells():
+    from allocbench.sweep.cells import run_batch, run_cell
+    from allocbench.sweep.run import lockstep_tasks
+
+    texts = [dump_toml(tomllib.loads(dump_toml(BASE)) | {"trajectory": BASE["trajectory"] | {"duration": 1.0}})]
+    texts.append(texts[0].replace("sideslip_deg = 30.0", "sideslip_deg = 120.0"))
+    tasks = [{"cell": f"c{i}", "text": t, "allocators": ["pinv", "admm"], "tolerance": None} for i, t in enumerate(texts)]
+    assert [len(b["cells"]) for b in lockstep_tasks(tasks * 70, workers=1)] == [64, 64, 12]
+    assert [len(b["cells"]) for b in lockstep_tasks(tasks, workers=2)] == [1, 1]
+    result = run_batch({"cell": "b", "cells": tasks, "allocators": ["pinv", "admm"], "tolerance": None})
+    assert [r["cell"] for r in result["batch"]] == ["c0", "c1"]
+    for task, res in zip(tasks, result["batch"]):
+        ref = run_cell(task)
+        for a, b in zip(res["runs"], ref["runs"]):
+            assert (a["allocator"], a["status"], a["message"]) == (b["allocator"], b["status"], b["message"])
+            for key, value in b["metrics"].items():
+                if not key.startswith("solve_time_") and key != "deadline_misses":
+                    np.testing.assert_allclose(a["metrics"][key], value, rtol=REL, atol=0.0, err_msg=key)
