@@ -163,18 +163,22 @@ def _outcome(scenario, r: dict[str, Any], machine: dict | None):
     return Outcome(run.allocator, run.status, run.message, run)
 
 
-def write_cell(out: Path, cell: Cell, result: dict[str, Any], command: list[str] | None = None) -> Path:
+def write_cell(
+    out: Path, cell: Cell, result: dict[str, Any], command: list[str] | None = None, scenario: Any = None
+) -> Path:
     """Write one cell's results folder (results.RunWriter) from run_cell's result through the
     runner's record (execution.runner.record_outcome): authority notes appended to every outcome
-    message, failures recorded in the manifest; the manifest describes the machine that flew it."""
+    message, failures recorded in the manifest; the manifest describes the machine that flew it.
+    `scenario`: the cell's parsed scenario when the caller has it (else parsed from cell.text)."""
     from ..execution.runner import authority_notes, record_outcome
     from ..model.scenario import parse_scenario
     from ..results import RunWriter
 
     folder = cell_folder(out, cell.id)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        scenario = parse_scenario(cell.text, str(folder / "scenario.toml"))
+    if scenario is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            scenario = parse_scenario(cell.text, str(folder / "scenario.toml"))
     notes = authority_notes(scenario)
     writer = RunWriter(folder, scenario, result.get("calibration_ns") or float("nan"), command)
     machine = result.get("machine")
@@ -300,8 +304,9 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
             per_cell[i].append(_record(Outcome(name, run.status, run.message, run), wall))
     machine = _machine()
     wall_s = (time.monotonic() - start) / max(1, len(subs))
-    results = [
-        {
+    results = []
+    for sub, sc, runs in zip(subs, scenarios, per_cell):
+        result = {
             "cell": sub["cell"],
             "status": "ok",
             "calibration_ns": calibration,
@@ -309,8 +314,10 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
             "wall_s": wall_s,
             "runs": runs,
         }
-        for sub, runs in zip(subs, per_cell)
-    ]
+        if "write" in task:  # local executor: this worker writes the cell folder, only the outcome goes back
+            write_cell(Path(task["write"]["out"]), sub["meta"], result, task["write"]["command"], sc)
+            result = {k: v for k, v in result.items() if k != "runs"} | {"written": True}
+        results.append(result)
     return {"batch": results, "notes": sorted(set(notes))}
 
 

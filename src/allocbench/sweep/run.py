@@ -238,12 +238,17 @@ def run_sweep(
     todo = [c for c in cells if not (resume and cell_complete(out, c, spec.allocators))]
     skipped = [c.id for c in cells if c not in todo]
     by_id = {c.id: c for c in cells}
+    command = command if command is not None else sys.argv
     tasks = [{"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo]
     if lockstep and timeout is not None and len(tasks) > 1:
         notes.append("--timeout is per cell: the cells were flown one per task, not in lockstep batches")
     elif lockstep and len(tasks) > 1:
         tasks = lockstep_tasks(tasks, workers or os.cpu_count() or 1)
-    command = command if command is not None else sys.argv
+        if executor == "local":  # the workers write their cells' folders (in parallel, no timeseries sent back)
+            for t in tasks:
+                t["write"] = {"out": str(out), "command": list(command)}
+                for sub in t["cells"]:
+                    sub["meta"] = by_id[sub["cell"]]
     ran: list[str] = []
     outcomes: dict[str, CellOutcome] = {}
     if progress is not None:
@@ -259,7 +264,8 @@ def run_sweep(
 
     def on_cell(task: dict, result: dict) -> None:
         cell = by_id[task["cell"]]
-        write_cell(out, cell, result, command)
+        if not result.get("written"):
+            write_cell(out, cell, result, command)
         ran.append(cell.id)
         outcomes[cell.id] = _cell_outcome(out, cell, result=result)
         if progress is not None:
