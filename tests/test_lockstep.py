@@ -137,9 +137,7 @@ def test_scenarios_of_other_structures_are_grouped():
     assert group_scenarios(scs) == ([[0, 2], [1]], [])
     notes: list[str] = []
     runs = ab.simulate_many(scs, "pinv", optimality=False, notes=notes)
-    assert notes == [
-        "simulate_many: 3 flights in 2 lockstep batches (thruster count, dt, substeps or duration differ)"
-    ]
+    assert notes == ["simulate_many: 3 flights in 2 lockstep batches (thruster count, dt, substeps or duration differ)"]
     assert [r.info["lockstep"]["batch"] for r in runs] == [2, 1, 2]
     assert [len(r.timeseries) for r in runs] == [200, 300, 200]
     with pytest.warns(UserWarning, match="2 lockstep batches"):
@@ -173,7 +171,9 @@ def test_sweep_batches_equal_cells():
 
     texts = [dump_toml(tomllib.loads(dump_toml(BASE)) | {"trajectory": BASE["trajectory"] | {"duration": 1.0}})]
     texts.append(texts[0].replace("sideslip_deg = 30.0", "sideslip_deg = 120.0"))
-    tasks = [{"cell": f"c{i}", "text": t, "allocators": ["pinv", "admm"], "tolerance": None} for i, t in enumerate(texts)]
+    tasks = [
+        {"cell": f"c{i}", "text": t, "allocators": ["pinv", "admm"], "tolerance": None} for i, t in enumerate(texts)
+    ]
     assert [len(b["cells"]) for b in lockstep_tasks(tasks * 70, workers=1)] == [64, 64, 12]
     assert [len(b["cells"]) for b in lockstep_tasks(tasks, workers=2)] == [1, 1]
     result = run_batch({"cell": "b", "cells": tasks, "allocators": ["pinv", "admm"], "tolerance": None})

@@ -69,7 +69,9 @@ def admm_spec(alloc: Any) -> LaneSpec | None:
     """admm: kernel(ws, tau, out) (the table is a placeholder), warm start at ws[_ws_state:]."""
     if getattr(alloc, "_kernel", None) is None:
         return None
-    return LaneSpec(ADMM, np.zeros((1, 1, 1)), alloc._cold_ws(), int(alloc._ws_state), bool(alloc.warm_start), True, True)
+    return LaneSpec(
+        ADMM, np.zeros((1, 1, 1)), alloc._cold_ws(), int(alloc._ws_state), bool(alloc.warm_start), True, True
+    )
 
 
 def lane_states(alloc: Any, N: int) -> list[np.ndarray]:

@@ -19,6 +19,8 @@ Per-lane data (N lanes, n thrusters, steps control periods):
 
 from __future__ import annotations
 
+from typing import Any
+
 from numba import njit, prange
 
 from ..allocators.compiled_admm import admm_box, admm_paper
@@ -26,7 +28,7 @@ from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_sca
 from .kernels import loop_advance, loop_check, loop_prelude
 from .layout import LOOP_FINE, LOOP_TALLOC
 
-_OPTS = dict(cache=True, nogil=True, error_model="numpy")
+_OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_OPTS)

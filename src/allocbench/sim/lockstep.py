@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..allocators.registry import allocator_name
-from ..dynamics.layout import LOOP_COLS, LOOP_FINE, LOOP_TACT, LOOP_TALLOC, LOOP_TDES
+from ..dynamics.layout import LOOP_COLS, LOOP_TACT, LOOP_TALLOC, LOOP_TDES
 from ..model.scenario import Scenario
 from ..model.thrusters import DegradedProblem, active_faults
 from .loop import (
@@ -210,7 +210,7 @@ class _Batch:
         self.faults = np.zeros((N, m, 4))
         self.faults[:, :, 2] = math.inf  # padding rows never fire
         refs: dict[bytes, int] = {}
-        ref_tables = []
+        ref_tables: list[np.ndarray] = []
         self.ref_of = np.zeros(N, dtype=np.int64)
         cp, pp, gains, bank, K, x, integral, seg = [], [], [], [], [], [], [], []
         times = np.arange(steps) * f0.dt
@@ -276,7 +276,8 @@ class _Batch:
         meta = np.zeros((self.N, 12), dtype=np.int64)
         ws_chunks, cold_chunks, ws_off = [], [], 0
         for lane, f in enumerate(self.flights):
-            s = f.spec
+            s, ws = f.spec, f.ws
+            assert s is not None and ws is not None  # set by _LaneFlight.switch or the placeholder
             if id(s.table) not in tables:
                 tables[id(s.table)] = offset
                 chunks.append(s.table.ravel())
@@ -289,16 +290,16 @@ class _Batch:
                 r,
                 c,
                 ws_off,
-                f.ws.shape[0],
+                ws.shape[0],
                 s.state,
                 int(s.warm),
                 int(s.iterations),
                 int(s.signed),
                 f.segments[-1].problem.n,
             ]
-            ws_chunks.append(np.array(f.ws))
+            ws_chunks.append(np.array(ws))
             cold_chunks.append(s.ws)
-            ws_off += f.ws.shape[0]
+            ws_off += ws.shape[0]
         self.meta = meta
         self.tabs = np.concatenate(chunks)
         self.wsf = np.concatenate(ws_chunks)
@@ -344,7 +345,9 @@ def _fly_batch(
     perf = time.perf_counter_ns
     loop_start = time.perf_counter()
     with gc_paused():
-        lk.lanes_prelude(B.table, B.tool, B.cparams, B.gains, B.integral, B.x, B.refs, B.ref_of, B.rows, B.seg, B.scratch)
+        lk.lanes_prelude(
+            B.table, B.tool, B.cparams, B.gains, B.integral, B.x, B.refs, B.ref_of, B.rows, B.seg, B.scratch
+        )
         for k in range(steps):
             par = parallel and live >= PARALLEL_MIN_LANES
             if lanes:

@@ -305,14 +305,14 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
     machine = _machine()
     wall_s = (time.monotonic() - start) / max(1, len(subs))
     results = []
-    for sub, sc, runs in zip(subs, scenarios, per_cell):
+    for sub, sc, records in zip(subs, scenarios, per_cell):
         result = {
             "cell": sub["cell"],
             "status": "ok",
             "calibration_ns": calibration,
             "machine": machine,
             "wall_s": wall_s,
-            "runs": runs,
+            "runs": records,
         }
         if "write" in task:  # local executor: this worker writes the cell folder, only the outcome goes back
             write_cell(Path(task["write"]["out"]), sub["meta"], result, task["write"]["command"], sc)

@@ -239,7 +239,9 @@ def run_sweep(
     skipped = [c.id for c in cells if c not in todo]
     by_id = {c.id: c for c in cells}
     command = command if command is not None else sys.argv
-    tasks = [{"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo]
+    tasks: list[dict[str, Any]] = [
+        {"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo
+    ]
     if lockstep and timeout is not None and len(tasks) > 1:
         notes.append("--timeout is per cell: the cells were flown one per task, not in lockstep batches")
     elif lockstep and len(tasks) > 1:
