@@ -54,7 +54,8 @@ def small(tmp_path_factory) -> Path:
 
 
 def _non_timing(df: pd.DataFrame) -> pd.DataFrame:
-    return df[[c for c in df.columns if not is_machine_dependent(c) and c != "solve_time_ns"]]
+    timing = ("solve_time_ns", "batch_solve_time_ns")
+    return df[[c for c in df.columns if not is_machine_dependent(c) and c not in timing]]
 
 
 def _same_results(a: Path, b: Path) -> None:
@@ -177,7 +178,7 @@ def test_fault_generators_make_the_full_loss_matrix():
     labels = list(dict.fromkeys(c.params["faults"] for c in cells))
     assert len(labels) == 1 + 8 + 28
     assert labels[:3] == ["none", "T1", "T2"] and "T1+T2" in labels and "T7+T8" in labels
-    assert len(cells) == 37 * len(spec.seeds)
+    assert len(cells) == 37 * 4 * len(spec.seeds)  # 4 current directions
     by_label = {c.params["faults"]: tomllib.loads(c.text) for c in cells}
     assert "faults" not in by_label["none"]
     assert by_label["T3+T6"]["faults"] == [
@@ -194,7 +195,7 @@ def test_bundled_sweeps_are_valid_and_small():
         cells = sweep.expand(spec)
         sweep.validate(spec, cells)
         sizes[path.stem] = (len(cells), len(spec.allocators))
-    assert sizes == {"admm_iterations_rate": (30, 2), "circle_current": (48, 3), "thruster_loss": (74, 3)}
+    assert sizes == {"admm_iterations_rate": (30, 2), "circle_current": (48, 3), "thruster_loss": (1184, 3)}
 
 
 def test_sweep_file_problems_are_all_named_with_their_key_paths(tmp_path):
@@ -335,7 +336,9 @@ def test_local_sweep_writes_cells_csv_and_report(local_run):
     df = pd.read_csv(out / "sweep.csv")
     assert len(df) == 4 * 2
     assert list(df.columns[:5]) == ["cell", "variant", "seed", "current.speed", "controller.model_error"]
-    assert {"position_rmse_m", "solve_time_p50_us", "cost_gap_rel_max"} <= set(df.columns)
+    # lockstep batches (the default): solve times under the batch_ names, never the per-call column
+    assert {"position_rmse_m", "batch_solve_time_p50_us", "cost_gap_rel_max"} <= set(df.columns)
+    assert "solve_time_p50_us" not in df.columns
     assert (df["outcome"] == "completed").all()
     # the seed changes the controller's model error signs: the two seeds differ
     a = df[(df["allocator"] == "wls") & (df["current.speed"] == 0.25)]["position_rmse_m"].to_numpy()
@@ -501,7 +504,7 @@ def test_resume_after_ctrl_c(small, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        sweep.run_sweep(small, out=out, workers=1, progress=interrupt)
+        sweep.run_sweep(small, out=out, workers=1, progress=interrupt, lockstep=False)  # a lockstep batch ends together
     finished = [c.name for c in (out / "cells").iterdir() if read_manifest(c)["complete"]]
     assert finished == ["0000-s0"]
     result = sweep.run_sweep(small, out=out, workers=2, resume=True)

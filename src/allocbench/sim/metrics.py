@@ -344,6 +344,23 @@ _METRICS = [
     ),
 ]
 
+# Lockstep flights (sim.lockstep) record the batch allocation time / N, not a per-call time: these
+# twins name it (filled by sim.lockstep, never computed here; machine-dependent, not per-call timing).
+_METRICS += [
+    Metric(
+        name=f"batch_{m.name}",
+        unit=m.unit,
+        label=f"batch {m.label}",
+        direction=m.direction,
+        timing=False,
+        machine_dependent=True,
+        lower_bound=m.lower_bound,
+        definition=m.definition.replace("solve time", "batch allocation time / N"),
+        upper_bound=m.upper_bound,
+    )
+    for m in _METRICS
+    if m.timing or m.name == "deadline_misses"
+]
 METRICS: dict[str, Metric] = {m.name: m for m in _METRICS}
 UNITS: dict[str, str] = {m.name: m.unit for m in _METRICS}
 
