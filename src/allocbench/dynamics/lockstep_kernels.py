@@ -85,31 +85,8 @@ def _allocate(meta, tabs, wsf, coldf, rows, k, alive, lo, hi, slack, f_out, f_fr
                 why[lane] = code
 
 
-def _advance(
-    table,
-    tool,
-    cparams,
-    pparams,
-    gains,
-    integral,
-    x,
-    bank,
-    faults,
-    K,
-    refs,
-    ref_of,
-    rows,
-    seg,
-    f_free,
-    meta,
-    k,
-    position_limit,
-    pitch_limit_sin,
-    info,
-    scratch,
-    alive,
-    codes,
-):
+def _advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, refs, ref_of, rows, seg, f_free,
+             meta, k, position_limit, pitch_limit_sin, info, scratch, alive, codes):  # fmt: skip
     """The rest of step k and row k + 1 up to the allocator (dynamics.kernels.loop_advance) of every
     live lane; a lane whose verdict is not LOOP_FINE is retired (alive 0, its code in codes)."""
     for lane in prange(meta.shape[0]):
