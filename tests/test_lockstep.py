@@ -167,7 +167,7 @@ def test_solve_lanes_continue_each_lanes_state(name):
 
 def test_sweep_batches_equal_cells():
     from allocbench.sweep.cells import run_batch, run_cell
-    from allocbench.sweep.run import lockstep_tasks
+    from allocbench.sweep.run import lockstep_note, lockstep_tasks
 
     texts = [dump_toml(tomllib.loads(dump_toml(BASE)) | {"trajectory": BASE["trajectory"] | {"duration": 1.0}})]
     texts.append(texts[0].replace("sideslip_deg = 30.0", "sideslip_deg = 120.0"))
@@ -178,6 +178,11 @@ def test_sweep_batches_equal_cells():
     assert [len(b["cells"]) for b in lockstep_tasks(tasks, workers=2)] == [1, 1]
     result = run_batch({"cell": "b", "cells": tasks, "allocators": ["pinv", "admm"], "tolerance": None})
     assert [r["cell"] for r in result["batch"]] == ["c0", "c1"]
+    assert result["paths"] == {"pinv": ["lanes"], "admm": ["lanes"]}
+    assert lockstep_note({"pinv": {"lanes"}, "daqp": {"per-flight calls"}}) == (
+        "lockstep batches (pinv: lanes; daqp: per-flight calls); on the lanes path solve times are the batch "
+        "allocation time / N, recorded as batch_solve_time_* (--no-lockstep for per-call solve_time_*)"
+    )
     for task, res in zip(tasks, result["batch"]):
         ref = run_cell(task)
         for a, b in zip(res["runs"], ref["runs"]):

@@ -277,7 +277,8 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
     that allocator is flown cell by cell instead, so each cell gets its own outcome, as in run_cell.
 
     task: {"cells": [run_cell tasks], "allocators": [...], "tolerance": ...}.
-    Returns {"batch": [run_cell's result of each cell, in order], "notes": [...]}."""
+    Returns {"batch": [run_cell's result of each cell, in order], "notes": [...], "paths": {allocator:
+    the lockstep paths its flights took}}."""
     from ..execution.runner import Outcome, fly_here
     from ..sim.lockstep import simulate_many
     from ..sim.timing import calibration_ns
@@ -288,6 +289,7 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
     calibration = calibration_ns()
     notes: list[str] = []
     per_cell: list[list[dict[str, Any]]] = [[] for _ in subs]
+    paths: dict[str, list[str]] = {}
     for name in task["allocators"]:
         t0 = time.monotonic()
         try:
@@ -298,7 +300,9 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
             for i, sc in enumerate(scenarios):
                 t1 = time.monotonic()
                 per_cell[i].append(_record(fly_here(sc, name, task.get("tolerance")), time.monotonic() - t1))
+            paths[name] = ["per cell (an allocator raised in lockstep)"]
             continue
+        paths[name] = sorted({r.info["lockstep"]["path"] for r in runs})
         wall = (time.monotonic() - t0) / max(1, len(runs))
         for i, run in enumerate(runs):
             per_cell[i].append(_record(Outcome(name, run.status, run.message, run), wall))
@@ -318,7 +322,7 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
             write_cell(Path(task["write"]["out"]), sub["meta"], result, task["write"]["command"], sc)
             result = {k: v for k, v in result.items() if k != "runs"} | {"written": True}
         results.append(result)
-    return {"batch": results, "notes": sorted(set(notes))}
+    return {"batch": results, "notes": sorted(set(notes)), "paths": paths}
 
 
 def run_task(task: dict[str, Any]) -> dict[str, Any]:

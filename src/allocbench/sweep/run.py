@@ -171,6 +171,15 @@ def lockstep_tasks(tasks: list[dict], workers: int) -> list[dict]:
     return batches
 
 
+def lockstep_note(paths: dict[str, set[str]]) -> str:
+    """The sweep note that says which lockstep path each allocator's flights took (docs/lockstep.md)."""
+    parts = [f"{a}: {' + '.join(sorted(p))}" for a, p in paths.items()]
+    return (
+        "lockstep batches (" + "; ".join(parts) + "); on the lanes path solve times are the batch allocation "
+        "time / N, recorded as batch_solve_time_* (--no-lockstep for per-call solve_time_*)"
+    )
+
+
 def _last_run(
     executor: str,
     scheduler: str | None,
@@ -253,12 +262,15 @@ def run_sweep(
                     sub["meta"] = by_id[sub["cell"]]
     ran: list[str] = []
     outcomes: dict[str, CellOutcome] = {}
+    paths: dict[str, set[str]] = {}  # allocator -> the lockstep paths its flights took
     if progress is not None:
         progress(0, len(todo), None)
 
     def on_result(task: dict, result: dict) -> None:
         if "cells" in task:  # a lockstep batch: each of its cells in turn
             notes.extend(n for n in result.get("notes", []) if n not in notes)
+            for a, p in result.get("paths", {}).items():
+                paths.setdefault(a, set()).update(p)
             for sub, res in zip(task["cells"], result["batch"]):
                 on_cell(sub, res)
         else:
@@ -274,6 +286,8 @@ def run_sweep(
             progress(len(ran), len(todo), outcomes[cell.id])
 
     n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes)
+    if paths:
+        notes.append(lockstep_note(paths))
     for c in cells:
         if c.id not in outcomes:
             outcomes[c.id] = _cell_outcome(out, c, skipped=True)
