@@ -82,6 +82,7 @@ def test_metric_records(circle):
         *(n for n in METRICS if is_timing(n)),
         "deadline_misses",
         "setup_time_ms",
+        *(n for n in METRICS if n.startswith("batch_")),  # the lockstep batch-time twins (sim.lockstep)
     }
     assert not is_timing("nonsense") and direction("nonsense") == "neither"
     for name, value in m.items():
