@@ -2,9 +2,10 @@
 plain-numpy loop of benchmarks/bench_simulation.py, measured in one run.
 
 Flights: the steady-current helix (scenarios/bluerov2_heavy_circle_current.toml) with 10 % controller
-model error, each flight its own current direction and seed (so every lane has its own plant, model
-and allocator state). Steps per flight: min(2000, budget / N) (2.5 s of flight at N = 4096, so that the
-recorded rows of a batch stay well under a gigabyte).
+model error, 64 variants (current direction and seed: each its own plant and controller model) cycled
+over the N flights; every flight is its own lane (its own state and allocator workspace). Steps per
+flight: min(2000, budget / N) (2.5 s of flight at N = 4096, so that the recorded rows of a batch stay
+well under a gigabyte).
 
 Columns (steps/s = flights x steps / wall seconds; "per core" divides by numba's thread count):
     lockstep loop   simulate_many's stepping loop alone (run.info["lockstep"]["loop_s"])
@@ -41,12 +42,13 @@ from bench_simulation import NumpyLoop  # noqa: E402
 SCENARIO = ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml"
 
 
-def scenarios(N: int, steps: int) -> list:
-    """N variants of the current helix, `steps` control periods each."""
+def scenarios(N: int, steps: int, distinct: int = 64) -> list:
+    """N flights of the current helix, `steps` control periods each: `distinct` variants (parsed once),
+    repeated (every flight is its own lane with its own state all the same)."""
     base = tomllib.loads(SCENARIO.read_text())
     dt = base["simulation"]["dt"]
     out = []
-    for i in range(N):
+    for i in range(min(N, distinct)):
         d = tomllib.loads(dump_toml(base))
         d["trajectory"]["duration"] = steps * dt
         d["trajectory"]["ramp_time"] = min(5.0, steps * dt / 2)
@@ -54,7 +56,7 @@ def scenarios(N: int, steps: int) -> list:
         d["controller"]["model_error"] = 0.1
         d["simulation"]["seed"] = i
         out.append(ab.parse_scenario(dump_toml(d)))
-    return out
+    return [out[i % len(out)] for i in range(N)]
 
 
 def measure(alloc: str, N: int, budget: int, simulate_max: int) -> dict:
@@ -91,6 +93,9 @@ def numpy_rate(sc) -> float:
 
 
 def main(argv=None) -> int:
+    import warnings
+
+    warnings.simplefilter("ignore")
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="1,32,256,4096")
     p.add_argument("--allocators", default="admm,wls")
