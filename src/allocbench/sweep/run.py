@@ -286,12 +286,12 @@ def run_sweep(
             progress(len(ran), len(todo), outcomes[cell.id])
 
     n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes)
-    if paths:
-        notes.append(lockstep_note(paths))
     for c in cells:
         if c.id not in outcomes:
             outcomes[c.id] = _cell_outcome(out, c, skipped=True)
     index["last_run"] = _last_run(executor, scheduler, n_workers, wall, ran, skipped, timeout, notes)
+    if paths:  # which lockstep path each allocator took (sweep.json; not a note: nothing went wrong)
+        index["last_run"]["lockstep"] = lockstep_note(paths)
     atomic_write_text(index_path, json.dumps(index, indent=1, default=str) + "\n")
     report = write_sweep_report(out, baseline=baseline)
     return SweepResult(
