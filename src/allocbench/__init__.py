@@ -23,6 +23,7 @@ _EXPORTS = {
     "AllocatorError": "allocators.base",
     "StepBounds": "allocators.base",
     "simulate": "sim.loop",
+    "simulate_many": "sim.lockstep",
     "Run": "sim.loop",
 }
 

@@ -58,6 +58,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from . import lanes
 from ._common import (
     MAX_ITERATIONS,
     SOLVED,
@@ -375,6 +376,14 @@ class BoxADMMAllocator(TableKernelSolve):
                         break
         self._cur = cur
         return Allocation(buf[cur][1 : n + 1].copy(), k, status)
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        return lanes.table_kernel_spec(self, lanes.ADMM_BOX)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(
