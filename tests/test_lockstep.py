@@ -14,9 +14,10 @@ import allocbench as ab
 from allocbench.allocators.base import Allocation
 from allocbench.sim.lockstep import TIMING_LABEL, group_scenarios
 from allocbench.sweep.edit import dump_toml
+from conftest import scenario_data
 
 ROOT = Path(__file__).resolve().parents[1]
-BASE = tomllib.loads((ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml").read_text())
+BASE = scenario_data(ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml")  # its vehicle file merged in
 LANE_ALLOCATORS = ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box"]
 REL = 1e-9  # the contract: equal to simulate to 1e-9 relative (module docstring of sim.lockstep)
 
