@@ -42,6 +42,19 @@ def tagged(tag: str, style: str, text: str = "") -> Text:
 # (unless COLUMNS says how wide to be).
 out = make_console(width=None if sys.stdout.isatty() or os.environ.get("COLUMNS", "").isdigit() else 220)
 err = make_console(stderr=True)
+# The options of the commands that fly cells on the sweep executors (sweep, suite): one declaration each.
+EXECUTOR_OPTION = typer.Option("local", "--executor", help="local | dask")
+SCHEDULER_OPTION = typer.Option(
+    None,
+    "--scheduler",
+    help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster.",
+)
+WORKERS_OPTION = typer.Option(
+    None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."
+)
+TIMEOUT_OPTION = typer.Option(None, "--timeout", help="Seconds one cell may run.")
+
+
 STATE = {"debug": False}
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2

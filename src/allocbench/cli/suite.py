@@ -8,7 +8,20 @@ from typing import List, Optional
 
 import typer
 
-from .common import EXIT_OK, InputError, app, check_out_folder, note, out, progress_bar, sweep_problems
+from .common import (
+    EXECUTOR_OPTION,
+    EXIT_OK,
+    SCHEDULER_OPTION,
+    TIMEOUT_OPTION,
+    WORKERS_OPTION,
+    InputError,
+    app,
+    check_out_folder,
+    note,
+    out,
+    progress_bar,
+    sweep_problems,
+)
 
 
 @app.command("suite")
@@ -18,16 +31,10 @@ def suite_cmd(
     allocator: Optional[List[str]] = typer.Option(
         None, "--allocator", "-a", help="Allocator name (repeatable); default: the suite file's list."
     ),
-    executor: str = typer.Option("local", "--executor", help="local | dask"),
-    scheduler: Optional[str] = typer.Option(
-        None,
-        "--scheduler",
-        help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster.",
-    ),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."
-    ),
-    timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
+    executor: str = EXECUTOR_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    workers: Optional[int] = WORKERS_OPTION,
+    timeout: Optional[float] = TIMEOUT_OPTION,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Fly every scenario of a suite on every vehicle it names; write leaderboard.csv and leaderboard.md."""

@@ -9,8 +9,12 @@ from typing import Optional
 import typer
 
 from .common import (
+    EXECUTOR_OPTION,
     EXIT_FAILED,
     EXIT_OK,
+    SCHEDULER_OPTION,
+    TIMEOUT_OPTION,
+    WORKERS_OPTION,
     InputError,
     app,
     check_out_folder,
@@ -26,21 +30,15 @@ from .common import (
 @app.command("sweep")
 def sweep_cmd(
     sweep_file: Path = typer.Argument(..., help="Sweep TOML file (docs/sweeps.md)."),
-    executor: str = typer.Option("local", "--executor", help="local | dask"),
-    scheduler: Optional[str] = typer.Option(
-        None,
-        "--scheduler",
-        help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster.",
-    ),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."
-    ),
+    executor: str = EXECUTOR_OPTION,
+    scheduler: Optional[str] = SCHEDULER_OPTION,
+    workers: Optional[int] = WORKERS_OPTION,
     out_dir: Optional[Path] = typer.Option(None, "--out", help="Sweep folder (default results/sweep-<name>)."),
     resume: bool = typer.Option(False, "--resume", help="Skip the cells whose folder is complete."),
     baseline: Optional[str] = typer.Option(
         None, "--baseline", help="Allocator of the paired differences (default: the file's, else the first)."
     ),
-    timeout: Optional[float] = typer.Option(None, "--timeout", help="Seconds one cell may run."),
+    timeout: Optional[float] = TIMEOUT_OPTION,
     dry_run: bool = typer.Option(
         False,
         "--dry-run",
