@@ -232,7 +232,7 @@ def test_compare_at_100_columns_keeps_names_and_units(tmp_path):
 def test_every_metric_wraps_into_tables_that_fit(tmp_path):
     values = {a: {m: v for m in UNITS} for a, v in LONG.items()}
     write_folder(tmp_path / "s", "s", values)
-    for columns, tables in ((100, 5), (220, 2)):  # every metric, the lockstep batch_ timing twins included
+    for columns, tables in ((100, 6), (220, 2)):  # every metric: the T200 ones and the lockstep batch_ timing twins too
         proc = cli_at(columns, "compare", tmp_path / "s", "-m", "all")
         assert proc.returncode == 0, proc.stderr
         titles = [line.rstrip() for line in proc.stdout.splitlines() if line.startswith("scenario")]
