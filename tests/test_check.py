@@ -135,6 +135,18 @@ def test_unchanged_copy_passes(results, baseline, capsys):
     assert "0 regressions" in out and "all hold" in out
 
 
+def test_metrics_new_since_the_baseline_are_one_note_per_scenario(results, baseline):
+    """A baseline made before some metrics existed: they are not compared, and said once per scenario."""
+    path = run_folder(baseline) / "metrics.csv"
+    df = pd.read_csv(path)
+    df[~df["metric"].isin(["peak_current_A", "charge_used_Ah"])].to_csv(path, index=False)
+    report = check([results], baseline)
+    assert report.ok
+    assert [n for n in report.notes if "not in the baseline" in n] == [
+        f"{SCENARIO}: metrics charge_used_Ah, peak_current_A not in the baseline, not compared (every allocator)"
+    ]
+
+
 @pytest.mark.parametrize("metric, factor", [("position_rmse_m", 1.5), ("energy_quadratic_N2s", 1.3)])
 def test_worse_accuracy_is_a_regression_naming_allocator_and_metric(results, baseline, capsys, metric, factor):
     old, new = edit_metric(results, "wls", metric, lambda v: v * factor)

@@ -300,9 +300,17 @@ def _run_notes(base: RunData, new: RunData, allow_scenario_change: bool, notes: 
 
 
 def _compare_metrics(
-    base: RunData, new: RunData, alloc: str, tolerances: Tolerances, cal_b: float, cal_n: float, notes: list[str]
+    base: RunData,
+    new: RunData,
+    alloc: str,
+    tolerances: Tolerances,
+    cal_b: float,
+    cal_n: float,
+    notes: list[str],
+    new_metrics: dict[tuple[str, ...], list[str]],
 ) -> list[Finding]:
-    """The metric findings of one allocator that completed in both runs."""
+    """The metric findings of one allocator that completed in both runs; the metrics the results have and the
+    baseline has not go to `new_metrics` ({metric names: allocators}), one note per set for the scenario."""
     sc = base.scenario
     findings = []
     bm, nm = base.metrics.get(alloc, {}), new.metrics.get(alloc, {})
@@ -333,11 +341,9 @@ def _compare_metrics(
             findings.append(compare_accuracy(sc, alloc, metric, b, n, tolerances.accuracy[metric], unit))
         else:
             findings.append(compare_timing(sc, alloc, metric, b, n, cal_b, cal_n, tolerances.timing[metric], unit))
-    extra = sorted(m for m in nm if m not in bm and tolerances.group(m) not in (None, "not_compared"))
+    extra = tuple(sorted(m for m in nm if m not in bm and tolerances.group(m) not in (None, "not_compared")))
     if extra:
-        notes.append(
-            f"{sc}: {alloc}: metric{'s' if len(extra) > 1 else ''} {', '.join(extra)} not in the baseline, not compared"
-        )
+        new_metrics.setdefault(extra, []).append(alloc)
     unknown = sorted(m for m in set(bm) | set(nm) if tolerances.group(m) is None)
     if unknown:
         notes.append(f"{sc}: {alloc}: no tolerance for {', '.join(unknown)}, not compared")
@@ -363,6 +369,7 @@ def compare_runs(
     run_cal_b = _calibration(base) if needs_cal else math.nan
     run_cal_n = _calibration(new) if needs_cal else math.nan
 
+    new_metrics: dict[tuple[str, ...], list[str]] = {}
     skipped = [a for a in base.allocators if a not in new.allocators] if only_present else []
     if skipped:
         notes.append(f"{sc}: skipped (not in the results, --only-present): {', '.join(skipped)}")
@@ -392,7 +399,11 @@ def compare_runs(
                 raise ResultsError(msg + "; pass --allow-scenario-change to compare anyway")
             notes.append(msg + "; compared anyway")
         cal_b, cal_n = _allocator_calibration(entry, new.allocators.get(alloc, {}), run_cal_b, run_cal_n)
-        findings += _compare_metrics(base, new, alloc, tolerances, cal_b, cal_n, notes)
+        findings += _compare_metrics(base, new, alloc, tolerances, cal_b, cal_n, notes, new_metrics)
+    for extra, allocs in new_metrics.items():
+        which = "every allocator" if len(allocs) == len(base.allocators) else ", ".join(allocs)
+        many = "s" if len(extra) > 1 else ""
+        notes.append(f"{sc}: metric{many} {', '.join(extra)} not in the baseline, not compared ({which})")
     new_allocs = [a for a in new.allocators if a not in base.allocators]
     if new_allocs:
         notes.append(f"{sc}: not in the baseline, not compared: {', '.join(new_allocs)}")
