@@ -307,14 +307,19 @@ class RedistributedPseudoinverseAllocator:
 
     def _map(self, mask: np.ndarray) -> np.ndarray:
         """R (2n, 7): R @ [tau; 1] = [f; -f] for the saturated set in mask = [low | high]."""
+        return self._cached(self._maps, self._build_batch, mask)
+
+    def _cached(self, cache: dict[bytes, np.ndarray], build: Any, mask: np.ndarray) -> np.ndarray:
+        """The map `build` gives for the saturated set in mask = [low | high], kept in `cache` (at most
+        20000 entries)."""
         key = mask.tobytes()
-        R = self._maps.get(key)
+        R = cache.get(key)
         if R is None:
             n = self._n
             held = np.flatnonzero(mask[:n] | mask[n:])
-            R = np.ascontiguousarray(self._build_batch(held[None, :], mask[n:][held][None, :])[0][0, 0])
-            if len(self._maps) < 20000:
-                self._maps[key] = R
+            R = np.ascontiguousarray(build(held[None, :], mask[n:][held][None, :])[0][0, 0])
+            if len(cache) < 20000:
+                cache[key] = R
         return R
 
     def _precompute_all(self) -> None:
@@ -358,15 +363,7 @@ class RedistributedPseudoinverseAllocator:
 
     def _general(self, mask: np.ndarray) -> np.ndarray:
         """The general map (2n, 6 + n) of a saturated set (cached)."""
-        key = mask.tobytes()
-        R = self._general_maps.get(key)
-        if R is None:
-            n = self._n
-            held = np.flatnonzero(mask[:n] | mask[n:])
-            R = np.ascontiguousarray(self._build_batch_general(held[None, :], mask[n:][held][None, :])[0][0, 0])
-            if len(self._general_maps) < 20000:
-                self._general_maps[key] = R
-        return R
+        return self._cached(self._general_maps, self._build_batch_general, mask)
 
     def _solve_bounded(self, tau: np.ndarray, bounds: StepBounds) -> Allocation:
         """The same cascade against the step's bounds: on the general maps at the held values

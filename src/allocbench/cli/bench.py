@@ -8,7 +8,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import InputError, app, check_out_folder, load_scenarios, out, progress_bar
+from .common import QUIET_OPTION, InputError, app, check_out_folder, load_scenarios, out, progress_bar
 
 
 @app.command()
@@ -41,7 +41,7 @@ def bench(
     no_default_caps: bool = typer.Option(
         False, "--no-default-caps", help="Do not apply the default step caps (slow allocators)."
     ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Open-loop benchmark: every allocator on the same sampled demands, checked against the exact reference."""
     from rich.progress import TextColumn

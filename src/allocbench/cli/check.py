@@ -11,6 +11,7 @@ import typer
 
 from .common import (
     EXIT_OK,
+    QUIET_OPTION,
     InputError,
     announce_plugins,
     app,
@@ -67,7 +68,7 @@ def check_cmd(
         help="With --rerun: allocators re-flown at once (default 1: the "
         "quietest timing; the gate compares timing ratios).",
     ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """CI regression gate: accuracy against tight tolerances, solve times as ratios to the calibration.
 

@@ -53,6 +53,8 @@ WORKERS_OPTION = typer.Option(
     None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."
 )
 TIMEOUT_OPTION = typer.Option(None, "--timeout", help="Seconds one cell may run.")
+# every command with a progress bar
+QUIET_OPTION = typer.Option(False, "--quiet", "-q", help="No progress bar.")
 
 
 STATE = {"debug": False}

@@ -11,6 +11,7 @@ import typer
 from .common import (
     EXIT_FAILED,
     EXIT_OK,
+    QUIET_OPTION,
     InputError,
     announce_plugins,
     app,
@@ -64,7 +65,7 @@ def run(
         help="Allocators flown at once, each in its own worker "
         "(default: the number of cores; 1 for the quietest timing).",
     ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Fly scenarios once per allocator, print the table, write results and the report."""
     from rich.progress import TextColumn, TimeRemainingColumn

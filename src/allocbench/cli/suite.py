@@ -11,6 +11,7 @@ import typer
 from .common import (
     EXECUTOR_OPTION,
     EXIT_OK,
+    QUIET_OPTION,
     SCHEDULER_OPTION,
     TIMEOUT_OPTION,
     WORKERS_OPTION,
@@ -35,7 +36,7 @@ def suite_cmd(
     scheduler: Optional[str] = SCHEDULER_OPTION,
     workers: Optional[int] = WORKERS_OPTION,
     timeout: Optional[float] = TIMEOUT_OPTION,
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = QUIET_OPTION,
 ) -> None:
     """Fly every scenario of a suite on every vehicle it names; write leaderboard.csv and leaderboard.md."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn

@@ -12,6 +12,7 @@ from .common import (
     EXECUTOR_OPTION,
     EXIT_FAILED,
     EXIT_OK,
+    QUIET_OPTION,
     SCHEDULER_OPTION,
     TIMEOUT_OPTION,
     WORKERS_OPTION,
@@ -44,7 +45,7 @@ def sweep_cmd(
         "--dry-run",
         help="Validate, list the cells (id and parameters, one per line) and exit without flying or writing anything.",
     ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = QUIET_OPTION,
     no_lockstep: bool = typer.Option(
         False, "--no-lockstep", help="One cell per task (per-call solve times) instead of lockstep batches."
     ),
