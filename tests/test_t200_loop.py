@@ -29,6 +29,20 @@ def _data(path=T200_CIRCLE) -> dict:
     return scenario_data(path)
 
 
+def assert_nearest_pwm(pwm, f, volts: float, resolution: float = 1.0) -> None:
+    """`pwm` is the grid PWM whose thrust at `volts` is nearest to `f`, as model.t200 finds it. The compiled
+    search and model.t200 interpolate the curves in separate code, so where two PWMs are equally near
+    (within 1e-9 N) either one is right; anywhere else the PWM must be the same."""
+    curves = t200_curves()
+    pwm, f = np.asarray(pwm, dtype=float), np.asarray(f, dtype=float)
+    want = curves.pwm_for_thrust(f, volts, resolution)
+    off = pwm != want
+    if off.any():
+        got_gap = np.abs(curves.thrust(pwm[off], volts) - f[off])
+        want_gap = np.abs(curves.thrust(want[off], volts) - f[off])
+        np.testing.assert_allclose(got_gap, want_gap, rtol=0, atol=1e-9)
+
+
 def _scenario(data: dict, duration: float | None = None):
     if duration is not None:
         data["trajectory"]["duration"] = duration
@@ -193,12 +207,12 @@ def test_compiled_inverse_matches_the_model(volts, resolution):
     f = np.concatenate([np.linspace(-60, 70, 504), 0.5 * (table.thrust[:-1] + table.thrust[1:]), table.thrust])
     f = f[: f.size // 6 * 6].reshape(-1, 6)
     supply, seg = _supply(len(f), resolution, volts)
-    assert supply.rec[0, sk.REC_LO].tolist() == [table.thrust[0]] * 6
-    assert supply.rec[0, sk.REC_HI].tolist() == [table.thrust[-1]] * 6
+    np.testing.assert_allclose(supply.rec[0, sk.REC_LO], [table.thrust[0]] * 6, rtol=1e-12)
+    np.testing.assert_allclose(supply.rec[0, sk.REC_HI], [table.thrust[-1]] * 6, rtol=1e-12)
     for k, row in enumerate(f):
         delivered = supply.deliver(k, 0.0, row.copy(), None, seg)
-        np.testing.assert_array_equal(supply.rec[k, sk.REC_PWM], curves.pwm_for_thrust(row, volts, float(resolution)))
-        np.testing.assert_allclose(delivered, curves.produced_thrust(row, volts, float(resolution)), rtol=0, atol=1e-12)
+        assert_nearest_pwm(supply.rec[k, sk.REC_PWM], row, volts, float(resolution))
+        np.testing.assert_allclose(delivered, curves.thrust(supply.rec[k, sk.REC_PWM], volts), rtol=0, atol=1e-12)
         np.testing.assert_allclose(
             supply.rec[k, sk.REC_I], curves.current(supply.rec[k, sk.REC_PWM], volts), atol=1e-12
         )
@@ -293,7 +307,7 @@ def test_delivered_thrust_and_dead_band_metrics():
     f_cmd = ts[[f"f_cmd.{n}" for n in names]].to_numpy()
     pwm = ts[[f"pwm_us.{n}" for n in names]].to_numpy()
     delivered = curves.thrust(pwm, 16.0)
-    np.testing.assert_array_equal(pwm, curves.pwm_for_thrust(f_cmd, 16.0))
+    assert_nearest_pwm(pwm, f_cmd, 16.0)
     rms = float(np.sqrt(np.mean((f_cmd - delivered) ** 2)))
     assert run.metrics["thrust_delivery_error_rms_N"] == pytest.approx(rms, rel=1e-12)
     lo, hi = curves.dead_band(16.0)
