@@ -45,7 +45,7 @@ SCENARIO = ROOT / "scenarios" / "bluerov2_heavy_circle_current.toml"
 def scenarios(N: int, steps: int, distinct: int = 64) -> list:
     """N flights of the current helix, `steps` control periods each: `distinct` variants (parsed once),
     repeated (every flight is its own lane with its own state all the same)."""
-    base = tomllib.loads(SCENARIO.read_text())
+    base = tomllib.loads(ab.load_scenario(SCENARIO).source_text)  # its vehicle file merged in
     dt = base["simulation"]["dt"]
     out = []
     for i in range(min(N, distinct)):
