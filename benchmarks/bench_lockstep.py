@@ -117,7 +117,8 @@ def main(argv=None) -> int:
     )
     print(head)
     for alloc in args.allocators.split(","):
-        ab.simulate_many(scenarios(2, 50), alloc, optimality=False)  # compile / load the kernels, untimed
+        for n in (2, 8):  # compile / load the serial and the parallel kernels, untimed
+            ab.simulate_many(scenarios(n, 50), alloc, optimality=False)
         for N in sizes:
             r = measure(alloc, N, args.budget, args.simulate_max)
             npy = numpy_rate(r["scs"][0])

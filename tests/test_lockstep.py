@@ -12,7 +12,8 @@ import pytest
 
 import allocbench as ab
 from allocbench.allocators.base import Allocation
-from allocbench.sim.lockstep import TIMING_LABEL, group_scenarios
+from allocbench.sim import lockstep
+from allocbench.sim.lockstep import TIMING_LABEL, TIMING_TICKS, group_scenarios, tick_clock
 from allocbench.sweep.edit import dump_toml
 from conftest import scenario_data
 
@@ -97,8 +98,20 @@ def test_solve_time_is_labelled_batch_time(batch):
     assert "solve_time_ns" not in run.timeseries and "batch_solve_time_ns" in run.timeseries
     assert not any(k.startswith("solve_time_") for k in run.metrics) and "deadline_misses" not in run.metrics
     assert {"batch_solve_time_p50_us", "batch_solve_time_max_us", "batch_deadline_misses"} <= set(run.metrics)
-    assert run.info["lockstep"]["timing"] == TIMING_LABEL == "batch allocation time / N"
+    expected = TIMING_TICKS if tick_clock() is not None else TIMING_LABEL
+    assert run.info["lockstep"]["timing"] == expected
     assert (run.timeseries["batch_solve_time_ns"] >= 0).all()
+
+
+@pytest.mark.parametrize("name", ["wls", "admm"])
+def test_step_by_step_driver_equals_simulate(name, batch, monkeypatch):
+    """The driver used where there is no cycle counter (one compiled call per step for all lanes, timed as
+    a batch) flies the same flights, diverging lane included, and says how it was timed."""
+    monkeypatch.setattr(lockstep, "tick_clock", lambda: None)
+    runs = ab.simulate_many(batch, name, optimality=False)
+    assert {r.info["lockstep"]["timing"] for r in runs} == {TIMING_LABEL} == {"batch allocation time / N"}
+    for sc, run in zip(batch, runs):
+        assert_same_run(run, ab.simulate(sc, name, optimality=False))
 
 
 class HalfBroken:

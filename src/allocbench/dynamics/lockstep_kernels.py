@@ -1,10 +1,18 @@
-"""Numba kernels of the lockstep driver (sim.lockstep): one control step of N flights (lanes) at once.
+"""Numba kernels of the lockstep driver (sim.lockstep): N flights (lanes) of one allocator stepped together.
 
 Each lane runs exactly the single-flight kernels of sim.loop's compiled loop -- dynamics.kernels
 .loop_prelude / loop_advance / loop_check around the allocator's own compiled kernel
 (allocators.compiled_tables / compiled_admm, chosen by allocators.lanes kind) -- on its own slices of
-the stacked per-lane arrays, so a lane is bit-identical to the flight `simulate` flies; the lanes of
-a step run in parallel (numba prange) when there are enough of them.
+the stacked per-lane arrays, so a lane computes the same numbers as the flight `simulate` flies.
+
+Two drivers over the same per-lane step:
+    lanes_run(k0, k1, ...)      steps k0..k1-1 of every live lane, one lane after the other (its state,
+                                workspace and parameters stay in the core's cache for the whole chunk);
+                                each allocator call is timed with the CPU's cycle counter (ticks).
+    lanes_allocate / lanes_advance   one step of every live lane per call (step-major; the Python driver
+                                times each allocate call as a whole); used where no cycle counter is
+                                available (`cycle_counter_available`).
+The lanes of a call run in parallel (numba prange) in the *_parallel variants.
 
 Per-lane data (N lanes, n thrusters, steps control periods):
     meta (N, 12) int64: kind | table offset, m, r, c (in tabs) | ws offset, length (in wsf) | state index |
@@ -14,14 +22,21 @@ Per-lane data (N lanes, n thrusters, steps control periods):
         the current segment's problem (first nf entries); f_out, f_free, f_prev (N, n): kernel output, the
         checked thrust and the held command; its, status (N, steps) int64: iteration count (-1 none) and
         0 solved | 1 max_iterations | 2 failed; failed, why (N,) int64: failed steps and the loop_check code
-        of the first one; alive (N,) int64: 1 while the lane flies.
+        of the first one; alive (N,) int64: 1 while the lane flies; ticks (N, steps) int64: cycle-counter
+        ticks of each allocator call (lanes_run); codes, stop (N,): the verdict and step of a lane retired
+        by lanes_run.
 """
 
 from __future__ import annotations
 
+import platform
+from types import FunctionType
 from typing import Any
 
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ..allocators.compiled_admm import admm_box, admm_paper
 from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_scaled, wls
@@ -29,6 +44,53 @@ from .kernels import loop_advance, loop_check, loop_prelude
 from .layout import LOOP_FINE, LOOP_TALLOC
 
 _OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
+_HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True)
+
+
+def cycle_counter_available() -> bool:
+    """True on x86-64 with an invariant time-stamp counter (constant and non-stop across sleep states),
+    where `_ticks` reads it; elsewhere LLVM's cycle counter may trap or be 0, and the step-major driver
+    (timed per step from Python) is used instead."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            flags = f.read()
+    except OSError:  # not Linux: every x86-64 CPU of the last decade has an invariant TSC
+        return True
+    return "constant_tsc" in flags and "nonstop_tsc" in flags
+
+
+@intrinsic
+def _ticks(typingctx):
+    """The CPU's cycle counter (rdtsc on x86-64, via llvm.readcyclecounter), uint64."""
+    sig = types.uint64()
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
+        return builder.call(fn, [])
+
+    return sig, codegen
+
+
+@njit(**_OPTS)
+def ticks_now():
+    """The cycle counter read from Python (to calibrate ticks against perf_counter_ns)."""
+    return _ticks()
+
+
+@njit(**_OPTS)
+def tick_overhead(reps):
+    """The smallest number of ticks between two back-to-back reads (subtracted from every timed call)."""
+    best = 1 << 62
+    for _ in range(reps):
+        a = _ticks()
+        b = _ticks()
+        d = int(b - a)
+        if d < best:
+            best = d
+    return best
 
 
 @njit(**_OPTS)
@@ -55,34 +117,52 @@ def solve_lanes_kernel(kind, table, ws, cold, state, warm, tau, out):
     return _solve(kind, table, ws, tau, out)
 
 
+@njit(**_HELPER)
+def _lane_views(lane, meta, tabs, wsf, rows):
+    """(meta row, allocator table, workspace, recorder rows) of one lane: views, no copies."""
+    m = meta[lane]
+    table = tabs[m[1] : m[1] + m[2] * m[3] * m[4]].reshape((m[2], m[3], m[4]))
+    return m, table, wsf[m[5] : m[5] + m[6]], rows[lane]
+
+
+@njit(**_HELPER)
+def _lane_call(lane, k, m, table, ws, coldf, tau, out, lo, hi, slack, free, prev, its, status, failed, why):
+    """Step k's allocator call of one lane (sim.loop._FlightState.call) and its check: the workspace reset
+    to cold first unless warm, the kernel, loop_check into `free`; a checked answer becomes the held
+    command, a failed one (not finite, or outside the box by more than the slack) holds the previous one
+    and counts as a failed step. Returns the cycle-counter ticks of the reset + kernel."""
+    t0 = _ticks()
+    if m[8] == 0:
+        ws[m[7] :] = coldf[m[5] + m[7] : m[5] + m[6]]
+    it = _solve(m[0], table, ws, tau, out)
+    spent = _ticks() - t0
+    code = loop_check(out, lo, hi, slack, free)
+    if code == 0:
+        for i in range(free.shape[0]):
+            prev[i] = free[i]
+        status[lane, k] = 1 if (m[10] != 0 and it <= 0) else 0
+        its[lane, k] = abs(it) if m[9] != 0 else -1
+    else:
+        for i in range(free.shape[0]):
+            free[i] = prev[i]
+        status[lane, k] = 2
+        failed[lane] += 1
+        if why[lane] == 0:
+            why[lane] = code
+    return spent
+
+
 def _allocate(meta, tabs, wsf, coldf, rows, k, alive, lo, hi, slack, f_out, f_free, f_prev, its, status, failed, why):
-    """Step k's allocator call of every live lane and its check (sim.loop._FlightState.call)."""
+    """Step k's allocator call of every live lane and its check."""
     for lane in prange(meta.shape[0]):
         if alive[lane] == 0:
             continue
-        m = meta[lane]
+        m, table, ws, rl = _lane_views(lane, meta, tabs, wsf, rows)
         nf = m[11]
-        t0 = m[1]
-        table = tabs[t0 : t0 + m[2] * m[3] * m[4]].reshape((m[2], m[3], m[4]))
-        ws = wsf[m[5] : m[5] + m[6]]
-        if m[8] == 0:
-            ws[m[7] :] = coldf[m[5] + m[7] : m[5] + m[6]]
-        out = f_out[lane][:nf]
-        it = _solve(m[0], table, ws, rows[lane][k][LOOP_TALLOC : LOOP_TALLOC + 6], out)
-        free = f_free[lane][:nf]
-        code = loop_check(out, lo[lane][:nf], hi[lane][:nf], slack[lane][:nf], free)
-        if code == 0:
-            for i in range(nf):
-                f_prev[lane, i] = free[i]
-            status[lane, k] = 1 if (m[10] != 0 and it <= 0) else 0
-            its[lane, k] = abs(it) if m[9] != 0 else -1
-        else:
-            for i in range(nf):
-                free[i] = f_prev[lane, i]
-            status[lane, k] = 2
-            failed[lane] += 1
-            if why[lane] == 0:
-                why[lane] = code
+        _lane_call(
+            lane, k, m, table, ws, coldf, rl[k][LOOP_TALLOC : LOOP_TALLOC + 6], f_out[lane][:nf], lo[lane][:nf],
+            hi[lane][:nf], slack[lane][:nf], f_free[lane][:nf], f_prev[lane][:nf], its, status, failed, why,
+        )  # fmt: skip
 
 
 def _advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, refs, ref_of, rows, seg, f_free,
@@ -93,29 +173,45 @@ def _advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K,
         if alive[lane] == 0:
             continue
         code = loop_advance(
-            table,
-            tool,
-            cparams[lane],
-            pparams[lane],
-            gains[lane],
-            integral[lane],
-            x[lane],
-            bank[lane],
-            faults[lane],
-            K[lane],
-            refs[ref_of[lane]],
-            rows[lane],
-            seg[lane],
-            f_free[lane][: meta[lane, 11]],
-            k,
-            position_limit,
-            pitch_limit_sin,
-            info[lane],
-            scratch[lane],
-        )
+            table, tool, cparams[lane], pparams[lane], gains[lane], integral[lane], x[lane], bank[lane],
+            faults[lane], K[lane], refs[ref_of[lane]], rows[lane], seg[lane], f_free[lane][: meta[lane, 11]],
+            k, position_limit, pitch_limit_sin, info[lane], scratch[lane],
+        )  # fmt: skip
         codes[lane] = code
         if code != LOOP_FINE:
             alive[lane] = 0
+
+
+def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_free, f_prev, its, status, failed,
+         why, ticks, table, tool, cparams, pparams, gains, integral, x, bank, faults, K, refs, ref_of, seg,
+         position_limit, pitch_limit_sin, info, scratch, codes, stop):  # fmt: skip
+    """Steps k0..k1-1 of every live lane, lane by lane: per step the allocator call (_lane_call, its
+    ticks into ticks[lane, k]) and loop_advance; a lane whose verdict is not LOOP_FINE is retired at that
+    step (alive 0, codes = the verdict, stop = k). The same per-step operations, in the same order per
+    lane, as _allocate + _advance called for k = k0..k1-1."""
+    for lane in prange(meta.shape[0]):
+        if alive[lane] == 0:
+            continue
+        m, tbl, ws, rl = _lane_views(lane, meta, tabs, wsf, rows)
+        nf = m[11]
+        out, free, prev = f_out[lane][:nf], f_free[lane][:nf], f_prev[lane][:nf]
+        lo_l, hi_l, slack_l = lo[lane][:nf], hi[lane][:nf], slack[lane][:nf]
+        cp, pp, gl, il, xl, bl = cparams[lane], pparams[lane], gains[lane], integral[lane], x[lane], bank[lane]
+        fl, Kl, rf, sg, inf, sc = faults[lane], K[lane], refs[ref_of[lane]], seg[lane], info[lane], scratch[lane]
+        for k in range(k0, k1):
+            ticks[lane, k] = _lane_call(
+                lane, k, m, tbl, ws, coldf, rl[k][LOOP_TALLOC : LOOP_TALLOC + 6], out, lo_l, hi_l, slack_l, free,
+                prev, its, status, failed, why,
+            )  # fmt: skip
+            code = loop_advance(
+                table, tool, cp, pp, gl, il, xl, bl, fl, Kl, rf, rl, sg, free, k, position_limit, pitch_limit_sin,
+                inf, sc,
+            )  # fmt: skip
+            if code != LOOP_FINE:
+                codes[lane] = code
+                alive[lane] = 0
+                stop[lane] = k
+                break
 
 
 @njit(**_OPTS)
@@ -137,7 +233,18 @@ def lanes_prelude(table, tool, cparams, gains, integral, x, refs, ref_of, rows, 
         )
 
 
+def _twin(fn: FunctionType, suffix: str) -> FunctionType:
+    """fn under its own qualified name. Numba's on-disk cache is keyed by a function's qualified name, line
+    and signature, not by its compile flags: a serial and a parallel build of one function object would share
+    one cache entry, and whichever was compiled first would be loaded for both."""
+    twin = FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = fn.__qualname__ + suffix
+    return twin
+
+
 lanes_allocate = njit(**_OPTS)(_allocate)
 lanes_advance = njit(**_OPTS)(_advance)
-lanes_allocate_parallel = njit(parallel=True, **_OPTS)(_allocate)
-lanes_advance_parallel = njit(parallel=True, **_OPTS)(_advance)
+lanes_run = njit(**_OPTS)(_run)
+lanes_allocate_parallel = njit(parallel=True, **_OPTS)(_twin(_allocate, "_parallel"))
+lanes_advance_parallel = njit(parallel=True, **_OPTS)(_twin(_advance, "_parallel"))
+lanes_run_parallel = njit(parallel=True, **_OPTS)(_twin(_run, "_parallel"))

@@ -2,22 +2,29 @@
 
 Flights that share a structure (thruster count, dt, substeps and number of steps) form one batch;
 anything else may differ per flight (currents, faults, controller model errors, seeds, mass, limits,
-trajectories). Every control step of a batch is two compiled calls over all its live flights (lanes):
+trajectories). A batch is stepped in compiled code (dynamics.lockstep_kernels) by one of two drivers:
 
-    allocate: each lane's allocator kernel on its own workspace (warm start per lane) + loop_check
-    advance:  each lane's loop_advance (thrusters, faults, RK4, divergence tests, next prelude)
+    lane by lane (where the CPU has a usable cycle counter: x86-64 with an invariant TSC): one compiled
+        call per chunk of steps between fault switches runs every live flight (lane) through all the
+        chunk's steps -- allocator kernel + check, then loop_advance (thrusters, faults, RK4, divergence
+        tests, next prelude) -- so a lane's state, workspace and parameters stay in the core's cache;
+    step by step (elsewhere): two compiled calls per step over all live lanes (allocate, then advance).
+The lanes of a call run on all cores when there are enough of them. A lane runs the same compiled
+kernels, on the same numbers, in the same order, as `simulate`'s compiled loop, so its timeseries and
+metrics equal simulate's -- bit for bit in practice; the contract (and the test) is 1e-9 relative, since
+the two paths are separate compiled functions (LLVM may schedule them differently) -- except the solve
+time: there is no per-call time of a Python solve() call in lockstep.
 
-(dynamics.lockstep_kernels; the lanes of a step run on all cores when there are enough of them).
-A lane runs the same compiled kernels, on the same numbers, as `simulate`'s compiled loop, so its
-timeseries and metrics equal simulate's -- bit for bit in practice; the contract (and the test) is
-1e-9 relative, since the two paths are separate compiled functions (LLVM may schedule them
-differently) -- except the solve time: there is no per-call time of one flight in lockstep.
-
-Timing: in a batch on the compiled lanes, each step's allocate call is timed as a whole and every
-live lane gets that time / (live lanes). It is recorded under its own names, never in the per-call
-ones: timeseries column `batch_solve_time_ns` (instead of `solve_time_ns`), metrics
-`batch_solve_time_*_us` and `batch_deadline_misses` (instead of `solve_time_*_us`, `deadline_misses`),
-and run.info["lockstep"]["timing"] = "batch allocation time / N".
+Timing, recorded under its own names, never in the per-call ones (timeseries column
+`batch_solve_time_ns` instead of `solve_time_ns`; metrics `batch_solve_time_*_us` and
+`batch_deadline_misses` instead of `solve_time_*_us`, `deadline_misses`; the CI gate does not compare
+them), with run.info["lockstep"]["timing"] saying which:
+- "compiled allocator call, CPU cycle counter" (lane by lane): each lane's allocator call (workspace
+  reset + kernel) timed inside the compiled loop by the cycle counter, converted with a tick rate measured
+  against perf_counter_ns once per process, minus the counter's own read overhead. No Python call
+  overhead is in it, unlike simulate's per-call times.
+- "batch allocation time / N" (step by step): each step's allocate call timed as a whole from Python,
+  divided among the live lanes.
 
 Paths (run.info["lockstep"]["path"]):
 - "lanes": the allocator has a compiled lane (allocators.lanes: pinv, pinv-scaled,
@@ -35,6 +42,7 @@ diverged, exactly as `simulate` records it; a failed step holds the lane's previ
 
 from __future__ import annotations
 
+import functools
 import math
 import pickle
 import time
@@ -64,7 +72,8 @@ from .loop import (
 from .timing import calibration_ns, gc_paused
 
 PARALLEL_MIN_LANES = 8  # fewer live lanes: the serial kernels (a parallel region costs more than it saves)
-TIMING_LABEL = "batch allocation time / N"
+TIMING_LABEL = "batch allocation time / N"  # the step-by-step driver
+TIMING_TICKS = "compiled allocator call, CPU cycle counter"  # the lane-by-lane driver
 _STATUS = np.array(["solved", "max_iterations", "failed"])
 
 
@@ -247,6 +256,7 @@ class _Batch:
         self.info = np.zeros((N, 1))
         self.alive = np.ones(N, dtype=np.int64)
         self.codes = np.zeros(N, dtype=np.int64)
+        self.stop = np.zeros(N, dtype=np.int64)  # the step at which a retired lane diverged
         self.count = np.zeros(N, dtype=np.int64)  # steps whose allocator call was made
         self.its = np.full((N, steps), -1, dtype=np.int64)
         self.status = np.zeros((N, steps), dtype=np.int64)
@@ -335,50 +345,19 @@ def _fly_batch(
             f.spec, f.ws = _placeholder(), np.zeros(1)
     B = _Batch(flights)
     calibration = calibration_ns()
-    steps, dt = B.steps, flights[0].dt
-    pitch = math.sin(DIVERGENCE_PITCH_RAD)
-    switches = _switch_steps(flights, steps, dt)
-    every = max(1, steps // 100)
-    solve_ns = np.zeros((B.N, steps), dtype=np.int64)
-    B.count[:] = steps
-    live = B.N
-    perf = time.perf_counter_ns
+    clock = tick_clock() if lanes else None
     loop_start = time.perf_counter()
     with gc_paused():
         lk.lanes_prelude(
             B.table, B.tool, B.cparams, B.gains, B.integral, B.x, B.refs, B.ref_of, B.rows, B.seg, B.scratch
         )
-        for k in range(steps):
-            par = parallel and live >= PARALLEL_MIN_LANES
-            if lanes:
-                t0 = perf()
-                (lk.lanes_allocate_parallel if par else lk.lanes_allocate)(
-                    B.meta, B.tabs, B.wsf, B.coldf, B.rows, k, B.alive, B.lo, B.hi, B.slack,
-                    B.f_out, B.f_free, B.f_prev, B.its, B.status, B.failed, B.why,
-                )  # fmt: skip
-                solve_ns[:, k] = (perf() - t0) // live
-            else:
-                _call_lanes(B, k, solve_ns)
-            B.segment[:, k] = B.seg_index
-            (lk.lanes_advance_parallel if par else lk.lanes_advance)(
-                B.table, B.tool, B.cparams, B.pparams, B.gains, B.integral, B.x, B.bank, B.faults, B.K,
-                B.refs, B.ref_of, B.rows, B.seg, B.f_free, B.meta, k, DIVERGENCE_POSITION_ERROR_M, pitch,
-                B.info, B.scratch, B.alive, B.codes,
-            )  # fmt: skip
-            if int(B.alive.sum()) != live:
-                for lane in np.flatnonzero((B.alive == 0) & (B.count == steps)).tolist():
-                    B.count[lane] = k + 1
-                    flights[lane].diverged(k * dt, divergence_why(int(B.codes[lane]), float(B.info[lane, 0])))
-                live = int(B.alive.sum())
-                if live == 0:
-                    break
-            if k + 1 in switches:
-                _switch(B, switches[k + 1], k + 1)
-            if progress is not None and k % every == 0:
-                progress(k, steps)
+        if clock is not None:
+            solve_ns = _fly_lane_by_lane(B, parallel, progress, clock)
+        else:
+            solve_ns = _fly_step_by_step(B, lanes, parallel, progress)
     loop_s = time.perf_counter() - loop_start
     if progress is not None:
-        progress(steps, steps)
+        progress(B.steps, B.steps)
     runs = []
     for lane, f in enumerate(flights):
         rec, c = f.rec, int(B.count[lane])
@@ -399,9 +378,119 @@ def _fly_batch(
             "loop_s": round(loop_s, 6),
         }
         if lanes:
-            _relabel_timing(run)
+            _relabel_timing(run, TIMING_TICKS if clock is not None else TIMING_LABEL)
         runs.append(run)
     return runs
+
+
+def _fly_step_by_step(
+    B: _Batch, lanes: bool, parallel: bool, progress: Callable[[int, int], None] | None
+) -> np.ndarray:
+    """Every step of the batch, one compiled call per step for all live lanes (allocate, then advance);
+    returns the solve times (N, steps) in ns: per call for per-flight calls, else the step's allocate
+    call timed as a whole / live lanes."""
+    from ..dynamics import lockstep_kernels as lk
+
+    flights, steps, dt = B.flights, B.steps, B.flights[0].dt
+    pitch = math.sin(DIVERGENCE_PITCH_RAD)
+    switches = _switch_steps(flights, steps, dt)
+    every = max(1, steps // 100)
+    solve_ns = np.zeros((B.N, steps), dtype=np.int64)
+    B.count[:] = steps
+    live = B.N
+    perf = time.perf_counter_ns
+    for k in range(steps):
+        par = parallel and live >= PARALLEL_MIN_LANES
+        if lanes:
+            t0 = perf()
+            (lk.lanes_allocate_parallel if par else lk.lanes_allocate)(
+                B.meta, B.tabs, B.wsf, B.coldf, B.rows, k, B.alive, B.lo, B.hi, B.slack,
+                B.f_out, B.f_free, B.f_prev, B.its, B.status, B.failed, B.why,
+            )  # fmt: skip
+            solve_ns[:, k] = (perf() - t0) // live
+        else:
+            _call_lanes(B, k, solve_ns)
+        B.segment[:, k] = B.seg_index
+        (lk.lanes_advance_parallel if par else lk.lanes_advance)(
+            B.table, B.tool, B.cparams, B.pparams, B.gains, B.integral, B.x, B.bank, B.faults, B.K,
+            B.refs, B.ref_of, B.rows, B.seg, B.f_free, B.meta, k, DIVERGENCE_POSITION_ERROR_M, pitch,
+            B.info, B.scratch, B.alive, B.codes,
+        )  # fmt: skip
+        if int(B.alive.sum()) != live:
+            B.stop[(B.alive == 0) & (B.count == steps)] = k
+            _retire(B)
+            live = int(B.alive.sum())
+            if live == 0:
+                break
+        if k + 1 in switches:
+            _switch(B, switches[k + 1], k + 1)
+        if progress is not None and k % every == 0:
+            progress(k, steps)
+    return solve_ns
+
+
+def _fly_lane_by_lane(
+    B: _Batch, parallel: bool, progress: Callable[[int, int], None] | None, clock: tuple[float, int]
+) -> np.ndarray:
+    """Every step of the batch in chunks between fault switches (and progress points): one compiled call
+    per chunk runs each live lane through all its steps (dynamics.lockstep_kernels.lanes_run), so a
+    lane's state stays in cache; returns each allocator call's time in ns from the cycle counter
+    (ticks x ns per tick - the counter's own read overhead), clock = tick_clock()."""
+    from ..dynamics import lockstep_kernels as lk
+
+    flights, steps, dt = B.flights, B.steps, B.flights[0].dt
+    pitch = math.sin(DIVERGENCE_PITCH_RAD)
+    switches = _switch_steps(flights, steps, dt)
+    ends = sorted({*switches, *range(max(16, steps // 20), steps, max(16, steps // 20)), steps} - {0})
+    ticks = np.zeros((B.N, steps), dtype=np.int64)
+    B.count[:] = steps
+    k0 = 0
+    for k1 in ends:
+        live = int(B.alive.sum())
+        if live == 0:
+            break
+        B.segment[:, k0:k1] = B.seg_index[:, None]
+        (lk.lanes_run_parallel if parallel and live >= PARALLEL_MIN_LANES else lk.lanes_run)(
+            k0, k1, B.meta, B.tabs, B.wsf, B.coldf, B.rows, B.alive, B.lo, B.hi, B.slack, B.f_out, B.f_free,
+            B.f_prev, B.its, B.status, B.failed, B.why, ticks, B.table, B.tool, B.cparams, B.pparams, B.gains,
+            B.integral, B.x, B.bank, B.faults, B.K, B.refs, B.ref_of, B.seg, DIVERGENCE_POSITION_ERROR_M, pitch,
+            B.info, B.scratch, B.codes, B.stop,
+        )  # fmt: skip
+        if int(B.alive.sum()) != live:
+            _retire(B)
+        if k1 in switches:
+            _switch(B, switches[k1], k1)
+        if progress is not None:
+            progress(k1, steps)
+        k0 = k1
+    ns_per_tick, overhead = clock
+    return np.rint(np.maximum(ticks - overhead, 0) * ns_per_tick).astype(np.int64)
+
+
+def _retire(B: _Batch) -> None:
+    """Record the lanes retired since the last call (alive 0, count not yet set) as diverged at their stop step."""
+    for lane in np.flatnonzero((B.alive == 0) & (B.count == B.steps)).tolist():
+        k = int(B.stop[lane])
+        B.count[lane] = k + 1
+        B.flights[lane].diverged(k * B.flights[0].dt, divergence_why(int(B.codes[lane]), float(B.info[lane, 0])))
+
+
+@functools.cache
+def tick_clock() -> tuple[float, int] | None:
+    """(ns per cycle-counter tick, the counter's read overhead in ticks), measured once per process
+    against perf_counter_ns over 20 ms; None where the lane-by-lane driver has no usable counter
+    (dynamics.lockstep_kernels.cycle_counter_available): the step-by-step driver is used there."""
+    from ..dynamics import lockstep_kernels as lk
+
+    if not lk.cycle_counter_available():
+        return None
+    lk.ticks_now()  # compiled / loaded before the measurement
+    c0, t0 = lk.ticks_now(), time.perf_counter_ns()
+    time.sleep(0.02)
+    c1, t1 = lk.ticks_now(), time.perf_counter_ns()
+    if c1 <= c0:
+        return None
+    return (t1 - t0) / (c1 - c0), int(lk.tick_overhead(1000))
 
 
 def _placeholder() -> Any:
@@ -458,8 +547,8 @@ def _switch(B: _Batch, lanes_now: list[int], j: int) -> None:
         B.pack()
 
 
-def _relabel_timing(run: Run) -> None:
-    """The solve time of a lane is the batch time / N: under its own column and metric names."""
+def _relabel_timing(run: Run, label: str) -> None:
+    """A lane's solve time is not simulate's per-call time (module docstring): its own column and metric names."""
     run.timeseries = run.timeseries.rename(columns={"solve_time_ns": "batch_solve_time_ns"})
     renamed = {}
     for key, value in run.metrics.items():
@@ -467,7 +556,7 @@ def _relabel_timing(run: Run) -> None:
             key = "batch_" + key
         renamed[key] = value
     run.metrics = renamed
-    run.info["lockstep"]["timing"] = TIMING_LABEL
+    run.info["lockstep"]["timing"] = label
 
 
 __all__ = ["simulate_many", "group_scenarios", "structure_key", "TIMING_LABEL"]
