@@ -204,3 +204,17 @@ def test_sweep_batches_equal_cells():
             for key, value in b["metrics"].items():
                 if not key.startswith("solve_time_") and key != "deadline_misses":
                     np.testing.assert_allclose(a["metrics"][key], value, rtol=REL, atol=0.0, err_msg=key)
+
+
+def test_serial_and_parallel_kernels_have_their_own_cache_entries():
+    """numba keys its on-disk cache by qualified name and line, not by the parallel flag: the two builds
+    of a lockstep kernel must not share a name, or one would be loaded for both."""
+    from allocbench.dynamics import lockstep_kernels as lk
+
+    for serial, parallel in [
+        (lk.lanes_run, lk.lanes_run_parallel),
+        (lk.lanes_allocate, lk.lanes_allocate_parallel),
+        (lk.lanes_advance, lk.lanes_advance_parallel),
+    ]:
+        assert serial.py_func.__qualname__ + "_parallel" == parallel.py_func.__qualname__
+        assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
