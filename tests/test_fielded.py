@@ -229,3 +229,40 @@ def test_px4_sequential_desaturates_against_the_step_bounds(heavy):
     for tau in rng.uniform(-1, 1, (20, 6)) * np.array([150, 150, 150, 20, 10, 20]):
         # the same arithmetic as an allocator whose box is the step's bounds
         np.testing.assert_allclose(alloc.solve(tau, StepBounds(lo, hi)).thrust, ref.solve(tau).thrust, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "name, scenario, options",
+    [
+        ("ardusub", HEAVY, {}),
+        ("ardusub", HEAVY, {"thrust_expo": 0.6}),
+        ("ardusub-vectored", STANDARD, {}),
+        ("ardusub-vectored", STANDARD, {"thrust_expo": -0.4, "fv_coupling": 0.3}),
+        ("px4-sequential", HEAVY, {}),
+        ("pinv-uniform", HEAVY, {}),
+    ],
+)
+def test_compiled_mixer_equals_its_numpy_method(name, scenario, options):
+    """The compiled kernel (the box path of solve and the lockstep lane) against the readable numpy
+    method, on demands from inside the attainable set to 20x beyond it: equal to 1e-12 (the kernels sum
+    dot products left to right, numpy by BLAS); NaN in, NaN out at the same thrusters."""
+    prob = ab.allocation_problem(ab.load_scenario(scenario))
+    alloc = ab.make_allocator(name, prob, **options)
+    if alloc._kernel is None:
+        pytest.skip("compiled kernels off")
+    rng = np.random.default_rng(7)
+    scale = np.array([60.0, 60.0, 80.0, 10.0, 10.0, 10.0])
+    taus = rng.standard_normal((400, 6)) * scale * rng.choice([0.05, 0.5, 2.0, 20.0], size=(400, 1))
+    taus[:6] = np.eye(6) * scale  # one axis at a time, where the group scalings are exactly 1
+    taus[6] = np.nan
+    kernel = alloc._kernel
+    for tau in taus:
+        fast = alloc.solve(tau).thrust
+        alloc._kernel = None
+        slow = alloc.solve(tau).thrust
+        alloc._kernel = kernel
+        np.testing.assert_array_equal(np.isnan(fast), np.isnan(slow))
+        ok = ~np.isnan(slow)
+        np.testing.assert_allclose(fast[ok], slow[ok], rtol=1e-12, atol=1e-12 * float(np.max(np.abs(prob.f_max))))
+    lane = alloc.lane_spec()
+    assert lane is not None and lane.table.ndim == 3

@@ -83,6 +83,17 @@ def test_lanes_equal_simulate(name, batch):
         assert_same_run(run, ab.simulate(sc, name))
 
 
+@pytest.mark.parametrize("name", ["px4-sequential", "pinv-uniform", "ardusub"])
+def test_fielded_mixers_fly_compiled_lanes(name, batch):
+    """The fielded mixers have compiled lanes too (ArduSub's mixer needs every thruster of its frame:
+    the flights without a thruster loss)."""
+    flights = [batch[i] for i in (0, 3, 4)] if name == "ardusub" else batch
+    runs = ab.simulate_many(flights, name)
+    for sc, run in zip(flights, runs):
+        assert run.info["lockstep"]["path"] == "lanes"
+        assert_same_run(run, ab.simulate(sc, name))
+
+
 def test_a_diverging_lane_is_retired_alone(batch):
     runs = ab.simulate_many(batch, "wls", optimality=False)
     statuses = [r.status for r in runs]

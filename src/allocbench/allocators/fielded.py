@@ -81,13 +81,15 @@ the way its firmware meets its limits:
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from functools import cache
 from importlib.resources import files
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from ._common import preset_only
+from . import lanes
+from ._common import compiled_kernels, preset_only
 from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds, new_allocation
 from .pseudoinverse import weighted_pseudoinverse
 from .registry import register
@@ -164,8 +166,54 @@ def thrust_curve(t: np.ndarray, expo: float) -> np.ndarray:
     return np.sign(t) * np.clip(x, 0.0, 1.0)
 
 
-class _ArduSubMixer:
+def _fielded_kernels() -> Any:
+    """allocators.compiled_fielded, or None when the compiled kernels are off (numba missing, ALLOCBENCH_JIT=0)."""
+    if compiled_kernels() is None:
+        return None
+    from . import compiled_fielded
+
+    return compiled_fielded
+
+
+class _CompiledMixer:
+    """A mixer's compiled kernel on the problem's box (allocators.compiled_fielded: same arithmetic as
+    the numpy method, dot products summed left to right) and its compiled lane for sim.lockstep."""
+
+    problem: AllocationProblem
+    name: ClassVar[str]
+    lane_kind: ClassVar[int]
+    _kernel: Callable[..., Any] | None = None
+    _kernel_data: np.ndarray
+
+    def _use_kernel(self, name: str, data: np.ndarray) -> None:
+        kernels = _fielded_kernels()
+        self._kernel_data = np.ascontiguousarray(data, dtype=float)
+        self._kernel = None if kernels is None else getattr(kernels, name)
+
+    def _solve_box(self, tau: np.ndarray) -> np.ndarray | None:
+        """The kernel's answer on the box, or None without a kernel (the numpy method then answers)."""
+        if self._kernel is None:
+            return None
+        out = np.empty(self.problem.n)
+        self._kernel(self._kernel_data, np.ascontiguousarray(tau, dtype=float).reshape(6), out)
+        return out
+
+    def lane_spec(self) -> lanes.LaneSpec | None:
+        """This mixer as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
+        if self._kernel is None:
+            return None
+        table = self._kernel_data if self._kernel_data.ndim == 3 else self._kernel_data[None]
+        return lanes.LaneSpec(self.lane_kind, np.ascontiguousarray(table), np.zeros(1), 1, True, False, False)
+
+    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return lanes.solve_lanes(self, taus, bounds, state)
+
+
+class _ArduSubMixer(_CompiledMixer):
     """Shared set-up of the two ArduSub frames; subclasses define `frame` and `_mix(u)`."""
+
+    lane_kind: ClassVar[int] = lanes.ARDUSUB
 
     frame: ClassVar[str]
     name: ClassVar[str]  # set by the subclasses, like `frame`
@@ -200,6 +248,20 @@ class _ArduSubMixer:
                 u[j] = sign
                 produced = _AXIS_SIGN[j] * (K[_AXIS_ROW[j]] @ self._thrust(self._mix(u)))
                 gain[j] = abs(produced) if sign * produced > 0 else 0.0
+        if not self._pwm:  # with T200s the answer carries the PWM: the numpy method gives both
+            self._use_kernel("ardusub_mix", self._packed())
+
+    def _packed(self) -> np.ndarray:
+        """The constants as allocators.compiled_fielded.ardusub_mix reads them (its module docstring)."""
+        n = self.problem.n
+        table = np.zeros((2, max(n, 3), 12))
+        table[0, :n, :6] = self._A
+        table[0, :n, 6], table[0, :n, 7], table[0, :n, 8] = self._lo, self._hi, np.abs(self._lo)
+        table[0, :n, 9] = self._coupling
+        table[1, 0, :6], table[1, 0, 6:] = self._gain_pos, self._gain_neg
+        table[1, 1, :6], table[1, 1, 6:] = self._rows, self._signs
+        table[1, 2, :3] = self.thrust_expo, getattr(self, "fv_coupling", 0.0), float(self.frame == "VECTORED")
+        return table
 
     def reset(self) -> None:
         pass
@@ -217,6 +279,8 @@ class _ArduSubMixer:
         return u
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is None and (f_box := self._solve_box(tau)) is not None:
+            return new_allocation(f_box, None, "solved")
         x = thrust_curve(self._mix(self.inputs(tau)), self.thrust_expo)  # the actuator output in [-1, 1]
         f = np.where(x > 0, x * self._hi, x * np.abs(self._lo))
         if bounds is None:
@@ -282,7 +346,7 @@ def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarr
     return k_min + k_max
 
 
-class _FromPseudoinverse:
+class _FromPseudoinverse(_CompiledMixer):
     """Shared set-up: T the H-weighted pseudoinverse, the box; no options, no warm start."""
 
     name: ClassVar[str]
@@ -302,6 +366,7 @@ class PX4SequentialAllocator(_FromPseudoinverse):
     """``px4-sequential``: pseudoinverse, then PX4's axis-by-axis desaturation (yaw first given up)."""
 
     name: ClassVar[str] = "px4-sequential"
+    lane_kind: ClassVar[int] = lanes.PX4_SEQUENTIAL
     ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)  # Z, X, Y, roll, pitch (rows of tau)
     ORDER_AFTER_YAW = (5, 2, 0, 1)  # N, then Z, X, Y
 
@@ -310,7 +375,13 @@ class PX4SequentialAllocator(_FromPseudoinverse):
         f += desaturation_gain(f, d, lo, hi) * d
         f += 0.5 * desaturation_gain(f, d, lo, hi) * d
 
+    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
+        super().__init__(problem, tolerance)
+        self._use_kernel("px4_sequential", np.column_stack([self.T, self._lo, self._hi]))
+
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is None and (f_box := self._solve_box(tau)) is not None:
+            return new_allocation(f_box, None, "solved")
         tau = np.asarray(tau, dtype=float)
         lo, hi = (self._lo, self._hi) if bounds is None else (bounds.lo, bounds.hi)
         T = self.T
@@ -328,12 +399,16 @@ class UniformPseudoinverseAllocator(_FromPseudoinverse):
     """``pinv-uniform``: f0 = T tau scaled so that max_i |f0_i| / min(|f_min,i|, f_max,i) <= 1."""
 
     name: ClassVar[str] = "pinv-uniform"
+    lane_kind: ClassVar[int] = lanes.PINV_UNIFORM
 
     def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
         super().__init__(problem, tolerance)
         self._inv_max = 1.0 / np.maximum(np.minimum(np.abs(self._lo), self._hi), 1e-300)
+        self._use_kernel("pinv_uniform", np.column_stack([self.T, self._lo, self._hi, self._inv_max]))
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        if bounds is None and (f_box := self._solve_box(tau)) is not None:
+            return new_allocation(f_box, None, "solved")
         f = self.T @ np.asarray(tau, dtype=float)
         u = float(np.max(np.abs(f) * self._inv_max))
         if u > 1.0:

@@ -2,7 +2,8 @@
 compiled code, each flight (lane) with its own warm-start state.
 
 An allocator opts in with two methods (the compiled built-ins pinv, pinv-scaled, pinv-redistributed,
-wls, admm and admm-box have them; anything else is flown one solve() call per lane and step by the
+wls, admm, admm-box and the fielded mixers ardusub, ardusub-vectored, px4-sequential and pinv-uniform
+have them; anything else is flown one solve() call per lane and step by the
 same lockstep driver):
 
     lane_spec() -> LaneSpec | None
@@ -25,8 +26,18 @@ from typing import Any, NamedTuple
 import numpy as np
 
 # kernel kinds (dynamics.lockstep_kernels dispatches on them)
-PINV, PINV_SCALED, PINV_REDISTRIBUTED, WLS, ADMM, ADMM_BOX = range(6)
-KIND_NAMES = ("pinv_clip", "pinv_scaled", "pinv_redistributed", "wls", "admm_paper", "admm_box")
+PINV, PINV_SCALED, PINV_REDISTRIBUTED, WLS, ADMM, ADMM_BOX, ARDUSUB, PX4_SEQUENTIAL, PINV_UNIFORM = range(9)
+KIND_NAMES = (
+    "pinv_clip",
+    "pinv_scaled",
+    "pinv_redistributed",
+    "wls",
+    "admm_paper",
+    "admm_box",
+    "ardusub_mix",
+    "px4_sequential",
+    "pinv_uniform",
+)
 
 
 class LaneSpec(NamedTuple):

@@ -39,6 +39,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ..allocators.compiled_admm import admm_box, admm_paper
+from ..allocators.compiled_fielded import ardusub_mix, pinv_uniform, px4_sequential
 from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_scaled, wls
 from .kernels import loop_advance, loop_check, loop_prelude
 from .layout import LOOP_FINE, LOOP_TALLOC
@@ -106,7 +107,13 @@ def _solve(kind, table, ws, tau, out):
         return wls(table, ws, tau, out)
     if kind == 4:
         return admm_paper(ws, tau, out)
-    return admm_box(table, ws, tau, out)
+    if kind == 5:
+        return admm_box(table, ws, tau, out)
+    if kind == 6:
+        return ardusub_mix(table, tau, out)
+    if kind == 7:
+        return px4_sequential(table[0], tau, out)
+    return pinv_uniform(table[0], tau, out)
 
 
 @njit(**_OPTS)
@@ -233,7 +240,7 @@ def lanes_prelude(table, tool, cparams, gains, integral, x, refs, ref_of, rows, 
         )
 
 
-def _twin(fn: FunctionType, suffix: str) -> FunctionType:
+def _twin(fn: Any, suffix: str) -> FunctionType:
     """fn under its own qualified name. Numba's on-disk cache is keyed by a function's qualified name, line
     and signature, not by its compile flags: a serial and a parallel build of one function object would share
     one cache entry, and whichever was compiled first would be loaded for both."""

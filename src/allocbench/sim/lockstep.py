@@ -28,7 +28,8 @@ them), with run.info["lockstep"]["timing"] saying which:
 
 Paths (run.info["lockstep"]["path"]):
 - "lanes": the allocator has a compiled lane (allocators.lanes: pinv, pinv-scaled,
-  pinv-redistributed, wls, admm, admm-box with at most 8 thrusters and numba on);
+  pinv-redistributed, wls, admm, admm-box with at most 8 thrusters, and the fielded mixers ardusub,
+  ardusub-vectored, px4-sequential, pinv-uniform; numba on);
 - "per-flight calls": any other allocator: the same lockstep driver calls each lane's own allocator
   instance (solve(tau), timed per call as in `simulate`, so its per-call timing columns stay);
 - "simulate": scenarios outside the lockstep scope (a thruster model other than ideal, a thrust rate
