@@ -550,7 +550,8 @@ def _switch(B: _Batch, lanes_now: list[int], j: int) -> None:
 
 def _relabel_timing(run: Run, label: str) -> None:
     """A lane's solve time is not simulate's per-call time (module docstring): its own column and metric names."""
-    run.timeseries = run.timeseries.rename(columns={"solve_time_ns": "batch_solve_time_ns"})
+    frame = run.timeseries  # relabelled in place: the frame is this run's own, renaming would copy it
+    frame.columns = ["batch_solve_time_ns" if c == "solve_time_ns" else c for c in frame.columns]
     renamed = {}
     for key, value in run.metrics.items():
         if key.startswith("solve_time_") or key == "deadline_misses":
@@ -560,4 +561,4 @@ def _relabel_timing(run: Run, label: str) -> None:
     run.info["lockstep"]["timing"] = label
 
 
-__all__ = ["simulate_many", "group_scenarios", "structure_key", "TIMING_LABEL"]
+__all__ = ["simulate_many", "group_scenarios", "structure_key", "TIMING_LABEL", "TIMING_TICKS", "tick_clock"]
