@@ -40,6 +40,7 @@ def kernels():
     if _KERNELS is None:
         try:
             from . import kernels as k
+            from . import loop_kernels  # noqa: F401 - compiled / loaded with the physics, as k.loop_*
         except ImportError as exc:  # pragma: no cover - numba is a dependency
             warnings.warn(f"numba unavailable ({exc}); using the numpy reference dynamics", stacklevel=2)
             _KERNELS = False
@@ -76,8 +77,10 @@ def kernel_sources(root) -> tuple:
     """The source files of the numba kernel modules under the package root `root`."""
     return (
         root / "dynamics" / "kernels.py",
+        root / "dynamics" / "loop_kernels.py",
         root / "allocators" / "compiled_tables.py",
         root / "allocators" / "compiled_admm.py",
+        root / "allocators" / "compiled_admm_lanes.py",
     )
 
 

@@ -10,9 +10,11 @@ formulas and the same operation order where it matters, checked against them in 
     rk4_step             -- classic RK4 with substeps and quaternion renormalisation
     eta_from_state       -- [p, zyx Euler angles of q]
     computed_torque      -- ComputedTorque.wrench: J, J_dot, J^-1 = blockdiag(R^T, T^-1), then the DH wrench
-    loop_prelude / loop_advance / loop_check -- one control period of simulation.simulate around the
-                            allocator call (reference, controller, thrusters, faults, RK4, divergence tests,
-                            recording), twins of sim.loop._fly_numpy and _ResultCheck._numpy
+
+Owns the physics (hydrodynamics, the DH chain, the plant, RK4, the controller); the numba options,
+argument types, tuple algebra and rotations they are built from live in dynamics.kernel_math, the
+closed-loop step kernels around the allocator call (loop_scratch, loop_prelude, loop_advance,
+loop_check) in dynamics.loop_kernels, which calls the internal helpers here.
 
 Conventions:
 - Every entry point has one explicit signature (C-contiguous float64 arrays, writable), so the module
@@ -26,7 +28,9 @@ Conventions:
   from the caller (loop_scratch, once per flight) and allocate nothing per step.
 - fastmath is off; error_model="numpy" (x / 0 gives inf/nan like numpy arrays instead of raising).
 - Compile cost: ~15 s of CPU the first time on a machine (or after this file changes), ~1-2 s to load
-  from the cache in a new process (mostly numba's own start-up); see compiled.warm_up().
+  from the cache in a new process (mostly numba's own start-up); see compiled.warm_up(). numba's cache
+  is keyed on this file only: after editing a helper here that loop_kernels uses, touch
+  dynamics/loop_kernels.py too (or clear its __pycache__).
 
 Vehicle parameters come packed in one float64 vector (layout below, built by compiled.vehicle_params);
 the DH chain as a (n, 7) table [kind, theta_offset, d_offset, a, cos alpha, sin alpha, eta index] and the
@@ -40,6 +44,32 @@ import math
 import numpy as np
 from numba import njit, types
 
+from .kernel_math import (
+    _F,
+    _HELPER,
+    _I,
+    _M,
+    _OPTS,
+    _V,
+    _add,
+    _cat,
+    _cross,
+    _dot,
+    _euler_rate,
+    _euler_rate_dot,
+    _euler_rate_inverse,
+    _mm,
+    _mtv,
+    _mv,
+    _mv6,
+    _rot_quat,
+    _rot_zyx,
+    _scale,
+    _t3,
+    _t6,
+    _t9,
+    _wrap,
+)
 from .layout import (
     BUOYANCY,
     COORD,
@@ -47,23 +77,9 @@ from .layout import (
     D_LIN,
     D_OFFSET,
     D_QUAD,
-    FAULT_EFFICIENCY,
-    FAULT_OFF,
     I_G,
     KIND,
     LINK_A,
-    LOOP_COLS,
-    LOOP_EREF,
-    LOOP_ETA,
-    LOOP_FINE,
-    LOOP_NOT_FINITE,
-    LOOP_NU,
-    LOOP_PITCH,
-    LOOP_POSITION,
-    LOOP_T,
-    LOOP_TACT,
-    LOOP_TALLOC,
-    LOOP_TDES,
     M_A,
     M_A_SYM,
     M_INV,
@@ -79,10 +95,6 @@ from .layout import (
     WEIGHT,
 )
 
-_OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-# internal helpers: no Python wrapper, not cached on their own (the entry points' cache holds their code)
-_HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapper=True)
-
 # ------------------------------------------------------------------------------------- data layout
 
 # Packed vehicle parameters, DH table columns, loop rows, fault kinds and verdicts: dynamics.layout
@@ -90,190 +102,17 @@ _HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapp
 # Per-link scratch row of the DH recursion: ^{i-1}R_i (9, row-major), p*_i (3), q, q_dot, q_ddot
 _W_P, _W_Q, _W_QD, _W_QDD, _W_COLS = 9, 12, 13, 14, 15
 
-_V = types.Array(types.float64, 1, "C")
-_M = types.Array(types.float64, 2, "C")
-_F = types.float64
-_I = types.int64
-
-# Internal helpers are called with one set of argument types each (tuples of float64 for 3-, 6- and
-# 9-vectors, array views for 6x6 matrices, never an integer constant: numba would compile one version per
-# literal), which keeps the one-off compile time down.
-
-# ------------------------------------------------------------------------------------- tuple helpers
+_MOVED = ("loop_advance", "loop_check", "loop_prelude", "loop_scratch")
 
 
-@njit(**_HELPER)
-def _t3(a):
-    return (a[0], a[1], a[2])
+def __getattr__(name: str):
+    """The closed-loop step kernels, moved to dynamics.loop_kernels, stay reachable here for
+    importers that still name this module (`kernels().loop_check`, `from .kernels import loop_scratch`)."""
+    if name in _MOVED:
+        from . import loop_kernels
 
-
-@njit(**_HELPER)
-def _t6(a):
-    return (a[0], a[1], a[2], a[3], a[4], a[5])
-
-
-@njit(**_HELPER)
-def _t9(M):
-    """Row-major 9-tuple of a (3, 3) array."""
-    return (M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2], M[2, 0], M[2, 1], M[2, 2])
-
-
-@njit(**_HELPER)
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-@njit(**_HELPER)
-def _add(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-
-@njit(**_HELPER)
-def _scale(s, a):
-    return (s * a[0], s * a[1], s * a[2])
-
-
-@njit(**_HELPER)
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-@njit(**_HELPER)
-def _mv(R, v):
-    """R v, R a row-major 9-tuple."""
-    return (
-        R[0] * v[0] + R[1] * v[1] + R[2] * v[2],
-        R[3] * v[0] + R[4] * v[1] + R[5] * v[2],
-        R[6] * v[0] + R[7] * v[1] + R[8] * v[2],
-    )
-
-
-@njit(**_HELPER)
-def _mtv(R, v):
-    """R^T v."""
-    return (
-        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
-        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
-        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
-    )
-
-
-@njit(**_HELPER)
-def _mm(A, B):
-    """A B for row-major 9-tuples."""
-    return (
-        A[0] * B[0] + A[1] * B[3] + A[2] * B[6],
-        A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
-        A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
-        A[3] * B[0] + A[4] * B[3] + A[5] * B[6],
-        A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
-        A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
-        A[6] * B[0] + A[7] * B[3] + A[8] * B[6],
-        A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
-        A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
-    )
-
-
-@njit(**_HELPER)
-def _cat(a, b):
-    """6-tuple [a; b] of two 3-tuples."""
-    return (a[0], a[1], a[2], b[0], b[1], b[2])
-
-
-@njit(**_HELPER)
-def _mv6(M, x):
-    """M x for a row-major 6x6 matrix M (array view of 36) and a 6-tuple x."""
-    y0 = M[0] * x[0] + M[1] * x[1] + M[2] * x[2] + M[3] * x[3] + M[4] * x[4] + M[5] * x[5]
-    y1 = M[6] * x[0] + M[7] * x[1] + M[8] * x[2] + M[9] * x[3] + M[10] * x[4] + M[11] * x[5]
-    y2 = M[12] * x[0] + M[13] * x[1] + M[14] * x[2] + M[15] * x[3] + M[16] * x[4] + M[17] * x[5]
-    y3 = M[18] * x[0] + M[19] * x[1] + M[20] * x[2] + M[21] * x[3] + M[22] * x[4] + M[23] * x[5]
-    y4 = M[24] * x[0] + M[25] * x[1] + M[26] * x[2] + M[27] * x[3] + M[28] * x[4] + M[29] * x[5]
-    y5 = M[30] * x[0] + M[31] * x[1] + M[32] * x[2] + M[33] * x[3] + M[34] * x[4] + M[35] * x[5]
-    return (y0, y1, y2, y3, y4, y5)
-
-
-# ------------------------------------------------------------------------------------- rotations
-
-
-@njit(**_HELPER)
-def _rot_zyx(phi, theta, psi):
-    """rotations.rot_zyx as a row-major 9-tuple."""
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    cpsi, spsi = math.cos(psi), math.sin(psi)
-    return (
-        cpsi * cth,
-        -spsi * cphi + cpsi * sth * sphi,
-        spsi * sphi + cpsi * cphi * sth,
-        spsi * cth,
-        cpsi * cphi + sphi * sth * spsi,
-        -cpsi * sphi + sth * spsi * cphi,
-        -sth,
-        cth * sphi,
-        cth * cphi,
-    )
-
-
-@njit(**_HELPER)
-def _euler_rate(phi, theta):
-    """rotations.euler_rate_matrix T_zyx (Theta_dot = T omega)."""
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, tth = math.cos(theta), math.tan(theta)
-    return (1.0, sphi * tth, cphi * tth, 0.0, cphi, -sphi, 0.0, sphi / cth, cphi / cth)
-
-
-@njit(**_HELPER)
-def _euler_rate_inverse(phi, theta):
-    """T_zyx^-1 = [[1, 0, -s(theta)], [0, c(phi), c(theta) s(phi)], [0, -s(phi), c(theta) c(phi)]]."""
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    return (1.0, 0.0, -sth, 0.0, cphi, cth * sphi, 0.0, -sphi, cth * cphi)
-
-
-@njit(**_HELPER)
-def _euler_rate_dot(phi, theta, phi_dot, theta_dot):
-    """rotations.euler_rate_matrix_dot: dT/dphi phi_dot + dT/dtheta theta_dot."""
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, tth = math.cos(theta), math.tan(theta)
-    sec2 = 1.0 / (cth * cth)
-    return (
-        0.0,
-        cphi * tth * phi_dot + sphi * sec2 * theta_dot,
-        -sphi * tth * phi_dot + cphi * sec2 * theta_dot,
-        0.0,
-        -sphi * phi_dot,
-        -cphi * phi_dot,
-        0.0,
-        cphi / cth * phi_dot + sphi * tth / cth * theta_dot,
-        -sphi / cth * phi_dot + cphi * tth / cth * theta_dot,
-    )
-
-
-@njit(**_HELPER)
-def _rot_quat(q0, q1, q2, q3):
-    """rotations.rot_from_quat of the normalised quaternion, row-major 9-tuple."""
-    s = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    eta, e1, e2, e3 = q0 / s, q1 / s, q2 / s, q3 / s
-    return (
-        1 - 2 * (e2 * e2 + e3 * e3),
-        2 * (e1 * e2 - e3 * eta),
-        2 * (e1 * e3 + e2 * eta),
-        2 * (e1 * e2 + e3 * eta),
-        1 - 2 * (e1 * e1 + e3 * e3),
-        2 * (e2 * e3 - e1 * eta),
-        2 * (e1 * e3 - e2 * eta),
-        2 * (e2 * e3 + e1 * eta),
-        1 - 2 * (e1 * e1 + e2 * e2),
-    )
-
-
-@njit(**_HELPER)
-def _wrap(a):
-    """rotations.wrap_angle for one float: [-pi, pi)."""
-    w = (a + math.pi) % (2 * math.pi) - math.pi
-    if w >= math.pi:
-        w -= 2 * math.pi
-    return w
+        return getattr(loop_kernels, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ------------------------------------------------------------------------------------- hydrodynamics
@@ -687,166 +526,3 @@ def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu,
         tau,
         np.empty((table.shape[0], _W_COLS)),
     )
-
-
-# ------------------------------------------------------------------------------------- closed-loop step
-# One control period of simulation.simulate around the allocator call (which stays in Python and is
-# the only timed part). Readable reference: sim.loop._fly_numpy (the same loop with the numpy-level
-# wrappers); tests/test_simulation.py checks both give the same flight to 1e-12.
-#
-# rows (steps, LOOP_COLS + 2n): one row per control step (columns: dynamics.layout.LOOP_*)
-# ref (steps, 19): eta_d (6) | eta_d' (6) | eta_d'' (6) | t, the reference sampled at every step
-# gains (21 + 2): current_ned (3) | kp (6) | kd (6) | ki (6) | dt | substeps
-# bank (4, n): lag blend 1 - exp(-dt/T) | f_min | f_max | f_lag (state, updated in place)
-# faults (m, 4): thruster index | kind (FAULT_OFF, FAULT_EFFICIENCY, FAULT_STUCK) | time | value
-# seg (2n + 6): fixed command of removed thrusters (n) | 1.0 where the allocator commands (n) | offset wrench
-
-
-def loop_scratch(table: np.ndarray) -> np.ndarray:
-    """The scratch buffer of loop_prelude / loop_advance for this DH table (allocated once per flight):
-    the DH recursion's (n, _W_COLS) rows, then RK4's (5, 13)."""
-    return np.empty(table.shape[0] * _W_COLS + 5 * 13)
-
-
-@njit(types.void(_M, _M, _V, _V, _V, _V, _M, _M, _I, _V, _V), **_OPTS)
-def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, scratch):
-    """Row k up to the allocator: t, eta and nu of the state x, eta_ref = the reference with its
-    heading unwrapped to within pi of psi, tau_des = computed torque (advances `integral`), and
-    tau_alloc = tau_des - offset wrench. No heap allocation (scratch: loop_scratch)."""
-    row = rows[k]
-    n = (seg.shape[0] - 6) // 2
-    row[LOOP_T] = ref[k, 18]
-    eta = _eta_of(x)
-    nu = (x[7], x[8], x[9], x[10], x[11], x[12])
-    r = ref[k]
-    psi_d = eta[5] + ((r[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
-    eta_d = (r[0], r[1], r[2], r[3], r[4], psi_d)
-    tau = row[LOOP_TDES : LOOP_TDES + 6]
-    work = scratch[: table.shape[0] * _W_COLS].reshape((table.shape[0], _W_COLS))
-    _computed_torque(
-        table,
-        _t9(tool),
-        cparams,
-        _t3(gains[0:3]),
-        _t6(gains[3:9]),
-        _t6(gains[9:15]),
-        _t6(gains[15:21]),
-        gains[21],
-        integral,
-        eta,
-        nu,
-        eta_d,
-        _t6(r[6:12]),
-        _t6(r[12:18]),
-        tau,
-        work,
-    )
-    for i in range(6):
-        row[LOOP_EREF + i] = eta_d[i]
-        row[LOOP_ETA + i] = eta[i]
-        row[LOOP_NU + i] = nu[i]
-        row[LOOP_TALLOC + i] = tau[i] - seg[2 * n + i]
-
-
-@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V, _V), **_OPTS)
-def loop_advance(
-    table,
-    tool,
-    cparams,
-    pparams,
-    gains,
-    integral,
-    x,
-    bank,
-    faults,
-    K,
-    ref,
-    rows,
-    seg,
-    f_free,
-    k,
-    position_limit,
-    pitch_limit_sin,
-    info,
-    scratch,
-):
-    """The rest of step k from the allocator's f_free, then row k + 1 up to the allocator (loop_prelude,
-    same seg): f_cmd = f_free expanded over the thrusters (removed ones get their fixed command), the
-    lag f_lag += blend (clip(f_cmd) - f_lag), faults on the lagged thrust (off: 0, efficiency: x value,
-    stuck: value, from their time), tau_act = K f_act, x <- RK4 over dt. Returns LOOP_FINE, or why the
-    flight diverged (LOOP_NOT_FINITE, LOOP_POSITION with the error in info[0], LOOP_PITCH with
-    sin(theta) in info[0]); row k + 1 is then not written. No heap allocation (scratch: loop_scratch)."""
-    n = K.shape[1]
-    row = rows[k]
-    t = row[LOOP_T]
-    fc = LOOP_COLS
-    fa = LOOP_COLS + n
-    j = 0
-    for i in range(n):
-        if seg[n + i] != 0.0:
-            f = f_free[j]
-            j += 1
-        else:
-            f = seg[i]
-        row[fc + i] = f
-        lag = bank[3, i]
-        lag += bank[0, i] * (min(max(f, bank[1, i]), bank[2, i]) - lag)
-        bank[3, i] = lag
-        row[fa + i] = lag
-    for q in range(faults.shape[0]):
-        if t + 1e-12 >= faults[q, 2]:
-            i = int(faults[q, 0])
-            kind = faults[q, 1]
-            if kind == FAULT_OFF:
-                row[fa + i] = 0.0
-            elif kind == FAULT_EFFICIENCY:
-                row[fa + i] *= faults[q, 3]
-            else:
-                row[fa + i] = faults[q, 3]
-    for r in range(6):
-        s = 0.0
-        for i in range(n):
-            s += K[r, i] * row[fa + i]
-        row[LOOP_TACT + r] = s
-    if int(gains[22]) < 1:
-        raise ValueError("substeps must be >= 1")
-    rk = scratch[table.shape[0] * _W_COLS : table.shape[0] * _W_COLS + 65].reshape((5, 13))
-    _rk4(pparams, x, _t6(row[LOOP_TACT : LOOP_TACT + 6]), _t3(gains[0:3]), gains[21], int(gains[22]), x, rk)
-    total = 0.0
-    for i in range(13):
-        total += x[i]
-    if not math.isfinite(total):
-        return LOOP_NOT_FINITE
-    dx = x[0] - row[LOOP_EREF]
-    dy = x[1] - row[LOOP_EREF + 1]
-    dz = x[2] - row[LOOP_EREF + 2]
-    err = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if err > position_limit:
-        info[0] = err
-        return LOOP_POSITION
-    s = 2.0 * (x[3] * x[5] - x[4] * x[6])  # sin(theta) of the quaternion (scalar first)
-    if abs(s) > pitch_limit_sin:
-        info[0] = s
-        return LOOP_PITCH
-    if k + 1 < rows.shape[0]:
-        loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k + 1, seg, scratch)
-    return LOOP_FINE
-
-
-@njit(types.int64(_V, _V, _V, _V, _V), **_OPTS)
-def loop_check(f, lo, hi, slack, out):
-    """simulation._ResultCheck on a float64 thrust f: out = clip(f, lo, hi); returns 0 when every
-    |out_i - f_i| <= slack_i, 1 when f is not finite, 2 when it leaves the box by more than the slack."""
-    n = f.shape[0]
-    if lo.shape[0] != n or hi.shape[0] != n or slack.shape[0] != n or out.shape[0] != n:
-        raise ValueError("thrust, bounds, slack and output must have the same length")
-    outside = False
-    for i in range(n):
-        fi = f[i]
-        if not math.isfinite(fi):
-            return 1
-        c = min(max(fi, lo[i]), hi[i])
-        out[i] = c
-        if abs(c - fi) > slack[i]:
-            outside = True
-    return 2 if outside else 0

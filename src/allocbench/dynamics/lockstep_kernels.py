@@ -25,8 +25,8 @@ from numba import njit, prange
 
 from ..allocators.compiled_admm import admm_box, admm_paper
 from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_scaled, wls
-from .kernels import loop_advance, loop_check, loop_prelude
 from .layout import LOOP_FINE, LOOP_TALLOC
+from .loop_kernels import loop_advance, loop_check, loop_prelude
 
 _OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
 

@@ -525,7 +525,7 @@ def _fly_compiled(flight: _FlightState) -> None:
     """The closed loop with everything but the allocator call in dynamics.kernels.loop_prelude /
     loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
     from ..dynamics import compiled
-    from ..dynamics.kernels import loop_advance, loop_prelude, loop_scratch
+    from ..dynamics.loop_kernels import loop_advance, loop_prelude, loop_scratch
 
     sc, n, dt = flight.scenario, flight.nominal.n, flight.dt
     ctrl = flight.controller

@@ -1,0 +1,208 @@
+"""Building blocks shared by the numba kernel modules of the dynamics (dynamics.kernels, dynamics.loop_kernels).
+
+Owns: the numba options of every dynamics kernel (`_OPTS`: cached entry points with one explicit
+signature; `_HELPER`: internal helpers, no Python wrapper, not cached on their own -- the entry points'
+cache holds their code), the argument types of those signatures, tuple algebra on 3-, 6- and 9-vectors
+(3x3 matrices as row-major 9-tuples kept in registers) and the rotation helpers (zyx Euler angles, their
+rate maps, quaternion -> rotation, angle wrapping), each the compiled twin of its numpy reference in
+model.rotations / dynamics.plant.
+
+numba's on-disk cache is keyed on each kernel module's own source file: the helpers here are compiled
+into the callers' cached code, so after editing this file touch dynamics/kernels.py and
+dynamics/loop_kernels.py (or clear their __pycache__) or their caches keep the old helpers.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit, types
+
+_OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+# internal helpers: no Python wrapper, not cached on their own (the entry points' cache holds their code)
+_HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapper=True)
+
+_V = types.Array(types.float64, 1, "C")
+_M = types.Array(types.float64, 2, "C")
+_F = types.float64
+_I = types.int64
+
+# Internal helpers are called with one set of argument types each (tuples of float64 for 3-, 6- and
+# 9-vectors, array views for 6x6 matrices, never an integer constant: numba would compile one version per
+# literal), which keeps the one-off compile time down.
+
+# ------------------------------------------------------------------------------------- tuple helpers
+
+
+@njit(**_HELPER)
+def _t3(a):
+    return (a[0], a[1], a[2])
+
+
+@njit(**_HELPER)
+def _t6(a):
+    return (a[0], a[1], a[2], a[3], a[4], a[5])
+
+
+@njit(**_HELPER)
+def _t9(M):
+    """Row-major 9-tuple of a (3, 3) array."""
+    return (M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2], M[2, 0], M[2, 1], M[2, 2])
+
+
+@njit(**_HELPER)
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(**_HELPER)
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(**_HELPER)
+def _scale(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@njit(**_HELPER)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(**_HELPER)
+def _mv(R, v):
+    """R v, R a row-major 9-tuple."""
+    return (
+        R[0] * v[0] + R[1] * v[1] + R[2] * v[2],
+        R[3] * v[0] + R[4] * v[1] + R[5] * v[2],
+        R[6] * v[0] + R[7] * v[1] + R[8] * v[2],
+    )
+
+
+@njit(**_HELPER)
+def _mtv(R, v):
+    """R^T v."""
+    return (
+        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
+    )
+
+
+@njit(**_HELPER)
+def _mm(A, B):
+    """A B for row-major 9-tuples."""
+    return (
+        A[0] * B[0] + A[1] * B[3] + A[2] * B[6],
+        A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+        A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+        A[3] * B[0] + A[4] * B[3] + A[5] * B[6],
+        A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+        A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+        A[6] * B[0] + A[7] * B[3] + A[8] * B[6],
+        A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+        A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
+    )
+
+
+@njit(**_HELPER)
+def _cat(a, b):
+    """6-tuple [a; b] of two 3-tuples."""
+    return (a[0], a[1], a[2], b[0], b[1], b[2])
+
+
+@njit(**_HELPER)
+def _mv6(M, x):
+    """M x for a row-major 6x6 matrix M (array view of 36) and a 6-tuple x."""
+    y0 = M[0] * x[0] + M[1] * x[1] + M[2] * x[2] + M[3] * x[3] + M[4] * x[4] + M[5] * x[5]
+    y1 = M[6] * x[0] + M[7] * x[1] + M[8] * x[2] + M[9] * x[3] + M[10] * x[4] + M[11] * x[5]
+    y2 = M[12] * x[0] + M[13] * x[1] + M[14] * x[2] + M[15] * x[3] + M[16] * x[4] + M[17] * x[5]
+    y3 = M[18] * x[0] + M[19] * x[1] + M[20] * x[2] + M[21] * x[3] + M[22] * x[4] + M[23] * x[5]
+    y4 = M[24] * x[0] + M[25] * x[1] + M[26] * x[2] + M[27] * x[3] + M[28] * x[4] + M[29] * x[5]
+    y5 = M[30] * x[0] + M[31] * x[1] + M[32] * x[2] + M[33] * x[3] + M[34] * x[4] + M[35] * x[5]
+    return (y0, y1, y2, y3, y4, y5)
+
+
+# ------------------------------------------------------------------------------------- rotations
+
+
+@njit(**_HELPER)
+def _rot_zyx(phi, theta, psi):
+    """rotations.rot_zyx as a row-major 9-tuple."""
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    return (
+        cpsi * cth,
+        -spsi * cphi + cpsi * sth * sphi,
+        spsi * sphi + cpsi * cphi * sth,
+        spsi * cth,
+        cpsi * cphi + sphi * sth * spsi,
+        -cpsi * sphi + sth * spsi * cphi,
+        -sth,
+        cth * sphi,
+        cth * cphi,
+    )
+
+
+@njit(**_HELPER)
+def _euler_rate(phi, theta):
+    """rotations.euler_rate_matrix T_zyx (Theta_dot = T omega)."""
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, tth = math.cos(theta), math.tan(theta)
+    return (1.0, sphi * tth, cphi * tth, 0.0, cphi, -sphi, 0.0, sphi / cth, cphi / cth)
+
+
+@njit(**_HELPER)
+def _euler_rate_inverse(phi, theta):
+    """T_zyx^-1 = [[1, 0, -s(theta)], [0, c(phi), c(theta) s(phi)], [0, -s(phi), c(theta) c(phi)]]."""
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    return (1.0, 0.0, -sth, 0.0, cphi, cth * sphi, 0.0, -sphi, cth * cphi)
+
+
+@njit(**_HELPER)
+def _euler_rate_dot(phi, theta, phi_dot, theta_dot):
+    """rotations.euler_rate_matrix_dot: dT/dphi phi_dot + dT/dtheta theta_dot."""
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, tth = math.cos(theta), math.tan(theta)
+    sec2 = 1.0 / (cth * cth)
+    return (
+        0.0,
+        cphi * tth * phi_dot + sphi * sec2 * theta_dot,
+        -sphi * tth * phi_dot + cphi * sec2 * theta_dot,
+        0.0,
+        -sphi * phi_dot,
+        -cphi * phi_dot,
+        0.0,
+        cphi / cth * phi_dot + sphi * tth / cth * theta_dot,
+        -sphi / cth * phi_dot + cphi * tth / cth * theta_dot,
+    )
+
+
+@njit(**_HELPER)
+def _rot_quat(q0, q1, q2, q3):
+    """rotations.rot_from_quat of the normalised quaternion, row-major 9-tuple."""
+    s = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    eta, e1, e2, e3 = q0 / s, q1 / s, q2 / s, q3 / s
+    return (
+        1 - 2 * (e2 * e2 + e3 * e3),
+        2 * (e1 * e2 - e3 * eta),
+        2 * (e1 * e3 + e2 * eta),
+        2 * (e1 * e2 + e3 * eta),
+        1 - 2 * (e1 * e1 + e3 * e3),
+        2 * (e2 * e3 - e1 * eta),
+        2 * (e1 * e3 - e2 * eta),
+        2 * (e2 * e3 + e1 * eta),
+        1 - 2 * (e1 * e1 + e2 * e2),
+    )
+
+
+@njit(**_HELPER)
+def _wrap(a):
+    """rotations.wrap_angle for one float: [-pi, pi)."""
+    w = (a + math.pi) % (2 * math.pi) - math.pi
+    if w >= math.pi:
+        w -= 2 * math.pi
+    return w
