@@ -329,7 +329,7 @@ def test_kernel_cache_cold_reads_numbas_index_files(tmp_path, monkeypatch):
         folder.mkdir(exist_ok=True)
         indexes.append(folder / f"{source.stem}.rk4_step-1.py311.nbi")
         indexes[-1].write_bytes(b"")
-        assert compiled.kernel_cache_cold() == (len(indexes) < 3)
+        assert compiled.kernel_cache_cold() == (len(indexes) < len(compiled.kernel_sources(root)))
     os.utime(indexes[1], (0, 0))  # older than its source: stale
     assert compiled.kernel_cache_cold()
 

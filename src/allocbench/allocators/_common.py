@@ -55,8 +55,8 @@ def batch_status(its: np.ndarray) -> np.ndarray:
 
 
 def compiled_kernels() -> Any:
-    """The numba kernels (``allocators.compiled_tables`` and ``allocators.compiled_admm`` as one
-    namespace; imported, i.e. compiled or loaded from
+    """The numba kernels (``allocators.compiled_tables``, ``compiled_admm`` and ``compiled_admm_lanes``
+    as one namespace; imported, i.e. compiled or loaded from
     numba's cache, on the first call), or None: numba not importable, or the environment variable
     ``ALLOCBENCH_JIT`` set to 0 / false / off (then every classic allocator built afterwards uses
     its readable numpy implementation, ``_solve_numpy``)."""
@@ -67,7 +67,7 @@ def compiled_kernels() -> Any:
         try:
             import types
 
-            from . import compiled_admm, compiled_tables
+            from . import compiled_admm, compiled_admm_lanes, compiled_tables
         except ImportError as exc:  # pragma: no cover - numba is a dependency
             warnings.warn(f"numba unavailable ({exc}); classic allocators use numpy", stacklevel=2)
             _KERNELS = False
@@ -75,7 +75,7 @@ def compiled_kernels() -> Any:
             _KERNELS = types.SimpleNamespace(
                 **{
                     name: getattr(m, name)
-                    for m in (compiled_tables, compiled_admm)
+                    for m in (compiled_tables, compiled_admm, compiled_admm_lanes)
                     for name in dir(m)
                     if not name.startswith("_")
                 }
