@@ -1,5 +1,9 @@
 """Scenario files (TOML, schema 1): validation and loading into frozen dataclasses.
 
+Owns parse_scenario / load_scenario and the section readers, except those of [thrusters] and [battery]
+(model/scenario_thrusters.py); the dataclasses (Scenario, Vehicle, Thrusters, ...) and the schema
+limits live in model/scenario_types.py. Every one of those names is re-exported here.
+
 Every problem found in a file is collected and raised at once as a ScenarioError whose
 message lists one problem per line, each prefixed with its key path.
 
@@ -10,22 +14,40 @@ shared with sweep files.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from ..allocators.base import THRUSTER_MODELS
 from .plausibility import (
     PlausibilityWarning,
     degrees_check,
-    direction_length_check,
     position_notices,
     waypoint_headings_check,
+)
+from .scenario_thrusters import _read_battery, _read_thrusters, supply_notices
+from .scenario_types import (
+    DEFAULT_ALLOCATORS,
+    POSITION_MAX_M,
+    PWM_RESOLUTION_MAX_US,
+    SCHEMA_VERSION,
+    TRACKING_WEIGHT_RANGE,
+    WEIGHT_RANGE,
+    AllocationSettings,
+    Battery,
+    Controller,
+    Current,
+    Environment,
+    Fault,
+    PowerModel,
+    Scenario,
+    Simulation,
+    Thrusters,
+    ThrusterUnit,
+    Trajectory,
+    Vehicle,
+    frozen_array,
 )
 from .toml import (
     MISSING,
@@ -41,230 +63,51 @@ from .toml import (
     without_echoes,
 )
 
+# the dataclasses (scenario_types) are part of this module's interface
+__all__ = [
+    "AllocationSettings",
+    "Battery",
+    "CONTROLLER_KINDS",
+    "Controller",
+    "Current",
+    "DEFAULT_ALLOCATORS",
+    "Environment",
+    "FAULT_KINDS",
+    "Fault",
+    "POSITION_MAX_M",
+    "PWM_RESOLUTION_MAX_US",
+    "PlausibilityWarning",
+    "PowerModel",
+    "REQUIRED_SECTIONS",
+    "SCHEMA_VERSION",
+    "Scenario",
+    "ScenarioError",
+    "Simulation",
+    "TRACKING_WEIGHT_RANGE",
+    "ThrusterUnit",
+    "Thrusters",
+    "Trajectory",
+    "Vehicle",
+    "WEIGHT_RANGE",
+    "allocator_name_problem",
+    "allocator_option_problems",
+    "frozen_array",
+    "load_scenario",
+    "parse_scenario",
+    "supply_notices",
+]
 
-def frozen_array(a, shape=None) -> np.ndarray:
-    arr = np.array(a, dtype=float)
-    if shape is not None:
-        arr = arr.reshape(shape)
-    arr.setflags(write=False)
-    return arr
-
-
-@dataclass(frozen=True, eq=False)
-class Vehicle:
-    """Rigid body and hydrodynamics, body axes FRD about the origin CO.
-
-    inertia: (3, 3) about the CG; added_mass: (6, 6) symmetric PSD (M_A);
-    damping D(nu_r) nu_r = (linear + quadratic * |nu_r|) * nu_r, elementwise (positive magnitudes);
-    buoyancy B in N; weight W = mass * gravity.
-    """
-
-    name: str
-    mass: float
-    inertia: np.ndarray
-    center_of_gravity: np.ndarray
-    center_of_buoyancy: np.ndarray
-    buoyancy: float
-    added_mass: np.ndarray
-    linear_damping: np.ndarray
-    quadratic_damping: np.ndarray
-    gravity: float = 9.81
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "inertia", frozen_array(self.inertia, (3, 3)))
-        object.__setattr__(self, "center_of_gravity", frozen_array(self.center_of_gravity, (3,)))
-        object.__setattr__(self, "center_of_buoyancy", frozen_array(self.center_of_buoyancy, (3,)))
-        object.__setattr__(self, "added_mass", frozen_array(self.added_mass, (6, 6)))
-        object.__setattr__(self, "linear_damping", frozen_array(self.linear_damping, (6,)))
-        object.__setattr__(self, "quadratic_damping", frozen_array(self.quadratic_damping, (6,)))
-
-    @property
-    def weight(self) -> float:
-        return self.mass * self.gravity
-
-
-SCHEMA_VERSION = 1
 FAULT_KINDS = ("off", "efficiency", "stuck")
-PWM_RESOLUTION_MAX_US = 100
 CONTROLLER_KINDS = ("computed_torque",)
 REQUIRED_SECTIONS = ("vehicle", "thrusters", "trajectory")
-DEFAULT_ALLOCATORS: tuple[str, ...] = ()  # empty = every built-in allocator available here
 
 
 class ScenarioError(ProblemsError):
     """An invalid scenario: `problems` lists every problem as 'key.path: message'."""
 
 
-@dataclass(frozen=True)
-class Environment:
-    gravity: float = 9.81
-    water_density: float = 1025.0
-
-
-@dataclass(frozen=True, eq=False)
-class Current:
-    """Constant current, paper eq. (3); angles in radians."""
-
-    speed: float = 0.0
-    angle_of_attack: float = 0.0
-    sideslip: float = 0.0
-
-    @property
-    def ned(self) -> np.ndarray:
-        from .rotations import current_ned
-
-        return current_ned(self.speed, self.angle_of_attack, self.sideslip)
-
-
-@dataclass(frozen=True, eq=False)
-class ThrusterUnit:
-    name: str
-    position: np.ndarray
-    direction: np.ndarray  # unit vector
-    min_thrust: float  # N; for a T200 the attainable range at the flight's highest voltage, cut by the file's keys
-    max_thrust: float
-    time_constant: float
-    model: str = "ideal"  # THRUSTER_MODELS
-    rate_limit: float = 0.0  # N/s on the command, 0 = none
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "position", frozen_array(self.position, (3,)))
-        object.__setattr__(self, "direction", frozen_array(self.direction, (3,)))
-
-
-@dataclass(frozen=True)
-class PowerModel:
-    """Electrical power P(f) = c_forward |f|^exponent for f > 0, c_reverse |f|^exponent for f < 0."""
-
-    exponent: float = 1.5
-    c_forward: float = 1.163
-    c_reverse: float = 1.774
-
-
-@dataclass(frozen=True)
-class Battery:
-    """Supply of the T200s: bus voltage = voltage - internal_resistance * (total current), in V, Ω, A."""
-
-    voltage: float  # open-circuit
-    internal_resistance: float = 0.0
-    capacity_Ah: float | None = None  # reports the state of charge when given
-
-
-@dataclass(frozen=True)
-class Thrusters:
-    units: tuple[ThrusterUnit, ...]
-    power: PowerModel = PowerModel()
-    pwm_resolution_us: int = 1  # T200 ESC command step
-    voltage: float | None = None  # stiff supply of the T200s when there is no [battery]
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(u.name for u in self.units)
-
-    @property
-    def has_t200(self) -> bool:
-        return any(u.model == "t200" for u in self.units)
-
-    @property
-    def rate_limited(self) -> bool:
-        return any(u.rate_limit > 0 for u in self.units)
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectory:
-    kind: str
-    duration: float
-    radius: float = 2.0
-    period: float = 40.0
-    vertical_speed: float = 0.0
-    heading: str = "tangent"
-    heading_angle: float = 0.0  # rad, used when heading == "fixed"
-    ramp_time: float = 5.0
-    waypoints: np.ndarray | None = None  # (m, 4): x, y, z [m], heading [rad]
-    segment_time: float | None = None
-
-
-@dataclass(frozen=True, eq=False)
-class Controller:
-    kind: str = "computed_torque"
-    natural_frequency: np.ndarray = field(default_factory=lambda: frozen_array([1.0] * 6))
-    damping_ratio: np.ndarray = field(default_factory=lambda: frozen_array([1.0] * 6))
-    integral_gain: np.ndarray = field(default_factory=lambda: frozen_array([0.0] * 6))
-    model_error: float = 0.0
-
-
-@dataclass(frozen=True, eq=False)
-class AllocationSettings:
-    weights: np.ndarray | None
-    tracking_weight: float = 1000.0
-    allocators: tuple[str, ...] = DEFAULT_ALLOCATORS
-    tolerance: str = "default"
-    options: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Simulation:
-    dt: float = 0.01
-    substeps: int = 1
-    seed: int = 0
-
-    def steps(self, duration: float) -> int:
-        return int(round(duration / self.dt))
-
-
-@dataclass(frozen=True)
-class Fault:
-    time: float
-    thruster: str
-    kind: str
-    value: float = 0.0
-    known_to_allocator: bool = True
-
-
-@dataclass(frozen=True, eq=False)
-class Scenario:
-    name: str
-    description: str
-    environment: Environment
-    current: Current
-    vehicle: Vehicle
-    thrusters: Thrusters
-    trajectory: Trajectory
-    controller: Controller
-    allocation: AllocationSettings
-    simulation: Simulation
-    faults: tuple[Fault, ...] = ()
-    battery: Battery | None = None
-    schema: int = SCHEMA_VERSION
-    source_text: str = ""  # the exact TOML text, for the results copy and its hash
-    source_path: str | None = None
-    plausibility_warnings: tuple[str, ...] = ()  # 'key.path: message', see the module docstring
-
-    @property
-    def sha256(self) -> str:
-        return hashlib.sha256(self.source_text.encode()).hexdigest()
-
-    @property
-    def supply_voltage(self) -> float:
-        """The T200s' highest (no-load) supply in V: the battery's open-circuit voltage, else thrusters.voltage."""
-        if self.battery is not None:
-            return self.battery.voltage
-        return self.thrusters.voltage if self.thrusters.voltage is not None else math.nan
-
-    @property
-    def uses_step_bounds(self) -> bool:
-        """Whether the loop gives the allocator per-step bounds: a T200, a rate limit or a battery."""
-        return self.thrusters.has_t200 or self.thrusters.rate_limited or self.battery is not None
-
-
 # --------------------------------------------------------------------------------------------
-# Validation
-
-# Magnitude bounds that keep the costs of problem (6) and their relative gaps meaningful in float64
-# (docs/scenario-format.md states why, next to the keys).
-POSITION_MAX_M = 1e3  # |each coordinate| of thruster, CG and CB positions
-WEIGHT_RANGE = (1e-6, 1e6)  # each entry of allocation.weights (so max / min <= 1e12)
-TRACKING_WEIGHT_RANGE = (1e-9, 1e9)
+# Validation (the magnitude bounds POSITION_MAX_M, WEIGHT_RANGE, ... are schema limits: scenario_types)
 
 
 def _min_eigenvalue_scaled(m: np.ndarray) -> float:
@@ -356,158 +199,6 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
         quadratic_damping=quad,
         gravity=env.gravity,
     )
-
-
-def _supply_voltage_check(t: Table, name: str, volts: float | None) -> float | None:
-    """A T200 supply must lie in the measured range (no extrapolation): `volts`, or None after an error."""
-    from .t200 import VOLTAGES
-
-    if volts is not None and not VOLTAGES[0] <= volts <= VOLTAGES[-1]:
-        t.error(name, f"{volts:g} V is outside the T200 data's range [{VOLTAGES[0]}, {VOLTAGES[-1]}] V")
-        return None
-    return volts
-
-
-def _read_battery(t: Table) -> Battery | None:
-    n_before = len(t.problems)
-    volts = _supply_voltage_check(t, "voltage", t.number("voltage", required=True, positive=True))
-    resistance = t.number("internal_resistance", 0.0, nonnegative=True)
-    capacity = t.number("capacity_Ah", None, positive=True)
-    t.finish()
-    if len(t.problems) > n_before or volts is None or resistance is None:
-        return None
-    return Battery(float(volts), float(resistance), None if capacity is None else float(capacity))
-
-
-def _declares_t200(t: Table, model: str | None) -> bool:
-    """Does any unit (by its own `model` or the table's) use the T200 model? Read from the raw table."""
-    raw = t.data.get("unit") if isinstance(t.data, dict) else None
-    units = [u for u in raw if isinstance(u, dict)] if isinstance(raw, list) else []
-    return any(u.get("model", model) == "t200" for u in units) or (model == "t200" and not units)
-
-
-def _t200_range(u: Table, lo: float | None, hi: float | None, supply: float, resolution: int):
-    """A T200 unit's box: the attainable range at `supply` (PWM grid of `resolution`), cut by the file's
-    min_thrust / max_thrust, which must keep 0 N (1500 us) inside; (None, None) after an error."""
-    from .t200 import t200_curves
-
-    if lo is not None and lo > 0:
-        u.error("min_thrust", f"must be <= 0 for a T200 (1500 us gives 0 N), got {lo:g}")
-        return None, None
-    if hi is not None and hi < 0:
-        u.error("max_thrust", f"must be >= 0 for a T200 (1500 us gives 0 N), got {hi:g}")
-        return None, None
-    thrust = t200_curves().inverse_table(supply, float(resolution)).thrust
-    return (
-        float(thrust[0]) if lo is None else max(lo, float(thrust[0])),
-        float(thrust[-1]) if hi is None else min(hi, float(thrust[-1])),
-    )
-
-
-def _read_thrusters(t: Table, battery_voltage: float | None) -> Thrusters | None:
-    """[thrusters]; `battery_voltage` is the [battery] open-circuit voltage (NaN: a battery whose voltage is
-    invalid, None: no battery), the T200s' supply instead of thrusters.voltage."""
-    n_before = len(t.problems)
-    model = t.string("model", "ideal", choices=THRUSTER_MODELS)
-    t200 = _declares_t200(t, model)
-    all_ideal = model == "ideal" and not t200
-    f_min = t.number("min_thrust", required=all_ideal)
-    f_max = t.number("max_thrust", required=all_ideal)
-    if f_min is not None and f_max is not None and f_max <= f_min:
-        t.error(None, f"max_thrust ({f_max:g}) must exceed min_thrust ({f_min:g})")
-    lag = t.number("time_constant", 0.0, nonnegative=True)
-    rate = t.number("rate_limit", 0.0, nonnegative=True)
-    resolution = t.number("pwm_resolution_us", 1, integer=True, positive=True)
-    if resolution is not None and resolution > PWM_RESOLUTION_MAX_US:
-        t.error("pwm_resolution_us", f"must be at most {PWM_RESOLUTION_MAX_US} us, got {resolution}")
-        resolution = None
-    volts = _supply_voltage_check(t, "voltage", t.number("voltage", None, positive=True))
-    if "voltage" in t.data and battery_voltage is not None:
-        t.error("voltage", "not used with a [battery] table: battery.voltage supplies the T200s")
-    elif "voltage" not in t.data and battery_voltage is None and t200:
-        t.error("voltage", "required for T200 thrusters without a [battery] table (their supply in V)")
-    supply = battery_voltage if battery_voltage is not None else volts
-    p = t.table("power")
-    power = PowerModel(
-        exponent=p.number("exponent", 1.5, positive=True) or 1.5,
-        c_forward=p.number("c_forward", 1.163, nonnegative=True) or 0.0,
-        c_reverse=p.number("c_reverse", 1.774, nonnegative=True) or 0.0,
-    )
-    p.finish()
-    units = []
-    seen: set[str] = set()
-    for i, u in enumerate(t.tables("unit", required=True)):
-        name = u.string("name", f"T{i + 1}")
-        if name is not None and (not name.strip() or not name.isprintable() or len(name) > 64):
-            u.error("name", f"must be 1 to 64 printable characters (it names timeseries columns), got {name!r}")
-            name = None
-        if name is not None and name in seen:
-            u.error("name", f"duplicate thruster name {name!r}")
-        seen.add(name)
-        unit_model = u.string("model", model, choices=THRUSTER_MODELS)
-        pos = u.array("position", ((3,),), required=True, bound=POSITION_MAX_M)
-        d = u.array("direction", ((3,),), required=True)
-        if d is not None and np.linalg.norm(d) < 1e-9:
-            u.error("direction", "must not be the zero vector")
-            d = None
-        elif d is not None:
-            raw = d
-            d = d / np.abs(d).max()  # scale first: the norm of huge entries overflows
-            length = float(np.abs(raw).max() * np.linalg.norm(d))
-            d = d / np.linalg.norm(d)
-            direction_length_check(u, length, d)
-        lo = u.number("min_thrust", f_min)
-        hi = u.number("max_thrust", f_max)
-        if lo is not None and hi is not None and hi <= lo:
-            u.error(None, f"max_thrust ({hi:g}) must exceed min_thrust ({lo:g})")
-        elif unit_model == "ideal" and not all_ideal:
-            for key, value in (("min_thrust", lo), ("max_thrust", hi)):
-                if value is None and key not in t.data:
-                    u.error(key, f"required for an ideal thruster (here or as thrusters.{key})")
-        elif unit_model == "t200" and supply is not None and math.isfinite(supply) and resolution is not None:
-            lo, hi = _t200_range(u, lo, hi, supply, int(resolution))
-        tc = u.number("time_constant", lag, nonnegative=True)
-        unit_rate = u.number("rate_limit", rate, nonnegative=True)
-        u.finish()
-        if (
-            name is not None
-            and unit_model is not None
-            and pos is not None
-            and d is not None
-            and lo is not None
-            and hi is not None
-            and tc is not None
-            and unit_rate is not None
-        ):
-            units.append(ThrusterUnit(name, pos, d, float(lo), float(hi), float(tc), unit_model, float(unit_rate)))
-    t.finish()
-    if len(t.problems) > n_before or len(units) < len(t.data.get("unit", [])):
-        return None  # a T200 without a valid supply: the supply's problem is recorded
-    return Thrusters(units=tuple(units), power=power, pwm_resolution_us=int(resolution), voltage=volts)
-
-
-def supply_notices(thrusters: Thrusters, battery: Battery | None, dt: float) -> list[str]:
-    """Warnings on the T200 supply: a rate limit finer than one PWM step (r dt below the largest thrust
-    step between neighbouring PWM commands at the supply voltage), a battery without a T200 to feed."""
-    from .t200 import t200_curves
-
-    out = []
-    if battery is not None and not thrusters.has_t200:
-        out.append('battery: no thruster has model = "t200"; only T200s draw from the battery')
-    volts = battery.voltage if battery is not None else thrusters.voltage
-    resolution = thrusters.pwm_resolution_us
-    for i, u in enumerate(thrusters.units):
-        if u.model != "t200" or u.rate_limit <= 0 or volts is None:
-            continue
-        step = float(np.diff(t200_curves().inverse_table(volts, float(resolution)).thrust).max())
-        per_step = u.rate_limit * dt
-        if per_step < step:
-            out.append(
-                f"thrusters.unit[{i}].rate_limit: r dt = {per_step:.3g} N per control period is below the thrust "
-                f"step of one PWM step ({step:.3g} N at {volts:g} V, {resolution} us): "
-                "rate-limited commands round to the same PWM"
-            )
-    return out
 
 
 def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
