@@ -12,7 +12,8 @@
   solve_time.png          (g) ECDF of the solve time per allocator (log x, µs)
   wrench_error.png        (h) ||K f_cmd - tau_des|| (force and moment rows) over time, log y over the
                               data's own range; steps with an exact zero are ticks on the bottom axis
-and, when the run has T200 thrusters (timeseries with bus_voltage_V; T200_FIGURES):
+and, when the run has T200 thrusters (timeseries with bus_voltage_V; T200_FIGURES, drawn by
+analysis.figures_t200):
   pwm_current.png         (i) ESC command (PWM, with the dead band at the no-load supply shaded) and
                               current per thruster over time
   bus_voltage.png         (j) bus voltage and total current over time
@@ -36,15 +37,24 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..results import ResultsError, atomic_write
+from ..results import ResultsError
 from ..sim.metrics import columns
+from .figure_kit import (
+    DPI,
+    _figure,
+    _legend,
+    _legend_width,
+    _line_kw,
+    _no_data,
+    _save,
+    _thrust_grid,
+)
+from .figures_t200 import T200_FIGURES, fig_bus_voltage, fig_pwm_current, has_t200
 from .report_data import ReportData, load_report_data
-from .styles import allocator_color, allocator_style, history_subset
+from .styles import allocator_color, history_subset
 
 GROUPED_BARS_MAX = 8
-DPI = 300
 FORMATS = ("png", "svg", "pdf")  # figures/<name>.png always; svg / pdf in addition on request
-LEGEND_TWO_COLUMNS = 12
 
 FIGURES: list[tuple[str, str, str]] = [
     (
@@ -93,57 +103,6 @@ FIGURES: list[tuple[str, str, str]] = [
         "bottom axis).",
     ),
 ]
-
-
-T200_FIGURES: list[tuple[str, str, str]] = [
-    (
-        "pwm_current",
-        "(i) PWM and current per thruster",
-        "For each T200: the ESC command in µs (top; the grey band is the dead band at the no-load supply "
-        "voltage, where the thruster produces nothing) and the current it draws (bottom), allocators overlaid.",
-    ),
-    (
-        "bus_voltage",
-        "(j) Bus voltage",
-        "The bus voltage (top; it sags by the battery's internal resistance times the current) and the total "
-        "current of the T200s (bottom) over time.",
-    ),
-]
-
-
-def has_t200(data: ReportData) -> bool:
-    """Does any flight of the folder record the T200 stage (bus_voltage_V)?"""
-    return any("bus_voltage_V" in ts.columns for ts in data.timeseries.values())
-
-
-def _figure(width: float, height: float):
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-
-
-def _legend_columns(entries: int) -> int:
-    return 2 if entries > LEGEND_TWO_COLUMNS else 1
-
-
-def _legend_width(entries: int) -> float:
-    """Extra figure width (inches) for a legend outside the axes."""
-    return 1.9 * _legend_columns(entries) if entries else 0.0
-
-
-def _legend(fig, handles, labels, title: str | None = "allocator") -> None:
-    if not handles:
-        return
-    ncols = _legend_columns(len(labels))
-    fig.legend(handles, labels, loc="outside right upper", ncols=ncols, title=title, fontsize="small", frameon=False)
-
-
-def _no_data(ax, text: str = "no allocator produced a timeseries") -> None:
-    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
-
-
-def _line_kw(data: ReportData, name: str, lw: float = 1.2) -> dict[str, Any]:
-    return {**allocator_style(name), "linewidth": lw, "label": data.label(name)}
 
 
 def _reference_timeseries(data: ReportData) -> pd.DataFrame | None:
@@ -236,12 +195,6 @@ def fig_attitude_error(data: ReportData):
     )
 
 
-def _thrust_grid(n: int) -> tuple[int, int]:
-    """(rows, columns) for n panels: 4, 3 or 5 columns, the fewest empty slots (they hold the legend)."""
-    ncols = min((c for c in (4, 3, 5)), key=lambda c: -(-n // c) * c - n) if n > 4 else max(n, 1)
-    return -(-n // ncols), ncols
-
-
 def fig_thrust_history(data: ReportData, subset: Sequence[str]):
     """(d) f_cmd per thruster, allocators of `subset` overlaid, with the limits.
 
@@ -291,74 +244,6 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
         leg.legend(handles, labels, loc="center", fontsize="small", frameon=False, ncols=-(-len(labels) // 8))
     else:
         _legend(fig, handles, labels, title=None)
-    return fig
-
-
-def _t200_flights(data: ReportData, subset: Sequence[str]) -> list[str]:
-    return [n for n in subset if "bus_voltage_V" in data.timeseries[n].columns]
-
-
-def fig_pwm_current(data: ReportData, subset: Sequence[str]):
-    """(i) PWM (dead band shaded) and current per T200, allocators of `subset` overlaid."""
-    from matplotlib.lines import Line2D
-
-    from ..model.t200 import t200_curves
-
-    sc = data.scenario
-    names = [u.name for u in sc.thrusters.units if u.model == "t200"]
-    flights = _t200_flights(data, subset)
-    band = t200_curves().dead_band(sc.supply_voltage)
-    nrows, ncols = _thrust_grid(len(names))
-    labels = [data.label(n) for n in flights]
-    fig = _figure(3.4 * ncols + 0.4 + _legend_width(len(labels)), 4.4 * nrows + 0.8)
-    gs = fig.add_gridspec(2 * nrows, ncols)
-    first = None
-    for i, thruster in enumerate(names):
-        row, col = 2 * (i // ncols), i % ncols
-        top = fig.add_subplot(gs[row, col], sharex=first)
-        first = first or top
-        bottom = fig.add_subplot(gs[row + 1, col], sharex=first)
-        top.axhspan(band[0], band[1], color="0.85", linewidth=0)
-        for name in flights:
-            ts = data.timeseries[name]
-            top.plot(ts["t"], ts[f"pwm_us.{thruster}"], **_line_kw(data, name, 0.8))
-            bottom.plot(ts["t"], ts[f"current_A.{thruster}"], **_line_kw(data, name, 0.8))
-        top.set_title(thruster, fontsize="medium")
-        for ax in (top, bottom):
-            ax.grid(True, alpha=0.3)
-        if col == 0:
-            top.set_ylabel("PWM [µs]")
-            bottom.set_ylabel("current [A]")
-        if i + ncols >= len(names):
-            bottom.set_xlabel("t [s]")
-    if not flights and first is not None:
-        _no_data(first)
-    fig.suptitle("ESC command and current per thruster")
-    _legend(fig, [Line2D([], [], **_line_kw(data, n, 1.6)) for n in flights], labels)
-    return fig
-
-
-def fig_bus_voltage(data: ReportData, subset: Sequence[str]):
-    """(j) bus voltage and total T200 current over time, allocators of `subset` overlaid."""
-    flights = _t200_flights(data, subset)
-    fig = _figure(7.5 + _legend_width(len(flights)), 5.0)
-    top = fig.add_subplot(2, 1, 1)
-    bottom = fig.add_subplot(2, 1, 2, sharex=top)
-    for name in flights:
-        ts = data.timeseries[name]
-        total = np.nansum(columns(ts, "current_A"), axis=1)
-        top.plot(ts["t"], ts["bus_voltage_V"], **_line_kw(data, name, 0.9))
-        bottom.plot(ts["t"], total, **_line_kw(data, name, 0.9))
-    if not flights:
-        _no_data(top)
-    top.set_ylabel("bus voltage [V]")
-    bottom.set_ylabel("total current [A]")
-    bottom.set_xlabel("t [s]")
-    for ax in (top, bottom):
-        ax.grid(True, alpha=0.3)
-    fig.suptitle("supply of the T200 thrusters")
-    h, lab = top.get_legend_handles_labels()
-    _legend(fig, h, lab)
     return fig
 
 
@@ -599,14 +484,6 @@ def fig_wrench_error(data: ReportData):
     h, lab = axes[0].get_legend_handles_labels()
     _legend(fig, h, lab, title=None)
     return fig
-
-
-def _save(fig, path: Path) -> None:
-    """Write `fig` in the format of the path's suffix: png at DPI with fast zlib level 1 (level 6 takes a
-    fifth of the whole figure's time at 300 dpi for files only ~20 % smaller)."""
-    fmt = path.suffix[1:]
-    kw = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
-    atomic_write(path, lambda p: fig.savefig(p, format=fmt, dpi=DPI, **kw))
 
 
 # With write_figures(jobs > 1) a helper process draws these while this process draws the rest:
