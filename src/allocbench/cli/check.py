@@ -3,7 +3,11 @@ the calibration kernel), on given results folders or on fresh re-flights of the 
 
 from __future__ import annotations
 
+import contextlib
+import shutil
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import List, Optional
 
@@ -74,39 +78,32 @@ def check_cmd(
 
     Exit 0 when every value holds, 1 on any regression, 2 on unusable input.
     """
-    import shutil
-    import tempfile
-
     from ..check import check, confirm_timing, load_tolerances
 
     _check_arguments(results, rerun, rerun_out, only_present)
     tol = load_tolerances(tolerances)
     # CI logs are not terminals: rich would wrap the table at 80 columns.
     console = out if out.is_terminal else make_console(width=200)
-    tmp = progress = None
-    try:
-        if rerun:
-            if rerun_out is None:
-                tmp = tempfile.mkdtemp(prefix="allocbench-check-")
-                folder = Path(tmp)
-            else:
-                folder = rerun_out
-            progress, callbacks = _rerun_progress(quiet, jobs)
-            results = _rerun(baseline, folder, rerun_out, progress, callbacks)
-        assert results is not None  # _check_arguments: RESULTS were given, or --rerun re-flew them
-        if update:
+    progress = None
+    with _rerun_folder(rerun, rerun_out) as folder:
+        try:
+            if rerun:
+                progress, callbacks = _rerun_progress(quiet, jobs)
+                results = _rerun(baseline, folder, rerun_out, progress, callbacks)
+            assert results is not None  # _check_arguments: RESULTS were given, or --rerun re-flew them
+            if update:
+                if progress is not None:
+                    progress.stop()
+                _update(console, results, baseline, tol)
+                raise typer.Exit(EXIT_OK)
+            report = check(
+                results, baseline, tol, allow_scenario_change=allow_scenario_change, only_present=only_present
+            )
+            if rerun and retries and report.regressions:
+                report = confirm_timing(report, baseline, folder, retries=retries, **callbacks)
+        finally:
             if progress is not None:
                 progress.stop()
-            _update(console, results, baseline, tol)
-            raise typer.Exit(EXIT_OK)
-        report = check(results, baseline, tol, allow_scenario_change=allow_scenario_change, only_present=only_present)
-        if rerun and retries and report.regressions:
-            report = confirm_timing(report, baseline, folder, retries=retries, **callbacks)
-    finally:
-        if progress is not None:
-            progress.stop()
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
     _print_report(console, report, show_all, markdown)
     raise typer.Exit(report.exit_code)
 
@@ -122,6 +119,20 @@ def _check_arguments(results, rerun: bool, rerun_out: Path | None, only_present:
     check_out_folder(rerun_out)
     if only_present and rerun:
         raise InputError(["--only-present is only used with RESULTS (--rerun re-flies every baseline allocator)"])
+
+
+@contextlib.contextmanager
+def _rerun_folder(rerun: bool, rerun_out: Path | None) -> Iterator[Path]:
+    """Where --rerun re-flies: --out, else a temporary folder removed at the end. Without --rerun
+    nothing is made and the folder is unused (Path())."""
+    if rerun and rerun_out is None:
+        tmp = tempfile.mkdtemp(prefix="allocbench-check-")
+        try:
+            yield Path(tmp)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    else:
+        yield rerun_out if rerun_out is not None else Path()
 
 
 def _rerun_progress(quiet: bool, jobs: int):

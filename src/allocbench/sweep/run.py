@@ -204,6 +204,74 @@ def _last_run(
     }
 
 
+def _cell_tasks(
+    todo: list[Cell],
+    spec: SweepSpec,
+    by_id: dict[str, Cell],
+    out: Path,
+    command: list[str],
+    executor: str,
+    workers: int | None,
+    timeout: float | None,
+    lockstep: bool,
+    notes: list[str],
+) -> list[dict[str, Any]]:
+    """The executors' tasks of the cells to fly: one per cell, or lockstep batches of cells (lockstep_tasks),
+    whose local workers write their cells' folders themselves."""
+    tasks: list[dict[str, Any]] = [
+        {"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo
+    ]
+    if lockstep and timeout is not None and len(tasks) > 1:
+        notes.append("--timeout is per cell: the cells were flown one per task, not in lockstep batches")
+    elif lockstep and len(tasks) > 1:
+        tasks = lockstep_tasks(tasks, workers or os.cpu_count() or 1)
+        if executor == "local":  # the workers write their cells' folders (in parallel, no timeseries sent back)
+            for t in tasks:
+                t["write"] = {"out": str(out), "command": list(command)}
+                for sub in t["cells"]:
+                    sub["meta"] = by_id[sub["cell"]]
+    return tasks
+
+
+class _CellSink:
+    """The executors' on_result: writes each finished cell's folder (unless its worker did), records its
+    outcome (in completion order: `ran`) and the lockstep paths of a batch, reports progress."""
+
+    def __init__(
+        self,
+        out: Path,
+        by_id: dict[str, Cell],
+        command: list[str],
+        notes: list[str],
+        progress: Callable[[int, int, CellOutcome | None], None] | None,
+        total: int,
+    ):
+        self.out, self.by_id, self.command, self.notes = out, by_id, command, notes
+        self.progress, self.total = progress, total
+        self.ran: list[str] = []
+        self.outcomes: dict[str, CellOutcome] = {}
+        self.paths: dict[str, set[str]] = {}  # allocator -> the lockstep paths its flights took
+
+    def on_result(self, task: dict, result: dict) -> None:
+        if "cells" in task:  # a lockstep batch: each of its cells in turn
+            self.notes.extend(n for n in result.get("notes", []) if n not in self.notes)
+            for a, p in result.get("paths", {}).items():
+                self.paths.setdefault(a, set()).update(p)
+            for sub, res in zip(task["cells"], result["batch"]):
+                self.on_cell(sub, res)
+        else:
+            self.on_cell(task, result)
+
+    def on_cell(self, task: dict, result: dict) -> None:
+        cell = self.by_id[task["cell"]]
+        if not result.get("written"):
+            write_cell(self.out, cell, result, self.command)
+        self.ran.append(cell.id)
+        self.outcomes[cell.id] = _cell_outcome(self.out, cell, result=result)
+        if self.progress is not None:
+            self.progress(len(self.ran), self.total, self.outcomes[cell.id])
+
+
 def run_sweep(
     path: str | Path,
     executor: str = "local",
@@ -248,44 +316,12 @@ def run_sweep(
     skipped = [c.id for c in cells if c not in todo]
     by_id = {c.id: c for c in cells}
     command = command if command is not None else sys.argv
-    tasks: list[dict[str, Any]] = [
-        {"cell": c.id, "text": c.text, "allocators": list(spec.allocators), "tolerance": None} for c in todo
-    ]
-    if lockstep and timeout is not None and len(tasks) > 1:
-        notes.append("--timeout is per cell: the cells were flown one per task, not in lockstep batches")
-    elif lockstep and len(tasks) > 1:
-        tasks = lockstep_tasks(tasks, workers or os.cpu_count() or 1)
-        if executor == "local":  # the workers write their cells' folders (in parallel, no timeseries sent back)
-            for t in tasks:
-                t["write"] = {"out": str(out), "command": list(command)}
-                for sub in t["cells"]:
-                    sub["meta"] = by_id[sub["cell"]]
-    ran: list[str] = []
-    outcomes: dict[str, CellOutcome] = {}
-    paths: dict[str, set[str]] = {}  # allocator -> the lockstep paths its flights took
+    tasks = _cell_tasks(todo, spec, by_id, out, command, executor, workers, timeout, lockstep, notes)
+    sink = _CellSink(out, by_id, command, notes, progress, len(todo))
     if progress is not None:
         progress(0, len(todo), None)
-
-    def on_result(task: dict, result: dict) -> None:
-        if "cells" in task:  # a lockstep batch: each of its cells in turn
-            notes.extend(n for n in result.get("notes", []) if n not in notes)
-            for a, p in result.get("paths", {}).items():
-                paths.setdefault(a, set()).update(p)
-            for sub, res in zip(task["cells"], result["batch"]):
-                on_cell(sub, res)
-        else:
-            on_cell(task, result)
-
-    def on_cell(task: dict, result: dict) -> None:
-        cell = by_id[task["cell"]]
-        if not result.get("written"):
-            write_cell(out, cell, result, command)
-        ran.append(cell.id)
-        outcomes[cell.id] = _cell_outcome(out, cell, result=result)
-        if progress is not None:
-            progress(len(ran), len(todo), outcomes[cell.id])
-
-    n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes)
+    n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, sink.on_result, notes)
+    ran, outcomes, paths = sink.ran, sink.outcomes, sink.paths
     for c in cells:
         if c.id not in outcomes:
             outcomes[c.id] = _cell_outcome(out, c, skipped=True)
