@@ -57,8 +57,10 @@ PRELOAD = (
     "allocbench.sim.metrics",
     "allocbench.allocators.exact",
     "allocbench.dynamics.kernels",
+    "allocbench.dynamics.loop_kernels",
     "allocbench.allocators.compiled_tables",
     "allocbench.allocators.compiled_admm",
+    "allocbench.allocators.compiled_admm_lanes",
 )
 GUARD_ENV = "ALLOCBENCH_ISOLATE_PARENT"  # pid of the process whose helpers must die with it
 WORKER_LOG_PREFIX = ".allocbench-worker-"  # crash logs: <log_dir>/.allocbench-worker-XXXX.log
@@ -270,7 +272,14 @@ def _sigint_ignored(enabled: bool):
         signal.signal(signal.SIGINT, old)
 
 
-def _stop(proc) -> None:
+def end_process(proc: mp.process.BaseProcess | int) -> None:
+    """End a worker process with SIGKILL (a worker holds nothing to clean up; its crash log stays).
+    `proc` is a multiprocessing Process (then reaped, up to 5 s) or the pid of one whose owner reaps
+    it (a pool worker: execution.pool); a pid already gone is fine."""
+    if isinstance(proc, int):
+        with contextlib.suppress(OSError):
+            os.kill(proc, signal.SIGKILL)
+        return
     if proc.pid is None:  # never started (e.g. Ctrl-C while the fork server preloads)
         return
     if proc.is_alive():
@@ -349,7 +358,7 @@ class _Flight:
 
     def close(self) -> None:
         """Kill the worker if it still runs and release the pipe and the crash log."""
-        _stop(self.proc)
+        end_process(self.proc)
         with contextlib.suppress(Exception):
             self.reader.close()
         Path(self.crash_log).unlink(missing_ok=True)
@@ -467,7 +476,7 @@ def _timed_out(proc, crash_log: str, ready_at, timeout, startup_limit, t_start) 
             while time.monotonic() < end and not _FRAME.search(_read(crash_log)):
                 time.sleep(0.02)
     at = where(_read(crash_log))
-    _stop(proc)
+    end_process(proc)
     wall = time.monotonic() - t_start
     return WorkerResult(
         "timeout",
@@ -486,6 +495,7 @@ __all__ = [
     "signal_name",
     "where",
     "die_with_parent",
+    "end_process",
     "remove_worker_logs",
     "PRELOAD",
     "STARTUP_LIMIT_S",

@@ -1,5 +1,9 @@
 """Executors: a local process pool or a Dask cluster. Each calls on_result(task, result) in this
-process as cells finish."""
+process as cells finish.
+
+Owns what is sweep-specific: a task is a cell (sweep.cells.run_task flies it, batch_failure builds a
+failed cell), and the Dask executor. The local pool's process machinery (start-up, per-task time
+limit, crash handling, ending workers) is execution.pool's."""
 
 from __future__ import annotations
 
@@ -10,126 +14,53 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from ..execution.pool import POLL_S, PoolStartupError, run_pool
 from .cells import _worker_info, run_task, run_task_isolated
 from .cells import batch_failure as _cell_failure
 from .spec import SweepError
 
 EXECUTORS = ("local", "dask")
 
-POLL_S = 0.2  # how often the executors look at deadlines and Ctrl-C
 
-
-_START_QUEUE = None
-
-
-def _pool_init(queue, parent: int) -> None:
-    """Local pool worker start-up: Ctrl-C is the parent's business, and the worker dies with the
-    sweep process `parent` (isolate.die_with_parent); import and warm up once."""
-    import signal
-
-    from ..execution.isolate import die_with_parent
-
-    global _START_QUEUE
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent(parent)
-    _START_QUEUE = queue
-    from ..dynamics import warm_up
-    from ..sim.loop import simulate  # noqa: F401
-
-    warm_up()
-
-
-def _pool_cell(task: dict[str, Any]) -> dict[str, Any]:
-    if _START_QUEUE is not None:
-        _START_QUEUE.put((task["cell"], os.getpid()))
-    return run_task(task)
-
-
-def _kill(pid: int) -> None:
-    import signal
-
-    with contextlib.suppress(OSError):
-        os.kill(pid, signal.SIGKILL)
+def _cell_key(task: dict[str, Any]) -> str:
+    return task["cell"]
 
 
 def _run_local(
     tasks: list[dict], workers: int, timeout: float | None, on_result: Callable[[dict, dict], None], notes: list[str]
 ) -> None:
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+    """The cells on a local process pool (execution.pool: per-cell time limit, a crashed worker's cells
+    flown again one allocator per isolated process)."""
 
-    ctx = mp.get_context("spawn")
-    pending = deque(tasks)
-    dead_pools = 0  # consecutive pools that broke before any cell started
-    while pending:
-        starts = ctx.SimpleQueue()  # written synchronously: a cell that crashed had said it started
-        pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_pool_init, initargs=(starts, os.getpid())
+    def lost(suspects: list[dict]) -> None:
+        notes.append(
+            f"a local worker process died; {len(suspects)} cell(s) that were running "
+            f"({', '.join(t['cell'] for t in suspects)}) were flown again one allocator "
+            f"per isolated process"
         )
-        inflight: dict[Any, dict] = {}
-        started: dict[str, tuple[int, float]] = {}  # cell -> (pid, monotonic start)
-        killed: dict[str, str] = {}  # cell -> timeout message
-        suspects: list[dict] = []
-        broken = False
-        try:
-            while (pending and not broken) or inflight:
-                while pending and not broken and len(inflight) < workers:
-                    task = pending.popleft()
-                    inflight[pool.submit(_pool_cell, task)] = task
-                done, _ = wait(list(inflight), timeout=POLL_S, return_when=FIRST_COMPLETED)
-                while not starts.empty():
-                    cid, pid = starts.get()
-                    started[cid] = (pid, time.monotonic())
-                for fut in done:
-                    task = inflight.pop(fut)
-                    cid = task["cell"]
-                    try:
-                        result = fut.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        if cid in killed:
-                            on_result(task, _cell_failure(task, "timeout", killed[cid]))
-                        elif cid in started and not killed:
-                            suspects.append(task)
-                        else:
-                            pending.appendleft(task)  # had not started, or an innocent bystander
-                        continue
-                    except Exception as exc:  # the cell function itself failed (a bug)
-                        result = _cell_failure(task, "error", f"cell failed: {type(exc).__name__}: {exc}")
-                    on_result(task, result)
-                if timeout is not None:
-                    now = time.monotonic()
-                    for fut, task in inflight.items():
-                        cid = task["cell"]
-                        if cid in started and cid not in killed and now - started[cid][1] > timeout:
-                            killed[cid] = f"the cell ran past the {timeout:g} s limit; its worker process was killed"
-                            _kill(started[cid][0])
-        except BaseException:
-            for cid, (pid, _) in started.items():  # Ctrl-C: no worker outlives the sweep
-                if any(t["cell"] == cid for t in inflight.values()):
-                    _kill(pid)
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown(wait=True, cancel_futures=True)
-        starts.close()
-        dead_pools = dead_pools + 1 if broken and not started else 0
-        if dead_pools >= 2:
-            raise SweepError(
-                [
-                    "the local worker processes die at start-up, before running any cell (a "
-                    'script that calls run_sweep needs an `if __name__ == "__main__":` guard: '
-                    "workers are spawned and import the main module)"
-                ]
-            )
-        if suspects:
-            notes.append(
-                f"a local worker process died; {len(suspects)} cell(s) that were running "
-                f"({', '.join(t['cell'] for t in suspects)}) were flown again one allocator "
-                f"per isolated process"
-            )
-            for task in suspects:
-                on_result(task, run_task_isolated(task, timeout))
+        for task in suspects:
+            on_result(task, run_task_isolated(task, timeout))
+
+    try:
+        run_pool(
+            tasks,
+            run_task,
+            workers=workers,
+            timeout=timeout,
+            key=_cell_key,
+            on_result=on_result,
+            failure=_cell_failure,
+            on_lost=lost,
+            what="cell",
+        )
+    except PoolStartupError:
+        raise SweepError(
+            [
+                "the local worker processes die at start-up, before running any cell (a "
+                'script that calls run_sweep needs an `if __name__ == "__main__":` guard: '
+                "workers are spawned and import the main module)"
+            ]
+        ) from None
 
 
 def _end_worker_process() -> None:
