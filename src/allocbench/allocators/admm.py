@@ -57,7 +57,7 @@ n = 8 instead of the 930 of the folded matvec), agreeing with the numpy implemen
 rounding (tests/test_allocator_kernels.py).  :func:`paper_admm_literal` is the literal
 transcription of (7)-(11) used by the tests to check that they agree with the paper.
 ``solve_batch`` solves independent demands from the cold start, 32 at a time in vector lanes
-(``compiled_admm.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
+(``compiled_admm_lanes.admm_paper_lanes``): the same iteration with u = K^T lambda carried instead of lambda
 (two n x n products per iteration sharing one pass, the cold first iteration done in closed form),
 so its answers equal ``reset(); solve(tau)`` to rounding, with the same iteration counts.
 
@@ -280,7 +280,7 @@ class ADMMAllocator:
         self._W0 = W[:, 0]  # contiguous (F order)
 
     def _lanes_workspace(self, Qi: np.ndarray, K: np.ndarray, A: np.ndarray) -> np.ndarray:
-        """Constants of compiled_admm.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
+        """Constants of compiled_admm_lanes.admm_paper_lanes (layouts.admm_lanes_layout): G = -rho1 K^T K Q^-1,
         E = rho1 K^T (I - K A), [A^T, E^T] zero-padded to a whole number of 8-column groups."""
         n, r1 = self.n, self.rho1
         L = admm_lanes_layout(n)

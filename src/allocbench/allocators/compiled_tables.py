@@ -36,8 +36,9 @@ arithmetic (bit-identical too), ``admm_paper_lanes`` with the paper's iteration 
 throughput (equal to the per-call kernel to rounding).
 
 numba's on-disk cache is keyed on each kernel module's own source file: after editing
-allocators.layouts or the helpers here that compiled_admm uses, a stale cache would keep the old
-code, so touch both kernel modules (or clear their __pycache__).
+allocators.layouts or the helpers here that compiled_admm, compiled_admm_lanes and compiled_fielded
+use (or any kernel dynamics.lockstep_kernels calls), a stale cache would keep the old code, so touch
+the modules that use them (or clear their __pycache__).
 """
 
 from __future__ import annotations

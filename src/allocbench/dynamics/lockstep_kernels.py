@@ -1,6 +1,6 @@
 """Numba kernels of the lockstep driver (sim.lockstep): N flights (lanes) of one allocator stepped together.
 
-Each lane runs exactly the single-flight kernels of sim.loop's compiled loop -- dynamics.kernels
+Each lane runs exactly the single-flight kernels of sim.loop's compiled loop -- dynamics.loop_kernels
 .loop_prelude / loop_advance / loop_check around the allocator's own compiled kernel
 (allocators.compiled_tables / compiled_admm, chosen by allocators.lanes kind) -- on its own slices of
 the stacked per-lane arrays, so a lane computes the same numbers as the flight `simulate` flies.
@@ -41,8 +41,8 @@ from numba.extending import intrinsic
 from ..allocators.compiled_admm import admm_box, admm_paper
 from ..allocators.compiled_fielded import ardusub_mix, pinv_uniform, px4_sequential
 from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_scaled, wls
-from .kernels import loop_advance, loop_check, loop_prelude
 from .layout import LOOP_FINE, LOOP_TALLOC
+from .loop_kernels import loop_advance, loop_check, loop_prelude
 
 _OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
 _HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True)
@@ -174,7 +174,7 @@ def _allocate(meta, tabs, wsf, coldf, rows, k, alive, lo, hi, slack, f_out, f_fr
 
 def _advance(table, tool, cparams, pparams, gains, integral, x, bank, faults, K, refs, ref_of, rows, seg, f_free,
              meta, k, position_limit, pitch_limit_sin, info, scratch, alive, codes):  # fmt: skip
-    """The rest of step k and row k + 1 up to the allocator (dynamics.kernels.loop_advance) of every
+    """The rest of step k and row k + 1 up to the allocator (dynamics.loop_kernels.loop_advance) of every
     live lane; a lane whose verdict is not LOOP_FINE is retired (alive 0, its code in codes)."""
     for lane in prange(meta.shape[0]):
         if alive[lane] == 0:
@@ -223,7 +223,7 @@ def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_fr
 
 @njit(**_OPTS)
 def lanes_prelude(table, tool, cparams, gains, integral, x, refs, ref_of, rows, seg, scratch):
-    """Row 0 up to the allocator of every lane (dynamics.kernels.loop_prelude)."""
+    """Row 0 up to the allocator of every lane (dynamics.loop_kernels.loop_prelude)."""
     for lane in range(x.shape[0]):
         loop_prelude(
             table,

@@ -207,7 +207,7 @@ class _Batch:
 
     def __init__(self, flights: list[_LaneFlight]):
         from ..dynamics import compiled
-        from ..dynamics.kernels import loop_scratch
+        from ..dynamics.loop_kernels import loop_scratch
         from ..dynamics.layout import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK
 
         f0 = flights[0]
