@@ -207,8 +207,8 @@ class _Batch:
 
     def __init__(self, flights: list[_LaneFlight]):
         from ..dynamics import compiled
-        from ..dynamics.loop_kernels import loop_scratch
         from ..dynamics.layout import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK
+        from ..dynamics.loop_kernels import loop_scratch
 
         f0 = flights[0]
         N, n, steps = len(flights), f0.nominal.n, f0.steps
