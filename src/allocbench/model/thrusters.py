@@ -17,9 +17,11 @@ DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 
 
 def configuration_matrix(scenario: Scenario) -> np.ndarray:
-    """K (6, n): columns [d_i; r_i x d_i]."""
-    cols = [np.concatenate([u.direction, np.cross(u.position, u.direction)]) for u in scenario.thrusters.units]
-    return np.column_stack(cols)
+    """K (6, n): columns [d_i; r_i x d_i] (one np.cross over every thruster)."""
+    units = scenario.thrusters.units
+    r = np.array([u.position for u in units], dtype=float).reshape(-1, 3)
+    d = np.array([u.direction for u in units], dtype=float).reshape(-1, 3)
+    return np.concatenate([d, np.cross(r, d)], axis=1).T.copy()
 
 
 def thrust_limits(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:

@@ -29,32 +29,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from ..allocators.base import Allocation, AllocationProblem, StepBounds, accepts_bounds
 from ..allocators.registry import allocator_name, make_allocator
 from ..control import ComputedTorque, Reference, euler_jacobian
 from ..dynamics import warm_up
-from ..dynamics.layout import (
-    FAULT_EFFICIENCY,
-    FAULT_OFF,
-    FAULT_STUCK,
-    LOOP_COLS,
-    LOOP_EREF,
-    LOOP_ETA,
-    LOOP_FINE,
-    LOOP_NOT_FINITE,
-    LOOP_NU,
-    LOOP_POSITION,
-    LOOP_T,
-    LOOP_TACT,
-    LOOP_TALLOC,
-    LOOP_TDES,
-)
+from ..dynamics.layout import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION
 from ..dynamics.plant import eta_from_state, rk4_step, state_from_eta
 from ..model.scenario import Scenario
 from ..model.thrusters import (
@@ -62,65 +45,36 @@ from ..model.thrusters import (
     ThrusterBank,
     active_faults,
     allocation_problem,
-    configuration_matrix,
     fault_switch_times,
+)
+from .finish import (  # noqa: F401 (ETA, NU, WRENCH, _optimality: importable from sim.loop as before)
+    _EREF,
+    _ETA,
+    _FCMD,
+    _NU,
+    _T,
+    _TACT,
+    _TALLOC,
+    _TDES,
+    ETA,
+    NU,
+    WRENCH,
+    Run,
+    _joined,
+    _optimality,
+    _Recorder,
+    finished_run,
+    timeseries_columns,
 )
 from .supply import Supply
 from .timing import calibration_ns, gc_paused
 
-ETA = ("x", "y", "z", "phi", "theta", "psi")
-NU = ("u", "v", "w", "p", "q", "r")
-WRENCH = ("X", "Y", "Z", "K", "M", "N")
 DIVERGENCE_POSITION_ERROR_M = 25.0
 DIVERGENCE_PITCH_RAD = math.radians(85.0)
 BOUND_SLACK = 1e-6  # relative to the thrust range: what counts as "within bounds"
 FAILED_STEP_SHARE = 0.10  # more failed steps than this share of the flown ones: outcome `failed`
 ITERATIONS_MAX = 2**63 - 1  # iteration counts are recorded as int64
 _FLOAT64 = np.dtype(np.float64)
-
-
-@dataclass
-class Run:
-    """One closed-loop flight of one allocator."""
-
-    scenario: Scenario
-    allocator: str
-    timeseries: pd.DataFrame
-    metrics: dict[str, float]
-    status: str = "completed"  # completed | failed | diverged
-    message: str = ""
-    failed_steps: int = 0
-    first_error: str = ""  # why the first failed step failed ("" if none did)
-    setup_time_s: float = 0.0
-    info: dict[str, Any] = field(default_factory=dict)
-
-
-def timeseries_columns(thruster_names: tuple[str, ...], scenario: Scenario | None = None) -> list[str]:
-    """Column names of the recorded timeseries, in order: t, solve_time_ns, iterations, status, then
-    eta_ref.*, eta.*, nu.*, tau_des.*, tau_act.*, f_cmd.*, f_act.* (components or thruster names) and
-    the optimality columns; then, for a `scenario` with per-step bounds, the supply's columns
-    (sim.supply.Supply.columns: f_min.*, f_max.*, and with a T200 pwm_us.*, current_A.*, bus_voltage_V,
-    state_of_charge with a battery capacity)."""
-    cols = ["t", "solve_time_ns", "iterations", "status"]
-    for prefix, parts in (
-        ("eta_ref", ETA),
-        ("eta", ETA),
-        ("nu", NU),
-        ("tau_des", WRENCH),
-        ("tau_act", WRENCH),
-        ("f_cmd", thruster_names),
-        ("f_act", thruster_names),
-    ):
-        cols += [f"{prefix}.{p}" for p in parts]
-    cols += ["cost_gap_rel", "thrust_error_N"]
-    if scenario is not None and scenario.uses_step_bounds:
-        cols += [f"{p}.{name}" for p in ("f_min", "f_max") for name in thruster_names]
-        if scenario.thrusters.has_t200:
-            cols += [f"{p}.{name}" for p in ("pwm_us", "current_A") for name in thruster_names]
-            cols += ["bus_voltage_V"] + (
-                ["state_of_charge"] if scenario.battery and scenario.battery.capacity_Ah else []
-            )
-    return cols
 
 
 class _ResultCheck:
@@ -207,47 +161,6 @@ def check_allocation(result: Any, problem: AllocationProblem) -> tuple[np.ndarra
     return _ResultCheck(problem)(result)
 
 
-# Columns of the recorder's row matrix: the compiled loop's layout (dynamics.layout.LOOP_*), short names:
-# t | eta_ref | eta | nu | tau_des | tau_alloc | tau_act (6 each) | f_cmd (n) | f_act (n)
-_T, _EREF, _ETA, _NU, _TDES, _TALLOC, _TACT, _FCMD = (
-    LOOP_T,
-    LOOP_EREF,
-    LOOP_ETA,
-    LOOP_NU,
-    LOOP_TDES,
-    LOOP_TALLOC,
-    LOOP_TACT,
-    LOOP_COLS,
-)
-
-
-class _Recorder:
-    """Preallocated per-step storage (one float64 row per step, see the column constants above, plus
-    solve times, iterations (-1: none), statuses and segment indices); becomes the timeseries DataFrame."""
-
-    def __init__(self, steps: int, n: int):
-        self.n = n
-        self.rows = np.zeros((steps, _FCMD + 2 * n))
-        self.solve_ns = np.zeros(steps, dtype=np.int64)
-        self.iterations = np.full(steps, -1, dtype=np.int64)
-        self.status: list[str] = []
-        self.segment = np.zeros(steps, dtype=np.int64)
-        self.count = 0
-
-    def frame(self, names: tuple[str, ...], cost_gap: np.ndarray, thrust_error: np.ndarray) -> pd.DataFrame:
-        k, n = self.count, self.n
-        cols = timeseries_columns(names)  # the core columns; the supply's follow (simulate)
-        keep = np.r_[_T, _EREF:_TALLOC, _TACT : _FCMD + 2 * n]  # tau_alloc is not recorded
-        df = pd.DataFrame(self.rows[:k, keep], columns=[cols[0]] + cols[4:-2])
-        df.insert(1, "solve_time_ns", self.solve_ns[:k])
-        iterations = self.iterations[:k].copy()
-        df.insert(2, "iterations", pd.arrays.IntegerArray(iterations, iterations < 0))
-        df.insert(3, "status", pd.Categorical(self.status[:k]))
-        df["cost_gap_rel"] = cost_gap
-        df["thrust_error_N"] = thrust_error
-        return df
-
-
 def _build(name: str | type, problem: AllocationProblem, tolerance: str, options: dict) -> tuple[Any, float]:
     """Construct (untimed by the step clock) and return (allocator, setup seconds).
 
@@ -283,7 +196,7 @@ class _FlightState:
     ):
         self.scenario, self.allocator, self.tolerance, self.options = scenario, allocator, tolerance, options
         self.nominal = allocation_problem(scenario)
-        self.K = configuration_matrix(scenario)
+        self.K = np.array(self.nominal.K)  # configuration_matrix(scenario), writable (the compiled kernels)
         self.steps = scenario.simulation.steps(scenario.trajectory.duration)
         self.dt, self.substeps = scenario.simulation.dt, scenario.simulation.substeps
         self.reference = Reference(scenario.trajectory)
@@ -403,11 +316,6 @@ class _FlightState:
         return self.status, _joined(self.message, note)
 
 
-def _joined(*parts: str) -> str:
-    """The non-empty parts of a message, joined with '; '."""
-    return "; ".join(p for p in parts if p)
-
-
 def simulate(
     scenario: Scenario,
     allocator: str | type,
@@ -445,42 +353,6 @@ def simulate(
         progress(flight.steps, flight.steps)
 
     return finished_run(flight, name, tolerance, options, calibration, optimality)
-
-
-def finished_run(
-    flight: _FlightState, name: str, tolerance: str, options: dict, calibration: float, optimality: bool
-) -> Run:
-    """The Run of a flown flight: outcome, optimality pass, timeseries frame and metrics (shared with
-    sim.lockstep)."""
-    from .metrics import compute_metrics
-
-    scenario = flight.scenario
-    rec = flight.rec
-    status, message = flight.outcome()
-    cost_gap = thrust_error = np.full(rec.count, np.nan)
-    if optimality:
-        try:
-            cost_gap, thrust_error = _optimality(rec, flight.segments, flight.supply)
-        except Exception as exc:  # the flight stands; only its optimality columns are lost
-            note = f"optimality metrics unavailable: {type(exc).__name__}: {exc}"
-            message = _joined(message, note)
-    ts = rec.frame(scenario.thrusters.names, cost_gap, thrust_error)
-    if flight.supply is not None:
-        ts = pd.concat([ts, pd.DataFrame(flight.supply.columns(scenario.thrusters.names, rec.count))], axis=1)
-        message = _joined(message, flight.supply.note())
-    metrics = compute_metrics(ts, scenario)
-    return Run(
-        scenario=scenario,
-        allocator=name,
-        timeseries=ts,
-        metrics=metrics,
-        status=status,
-        message=message,
-        failed_steps=flight.failed_steps,
-        first_error=flight.first_error,
-        setup_time_s=flight.setup_time,
-        info={"tolerance": tolerance, "options": options, "calibration_ns": calibration},
-    )
 
 
 def _fly_numpy(flight: _FlightState) -> None:
@@ -609,30 +481,6 @@ def _divergence(x: np.ndarray, eta_d: np.ndarray) -> str:
     if abs(s) > math.sin(DIVERGENCE_PITCH_RAD):
         return f"pitch {math.degrees(math.asin(min(1.0, max(-1.0, s)))):.0f} deg is near the Euler singularity"
     return ""
-
-
-def _optimality(
-    rec: _Recorder, segments: list[DegradedProblem], supply: Supply | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step relative cost gap and max |f - f*| against the exact reference of (6), each step solved
-    against its own bounds when the flight has a supply."""
-    from ..allocators.exact import optimality
-
-    k = rec.count
-    gap = np.zeros(k)
-    err = np.zeros(k)
-    for s, seg in enumerate(segments):
-        idx = np.flatnonzero(rec.segment[:k] == s)
-        if idx.size == 0:
-            continue
-        taus, f = rec.rows[idx, _TALLOC:_TACT], rec.rows[idx, _FCMD : _FCMD + rec.n][:, seg.free]
-        bounds = None
-        if supply is not None:
-            lo, hi = supply.step_bounds(k)
-            bounds = (lo[idx][:, seg.free], hi[idx][:, seg.free])
-        out = optimality(seg.problem, taus, f) if bounds is None else optimality(seg.problem, taus, f, bounds=bounds)
-        gap[idx], err[idx] = out["cost_gap_rel"], out["thrust_error"]
-    return gap, err
 
 
 __all__ = ["Run", "simulate", "timeseries_columns", "check_allocation", "euler_jacobian", "FAILED_STEP_SHARE"]

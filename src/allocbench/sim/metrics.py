@@ -103,6 +103,43 @@ def columns(ts: pd.DataFrame, prefix: str) -> np.ndarray:
     return ts[cols].to_numpy(dtype=float)
 
 
+@dataclass(frozen=True)
+class Recorded:
+    """A recorded timeseries as the float arrays the metrics read (one lookup per block, not per column).
+
+    `blocks`: prefix -> (steps, m) array of the columns '<prefix>.*' in column order; `series`: name ->
+    (steps,) array of the other float columns (solve_time_ns and iterations as float, NaN where the
+    allocator reports no iterations); `failed`: (steps,) bool, status == 'failed'. Built by the loop
+    from its own arrays (sim.finish) or from a timeseries DataFrame (`from_frame`).
+    """
+
+    steps: int
+    blocks: dict[str, np.ndarray]
+    series: dict[str, np.ndarray]
+    failed: np.ndarray
+
+    @classmethod
+    def from_frame(cls, ts: pd.DataFrame) -> Recorded:
+        groups: dict[str, list[str]] = {}
+        for c in ts.columns:
+            prefix, dot, _ = c.partition(".")
+            if dot:
+                groups.setdefault(prefix, []).append(c)
+        series = {c: ts[c].to_numpy(dtype=float) for c in _SERIES if c in ts.columns and c != "iterations"}
+        if "iterations" in ts.columns:
+            series["iterations"] = ts["iterations"].to_numpy(dtype=float, na_value=np.nan)
+        return cls(
+            steps=len(ts),
+            blocks={p: ts[cols].to_numpy(dtype=float) for p, cols in groups.items() if p in _BLOCKS},
+            series=series,
+            failed=(ts["status"].astype(str) == "failed").to_numpy(),
+        )
+
+
+_BLOCKS = ("eta_ref", "eta", "tau_des", "f_cmd", "f_act", "f_min", "f_max", "pwm_us", "current_A")
+_SERIES = ("solve_time_ns", "iterations", "cost_gap_rel", "thrust_error_N", "bus_voltage_V")
+
+
 def attitude_errors_rad(eta_ref: np.ndarray, eta: np.ndarray) -> np.ndarray:
     """Angle of R_ref^T R per row, from zyx Euler angles (rows of 6)."""
     from ..model.rotations import rotation_angle_between
@@ -120,38 +157,42 @@ def count_reversals(f: np.ndarray, band: np.ndarray) -> int:
     return total
 
 
-def flight_context(ts: pd.DataFrame, scenario: Scenario) -> FlightContext:
-    """The shared arrays of a recorded timeseries (columns of sim.loop.timeseries_columns)."""
+def flight_context(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarray | None = None) -> FlightContext:
+    """The shared arrays of a recorded timeseries (columns of sim.loop.timeseries_columns, as a
+    DataFrame or as its arrays); `K`: the scenario's configuration matrix when the caller has it."""
+    rec = ts if isinstance(ts, Recorded) else Recorded.from_frame(ts)
+    blocks, series = rec.blocks, rec.series
     f_min, f_max = thrust_limits(scenario)
-    eta_ref, eta = columns(ts, "eta_ref"), columns(ts, "eta")
-    f_cmd = columns(ts, "f_cmd")
-    failed = (ts["status"].astype(str) == "failed").to_numpy()
+    eta_ref, eta = blocks["eta_ref"], blocks["eta"]
+    f_cmd = blocks["f_cmd"]
+    failed = rec.failed
     ok = ~failed
-    bounded = "f_min." + scenario.thrusters.names[0] in ts.columns
+    bounded = "f_min" in blocks
     t200 = np.array([u.model == "t200" for u in scenario.thrusters.units], dtype=bool)
-    current, volts, delivered = np.zeros_like(f_cmd), np.full(len(ts), NAN), f_cmd
-    if t200.any() and "bus_voltage_V" in ts.columns:
-        volts = ts["bus_voltage_V"].to_numpy(dtype=float)
-        current = np.where(t200, np.nan_to_num(columns(ts, "current_A")), 0.0)
-        delivered = np.where(t200, _t200_thrust(np.nan_to_num(columns(ts, "pwm_us"), nan=1500.0), volts), f_cmd)
+    current, volts, delivered = np.zeros_like(f_cmd), np.full(rec.steps, NAN), f_cmd
+    if t200.any() and "bus_voltage_V" in series:
+        volts = series["bus_voltage_V"]
+        current = np.where(t200, np.nan_to_num(blocks["current_A"]), 0.0)
+        delivered = np.where(t200, _t200_thrust(np.nan_to_num(blocks["pwm_us"], nan=1500.0), volts), f_cmd)
+    K = configuration_matrix(scenario) if K is None else K
     return FlightContext(
-        steps=len(ts),
+        steps=rec.steps,
         dt=scenario.simulation.dt,
         f_min=f_min,
         f_max=f_max,
         power=scenario.thrusters.power,
         position_error=np.linalg.norm(eta[:, :3] - eta_ref[:, :3], axis=1),
         attitude_error=attitude_errors_rad(eta_ref, eta),
-        wrench_error=f_cmd @ configuration_matrix(scenario).T - columns(ts, "tau_des"),
+        wrench_error=f_cmd @ K.T - blocks["tau_des"],
         f_cmd=f_cmd,
-        f_act=columns(ts, "f_act"),
-        solve_time_us=ts["solve_time_ns"].to_numpy(dtype=float) / 1e3,
-        iterations=ts["iterations"].to_numpy(dtype=float, na_value=np.nan),
+        f_act=blocks["f_act"],
+        solve_time_us=series["solve_time_ns"] / 1e3,
+        iterations=series["iterations"],
         failed=failed,
-        cost_gap_rel=ts["cost_gap_rel"].to_numpy(dtype=float)[ok],
-        thrust_error=ts["thrust_error_N"].to_numpy(dtype=float)[ok],
-        step_lo=columns(ts, "f_min") if bounded else f_min,
-        step_hi=columns(ts, "f_max") if bounded else f_max,
+        cost_gap_rel=series["cost_gap_rel"][ok],
+        thrust_error=series["thrust_error_N"][ok],
+        step_lo=blocks["f_min"] if bounded else f_min,
+        step_hi=blocks["f_max"] if bounded else f_max,
         t200=t200,
         current=current,
         bus_voltage=volts,
@@ -471,7 +512,8 @@ def direction(name: str) -> str:
     return m.direction if m is not None else "neither"
 
 
-def compute_metrics(ts: pd.DataFrame, scenario: Scenario) -> dict[str, float]:
-    """Every metric computed from a timeseries, in METRICS order (see the module docstring)."""
-    ctx = flight_context(ts, scenario)
+def compute_metrics(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarray | None = None) -> dict[str, float]:
+    """Every metric computed from a timeseries (a DataFrame, or its arrays: Recorded), in METRICS order
+    (see the module docstring); `K`: the scenario's configuration matrix when the caller has it."""
+    ctx = flight_context(ts, scenario, K)
     return {m.name: m.compute(ctx) for m in METRICS.values() if m.compute is not None}
