@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import json
 import os
 import platform
@@ -29,6 +30,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from .. import __version__
@@ -146,6 +148,68 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
+_TABLE_SCHEMAS: dict[tuple, Any] = {}  # timeseries_table: (columns, dtypes) -> the converter's schema
+_TABLE_SCHEMAS_MAX = 256
+
+
+def timeseries_table(df: pd.DataFrame):
+    """pyarrow.Table.from_pandas(df, preserve_index=False), the table DataFrame.to_parquet(index=False)
+    writes, built column by column from the frame's arrays.
+
+    The converter spends ~0.3 ms per column (~75 % of writing a flight's timeseries file); here the
+    schema, with its pandas metadata, is the converter's own (pyarrow.Schema.from_pandas), computed once
+    per set of column names and dtypes (a categorical's dtype includes its categories), and every column
+    is converted as the converter does it (pyarrow.array(values, type, from_pandas=True): NaN is
+    stored as null). A frame with other dtypes, a non-default index or attrs goes through the converter.
+    """
+    import pyarrow as pa
+
+    kinds = [_column_kind(d) for d in df.dtypes]
+    if None in kinds or df.attrs or not isinstance(df.index, pd.RangeIndex) or df.index.start != 0:
+        return pa.Table.from_pandas(df, preserve_index=False)
+    key = (tuple(df.columns), tuple(df.dtypes), df.columns.dtype)
+    schema = _TABLE_SCHEMAS.get(key)
+    if schema is None:
+        schema = pa.Schema.from_pandas(df, preserve_index=False)
+        if len(_TABLE_SCHEMAS) < _TABLE_SCHEMAS_MAX:
+            _TABLE_SCHEMAS[key] = schema
+    floats = [j for j, kind in enumerate(kinds) if kind == "float"]
+    block = df.iloc[:, floats].to_numpy() if floats else None  # one block access, not one per column
+    values: list[Any] = [None] * len(kinds)
+    for i, j in enumerate(floats):
+        values[j] = block[:, i]  # type: ignore[index]
+    for j, kind in enumerate(kinds):
+        if kind == "int":
+            values[j] = df.iloc[:, j].to_numpy()
+        elif kind == "extension":
+            values[j] = df.iloc[:, j].array
+    arrays = [pa.array(v, type=field.type, from_pandas=True) for v, field in zip(values, schema)]
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _column_kind(dtype: Any) -> str | None:
+    """How timeseries_table takes a column of this dtype: 'float' (float64: a column of the float block),
+    'int' (int64), 'extension' (Int64, categorical), None (not handled: the converter)."""
+    if isinstance(dtype, np.dtype):
+        return "float" if dtype == np.float64 else "int" if dtype == np.int64 else None
+    if isinstance(dtype, (pd.Int64Dtype, pd.CategoricalDtype)):
+        return "extension"
+    return None
+
+
+def write_timeseries(path: Path, df: pd.DataFrame) -> None:
+    """Write a timeseries file atomically: the table of df.to_parquet(path, index=False) (timeseries_table:
+    the same schema and pandas metadata, pd.read_parquet gives the frame back), snappy-compressed;
+    dictionary encoding only for the categorical columns (status): for 800 distinct floats it makes the
+    file larger and its writing ~30 % slower."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = timeseries_table(df)
+    dictionary = [f.name for f in table.schema if pa.types.is_dictionary(f.type)]
+    atomic_write(path, lambda p: pq.write_table(table, p, compression="snappy", use_dictionary=dictionary))
+
+
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -156,6 +220,7 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+@functools.cache  # one per process: the code it runs is the commit it started from
 def git_commit() -> str | None:
     try:
         out = subprocess.run(
@@ -167,9 +232,14 @@ def git_commit() -> str | None:
 
 
 def versions() -> dict[str, str | None]:
+    return dict(_versions())
+
+
+@functools.cache  # one per process: the modules it imported do not change (a sweep writes ~1,000 manifests)
+def _versions() -> tuple[tuple[str, str | None], ...]:
     from ..allocators.registry import backend_version
 
-    return {name: backend_version(name) for name in SOLVER_DISTRIBUTIONS}
+    return tuple((name, backend_version(name)) for name in SOLVER_DISTRIBUTIONS)
 
 
 def new_manifest(scenario, calibration_ns: float, command: list[str] | None = None) -> dict[str, Any]:
@@ -199,6 +269,8 @@ class RunWriter:
     run flies) that is refused (ResultsError) when the folder holds results of another scenario file
     or of allocators not in `flying`, unless `force`. A folder without manifest.json that holds
     files is never written into. The folder is locked (folder_lock) from here to close().
+    defer: write metrics.csv and the manifest's allocator entries once, at close(), not after every
+    allocator (for a caller that holds every finished run already: a sweep's cell).
     """
 
     def __init__(
@@ -210,9 +282,11 @@ class RunWriter:
         resume: bool = False,
         flying: list[str] | None = None,
         force: bool = False,
+        defer: bool = False,
     ):
         self.folder = Path(folder)
         self.scenario = scenario
+        self.defer = defer
         self._lock = contextlib.ExitStack()
         self._lock.enter_context(folder_lock(self.folder))
         try:
@@ -282,14 +356,16 @@ class RunWriter:
         what `resume` does not fly again."""
         return finished_allocators(self.folder, self.manifest)
 
+    def _write_metrics(self) -> None:
+        atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
+
     def _write_manifest(self) -> None:
         atomic_write_text(self.folder / "manifest.json", json.dumps(self.manifest, indent=2, default=str) + "\n")
 
     def add(self, run) -> None:
         """Store one allocator's timeseries, metrics and outcome (with its failed steps and the
         reason of the first)."""
-        ts_path = self.folder / "timeseries" / f"{file_stem(run.allocator)}.parquet"
-        atomic_write(ts_path, lambda p: run.timeseries.to_parquet(p, index=False))
+        write_timeseries(self.folder / "timeseries" / f"{file_stem(run.allocator)}.parquet", run.timeseries)
         rows = pd.DataFrame(
             [
                 {
@@ -304,7 +380,8 @@ class RunWriter:
         )
         keep = self.metrics[self.metrics["allocator"] != run.allocator]
         self.metrics = rows if keep.empty else pd.concat([keep, rows], ignore_index=True)
-        atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
+        if not self.defer:
+            self._write_metrics()
         self.manifest["allocators"][run.allocator] = {
             "outcome": run.status,
             "message": run.message,
@@ -314,7 +391,8 @@ class RunWriter:
             "steps": len(run.timeseries),
             **run.info,
         }
-        self._write_manifest()
+        if not self.defer:
+            self._write_manifest()
 
     def add_failure(self, allocator: str, outcome: str, message: str) -> None:
         """Record an allocator that produced no run (could not be built, crashed, timed out)."""
@@ -324,7 +402,8 @@ class RunWriter:
             "failed_steps": 0,
             "first_error": "",
         }
-        self._write_manifest()
+        if not self.defer:
+            self._write_manifest()
 
     def close(self, complete: bool, order: list[str] | None = None) -> None:
         """Mark the run complete (or not). `order`: list the allocators in the manifest and
@@ -342,7 +421,10 @@ class RunWriter:
                 )
                 if not sorted_metrics.equals(self.metrics):
                     self.metrics = sorted_metrics
-                    atomic_write(self.folder / "metrics.csv", lambda p: self.metrics.to_csv(p, index=False))
+                    if not self.defer:
+                        self._write_metrics()
+        if self.defer and not self.metrics.empty:
+            self._write_metrics()
         self.manifest["complete"] = complete
         self._write_manifest()
         self._lock.close()

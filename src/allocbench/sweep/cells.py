@@ -180,7 +180,7 @@ def write_cell(
             warnings.simplefilter("ignore")
             scenario = parse_scenario(cell.text, str(folder / "scenario.toml"))
     notes = authority_notes(scenario)
-    writer = RunWriter(folder, scenario, result.get("calibration_ns") or float("nan"), command)
+    writer = RunWriter(folder, scenario, result.get("calibration_ns") or float("nan"), command, defer=True)
     machine = result.get("machine")
     if machine:
         for key in ("cpu_model", "cpu_cores", "platform", "python", "host"):
