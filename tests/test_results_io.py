@@ -78,3 +78,28 @@ def test_a_deferred_writer_leaves_the_same_folder(tmp_path, circle, defer):
     assert metrics["allocator"].tolist() == ["pinv"] * 3 + ["wls"] * 3
     assert metrics["value"].tolist()[:2] == [0.25, 1.0] and np.isnan(metrics["value"].iloc[2])
     assert sorted(p.name for p in (folder / "timeseries").iterdir()) == ["pinv.parquet", "wls.parquet"]
+
+
+def test_metric_values_are_read_metrics_values(tmp_path, circle):
+    from allocbench.results import ResultsError, metric_values
+
+    writer = RunWriter(tmp_path / "run", circle, 1.0, ["cmd"])
+    writer.add(_run(circle, "wls", 0.1 + 0.2))  # a value whose text needs all 17 digits
+    writer.add(_run(circle, "pinv", 1e-300))
+    writer.close(True)
+    frame = read_metrics(tmp_path / "run")
+    expected: dict[str, dict[str, float]] = {}
+    for a, m, v in zip(frame["allocator"], frame["metric"], frame["value"]):
+        expected.setdefault(a, {})[m] = v
+    got = metric_values(tmp_path / "run")
+    assert list(got) == list(expected) == ["wls", "pinv"]
+    for a in got:
+        assert list(got[a]) == list(expected[a])
+        assert np.array_equal(list(got[a].values()), list(expected[a].values()), equal_nan=True)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "metrics.csv").write_text("scenario,allocator,metric,value,unit\ns,wls,position_rmse_m,abc,m\n")
+    with pytest.raises(ResultsError, match=r"line 2: value 'abc' of 'position_rmse_m' for 'wls' is not a number"):
+        metric_values(bad)
+    with pytest.raises(ResultsError, match="missing metrics.csv"):
+        metric_values(tmp_path)

@@ -136,8 +136,8 @@ def test_figure_marks_cells_not_completed_and_withholds_small_n_bands(mixed):
     assert rmse.texts[-1].get_text() == "n = 1: no interval; n = 2: no interval (the values are shown)"
     # wls: x with its count at 0 (1 diverged) and 0.25 (1 failed, 1 timeout), at the foot of the panel
     wls_color = allocator_style("wls")["color"]
-    crosses = [(tuple(line.get_xdata()), line.get_color()) for line in rmse.lines if line.get_marker() == "x"]
-    assert crosses == [((0.0,), wls_color), ((0.25,), wls_color)]
+    crosses = [(x, line.get_color()) for line in rmse.lines if line.get_marker() == "x" for x in line.get_xdata()]
+    assert crosses == [(0.0, wls_color), (0.25, wls_color)]
     assert [(a.get_text(), a.xy[0]) for a in rmse.texts if a.get_text() in ("1", "2")] == [("1", 0.0), ("2", 0.25)]
     # the mean line skips the diverged 9 m and the failed zeros
     (wls_line,) = [line for line in rmse.lines if line.get_marker() == "o" and line.get_color() == wls_color]

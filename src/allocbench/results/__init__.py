@@ -20,6 +20,7 @@ import contextlib
 import datetime as _dt
 import functools
 import json
+import math
 import os
 import platform
 import subprocess
@@ -489,6 +490,48 @@ def read_metrics(folder: Path) -> pd.DataFrame:
         )
     df["value"] = values.astype(float)
     return df
+
+
+_NA_TEXT = frozenset(["", "NA", "N/A", "n/a", "NaN", "nan", "-NaN", "-nan", "null", "NULL", "#N/A", "<NA>", "None"])
+
+
+def metric_values(folder: Path) -> dict[str, dict[str, float]]:
+    """{allocator: {metric: value}} of a folder's metrics.csv, in file order (a repeated metric: the last
+    value): read_metrics' values (an empty cell or pandas' NA spellings are NaN) with the stdlib csv
+    reader, ~5x faster than building the frame (a sweep's summary reads one file per cell).
+    ResultsError as read_metrics for a missing or unreadable file, a missing column or a value that
+    is not a number."""
+    import csv
+
+    path = Path(folder) / "metrics.csv"
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows = list(reader)
+    except FileNotFoundError:
+        raise ResultsError(f"{folder}: missing metrics.csv") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ResultsError(f"{path}: cannot read: {exc}") from None
+    if header is None:
+        raise ResultsError(f"{path}: cannot read: no columns")
+    missing = set(METRICS_COLUMNS) - set(header)
+    if missing:
+        raise ResultsError(f"{path}: missing columns {', '.join(sorted(missing))}")
+    ia, im, iv = header.index("allocator"), header.index("metric"), header.index("value")
+    out: dict[str, dict[str, float]] = {}
+    for line, row in enumerate(rows, start=2):
+        if not row:
+            continue
+        text = row[iv] if iv < len(row) else ""
+        try:
+            value = math.nan if text.strip() in _NA_TEXT else float(text)
+        except ValueError:
+            raise ResultsError(
+                f"{path}: line {line}: value {text!r} of {row[im]!r} for {row[ia]!r} is not a number"
+            ) from None
+        out.setdefault(row[ia], {})[row[im]] = value
+    return out
 
 
 def read_timeseries(folder: Path, allocator: str) -> pd.DataFrame:

@@ -138,10 +138,15 @@ def _positions(index: dict, key: str) -> tuple[list, dict, bool]:
 
 
 def _mark_not_completed(ax, bad: Counter, y: float, color, foot) -> None:
-    """At height `y` (axes fraction), an x with its count at each x position of `bad` (cells not completed)."""
-    for p, k in sorted(bad.items()):
-        ax.plot([p], [y], marker="x", ms=5, mew=1.2, ls="none", color=color, transform=foot)
-        ax.annotate(
+    """At height `y` (axes fraction), an x with its count at each x position of `bad` (cells not completed).
+    One line for all the x marks; the counts sit inside the axes and are left out of the constrained
+    layout (measuring hundreds of small texts twice per draw was most of a fault sweep's figure time)."""
+    if not bad:
+        return
+    marks = sorted(bad.items())
+    ax.plot([p for p, _ in marks], [y] * len(marks), marker="x", ms=5, mew=1.2, ls="none", color=color, transform=foot)
+    for p, k in marks:
+        text = ax.annotate(
             str(k),
             (p, y),
             xycoords=foot,
@@ -151,6 +156,7 @@ def _mark_not_completed(ax, bad: Counter, y: float, color, foot) -> None:
             va="center",
             color=color,
         )
+        text.set_in_layout(False)
 
 
 def parameter_figure(df, index: dict, key: str, metrics: list[str]):

@@ -156,6 +156,7 @@ class _Tables:
         self.header_points = self.point_keys or ["(all cells)"]
         keyed = df.assign(_point=df["cell"].map(_point_of(index)))
         self.by_point = {jp: g for jp, g in keyed.groupby("_point", sort=False)}
+        self._not_completed: dict[str, str] = {}  # point -> its text: every metric's table repeats it
 
     def point_cells(self, point: tuple) -> list[str]:
         return [_show(v) for v in point] if self.point_keys else ["all"]
@@ -173,7 +174,12 @@ class _Tables:
 
     def not_completed(self, point: tuple) -> str:
         """'admm: 1 diverged, 1 failed; wls: 2 timeout' for the cells of a grid point that did not complete."""
-        g = self.by_point.get(json.dumps(point, default=str))
+        jp = json.dumps(point, default=str)
+        if jp not in self._not_completed:
+            self._not_completed[jp] = self._count_not_completed(self.by_point.get(jp))
+        return self._not_completed[jp]
+
+    def _count_not_completed(self, g) -> str:
         bad = g[g["outcome"] != "completed"] if g is not None else self.df.iloc[:0]
         parts = []
         for a in self.index["allocators"]:

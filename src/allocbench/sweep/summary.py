@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,7 @@ def collect(out: Path, index: dict[str, Any] | None = None):
     """
     import pandas as pd
 
-    from ..results import ResultsError, read_manifest, read_metrics
+    from ..results import ResultsError, metric_values, read_manifest
     from ..sim.metrics import UNITS
 
     index = index or read_index(out)
@@ -59,10 +60,9 @@ def collect(out: Path, index: dict[str, Any] | None = None):
         except ResultsError as exc:
             allocs, absent = {}, "the cell was not flown (no results folder)" if not folder.exists() else str(exc)
         try:  # no metrics.csv when no allocator of the cell flew
-            metrics = read_metrics(folder)
+            by_alloc = metric_values(folder)
         except ResultsError:
-            metrics = pd.DataFrame(columns=["allocator", "metric", "value"])
-        by_alloc = {a: dict(zip(g["metric"], g["value"])) for a, g in metrics.groupby("allocator", sort=False)}
+            by_alloc = {}
         for a in index["allocators"]:
             row: dict[str, Any] = {"cell": c["id"], "variant": c["variant"], "seed": c["seed"]}
             if has_sample:
@@ -159,21 +159,33 @@ def summarize(df, index: dict, baseline: str | None):
     """Tidy aggregates: kind (mean | diff | degradation), the point keys, allocator, metric,
     n, mean, ci_low, ci_high (95 % t-interval over the replicates; for kind mean clipped to the
     metric's range); `_point` is the grid point's JSON key (dropped from summary.csv). Only
-    completed flights count: n says how many entered."""
+    completed flights count: n says how many entered.
+
+    The replicates of each (point, allocator) are taken in sweep.csv row order; a paired difference
+    pairs on the cell, a degradation on the other point keys, the seed (and sample) with the no-fault
+    case (as a left merge: NaN where the pair is missing). Computed on the rows' arrays, grouped once
+    (the sweep.csv frame of ~3,500 rows has ~40 columns: selecting rows per point cost seconds)."""
+    import numpy as np
     import pandas as pd
 
     point_keys = index["point_keys"]
     metrics = [m for m in index["metrics"] if m in df.columns]
     pk = _point_of(index)
-    df = df.assign(_point=df["cell"].map(pk))
-    for m in metrics:  # a diverged flight's metrics cover only the time before it diverged
-        df.loc[df["outcome"] != "completed", m] = float("nan")
+    cells = df["cell"].tolist()
+    point_of_row = [pk.get(c) for c in cells]
+    allocs = df["allocator"].tolist()
+    values = df[metrics].to_numpy(dtype=float, copy=True) if metrics else np.zeros((len(df), 0))
+    values[(df["outcome"] != "completed").to_numpy()] = np.nan  # a diverged flight's metrics cover only its start
+    rows_of: dict[tuple, list[int]] = {}
+    for r, key in enumerate(zip(point_of_row, allocs)):
+        rows_of.setdefault(key, []).append(r)
+    present = set(point_of_row)
     points = _points(index)
     rows = []
 
-    def add(kind, point, allocator, metric, values):
+    def add(kind, point, allocator, metric, column):
         signed = (-math.inf, math.inf)  # differences take either sign
-        mean, lo, hi, n = t_interval(values, bounds=metric_range(metric) if kind == "mean" else signed)
+        mean, lo, hi, n = t_interval(column.tolist(), bounds=metric_range(metric) if kind == "mean" else signed)
         rows.append(
             {
                 "kind": kind,
@@ -188,42 +200,61 @@ def summarize(df, index: dict, baseline: str | None):
             }
         )
 
-    groups = {key: g for key, g in df.groupby("_point", sort=False)}
+    def paired(own: list[int], partner: Sequence[int | None]) -> np.ndarray:
+        """values[own] - values[partner] per metric column; NaN where there is no partner."""
+        other = np.full((len(own), len(metrics)), np.nan)
+        has = [i for i, p in enumerate(partner) if p is not None]
+        other[has] = values[[p for p in partner if p is not None]]
+        return values[own] - other
+
     for point in points:
-        g = groups.get(json.dumps(point, default=str))
-        if g is None:
+        jp = json.dumps(point, default=str)
+        if jp not in present:
             continue
         for a in index["allocators"]:
-            ga = g[g["allocator"] == a]
-            for m in metrics:
-                add("mean", point, a, m, ga[m].tolist())
+            mine = values[rows_of.get((jp, a), [])]
+            for j, m in enumerate(metrics):
+                add("mean", point, a, m, mine[:, j])
         if baseline is not None:
-            base = g[g["allocator"] == baseline].set_index("cell")
+            base = {cells[r]: r for r in rows_of.get((jp, baseline), [])}
             for a in index["allocators"]:
                 if a == baseline:
                     continue
-                ga = g[g["allocator"] == a].set_index("cell")
-                for m in metrics:
-                    d = (ga[m] - base[m].reindex(ga.index)).tolist()
-                    add("diff", point, a, m, d)
+                mine_rows = rows_of.get((jp, a), [])
+                d = paired(mine_rows, [base.get(cells[r]) for r in mine_rows])
+                for j, m in enumerate(metrics):
+                    add("diff", point, a, m, d[:, j])
     if "faults" in point_keys and any(c["params"].get("faults") == NO_FAULT for c in index["cells"]):
         other = [k for k in point_keys if k != "faults"]
         pair = ["seed", "sample"] if "sample" in df.columns else ["seed"]
-        key_cols = [*other, *pair, "allocator"]
-        ref = df[df["faults"] == NO_FAULT]
+        key_rows = list(zip(*(_merge_keys(df[k].tolist()) for k in [*other, *pair, "allocator"])))
+        ref: dict[tuple, list[int]] = {}
+        for r, (f, key) in enumerate(zip(df["faults"].tolist(), key_rows)):
+            if f == NO_FAULT:
+                ref.setdefault(key, []).append(r)
         for point in points:
             labels = dict(zip(point_keys, point))
-            if labels["faults"] == NO_FAULT:
+            jp = json.dumps(point, default=str)
+            if labels["faults"] == NO_FAULT or jp not in present:
                 continue
-            g = df[df["_point"] == json.dumps(point, default=str)]
-            merged = g.merge(ref, on=key_cols, suffixes=("", "_ref"), how="left")
             for a in index["allocators"]:
-                ga = merged[merged["allocator"] == a]
-                for m in metrics:
-                    add("degradation", point, a, m, (ga[m] - ga[f"{m}_ref"]).tolist())
+                own: list[int] = []
+                partner: list[int | None] = []  # a left merge: one pair per match, NaN without one
+                for r in rows_of.get((jp, a), []):
+                    matches: Sequence[int | None] = ref.get(key_rows[r]) or [None]
+                    own += [r] * len(matches)
+                    partner += matches
+                d = paired(own, partner)
+                for j, m in enumerate(metrics):
+                    add("degradation", point, a, m, d[:, j])
     return pd.DataFrame(
         rows, columns=["kind", *point_keys, "allocator", "metric", "n", "mean", "ci_low", "ci_high", "_point"]
     )
+
+
+def _merge_keys(values: list) -> list:
+    """Values as merge keys: None and NaN are one key (pandas' merge matches missing with missing)."""
+    return [None if v is None or (isinstance(v, float) and math.isnan(v)) else v for v in values]
 
 
 def _interval_text(mean: float, lo: float, hi: float, n: int, signed: bool = False) -> str:
