@@ -122,3 +122,13 @@ def test_configuration_matrix_is_direction_and_moment_of_each_thruster(circle):
         (rx, ry, rz), (dx, dy, dz) = u.position, u.direction
         moment = [ry * dz - rz * dy, rz * dx - rx * dz, rx * dy - ry * dx]
         np.testing.assert_allclose(K[:, i], [dx, dy, dz, *moment], rtol=0, atol=1e-15)
+
+
+def test_the_solve_time_column_can_be_named_at_construction():
+    rec = _recorder()
+    k = rec.count
+    ts, recorded = rec.timeseries(NAMES, np.zeros(k), np.ones(k), solve_time_column="batch_solve_time_ns")
+    former = _former_frame(rec, np.zeros(k), np.ones(k), {}).rename(columns={"solve_time_ns": "batch_solve_time_ns"})
+    pd.testing.assert_frame_equal(ts, former, check_exact=True)
+    assert _schema(ts).equals(_schema(former), check_metadata=True)
+    assert recorded.series["solve_time_ns"].tolist() == rec.solve_ns[:k].astype(float).tolist()

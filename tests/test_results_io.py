@@ -103,3 +103,18 @@ def test_metric_values_are_read_metrics_values(tmp_path, circle):
         metric_values(bad)
     with pytest.raises(ResultsError, match="missing metrics.csv"):
         metric_values(tmp_path)
+
+
+@pytest.mark.parametrize("order", [None, ["wls", "pinv"]])
+def test_deferred_and_immediate_writers_write_the_same_metrics(tmp_path, circle, order):
+    texts = []
+    for defer in (False, True):
+        writer = RunWriter(tmp_path / str(defer), circle, 1.0, ["cmd"], defer=defer)
+        writer.add(_run(circle, "wls", 0.5))
+        writer.add(_run(circle, "pinv", 0.25))
+        writer.add(_run(circle, "wls", 0.75))  # flown again: its old rows go, the new ones come last
+        writer.close(True, order=order)
+        texts.append((tmp_path / str(defer) / "metrics.csv").read_text())
+    assert texts[0] == texts[1]
+    first = read_metrics(tmp_path / "True").iloc[0]
+    assert (first["allocator"], first["value"]) == (("pinv", 0.25) if order is None else ("wls", 0.75))

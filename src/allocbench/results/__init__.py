@@ -288,6 +288,7 @@ class RunWriter:
         self.folder = Path(folder)
         self.scenario = scenario
         self.defer = defer
+        self._pending: dict[str, pd.DataFrame] = {}  # defer: each allocator's metrics rows until close()
         self._lock = contextlib.ExitStack()
         self._lock.enter_context(folder_lock(self.folder))
         try:
@@ -367,21 +368,24 @@ class RunWriter:
         """Store one allocator's timeseries, metrics and outcome (with its failed steps and the
         reason of the first)."""
         write_timeseries(self.folder / "timeseries" / f"{file_stem(run.allocator)}.parquet", run.timeseries)
+        k = len(run.metrics)
         rows = pd.DataFrame(
-            [
-                {
-                    "scenario": self.scenario.name,
-                    "allocator": run.allocator,
-                    "metric": k,
-                    "value": v,
-                    "unit": UNITS.get(k, ""),
-                }
-                for k, v in run.metrics.items()
-            ]
+            {
+                "scenario": [self.scenario.name] * k,
+                "allocator": [run.allocator] * k,
+                "metric": list(run.metrics),
+                "value": list(run.metrics.values()),
+                "unit": [UNITS.get(m, "") for m in run.metrics],
+            }
+            if k
+            else []
         )
-        keep = self.metrics[self.metrics["allocator"] != run.allocator]
-        self.metrics = rows if keep.empty else pd.concat([keep, rows], ignore_index=True)
-        if not self.defer:
+        if self.defer:  # merged once (_merge_pending): the same rows, in the same order
+            self._pending.pop(run.allocator, None)
+            self._pending[run.allocator] = rows
+        else:
+            keep = self.metrics[self.metrics["allocator"] != run.allocator]
+            self.metrics = rows if keep.empty else pd.concat([keep, rows], ignore_index=True)
             self._write_metrics()
         self.manifest["allocators"][run.allocator] = {
             "outcome": run.status,
@@ -406,9 +410,20 @@ class RunWriter:
         if not self.defer:
             self._write_manifest()
 
+    def _merge_pending(self) -> None:
+        """The deferred allocators' rows into self.metrics: each allocator's old rows dropped, its new
+        ones appended in the order of its last add (what add does at once without `defer`)."""
+        if not self._pending:
+            return
+        keep = self.metrics[~self.metrics["allocator"].isin(list(self._pending))]
+        parts = ([] if keep.empty else [keep]) + list(self._pending.values())
+        self._pending = {}
+        self.metrics = parts[0] if len(parts) == 1 else pd.concat(parts, ignore_index=True)
+
     def close(self, complete: bool, order: list[str] | None = None) -> None:
         """Mark the run complete (or not). `order`: list the allocators in the manifest and
         metrics.csv in this order (parallel flights finish in any order); others keep theirs."""
+        self._merge_pending()
         if order is not None:
             rank = {n: i for i, n in enumerate(order)}
             allocs = self.manifest["allocators"]

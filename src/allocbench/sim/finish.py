@@ -134,13 +134,15 @@ class _Recorder:
         cost_gap: np.ndarray,
         thrust_error: np.ndarray,
         extra: dict[str, np.ndarray] | None = None,
+        solve_time_column: str = "solve_time_ns",
     ) -> tuple[pd.DataFrame, Recorded]:
-        """The timeseries frame (columns of timeseries_columns, then the `extra` float columns: the
-        supply's) and the metrics' view of the same values (sim.metrics.Recorded)."""
+        """The timeseries frame (columns of timeseries_columns, the solve times under
+        `solve_time_column`, then the `extra` float columns: the supply's) and the metrics' view of
+        the same values (sim.metrics.Recorded)."""
         k, n = self.count, self.n
         extra = extra or {}
         core = timeseries_columns(names)
-        columns = tuple(core) + tuple(extra)
+        columns = (core[0], solve_time_column, *core[2:], *extra)
         # every column as float (the three non-float ones are replaced), column-major: pandas' own layout,
         # so each block below has the memory order DataFrame.to_numpy gives (and np.sum the same rounding)
         block = np.empty((k, len(columns)), order="F")
@@ -189,10 +191,18 @@ def _joined(*parts: str) -> str:
 
 
 def finished_run(
-    flight: _FlightState, name: str, tolerance: str, options: dict, calibration: float, optimality: bool
+    flight: _FlightState,
+    name: str,
+    tolerance: str,
+    options: dict,
+    calibration: float,
+    optimality: bool,
+    solve_time_column: str = "solve_time_ns",
 ) -> Run:
     """The Run of a flown flight: outcome, optimality pass, timeseries frame and metrics (shared with
-    sim.lockstep)."""
+    sim.lockstep). `solve_time_column`: the timeseries' name of the solve times (a lockstep flight's
+    are the batch time / N: batch_solve_time_ns; the metrics are computed under their own names either
+    way), set at construction instead of renaming the frame afterwards."""
     scenario = flight.scenario
     rec = flight.rec
     status, message = flight.outcome()
@@ -207,7 +217,7 @@ def finished_run(
     if flight.supply is not None:
         extra = flight.supply.columns(scenario.thrusters.names, rec.count)
         message = _joined(message, flight.supply.note())
-    ts, recorded = rec.timeseries(scenario.thrusters.names, cost_gap, thrust_error, extra)
+    ts, recorded = rec.timeseries(scenario.thrusters.names, cost_gap, thrust_error, extra, solve_time_column)
     metrics = compute_metrics(recorded, scenario, flight.K)
     return Run(
         scenario=scenario,

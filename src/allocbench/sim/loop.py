@@ -21,7 +21,9 @@ Everything but the allocator call runs in two compiled kernels per step (dynamic
 and loop_advance: ~25 us per step with pinv instead of ~70 us for the same loop with one numpy-level
 call per operation, which stays as the readable numpy twin `_fly_numpy`, used without numba;
 tests/test_simulation.py checks both fly the same to 1e-12). The reference trajectory is sampled for
-all steps at once (control.Reference.table, bit-identical to calling it per step).
+all steps at once (control.Reference.table, bit-identical to calling it per step). What happens once a
+flight is flown (optimality pass, timeseries frame, metrics, the Run) is sim.finish (shared with
+sim.lockstep; its names stay importable from here).
 """
 
 from __future__ import annotations

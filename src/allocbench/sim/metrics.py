@@ -72,6 +72,7 @@ class FlightContext:
     current: np.ndarray  # A (steps, n) of the T200 units, 0 for ideal ones
     bus_voltage: np.ndarray  # V per step (NaN without a T200)
     delivered: np.ndarray  # thrust the T200s deliver for their PWM (steps, n), f_cmd for ideal units
+    solve_time_percentiles: dict[float, float]  # SOLVE_TIME_PERCENTILES of solve_time_us (one np.percentile call)
 
 
 @dataclass(frozen=True)
@@ -175,6 +176,7 @@ def flight_context(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarra
         current = np.where(t200, np.nan_to_num(blocks["current_A"]), 0.0)
         delivered = np.where(t200, _t200_thrust(np.nan_to_num(blocks["pwm_us"], nan=1500.0), volts), f_cmd)
     K = configuration_matrix(scenario) if K is None else K
+    solve_time_us = series["solve_time_ns"] / 1e3
     return FlightContext(
         steps=rec.steps,
         dt=scenario.simulation.dt,
@@ -186,7 +188,7 @@ def flight_context(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarra
         wrench_error=f_cmd @ K.T - blocks["tau_des"],
         f_cmd=f_cmd,
         f_act=blocks["f_act"],
-        solve_time_us=series["solve_time_ns"] / 1e3,
+        solve_time_us=solve_time_us,
         iterations=series["iterations"],
         failed=failed,
         cost_gap_rel=series["cost_gap_rel"][ok],
@@ -197,7 +199,19 @@ def flight_context(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarra
         current=current,
         bus_voltage=volts,
         delivered=delivered,
+        solve_time_percentiles=_percentiles(solve_time_us),
     )
+
+
+SOLVE_TIME_PERCENTILES = (50.0, 90.0, 99.0)
+
+
+def _percentiles(values: np.ndarray) -> dict[float, float]:
+    """np.percentile(values, q) of each q of SOLVE_TIME_PERCENTILES, in one call (the same order
+    statistics and interpolation as one call per q); NaN without values."""
+    if not values.size:
+        return dict.fromkeys(SOLVE_TIME_PERCENTILES, NAN)
+    return dict(zip(SOLVE_TIME_PERCENTILES, np.percentile(values, SOLVE_TIME_PERCENTILES).tolist()))
 
 
 def _t200_thrust(pwm: np.ndarray, volts: np.ndarray) -> np.ndarray:
@@ -279,7 +293,7 @@ def _dead_band(c: FlightContext) -> float:
 
 
 def _percentile(q: float) -> Callable[[FlightContext], float]:
-    return _per_step(lambda c: np.percentile(c.solve_time_us, q))
+    return _per_step(lambda c: c.solve_time_percentiles[q])
 
 
 # --------------------------------------------------------------------------------------------
