@@ -157,16 +157,18 @@ class _Tables:
         keyed = df.assign(_point=df["cell"].map(_point_of(index)))
         self.by_point = {jp: g for jp, g in keyed.groupby("_point", sort=False)}
         self._not_completed: dict[str, str] = {}  # point -> its text: every metric's table repeats it
+        self._tables: dict[tuple[str, str], dict[str, dict[str, Any]]] | None = None
 
     def point_cells(self, point: tuple) -> list[str]:
         return [_show(v) for v in point] if self.point_keys else ["all"]
 
     def table(self, kind: str, metric: str) -> dict[str, dict[str, Any]]:
-        sel = self.summary[(self.summary["kind"] == kind) & (self.summary["metric"] == metric)]
-        out_: dict[str, dict[str, Any]] = {}
-        for _, r in sel.iterrows():
-            out_.setdefault(r["_point"], {})[r["allocator"]] = r
-        return out_
+        """{point: {allocator: its summary row}} of one kind and metric (the rows grouped once)."""
+        if self._tables is None:
+            self._tables = {}
+            for r in self.summary.to_dict("records"):
+                self._tables.setdefault((r["kind"], r["metric"]), {}).setdefault(r["_point"], {})[r["allocator"]] = r
+        return self._tables.get((kind, metric), {})
 
     @staticmethod
     def interval(r, signed=False) -> str:
