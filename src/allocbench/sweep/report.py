@@ -156,16 +156,19 @@ class _Tables:
         self.header_points = self.point_keys or ["(all cells)"]
         keyed = df.assign(_point=df["cell"].map(_point_of(index)))
         self.by_point = {jp: g for jp, g in keyed.groupby("_point", sort=False)}
+        self._not_completed: dict[str, str] = {}  # point -> its text: every metric's table repeats it
+        self._tables: dict[tuple[str, str], dict[str, dict[str, Any]]] | None = None
 
     def point_cells(self, point: tuple) -> list[str]:
         return [_show(v) for v in point] if self.point_keys else ["all"]
 
     def table(self, kind: str, metric: str) -> dict[str, dict[str, Any]]:
-        sel = self.summary[(self.summary["kind"] == kind) & (self.summary["metric"] == metric)]
-        out_: dict[str, dict[str, Any]] = {}
-        for _, r in sel.iterrows():
-            out_.setdefault(r["_point"], {})[r["allocator"]] = r
-        return out_
+        """{point: {allocator: its summary row}} of one kind and metric (the rows grouped once)."""
+        if self._tables is None:
+            self._tables = {}
+            for r in self.summary.to_dict("records"):
+                self._tables.setdefault((r["kind"], r["metric"]), {}).setdefault(r["_point"], {})[r["allocator"]] = r
+        return self._tables.get((kind, metric), {})
 
     @staticmethod
     def interval(r, signed=False) -> str:
@@ -173,7 +176,12 @@ class _Tables:
 
     def not_completed(self, point: tuple) -> str:
         """'admm: 1 diverged, 1 failed; wls: 2 timeout' for the cells of a grid point that did not complete."""
-        g = self.by_point.get(json.dumps(point, default=str))
+        jp = json.dumps(point, default=str)
+        if jp not in self._not_completed:
+            self._not_completed[jp] = self._count_not_completed(self.by_point.get(jp))
+        return self._not_completed[jp]
+
+    def _count_not_completed(self, g) -> str:
         bad = g[g["outcome"] != "completed"] if g is not None else self.df.iloc[:0]
         parts = []
         for a in self.index["allocators"]:
