@@ -205,8 +205,8 @@ def test_sweep_batches_equal_cells():
     assert [r["cell"] for r in result["batch"]] == ["c0", "c1"]
     assert result["paths"] == {"pinv": ["lanes"], "admm": ["lanes"]}
     assert lockstep_note({"pinv": {"lanes"}, "daqp": {"per-flight calls"}}) == (
-        "lockstep batches (pinv: lanes; daqp: per-flight calls); on the lanes path solve times are the batch "
-        "allocation time / N, recorded as batch_solve_time_* (--no-lockstep for per-call solve_time_*)"
+        "lockstep batches (pinv: lanes; daqp: per-flight calls); on the lanes path solve times are the allocator "
+        "calls timed in compiled code, recorded as batch_solve_time_* (--no-lockstep for per-call solve_time_*)"
     )
     for task, res in zip(tasks, result["batch"]):
         ref = run_cell(task)

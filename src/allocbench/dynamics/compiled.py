@@ -40,7 +40,7 @@ def kernels():
     if _KERNELS is None:
         try:
             from . import kernels as k
-            from . import loop_kernels  # noqa: F401 - compiled / loaded with the physics, as k.loop_*
+            from . import loop_kernels  # noqa: F401 - the closed-loop step kernels: compiled / loaded with the physics
         except ImportError as exc:  # pragma: no cover - numba is a dependency
             warnings.warn(f"numba unavailable ({exc}); using the numpy reference dynamics", stacklevel=2)
             _KERNELS = False

@@ -102,19 +102,6 @@ from .layout import (
 # Per-link scratch row of the DH recursion: ^{i-1}R_i (9, row-major), p*_i (3), q, q_dot, q_ddot
 _W_P, _W_Q, _W_QD, _W_QDD, _W_COLS = 9, 12, 13, 14, 15
 
-_MOVED = ("loop_advance", "loop_check", "loop_prelude", "loop_scratch")
-
-
-def __getattr__(name: str):
-    """The closed-loop step kernels, moved to dynamics.loop_kernels, stay reachable here for
-    importers that still name this module (`kernels().loop_check`, `from .kernels import loop_scratch`)."""
-    if name in _MOVED:
-        from . import loop_kernels
-
-        return getattr(loop_kernels, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 # ------------------------------------------------------------------------------------- hydrodynamics
 
 

@@ -200,9 +200,9 @@ def finished_run(
     solve_time_column: str = "solve_time_ns",
 ) -> Run:
     """The Run of a flown flight: outcome, optimality pass, timeseries frame and metrics (shared with
-    sim.lockstep). `solve_time_column`: the timeseries' name of the solve times (a lockstep flight's
-    are the batch time / N: batch_solve_time_ns; the metrics are computed under their own names either
-    way), set at construction instead of renaming the frame afterwards."""
+    sim.lockstep). `solve_time_column`: the timeseries' name of the solve times (a lockstep flight's are
+    timed in compiled code, docs/lockstep.md: batch_solve_time_ns; the metrics are computed under their
+    own names either way), set at construction instead of renaming the frame afterwards."""
     scenario = flight.scenario
     rec = flight.rec
     status, message = flight.outcome()

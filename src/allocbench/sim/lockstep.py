@@ -371,7 +371,9 @@ def _fly_batch(
             f.failed_steps = int(B.failed[lane])
             f.first_error = _ResultCheck.WHY.get(int(B.why[lane]), "")
         tol, opts = settings[lane]
-        run = finished_run(f, name, tol, opts, calibration, optimality)
+        run = finished_run(
+            f, name, tol, opts, calibration, optimality, "batch_solve_time_ns" if lanes else "solve_time_ns"
+        )
         run.info["lockstep"] = {
             "path": "lanes" if lanes else "per-flight calls",
             "batch": B.N,
@@ -549,9 +551,8 @@ def _switch(B: _Batch, lanes_now: list[int], j: int) -> None:
 
 
 def _relabel_timing(run: Run, label: str) -> None:
-    """A lane's solve time is not simulate's per-call time (module docstring): its own column and metric names."""
-    frame = run.timeseries  # relabelled in place: the frame is this run's own, renaming would copy it
-    frame.columns = ["batch_solve_time_ns" if c == "solve_time_ns" else c for c in frame.columns]
+    """A lane's solve time is not simulate's per-call time (module docstring): its own metric names (the
+    timeseries column is named batch_solve_time_ns by finished_run)."""
     renamed = {}
     for key, value in run.metrics.items():
         if key.startswith("solve_time_") or key == "deadline_misses":

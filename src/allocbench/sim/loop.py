@@ -17,7 +17,7 @@ failed (message "failed N of M steps (P %); first: <reason>"), else `completed` 
 "N failed steps; first: <reason>" when any did). If the exact reference cannot be computed, the
 flight is kept with NaN optimality columns and the note "optimality metrics unavailable: <reason>".
 
-Everything but the allocator call runs in two compiled kernels per step (dynamics.kernels.loop_prelude
+Everything but the allocator call runs in two compiled kernels per step (dynamics.loop_kernels.loop_prelude
 and loop_advance: ~25 us per step with pinv instead of ~70 us for the same loop with one numpy-level
 call per operation, which stays as the readable numpy twin `_fly_numpy`, used without numba;
 tests/test_simulation.py checks both fly the same to 1e-12). The reference trajectory is sampled for
@@ -86,7 +86,7 @@ class _ResultCheck:
 
     `__call__(result) -> (thrust clipped into the box, '')` or `(None, why)`; the bounds and
     slack are cached per problem because this runs after every timed call (compiled:
-    dynamics.kernels.loop_check; `_numpy` is the same test in numpy).
+    dynamics.loop_kernels.loop_check; `_numpy` is the same test in numpy).
     """
 
     WHY = {1: "thrust is not finite", 2: "thrust outside the bounds"}
@@ -99,8 +99,11 @@ class _ResultCheck:
         self.f_max = np.array(problem.f_max, dtype=float)
         self.slack = BOUND_SLACK * (self.f_max - self.f_min)
         self.fast_limit = float(self.slack.min()) ** 2 if self.n else 0.0
-        k = kernels()
-        self._kernel = k.loop_check if k is not None else None
+        self._kernel = None
+        if kernels() is not None:
+            from ..dynamics.loop_kernels import loop_check
+
+            self._kernel = loop_check
 
     def __call__(self, result: Any) -> tuple[np.ndarray | None, str]:
         if not isinstance(result, Allocation):
@@ -389,14 +392,14 @@ def _fly_numpy(flight: _FlightState) -> None:
 
 
 def _segment_vector(seg: DegradedProblem, n: int) -> np.ndarray:
-    """kernels.loop_* layout: fixed command (n) | 1.0 where the allocator commands (n) | offset (6)."""
+    """loop_kernels.loop_* layout: fixed command (n) | 1.0 where the allocator commands (n) | offset (6)."""
     free = np.zeros(n)
     free[seg.free] = 1.0
     return np.concatenate([seg.fixed_command, free, seg.offset_wrench])
 
 
 def _fly_compiled(flight: _FlightState) -> None:
-    """The closed loop with everything but the allocator call in dynamics.kernels.loop_prelude /
+    """The closed loop with everything but the allocator call in dynamics.loop_kernels.loop_prelude /
     loop_advance (two compiled calls per step instead of a dozen numpy-level ones)."""
     from ..dynamics import compiled
     from ..dynamics.loop_kernels import loop_advance, loop_prelude, loop_scratch

@@ -487,7 +487,8 @@ _METRICS = [
     ),
 ]
 
-# Lockstep flights (sim.lockstep) record the batch allocation time / N, not a per-call time: these
+# Lockstep flights (sim.lockstep) record the allocator call timed inside the compiled loop (or the batch
+# allocation time / N where there is no cycle counter), not a per-call time of a Python solve(): these
 # twins name it (filled by sim.lockstep, never computed here; machine-dependent, not per-call timing).
 _METRICS += [
     Metric(
@@ -498,7 +499,7 @@ _METRICS += [
         timing=False,
         machine_dependent=True,
         lower_bound=m.lower_bound,
-        definition=m.definition.replace("solve time", "batch allocation time / N"),
+        definition=m.definition.replace("solve time", "lockstep solve time (compiled call, docs/lockstep.md)"),
         upper_bound=m.upper_bound,
     )
     for m in _METRICS

@@ -175,8 +175,8 @@ def lockstep_note(paths: dict[str, set[str]]) -> str:
     """The sweep note that says which lockstep path each allocator's flights took (docs/lockstep.md)."""
     parts = [f"{a}: {' + '.join(sorted(p))}" for a, p in paths.items()]
     return (
-        "lockstep batches (" + "; ".join(parts) + "); on the lanes path solve times are the batch allocation "
-        "time / N, recorded as batch_solve_time_* (--no-lockstep for per-call solve_time_*)"
+        "lockstep batches (" + "; ".join(parts) + "); on the lanes path solve times are the allocator calls "
+        "timed in compiled code, recorded as batch_solve_time_* (--no-lockstep for per-call solve_time_*)"
     )
 
 
@@ -292,7 +292,7 @@ def run_sweep(
         `scheduler`, e.g. "tcp://10.0.0.1:8786", or a LocalCluster of `workers` processes).
     lockstep: fly the cells in lockstep batches (lockstep_tasks; a task is a batch of cells, each
         allocator flown over them by sim.lockstep.simulate_many, results equal to the per-cell path to
-        1e-9, solve times recorded as batch allocation time / N under batch_solve_time_*). False, or a
+        1e-9, solve times timed in compiled code, recorded under batch_solve_time_*). False, or a
         `timeout` (which is per cell), flies one cell per task.
     baseline: the allocator of the paired differences (default: the file's `baseline`, else the
         first allocator). timeout: seconds one cell may run (None: no limit).
