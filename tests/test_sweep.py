@@ -591,3 +591,22 @@ def test_dask_cell_past_the_timeout_is_recorded_and_its_worker_restarted(tmp_pat
     for cell in result.cells:  # the second one waits for the worker's replacement
         assert set(cell.outcomes.values()) == {"timeout"}
         assert "8 s limit on Dask; its worker process (tcp://127.0.0.1:" in cell.messages["wls"]
+
+
+def test_attainable_extremes_cache_gives_the_uncached_answer():
+    """The sweep's cache of degraded sets: variants that differ only in the current share one entry,
+    and the cached answer is the one computed afresh."""
+    import allocbench as ab
+    from allocbench.sweep.expand import attainable_extremes
+
+    d = scenario_data(CIRCLE_CURRENT)
+    d["faults"] = [{"time": 1.0, "thruster": "T3", "kind": "off"}]
+    variants = []
+    for sideslip in (0.0, 90.0):
+        d["current"]["sideslip_deg"] = sideslip
+        variants.append(ab.parse_scenario(dump_toml(d)))
+    cache: dict = {}
+    answers = [attainable_extremes(sc, cache) for sc in variants]
+    assert len(cache) == 1
+    assert answers[0] == answers[1] == attainable_extremes(variants[1])
+    assert answers[0]["attainable_rank"] == 6.0

@@ -179,9 +179,11 @@ def is_sweep_file(path: str | Path) -> bool:
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 
 
-def attainable_extremes(scenario) -> dict[str, float]:
+def attainable_extremes(scenario, cache: dict | None = None) -> dict[str, float]:
     """Per-axis extremes of the attainable pure wrenches once every fault of the scenario has
-    happened (envelope.degraded_box + thrusters.attainable_maxima), and the rank of the working set."""
+    happened (envelope.degraded_box + thrusters.attainable_maxima), and the rank of the working set.
+    `cache` (a dict kept by the caller) reuses the answer for a degraded set already solved: the
+    variants of a sweep that differ only in current, controller or seed share it (12 LPs each)."""
     import numpy as np
 
     from ..analysis.envelope import degraded_box
@@ -190,10 +192,15 @@ def attainable_extremes(scenario) -> dict[str, float]:
     K = configuration_matrix(scenario)
     f_min, f_max = thrust_limits(scenario)
     Kd, lo, hi = degraded_box(K, f_min, f_max, scenario.thrusters.names, scenario.faults)
+    key = (Kd.shape, Kd.tobytes(), lo.tobytes(), hi.tobytes())
+    if cache is not None and key in cache:
+        return dict(cache[key])
     free = lo != hi
     ext = attainable_maxima(Kd, lo, hi)
     out = {"attainable_rank": float(np.linalg.matrix_rank(Kd[:, free], tol=1e-9)) if free.any() else 0.0}
     for j, dof in enumerate(DOFS):
         out[f"attainable_{dof}_min"] = float(ext[j, 0])
         out[f"attainable_{dof}_max"] = float(ext[j, 1])
+    if cache is not None:
+        cache[key] = dict(out)
     return out

@@ -102,8 +102,9 @@ def _start_folder(
 
     attainable: dict[int, dict] = {}
     if spec.faults:
+        solved: dict = {}
         for v, sc in scenarios.items():
-            attainable[v] = attainable_extremes(sc)
+            attainable[v] = attainable_extremes(sc, solved)
     if not resume and (out / "cells").exists():
         shutil.rmtree(out / "cells")
     out.mkdir(parents=True, exist_ok=True)
