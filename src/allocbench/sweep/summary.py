@@ -224,32 +224,43 @@ def summarize(df, index: dict, baseline: str | None):
                 d = paired(mine_rows, [base.get(cells[r]) for r in mine_rows])
                 for j, m in enumerate(metrics):
                     add("diff", point, a, m, d[:, j])
-    if "faults" in point_keys and any(c["params"].get("faults") == NO_FAULT for c in index["cells"]):
-        other = [k for k in point_keys if k != "faults"]
-        pair = ["seed", "sample"] if "sample" in df.columns else ["seed"]
-        key_rows = list(zip(*(_merge_keys(df[k].tolist()) for k in [*other, *pair, "allocator"])))
-        ref: dict[tuple, list[int]] = {}
-        for r, (f, key) in enumerate(zip(df["faults"].tolist(), key_rows)):
-            if f == NO_FAULT:
-                ref.setdefault(key, []).append(r)
-        for point in points:
-            labels = dict(zip(point_keys, point))
-            jp = json.dumps(point, default=str)
-            if labels["faults"] == NO_FAULT or jp not in present:
-                continue
-            for a in index["allocators"]:
-                own: list[int] = []
-                partner: list[int | None] = []  # a left merge: one pair per match, NaN without one
-                for r in rows_of.get((jp, a), []):
-                    matches: Sequence[int | None] = ref.get(key_rows[r]) or [None]
-                    own += [r] * len(matches)
-                    partner += matches
-                d = paired(own, partner)
-                for j, m in enumerate(metrics):
-                    add("degradation", point, a, m, d[:, j])
+    for point, a, own, partner in _degradation_pairs(df, index, points, present, rows_of):
+        d = paired(own, partner)
+        for j, m in enumerate(metrics):
+            add("degradation", point, a, m, d[:, j])
     return pd.DataFrame(
         rows, columns=["kind", *point_keys, "allocator", "metric", "n", "mean", "ci_low", "ci_high", "_point"]
     )
+
+
+def _degradation_pairs(df, index: dict, points: list, present: set, rows_of: dict[tuple, list[int]]) -> list[tuple]:
+    """(point, allocator, own rows, partner rows) of every fault point: each row paired with the no-fault
+    rows of the same other point keys, seed (and sample) and allocator -- a left merge, one pair per
+    match, None without one. Empty when the sweep has no fault cases or no no-fault case."""
+    point_keys = index["point_keys"]
+    if "faults" not in point_keys or not any(c["params"].get("faults") == NO_FAULT for c in index["cells"]):
+        return []
+    other = [k for k in point_keys if k != "faults"]
+    pair = ["seed", "sample"] if "sample" in df.columns else ["seed"]
+    key_rows = list(zip(*(_merge_keys(df[k].tolist()) for k in [*other, *pair, "allocator"])))
+    ref: dict[tuple, list[int]] = {}
+    for r, (f, key) in enumerate(zip(df["faults"].tolist(), key_rows)):
+        if f == NO_FAULT:
+            ref.setdefault(key, []).append(r)
+    out = []
+    for point in points:
+        jp = json.dumps(point, default=str)
+        if dict(zip(point_keys, point))["faults"] == NO_FAULT or jp not in present:
+            continue
+        for a in index["allocators"]:
+            own: list[int] = []
+            partner: list[int | None] = []
+            for r in rows_of.get((jp, a), []):
+                matches: Sequence[int | None] = ref.get(key_rows[r]) or [None]
+                own += [r] * len(matches)
+                partner += matches
+            out.append((point, a, own, partner))
+    return out
 
 
 def _merge_keys(values: list) -> list:
