@@ -33,6 +33,7 @@ import platform
 from types import FunctionType
 from typing import Any
 
+import numba
 from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
@@ -46,13 +47,15 @@ from .loop_kernels import loop_advance, loop_check, loop_prelude
 
 _OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
 _HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True)
+_NO_JIT = bool(getattr(numba.config, "DISABLE_JIT", False))  # NUMBA_DISABLE_JIT: the kernels run as Python
 
 
 def cycle_counter_available() -> bool:
     """True on x86-64 with an invariant time-stamp counter (constant and non-stop across sleep states),
     where `_ticks` reads it; elsewhere LLVM's cycle counter may trap or be 0, and the step-major driver
-    (timed per step from Python) is used instead."""
-    if platform.machine().lower() not in ("x86_64", "amd64"):
+    (timed per step from Python) is used instead. False with NUMBA_DISABLE_JIT (the counter is a
+    compiled intrinsic)."""
+    if _NO_JIT or platform.machine().lower() not in ("x86_64", "amd64"):
         return False
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
@@ -62,17 +65,25 @@ def cycle_counter_available() -> bool:
     return "constant_tsc" in flags and "nonstop_tsc" in flags
 
 
-@intrinsic
-def _ticks(typingctx):
-    """The CPU's cycle counter (rdtsc on x86-64, via llvm.readcyclecounter), uint64."""
-    sig = types.uint64()
+if _NO_JIT:  # the kernels run as Python: no counter (cycle_counter_available is False)
 
-    def codegen(context, builder, signature, args):
-        fnty = ir.FunctionType(ir.IntType(64), [])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
-        return builder.call(fn, [])
+    def _ticks() -> int:
+        """0: there is no cycle counter in pure Python."""
+        return 0
 
-    return sig, codegen
+else:
+
+    @intrinsic
+    def _ticks(typingctx):
+        """The CPU's cycle counter (rdtsc on x86-64, via llvm.readcyclecounter), uint64."""
+        sig = types.uint64()
+
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.IntType(64), [])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
+            return builder.call(fn, [])
+
+        return sig, codegen
 
 
 @njit(**_OPTS)
