@@ -117,9 +117,10 @@ def test_solve_time_is_labelled_batch_time(batch):
 @pytest.mark.parametrize("name", ["wls", "admm"])
 def test_step_by_step_driver_equals_simulate(name, batch, monkeypatch):
     """The driver used where there is no cycle counter (one compiled call per step for all lanes, timed as
-    a batch) flies the same flights, diverging lane included, and says how it was timed."""
+    a batch) flies the same flights, diverging lane included, and says how it was timed (serial kernels:
+    the parallel ones are the same code under prange and would only add their compile time here)."""
     monkeypatch.setattr(lockstep, "tick_clock", lambda: None)
-    runs = ab.simulate_many(batch, name, optimality=False)
+    runs = ab.simulate_many(batch, name, optimality=False, parallel=False)
     assert {r.info["lockstep"]["timing"] for r in runs} == {TIMING_LABEL} == {"batch allocation time / N"}
     for sc, run in zip(batch, runs):
         assert_same_run(run, ab.simulate(sc, name, optimality=False))
