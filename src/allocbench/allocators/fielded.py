@@ -200,10 +200,9 @@ class _CompiledMixer:
 
     def lane_spec(self) -> lanes.LaneSpec | None:
         """This mixer as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
-        if self._kernel is None:
-            return None
-        table = self._kernel_data if self._kernel_data.ndim == 3 else self._kernel_data[None]
-        return lanes.LaneSpec(self.lane_kind, np.ascontiguousarray(table), np.zeros(1), 1, True, False, False)
+        if self._kernel is not None and self._kernel_data.ndim == 3:  # ArduSub's table is already (2, R, 12)
+            return lanes.LaneSpec(self.lane_kind, self._kernel_data, np.zeros(1), 1, True, False, False)
+        return lanes.closed_form_spec(self, self.lane_kind)
 
     def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
         """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
@@ -214,6 +213,7 @@ class _ArduSubMixer(_CompiledMixer):
     """Shared set-up of the two ArduSub frames; subclasses define `frame` and `_mix(u)`."""
 
     lane_kind: ClassVar[int] = lanes.ARDUSUB
+    fv_coupling: float = 0.0  # MOT_FV_CPLNG_K: only the VECTORED frame has the forward coupling limit
 
     frame: ClassVar[str]
     name: ClassVar[str]  # set by the subclasses, like `frame`
@@ -260,7 +260,7 @@ class _ArduSubMixer(_CompiledMixer):
         table[0, :n, 9] = self._coupling
         table[1, 0, :6], table[1, 0, 6:] = self._gain_pos, self._gain_neg
         table[1, 1, :6], table[1, 1, 6:] = self._rows, self._signs
-        table[1, 2, :3] = self.thrust_expo, getattr(self, "fv_coupling", 0.0), float(self.frame == "VECTORED")
+        table[1, 2, :3] = self.thrust_expo, self.fv_coupling, float(self.frame == "VECTORED")
         return table
 
     def reset(self) -> None:

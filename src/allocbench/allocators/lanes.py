@@ -53,7 +53,7 @@ class LaneSpec(NamedTuple):
 
 
 def closed_form_spec(alloc: Any, kind: int) -> LaneSpec | None:
-    """pinv / pinv-scaled: kernel(M, tau, out), no state, iterations None."""
+    """pinv, pinv-scaled and the mixers px4-sequential, pinv-uniform: kernel(M, tau, out), no state, iterations None."""
     if getattr(alloc, "_kernel", None) is None:
         return None
     M = np.ascontiguousarray(alloc._kernel_data, dtype=float)
