@@ -206,6 +206,26 @@ def test_a_machine_twice_as_slow_overall_passes(results, baseline, capsys):
     assert names(check([results], baseline).regressions) == {("pinv", "solve_time_p50_us")}
 
 
+def test_timing_on_another_cpu_model_is_reported_not_gated(results, baseline, capsys):
+    """A baseline timed on another CPU model cannot gate solve times (the ratio to the calibration
+    kernel does not carry across models); the same slowdown on the baseline's CPU model fails."""
+    edit_metric(results, "daqp", "solve_time_p50_us", lambda v: v * 4)
+    edit_manifest(baseline, lambda m: m.update(cpu_model="AMD EPYC"))
+    edit_manifest(results, lambda m: m.update(cpu_model="Intel(R) Xeon(R) Processor"))
+    report = check([results], baseline)
+    assert report.ok and not report.regressions
+    (f,) = [f for f in report.warnings if f.metric == "solve_time_p50_us"]
+    assert (f.allocator, f.gate) == ("daqp", False) and f.change == pytest.approx(4.0)
+    assert (
+        f"{SCENARIO}: timing not gated: the baseline was timed on 'AMD EPYC', these results on "
+        "'Intel(R) Xeon(R) Processor' (solve-time ratios to the calibration kernel do not carry across CPU "
+        "models; make the baseline on this machine class to gate timing)"
+    ) in report.notes
+    assert run_cli(["check", results, "--baseline", baseline], capsys)[0] == 0
+    edit_manifest(results, lambda m: m.update(cpu_model="AMD EPYC"))
+    assert names(check([results], baseline).regressions) == {("daqp", "solve_time_p50_us")}
+
+
 def test_missing_metric_file_is_unusable_input_exit_2(results, baseline, capsys):
     (run_folder(results) / "metrics.csv").unlink()
     with pytest.raises(ResultsError, match="missing metrics.csv"):

@@ -14,7 +14,10 @@ present in both is compared:
   same process; a calibration recorded per allocator, `allocators.<name>.calibration_ns`, is
   preferred when both runs have one); regression when r_new > factor * r_baseline. Only
   `gate = true` metrics (by default the median, solve_time_p50_us) fail the check; the others are
-  reported as warnings.
+  reported as warnings. Across CPU models (manifest `cpu_model` of both runs known and different)
+  no timing metric gates: the ratio to the calibration kernel does not carry from one CPU model to
+  another (measured: qpalm at the same solve time on an AMD EPYC and an Intel Xeon, while the numpy
+  calibration kernel ran 2-3x faster on the Xeon, so the ratio grew 3.5x); a note says so.
 - outcomes: an allocator that completed in the baseline and is missing, failed or diverged in the
   results is a regression. With only_present, baseline allocators (and scenarios) absent from the
   results are skipped instead, and a note names them.
@@ -27,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -266,6 +269,12 @@ def _allocator_calibration(b: dict[str, Any], n: dict[str, Any], run_b: float, r
     return run_b, run_n
 
 
+def _timing_not_gated(tolerances: Tolerances) -> Tolerances:
+    """The same tolerances with every timing metric reported, none gating."""
+    timing = {m: replace(t, gate=False) for m, t in tolerances.timing.items()}
+    return replace(tolerances, timing=timing)
+
+
 def _settings_differ(b: dict[str, Any], n: dict[str, Any]) -> list[str]:
     out = []
     for key in ("tolerance", "options"):
@@ -368,6 +377,13 @@ def compare_runs(
     needs_cal = any(is_timing(m) for ms in base.metrics.values() for m in ms if m in tolerances.timing)
     run_cal_b = _calibration(base) if needs_cal else math.nan
     run_cal_n = _calibration(new) if needs_cal else math.nan
+    if needs_cal and base.cpu_model and new.cpu_model and base.cpu_model != new.cpu_model:
+        tolerances = _timing_not_gated(tolerances)
+        notes.append(
+            f"{sc}: timing not gated: the baseline was timed on {base.cpu_model!r}, these results on "
+            f"{new.cpu_model!r} (solve-time ratios to the calibration kernel do not carry across CPU models; "
+            "make the baseline on this machine class to gate timing)"
+        )
 
     new_metrics: dict[tuple[str, ...], list[str]] = {}
     skipped = [a for a in base.allocators if a not in new.allocators] if only_present else []

@@ -32,6 +32,7 @@ class RunData:
     metrics: dict[str, dict[str, float]]  # allocator -> metric -> value
     units: dict[str, str]
     versions: dict[str, Any]
+    cpu_model: str | None = None  # manifest `cpu_model`: where the solve times were measured
 
     def outcome(self, allocator: str) -> str:
         return str(self.allocators.get(allocator, {}).get("outcome", "missing"))
@@ -92,6 +93,7 @@ def load_run(folder: Path) -> RunData:
         metrics,
         units,
         dict(manifest.get("versions") or {}),
+        str(manifest["cpu_model"]) if manifest.get("cpu_model") else None,
     )
 
 
