@@ -255,7 +255,7 @@ class ActiveSetCache:
         return R
 
 
-class WLSAllocator(TableKernelSolve):
+class WLSAllocator(TableKernelSolve, lanes.SolveLanes):
     """``wls``: Härkegård's active-set weighted least squares, exact for problem (6).
 
     See the module docstring for the math.  Options: ``max_iterations`` (int, default 100),
@@ -435,10 +435,6 @@ class WLSAllocator(TableKernelSolve):
     def lane_spec(self) -> lanes.LaneSpec | None:
         """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
         return lanes.table_kernel_spec(self, lanes.WLS)
-
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(

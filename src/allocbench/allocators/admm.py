@@ -183,7 +183,7 @@ def paper_admm_literal(
     return f, s, lam, mu, max_iterations, False
 
 
-class ADMMAllocator:
+class ADMMAllocator(lanes.SolveLanes):
     """``admm``: the paper's ADMM, eqs. (7)-(11) exactly as written (see the module docstring)."""
 
     name: ClassVar[str] = "admm"
@@ -410,10 +410,6 @@ class ADMMAllocator:
     def lane_spec(self) -> lanes.LaneSpec | None:
         """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
         return lanes.admm_spec(self)
-
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(

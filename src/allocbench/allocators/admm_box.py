@@ -83,7 +83,7 @@ __all__ = ["BoxADMMAllocator"]
 BOX_ADMM_PRESETS = {"default": 1e-6, "low": 1e-3, "mid": 1e-6, "high": 1e-9}
 
 
-class BoxADMMAllocator(TableKernelSolve):
+class BoxADMMAllocator(TableKernelSolve, lanes.SolveLanes):
     """``admm-box``: ADMM on problem (6) splitting only the box (see the module docstring)."""
 
     name: ClassVar[str] = "admm-box"
@@ -380,10 +380,6 @@ class BoxADMMAllocator(TableKernelSolve):
     def lane_spec(self) -> lanes.LaneSpec | None:
         """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
         return lanes.table_kernel_spec(self, lanes.ADMM_BOX)
-
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 register(

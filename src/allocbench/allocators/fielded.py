@@ -175,7 +175,7 @@ def _fielded_kernels() -> Any:
     return compiled_fielded
 
 
-class _CompiledMixer:
+class _CompiledMixer(lanes.SolveLanes):
     """A mixer's compiled kernel on the problem's box (allocators.compiled_fielded: same arithmetic as
     the numpy method, dot products summed left to right) and its compiled lane for sim.lockstep."""
 
@@ -203,10 +203,6 @@ class _CompiledMixer:
         if self._kernel is not None and self._kernel_data.ndim == 3:  # ArduSub's table is already (2, R, 12)
             return lanes.LaneSpec(self.lane_kind, self._kernel_data, np.zeros(1), 1, True, False, False)
         return lanes.closed_form_spec(self, self.lane_kind)
-
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 class _ArduSubMixer(_CompiledMixer):

@@ -13,7 +13,7 @@ same lockstep driver):
     solve_lanes(taus, bounds, state) -> (F (N, n), iterations (N,), status (N,))
         one demand per lane, lane i continuing from its own workspace state[i] (updated in place;
         `lane_states(N)` makes N fresh ones). bounds must be None (the problem's box): per-step
-        bounds are not part of the lockstep scope.
+        bounds are not part of the lockstep scope. The built-ins inherit it (SolveLanes).
 
 A lane's answer is the allocator's own kernel called on the lane's own workspace, so lane i after k
 calls is bit-identical to a fresh allocator after k solve() calls on the same demands.
@@ -119,4 +119,12 @@ def solve_lanes(
     return F, counts, status
 
 
-__all__ = ["LaneSpec", "KIND_NAMES", "lane_states", "solve_lanes"]
+class SolveLanes:
+    """Mixin of the allocators with a lane_spec(): their solve_lanes method (the function above)."""
+
+    def solve_lanes(self, taus: np.ndarray, bounds: Any, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
+        return solve_lanes(self, taus, bounds, state)
+
+
+__all__ = ["LaneSpec", "KIND_NAMES", "SolveLanes", "lane_states", "solve_lanes"]

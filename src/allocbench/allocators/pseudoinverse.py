@@ -163,7 +163,7 @@ class _ClosedFormAllocator:
         return F, np.full(taus.shape[0], -1, dtype=np.int64), np.full(taus.shape[0], "solved")
 
 
-class PseudoinverseAllocator(_ClosedFormAllocator):
+class PseudoinverseAllocator(_ClosedFormAllocator, lanes.SolveLanes):
     """``pinv``: f = clip(H^-1 K^T (K H^-1 K^T)^-1 tau).  No options."""
 
     name: ClassVar[str] = "pinv"
@@ -196,12 +196,8 @@ class PseudoinverseAllocator(_ClosedFormAllocator):
         """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
         return lanes.closed_form_spec(self, lanes.PINV)
 
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
-
-class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
+class ScaledPseudoinverseAllocator(_ClosedFormAllocator, lanes.SolveLanes):
     """``pinv-scaled``: the pseudoinverse solution scaled down uniformly to fit the box."""
 
     name: ClassVar[str] = "pinv-scaled"
@@ -261,12 +257,8 @@ class ScaledPseudoinverseAllocator(_ClosedFormAllocator):
         """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
         return lanes.closed_form_spec(self, lanes.PINV_SCALED)
 
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
-
-class RedistributedPseudoinverseAllocator:
+class RedistributedPseudoinverseAllocator(lanes.SolveLanes):
     """``pinv-redistributed``: fix saturated thrusters at their bounds and re-solve the rest."""
 
     name: ClassVar[str] = "pinv-redistributed"
@@ -463,10 +455,6 @@ class RedistributedPseudoinverseAllocator:
     def lane_spec(self) -> lanes.LaneSpec | None:
         """This allocator as a compiled lane of sim.lockstep (allocators.lanes); None without a kernel."""
         return lanes.redistributed_spec(self)
-
-    def solve_lanes(self, taus: np.ndarray, bounds: object, state: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-        """One demand per lane, each on its own workspace state[i] (allocators.lanes.solve_lanes)."""
-        return lanes.solve_lanes(self, taus, bounds, state)
 
 
 _COMMON = "weighted pseudoinverse H^-1 K^T (K H^-1 K^T)^-1 tau"

@@ -76,6 +76,7 @@ PARALLEL_MIN_LANES = 8  # fewer live lanes: the serial kernels (a parallel regio
 TIMING_LABEL = "batch allocation time / N"  # the step-by-step driver
 TIMING_TICKS = "compiled allocator call, CPU cycle counter"  # the lane-by-lane driver
 _STATUS = np.array(["solved", "max_iterations", "failed"])
+_PITCH_SIN = math.sin(DIVERGENCE_PITCH_RAD)  # loop_advance's pitch test compares sin(theta)
 
 
 def structure_key(scenario: Scenario) -> tuple | None:
@@ -352,10 +353,12 @@ def _fly_batch(
         lk.lanes_prelude(
             B.table, B.tool, B.cparams, B.gains, B.integral, B.x, B.refs, B.ref_of, B.rows, B.seg, B.scratch
         )
+        switches = _switch_steps(flights, B.steps, B.flights[0].dt)
+        B.count[:] = B.steps
         if clock is not None:
-            solve_ns = _fly_lane_by_lane(B, parallel, progress, clock)
+            solve_ns = _fly_lane_by_lane(B, switches, parallel, progress, clock)
         else:
-            solve_ns = _fly_step_by_step(B, lanes, parallel, progress)
+            solve_ns = _fly_step_by_step(B, switches, lanes, parallel, progress)
     loop_s = time.perf_counter() - loop_start
     if progress is not None:
         progress(B.steps, B.steps)
@@ -387,19 +390,20 @@ def _fly_batch(
 
 
 def _fly_step_by_step(
-    B: _Batch, lanes: bool, parallel: bool, progress: Callable[[int, int], None] | None
+    B: _Batch,
+    switches: dict[int, list[int]],
+    lanes: bool,
+    parallel: bool,
+    progress: Callable[[int, int], None] | None,
 ) -> np.ndarray:
     """Every step of the batch, one compiled call per step for all live lanes (allocate, then advance);
     returns the solve times (N, steps) in ns: per call for per-flight calls, else the step's allocate
-    call timed as a whole / live lanes."""
+    call timed as a whole / live lanes. switches: _switch_steps."""
     from ..dynamics import lockstep_kernels as lk
 
-    flights, steps, dt = B.flights, B.steps, B.flights[0].dt
-    pitch = math.sin(DIVERGENCE_PITCH_RAD)
-    switches = _switch_steps(flights, steps, dt)
+    steps = B.steps
     every = max(1, steps // 100)
     solve_ns = np.zeros((B.N, steps), dtype=np.int64)
-    B.count[:] = steps
     live = B.N
     perf = time.perf_counter_ns
     for k in range(steps):
@@ -416,7 +420,7 @@ def _fly_step_by_step(
         B.segment[:, k] = B.seg_index
         (lk.lanes_advance_parallel if par else lk.lanes_advance)(
             B.table, B.tool, B.cparams, B.pparams, B.gains, B.integral, B.x, B.bank, B.faults, B.K,
-            B.refs, B.ref_of, B.rows, B.seg, B.f_free, B.meta, k, DIVERGENCE_POSITION_ERROR_M, pitch,
+            B.refs, B.ref_of, B.rows, B.seg, B.f_free, B.meta, k, DIVERGENCE_POSITION_ERROR_M, _PITCH_SIN,
             B.info, B.scratch, B.alive, B.codes,
         )  # fmt: skip
         if int(B.alive.sum()) != live:
@@ -433,20 +437,21 @@ def _fly_step_by_step(
 
 
 def _fly_lane_by_lane(
-    B: _Batch, parallel: bool, progress: Callable[[int, int], None] | None, clock: tuple[float, int]
+    B: _Batch,
+    switches: dict[int, list[int]],
+    parallel: bool,
+    progress: Callable[[int, int], None] | None,
+    clock: tuple[float, int],
 ) -> np.ndarray:
     """Every step of the batch in chunks between fault switches (and progress points): one compiled call
     per chunk runs each live lane through all its steps (dynamics.lockstep_kernels.lanes_run), so a
     lane's state stays in cache; returns each allocator call's time in ns from the cycle counter
-    (ticks x ns per tick - the counter's own read overhead), clock = tick_clock()."""
+    (ticks x ns per tick - the counter's own read overhead), clock = tick_clock(). switches: _switch_steps."""
     from ..dynamics import lockstep_kernels as lk
 
-    flights, steps, dt = B.flights, B.steps, B.flights[0].dt
-    pitch = math.sin(DIVERGENCE_PITCH_RAD)
-    switches = _switch_steps(flights, steps, dt)
+    steps = B.steps
     ends = sorted({*switches, *range(max(16, steps // 20), steps, max(16, steps // 20)), steps} - {0})
     ticks = np.zeros((B.N, steps), dtype=np.int64)
-    B.count[:] = steps
     k0 = 0
     for k1 in ends:
         live = int(B.alive.sum())
@@ -456,7 +461,7 @@ def _fly_lane_by_lane(
         (lk.lanes_run_parallel if parallel and live >= PARALLEL_MIN_LANES else lk.lanes_run)(
             k0, k1, B.meta, B.tabs, B.wsf, B.coldf, B.rows, B.alive, B.lo, B.hi, B.slack, B.f_out, B.f_free,
             B.f_prev, B.its, B.status, B.failed, B.why, ticks, B.table, B.tool, B.cparams, B.pparams, B.gains,
-            B.integral, B.x, B.bank, B.faults, B.K, B.refs, B.ref_of, B.seg, DIVERGENCE_POSITION_ERROR_M, pitch,
+            B.integral, B.x, B.bank, B.faults, B.K, B.refs, B.ref_of, B.seg, DIVERGENCE_POSITION_ERROR_M, _PITCH_SIN,
             B.info, B.scratch, B.codes, B.stop,
         )  # fmt: skip
         if int(B.alive.sum()) != live:
