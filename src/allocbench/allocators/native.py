@@ -564,7 +564,11 @@ class QpalmAllocator(_NativeAllocator):
         if lo is not None:
             solver.update_bounds(bmin=lo, bmax=hi)
         solver.update_q(q)
-        solver.solve()
+        # asynchronous=False: by default QPALM's Python binding runs every solve on a new thread (so that
+        # Ctrl-C can interrupt it) and waits for it; on a 2-core machine that thread start and hand-off
+        # cost ~75-100 us of a ~10 us solve (BlueROV2 Heavy, 7 iterations; 23 us with the process pinned
+        # to one core). A synchronous solve is the solver's own time; Ctrl-C then waits for the solve.
+        solver.solve(asynchronous=False)
         return (solver.solution.x, self._status.get(solver.info.status_val, "failed"), solver.info.iter)
 
 

@@ -17,7 +17,7 @@ present in both is compared:
   reported as warnings. Across CPU models (manifest `cpu_model` of both runs known and different)
   no timing metric gates: the ratio to the calibration kernel does not carry from one CPU model to
   another (measured: qpalm at the same solve time on an AMD EPYC and an Intel Xeon, while the numpy
-  calibration kernel ran 2-3x faster on the Xeon, so the ratio grew 3.5x); a note says so.
+  calibration kernel ran 2-3x faster on the Xeon, so the ratio grew 3.5x; docs/ci.md); a note says so.
 - outcomes: an allocator that completed in the baseline and is missing, failed or diverged in the
   results is a regression. With only_present, baseline allocators (and scenarios) absent from the
   results are skipped instead, and a note names them.
