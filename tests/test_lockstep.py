@@ -230,3 +230,32 @@ def test_serial_and_parallel_kernels_have_their_own_cache_entries():
     ]:
         assert serial.py_func.__qualname__ + "_parallel" == parallel.py_func.__qualname__
         assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
+
+
+def test_with_numba_jit_disabled_the_step_by_step_driver_flies_the_same_flights(tmp_path):
+    """NUMBA_DISABLE_JIT=1 (the kernels run as Python; there is no cycle counter): simulate_many takes the
+    step-by-step driver and still equals simulate, both run as Python in one fresh process."""
+    import os
+    import subprocess
+    import sys
+
+    code = f"""
+import warnings
+import numpy as np
+import allocbench as ab
+from allocbench.sim import lockstep
+from test_lockstep import scenario, assert_same_run
+warnings.simplefilter("ignore")
+assert lockstep.tick_clock() is None
+batch = [scenario(i, duration=0.4) for i in (0, 1, 3)]
+for name in ("wls", "admm"):
+    runs = ab.simulate_many(batch, name, optimality=False)
+    assert {{r.info["lockstep"]["timing"] for r in runs}} == {{{TIMING_LABEL!r}}}
+    for sc, run in zip(batch, runs):
+        assert_same_run(run, ab.simulate(sc, name, optimality=False))
+print("ok")
+"""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=os.pathsep.join([str(ROOT / "tests"), *sys.path]))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
