@@ -5,7 +5,8 @@ Flights: the steady-current helix (scenarios/bluerov2_heavy_circle_current.toml)
 model error, 64 variants (current direction and seed: each its own plant and controller model) cycled
 over the N flights; every flight is its own lane (its own state and allocator workspace). Steps per
 flight: min(2000, budget / N) (2.5 s of flight at N = 4096, so that the recorded rows of a batch stay
-well under a gigabyte).
+well under a gigabyte). Every time is the best of --repeat runs (default 3), lockstep and simulate
+alike: on shared vCPUs single runs of the same batch vary by up to 2x.
 
 Columns (steps/s = flights x steps / wall seconds; "per core" divides by numba's thread count):
     lockstep loop   simulate_many's stepping loop alone (run.info["lockstep"]["loop_s"])
@@ -59,21 +60,25 @@ def scenarios(N: int, steps: int, distinct: int = 64) -> list:
     return [out[i % len(out)] for i in range(N)]
 
 
-def measure(alloc: str, N: int, budget: int, simulate_max: int) -> dict:
+def measure(alloc: str, N: int, budget: int, simulate_max: int, repeat: int) -> dict:
+    """Seconds of the lockstep loop, of the whole simulate_many call and of the simulate flights: each the
+    best of `repeat` runs (the run the machine disturbed least; the same rule on every side of a ratio)."""
     steps = max(50, min(2000, budget // N))
     scs = scenarios(N, steps)
-    gc.collect()
-    t0 = time.perf_counter()
-    runs = ab.simulate_many(scs, alloc, optimality=False)
-    e2e = time.perf_counter() - t0
-    loop = sum({r.info["lockstep"]["batch_index"]: r.info["lockstep"]["loop_s"] for r in runs}.values())
-    paths = sorted({r.info["lockstep"]["path"] for r in runs})
-    del runs
     m = min(N, simulate_max)
-    t0 = time.perf_counter()
-    for sc in scs[:m]:
-        ab.simulate(sc, alloc, optimality=False)
-    single = time.perf_counter() - t0
+    loop = e2e = single = float("inf")
+    for _ in range(repeat):
+        gc.collect()
+        t0 = time.perf_counter()
+        runs = ab.simulate_many(scs, alloc, optimality=False)
+        e2e = min(e2e, time.perf_counter() - t0)
+        loop = min(loop, sum({r.info["lockstep"]["batch_index"]: r.info["lockstep"]["loop_s"] for r in runs}.values()))
+        paths = sorted({r.info["lockstep"]["path"] for r in runs})
+        del runs
+        t0 = time.perf_counter()
+        for sc in scs[:m]:
+            ab.simulate(sc, alloc, optimality=False)
+        single = min(single, time.perf_counter() - t0)
     return {
         "N": N,
         "steps": steps,
@@ -85,11 +90,15 @@ def measure(alloc: str, N: int, budget: int, simulate_max: int) -> dict:
     }
 
 
-def numpy_rate(sc) -> float:
-    loop = NumpyLoop(sc)
-    t0 = time.perf_counter()
-    loop.run()
-    return loop.steps / (time.perf_counter() - t0)
+def numpy_rate(sc, repeat: int) -> float:
+    """Steps/s of the plain-numpy loop on `sc`, best of `repeat` runs."""
+    best = float("inf")
+    for _ in range(repeat):
+        loop = NumpyLoop(sc)
+        t0 = time.perf_counter()
+        loop.run()
+        best = min(best, time.perf_counter() - t0)
+    return loop.steps / best
 
 
 def main(argv=None) -> int:
@@ -101,6 +110,7 @@ def main(argv=None) -> int:
     p.add_argument("--allocators", default="admm,wls")
     p.add_argument("--budget", type=int, default=1_000_000, help="flights x steps per batch (default 1e6)")
     p.add_argument("--simulate-max", type=int, default=128, help="at most this many ab.simulate flights per size")
+    p.add_argument("--repeat", type=int, default=3, help="best of this many runs of every measurement (default 3)")
     p.add_argument("--profile", action="store_true", help="cProfile one simulate_many call per size")
     args = p.parse_args(argv)
     import numba
@@ -110,7 +120,10 @@ def main(argv=None) -> int:
     warm_up()
     cores = numba.get_num_threads()
     sizes = [int(s) for s in args.sizes.split(",")]
-    print(f"threads {cores}; budget {args.budget} flight-steps per batch; numpy loop and ab.simulate single-threaded")
+    print(
+        f"threads {cores}; budget {args.budget} flight-steps per batch; numpy loop and ab.simulate single-threaded; "
+        f"best of {args.repeat} runs each"
+    )
     head = (
         f"{'alloc':6} {'N':>5} {'steps':>5} {'lockstep loop':>14} {'per core':>9} {'lockstep e2e':>13} "
         f"{'simulate':>9} {'numpy':>8} {'loop/sim':>9} {'e2e/sim':>8} {'loop/numpy':>10}  path"
@@ -120,8 +133,8 @@ def main(argv=None) -> int:
         for n in (2, 8):  # compile / load the serial and the parallel kernels, untimed
             ab.simulate_many(scenarios(n, 50), alloc, optimality=False)
         for N in sizes:
-            r = measure(alloc, N, args.budget, args.simulate_max)
-            npy = numpy_rate(r["scs"][0])
+            r = measure(alloc, N, args.budget, args.simulate_max, args.repeat)
+            npy = numpy_rate(r["scs"][0], args.repeat)
             print(
                 f"{alloc:6} {N:5d} {r['steps']:5d} {r['loop']:14,.0f} {r['loop'] / cores:9,.0f} {r['e2e']:13,.0f} "
                 f"{r['simulate']:9,.0f} {npy:8,.0f} {r['loop'] / r['simulate']:9.1f} {r['e2e'] / r['simulate']:8.1f} "
