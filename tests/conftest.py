@@ -13,6 +13,14 @@ CIRCLE = SCENARIOS / "bluerov2_heavy_circle.toml"
 CIRCLE_CURRENT = SCENARIOS / "bluerov2_heavy_circle_current.toml"
 
 
+def pytest_xdist_auto_num_workers(config) -> int:
+    """`-n auto` (pyproject.toml): one worker per core this process may use (affinity and a container's CPU
+    quota, allocbench's default_jobs), not one per core of the host."""
+    from allocbench.execution.runner import default_jobs
+
+    return default_jobs()
+
+
 def scenario_data(path: Path) -> dict:
     """A scenario file's TOML dict with its vehicle file merged in (the text that flies, Scenario.source_text)."""
     import warnings

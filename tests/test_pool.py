@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import time
 
+import pytest
+
 from allocbench.execution.pool import run_pool
 
 
@@ -64,3 +66,18 @@ def test_a_dead_worker_gives_its_running_task_to_on_lost_and_the_rest_still_run(
     results, lost = _run(tasks, workers=1, timeout=None)
     assert lost == [["dies"]] and "dies" not in results
     assert results["next"]["value"] == 3.0
+
+
+@pytest.mark.parametrize(
+    "text, limit",
+    [("150000 100000\n", 2), ("200000 100000\n", 2), ("50000 100000\n", 1), ("max 100000\n", None), ("", None),
+     ("abc 100000\n", None), ("100000 0\n", None)],
+)  # fmt: skip
+def test_a_cgroup_cpu_quota_caps_the_default_jobs(tmp_path, text, limit):
+    """cpu.max "quota period" (cgroup v2): ceil(quota / period) cores; no quota, no file or garbage: None."""
+    from allocbench.execution.runner import cgroup_cpu_limit
+
+    f = tmp_path / "cpu.max"
+    f.write_text(text)
+    assert cgroup_cpu_limit(str(f)) == limit
+    assert cgroup_cpu_limit(str(tmp_path / "missing")) is None

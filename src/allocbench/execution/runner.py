@@ -203,13 +203,29 @@ def flight_order(names: list[str]) -> list[str]:
 
 
 def default_jobs() -> int:
-    """Cores this process may use: how many allocators `allocbench run` flies at once by default."""
+    """Cores this process may use: its CPU affinity, capped by a cgroup CPU quota (a container's
+    `--cpus`; cgroup_cpu_limit). How many allocators `allocbench run` flies at once by default, and
+    how many workers the test suite starts (`-n auto`)."""
     import os
 
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        n = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+        n = os.cpu_count() or 1
+    limit = cgroup_cpu_limit()
+    return max(1, min(n, limit) if limit is not None else n)
+
+
+def cgroup_cpu_limit(path: str = "/sys/fs/cgroup/cpu.max") -> int | None:
+    """ceil(quota / period) of a cgroup v2 `cpu.max` file ("150000 100000" -> 2); None when there is no
+    quota ("max ..."), no such file or it cannot be read."""
+    try:
+        quota, period = Path(path).read_text(encoding="ascii").split()[:2]
+        if quota == "max":
+            return None
+        return max(1, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError, ZeroDivisionError):
+        return None
 
 
 def _flight_settings(
