@@ -6,7 +6,7 @@ model error, 64 variants (current direction and seed: each its own plant and con
 over the N flights; every flight is its own lane (its own state and allocator workspace). Steps per
 flight: min(2000, budget / N) (2.5 s of flight at N = 4096, so that the recorded rows of a batch stay
 well under a gigabyte). Every time is the best of --repeat runs (default 3), lockstep and simulate
-alike: on shared vCPUs single runs of the same batch vary by up to 2x.
+alike, after one untimed run of each: on shared vCPUs single runs of the same batch vary by up to 2x.
 
 Columns (steps/s = flights x steps / wall seconds; "per core" divides by numba's thread count):
     lockstep loop   simulate_many's stepping loop alone (run.info["lockstep"]["loop_s"])
@@ -62,10 +62,14 @@ def scenarios(N: int, steps: int, distinct: int = 64) -> list:
 
 def measure(alloc: str, N: int, budget: int, simulate_max: int, repeat: int) -> dict:
     """Seconds of the lockstep loop, of the whole simulate_many call and of the simulate flights: each the
-    best of `repeat` runs (the run the machine disturbed least; the same rule on every side of a ratio)."""
+    best of `repeat` runs (the run the machine disturbed least; the same rule on every side of a ratio),
+    after one untimed run of each (in a VM the first touch of memory fresh from the host is several times
+    slower than later ones, and the batch's recorder rows are written inside the loop)."""
     steps = max(50, min(2000, budget // N))
     scs = scenarios(N, steps)
     m = min(N, simulate_max)
+    ab.simulate_many(scs, alloc, optimality=False)  # untimed (its Runs are dropped at once)
+    ab.simulate(scs[0], alloc, optimality=False)
     loop = e2e = single = float("inf")
     for _ in range(repeat):
         gc.collect()
