@@ -60,6 +60,13 @@ def scenarios(N: int, steps: int, distinct: int = 64) -> list:
     return [out[i % len(out)] for i in range(N)]
 
 
+def seconds(fn) -> float:
+    """Wall seconds of one fn() call."""
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def measure(alloc: str, N: int, budget: int, simulate_max: int, repeat: int) -> dict:
     """Seconds of the lockstep loop, of the whole simulate_many call and of the simulate flights: each the
     best of `repeat` runs (the run the machine disturbed least; the same rule on every side of a ratio),
@@ -79,10 +86,7 @@ def measure(alloc: str, N: int, budget: int, simulate_max: int, repeat: int) -> 
         loop = min(loop, sum({r.info["lockstep"]["batch_index"]: r.info["lockstep"]["loop_s"] for r in runs}.values()))
         paths = sorted({r.info["lockstep"]["path"] for r in runs})
         del runs
-        t0 = time.perf_counter()
-        for sc in scs[:m]:
-            ab.simulate(sc, alloc, optimality=False)
-        single = min(single, time.perf_counter() - t0)
+        single = min(single, seconds(lambda: [ab.simulate(sc, alloc, optimality=False) for sc in scs[:m]]))
     return {
         "N": N,
         "steps": steps,
@@ -96,13 +100,8 @@ def measure(alloc: str, N: int, budget: int, simulate_max: int, repeat: int) -> 
 
 def numpy_rate(sc, repeat: int) -> float:
     """Steps/s of the plain-numpy loop on `sc`, best of `repeat` runs."""
-    best = float("inf")
-    for _ in range(repeat):
-        loop = NumpyLoop(sc)
-        t0 = time.perf_counter()
-        loop.run()
-        best = min(best, time.perf_counter() - t0)
-    return loop.steps / best
+    loops = [NumpyLoop(sc) for _ in range(repeat)]
+    return loops[0].steps / min(seconds(loop.run) for loop in loops)
 
 
 def main(argv=None) -> int:

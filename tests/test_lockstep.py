@@ -232,7 +232,7 @@ def test_serial_and_parallel_kernels_have_their_own_cache_entries():
         assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
 
 
-def test_with_numba_jit_disabled_the_step_by_step_driver_flies_the_same_flights(tmp_path):
+def test_with_numba_jit_disabled_the_step_by_step_driver_flies_the_same_flights():
     """NUMBA_DISABLE_JIT=1 (the kernels run as Python; there is no cycle counter): simulate_many takes the
     step-by-step driver and still equals simulate, both run as Python in one fresh process."""
     import os
@@ -241,7 +241,6 @@ def test_with_numba_jit_disabled_the_step_by_step_driver_flies_the_same_flights(
 
     code = f"""
 import warnings
-import numpy as np
 import allocbench as ab
 from allocbench.sim import lockstep
 from test_lockstep import scenario, assert_same_run

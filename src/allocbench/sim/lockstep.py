@@ -353,7 +353,7 @@ def _fly_batch(
         lk.lanes_prelude(
             B.table, B.tool, B.cparams, B.gains, B.integral, B.x, B.refs, B.ref_of, B.rows, B.seg, B.scratch
         )
-        switches = _switch_steps(flights, B.steps, B.flights[0].dt)
+        switches = _switch_steps(flights, B.steps, flights[0].dt)
         B.count[:] = B.steps
         if clock is not None:
             solve_ns = _fly_lane_by_lane(B, switches, parallel, progress, clock)
