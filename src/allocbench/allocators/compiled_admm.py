@@ -24,31 +24,80 @@ numba.config.SLP_VECTORIZE = 1
 
 _admm_paper_layout = njit(inline="always")(layouts.admm_paper_layout)
 _admm_box_layout = njit(inline="always")(layouts.admm_box_layout)
+_KERNEL = dict(nogil=True, boundscheck=False, no_cpython_wrapper=True)  # builds called by one entry point
 
 # --------------------------------------------------------------------------- ADMM
 
 
-@njit(inline="always")
-def _admm_constants(ws, n):
-    """The constant part of the paper-ADMM workspace (layouts.admm_paper_layout): rho1, rho2, tol,
-    max_iterations, Q^-T, K, K^T, A^T, f_min, f_max as views."""
-    L = _admm_paper_layout(n)
-    QiT = ws[L.qit : L.qit + n * n].reshape((n, n))
-    K = ws[L.k : L.k + 6 * n].reshape((6, n))
-    KT = ws[L.kt : L.kt + 6 * n].reshape((n, 6))
-    AT = ws[L.at : L.at + 6 * n].reshape((6, n))
-    return (
-        ws[L.rho1],
-        ws[L.rho2],
-        ws[L.tol],
-        int(ws[L.max_it]),
-        QiT,
-        K,
-        KT,
-        AT,
-        ws[L.lo : L.lo + n],
-        ws[L.hi : L.hi + n],
-    )
+def _admm_paper_kernel(size):
+    """admm_paper's iteration for `size` thrusters fixed when it compiles (0: n = len(out), any n).
+
+    Sums are accumulated in registers and the workspace is read at flat offsets (no array views),
+    each entry summed in index order; with n known to the compiler LLVM unrolls and vectorises the
+    loops (2.8x faster than the general build at n = 8). Every build does the same operations in the
+    same order, so all give the same numbers."""
+
+    def kernel(ws, tau, out):
+        n = size if size else out.shape[0]
+        L = _admm_paper_layout(n)
+        rho1, rho2, tol, max_it = ws[L.rho1], ws[L.rho2], ws[L.tol], int(ws[L.max_it])
+        two_rho2 = 2.0 * rho2
+        for i in range(n):  # a = A tau
+            acc = 0.0
+            for j in range(6):
+                acc += ws[L.at + j * n + i] * tau[j]
+            ws[L.a + i] = acc
+        nf2 = 0.0
+        for i in range(n):
+            nf2 += ws[L.f + i] * ws[L.f + i]
+        norm_f = math.sqrt(nf2)
+        converged = False
+        k = 0
+        for k in range(1, max_it + 1):
+            for i in range(n):  # r = 2 rho2 s - rho2 v + K^T lambda
+                acc = 0.0
+                for j in range(6):
+                    acc += ws[L.k + j * n + i] * ws[L.lam + j]
+                ws[L.r + i] = two_rho2 * ws[L.s + i] - rho2 * ws[L.v + i] + acc
+            d2 = 0.0
+            nf2 = 0.0
+            for i in range(n):  # f' = a + Q^-1 r
+                acc = 0.0
+                for j in range(n):
+                    acc += ws[L.qit + j * n + i] * ws[L.r + j]
+                x = ws[L.a + i] + acc
+                ws[L.fn + i] = x
+                d = x - ws[L.f + i]
+                d2 += d * d
+                nf2 += x * x
+            for j in range(6):  # lambda' = lambda + rho1 (tau - K f')
+                acc = 0.0
+                for i in range(n):
+                    acc += ws[L.kt + i * 6 + j] * ws[L.fn + i]
+                ws[L.lam + j] = ws[L.lam + j] + rho1 * (tau[j] - acc)
+            for i in range(n):  # v' = f' + v - s, s' = clip(v')
+                vi = ws[L.fn + i] + ws[L.v + i] - ws[L.s + i]
+                ws[L.v + i] = vi
+                ws[L.s + i] = _clip(vi, ws[L.lo + i], ws[L.hi + i])
+                ws[L.f + i] = ws[L.fn + i]
+            if math.sqrt(d2) <= tol * norm_f:
+                converged = True
+                break
+            norm_f = math.sqrt(nf2)
+        for i in range(n):
+            out[i] = ws[L.s + i]
+        return k if converged else -k
+
+    return kernel
+
+
+# builds for the thruster counts of the bundled vehicles and their degraded problems (4..8), and any n
+_paper_any = njit(**_KERNEL)(_admm_paper_kernel(0))
+_paper_4 = njit(**_KERNEL)(_admm_paper_kernel(4))
+_paper_5 = njit(**_KERNEL)(_admm_paper_kernel(5))
+_paper_6 = njit(**_KERNEL)(_admm_paper_kernel(6))
+_paper_7 = njit(**_KERNEL)(_admm_paper_kernel(7))
+_paper_8 = njit(**_KERNEL)(_admm_paper_kernel(8))
 
 
 @njit(f"int64({_V}, {_V}, {_V})", **_OPT)
@@ -58,75 +107,22 @@ def admm_paper(ws, tau, out):
         f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda),   v' = f' + v - s,   s' = clip(v'),
         lambda' = lambda + rho1 (tau - K f'),                 stop if ||f' - f|| <= tol ||f||.
 
-    ws: layouts.admm_paper_layout (constants | state s, lambda, v, f | scratch a, r, f', K f').
-    Matrix-vector products are accumulated column by column (axpy form: vectorisable inner loops,
-    no dependent chain of adds), each entry still summed in index order."""
-    n = out.shape[0]
+    ws: layouts.admm_paper_layout (constants | state s, lambda, v, f | scratch a, r, f', K f');
+    the iteration is _admm_paper_kernel's build for this n."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
-    rho1, rho2, tol, max_it, QiT, K, KT, AT, lo, hi = _admm_constants(ws, n)
-    L = _admm_paper_layout(n)
-    two_rho2 = 2.0 * rho2
-    s = ws[L.s : L.s + n]
-    lam = ws[L.lam : L.lam + 6]
-    v = ws[L.v : L.v + n]
-    f = ws[L.f : L.f + n]
-    a = ws[L.a : L.a + n]
-    r = ws[L.r : L.r + n]
-    fn = ws[L.fn : L.fn + n]
-    kf = ws[L.kf : L.kf + 6]
-    for i in range(n):
-        a[i] = 0.0
-    for j in range(6):
-        t = tau[j]
-        for i in range(n):
-            a[i] += AT[j, i] * t
-    nf2 = 0.0
-    for i in range(n):
-        nf2 += f[i] * f[i]
-    norm_f = math.sqrt(nf2)
-    converged = False
-    k = 0
-    for k in range(1, max_it + 1):
-        for i in range(n):  # r = 2 rho2 s - rho2 v + K^T lambda
-            r[i] = 0.0
-        for j in range(6):
-            lj = lam[j]
-            for i in range(n):
-                r[i] += K[j, i] * lj
-        for i in range(n):
-            r[i] = two_rho2 * s[i] - rho2 * v[i] + r[i]
-            fn[i] = 0.0
-        for j in range(n):  # f' = a + Q^-1 r
-            rj = r[j]
-            for i in range(n):
-                fn[i] += QiT[j, i] * rj
-        for j in range(6):
-            kf[j] = 0.0
-        d2 = 0.0
-        nf2 = 0.0
-        for i in range(n):
-            x = a[i] + fn[i]
-            fn[i] = x
-            d = x - f[i]
-            d2 += d * d
-            nf2 += x * x
-            for j in range(6):  # K f'
-                kf[j] += KT[i, j] * x
-        for j in range(6):
-            lam[j] = lam[j] + rho1 * (tau[j] - kf[j])
-        for i in range(n):
-            vi = fn[i] + v[i] - s[i]
-            v[i] = vi
-            s[i] = _clip(vi, lo[i], hi[i])
-            f[i] = fn[i]
-        if math.sqrt(d2) <= tol * norm_f:
-            converged = True
-            break
-        norm_f = math.sqrt(nf2)
-    for i in range(n):
-        out[i] = s[i]
-    return k if converged else -k
+    n = out.shape[0]
+    if n == 8:
+        return _paper_8(ws, tau, out)
+    if n == 7:
+        return _paper_7(ws, tau, out)
+    if n == 6:
+        return _paper_6(ws, tau, out)
+    if n == 5:
+        return _paper_5(ws, tau, out)
+    if n == 4:
+        return _paper_4(ws, tau, out)
+    return _paper_any(ws, tau, out)
 
 
 @njit(inline="always")

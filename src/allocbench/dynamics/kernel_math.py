@@ -19,8 +19,10 @@ import math
 from numba import njit, types
 
 _OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-# internal helpers: no Python wrapper, not cached on their own (the entry points' cache holds their code)
-_HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapper=True)
+# internal helpers: no Python wrapper, not cached on their own (the entry points' cache holds their code),
+# always inlined by LLVM (forceinline): a call to a helper that is not inlined passes its tuples through
+# memory, which cost more than the arithmetic (a lockstep admm lane-step: 1.85 -> 1.47 us on one thread)
+_HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapper=True, forceinline=True)
 
 _V = types.Array(types.float64, 1, "C")
 _M = types.Array(types.float64, 2, "C")

@@ -46,7 +46,8 @@ from .layout import LOOP_FINE, LOOP_TALLOC
 from .loop_kernels import loop_advance, loop_check, loop_prelude
 
 _OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
-_HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True)
+# per-lane helpers, always inlined (as dynamics.kernel_math._HELPER)
+_HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True, forceinline=True)
 _NO_JIT = bool(getattr(numba.config, "DISABLE_JIT", False))  # NUMBA_DISABLE_JIT: the kernels run as Python
 
 
