@@ -38,6 +38,7 @@ from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 from ..allocators.compiled_admm import admm_box, admm_paper
 from ..allocators.compiled_fielded import ardusub_mix, pinv_uniform, px4_sequential
@@ -85,6 +86,33 @@ else:
             return builder.call(fn, [])
 
         return sig, codegen
+
+
+if _NO_JIT:
+
+    def _unowned(a: Any) -> Any:
+        """a itself (pure Python has no reference counts to skip)."""
+        return a
+
+else:
+
+    @intrinsic
+    def _unowned(typingctx, a):
+        """The array a without an owner: the same data, shape and strides, no meminfo. The views taken of
+        it (a row, a slice: dozens per lane-step) then skip numba's atomic reference counting, like the
+        arrays numba's parallel loops hand to their worker functions. Safe where the caller's reference
+        keeps the memory alive for the whole kernel call and no view outlives it. Measured: without it
+        the serial lane-by-lane kernel spent about half its time in NRT_incref / NRT_decref."""
+        if not isinstance(a, types.Array):
+            return None
+
+        def codegen(context, builder, signature, args):
+            src = context.make_array(a)(context, builder, value=args[0])
+            dst = context.make_array(a)(context, builder)
+            populate_array(dst, src.data, src.shape, src.strides, src.itemsize, None)
+            return dst._getvalue()
+
+        return a(a), codegen
 
 
 @njit(**_OPTS)
@@ -213,19 +241,22 @@ def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_fr
             continue
         m, tbl, ws, rl = _lane_views(lane, meta, tabs, wsf, rows)
         nf = m[11]
-        out, free, prev = f_out[lane][:nf], f_free[lane][:nf], f_prev[lane][:nf]
-        lo_l, hi_l, slack_l = lo[lane][:nf], hi[lane][:nf], slack[lane][:nf]
-        cp, pp, gl, il, xl, bl = cparams[lane], pparams[lane], gains[lane], integral[lane], x[lane], bank[lane]
-        fl, Kl, rf, sg, inf, sc = faults[lane], K[lane], refs[ref_of[lane]], seg[lane], info[lane], scratch[lane]
+        # the lane's views _unowned: the views its steps take of them skip reference counting
+        tbl, ws, rl, dh, tl = _unowned(tbl), _unowned(ws), _unowned(rl), _unowned(table), _unowned(tool)
+        out, free, prev = _unowned(f_out[lane][:nf]), _unowned(f_free[lane][:nf]), _unowned(f_prev[lane][:nf])
+        lo_l, hi_l, slack_l = _unowned(lo[lane][:nf]), _unowned(hi[lane][:nf]), _unowned(slack[lane][:nf])
+        cp, pp, gl = _unowned(cparams[lane]), _unowned(pparams[lane]), _unowned(gains[lane])
+        il, xl, bl, fl = _unowned(integral[lane]), _unowned(x[lane]), _unowned(bank[lane]), _unowned(faults[lane])
+        Kl, rf, sg = _unowned(K[lane]), _unowned(refs[ref_of[lane]]), _unowned(seg[lane])
+        inf, sc = _unowned(info[lane]), _unowned(scratch[lane])
         for k in range(k0, k1):
             ticks[lane, k] = _lane_call(
                 lane, k, m, tbl, ws, coldf, rl[k][LOOP_TALLOC : LOOP_TALLOC + 6], out, lo_l, hi_l, slack_l, free,
                 prev, its, status, failed, why,
             )  # fmt: skip
             code = loop_advance(
-                table, tool, cp, pp, gl, il, xl, bl, fl, Kl, rf, rl, sg, free, k, position_limit, pitch_limit_sin,
-                inf, sc,
-            )  # fmt: skip
+                dh, tl, cp, pp, gl, il, xl, bl, fl, Kl, rf, rl, sg, free, k, position_limit, pitch_limit_sin, inf, sc
+            )
             if code != LOOP_FINE:
                 codes[lane] = code
                 alive[lane] = 0
