@@ -115,14 +115,14 @@ def _cat(a, b):
 
 
 @njit(**_HELPER)
-def _mv6(M, x):
-    """M x for a row-major 6x6 matrix M (array view of 36) and a 6-tuple x."""
-    y0 = M[0] * x[0] + M[1] * x[1] + M[2] * x[2] + M[3] * x[3] + M[4] * x[4] + M[5] * x[5]
-    y1 = M[6] * x[0] + M[7] * x[1] + M[8] * x[2] + M[9] * x[3] + M[10] * x[4] + M[11] * x[5]
-    y2 = M[12] * x[0] + M[13] * x[1] + M[14] * x[2] + M[15] * x[3] + M[16] * x[4] + M[17] * x[5]
-    y3 = M[18] * x[0] + M[19] * x[1] + M[20] * x[2] + M[21] * x[3] + M[22] * x[4] + M[23] * x[5]
-    y4 = M[24] * x[0] + M[25] * x[1] + M[26] * x[2] + M[27] * x[3] + M[28] * x[4] + M[29] * x[5]
-    y5 = M[30] * x[0] + M[31] * x[1] + M[32] * x[2] + M[33] * x[3] + M[34] * x[4] + M[35] * x[5]
+def _mv6(P, o, x):
+    """M x for the row-major 6x6 matrix M = P[o : o + 36] (read in place: no array view) and a 6-tuple x."""
+    y0 = P[o] * x[0] + P[o + 1] * x[1] + P[o + 2] * x[2] + P[o + 3] * x[3] + P[o + 4] * x[4] + P[o + 5] * x[5]
+    y1 = P[o + 6] * x[0] + P[o + 7] * x[1] + P[o + 8] * x[2] + P[o + 9] * x[3] + P[o + 10] * x[4] + P[o + 11] * x[5]
+    y2 = P[o + 12] * x[0] + P[o + 13] * x[1] + P[o + 14] * x[2] + P[o + 15] * x[3] + P[o + 16] * x[4] + P[o + 17] * x[5]
+    y3 = P[o + 18] * x[0] + P[o + 19] * x[1] + P[o + 20] * x[2] + P[o + 21] * x[3] + P[o + 22] * x[4] + P[o + 23] * x[5]
+    y4 = P[o + 24] * x[0] + P[o + 25] * x[1] + P[o + 26] * x[2] + P[o + 27] * x[3] + P[o + 28] * x[4] + P[o + 29] * x[5]
+    y5 = P[o + 30] * x[0] + P[o + 31] * x[1] + P[o + 32] * x[2] + P[o + 33] * x[3] + P[o + 34] * x[4] + P[o + 35] * x[5]
     return (y0, y1, y2, y3, y4, y5)
 
 

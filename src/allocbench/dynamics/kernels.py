@@ -132,9 +132,9 @@ def _restoring(P, R):
 
 
 @njit(**_HELPER)
-def _coriolis_times(M_sym, nu):
-    """hydro.coriolis(M, nu) @ nu for sym(M) (array view of 36): [w x a1; v x a1 + w x a2], a = sym(M) nu."""
-    a = _mv6(M_sym, nu)
+def _coriolis_times(P, o, nu):
+    """hydro.coriolis(M, nu) @ nu for sym(M) = P[o : o + 36]: [w x a1; v x a1 + w x a2], a = sym(M) nu."""
+    a = _mv6(P, o, nu)
     a1, a2 = (a[0], a[1], a[2]), (a[3], a[4], a[5])
     v, w = (nu[0], nu[1], nu[2]), (nu[3], nu[4], nu[5])
     return _cat(_cross(w, a1), _add(_cross(v, a1), _cross(w, a2)))
@@ -147,9 +147,9 @@ def _fossen_bias(P, R, nu, cur):
     nu_r = (nu[0] - v_c[0], nu[1] - v_c[1], nu[2] - v_c[2], nu[3], nu[4], nu[5])
     t = _cross((nu[3], nu[4], nu[5]), v_c)
     nu_r_dot = (t[0], t[1], t[2], 0.0, 0.0, 0.0)
-    c_rb = _coriolis_times(P[M_RB_SYM : M_RB_SYM + 36], nu)
-    m_a = _mv6(P[M_A : M_A + 36], nu_r_dot)
-    c_a = _coriolis_times(P[M_A_SYM : M_A_SYM + 36], nu_r)
+    c_rb = _coriolis_times(P, M_RB_SYM, nu)
+    m_a = _mv6(P, M_A, nu_r_dot)
+    c_a = _coriolis_times(P, M_A_SYM, nu_r)
     d = _damping(P, nu_r)
     g = _restoring(P, R)
     return (
@@ -167,7 +167,7 @@ def _nu_dot(P, R, nu, tau, cur):
     """plant.forward_dynamics: (M_RB + M_A)^-1 (tau - bias), all 6-tuples."""
     b = _fossen_bias(P, R, nu, cur)
     r = (tau[0] - b[0], tau[1] - b[1], tau[2] - b[2], tau[3] - b[3], tau[4] - b[4], tau[5] - b[5])
-    return _mv6(P[M_INV : M_INV + 36], r)
+    return _mv6(P, M_INV, r)
 
 
 @njit(**_HELPER)
@@ -184,9 +184,8 @@ def _vehicle_loads(P, R_nb, nu, nu_dot, a_b, cur):
     nu_r = (nu[0] - v_c[0], nu[1] - v_c[1], nu[2] - v_c[2], nu[3], nu[4], nu[5])
     t = _cross(w, v_c)
     nu_r_dot = (nu_dot[0] + t[0], nu_dot[1] + t[1], nu_dot[2] + t[2], nu_dot[3], nu_dot[4], nu_dot[5])
-    M_a = P[M_A : M_A + 36]
-    m_a = _mv6(M_a, nu_r_dot)
-    p = _mv6(M_a, nu_r)  # Featherstone bias nu_r x* (M_A nu_r), M_A as given
+    m_a = _mv6(P, M_A, nu_r_dot)
+    p = _mv6(P, M_A, nu_r)  # Featherstone bias nu_r x* (M_A nu_r), M_A as given
     p1, p2 = (p[0], p[1], p[2]), (p[3], p[4], p[5])
     v_r, w_r = (nu_r[0], nu_r[1], nu_r[2]), (nu_r[3], nu_r[4], nu_r[5])
     b = _cat(_cross(w_r, p1), _add(_cross(v_r, p1), _cross(w_r, p2)))
@@ -213,8 +212,7 @@ def _chain_forward(table, work):
     w, wd, v, vd = zero, zero, zero, zero
     R0n = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     for i in range(table.shape[0]):
-        row = work[i]
-        qi, qd, qdd = row[_W_Q], row[_W_QD], row[_W_QDD]
+        qi, qd, qdd = work[i, _W_Q], work[i, _W_QD], work[i, _W_QDD]
         revolute = table[i, KIND] == REVOLUTE
         if revolute:
             theta, d = qi + table[i, THETA_OFFSET], table[i, D_OFFSET]
@@ -225,8 +223,8 @@ def _chain_forward(table, work):
         R = (ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca)
         p = (table[i, LINK_A], d * sa, d * ca)
         for k in range(9):
-            row[k] = R[k]
-        row[_W_P], row[_W_P + 1], row[_W_P + 2] = p[0], p[1], p[2]
+            work[i, k] = R[k]
+        work[i, _W_P], work[i, _W_P + 1], work[i, _W_P + 2] = p[0], p[1], p[2]
         if revolute:
             w_new = _mtv(R, (w[0], w[1], w[2] + qd))
             c = _cross(w, (0.0, 0.0, qd))
@@ -253,8 +251,18 @@ def _chain_backward(table, work, f, m, tau_q):
     n = table.shape[0]
     for i in range(n - 1, -1, -1):
         if i < n - 1:
-            r = work[i + 1]
-            R_next = (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8])
+            j = i + 1
+            R_next = (
+                work[j, 0],
+                work[j, 1],
+                work[j, 2],
+                work[j, 3],
+                work[j, 4],
+                work[j, 5],
+                work[j, 6],
+                work[j, 7],
+                work[j, 8],
+            )
             p = (work[i, _W_P], work[i, _W_P + 1], work[i, _W_P + 2])
             c = _cross(_mtv(R_next, p), f)
             m = _mv(R_next, _add(m, c))
