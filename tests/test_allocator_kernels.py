@@ -121,6 +121,37 @@ def test_compiled_equals_reference(monkeypatch, geometry, name, options):
     np.testing.assert_allclose(compiled.solve(taus[3]).thrust, reference.solve(taus[3]).thrust, rtol=0, atol=atol)
 
 
+def random_n(n: int) -> AllocationProblem:
+    """6 x n (n < 6: rank n, as a vehicle that lost thrusters), non-diagonal H, asymmetric bounds."""
+    rng = np.random.default_rng(100 + n)
+    K = rng.normal(size=(6, n))
+    A = rng.normal(size=(n, n))
+    f_min, f_max = -rng.uniform(10, 50, n), rng.uniform(20, 80, n)
+    return AllocationProblem(K=K, H=np.eye(n) + 0.05 * A @ A.T, tracking_weight=300.0, f_min=f_min, f_max=f_max)
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 6, 7, 8, 9])
+def test_every_admm_build_equals_the_reference_and_the_any_n_build(monkeypatch, n):
+    """admm_paper runs a build compiled for n = 4..8 thrusters, else the build for any n: each equals the
+    numpy reference (iterations and status exactly), and the fixed-n builds equal the any-n build."""
+    from numba import njit
+
+    from allocbench.allocators import compiled_admm
+
+    any_n = njit(lambda ws, tau, out: compiled_admm._paper_any(ws, tau, out))  # the build has no Python wrapper
+    p = random_n(n)
+    compiled, reference = pair(monkeypatch, "admm", p, {})
+    ws_any = compiled._ws.copy()
+    out = np.empty(n)
+    for tau in demands(p):
+        a, b = compiled.solve(tau), reference.solve(tau)
+        np.testing.assert_allclose(a.thrust, b.thrust, rtol=0, atol=thrust_atol(p, "admm", reference))
+        assert (a.iterations, a.status) == (b.iterations, b.status)
+        count = any_n(ws_any, np.ascontiguousarray(tau, dtype=float), out)
+        assert abs(count) == a.iterations
+        np.testing.assert_allclose(out, a.thrust, rtol=0, atol=1e-12 * float(np.max(p.f_max - p.f_min)))
+
+
 @pytest.mark.parametrize("name", ["pinv", "pinv-scaled", "pinv-redistributed", "wls", "admm", "admm-box"])
 def test_tau_types_are_converted_not_recompiled(name):
     p = bluerov2()

@@ -9,9 +9,10 @@ dynamics.kernels, whose physics they run).
 
 Twins of sim.loop._fly_numpy and _ResultCheck._numpy; used by sim.loop's compiled loop and, per lane,
 by dynamics.lockstep_kernels. Conventions (explicit signatures, caller-provided outputs, no heap
-allocation per step, numba options) as in dynamics.kernels. numba's cache is keyed on this file only:
-the physics helpers of dynamics.kernels / kernel_math are compiled into it, so after editing those
-touch this file too (or clear its __pycache__).
+allocation per step, numba options) as in dynamics.kernels; the physics helpers are inlined into each
+kernel (kernel_math._HELPER: forceinline), so a step is one function. numba's cache is keyed on this
+file only: the physics helpers of dynamics.kernels / kernel_math are compiled into it, so after editing
+those touch this file too (or clear its __pycache__).
 """
 
 from __future__ import annotations
