@@ -47,6 +47,18 @@ def _t6(a):
 
 
 @njit(**_HELPER)
+def _t3at(a, o):
+    """(a[o], a[o + 1], a[o + 2]), read in place (no array view)."""
+    return (a[o], a[o + 1], a[o + 2])
+
+
+@njit(**_HELPER)
+def _t6at(a, o):
+    """(a[o], ..., a[o + 5]), read in place (no array view)."""
+    return (a[o], a[o + 1], a[o + 2], a[o + 3], a[o + 4], a[o + 5])
+
+
+@njit(**_HELPER)
 def _t9(M):
     """Row-major 9-tuple of a (3, 3) array."""
     return (M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2], M[2, 0], M[2, 1], M[2, 2])

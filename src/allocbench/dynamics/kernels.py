@@ -206,13 +206,15 @@ def _vehicle_loads(P, R_nb, nu, nu_dot, a_b, cur):
 
 @njit(**_HELPER)
 def _chain_forward(table, work):
-    """dh.link_transforms + dh._propagate over the chain: fills work[i, :12] with ^{i-1}R_i and p*_i
-    (q, q_dot, q_ddot read from work[:, 12:15]); returns (R_0^n, w, wd, v, vd) of the last link (frame n)."""
+    """dh.link_transforms + dh._propagate over the chain: fills columns 0:12 of link i's scratch row (work,
+    flat: row i at i * _W_COLS) with ^{i-1}R_i and p*_i (q, q_dot, q_ddot read from its columns 12:15);
+    returns (R_0^n, w, wd, v, vd) of the last link (frame n)."""
     zero = (0.0, 0.0, 0.0)
     w, wd, v, vd = zero, zero, zero, zero
     R0n = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     for i in range(table.shape[0]):
-        qi, qd, qdd = work[i, _W_Q], work[i, _W_QD], work[i, _W_QDD]
+        o = i * _W_COLS
+        qi, qd, qdd = work[o + _W_Q], work[o + _W_QD], work[o + _W_QDD]
         revolute = table[i, KIND] == REVOLUTE
         if revolute:
             theta, d = qi + table[i, THETA_OFFSET], table[i, D_OFFSET]
@@ -223,8 +225,8 @@ def _chain_forward(table, work):
         R = (ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca)
         p = (table[i, LINK_A], d * sa, d * ca)
         for k in range(9):
-            work[i, k] = R[k]
-        work[i, _W_P], work[i, _W_P + 1], work[i, _W_P + 2] = p[0], p[1], p[2]
+            work[o + k] = R[k]
+        work[o + _W_P], work[o + _W_P + 1], work[o + _W_P + 2] = p[0], p[1], p[2]
         if revolute:
             w_new = _mtv(R, (w[0], w[1], w[2] + qd))
             c = _cross(w, (0.0, 0.0, qd))
@@ -250,30 +252,23 @@ def _chain_backward(table, work, f, m, tau_q):
     f, m: wrench transmitted into the last link (frame n, moment about o_{n-1})."""
     n = table.shape[0]
     for i in range(n - 1, -1, -1):
+        o = i * _W_COLS
         if i < n - 1:
-            j = i + 1
-            R_next = (
-                work[j, 0],
-                work[j, 1],
-                work[j, 2],
-                work[j, 3],
-                work[j, 4],
-                work[j, 5],
-                work[j, 6],
-                work[j, 7],
-                work[j, 8],
-            )
-            p = (work[i, _W_P], work[i, _W_P + 1], work[i, _W_P + 2])
+            j = o + _W_COLS  # link i + 1
+            R_next = (work[j], work[j + 1], work[j + 2], work[j + 3], work[j + 4], work[j + 5], work[j + 6],
+                      work[j + 7], work[j + 8])  # fmt: skip
+            p = (work[o + _W_P], work[o + _W_P + 1], work[o + _W_P + 2])
             c = _cross(_mtv(R_next, p), f)
             m = _mv(R_next, _add(m, c))
             f = _mv(R_next, f)
-        axis = (work[i, 6], work[i, 7], work[i, 8])
+        axis = (work[o + 6], work[o + 7], work[o + 8])
         tau_q[i] = _dot(m, axis) if table[i, KIND] == REVOLUTE else _dot(f, axis)
 
 
 @njit(**_HELPER)
 def _joint_rates(table, eta, nu, nu_dot, work):
-    """dh.joint_coordinates + dh.joint_rates: q, q_dot, q_ddot -> work[:, 12:15] (q_i = eta[table[i, COORD]])."""
+    """dh.joint_coordinates + dh.joint_rates: q, q_dot, q_ddot -> columns 12:15 of each link's scratch row
+    (q_i = eta[table[i, COORD]])."""
     phi, theta, psi = eta[3], eta[4], eta[5]
     R = _rot_zyx(phi, theta, psi)
     T = _euler_rate(phi, theta)
@@ -287,16 +282,17 @@ def _joint_rates(table, eta, nu, nu_dot, work):
     eta_ddot = _cat(p_ddot, th_ddot)
     for i in range(table.shape[0]):
         c = int(table[i, COORD])
-        work[i, _W_Q] = eta[c]
-        work[i, _W_QD] = eta_dot[c]
-        work[i, _W_QDD] = eta_ddot[c]
+        o = i * _W_COLS
+        work[o + _W_Q] = eta[c]
+        work[o + _W_QD] = eta_dot[c]
+        work[o + _W_QDD] = eta_ddot[c]
 
 
 @njit(**_HELPER)
 def _dh_wrench(table, tool, P, eta, nu, nu_dot, cur, tau_q, work):
     """dh.inverse_dynamics: the body wrench tau_b (6-tuple); the joint forces into tau_q if it has n
     entries (skipped if it is empty). tool: R_6B as a 9-tuple; eta, nu, nu_dot 6-tuples, cur a 3-tuple;
-    work: scratch (n, _W_COLS)."""
+    work: scratch (n * _W_COLS,), one row of _W_COLS per link."""
     n = table.shape[0]
     _joint_rates(table, eta, nu, nu_dot, work)
     R0n, w, wd, v, vd = _chain_forward(table, work)
@@ -314,21 +310,22 @@ def _dh_wrench(table, tool, P, eta, nu, nu_dot, cur, tau_q, work):
 
 
 @njit(**_HELPER)
-def _derivative(P, x, tau, cur, out):
-    """plant.state_derivative into out (13,): [R(q) nu_1, 1/2 T(q) omega, nu_dot] (R from the normalised q,
-    q_dot from the raw q). x: array (13,), tau 6-tuple, cur 3-tuple."""
-    q0, q1, q2, q3 = x[3], x[4], x[5], x[6]
+def _derivative(P, x, xo, tau, cur, out, oo):
+    """plant.state_derivative of the state x[xo : xo + 13] into out[oo : oo + 13]: [R(q) nu_1, 1/2 T(q) omega,
+    nu_dot] (R from the normalised q, q_dot from the raw q). tau 6-tuple, cur 3-tuple."""
+    q0, q1, q2, q3 = x[xo + 3], x[xo + 4], x[xo + 5], x[xo + 6]
     R = _rot_quat(q0, q1, q2, q3)
-    nu = (x[7], x[8], x[9], x[10], x[11], x[12])
+    nu = (x[xo + 7], x[xo + 8], x[xo + 9], x[xo + 10], x[xo + 11], x[xo + 12])
     nd = _nu_dot(P, R, nu, tau, cur)
     p_dot = _mv(R, (nu[0], nu[1], nu[2]))
     p, qq, r = nu[3], nu[4], nu[5]
-    out[0], out[1], out[2] = p_dot[0], p_dot[1], p_dot[2]
-    out[3] = 0.5 * (-q1 * p - q2 * qq - q3 * r)
-    out[4] = 0.5 * (q0 * p + q2 * r - q3 * qq)
-    out[5] = 0.5 * (q0 * qq + q3 * p - q1 * r)
-    out[6] = 0.5 * (q0 * r + q1 * qq - q2 * p)
-    out[7], out[8], out[9], out[10], out[11], out[12] = nd[0], nd[1], nd[2], nd[3], nd[4], nd[5]
+    out[oo], out[oo + 1], out[oo + 2] = p_dot[0], p_dot[1], p_dot[2]
+    out[oo + 3] = 0.5 * (-q1 * p - q2 * qq - q3 * r)
+    out[oo + 4] = 0.5 * (q0 * p + q2 * r - q3 * qq)
+    out[oo + 5] = 0.5 * (q0 * qq + q3 * p - q1 * r)
+    out[oo + 6] = 0.5 * (q0 * r + q1 * qq - q2 * p)
+    for i in range(6):
+        out[oo + 7 + i] = nd[i]
 
 
 # ------------------------------------------------------------------------------------- entry points
@@ -346,7 +343,7 @@ def dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, cur, tau_b, tau_q)
     if tau_q.shape[0] != 0 and tau_q.shape[0] != table.shape[0]:
         raise ValueError("tau_q must be empty or have one entry per joint")
     t = _dh_wrench(
-        table, _t9(tool), params, _t6(eta), _t6(nu), _t6(nu_dot), _t3(cur), tau_q, np.empty((table.shape[0], _W_COLS))
+        table, _t9(tool), params, _t6(eta), _t6(nu), _t6(nu_dot), _t3(cur), tau_q, np.empty(table.shape[0] * _W_COLS)
     )
     tau_b[0], tau_b[1], tau_b[2], tau_b[3], tau_b[4], tau_b[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
@@ -362,9 +359,9 @@ def dh_chain(table, q, q_dot, q_ddot, f_n, n_n, kin, tau_q):
         raise ValueError("q, q_dot and q_ddot need one entry per joint")
     if f_n.shape[0] != 3 or n_n.shape[0] != 3 or kin.shape[0] != 21 or tau_q.shape[0] != n:
         raise ValueError("f_n, n_n need 3 entries, kin 21 and tau_q one per joint")
-    work = np.empty((n, _W_COLS))
+    work = np.empty(n * _W_COLS)
     for i in range(n):
-        work[i, _W_Q], work[i, _W_QD], work[i, _W_QDD] = q[i], q_dot[i], q_ddot[i]
+        work[i * _W_COLS + _W_Q], work[i * _W_COLS + _W_QD], work[i * _W_COLS + _W_QDD] = q[i], q_dot[i], q_ddot[i]
     R0n, w, wd, v, vd = _chain_forward(table, work)
     for k in range(9):
         kin[k] = R0n[k]
@@ -391,30 +388,31 @@ def state_derivative(params, x, tau, cur, out):
         raise ValueError("the state and its derivative must have 13 entries")
     if tau.shape[0] != 6 or cur.shape[0] != 3:
         raise ValueError("tau needs 6 entries and current_ned 3")
-    _derivative(params, x, _t6(tau), _t3(cur), out)
+    _derivative(params, x, 0, _t6(tau), _t3(cur), out, 0)
 
 
 @njit(**_HELPER)
-def _rk4(params, x, tau_t, cur_t, dt, substeps, out, k):
-    """rk4_step with tau, cur as tuples and its scratch k (5, 13) = k1..k4, stage state; out may be x."""
+def _rk4(params, x, tau_t, cur_t, dt, substeps, out, k, ko):
+    """rk4_step with tau, cur as tuples and its scratch at k[ko : ko + 65]: k1..k4, the stage state (13
+    entries each); out may be x."""
     h = dt / substeps
     half, sixth = 0.5 * h, h / 6.0
-    k1, k2, k3, k4, xs = k[0], k[1], k[2], k[3], k[4]
+    k1, k2, k3, k4, xs = ko, ko + 13, ko + 26, ko + 39, ko + 52
     for j in range(13):
         out[j] = x[j]
     for _ in range(substeps):
-        _derivative(params, out, tau_t, cur_t, k1)
+        _derivative(params, out, 0, tau_t, cur_t, k, k1)
         for j in range(13):
-            xs[j] = out[j] + half * k1[j]
-        _derivative(params, xs, tau_t, cur_t, k2)
+            k[xs + j] = out[j] + half * k[k1 + j]
+        _derivative(params, k, xs, tau_t, cur_t, k, k2)
         for j in range(13):
-            xs[j] = out[j] + half * k2[j]
-        _derivative(params, xs, tau_t, cur_t, k3)
+            k[xs + j] = out[j] + half * k[k2 + j]
+        _derivative(params, k, xs, tau_t, cur_t, k, k3)
         for j in range(13):
-            xs[j] = out[j] + h * k3[j]
-        _derivative(params, xs, tau_t, cur_t, k4)
+            k[xs + j] = out[j] + h * k[k3 + j]
+        _derivative(params, k, xs, tau_t, cur_t, k, k4)
         for j in range(13):
-            out[j] = out[j] + sixth * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            out[j] = out[j] + sixth * (k[k1 + j] + 2.0 * k[k2 + j] + 2.0 * k[k3 + j] + k[k4 + j])
         s = math.sqrt(out[3] * out[3] + out[4] * out[4] + out[5] * out[5] + out[6] * out[6])
         for j in range(3, 7):
             out[j] /= s
@@ -429,7 +427,7 @@ def rk4_step(params, x, tau, cur, dt, substeps, out):
         raise ValueError("tau needs 6 entries and current_ned 3")
     if substeps < 1:
         raise ValueError("substeps must be >= 1")
-    _rk4(params, x, _t6(tau), _t3(cur), dt, substeps, out, np.empty((5, 13)))
+    _rk4(params, x, _t6(tau), _t3(cur), dt, substeps, out, np.empty(65), 0)
 
 
 @njit(**_HELPER)
@@ -453,7 +451,7 @@ def _computed_torque(
     table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau, work
 ):
     """computed_torque with tool a 9-tuple, cur a 3-tuple, gains, eta, nu and the references 6-tuples,
-    its DH scratch `work` (n, _W_COLS); writes tau (6,), advances `integral` in place."""
+    its DH scratch `work` (n * _W_COLS,); writes tau (6,), advances `integral` in place."""
     phi, theta, psi = eta[3], eta[4], eta[5]
     R = _rot_zyx(phi, theta, psi)
     T = _euler_rate(phi, theta)
@@ -519,5 +517,5 @@ def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu,
         _t6(eta_d_dot),
         _t6(eta_d_ddot),
         tau,
-        np.empty((table.shape[0], _W_COLS)),
+        np.empty(table.shape[0] * _W_COLS),
     )

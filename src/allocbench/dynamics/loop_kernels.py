@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit, types
 
-from .kernel_math import _F, _I, _M, _OPTS, _V, _t3, _t6, _t9
+from .kernel_math import _F, _I, _M, _OPTS, _V, _t3at, _t6at, _t9
 from .kernels import _W_COLS, _computed_torque, _eta_of, _rk4
 from .layout import (
     FAULT_EFFICIENCY,
@@ -56,7 +56,7 @@ from .layout import (
 
 def loop_scratch(table: np.ndarray) -> np.ndarray:
     """The scratch buffer of loop_prelude / loop_advance for this DH table (allocated once per flight):
-    the DH recursion's (n, _W_COLS) rows, then RK4's (5, 13)."""
+    the DH recursion's n rows of _W_COLS (from 0), then RK4's 5 x 13 (flat, indexed in place)."""
     return np.empty(table.shape[0] * _W_COLS + 5 * 13)
 
 
@@ -70,28 +70,28 @@ def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, sc
     row[LOOP_T] = ref[k, 18]
     eta = _eta_of(x)
     nu = (x[7], x[8], x[9], x[10], x[11], x[12])
-    r = ref[k]
-    psi_d = eta[5] + ((r[5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
-    eta_d = (r[0], r[1], r[2], r[3], r[4], psi_d)
+    psi_d = eta[5] + ((ref[k, 5] - eta[5] + math.pi) % (2 * math.pi) - math.pi)
+    eta_d = (ref[k, 0], ref[k, 1], ref[k, 2], ref[k, 3], ref[k, 4], psi_d)
+    eta_d_dot = (ref[k, 6], ref[k, 7], ref[k, 8], ref[k, 9], ref[k, 10], ref[k, 11])
+    eta_d_ddot = (ref[k, 12], ref[k, 13], ref[k, 14], ref[k, 15], ref[k, 16], ref[k, 17])
     tau = row[LOOP_TDES : LOOP_TDES + 6]
-    work = scratch[: table.shape[0] * _W_COLS].reshape((table.shape[0], _W_COLS))
     _computed_torque(
         table,
         _t9(tool),
         cparams,
-        _t3(gains[0:3]),
-        _t6(gains[3:9]),
-        _t6(gains[9:15]),
-        _t6(gains[15:21]),
+        _t3at(gains, 0),
+        _t6at(gains, 3),
+        _t6at(gains, 9),
+        _t6at(gains, 15),
         gains[21],
         integral,
         eta,
         nu,
         eta_d,
-        _t6(r[6:12]),
-        _t6(r[12:18]),
+        eta_d_dot,
+        eta_d_ddot,
         tau,
-        work,
+        scratch,  # the DH rows are its first n * _W_COLS entries
     )
     for i in range(6):
         row[LOOP_EREF + i] = eta_d[i]
@@ -162,8 +162,8 @@ def loop_advance(
         row[LOOP_TACT + r] = s
     if int(gains[22]) < 1:
         raise ValueError("substeps must be >= 1")
-    rk = scratch[table.shape[0] * _W_COLS : table.shape[0] * _W_COLS + 65].reshape((5, 13))
-    _rk4(pparams, x, _t6(row[LOOP_TACT : LOOP_TACT + 6]), _t3(gains[0:3]), gains[21], int(gains[22]), x, rk)
+    tau_act, cur = _t6at(row, LOOP_TACT), _t3at(gains, 0)
+    _rk4(pparams, x, tau_act, cur, gains[21], int(gains[22]), x, scratch, table.shape[0] * _W_COLS)
     total = 0.0
     for i in range(13):
         total += x[i]
