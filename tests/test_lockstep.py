@@ -112,6 +112,7 @@ def test_solve_time_is_labelled_batch_time(batch):
     expected = TIMING_TICKS if tick_clock() is not None else TIMING_LABEL
     assert run.info["lockstep"]["timing"] == expected
     assert (run.timeseries["batch_solve_time_ns"] >= 0).all()
+    assert run.timeseries["batch_solve_time_ns"].median() > 0  # each call timed (an ADMM call is not free)
 
 
 @pytest.mark.parametrize("name", ["wls", "admm"])
@@ -234,7 +235,8 @@ def test_serial_and_parallel_kernels_have_their_own_cache_entries():
 
 def test_with_numba_jit_disabled_the_step_by_step_driver_flies_the_same_flights():
     """NUMBA_DISABLE_JIT=1 (the kernels run as Python; there is no cycle counter): simulate_many takes the
-    step-by-step driver and still equals simulate, both run as Python in one fresh process."""
+    step-by-step driver and still equals simulate, both run as Python in one fresh process; that driver
+    never reads the cycle counter (where it is unusable, reading it may trap)."""
     import os
     import subprocess
     import sys
@@ -243,9 +245,13 @@ def test_with_numba_jit_disabled_the_step_by_step_driver_flies_the_same_flights(
 import warnings
 import allocbench as ab
 from allocbench.sim import lockstep
+from allocbench.dynamics import lockstep_kernels
 from test_lockstep import scenario, assert_same_run
 warnings.simplefilter("ignore")
 assert lockstep.tick_clock() is None
+def no_counter():
+    raise AssertionError("the step-by-step driver read the cycle counter")
+lockstep_kernels._ticks = no_counter
 batch = [scenario(i, duration=0.4) for i in (0, 1, 3)]
 for name in ("wls", "admm"):
     runs = ab.simulate_many(batch, name, optimality=False)

@@ -34,6 +34,7 @@ from types import FunctionType
 from typing import Any
 
 import numba
+import numpy as np
 from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
@@ -50,6 +51,7 @@ _OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
 # per-lane helpers, always inlined (as dynamics.kernel_math._HELPER)
 _HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True, forceinline=True)
 _NO_JIT = bool(getattr(numba.config, "DISABLE_JIT", False))  # NUMBA_DISABLE_JIT: the kernels run as Python
+_NO_TICKS = np.uint64(0)  # a start tick of the counter's type where the counter is not read
 
 
 def cycle_counter_available() -> bool:
@@ -173,16 +175,17 @@ def _lane_views(lane, meta, tabs, wsf, rows):
 
 
 @njit(**_HELPER)
-def _lane_call(lane, k, m, table, ws, coldf, tau, out, lo, hi, slack, free, prev, its, status, failed, why):
+def _lane_call(lane, k, m, table, ws, coldf, tau, out, lo, hi, slack, free, prev, its, status, failed, why, timed):
     """Step k's allocator call of one lane (sim.loop._FlightState.call) and its check: the workspace reset
     to cold first unless warm, the kernel, loop_check into `free`; a checked answer becomes the held
     command, a failed one (not finite, or outside the box by more than the slack) holds the previous one
-    and counts as a failed step. Returns the cycle-counter ticks of the reset + kernel."""
-    t0 = _ticks()
+    and counts as a failed step. Returns the cycle-counter ticks of the reset + kernel if `timed` (the
+    counter is read only then: where cycle_counter_available is False, reading it may trap), else 0."""
+    t0 = _ticks() if timed else _NO_TICKS
     if m[8] == 0:
         ws[m[7] :] = coldf[m[5] + m[7] : m[5] + m[6]]
     it = _solve(m[0], table, ws, tau, out)
-    spent = _ticks() - t0
+    spent = int(_ticks() - t0) if timed else 0
     code = loop_check(out, lo, hi, slack, free)
     if code == 0:
         for i in range(free.shape[0]):
@@ -208,7 +211,7 @@ def _allocate(meta, tabs, wsf, coldf, rows, k, alive, lo, hi, slack, f_out, f_fr
         nf = m[11]
         _lane_call(
             lane, k, m, table, ws, coldf, rl[k][LOOP_TALLOC : LOOP_TALLOC + 6], f_out[lane][:nf], lo[lane][:nf],
-            hi[lane][:nf], slack[lane][:nf], f_free[lane][:nf], f_prev[lane][:nf], its, status, failed, why,
+            hi[lane][:nf], slack[lane][:nf], f_free[lane][:nf], f_prev[lane][:nf], its, status, failed, why, False,
         )  # fmt: skip
 
 
@@ -252,7 +255,7 @@ def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_fr
         for k in range(k0, k1):
             ticks[lane, k] = _lane_call(
                 lane, k, m, tbl, ws, coldf, rl[k][LOOP_TALLOC : LOOP_TALLOC + 6], out, lo_l, hi_l, slack_l, free,
-                prev, its, status, failed, why,
+                prev, its, status, failed, why, True,
             )  # fmt: skip
             code = loop_advance(
                 dh, tl, cp, pp, gl, il, xl, bl, fl, Kl, rf, rl, sg, free, k, position_limit, pitch_limit_sin, inf, sc
