@@ -60,6 +60,11 @@ def scenarios(N: int, steps: int, distinct: int = 64) -> list:
     return [out[i % len(out)] for i in range(N)]
 
 
+def loop_seconds(runs) -> float:
+    """Wall seconds of the stepping loops of simulate_many's Runs (each batch's loop_s once)."""
+    return sum({r.info["lockstep"]["batch_index"]: r.info["lockstep"]["loop_s"] for r in runs}.values())
+
+
 def seconds(fn) -> float:
     """Wall seconds of one fn() call."""
     t0 = time.perf_counter()
@@ -83,7 +88,7 @@ def measure(alloc: str, N: int, budget: int, simulate_max: int, repeat: int) -> 
         t0 = time.perf_counter()
         runs = ab.simulate_many(scs, alloc, optimality=False)
         e2e = min(e2e, time.perf_counter() - t0)
-        loop = min(loop, sum({r.info["lockstep"]["batch_index"]: r.info["lockstep"]["loop_s"] for r in runs}.values()))
+        loop = min(loop, loop_seconds(runs))
         paths = sorted({r.info["lockstep"]["path"] for r in runs})
         del runs
         single = min(single, seconds(lambda: [ab.simulate(sc, alloc, optimality=False) for sc in scs[:m]]))

@@ -34,7 +34,7 @@ import allocbench as ab  # noqa: E402
 from allocbench.dynamics import lockstep_kernels  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_lockstep import scenarios  # noqa: E402
+from bench_lockstep import loop_seconds, scenarios  # noqa: E402
 
 
 def write_perf_map(dispatchers) -> int:
@@ -74,8 +74,7 @@ def main(argv=None) -> int:
     print(f"{count} functions named in /tmp/perf-{os.getpid()}.map", flush=True)
     for _ in range(args.repeat):
         runs = ab.simulate_many(scs, args.allocator, optimality=False, parallel=parallel)
-        loop = sum({r.info["lockstep"]["batch_index"]: r.info["lockstep"]["loop_s"] for r in runs}.values())
-        ns = loop / (args.lanes * args.steps) * 1e9
+        ns = loop_seconds(runs) / (args.lanes * args.steps) * 1e9
         print(f"{args.allocator}: {ns:.0f} ns per lane-step, one thread", flush=True)
         del runs
     return 0

@@ -107,7 +107,7 @@ def admm_paper(ws, tau, out):
         f' = A tau + Q^-1 (2 rho2 s - rho2 v + K^T lambda),   v' = f' + v - s,   s' = clip(v'),
         lambda' = lambda + rho1 (tau - K f'),                 stop if ||f' - f|| <= tol ||f||.
 
-    ws: layouts.admm_paper_layout (constants | state s, lambda, v, f | scratch a, r, f', K f');
+    ws: layouts.admm_paper_layout (constants | state s, lambda, v, f | scratch a, r, f');
     the iteration is _admm_paper_kernel's build for this n."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")

@@ -67,7 +67,6 @@ _I = "int64[::1]"
 # the workspace layouts (allocators.layouts), compiled: offsets derived from n inside each kernel
 _redistributed_layout = njit(inline="always")(layouts.redistributed_layout)
 _wls_layout = njit(inline="always")(layouts.wls_layout)
-_admm_paper_layout = njit(inline="always")(layouts.admm_paper_layout)
 _admm_lanes_layout = njit(inline="always")(layouts.admm_lanes_layout)
 _admm_box_layout = njit(inline="always")(layouts.admm_box_layout)
 # --------------------------------------------------------------------------- shared helpers

@@ -29,7 +29,7 @@ __all__ = [
 
 RedistributedLayout = namedtuple("RedistributedLayout", "lo hi f size")
 WlsLayout = namedtuple("WlsLayout", "lo hi ntol max_it state f code fc lam size")
-AdmmPaperLayout = namedtuple("AdmmPaperLayout", "rho1 rho2 tol max_it qit k kt at lo hi state s lam v f a r fn kf size")
+AdmmPaperLayout = namedtuple("AdmmPaperLayout", "rho1 rho2 tol max_it qit k kt at lo hi state s lam v f a r fn size")
 AdmmLanesLayout = namedtuple("AdmmLanesLayout", "rho2 tol max_it qi g ae p lo hi size")
 AdmmBoxLayout = namedtuple(
     "AdmmBoxLayout", "rho alpha eps max_it check polish m c lo hi pthr state z u c_tau x v z_old size"
@@ -53,7 +53,7 @@ def wls_layout(n):
 def admm_paper_layout(n):
     """admm (per call): rho1 | rho2 | tol | max_iterations | Q^-T (n, n) | K (6, n) | K^T (n, 6) |
     A^T (6, n) | f_min (n) | f_max (n) | state: s (n) | lambda (6) | v (n) | f (n) | scratch a, r, f' (n
-    each), K f' (6)."""
+    each)."""
     qit = 4
     k = qit + n * n
     kt = k + 6 * n
@@ -67,8 +67,7 @@ def admm_paper_layout(n):
     a = f + n
     r = a + n
     fn = r + n
-    kf = fn + n
-    return AdmmPaperLayout(0, 1, 2, 3, qit, k, kt, at, lo, hi, s, s, lam, v, f, a, r, fn, kf, kf + 6)
+    return AdmmPaperLayout(0, 1, 2, 3, qit, k, kt, at, lo, hi, s, s, lam, v, f, a, r, fn, fn + n)
 
 
 def admm_lanes_layout(n):

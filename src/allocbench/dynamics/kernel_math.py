@@ -29,31 +29,21 @@ _M = types.Array(types.float64, 2, "C")
 _F = types.float64
 _I = types.int64
 
-# Internal helpers are called with one set of argument types each (tuples of float64 for 3-, 6- and
-# 9-vectors, array views for 6x6 matrices, never an integer constant: numba would compile one version per
-# literal), which keeps the one-off compile time down.
+# Internal helpers take tuples of float64 for 3-, 6- and 9-vectors and read arrays in place at an offset.
+# An offset given as a layout constant is an integer literal to numba, which compiles one small version of
+# the helper per literal (e.g. _mv6 for each of the four 6x6 matrices); LLVM inlines them all.
 
 # ------------------------------------------------------------------------------------- tuple helpers
 
 
 @njit(**_HELPER)
-def _t3(a):
-    return (a[0], a[1], a[2])
-
-
-@njit(**_HELPER)
-def _t6(a):
-    return (a[0], a[1], a[2], a[3], a[4], a[5])
-
-
-@njit(**_HELPER)
-def _t3at(a, o):
+def _t3(a, o=0):
     """(a[o], a[o + 1], a[o + 2]), read in place (no array view)."""
     return (a[o], a[o + 1], a[o + 2])
 
 
 @njit(**_HELPER)
-def _t6at(a, o):
+def _t6(a, o=0):
     """(a[o], ..., a[o + 5]), read in place (no array view)."""
     return (a[o], a[o + 1], a[o + 2], a[o + 3], a[o + 4], a[o + 5])
 

@@ -238,14 +238,15 @@ def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_fr
     """Steps k0..k1-1 of every live lane, lane by lane: per step the allocator call (_lane_call, its
     ticks into ticks[lane, k]) and loop_advance; a lane whose verdict is not LOOP_FINE is retired at that
     step (alive 0, codes = the verdict, stop = k). The same per-step operations, in the same order per
-    lane, as _allocate + _advance called for k = k0..k1-1."""
+    lane, as _allocate + _advance called for k = k0..k1-1. The arrays a step reads are taken _unowned
+    (the views it takes of them skip reference counting)."""
+    table, tool = _unowned(table), _unowned(tool)
     for lane in prange(meta.shape[0]):
         if alive[lane] == 0:
             continue
         m, tbl, ws, rl = _lane_views(lane, meta, tabs, wsf, rows)
         nf = m[11]
-        # the lane's views _unowned: the views its steps take of them skip reference counting
-        tbl, ws, rl, dh, tl = _unowned(tbl), _unowned(ws), _unowned(rl), _unowned(table), _unowned(tool)
+        tbl, ws, rl = _unowned(tbl), _unowned(ws), _unowned(rl)
         out, free, prev = _unowned(f_out[lane][:nf]), _unowned(f_free[lane][:nf]), _unowned(f_prev[lane][:nf])
         lo_l, hi_l, slack_l = _unowned(lo[lane][:nf]), _unowned(hi[lane][:nf]), _unowned(slack[lane][:nf])
         cp, pp, gl = _unowned(cparams[lane]), _unowned(pparams[lane]), _unowned(gains[lane])
@@ -258,8 +259,9 @@ def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_fr
                 prev, its, status, failed, why, True,
             )  # fmt: skip
             code = loop_advance(
-                dh, tl, cp, pp, gl, il, xl, bl, fl, Kl, rf, rl, sg, free, k, position_limit, pitch_limit_sin, inf, sc
-            )
+                table, tool, cp, pp, gl, il, xl, bl, fl, Kl, rf, rl, sg, free, k, position_limit, pitch_limit_sin, inf,
+                sc,
+            )  # fmt: skip
             if code != LOOP_FINE:
                 codes[lane] = code
                 alive[lane] = 0

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit, types
 
-from .kernel_math import _F, _I, _M, _OPTS, _V, _t3at, _t6at, _t9
+from .kernel_math import _F, _I, _M, _OPTS, _V, _t3, _t6, _t9
 from .kernels import _W_COLS, _computed_torque, _eta_of, _rk4
 from .layout import (
     FAULT_EFFICIENCY,
@@ -79,10 +79,10 @@ def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, sc
         table,
         _t9(tool),
         cparams,
-        _t3at(gains, 0),
-        _t6at(gains, 3),
-        _t6at(gains, 9),
-        _t6at(gains, 15),
+        _t3(gains, 0),
+        _t6(gains, 3),
+        _t6(gains, 9),
+        _t6(gains, 15),
         gains[21],
         integral,
         eta,
@@ -162,7 +162,7 @@ def loop_advance(
         row[LOOP_TACT + r] = s
     if int(gains[22]) < 1:
         raise ValueError("substeps must be >= 1")
-    tau_act, cur = _t6at(row, LOOP_TACT), _t3at(gains, 0)
+    tau_act, cur = _t6(row, LOOP_TACT), _t3(gains, 0)
     _rk4(pparams, x, tau_act, cur, gains[21], int(gains[22]), x, scratch, table.shape[0] * _W_COLS)
     total = 0.0
     for i in range(13):
