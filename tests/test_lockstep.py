@@ -83,11 +83,11 @@ def test_lanes_equal_simulate(name, batch):
         assert_same_run(run, ab.simulate(sc, name))
 
 
-@pytest.mark.parametrize("name", ["px4-sequential", "pinv-uniform", "ardusub"])
+@pytest.mark.parametrize("name", ["px4-sequential", "sequential-desaturation-6dof", "uuv-thruster-manager", "ardusub"])
 def test_fielded_mixers_fly_compiled_lanes(name, batch):
-    """The fielded mixers have compiled lanes too (ArduSub's mixer needs every thruster of its frame:
-    the flights without a thruster loss)."""
-    flights = [batch[i] for i in (0, 3, 4)] if name == "ardusub" else batch
+    """The fielded mixers have compiled lanes too (ArduSub's mixer, which the firmware cannot reconfigure,
+    flies its intact mixer through the known loss of flight 1)."""
+    flights = [batch[i] for i in (0, 1, 4)] if name == "ardusub" else batch
     runs = ab.simulate_many(flights, name)
     for sc, run in zip(flights, runs):
         assert run.info["lockstep"]["path"] == "lanes"

@@ -1,5 +1,6 @@
-"""Compiled (numba) kernels of the fielded mixers (allocators.fielded): ArduSub's two frames,
-PX4's sequential desaturation and UUV Simulator's uniform pseudoinverse, on the problem's box.
+"""Compiled (numba) kernels of the fielded mixers (allocators.fielded, allocators.fielded_pinv):
+ArduSub's two frames, PX4's sequential desaturation and the project's 6-DOF generalisation of it, on
+the problem's box (``uuv-thruster-manager`` runs on compiled_tables.pinv_clip).
 
 The mixers' numpy methods stay the readable reference (and the fallback without numba, with
 ``ALLOCBENCH_JIT=0``, and for T200 thrusters, where the ArduSub mixer also returns its PWM); the
@@ -13,8 +14,9 @@ Packed constants:
         table[0, i] = factor row A_i (6, reverse folded in) | f_min | f_max | |f_min| | coupling | 0 | 0
         table[1, 0] = gain_pos (6) | gain_neg (6);  table[1, 1] = axis rows (6) | axis signs (6)
         table[1, 2, :3] = thrust_expo | fv_coupling | frame (0 VECTORED_6DOF, 1 VECTORED)
-    px4_sequential: M (n, 8) = [T | f_min | f_max]
-    pinv_uniform:   M (n, 9) = [T | f_min | f_max | 1 / min(|f_min|, f_max)]
+    px4_sequential:  M (n, 17) = [N (normalised mix, tau's column order) | a_min | a_max | c | s (6) | f_min | f_max]
+                     (actuator limits a = f / c, unit c, the setpoint scales s repeated on every row)
+    sequential_6dof: M (n, 8) = [T | f_min | f_max]
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import math
 
 from numba import njit
 
-from .compiled_tables import _clip, _dot6
+from .compiled_tables import _clip
 
 _OPT = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 _V = "float64[::1]"
@@ -31,9 +33,11 @@ _M = "float64[:, ::1]"
 _T = "float64[:, :, ::1]"
 
 VECTORED_6DOF, VECTORED = 0.0, 1.0
-_FLT_EPSILON = 1.1920929e-07  # PX4's "this thruster cannot help" threshold
-_PX4_BEFORE_YAW = (2, 0, 1, 3, 4)
-_PX4_AFTER_YAW = (5, 2, 0, 1)
+_FLT_EPSILON = 1.1920929e-07  # the 6-DOF generalisation's "this thruster cannot help" threshold
+_BEFORE_YAW = (2, 0, 1, 3, 4)
+_AFTER_YAW = (5, 2, 0, 1)
+_PX4_WEAK, _PX4_YAW_MARGIN = 0.2, 0.15
+_X, _Y, _Z, _ROLL, _PITCH, _YAW = 0, 1, 2, 3, 4, 5
 
 
 @njit(inline="always")
@@ -111,36 +115,66 @@ def ardusub_mix(table, tau, out):
 
 
 @njit(inline="always")
-def _desaturation_gain(f, M, j, n):
-    """PX4's computeDesaturationGain along d = T[:, j] (fielded.desaturation_gain)."""
+def _gain(a, M, j, n, weak, margin):
+    """computeDesaturationGain along d = M[:, j] against the limits M[:, 6], M[:, 7] (the upper ones raised
+    by margin (max - min)), over the actuators with |d_i| >= weak: PX4's (weak 0.2, fielded_pinv.px4_gain)
+    or the 6-DOF generalisation's (weak FLT_EPSILON, margin 0, fielded_pinv.desaturation_gain)."""
     k_min, k_max = 0.0, 0.0
     for i in range(n):
         d = M[i, j]
-        if abs(d) < _FLT_EPSILON:
+        if abs(d) < weak:
             continue
-        if f[i] < M[i, 6]:
-            k = (M[i, 6] - f[i]) / d
+        lo, hi = M[i, 6], M[i, 7]
+        if margin != 0.0:
+            hi = hi + (hi - lo) * margin
+        if a[i] < lo:
+            k = (lo - a[i]) / d
             k_min, k_max = min(k_min, k), max(k_max, k)
-        if f[i] > M[i, 7]:
-            k = (M[i, 7] - f[i]) / d
+        if a[i] > hi:
+            k = (hi - a[i]) / d
             k_min, k_max = min(k_min, k), max(k_max, k)
     return k_min + k_max
 
 
 @njit(inline="always")
-def _desaturate(f, M, j, n):
-    """f += k d, then f += (0.5 k') d with the new gain k' (fielded.PX4SequentialAllocator._desaturate)."""
-    k = _desaturation_gain(f, M, j, n)
+def _desaturate(a, M, j, n, weak, margin, increase_only):
+    """desaturateActuators along M[:, j]: a += k d, then a += (k' / 2) d with k' recomputed; nothing when
+    increase_only and k < 0 (fielded_pinv.px4_desaturate, SequentialDesaturation6DOFAllocator._desaturate)."""
+    k = _gain(a, M, j, n, weak, margin)
+    if increase_only and k < 0.0:
+        return
     for i in range(n):
-        f[i] += k * M[i, j]
-    k = 0.5 * _desaturation_gain(f, M, j, n)
+        a[i] += k * M[i, j]
+    k = 0.5 * _gain(a, M, j, n, weak, margin)
     for i in range(n):
-        f[i] += k * M[i, j]
+        a[i] += k * M[i, j]
 
 
 @njit(f"int64({_M}, {_V}, {_V})", **_OPT)
 def px4_sequential(M, tau, out):
-    """PX4's sequential desaturation on the box (fielded.PX4SequentialAllocator.solve)."""
+    """PX4's sequential desaturation, airmode disabled, on the box (fielded_pinv.PX4SequentialAllocator)."""
+    if tau.shape[0] != 6:
+        raise ValueError("tau must have 6 entries")
+    n = out.shape[0]
+    u0, u1, u2 = M[0, 9] * tau[0], M[0, 10] * tau[1], M[0, 11] * tau[2]
+    u3, u4, u5 = M[0, 12] * tau[3], M[0, 13] * tau[4], M[0, 14] * tau[5]
+    for i in range(n):
+        out[i] = M[i, _ROLL] * u3 + M[i, _PITCH] * u4 + M[i, _X] * u0 + M[i, _Y] * u1 + M[i, _Z] * u2
+    _desaturate(out, M, _Z, n, _PX4_WEAK, 0.0, True)
+    _desaturate(out, M, _ROLL, n, _PX4_WEAK, 0.0, False)
+    _desaturate(out, M, _PITCH, n, _PX4_WEAK, 0.0, False)
+    for i in range(n):
+        out[i] += M[i, _YAW] * u5
+    _desaturate(out, M, _YAW, n, _PX4_WEAK, _PX4_YAW_MARGIN, False)
+    _desaturate(out, M, _Z, n, _PX4_WEAK, 0.0, True)
+    for i in range(n):
+        out[i] = _clip(_clip(out[i], M[i, 6], M[i, 7]) * M[i, 8], M[i, 15], M[i, 16])
+    return 0
+
+
+@njit(f"int64({_M}, {_V}, {_V})", **_OPT)
+def sequential_6dof(M, tau, out):
+    """The 6-DOF sequential desaturation on the box (fielded_pinv.SequentialDesaturation6DOFAllocator.solve)."""
     if tau.shape[0] != 6:
         raise ValueError("tau must have 6 entries")
     n = out.shape[0]
@@ -149,37 +183,12 @@ def px4_sequential(M, tau, out):
         for j in range(5):
             acc += M[i, j] * tau[j]
         out[i] = acc
-    for j in _PX4_BEFORE_YAW:
-        _desaturate(out, M, j, n)
+    for j in _BEFORE_YAW:
+        _desaturate(out, M, j, n, _FLT_EPSILON, 0.0, False)
     for i in range(n):
         out[i] += M[i, 5] * tau[5]
-    for j in _PX4_AFTER_YAW:
-        _desaturate(out, M, j, n)
-    for i in range(n):
-        out[i] = _clip(out[i], M[i, 6], M[i, 7])
-    return 0
-
-
-@njit(f"int64({_M}, {_V}, {_V})", **_OPT)
-def pinv_uniform(M, tau, out):
-    """UUV Simulator's uniform scaling on the box (fielded.UniformPseudoinverseAllocator.solve):
-    f0 = T tau, u = max_i |f0_i| / m_i (NaN if any is NaN), f = f0 (1 / u) when u > 1, clipped."""
-    if tau.shape[0] != 6:
-        raise ValueError("tau must have 6 entries")
-    n = out.shape[0]
-    u = -math.inf
-    for i in range(n):
-        f = _dot6(M, i, tau)
-        out[i] = f
-        r = abs(f) * M[i, 8]
-        if r != r or u != u:
-            u = math.nan
-        elif r > u:
-            u = r
-    if u > 1.0:
-        s = 1.0 / u
-        for i in range(n):
-            out[i] *= s
+    for j in _AFTER_YAW:
+        _desaturate(out, M, j, n, _FLT_EPSILON, 0.0, False)
     for i in range(n):
         out[i] = _clip(out[i], M[i, 6], M[i, 7])
     return 0

@@ -1,10 +1,10 @@
-"""Allocators vehicles fly: ``ardusub``, ``ardusub-vectored``, ``px4-sequential``, ``pinv-uniform``.
+"""The ArduSub mixers ``ardusub`` and ``ardusub-vectored`` (the pseudoinverse-based fielded allocators
+``px4-sequential``, ``sequential-desaturation-6dof`` and ``uuv-thruster-manager`` are in
+allocators.fielded_pinv).
 
-``ardusub`` / ``ardusub-vectored``: the ArduSub mixer of ArduPilot's AP_Motors6DOF
-(libraries/AP_Motors/AP_Motors6DOF.cpp), frames VECTORED_6DOF (BlueROV2 Heavy, 8 motors,
-``output_armed_stabilizing_vectored_6dof``) and VECTORED (BlueROV2, 6 motors,
-``output_armed_stabilizing_vectored``). The factor tables are data:
-``data/ardusub/frames.toml``.
+The mixer of ArduPilot's AP_Motors6DOF (libraries/AP_Motors/AP_Motors6DOF.cpp), frames VECTORED_6DOF
+(BlueROV2 Heavy, 8 motors, ``output_armed_stabilizing_vectored_6dof``) and VECTORED (BlueROV2, 6
+motors, ``output_armed_stabilizing_vectored``). The factor tables are data: ``data/ardusub/frames.toml``.
 
 - Motor mapping. Firmware motor m with factors a_m = (roll, pitch, yaw, throttle, forward,
   lateral) expects, per unit of positive output, a wrench whose signs on the axes
@@ -26,12 +26,23 @@
   VECTORED: t_m = clamp(r_m (rpy_m + lin_m), -1, 1) without normalisation, the forward input
   of the motors with coupling direction c_m != 0 limited to +-max(0, 1 - k |u_thr|) when
   sign(u_fwd) = sign(c_m) (MOT_FV_CPLNG_K = k, firmware default 1.0, option ``fv_coupling``).
-- Thrust. The firmware's output is linear in PWM (1500 + 400 t); with ideal thrusters
-  f = t f_max for t > 0 and t |f_min| for t < 0. Option ``thrust_expo`` e in [-1, 1]
-  (MOT_THST_EXPO; 0 = linear, the default and ArduSub's own output path) first passes |t|
-  through the multicopter thrust curve of AP_MotorsMulticopter::apply_thrust_curve_and_volt_scaling
-  (lift_max = 1, no battery scaling): x = ((e - 1) + sqrt((1 - e)^2 + 4 e |t|)) / (2 e),
-  clamped to [0, 1], f = sign(t) x f_max (or |f_min|).
+- Output. ``output_to_motors`` sends ``calc_thrust_to_pwm(_thrust_rpyt_out)`` of the linear t:
+  PWM = int16(1500 + t range), range = MOT_PWM_MAX - 1500 for t > 0, 1500 - MOT_PWM_MIN otherwise
+  (400 us each at the defaults 1100 / 1900), the float32 sum converted to int16_t, i.e. truncated
+  toward zero: t = 0.3137 gives 1625.48 -> 1625, t = -0.3137 gives 1374.52 -> 1374 (the
+  truncation of a PWM above 0 is its floor, for either sign of t). Read at ArduPilot commit adc9ca3c
+  (ArduSub 3.x: ``constrain_int16(1500 + thrust_in * 400, ...)``, the same integer) and in the
+  4.x form with the per-side range. With ideal thrusters f = t f_max for t > 0, t |f_min| for t < 0.
+- ``thrust_expo`` (MOT_THST_EXPO) is a what-if, not the firmware: no upstream ArduSub sends the
+  thrust curve on the 6-DOF output path (``output_to_motors`` uses the linear thrust; the curve of
+  AP_MotorsMulticopter::apply_thrust_curve_and_volt_scaling is not called there). The default 0 is
+  the firmware. With e != 0 the actuator output is x = ((e - 1) + sqrt((1 - e)^2 + 4 e |t|)) / (2 e),
+  clamped to [0, 1], sign of t kept (lift_max = 1, no battery scaling), and f, PWM use x for t.
+- Thruster loss. The firmware has no fault reconfiguration: a dead motor keeps its row of the
+  mix. So the simulator builds these mixers on the intact vehicle even for a fault the scenario
+  declares known (registered with extra["reconfigures"] = False): the mixer commands all its
+  motors, the plant delivers nothing from the dead one (a stuck one gives its stuck thrust), and
+  no offset wrench is subtracted from the demand.
 - What it does not know: the table is the ideal decoupled mixer, the scenario's moment arms enter
   only through the signs and the per-axis gains. On the bundled Heavy the horizontal thrusters sit
   8.5 cm below the centre, so 50 N of surge also pitches by 4.25 Nm that the mixer never cancels;
@@ -39,50 +50,25 @@
   scenarios/bluerov2_heavy_circle.toml (pitch 85 deg at t = 2.96 s). With those thrusters moved
   to z = 0 it completes the circle at 0.032 m position RMSE.
 
-``px4-sequential``: PX4's sequential desaturation (PX4-Autopilot, src/modules/control_allocator/
-ControlAllocation/ControlAllocationSequentialDesaturation.cpp, airmode disabled), generalised
-to 6 DOF. With T the H-weighted pseudoinverse (columns T_j), f = sum over j != yaw of T_j tau_j,
-then desaturate along T_Z, T_X, T_Y, T_roll, T_pitch; then add T_N tau_N, desaturate along T_N
-(yaw given up first), then along T_Z, T_X, T_Y again. Desaturating along a vector d is PX4's:
-gain k = k_min + k_max over the thrusters outside the box (k_i = (bound_i - f_i) / d_i, k_min <= 0
-<= k_max), f += k d, then once more with half the new gain. As in water the thrust is
-bidirectional, PX4's "only reduce collective thrust" rule and its 15 % yaw headroom (both for
-propellers that cannot push down) are dropped. The result is clipped to the box.
+A run without an allocator list flies each mixer only where its frame matches the vehicle
+(extra["fits"]: the reason it does not, "" when it does); the CLI says which were left out and why.
 
-``pinv-uniform``: UUV Simulator's thruster manager: f0 = T tau scaled by
-s = min(1, min_i m_i / |f0_i|), m_i = min(|f_min,i|, f_max,i): one symmetric maximum per
-thruster. ``pinv-scaled`` differs whenever the limits are asymmetric: it lets a thruster push to
-f_max and pull to |f_min| (here 65 / 45 N), ``pinv-uniform`` caps both directions at 45 N. With
-symmetric limits they are identical.
-
-The two mixers need a vehicle of their frame, so a run without an allocator list leaves them out
-(registered with extra["default"] = False); name them to fly them.
-
-All report status ``solved``, iterations None, have no warm start; ``tolerance`` must be a preset
+Both report status ``solved``, iterations None, have no warm start; ``tolerance`` must be a preset
 and has no effect.
 
-Per-step bounds (base.StepBounds: battery sag, rate limits, the T200 at the bus voltage), each
-the way its firmware meets its limits:
-
-- ``ardusub`` / ``ardusub-vectored``: the mixer knows only its normalised range [-1, 1] (its gains
-  are the box's); the step's bounds clamp each motor's thrust at the end, as the firmware's last
-  constrain of every motor output, the mixing itself is unchanged. On a problem with T200 thrusters
-  (``thruster_models``) the answer also carries the ESC command the firmware sends, PWM =
-  1500 + 400 x us with x the actuator output after the thrust curve (x = t for thrust_expo = 0),
-  not clamped by the step (the ESC gets the command; the thruster delivers what the bus allows);
-  on ideal thrusters ``pwm`` is None.
-- ``px4-sequential``: PX4 reads its actuator limits at every update, so the desaturation runs
-  against the step's [lo, hi] (gains k_i = (bound_i - f_i) / d_i with the step's bounds), then the
-  clip into them.
-- ``pinv-uniform``: UUV Simulator's manager scales by its configured maximum thrust (the box's
-  m_i), then the step's bounds clamp each thruster.
+Per-step bounds (base.StepBounds: battery sag, rate limits, the T200 at the bus voltage): the mixer
+knows only its normalised range [-1, 1] (its gains are the box's); the step's bounds clamp each
+motor's thrust at the end, as the firmware's last constrain of every motor output, the mixing
+itself is unchanged. On a problem with T200 thrusters (``thruster_models``) the answer also carries
+the integer ESC command above, not clamped by the step (the ESC gets the command; the thruster
+delivers what the bus allows); on ideal thrusters ``pwm`` is None.
 """
 
 from __future__ import annotations
 
 import tomllib
 from collections.abc import Callable
-from functools import cache
+from functools import cache, partial
 from importlib.resources import files
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -91,15 +77,14 @@ import numpy as np
 from . import lanes
 from ._common import compiled_kernels, preset_only
 from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds, new_allocation
-from .pseudoinverse import weighted_pseudoinverse
 from .registry import register
 
 __all__ = [
     "ArduSubAllocator",
     "ArduSubVectoredAllocator",
-    "PX4SequentialAllocator",
-    "UniformPseudoinverseAllocator",
     "ardusub_frame",
+    "calc_thrust_to_pwm",
+    "frame_problem",
     "match_motors",
 ]
 
@@ -164,6 +149,25 @@ def thrust_curve(t: np.ndarray, expo: float) -> np.ndarray:
     a = np.abs(t)
     x = ((expo - 1.0) + np.sqrt(np.maximum((1.0 - expo) ** 2 + 4.0 * expo * a, 0.0))) / (2.0 * expo)
     return np.sign(t) * np.clip(x, 0.0, 1.0)
+
+
+PWM_STOP, PWM_RANGE_UP, PWM_RANGE_DOWN = 1500, 400, 400  # MOT_PWM_MAX - 1500, 1500 - MOT_PWM_MIN (defaults)
+
+
+def calc_thrust_to_pwm(t: np.ndarray) -> np.ndarray:
+    """AP_Motors6DOF::calc_thrust_to_pwm: int16(1500 + t range) in float32, truncated toward zero (us)."""
+    t32 = np.asarray(t, dtype=np.float32)
+    rng = np.where(t32 > 0, np.float32(PWM_RANGE_UP), np.float32(PWM_RANGE_DOWN)).astype(np.float32)
+    return np.trunc(np.float32(PWM_STOP) + t32 * rng).astype(float)
+
+
+def frame_problem(cls: type[_ArduSubMixer], problem: AllocationProblem) -> str:
+    """Why mixer class `cls` cannot fly `problem` (its motor matching's error without the name), "" when it can."""
+    try:
+        match_motors(cls.name, cls.frame, np.array(problem.K), ardusub_frame(cls.frame)["factors"], problem.names)
+    except AllocatorError as exc:
+        return str(exc).removeprefix(f"{cls.name}: ")
+    return ""
 
 
 def _fielded_kernels() -> Any:
@@ -283,7 +287,7 @@ class _ArduSubMixer(_CompiledMixer):
             np.clip(f, self._lo, self._hi, out=f)
         else:
             np.clip(f, bounds.lo, bounds.hi, out=f)
-        return new_allocation(f, None, "solved", 1500.0 + 400.0 * x if self._pwm else None)
+        return new_allocation(f, None, "solved", calc_thrust_to_pwm(x) if self._pwm else None)
 
 
 class ArduSubAllocator(_ArduSubMixer):
@@ -329,93 +333,6 @@ class ArduSubVectoredAllocator(_ArduSubMixer):
         return np.clip(out, -1.0, 1.0)
 
 
-def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """PX4's computeDesaturationGain: k_min + k_max over the thrusters outside [lo, hi]."""
-    k_min = k_max = 0.0
-    for i in range(f.shape[0]):
-        if abs(d[i]) < 1.1920929e-07:  # FLT_EPSILON: this thruster cannot help
-            continue
-        for bound, out in ((lo[i], f[i] < lo[i]), (hi[i], f[i] > hi[i])):
-            if out:
-                k = (bound - f[i]) / d[i]
-                k_min, k_max = min(k_min, k), max(k_max, k)
-    return k_min + k_max
-
-
-class _FromPseudoinverse(_CompiledMixer):
-    """Shared set-up: T the H-weighted pseudoinverse, the box; no options, no warm start."""
-
-    name: ClassVar[str]
-
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
-        self.problem = problem
-        self.tolerance = preset_only(self.name, tolerance)
-        self._options = {"tolerance": tolerance}
-        self.T = weighted_pseudoinverse(problem.K, problem.H)
-        self._lo, self._hi = np.array(problem.f_min), np.array(problem.f_max)
-
-    def reset(self) -> None:
-        pass
-
-
-class PX4SequentialAllocator(_FromPseudoinverse):
-    """``px4-sequential``: pseudoinverse, then PX4's axis-by-axis desaturation (yaw first given up)."""
-
-    name: ClassVar[str] = "px4-sequential"
-    lane_kind: ClassVar[int] = lanes.PX4_SEQUENTIAL
-    ORDER_BEFORE_YAW = (2, 0, 1, 3, 4)  # Z, X, Y, roll, pitch (rows of tau)
-    ORDER_AFTER_YAW = (5, 2, 0, 1)  # N, then Z, X, Y
-
-    @staticmethod
-    def _desaturate(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-        f += desaturation_gain(f, d, lo, hi) * d
-        f += 0.5 * desaturation_gain(f, d, lo, hi) * d
-
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
-        super().__init__(problem, tolerance)
-        self._use_kernel("px4_sequential", np.column_stack([self.T, self._lo, self._hi]))
-
-    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        if bounds is None and (f_box := self._solve_box(tau)) is not None:
-            return new_allocation(f_box, None, "solved")
-        tau = np.asarray(tau, dtype=float)
-        lo, hi = (self._lo, self._hi) if bounds is None else (bounds.lo, bounds.hi)
-        T = self.T
-        f = T[:, :5] @ tau[:5]
-        for j in self.ORDER_BEFORE_YAW:
-            self._desaturate(f, T[:, j], lo, hi)
-        f += T[:, 5] * tau[5]
-        for j in self.ORDER_AFTER_YAW:
-            self._desaturate(f, T[:, j], lo, hi)
-        np.clip(f, lo, hi, out=f)
-        return new_allocation(f, None, "solved")
-
-
-class UniformPseudoinverseAllocator(_FromPseudoinverse):
-    """``pinv-uniform``: f0 = T tau scaled so that max_i |f0_i| / min(|f_min,i|, f_max,i) <= 1."""
-
-    name: ClassVar[str] = "pinv-uniform"
-    lane_kind: ClassVar[int] = lanes.PINV_UNIFORM
-
-    def __init__(self, problem: AllocationProblem, tolerance: str | float = "default") -> None:
-        super().__init__(problem, tolerance)
-        self._inv_max = 1.0 / np.maximum(np.minimum(np.abs(self._lo), self._hi), 1e-300)
-        self._use_kernel("pinv_uniform", np.column_stack([self.T, self._lo, self._hi, self._inv_max]))
-
-    def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        if bounds is None and (f_box := self._solve_box(tau)) is not None:
-            return new_allocation(f_box, None, "solved")
-        f = self.T @ np.asarray(tau, dtype=float)
-        u = float(np.max(np.abs(f) * self._inv_max))
-        if u > 1.0:
-            f *= 1.0 / u
-        if bounds is None:
-            np.clip(f, self._lo, self._hi, out=f)
-        else:
-            np.clip(f, bounds.lo, bounds.hi, out=f)
-        return new_allocation(f, None, "solved")
-
-
 _ARDU = "ArduSub AP_Motors6DOF mixer"
 register(
     AllocatorSpec(
@@ -423,7 +340,7 @@ register(
         family="fielded",
         factory=ArduSubAllocator,
         options=("thrust_expo",),
-        extra={"default": False},
+        extra={"reconfigures": False, "fits": partial(frame_problem, ArduSubAllocator)},
         description=f"{_ARDU}, VECTORED_6DOF frame (BlueROV2 Heavy): vertical and horizontal "
         "groups normalised separately",
     )
@@ -434,24 +351,7 @@ register(
         family="fielded",
         factory=ArduSubVectoredAllocator,
         options=("thrust_expo", "fv_coupling"),
-        extra={"default": False},
+        extra={"reconfigures": False, "fits": partial(frame_problem, ArduSubVectoredAllocator)},
         description=f"{_ARDU}, VECTORED frame (BlueROV2, 6 thrusters): summed and clamped",
-    )
-)
-register(
-    AllocatorSpec(
-        name="px4-sequential",
-        family="fielded",
-        factory=PX4SequentialAllocator,
-        description="PX4 sequential desaturation: pseudoinverse, then desaturated axis by axis, yaw given up first",
-    )
-)
-register(
-    AllocatorSpec(
-        name="pinv-uniform",
-        family="fielded",
-        factory=UniformPseudoinverseAllocator,
-        description="UUV Simulator thruster manager: pseudoinverse scaled uniformly to one "
-        "symmetric limit min(|f_min|, f_max) per thruster",
     )
 )

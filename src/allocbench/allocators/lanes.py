@@ -2,9 +2,9 @@
 compiled code, each flight (lane) with its own warm-start state.
 
 An allocator opts in with two methods (the compiled built-ins pinv, pinv-scaled, pinv-redistributed,
-wls, admm, admm-box and the fielded mixers ardusub, ardusub-vectored, px4-sequential and pinv-uniform
-have them; anything else is flown one solve() call per lane and step by the
-same lockstep driver):
+wls, admm, admm-box and the fielded mixers ardusub, ardusub-vectored, px4-sequential,
+sequential-desaturation-6dof and uuv-thruster-manager (on pinv's kernel) have them; anything else is
+flown one solve() call per lane and step by the same lockstep driver):
 
     lane_spec() -> LaneSpec | None
         kind (which compiled kernel of allocators.compiled_tables / compiled_admm), its constant
@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 # kernel kinds (dynamics.lockstep_kernels dispatches on them)
-PINV, PINV_SCALED, PINV_REDISTRIBUTED, WLS, ADMM, ADMM_BOX, ARDUSUB, PX4_SEQUENTIAL, PINV_UNIFORM = range(9)
+PINV, PINV_SCALED, PINV_REDISTRIBUTED, WLS, ADMM, ADMM_BOX, ARDUSUB, SEQUENTIAL_6DOF, PX4_SEQUENTIAL = range(9)
 KIND_NAMES = (
     "pinv_clip",
     "pinv_scaled",
@@ -35,8 +35,8 @@ KIND_NAMES = (
     "admm_paper",
     "admm_box",
     "ardusub_mix",
+    "sequential_6dof",
     "px4_sequential",
-    "pinv_uniform",
 )
 
 
@@ -53,7 +53,8 @@ class LaneSpec(NamedTuple):
 
 
 def closed_form_spec(alloc: Any, kind: int) -> LaneSpec | None:
-    """pinv, pinv-scaled and the mixers px4-sequential, pinv-uniform: kernel(M, tau, out), no state, iterations None."""
+    """pinv, pinv-scaled, uuv-thruster-manager and the mixers px4-sequential, sequential-desaturation-6dof:
+    kernel(M, tau, out), no state, iterations None."""
     if getattr(alloc, "_kernel", None) is None:
         return None
     M = np.ascontiguousarray(alloc._kernel_data, dtype=float)

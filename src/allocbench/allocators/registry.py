@@ -17,7 +17,17 @@ from typing import Any
 from .base import TOLERANCE_PRESETS, AllocationProblem, Allocator, AllocatorError, AllocatorSpec
 
 ENTRY_POINT_GROUP = "allocbench.allocators"
-FAMILY_MODULES = ("pseudoinverse", "admm", "admm_box", "active_set", "native", "qpsolvers_backend", "fielded", "power")
+FAMILY_MODULES = (
+    "pseudoinverse",
+    "admm",
+    "admm_box",
+    "active_set",
+    "native",
+    "qpsolvers_backend",
+    "fielded",
+    "fielded_pinv",
+    "power",
+)
 
 _SPECS: dict[str, AllocatorSpec] = {}
 _loaded = False
@@ -86,6 +96,14 @@ def available_allocators() -> list[str]:
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:
     return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def reconfigures(allocator: str | Any) -> bool:
+    """Does the allocator take a known fault into account? False for a built-in registered with
+    extra["reconfigures"] = False: a firmware mixer without fault reconfiguration, always flown on
+    the intact vehicle (the plant still applies the fault)."""
+    spec = specs().get(allocator) if isinstance(allocator, str) else None
+    return spec is None or bool(spec.extra.get("reconfigures", True))
 
 
 def allocator_name(allocator: str | Any) -> str:

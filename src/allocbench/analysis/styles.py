@@ -41,7 +41,8 @@ PALETTE: dict[str, str] = {
     "ardusub": "#b15928",  # rust
     "ardusub-vectored": "#fb9a99",  # salmon
     "px4-sequential": "#6a3d9a",  # dark purple
-    "pinv-uniform": "#a6761d",  # ochre
+    "sequential-desaturation-6dof": "#cab2d6",  # lavender
+    "uuv-thruster-manager": "#a6761d",  # ochre
 }
 QPSOLVERS_PREFIX = "qpsolvers:"
 MARKERS = ("o", "s", "^", "v", "D", "P", "X", "<", ">", "*", "h", "p", "d", "8")

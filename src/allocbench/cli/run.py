@@ -134,6 +134,8 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
     from ..execution.runner import fly, run_folder
     from ..results import folder_lock
 
+    if not allocator:
+        say_left_out(sc)
     on_start, on_progress, on_done = progress_callbacks(progress)
     with folder_lock(run_folder(out_dir, sc)):
         result = fly(
@@ -156,6 +158,14 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
         elif report:
             err.print(f"report: none for {result.folder}: no allocator has results")
     return ok
+
+
+def say_left_out(sc) -> None:
+    """One warning per allocator that the run without an allocator list leaves out, with the reason."""
+    from ..execution.runner import left_out_allocators
+
+    for name, why in left_out_allocators(sc):
+        warn(f"{sc.name}: {name} left out: {why}")
 
 
 def _write_report(folder: Path, jobs: int) -> bool:

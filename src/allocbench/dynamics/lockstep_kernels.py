@@ -42,7 +42,7 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
 from ..allocators.compiled_admm import admm_box, admm_paper
-from ..allocators.compiled_fielded import ardusub_mix, pinv_uniform, px4_sequential
+from ..allocators.compiled_fielded import ardusub_mix, px4_sequential, sequential_6dof
 from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_scaled, wls
 from .layout import LOOP_FINE, LOOP_TALLOC
 from .loop_kernels import loop_advance, loop_check, loop_prelude
@@ -154,8 +154,8 @@ def _solve(kind, table, ws, tau, out):
     if kind == 6:
         return ardusub_mix(table, tau, out)
     if kind == 7:
-        return px4_sequential(table[0], tau, out)
-    return pinv_uniform(table[0], tau, out)
+        return sequential_6dof(table[0], tau, out)
+    return px4_sequential(table[0], tau, out)
 
 
 @njit(**_OPTS)

@@ -69,15 +69,31 @@ class ScenarioResult:
 
 
 def default_allocators(scenario: Scenario) -> list[str]:
-    """The scenario's list, or every available built-in allocator when the file gives none (except
-    those registered with extra["default"] = False: the firmware mixers, flown only when named since
-    they need a vehicle of their frame)."""
-    from ..allocators.registry import available_allocators, specs
+    """The scenario's list, or every available built-in allocator when the file gives none, except
+    the firmware mixers whose frame does not match the vehicle (left_out_allocators)."""
+    from ..allocators.registry import available_allocators
 
     listed = scenario.allocation.allocators
     if listed:
         return list(listed)
-    return [name for name in available_allocators() if specs()[name].extra.get("default", True)]
+    left = {name for name, _ in left_out_allocators(scenario)}
+    return [name for name in available_allocators() if name not in left]
+
+
+def left_out_allocators(scenario: Scenario) -> list[tuple[str, str]]:
+    """(name, why) of each available built-in that a run without an allocator list leaves out: a
+    mixer registered with extra["fits"] (the reason its frame does not match, "" when it does) on a
+    vehicle not of its frame. [] when the scenario lists its allocators."""
+    from ..allocators.registry import available_allocators, specs
+    from ..model.thrusters import allocation_problem
+
+    if scenario.allocation.allocators:
+        return []
+    checks = [(name, specs()[name].extra["fits"]) for name in available_allocators() if "fits" in specs()[name].extra]
+    if not checks:
+        return []
+    problem = allocation_problem(scenario)
+    return [(name, why) for name, fits in checks if (why := fits(problem))]
 
 
 def run_folder(out: Path, scenario: Scenario) -> Path:
@@ -436,6 +452,7 @@ __all__ = [
     "ScenarioResult",
     "RunRefused",
     "default_allocators",
+    "left_out_allocators",
     "run_folder",
     "timeseries_bytes",
     "check_resources",

@@ -29,7 +29,7 @@ them), with run.info["lockstep"]["timing"] saying which:
 Paths (run.info["lockstep"]["path"]):
 - "lanes": the allocator has a compiled lane (allocators.lanes: pinv, pinv-scaled,
   pinv-redistributed, wls, admm, admm-box with at most 8 thrusters, and the fielded mixers ardusub,
-  ardusub-vectored, px4-sequential, pinv-uniform; numba on);
+  ardusub-vectored, px4-sequential, sequential-desaturation-6dof, uuv-thruster-manager; numba on);
 - "per-flight calls": any other allocator: the same lockstep driver calls each lane's own allocator
   instance (solve(tau), timed per call as in `simulate`, so its per-call timing columns stay);
 - "simulate": scenarios outside the lockstep scope (a thruster model other than ideal, a thrust rate
@@ -56,7 +56,7 @@ import numpy as np
 from ..allocators.registry import allocator_name
 from ..dynamics.layout import LOOP_COLS, LOOP_TACT, LOOP_TALLOC, LOOP_TDES
 from ..model.scenario import Scenario
-from ..model.thrusters import DegradedProblem, active_faults
+from ..model.thrusters import DegradedProblem
 from .loop import (
     DIVERGENCE_PITCH_RAD,
     DIVERGENCE_POSITION_ERROR_M,
@@ -67,6 +67,7 @@ from .loop import (
     _segment_vector,
     allocator_options,
     divergence_why,
+    faults_told,
     finished_run,
     simulate,
 )
@@ -142,7 +143,7 @@ class _LaneFlight(_FlightState):
 
     def switch(self, t: float) -> None:
         """sim.loop._FlightState.switch with the allocator from the pool."""
-        seg = DegradedProblem.build(self.nominal, active_faults(self.scenario.faults, t))
+        seg = DegradedProblem.build(self.nominal, faults_told(self.scenario, self.allocator, t))
         self.segments.append(seg)
         self.check = _ResultCheck(seg.problem)
         self.alloc, self.spec, extra = self.pool.get(seg.problem, self.tolerance, self.options)

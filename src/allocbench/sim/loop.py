@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..allocators.base import Allocation, AllocationProblem, StepBounds, accepts_bounds
-from ..allocators.registry import allocator_name, make_allocator
+from ..allocators.registry import allocator_name, make_allocator, reconfigures
 from ..control import ComputedTorque, Reference, euler_jacobian
 from ..dynamics import warm_up
 from ..dynamics.layout import FAULT_EFFICIENCY, FAULT_OFF, FAULT_STUCK, LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION
@@ -186,6 +186,12 @@ def allocator_options(scenario: Scenario, name: str, overrides: dict | None = No
     return options
 
 
+def faults_told(scenario: Scenario, allocator: str | type, t: float) -> tuple:
+    """The faults of time t the allocator is built for: the known ones, none for a mixer that cannot
+    reconfigure (allocators.registry.reconfigures)."""
+    return active_faults(scenario.faults, t) if reconfigures(allocator) else ()
+
+
 class _FlightState:
     """What both loops share: the scenario's pieces, the allocator of the current fault segment
     (rebuilt when a known fault starts), the timed call, the recorder and the outcome."""
@@ -225,7 +231,7 @@ class _FlightState:
     def switch(self, t: float) -> None:
         """Start the fault segment of time t: degraded problem, result check, fresh allocator, and
         the held command f_prev = clip(0)."""
-        seg = DegradedProblem.build(self.nominal, active_faults(self.scenario.faults, t))
+        seg = DegradedProblem.build(self.nominal, faults_told(self.scenario, self.allocator, t))
         self.segments.append(seg)
         self.check = _ResultCheck(seg.problem)
         self.alloc, extra = _build(self.allocator, seg.problem, self.tolerance, self.options)
