@@ -30,8 +30,9 @@ sits under src/modules/control_allocator/ControlAllocation/ in older releases (c
   the actuators outside their limits with |d_i| >= 0.2 (k_i = (limit_i - a_i) / d_i, k_min <= 0 <=
   k_max); increase only: stop if k < 0; a += k d, then a += (k' / 2) d with k' recomputed. There is
   no desaturation along thrust X or Y: a saturated surge or sway is only clipped. The final clip is
-  ControlAllocator's ``clipActuatorSetpoint`` after ``allocate()`` (``ActuatorEffectivenessUUV::
-  updateSetpoint`` in between only stops motors commanded exactly 0).
+  ControlAllocator's ``clipActuatorSetpoint`` after ``allocate()``. Not modelled: in between,
+  ``ActuatorEffectivenessUUV::updateSetpoint`` marks the motors with |a| < 0.02 as stopped
+  (``stopMaskedMotorsWithZeroThrust``), which ControlAllocator then sends the disarmed value.
 - Arithmetic in float64 (PX4: float32; last-digit differences).
 
 ``sequential-desaturation-6dof``: this project's generalisation of the same idea to six axes (not
