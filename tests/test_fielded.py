@@ -80,7 +80,7 @@ def test_ardusub_full_command_reaches_the_axis_wrench(heavy):
     np.testing.assert_allclose(heavy.K @ f, [0, 0, -260, 0, 0, 0], atol=1e-9)
 
 
-def test_thrust_expo_is_the_firmware_curve():
+def test_thrust_expo_is_the_multicopter_thrust_curve():
     x = thrust_curve(np.array([0.5, -0.5, 1.0, 0.0]), 0.5)
     x05 = -0.5 + np.sqrt(1.25)
     np.testing.assert_allclose(x, [x05, -x05, 1.0, 0.0], atol=1e-15)
