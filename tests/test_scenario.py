@@ -103,7 +103,7 @@ def test_non_spd_inertia_and_added_mass(circle_data):
     circle_data["vehicle"]["added_mass"] = am
     probs = problems_of(circle_data)
     assert "vehicle.inertia: must be symmetric positive definite" in probs
-    assert "vehicle.added_mass: must be symmetric positive semidefinite" in probs
+    assert "vehicle.added_mass: must be symmetric: entry (1, 2) = 0.5 but (2, 1) = 0.0" in probs
 
 
 def test_buoyancy_and_volume_exclusive(circle_data):

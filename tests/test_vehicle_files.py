@@ -21,7 +21,14 @@ from conftest import ROOT, SCENARIOS
 
 VEHICLES = ROOT / "vehicles"
 HEAVY = VEHICLES / "bluerov2_heavy.toml"
-RANKS = {"bluerov2_heavy": 6, "bluerov2_heavy_wu2018": 6, "bluerov2": 5, "rexrov": 6}
+RANKS = {
+    "bluerov2_heavy": 6,
+    "bluerov2_heavy_cad": 6,
+    "bluerov2_heavy_physical": 6,
+    "bluerov2_heavy_wu2018": 6,
+    "bluerov2": 5,
+    "rexrov": 6,
+}
 
 TOP = """schema = 1
 name = "vf"
@@ -175,7 +182,9 @@ def test_a_missing_file_and_an_unknown_bare_name(tmp_path):
     ]
     (line,) = problems(scenario(tmp_path, 'file = "bluerov2_heavi"'))
     assert line.startswith(f"{tmp_path / 's.toml'}: vehicle.file: no bundled vehicle 'bluerov2_heavi' (did you mean ")
-    assert line.endswith("bundled: bluerov2, bluerov2_heavy, bluerov2_heavy_wu2018, rexrov")
+    assert line.endswith(
+        "bundled: bluerov2, bluerov2_heavy, bluerov2_heavy_cad, bluerov2_heavy_physical, bluerov2_heavy_wu2018, rexrov"
+    )
 
 
 def test_a_cycle_of_files(tmp_path):
@@ -233,8 +242,8 @@ def test_a_scenario_may_add_thruster_model_keys_but_not_unknown_ones(tmp_path):
     """The T200 keys are optional with defaults: a scenario adds them to a vehicle file that lacks them;
     any other key the file does not have stays an error naming the file."""
     src = (SCENARIOS / "bluerov2_heavy_t200_rate_limited.toml").read_text()
-    vehicle = (VEHICLES / "bluerov2_heavy.toml").resolve()
-    text = src.replace('file = "../vehicles/bluerov2_heavy.toml"', f'file = "{vehicle}"')
+    vehicle = (VEHICLES / "bluerov2_heavy_physical.toml").resolve()
+    text = src.replace('file = "../vehicles/bluerov2_heavy_physical.toml"', f'file = "{vehicle}"')
     (tmp_path / "ok.toml").write_text(text)
     assert load(tmp_path / "ok.toml").thrusters.units[0].rate_limit == 50.0
     (tmp_path / "bad.toml").write_text(text.replace("rate_limit = 50.0", "rate_limt = 50.0"))

@@ -24,6 +24,15 @@ Backward recursion (massless links 1..5), moments about o_{i-1}:
 
     f_i = R_{i+1} f_{i+1},   n_i = R_{i+1} (n_{i+1} + (R_{i+1}^T p*_i) x f_{i+1})
     tau_i = n_i . (R_i^T z0) (revolute),   tau_i = f_i . (R_i^T z0) (prismatic)
+
+Validity. The chain's joints are Euler angles: q_dot, q_ddot come from eta_dot = T(Theta) omega, and
+T(Theta) has 1/cos(theta) entries, singular at theta = +-90 deg (pitch straight up or down), where yaw and
+roll share one axis. The plant integrates a quaternion and has no singularity. Away from it the two
+models agree to rounding: the DH body wrench equals the Fossen form (hydro.body_wrench_fossen) to 5e-14 N
+up to 89 deg pitch; closer, cancellation in the 1/cos terms grows the error, to 1.4e-9 N at 1e-4 rad from
+the singularity, 4e-5 N at 1e-6 rad and 0.14 N at 1e-8 rad (BlueROV2 Heavy, |nu|, |nu_dot| < 1). The flight
+loop's divergence test ends a flight whose pitch passes 85 deg (sim.loop.DIVERGENCE_PITCH_RAD, "near the
+Euler singularity"): that is the guard that keeps the controller's model where it is exact.
 """
 
 from __future__ import annotations

@@ -34,7 +34,11 @@ def rigid_body_mass(vehicle: Vehicle) -> np.ndarray:
 
 
 def coriolis(M, nu) -> np.ndarray:
-    """Fossen's m2c: C(nu) = [[0, -S(a1)], [-S(a1), -S(a2)]], [a1; a2] = sym(M) nu."""
+    """Fossen's m2c: C(nu) = [[0, -S(a1)], [-S(a1), -S(a2)]], [a1; a2] = sym(M) nu.
+
+    sym(M) = (M + M^T) / 2 matters only for M_RB, whose inertia block may be asymmetric by rounding. A
+    Vehicle's M_A is exactly symmetric (Vehicle rejects any other), so sym(M_A) = M_A bit for bit: the
+    plant's C_A uses M_A as given, as the DH model's nu_r x* (M_A nu_r) does."""
     M = np.asarray(M)
     a = 0.5 * (M + M.T) @ nu
     S1, S2 = skew(a[:3]), skew(a[3:])

@@ -16,7 +16,7 @@ D_LIN = M_A + 36  # (6,)
 D_QUAD = D_LIN + 6  # (6,)
 M_INV = D_QUAD + 6  # (6, 6) (M_RB + M_A)^-1, exactly plant.mass_matrix_inverse
 M_RB_SYM = M_INV + 36  # (6, 6) 0.5 (M_RB + M_RB^T), as hydro.coriolis uses it
-M_A_SYM = M_RB_SYM + 36  # (6, 6) 0.5 (M_A + M_A^T)
+M_A_SYM = M_RB_SYM + 36  # (6, 6) 0.5 (M_A + M_A^T) = M_A bit for bit (Vehicle: M_A exactly symmetric)
 N_PARAMS = M_A_SYM + 36  # 174
 
 # DH table columns

@@ -47,6 +47,7 @@ from .scenario_types import (
     ThrusterUnit,
     Trajectory,
     Vehicle,
+    asymmetry,
     frozen_array,
 )
 from .toml import (
@@ -172,10 +173,9 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
             if np.any(added < 0):
                 t.error("added_mass", f"all entries must be >= 0, got {added.tolist()}")
             added = np.diag(added)
-        elif (
-            not np.allclose(added, added.T, atol=1e-12)
-            or _min_eigenvalue_scaled(added) * float(np.abs(added).max()) < -1e-12
-        ):
+        elif (why := asymmetry(added)) is not None:
+            t.error("added_mass", f"must be symmetric: {why}")
+        elif _min_eigenvalue_scaled(added) * float(np.abs(added).max()) < -1e-12:
             t.error("added_mass", "must be symmetric positive semidefinite")
     lin = t.array("linear_damping", ((6,),), default=[0.0] * 6, nonnegative=True)
     quad = t.array("quadratic_damping", ((6,),), default=[0.0] * 6, nonnegative=True)

@@ -2,8 +2,10 @@
 Thrusters / ThrusterUnit / PowerModel, Battery, Trajectory, Controller, AllocationSettings, Simulation,
 Fault), with read-only numpy arrays (`frozen_array`) so a Scenario can be shared and cached by identity.
 
-No validation here (only the schema limits the readers check): model.scenario reads and checks a TOML
-file into these (and re-exports every name, so `from allocbench.model.scenario import Scenario` works).
+No validation here (only the schema limits the readers check), except the one invariant the dynamics
+rely on, checked by `asymmetry` in Vehicle and reported by the reader: M_A is exactly symmetric.
+model.scenario reads and checks a TOML file into these (and re-exports every name, so
+`from allocbench.model.scenario import Scenario` works).
 """
 
 from __future__ import annotations
@@ -24,11 +26,23 @@ def frozen_array(a, shape=None) -> np.ndarray:
     return arr
 
 
+def asymmetry(M: np.ndarray) -> str | None:
+    """None if M == M^T exactly (bit for bit), else the first (row-major) pair that differs, 1-based."""
+    M = np.asarray(M, dtype=float)
+    bad = np.argwhere(M != M.T)
+    if len(bad) == 0:
+        return None
+    i, j = (int(k) for k in bad[0])
+    return f"entry ({i + 1}, {j + 1}) = {float(M[i, j])!r} but ({j + 1}, {i + 1}) = {float(M[j, i])!r}"
+
+
 @dataclass(frozen=True, eq=False)
 class Vehicle:
     """Rigid body and hydrodynamics, body axes FRD about the origin CO.
 
-    inertia: (3, 3) about the CG; added_mass: (6, 6) symmetric PSD (M_A);
+    inertia: (3, 3) about the CG; added_mass: (6, 6) PSD and exactly symmetric (M_A = M_A^T bit for bit,
+    ValueError otherwise), so that every consumer uses it as given: the plant's C_A(nu_r) (Fossen's m2c of
+    sym(M_A) = M_A) and the DH model's nu_r x* (M_A nu_r) see the same matrix;
     damping D(nu_r) nu_r = (linear + quadratic * |nu_r|) * nu_r, elementwise (positive magnitudes);
     buoyancy B in N; weight W = mass * gravity.
     """
@@ -49,6 +63,9 @@ class Vehicle:
         object.__setattr__(self, "center_of_gravity", frozen_array(self.center_of_gravity, (3,)))
         object.__setattr__(self, "center_of_buoyancy", frozen_array(self.center_of_buoyancy, (3,)))
         object.__setattr__(self, "added_mass", frozen_array(self.added_mass, (6, 6)))
+        why = asymmetry(self.added_mass)
+        if why is not None:
+            raise ValueError(f"added_mass must be exactly symmetric: {why}")
         object.__setattr__(self, "linear_damping", frozen_array(self.linear_damping, (6,)))
         object.__setattr__(self, "quadratic_damping", frozen_array(self.quadratic_damping, (6,)))
 
