@@ -6,6 +6,7 @@ turns the timing gate off."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import shutil
@@ -247,7 +248,9 @@ def test_missing_baseline_metric_file_or_manifest_is_unusable(results, baseline)
 
 
 def test_different_scenario_sha256_needs_allow_scenario_change(results, baseline, capsys):
-    edit_manifest(results, lambda m: m.update(scenario_sha256="0" * 64))
+    toml = run_folder(results) / "scenario.toml"
+    toml.write_text(toml.read_text() + "# another scenario file\n")
+    edit_manifest(results, lambda m: m.update(scenario_sha256=hashlib.sha256(toml.read_bytes()).hexdigest()))
     with pytest.raises(ResultsError, match="scenario changed"):
         check([results], baseline)
     assert run_cli(["check", results, "--baseline", baseline], capsys)[0] == 2
@@ -261,14 +264,16 @@ def test_different_scenario_sha256_needs_allow_scenario_change(results, baseline
 # outcomes, pairing, directions
 
 
-def test_allocator_missing_or_failed_in_the_results_is_a_regression(results, baseline):
-    def drop_daqp(m):
-        del m["allocators"]["daqp"]
-
-    edit_manifest(results, drop_daqp)
-    path = run_folder(results) / "metrics.csv"
+def drop_allocator(root: Path, allocator: str) -> None:
+    """Remove one allocator from a run's manifest and metrics.csv."""
+    edit_manifest(root, lambda m: m["allocators"].pop(allocator))
+    path = run_folder(root) / "metrics.csv"
     df = pd.read_csv(path)
-    df[df["allocator"] != "daqp"].to_csv(path, index=False)
+    df[df["allocator"] != allocator].to_csv(path, index=False)
+
+
+def test_allocator_missing_or_failed_in_the_results_is_a_regression(results, baseline):
+    drop_allocator(results, "daqp")
     report = check([results], baseline)
     assert names(report.regressions) == {("daqp", "outcome")}
     assert report.regressions[0].new == "missing"
@@ -324,12 +329,12 @@ def test_baseline_scenario_without_results_is_unusable(results, baseline, tmp_pa
     df.to_csv(other / "other-scenario" / "metrics.csv", index=False)
     with pytest.raises(ResultsError, match="no results for baseline scenario other-scenario"):
         check([results], other)
-    # the other way round, a result without a baseline is only a note
+    # the other way round, a result the baseline cannot check is unusable too (test_trust_gate.py)
     both = tmp_path / "both"
     shutil.copytree(run_folder(results), both / SCENARIO)
     shutil.copytree(other / "other-scenario", both / "other-scenario")
-    report = check([both], baseline)
-    assert report.ok and any("other-scenario" in n for n in report.notes)
+    with pytest.raises(ResultsError, match="no run of scenario other-scenario"):
+        check([both], baseline)
     # run folders given one by one work like their parent
     assert check([both / SCENARIO, both / "other-scenario"], both).ok
 

@@ -4,6 +4,7 @@ and `check --only-present`. Every results folder here is hand-made (manifest.jso
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import math
@@ -43,15 +44,17 @@ def write_folder(
     outcomes: dict[str, str] | None = None,
     extra: dict | None = None,
 ) -> Path:
-    """manifest.json + metrics.csv; `outcomes` overrides "completed" per allocator (an allocator in
-    `outcomes` but not in `values` has no metrics, like a crash)."""
+    """manifest.json + metrics.csv + a stand-in scenario.toml (its sha256 in the manifest); `outcomes`
+    overrides "completed" per allocator (an allocator in `outcomes` but not in `values` has no metrics,
+    like a crash)."""
     outcomes = outcomes or {}
     path.mkdir(parents=True)
     names = list(dict.fromkeys([*values, *outcomes]))
+    (path / "scenario.toml").write_text(f'name = "{scenario}"\n')
     manifest = {
         "allocbench_version": "0.1.0",
         "scenario_name": scenario,
-        "scenario_sha256": "ab" * 32,
+        "scenario_sha256": hashlib.sha256((path / "scenario.toml").read_bytes()).hexdigest(),
         "calibration_ns": 1000.0,
         "complete": True,
         "allocators": {a: {"outcome": outcomes.get(a, "completed"), "message": ""} for a in names},

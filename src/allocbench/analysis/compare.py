@@ -21,7 +21,11 @@ metrics.csv. The `runs` column counts the (run folder, scenario) pairs that ente
 
 Outcomes: a row's `outcome` is `completed` when every run in it completed, else the first other
 outcome (failed, diverged, error, crashed, timeout). Only `completed` rows are rankable: the others
-are shown flagged (`daqp (failed)`), never highlighted as best and never used as the baseline.
+are shown flagged (`daqp (failed)`), never highlighted as best and never used as the baseline. In
+the aggregate a flight that did not complete never enters with its own numbers (they stop where it
+diverged): it is charged as in a suite's leaderboard (analysis.aggregate.charge_unfinished: 10x the
+largest value a completed flight of its scenario gave, the scenario left out of a metric that no
+completed flight has), and the note says which flights were charged.
 
 Baseline ratios: `<metric>/<NAME>` = value / value of allocator NAME in the same scenario (in the
 aggregate: over the same shared scenarios); NaN for 0/0, a missing value or a baseline whose
@@ -37,12 +41,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from numpy.typing import ArrayLike
 
 from ..results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
 from ..sim.metrics import METRICS, UNITS, direction, is_timing
+from .aggregate import PENALTY, SOLVE_TIME_SHIFT_US, charge_flights, shifted_geometric_mean
 
-SOLVE_TIME_SHIFT_US = 10.0
 FORMATS = ("markdown", "csv", "json")
 COMPLETED = "completed"
 ALL_METRICS = "all"
@@ -130,22 +133,6 @@ def load_runs(folders: Iterable[Path | str]) -> pd.DataFrame:
 
 # --------------------------------------------------------------------------------------------
 # aggregation
-
-
-def shifted_geometric_mean(values: ArrayLike, shift: float = SOLVE_TIME_SHIFT_US) -> float:
-    """exp(mean(log(v + shift))) - shift over the finite values; NaN if there are none.
-
-    Values must be >= 0 and shift > 0 (in the unit of the values).
-    """
-    v = np.asarray(values, dtype=float)
-    v = v[~np.isnan(v)]
-    if shift <= 0:
-        raise ValueError(f"shift must be > 0, got {shift}")
-    if v.size == 0:
-        return float("nan")
-    if np.any(v < 0):
-        raise ValueError("shifted geometric mean of negative values")
-    return float(np.exp(np.mean(np.log(v + shift))) - shift)
 
 
 def aggregate(metric: str, values: Sequence[float]) -> float:
@@ -289,9 +276,15 @@ def aggregate_table(
         note = "nothing aggregated: no scenario was flown by every allocator"
     if left_out:
         note += f"; left out: {', '.join(left_out)}"
-    sub = df[df["scenario"].isin(shared)]
+    sub, charged = charge_flights(df[df["scenario"].isin(shared)], chosen)
+    if charged:
+        note += (
+            f"; a flight that did not complete counts {PENALTY:g}× the largest value a completed flight of its "
+            f"scenario gave: {', '.join(charged)}"
+        )
     table = _finish(_rows(sub, ["allocator"], chosen), df, chosen, baseline, [])
     table.attrs["note"] = note
+    table.attrs["charged"] = charged
     table.attrs["shared"], table.attrs["left_out"] = shared, left_out
     return table
 
@@ -428,6 +421,11 @@ def aggregation_note(table: pd.DataFrame) -> str:
         text += f"Columns `<metric> / {base}` are ratios to allocator {base} in the same scenario. "
     if "outcome" in table and (table["outcome"] != COMPLETED).any():
         text += "Allocators flagged with their outcome are not ranked. "
+    if table.attrs.get("charged"):
+        text += (
+            f"A flight that did not complete counts {PENALTY:g}× the largest value a completed flight of its "
+            "scenario gave. "
+        )
     clause = better_clause([c for c in table.columns if c in METRICS])
     if clause == "lower is better":
         return text + "Lower is better for every metric."

@@ -11,7 +11,8 @@ Inputs are results folders (manifest.json, metrics.csv, ...), read by runs.py. A
 are deterministic and compared against tight tolerances; solve times only as ratios to the run's
 calibration kernel (gate.py says how). Unusable input (a missing file, a metric file missing, a
 different scenario sha256 without allow_scenario_change, a baseline scenario with no result, an
-invalid tolerances file) raises ResultsError.
+invalid tolerances file, a baseline that cannot check the results: gate._pair_problems) raises
+ResultsError; it is never a pass.
 """
 
 from .baseline import BaselineUpdate, update_baseline

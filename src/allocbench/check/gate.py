@@ -22,8 +22,9 @@ present in both is compared:
   results is a regression. With only_present, baseline allocators (and scenarios) absent from the
   results are skipped instead, and a note names them.
 
-Unusable input (a different scenario sha256 without allow_scenario_change, a baseline scenario with
-no result) raises ResultsError.
+Unusable input raises ResultsError, never a pass: a different scenario sha256 without
+allow_scenario_change, a baseline scenario with no result, a result scenario or allocator with no
+baseline run, a baseline that cannot bound a result (_pair_problems), a check that compares no value.
 """
 
 from __future__ import annotations
@@ -426,6 +427,43 @@ def compare_runs(
     return findings
 
 
+def _them(names: Sequence[str]) -> str:
+    return "them" if len(names) > 1 else "it"
+
+
+def _pair_problems(base: RunData, new: RunData, tolerances: Tolerances) -> list[str]:
+    """Why the baseline run `base` cannot check the result run `new` (check refuses, never passes them):
+    a baseline without allocators or without its scenario.toml, result allocators it has no run of,
+    and, for each allocator that completed in both, a compared metric whose baseline value is missing
+    (no row), NaN or ±inf while the result's is another value (missing and NaN on both sides hold; no limit
+    derives from it: max(rel · |inf|, abs) = inf, inf / inf is NaN, x / inf = 0 an improvement)."""
+    manifest, metrics = f"{base.folder}/manifest.json", f"{base.folder}/metrics.csv"
+    problems = []
+    if not base.allocators:
+        problems.append(f"{manifest}: no allocators: a baseline that flew nothing checks nothing")
+    if not (base.folder / "scenario.toml").is_file():
+        problems.append(f"{base.folder}: missing scenario.toml: the scenario_sha256 of manifest.json cannot be checked")
+    unknown = [a for a in new.allocators if a not in base.allocators]
+    if unknown:
+        problems.append(
+            f"{manifest}: no run of {', '.join(unknown)} (in {new.folder}): the baseline cannot check "
+            f"{_them(unknown)}; add {_them(unknown)} with --update-baseline"
+        )
+    for alloc in base.allocators:
+        if base.outcome(alloc) != "completed" or new.outcome(alloc) != "completed":
+            continue
+        bm, nm = base.metrics.get(alloc, {}), new.metrics.get(alloc, {})
+        compared = [m for m in nm if tolerances.group(m) in ("accuracy", "timing")]
+        absent = [m for m in compared if m not in bm and not _nan(nm[m])]  # no row: as NaN
+        if absent:
+            problems.append(f"{metrics}: {alloc}: no value of {', '.join(absent)} (the results have one)")
+        for m in compared:
+            b, n = bm.get(m, math.nan), nm[m]
+            if m in bm and not math.isfinite(b) and not (b == n or (_nan(b) and _nan(n))):
+                problems.append(f"{metrics}: {alloc} {m}: the baseline value {b} cannot bound the result {n}")
+    return problems
+
+
 def check(
     results: Sequence[Path | str],
     baseline: Path | str,
@@ -461,6 +499,16 @@ def check(
             f"no results for baseline scenario{'s' if len(missing) > 1 else ''} "
             f"{', '.join(missing)} (results have: {', '.join(new_runs) or 'none'})"
         )
+    unpaired = [s for s in new_runs if s not in base_runs]
+    if unpaired:
+        raise ResultsError(
+            f"baseline {baseline}: no run of scenario{'s' if len(unpaired) > 1 else ''} {', '.join(unpaired)} "
+            f"(in {', '.join(str(new_runs[s].folder) for s in unpaired)}): the baseline cannot check "
+            f"{_them(unpaired)}; add {_them(unpaired)} with --update-baseline"
+        )
+    problems = [p for sc, b in base_runs.items() if sc in new_runs for p in _pair_problems(b, new_runs[sc], tol)]
+    if problems:
+        raise ResultsError("\n".join(problems))
     for sc, base in base_runs.items():
         if sc not in new_runs:
             continue
@@ -469,9 +517,9 @@ def check(
         report.findings += compare_runs(
             base, new, tol, allow_scenario_change=allow_scenario_change, notes=report.notes, only_present=only_present
         )
-    unpaired = [s for s in new_runs if s not in base_runs]
-    if unpaired:
-        report.notes.append(
-            f"not in the baseline, not checked: scenario{'s' if len(unpaired) > 1 else ''} {', '.join(unpaired)}"
+    if not any(f.kind != "outcome" for f in report.findings):
+        raise ResultsError(
+            f"baseline {baseline}: no value compared (no allocator completed in both the baseline and the results): "
+            "a check that compares nothing cannot pass"
         )
     return report

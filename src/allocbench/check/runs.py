@@ -2,18 +2,24 @@
 
 A folder without manifest.json whose sub-folders are results folders stands for all of them. Runs are
 keyed by scenario name (manifest `scenario_name`); a scenario given twice is an error. Anything
-unusable (a missing file, a metric missing for an allocator that finished, rows of another scenario,
-a calibration that is not a number) raises ResultsError.
+unusable raises ResultsError, every problem of a manifest listed at once, each with its key path: a
+missing file, a metric missing for an allocator that finished, rows of another scenario, a value of
+the wrong type (`complete` not true/false, a calibration that is not a number, an `outcome` that is
+not one of execution.runner.OUTCOMES), a `scenario_sha256` that is not 64 hex digits or is not the
+sha256 of the folder's own scenario.toml (when the folder has one).
 """
 
 from __future__ import annotations
 
+import hashlib
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..analysis.compare import _expand
+from ..execution.runner import OUTCOMES
 from ..results import WITH_DATA, ResultsError, read_manifest, read_metrics
 
 __all__ = ["RunData", "load_run", "load_runs"]
@@ -38,22 +44,58 @@ class RunData:
         return str(self.allocators.get(allocator, {}).get("outcome", "missing"))
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _manifest_problems(folder: Path, manifest: dict[str, Any]) -> list[str]:
+    """What makes a manifest unusable for check (module docstring), one line per problem."""
+    where = f"{folder}/manifest.json"
+    problems = [f"{where}: missing {k!r}" for k in ("scenario_name", "scenario_sha256") if k not in manifest]
+    name, sha = manifest.get("scenario_name", ""), manifest.get("scenario_sha256", "")
+    if not isinstance(name, str) or ("scenario_name" in manifest and not name):
+        problems.append(f"{where}: scenario_name: expected a non-empty string, got {name!r}")
+    sha_ok = isinstance(sha, str) and re.fullmatch("[0-9a-f]{64}", sha) is not None
+    if "scenario_sha256" in manifest and not sha_ok:
+        problems.append(f"{where}: scenario_sha256: expected 64 hex digits, got {sha!r}")
+    if not isinstance(manifest.get("complete", False), bool):
+        problems.append(f"{where}: complete: expected true or false, got {manifest['complete']!r}")
+    cal = manifest.get("calibration_ns")
+    if cal is not None and not _is_number(cal):
+        problems.append(f"{where}: calibration_ns is not a number: {cal!r}")
+    for alloc, entry in manifest["allocators"].items():
+        outcome = entry.get("outcome")
+        if outcome not in OUTCOMES:
+            problems.append(
+                f"{where}: allocators[{alloc!r}].outcome: {'missing' if outcome is None else repr(outcome)}; "
+                f"valid: {', '.join(OUTCOMES)}"
+            )
+        if entry.get("calibration_ns") is not None and not _is_number(entry["calibration_ns"]):
+            problems.append(
+                f"{where}: allocators[{alloc!r}].calibration_ns is not a number: {entry['calibration_ns']!r}"
+            )
+    toml = folder / "scenario.toml"
+    if sha_ok and toml.is_file():
+        actual = hashlib.sha256(toml.read_bytes()).hexdigest()
+        if actual != sha:
+            problems.append(
+                f"{toml}: sha256 {actual[:12]}… is not the scenario_sha256 {sha[:12]}… of manifest.json "
+                "(the scenario file is not the one the manifest says was flown)"
+            )
+    return problems
+
+
 def load_run(folder: Path) -> RunData:
     """Read and cross-check one results folder; ResultsError on anything unusable."""
     folder = Path(folder)
-    manifest = read_manifest(folder)
-    for key in ("scenario_name", "scenario_sha256", "allocators"):
-        if key not in manifest:
-            raise ResultsError(f"{folder}/manifest.json: missing {key!r}")
+    manifest = read_manifest(folder)  # allocators: an object of objects
+    problems = _manifest_problems(folder, manifest)
+    if problems:
+        raise ResultsError("\n".join(problems))
     allocators = manifest["allocators"]
-    if not isinstance(allocators, dict):
-        raise ResultsError(f"{folder}/manifest.json: 'allocators' is not a table")
     scenario = str(manifest["scenario_name"])
     cal = manifest.get("calibration_ns")
-    try:
-        cal = float(cal) if cal is not None else None
-    except (TypeError, ValueError):
-        raise ResultsError(f"{folder}/manifest.json: calibration_ns is not a number: {cal!r}") from None
+    cal = float(cal) if cal is not None else None
     with_metrics = [a for a, e in allocators.items() if isinstance(e, dict) and e.get("outcome") in WITH_DATA]
     metrics: dict[str, dict[str, float]] = {}
     units: dict[str, str] = {}

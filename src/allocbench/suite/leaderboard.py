@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..analysis.aggregate import PENALTY, charge_unfinished, shifted_geometric_mean
+
 # A step is within the exact reference's tolerance when the allocator did not report failure and its thrust
 # is within THRUST_TOL_N of the exact solution f* of problem (6) for the same demand, or its cost within
 # COST_GAP_TOL (relative, (J(f) - J*) / max(1, |J*|)): the cost test accepts the other minimisers of a
@@ -28,16 +30,9 @@ SGM_METRICS = {
     "energy_electrical_J": ("electrical energy", 1.0, "J"),
 }
 # A flight that did not complete takes PENALTY x the largest value a completed flight of that scenario gave
-# (qpbenchmark charges an unsolved problem the time limit); a scenario no allocator completed is left out.
-PENALTY = 10.0
+# (qpbenchmark charges an unsolved problem the time limit); a scenario no allocator completed is left out:
+# analysis.aggregate.charge_unfinished, the rule of `allocbench compare`'s aggregate too.
 ROW_METRICS = ("completed", "steps", "steps_within_tolerance", *SGM_METRICS)
-
-
-def shifted_geometric_mean(values, shift: float) -> float:
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return math.nan
-    return float(np.exp(np.mean(np.log(v + shift))) - shift)
 
 
 def step_counts(parquet: Path) -> tuple[int, int]:
@@ -110,13 +105,14 @@ def standings(df: pd.DataFrame, allocators) -> pd.DataFrame:
     for m, (_, shift, _) in SGM_METRICS.items():
         values: dict[str, list[float]] = {a: [] for a in allocators}
         for _, group in wide.groupby(level="scenario"):
-            g = group.droplevel("scenario")
-            done = g[(g["completed"] == 1.0) & np.isfinite(g[m])][m]
-            if done.empty:
+            g = group.droplevel("scenario").reindex(list(allocators))  # an allocator not flown: NaN, not completed
+            # a completed flight without a value (its files incomplete) is charged too
+            done = ((g["completed"] == 1.0) & np.isfinite(g[m])).tolist()
+            charged = charge_unfinished(g[m].tolist(), done, PENALTY)
+            if charged is None:
                 continue
-            penalty = PENALTY * float(done.max())
-            for a in allocators:
-                values[a].append(float(done[a]) if a in done.index else penalty)
+            for a, v in zip(allocators, charged):
+                values[a].append(v)
         for a in allocators:
             out.loc[a, f"{m}_sgm"] = shifted_geometric_mean(values[a], shift)
         best = out[f"{m}_sgm"].min()
