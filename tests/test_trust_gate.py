@@ -300,3 +300,27 @@ def test_compare_and_the_leaderboard_use_one_rule():
     # NaN in, NaN out (compare's copy skipped NaN: 1.0 here; the leaderboard's propagated it)
     assert math.isnan(aggregate.shifted_geometric_mean([1.0, math.nan], 1.0))
     assert aggregate.shifted_geometric_mean([1.0, 3.0], 1.0) == pytest.approx(math.sqrt(8.0) - 1.0, rel=1e-15)
+
+
+def test_rerun_refuses_a_tampered_baseline_before_flying(baseline, capsys, monkeypatch):
+    import allocbench.execution.runner as runner
+
+    def no_flight(*args, **kwargs):
+        raise AssertionError("flew a baseline that check refuses")
+
+    monkeypatch.setattr(runner, "fly", no_flight)
+    edit_manifest(baseline, lambda m: m["allocators"]["pinv"].update(outcome="success"))
+    code, out, err = run_cli(["check", "--rerun", "--baseline", baseline, "-q"], capsys)
+    manifest = run_folder(baseline) / "manifest.json"
+    assert (code, out) == (2, "")
+    assert errors(err) == [f"{manifest}: allocators['pinv'].outcome: 'success'; valid: {OUTCOMES}"]
+
+
+def test_update_baseline_says_how_to_replace_an_unreadable_baseline(results, baseline, capsys):
+    edit_manifest(baseline, lambda m: m.update(complete="yes"))
+    code, _, err = run_cli(["check", results, "--baseline", baseline, "--update-baseline"], capsys)
+    assert code == 2
+    assert errors(err) == [
+        f"{run_folder(baseline) / 'manifest.json'}: complete: expected true or false, got 'yes'",
+        f"the baseline {baseline} cannot be read; remove it to make a new baseline of the results",
+    ]

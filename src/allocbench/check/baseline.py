@@ -92,7 +92,12 @@ def update_baseline(
             raise ResultsError(f"{run.folder}: is inside the baseline {baseline}; give runs made elsewhere")
     old_runs: dict[str, RunData] = {}
     if baseline.exists() and any(baseline.iterdir()):
-        old_runs = load_runs([baseline], "baseline")
+        try:
+            old_runs = load_runs([baseline], "baseline")
+        except ResultsError as exc:
+            raise ResultsError(
+                f"{exc}\nthe baseline {baseline} cannot be read; remove it to make a new baseline of the results"
+            ) from None
     diff = None
     added_allocators = []
     if old_runs:

@@ -44,6 +44,7 @@ def rerun_baseline(
     plans = []
     seen: dict[str, Path] = {}
     for folder in folders:
+        load_run(folder)  # a baseline check would refuse is refused before anything flies
         manifest = read_manifest(folder)
         try:
             scenario = read_scenario(folder)
