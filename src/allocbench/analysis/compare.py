@@ -264,8 +264,10 @@ def aggregate_table(
 ) -> pd.DataFrame:
     """One row per allocator over the shared scenarios only (`allocator`, `outcome`, `runs`, metrics).
 
-    `table.attrs["note"]` says in one line which scenarios entered and which were left out; with no
-    scenario shared by every allocator the table has no rows.
+    A flight that did not complete is charged (aggregate.charge_flights), never averaged with its own
+    numbers. `table.attrs["note"]` says in one line which scenarios entered, which were left out and
+    which flights were charged (also `table.attrs["charged"]`); with no scenario shared by every
+    allocator the table has no rows.
     """
     chosen = _chosen(df, metrics, baseline)
     shared, left_out = shared_scenarios(df)

@@ -76,7 +76,10 @@ def _manifest_problems(folder: Path, manifest: dict[str, Any]) -> list[str]:
             )
     toml = folder / "scenario.toml"
     if sha_ok and toml.is_file():
-        actual = hashlib.sha256(toml.read_bytes()).hexdigest()
+        try:  # the sha256 of the text flown (Scenario.sha256), newlines read as "\n" as the writer wrote them
+            actual = hashlib.sha256(toml.read_text(encoding="utf-8").encode()).hexdigest()
+        except (OSError, UnicodeDecodeError) as exc:
+            return [*problems, f"{toml}: cannot read: {exc}"]
         if actual != sha:
             problems.append(
                 f"{toml}: sha256 {actual[:12]}… is not the scenario_sha256 {sha[:12]}… of manifest.json "
