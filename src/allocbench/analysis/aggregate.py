@@ -66,23 +66,23 @@ def charge_flights(df: pd.DataFrame, chosen: Sequence[str]) -> tuple[pd.DataFram
     per flight (run, scenario, allocator) and metric, every flight that did not complete charged per
     scenario (charge_unfinished; for a metric better neither way such a flight is left out, NaN); and
     "<allocator> <k> of <n> (<outcomes>)" for each allocator with a charged flight."""
-    if not len(chosen):
+    if not len(chosen) or (df["outcome"] == "completed").all():
         return df, []
     keys = ["run", "scenario", "allocator"]
     flights = df.drop_duplicates(keys)[[*keys, "outcome"]].reset_index(drop=True)
     rows = df[df["metric"].isin(chosen)]
-    wide = rows.pivot_table(index=keys, columns="metric", values="value", aggfunc="last", dropna=False)
+    wide = rows.groupby([*keys, "metric"], sort=False)["value"].last().unstack("metric")
     wide = wide.reindex(index=pd.MultiIndex.from_frame(flights[keys]), columns=list(chosen))
     done = (flights["outcome"] == "completed").to_numpy()
+    scenarios = list(flights.groupby("scenario", sort=False).indices.values())  # row positions per scenario
     for m in chosen:
         col = wide[m].to_numpy(dtype=float).copy()
-        for sc in dict.fromkeys(flights["scenario"]):
-            at = np.flatnonzero((flights["scenario"] == sc).to_numpy())
+        for at in scenarios:
             new = charge_unfinished(col[at], done[at]) if direction(m) == "lower" else None
             col[at] = new if new is not None else np.where(done[at], col[at], np.nan)
         wide[m] = col
-    tidy = wide.reset_index().melt(id_vars=keys, var_name="metric", value_name="value")
-    tidy = tidy.merge(flights, on=keys, how="left")
+    tidy = wide.reset_index().melt(id_vars=keys, var_name="metric", value_name="value")  # metric by metric
+    tidy["outcome"] = np.tile(flights["outcome"].to_numpy(), len(chosen))
     charged = []
     for alloc, g in flights.groupby("allocator", sort=False):
         bad = g[g["outcome"] != "completed"]
