@@ -1,7 +1,7 @@
 """A regression gate that cannot be fooled: a baseline that cannot check the results is unusable input
 (exit 2, each problem on its own line naming the file and what is wrong), never a pass. Each tampered
 baseline is built from a copy of a real small run (test_check's fixtures: pinv, wls, daqp on a 2 s
-circle); every one of these passed (exit 0) before the gate refused them."""
+circle); each of these passed (exit 0) before the gate refused it, except where a test says otherwise."""
 
 # ruff: noqa: F811  (test_check's fixtures are imported, then named as test arguments)
 from __future__ import annotations
@@ -14,6 +14,7 @@ import shutil
 import pandas as pd
 import pytest
 
+from allocbench.check import default_tolerances
 from test_check import (  # noqa: F401  (pytest fixtures used by name)
     ALLOCATORS,
     SCENARIO,
@@ -48,8 +49,6 @@ def refused(results, baseline, capsys) -> list[str]:
 
 def compared_values(root) -> list[tuple[str, str, float]]:
     """(allocator, metric, value) of every compared metric in a run's metrics.csv (not the not_compared ones)."""
-    from allocbench.check import default_tolerances
-
     tol = default_tolerances()
     df = pd.read_csv(run_folder(root) / "metrics.csv")
     return [
@@ -87,6 +86,7 @@ def test_infinite_baseline_values_are_unusable_not_improvements(results, baselin
 
 
 def test_an_infinite_value_on_both_sides_still_holds(results, baseline, capsys):
+    """The same inf on both sides is equal (as NaN on both sides): it holds, as before."""
     for root in (baseline, results):
         edit_metric(root, "wls", "cost_gap_rel_max", lambda v: math.inf)
     code, _, out = gate(results, baseline, capsys)
@@ -105,6 +105,7 @@ def test_a_baseline_without_allocators_is_unusable(results, baseline, capsys):
 
 
 def test_a_baseline_with_zero_runs_is_unusable(results, tmp_path, capsys):
+    """(Refused before too.)"""
     empty = tmp_path / "empty"
     empty.mkdir()
     lines = refused(results, empty, capsys)
