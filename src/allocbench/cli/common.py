@@ -50,7 +50,10 @@ SCHEDULER_OPTION = typer.Option(
     help="Dask scheduler address (tcp://HOST:PORT); default with --executor dask: a LocalCluster.",
 )
 WORKERS_OPTION = typer.Option(
-    None, "--workers", min=1, help="Local processes or LocalCluster workers (default: CPU count)."
+    None,
+    "--workers",
+    min=1,
+    help="Local processes or LocalCluster workers (default and cap: the cores; fewer if short of memory).",
 )
 TIMEOUT_OPTION = typer.Option(None, "--timeout", help="Seconds one cell may run.")
 # every command with a progress bar

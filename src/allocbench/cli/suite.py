@@ -18,6 +18,7 @@ from .common import (
     InputError,
     app,
     check_out_folder,
+    err,
     note,
     out,
     progress_bar,
@@ -36,13 +37,24 @@ def suite_cmd(
     scheduler: Optional[str] = SCHEDULER_OPTION,
     workers: Optional[int] = WORKERS_OPTION,
     timeout: Optional[float] = TIMEOUT_OPTION,
+    resume: bool = typer.Option(
+        False, "--resume", help="Fly only the flights missing from the folder (an interrupted suite, added allocators)."
+    ),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Replace the folder's results even if they are of another suite file or of allocators not flown now "
+        "(files allocbench did not write are kept).",
+    ),
     quiet: bool = QUIET_OPTION,
 ) -> None:
     """Fly every scenario of a suite on every vehicle it names; write leaderboard.csv and leaderboard.md."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
+    from ..execution.plan import kept_message
     from ..model.vehicle_files import EXAMPLES_DIR
-    from ..suite import SuiteError, run_suite
+    from ..suite import SuiteError, SuiteInterrupted, run_suite
+    from .cell_lines import CellLines
 
     if not suite_file.exists() and (EXAMPLES_DIR / "suites" / f"{suite_file.stem}.toml").is_file():
         bundled = EXAMPLES_DIR / "suites" / f"{suite_file.stem}.toml"
@@ -51,11 +63,18 @@ def suite_cmd(
     check_out_folder(out_dir)
     progress = progress_bar(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
+    lines = CellLines(quiet)
+    shown: list[str] = []
 
     def on_progress(done: int, total: int) -> None:
         if task["id"] is None:
             task["id"] = progress.add_task("cells", total=total)
         progress.update(task["id"], completed=done)
+        lines.on(done, total)
+
+    def on_note(text: str) -> None:
+        shown.append(text)
+        note(text)
 
     try:
         with progress:
@@ -69,11 +88,18 @@ def suite_cmd(
                 timeout=timeout,
                 progress=on_progress,
                 command=sys.argv,
+                resume=resume,
+                force=force,
+                on_note=on_note,
             )
     except SuiteError as exc:
         raise InputError(sweep_problems(exc)) from None
+    except SuiteInterrupted as exc:
+        err.print(kept_message(exc.kept, exc.total, "cells", exc.folder, sys.argv), highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     for n in result.notes:
-        note(n)
+        if n not in shown:
+            note(n)
     for name in result.failures:
         note(f"{name}: cannot fly; counted as not completed in the leaderboard")
     out.print(

@@ -54,6 +54,7 @@ def sweep_cmd(
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
 
     from ..sweep import SweepError, describe, prepare, run_sweep
+    from .cell_lines import CellLines
 
     if dry_run:
         try:
@@ -68,11 +69,18 @@ def sweep_cmd(
     progress = progress_bar(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
     check_out_folder(out_dir)
+    lines = CellLines(quiet)
+    shown: list[str] = []
+
+    def on_note(text: str) -> None:
+        shown.append(text)
+        note(text)
 
     def on_progress(done, total, cell):
         if task["id"] is None:
             task["id"] = progress.add_task("cells", total=total)
         progress.update(task["id"], completed=done)
+        lines.on(done, total)
         if cell is not None and cell.status not in ("completed",):
             bad = ", ".join(f"{a}: {o}" for a, o in cell.outcomes.items() if o != "completed")
             err.print(tagged(cell.id, "yellow", bad), highlight=False)
@@ -91,11 +99,13 @@ def sweep_cmd(
                 timeout=timeout,
                 command=sys.argv,
                 lockstep=not no_lockstep,
+                on_note=on_note,
             )
     except SweepError as exc:
         raise InputError(sweep_problems(exc)) from None
     for n in result.notes:
-        note(n)
+        if n not in shown:
+            note(n)
     out.print(
         f"{result.name}: {len(result.ran)} cells flown in {result.wall_s:.1f} s "
         f"({result.executor}), {len(result.skipped)} already complete -> {result.folder}",

@@ -5,6 +5,7 @@ plugin_check(scenario, check)             the plug-in allocators (`module:Class`
                                           with `check`, their problems (each one imported and checked)
 interrupted_message(folder, names, argv)  the line printed on Ctrl-C: what is kept, and the command
                                           that flies the rest (the same arguments plus --resume)
+kept_message(kept, total, what, folder, argv)  that line for any count of kept items (a suite's cells)
 
 These return text for the CLI to print; nothing here prints.
 """
@@ -59,7 +60,10 @@ def interrupted_message(folder: Path, names: Sequence[str], argv: Sequence[str])
         finished = set()
     names = list(dict.fromkeys(names))
     kept = sum(1 for n in names if n in finished)
+    return kept_message(kept, len(names), "allocators", folder, argv)
+
+
+def kept_message(kept: int, total: int, what: str, folder: Path, argv: Sequence[str]) -> str:
+    """'interrupted: kept <kept> of <total> <what> in <folder>; resume with: allocbench <argv + --resume>'."""
     args = list(argv[1:]) + ([] if "--resume" in argv else ["--resume"])
-    return (
-        f"interrupted: kept {kept} of {len(names)} allocators in {folder}; resume with: allocbench {shlex.join(args)}"
-    )
+    return f"interrupted: kept {kept} of {total} {what} in {folder}; resume with: allocbench {shlex.join(args)}"

@@ -23,6 +23,7 @@ import os
 import time
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from .isolate import end_process
@@ -171,3 +172,70 @@ def run_pool(
             raise PoolStartupError("the local worker processes die at start-up, before running any " + what)
         if pool.suspects:
             on_lost(pool.suspects)
+
+
+# --------------------------------------------------------------------------------------------
+# How many workers: the cores this process may use, and the memory a task needs
+
+# Peak resident memory of a flight, in bytes per value of its timeseries (steps x columns): the rise of
+# ru_maxrss (resource.getrusage) of one process over a warmed-up interpreter, flying the CI helix
+# (scenarios/ci/bluerov2_heavy_circle_current.toml, BlueROV2 Heavy: 52 columns, dt = 0.01 s) with `pinv`
+# at two durations, the difference divided by the difference in values (2,270 B per step):
+#   one flight (sweep.cells.run_cell, the per-cell path): 300 s 86 MB, 600 s 155 MB, 1200 s 289 MB
+#     -> FLYING_BYTES_PER_VALUE (2,300 B per step, 5.5x the 8 B of the timeseries values alone);
+#   a lockstep batch (sim.lockstep.simulate_many): 8 x 60 s 89 MB, 8 x 300 s 315 MB, 16 x 300 s 547 MB
+#     -> LOCKSTEP_BYTES_PER_VALUE per flight of the batch (1,180 and 965 B per flight-step);
+#   each further allocator of the task (`wls` after `pinv`: its finished flights are held until the cell
+#     is written): +45 MB for one 600 s flight, +120 MB for 8 x 300 s -> HELD_BYTES_PER_VALUE (755 B per step).
+# WORKER_BYTES: ru_maxrss of the warmed-up interpreter itself (279 MB).
+FLYING_BYTES_PER_VALUE = 44
+LOCKSTEP_BYTES_PER_VALUE = 23
+HELD_BYTES_PER_VALUE = 15
+WORKER_BYTES = 300 * 1000**2
+MEMORY_SHARE = 0.8  # of the memory available that the workers may take together
+
+
+def task_bytes(flights: int, steps: int, columns: int, allocators: int, lockstep: bool) -> int:
+    """Estimated peak memory of a worker flying one task of `flights` flights (cells) of `steps` steps and
+    `columns` timeseries columns, once per allocator: WORKER_BYTES + flights x steps x columns x
+    (flying + (allocators - 1) x HELD_BYTES_PER_VALUE), flying = LOCKSTEP_BYTES_PER_VALUE for a lockstep
+    batch, else FLYING_BYTES_PER_VALUE."""
+    flying = LOCKSTEP_BYTES_PER_VALUE if lockstep else FLYING_BYTES_PER_VALUE
+    per_value = flying + max(0, allocators - 1) * HELD_BYTES_PER_VALUE
+    return WORKER_BYTES + flights * steps * columns * per_value
+
+
+def available_memory(meminfo: str = "/proc/meminfo", cgroup: str = "/sys/fs/cgroup") -> int | None:
+    """Bytes this process may still allocate: MemAvailable of `meminfo`, capped by a cgroup v2 limit
+    (memory.max - memory.current); None when neither can be read."""
+    found: list[int] = []
+    try:
+        for line in Path(meminfo).read_text(encoding="ascii").splitlines():
+            if line.startswith("MemAvailable:"):
+                found.append(int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        limit = Path(cgroup, "memory.max").read_text(encoding="ascii").strip()
+        if limit != "max":
+            found.append(int(limit) - int(Path(cgroup, "memory.current").read_text(encoding="ascii")))
+    except (OSError, ValueError):
+        pass
+    return max(0, min(found)) if found else None
+
+
+def worker_cap(requested: int, cores: int, need: int, memory: int | None) -> tuple[int, str | None]:
+    """(the workers to start, or the reason they are fewer than `requested`): at most `cores`, and at most
+    MEMORY_SHARE x `memory` / `need` (each worker's peak, task_bytes), at least one."""
+    n, why = requested, None
+    if n > cores:
+        n, why = cores, f"{cores} cores this process may use"
+    if memory is not None and need > 0:
+        fit = max(1, int(MEMORY_SHARE * memory // need))
+        if fit < n:
+            n, why = fit, f"{_gb(memory)} of memory available, about {_gb(need)} per worker"
+    return n, why
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1000**3:.1f} GB"

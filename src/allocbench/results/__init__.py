@@ -37,6 +37,9 @@ import pandas as pd
 from .. import __version__
 from ..model.scenario import ScenarioError
 from ..sim.metrics import UNITS
+from .folders import clear_run_files as clear_run_files
+from .folders import remove_run as remove_run
+from .folders import replacing_problem as replacing_problem
 
 fcntl: ModuleType | None
 try:
@@ -329,29 +332,20 @@ class RunWriter:
         return None
 
     def _refuse_replacing(self, old: dict[str, Any], flying: list[str]) -> None:
-        if old.get("scenario_sha256") != self.scenario.sha256:
-            raise ResultsError(
-                f"results folder {self.folder} holds results of another scenario file "
-                f"(sha256 {str(old.get('scenario_sha256'))[:12]}, this one "
-                f"{self.scenario.sha256[:12]}); --resume cannot add to them: replace them "
-                f"with --force or choose another --out"
-            )
-        others = [n for n in old.get("allocators", {}) if n not in flying]
-        if others:
-            raise ResultsError(
-                f"results folder {self.folder} holds results of allocators not flown now "
-                f"({', '.join(others)}); add to them with --resume or replace them with --force"
-            )
+        why = replacing_problem(
+            f"results folder {self.folder}",
+            "scenario file",
+            old.get("scenario_sha256"),
+            self.scenario.sha256,
+            list(old.get("allocators", {})),
+            flying,
+        )
+        if why:
+            raise ResultsError(why)
 
     def _clear(self, allocators: list[str]) -> None:
         """Remove the tool's own files of the previous run (never another file)."""
-        from ..analysis.figures import FIGURES
-
-        names = ["manifest.json", "metrics.csv", "report.md"]
-        names += [f"timeseries/{file_stem(a)}.parquet" for a in allocators]
-        names += [f"figures/{key}.png" for key, _, _ in FIGURES]
-        for name in names:
-            (self.folder / name).unlink(missing_ok=True)
+        clear_run_files(self.folder, allocators)
 
     def finished(self) -> set[str]:
         """Allocators whose results are on disk (an outcome in WITH_DATA and its timeseries file):

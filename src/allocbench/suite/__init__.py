@@ -14,6 +14,7 @@ validated is a failure row of the leaderboard for every allocator, not an error 
 success rates and the shifted geometric means, qpbenchmark's convention, with their definitions).
 """
 
+from .folder import SuiteInterrupted
 from .leaderboard import COST_GAP_TOL, PENALTY, SGM_METRICS, THRUST_TOL_N, shifted_geometric_mean, standings
 from .run import SuiteResult, run_suite
 from .spec import Suite, SuiteEntry, SuiteError, load_suite, parse_suite
@@ -26,6 +27,7 @@ __all__ = [
     "Suite",
     "SuiteEntry",
     "SuiteError",
+    "SuiteInterrupted",
     "SuiteResult",
     "load_suite",
     "parse_suite",

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import os
 import sys
@@ -17,6 +16,7 @@ from typing import Any
 
 import pandas as pd
 
+from .folder import SuiteInterrupted, previous_suite, settle, to_fly, write_index
 from .leaderboard import cell_rows, failure_rows, leaderboard_markdown
 from .spec import Suite, SuiteEntry, SuiteError, entry_sweep, load_suite, scenario_name
 
@@ -71,8 +71,9 @@ def _scenario_data(entry: SuiteEntry, vehicle: str | None, ref: str | None, name
     return data
 
 
-def _build(suite: Suite, out: Path) -> list[_Group]:
-    """Write inputs/<name>.toml and inputs/<name>.sweep.toml per (entry, vehicle) and prepare each sweep."""
+def _build(suite: Suite, out: Path, resume: bool) -> list[_Group]:
+    """Write inputs/<name>.toml and inputs/<name>.sweep.toml per (entry, vehicle) and prepare each sweep
+    (its folder started as sweep.run does: without `resume`, its cells' results removed)."""
     from ..model.scenario import ScenarioError
     from ..sweep import SweepError, dump_toml, prepare
     from ..sweep.run import _start_folder
@@ -100,8 +101,38 @@ def _build(suite: Suite, out: Path) -> list[_Group]:
                 source = f"{exc.source}: " if exc.source else ""
                 group.problem = "; ".join(f"{source}{p}" for p in exc.problems)
                 continue
-            _start_folder(group.folder, group.spec, group.cells, scenarios, resume=False)
+            _start_folder(group.folder, group.spec, group.cells, scenarios, resume=resume)
     return groups
+
+
+def _tasks(groups: list[_Group], allocators: tuple[str, ...], resume: bool) -> tuple[list[dict], dict, int]:
+    """(the cells' executor tasks, {task key: (group, cell)}, the cells kept complete): every cell with
+    every allocator, or with `resume` each cell's allocators without results (suite.folder.to_fly)."""
+    from ..sweep import cell_folder
+
+    by_key: dict[str, tuple[_Group, Any]] = {}
+    tasks, problems, kept = [], [], 0
+    for g in groups:
+        for c in g.cells:
+            names, why = to_fly(cell_folder(g.folder, c.id), c.sha256, allocators) if resume else (allocators, None)
+            if why:
+                problems.append(why)
+            if not names:
+                kept += 1
+                continue
+            key = f"{g.name}__{c.id}"  # unique over the suite (cell ids repeat from sweep to sweep)
+            by_key[key] = (g, c)
+            tasks.append({"cell": key, "text": c.text, "allocators": list(names), "tolerance": None})
+    if problems:
+        raise SuiteError(problems)
+    return tasks, by_key, kept
+
+
+def _kept(groups: list[_Group], allocators: tuple[str, ...]) -> int:
+    """The cells whose folder holds results of every allocator (suite.folder.to_fly)."""
+    from ..sweep import cell_folder
+
+    return sum(not to_fly(cell_folder(g.folder, c.id), c.sha256, allocators)[0] for g in groups for c in g.cells)
 
 
 def _own_vehicle(entry: SuiteEntry) -> str:
@@ -121,15 +152,23 @@ def run_suite(
     timeout: float | None = None,
     progress: Callable[[int, int], None] | None = None,
     command: list[str] | None = None,
+    resume: bool = False,
+    force: bool = False,
+    on_note: Callable[[str], None] | None = None,
 ) -> SuiteResult:
     """Fly the suite file at `path` into `out` (default results/suite-<name>): `inputs/` (the scenario and
     sweep file of each (entry, vehicle)), `sweeps/<name>/` (sweep folders, as `allocbench sweep` writes
     them), `leaderboard.csv`, `leaderboard.md` and `suite.json`. `allocators` replaces the file's list.
-    Raises SuiteError for an invalid suite file or option (before anything is written)."""
+    The folder follows a run folder's rules (suite.folder): locked while flown; results of another suite
+    file or of allocators not flown now replaced only with `force`; `resume` flies only the flights
+    missing (an interrupted suite, or allocators added) and ranks the old and the new allocators.
+    on_note(text): the worker cap's note (sweep.run.worker_count), given before the cells fly.
+    Raises SuiteError for an invalid suite file, option or folder (before any cell flies), FolderInUse
+    when another process holds the folder, SuiteInterrupted on Ctrl-C (every finished cell is kept)."""
     from ..model.scenario import allocator_name_problem
-    from ..results import atomic_write, atomic_write_text
-    from ..sweep import SweepError, write_cell, write_sweep_report
-    from ..sweep.run import _check_options, _fly_tasks
+    from ..results import folder_lock
+    from ..sweep import SweepError
+    from ..sweep.run import _check_options
 
     suite = load_suite(path)
     if allocators:
@@ -144,19 +183,32 @@ def run_suite(
     except SweepError as exc:
         raise SuiteError(exc.problems) from None
     out = Path(out) if out is not None else Path("results") / f"suite-{suite.name}"
-    visible = [p for p in out.iterdir() if not p.name.startswith(".")] if out.is_dir() else []
-    if visible and not (out / "suite.json").exists():
-        raise SuiteError([f"--out {out}: the folder exists and is not a suite folder (no suite.json); choose another"])
     command = command if command is not None else sys.argv
-    groups = _build(suite, out)
+    with folder_lock(out):
+        suite = settle(suite, previous_suite(out), out, resume, force)
+        how = (executor, scheduler, workers, timeout)
+        return _fly_suite(suite, out, resume, how, progress, command, on_note)
 
-    by_key: dict[str, tuple[_Group, Any]] = {}
-    tasks = []
-    for g in groups:
-        for c in g.cells:
-            key = f"{g.name}__{c.id}"  # unique over the suite (cell ids repeat from sweep to sweep)
-            by_key[key] = (g, c)
-            tasks.append({"cell": key, "text": c.text, "allocators": list(suite.allocators), "tolerance": None})
+
+def _fly_suite(suite: Suite, out: Path, resume: bool, how: tuple, progress, command: list[str], on_note) -> SuiteResult:
+    """run_suite once the folder is locked and the suite settled: build, index, fly, rank."""
+    from ..results import atomic_write, atomic_write_text
+    from ..sweep import write_cell, write_sweep_report
+    from ..sweep.run import _fly_tasks
+
+    executor, scheduler, workers, timeout = how
+    if not resume:
+        for name in ("leaderboard.csv", "leaderboard.md"):
+            (out / name).unlink(missing_ok=True)
+    groups = _build(suite, out, resume)
+    tasks, by_key, kept = _tasks(groups, suite.allocators, resume)
+    total = kept + len(tasks)
+    groups_index = {g.name: [c.id for c in g.cells] for g in groups}  # what a resumed suite flies
+    write_index(
+        out,
+        _info(suite, executor, scheduler, workers or 0, math.nan, command)
+        | {"complete": False, "groups": groups_index},
+    )
     done = 0
     if progress is not None:
         progress(0, len(tasks))
@@ -164,13 +216,16 @@ def run_suite(
     def on_result(task: dict, result: dict) -> None:
         nonlocal done
         g, c = by_key[task["cell"]]
-        write_cell(g.folder, c, result, command)
+        write_cell(g.folder, c, result, command, resume=resume, order=list(suite.allocators))
         done += 1
         if progress is not None:
             progress(done, len(tasks))
 
     notes: list[str] = []
-    n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes)
+    try:
+        n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, on_result, notes, on_note)
+    except KeyboardInterrupt:  # what is kept is read from disk: Ctrl-C may land between a write and its count
+        raise SuiteInterrupted(out, _kept(groups, suite.allocators), total) from None
     rows: list[dict] = []
     for g in groups:
         if g.problem is not None:
@@ -186,7 +241,7 @@ def run_suite(
     atomic_write(csv, lambda p: df.to_csv(p, index=False))
     md = out / "leaderboard.md"
     atomic_write_text(md, leaderboard_markdown(df, info))
-    atomic_write_text(out / "suite.json", json.dumps(info | {"notes": notes}, indent=1, default=str) + "\n")
+    write_index(out, info | {"notes": notes, "complete": True, "groups": groups_index})
     failures = [g.name for g in groups if g.problem is not None]
     return SuiteResult(suite.name, out, csv, md, int(df["scenario"].nunique()), failures, wall, notes)
 

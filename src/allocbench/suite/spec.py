@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..model.toml import MISSING, ProblemsError, Table, parse_toml, read_header
+from ..model.toml import MISSING, ProblemsError, Table, folder_name_problem, parse_toml, read_header
 
 SUITE_SCHEMA = 1
 
@@ -65,6 +65,9 @@ def _entry(t: Table, base: Path, labels: set[str]) -> SuiteEntry | None:
         if not path.is_file():
             t.error("scenario", f"scenario file {path} not found")
     label = t.string("name", Path(rel).stem if rel else "")
+    why = folder_name_problem(label) if label else None
+    if why:  # it names the entry's inputs files and sweep folders
+        t.error("name", why)
     if label in labels:
         t.error("name", f"two entries are named {label!r} (give each a distinct `name`)")
     labels.add(label)
@@ -111,6 +114,8 @@ def parse_suite(text: str, path: Path) -> Suite:
     labels: set[str] = set()
     entries = [_entry(t, path.parent, labels) for t in top.tables("scenarios", required=True)]
     top.finish()
+    if name is not None:
+        problems += name_collisions(name, entries)
     if problems:
         raise SuiteError(problems, str(path))
     assert name is not None
@@ -147,4 +152,32 @@ def entry_sweep(suite: Suite, entry: SuiteEntry, vehicle: str | None, scenario_f
 
 
 def scenario_name(suite: Suite, entry: SuiteEntry, vehicle: str | None) -> str:
-    return f"{suite.name}-{entry.label}" + (f"-{Path(vehicle).stem}" if vehicle else "")
+    """'<suite>-<entry>[-<vehicle file stem>]': names the inputs files and the sweep folder."""
+    return _name(suite.name, entry.label, vehicle)
+
+
+def name_collisions(suite_name: str, entries: list[SuiteEntry | None]) -> list[str]:
+    """One problem per (entry, vehicle) whose scenario name (scenario_name) an earlier one already has:
+    both would write one inputs file and one sweep folder (two vehicle files of one stem in different
+    folders; entry `a` on vehicle `b-x` and entry `a-b` on vehicle `x`)."""
+    seen: dict[str, str] = {}
+    problems = []
+    for i, entry in enumerate(entries):
+        if entry is None:
+            continue
+        for j, vehicle in enumerate(entry.vehicles or (None,)):
+            key = f"scenarios[{i}]" + (f".vehicles[{j}]" if vehicle is not None else "")
+            what = f"entry {entry.label!r}" + (f" on vehicle {vehicle!r}" if vehicle else "")
+            name = _name(suite_name, entry.label, vehicle)
+            if name in seen:
+                problems.append(
+                    f"{key}: {what} makes the scenario {name!r}, as {seen[name]} does (both would write one "
+                    "inputs file and one sweep folder); give one entry another `name` or rename one vehicle file"
+                )
+            who = f"{key} ({what})"
+            seen.setdefault(name, who)
+    return problems
+
+
+def _name(suite_name: str, label: str, vehicle: str | None) -> str:
+    return f"{suite_name}-{label}" + (f"-{Path(vehicle).stem}" if vehicle else "")

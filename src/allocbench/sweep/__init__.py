@@ -22,11 +22,13 @@ each allocator by execution.runner.fly_here (in process) or execution.isolate.fl
 runner.isolated_outcome (isolated), each outcome written by runner.record_outcome (authority notes
 appended). Executors:
 
-- `local` (default): a ProcessPoolExecutor (spawn, `workers` processes, default os.cpu_count()),
-  at most one cell per worker in flight. A worker that dies breaks the pool: the pool is
-  recreated, the cells that were running are flown again one allocator per isolated process
-  (allocbench.execution.isolate.fly_many), which names the allocator that crashed (`crashed`, with the
-  signal) and keeps the others' results; the cells that had not started are simply resubmitted.
+- `local` (default): a ProcessPoolExecutor (spawn, `workers` processes, default the cores this
+  process may use; capped at those cores and at the memory available over the largest task's
+  estimate, execution.pool.task_bytes), at most one cell per worker in flight. A worker that
+  dies breaks the pool: the pool is recreated, the cells that were running are flown again one
+  allocator per isolated process (allocbench.execution.isolate.fly_many), which names the
+  allocator that crashed (`crashed`, with the signal) and keeps the others' results; the cells
+  that had not started are simply resubmitted.
   A cell running longer than `timeout` seconds (from its start in the worker) has its worker
   killed and is recorded as `timeout` (every allocator of the cell).
 - `dask`: the same cell function submitted to a dask.distributed Client at `scheduler`, or to a
@@ -38,7 +40,9 @@ appended). Executors:
 
 `--resume` skips the cells whose folder is complete: manifest complete, the same scenario text
 (sha256), and every allocator `completed`, `diverged` or `failed` (the runner's rule: `error`,
-`crashed` and `timeout` are flown again). Without it a sweep starts over (its `cells/` folder is removed).
+`crashed` and `timeout` are flown again). Without it a sweep starts over (the results of its cells are
+removed: the tool's own files; any other file stays). The sweep folder is locked while a sweep writes it
+(results.folder_lock).
 
 Outputs, each written atomically: `sweep.json` (the sweep, its cells and their parameters),
 `sweep.csv` (one row per (cell, allocator): cell parameters, outcome, every metric, and for fault

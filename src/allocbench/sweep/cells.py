@@ -164,12 +164,21 @@ def _outcome(scenario, r: dict[str, Any], machine: dict | None):
 
 
 def write_cell(
-    out: Path, cell: Cell, result: dict[str, Any], command: list[str] | None = None, scenario: Any = None
+    out: Path,
+    cell: Cell,
+    result: dict[str, Any],
+    command: list[str] | None = None,
+    scenario: Any = None,
+    *,
+    resume: bool = False,
+    order: list[str] | None = None,
 ) -> Path:
     """Write one cell's results folder (results.RunWriter) from run_cell's result through the
     runner's record (execution.runner.record_outcome): authority notes appended to every outcome
     message, failures recorded in the manifest; the manifest describes the machine that flew it.
-    `scenario`: the cell's parsed scenario when the caller has it (else parsed from cell.text)."""
+    `scenario`: the cell's parsed scenario when the caller has it (else parsed from cell.text).
+    resume: add the result's allocators to those already in the folder (RunWriter's resume); order:
+    the allocators' order in the manifest and metrics.csv."""
     from ..execution.runner import authority_notes, record_outcome
     from ..model.scenario import parse_scenario
     from ..results import RunWriter
@@ -180,7 +189,8 @@ def write_cell(
             warnings.simplefilter("ignore")
             scenario = parse_scenario(cell.text, str(folder / "scenario.toml"))
     notes = authority_notes(scenario)
-    writer = RunWriter(folder, scenario, result.get("calibration_ns") or float("nan"), command, defer=True)
+    calibration = result.get("calibration_ns") or float("nan")
+    writer = RunWriter(folder, scenario, calibration, command, resume=resume, defer=True)
     machine = result.get("machine")
     if machine:
         for key in ("cpu_model", "cpu_cores", "platform", "python", "host"):
@@ -198,7 +208,7 @@ def write_cell(
             record_outcome(writer, _outcome(scenario, r, machine), notes)
         complete = True
     finally:
-        writer.close(complete)
+        writer.close(complete, order=order)
     return folder
 
 
