@@ -348,3 +348,19 @@ def test_a_piped_sweep_prints_progress_lines_and_the_worker_cap(tmp_path):
     cap = min(4, default_jobs())
     if cap < 4:
         assert f"note: --workers 48: {cap} started (capped by the {cap} cores this process may use)" in lines
+
+
+def test_a_cell_whose_measured_peak_exceeds_the_limit_is_refused_at_validation(tmp_path):
+    """13,000 s at dt = 0.01 s: 1.3e6 steps x 52 columns x 8 B = 541 MB of timeseries (under the runner's
+    2 GiB limit), but a peak of 1.3e6 x 52 x (44 + 15) B = 3.99 GB with two allocators."""
+    from allocbench import sweep
+    from test_sweep import _write_sweep
+
+    path = _write_sweep(tmp_path, 'allocators = ["pinv", "wls"]\nseeds = [0]\n', duration=13_000.0)
+    with pytest.raises(sweep.SweepError) as exc:
+        sweep.prepare(path)
+    assert exc.value.problems == [
+        "cell 0000-s* (the only variant): a cell would need about 3.99 GB of memory at its peak (1300000 steps x "
+        "52 columns x 59 bytes, measured), over the limit of 2.15 GB; shorten trajectory.duration or raise "
+        "simulation.dt"
+    ]

@@ -131,6 +131,10 @@ def validate(spec: SweepSpec, cells: list[Cell]) -> dict[int, Any]:
                 warnings.simplefilter("ignore")
                 sc = parse_scenario(c.text, f"cell {c.id}")
             check_resources(sc, DEFAULT_MAX_TIMESERIES_BYTES)
+            why = peak_memory_problem(sc, len(spec.allocators), DEFAULT_MAX_TIMESERIES_BYTES)
+            if why:
+                bad.append((c, [why]))
+                continue
             parsed[v] = sc
         except ScenarioError as exc:
             bad.append((c, exc.problems))
@@ -146,6 +150,26 @@ def validate(spec: SweepSpec, cells: list[Cell]) -> dict[int, Any]:
             lines += [f"{who}: {p}" for p in ps if p not in everywhere]
         raise SweepError(lines, str(spec.path))
     return parsed
+
+
+def peak_memory_problem(scenario, allocators: int, limit: int) -> str | None:
+    """Why one cell of `scenario` (flown once per allocator) would need too much memory, or None: its
+    estimated peak in a worker beyond the worker itself (execution.pool.task_bytes: steps x columns x
+    the measured bytes per value) over `limit`, the runner's per-allocator timeseries limit."""
+    from ..execution.pool import FLYING_BYTES_PER_VALUE, HELD_BYTES_PER_VALUE, WORKER_BYTES, task_bytes
+    from ..sim.loop import timeseries_columns
+
+    steps = scenario.simulation.steps(scenario.trajectory.duration)
+    columns = len(timeseries_columns(scenario.thrusters.names))
+    need = task_bytes(1, steps, columns, allocators, lockstep=False) - WORKER_BYTES
+    if need <= limit:
+        return None
+    per_value = FLYING_BYTES_PER_VALUE + (allocators - 1) * HELD_BYTES_PER_VALUE
+    return (
+        f"a cell would need about {need / 1000**3:.3g} GB of memory at its peak ({steps} steps x {columns} columns "
+        f"x {per_value} bytes, measured), over the limit of {limit / 1000**3:.3g} GB; shorten "
+        "trajectory.duration or raise simulation.dt"
+    )
 
 
 def prepare(path: str | Path) -> tuple[SweepSpec, list[Cell], dict[int, Any]]:
