@@ -177,7 +177,8 @@ def run_pool(
 # --------------------------------------------------------------------------------------------
 # How many workers: the cores this process may use, and the memory a task needs
 
-# Peak resident memory of a flight, in bytes per value of its timeseries (steps x columns): the rise of
+# Peak resident memory of a flight, in bytes per value of its timeseries (steps x columns), measured with
+# benchmarks/memory_per_step.py (its docstring has the commands): the rise of
 # ru_maxrss (resource.getrusage) of one process over a warmed-up interpreter, flying the CI helix
 # (scenarios/ci/bluerov2_heavy_circle_current.toml, BlueROV2 Heavy: 52 columns, dt = 0.01 s) with `pinv`
 # at two durations, the difference divided by the difference in values (2,270 B per step):
@@ -187,7 +188,8 @@ def run_pool(
 #     -> LOCKSTEP_BYTES_PER_VALUE per flight of the batch (1,180 and 965 B per flight-step);
 #   each further allocator of the task (`wls` after `pinv`: its finished flights are held until the cell
 #     is written): +45 MB for one 600 s flight, +120 MB for 8 x 300 s -> HELD_BYTES_PER_VALUE (755 B per step).
-# WORKER_BYTES: ru_maxrss of the warmed-up interpreter itself (279 MB).
+# WORKER_BYTES: ru_maxrss of the warmed-up interpreter itself (279 MB). Measured at commit 4e6aa85 on a 2-core
+# AMD EPYC (Linux, the project venv).
 FLYING_BYTES_PER_VALUE = 44
 LOCKSTEP_BYTES_PER_VALUE = 23
 HELD_BYTES_PER_VALUE = 15
