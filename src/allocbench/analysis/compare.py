@@ -406,10 +406,16 @@ def better_clause(metrics: Sequence[str]) -> str:
     )
 
 
+def md_cell(text: object) -> str:
+    """A markdown table cell: `|` escaped as `\\|` (also inside code spans, as GitHub reads tables) and line
+    breaks as spaces, so that a name holding either cannot split the row."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: Sequence[str] | None = None) -> str:
-    """A GitHub markdown table (no tabulate dependency); `align` items are 'l' or 'r'."""
+    """A GitHub markdown table (no tabulate dependency; cells through md_cell); `align` items are 'l' or 'r'."""
     align = align or ["l"] + ["r"] * (len(header) - 1)
-    esc = [[str(c).replace("|", "\\|").replace("\n", " ") for c in r] for r in [header, *rows]]
+    esc = [[md_cell(c) for c in r] for r in [header, *rows]]
     out = ["| " + " | ".join(esc[0]) + " |", "| " + " | ".join("---:" if a == "r" else ":---" for a in align) + " |"]
     out += ["| " + " | ".join(r) + " |" for r in esc[1:]]
     return "\n".join(out) + "\n"
@@ -578,6 +584,7 @@ __all__ = [
     "render",
     "rich_tables",
     "markdown_table",
+    "md_cell",
     "best_rows",
     "fmt_number",
     "pretty_unit",

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..analysis.compare import md_cell
+
 # A step is within the exact reference's tolerance when the allocator did not report failure and its thrust
 # is within THRUST_TOL_N of the exact solution f* of problem (6) for the same demand, or its cost within
 # COST_GAP_TOL (relative, (J(f) - J*) / max(1, |J*|)): the cost test accepts the other minimisers of a
@@ -143,7 +145,7 @@ def standings_lines(table: pd.DataFrame) -> list[str]:
         done = f"{int(r['flights_completed'])}/{int(r['flights'])}"
         cells = [f"`{a}`", _pct(r["step_success"]), done]
         cells += [_factor(r[f"{m}_factor"], r[f"{m}_sgm"], unit) for m, (_, _, unit) in SGM_METRICS.items()]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(map(md_cell, cells)) + " |")
     return lines
 
 
@@ -185,7 +187,8 @@ def leaderboard_markdown(df: pd.DataFrame, info: dict[str, Any]) -> str:
     for scenario, part in done.groupby("scenario", sort=False):
         bad = part[part["value"] != 1.0]
         text = ", ".join(f"`{a}` {o}" for a, o in zip(bad["allocator"], bad["outcome"])) or "–"
-        lines.append(f"| `{scenario}` | {part['vehicle'].iloc[0]} | {part['case'].iloc[0]} | {text} |")
+        cells = [f"`{scenario}`", part["vehicle"].iloc[0], part["case"].iloc[0], text]
+        lines.append("| " + " | ".join(map(md_cell, cells)) + " |")
     failed = done[done["outcome"] == "invalid"].drop_duplicates("scenario")
     if not failed.empty:
         lines += ["", "Scenarios that could not fly:", ""]
