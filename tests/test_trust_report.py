@@ -144,13 +144,13 @@ def test_saturation_note_only_for_a_completed_unsaturated_pinv(data):
     assert NO_SATURATION not in render_markdown(data, figures)
 
 
-def test_report_png_300_dpi_and_vector_copies(folder):
+def test_report_png_150_dpi_and_vector_copies(folder):
     from PIL import Image
 
     text = write_report(folder, formats=("svg", "pdf")).read_text(encoding="utf-8")
     for key, _, _ in FIGURES:
         with Image.open(folder / "figures" / f"{key}.png") as im:
-            assert im.info["dpi"] == pytest.approx((300, 300), abs=0.01)
+            assert im.info["dpi"] == pytest.approx((150, 150), abs=0.02)  # PNG stores dots per metre
         assert b"<svg" in (folder / "figures" / f"{key}.svg").read_bytes()[:500]
         assert (folder / "figures" / f"{key}.pdf").read_bytes().startswith(b"%PDF-")
         assert f"Also as [SVG](figures/{key}.svg), [PDF](figures/{key}.pdf)." in text

@@ -102,9 +102,10 @@ def test_t_interval_is_withheld_below_three_values_and_clipped_to_the_range():
 def test_cells_not_completed_are_counted_per_point_not_averaged(mixed):
     md = (mixed / "sweep.md").read_text()
     assert "| current.speed | pinv | wls | not completed |" in md
-    assert "| 0 | 1.1 [0, 5.189] | 0.55 (n = 2: no interval) | wls: 1 diverged |" in md
-    assert "| 0.25 | 1 [1, 1] | 0.7 (n = 1: no interval) | wls: 1 failed, 1 timeout |" in md
-    assert "| 0 | 0.3 [0, 1] | 0 (n = 2: no interval) | wls: 1 diverged |" in md  # saturation_fraction
+    assert "| 0 | 1.1 [0, 5.189] | 0.55 | wls: 1 diverged |" in md  # n = 2: the value, no interval
+    assert "| 0.25 | 1 [1, 1] | 0.7 | wls: 1 failed, 1 timeout |" in md
+    assert "| 0 | 0.3 [0, 1] | 0 | wls: 1 diverged |" in md  # saturation_fraction
+    assert "no interval" not in md and md.count("A value without [interval] has fewer than 3") == 1
     assert "| allocator | completed | diverged | failed | timeout |" in md
     assert "| pinv | 6 | 0 | 0 | 0 |" in md and "| wls | 3 | 1 | 1 | 1 |" in md
     assert "clipped to the metric's range (>= 0; saturation_fraction <= 1); none for n < 3" in md

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from .figure_marks import limit_text
+
 NOMINAL_COLOR, DEGRADED_COLOR = "#1f77b4", "#d62728"
 NOMINAL_SLICE_COLOR, DEGRADED_SLICE_COLOR = "#0b2e6b", "#7a0d0d"  # darker: visible on the outlines
 
@@ -19,8 +21,8 @@ NOMINAL_SLICE_COLOR, DEGRADED_SLICE_COLOR = "#0b2e6b", "#7a0d0d"  # darker: visi
 def _limits_text(f_min: np.ndarray, f_max: np.ndarray) -> str:
     """The thrust limits for the title: one pair if all thrusters share it, else the ranges."""
     if np.all(f_min == f_min[0]) and np.all(f_max == f_max[0]):
-        return f"limits {f_min[0]:g} / +{f_max[0]:g} N per thruster"
-    return f"limits {f_min.min():g}…{f_min.max():g} / {f_max.min():g}…{f_max.max():g} N"
+        return f"limits {limit_text(f_min, f_max)} per thruster"
+    return f"limits {limit_text(f_min, f_max)}"
 
 
 def _num(x: float) -> str:

@@ -1,11 +1,12 @@
 """The figures of a results folder's report, drawn from its files alone (analysis.report_data).
 
-`write_figures(data)` writes, each file atomically, figures/<name>.png (300 dpi; with
+`write_figures(data)` writes, each file atomically, figures/<name>.png (150 dpi, figure_kit.DPI; with
 `formats=("png", "svg")` or "pdf" also figures/<name>.svg / .pdf):
 
-  trajectory.png          (a) path in the horizontal plane (north up, east right) and ||p - p_ref||
+  trajectory.png          (a) path in the horizontal plane (north up, east right), depth z over time
+                              and ||p - p_ref||
   position_error.png      (b) p - p_ref per axis (x north, y east, z down) over time
-  attitude_error.png      (c) roll, pitch and yaw error (wrapped to ±180°) over time
+  attitude_error.png      (c) roll, pitch and yaw error over time, unwrapped (no ±360° jumps)
   thrust_history.png      (d) f_cmd per thruster with the thrust limits
   energy_per_thruster.png (e) integral of f_act^2 per thruster, grouped by allocator
   energy_total.png        (f) total quadratic and electrical energy per allocator
@@ -20,8 +21,13 @@ analysis.figures_t200):
 
 Titles do not repeat the scenario name (it is in the folder path and the report). Allocators look
 the same in every figure (analysis.styles). Legends sit outside the axes (two columns beyond 12
-entries). The thrust-history plot overlays at most HISTORY_MAX allocators (styles.history_subset);
-every other figure shows every allocator. Pass `history=[...]` to choose the subset.
+entries). In the time plots (a)-(d), allocators whose curves agree to plotting precision (1/1000 of
+the data's range, rounded down to a power of ten; figure_marks) are one line and one legend entry,
+"wls, daqp, quadprog (agree to 1e-3 m)"; fault times are dotted vertical lines named at the top, and
+the last step of a diverged flight is an x. The thrust-history plot shows every allocator when their
+thrusts fall into at most HISTORY_MAX such groups, else the allocators of the HISTORY_MAX groups
+styles.history_subset prefers (default_history; the title says how many are shown); every other
+figure shows every allocator. Pass `history=[...]` to choose the thrust plot's allocators.
 
 matplotlib is imported inside the functions (figures are built with matplotlib.figure.Figure
 and the Agg canvas, without pyplot, so no global backend is changed).
@@ -42,6 +48,8 @@ from ..sim.metrics import columns
 from .figure_kit import (
     DPI,
     _figure,
+    _group_kw,
+    _groups,
     _legend,
     _legend_width,
     _line_kw,
@@ -49,11 +57,12 @@ from .figure_kit import (
     _save,
     _thrust_grid,
 )
+from .figure_marks import DIVERGED, divergence_handle, limit_text, mark_divergence, mark_faults, unwrap_deg
+from .figures_energy import fig_energy_per_thruster, fig_energy_total
 from .figures_t200 import T200_FIGURES, fig_bus_voltage, fig_pwm_current, has_t200
 from .report_data import ReportData, load_report_data
-from .styles import allocator_color, history_subset
+from .styles import history_subset
 
-GROUPED_BARS_MAX = 8
 FORMATS = ("png", "svg", "pdf")  # figures/<name>.png always; svg / pdf in addition on request
 
 FIGURES: list[tuple[str, str, str]] = [
@@ -61,7 +70,8 @@ FIGURES: list[tuple[str, str, str]] = [
         "trajectory",
         "(a) Trajectory",
         "Left: the path of every allocator in the horizontal plane against the "
-        "reference (black dashed), north up and east to the right; right: the position error ‖p − p_ref‖ over time.",
+        "reference (black dashed), north up and east to the right; right: the depth z against the reference, "
+        "and the position error ‖p − p_ref‖ over time.",
     ),
     (
         "position_error",
@@ -71,7 +81,8 @@ FIGURES: list[tuple[str, str, str]] = [
     (
         "attitude_error",
         "(c) Attitude error",
-        "The roll, pitch and yaw error φ − φ_ref, θ − θ_ref, ψ − ψ_ref (wrapped to ±180°) over time.",
+        "The roll, pitch and yaw error φ − φ_ref, θ − θ_ref, ψ − ψ_ref over time, unwrapped (an error "
+        "that grows through ±180° goes on, without a 360° jump).",
     ),
     (
         "thrust_history",
@@ -114,58 +125,98 @@ def _reference_timeseries(data: ReportData) -> pd.DataFrame | None:
     return longest
 
 
+def _mark_diverged(data: ReportData, first: str, color: str, panels) -> bool:
+    """An x at the end of a diverged flight's line on each (ax, x, y) of `panels`; True if drawn."""
+    if data.outcome(first) != DIVERGED:
+        return False
+    return any([mark_divergence(ax, x, y, color) for ax, x, y in panels])
+
+
+def _legend_with_marks(fig, ax, diverged: bool, title: str | None = None) -> None:
+    h, lab = ax.get_legend_handles_labels()
+    if diverged:
+        h, lab = h + [divergence_handle()], lab + ["last step of a diverged flight"]
+    _legend(fig, h, lab, title=title)
+
+
 def fig_trajectory(data: ReportData):
-    """(a) path in the horizontal plane (east right, north up) vs reference, and ‖p − p_ref‖ over time."""
-    fig = _figure(11.0 + _legend_width(len(data.flown) + 1), 5.2)
-    ax, ax_err = fig.subplots(1, 2, width_ratios=[1, 1.15])
+    """(a) path in the horizontal plane (east right, north up) and depth z over time, against the
+    reference; ‖p − p_ref‖ over time. Allocators whose errors p − p_ref agree to plotting precision share a
+    line (their positions then agree as closely: every flight has the same reference)."""
+    groups = _groups(data, data.flown, lambda ts: columns(ts, "eta")[:, :3] - columns(ts, "eta_ref")[:, :3], "m")
+    fig = _figure(11.0 + _legend_width(len(groups) + 1), 6.0)
+    gs = fig.add_gridspec(2, 2, width_ratios=[1, 1.15])
+    ax = fig.add_subplot(gs[:, 0])
+    ax_depth = fig.add_subplot(gs[0, 1])
+    ax_err = fig.add_subplot(gs[1, 1], sharex=ax_depth)
     ref = _reference_timeseries(data)
+    diverged = False
     if ref is not None:
         p_ref = columns(ref, "eta_ref")[:, :3]
-        ax.plot(p_ref[:, 1], p_ref[:, 0], color="black", linestyle="--", linewidth=1.8, label="reference", zorder=10)
-        for name in data.flown:
-            ts = data.timeseries[name]
+        ref_kw = {"color": "black", "linestyle": "--", "linewidth": 1.8, "zorder": 10}
+        ax.plot(p_ref[:, 1], p_ref[:, 0], label="reference", **ref_kw)
+        ax_depth.plot(ref["t"], p_ref[:, 2], **ref_kw)
+        for first, _, label in groups:
+            ts = data.timeseries[first]
+            t = ts["t"].to_numpy(dtype=float)
             p = columns(ts, "eta")[:, :3]
-            ax.plot(p[:, 1], p[:, 0], **_line_kw(data, name, 1.0))
-            ax_err.plot(ts["t"], np.linalg.norm(p - columns(ts, "eta_ref")[:, :3], axis=1), **_line_kw(data, name))
+            err = np.linalg.norm(p - columns(ts, "eta_ref")[:, :3], axis=1)
+            kw = _group_kw(first, label, 1.0)
+            ax.plot(p[:, 1], p[:, 0], **kw)
+            ax_depth.plot(t, p[:, 2], **{**kw, "label": None})
+            ax_err.plot(t, err, **{**kw, "label": None, "linewidth": 1.2})
+            panels = ((ax, p[:, 1], p[:, 0]), (ax_depth, t, p[:, 2]), (ax_err, t, err))
+            diverged |= _mark_diverged(data, first, kw["color"], panels)
         ax.set_aspect("equal", adjustable="datalim")
     else:
         _no_data(ax_err)
     ax.set_xlabel("y east [m]")
     ax.set_ylabel("x north [m]")
     ax.set_title("horizontal plane (north up)")
-    ax.grid(True, alpha=0.3)
+    ax_depth.set_ylabel("z depth [m]")
+    ax_depth.set_title("depth z (positive down)")
+    if not ax_depth.yaxis_inverted():
+        ax_depth.invert_yaxis()
     ax_err.set_xlabel("t [s]")
-    ax_err.set_ylabel("position error ‖p − p_ref‖ [m]")
+    ax_err.set_ylabel("‖p − p_ref‖ [m]")
     ax_err.set_title("position tracking error")
-    ax_err.grid(True, alpha=0.3)
     ax_err.set_ylim(bottom=0)
+    for a in (ax, ax_depth, ax_err):
+        a.grid(True, alpha=0.3)
+    ax_depth.tick_params(labelbottom=True)
+    mark_faults([ax_depth, ax_err], data.scenario)
     fig.suptitle("trajectory, reference vs allocators")
-    h, lab = ax.get_legend_handles_labels()
-    _legend(fig, h, lab, title=None)
+    _legend_with_marks(fig, ax, diverged)
     return fig
 
 
-def _per_axis_figure(data: ReportData, errors, ylabels: Sequence[str], title: str):
-    """One row per axis of `errors(ts)` ((steps, len(ylabels)) array) over time, allocators overlaid."""
+def _per_axis_figure(data: ReportData, errors, ylabels: Sequence[str], title: str, unit: str):
+    """One row per axis of `errors(ts)` ((steps, len(ylabels)) array) over time, one line per group of
+    allocators whose errors agree to plotting precision, faults and divergence marked."""
     rows = len(ylabels)
-    fig = _figure(9.5 + _legend_width(len(data.flown)), 1.9 * rows + 0.9)
+    groups = _groups(data, data.flown, errors, unit)
+    fig = _figure(9.5 + _legend_width(len(groups)), 1.9 * rows + 0.9)
     axes = fig.subplots(rows, 1, sharex=True)
-    for name in data.flown:
-        ts = data.timeseries[name]
-        e = errors(ts)
+    diverged = False
+    for first, _, label in groups:
+        ts = data.timeseries[first]
+        t = ts["t"].to_numpy(dtype=float)
+        e = np.asarray(errors(ts), dtype=float)
+        kw = _group_kw(first, label, 0.9)
         for i, ax in enumerate(axes):
-            ax.plot(ts["t"], e[:, i], **_line_kw(data, name, 0.9))
+            ax.plot(t, e[:, i], **kw)
+        diverged |= _mark_diverged(data, first, kw["color"], [(ax, t, e[:, i]) for i, ax in enumerate(axes)])
     if not data.flown:
         _no_data(axes[0])
-    for ax, label in zip(axes, ylabels):
-        ax.set_ylabel(label)
+    for ax, ylabel in zip(axes, ylabels):
+        ax.set_ylabel(ylabel)
         ax.axhline(0, color="0.5", linewidth=0.6)
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelbottom=True)
+    mark_faults(list(axes), data.scenario)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(title)
-    h, lab = axes[0].get_legend_handles_labels()
-    _legend(fig, h, lab, title=None)
+    _legend_with_marks(fig, axes[0], diverged)
     return fig
 
 
@@ -176,6 +227,7 @@ def fig_position_error(data: ReportData):
         lambda ts: columns(ts, "eta")[:, :3] - columns(ts, "eta_ref")[:, :3],
         ["x (north) error [m]", "y (east) error [m]", "z (down) error [m]"],
         "position error per axis, p − p_ref",
+        "m",
     )
 
 
@@ -185,18 +237,40 @@ def attitude_errors_deg(ts: pd.DataFrame) -> np.ndarray:
     return np.degrees((d + np.pi) % (2 * np.pi) - np.pi)
 
 
+def attitude_errors_unwrapped_deg(ts: pd.DataFrame) -> np.ndarray:
+    """attitude_errors_deg unwrapped along time (figure_marks.unwrap_deg): a yaw error that grows through
+    180° goes on to 190°, not to −170°."""
+    return unwrap_deg(attitude_errors_deg(ts))
+
+
 def fig_attitude_error(data: ReportData):
-    """(c) roll, pitch and yaw error."""
+    """(c) roll, pitch and yaw error, unwrapped."""
     return _per_axis_figure(
         data,
-        attitude_errors_deg,
+        attitude_errors_unwrapped_deg,
         ["roll error φ − φ_ref [°]", "pitch error θ − θ_ref [°]", "yaw error ψ − ψ_ref [°]"],
-        "attitude error per axis (zyx Euler angles)",
+        "attitude error per axis (zyx Euler angles, unwrapped)",
+        "°",
     )
 
 
+def _thrust_groups(data: ReportData, names: Sequence[str]) -> list[tuple[str, list[str], str]]:
+    return _groups(data, names, lambda ts: columns(ts, "f_cmd"), "N")
+
+
+def default_history(data: ReportData) -> list[str]:
+    """The allocators of the thrust-history plot: every flown one when their f_cmd fall into at most
+    HISTORY_MAX groups that agree to plotting precision, else the members of the HISTORY_MAX groups whose
+    first members styles.history_subset prefers."""
+    groups = _thrust_groups(data, data.flown)
+    firsts = set(history_subset([first for first, _, _ in groups]))
+    chosen = {n for first, members, _ in groups if first in firsts for n in members}
+    return [n for n in data.flown if n in chosen]
+
+
 def fig_thrust_history(data: ReportData, subset: Sequence[str]):
-    """(d) f_cmd per thruster, allocators of `subset` overlaid, with the limits.
+    """(d) f_cmd per thruster, allocators of `subset` overlaid (one line per group that agrees to plotting
+    precision), with the limits and the fault times.
 
     Every panel has its own time tick labels; the slots a grid leaves over after the last thruster
     hold the legend (no empty panels), else the legend sits outside on the right."""
@@ -208,19 +282,21 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
     f_min, f_max = thrust_limits(data.scenario)
     nrows, ncols = _thrust_grid(len(names))
     spare = nrows * ncols - len(names)
-    handles = [Line2D([], [], **_line_kw(data, n, 1.6)) for n in subset]
+    groups = _thrust_groups(data, subset)
+    handles = [Line2D([], [], **_group_kw(first, label, 1.6)) for first, _, label in groups]
     handles.append(Line2D([], [], color="0.45", linestyle="--", linewidth=1.0))
-    labels = [data.label(n) for n in subset] + ["thrust limits"]
-    inside = spare > 0 and len(labels) <= 8 * spare  # 8 entries fit a column of one panel
+    labels = [label for _, _, label in groups] + [f"thrust limits {limit_text(f_min, f_max)}"]
+    lines = sum(label.count("\n") + 1 for label in labels)
+    inside = spare > 0 and lines <= 8 * spare  # 8 legend lines fit a column of one panel
     fig = _figure(3.4 * ncols + 0.4 + (0 if inside else _legend_width(len(labels))), 2.5 * nrows + 0.8)
     gs = fig.add_gridspec(nrows, ncols)
     axes: list[Any] = []
     for i, thruster in enumerate(names):
         ax = fig.add_subplot(gs[i // ncols, i % ncols], sharex=axes[0] if axes else None)
         axes.append(ax)
-        for name in subset:
-            ts = data.timeseries[name]
-            ax.plot(ts["t"], ts[f"f_cmd.{thruster}"], **_line_kw(data, name, 0.9))
+        for first, _, label in groups:
+            ts = data.timeseries[first]
+            ax.plot(ts["t"], ts[f"f_cmd.{thruster}"], **_group_kw(first, label, 0.9))
         for bound in (f_min[i], f_max[i]):
             ax.axhline(bound, color="0.45", linestyle="--", linewidth=1.0)
         pad = 0.06 * (f_max[i] - f_min[i])
@@ -233,148 +309,17 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
             ax.set_xlabel("t [s]")
     if not subset and axes:
         _no_data(axes[0])
-    omitted = [n for n in data.flown if n not in subset]
+    mark_faults(axes, data.scenario, name_on=None if not axes else axes[0])
     title = "commanded thrust per thruster"
-    if omitted:
-        title += f" ({len(subset)} of {len(data.flown)} allocators shown)"
+    if len(subset) < len(data.flown):
+        title += f" ({len(subset)} of {len(data.flown)} allocators shown: those in the legend)"
     fig.suptitle(title)
     if inside:
         leg = fig.add_subplot(gs[nrows - 1, ncols - spare :])
         leg.axis("off")
-        leg.legend(handles, labels, loc="center", fontsize="small", frameon=False, ncols=-(-len(labels) // 8))
+        leg.legend(handles, labels, loc="center", fontsize="small", frameon=False, ncols=-(-lines // (8 * spare)))
     else:
         _legend(fig, handles, labels, title=None)
-    return fig
-
-
-def _per_thruster_energy(data: ReportData) -> dict[str, np.ndarray]:
-    dt = data.scenario.simulation.dt
-    return {n: np.sum(columns(data.timeseries[n], "f_act") ** 2, axis=0) * dt for n in data.flown}
-
-
-def fig_energy_per_thruster(data: ReportData):
-    """(e) ∫ f_act² dt per thruster.
-
-    Up to GROUPED_BARS_MAX allocators: one group of bars per thruster, one bar per allocator (the
-    paper's layout). Beyond: small multiples, one panel per thruster with a horizontal bar per
-    allocator, named on the axis (no legend to decode).
-    """
-    from matplotlib.ticker import FuncFormatter
-
-    names = list(data.scenario.thrusters.names)
-    energy = _per_thruster_energy(data)
-    flown = data.flown
-    title = "quadratic energy per thruster ∫ f_act² dt"
-    thousands = FuncFormatter(lambda v, _: f"{v:,.0f}")
-    if len(flown) <= GROUPED_BARS_MAX:
-        fig = _figure(max(8.0, 1.0 + len(names) * (0.35 + 0.16 * len(flown))) + _legend_width(len(flown)), 4.6)
-        ax = fig.add_subplot()
-        x = np.arange(len(names))
-        width = 0.82 / max(1, len(flown))
-        for j, n in enumerate(flown):
-            ax.bar(
-                x - 0.41 + width * (j + 0.5),
-                energy[n],
-                width,
-                color=allocator_color(n),
-                label=data.label(n),
-                edgecolor="white",
-                linewidth=0.4,
-            )
-        if not flown:
-            _no_data(ax)
-        ax.set_xticks(x, names)
-        ax.set_xlabel("thruster")
-        ax.set_ylabel("∫ f_act² dt [N² s]")
-        ax.yaxis.set_major_formatter(thousands)
-        ax.grid(True, axis="y", alpha=0.3)
-        ax.set_axisbelow(True)
-        ax.set_title(title)
-        h, lab = ax.get_legend_handles_labels()
-        _legend(fig, h, lab)
-        return fig
-    ncols = min(4, len(names))
-    nrows = math.ceil(len(names) / ncols)
-    fig = _figure(15.0, nrows * (0.9 + 0.17 * len(flown)) + 0.6)
-    axes = fig.subplots(nrows, ncols, sharey=True, squeeze=False)
-    y = np.arange(len(flown))
-    top = max(float(np.max(energy[n])) for n in flown)
-    for i, ax in enumerate(axes.flat):
-        if i >= len(names):
-            ax.set_visible(False)
-            continue
-        ax.barh(y, [energy[n][i] for n in flown], color=[allocator_color(n) for n in flown], height=0.75)
-        ax.set_title(names[i], fontsize="medium")
-        ax.set_xlim(0, 1.05 * top)
-        ax.xaxis.set_major_formatter(thousands)
-        ax.tick_params(axis="x", labelsize="small", labelrotation=30)
-        ax.grid(True, axis="x", alpha=0.3)
-        ax.set_axisbelow(True)
-        if i % ncols == 0:
-            ax.set_yticks(y, [data.label(n) for n in flown], fontsize="small")
-        if i // ncols == nrows - 1 or i + ncols >= len(names):
-            ax.set_xlabel("[N² s]")
-    axes[0, 0].invert_yaxis()
-    fig.suptitle(title)
-    return fig
-
-
-def _total_energies(data: ReportData) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """Totals from metrics.csv (the run's own numbers); computed from the timeseries if absent."""
-    from ..model.thrusters import electrical_power
-
-    dt = data.scenario.simulation.dt
-    names = [
-        a for a in data.allocators if a in data.timeseries or not math.isnan(data.value(a, "energy_quadratic_N2s"))
-    ]
-    quad, elec = [], []
-    for a in names:
-        q, e = data.value(a, "energy_quadratic_N2s"), data.value(a, "energy_electrical_J")
-        if a in data.timeseries:
-            f = columns(data.timeseries[a], "f_act")
-            if math.isnan(q):
-                q = float(np.sum(f**2) * dt)
-            if math.isnan(e):
-                e = float(np.sum(electrical_power(f, data.scenario.thrusters.power)) * dt)
-        quad.append(q)
-        elec.append(e)
-    return names, np.array(quad), np.array(elec)
-
-
-def _bar_label(v: float) -> str:
-    if not math.isfinite(v):
-        return "–"
-    return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.4g}"
-
-
-def fig_energy_total(data: ReportData):
-    """(f) total quadratic and electrical energy, horizontal bars, one per allocator."""
-    from matplotlib.ticker import FuncFormatter
-
-    names, quad, elec = _total_energies(data)
-    fig = _figure(12.0, 1.6 + 0.32 * max(3, len(names)))
-    axes = fig.subplots(1, 2, sharey=True)
-    y = np.arange(len(names))
-    for ax, values, label, title in (
-        (axes[0], quad, "∫ Σ f_act² dt [N² s]", "quadratic energy"),
-        (axes[1], elec, "∫ Σ P(f_act) dt [J]", "electrical energy"),
-    ):
-        ax.barh(y, np.nan_to_num(values), color=[allocator_color(n) for n in names], height=0.7)
-        finite = values[np.isfinite(values)]
-        top = float(finite.max()) if finite.size else 1.0
-        for yi, v in zip(y, values):
-            ax.text((0 if not math.isfinite(v) else v) + 0.01 * top, yi, _bar_label(v), va="center", fontsize="small")
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _, top=top: f"{v:,.0f}" if top >= 100 else f"{v:.3g}"))
-        ax.set_xlim(0, top * 1.18 if top > 0 else 1.0)
-        ax.set_xlabel(label)
-        ax.set_title(title)
-        ax.grid(True, axis="x", alpha=0.3)
-        ax.set_axisbelow(True)
-    axes[0].set_yticks(y, [data.label(n) for n in names])
-    axes[0].invert_yaxis()
-    if not names:
-        _no_data(axes[0])
-    fig.suptitle("total propulsion energy")
     return fig
 
 
@@ -533,7 +478,7 @@ def write_figures(
     under `allocbench run` its fork server is already up) while this one draws the others; the
     files are the same as with jobs = 1. If the helper cannot be started, everything is drawn here."""
     if history is None:
-        subset = history_subset(data.flown)
+        subset = default_history(data)
     else:
         unknown = [h for h in history if h not in data.timeseries]
         if unknown:

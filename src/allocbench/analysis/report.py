@@ -19,6 +19,7 @@ from ..results import atomic_write_text
 from ..sim.metrics import UNITS
 from .compare import better_clause, label, markdown_table, pretty_unit
 from .compare import fmt_number as _fmt
+from .figure_marks import limit_text
 from .figures import FIGURES, T200_FIGURES, write_figures
 from .report_data import ReportData, load_report_data
 
@@ -146,9 +147,9 @@ def _scenario_lines(data: ReportData) -> list[str]:
         f"Trajectory `{tr.kind}`, {tr.duration:g} s at dt = {sc.simulation.dt:g} s "
         f"({sc.simulation.steps(tr.duration)} control steps); {len(f_min)} thrusters, limits "
         + (
-            f"[{f_min[0]:g}, {f_max[0]:g}] N."
+            f"{limit_text(f_min, f_max)}."
             if np.ptp(f_min) == 0 and np.ptp(f_max) == 0
-            else "per unit (see scenario.toml)."
+            else f"per unit, {limit_text(f_min, f_max)} (see scenario.toml)."
         )
     )
     lines += _supply_lines(sc)

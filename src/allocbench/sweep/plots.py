@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import textwrap
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
 from .edit import _show, parse_key
+from .spec import NO_FAULT
 from .summary import MIN_N_INTERVAL, _too_few, metric_range, t_interval
 
 PLOT_METRICS_MAX = 6
+TICK_WRAP = 14  # characters per line of a categorical tick label (fault cases)
 
 
 def _slug(key: str) -> str:
@@ -57,6 +61,22 @@ def parameter_label(key: str) -> str:
     name = parts[-1][0]
     unit = "deg" if name.endswith("_deg") else PARAMETER_UNITS.get(name, "")
     return f"{key} [{unit}]" if unit else key
+
+
+def tick_labels(values: Sequence[Any], width: int = TICK_WRAP) -> tuple[list[str], str]:
+    """Tick labels of categorical values (fault cases): the ending that every label but "none" shares
+    (" at 25 % (unknown to the allocator)", from a space on) taken out and returned, the rest wrapped
+    at `width` characters."""
+    texts = [_show(v) for v in values]
+    named = [t for t in texts if t != NO_FAULT]
+    common = ""
+    if len(named) > 1:
+        rev = os.path.commonprefix([t[::-1] for t in named])[::-1]
+        common = rev[rev.find(" ") :] if " " in rev else ""
+        if any(len(t) == len(common) for t in named):
+            common = ""
+    cut = [t[: len(t) - len(common)] if common and t != NO_FAULT else t for t in texts]
+    return ["\n".join(textwrap.wrap(t, width, break_on_hyphens=False)) or t for t in cut], common
 
 
 def _mean_band(ax, done, cell_pos, pos: list[float], m: str, style: dict) -> set[int]:
@@ -212,8 +232,13 @@ def parameter_figure(df, index: dict, key: str, metrics: list[str]):
         ax.tick_params(labelsize=7)
         ax.grid(True, alpha=0.3)
         if xs and not _numeric(xs):
+            ticks, common = tick_labels(xs)
             ax.set_xticks(np.arange(len(xs)))
-            ax.set_xticklabels([_show(v) for v in xs], rotation=90 if len(xs) > 6 else 0, fontsize=6)
+            longest = max(len(line) for t in ticks for line in t.split("\n"))
+            ax.set_xticklabels(ticks, rotation=90 if len(xs) * longest > 80 else 0, fontsize=6)
+            if common:
+                what = "the thruster(s)" if key == "faults" else "each value"
+                ax.set_xlabel(f"{parameter_label(key)}: {what}{common}", fontsize=8)
     for ax in axes[len(metrics) :]:
         ax.set_visible(False)
     handles = _legend_handles(df, allocators, ok, is_random)

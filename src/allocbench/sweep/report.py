@@ -48,7 +48,8 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
             atomic_write(figures[-1], partial(fig.savefig, format="png"))
 
     tables = _Tables(df, summary, index, baseline)
-    lines = _header_lines(index, baseline) + _outcome_lines(df, index)
+    lines = _header_lines(index, baseline) + _summary_lines(df, index, metrics) + _outcome_lines(df, index)
+    lines += _per_point_intro(summary)
     for m in metrics:
         lines += tables.metric_lines(m)
     lines += tables.fault_lines(metrics) + _figure_lines(index, figures) + _FILES_LINES
@@ -108,6 +109,80 @@ def _header_lines(index: dict, baseline: str) -> list[str]:
             lines.append(f"- note: {n}")
     lines.append("")
     return lines
+
+
+def _pooled(df, metric: str, count: bool = True) -> str:
+    """The mean of `metric` over the completed rows of `df`, with "(k not completed)" if any did not
+    (and `count`)."""
+    from ..analysis.compare import fmt_number
+
+    done = df.loc[df["outcome"] == "completed", metric].dropna() if metric in df else df.iloc[:0, 0]
+    bad = int((df["outcome"] != "completed").sum())
+    text = fmt_number(float(done.mean())) if len(done) else "–"
+    return text + (f" ({bad} not completed)" if bad and count else "")
+
+
+def _summary_lines(df, index: dict, metrics: list[str]) -> list[str]:
+    """## Summary: per allocator, each metric's mean over every completed cell; then per swept factor,
+    the first metric's mean per value and allocator, pooled over the other factors and the seeds."""
+    from ..analysis.compare import markdown_table, pretty_unit
+    from ..sim.metrics import UNITS
+
+    if not metrics:
+        return []
+    allocators = index["allocators"]
+
+    def head(m: str) -> str:
+        unit = pretty_unit(UNITS.get(m, ""))
+        return f"{m} [{unit}]" if unit else m
+
+    rows = []
+    for a in allocators:
+        mine = df[df["allocator"] == a]
+        done = int((mine["outcome"] == "completed").sum())
+        rows.append([a, f"{done}/{len(mine)}", *[_pooled(mine, m, count=False) for m in metrics]])
+    lines = [
+        "## Summary",
+        "",
+        "Per allocator: the cells it completed and each metric's mean over them (every parameter and seed "
+        "pooled; the tables per grid point, with intervals and paired differences, follow below).",
+        "",
+        markdown_table(["allocator", "completed", *map(head, metrics)], rows),
+        "",
+    ]
+    first = metrics[0]
+    for key in index["point_keys"]:
+        values = {json.dumps(c["params"].get(key), default=str): c["params"].get(key) for c in index["cells"]}
+        col = df[key].map(lambda v: json.dumps(v, default=str)) if key in df else None
+        if col is None or len(values) < 2:
+            continue
+        rows = []
+        for jv, v in values.items():
+            at = df[col == jv]
+            rows.append([_show(v)] + [_pooled(at[at["allocator"] == a], first) for a in allocators])
+        name = "fault case" if key == "faults" else key
+        lines += [
+            f"Mean {head(first)} per {name}, pooled over the other parameters and the seeds "
+            "(k not completed: flights not in the mean).",
+            "",
+            markdown_table([name, *allocators], rows, ["l"] + ["r"] * len(allocators)),
+            "",
+        ]
+    return lines
+
+
+def _per_point_intro(summary) -> list[str]:
+    """## Per grid point, and once for the whole report the rule for intervals."""
+    means = summary[summary["kind"] == "mean"]
+    ns = sorted({int(n) for n in means["n"] if n > 0})
+    if ns and ns[-1] < MIN_N_INTERVAL:
+        rule = (
+            f"No intervals: every grid point has n = {', '.join(map(str, ns))} completed replicate(s); an "
+            f"interval needs n >= {MIN_N_INTERVAL} (seeds x random samples)."
+        )
+    else:
+        rule = f"A value without [interval] has fewer than {MIN_N_INTERVAL} completed replicates."
+    return ["## Per grid point", "", rule, ""]
 
 
 def _outcome_lines(df, index: dict) -> list[str]:
@@ -204,7 +279,7 @@ class _Tables:
         others = [a for a in allocators if a != baseline]
         unit = pretty_unit(UNITS.get(m, ""))
         lines = [
-            f"## {m}" + (f" [{unit}]" if unit else ""),
+            f"### {m}" + (f" [{unit}]" if unit else ""),
             "",
             "Mean [95 % CI] over the completed replicates"
             + (" (timing: machine-dependent)" if is_machine_dependent(m) else "")

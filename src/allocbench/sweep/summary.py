@@ -278,8 +278,8 @@ def _interval_text(mean: float, lo: float, hi: float, n: int, signed: bool = Fal
         s = fmt_number(x)
         return ("+" + s) if signed and x > 0 else s
 
-    if math.isnan(lo):
-        return f"{f(mean)} ({_too_few(n)})"
+    if math.isnan(lo):  # n < MIN_N_INTERVAL: sweep.md says once what a value without interval means
+        return f(mean)
     text = f"{f(mean)} [{f(lo)}, {f(hi)}]"
     if signed and (lo > 0 or hi < 0):
         text = f"**{text}**"
