@@ -318,7 +318,9 @@ def test_t_interval():
 def local_run(small, tmp_path_factory):
     out = tmp_path_factory.mktemp("local") / "out"
     seen = []
-    result = sweep.run_sweep(small, out=out, workers=2, progress=lambda d, t, c: seen.append((d, t, c)))
+    result = sweep.run_sweep(
+        small, out=out, workers=2, progress=lambda d, t, c: seen.append((d, t, c)), keep_timeseries=True
+    )
     return result, seen
 
 
@@ -378,7 +380,7 @@ def test_local_sweep_writes_cells_csv_and_report(local_run):
 
 def test_dask_local_cluster_gives_the_same_results(local_run, small, tmp_path):
     pytest.importorskip("distributed")
-    result = sweep.run_sweep(small, executor="dask", workers=2, out=tmp_path / "dask")
+    result = sweep.run_sweep(small, executor="dask", workers=2, out=tmp_path / "dask", keep_timeseries=True)
     assert result.ok and sorted(result.ran) == sorted(local_run[0].ran)
     _same_results(local_run[0].folder, result.folder)
 
@@ -462,7 +464,9 @@ def test_dask_cli_cluster_gives_the_same_results(local_run, small, tmp_path):
     pytest.importorskip("distributed")
     assert DASK.exists(), f"{DASK}: the dask CLI comes with dask[distributed]"
     with dask_cli_cluster(tmp_path) as address:
-        result = sweep.run_sweep(small, executor="dask", scheduler=address, out=tmp_path / "cluster")
+        result = sweep.run_sweep(
+            small, executor="dask", scheduler=address, out=tmp_path / "cluster", keep_timeseries=True
+        )
     assert result.ok and sorted(result.ran) == sorted(local_run[0].ran)
     assert result.workers is None and result.notes == []
     _same_results(local_run[0].folder, result.folder)
@@ -485,13 +489,15 @@ def test_resume_flies_only_the_missing_cells(local_run, small, tmp_path):
     manifest.write_text(json.dumps(m))
     kept = {c: (out / "cells" / c / "manifest.json").read_bytes() for c in ("0000-s0", "0001-s1")}
     seen = []
-    result = sweep.run_sweep(small, out=out, workers=2, resume=True, progress=lambda d, t, c: seen.append(t))
+    result = sweep.run_sweep(
+        small, out=out, workers=2, resume=True, progress=lambda d, t, c: seen.append(t), keep_timeseries=True
+    )
     assert sorted(result.ran) == ["0000-s1", "0001-s0"] and sorted(result.skipped) == ["0000-s0", "0001-s1"]
     assert set(seen) == {2}
     for c, text in kept.items():  # not flown again
         assert (out / "cells" / c / "manifest.json").read_bytes() == text
     _same_results(local_run[0].folder, out)
-    again = sweep.run_sweep(small, out=out, resume=True)  # nothing left to fly
+    again = sweep.run_sweep(small, out=out, resume=True, keep_timeseries=True)  # nothing left to fly
     assert again.ran == [] and len(again.skipped) == 4
     assert [c.skipped for c in again.cells] == [True] * 4 and again.ok
 

@@ -330,3 +330,39 @@ def test_fault_tick_labels_share_their_ending_and_wrap():
     assert tick_labels(cases) == (["none", "T1", "T2+T3"], " at 25 % (unknown to the allocator)")
     assert tick_labels(["none", "T1+T2", "T1+T3 stuck at 10 N"]) == (["none", "T1+T2", "T1+T3 stuck at\n10 N"], "")
     assert tick_labels(["none", "T1"]) == (["none", "T1"], "")
+
+
+TWO_CELLS = """allocators = ["pinv", "wls"]
+seeds = [0]
+[grid]
+"current.speed" = [0.0, 0.25]
+"""
+
+
+def test_a_sweep_keeps_no_timeseries_unless_asked(tmp_path):
+    from allocbench import sweep
+    from allocbench.results import read_manifest
+    from allocbench.sweep.storage import TIMESERIES_NOT_KEPT
+    from test_sweep import _write_sweep
+
+    path = _write_sweep(tmp_path / "spec", TWO_CELLS, duration=1.0)
+    result = sweep.run_sweep(path, out=tmp_path / "out", workers=1)
+    assert result.ok and sorted(result.ran) == ["0000-s0", "0001-s0"]
+    for cell in result.ran:
+        folder = result.folder / "cells" / cell
+        assert not (folder / "timeseries").exists()
+        assert read_manifest(folder)["timeseries"] == TIMESERIES_NOT_KEPT
+        assert (folder / "metrics.csv").exists() and (folder / "scenario.toml").exists()
+        assert load_report_data(folder).notes == {
+            "pinv": f"timeseries {TIMESERIES_NOT_KEPT}",
+            "wls": f"timeseries {TIMESERIES_NOT_KEPT}",
+        }
+    df = pd.read_csv(result.folder / "sweep.csv")
+    assert df["position_rmse_m"].notna().all() and len(df) == 4
+    again = sweep.run_sweep(path, out=tmp_path / "out", resume=True)  # complete without timeseries
+    assert again.ran == [] and sorted(again.skipped) == ["0000-s0", "0001-s0"]
+    kept = sweep.run_sweep(path, out=tmp_path / "kept", workers=1, keep_timeseries=True)
+    for cell in kept.ran:
+        folder = kept.folder / "cells" / cell
+        assert sorted(p.name for p in (folder / "timeseries").iterdir()) == ["pinv.parquet", "wls.parquet"]
+        assert "timeseries" not in read_manifest(folder)

@@ -4,6 +4,8 @@ with bus_voltage_V; the rest are in analysis.figures, which writes these too):
   pwm_current.png  (i) ESC command (PWM, with the dead band at the no-load supply shaded) and current
                        per thruster over time
   bus_voltage.png  (j) bus voltage and total current over time
+
+Allocators whose plotted curves agree to plotting precision share a line (figure_kit._groups).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..sim.metrics import columns
-from .figure_kit import _figure, _legend, _legend_width, _line_kw, _no_data, _thrust_grid
+from .figure_kit import _figure, _group_kw, _groups, _legend, _legend_width, _no_data, _thrust_grid
 from .report_data import ReportData
 
 T200_FIGURES: list[tuple[str, str, str]] = [
@@ -52,7 +54,9 @@ def fig_pwm_current(data: ReportData, subset: Sequence[str]):
     flights = _t200_flights(data, subset)
     band = t200_curves().dead_band(sc.supply_voltage)
     nrows, ncols = _thrust_grid(len(names))
-    labels = [data.label(n) for n in flights]
+    pwm_and_current = [f"{p}.{t}" for p in ("pwm_us", "current_A") for t in names]
+    groups = _groups(data, flights, lambda ts: ts[pwm_and_current].to_numpy(dtype=float), "(µs and A)")
+    labels = [label for _, _, label in groups]
     fig = _figure(3.4 * ncols + 0.4 + _legend_width(len(labels)), 4.4 * nrows + 0.8)
     gs = fig.add_gridspec(2 * nrows, ncols)
     first = None
@@ -62,10 +66,10 @@ def fig_pwm_current(data: ReportData, subset: Sequence[str]):
         first = first or top
         bottom = fig.add_subplot(gs[row + 1, col], sharex=first)
         top.axhspan(band[0], band[1], color="0.85", linewidth=0)
-        for name in flights:
-            ts = data.timeseries[name]
-            top.plot(ts["t"], ts[f"pwm_us.{thruster}"], **_line_kw(data, name, 0.8))
-            bottom.plot(ts["t"], ts[f"current_A.{thruster}"], **_line_kw(data, name, 0.8))
+        for first, _, label in groups:
+            ts = data.timeseries[first]
+            top.plot(ts["t"], ts[f"pwm_us.{thruster}"], **_group_kw(first, label, 0.8))
+            bottom.plot(ts["t"], ts[f"current_A.{thruster}"], **_group_kw(first, label, 0.8))
         top.set_title(thruster, fontsize="medium")
         for ax in (top, bottom):
             ax.grid(True, alpha=0.3)
@@ -77,21 +81,27 @@ def fig_pwm_current(data: ReportData, subset: Sequence[str]):
     if not flights and first is not None:
         _no_data(first)
     fig.suptitle("ESC command and current per thruster")
-    _legend(fig, [Line2D([], [], **_line_kw(data, n, 1.6)) for n in flights], labels)
+    _legend(fig, [Line2D([], [], **_group_kw(first, label, 1.6)) for first, _, label in groups], labels)
     return fig
+
+
+def _supply(ts) -> np.ndarray:
+    """(steps, 2): bus voltage and total T200 current."""
+    return np.column_stack([ts["bus_voltage_V"].to_numpy(dtype=float), np.nansum(columns(ts, "current_A"), axis=1)])
 
 
 def fig_bus_voltage(data: ReportData, subset: Sequence[str]):
     """(j) bus voltage and total T200 current over time, allocators of `subset` overlaid."""
     flights = _t200_flights(data, subset)
-    fig = _figure(7.5 + _legend_width(len(flights)), 5.0)
+    groups = _groups(data, flights, _supply, "(V and A)")
+    fig = _figure(7.5 + _legend_width(len(groups)), 5.0)
     top = fig.add_subplot(2, 1, 1)
     bottom = fig.add_subplot(2, 1, 2, sharex=top)
-    for name in flights:
-        ts = data.timeseries[name]
-        total = np.nansum(columns(ts, "current_A"), axis=1)
-        top.plot(ts["t"], ts["bus_voltage_V"], **_line_kw(data, name, 0.9))
-        bottom.plot(ts["t"], total, **_line_kw(data, name, 0.9))
+    for first, _, label in groups:
+        ts = data.timeseries[first]
+        supply = _supply(ts)
+        top.plot(ts["t"], supply[:, 0], **_group_kw(first, label, 0.9))
+        bottom.plot(ts["t"], supply[:, 1], **_group_kw(first, label, 0.9))
     if not flights:
         _no_data(top)
     top.set_ylabel("bus voltage [V]")

@@ -87,7 +87,8 @@ def load_report_data(folder: Path) -> ReportData:
         outcome = manifest.get("allocators", {}).get(name, {}).get("outcome")
         if not path.exists():
             if outcome in WITH_DATA:
-                data.notes[name] = "timeseries file missing"
+                kept = manifest.get("timeseries") is None  # a sweep cell says when it kept none (sweep.storage)
+                data.notes[name] = "timeseries file missing" if kept else f"timeseries {manifest['timeseries']}"
             continue
         try:
             data.timeseries[name] = read_timeseries(folder, name)

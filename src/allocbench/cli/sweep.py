@@ -49,6 +49,11 @@ def sweep_cmd(
     no_lockstep: bool = typer.Option(
         False, "--no-lockstep", help="One cell per task (per-call solve times) instead of lockstep batches."
     ),
+    keep_timeseries: bool = typer.Option(
+        False,
+        "--keep-timeseries",
+        help="Keep every cell's per-step timeseries (default: deleted once flown; sweep.md needs only the metrics).",
+    ),
 ) -> None:
     """Parameter sweeps over grid, random draws, faults and seeds, locally or on a Dask cluster."""
     from rich.progress import MofNCompleteColumn, TimeRemainingColumn
@@ -91,6 +96,7 @@ def sweep_cmd(
                 timeout=timeout,
                 command=sys.argv,
                 lockstep=not no_lockstep,
+                keep_timeseries=keep_timeseries,
             )
     except SweepError as exc:
         raise InputError(sweep_problems(exc)) from None

@@ -203,8 +203,10 @@ def write_cell(
 
 
 def cell_complete(out: Path, cell: Cell, allocators: Sequence[str]) -> bool:
-    """Is the cell's folder complete for `allocators` (the --resume rule, module docstring)?"""
+    """Is the cell's folder complete for `allocators` (the --resume rule, module docstring; a cell whose
+    timeseries the sweep did not keep needs none: sweep.storage)?"""
     from ..results import ResultsError, file_stem, read_manifest
+    from .storage import timeseries_kept
 
     folder = cell_folder(out, cell.id)
     try:
@@ -219,7 +221,7 @@ def cell_complete(out: Path, cell: Cell, allocators: Sequence[str]) -> bool:
         entry = m.get("allocators", {}).get(a)
         if not entry or entry.get("outcome") not in WITH_DATA:
             return False
-        if not (folder / "timeseries" / f"{file_stem(a)}.parquet").exists():
+        if timeseries_kept(m) and not (folder / "timeseries" / f"{file_stem(a)}.parquet").exists():
             return False
     return True
 

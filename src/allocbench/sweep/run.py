@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cells import NOT_FLOWN_OUTCOMES, CellOutcome, _cell_outcome, cell_complete, write_cell
+from .cells import NOT_FLOWN_OUTCOMES, CellOutcome, _cell_outcome, cell_complete, cell_folder, write_cell
 from .executors import EXECUTORS, _run_dask, _run_local
 from .expand import Cell, attainable_extremes, prepare
 from .report import write_sweep_report
 from .spec import SWEEP_SCHEMA, SweepError, SweepSpec
+from .storage import drop_timeseries
 
 
 @dataclass
@@ -286,6 +287,7 @@ def run_sweep(
     timeout: float | None = None,
     command: list[str] | None = None,
     lockstep: bool = True,
+    keep_timeseries: bool = False,
 ) -> SweepResult:
     """Run the sweep file at `path` (module docstring) and write <out>/ (default results/sweep-<name>).
 
@@ -297,6 +299,8 @@ def run_sweep(
         `timeout` (which is per cell), flies one cell per task.
     baseline: the allocator of the paired differences (default: the file's `baseline`, else the
         first allocator). timeout: seconds one cell may run (None: no limit).
+    keep_timeseries: keep every cell's timeseries/ (default: deleted once the cells are flown, the
+        report needs only the manifests and metrics; sweep.storage).
     progress(done, total, cell): called once with (0, total, None), then after every cell flown
         (total counts the cells to fly, resumed ones excluded).
     Raises SweepError (every problem, before anything runs or any file is written) for an invalid
@@ -322,6 +326,9 @@ def run_sweep(
     if progress is not None:
         progress(0, len(todo), None)
     n_workers, wall = _fly_tasks(tasks, executor, scheduler, workers, timeout, sink.on_result, notes)
+    if not keep_timeseries:
+        for c in cells:
+            drop_timeseries(cell_folder(out, c.id))
     ran, outcomes, paths = sink.ran, sink.outcomes, sink.paths
     for c in cells:
         if c.id not in outcomes:
