@@ -366,3 +366,47 @@ def test_a_sweep_keeps_no_timeseries_unless_asked(tmp_path):
         folder = kept.folder / "cells" / cell
         assert sorted(p.name for p in (folder / "timeseries").iterdir()) == ["pinv.parquet", "wls.parquet"]
         assert "timeseries" not in read_manifest(folder)
+
+
+def test_t200_figures_group_agreeing_allocators(tmp_path):
+    from conftest import SCENARIOS, scenario_data
+
+    data = scenario_data(SCENARIOS / "bluerov2_heavy_t200_circle_current.toml")
+    path = tmp_path / "t200.toml"
+    path.write_text(dump_toml(short(data, 1.0)))
+    args = ["-a", "pinv", "-a", "wls", "-a", "daqp"]
+    proc = allocbench("run", path, *args, "--out", tmp_path / "out", "-q", "-j", "1")
+    assert proc.returncode == 0, proc.stderr
+    report = load_report_data(tmp_path / "out" / data["name"])
+    from allocbench.analysis.figures_t200 import fig_bus_voltage, fig_pwm_current
+
+    for fig in (fig_pwm_current(report, report.flown), fig_bus_voltage(report, report.flown)):
+        labels = _legend_texts(fig)
+        assert sum("wls" in label for label in labels) == 1 and sum("daqp" in label for label in labels) == 1
+        assert any("wls, daqp" in label and "(agree to 1e-" in label for label in labels), labels
+    text = (tmp_path / "out" / data["name"] / "report.md").read_text(encoding="utf-8")
+    assert "8 thrusters, limits -42 / +54.5 N." in text
+
+
+def test_thrust_history_draws_every_allocator_of_its_groups(synthetic):
+    import copy
+
+    from allocbench.analysis.figures import default_history
+
+    data = copy.copy(synthetic)
+    base = synthetic.timeseries["pinv"]
+    names = ["pinv", "admm", "daqp", "quadprog", "osqp", "proxqp", "piqp", "clarabel", "highs"]
+    data.timeseries, data.manifest = {}, {**synthetic.manifest, "allocators": {}}
+    for i, name in enumerate(names):
+        ts = base.copy()
+        shift = 5.0 * (i if name != "quadprog" else names.index("daqp"))  # quadprog flies daqp's thrust
+        for col in [c for c in ts.columns if c.startswith("f_cmd.")]:
+            ts[col] = ts[col] + shift
+        data.timeseries[name] = ts
+        data.manifest["allocators"][name] = {"outcome": "completed"}
+    subset = default_history(data)  # 8 groups > HISTORY_MAX = 6: the palette's first six groups
+    assert subset == ["pinv", "admm", "daqp", "quadprog", "osqp", "proxqp", "piqp"]
+    fig = fig_thrust_history(data, subset)
+    assert fig._suptitle.get_text() == "commanded thrust per thruster (7 of 9 allocators shown: those in the legend)"
+    labels = _legend_texts(fig)
+    assert "daqp, quadprog (agree to 1e-2 N)" in labels and "clarabel" not in labels

@@ -66,10 +66,10 @@ def fig_pwm_current(data: ReportData, subset: Sequence[str]):
         first = first or top
         bottom = fig.add_subplot(gs[row + 1, col], sharex=first)
         top.axhspan(band[0], band[1], color="0.85", linewidth=0)
-        for first, _, label in groups:
-            ts = data.timeseries[first]
-            top.plot(ts["t"], ts[f"pwm_us.{thruster}"], **_group_kw(first, label, 0.8))
-            bottom.plot(ts["t"], ts[f"current_A.{thruster}"], **_group_kw(first, label, 0.8))
+        for lead, _, label in groups:
+            ts = data.timeseries[lead]
+            top.plot(ts["t"], ts[f"pwm_us.{thruster}"], **_group_kw(lead, label, 0.8))
+            bottom.plot(ts["t"], ts[f"current_A.{thruster}"], **_group_kw(lead, label, 0.8))
         top.set_title(thruster, fontsize="medium")
         for ax in (top, bottom):
             ax.grid(True, alpha=0.3)
@@ -81,7 +81,7 @@ def fig_pwm_current(data: ReportData, subset: Sequence[str]):
     if not flights and first is not None:
         _no_data(first)
     fig.suptitle("ESC command and current per thruster")
-    _legend(fig, [Line2D([], [], **_group_kw(first, label, 1.6)) for first, _, label in groups], labels)
+    _legend(fig, [Line2D([], [], **_group_kw(lead, label, 1.6)) for lead, _, label in groups], labels)
     return fig
 
 
