@@ -194,6 +194,9 @@ def test_diverged_flight_is_marked_with_an_x_and_a_legend_entry(synthetic):
     ts = synthetic.timeseries["my.plugin:Alloc"]
     x_line = next(line for line in err.get_lines() if line.get_marker() == "X")
     assert x_line.get_xdata()[0] == pytest.approx(float(ts["t"].iloc[-1]))
+    thrust = fig_thrust_history(synthetic, synthetic.flown)
+    assert [_x_marks(ax) for ax in thrust.axes[:8]] == [1] * 8
+    assert "last step of a diverged flight" in _legend_texts(thrust)
     att = fig_attitude_error(synthetic)
     assert [_x_marks(ax) for ax in att.axes[:3]] == [1, 1, 1]
     assert "last step of a diverged flight" in _legend_texts(att)

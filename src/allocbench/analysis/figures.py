@@ -65,30 +65,34 @@ from .styles import history_subset
 
 FORMATS = ("png", "svg", "pdf")  # figures/<name>.png always; svg / pdf in addition on request
 
+MARKS = (
+    " Allocators whose curves agree to plotting precision share one line and one legend entry; dotted "
+    "vertical lines mark the fault times, an x the last step of a diverged flight."
+)
 FIGURES: list[tuple[str, str, str]] = [
     (
         "trajectory",
         "(a) Trajectory",
         "Left: the path of every allocator in the horizontal plane against the "
         "reference (black dashed), north up and east to the right; right: the depth z against the reference, "
-        "and the position error ‖p − p_ref‖ over time.",
+        "and the position error ‖p − p_ref‖ over time." + MARKS,
     ),
     (
         "position_error",
         "(b) Position error per axis",
-        "The position error p − p_ref along x (north), y (east) and z (down) over time.",
+        "The position error p − p_ref along x (north), y (east) and z (down) over time." + MARKS,
     ),
     (
         "attitude_error",
         "(c) Attitude error",
         "The roll, pitch and yaw error φ − φ_ref, θ − θ_ref, ψ − ψ_ref over time, unwrapped (an error "
-        "that grows through ±180° goes on, without a 360° jump).",
+        "that grows through ±180° goes on, without a 360° jump)." + MARKS,
     ),
     (
         "thrust_history",
         "(d) Thruster force histories",
         "The commanded thrust f_cmd of each thruster over time, "
-        "allocators overlaid, with the thrust limits as dashed grey lines.",
+        "allocators overlaid, with the thrust limits as dashed grey lines." + MARKS,
     ),
     (
         "energy_per_thruster",
@@ -286,6 +290,8 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
     handles = [Line2D([], [], **_group_kw(first, label, 1.6)) for first, _, label in groups]
     handles.append(Line2D([], [], color="0.45", linestyle="--", linewidth=1.0))
     labels = [label for _, _, label in groups] + [f"thrust limits {limit_text(f_min, f_max)}"]
+    if any(data.outcome(first) == DIVERGED for first, _, _ in groups):
+        handles, labels = handles + [divergence_handle()], labels + ["last step of a diverged flight"]
     lines = sum(label.count("\n") + 1 for label in labels)
     inside = spare > 0 and lines <= 8 * spare  # 8 legend lines fit a column of one panel
     fig = _figure(3.4 * ncols + 0.4 + (0 if inside else _legend_width(len(labels))), 2.5 * nrows + 0.8)
@@ -296,7 +302,10 @@ def fig_thrust_history(data: ReportData, subset: Sequence[str]):
         axes.append(ax)
         for first, _, label in groups:
             ts = data.timeseries[first]
-            ax.plot(ts["t"], ts[f"f_cmd.{thruster}"], **_group_kw(first, label, 0.9))
+            kw = _group_kw(first, label, 0.9)
+            t, f = ts["t"].to_numpy(dtype=float), ts[f"f_cmd.{thruster}"].to_numpy(dtype=float)
+            ax.plot(t, f, **kw)
+            _mark_diverged(data, first, kw["color"], [(ax, t, f)])
         for bound in (f_min[i], f_max[i]):
             ax.axhline(bound, color="0.45", linestyle="--", linewidth=1.0)
         pad = 0.06 * (f_max[i] - f_min[i])
