@@ -174,6 +174,8 @@ def _summary_lines(df, index: dict, metrics: list[str]) -> list[str]:
 def _per_point_intro(summary) -> list[str]:
     """## Per grid point, and once for the whole report the rule for intervals."""
     means = summary[summary["kind"] == "mean"]
+    if means.empty:  # no metric: no tables
+        return []
     ns = sorted({int(n) for n in means["n"] if n > 0})
     if ns and ns[-1] < MIN_N_INTERVAL:
         rule = (
