@@ -4,6 +4,7 @@ folders and sweep.json alone."""
 from __future__ import annotations
 
 import json
+import re
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -54,7 +55,7 @@ def write_sweep_report(out: str | Path, baseline: str | None = None) -> dict[str
         lines += tables.metric_lines(m)
     lines += tables.fault_lines(metrics) + _figure_lines(index, figures) + _FILES_LINES
     md = out / "sweep.md"
-    atomic_write_text(md, "\n".join(lines))
+    atomic_write_text(md, re.sub(r"\n{3,}", "\n\n", "\n".join(lines)))  # one blank line between blocks
     return {"csv": csv_path, "summary_csv": summary_path, "markdown": md, "figures": figures}
 
 
