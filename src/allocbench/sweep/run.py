@@ -13,11 +13,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cells import NOT_FLOWN_OUTCOMES, CellOutcome, _cell_outcome, cell_complete, write_cell
+from .cells import NOT_FLOWN_OUTCOMES, CellOutcome, _cell_outcome, cell_complete, cell_folder, write_cell
 from .executors import EXECUTORS, _run_dask, _run_local
 from .expand import Cell, attainable_extremes, prepare
 from .report import write_sweep_report
 from .spec import SWEEP_SCHEMA, SweepError, SweepSpec
+from .storage import drop_timeseries
 
 
 @dataclass
@@ -365,6 +366,7 @@ def run_sweep(
     command: list[str] | None = None,
     lockstep: bool = True,
     on_note: Callable[[str], None] | None = None,
+    keep_timeseries: bool = False,
 ) -> SweepResult:
     """Run the sweep file at `path` (module docstring) and write <out>/ (default results/sweep-<name>).
 
@@ -378,6 +380,8 @@ def run_sweep(
         `timeout` (which is per cell), flies one cell per task.
     baseline: the allocator of the paired differences (default: the file's `baseline`, else the
         first allocator). timeout: seconds one cell may run (None: no limit).
+    keep_timeseries: keep every cell's timeseries/ (default: deleted once the cells are flown, the
+        report needs only the manifests and metrics; sweep.storage).
     progress(done, total, cell): called once with (0, total, None), then after every cell flown
         (total counts the cells to fly, resumed ones excluded).
     The folder is locked while the sweep writes it (results.folder_lock): FolderInUse (a ResultsError)
@@ -398,6 +402,9 @@ def run_sweep(
         _check_folder(out)
         command = command if command is not None else sys.argv
         flown = _fly_cells(spec, cells, scenarios, out, command, how, resume, lockstep, progress, on_note)
+        if not keep_timeseries:
+            for c in cells:
+                drop_timeseries(cell_folder(out, c.id))
         report = write_sweep_report(out, baseline=baseline)
     outcomes, ran, skipped, n_workers, wall, notes = flown
     return SweepResult(
