@@ -309,6 +309,11 @@ def test_ctrl_c_says_what_was_kept_and_worker_warnings_are_one_line(tmp_path):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def _pid_in(path) -> bool:
+    """Whether `path` holds a whole pid yet (a file is created before its text is written)."""
+    return path.exists() and path.read_text().strip().isdigit()
+
+
 def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path):
     data, _ = _scenario("killed")
     pidfile = tmp_path / "hang.pid"
@@ -333,9 +338,10 @@ def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path)
     )
     try:
         deadline = time.monotonic() + BOUNDED_S
-        while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
+        # the plug-in creates the file, then writes its pid: wait for the pid, not for the file
+        while not _pid_in(pidfile) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        assert pidfile.exists()
+        assert _pid_in(pidfile)
     finally:
         proc.kill()
         proc.wait()
