@@ -311,16 +311,16 @@ def test_huge_matrix_entries_are_not_a_linalg_crash():
     d["vehicle"]["inertia"] = [[1e308, 1e308, 0], [1e308, 1e308, 0], [0, 0, 1]]
     with pytest.raises(ab.ScenarioError) as info:
         ab.parse_scenario(dump_toml(d))
-    assert info.value.problems == ["vehicle.inertia: must be symmetric positive definite"]
+    assert info.value.problems == ["vehicle.inertia: every entry must be within ±1e+09 (docs/scenario-format.md)"]
 
 
 def test_duration_over_dt_overflow_is_a_problem():
     d = copy.deepcopy(BASES[0])
-    d["trajectory"]["duration"] = 1e300
+    d["trajectory"]["duration"] = 1e9  # the largest accepted (docs/scenario-format.md, magnitude bounds)
     d["simulation"]["dt"] = 1e-300
     with pytest.raises(ab.ScenarioError) as info:
         ab.parse_scenario(dump_toml(d))
-    assert info.value.problems[0].startswith("trajectory.duration: 1e+300 s at dt = 1e-300 s is not a countable")
+    assert info.value.problems[0].startswith("trajectory.duration: 1e+09 s at dt = 1e-300 s is not a countable")
 
 
 def test_huge_direction_is_normalised_not_zeroed():

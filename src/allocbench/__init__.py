@@ -41,6 +41,11 @@ def body_wrench(scenario, eta, nu, nu_dot, current_ned=(0.0, 0.0, 0.0)):
     return _dh_body_wrench(vehicle, eta, nu, nu_dot, current_ned)
 
 
+def __dir__() -> list[str]:
+    """The module's names with the lazily imported public API (so `dir(allocbench)` lists it)."""
+    return sorted(set(globals()) | set(__all__))
+
+
 def __getattr__(name: str):
     if name in _EXPORTS:
         import importlib

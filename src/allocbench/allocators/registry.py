@@ -11,6 +11,8 @@ from __future__ import annotations
 import importlib
 import importlib.metadata as metadata
 import inspect
+import os
+import sys
 from functools import cache
 from typing import Any
 
@@ -104,6 +106,18 @@ def plugin_modules(names) -> list[str]:
     return list(dict.fromkeys(n.partition(":")[0] for n in names if is_plugin(n)))
 
 
+def import_plugin_module(module_name: str) -> Any:
+    """Import a plug-in's module from sys.path or, after it, the working folder (docs/plugins.md): the
+    `allocbench` script's sys.path has its own folder first, not the one it is run from. Appended, not
+    prepended, so a file in the working folder never shadows an installed package. Workers resolve
+    names the same way, in their own working folder (the one they were started in)."""
+    here = os.getcwd()
+    if not any(os.path.abspath(p or os.curdir) == here for p in sys.path):
+        sys.path.append(here)
+        importlib.invalidate_caches()
+    return importlib.import_module(module_name)
+
+
 def resolve(name: str | Any) -> tuple[Any, AllocatorSpec | None]:
     """The factory (class or callable) for `name`, and its spec if it is a built-in. A class (or
     any callable) given instead of a name is its own factory."""
@@ -122,7 +136,7 @@ def resolve(name: str | Any) -> tuple[Any, AllocatorSpec | None]:
     if ":" in name and not name.startswith("qpsolvers:"):
         module_name, _, attr = name.partition(":")
         try:
-            module = importlib.import_module(module_name)
+            module = import_plugin_module(module_name)
             return getattr(module, attr), None
         except (ImportError, AttributeError) as exc:
             raise AllocatorError(f"cannot load allocator {name!r}: {exc}") from exc

@@ -8,7 +8,18 @@ from typing import List, Optional
 
 import typer
 
-from .common import QUIET_OPTION, InputError, app, check_out_folder, load_scenarios, out, progress_bar
+from .common import (
+    QUIET_OPTION,
+    InputError,
+    announce_plugins,
+    app,
+    check_out_folder,
+    load_scenarios,
+    out,
+    progress_bar,
+    progress_line,
+    progress_lines,
+)
 
 
 @app.command()
@@ -56,12 +67,16 @@ def bench(
     folder = out_dir or Path("results") / f"bench-{scenario.stem}"
     check_out_folder(folder)
     load_scenarios([scenario])
+    announce_plugins(allocator or [])
     progress = progress_bar(36, TextColumn("{task.completed}/{task.total}"), quiet=quiet)
+    lines = progress_lines(quiet)
     with progress:
         task = progress.add_task("bench", total=None)
 
         def on_progress(label, done, total):
             progress.update(task, description=str(label), completed=done, total=total)
+            if lines and done == total:
+                progress_line(f"{label}: {done}/{total}")
 
         _, summary, _ = bench_scenario(
             scenario,

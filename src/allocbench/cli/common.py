@@ -106,6 +106,21 @@ def announce_plugins(names) -> None:
         err.print(f"importing plug-in modules: {', '.join(modules)}", highlight=False, soft_wrap=True)
 
 
+def announce_file_plugins(path: Path, override=None) -> None:
+    """announce_plugins for a sweep or suite file: `override` (the -a names) if given, else the file's
+    top-level `allocators` list. A file that does not read announces nothing: flying it names the problem."""
+    from ..model.toml import ProblemsError, read_toml_file
+
+    names = list(override or [])
+    if not names:
+        try:
+            listed = read_toml_file(path).get("allocators")
+        except (OSError, UnicodeDecodeError, ProblemsError):
+            return
+        names = [a for a in listed if isinstance(a, str)] if isinstance(listed, list) else []
+    announce_plugins(names)
+
+
 def load_scenarios(paths: list[Path]):
     """Load every scenario; raise InputError listing every problem of every file."""
     from ..model.scenario import ScenarioError, load_scenario
@@ -164,28 +179,53 @@ def progress_bar(width: int, *columns, quiet: bool):
     )
 
 
+PROGRESS_LINE_S = 10.0  # without a terminal: at most one "step k of n" line this often
+
+
+def progress_lines(quiet: bool) -> bool:
+    """Print progress as lines on stderr instead of a bar: stderr is not a terminal (a log, a pipe:
+    the bar is off, and minutes of silence look like a hang) and --quiet was not given."""
+    return not quiet and not err.is_terminal
+
+
+def progress_line(text: str) -> None:
+    """One progress line on stderr (see progress_lines)."""
+    err.print(text, highlight=False, soft_wrap=True)
+
+
 def progress_callbacks(
-    progress: Progress,
+    progress: Progress, lines: bool = False
 ) -> tuple[Callable[..., None], Callable[..., None], Callable[..., None]]:
     """Callbacks for fly() / rerun_baseline() that keep one progress bar per allocator in flight
     (several fly at once) and print every outcome that is not `completed`. They take the same
     leading key as the caller gives: on_start(*key, steps), on_progress(*key, k, steps) and
     on_done(*prefix, outcome) with key = (*prefix, outcome.allocator), e.g. key = (allocator,)
     for fly and (scenario, allocator) for rerun_baseline. With the bar shown, says so on stderr when the
-    kernels are about to be compiled (a cold numba cache: the bar would sit at 0 % for ~30 s)."""
+    kernels are about to be compiled (a cold numba cache: the bar would sit at 0 % for ~30 s). With
+    `lines` (progress_lines), a `completed` outcome is a line too, `<key>: completed in <s> s`, and a
+    flight in progress is `<key>: step <k> of <steps>` at most every PROGRESS_LINE_S seconds."""
+    import time
+
     from ..dynamics.compiled import kernel_cache_cold
 
     if not progress.disable and kernel_cache_cold():
         err.print("compiling kernels (first run only)…", highlight=False)
     tasks: dict[tuple, int] = {}
+    started: dict[tuple, float] = {}
 
     def on_start(*args):
         *key, steps = args
         tasks[tuple(key)] = progress.add_task(" ".join(key), total=steps)  # names never cut
+        started[tuple(key)] = time.monotonic()
+
+    last = [time.monotonic()]
 
     def on_progress(*args):
         *key, k, steps = args
         progress.update(tasks[tuple(key)], completed=k)
+        if lines and k < steps and time.monotonic() - last[0] >= PROGRESS_LINE_S:
+            last[0] = time.monotonic()
+            progress_line(f"{' '.join(key)}: step {k} of {steps}")
 
     def on_done(*args):
         *prefix, outcome = args
@@ -194,6 +234,9 @@ def progress_callbacks(
             progress.remove_task(tasks.pop(key))
         if outcome.status != "completed":
             err.print(tagged(f"{': '.join(key)}: {outcome.status}:", "yellow", outcome.message), soft_wrap=True)
+        elif lines:
+            seconds = time.monotonic() - started.pop(key, time.monotonic())
+            progress_line(f"{': '.join(key)}: completed in {seconds:.1f} s")
 
     return on_start, on_progress, on_done
 
@@ -228,6 +271,10 @@ def _exit_on(exc: Exception) -> int:
         return 130
     if STATE["debug"]:
         raise  # main() calls this while handling `exc`
+    if isinstance(exc, OSError) and exc.filename is not None:  # e.g. a read-only or missing destination
+        names = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+        _print_errors([f"{names}: {exc.strerror or exc}"])
+        return EXIT_INPUT
     err.print(
         tagged("error:", "red", f"{type(exc).__name__}: {exc} (run with --debug for the traceback)"), soft_wrap=True
     )
@@ -242,6 +289,9 @@ def main() -> None:
         warn(str(message))
 
     warnings.showwarning = one_line_warning
+    from ..sim.interrupts import watch_sigint
+
+    watch_sigint()  # a KeyboardInterrupt an allocator raises is then its failure, not a Ctrl-C
     try:
         code = app(standalone_mode=False)
     except typer.Exit as exc:  # `run` prints its own "interrupted: ..." line before exit 130

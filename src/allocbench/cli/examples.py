@@ -48,6 +48,9 @@ def copy_cmd(
         raise InputError(
             [f"{dest}: {len(clash)} files exist already (first: {clash[0]}); --force overwrites"]
         ) from None
+    except ValueError as exc:
+        why = "a symbolic link; examples copy writes only plain files and folders (remove it)"
+        raise InputError([f"{link}: {why}" for link in exc.args[0]]) from None
     example = dest / "scenarios" / "bluerov2_standard_hold.toml"
     note(f"examples: {len(written)} files written to {dest} (e.g. allocbench run {example})")
 

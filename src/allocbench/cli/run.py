@@ -22,6 +22,7 @@ from .common import (
     print_outside,
     progress_bar,
     progress_callbacks,
+    progress_lines,
     tagged,
     warn,
 )
@@ -83,6 +84,7 @@ def run(
         raise InputError(["--jobs: flying allocators at once needs worker processes; drop --no-isolate"])
     progress = progress_bar(28, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
     flight = dict(tolerance=tolerance, resume=resume, force=force, isolate=isolate, timeout=timeout, jobs=jobs)
+    flight["lines"] = progress_lines(quiet)  # no terminal: a line per finished flight instead of the bar
     failed = False
     sc = None
     try:
@@ -134,7 +136,7 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
     from ..execution.runner import fly, run_folder
     from ..results import folder_lock
 
-    on_start, on_progress, on_done = progress_callbacks(progress)
+    on_start, on_progress, on_done = progress_callbacks(progress, lines=flight["lines"])
     with folder_lock(run_folder(out_dir, sc)):
         result = fly(
             sc,
@@ -144,7 +146,7 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
             on_start=on_start,
             on_progress=on_progress,
             on_done=on_done,
-            **flight,
+            **{k: v for k, v in flight.items() if k != "lines"},
         )
         print_outside(progress, run_table(result))
         note = flight_saturation_note(result.outcomes)

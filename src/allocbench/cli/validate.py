@@ -30,6 +30,10 @@ def validate(
 
     lines, problems, notices = [], [], []
     for path in bundled_names(scenarios):
+        unread = _unreadable(path)  # the size and nesting caps, before the sweep-file probe reads it
+        if unread:
+            problems += unread
+            continue
         try:
             if is_sweep_file(path):
                 spec, cells, _ = prepare(path)
@@ -45,6 +49,7 @@ def validate(
             problems += exc.problems
             continue
         found, bad = plugin_check(sc, plugins)
+        bad = _refused(sc) + bad
         if bad:
             problems += bad
             continue
@@ -56,6 +61,33 @@ def validate(
         out.print(line, highlight=False, soft_wrap=True)
     for notice in notices:
         warn(notice)
+
+
+def _unreadable(path: Path) -> list[str]:
+    """`<path>: why` when the file cannot be read as TOML (missing, over the size cap, not UTF-8, a syntax
+    error, nested too deeply), else []."""
+    from ..model.toml import ProblemsError, read_toml_file
+
+    try:
+        read_toml_file(path)
+    except OSError as exc:
+        return [f"{path}: cannot read file: {exc.strerror or exc}"]
+    except UnicodeDecodeError as exc:
+        return [f"{path}: not UTF-8 text (byte {exc.start}): a scenario is a TOML file"]
+    except ProblemsError as exc:
+        return [f"{path}: {p}" for p in exc.problems]
+    return []
+
+
+def _refused(sc) -> list[str]:
+    """What `allocbench run` would refuse in the scenario before flying it (its resource limit)."""
+    from ..execution.runner import DEFAULT_MAX_TIMESERIES_BYTES, RunRefused, check_resources
+
+    try:
+        check_resources(sc, DEFAULT_MAX_TIMESERIES_BYTES)
+    except RunRefused as exc:
+        return [f"{sc.source_path}: {exc}"]
+    return []
 
 
 def _summary_line(path: Path, sc, notes: str = "") -> str:

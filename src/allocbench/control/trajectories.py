@@ -26,6 +26,9 @@ if TYPE_CHECKING:
     from ..model.scenario import Trajectory
 
 HEADING_MODES = ("tangent", "fixed")
+# At most this many rows in trajectory.waypoints: a path of 10,000 segments is far beyond any test
+# flight, and the table of the reference (Waypoints.table) is built row by row in Python.
+MAX_WAYPOINTS = 10_000
 
 
 def _smoothstep(x: float) -> tuple[float, float, float]:

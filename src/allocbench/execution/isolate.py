@@ -46,6 +46,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..sim.interrupts import ignore_sigint
+
 PROGRESS_INTERVAL_S = 0.1  # at most this often a progress message from the worker
 STARTUP_LIMIT_S = 600.0  # a worker that has not reported "ready" by then is a timeout
 # (generous: a cold numba cache compiles the kernels, minutes)
@@ -167,7 +169,7 @@ _guard_helper_process()
 
 def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: str, interval: float) -> None:
     # Ctrl-C goes to the whole foreground process group; the parent decides, the worker ignores it.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ignore_sigint()  # so every KeyboardInterrupt in the worker is one the allocator raised
     die_with_parent(os.getppid())  # the fork server (it dies with the flying process), or that process
     _one_line_warnings(allocator)
     log = open(crash_log, "w", encoding="utf-8")
@@ -195,10 +197,8 @@ def _worker(conn, scenario, allocator: str, tolerance: str | None, crash_log: st
 
         try:
             run = simulate(scenario, allocator, tolerance=tolerance, progress=progress)
-        except KeyboardInterrupt:
-            raise
-        except BaseException as exc:  # same text as an in-process flight records
-            from .runner import error_text
+        except BaseException as exc:  # same text as an in-process flight records; SIGINT is ignored
+            from .runner import error_text  # here, so a KeyboardInterrupt is the allocator's own
 
             conn.send(("error", error_text(exc)))
             return

@@ -17,7 +17,7 @@ Robustness:
 - an allocator that raises (sys.exit included) or gives unusable answers on more than
   FAILED_STEP_SHARE of its steps is `failed` (simulation.simulate decides): its data is written
   like a `diverged` one's, but the run is not ok (the CLI exits 1);
-- anything but KeyboardInterrupt raised while building an allocator is its `error` outcome.
+- anything but a Ctrl-C (sim.interrupts) raised while building an allocator is its `error` outcome.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from pathlib import Path
 from ..allocators.base import AllocatorError
 from ..model.scenario import Scenario
 from ..results import ResultsError, RunWriter
+from ..sim.interrupts import from_user
 from ..sim.loop import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
 from ..sim.timing import calibration_ns
 
@@ -391,18 +392,22 @@ def fly(
 
 def error_text(exc: BaseException) -> str:
     """The outcome message of an allocator that raised: an AllocatorError's own text, else 'Type: text'."""
+    if isinstance(exc, KeyboardInterrupt):  # a flight records one only when it was not a Ctrl-C
+        return "KeyboardInterrupt: raised by the allocator (not a Ctrl-C)"
     return str(exc) if isinstance(exc, AllocatorError) else f"{type(exc).__name__}: {exc}"
 
 
 def fly_here(
     scenario: Scenario, name: str, tolerance: str | None, on_progress: Callable[[int, int], None] | None = None
 ) -> Outcome:
-    """Fly one allocator in this process; anything it raises but KeyboardInterrupt (sys.exit too) is
-    its `error` outcome."""
+    """Fly one allocator in this process; anything it raises but a Ctrl-C (sys.exit too, and a
+    KeyboardInterrupt the allocator raised itself: sim.interrupts) is its `error` outcome."""
     try:
         run = simulate(scenario, name, tolerance=tolerance, progress=on_progress)
-    except KeyboardInterrupt:
-        raise
+    except KeyboardInterrupt as exc:
+        if from_user():
+            raise
+        return Outcome(name, "error", error_text(exc))
     except BaseException as exc:  # a broken allocator (sys.exit too) is recorded, the run goes on
         return Outcome(name, "error", error_text(exc))
     return Outcome(name, run.status, run.message, run)

@@ -50,14 +50,17 @@ from .scenario_types import (
     frozen_array,
 )
 from .toml import (
+    MAGNITUDE_MAX,
     MISSING,
     ProblemsError,
     Table,
     describe,
     key_text,
+    name_problem,
     numeric_array,
     parse_toml,
     read_header,
+    read_text_capped,
     suggest,
     type_name,
     without_echoes,
@@ -256,12 +259,20 @@ def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:
     wp = t.raw("waypoints", required=required)
     if wp is MISSING:
         return None
+    from ..control.trajectories import MAX_WAYPOINTS
+
+    if isinstance(wp, list) and len(wp) > MAX_WAYPOINTS:
+        t.error("waypoints", f"at most {MAX_WAYPOINTS} rows, got {len(wp)}")
+        return None
     arr = numeric_array(wp)
     if arr is None or arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.shape[0] < 2:
         t.error("waypoints", f"expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], got {describe(wp)}")
         return None
     if not np.all(np.isfinite(arr)):
         t.error("waypoints", "all entries must be finite")
+        return None
+    if np.any(np.abs(arr) > MAGNITUDE_MAX):
+        t.error("waypoints", f"every entry must be within ±{MAGNITUDE_MAX:g} (docs/scenario-format.md)")
         return None
     if arr.shape[1] == 3:
         arr = np.column_stack([arr, np.zeros(len(arr))])
@@ -310,7 +321,7 @@ def _read_allocation(t: Table, n_thrusters: int | None) -> AllocationSettings | 
             weights = frozen_array(arr)
     else:
         t.raw("weights")
-    w = t.number("tracking_weight", 1000.0, positive=True)
+    w = t.number("tracking_weight", 1000.0, positive=True, capped=False)  # its own range follows
     if w is not None and not TRACKING_WEIGHT_RANGE[0] <= w <= TRACKING_WEIGHT_RANGE[1]:
         low, high = TRACKING_WEIGHT_RANGE
         t.error("tracking_weight", f"must be in [{low:g}, {high:g}], got {w:g}")
@@ -354,6 +365,9 @@ def allocator_name_problem(name: str) -> str | None:
     """Why `name` cannot be an allocator name, or None. Plug-ins (module:Class) are checked when built."""
     from ..allocators.registry import specs
 
+    invisible = name_problem(name)
+    if invisible:
+        return f"allocator name {invisible}"
     known = specs()
     if name in known or (":" in name and not name.startswith("qpsolvers:")):
         return None
@@ -481,7 +495,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file (docs/scenario-format.md)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text_capped(path)
     except OSError as exc:
         raise ScenarioError([f"cannot read file: {exc.strerror}"], str(path)) from None
     except UnicodeDecodeError as exc:

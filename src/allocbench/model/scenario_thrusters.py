@@ -76,10 +76,7 @@ def _read_thrusters(t: Table, battery_voltage: float | None) -> Thrusters | None
         t.error(None, f"max_thrust ({f_max:g}) must exceed min_thrust ({f_min:g})")
     lag = t.number("time_constant", 0.0, nonnegative=True)
     rate = t.number("rate_limit", 0.0, nonnegative=True)
-    resolution = t.number("pwm_resolution_us", 1, integer=True, positive=True)
-    if resolution is not None and resolution > PWM_RESOLUTION_MAX_US:
-        t.error("pwm_resolution_us", f"must be at most {PWM_RESOLUTION_MAX_US} us, got {resolution}")
-        resolution = None
+    resolution = t.number("pwm_resolution_us", 1, integer=True, positive=True, maximum=PWM_RESOLUTION_MAX_US, unit="us")
     volts = _supply_voltage_check(t, "voltage", t.number("voltage", None, positive=True))
     if "voltage" in t.data and battery_voltage is not None:
         t.error("voltage", "not used with a [battery] table: battery.voltage supplies the T200s")
@@ -105,7 +102,7 @@ def _read_thrusters(t: Table, battery_voltage: float | None) -> Thrusters | None
         seen.add(name)
         unit_model = u.string("model", model, choices=THRUSTER_MODELS)
         pos = u.array("position", ((3,),), required=True, bound=POSITION_MAX_M)
-        d = u.array("direction", ((3,),), required=True)
+        d = u.array("direction", ((3,),), required=True, capped=False)  # normalised: any scale
         if d is not None and np.linalg.norm(d) < 1e-9:
             u.error("direction", "must not be the zero vector")
             d = None

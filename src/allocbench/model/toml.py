@@ -11,10 +11,12 @@ all. `notice` collects non-fatal remarks (plausibility warnings) the same way.
 from __future__ import annotations
 
 import difflib
+import errno
 import json
 import math
 import re
 import tomllib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +24,13 @@ import numpy as np
 MISSING = object()  # a key that is absent (distinct from any TOML value)
 INT64_MAX = 2**63 - 1
 FLOAT_MAX = 1.7976931348623157e308
+# Input caps: refused with a message before anything large is read or built.
+MAX_FILE_BYTES = 16 * 1024**2  # an input TOML file (scenario, vehicle, sweep, suite): checked by stat
+MAX_NESTING = 32  # arrays and tables inside one another (the bundled files need 5)
+# Every real number of an input file is within +-MAGNITUDE_MAX in its SI unit: beyond any underwater
+# vehicle (the largest submarines displace about 5e7 kg; 1e9 s is 32 years), and small enough that
+# products of a few such numbers in the dynamics stay finite (1e308 kg would overflow to inf).
+MAGNITUDE_MAX = 1e9
 
 
 class ProblemsError(ValueError):
@@ -78,13 +87,22 @@ class Table:
         positive: bool = False,
         nonnegative: bool = False,
         integer: bool = False,
+        maximum: float | None = None,
+        unit: str = "",
+        capped: bool = True,
     ) -> Any:
+        """The number at `name`; with `maximum`, at most that (`unit` names its unit in the message).
+        A real number (not `integer`) is also within +-MAGNITUDE_MAX unless not `capped` (the caller
+        checks a range of its own)."""
         value = self.raw(name, required)
         if value is MISSING:
             return None if default is MISSING else default
         ok = isinstance(value, int) if integer else isinstance(value, (int, float))
         if isinstance(value, bool) or not ok:
             self.error(name, f"expected {'an integer' if integer else 'a number'}, got {type_name(value)}")
+            return None
+        if maximum is not None and value > maximum:  # before the integer range: the real limit is named
+            self.error(name, f"must be at most {maximum:g}{' ' + unit if unit else ''}, got {value}")
             return None
         if integer and abs(value) > INT64_MAX:
             self.error(name, f"must be at most {INT64_MAX} in magnitude, got {value}")
@@ -94,6 +112,9 @@ class Table:
             value = math.inf if value > 0 else -math.inf
         if not math.isfinite(value):
             self.error(name, "must be finite")
+            return None
+        if capped and not integer and abs(value) > MAGNITUDE_MAX:
+            self.error(name, f"must be within ±{MAGNITUDE_MAX:g} (docs/scenario-format.md), got {value}")
             return None
         if positive and value <= 0:
             self.error(name, f"must be finite and > 0, got {value}")
@@ -135,9 +156,11 @@ class Table:
         required: bool = False,
         nonnegative: bool = False,
         bound: float | None = None,
+        capped: bool = True,
     ) -> np.ndarray | None:
         """A numeric array whose shape is one of `shapes` (e.g. ((3,), (3, 3))); with `bound`,
-        every entry within [-bound, bound]."""
+        every entry within [-bound, bound], else within +-MAGNITUDE_MAX unless not `capped` (a
+        direction: normalised, its scale is free)."""
         value = self.raw(name, required)
         if value is MISSING:
             return None if default is MISSING else np.array(default, dtype=float)
@@ -150,6 +173,9 @@ class Table:
             return None
         if not np.all(np.isfinite(arr)):
             self.error(name, "all entries must be finite")
+            return None
+        if bound is None and capped and np.any(np.abs(arr) > MAGNITUDE_MAX):
+            self.error(name, f"every entry must be within ±{MAGNITUDE_MAX:g} (docs/scenario-format.md)")
             return None
         if nonnegative and np.any(arr < 0):
             self.error(name, f"all entries must be >= 0, got {arr.tolist()}")
@@ -257,6 +283,25 @@ def shape_text(shapes: tuple[tuple[int, ...], ...]) -> str:
     return " or ".join(parts)
 
 
+INVISIBLE_CATEGORIES = ("Cc", "Cf", "Cs", "Zl", "Zp")  # controls, format (bidi, zero-width), separators
+INVISIBLE = frozenset("\u115f\u1160\u3164\uffa0")  # Hangul fillers: letters that print as nothing
+
+
+def invisible_characters(text: str) -> list[str]:
+    """The characters of `text` that print as nothing or reorder what follows (Unicode categories
+    Cc, Cf, Cs, Zl, Zp and the Hangul fillers), as `U+XXXX NAME`, each once."""
+    import unicodedata
+
+    bad = dict.fromkeys(c for c in text if unicodedata.category(c) in INVISIBLE_CATEGORIES or c in INVISIBLE)
+    return [f"U+{ord(c):04X} {unicodedata.name(c, 'control')}" for c in bad]
+
+
+def name_problem(name: str) -> str | None:
+    """Why `name` cannot be shown as a name (it has invisible or control characters), or None."""
+    bad = invisible_characters(name)
+    return f"must not contain control or invisible characters, got {name!r} ({', '.join(bad)})" if bad else None
+
+
 def folder_name_problem(name: str) -> str | None:
     """Why `name` cannot name a results folder (it becomes results/<name>/), or None."""
     if not name.strip():
@@ -264,24 +309,66 @@ def folder_name_problem(name: str) -> str | None:
     control = any(ord(c) < 32 or ord(c) == 127 for c in name)
     if name in (".", "..") or any(c in name for c in "/\\") or control:
         return f"must be usable as a folder name (no '/', '\\', control characters; not '.' or '..'), got {name!r}"
+    why = name_problem(name)
+    if why:
+        return why
+    if name.startswith("."):
+        return f"must not start with '.' (it names the results folder, which would be hidden), got {name!r}"
     if len(name.encode("utf-8", "surrogatepass")) > 200:
         return f"must be at most 200 bytes long (it names the results folder), got {len(name)} characters"
     return None
 
 
+def read_text_capped(path: Path) -> str:
+    """The UTF-8 text of an input file; OSError (strerror says why) for a file over MAX_FILE_BYTES, from
+    its size by stat, before a byte is read."""
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        why = f"{size} bytes is over the limit of {MAX_FILE_BYTES} bytes for an input file"
+        raise OSError(errno.EFBIG, why, str(path))
+    return path.read_text(encoding="utf-8")
+
+
+def read_toml_file(path: Path, error: type = ProblemsError) -> dict:
+    """read_text_capped then parse_toml (OSError and UnicodeDecodeError pass through)."""
+    return parse_toml(read_text_capped(Path(path)), str(path), error)
+
+
+def nesting_problem(data: Any) -> str | None:
+    """'key.path: ...' for the first value nested deeper than MAX_NESTING arrays and tables, or None."""
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:
+        value, path, depth = stack.pop()
+        if depth > MAX_NESTING:
+            return f"{path}: arrays or tables nested too deeply (more than {MAX_NESTING} levels)"
+        items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+        for k, v in items:
+            if isinstance(v, (dict, list)):
+                key = f"{path}[{k}]" if isinstance(value, list) else (f"{path}.{key_text(k)}" if path else key_text(k))
+                stack.append((v, key, depth + 1))
+    return None
+
+
 def parse_toml(text: str, source: str | None = None, error: type = ProblemsError) -> dict:
     """The TOML document as a dict; a syntax error (with its line) raises `error([message], source)`,
-    and so does a leading byte-order mark (TOML is plain UTF-8; tomllib would call it a syntax error)."""
+    and so do a leading byte-order mark (TOML is plain UTF-8; tomllib would call it a syntax error), a
+    text over MAX_FILE_BYTES and nesting deeper than MAX_NESTING."""
+    if len(text) > MAX_FILE_BYTES:
+        raise error([f"{len(text)} characters is over the limit of {MAX_FILE_BYTES} for an input file"], source)
     if text.startswith("\ufeff"):
         raise error(
             ["starts with a UTF-8 byte-order mark: remove the byte-order mark (TOML files are plain UTF-8)"], source
         )
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error([f"TOML syntax error: {exc}"], source) from None
     except RecursionError:
-        raise error(["TOML syntax error: arrays or tables nested too deeply"], source) from None
+        raise error([f"arrays or tables nested too deeply (more than {MAX_NESTING} levels)"], source) from None
+    why = nesting_problem(data)
+    if why:
+        raise error([why], source)
+    return data
 
 
 def read_header(top: Table, schema_version: int, kind: str = "") -> tuple[str | None, bool]:

@@ -31,7 +31,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from .toml import ProblemsError, Table, parse_toml, suggest
+from .toml import ProblemsError, Table, parse_toml, read_text_capped, suggest
 
 VEHICLE_TABLES = ("vehicle", "thrusters")
 # optional keys with defaults that a scenario may add to a vehicle file's table without the file having them
@@ -39,6 +39,7 @@ ADDABLE = {
     "thrusters": ("model", "pwm_resolution_us", "rate_limit", "voltage", "time_constant"),
     "unit": ("model", "rate_limit", "time_constant"),
 }
+MAX_CHAIN = 16  # vehicle files in one chain of `vehicle.file` references (the bundled scenarios use 1)
 BARE_NAME = re.compile(r"[A-Za-z0-9_-]+")
 EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "examples"  # the bundled scenarios, vehicles, suites
 
@@ -75,8 +76,10 @@ def _read_file(path: Path, referrer: str | None) -> dict:
     from .scenario import ScenarioError
 
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        text = read_text_capped(path)
+    except OSError as exc:
+        raise _error([f"vehicle.file: cannot read vehicle file {path}: {exc.strerror or exc}"], referrer) from None
+    except UnicodeDecodeError as exc:
         raise _error([f"vehicle.file: cannot read vehicle file {path}: {exc}"], referrer) from None
     data = parse_toml(text, str(path), ScenarioError)
     extra = [k for k in data if k not in VEHICLE_TABLES]
@@ -141,6 +144,9 @@ def _resolve(path: Path, referrer: str | None, chain: tuple[Path, ...], merge: _
     if real in chain:
         cycle = " -> ".join(str(p) for p in (*chain, real))
         raise _error([f"vehicle.file: cycle of vehicle files: {cycle}"], referrer)
+    if len(chain) >= MAX_CHAIN:
+        why = f"vehicle.file: more than {MAX_CHAIN} vehicle files in a chain (each naming the next as its base)"
+        raise _error([f"{why}: {chain[0]} -> ... -> {real}"], referrer)
     data = _read_file(path, referrer)
     vehicle = data.get("vehicle")
     ref = vehicle.pop("file", None) if isinstance(vehicle, dict) else None
@@ -239,7 +245,7 @@ def apply(data: dict, text: str, source: str | None) -> tuple[dict, str]:
 def vehicle_files_of(path: str | Path) -> list[Path]:
     """The vehicle files a scenario file uses (its own first), [] if none or it does not read."""
     try:
-        data = parse_toml(Path(path).read_text(encoding="utf-8"), str(path))
+        data = parse_toml(read_text_capped(Path(path)), str(path))
         return merge_vehicle_file(data, str(path))[1]
     except (OSError, UnicodeDecodeError, ProblemsError):
         return []
@@ -290,13 +296,23 @@ def bundled_scenario(name: str) -> Path | None:
     return path if path.is_file() else None
 
 
+def _inside(path: Path, dest: Path) -> list[Path]:
+    """`path` and its parents up to and including `dest`."""
+    return [path, *[p for p in path.parents if p == dest or dest in p.parents]]
+
+
 def copy_examples(dest: Path, force: bool = False) -> list[Path]:
     """Copy every bundled example into `dest` (its scenarios/, vehicles/, suites/), keeping the relative
-    paths between them; refuse (FileExistsError naming them) to overwrite files unless `force`."""
+    paths between them; refuse (FileExistsError naming them) to overwrite files unless `force`, and
+    (ValueError naming them) to write through a symbolic link in `dest`, `dest` itself included: a
+    dangling link would create its target wherever it points."""
     import shutil
 
     pairs = [(EXAMPLES_DIR / rel, dest / rel) for rel, _ in examples()]
     pairs += [(p, dest / p.relative_to(EXAMPLES_DIR)) for p in sorted((EXAMPLES_DIR / "vehicles").glob("*.md"))]
+    links = sorted({str(p) for _, d in pairs for p in _inside(d, dest) if p.is_symlink()})
+    if links:
+        raise ValueError(links)
     clash = [str(d) for _, d in pairs if d.exists()]
     if clash and not force:
         raise FileExistsError(clash)

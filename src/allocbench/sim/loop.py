@@ -8,7 +8,7 @@ One control period k (t_k = k dt):
               or a battery: sim.supply; otherwise exactly the call above)
     f_act   = thrusters(f_cmd)                # [T200: PWM, produced thrust], saturation, faults, first-order lag
     tau_act = K f_act;  state <- RK4(plant, tau_act, current) over dt in `substeps` steps
-A result that raises (any exception but KeyboardInterrupt, sys.exit included), is not an Allocation, is
+A result that raises (any exception but a Ctrl-C, sim.interrupts; sys.exit included), is not an Allocation, is
 complex, not finite or leaves the box (the step's bounds when it takes them), or gives an iteration count that
 is not a whole number in [0, 2**63), is recorded as `failed` and the previous command is held; so is a step
 the allocator itself reports as "failed". A state that is not finite or strays too far ends the run as `diverged`.
@@ -68,6 +68,7 @@ from .finish import (  # noqa: F401 (ETA, NU, WRENCH, _optimality: importable fr
     finished_run,
     timeseries_columns,
 )
+from .interrupts import from_user
 from .supply import Supply
 from .timing import calibration_ns, gc_paused
 
@@ -256,7 +257,9 @@ class _FlightState:
             result = self.alloc.solve(tau_alloc) if given is None else self.alloc.solve(tau_alloc, given)
             error = None
         except KeyboardInterrupt:
-            raise
+            if from_user():
+                raise
+            result, error = None, "raised KeyboardInterrupt (not a Ctrl-C: the allocator raised it)"
         except BaseException as exc:  # a raising allocator (sys.exit too) fails this step only
             result, error = None, f"raised {type(exc).__name__}: {exc}"
         elapsed = time.perf_counter_ns() - t0
