@@ -78,17 +78,20 @@ def test_a_plugin_in_the_working_folder_flies_without_pythonpath(isolation, tmp_
     assert [a["outcome"] for a in manifest["allocators"].values()] == ["completed"], manifest["allocators"]
 
 
-def test_bench_announces_its_plugins(tmp_path):
+def test_bench_announces_its_plugins_and_prints_progress_lines(tmp_path):
     (tmp_path / "my_allocator.py").write_text(TEMPLATE)
     (tmp_path / "tiny.toml").write_text(dump_toml(_tiny_data("bench-here")))
     proc = allocbench(
         "bench", "tiny.toml", "-a", "my_allocator:ClippedPinv", "--samples", "10", "--smooth-steps", "0",
-        "--tolerance", "default", "--out", "b", "-q",
+        "--tolerance", "default", "--out", "b",
         cwd=tmp_path,
         env=_env_without_cwd(),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert proc.stderr.splitlines()[0] == "importing plug-in modules: my_allocator"
+    assert proc.stderr.splitlines() == [  # no terminal: a line per finished block instead of the bar
+        "importing plug-in modules: my_allocator",
+        "my_allocator:ClippedPinv [default, random]: 1/1",
+    ]
 
 
 def test_sweep_and_suite_files_announce_their_plugins(tmp_path, capsys):

@@ -75,7 +75,7 @@ def bench(
 
         def on_progress(label, done, total):
             progress.update(task, description=str(label), completed=done, total=total)
-            if lines and done == total:
+            if lines:  # one line per finished (allocator, tolerance, set) block
                 progress_line(f"{label}: {done}/{total}")
 
         _, summary, _ = bench_scenario(
