@@ -16,6 +16,7 @@ from .common import (
     TIMEOUT_OPTION,
     WORKERS_OPTION,
     InputError,
+    announce_file_plugins,
     app,
     check_out_folder,
     err,
@@ -61,6 +62,7 @@ def suite_cmd(
         note(f"{suite_file}: no such file here; using the bundled suite {bundled}")
         suite_file = bundled
     check_out_folder(out_dir)
+    announce_file_plugins(suite_file, allocator)
     progress = progress_bar(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
     lines = CellLines(quiet)

@@ -17,6 +17,7 @@ from .common import (
     TIMEOUT_OPTION,
     WORKERS_OPTION,
     InputError,
+    announce_file_plugins,
     app,
     check_out_folder,
     err,
@@ -74,6 +75,7 @@ def sweep_cmd(
     progress = progress_bar(24, MofNCompleteColumn(), TimeRemainingColumn(), quiet=quiet)
     task = {"id": None}
     check_out_folder(out_dir)
+    announce_file_plugins(sweep_file)
     lines = CellLines(quiet)
     shown: list[str] = []
 
