@@ -88,3 +88,84 @@ def test_metric_records(circle):
     for name, value in m.items():
         lo, hi = METRICS[name].lower_bound, METRICS[name].upper_bound
         assert math.isnan(value) or ((lo is None or value >= lo) and (hi is None or value <= hi)), name
+
+
+def _with_faults(circle_data, faults):
+    from allocbench.model.scenario import parse_scenario
+    from conftest import dump_toml
+
+    data = dict(circle_data, faults=faults)
+    return parse_scenario(dump_toml(data))
+
+
+def test_wrench_error_is_measured_on_the_delivered_thrust(circle, circle_data):
+    """Commanded f_cmd with tau_des = K f_cmd (commanded error 0); T1 delivers nothing on steps 2, 3 (f_act = 0):
+    the delivered error there is K[:, 0] * f_cmd[T1] (hand-computed), the commanded one stays 0."""
+    ts = synthetic(circle)
+    names = circle.thrusters.names
+    K = configuration_matrix(circle)
+    f = ts[[f"f_cmd.{n}" for n in names]].to_numpy()
+    ts[[f"tau_des.{c}" for c in "XYZKMN"]] = f @ K.T
+    ts.loc[[2, 3], f"f_act.{names[0]}"] = 0.0
+    m = compute_metrics(ts, circle)
+    missing = -np.outer([0.0, 0.0, 65.0, 10.0], K[:, 0])  # K f_act - tau_des, per step
+    force = math.sqrt(np.sum(missing[:, :3] ** 2) / 4)
+    moment = math.sqrt(np.sum(missing[:, 3:] ** 2) / 4)
+    assert force > 10.0  # 65 N of T1 missing on one step of four
+    assert m["wrench_error_force_rms_N"] == pytest.approx(force, rel=1e-12)
+    assert m["wrench_error_moment_rms_Nm"] == pytest.approx(moment, rel=1e-12)
+    assert m["wrench_error_commanded_force_rms_N"] == pytest.approx(0.0, abs=1e-12)
+    assert m["wrench_error_commanded_moment_rms_Nm"] == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "fault, sat",
+    [
+        ({"kind": "off", "known_to_allocator": True}, 0.0),  # removed: never at a bound
+        ({"kind": "off", "known_to_allocator": False}, 0.0),  # dead: its command at 65 N is not saturation
+        ({"kind": "efficiency", "value": 0.0, "known_to_allocator": False}, 0.0),  # dead too
+        ({"kind": "stuck", "value": 5.0, "known_to_allocator": True}, 0.0),  # removed
+        ({"kind": "efficiency", "value": 0.5, "known_to_allocator": True}, 0.25),  # still works: counted
+        ({"kind": "stuck", "value": 5.0, "known_to_allocator": False}, 0.25),  # still commanded: counted
+    ],
+)
+def test_saturation_leaves_out_removed_and_dead_thrusters(circle, circle_data, fault, sat):
+    """T1 sits at its upper bound (65 N) on step 2 of 4 (t = 0.02 s), the only step at a bound: a fault on
+    T1 from t = 0.02 s removes that step from saturation when T1 is removed or dead."""
+    sc = _with_faults(circle_data, [dict(fault, time=0.02, thruster=circle.thrusters.names[0])])
+    assert compute_metrics(synthetic(circle), circle)["saturation_fraction"] == pytest.approx(0.25)
+    assert compute_metrics(synthetic(circle), sc)["saturation_fraction"] == pytest.approx(sat)
+
+
+def test_a_flight_with_a_dead_thruster_reports_what_it_delivers(circle_data):
+    """Short T200 flight (per-step bounds recorded), T1 off from t = 0.5 s. Unknown to pinv: the delivered
+    wrench error is that of K f_act (recomputed from the timeseries) and far from the commanded one's
+    round-off. Known to daqp: T1's bounds are [0, 0] from then on, which is not saturation; no other
+    thruster reaches a bound in this first second (the ramp), so the share is 0."""
+    import warnings
+
+    from allocbench.model.scenario import parse_scenario
+    from allocbench.sim.loop import simulate
+    from conftest import SCENARIOS, dump_toml, scenario_data
+
+    data = scenario_data(SCENARIOS / "bluerov2_heavy_t200_circle_current.toml")
+    data["trajectory"]["duration"] = 1.0
+    for known, name in ((False, "pinv"), (True, "daqp")):
+        data["faults"] = [{"time": 0.5, "thruster": "T1", "kind": "off", "known_to_allocator": known}]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sc = parse_scenario(dump_toml(data))
+        run = simulate(sc, name, optimality=False)
+        ts, m = run.timeseries, run.metrics
+        names = sc.thrusters.names
+        K = configuration_matrix(sc)
+        tau = ts[[f"tau_des.{c}" for c in "XYZKMN"]].to_numpy()
+        err = ts[[f"f_act.{n}" for n in names]].to_numpy() @ K.T - tau
+        assert m["wrench_error_force_rms_N"] == pytest.approx(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, axis=1))))
+        assert m["wrench_error_moment_rms_Nm"] == pytest.approx(np.sqrt(np.mean(np.sum(err[:, 3:] ** 2, axis=1))))
+        if not known:
+            assert (ts["f_act.T1"][ts["t"] >= 0.5] == 0).all() and (ts["f_cmd.T1"][ts["t"] >= 0.5] != 0).any()
+            assert m["wrench_error_force_rms_N"] > 1e3 * m["wrench_error_commanded_force_rms_N"]
+        else:
+            assert (ts["f_max.T1"][ts["t"] >= 0.5] == 0).all()
+            assert m["saturation_fraction"] == 0.0

@@ -7,7 +7,11 @@ sweep, the CLI) reads the records in METRICS (unit, label, which way is better, 
 solve-time statistic or depends on the machine) instead of keeping its own table.
 
 Conventions: f_cmd is the allocator's command, f_act the thrust produced (after faults and lag).
-- at a bound: |f_cmd - bound| <= 1e-4 (f_max - f_min)
+- wrench error: K f_act - tau_des, the wrench the thrusters deliver (a dead thruster the allocator does
+  not know about shows here); wrench_error_commanded_*: K f_cmd - tau_des, what the allocator asked for
+- at a bound: |f_cmd - bound| <= 1e-4 (f_max - f_min), over the thrusters that work at that step: a
+  thruster removed by a known fault (off, stuck, efficiency 0) or dead (off or efficiency 0, known or
+  not) from its fault's time on is never at a bound (`excluded`)
 - thrust_variation_N = sum_k sum_i |f_cmd[k] - f_cmd[k-1]|
 - thrust_reversals: sign changes of f_cmd with hysteresis, ignoring |f| < 1 % of max(|f_min|, f_max)
 - energies integrate f_act with the rectangle rule over the control period dt; on a flight with T200
@@ -58,7 +62,9 @@ class FlightContext:
     power: PowerModel  # the scenario's electrical power model
     position_error: np.ndarray  # ||p - p_ref||, m, per step
     attitude_error: np.ndarray  # angle of R_ref^T R, rad, per step
-    wrench_error: np.ndarray  # K f_cmd - tau_des, (steps, 6): force rows X Y Z, moment rows K M N
+    wrench_error: np.ndarray  # K f_act - tau_des, (steps, 6): force rows X Y Z, moment rows K M N
+    wrench_error_commanded: np.ndarray  # K f_cmd - tau_des, (steps, 6)
+    excluded: np.ndarray  # bool (steps, n): removed or dead thrusters, left out of saturation
     f_cmd: np.ndarray  # commanded thrust, N
     f_act: np.ndarray  # thrust produced, N
     solve_time_us: np.ndarray  # per step
@@ -158,6 +164,20 @@ def count_reversals(f: np.ndarray, band: np.ndarray) -> int:
     return total
 
 
+def excluded_thrusters(scenario: Scenario, steps: int) -> np.ndarray:
+    """(steps, n) bool: thruster i at step k (t_k = k dt) is removed by a known fault (off, stuck,
+    efficiency 0) or dead (off or efficiency 0, known or not), from the fault's time on (t_k + 1e-12 >=
+    time, the loop's test)."""
+    names = scenario.thrusters.names
+    out = np.zeros((steps, len(names)), dtype=bool)
+    t = np.arange(steps) * scenario.simulation.dt
+    for f in scenario.faults:
+        dead = f.kind == "off" or (f.kind == "efficiency" and f.value == 0)
+        if dead or (f.kind == "stuck" and f.known_to_allocator):
+            out[t + 1e-12 >= f.time, names.index(f.thruster)] = True
+    return out
+
+
 def flight_context(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarray | None = None) -> FlightContext:
     """The shared arrays of a recorded timeseries (columns of sim.loop.timeseries_columns, as a
     DataFrame or as its arrays); `K`: the scenario's configuration matrix when the caller has it."""
@@ -185,7 +205,9 @@ def flight_context(ts: pd.DataFrame | Recorded, scenario: Scenario, K: np.ndarra
         power=scenario.thrusters.power,
         position_error=np.linalg.norm(eta[:, :3] - eta_ref[:, :3], axis=1),
         attitude_error=attitude_errors_rad(eta_ref, eta),
-        wrench_error=f_cmd @ K.T - blocks["tau_des"],
+        wrench_error=blocks["f_act"] @ K.T - blocks["tau_des"],
+        wrench_error_commanded=f_cmd @ K.T - blocks["tau_des"],
+        excluded=excluded_thrusters(scenario, rec.steps),
         f_cmd=f_cmd,
         f_act=blocks["f_act"],
         solve_time_us=solve_time_us,
@@ -244,7 +266,7 @@ def _rms_norm(rows: np.ndarray) -> float:
 
 def _saturation_fraction(c: FlightContext) -> float:
     tol = SATURATION_TOL * (c.f_max - c.f_min)
-    at_bound = (c.f_cmd <= c.step_lo + tol) | (c.f_cmd >= c.step_hi - tol)
+    at_bound = ((c.f_cmd <= c.step_lo + tol) | (c.f_cmd >= c.step_hi - tol)) & ~c.excluded
     return float(np.mean(at_bound.any(axis=1)))
 
 
@@ -357,22 +379,36 @@ _METRICS = [
         "wrench_error_force_rms_N",
         "N",
         "F err rms",
-        "RMS of ||K f_cmd - tau_des||, force rows",
+        "RMS of ||K f_act - tau_des||, force rows (the wrench delivered)",
         _per_step(lambda c: _rms_norm(c.wrench_error[:, :3])),
     ),
     _metric(
         "wrench_error_moment_rms_Nm",
         "N m",
         "M err rms",
-        "RMS of ||K f_cmd - tau_des||, moment rows",
+        "RMS of ||K f_act - tau_des||, moment rows (the wrench delivered)",
         _per_step(lambda c: _rms_norm(c.wrench_error[:, 3:])),
+    ),
+    _metric(
+        "wrench_error_commanded_force_rms_N",
+        "N",
+        "F err cmd rms",
+        "RMS of ||K f_cmd - tau_des||, force rows (the wrench commanded)",
+        _per_step(lambda c: _rms_norm(c.wrench_error_commanded[:, :3])),
+    ),
+    _metric(
+        "wrench_error_commanded_moment_rms_Nm",
+        "N m",
+        "M err cmd rms",
+        "RMS of ||K f_cmd - tau_des||, moment rows (the wrench commanded)",
+        _per_step(lambda c: _rms_norm(c.wrench_error_commanded[:, 3:])),
     ),
     # lower is better: read as "how often the allocator ran out of authority"
     _metric(
         "saturation_fraction",
         "1",
         "sat. frac",
-        "share of steps with any thruster at a bound",
+        "share of steps with any working thruster at a bound (removed and dead ones excluded)",
         _per_step(_saturation_fraction),
         upper_bound=1.0,
     ),
