@@ -117,6 +117,13 @@ BAD_SUPPLY = [
     ("battery", "voltage", 21.0, f"battery.voltage: 21 V is {RANGE}"),
     ("battery", "internal_resistance", -0.1, "battery.internal_resistance: must be >= 0, got -0.1"),
     (
+        "battery",
+        "voltage",
+        17.5,
+        "battery.voltage: 17.5 V is above a full 4S pack (16.8 V open circuit): with capacity_Ah the "
+        "open-circuit voltage follows the state of charge (model.battery)",
+    ),
+    (
         "",
         "battery",
         None,
@@ -292,9 +299,12 @@ def test_hold_energy_is_the_integral_of_v_i_from_the_published_curves(battery):
     assert run.metrics["charge_used_Ah"] == pytest.approx(current.sum() * sc.simulation.dt / 3600, rel=1e-12)
     assert run.metrics["peak_current_A"] == pytest.approx(current.max(), rel=1e-12)
     if battery:
-        np.testing.assert_allclose(ts["bus_voltage_V"], 16.8 - 0.05 * current, rtol=0, atol=1e-9)
+        from allocbench.model.battery import ocv_curve
+
         soc = 1 - np.cumsum(current) * sc.simulation.dt / 3600 / 18.0
         np.testing.assert_allclose(ts["state_of_charge"], soc, rtol=0, atol=1e-12)
+        v_oc = ocv_curve().voltage(np.concatenate([[1.0], soc[:-1]]))  # the pack at the start of each step
+        np.testing.assert_allclose(ts["bus_voltage_V"], v_oc - 0.05 * current, rtol=0, atol=1e-9)
     else:
         assert (ts["bus_voltage_V"] == 16.0).all()
 
@@ -394,3 +404,79 @@ def test_compiled_and_numpy_loops_fly_the_same_t200_flight():
     assert "pwm_us.T1" in compiled.timeseries.columns and compiled.timeseries["pwm_us.T4"].isna().all()
     # the states agree to 1e-12; |f - f*| to 1e-10 N (the per-step exact reference's own round-off)
     _assert_same_flight(compiled, numpy_run, tol=1e-10)
+
+
+# ------------------------------------------------------------------------------- the battery's charge
+
+OCV_TABLE = [  # data/battery/liion-21700-ocv.csv: SoC, one cell's V_oc (Samsung INR21700-40T)
+    (0.0000, 2.5000),
+    (0.0050, 2.8080),
+    (0.0352, 3.1179),
+    (0.0854, 3.3182),
+    (0.1357, 3.4193),
+    (0.2915, 3.5826),
+    (0.4523, 3.6941),
+    (0.8392, 4.0664),
+    (0.9548, 4.1121),
+    (1.0000, 4.2000),
+]
+
+
+def test_the_4s_open_circuit_voltage_at_the_tabulated_points_and_between():
+    from allocbench.model.battery import ocv_curve
+
+    curve = ocv_curve()
+    for soc, cell in OCV_TABLE:
+        assert curve.voltage(soc) == pytest.approx(4 * cell, abs=1e-12)
+        assert curve.soc_at(4 * cell) == pytest.approx(soc, abs=1e-12)
+    # SoC 0.6 lies between 0.4523 and 0.8392: 4 (3.6941 + (0.6 - 0.4523) / 0.3869 * 0.3723) = 15.3449 V
+    assert curve.voltage(0.6) == pytest.approx(4 * (3.6941 + 0.1477 / 0.3869 * 0.3723), abs=1e-12)
+    assert curve.voltage(0.6) == pytest.approx(15.3449, abs=1e-4)
+    # 15 V = 3.75 V per cell, between 3.6941 (SoC 0.4523) and 4.0664 (0.8392): SoC 0.5104
+    assert curve.soc_at(15.0) == pytest.approx(0.4523 + (3.75 - 3.6941) / 0.3723 * 0.3869, abs=1e-12)
+    assert (curve.empty, curve.full) == (10.0, 16.8) and curve.voltage(-0.5) == 10.0
+    with pytest.raises(ValueError, match="17 V is outside the pack's"):
+        curve.soc_at(17.0)
+
+
+def test_the_open_circuit_voltage_follows_the_charge_drawn():
+    """One supply step by hand: SoC_1 = SoC_0 - sum_i I_i dt / (3600 C), V_oc = 4 ocv_cell(SoC_1), and the
+    next step's bus voltage solves V = V_oc(SoC_1) - R sum_i I_i(PWM_i, V)."""
+    from allocbench.model.battery import ocv_curve
+
+    curves, curve = t200_curves(), ocv_curve()
+    supply, seg = _supply(3, voltage=15.0, internal_resistance=0.05, capacity_Ah=0.01)
+    soc0 = curve.soc_at(15.0)
+    f = np.array([50.0, -40.0, 30.0, 20.0, -10.0, 5.0])
+    supply.deliver(0, 0.0, f, None, seg)
+    v0 = supply.bus[0]
+    assert v0 == pytest.approx(15.0 - 0.05 * float(curves.current(supply.rec[0, sk.REC_PWM], v0).sum()), abs=1e-9)
+    soc1 = soc0 - supply.rec[0, sk.REC_I].sum() * supply.dt / 3600 / 0.01
+    assert supply.charge[0] == pytest.approx(soc1, abs=1e-14) and 0 < soc1 < soc0
+    supply.deliver(1, supply.dt, f, None, seg)
+    v1, pwm1 = supply.bus[1], supply.rec[1, sk.REC_PWM]
+    v_oc = float(curve.voltage(soc1))
+    assert v_oc < 15.0 - 1e-3  # the pack's own voltage fell with the charge
+    assert v1 == pytest.approx(v_oc - 0.05 * float(curves.current(pwm1, v1).sum()), abs=1e-9)
+
+
+def test_a_tiny_battery_empties_cuts_the_escs_out_and_gives_no_more_than_it_holds():
+    """1e-5 Ah at 16.8 V holds at most 1e-5 * 3600 * 16.8 = 0.6048 J: the flight's draw stops there."""
+    data = _data()
+    data["battery"]["capacity_Ah"] = 1e-5
+    sc = _scenario(data, duration=1.0)
+    run = simulate(sc, "pinv", optimality=False)
+    ts, m = run.timeseries, run.metrics
+    assert "battery empty at t = " in run.message and "the T200s cut out" in run.message
+    t_cut = float(run.message.split("battery empty at t = ")[1].split(" s")[0])
+    soc = ts["state_of_charge"].to_numpy()
+    assert soc.min() == 0.0 and (np.diff(soc) <= 0).all() and soc[-1] == 0.0
+    assert m["charge_used_Ah"] <= 1e-5 * (1 + 1e-12)
+    assert m["charge_used_Ah"] == pytest.approx(1e-5, rel=1e-9)  # all of it, no more
+    assert 0.0 < m["energy_electrical_J"] <= 1e-5 * 3600 * 16.8
+    after = ts[ts["t"] > t_cut + 1e-9]
+    assert len(after) > 0
+    for n in sc.thrusters.names:
+        assert (after[f"current_A.{n}"] == 0).all() and (after[f"pwm_us.{n}"] == 1500).all()
+        assert (after[f"f_min.{n}"] == 0).all() and (after[f"f_max.{n}"] == 0).all()
+    assert (after["bus_voltage_V"] == 10.0).all()  # V_oc of the empty pack, no load

@@ -42,5 +42,9 @@ LOOP_FINE, LOOP_NOT_FINITE, LOOP_POSITION, LOOP_PITCH = 0, 1, 2, 3
 # T200 supply stage (dynamics.supply_kernels, sim.supply): rows of the packed buffers
 UNIT_T200, UNIT_LO, UNIT_HI, UNIT_RATE = 0, 1, 2, 3  # units (4, n)
 WORK_COL, WORK_PWM, WORK_THRUST, WORK_MIDS = 0, 1, 2, 3  # work (4, 801)
-STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V, STATE_LOW, STATE_HIGH, STATE_OUT = range(8)  # state (8,)
+STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V, STATE_LOW, STATE_HIGH, STATE_OUT = range(8)  # state (12 + 2 m,)
+# the battery's charge (sim.supply): SoC, full charge in A s (0: none modelled), dt, and the m breakpoints of
+# V_oc(SoC) (model.battery) from STATE_OCV on: m SoC values, then m voltages
+STATE_SOC, STATE_CAP, STATE_DT, STATE_NOCV, STATE_OCV = 8, 9, 10, 11, 12
+SUPPLY_BROWN_OUT, SUPPLY_EMPTY = 1, 2  # supply_step's verdicts (0: supplied)
 REC_LO, REC_HI, REC_PWM, REC_I, REC_F = range(5)  # rec (steps, 5, n)

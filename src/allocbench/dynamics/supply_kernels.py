@@ -21,9 +21,17 @@ Packed buffers (float64, C order; built by sim.supply):
     units  (4, n)        UNIT_T200 (1.0 = T200), UNIT_LO, UNIT_HI (the box), UNIT_RATE (r dt, 0 = none)
     tables (2, 6, 801)   thrust, current: [sheet 10, 12, ..., 20 V, PWM - 1100]
     work   (4, 801)      WORK_COL (thrust at v), WORK_PWM, WORK_THRUST (candidates), WORK_MIDS
-    state  (8,)          STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V (present), STATE_LOW, STATE_HIGH,
-                         STATE_OUT (1.0 once the ESCs cut out)
+    state  (12 + 2 m,)   STATE_VOC, STATE_R, STATE_RES, STATE_M, STATE_V (present), STATE_LOW, STATE_HIGH,
+                         STATE_OUT (1.0 once the ESCs cut out), STATE_SOC, STATE_CAP (full charge, A s;
+                         0: no charge modelled), STATE_DT, STATE_NOCV (m), STATE_OCV.. (m SoC, m volts)
     rec    (steps, 5, n) REC_LO, REC_HI (bounds), REC_PWM, REC_I, REC_F (delivered thrust)
+    charge (steps,)      the state of charge at the end of each step (written when STATE_CAP > 0)
+
+The charge: step k draws Q = sum_i I_i dt at the pack's V_oc(SoC_k); SoC_k+1 = SoC_k - Q / STATE_CAP and
+V_oc follows it (linear between the breakpoints, model.battery). When Q reaches the charge left
+SoC_k STATE_CAP, the pack empties within the step: it supplies the share s = (charge left) / Q of the
+period, so the step's T200 thrust and current are s times those of its PWM (their averages over the
+period), SoC = 0, and the ESCs cut out for the rest of the flight as on a brown-out.
 (the indices live in dynamics.layout, which does not import numba). Imported by sim.supply only for a
 flight with per-step bounds.
 """
@@ -40,14 +48,21 @@ from .layout import (
     REC_I,
     REC_LO,
     REC_PWM,
+    STATE_CAP,
+    STATE_DT,
     STATE_HIGH,
     STATE_LOW,
     STATE_M,
+    STATE_NOCV,
+    STATE_OCV,
     STATE_OUT,
     STATE_R,
     STATE_RES,
+    STATE_SOC,
     STATE_V,
     STATE_VOC,
+    SUPPLY_BROWN_OUT,
+    SUPPLY_EMPTY,
     UNIT_HI,
     UNIT_LO,
     UNIT_RATE,
@@ -173,6 +188,42 @@ def _bus_voltage(units, state, tables, pwm):
         top = bottom
 
 
+@_helper
+def _ocv(state, soc):
+    """V_oc at `soc`, linear between the breakpoints in state (np.interp's formula)."""
+    m = int(state[STATE_NOCV])
+    j = 0
+    while j < m - 2 and soc >= state[STATE_OCV + j + 1]:
+        j += 1
+    x0, x1 = state[STATE_OCV + j], state[STATE_OCV + j + 1]
+    y0, y1 = state[STATE_OCV + m + j], state[STATE_OCV + m + j + 1]
+    return (y1 - y0) / (x1 - x0) * (soc - x0) + y0
+
+
+@_helper
+def _draw(units, state, row):
+    """The step's charge out of the pack (module docstring): SUPPLY_EMPTY when it empties it, else 0."""
+    n = units.shape[1]
+    q = 0.0
+    for i in range(n):
+        q += row[REC_I, i]
+    q *= state[STATE_DT]
+    left = state[STATE_SOC] * state[STATE_CAP]
+    if q < left:
+        state[STATE_SOC] = (left - q) / state[STATE_CAP]
+        state[STATE_VOC] = _ocv(state, state[STATE_SOC])
+        return 0
+    share = left / q if q > 0.0 else 0.0
+    for i in range(n):
+        if units[UNIT_T200, i] != 0.0:
+            row[REC_F, i] *= share
+            row[REC_I, i] *= share
+    state[STATE_SOC] = 0.0
+    state[STATE_VOC] = _ocv(state, 0.0)
+    state[STATE_OUT] = 1.0
+    return SUPPLY_EMPTY
+
+
 @_kernel
 def supply_start(units, tables, work, state, f_prev, rec):
     """Candidates at state[STATE_V] and the bounds of step 0 (f_prev: the initial command). A flight
@@ -183,11 +234,12 @@ def supply_start(units, tables, work, state, f_prev, rec):
 
 
 @_kernel
-def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
-    """Step k (module docstring): rec[k] PWM, current, delivered thrust; bus[k]; state[STATE_V] = V; the
-    bounds of step k + 1 into rec[k + 1]. Returns 1 when the ESCs cut out at this step (no V >= 10 V
-    solves the battery equation: from then on PWM 1500, no thrust or current, V = V_oc, bounds [0, 0]),
-    else 0. Ideal units: PWM NaN, current 0, delivered = f_cmd."""
+def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus, charge):
+    """Step k (module docstring): rec[k] PWM, current, delivered thrust; bus[k]; charge[k]; state[STATE_V] = V;
+    the bounds of step k + 1 into rec[k + 1]. Returns SUPPLY_BROWN_OUT when the ESCs cut out at this step
+    because no V >= 10 V solves the battery equation, SUPPLY_EMPTY when the pack empties in it (from then on
+    PWM 1500, no thrust or current, V = V_oc, bounds [0, 0]), else 0. Ideal units: PWM NaN, current 0,
+    delivered = f_cmd."""
     n = f_cmd.shape[0]
     row = rec[k]
     pwm = row[REC_PWM]
@@ -221,7 +273,7 @@ def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
     if not out:
         volts = _bus_voltage(units, state, tables, pwm)
         if volts < 0.0:
-            cut = 1
+            cut = SUPPLY_BROWN_OUT
             out = True
             state[STATE_OUT] = 1.0
             volts = state[STATE_VOC]
@@ -238,6 +290,10 @@ def supply_step(k, f_cmd, pwm_in, units, tables, work, state, rec, bus):
             r = int(pwm[i]) - PWM_MIN
             row[REC_F, i] = (1.0 - w) * tables[0, j, r] + w * tables[0, j + 1, r]
             row[REC_I, i] = (1.0 - w) * tables[1, j, r] + w * tables[1, j + 1, r]
+    if state[STATE_CAP] > 0.0:
+        if not out:
+            cut = _draw(units, state, row)
+        charge[k] = state[STATE_SOC]
     bus[k] = volts
     if volts != state[STATE_V] or cut:
         state[STATE_V] = volts

@@ -32,6 +32,17 @@ def _read_battery(t: Table) -> Battery | None:
     volts = _supply_voltage_check(t, "voltage", t.number("voltage", required=True, positive=True))
     resistance = t.number("internal_resistance", 0.0, nonnegative=True)
     capacity = t.number("capacity_Ah", None, positive=True)
+    if capacity is not None and volts is not None:
+        from .battery import ocv_curve
+
+        full = ocv_curve().full
+        if volts > full:
+            t.error(
+                "voltage",
+                f"{volts:g} V is above a full 4S pack ({full:g} V open circuit): with capacity_Ah the "
+                "open-circuit voltage follows the state of charge (model.battery)",
+            )
+            volts = None
     t.finish()
     if len(t.problems) > n_before or volts is None or resistance is None:
         return None

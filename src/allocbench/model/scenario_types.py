@@ -115,11 +115,14 @@ class PowerModel:
 
 @dataclass(frozen=True)
 class Battery:
-    """Supply of the T200s: bus voltage = voltage - internal_resistance * (total current), in V, Ω, A."""
+    """Supply of the T200s: bus voltage = V_oc - internal_resistance * (total current), in V, Ω, A.
 
-    voltage: float  # open-circuit
+    Without capacity_Ah, V_oc = voltage throughout; with it, V_oc follows the state of charge
+    (model.battery, starting at the SoC whose V_oc is `voltage`) and an empty pack cuts the ESCs out."""
+
+    voltage: float  # open-circuit, at the start
     internal_resistance: float = 0.0
-    capacity_Ah: float | None = None  # reports the state of charge when given
+    capacity_Ah: float | None = None  # the charge the pack holds when full
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,12 @@ no-load supply: battery.voltage or thrusters.voltage):
     thrust   produced_i = T200 thrust of PWM_i at V (ideal units: f_cmd), the input of the thruster
              lag and faults; V becomes V_k+1.
 
-Brown-out: when no V >= 10 V (the lowest measured supply) solves the battery equation, the ESCs cut
+Charge (a battery with capacity_Ah): V_oc follows the state of charge, V_oc = V_oc(SoC) of model.battery,
+starting at the SoC of battery.voltage; each step draws sum_i I_i dt (dynamics.supply_kernels). Without a
+capacity V_oc = battery.voltage throughout.
+
+Cut-out: when no V >= 10 V (the lowest measured supply) solves the battery equation (brown-out), or the
+pack empties (SoC reaches 0; that step supplies the share of the period the charge lasts), the ESCs cut
 out and stay off for the rest of the flight (latched, like an under-voltage cut-out): T200 thrust and
 current 0, PWM 1500, bounds [0, 0]; the flight goes on and its message says from when.
 """
@@ -56,7 +61,7 @@ class Supply:
         battery = scenario.battery
         self.capacity = battery.capacity_Ah if battery is not None else None
         v_oc = scenario.supply_voltage if self.has_t200 else math.nan
-        self.state = np.zeros(8)
+        self.state = _state(battery if self.has_t200 else None, self.dt)
         self.state[[sk.STATE_VOC, sk.STATE_V]] = v_oc
         self.state[sk.STATE_R] = battery.internal_resistance if battery is not None else 0.0
         self.state[sk.STATE_RES] = scenario.thrusters.pwm_resolution_us
@@ -64,9 +69,11 @@ class Supply:
         self.work = np.zeros((4, 801))
         self.rec = np.zeros((steps, 5, n))
         self.bus = np.zeros(steps)
+        self.charge = np.full(steps, np.nan)  # state of charge at the end of each step (with a capacity)
         self.pwm_in = np.full(n, np.nan)  # the allocator's own PWM of the step (NaN: invert the curve)
         self.own_pwm = False
-        self.brown_out: float | None = None  # time of the cut-out
+        self.brown_out: float | None = None  # time of the cut-out on a sag below 10 V
+        self.empty: float | None = None  # time of the cut-out on an empty pack
         self.clipped_steps = 0  # steps whose answer (an allocator without bounds) was clipped into them
         from ..dynamics.supply_kernels import supply_start, supply_step
 
@@ -100,8 +107,13 @@ class Supply:
         elif self.own_pwm:
             self.pwm_in.fill(np.nan)
             self.own_pwm = False
-        if self._step(k, f_cmd, self.pwm_in, self.units, self.tables, self.work, self.state, self.rec, self.bus):
+        verdict = self._step(
+            k, f_cmd, self.pwm_in, self.units, self.tables, self.work, self.state, self.rec, self.bus, self.charge
+        )
+        if verdict == sk.SUPPLY_BROWN_OUT:
             self.brown_out = t
+        elif verdict == sk.SUPPLY_EMPTY:
+            self.empty = t
         return self.rec[k, sk.REC_F]
 
     def note(self) -> str:
@@ -111,6 +123,11 @@ class Supply:
             notes.append(
                 f"battery sagged below 10 V at t = {self.brown_out:.2f} s: the T200s cut out and their bounds "
                 "collapsed to [0, 0] for the rest of the flight"
+            )
+        if self.empty is not None:
+            notes.append(
+                f"battery empty at t = {self.empty:.2f} s (state of charge 0): the T200s cut out and their "
+                "bounds collapsed to [0, 0] for the rest of the flight"
             )
         if self.clipped_steps:
             notes.append(
@@ -126,7 +143,7 @@ class Supply:
     def columns(self, names: tuple[str, ...], count: int) -> dict[str, np.ndarray]:
         """Timeseries columns of the first `count` steps: f_min.<T>, f_max.<T> (every step-bounds flight);
         pwm_us.<T>, current_A.<T> (NaN for ideal units), bus_voltage_V and, with a battery capacity,
-        state_of_charge = 1 - (charge drawn up to the end of the step) / capacity (flights with a T200)."""
+        state_of_charge at the end of the step = SoC_0 - (charge drawn) / capacity, >= 0 (flights with a T200)."""
         rec = self.rec[:count]
         blocks = [("f_min", rec[:, sk.REC_LO]), ("f_max", rec[:, sk.REC_HI])]
         if self.has_t200:
@@ -138,9 +155,27 @@ class Supply:
         if self.has_t200:
             out["bus_voltage_V"] = self.bus[:count].copy()
             if self.capacity is not None:
-                drawn_Ah = np.cumsum(rec[:, sk.REC_I].sum(axis=1)) * self.dt / 3600.0
-                out["state_of_charge"] = 1.0 - drawn_Ah / self.capacity
+                out["state_of_charge"] = self.charge[:count].copy()
         return out
+
+
+def _state(battery, dt: float) -> np.ndarray:
+    """The kernel's state vector (dynamics.supply_kernels) with the battery's charge: a pack with a capacity
+    starts at the SoC whose V_oc is battery.voltage (model.battery); STATE_CAP = 0 without one."""
+    if battery is None or battery.capacity_Ah is None:
+        return np.zeros(sk.STATE_OCV)
+    from ..model.battery import ocv_curve
+
+    curve = ocv_curve()
+    m = curve.soc.size
+    state = np.zeros(sk.STATE_OCV + 2 * m)
+    state[sk.STATE_SOC] = curve.soc_at(battery.voltage)
+    state[sk.STATE_CAP] = battery.capacity_Ah * 3600.0
+    state[sk.STATE_DT] = dt
+    state[sk.STATE_NOCV] = m
+    state[sk.STATE_OCV : sk.STATE_OCV + m] = curve.soc
+    state[sk.STATE_OCV + m :] = curve.volts
+    return state
 
 
 def _tables() -> np.ndarray:
