@@ -264,3 +264,58 @@ print("ok")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("ok")
+
+
+T200_BASE = scenario_data(ROOT / "scenarios" / "bluerov2_heavy_t200_circle_current.toml")
+T200_RATE_BASE = scenario_data(ROOT / "scenarios" / "bluerov2_heavy_t200_rate_limited.toml")
+
+
+def supplied(base: dict, duration: float = 1.5, **battery) -> ab.Scenario:
+    """A short T200 flight (with its [battery], updated by `battery`), T1 off at 0.5 s (a fault switch)."""
+    d = tomllib.loads(dump_toml(base))
+    d["trajectory"]["duration"], d["trajectory"]["ramp_time"] = duration, 0.75
+    d["battery"].update(battery)
+    d["faults"] = [{"time": 0.5, "thruster": "T1", "kind": "off"}]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ab.parse_scenario(dump_toml(d))
+
+
+def rate_limited_ideal() -> ab.Scenario:
+    """The ideal-thruster helix with a thrust rate limit (per-step bounds, no T200)."""
+    d = tomllib.loads(dump_toml(BASE))
+    d["trajectory"]["duration"], d["trajectory"]["ramp_time"] = 1.5, 0.75
+    d["thrusters"]["rate_limit"] = 50.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ab.parse_scenario(dump_toml(d))
+
+
+@pytest.mark.parametrize("name", ["pinv", "admm", "daqp"])
+def test_t200_battery_and_rate_limited_flights_fly_in_lockstep_equal_to_simulate(name):
+    """One batch: a T200 + battery flight, the same whose small pack empties, the rate-limited T200 one and
+    an ideal flight with a rate limit and one without (the mix shares a structure: 8 thrusters, dt, steps)."""
+    plain = tomllib.loads(dump_toml(BASE))
+    plain["trajectory"]["duration"], plain["trajectory"]["ramp_time"] = 1.5, 0.75
+    scs = [
+        supplied(T200_BASE),
+        supplied(T200_BASE, capacity_Ah=2e-3),  # empties within the flight
+        supplied(T200_RATE_BASE),
+        rate_limited_ideal(),
+        ab.parse_scenario(dump_toml(plain)),
+    ]
+    assert group_scenarios(scs) == ([[0, 1, 2, 3, 4]], [])
+    notes: list[str] = []
+    runs = ab.simulate_many(scs, name, optimality=False, notes=notes)
+    assert notes == []
+    assert {r.info["lockstep"]["path"] for r in runs} == {"per-flight calls"}
+    assert {r.info["lockstep"]["batch"] for r in runs} == {5}
+    assert "battery empty at t = " in runs[1].message
+    assert "pwm_us.T1" in runs[0].timeseries and "f_min.T1" in runs[3].timeseries
+    for sc, run in zip(scs, runs):
+        assert_same_run(run, ab.simulate(sc, name, optimality=False))
+
+
+def test_ideal_batches_keep_the_compiled_lanes(batch):
+    runs = ab.simulate_many(batch[:2], "pinv", optimality=False)
+    assert {r.info["lockstep"]["path"] for r in runs} == {"lanes"}

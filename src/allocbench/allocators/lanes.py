@@ -13,7 +13,8 @@ same lockstep driver):
     solve_lanes(taus, bounds, state) -> (F (N, n), iterations (N,), status (N,))
         one demand per lane, lane i continuing from its own workspace state[i] (updated in place;
         `lane_states(N)` makes N fresh ones). bounds must be None (the problem's box): per-step
-        bounds are not part of the lockstep scope. The built-ins inherit it (SolveLanes).
+        bounds are not part of the compiled lanes (sim.lockstep flies a batch with them by per-flight
+        calls). The built-ins inherit it (SolveLanes).
 
 A lane's answer is the allocator's own kernel called on the lane's own workspace, so lane i after k
 calls is bit-identical to a fresh allocator after k solve() calls on the same demands.

@@ -30,12 +30,16 @@ Paths (run.info["lockstep"]["path"]):
 - "lanes": the allocator has a compiled lane (allocators.lanes: pinv, pinv-scaled,
   pinv-redistributed, wls, admm, admm-box with at most 8 thrusters, and the fielded mixers ardusub,
   ardusub-vectored, px4-sequential, pinv-uniform; numba on);
-- "per-flight calls": any other allocator: the same lockstep driver calls each lane's own allocator
-  instance (solve(tau), timed per call as in `simulate`, so its per-call timing columns stay);
-- "simulate": scenarios outside the lockstep scope (a thruster model other than ideal, a thrust rate
-  limit, a battery) and runs without numba are flown by plain `simulate` one by one.
+- "per-flight calls": any other allocator, and every batch with a flight that has per-step bounds (a
+  T200, a thrust rate limit or a battery: Scenario.uses_step_bounds): the same lockstep driver calls
+  each lane's own allocator instance (solve(tau), or solve(tau, bounds) with the step's bounds, timed per
+  call as in `simulate`, so its per-call timing columns stay), then, for a lane with a supply, its T200
+  / rate-limit stage (sim.supply, the compiled supply_step) exactly as simulate's compiled loop does;
+  the thrusters, faults, RK4 and divergence tests of all lanes stay one compiled call per step;
+- "simulate": runs without numba are flown by plain `simulate` one by one.
 Allocators are built once per distinct (degraded) problem and options; each lane copies the cold
-workspace, so a 1,000-flight batch builds a wls table a few dozen times, not a thousand.
+workspace, so a 1,000-flight batch builds a wls table a few dozen times, not a thousand (with
+per-flight calls every lane builds its own instance: its state is its own).
 
 A flight that diverges is retired from its batch (its lane is skipped from then on) and recorded as
 diverged, exactly as `simulate` records it; a failed step holds the lane's previous command.
@@ -53,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from ..allocators.base import accepts_bounds
 from ..allocators.registry import allocator_name
 from ..dynamics.layout import LOOP_COLS, LOOP_TACT, LOOP_TALLOC, LOOP_TDES
 from ..model.scenario import Scenario
@@ -79,40 +84,29 @@ _STATUS = np.array(["solved", "max_iterations", "failed"])
 _PITCH_SIN = math.sin(DIVERGENCE_PITCH_RAD)  # loop_advance's pitch test compares sin(theta)
 
 
-def structure_key(scenario: Scenario) -> tuple | None:
-    """What the flights of one batch share: (thrusters, dt, substeps, steps); None when the scenario is
-    outside the lockstep scope (flown by `simulate`)."""
+def structure_key(scenario: Scenario) -> tuple:
+    """What the flights of one batch share: (thrusters, dt, substeps, steps); every scenario has one
+    (T200 thrusters, rate limits and batteries fly in lockstep with per-flight allocator calls)."""
     th = scenario.thrusters
-    models = getattr(th, "models", None) or (getattr(th, "model", "ideal"),)
-    if any(m not in ("ideal", None) for m in np.atleast_1d(models).tolist()):
-        return None
-    if float(np.max(np.atleast_1d(getattr(th, "rate_limit", 0.0) or 0.0))) > 0.0:
-        return None
-    if getattr(scenario, "battery", None) is not None:
-        return None
     sim = scenario.simulation
     return (len(th.names), sim.dt, sim.substeps, sim.steps(scenario.trajectory.duration))
 
 
 def group_scenarios(scenarios: Sequence[Scenario]) -> tuple[list[list[int]], list[int]]:
-    """(batches of indices sharing a structure_key, in first-seen order; indices outside the scope)."""
+    """(batches of indices sharing a structure_key, in first-seen order; indices flown one by one: none)."""
     groups: dict[tuple, list[int]] = {}
-    outside = []
     for i, sc in enumerate(scenarios):
-        key = structure_key(sc)
-        if key is None:
-            outside.append(i)
-        else:
-            groups.setdefault(key, []).append(i)
-    return list(groups.values()), outside
+        groups.setdefault(structure_key(sc), []).append(i)
+    return list(groups.values()), []
 
 
 class _AllocatorPool:
     """Allocators built once per (problem, tolerance, options): lanes with a compiled lane share the
     build (each copies the cold workspace); others get their own instance (their state is theirs)."""
 
-    def __init__(self, allocator: str | type):
+    def __init__(self, allocator: str | type, share: bool = True):
         self.allocator = allocator
+        self.share = share  # False: every lane its own instance (per-flight calls keep their own state)
         self.shared: dict[bytes, tuple[Any, Any, float]] = {}
         self.lanes: bool | None = None  # does the allocator have compiled lanes? (known after one build)
 
@@ -128,7 +122,7 @@ class _AllocatorPool:
         spec = lane_spec() if callable(lane_spec) else None
         if self.lanes is None:
             self.lanes = spec is not None
-        if spec is not None:
+        if spec is not None and self.share:
             self.shared[key] = (alloc, spec, setup)
         return alloc, spec, setup
 
@@ -146,6 +140,7 @@ class _LaneFlight(_FlightState):
         self.segments.append(seg)
         self.check = _ResultCheck(seg.problem)
         self.alloc, self.spec, extra = self.pool.get(seg.problem, self.tolerance, self.options)
+        self.takes_bounds = accepts_bounds(self.alloc)
         self.setup_time += extra
         self.f_prev = np.clip(np.zeros(seg.problem.n), seg.problem.f_min, seg.problem.f_max)
         self.ws = None if self.spec is None else self.spec.ws.copy()
@@ -182,10 +177,7 @@ def simulate_many(
             "(thruster count, dt, substeps or duration differ)"
         )
     if outside:
-        messages.append(
-            f"simulate_many: {len(outside)} flight(s) outside the lockstep scope (thruster model, rate "
-            "limit, battery or no numba) flown one by one"
-        )
+        messages.append(f"simulate_many: {len(outside)} flight(s) flown one by one (no numba)")
     for m in messages:
         if notes is not None:
             notes.append(m)
@@ -214,6 +206,7 @@ class _Batch:
         f0 = flights[0]
         N, n, steps = len(flights), f0.nominal.n, f0.steps
         self.flights, self.N, self.n, self.steps = flights, N, n, steps
+        self.lanes = True  # compiled allocator lanes (False: per-flight solve() calls, set by _fly_batch)
         self.table, self.tool = compiled.chain_arrays()
         kinds = {"off": FAULT_OFF, "efficiency": FAULT_EFFICIENCY, "stuck": FAULT_STUCK}
         self.rows = np.zeros((N, steps, LOOP_COLS + 2 * n))
@@ -334,18 +327,20 @@ def _fly_batch(
 
     name = allocator_name(allocator)
     start = time.perf_counter()
-    pool = _AllocatorPool(allocator)
+    supplied = any(sc.uses_step_bounds for sc in scenarios)  # per-step bounds: per-flight calls
+    pool = _AllocatorPool(allocator, share=not supplied)
     flights, settings = [], []
     for sc in scenarios:
         tol = tolerance or sc.allocation.tolerance
         opts = allocator_options(sc, name, overrides)
         flights.append(_LaneFlight(pool, sc, allocator, tol, opts, None, None))
         settings.append((tol, opts))
-    lanes = all(f.spec is not None for f in flights)
+    lanes = not supplied and all(f.spec is not None for f in flights)
     if not lanes:  # per-lane solve() calls: placeholder specs so that the batch arrays can be laid out
         for f in flights:
             f.spec, f.ws = _placeholder(), np.zeros(1)
     B = _Batch(flights)
+    B.lanes = lanes
     calibration = calibration_ns()
     clock = tick_clock() if lanes else None
     loop_start = time.perf_counter()
@@ -416,13 +411,16 @@ def _fly_step_by_step(
             )  # fmt: skip
             solve_ns[:, k] = (perf() - t0) // live
         else:
-            _call_lanes(B, k, solve_ns)
+            commands = _call_lanes(B, k, solve_ns)
         B.segment[:, k] = B.seg_index
         (lk.lanes_advance_parallel if par else lk.lanes_advance)(
             B.table, B.tool, B.cparams, B.pparams, B.gains, B.integral, B.x, B.bank, B.faults, B.K,
             B.refs, B.ref_of, B.rows, B.seg, B.f_free, B.meta, k, DIVERGENCE_POSITION_ERROR_M, _PITCH_SIN,
             B.info, B.scratch, B.alive, B.codes,
         )  # fmt: skip
+        if not lanes:
+            for lane, f_cmd in commands:  # loop_advance recorded the produced thrust there (as in simulate)
+                B.rows[lane, k, LOOP_COLS : LOOP_COLS + B.n] = f_cmd
         if int(B.alive.sum()) != live:
             B.stop[(B.alive == 0) & (B.count == steps)] = k
             _retire(B)
@@ -508,14 +506,24 @@ def _placeholder() -> Any:
     return LaneSpec(PINV, np.zeros((1, 1, 8)), np.zeros(1), 1, True, False, False)
 
 
-def _call_lanes(B: _Batch, k: int, solve_ns: np.ndarray) -> None:
-    """Step k's allocator calls one lane at a time (sim.loop._FlightState.call: timed per call)."""
+def _call_lanes(B: _Batch, k: int, solve_ns: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Step k's allocator calls one lane at a time (sim.loop._FlightState.call: timed per call); a lane
+    with a supply (T200, rate limit, battery) then gets the thrust its supply stage delivers, as in
+    sim.loop._fly_compiled. Returns (lane, full command) of those lanes: their f_cmd columns are written
+    after loop_advance, which records the delivered thrust there."""
+    commands = []
     for lane in np.flatnonzero(B.alive).tolist():
         f = B.flights[lane]
         f_free = f.call(k, B.rows[lane, k, LOOP_TALLOC:LOOP_TACT].copy())
+        if f.supply is not None:
+            seg = f.segments[-1]
+            f_cmd = seg.expand(f_free)
+            f_free = f.deliver(k, f_cmd)[seg.free]
+            commands.append((lane, f_cmd))
         B.f_free[lane, : f_free.shape[0]] = f_free
         solve_ns[lane, k] = f.rec.solve_ns[k]
         B.its[lane, k] = f.rec.iterations[k]
+    return commands
 
 
 def _switch_steps(flights: list[_LaneFlight], steps: int, dt: float) -> dict[int, list[int]]:
@@ -545,7 +553,7 @@ def _switch(B: _Batch, lanes_now: list[int], j: int) -> None:
         f.switch_due(j * f.dt)  # pops the switch, as in simulate
         spec, ws = f.spec, f.ws
         f.switch(j * f.dt)
-        if f.spec is None:  # per-lane solve() calls: keep the placeholder
+        if not B.lanes:  # per-lane solve() calls: keep the placeholder
             f.spec, f.ws = spec, ws
         B.seg_index[lane] += 1
         B.load_segment(lane)
