@@ -232,7 +232,8 @@ def test_compare_at_100_columns_keeps_names_and_units(tmp_path):
 def test_every_metric_wraps_into_tables_that_fit(tmp_path):
     values = {a: {m: v for m in UNITS} for a, v in LONG.items()}
     write_folder(tmp_path / "s", "s", values)
-    for columns, tables in ((100, 6), (220, 2)):  # every metric: the T200 ones and the lockstep batch_ timing twins too
+    # every metric: the T200 ones, the commanded wrench errors and the lockstep batch_ timing twins too
+    for columns, tables in ((100, 6), (220, 3)):
         proc = cli_at(columns, "compare", tmp_path / "s", "-m", "all")
         assert proc.returncode == 0, proc.stderr
         titles = [line.rstrip() for line in proc.stdout.splitlines() if line.startswith("scenario")]
@@ -244,6 +245,7 @@ def test_every_metric_wraps_into_tables_that_fit(tmp_path):
             "pos RMSE",
             "att RMSE",
             "M err rms",
+            "F err cmd rms",
             "∫Σf² dt",
             "iter max",
             "deadline misses",
