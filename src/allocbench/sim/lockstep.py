@@ -162,7 +162,7 @@ def simulate_many(
     relative, except the solve time (module docstring: batch allocation time / N, under its own names).
 
     Scenarios that do not share a structure are grouped (one batch per group; a one-line note in
-    `notes` if given, else a warning); those outside the lockstep scope are flown by `simulate`.
+    `notes` if given, else a warning); without numba every flight is flown by `simulate`.
     `progress(k, steps)` is called every few steps of each batch; `parallel=False` keeps every batch
     on one thread (a sweep's worker processes already use every core)."""
     from ..dynamics.compiled import kernels
