@@ -186,11 +186,130 @@ def test_power_optimal_on_t200_thrusters_uses_the_envelope_at_each_steps_voltage
     expected = float(np.sum(env(f[:4]))) + float(np.sum(np.where(f[4:] > 0, 1.0, 2.0) * np.abs(f[4:])))
     assert alloc.power_cost(f, 15.004) == pytest.approx(expected, rel=1e-9)
     # without bounds (or with a NaN voltage) every thruster keeps the power law, as before
+    # (the linear law's minimiser is not unique: a warm and a cold start may pick different optimal
+    # thrusts, so the objectives are compared)
     plain = ab.make_allocator("power-optimal", base, power_model=law)
-    np.testing.assert_allclose(alloc.solve(tau).thrust, plain.solve(tau).thrust, rtol=0, atol=1e-9)
+    f, g = alloc.solve(tau).thrust, plain.solve(tau).thrust
+    assert plain.objective(f, tau) == pytest.approx(plain.objective(g, tau), rel=1e-12)
+    assert plain.objective(f, tau) == pytest.approx(plain.objective(plain.solve_clarabel(tau).thrust, tau), rel=1e-9)
 
 
 def t200_curves_envelope(v):
     from allocbench.model.t200 import t200_curves
 
     return t200_curves().convex_power_envelope(v)
+
+
+# --------------------------------------------------------------------------- the active-set kernel
+
+T200_CIRCLE = "scenarios/bluerov2_heavy_t200_circle_current.toml"
+
+
+@pytest.fixture(scope="module")
+def t200():
+    return ab.allocation_problem(ab.load_scenario(T200_CIRCLE))
+
+
+def _kkt_violation(prob, f, tau, lo, hi, slopes, breaks):
+    """Largest violation of 0 in dphi_i(f_i) + N_[lo, hi](f_i) + 2w k_i^T (K f - tau), per thruster,
+    relative to 1 + |g_i| with g_i = -2w k_i^T (K f - tau): inside a segment g_i equals its slope; at
+    a breakpoint the left slope <= g_i <= the right one; at lo only g_i <= the right slope, at hi
+    only g_i >= the left one (the box's normal cone)."""
+    K, w = np.array(prob.K), prob.tracking_weight
+    g = -2.0 * w * K.T @ (K @ f - tau)
+    worst = 0.0
+    for i in range(prob.n):
+        s, bp = slopes[i], breaks[i]
+        tol = 1e-7 * (1.0 + abs(f[i]))
+        left = s[np.searchsorted(bp, f[i] - tol)]  # slope of the segment just left of f_i
+        right = s[np.searchsorted(bp, f[i] + tol, side="right")]  # just right of it
+        low = -np.inf if f[i] <= lo[i] + tol else left
+        high = np.inf if f[i] >= hi[i] - tol else right
+        worst = max(worst, (low - g[i]) / (1 + abs(g[i])), (g[i] - high) / (1 + abs(g[i])))
+    return worst
+
+
+def test_kernel_equals_clarabel_and_is_optimal_on_t200_demands_bounds_and_voltages(t200):
+    """600 random demands, per-step boxes (one thruster collapsed every 7th step) and bus voltages
+    on the T200 circle's problem, in one warm-started sequence: the kernel never hands a step to
+    Clarabel, its objective is within 1e-6 relative of Clarabel's and never below it by more than
+    Clarabel's tolerance, and its answer satisfies the optimality conditions directly."""
+    from allocbench.allocators import StepBounds
+    from allocbench.allocators.power import _segments, t200_envelope
+
+    prob = t200
+    alloc = ab.make_allocator("power-optimal", prob)
+    rng = np.random.default_rng(1)
+    worst, below, kkt = 0.0, 0.0, 0.0
+    for k in range(600):
+        tau = rng.uniform(-1, 1, 6) * np.array([150, 150, 150, 25, 15, 25])
+        a, b = rng.uniform(prob.f_min, prob.f_max, (2, prob.n))
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        if k % 7 == 0:
+            lo[k % 8] = hi[k % 8]
+        v = rng.uniform(12.0, 17.0)
+        step = StepBounds(lo, hi, v)
+        got = alloc.solve(tau, step)
+        f = got.thrust
+        assert got.status == "solved" and got.iterations > 0
+        assert np.all(f >= lo) and np.all(f <= hi)
+        ref = alloc.solve_clarabel(tau, step).thrust
+        new, old = alloc.objective(f, tau, v), alloc.objective(ref, tau, v)
+        worst, below = max(worst, (new - old) / old), min(below, (new - old) / old)
+        env = t200_envelope(v)
+        slope, _ = _segments(env)
+        kkt = max(kkt, _kkt_violation(prob, f, tau, lo, hi, [slope] * 8, [env.thrust[1:-1]] * 8))
+    assert alloc.fallbacks == 0
+    assert worst <= 1e-6
+    assert below >= -1e-8
+    assert kkt <= 1e-6
+
+
+def test_kernel_closed_form_with_a_linear_law_and_its_kink_at_zero():
+    """K = I (6 thrusters), w = 1, P = 1 f forward and 2 |f| reverse: the problem separates into
+    min c |f| + (f - tau)^2 per thruster, so f = tau - 1/2 for tau > 1/2, tau + 1 for tau < -1,
+    0 in between (the kink: the subgradient [-2, 1] holds 2 (tau - 0)), clipped to [-3, 4]."""
+    from allocbench.allocators import AllocationProblem
+
+    prob = AllocationProblem(np.eye(6), np.eye(6), 1.0, np.full(6, -3.0), np.full(6, 4.0))
+    alloc = ab.make_allocator("power-optimal", prob, power_model=PowerModel(1.0, 1.0, 2.0))
+    tau = np.array([0.3, -0.9, 2.0, -2.5, 9.0, -9.0])
+    got = alloc.solve(tau)
+    np.testing.assert_allclose(got.thrust, [0.0, 0.0, 1.5, -1.5, 4.0, -3.0], rtol=0, atol=1e-12)
+    assert got.status == "solved" and alloc.fallbacks == 0
+
+
+def test_kernel_treats_a_thruster_dependent_on_the_pinned_ones_as_fixed(t200):
+    """The four vertical thrusters of the BlueROV2 Heavy are dependent (k5 + k8 = k6 + k7). From
+    this warm start three of them get pinned at kinks and rounding gives the fourth a nonzero rate
+    along the search direction; pinning it too made K_A^T K_A singular and the step went to
+    Clarabel. It is now held at its vertex, and the kernel solves the step itself."""
+    from allocbench.allocators import StepBounds
+    from allocbench.allocators.compiled_power import power_pwl
+
+    alloc = ab.make_allocator("power-optimal", t200)
+    lo = np.array(
+        [-37.6063435, -27.56632383, 11.92604676, -9.96679357, -20.40124762, -20.45346599, 3.78381759, -11.98751644]
+    )
+    hi = np.array(
+        [51.97567658, -18.48209382, 49.75671096, -5.65137526, 41.51590149, 11.23545999, 22.71903902, 26.27190005]
+    )
+    v = 16.25808508282572
+    tau = np.array([-11.7416983, 139.706231, -27.1926648, -0.108643375, -6.25725123, -12.8091936])
+    y = np.array([9251.72137858, 66973.06271468, 2903.90654516, -8389.28935622, 39392.91196307, -30844.7993273])
+    bp, sl, nb = alloc._table_for(v)
+    out = np.empty(8)
+    its = power_pwl(alloc._Kc, alloc._w, bp, sl, nb, lo, hi, tau, y, out)
+    assert its > 0
+    step = StepBounds(lo, hi, v)
+    ref = alloc.solve_clarabel(tau, step).thrust
+    assert alloc.objective(out, tau, v) == pytest.approx(alloc.objective(ref, tau, v), rel=1e-9)
+
+
+def test_smooth_power_law_steps_still_go_to_clarabel(circle):
+    """An exponent above 1 has no piecewise-linear form: those steps are Clarabel's (no kernel table)."""
+    sc, prob = circle
+    alloc = ab.make_allocator("power-optimal", prob, power_model=sc.thrusters.power)
+    assert alloc._pwl_main is None
+    tau = np.array([40.0, -20, 30, 2, -1, 3])
+    np.testing.assert_array_equal(alloc.solve(tau).thrust, alloc.solve_clarabel(tau).thrust)

@@ -42,6 +42,7 @@ evaluate the same per-thruster terms. Steps without bounds, or with a NaN voltag
 from __future__ import annotations
 
 import math
+import os
 from collections import OrderedDict
 from functools import lru_cache
 from typing import Any, ClassVar
@@ -84,6 +85,45 @@ def _segments(model: Any) -> tuple[np.ndarray, np.ndarray]:
     F, P = np.asarray(model.thrust, float), np.asarray(model.power, float)
     slope = np.diff(P) / np.diff(F)
     return slope, P[:-1] - slope * F[:-1]
+
+
+_Table = tuple[np.ndarray, np.ndarray, np.ndarray]  # (bp, sl, nb) of allocators.compiled_power
+
+
+def _pwl_rows(model: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(interior breakpoints, slopes) of a piecewise-linear power term on the whole line (end
+    segments extended, as in the conic program), or None for a smooth power law (exponent > 1 with
+    a nonzero coefficient). A linear law (exponent 1) is c_reverse |f| left of 0, c_forward f right."""
+    if _power_law(model):
+        cf, cr = float(model.c_forward), float(model.c_reverse)
+        if float(model.exponent) == 1.0 or cf == cr == 0.0:
+            return np.zeros(1), np.array([-cr, cf])
+        return None
+    slope, _ = _segments(model)
+    return np.asarray(model.thrust, float)[1:-1], slope
+
+
+def _table(rows: list[tuple[np.ndarray, np.ndarray]]) -> _Table:
+    """The kernel's padded (bp (n, B), sl (n, B + 1), nb (n,)) of per-thruster rows."""
+    width = max(1, max(bp.size for bp, _ in rows))
+    bp, sl = np.zeros((len(rows), width)), np.zeros((len(rows), width + 1))
+    for i, (b, s) in enumerate(rows):
+        bp[i, : b.size], sl[i, : s.size] = b, s
+    return bp, sl, np.array([b.size for b, _ in rows], dtype=np.int64)
+
+
+def _power_kernel() -> Any:
+    """allocators.compiled_power.power_pwl, or None when the compiled kernels are off
+    (ALLOCBENCH_JIT=0 / false / no / off): every step is then solved by Clarabel."""
+    if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    from .compiled_power import power_pwl
+
+    return power_pwl
+
+
+def _f64(x: Any) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
 
 
 class _Program:
@@ -174,6 +214,13 @@ class PowerOptimalAllocator:
         self._main = self._program(E, rows, b, cones, cost, 2 * n if _power_law(power_model) else 0)
         self._t200 = np.array([m == "t200" for m in problem.thruster_models] or [False] * n)
         self._programs: OrderedDict[float, _Program] = OrderedDict()  # per rounded voltage
+        main = _pwl_rows(power_model)
+        self._pwl_main = None if main is None else _table([main] * n)
+        self._tables: OrderedDict[float, _Table | None] = OrderedDict()  # per rounded voltage
+        self._kernel = _power_kernel()
+        self._Kc = np.ascontiguousarray(self._K, dtype=np.float64)
+        self._y = np.zeros(6)  # the kernel's warm start: the last step's dual point 2w (K f - tau)
+        self.fallbacks = 0  # steps the kernel handed to Clarabel
 
     def _program(self, E: Any, rows: list, b: list, cones: list, cost: np.ndarray, box_at: int) -> _Program:
         """The Clarabel program of (E, rows, b, cones, cost), objective scaled by 1/(2w)."""
@@ -272,9 +319,46 @@ class PowerOptimalAllocator:
         return E, rows, b, cones, cost
 
     def reset(self) -> None:
-        pass
+        """Forget the warm start (the dual point y = 0: every thruster at the vertex nearest 0)."""
+        self._y[:] = 0.0
+
+    def _table_for(self, voltage: float) -> _Table | None:
+        """The kernel's table of the step: the main one, or with T200 thrusters and a finite
+        voltage the cached table of the rounded voltage (None: a smooth power term, Clarabel)."""
+        if not (self._t200.any() and math.isfinite(voltage)):
+            return self._pwl_main
+        v = rounded_voltage(voltage)
+        if v in self._tables:
+            return self._tables[v]
+        env, main = _pwl_rows(t200_envelope(v)), _pwl_rows(self.power_model)
+        rows = [r for r in (env if t else main for t in self._t200) if r is not None]
+        table = _table(rows) if len(rows) == self._n else None  # None: a smooth power law
+        self._tables[v] = table
+        if len(self._tables) > PROGRAMS_KEPT:
+            self._tables.popitem(last=False)
+        return table
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        """The active-set kernel where every power term of the step is piecewise linear (Clarabel
+        if it fails, counted in ``fallbacks``); Clarabel (``solve_clarabel``) otherwise."""
+        if bounds is None:
+            table, lo, hi = self._pwl_main, self._lo, self._hi
+        else:
+            table, lo, hi = self._table_for(bounds.voltage), bounds.lo, bounds.hi
+        if table is None or self._kernel is None:
+            return self.solve_clarabel(tau, bounds)
+        out = np.empty(self._n)
+        tau = _f64(tau)
+        its = self._kernel(self._Kc, self._w, table[0], table[1], table[2], _f64(lo), _f64(hi), tau, self._y, out)
+        if its > 0:
+            return new_allocation(out, its, "solved")
+        self.fallbacks += 1
+        alloc = self.solve_clarabel(tau, bounds)
+        self._y[:] = 2.0 * self._w * (self._K @ alloc.thrust - tau)  # the next step's warm start
+        return alloc
+
+    def solve_clarabel(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        """The step solved by Clarabel on the conic program (the reference of the kernel)."""
         prog = self._main if bounds is None else self._program_for(bounds.voltage)
         tau = np.asarray(tau, dtype=float)
         if bounds is None and not prog.bounded:
