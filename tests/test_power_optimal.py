@@ -313,3 +313,16 @@ def test_smooth_power_law_steps_still_go_to_clarabel(circle):
     assert alloc._pwl_main is None
     tau = np.array([40.0, -20, 30, 2, -1, 3])
     np.testing.assert_array_equal(alloc.solve(tau).thrust, alloc.solve_clarabel(tau).thrust)
+
+
+def test_the_compiled_t200_rows_equal_the_envelopes_segments():
+    """The kernel's T200 rows (compiled hull) are the breakpoints and slopes of t200_envelope(v),
+    bit for bit, at every 0.01 V from 9.9 V to 20.1 V (clamped outside 10-20 V)."""
+    from allocbench.allocators.power import _pwl_rows, _t200_rows, rounded_voltage, t200_envelope
+
+    for v in np.arange(990, 2011) / 100.0:
+        v = rounded_voltage(v)
+        got, want = _t200_rows(v), _pwl_rows(t200_envelope(v))
+        assert want is not None
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])

@@ -268,3 +268,20 @@ def power_pwl(K, w, bp, sl, nb, lo, hi, tau, y, out):
         j[i] = p if fA[ia] > V[i, p] else p - 1
         pin[i] = 0
     return -MAX_ITERATIONS
+
+
+@njit(f"int64({_V}, {_V}, int64[::1], int64[::1])", **_OPT)
+def lower_hull(x, y, order, hull):
+    """model.t200._lower_hull compiled: the indices of the lower convex hull of the points (x, y)
+    visited in `order` (np.lexsort((y, x))) by Andrew's monotone chain with the same cross-product
+    test, written to hull[:count]; returns count."""
+    count = 0
+    for i in order:
+        while count >= 2:
+            a, b = hull[count - 2], hull[count - 1]
+            if (x[b] - x[a]) * (y[i] - y[a]) - (y[b] - y[a]) * (x[i] - x[a]) > 0:
+                break
+            count -= 1
+        hull[count] = i
+        count += 1
+    return count

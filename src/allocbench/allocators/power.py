@@ -103,6 +103,23 @@ def _pwl_rows(model: Any) -> tuple[np.ndarray, np.ndarray] | None:
     return np.asarray(model.thrust, float)[1:-1], slope
 
 
+@lru_cache(maxsize=512)
+def _t200_rows(v: float) -> tuple[np.ndarray, np.ndarray]:
+    """_pwl_rows(t200_envelope(v)) for a rounded voltage v, with the hull compiled: equal to it
+    (same points, same hull test), in about 0.2 ms instead of a few ms, so a step at a new voltage
+    stays within a control period."""
+    from ..model.t200 import VOLTAGES, t200_curves
+    from .compiled_power import lower_hull
+
+    c, v = t200_curves(), min(max(v, float(VOLTAGES[0])), float(VOLTAGES[-1]))
+    f = np.ascontiguousarray(c.thrust(c.pwm_grid, v), dtype=np.float64)
+    p = np.ascontiguousarray(v * c.current(c.pwm_grid, v), dtype=np.float64)
+    hull = np.empty(f.size, dtype=np.int64)
+    hull = hull[: lower_hull(f, p, np.lexsort((p, f)).astype(np.int64), hull)]
+    F, P = f[hull], p[hull]
+    return F[1:-1], np.diff(P) / np.diff(F)
+
+
 def _table(rows: list[tuple[np.ndarray, np.ndarray]]) -> _Table:
     """The kernel's padded (bp (n, B), sl (n, B + 1), nb (n,)) of per-thruster rows."""
     width = max(1, max(bp.size for bp, _ in rows))
@@ -330,7 +347,8 @@ class PowerOptimalAllocator:
         v = rounded_voltage(voltage)
         if v in self._tables:
             return self._tables[v]
-        env, main = _pwl_rows(t200_envelope(v)), _pwl_rows(self.power_model)
+        env = _t200_rows(v) if self._kernel is not None else _pwl_rows(t200_envelope(v))
+        main = _pwl_rows(self.power_model)
         rows = [r for r in (env if t else main for t in self._t200) if r is not None]
         table = _table(rows) if len(rows) == self._n else None  # None: a smooth power law
         self._tables[v] = table
