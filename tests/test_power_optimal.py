@@ -306,7 +306,7 @@ def test_kernel_treats_a_thruster_dependent_on_the_pinned_ones_as_fixed(t200):
     assert alloc.objective(out, tau, v) == pytest.approx(alloc.objective(ref, tau, v), rel=1e-9)
 
 
-def test_smooth_power_law_steps_still_go_to_clarabel(circle):
+def test_smooth_power_law_steps_go_to_clarabel(circle):
     """An exponent above 1 has no piecewise-linear form: those steps are Clarabel's (no kernel table)."""
     sc, prob = circle
     alloc = ab.make_allocator("power-optimal", prob, power_model=sc.thrusters.power)

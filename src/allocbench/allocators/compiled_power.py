@@ -85,6 +85,35 @@ def _vertex(S, i, mi, g):
 
 
 @njit(inline="always")
+def _cholesky_solve(M, b, na):
+    """b = M^-1 b for the SPD M[:na, :na] (lower triangle read), M's lower triangle overwritten by
+    its Cholesky factor L; False if a pivot falls below 1e-12 of its diagonal entry (singular)."""
+    for a in range(na):
+        diag = M[a, a]
+        for c in range(a):
+            diag -= M[a, c] * M[a, c]
+        if not diag > 1e-12 * M[a, a]:
+            return False
+        M[a, a] = np.sqrt(diag)
+        for r in range(a + 1, na):
+            acc = M[r, a]
+            for c in range(a):
+                acc -= M[r, c] * M[a, c]
+            M[r, a] = acc / M[a, a]
+    for a in range(na):
+        acc = b[a]
+        for c in range(a):
+            acc -= M[a, c] * b[c]
+        b[a] = acc / M[a, a]
+    for a in range(na - 1, -1, -1):
+        acc = b[a]
+        for c in range(a + 1, na):
+            acc -= M[c, a] * b[c]
+        b[a] = acc / M[a, a]
+    return True
+
+
+@njit(inline="always")
 def _eqp(K, w, tau, V, S, j, pin, idx, na, fA, ye, M):
     """Solve the EQP of the pinned set idx[:na]: f_A into fA, y_e into ye; False if K_A^T K_A is
     numerically singular."""
@@ -108,28 +137,8 @@ def _eqp(K, w, tau, V, S, j, pin, idx, na, fA, ye, M):
             for r in range(6):
                 acc += K[r, ia] * K[r, idx[b]]
             M[a, b] = acc
-    for a in range(na):  # Cholesky M = L L^T in the lower triangle, then the two solves
-        diag = M[a, a]
-        for c in range(a):
-            diag -= M[a, c] * M[a, c]
-        if not diag > 1e-12 * M[a, a]:
-            return False
-        M[a, a] = np.sqrt(diag)
-        for b in range(a + 1, na):
-            acc = M[b, a]
-            for c in range(a):
-                acc -= M[b, c] * M[a, c]
-            M[b, a] = acc / M[a, a]
-    for a in range(na):
-        acc = fA[a]
-        for c in range(a):
-            acc -= M[a, c] * fA[c]
-        fA[a] = acc / M[a, a]
-    for a in range(na - 1, -1, -1):
-        acc = fA[a]
-        for c in range(a + 1, na):
-            acc -= M[c, a] * fA[c]
-        fA[a] = acc / M[a, a]
+    if not _cholesky_solve(M, fA, na):
+        return False
     for r in range(6):
         acc = -r0[r]
         for a in range(na):

@@ -130,13 +130,13 @@ def _table(rows: list[tuple[np.ndarray, np.ndarray]]) -> _Table:
 
 
 def _power_kernel() -> Any:
-    """allocators.compiled_power.power_pwl, or None when the compiled kernels are off
+    """The module allocators.compiled_power, or None when the compiled kernels are off
     (ALLOCBENCH_JIT=0 / false / no / off): every step is then solved by Clarabel."""
     if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
         return None
-    from .compiled_power import power_pwl
+    from . import compiled_power
 
-    return power_pwl
+    return compiled_power
 
 
 def _f64(x: Any) -> np.ndarray:
@@ -234,6 +234,7 @@ class PowerOptimalAllocator:
         main = _pwl_rows(power_model)
         self._pwl_main = None if main is None else _table([main] * n)
         self._tables: OrderedDict[float, _Table | None] = OrderedDict()  # per rounded voltage
+        self._any_t200 = bool(self._t200.any())
         self._kernel = _power_kernel()
         self._Kc = np.ascontiguousarray(self._K, dtype=np.float64)
         self._y = np.zeros(6)  # the kernel's warm start: the last step's dual point 2w (K f - tau)
@@ -342,7 +343,7 @@ class PowerOptimalAllocator:
     def _table_for(self, voltage: float) -> _Table | None:
         """The kernel's table of the step: the main one, or with T200 thrusters and a finite
         voltage the cached table of the rounded voltage (None: a smooth power term, Clarabel)."""
-        if not (self._t200.any() and math.isfinite(voltage)):
+        if not (self._any_t200 and math.isfinite(voltage)):
             return self._pwl_main
         v = rounded_voltage(voltage)
         if v in self._tables:
@@ -359,15 +360,12 @@ class PowerOptimalAllocator:
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         """The active-set kernel where every power term of the step is piecewise linear (Clarabel
         if it fails, counted in ``fallbacks``); Clarabel (``solve_clarabel``) otherwise."""
-        if bounds is None:
-            table, lo, hi = self._pwl_main, self._lo, self._hi
-        else:
-            table, lo, hi = self._table_for(bounds.voltage), bounds.lo, bounds.hi
-        if table is None or self._kernel is None:
+        lo, hi, v = (self._lo, self._hi, math.nan) if bounds is None else bounds
+        table = self._table_for(v)  # None: a smooth power term on some thruster
+        if self._kernel is None or table is None:
             return self.solve_clarabel(tau, bounds)
-        out = np.empty(self._n)
-        tau = _f64(tau)
-        its = self._kernel(self._Kc, self._w, table[0], table[1], table[2], _f64(lo), _f64(hi), tau, self._y, out)
+        out, tau = np.empty(self._n), _f64(tau)
+        its = self._kernel.power_pwl(self._Kc, self._w, *table, _f64(lo), _f64(hi), tau, self._y, out)
         if its > 0:
             return new_allocation(out, its, "solved")
         self.fallbacks += 1
