@@ -15,12 +15,24 @@
   non-decreasing slopes, e.g. ``T200Curves.convex_power_envelope(v)``): epigraph p >= s_k f + b_k
   for every segment k (its end segments extended), exact as a linear program in (f, p).
 
-Solver: Clarabel (interior point), built once with the objective scaled by 1/(2w) (same
-minimiser, like every QP solver here); per step only q is updated. An interior-point method has
-no warm start. ``tolerance`` presets map to Clarabel's tol_feas / tol_gap_abs; ``default`` is the
-``high`` preset (1e-9): Clarabel's own defaults leave 2e-6 of relative objective on random demands.
-Status: Solved -> solved, AlmostSolved / InsufficientProgress -> inaccurate, MaxIterations /
-MaxTime -> max_iterations, anything else -> failed (the thrust is then the clipped answer).
+Solvers. Where every power term of the step is piecewise linear (an envelope, a linear law, the
+T200 envelopes of a step with a voltage), the compiled active-set kernel
+``allocators.compiled_power.power_pwl``: exact (the optimal set of kinks, then a linear solve), on
+the 6-D dual, warm-started from the previous step's dual point y = 2w (K f - tau) (``reset`` sets
+y = 0); status solved, iterations its outer iterations. The minimiser need not be unique (K has
+rank 6 < n and the power terms are linear between kinks): it returns one optimal point, with the
+objective of the conic program's. Where a term is a smooth power law (exponent > 1), or the kernel
+fails (counted in ``fallbacks``; then y is reset from Clarabel's answer), or with ALLOCBENCH_JIT=0:
+Clarabel, ``solve_clarabel``, which stays the reference. A power law keeps Clarabel because its
+dual is nearly piecewise linear where thrusters saturate (a narrow unsaturated range of g =
+P'(f)), which stalls a damped Newton method there.
+
+Clarabel (interior point) is built once with the objective scaled by 1/(2w) (same minimiser, like
+every QP solver here); per step only q is updated. An interior-point method has no warm start.
+``tolerance`` presets map to Clarabel's tol_feas / tol_gap_abs; ``default`` is the ``high`` preset
+(1e-9): Clarabel's own defaults leave 2e-6 of relative objective on random demands. Status: Solved
+-> solved, AlmostSolved / InsufficientProgress -> inaccurate, MaxIterations / MaxTime ->
+max_iterations, anything else -> failed (the thrust is then the clipped answer).
 
 ``power_cost(f)`` evaluates sum_i P_i(f_i); ``objective(f, tau)`` the whole objective.
 
@@ -34,8 +46,10 @@ rounded to ``ENVELOPE_STEP_V`` = 0.01 V and clamped to the measured 10-20 V; one
 rounded voltage, cached), the ideal thrusters keep ``power_model``. The envelope changes the
 constraint matrix, so each rounded voltage has its own Clarabel program, built on first use (a
 few ms) and cached (the last ``PROGRAMS_KEPT`` = 64 voltages); its bounds are then updated in
-place like the main program's. ``power_cost(f, voltage)`` / ``objective(f, tau, voltage)``
-evaluate the same per-thruster terms. Steps without bounds, or with a NaN voltage, use
+place like the main program's. The kernel takes each rounded voltage's envelope as a table of
+breakpoints and slopes (``_t200_rows``: the envelope's hull computed by a compiled twin, equal bit
+for bit, ~0.1 ms), cached likewise; the step's box is applied inside the kernel.
+``power_cost(f, voltage)`` / ``objective(f, tau, voltage)`` evaluate the same per-thruster terms. Steps without bounds, or with a NaN voltage, use
 ``power_model`` for every thruster, as before.
 """
 
@@ -162,7 +176,8 @@ def _envelope(model: Any) -> bool:
 
 
 class PowerOptimalAllocator:
-    """``power-optimal``: minimum power + w ||K f - tau||^2 in the box, solved exactly by Clarabel."""
+    """``power-optimal``: minimum power + w ||K f - tau||^2 in the box, solved exactly (the active-set
+    kernel for piecewise-linear power terms, Clarabel otherwise)."""
 
     name: ClassVar[str] = "power-optimal"
 
