@@ -326,3 +326,32 @@ def test_the_compiled_t200_rows_equal_the_envelopes_segments():
         assert want is not None
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_kernel_equals_clarabel_along_the_t200_circle_flight(t200, monkeypatch):
+    """The T200 circle flown with power-optimal (every step bounded at its bus voltage, the kernel
+    warm-started step to step): every 10th step's answer has Clarabel's objective on that step's
+    demand, bounds and voltage to 1e-6 relative (and not below it beyond its tolerance); no step
+    went to Clarabel."""
+    from allocbench.allocators import StepBounds
+    from allocbench.allocators.power import PowerOptimalAllocator
+
+    steps, fallbacks, solve = [], [], PowerOptimalAllocator.solve
+
+    def recording(self, tau, bounds=None):
+        got = solve(self, tau, bounds)
+        steps.append((np.array(tau), StepBounds(np.array(bounds.lo), np.array(bounds.hi), bounds.voltage), got.thrust))
+        fallbacks.append(self.fallbacks)
+        return got
+
+    monkeypatch.setattr(PowerOptimalAllocator, "solve", recording)
+    ab.simulate(ab.load_scenario(T200_CIRCLE), "power-optimal")
+    monkeypatch.undo()
+    assert len(steps) == 4800 and fallbacks[-1] == 0
+    ref = ab.make_allocator("power-optimal", t200)
+    rel = []
+    for tau, step, f in steps[::10]:
+        best = ref.objective(ref.solve_clarabel(tau, step).thrust, tau, step.voltage)
+        rel.append((ref.objective(f, tau, step.voltage) - best) / best)
+    assert max(rel) <= 1e-6
+    assert min(rel) >= -1e-8
