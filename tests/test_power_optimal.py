@@ -229,6 +229,15 @@ def _kkt_violation(prob, f, tau, lo, hi, slopes, breaks):
     return worst
 
 
+def _random_steps(prob, seed, count):
+    """`count` random demands and boxes [lo, hi] inside the problem's box: (rng, k, tau, lo, hi)."""
+    rng = np.random.default_rng(seed)
+    for k in range(count):
+        tau = rng.uniform(-1, 1, 6) * np.array([150, 150, 150, 25, 15, 25])
+        a, b = rng.uniform(prob.f_min, prob.f_max, (2, prob.n))
+        yield rng, k, tau, np.minimum(a, b), np.maximum(a, b)
+
+
 def test_kernel_equals_clarabel_and_is_optimal_on_t200_demands_bounds_and_voltages(t200):
     """600 random demands, per-step boxes (one thruster collapsed every 7th step) and bus voltages
     on the T200 circle's problem, in one warm-started sequence: the kernel never hands a step to
@@ -239,12 +248,8 @@ def test_kernel_equals_clarabel_and_is_optimal_on_t200_demands_bounds_and_voltag
 
     prob = t200
     alloc = ab.make_allocator("power-optimal", prob)
-    rng = np.random.default_rng(1)
     worst, below, kkt = 0.0, 0.0, 0.0
-    for k in range(600):
-        tau = rng.uniform(-1, 1, 6) * np.array([150, 150, 150, 25, 15, 25])
-        a, b = rng.uniform(prob.f_min, prob.f_max, (2, prob.n))
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
+    for rng, k, tau, lo, hi in _random_steps(prob, 1, 600):
         if k % 7 == 0:
             lo[k % 8] = hi[k % 8]
         v = rng.uniform(12.0, 17.0)
@@ -306,13 +311,36 @@ def test_kernel_treats_a_thruster_dependent_on_the_pinned_ones_as_fixed(t200):
     assert alloc.objective(out, tau, v) == pytest.approx(alloc.objective(ref, tau, v), rel=1e-9)
 
 
-def test_smooth_power_law_steps_go_to_clarabel(circle):
-    """An exponent above 1 has no piecewise-linear form: those steps are Clarabel's (no kernel table)."""
+def test_newton_kernel_equals_clarabel_on_the_power_law(circle):
+    """The bundled power law (exponent 1.5: P'' is infinite at f = 0) on 500 random demands and
+    boxes (every 4th one containing 0 for every thruster), warm-started in sequence: never handed to
+    Clarabel, within 1e-6 relative of Clarabel's objective and not below it by more than its
+    tolerance, and stationary: inside its bounds each thrust has P'(f) + 2w k^T (K f - tau) = 0, at
+    a bound the sign that holds it there (to 1e-6 of the tracking gradient's scale 2w |K f - tau|)."""
+    from allocbench.allocators import StepBounds
+
     sc, prob = circle
-    alloc = ab.make_allocator("power-optimal", prob, power_model=sc.thrusters.power)
-    assert alloc._pwl_main is None
-    tau = np.array([40.0, -20, 30, 2, -1, 3])
-    np.testing.assert_array_equal(alloc.solve(tau).thrust, alloc.solve_clarabel(tau).thrust)
+    m = sc.thrusters.power
+    alloc = ab.make_allocator("power-optimal", prob, power_model=m)
+    K, w = np.array(prob.K), prob.tracking_weight
+    worst, below, kkt = 0.0, 0.0, 0.0
+    for _, k, tau, lo, hi in _random_steps(prob, 4, 500):
+        if k % 4 == 0:
+            lo, hi = np.minimum(lo, -1.0), np.maximum(hi, 1.0)
+        step = StepBounds(lo, hi)
+        f = alloc.solve(tau, step).thrust
+        new, old = alloc.objective(f, tau), alloc.objective(alloc.solve_clarabel(tau, step).thrust, tau)
+        worst, below = max(worst, (new - old) / old), min(below, (new - old) / old)
+        c = np.where(f > 0, m.c_forward, m.c_reverse)
+        track = 2 * w * K.T @ (K @ f - tau)
+        grad = m.exponent * c * np.abs(f) ** (m.exponent - 1) * np.sign(f) + track
+        inside = (f > lo + 1e-9) & (f < hi - 1e-9)
+        viol = np.where(inside, np.abs(grad), np.where(f <= lo + 1e-9, -grad, grad).clip(0))
+        kkt = max(kkt, float(np.max(viol)) / (1 + float(np.max(np.abs(2 * w * (K @ f - tau))))))
+    assert alloc.fallbacks == 0
+    assert worst <= 1e-6
+    assert below >= -1e-8
+    assert kkt <= 1e-6
 
 
 def test_the_compiled_t200_rows_equal_the_envelopes_segments():

@@ -294,3 +294,123 @@ def lower_hull(x, y, order, hull):
         hull[count] = i
         count += 1
     return count
+
+
+@njit(inline="always")
+def _law_point(K, a, cf, cr, lo, hi, y, f, dfdg):
+    """At the dual point y, per thruster: g = -k_i^T y, f_i = F_i(g) = the minimiser of
+    P_i(f) - g f in the box, sign(g) (|g| / (a c_+-))^(1 / (a - 1)) clipped, and dF_i/dg =
+    F / ((a - 1) g) inside the box (0 at g = 0 and when clipped)."""
+    for i in range(K.shape[1]):
+        g = 0.0
+        for r in range(6):
+            g -= K[r, i] * y[r]
+        x = 0.0 if g == 0.0 else (abs(g) / (a * (cf if g > 0.0 else cr))) ** (1.0 / (a - 1.0))
+        x = x if g > 0.0 else -x
+        d = 0.0 if g == 0.0 else x / ((a - 1.0) * g)
+        if x <= lo[i]:
+            x, d = lo[i], 0.0
+        if x >= hi[i]:
+            x, d = hi[i], 0.0
+        f[i], dfdg[i] = x, d
+
+
+@njit(inline="always")
+def _law_gradient(K, w, tau, y, f, grad):
+    """grad G(y) = tau + y / (2w) - K f into grad; returns ||K f - tau||^2."""
+    res2 = 0.0
+    for r in range(6):
+        acc = 0.0
+        for i in range(K.shape[1]):
+            acc += K[r, i] * f[i]
+        grad[r] = tau[r] + y[r] / (2.0 * w) - acc
+        res2 += (acc - tau[r]) * (acc - tau[r])
+    return res2
+
+
+@njit(inline="always")
+def _law_slope(K, w, a, cf, cr, lo, hi, tau, y, p, t, yt, f, dfdg, grad):
+    """phi'(t) = p . grad G(y + t p)."""
+    for r in range(6):
+        yt[r] = y[r] + t * p[r]
+    _law_point(K, a, cf, cr, lo, hi, yt, f, dfdg)
+    _law_gradient(K, w, tau, yt, f, grad)
+    s = 0.0
+    for r in range(6):
+        s += p[r] * grad[r]
+    return s
+
+
+@njit(inline="always")
+def _law_line_search(K, w, a, cf, cr, lo, hi, tau, y, p, s0, yt, f, dfdg, grad):
+    """The step t minimising G(y + t p) (phi' increasing, phi'(0) = s0 < 0): t doubled from 1 until
+    phi' >= 0 (at most 60 times), then Illinois regula falsi until |phi'| <= 1e-9 |s0| or the
+    bracket is 1e-13 of t; the end with the smaller |phi'|."""
+    ta, sa, tb = 0.0, s0, 1.0
+    sb = _law_slope(K, w, a, cf, cr, lo, hi, tau, y, p, tb, yt, f, dfdg, grad)
+    k = 0
+    while sb < 0.0 and k < 60:
+        ta, sa, tb = tb, sb, 2.0 * tb
+        sb = _law_slope(K, w, a, cf, cr, lo, hi, tau, y, p, tb, yt, f, dfdg, grad)
+        k += 1
+    side = 0
+    for _ in range(100):
+        if sb <= 0.0 or tb - ta <= 1e-13 * tb:
+            break
+        tm = (ta * sb - tb * sa) / (sb - sa)
+        sm = _law_slope(K, w, a, cf, cr, lo, hi, tau, y, p, tm, yt, f, dfdg, grad)
+        if abs(sm) <= 1e-9 * -s0:
+            return tm
+        if sm < 0.0:
+            ta, sa = tm, sm
+            if side == -1:
+                sb *= 0.5
+            side = -1
+        else:
+            tb, sb = tm, sm
+            if side == 1:
+                sa *= 0.5
+            side = 1
+    return ta if -sa < sb else tb
+
+
+@njit(f"int64({_M}, float64, float64, float64, float64, {_V}, {_V}, {_V}, {_V}, {_V})", **_OPT)
+def power_law_newton(K, w, a, cf, cr, lo, hi, tau, y, out):
+    """out = argmin sum_i c_+- |f_i|^a + w ||K f - tau||^2 in [lo, hi] (a > 1, c_+- > 0) by Newton's
+    method on the same dual G, warm-started from y (updated); returns the iteration count,
+    negative after MAX_ITERATIONS.
+
+    h_i(u) = max_f (g f - P_i(f)) is C^1 with h_i' = -F_i; its curvature dF/dg stays finite at g = 0
+    for a <= 2, where the primal P'' is infinite (the kink of the power fit at f = 0 is harmless in
+    the dual). Hessian I / (2w) + K diag(dF/dg) K^T (positive definite), step by exact line search
+    (a saturated thruster's narrow unsaturated range of g makes G nearly piecewise linear, which
+    stalls Armijo backtracking). f = F(-K^T y) is feasible and its duality gap is exactly
+    w ||grad G||^2 = ||y - 2w (K f - tau)||^2 / (4w): the kernel stops when every entry of
+    y - 2w (K f - tau) is below 1e-9 max(1, |y|_inf), which also makes the optimality conditions
+    of f hold to that (g = -k_i^T y is then 2w k_i^T (tau - K f) to 1e-9 of |y|)."""
+    n = K.shape[1]
+    f, dfdg, grad, p, yt, H = np.empty(n), np.empty(n), np.empty(6), np.empty(6), np.empty(6), np.empty((6, 6))
+    for it in range(1, MAX_ITERATIONS + 1):
+        _law_point(K, a, cf, cr, lo, hi, y, f, dfdg)
+        _law_gradient(K, w, tau, y, f, grad)
+        gap, scale, s0 = 0.0, 1.0, 0.0
+        for r in range(6):
+            gap, scale = max(gap, abs(2.0 * w * grad[r])), max(scale, abs(y[r]))
+            p[r] = -grad[r]
+            for c in range(r + 1):
+                acc = 1.0 / (2.0 * w) if r == c else 0.0
+                for i in range(n):
+                    acc += K[r, i] * dfdg[i] * K[c, i]
+                H[r, c] = acc
+        if gap <= 1e-9 * scale:  # y = 2w (K f - tau) to 1e-9
+            for i in range(n):
+                out[i] = f[i]
+            return it
+        if not _cholesky_solve(H, p, 6):
+            return -it
+        for r in range(6):
+            s0 += grad[r] * p[r]
+        t = _law_line_search(K, w, a, cf, cr, lo, hi, tau, y, p, s0, yt, f, dfdg, grad)
+        for r in range(6):
+            y[r] += t * p[r]
+    return -MAX_ITERATIONS

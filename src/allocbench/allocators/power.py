@@ -15,17 +15,20 @@
   non-decreasing slopes, e.g. ``T200Curves.convex_power_envelope(v)``): epigraph p >= s_k f + b_k
   for every segment k (its end segments extended), exact as a linear program in (f, p).
 
-Solvers. Where every power term of the step is piecewise linear (an envelope, a linear law, the
-T200 envelopes of a step with a voltage), the compiled active-set kernel
-``allocators.compiled_power.power_pwl``: exact (the optimal set of kinks, then a linear solve), on
-the 6-D dual, warm-started from the previous step's dual point y = 2w (K f - tau) (``reset`` sets
-y = 0); status solved, iterations its outer iterations. The minimiser need not be unique (K has
-rank 6 < n and the power terms are linear between kinks): it returns one optimal point, with the
-objective of the conic program's. Where a term is a smooth power law (exponent > 1), or the kernel
-fails (counted in ``fallbacks``; then y is reset from Clarabel's answer), or with ALLOCBENCH_JIT=0:
-Clarabel, ``solve_clarabel``, which stays the reference. A power law keeps Clarabel because its
-dual is nearly piecewise linear where thrusters saturate (a narrow unsaturated range of g =
-P'(f)), which stalls a damped Newton method there.
+Solvers (allocators.compiled_power, numba; both on the 6-D dual, warm-started from the previous
+step's dual point y = 2w (K f - tau); ``reset`` sets y = 0):
+
+- every power term of the step piecewise linear (an envelope, a linear law, the T200 envelopes of
+  a step with a voltage): the active-set kernel ``power_pwl``, exact (the optimal set of kinks, then
+  a linear solve). The minimiser need not be unique (K has rank 6 < n and the terms are linear
+  between kinks): it returns one optimal point, with the conic program's objective;
+- every term the smooth power law (exponent > 1, both coefficients > 0): Newton's method
+  ``power_law_newton``, stopped when y = 2w (K f - tau) holds to 1e-9 (the duality gap is
+  ||y - 2w (K f - tau)||^2 / (4w));
+- a step mixing both, a kernel that fails (counted in ``fallbacks``; y is then reset from the
+  answer), or ALLOCBENCH_JIT=0: Clarabel, ``solve_clarabel``, which stays the reference.
+
+Status solved, iterations the kernel's outer iterations (Clarabel's below).
 
 Clarabel (interior point) is built once with the objective scaled by 1/(2w) (same minimiser, like
 every QP solver here); per step only q is updated. An interior-point method has no warm start.
@@ -153,6 +156,15 @@ def _power_kernel() -> Any:
     return compiled_power
 
 
+def _smooth_law(model: Any) -> tuple[float, float, float] | None:
+    """(exponent, c_forward, c_reverse) of a power law the Newton kernel takes (exponent > 1, both
+    coefficients > 0, so F(g) is continuous), else None."""
+    if not _power_law(model):
+        return None
+    a, cf, cr = float(model.exponent), float(model.c_forward), float(model.c_reverse)
+    return (a, cf, cr) if a > 1.0 and cf > 0.0 and cr > 0.0 else None
+
+
 def _f64(x: Any) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float64)
 
@@ -250,6 +262,7 @@ class PowerOptimalAllocator:
         self._pwl_main = None if main is None else _table([main] * n)
         self._tables: OrderedDict[float, _Table | None] = OrderedDict()  # per rounded voltage
         self._any_t200 = bool(self._t200.any())
+        self._law = _smooth_law(power_model)
         self._kernel = _power_kernel()
         self._Kc = np.ascontiguousarray(self._K, dtype=np.float64)
         self._y = np.zeros(6)  # the kernel's warm start: the last step's dual point 2w (K f - tau)
@@ -373,14 +386,19 @@ class PowerOptimalAllocator:
         return table
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
-        """The active-set kernel where every power term of the step is piecewise linear (Clarabel
-        if it fails, counted in ``fallbacks``); Clarabel (``solve_clarabel``) otherwise."""
+        """The active-set kernel where every power term of the step is piecewise linear, the Newton
+        kernel where every one is the smooth power law (Clarabel if either fails, counted in
+        ``fallbacks``); Clarabel (``solve_clarabel``) for a step mixing both."""
         lo, hi, v = (self._lo, self._hi, math.nan) if bounds is None else bounds
         table = self._table_for(v)  # None: a smooth power term on some thruster
-        if self._kernel is None or table is None:
+        law = None if self._any_t200 and math.isfinite(v) else self._law  # every thruster on the law
+        if self._kernel is None or table is None and law is None:
             return self.solve_clarabel(tau, bounds)
-        out, tau = np.empty(self._n), _f64(tau)
-        its = self._kernel.power_pwl(self._Kc, self._w, *table, _f64(lo), _f64(hi), tau, self._y, out)
+        out, tau, Kc, w, y = np.empty(self._n), _f64(tau), self._Kc, self._w, self._y
+        if table is not None:
+            its = self._kernel.power_pwl(Kc, w, *table, _f64(lo), _f64(hi), tau, y, out)
+        elif law is not None:
+            its = self._kernel.power_law_newton(Kc, w, *law, _f64(lo), _f64(hi), tau, y, out)
         if its > 0:
             return new_allocation(out, its, "solved")
         self.fallbacks += 1
