@@ -383,3 +383,14 @@ def test_kernel_equals_clarabel_along_the_t200_circle_flight(t200, monkeypatch):
         rel.append((ref.objective(f, tau, step.voltage) - best) / best)
     assert max(rel) <= 1e-6
     assert min(rel) >= -1e-8
+
+
+def test_without_the_compiled_kernels_every_step_is_clarabels(t200, monkeypatch):
+    """ALLOCBENCH_JIT=0: no kernel; solve is solve_clarabel (same thrust), for a T200 step too."""
+    from allocbench.allocators import StepBounds
+
+    monkeypatch.setenv("ALLOCBENCH_JIT", "0")
+    alloc = ab.make_allocator("power-optimal", t200)
+    assert alloc._kernel is None
+    tau, step = np.array([40.0, -20, 30, 2, -1, 3]), StepBounds(t200.f_min / 2, t200.f_max / 2, 15.0)
+    np.testing.assert_array_equal(alloc.solve(tau, step).thrust, alloc.solve_clarabel(tau, step).thrust)

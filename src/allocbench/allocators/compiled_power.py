@@ -1,5 +1,7 @@
-"""Compiled (numba) kernel of ``power-optimal`` with piecewise-linear power terms: an exact
-active-set method on the problem's 6-D dual, warm-started from the previous step.
+"""Compiled (numba) kernels of ``power-optimal``, both on the problem's 6-D dual and warm-started
+from the previous step: ``power_pwl``, an exact active-set method for piecewise-linear power terms
+(below), and ``power_law_newton``, Newton's method for the smooth power law (its docstring); and
+``lower_hull``, the T200 envelope's hull.
 
 Problem (per step):  min_f  sum_i phi_i(f_i) + w ||K f - tau||^2,  lo <= f <= hi,  phi_i convex
 piecewise linear.  In the box, phi_i has vertices V_i0 = lo_i < ... < V_im = hi_i and segment

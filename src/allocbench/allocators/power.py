@@ -32,10 +32,11 @@ Status solved, iterations the kernel's outer iterations (Clarabel's below).
 
 Clarabel (interior point) is built once with the objective scaled by 1/(2w) (same minimiser, like
 every QP solver here); per step only q is updated. An interior-point method has no warm start.
-``tolerance`` presets map to Clarabel's tol_feas / tol_gap_abs; ``default`` is the ``high`` preset
-(1e-9): Clarabel's own defaults leave 2e-6 of relative objective on random demands. Status: Solved
--> solved, AlmostSolved / InsufficientProgress -> inaccurate, MaxIterations / MaxTime ->
-max_iterations, anything else -> failed (the thrust is then the clipped answer).
+``tolerance`` presets (Clarabel's only: the kernels solve to the accuracy above) map to Clarabel's
+tol_feas / tol_gap_abs; ``default`` is the ``high`` preset (1e-9): Clarabel's own defaults leave
+2e-6 of relative objective on random demands. Status: Solved -> solved, AlmostSolved /
+InsufficientProgress -> inaccurate, MaxIterations / MaxTime -> max_iterations, anything else ->
+failed (the thrust is then the clipped answer).
 
 ``power_cost(f)`` evaluates sum_i P_i(f_i); ``objective(f, tau)`` the whole objective.
 
