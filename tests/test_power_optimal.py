@@ -1,6 +1,8 @@
 """power-optimal against an independent reference (L-BFGS-B on the objective with its exact gradient),
 per demand and per step of a closed-loop flight; the refusal of a concave power law."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -394,3 +396,23 @@ def test_without_the_compiled_kernels_every_step_is_clarabels(t200, monkeypatch)
     assert alloc._kernel is None
     tau, step = np.array([40.0, -20, 30, 2, -1, 3]), StepBounds(t200.f_min / 2, t200.f_max / 2, 15.0)
     np.testing.assert_array_equal(alloc.solve(tau, step).thrust, alloc.solve_clarabel(tau, step).thrust)
+
+
+def test_a_nan_demand_goes_to_clarabel_and_leaves_the_warm_start_usable(t200, circle):
+    """A NaN demand is not the kernels' (Clarabel answers it, as before, counted in fallbacks); the
+    next finite step still has Clarabel's objective (a NaN warm start would pin every later step to
+    a vertex)."""
+    from allocbench.allocators import StepBounds
+
+    for prob, model, v in ((t200, None, 15.0), (circle[1], circle[0].thrusters.power, math.nan)):
+        alloc = ab.make_allocator("power-optimal", prob, power_model=model)
+        step = StepBounds(prob.f_min / 2, prob.f_max / 2, v)
+        bad = np.array([np.nan, 0, 0, 0, 0, 0])
+        np.testing.assert_array_equal(alloc.solve(bad, step).thrust, alloc.solve_clarabel(bad, step).thrust)
+        assert alloc.fallbacks == 1 and np.all(np.isfinite(alloc._y))
+        alloc._y[:] = np.nan  # a poisoned warm start is reset by the kernel
+        tau = np.array([40.0, -20, 30, 2, -1, 3])
+        got = alloc.solve(tau, step)
+        ref = ab.make_allocator("power-optimal", prob, power_model=model).solve_clarabel(tau, step).thrust
+        assert got.status == "solved" and alloc.fallbacks == 1
+        assert alloc.objective(got.thrust, tau, v) == pytest.approx(alloc.objective(ref, tau, v), rel=1e-9)

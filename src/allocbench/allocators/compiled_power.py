@@ -51,6 +51,22 @@ MAX_ITERATIONS = 200  # outer iterations (EQP solves); each line search may cros
 
 
 @njit(inline="always")
+def _finite_start(tau, y):
+    """False if tau has a non-finite entry (the kernel then fails: the step goes to Clarabel); a
+    non-finite warm start y is reset to 0."""
+    ok = True
+    for r in range(6):
+        ok = ok and np.isfinite(y[r])
+    if not ok:
+        for r in range(6):
+            y[r] = 0.0
+    for r in range(6):
+        if not np.isfinite(tau[r]):
+            return False
+    return True
+
+
+@njit(inline="always")
 def _box_pieces(bp, sl, nb, lo, hi, V, S, m):
     """Vertices V[i, 0..m_i] and slopes S[i, 1..m_i] of phi_i restricted to [lo_i, hi_i]."""
     n = lo.shape[0]
@@ -245,6 +261,8 @@ def power_pwl(K, w, bp, sl, nb, lo, hi, tau, y, out):
     m, j, pin, idx = np.empty(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.empty(n, np.int64)
     g0, dl, tk, fA = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     ye, M = np.empty(6), np.empty((6, 6))
+    if not _finite_start(tau, y):
+        return -1
     _box_pieces(bp, sl, nb, lo, hi, V, S, m)
     for i in range(n):
         g = 0.0
@@ -392,6 +410,8 @@ def power_law_newton(K, w, a, cf, cr, lo, hi, tau, y, out):
     of f hold to that (g = -k_i^T y is then 2w k_i^T (tau - K f) to 1e-9 of |y|)."""
     n = K.shape[1]
     f, dfdg, grad, p, yt, H = np.empty(n), np.empty(n), np.empty(6), np.empty(6), np.empty(6), np.empty((6, 6))
+    if not _finite_start(tau, y):
+        return -1
     for it in range(1, MAX_ITERATIONS + 1):
         _law_point(K, a, cf, cr, lo, hi, y, f, dfdg)
         _law_gradient(K, w, tau, y, f, grad)

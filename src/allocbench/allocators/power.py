@@ -404,7 +404,8 @@ class PowerOptimalAllocator:
             return new_allocation(out, its, "solved")
         self.fallbacks += 1
         alloc = self.solve_clarabel(tau, bounds)
-        self._y[:] = 2.0 * self._w * (self._K @ alloc.thrust - tau)  # the next step's warm start
+        y = 2.0 * self._w * (self._K @ alloc.thrust - tau)  # the next step's warm start
+        self._y[:] = y if np.all(np.isfinite(y)) else 0.0
         return alloc
 
     def solve_clarabel(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
