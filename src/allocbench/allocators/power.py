@@ -15,12 +15,28 @@
   non-decreasing slopes, e.g. ``T200Curves.convex_power_envelope(v)``): epigraph p >= s_k f + b_k
   for every segment k (its end segments extended), exact as a linear program in (f, p).
 
-Solver: Clarabel (interior point), built once with the objective scaled by 1/(2w) (same
-minimiser, like every QP solver here); per step only q is updated. An interior-point method has
-no warm start. ``tolerance`` presets map to Clarabel's tol_feas / tol_gap_abs; ``default`` is the
-``high`` preset (1e-9): Clarabel's own defaults leave 2e-6 of relative objective on random demands.
-Status: Solved -> solved, AlmostSolved / InsufficientProgress -> inaccurate, MaxIterations /
-MaxTime -> max_iterations, anything else -> failed (the thrust is then the clipped answer).
+Solvers (allocators.compiled_power, numba; both on the 6-D dual, warm-started from the previous
+step's dual point y = 2w (K f - tau); ``reset`` sets y = 0):
+
+- every power term of the step piecewise linear (an envelope, a linear law, the T200 envelopes of
+  a step with a voltage): the active-set kernel ``power_pwl``, exact (the optimal set of kinks, then
+  a linear solve). The minimiser need not be unique (K has rank 6 < n and the terms are linear
+  between kinks): it returns one optimal point, with the conic program's objective;
+- every term the smooth power law (exponent > 1, both coefficients > 0): Newton's method
+  ``power_law_newton``, stopped when y = 2w (K f - tau) holds to 1e-9 (the duality gap is
+  ||y - 2w (K f - tau)||^2 / (4w));
+- a step mixing both, a kernel that fails (counted in ``fallbacks``; y is then reset from the
+  answer), or ALLOCBENCH_JIT=0: Clarabel, ``solve_clarabel``, which stays the reference.
+
+Status solved, iterations the kernel's outer iterations (Clarabel's below).
+
+Clarabel (interior point) is built once with the objective scaled by 1/(2w) (same minimiser, like
+every QP solver here); per step only q is updated. An interior-point method has no warm start.
+``tolerance`` presets (Clarabel's only: the kernels solve to the accuracy above) map to Clarabel's
+tol_feas / tol_gap_abs; ``default`` is the ``high`` preset (1e-9): Clarabel's own defaults leave
+2e-6 of relative objective on random demands. Status: Solved -> solved, AlmostSolved /
+InsufficientProgress -> inaccurate, MaxIterations / MaxTime -> max_iterations, anything else ->
+failed (the thrust is then the clipped answer).
 
 ``power_cost(f)`` evaluates sum_i P_i(f_i); ``objective(f, tau)`` the whole objective.
 
@@ -34,14 +50,17 @@ rounded to ``ENVELOPE_STEP_V`` = 0.01 V and clamped to the measured 10-20 V; one
 rounded voltage, cached), the ideal thrusters keep ``power_model``. The envelope changes the
 constraint matrix, so each rounded voltage has its own Clarabel program, built on first use (a
 few ms) and cached (the last ``PROGRAMS_KEPT`` = 64 voltages); its bounds are then updated in
-place like the main program's. ``power_cost(f, voltage)`` / ``objective(f, tau, voltage)``
-evaluate the same per-thruster terms. Steps without bounds, or with a NaN voltage, use
-``power_model`` for every thruster, as before.
+place like the main program's. The kernel takes each rounded voltage's envelope as a table of
+breakpoints and slopes (``_t200_rows``: the envelope's hull computed by a compiled twin, equal bit
+for bit, ~0.1 ms), cached likewise; the step's box is applied inside the kernel.
+``power_cost(f, voltage)`` / ``objective(f, tau, voltage)`` evaluate the same per-thruster terms.
+Steps without bounds, or with a NaN voltage, use ``power_model`` for every thruster, as before.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections import OrderedDict
 from functools import lru_cache
 from typing import Any, ClassVar
@@ -86,6 +105,71 @@ def _segments(model: Any) -> tuple[np.ndarray, np.ndarray]:
     return slope, P[:-1] - slope * F[:-1]
 
 
+_Table = tuple[np.ndarray, np.ndarray, np.ndarray]  # (bp, sl, nb) of allocators.compiled_power
+
+
+def _pwl_rows(model: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(interior breakpoints, slopes) of a piecewise-linear power term on the whole line (end
+    segments extended, as in the conic program), or None for a smooth power law (exponent > 1 with
+    a nonzero coefficient). A linear law (exponent 1) is c_reverse |f| left of 0, c_forward f right."""
+    if _power_law(model):
+        cf, cr = float(model.c_forward), float(model.c_reverse)
+        if float(model.exponent) == 1.0 or cf == cr == 0.0:
+            return np.zeros(1), np.array([-cr, cf])
+        return None
+    slope, _ = _segments(model)
+    return np.asarray(model.thrust, float)[1:-1], slope
+
+
+@lru_cache(maxsize=512)
+def _t200_rows(v: float) -> tuple[np.ndarray, np.ndarray]:
+    """_pwl_rows(t200_envelope(v)) for a rounded voltage v, with the hull compiled: equal to it
+    (same points, same hull test), in about 0.2 ms instead of a few ms, so a step at a new voltage
+    stays within a control period."""
+    from ..model.t200 import VOLTAGES, t200_curves
+    from .compiled_power import lower_hull
+
+    c, v = t200_curves(), min(max(v, float(VOLTAGES[0])), float(VOLTAGES[-1]))
+    f = np.ascontiguousarray(c.thrust(c.pwm_grid, v), dtype=np.float64)
+    p = np.ascontiguousarray(v * c.current(c.pwm_grid, v), dtype=np.float64)
+    hull = np.empty(f.size, dtype=np.int64)
+    hull = hull[: lower_hull(f, p, np.lexsort((p, f)).astype(np.int64), hull)]
+    F, P = f[hull], p[hull]
+    return F[1:-1], np.diff(P) / np.diff(F)
+
+
+def _table(rows: list[tuple[np.ndarray, np.ndarray]]) -> _Table:
+    """The kernel's padded (bp (n, B), sl (n, B + 1), nb (n,)) of per-thruster rows."""
+    width = max(1, max(bp.size for bp, _ in rows))
+    bp, sl = np.zeros((len(rows), width)), np.zeros((len(rows), width + 1))
+    for i, (b, s) in enumerate(rows):
+        bp[i, : b.size], sl[i, : s.size] = b, s
+    return bp, sl, np.array([b.size for b, _ in rows], dtype=np.int64)
+
+
+def _power_kernel() -> Any:
+    """The module allocators.compiled_power, or None when the compiled kernels are off
+    (ALLOCBENCH_JIT=0 / false / no / off): every step is then solved by Clarabel."""
+    if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    from . import compiled_power
+
+    return compiled_power
+
+
+def _smooth_law(model: Any) -> tuple[float, float, float] | None:
+    """(exponent, c_forward, c_reverse) of a power law the Newton kernel takes (exponent > 1, both
+    coefficients > 0, so F(g) is continuous), else None."""
+    if not _power_law(model):
+        return None
+    a, cf, cr = float(model.exponent), float(model.c_forward), float(model.c_reverse)
+    return (a, cf, cr) if a > 1.0 and cf > 0.0 and cr > 0.0 else None
+
+
+def _f64(x: Any) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
 class _Program:
     """One Clarabel program of the allocator: f = E x, q(tau) = cost - ET_KT tau, the bound
     constraints' right-hand side [hi; -lo] at b[box_at : box_at + 2n]."""
@@ -105,7 +189,8 @@ def _envelope(model: Any) -> bool:
 
 
 class PowerOptimalAllocator:
-    """``power-optimal``: minimum power + w ||K f - tau||^2 in the box, solved exactly by Clarabel."""
+    """``power-optimal``: minimum power + w ||K f - tau||^2 in the box, solved exactly (the active-set
+    kernel for piecewise-linear power terms, Clarabel otherwise)."""
 
     name: ClassVar[str] = "power-optimal"
 
@@ -174,6 +259,15 @@ class PowerOptimalAllocator:
         self._main = self._program(E, rows, b, cones, cost, 2 * n if _power_law(power_model) else 0)
         self._t200 = np.array([m == "t200" for m in problem.thruster_models] or [False] * n)
         self._programs: OrderedDict[float, _Program] = OrderedDict()  # per rounded voltage
+        main = _pwl_rows(power_model)
+        self._pwl_main = None if main is None else _table([main] * n)
+        self._tables: OrderedDict[float, _Table | None] = OrderedDict()  # per rounded voltage
+        self._any_t200 = bool(self._t200.any())
+        self._law = _smooth_law(power_model)
+        self._kernel = _power_kernel()
+        self._Kc = np.ascontiguousarray(self._K, dtype=np.float64)
+        self._y = np.zeros(6)  # the kernel's warm start: the last step's dual point 2w (K f - tau)
+        self.fallbacks = 0  # steps the kernel handed to Clarabel
 
     def _program(self, E: Any, rows: list, b: list, cones: list, cost: np.ndarray, box_at: int) -> _Program:
         """The Clarabel program of (E, rows, b, cones, cost), objective scaled by 1/(2w)."""
@@ -272,9 +366,50 @@ class PowerOptimalAllocator:
         return E, rows, b, cones, cost
 
     def reset(self) -> None:
-        pass
+        """Forget the warm start (the dual point y = 0: every thruster at the vertex nearest 0)."""
+        self._y[:] = 0.0
+
+    def _table_for(self, voltage: float) -> _Table | None:
+        """The kernel's table of the step: the main one, or with T200 thrusters and a finite
+        voltage the cached table of the rounded voltage (None: a smooth power term, Clarabel)."""
+        if not (self._any_t200 and math.isfinite(voltage)):
+            return self._pwl_main
+        v = rounded_voltage(voltage)
+        if v in self._tables:
+            return self._tables[v]
+        env = _t200_rows(v) if self._kernel is not None else _pwl_rows(t200_envelope(v))
+        main = _pwl_rows(self.power_model)
+        rows = [r for r in (env if t else main for t in self._t200) if r is not None]
+        table = _table(rows) if len(rows) == self._n else None  # None: a smooth power law
+        self._tables[v] = table
+        if len(self._tables) > PROGRAMS_KEPT:
+            self._tables.popitem(last=False)
+        return table
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        """The active-set kernel where every power term of the step is piecewise linear, the Newton
+        kernel where every one is the smooth power law (Clarabel if either fails, counted in
+        ``fallbacks``); Clarabel (``solve_clarabel``) for a step mixing both."""
+        lo, hi, v = (self._lo, self._hi, math.nan) if bounds is None else bounds
+        table = self._table_for(v)  # None: a smooth power term on some thruster
+        law = None if self._any_t200 and math.isfinite(v) else self._law  # every thruster on the law
+        if self._kernel is None or table is None and law is None:
+            return self.solve_clarabel(tau, bounds)
+        out, tau, Kc, w, y = np.empty(self._n), _f64(tau), self._Kc, self._w, self._y
+        if table is not None:
+            its = self._kernel.power_pwl(Kc, w, *table, _f64(lo), _f64(hi), tau, y, out)
+        elif law is not None:
+            its = self._kernel.power_law_newton(Kc, w, *law, _f64(lo), _f64(hi), tau, y, out)
+        if its > 0:
+            return new_allocation(out, its, "solved")
+        self.fallbacks += 1
+        alloc = self.solve_clarabel(tau, bounds)
+        y = 2.0 * self._w * (self._K @ alloc.thrust - tau)  # the next step's warm start
+        self._y[:] = y if np.all(np.isfinite(y)) else 0.0
+        return alloc
+
+    def solve_clarabel(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
+        """The step solved by Clarabel on the conic program (the reference of the kernel)."""
         prog = self._main if bounds is None else self._program_for(bounds.voltage)
         tau = np.asarray(tau, dtype=float)
         if bounds is None and not prog.bounded:
