@@ -413,3 +413,30 @@ def test_thrust_history_draws_every_allocator_of_its_groups(synthetic):
     assert fig._suptitle.get_text() == "commanded thrust per thruster (7 of 9 allocators shown: those in the legend)"
     labels = _legend_texts(fig)
     assert "daqp, quadprog (agree to 1e-2 N)" in labels and "clarabel" not in labels
+
+
+def test_the_wrench_error_figure_plots_the_delivered_wrench_as_the_metric_does(synthetic):
+    """Figure (h) and the wrench_error_* metrics both measure K f_act − τ_des: with T1 delivering nothing
+    (a dead thruster the allocator does not know of) the figure's rms equals the metric's, and differs from
+    the commanded error ‖K f_cmd − τ_des‖."""
+    import dataclasses
+
+    import numpy as np
+
+    from allocbench.analysis.figures import wrench_errors
+    from allocbench.model.thrusters import configuration_matrix
+    from allocbench.sim.metrics import compute_metrics
+
+    ts = synthetic.timeseries["pinv"].copy()
+    first = next(c for c in ts.columns if c.startswith("f_act."))
+    ts[first] = 0.0
+    data = dataclasses.replace(synthetic, timeseries={"pinv": ts})
+    force, moment = wrench_errors(data, "pinv")
+    metrics = compute_metrics(ts, synthetic.scenario)
+    assert np.sqrt(np.mean(force**2)) == pytest.approx(metrics["wrench_error_force_rms_N"], rel=1e-12)
+    assert np.sqrt(np.mean(moment**2)) == pytest.approx(metrics["wrench_error_moment_rms_Nm"], rel=1e-12)
+    K = configuration_matrix(synthetic.scenario)
+    f_cmd = ts[[c for c in ts.columns if c.startswith("f_cmd.")]].to_numpy()
+    tau = ts[[c for c in ts.columns if c.startswith("tau_des.")]].to_numpy()
+    commanded = np.linalg.norm((f_cmd @ K.T - tau)[:, :3], axis=1)
+    assert np.abs(force - commanded).max() > 1.0

@@ -11,7 +11,7 @@
   energy_per_thruster.png (e) integral of f_act^2 per thruster, grouped by allocator
   energy_total.png        (f) total quadratic and electrical energy per allocator
   solve_time.png          (g) ECDF of the solve time per allocator (log x, µs)
-  wrench_error.png        (h) ||K f_cmd - tau_des|| (force and moment rows) over time, log y over the
+  wrench_error.png        (h) ||K f_act - tau_des|| (force and moment rows) over time, log y over the
                               data's own range; steps with an exact zero are ticks on the bottom axis
 and, when the run has T200 thrusters (timeseries with bus_voltage_V; T200_FIGURES, drawn by
 analysis.figures_t200):
@@ -113,7 +113,7 @@ FIGURES: list[tuple[str, str, str]] = [
     (
         "wrench_error",
         "(h) Wrench error",
-        "The allocation error ‖K f_cmd − τ_des‖ over time, force rows on top "
+        "The allocation error ‖K f_act − τ_des‖ (the thrust delivered) over time, force rows on top "
         "and moment rows below (log scale over the data's range; steps where it is exactly zero are ticks on the "
         "bottom axis).",
     ),
@@ -380,12 +380,12 @@ def fig_solve_time(data: ReportData):
 
 
 def wrench_errors(data: ReportData, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """‖K f_cmd − τ_des‖ per step, force rows and moment rows (as metrics.py defines it)."""
+    """‖K f_act − τ_des‖ per step (the thrust delivered), force rows and moment rows (as metrics.py defines it)."""
     from ..model.thrusters import configuration_matrix
 
     K = configuration_matrix(data.scenario)
     ts = data.timeseries[name]
-    err = columns(ts, "f_cmd") @ K.T - columns(ts, "tau_des")
+    err = columns(ts, "f_act") @ K.T - columns(ts, "tau_des")
     return np.linalg.norm(err[:, :3], axis=1), np.linalg.norm(err[:, 3:], axis=1)
 
 
@@ -434,7 +434,7 @@ def fig_wrench_error(data: ReportData):
     axes[0].set_title("force rows (X, Y, Z)", fontsize="medium")
     axes[1].set_title("moment rows (K, M, N)", fontsize="medium")
     axes[1].set_xlabel("t [s]")
-    fig.suptitle("wrench error ‖K f_cmd − τ_des‖ (ticks on the bottom axis: exactly zero)")
+    fig.suptitle("wrench error ‖K f_act − τ_des‖ (ticks on the bottom axis: exactly zero)")
     h, lab = axes[0].get_legend_handles_labels()
     _legend(fig, h, lab, title=None)
     return fig
