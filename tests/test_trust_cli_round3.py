@@ -178,6 +178,27 @@ def test_an_oversized_scenario_file_is_refused_unread(tmp_path, monkeypatch):
     ]
 
 
+@pytest.mark.parametrize("kind", ["sweep", "suite"])
+def test_an_oversized_sweep_or_suite_file_is_refused_unread(tmp_path, monkeypatch, kind):
+    from allocbench.suite import SuiteError, load_suite
+    from allocbench.sweep import SweepError, load_sweep
+
+    path = tmp_path / f"huge.{kind}.toml"
+    with open(path, "wb") as fh:  # sparse: no disk used
+        fh.truncate(MAX_FILE_BYTES + 1)
+
+    def no_read(self, *a, **kw):
+        raise AssertionError("read an oversized file")
+
+    monkeypatch.setattr(Path, "read_text", no_read)
+    load, error = (load_sweep, SweepError) if kind == "sweep" else (load_suite, SuiteError)
+    with pytest.raises(error) as info:
+        load(path)
+    assert info.value.problems == [
+        f"cannot read file: {MAX_FILE_BYTES + 1} bytes is over the limit of {MAX_FILE_BYTES} bytes for an input file"
+    ]
+
+
 def test_an_oversized_vehicle_file_is_refused_by_validate(tmp_path):
     with open(tmp_path / "huge.toml", "wb") as fh:
         fh.truncate(2 * 1024**3)  # sparse 2 GB
@@ -210,6 +231,25 @@ def test_validate_refuses_what_run_refuses(tmp_path):
     )
     assert validate.stderr.splitlines() == [f"error: {path}: {why}"]
     assert run.stderr.splitlines() == [f"error: {why}"]
+
+
+def test_a_flight_whose_peak_memory_is_over_the_limit_is_refused_by_run_and_validate(tmp_path):
+    """13,000 s at dt = 0.01: a timeseries of 0.54 GB (under the 2 GiB limit at 8 B a value), but a flight
+    peaks at about 44 B a value (execution.pool, measured): 1.3e6 x 52 x 44 B = 2.97 GB, over the limit."""
+    data = _tiny_data("long13k")
+    data["trajectory"]["duration"] = 13_000.0
+    path = tmp_path / "long13k.toml"
+    path.write_text(dump_toml(data))
+    validate = allocbench("validate", path)
+    run = allocbench("run", path, "-a", "pinv", "--out", tmp_path / "out", "-q")
+    assert validate.returncode == run.returncode == 2
+    why = (
+        "long13k: a flight would need about 2.97 GB of memory at its peak (1300000 steps x 52 columns x 44 bytes, "
+        "measured), over the limit of 2.15 GB; shorten trajectory.duration, raise simulation.dt, or raise the limit"
+    )
+    assert validate.stderr.splitlines() == [f"error: {path}: {why}"]
+    assert run.stderr.splitlines() == [f"error: {why}"]
+    assert not (tmp_path / "out" / "long13k").exists()
 
 
 # --------------------------------------------------------------------------------------------

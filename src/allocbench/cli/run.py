@@ -109,7 +109,7 @@ def _checked_inputs(scenarios: list[Path], allocator, out_dir: Path, tolerance: 
     """The loaded scenarios, after every check of the arguments (InputError on the first failing one);
     names the plug-in modules the flights will import."""
     from ..allocators.base import TOLERANCE_PRESETS
-    from ..execution.plan import distinct_name_problems
+    from ..execution.plan import distinct_name_problems, resource_problems
 
     if tolerance is not None and tolerance not in TOLERANCE_PRESETS:
         raise InputError(
@@ -123,7 +123,7 @@ def _checked_inputs(scenarios: list[Path], allocator, out_dir: Path, tolerance: 
         bad = [p for p in (allocator_name_problem(a) for a in allocator) if p]
         if bad:
             raise InputError([f"--allocator: {p}" for p in bad])
-    problems = distinct_name_problems(scenarios, loaded)
+    problems = distinct_name_problems(scenarios, loaded) + resource_problems(loaded)
     if problems:
         raise InputError(problems)
     announce_plugins(allocator or [a for sc in loaded for a in sc.allocation.allocators])

@@ -81,13 +81,9 @@ def _unreadable(path: Path) -> list[str]:
 
 def _refused(sc) -> list[str]:
     """What `allocbench run` would refuse in the scenario before flying it (its resource limit)."""
-    from ..execution.runner import DEFAULT_MAX_TIMESERIES_BYTES, RunRefused, check_resources
+    from ..execution.plan import resource_problems
 
-    try:
-        check_resources(sc, DEFAULT_MAX_TIMESERIES_BYTES)
-    except RunRefused as exc:
-        return [f"{sc.source_path}: {exc}"]
-    return []
+    return [f"{sc.source_path}: {p}" for p in resource_problems([sc])]
 
 
 def _summary_line(path: Path, sc, notes: str = "") -> str:

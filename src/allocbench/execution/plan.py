@@ -67,3 +67,17 @@ def kept_message(kept: int, total: int, what: str, folder: Path, argv: Sequence[
     """'interrupted: kept <kept> of <total> <what> in <folder>; resume with: allocbench <argv + --resume>'."""
     args = list(argv[1:]) + ([] if "--resume" in argv else ["--resume"])
     return f"interrupted: kept {kept} of {total} {what} in {folder}; resume with: allocbench {shlex.join(args)}"
+
+
+def resource_problems(scenarios: Sequence) -> list[str]:
+    """Why each scenario would be refused for its size before it flies (runner.check_resources at the
+    default limit): every problem at once, and before a results folder is made."""
+    from .runner import DEFAULT_MAX_TIMESERIES_BYTES, RunRefused, check_resources  # the closed loop: on use
+
+    problems = []
+    for sc in scenarios:
+        try:
+            check_resources(sc, DEFAULT_MAX_TIMESERIES_BYTES)
+        except RunRefused as exc:
+            problems.append(str(exc))
+    return problems

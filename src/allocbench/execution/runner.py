@@ -34,6 +34,7 @@ from ..results import ResultsError, RunWriter
 from ..sim.interrupts import from_user
 from ..sim.loop import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
 from ..sim.timing import calibration_ns
+from .pool import FLYING_BYTES_PER_VALUE
 
 DEFAULT_MAX_TIMESERIES_BYTES = 2 * 1024**3  # 2 GiB per allocator's timeseries
 EXPECTED_STEP_S = 2e-3  # a control step of the slowest built-in allocator (one-shot qpsolvers
@@ -127,7 +128,8 @@ def _size(n: float) -> str:
 
 
 def check_resources(scenario: Scenario, max_timeseries_bytes: int | None) -> None:
-    """Refuse (RunRefused) a scenario whose timeseries would exceed the limit; None = no limit."""
+    """Refuse (RunRefused) a scenario whose timeseries, or one flight's estimated peak memory (steps x
+    columns x the measured bytes per value of execution.pool), would exceed the limit; None = no limit."""
     if max_timeseries_bytes is None:
         return
     need = timeseries_bytes(scenario)
@@ -139,6 +141,15 @@ def check_resources(scenario: Scenario, max_timeseries_bytes: int | None) -> Non
             f"({rows} steps x {cols} columns x {BYTES_PER_VALUE} bytes), over the limit of "
             f"{_size(max_timeseries_bytes)}; shorten trajectory.duration, raise simulation.dt, "
             f"or raise the limit"
+        )
+    steps = scenario.simulation.steps(scenario.trajectory.duration)
+    columns = len(timeseries_columns(scenario.thrusters.names))
+    peak = steps * columns * FLYING_BYTES_PER_VALUE  # one flight in its process (execution.pool: measured)
+    if peak > max_timeseries_bytes:
+        raise RunRefused(
+            f"{scenario.name}: a flight would need about {_size(peak)} of memory at its peak ({steps} steps x "
+            f"{columns} columns x {FLYING_BYTES_PER_VALUE} bytes, measured), over the limit of "
+            f"{_size(max_timeseries_bytes)}; shorten trajectory.duration, raise simulation.dt, or raise the limit"
         )
 
 

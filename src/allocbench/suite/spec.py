@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..model.toml import MISSING, ProblemsError, Table, folder_name_problem, parse_toml, read_header
+from ..model.toml import MISSING, ProblemsError, Table, folder_name_problem, parse_toml, read_header, read_text_capped
 
 SUITE_SCHEMA = 1
 
@@ -127,9 +127,11 @@ def parse_suite(text: str, path: Path) -> Suite:
 def load_suite(path: str | Path) -> Suite:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SuiteError([f"cannot read file: {exc}"], str(path)) from None
+        text = read_text_capped(path)
+    except OSError as exc:
+        raise SuiteError([f"cannot read file: {exc.strerror}"], str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise SuiteError([f"not UTF-8 text (byte {exc.start}): a suite is a TOML file"], str(path)) from None
     return parse_suite(text, path)
 
 

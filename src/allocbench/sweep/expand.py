@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..model.toml import read_text_capped
 from .edit import _show, dump_toml, set_key
 from .spec import SweepError, SweepSpec, load_sweep
 
@@ -130,11 +131,11 @@ def validate(spec: SweepSpec, cells: list[Cell]) -> dict[int, Any]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 sc = parse_scenario(c.text, f"cell {c.id}")
-            check_resources(sc, DEFAULT_MAX_TIMESERIES_BYTES)
             why = peak_memory_problem(sc, len(spec.allocators), DEFAULT_MAX_TIMESERIES_BYTES)
-            if why:
+            if why:  # the cell's peak with every allocator held: before the runner's one-flight limits
                 bad.append((c, [why]))
                 continue
+            check_resources(sc, DEFAULT_MAX_TIMESERIES_BYTES)
             parsed[v] = sc
         except ScenarioError as exc:
             bad.append((c, exc.problems))
@@ -194,8 +195,8 @@ def is_sweep_file(path: str | Path) -> bool:
     a scenario file has no such key. Unreadable or invalid TOML: False (the scenario loader names
     the problem)."""
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        data = tomllib.loads(read_text_capped(Path(path)))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
         return False
     return isinstance(data.get("scenario"), str)
 

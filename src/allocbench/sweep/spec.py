@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..model.toml import ProblemsError
+from ..model.toml import ProblemsError, read_text_capped
 from .edit import _is_table_array, _show, parse_key
 
 SWEEP_SCHEMA = 1
@@ -171,7 +171,7 @@ def _missing():
 
 def _read_text(path: Path) -> str:
     try:
-        return path.read_text(encoding="utf-8")
+        return read_text_capped(path)
     except OSError as exc:
         raise SweepError([f"cannot read file: {exc.strerror}"], str(path)) from None
     except UnicodeDecodeError as exc:
