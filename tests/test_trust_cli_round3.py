@@ -217,39 +217,33 @@ def test_too_many_waypoints_are_refused():
     assert _problems(dump_toml(data)) == [why]
 
 
-def test_validate_refuses_what_run_refuses(tmp_path):
+@pytest.mark.parametrize(
+    "duration, why",
+    [
+        (
+            1e9,
+            "the timeseries would be about 41.6 TB per allocator (100000000000 steps x 52 columns x 8 bytes), "
+            "over the limit of 2.15 GB; shorten trajectory.duration, raise simulation.dt, or raise the limit",
+        ),
+        (  # a timeseries of 0.54 GB, under the limit, but a flight peaks at 44 B a value (execution.pool)
+            13_000.0,
+            "a flight would need about 2.97 GB of memory at its peak (1300000 steps x 52 columns x 44 bytes, "
+            "measured), over the limit of 2.15 GB; shorten trajectory.duration, raise simulation.dt, or raise the "
+            "limit",
+        ),
+    ],
+)
+def test_validate_refuses_what_run_refuses_and_run_makes_no_folder(tmp_path, duration, why):
     data = _tiny_data("long")
-    data["trajectory"]["duration"] = 1e9
+    data["trajectory"]["duration"] = duration
     path = tmp_path / "long.toml"
     path.write_text(dump_toml(data))
     validate = allocbench("validate", path)
     run = allocbench("run", path, "-a", "pinv", "--out", tmp_path / "out", "-q")
     assert validate.returncode == run.returncode == 2
-    why = (
-        "long: the timeseries would be about 41.6 TB per allocator (100000000000 steps x 52 columns x 8 bytes), "
-        "over the limit of 2.15 GB; shorten trajectory.duration, raise simulation.dt, or raise the limit"
-    )
-    assert validate.stderr.splitlines() == [f"error: {path}: {why}"]
-    assert run.stderr.splitlines() == [f"error: {why}"]
-
-
-def test_a_flight_whose_peak_memory_is_over_the_limit_is_refused_by_run_and_validate(tmp_path):
-    """13,000 s at dt = 0.01: a timeseries of 0.54 GB (under the 2 GiB limit at 8 B a value), but a flight
-    peaks at about 44 B a value (execution.pool, measured): 1.3e6 x 52 x 44 B = 2.97 GB, over the limit."""
-    data = _tiny_data("long13k")
-    data["trajectory"]["duration"] = 13_000.0
-    path = tmp_path / "long13k.toml"
-    path.write_text(dump_toml(data))
-    validate = allocbench("validate", path)
-    run = allocbench("run", path, "-a", "pinv", "--out", tmp_path / "out", "-q")
-    assert validate.returncode == run.returncode == 2
-    why = (
-        "long13k: a flight would need about 2.97 GB of memory at its peak (1300000 steps x 52 columns x 44 bytes, "
-        "measured), over the limit of 2.15 GB; shorten trajectory.duration, raise simulation.dt, or raise the limit"
-    )
-    assert validate.stderr.splitlines() == [f"error: {path}: {why}"]
-    assert run.stderr.splitlines() == [f"error: {why}"]
-    assert not (tmp_path / "out" / "long13k").exists()
+    assert validate.stderr.splitlines() == [f"error: {path}: long: {why}"]
+    assert run.stderr.splitlines() == [f"error: long: {why}"]
+    assert not (tmp_path / "out" / "long").exists()
 
 
 # --------------------------------------------------------------------------------------------
