@@ -386,14 +386,14 @@ def test_only_a_real_sigint_counts_as_the_users(monkeypatch):
     monkeypatch.setattr(interrupts, "_STATE", {"watching": False, "signalled": False})
     assert interrupts.from_user()  # no handler installed: cannot be told apart, the user's
     old = signal.getsignal(signal.SIGINT)
-    try:
-        interrupts.watch_sigint()
+    with interrupts.watching_sigint():
         assert not interrupts.from_user()  # a KeyboardInterrupt raised by code
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
         assert interrupts.from_user()
-    finally:
-        signal.signal(signal.SIGINT, old)
+    # the block leaves nothing behind: a command run in-process does not judge later code's interrupts
+    assert signal.getsignal(signal.SIGINT) is old
+    assert interrupts.from_user() and interrupts._STATE == {"watching": False, "signalled": False}
 
 
 def test_the_worker_counts_every_keyboard_interrupt_as_the_allocators(tmp_path):

@@ -292,11 +292,11 @@ def main() -> None:
         warn(str(message))
 
     warnings.showwarning = one_line_warning
-    from ..sim.interrupts import watch_sigint
+    from ..sim.interrupts import watching_sigint
 
-    watch_sigint()  # a KeyboardInterrupt an allocator raises is then its failure, not a Ctrl-C
     try:
-        code = app(standalone_mode=False)
+        with watching_sigint():  # a KeyboardInterrupt an allocator raises is then its failure, not a Ctrl-C
+            code = app(standalone_mode=False)
     except typer.Exit as exc:  # `run` prints its own "interrupted: ..." line before exit 130
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:

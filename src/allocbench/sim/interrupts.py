@@ -1,8 +1,8 @@
 """Telling a real Ctrl-C from a KeyboardInterrupt that an allocator raised itself.
 
 Python turns SIGINT into KeyboardInterrupt, but any code may also `raise KeyboardInterrupt`. A plug-in
-that does must fail its step (or its flight), not stop the whole run. The command line installs
-`watch_sigint()`: a SIGINT handler that records the signal, then raises KeyboardInterrupt as Python's
+that does must fail its step (or its flight), not stop the whole run. The command line runs inside
+`watching_sigint()`: a SIGINT handler that records the signal, then raises KeyboardInterrupt as Python's
 own handler does. `from_user()` then says whether a KeyboardInterrupt being handled came from a
 signal. Where no such handler is installed (a script calling the library), nothing can tell them
 apart: every KeyboardInterrupt counts as the user's, as before. A flight worker ignores SIGINT (its
@@ -11,6 +11,7 @@ parent decides), so there every KeyboardInterrupt is the allocator's (`ignore_si
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 
@@ -22,13 +23,25 @@ def _on_sigint(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def watch_sigint() -> None:
-    """Install the recording SIGINT handler (main thread only; elsewhere nothing changes)."""
-    if threading.current_thread() is not threading.main_thread():
+@contextlib.contextmanager
+def watching_sigint():
+    """Within the block, SIGINT is recorded before it raises KeyboardInterrupt (main thread only;
+    elsewhere nothing changes). The previous handler and state come back after it, so a command run
+    in-process (a test, a notebook) leaves no handler behind that would judge later code's interrupts."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) not in (
+        signal.default_int_handler,
+        _on_sigint,
+    ):
+        yield
         return
-    if signal.getsignal(signal.SIGINT) in (signal.default_int_handler, _on_sigint):
-        signal.signal(signal.SIGINT, _on_sigint)
-        _STATE["watching"] = True
+    saved = (signal.getsignal(signal.SIGINT), dict(_STATE))
+    signal.signal(signal.SIGINT, _on_sigint)
+    _STATE.update(watching=True, signalled=False)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        _STATE.update(saved[1])
 
 
 def ignore_sigint() -> None:
