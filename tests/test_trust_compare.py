@@ -320,25 +320,6 @@ def test_compile_notice_only_when_the_kernel_cache_is_cold(monkeypatch, capsys):
         assert capsys.readouterr().err == ("compiling kernels (first run only)…\n" if cold else "")
 
 
-def test_kernel_cache_cold_reads_numbas_index_files(tmp_path, monkeypatch):
-    from numba.core.caching import _CacheLocator
-
-    from allocbench.dynamics import compiled
-
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    assert compiled.kernel_cache_cold()
-    root = Path(os.path.abspath(compiled.__file__)).parent.parent
-    indexes = []
-    for source in compiled.kernel_sources(root):
-        folder = tmp_path / _CacheLocator.get_suitable_cache_subpath(str(source))
-        folder.mkdir(exist_ok=True)
-        indexes.append(folder / f"{source.stem}.rk4_step-1.py311.nbi")
-        indexes[-1].write_bytes(b"")
-        assert compiled.kernel_cache_cold() == (len(indexes) < len(compiled.kernel_sources(root)))
-    os.utime(indexes[1], (0, 0))  # older than its source: stale
-    assert compiled.kernel_cache_cold()
-
-
 # --------------------------------------------------------------------------------------------
 # check --only-present
 

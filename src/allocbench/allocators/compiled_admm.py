@@ -14,6 +14,7 @@ import numba
 import numpy as np
 from numba import njit
 
+from ..dynamics.kernel_options import INLINE, KERNEL_RAISING
 from . import layouts
 from .compiled_tables import _OPT, _T, _V, _clip, _dot6, _map_row, _map_row_b
 
@@ -22,9 +23,11 @@ from .compiled_tables import _OPT, _T, _V, _clip, _dot6, _map_row, _map_row_b
 _SLP_SAVED = numba.config.SLP_VECTORIZE
 numba.config.SLP_VECTORIZE = 1
 
-_admm_paper_layout = njit(inline="always")(layouts.admm_paper_layout)
-_admm_box_layout = njit(inline="always")(layouts.admm_box_layout)
-_KERNEL = dict(nogil=True, boundscheck=False, no_cpython_wrapper=True)  # builds called by one entry point
+_admm_paper_layout = njit(**INLINE)(layouts.admm_paper_layout)
+_admm_box_layout = njit(**INLINE)(layouts.admm_box_layout)
+# the builds of admm_paper, called by it only: not cached on their own (its cache holds their code), no
+# Python wrapper, not inlined (each is the whole iteration)
+_KERNEL = {k: v for k, v in KERNEL_RAISING.items() if k != "cache"} | dict(no_cpython_wrapper=True)
 
 # --------------------------------------------------------------------------- ADMM
 
@@ -125,7 +128,7 @@ def admm_paper(ws, tau, out):
     return _paper_any(ws, tau, out)
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _box_constants(ws, n):
     """The constant part of the admm_box workspace (layouts.admm_box_layout): rho, alpha, eps,
     max_iterations, check_interval, polish, M, C, f_min, f_max, polish thresholds as views."""
@@ -147,7 +150,7 @@ def _box_constants(ws, n):
     )
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _box_polish(R, tau, pthr, n):
     """admm_box's polish test: the map R (4n, 7) of the current working set gives, at [tau; 1],
     rows [f; u; -f; lambda] none below its threshold pthr (the u rows are not tested).  A -f row is
@@ -162,7 +165,7 @@ def _box_polish(R, tau, pthr, n):
     return True
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _box_polish_b(R, tau, b, pthr, n):
     """_box_polish on a general map (4n, 6 + n) at [tau; b]."""
     for r in range(n):
@@ -175,7 +178,7 @@ def _box_polish_b(R, tau, b, pthr, n):
     return True
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _admm_box_run(table, ws, tau, out, lo, hi, pthr, b, general):
     """The iteration of admm_box / admm_box_bounds; `general` (a constant of each caller): the polish
     maps are general ones evaluated at [tau; b], b the guessed active set's bound values."""

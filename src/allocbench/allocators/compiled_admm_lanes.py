@@ -19,6 +19,7 @@ import numba
 import numpy as np
 from numba import njit
 
+from ..dynamics.kernel_options import INLINE
 from . import layouts
 from .compiled_admm import _box_constants, _box_polish
 from .compiled_tables import _I, _M, _OPT, _T, _V, _clip, _dot6, _map_row
@@ -28,7 +29,10 @@ from .compiled_tables import _I, _M, _OPT, _T, _V, _clip, _dot6, _map_row
 _SLP_SAVED = numba.config.SLP_VECTORIZE
 numba.config.SLP_VECTORIZE = 1
 
-_admm_lanes_layout = njit(inline="always")(layouts.admm_lanes_layout)
+_admm_lanes_layout = njit(**INLINE)(layouts.admm_lanes_layout)
+# admm_paper_lanes(8) may fuse a * b + c into one FMA (LLVM's `contract`): equal to the per-call
+# admm_paper to rounding only (compiled_tables), never bit-identical
+_CONTRACT = _OPT | dict(fastmath={"contract"})
 
 
 # --------------------------------------------------------------------------- batch paper ADMM
@@ -38,13 +42,13 @@ _GROUPS = 4  # lanes in flight = _LANES * _GROUPS (measured per demand: 8 x 2 0.
 # 8 x 4 0.311 us, 8 x 8 0.315 us, 4 x 8 0.39 us)
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _get8(X, i, b):
     """X[i, b:b + 8] as eight scalars."""
     return X[i, b], X[i, b + 1], X[i, b + 2], X[i, b + 3], X[i, b + 4], X[i, b + 5], X[i, b + 6], X[i, b + 7]
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _put8(Y, i, b, x0, x1, x2, x3, x4, x5, x6, x7):
     """Y[i, b:b + 8] = x0..x7."""
     Y[i, b] = x0
@@ -57,7 +61,7 @@ def _put8(Y, i, b, x0, x1, x2, x3, x4, x5, x6, x7):
     Y[i, b + 7] = x7
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _two_rows_times_lanes(M, G, i, X, o, rows, b):
     """(sum_k M[i, k] X[o + k, b + l], sum_k G[i, k] X[o + k, b + l]) for the 8 lanes l: two
     output rows from one pass over the lanes' vectors."""
@@ -86,7 +90,7 @@ def _two_rows_times_lanes(M, G, i, X, o, rows, b):
     return (m0, m1, m2, m3, m4, m5, m6, m7), (g0, g1, g2, g3, g4, g5, g6, g7)
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _offsets8(AE, taus, r, c):
     """sum_j AE[j, c + l] taus[r, j] for l = 0..7: eight entries of [A tau, E tau]."""
     s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
@@ -103,7 +107,7 @@ def _offsets8(AE, taus, r, c):
     return s0, s1, s2, s3, s4, s5, s6, s7
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _lane_update(qy, gy, a, f, v, u, e, lo, hi, two_rho2, rho2):
     """Row i of one lane (see admm_paper_lanes): f' = a + (Q^-1 y)_i, v' = f' + v - clip(v),
     u' = u + e + (G y)_i, y'_i = 2 rho2 clip(v') - rho2 v' + u'; also (f' - f)^2 and f'^2."""
@@ -114,7 +118,7 @@ def _lane_update(qy, gy, a, f, v, u, e, lo, hi, two_rho2, rho2):
     return x, w, z, two_rho2 * _clip(w, lo, hi) - rho2 * w + z, d * d, x * x
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _admm_lanes(ws, taus, F, its, n):
     """The body of admm_paper_lanes / admm_paper_lanes8 (n = the thruster count)."""
     L = _admm_lanes_layout(n)
@@ -266,7 +270,7 @@ def _admm_lanes(ws, taus, F, its, n):
                 prev2[b] = nf2[0, b]
 
 
-@njit(f"void({_V}, {_M}, {_M}, {_I})", fastmath={"contract"}, **_OPT)
+@njit(f"void({_V}, {_M}, {_M}, {_I})", **_CONTRACT)
 def admm_paper_lanes(ws, taus, F, its):
     """The paper's ADMM (admm_paper) on independent demands, each from the cold start, in
     _LANES * _GROUPS lanes that advance one iteration per sweep (structure of arrays; a finished
@@ -286,7 +290,7 @@ def admm_paper_lanes(ws, taus, F, its):
     _admm_lanes(ws, taus, F, its, F.shape[1])
 
 
-@njit(f"void({_V}, {_M}, {_M}, {_I})", fastmath={"contract"}, **_OPT)
+@njit(f"void({_V}, {_M}, {_M}, {_I})", **_CONTRACT)
 def admm_paper_lanes8(ws, taus, F, its):
     """admm_paper_lanes for exactly 8 thrusters: the thruster count is a compile-time constant,
     so the products are unrolled (measured 0.42 -> 0.31 us per demand; same bits as
@@ -299,7 +303,7 @@ def admm_paper_lanes8(ws, taus, F, its):
 # --------------------------------------------------------------------------- batch admm-box
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _row_times_lanes(M, i, X, rows, b):
     """sum_k M[i, k] X[k, b + l] for the 8 lanes l, each summed in index order."""
     a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
@@ -317,7 +321,7 @@ def _row_times_lanes(M, i, X, rows, b):
     return a0, a1, a2, a3, a4, a5, a6, a7
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _box_lane(acc, c, z, u, rho, alpha, beta, lo, hi, p):
     """Row i of one lane (see admm_box_batch): x = rho (M (z - u))_i + c_i, v = alpha x + (1 - alpha) z + u,
     and the lane's working-set digit times p = 3^i."""
@@ -326,7 +330,7 @@ def _box_lane(acc, c, z, u, rho, alpha, beta, lo, hi, p):
     return x, v, (v < lo) * p + (v > hi) * (2.0 * p)
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _box_step(x, v, z, lo, hi, rho, eps):
     """z' = clip(v), u' = v - z', and whether |x - z'| <= eps and rho |z' - z| <= eps (1.0 / 0.0)."""
     zn = _clip(v, lo, hi)

@@ -25,9 +25,10 @@ import math
 
 from numba import njit
 
+from ..dynamics.kernel_options import INLINE, KERNEL
 from .compiled_tables import _clip
 
-_OPT = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+_OPT = KERNEL
 _V = "float64[::1]"
 _M = "float64[:, ::1]"
 _T = "float64[:, :, ::1]"
@@ -40,7 +41,7 @@ _PX4_WEAK, _PX4_YAW_MARGIN = 0.2, 0.15
 _X, _Y, _Z, _ROLL, _PITCH, _YAW = 0, 1, 2, 3, 4, 5
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _thrust_curve(t, expo):
     """|t| through the firmware's thrust curve (identity for expo 0), sign kept (fielded.thrust_curve)."""
     if expo == 0.0:
@@ -114,7 +115,7 @@ def ardusub_mix(table, tau, out):
     return 0
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _gain(a, M, j, n, weak, margin):
     """computeDesaturationGain along d = M[:, j] against the limits M[:, 6], M[:, 7] (the upper ones raised
     by margin (max - min)), over the actuators with |d_i| >= weak: PX4's (weak 0.2, fielded_pinv.px4_gain)
@@ -136,7 +137,7 @@ def _gain(a, M, j, n, weak, margin):
     return k_min + k_max
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _desaturate(a, M, j, n, weak, margin, increase_only):
     """desaturateActuators along M[:, j]: a += k d, then a += (k' / 2) d with k' recomputed; nothing when
     increase_only and k < 0 (fielded_pinv.px4_desaturate, SequentialDesaturation6DOFAllocator._desaturate)."""

@@ -43,14 +43,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-_OPT = dict(cache=True, nogil=True, boundscheck=False)
+from ..dynamics.kernel_options import INLINE, KERNEL_RAISING
+
+_OPT = KERNEL_RAISING
 _V = "float64[::1]"
 _M = "float64[:, ::1]"
 
 MAX_ITERATIONS = 200  # outer iterations (EQP solves); each line search may cross any number of kinks
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _finite_start(tau, y):
     """False if tau has a non-finite entry (the kernel then fails: the step goes to Clarabel); a
     non-finite warm start y is reset to 0."""
@@ -66,7 +68,7 @@ def _finite_start(tau, y):
     return True
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _box_pieces(bp, sl, nb, lo, hi, V, S, m):
     """Vertices V[i, 0..m_i] and slopes S[i, 1..m_i] of phi_i restricted to [lo_i, hi_i]."""
     n = lo.shape[0]
@@ -93,7 +95,7 @@ def _box_pieces(bp, sl, nb, lo, hi, V, S, m):
         m[i] = c
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _vertex(S, i, mi, g):
     """The vertex j of thruster i optimal at g = -u: the number of slopes S[i, 1..m_i] below g."""
     j = 0
@@ -102,7 +104,7 @@ def _vertex(S, i, mi, g):
     return j
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _cholesky_solve(M, b, na):
     """b = M^-1 b for the SPD M[:na, :na] (lower triangle read), M's lower triangle overwritten by
     its Cholesky factor L; False if a pivot falls below 1e-12 of its diagonal entry (singular)."""
@@ -131,7 +133,7 @@ def _cholesky_solve(M, b, na):
     return True
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _eqp(K, w, tau, V, S, j, pin, idx, na, fA, ye, M):
     """Solve the EQP of the pinned set idx[:na]: f_A into fA, y_e into ye; False if K_A^T K_A is
     numerically singular."""
@@ -165,7 +167,7 @@ def _eqp(K, w, tau, V, S, j, pin, idx, na, fA, ye, M):
     return True
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _next_kink(S, m, j, g0, delta, i):
     """Step t at which g_i = g0_i - t delta_i reaches the next kink of vertex j_i (inf if none)."""
     if delta > 0.0 and j[i] >= 1:
@@ -175,7 +177,7 @@ def _next_kink(S, m, j, g0, delta, i):
     return np.inf
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _in_span(K, M, idx, na, i):
     """Whether k_i lies in span(K_A) (squared distance below 1e-11 ||k_i||^2), with M holding the
     Cholesky factor L of K_A^T K_A: distance^2 = ||k_i||^2 - ||L^-1 K_A^T k_i||^2."""
@@ -195,7 +197,7 @@ def _in_span(K, M, idx, na, i):
     return dist <= 1e-11 * kk
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _line_search(K, w, y, ye, V, S, m, j, pin, g0, dl, tk, M, idx, na):
     """Exact minimisation of G along d = ye - y (step 2); moves y and the vertices j, may pin one
     thruster. Returns 1 if it ended at the EQP minimiser (no kink crossed, none pinned), else 0."""
@@ -316,7 +318,7 @@ def lower_hull(x, y, order, hull):
     return count
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _law_point(K, a, cf, cr, lo, hi, y, f, dfdg):
     """At the dual point y, per thruster: g = -k_i^T y, f_i = F_i(g) = the minimiser of
     P_i(f) - g f in the box, sign(g) (|g| / (a c_+-))^(1 / (a - 1)) clipped, and dF_i/dg =
@@ -335,7 +337,7 @@ def _law_point(K, a, cf, cr, lo, hi, y, f, dfdg):
         f[i], dfdg[i] = x, d
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _law_gradient(K, w, tau, y, f, grad):
     """grad G(y) = tau + y / (2w) - K f into grad; returns ||K f - tau||^2."""
     res2 = 0.0
@@ -348,7 +350,7 @@ def _law_gradient(K, w, tau, y, f, grad):
     return res2
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _law_slope(K, w, a, cf, cr, lo, hi, tau, y, p, t, yt, f, dfdg, grad):
     """phi'(t) = p . grad G(y + t p)."""
     for r in range(6):
@@ -361,7 +363,7 @@ def _law_slope(K, w, a, cf, cr, lo, hi, tau, y, p, t, yt, f, dfdg, grad):
     return s
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _law_line_search(K, w, a, cf, cr, lo, hi, tau, y, p, s0, yt, f, dfdg, grad):
     """The step t minimising G(y + t p) (phi' increasing, phi'(0) = s0 < 0): t doubled from 1 until
     phi' >= 0 (at most 60 times), then Illinois regula falsi until |phi'| <= 1e-9 |s0| or the

@@ -35,10 +35,9 @@ ADMMs run many demands at once in vector lanes instead: ``admm_box_batch`` with 
 arithmetic (bit-identical too), ``admm_paper_lanes`` with the paper's iteration rearranged for
 throughput (equal to the per-call kernel to rounding).
 
-numba's on-disk cache is keyed on each kernel module's own source file: after editing
-allocators.layouts or the helpers here that compiled_admm, compiled_admm_lanes and compiled_fielded
-use (or any kernel dynamics.lockstep_kernels calls), a stale cache would keep the old code, so touch
-the modules that use them (or clear their __pycache__).
+numba options: dynamics.kernel_options (KERNEL_RAISING for the entry points, INLINE for the helpers);
+their cache is stamped with the hash of every kernel source, so an edit to allocators.layouts or to a
+helper here recompiles compiled_admm, compiled_admm_lanes, compiled_fielded and the lockstep kernels too.
 """
 
 from __future__ import annotations
@@ -49,9 +48,10 @@ import numba
 import numpy as np
 from numba import njit
 
+from ..dynamics.kernel_options import INLINE, KERNEL_RAISING
 from . import layouts
 
-_OPT = dict(cache=True, nogil=True, boundscheck=False)
+_OPT = KERNEL_RAISING
 
 # numba leaves LLVM's SLP (straight-line) vectoriser off by default; the lane-parallel ADMM kernels
 # need it (4 independent accumulators -> one vector). Switched on while this module compiles,
@@ -65,14 +65,14 @@ _T = "float64[:, :, ::1]"
 _I = "int64[::1]"
 
 # the workspace layouts (allocators.layouts), compiled: offsets derived from n inside each kernel
-_redistributed_layout = njit(inline="always")(layouts.redistributed_layout)
-_wls_layout = njit(inline="always")(layouts.wls_layout)
-_admm_lanes_layout = njit(inline="always")(layouts.admm_lanes_layout)
-_admm_box_layout = njit(inline="always")(layouts.admm_box_layout)
+_redistributed_layout = njit(**INLINE)(layouts.redistributed_layout)
+_wls_layout = njit(**INLINE)(layouts.wls_layout)
+_admm_lanes_layout = njit(**INLINE)(layouts.admm_lanes_layout)
+_admm_box_layout = njit(**INLINE)(layouts.admm_box_layout)
 # --------------------------------------------------------------------------- shared helpers
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _clip(x, lo, hi):
     """x clipped to [lo, hi] (NaN stays NaN)."""
     if x < lo:
@@ -82,7 +82,7 @@ def _clip(x, lo, hi):
     return x
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _dot6(M, i, tau):
     """sum_j M[i, j] tau[j] over j = 0..5, in index order."""
     acc = 0.0
@@ -91,7 +91,7 @@ def _dot6(M, i, tau):
     return acc
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _map_row(R, i, tau):
     """Row i of an affine map R (., 7) at [tau; 1]: sum_j R[i, j] tau[j] + R[i, 6]."""
     return _dot6(R, i, tau) + R[i, 6]
@@ -174,7 +174,7 @@ def pinv_redistributed(table, ws, tau, out):
 # --------------------------------------------------------------------------- active-set WLS
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _map_row_b(R, i, tau, b):
     """Row i of a general map R (., 6 + n) at [tau; b] (the per-step bounds below)."""
     acc = _dot6(R, i, tau)
@@ -183,7 +183,7 @@ def _map_row_b(R, i, tau, b):
     return acc
 
 
-@njit(inline="always")
+@njit(**INLINE)
 def _wls_run(table, ws, tau, out, lo, hi, b, general):
     """The active-set loop of wls / wls_bounds from the state in ws; `general` (a constant of each
     caller): the table holds general maps evaluated at [tau; b], b kept equal to the held values."""

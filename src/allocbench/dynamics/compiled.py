@@ -2,8 +2,9 @@
 
 Importing this module is cheap (numpy only). numba and the kernels are imported on the first call of any
 function here (or of `warm_up()`): the first process ever compiles them (~15 s of CPU), later processes
-load them from numba's on-disk cache (`cache=True`, in dynamics/__pycache__ or NUMBA_CACHE_DIR).
-Call `warm_up()` before timing anything.
+load them from numba's on-disk cache (`cache=True`, in dynamics/__pycache__ or NUMBA_CACHE_DIR), which
+is stamped with the hash of every kernel source (KERNEL_MODULES, kernel_stamp): an edit to any of them
+recompiles every kernel. Call `warm_up()` before timing anything.
 
 The public dynamics functions dispatch here: plant.rk4_step, plant.eta_from_state, dh.body_wrench and
 ComputedTorque.wrench. The numpy implementations stay as the readable references (`*_reference`);
@@ -73,34 +74,81 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
-def kernel_sources(root) -> tuple:
-    """The source files of the numba kernel modules under the package root `root`."""
-    return (
-        root / "dynamics" / "kernels.py",
-        root / "dynamics" / "loop_kernels.py",
-        root / "allocators" / "compiled_tables.py",
-        root / "allocators" / "compiled_admm.py",
-        root / "allocators" / "compiled_admm_lanes.py",
-    )
+# Every module that compiles numba kernels (package-relative dotted names), and the numba-free modules
+# whose functions or constants are compiled into them. numba keys each cached kernel on its own file only;
+# dynamics.kernel_options stamps every cache index with kernel_stamp() instead, the hash of all of these
+# sources, so an edit to any of them recompiles every kernel (tests/test_kernel_cache.py checks that
+# KERNEL_MODULES is exactly the set of modules under src/allocbench that call njit).
+KERNEL_MODULES = (
+    "dynamics.kernel_math",
+    "dynamics.kernels",
+    "dynamics.loop_kernels",
+    "dynamics.supply_kernels",
+    "dynamics.lockstep_kernels",
+    "allocators.compiled_tables",
+    "allocators.compiled_admm",
+    "allocators.compiled_admm_lanes",
+    "allocators.compiled_fielded",
+    "allocators.compiled_power",
+)
+KERNEL_INPUTS = ("dynamics.kernel_options", "dynamics.layout", "allocators.layouts")
+HELPERS_ONLY = ("dynamics.kernel_math",)  # no cached entry point of its own: no index file to look for
+
+
+def package_root():
+    """The allocbench package directory (absolute: numba keys its cache folders on the absolute path)."""
+    import os
+    from pathlib import Path
+
+    return Path(os.path.abspath(__file__)).parent.parent
+
+
+def _source(root, name: str):
+    return root.joinpath(*name.split(".")).with_suffix(".py")
+
+
+def kernel_sources(root=None) -> tuple:
+    """The source files of KERNEL_MODULES under the package root `root` (default: this package)."""
+    root = package_root() if root is None else root
+    return tuple(_source(root, name) for name in KERNEL_MODULES)
+
+
+@lru_cache(maxsize=8)
+def kernel_stamp(root=None) -> str:
+    """The cache stamp of every kernel: "allocbench-kernels-" + the sha256 of the sources of
+    KERNEL_MODULES and KERNEL_INPUTS (name, length and bytes of each, in that order)."""
+    import hashlib
+
+    root = package_root() if root is None else root
+    digest = hashlib.sha256()
+    for name in KERNEL_MODULES + KERNEL_INPUTS:
+        text = _source(root, name).read_bytes()
+        digest.update(f"{name}\0{len(text)}\0".encode() + text)
+    return "allocbench-kernels-" + digest.hexdigest()
 
 
 def kernel_cache_cold() -> bool:
-    """True when numba's on-disk cache of the dynamics or allocator kernels is missing or older than
-    their source, i.e. the next process compiles them (~30 s). Cheap: looks for the cache index files
-    (`kernels.*.nbi`) where numba keeps them (NUMBA_CACHE_DIR, else the module's __pycache__ or the
-    user-wide numba cache directory), without importing numba."""
+    """True when the next flight compiles kernels (~30 s): some module of KERNEL_MODULES with cached
+    entry points has no numba index file (`<module>.*.nbi`) holding the current kernel_stamp() where numba
+    keeps it (NUMBA_CACHE_DIR, else the module's __pycache__ or the user-wide numba cache directory).
+    False under NUMBA_DISABLE_JIT (nothing is compiled). Cheap: reads the index files, not numba."""
     import hashlib
     import os
     from pathlib import Path
 
-    root = Path(os.path.abspath(__file__)).parent.parent  # numba keys its cache on the absolute path
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
+        return False
+    root = package_root()
+    stamp = kernel_stamp(root).encode()  # a str in numba's pickled index: its utf-8 bytes appear verbatim
     user_dir = os.environ.get("NUMBA_CACHE_DIR")
-    for source in kernel_sources(root):
+    xdg = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
+    for name, source in zip(KERNEL_MODULES, kernel_sources(root)):
+        if name in HELPERS_ONLY:
+            continue
         sub = f"{source.parent.name}_{hashlib.sha1(str(source.parent).encode()).hexdigest()}"
-        xdg = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
         dirs = [Path(user_dir) / sub] if user_dir else [source.parent / "__pycache__", xdg / sub]
-        mtime = source.stat().st_mtime
-        if not any(p.stat().st_mtime >= mtime for d in dirs if d.is_dir() for p in d.glob(f"{source.stem}.*.nbi")):
+        indexes = (p for d in dirs if d.is_dir() for p in d.glob(f"{source.stem}.*.nbi"))
+        if not any(stamp in p.read_bytes() for p in indexes):
             return True
     return False
 

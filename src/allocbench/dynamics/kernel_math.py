@@ -1,15 +1,12 @@
 """Building blocks shared by the numba kernel modules of the dynamics (dynamics.kernels, dynamics.loop_kernels).
 
-Owns: the numba options of every dynamics kernel (`_OPTS`: cached entry points with one explicit
-signature; `_HELPER`: internal helpers, no Python wrapper, not cached on their own -- the entry points'
-cache holds their code), the argument types of those signatures, tuple algebra on 3-, 6- and 9-vectors
-(3x3 matrices as row-major 9-tuples kept in registers) and the rotation helpers (zyx Euler angles, their
-rate maps, quaternion -> rotation, angle wrapping), each the compiled twin of its numpy reference in
-model.rotations / dynamics.plant.
+Owns: the argument types of the dynamics kernels' signatures (their numba options live in
+dynamics.kernel_options), tuple algebra on 3-, 6- and 9-vectors (3x3 matrices as row-major 9-tuples kept
+in registers) and the rotation helpers (zyx Euler angles, their rate maps, quaternion -> rotation, angle
+wrapping), each the compiled twin of its numpy reference in model.rotations / dynamics.plant.
 
-numba's on-disk cache is keyed on each kernel module's own source file: the helpers here are compiled
-into the callers' cached code, so after editing this file touch dynamics/kernels.py and
-dynamics/loop_kernels.py (or clear their __pycache__) or their caches keep the old helpers.
+The helpers here are compiled into the callers' cached code; their cache is stamped with the hash of every
+kernel source (dynamics.kernel_options), so an edit here recompiles them.
 """
 
 from __future__ import annotations
@@ -18,11 +15,7 @@ import math
 
 from numba import njit, types
 
-_OPTS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-# internal helpers: no Python wrapper, not cached on their own (the entry points' cache holds their code),
-# always inlined by LLVM (forceinline): a call to a helper that is not inlined passes its tuples through
-# memory, which cost more than the arithmetic (a lockstep admm lane-step: 1.85 -> 1.47 us on one thread)
-_HELPER = dict(fastmath=False, error_model="numpy", nogil=True, no_cpython_wrapper=True, forceinline=True)
+from .kernel_options import HELPER
 
 _V = types.Array(types.float64, 1, "C")
 _M = types.Array(types.float64, 2, "C")
@@ -36,45 +29,45 @@ _I = types.int64
 # ------------------------------------------------------------------------------------- tuple helpers
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _t3(a, o=0):
     """(a[o], a[o + 1], a[o + 2]), read in place (no array view)."""
     return (a[o], a[o + 1], a[o + 2])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _t6(a, o=0):
     """(a[o], ..., a[o + 5]), read in place (no array view)."""
     return (a[o], a[o + 1], a[o + 2], a[o + 3], a[o + 4], a[o + 5])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _t9(M):
     """Row-major 9-tuple of a (3, 3) array."""
     return (M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2], M[2, 0], M[2, 1], M[2, 2])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _scale(s, a):
     return (s * a[0], s * a[1], s * a[2])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _mv(R, v):
     """R v, R a row-major 9-tuple."""
     return (
@@ -84,7 +77,7 @@ def _mv(R, v):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _mtv(R, v):
     """R^T v."""
     return (
@@ -94,7 +87,7 @@ def _mtv(R, v):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _mm(A, B):
     """A B for row-major 9-tuples."""
     return (
@@ -110,13 +103,13 @@ def _mm(A, B):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _cat(a, b):
     """6-tuple [a; b] of two 3-tuples."""
     return (a[0], a[1], a[2], b[0], b[1], b[2])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _mv6(P, o, x):
     """M x for the row-major 6x6 matrix M = P[o : o + 36] (read in place: no array view) and a 6-tuple x."""
     y0 = P[o] * x[0] + P[o + 1] * x[1] + P[o + 2] * x[2] + P[o + 3] * x[3] + P[o + 4] * x[4] + P[o + 5] * x[5]
@@ -131,7 +124,7 @@ def _mv6(P, o, x):
 # ------------------------------------------------------------------------------------- rotations
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _rot_zyx(phi, theta, psi):
     """rotations.rot_zyx as a row-major 9-tuple."""
     cphi, sphi = math.cos(phi), math.sin(phi)
@@ -150,7 +143,7 @@ def _rot_zyx(phi, theta, psi):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _euler_rate(phi, theta):
     """rotations.euler_rate_matrix T_zyx (Theta_dot = T omega)."""
     cphi, sphi = math.cos(phi), math.sin(phi)
@@ -158,7 +151,7 @@ def _euler_rate(phi, theta):
     return (1.0, sphi * tth, cphi * tth, 0.0, cphi, -sphi, 0.0, sphi / cth, cphi / cth)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _euler_rate_inverse(phi, theta):
     """T_zyx^-1 = [[1, 0, -s(theta)], [0, c(phi), c(theta) s(phi)], [0, -s(phi), c(theta) c(phi)]]."""
     cphi, sphi = math.cos(phi), math.sin(phi)
@@ -166,7 +159,7 @@ def _euler_rate_inverse(phi, theta):
     return (1.0, 0.0, -sth, 0.0, cphi, cth * sphi, 0.0, -sphi, cth * cphi)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _euler_rate_dot(phi, theta, phi_dot, theta_dot):
     """rotations.euler_rate_matrix_dot: dT/dphi phi_dot + dT/dtheta theta_dot."""
     cphi, sphi = math.cos(phi), math.sin(phi)
@@ -185,7 +178,7 @@ def _euler_rate_dot(phi, theta, phi_dot, theta_dot):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _rot_quat(q0, q1, q2, q3):
     """rotations.rot_from_quat of the normalised quaternion, row-major 9-tuple."""
     s = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
@@ -203,7 +196,7 @@ def _rot_quat(q0, q1, q2, q3):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _wrap(a):
     """rotations.wrap_angle for one float: [-pi, pi)."""
     w = (a + math.pi) % (2 * math.pi) - math.pi

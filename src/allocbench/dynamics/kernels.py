@@ -26,11 +26,11 @@ Conventions:
   registers (6x6 matrices are read from views of the parameter vector); the public DH, RK4 and
   controller entry points allocate one scratch buffer per call; the closed-loop kernels take theirs
   from the caller (loop_scratch, once per flight) and allocate nothing per step.
-- fastmath is off; error_model="numpy" (x / 0 gives inf/nan like numpy arrays instead of raising).
-- Compile cost: ~15 s of CPU the first time on a machine (or after this file changes), ~1-2 s to load
-  from the cache in a new process (mostly numba's own start-up); see compiled.warm_up(). numba's cache
-  is keyed on this file only: after editing a helper here that loop_kernels uses, touch
-  dynamics/loop_kernels.py too (or clear its __pycache__).
+- numba options: dynamics.kernel_options (KERNEL, HELPER): fastmath off; error_model="numpy" (x / 0
+  gives inf/nan like numpy arrays instead of raising).
+- Compile cost: ~15 s of CPU the first time on a machine (or after any kernel source changes: the cache
+  is stamped with the hash of all of them, dynamics.kernel_options), ~1-2 s to load from the cache in a
+  new process (mostly numba's own start-up); see compiled.warm_up().
 
 Vehicle parameters come packed in one float64 vector (layout below, built by compiled.vehicle_params);
 the DH chain as a (n, 7) table [kind, theta_offset, d_offset, a, cos alpha, sin alpha, eta index] and the
@@ -46,10 +46,8 @@ from numba import njit, types
 
 from .kernel_math import (
     _F,
-    _HELPER,
     _I,
     _M,
-    _OPTS,
     _V,
     _add,
     _cat,
@@ -70,6 +68,7 @@ from .kernel_math import (
     _t9,
     _wrap,
 )
+from .kernel_options import HELPER, KERNEL
 from .layout import (
     BUOYANCY,
     COORD,
@@ -105,7 +104,7 @@ _W_P, _W_Q, _W_QD, _W_QDD, _W_COLS = 9, 12, 13, 14, 15
 # ------------------------------------------------------------------------------------- hydrodynamics
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _damping(P, x):
     """hydro.damping_force: (linear + quadratic |x|) x, elementwise, x a 6-tuple."""
     return (
@@ -118,7 +117,7 @@ def _damping(P, x):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _restoring(P, R):
     """hydro.restoring_force: -[f_g + f_b; r_g x f_g + r_b x f_b], down = third row of R."""
     down = (R[6], R[7], R[8])
@@ -131,7 +130,7 @@ def _restoring(P, R):
     return (-f[0], -f[1], -f[2], -m[0], -m[1], -m[2])
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _coriolis_times(P, o, nu):
     """hydro.coriolis(M, nu) @ nu for sym(M) = P[o : o + 36]: [w x a1; v x a1 + w x a2], a = sym(M) nu."""
     a = _mv6(P, o, nu)
@@ -140,7 +139,7 @@ def _coriolis_times(P, o, nu):
     return _cat(_cross(w, a1), _add(_cross(v, a1), _cross(w, a2)))
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _fossen_bias(P, R, nu, cur):
     """hydro.body_wrench_fossen(R, nu, nu_dot = 0, U_c): C_RB nu + M_A nu_r_dot + C_A nu_r + D nu_r + g."""
     v_c = _mtv(R, cur)
@@ -162,7 +161,7 @@ def _fossen_bias(P, R, nu, cur):
     )
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _nu_dot(P, R, nu, tau, cur):
     """plant.forward_dynamics: (M_RB + M_A)^-1 (tau - bias), all 6-tuples."""
     b = _fossen_bias(P, R, nu, cur)
@@ -170,7 +169,7 @@ def _nu_dot(P, R, nu, tau, cur):
     return _mv6(P, M_INV, r)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _vehicle_loads(P, R_nb, nu, nu_dot, a_b, cur):
     """dh.vehicle_loads: link-6 rigid-body loads about CO plus hydrodynamics and hydrostatics (6-tuple)."""
     w, wd = (nu[3], nu[4], nu[5]), (nu_dot[3], nu_dot[4], nu_dot[5])
@@ -204,7 +203,7 @@ def _vehicle_loads(P, R_nb, nu, nu_dot, a_b, cur):
 # ------------------------------------------------------------------------------------- DH chain
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _chain_forward(table, work):
     """dh.link_transforms + dh._propagate over the chain: fills columns 0:12 of link i's scratch row (work,
     flat: row i at i * _W_COLS) with ^{i-1}R_i and p*_i (q, q_dot, q_ddot read from its columns 12:15);
@@ -246,7 +245,7 @@ def _chain_forward(table, work):
     return R0n, w, wd, v, vd
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _chain_backward(table, work, f, m, tau_q):
     """dh.backward_recursion over massless links n-1..1: tau_q[i] = n_i . z or f_i . z (z = R_i^T z0).
     f, m: wrench transmitted into the last link (frame n, moment about o_{n-1})."""
@@ -265,7 +264,7 @@ def _chain_backward(table, work, f, m, tau_q):
         tau_q[i] = _dot(m, axis) if table[i, KIND] == REVOLUTE else _dot(f, axis)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _joint_rates(table, eta, nu, nu_dot, work):
     """dh.joint_coordinates + dh.joint_rates: q, q_dot, q_ddot -> columns 12:15 of each link's scratch row
     (q_i = eta[table[i, COORD]])."""
@@ -288,7 +287,7 @@ def _joint_rates(table, eta, nu, nu_dot, work):
         work[o + _W_QDD] = eta_ddot[c]
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _dh_wrench(table, tool, P, eta, nu, nu_dot, cur, tau_q, work):
     """dh.inverse_dynamics: the body wrench tau_b (6-tuple); the joint forces into tau_q if it has n
     entries (skipped if it is empty). tool: R_6B as a 9-tuple; eta, nu, nu_dot 6-tuples, cur a 3-tuple;
@@ -309,7 +308,7 @@ def _dh_wrench(table, tool, P, eta, nu, nu_dot, cur, tau_q, work):
     return tau_b
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _derivative(P, x, xo, tau, cur, out, oo):
     """plant.state_derivative of the state x[xo : xo + 13] into out[oo : oo + 13]: [R(q) nu_1, 1/2 T(q) omega,
     nu_dot] (R from the normalised q, q_dot from the raw q). tau 6-tuple, cur 3-tuple."""
@@ -331,7 +330,7 @@ def _derivative(P, x, xo, tau, cur, out, oo):
 # ------------------------------------------------------------------------------------- entry points
 
 
-@njit(types.void(_M, _M, _V, _V, _V, _V, _V, _V, _V), **_OPTS)
+@njit(types.void(_M, _M, _V, _V, _V, _V, _V, _V, _V), **KERNEL)
 def dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, cur, tau_b, tau_q):
     """DH Newton-Euler inverse dynamics -> tau_b (6,) [and tau_q (n,) unless tau_q is empty]."""
     if table.shape[1] != N_TABLE_COLS or tool.shape[0] != 3 or tool.shape[1] != 3 or params.shape[0] != N_PARAMS:
@@ -348,7 +347,7 @@ def dh_inverse_dynamics(table, tool, params, eta, nu, nu_dot, cur, tau_b, tau_q)
     tau_b[0], tau_b[1], tau_b[2], tau_b[3], tau_b[4], tau_b[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
 
-@njit(types.void(_M, _V, _V, _V, _V, _V, _V, _V), **_OPTS)
+@njit(types.void(_M, _V, _V, _V, _V, _V, _V, _V), **KERNEL)
 def dh_chain(table, q, q_dot, q_ddot, f_n, n_n, kin, tau_q):
     """The bare recursions over any DH chain (the table's eta-index column is ignored):
     kin (21,) = [R_0^n (9, row-major), w, wd, v, vd (frame n)] from q, q_dot, q_ddot, and the joint forces
@@ -370,7 +369,7 @@ def dh_chain(table, q, q_dot, q_ddot, f_n, n_n, kin, tau_q):
     _chain_backward(table, work, _t3(f_n), _t3(n_n), tau_q)
 
 
-@njit(types.void(_V, _M, _V, _V, _V, _V), **_OPTS)
+@njit(types.void(_V, _M, _V, _V, _V, _V), **KERNEL)
 def forward_dynamics(params, R, nu, tau, cur, out):
     """plant.forward_dynamics -> out (6,)."""
     if params.shape[0] != N_PARAMS or R.shape[0] != 3 or R.shape[1] != 3:
@@ -381,7 +380,7 @@ def forward_dynamics(params, R, nu, tau, cur, out):
     out[0], out[1], out[2], out[3], out[4], out[5] = nd[0], nd[1], nd[2], nd[3], nd[4], nd[5]
 
 
-@njit(types.void(_V, _V, _V, _V, _V), **_OPTS)
+@njit(types.void(_V, _V, _V, _V, _V), **KERNEL)
 def state_derivative(params, x, tau, cur, out):
     """plant.state_derivative -> out (13,)."""
     if params.shape[0] != N_PARAMS or x.shape[0] != 13 or out.shape[0] != 13:
@@ -391,7 +390,7 @@ def state_derivative(params, x, tau, cur, out):
     _derivative(params, x, 0, _t6(tau), _t3(cur), out, 0)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _rk4(params, x, tau_t, cur_t, dt, substeps, out, k, ko):
     """rk4_step with tau, cur as tuples and its scratch at k[ko : ko + 65]: k1..k4, the stage state (13
     entries each); out may be x."""
@@ -418,7 +417,7 @@ def _rk4(params, x, tau_t, cur_t, dt, substeps, out, k, ko):
             out[j] /= s
 
 
-@njit(types.void(_V, _V, _V, _V, _F, _I, _V), **_OPTS)
+@njit(types.void(_V, _V, _V, _V, _F, _I, _V), **KERNEL)
 def rk4_step(params, x, tau, cur, dt, substeps, out):
     """plant.rk4_step -> out (13,): RK4 over dt in `substeps` steps, quaternion renormalised each substep."""
     if params.shape[0] != N_PARAMS or x.shape[0] != 13 or out.shape[0] != 13:
@@ -430,14 +429,14 @@ def rk4_step(params, x, tau, cur, dt, substeps, out):
     _rk4(params, x, _t6(tau), _t3(cur), dt, substeps, out, np.empty(65), 0)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _eta_of(x):
     """eta_from_state as a 6-tuple."""
     R = _rot_quat(x[3], x[4], x[5], x[6])
     return (x[0], x[1], x[2], math.atan2(R[7], R[8]), -math.asin(min(1.0, max(-1.0, R[6]))), math.atan2(R[3], R[0]))
 
 
-@njit(types.void(_V, _V), **_OPTS)
+@njit(types.void(_V, _V), **KERNEL)
 def eta_from_state(x, out):
     """plant.eta_from_state -> out (6,): [x, y, z, phi, theta, psi] (zyx angles of the normalised q)."""
     if x.shape[0] < 7 or out.shape[0] != 6:
@@ -446,7 +445,7 @@ def eta_from_state(x, out):
     out[0], out[1], out[2], out[3], out[4], out[5] = e[0], e[1], e[2], e[3], e[4], e[5]
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _computed_torque(
     table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau, work
 ):
@@ -472,7 +471,7 @@ def _computed_torque(
     tau[0], tau[1], tau[2], tau[3], tau[4], tau[5] = t[0], t[1], t[2], t[3], t[4], t[5]
 
 
-@njit(types.void(_M, _M, _V, _V, _V, _V, _V, _F, _V, _V, _V, _V, _V, _V, _V), **_OPTS)
+@njit(types.void(_M, _M, _V, _V, _V, _V, _V, _F, _V, _V, _V, _V, _V, _V, _V), **KERNEL)
 def computed_torque(table, tool, params, cur, kp, kd, ki, dt, integral, eta, nu, eta_d, eta_d_dot, eta_d_ddot, tau):
     """ComputedTorque.wrench -> tau (6,); advances `integral` in place by e dt.
 

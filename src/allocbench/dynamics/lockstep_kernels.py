@@ -44,12 +44,10 @@ from numba.np.arrayobj import populate_array
 from ..allocators.compiled_admm import admm_box, admm_paper
 from ..allocators.compiled_fielded import ardusub_mix, px4_sequential, sequential_6dof
 from ..allocators.compiled_tables import pinv_clip, pinv_redistributed, pinv_scaled, wls
+from .kernel_options import HELPER, KERNEL
 from .layout import LOOP_FINE, LOOP_TALLOC
 from .loop_kernels import loop_advance, loop_check, loop_prelude
 
-_OPTS: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
-# per-lane helpers, always inlined (as dynamics.kernel_math._HELPER)
-_HELPER: dict[str, Any] = dict(nogil=True, error_model="numpy", no_cpython_wrapper=True, forceinline=True)
 _NO_JIT = bool(getattr(numba.config, "DISABLE_JIT", False))  # NUMBA_DISABLE_JIT: the kernels run as Python
 _NO_TICKS = np.uint64(0)  # a start tick of the counter's type where the counter is not read
 
@@ -117,13 +115,13 @@ else:
         return a(a), codegen
 
 
-@njit(**_OPTS)
+@njit(**KERNEL)
 def ticks_now():
     """The cycle counter read from Python (to calibrate ticks against perf_counter_ns)."""
     return _ticks()
 
 
-@njit(**_OPTS)
+@njit(**KERNEL)
 def tick_overhead(reps):
     """The smallest number of ticks between two back-to-back reads (subtracted from every timed call)."""
     best = 1 << 62
@@ -136,7 +134,7 @@ def tick_overhead(reps):
     return best
 
 
-@njit(**_OPTS)
+@njit(**KERNEL)
 def _solve(kind, table, ws, tau, out):
     """The allocator kernel of `kind` (allocators.lanes) on one lane's table and workspace."""
     if kind == 0:
@@ -158,7 +156,7 @@ def _solve(kind, table, ws, tau, out):
     return px4_sequential(table[0], tau, out)
 
 
-@njit(**_OPTS)
+@njit(**KERNEL)
 def solve_lanes_kernel(kind, table, ws, cold, state, warm, tau, out):
     """One lane's call: ws[state:] reset from `cold` first unless warm; returns the signed count."""
     if not warm:
@@ -166,7 +164,7 @@ def solve_lanes_kernel(kind, table, ws, cold, state, warm, tau, out):
     return _solve(kind, table, ws, tau, out)
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _lane_views(lane, meta, tabs, wsf, rows):
     """(meta row, allocator table, workspace, recorder rows) of one lane: views, no copies."""
     m = meta[lane]
@@ -174,7 +172,7 @@ def _lane_views(lane, meta, tabs, wsf, rows):
     return m, table, wsf[m[5] : m[5] + m[6]], rows[lane]
 
 
-@njit(**_HELPER)
+@njit(**HELPER)
 def _lane_call(lane, k, m, table, ws, coldf, tau, out, lo, hi, slack, free, prev, its, status, failed, why, timed):
     """Step k's allocator call of one lane (sim.loop._FlightState.call) and its check: the workspace reset
     to cold first unless warm, the kernel, loop_check into `free`; a checked answer becomes the held
@@ -269,7 +267,7 @@ def _run(k0, k1, meta, tabs, wsf, coldf, rows, alive, lo, hi, slack, f_out, f_fr
                 break
 
 
-@njit(**_OPTS)
+@njit(**KERNEL)
 def lanes_prelude(table, tool, cparams, gains, integral, x, refs, ref_of, rows, seg, scratch):
     """Row 0 up to the allocator of every lane (dynamics.loop_kernels.loop_prelude)."""
     for lane in range(x.shape[0]):
@@ -297,9 +295,9 @@ def _twin(fn: Any, suffix: str) -> FunctionType:
     return twin
 
 
-lanes_allocate = njit(**_OPTS)(_allocate)
-lanes_advance = njit(**_OPTS)(_advance)
-lanes_run = njit(**_OPTS)(_run)
-lanes_allocate_parallel = njit(parallel=True, **_OPTS)(_twin(_allocate, "_parallel"))
-lanes_advance_parallel = njit(parallel=True, **_OPTS)(_twin(_advance, "_parallel"))
-lanes_run_parallel = njit(parallel=True, **_OPTS)(_twin(_run, "_parallel"))
+lanes_allocate = njit(**KERNEL)(_allocate)
+lanes_advance = njit(**KERNEL)(_advance)
+lanes_run = njit(**KERNEL)(_run)
+lanes_allocate_parallel = njit(parallel=True, **KERNEL)(_twin(_allocate, "_parallel"))
+lanes_advance_parallel = njit(parallel=True, **KERNEL)(_twin(_advance, "_parallel"))
+lanes_run_parallel = njit(parallel=True, **KERNEL)(_twin(_run, "_parallel"))

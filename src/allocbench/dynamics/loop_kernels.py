@@ -10,9 +10,8 @@ dynamics.kernels, whose physics they run).
 Twins of sim.loop._fly_numpy and _ResultCheck._numpy; used by sim.loop's compiled loop and, per lane,
 by dynamics.lockstep_kernels. Conventions (explicit signatures, caller-provided outputs, no heap
 allocation per step, numba options) as in dynamics.kernels; the physics helpers are inlined into each
-kernel (kernel_math._HELPER: forceinline), so a step is one function. numba's cache is keyed on this
-file only: the physics helpers of dynamics.kernels / kernel_math are compiled into it, so after editing
-those touch this file too (or clear its __pycache__).
+kernel (kernel_options.HELPER: forceinline), so a step is one function; an edit to them recompiles it
+(the cache is stamped with the hash of every kernel source, dynamics.kernel_options).
 """
 
 from __future__ import annotations
@@ -22,7 +21,8 @@ import math
 import numpy as np
 from numba import njit, types
 
-from .kernel_math import _F, _I, _M, _OPTS, _V, _t3, _t6, _t9
+from .kernel_math import _F, _I, _M, _V, _t3, _t6, _t9
+from .kernel_options import KERNEL
 from .kernels import _W_COLS, _computed_torque, _eta_of, _rk4
 from .layout import (
     FAULT_EFFICIENCY,
@@ -60,7 +60,7 @@ def loop_scratch(table: np.ndarray) -> np.ndarray:
     return np.empty(table.shape[0] * _W_COLS + 5 * 13)
 
 
-@njit(types.void(_M, _M, _V, _V, _V, _V, _M, _M, _I, _V, _V), **_OPTS)
+@njit(types.void(_M, _M, _V, _V, _V, _V, _M, _M, _I, _V, _V), **KERNEL)
 def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, scratch):
     """Row k up to the allocator: t, eta and nu of the state x, eta_ref = the reference with its
     heading unwrapped to within pi of psi, tau_des = computed torque (advances `integral`), and
@@ -100,7 +100,7 @@ def loop_prelude(table, tool, cparams, gains, integral, x, ref, rows, k, seg, sc
         row[LOOP_TALLOC + i] = tau[i] - seg[2 * n + i]
 
 
-@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V, _V), **_OPTS)
+@njit(types.int64(_M, _M, _V, _V, _V, _V, _V, _M, _M, _M, _M, _M, _V, _V, _I, _F, _F, _V, _V), **KERNEL)
 def loop_advance(
     table,
     tool,
@@ -185,7 +185,7 @@ def loop_advance(
     return LOOP_FINE
 
 
-@njit(types.int64(_V, _V, _V, _V, _V), **_OPTS)
+@njit(types.int64(_V, _V, _V, _V, _V), **KERNEL)
 def loop_check(f, lo, hi, slack, out):
     """simulation._ResultCheck on a float64 thrust f: out = clip(f, lo, hi); returns 0 when every
     |out_i - f_i| <= slack_i, 1 when f is not finite, 2 when it leaves the box by more than the slack."""

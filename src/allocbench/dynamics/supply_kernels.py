@@ -42,6 +42,7 @@ import math
 
 from numba import njit
 
+from .kernel_options import HELPER, KERNEL
 from .layout import (
     REC_F,
     REC_HI,
@@ -75,8 +76,8 @@ from .layout import (
 
 PWM_MIN, PWM_STOP, PWM_MAX = 1100, 1500, 1900
 V_LOW, V_STEP, N_SHEETS = 10.0, 2.0, 6
-_kernel = njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
-_helper = njit(fastmath=False, error_model="numpy", nogil=True)
+_kernel = njit(**KERNEL)
+_helper = njit(**HELPER)
 
 
 @_helper
