@@ -157,7 +157,11 @@ def _index(folder: Path, name: str, stamp: str) -> Path:
 
 
 @pytest.mark.parametrize("missing", CACHED)
-def test_kernel_cache_is_cold_when_any_kernel_modules_index_is_missing_or_stale(tmp_path, monkeypatch, missing):
+def test_kernel_cache_is_cold_when_a_kernel_modules_index_is_stale_or_a_first_run_needs_it(
+    tmp_path, monkeypatch, missing
+):
+    """Cold: an index of any kernel module whose stamp is another source's, or no index of a module every
+    flight compiles. Not cold: a module only some flights use that was never compiled here."""
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
     stamp = compiled.kernel_stamp()
@@ -165,7 +169,7 @@ def test_kernel_cache_is_cold_when_any_kernel_modules_index_is_missing_or_stale(
     for name in CACHED:
         if name != missing:
             _index(tmp_path, name, stamp)
-    assert compiled.kernel_cache_cold()
+    assert compiled.kernel_cache_cold() == (missing in compiled.EVERY_FLIGHT)
     stale = _index(tmp_path, missing, "allocbench-kernels-" + "0" * 64)  # another source's stamp
     assert compiled.kernel_cache_cold()
     stale.unlink()
@@ -175,6 +179,10 @@ def test_kernel_cache_is_cold_when_any_kernel_modules_index_is_missing_or_stale(
     assert compiled.kernel_cache_cold()
     monkeypatch.setenv("NUMBA_DISABLE_JIT", "1")
     assert not compiled.kernel_cache_cold()  # nothing is compiled without the JIT
+
+
+def test_every_flight_modules_are_kernel_modules_with_cached_entry_points():
+    assert set(compiled.EVERY_FLIGHT) <= set(CACHED)
 
 
 def test_helpers_only_modules_have_no_cached_entry_point():

@@ -127,10 +127,17 @@ def kernel_stamp(root=None) -> str:
     return "allocbench-kernels-" + digest.hexdigest()
 
 
+# The kernel modules every closed-loop flight compiles (warm_up and the loop step): a first run compiles them.
+EVERY_FLIGHT = ("dynamics.kernels", "dynamics.loop_kernels")
+
+
 def kernel_cache_cold() -> bool:
-    """True when the next flight compiles kernels (~30 s): some module of KERNEL_MODULES with cached
-    entry points has no numba index file (`<module>.*.nbi`) holding the current kernel_stamp() where numba
-    keeps it (NUMBA_CACHE_DIR, else the module's __pycache__ or the user-wide numba cache directory).
+    """True when the next flight compiles kernels (~30 s): a module of KERNEL_MODULES with cached entry
+    points has numba index files (`<module>.*.nbi`, where numba keeps them: NUMBA_CACHE_DIR, else the
+    module's __pycache__ or the user-wide numba cache directory) but none holding the current
+    kernel_stamp() (a kernel source changed since they were written), or a module of EVERY_FLIGHT has none
+    at all (a first run). A module only some flights use (T200, lockstep, power-optimal, ...) and never
+    compiled here is not counted: the notice would otherwise show on every run that never uses it.
     False under NUMBA_DISABLE_JIT (nothing is compiled). Cheap: reads the index files, not numba."""
     import hashlib
     import os
@@ -147,8 +154,10 @@ def kernel_cache_cold() -> bool:
             continue
         sub = f"{source.parent.name}_{hashlib.sha1(str(source.parent).encode()).hexdigest()}"
         dirs = [Path(user_dir) / sub] if user_dir else [source.parent / "__pycache__", xdg / sub]
-        indexes = (p for d in dirs if d.is_dir() for p in d.glob(f"{source.stem}.*.nbi"))
-        if not any(stamp in p.read_bytes() for p in indexes):
+        indexes = [p for d in dirs if d.is_dir() for p in d.glob(f"{source.stem}.*.nbi")]
+        if any(stamp in p.read_bytes() for p in indexes):
+            continue
+        if indexes or name in EVERY_FLIGHT:  # stale (a kernel source changed), or needed and never compiled
             return True
     return False
 
