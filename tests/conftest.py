@@ -92,7 +92,10 @@ def short(data: dict, duration: float = 2.0) -> dict:
     """A copy of a scenario dict with a short duration (for fast closed-loop tests)."""
     import copy
 
+    from allocbench.control import TRAJECTORY_KINDS
+
     d = copy.deepcopy(data)
     d["trajectory"]["duration"] = duration
-    d["trajectory"]["ramp_time"] = min(d["trajectory"].get("ramp_time", 5.0), duration / 2)
+    if "ramp_time" in TRAJECTORY_KINDS[d["trajectory"]["kind"]].keys:
+        d["trajectory"]["ramp_time"] = min(d["trajectory"].get("ramp_time", 5.0), duration / 2)
     return d

@@ -245,6 +245,7 @@ def test_reference_table_is_the_reference_at_every_step(circle_data, kind):
     tr = d["trajectory"]
     if kind == "circle-tangent":
         tr.update(kind="circle", heading="tangent")
+        del tr["vertical_speed"]  # a helix key
     elif kind == "no-ramp":
         tr["ramp_time"] = 0.0
     elif kind == "hold":
@@ -253,7 +254,6 @@ def test_reference_table_is_the_reference_at_every_step(circle_data, kind):
         d["trajectory"] = {
             "kind": "waypoints",
             "duration": 6.0,
-            "heading": "fixed",
             "waypoints": [[0, 0, 0, 0], [2, 1, 0.5, 170], [0, 2, 0, -170], [1, 1, 1, 10]],
         }
     sc = ab.parse_scenario(dump_toml(d))

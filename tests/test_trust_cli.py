@@ -95,17 +95,31 @@ def test_markup_and_emoji_codes_in_allocator_names_are_printed_as_given(tiny_pat
     }
 
 
-def test_validation_messages_keep_their_bracketed_text(tmp_path):
+@pytest.mark.parametrize(
+    "trajectory, why",
+    [
+        # the bracketed text of a message is printed as it is
+        (
+            {"kind": "waypoints", "waypoints": [[0.0, 0.0, 0.0]], "duration": 0.5},
+            "trajectory.waypoints: expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
+            "got 1 rows of lengths [3]",
+        ),
+        # a key the trajectory kind does not take names the kind's keys
+        (
+            {"kind": "hold", "duration": 0.5, "radius": 5.0},
+            'trajectory.radius: kind "hold" takes no key radius; its keys: duration, heading, heading_deg',
+        ),
+    ],
+    ids=["bracketed-text", "key-of-another-kind"],
+)
+def test_validation_messages_of_a_bad_trajectory_exit_2(tmp_path, trajectory, why):
     data = _tiny_data()
-    data["trajectory"] = {"kind": "waypoints", "waypoints": [[0.0, 0.0, 0.0]], "duration": 0.5}
-    path = tmp_path / "one_waypoint.toml"
+    data["trajectory"] = trajectory
+    path = tmp_path / "bad_trajectory.toml"
     path.write_text(dump_toml(data))
     proc = allocbench("validate", path)
     assert proc.returncode == 2
-    assert proc.stderr.splitlines() == [
-        f"error: {path}: trajectory.waypoints: expected at least 2 rows of [x, y, z] or [x, y, z, heading_deg], "
-        "got 1 rows of lengths [3]"
-    ]
+    assert proc.stderr.splitlines() == [f"error: {path}: {why}"]
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,9 +14,11 @@ shared with sweep files.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -66,6 +68,9 @@ from .toml import (
     type_name,
     without_echoes,
 )
+
+if TYPE_CHECKING:
+    from ..control.trajectories import TrajectoryKind
 
 # the dataclasses (scenario_types) are part of this module's interface
 __all__ = [
@@ -205,53 +210,65 @@ def _read_vehicle(t: Table, env: Environment) -> Vehicle | None:
 
 
 def _read_trajectory(t: Table, dt: float | None) -> Trajectory | None:
-    """The [trajectory] table; the valid kinds, their required keys and whether they use heading_deg
-    come from control.trajectories.TRAJECTORY_KINDS."""
-    from ..control.trajectories import HEADING_MODES, TRAJECTORY_KINDS
+    """The [trajectory] table: `kind`, `duration` and the keys of the kind's parameter dataclass
+    (control.trajectories.TRAJECTORY_KINDS), each read as its field declares."""
+    from ..control.trajectories import TRAJECTORY_KINDS
 
     n_before = len(t.problems)
     kind = t.string("kind", required=True, choices=tuple(TRAJECTORY_KINDS))
-    spec = TRAJECTORY_KINDS.get(kind)
     duration = t.number("duration", required=True, positive=True)
-    radius = t.number("radius", 2.0, positive=True)
-    period = t.number("period", 40.0, positive=True)
-    vz = t.number("vertical_speed", 0.0)
-    heading = t.string("heading", "tangent", choices=HEADING_MODES)
-    heading_deg = t.number("heading_deg", 0.0)
-    ramp = t.number("ramp_time", 5.0, nonnegative=True)
-    waypoints = None
-    segment_time = t.number("segment_time", None, positive=True)
-    required = spec.required if spec is not None else ()
-    if "waypoints" in t.data or "waypoints" in required:
-        waypoints = _read_waypoints(t, required="waypoints" in required)
-    if spec is not None and spec.uses_heading_deg(heading):
-        degrees_check(t, "heading_deg", heading_deg)
+    spec = TRAJECTORY_KINDS.get(kind)
+    every_key = {key for k in TRAJECTORY_KINDS.values() for key in k.keys}
+    params = None
+    if spec is None:  # no valid kind: only the keys of no kind are reported (as unknown)
+        t.read.update(every_key)
+    else:
+        params = _read_kind_params(t, spec)
+        for name in t.data:
+            if name in every_key and name not in spec.keys:
+                t.read.add(name)
+                t.error(name, f'kind "{spec.name}" takes no key {name}; its keys: {", ".join(spec.keys)}')
     t.finish()
     if duration is not None and dt is not None:
-        steps = duration / dt
-        if not math.isfinite(steps):
-            t.error("duration", f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
-        elif round(steps) < 1:
-            t.error("duration", f"must be at least one control period: {duration:g} s < dt = {dt:g} s")
-        elif abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            t.error(
-                "duration",
-                f"must be a whole number of control periods (dt = {dt:g} s); {duration:g} / {dt:g} = {steps:g}",
-            )
+        _duration_check(t, duration, dt)
     if len(t.problems) > n_before:
         return None
-    return Trajectory(
-        kind=kind,
-        duration=float(duration),
-        radius=float(radius),
-        period=float(period),
-        vertical_speed=float(vz),
-        heading=heading,
-        heading_angle=math.radians(heading_deg),
-        ramp_time=float(ramp),
-        waypoints=waypoints,
-        segment_time=None if segment_time is None else float(segment_time),
-    )
+    return Trajectory(kind=kind, duration=float(duration), params=params)
+
+
+def _read_kind_params(t: Table, spec: TrajectoryKind) -> object | None:
+    """The kind's parameter dataclass from its keys (control.trajectories.Key: reader and limits);
+    a used `heading_deg` is checked for radians."""
+    n_before = len(t.problems)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(spec.params):
+        key = f.metadata["key"]
+        default = MISSING if f.default is dataclasses.MISSING else f.default
+        required = default is MISSING
+        if key.reader == "number":
+            x = t.number(f.name, default, required=required, positive=key.positive, nonnegative=key.nonnegative)
+            values[f.name] = None if x is None else float(x)
+        elif key.reader == "choice":
+            values[f.name] = t.string(f.name, default, required=required, choices=key.choices)
+        else:
+            values[f.name] = _read_waypoints(t, required=required)
+    if "heading_deg" in values and spec.uses_heading_deg(values.get("heading")):
+        degrees_check(t, "heading_deg", values["heading_deg"])
+    return None if len(t.problems) > n_before else spec.params(**values)
+
+
+def _duration_check(t: Table, duration: float, dt: float) -> None:
+    """trajectory.duration is a whole, countable number (>= 1) of control periods dt."""
+    steps = duration / dt
+    if not math.isfinite(steps):
+        t.error("duration", f"{duration:g} s at dt = {dt:g} s is not a countable number of control periods")
+    elif round(steps) < 1:
+        t.error("duration", f"must be at least one control period: {duration:g} s < dt = {dt:g} s")
+    elif abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        t.error(
+            "duration",
+            f"must be a whole number of control periods (dt = {dt:g} s); {duration:g} / {dt:g} = {steps:g}",
+        )
 
 
 def _read_waypoints(t: Table, required: bool) -> np.ndarray | None:

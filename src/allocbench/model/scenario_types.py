@@ -164,16 +164,12 @@ class Thrusters:
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
+    """trajectory.kind, trajectory.duration [s] and `params`, an instance of the kind's parameter dataclass
+    (its other keys: control.trajectories.TRAJECTORY_KINDS[kind].params)."""
+
     kind: str
     duration: float
-    radius: float = 2.0
-    period: float = 40.0
-    vertical_speed: float = 0.0
-    heading: str = "tangent"
-    heading_angle: float = 0.0  # rad, used when heading == "fixed"
-    ramp_time: float = 5.0
-    waypoints: np.ndarray | None = None  # (m, 4): x, y, z [m], heading [rad]
-    segment_time: float | None = None
+    params: Any
 
 
 @dataclass(frozen=True, eq=False)
