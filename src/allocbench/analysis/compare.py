@@ -43,11 +43,11 @@ import numpy as np
 import pandas as pd
 
 from ..results import METRICS_COLUMNS, ResultsError, read_manifest, read_metrics
+from ..results.outcomes import COMPLETED
 from ..sim.metrics import METRICS, UNITS, direction, is_timing
 from .aggregate import PENALTY, SOLVE_TIME_SHIFT_US, charge_flights, shifted_geometric_mean
 
 FORMATS = ("markdown", "csv", "json")
-COMPLETED = "completed"
 ALL_METRICS = "all"
 
 # The terminal's default columns (tracking, allocation accuracy, energy, speed, optimality): they

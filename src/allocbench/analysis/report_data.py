@@ -69,7 +69,7 @@ def saturation_note(pinv_outcome: str | None, pinv_saturation: float | None) -> 
 
 
 def flight_saturation_note(outcomes) -> str | None:
-    """saturation_note of a scenario just flown, from its outcomes (execution.runner.Outcome): said when
+    """saturation_note of a scenario just flown, from its outcomes (execution.runner.FlightOutcome): said when
     pinv completed without ever saturating, since constrained allocators cannot differ from it then."""
     pinv = next((o for o in outcomes if o.allocator == "pinv" and o.run is not None), None)
     return pinv and saturation_note(pinv.status, pinv.run.metrics.get("saturation_fraction"))

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from ..results import ResultsError
+from ..results.outcomes import MISSING as NO_ENTRY
 from ..sim.metrics import UNITS, direction
 from .runs import RunData, load_runs
 from .tolerances import AccuracyTolerance, TimingTolerance, Tolerances, is_timing, load_tolerances
@@ -395,7 +396,7 @@ def compare_runs(
             continue
         b_out, n_out = base.outcome(alloc), new.outcome(alloc)
         if b_out == "completed" and n_out != "completed":
-            message = str(new.allocators.get(alloc, {}).get("message", "")) if n_out != "missing" else MISSING
+            message = str(new.allocators.get(alloc, {}).get("message", "")) if n_out != NO_ENTRY else MISSING
             findings.append(Finding(sc, alloc, "outcome", "outcome", REGRESSION, b_out, n_out, message=message))
             continue
         if b_out != "completed":

@@ -34,7 +34,7 @@ def rerun_baseline(
     Writes one run folder per scenario under `out_dir` (as `allocbench run --out out_dir` would)
     and returns them. `only` = {scenario: [allocators]} re-flies just those; `jobs` allocators fly
     at once (runner.fly). Callbacks: on_start(scenario, allocator, steps),
-    on_progress(scenario, allocator, k, steps), on_done(scenario, Outcome).
+    on_progress(scenario, allocator, k, steps), on_done(scenario, FlightOutcome).
     """
     from ..execution.runner import fly
     from ..model.scenario import ScenarioError

@@ -5,7 +5,7 @@ keyed by scenario name (manifest `scenario_name`); a scenario given twice is an 
 unusable raises ResultsError, every problem of a manifest listed at once, each with its key path: a
 missing file, a metric missing for an allocator that finished, rows of another scenario, a value of
 the wrong type (`complete` not true/false, a calibration that is not a number, an `outcome` that is
-not one of execution.runner.OUTCOMES), a `scenario_sha256` that is not 64 hex digits or is not the
+not one of results.outcomes.OUTCOMES), a `scenario_sha256` that is not 64 hex digits or is not the
 sha256 of the folder's own scenario.toml (when the folder has one).
 """
 
@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from ..analysis.compare import _expand
-from ..execution.runner import OUTCOMES
 from ..results import WITH_DATA, ResultsError, read_manifest, read_metrics
+from ..results.outcomes import MISSING, OUTCOMES
 
 __all__ = ["RunData", "load_run", "load_runs"]
 
@@ -41,7 +41,7 @@ class RunData:
     cpu_model: str | None = None  # manifest `cpu_model`: where the solve times were measured
 
     def outcome(self, allocator: str) -> str:
-        return str(self.allocators.get(allocator, {}).get("outcome", "missing"))
+        return str(self.allocators.get(allocator, {}).get("outcome", MISSING))
 
 
 def _is_number(value: Any) -> bool:

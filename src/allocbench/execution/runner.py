@@ -31,6 +31,7 @@ from pathlib import Path
 from ..allocators.base import AllocatorError
 from ..model.scenario import Scenario
 from ..results import ResultsError, RunWriter
+from ..results.outcomes import COMPLETED, OUTCOMES
 from ..sim.interrupts import from_user
 from ..sim.loop import FAILED_STEP_SHARE, Run, simulate, timeseries_columns
 from ..sim.timing import calibration_ns
@@ -42,7 +43,6 @@ EXPECTED_STEP_S = 2e-3  # a control step of the slowest built-in allocator (one-
 TIMEOUT_FACTOR = 20  # default timeout: this many times the expected flight time ...
 MIN_TIMEOUT_S = 60.0  # ... and at least this
 BYTES_PER_VALUE = 8  # float64 / int64 per cell
-OUTCOMES = ("completed", "diverged", "failed", "error", "crashed", "timeout")
 
 
 class RunRefused(ResultsError):
@@ -50,11 +50,11 @@ class RunRefused(ResultsError):
 
 
 @dataclass
-class Outcome:
+class FlightOutcome:
     """What happened to one allocator in a run."""
 
     allocator: str
-    status: str  # one of OUTCOMES
+    status: str  # one of OUTCOMES (results.outcomes)
     message: str = ""
     run: Run | None = None
 
@@ -63,11 +63,11 @@ class Outcome:
 class ScenarioResult:
     scenario: Scenario
     folder: Path
-    outcomes: list[Outcome] = field(default_factory=list)
+    outcomes: list[FlightOutcome] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return all(o.status == "completed" for o in self.outcomes)
+        return all(o.status == COMPLETED for o in self.outcomes)
 
 
 def default_allocators(scenario: Scenario) -> list[str]:
@@ -292,7 +292,7 @@ def _fly_isolated(
     scenario: Scenario,
     todo: list[str],
     steps: int,
-    record: Callable[[Outcome], None],
+    record: Callable[[FlightOutcome], None],
     jobs: int,
     tolerance: str | None,
     timeout: float | None,
@@ -323,7 +323,7 @@ def _fly_in_process(
     scenario: Scenario,
     todo: list[str],
     steps: int,
-    record: Callable[[Outcome], None],
+    record: Callable[[FlightOutcome], None],
     tolerance: str | None,
     on_start: Callable[[str, int], None] | None,
     on_progress: Callable[[str, int, int], None] | None,
@@ -346,7 +346,7 @@ def fly(
     command: list[str] | None = None,
     on_start: Callable[[str, int], None] | None = None,
     on_progress: Callable[[str, int, int], None] | None = None,
-    on_done: Callable[[Outcome], None] | None = None,
+    on_done: Callable[[FlightOutcome], None] | None = None,
     isolate: bool | None = None,
     timeout: float | None = None,
     jobs: int = 1,
@@ -366,7 +366,7 @@ def fly(
         timeseries estimate (steps x columns x 8 B) exceeds it (None: no limit). start_method:
         "forkserver" (default where available) or "spawn".
     Callbacks run in this thread: on_start(allocator, steps), on_progress(allocator, k, steps),
-    on_done(Outcome). Outcomes, the manifest and metrics.csv are in the requested order whatever
+    on_done(FlightOutcome). Outcomes, the manifest and metrics.csv are in the requested order whatever
     the order the flights end in.
     Raises RunRefused (a ResultsError) before touching the folder when a limit or a setting
     rules the run out, FolderInUse when another run holds the folder, ResultsError when the folder's
@@ -391,7 +391,7 @@ def fly(
     if isolate:  # flights at once, at most (a resumed run keeps the largest)
         writer.manifest["jobs"] = max(int(writer.manifest.get("jobs", 1)), min(jobs, max(1, len(todo))))
 
-    def record(outcome: Outcome) -> None:
+    def record(outcome: FlightOutcome) -> None:
         record_outcome(writer, outcome, notes)
         result.outcomes.append(outcome)
         if on_done:
@@ -426,7 +426,7 @@ def error_text(exc: BaseException) -> str:
 
 def fly_here(
     scenario: Scenario, name: str, tolerance: str | None, on_progress: Callable[[int, int], None] | None = None
-) -> Outcome:
+) -> FlightOutcome:
     """Fly one allocator in this process; anything it raises but a Ctrl-C (sys.exit too, and a
     KeyboardInterrupt the allocator raised itself: sim.interrupts) is its `error` outcome."""
     try:
@@ -434,24 +434,24 @@ def fly_here(
     except KeyboardInterrupt as exc:
         if from_user():
             raise
-        return Outcome(name, "error", error_text(exc))
+        return FlightOutcome(name, "error", error_text(exc))
     except BaseException as exc:  # a broken allocator (sys.exit too) is recorded, the run goes on
-        return Outcome(name, "error", error_text(exc))
-    return Outcome(name, run.status, run.message, run)
+        return FlightOutcome(name, "error", error_text(exc))
+    return FlightOutcome(name, run.status, run.message, run)
 
 
-def isolated_outcome(scenario: Scenario, name: str, res) -> Outcome:
-    """The Outcome of an isolated flight (isolate.WorkerResult `res`): the Run re-attached to
+def isolated_outcome(scenario: Scenario, name: str, res) -> FlightOutcome:
+    """The FlightOutcome of an isolated flight (isolate.WorkerResult `res`): the Run re-attached to
     `scenario`, the worker's start-up and wall times in run.info["worker"]."""
     if res.status != "ok":
-        return Outcome(name, res.status, res.message)
+        return FlightOutcome(name, res.status, res.message)
     run = res.run
     run.scenario = scenario
     run.info["worker"] = {"startup_s": round(res.startup_s, 4), "wall_s": round(res.wall_s, 4)}
-    return Outcome(name, run.status, run.message, run)
+    return FlightOutcome(name, run.status, run.message, run)
 
 
-def record_outcome(writer: RunWriter, outcome: Outcome, notes: list[str]) -> None:
+def record_outcome(writer: RunWriter, outcome: FlightOutcome, notes: list[str]) -> None:
     """Write one allocator's outcome into the results folder: its Run (metrics, timeseries), or the
     failure of a flight that gave no data; the authority notes appended to its message."""
     if outcome.run is not None:
@@ -464,7 +464,7 @@ def record_outcome(writer: RunWriter, outcome: Outcome, notes: list[str]) -> Non
 
 __all__ = [
     "fly",
-    "Outcome",
+    "FlightOutcome",
     "ScenarioResult",
     "RunRefused",
     "default_allocators",

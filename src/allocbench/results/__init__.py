@@ -40,6 +40,7 @@ from ..sim.metrics import UNITS
 from .folders import clear_run_files as clear_run_files
 from .folders import remove_run as remove_run
 from .folders import replacing_problem as replacing_problem
+from .outcomes import WITH_DATA as WITH_DATA  # outcomes whose timeseries and metrics are written
 
 fcntl: ModuleType | None
 try:
@@ -63,7 +64,6 @@ SOLVER_DISTRIBUTIONS = (
     "numba",
 )
 METRICS_COLUMNS = ["scenario", "allocator", "metric", "value", "unit"]
-WITH_DATA = ("completed", "diverged", "failed")  # outcomes whose timeseries and metrics are written
 
 
 class ResultsError(ValueError):

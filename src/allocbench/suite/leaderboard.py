@@ -12,6 +12,7 @@ import pandas as pd
 
 from ..analysis.aggregate import PENALTY, charge_unfinished, shifted_geometric_mean
 from ..analysis.compare import md_cell
+from ..results.outcomes import INVALID, MISSING, WITH_DATA
 
 # A step is within the exact reference's tolerance when the allocator did not report failure and its thrust
 # is within THRUST_TOL_N of the exact solution f* of problem (6) for the same demand, or its cost within
@@ -48,7 +49,7 @@ def step_counts(parquet: Path) -> tuple[int, int]:
 
 def cell_rows(folder: Path, scenario: str, vehicle: str, case: str, allocators) -> list[dict[str, Any]]:
     """Tidy rows of one flown cell folder (manifest.json, metrics.csv, timeseries/)."""
-    from ..results import WITH_DATA, ResultsError, file_stem, read_manifest
+    from ..results import ResultsError, file_stem, read_manifest
 
     try:
         entries = read_manifest(folder).get("allocators", {})
@@ -58,7 +59,7 @@ def cell_rows(folder: Path, scenario: str, vehicle: str, case: str, allocators) 
     rows = []
     for a in allocators:
         entry = entries.get(a) or {}
-        outcome = entry.get("outcome", "missing")
+        outcome = entry.get("outcome", MISSING)
         values: dict[str, float] = {m: math.nan for m in ROW_METRICS}
         values["completed"] = float(outcome == "completed")
         parquet = folder / "timeseries" / f"{file_stem(a)}.parquet"
@@ -86,7 +87,7 @@ def failure_rows(scenario: str, vehicle: str, message: str, allocators) -> list[
             value = 0.0 if m in ("completed", "steps", "steps_within_tolerance") else math.nan
             rows.append(
                 {"scenario": scenario, "vehicle": vehicle, "case": "(cannot fly)", "allocator": a}
-                | {"outcome": "invalid", "metric": m, "value": value, "message": message if m == "completed" else ""}
+                | {"outcome": INVALID, "metric": m, "value": value, "message": message if m == "completed" else ""}
             )
     return rows
 
@@ -184,7 +185,7 @@ def leaderboard_markdown(df: pd.DataFrame, info: dict[str, Any]) -> str:
         text = ", ".join(f"`{a}` {o}" for a, o in zip(bad["allocator"], bad["outcome"])) or "–"
         cells = [f"`{scenario}`", part["vehicle"].iloc[0], part["case"].iloc[0], text]
         lines.append("| " + " | ".join(map(md_cell, cells)) + " |")
-    failed = done[done["outcome"] == "invalid"].drop_duplicates("scenario")
+    failed = done[done["outcome"] == INVALID].drop_duplicates("scenario")
     if not failed.empty:
         lines += ["", "Scenarios that could not fly:", ""]
         lines += [f"- `{s}`: {m}" for s, m in zip(failed["scenario"], failed["message"])]

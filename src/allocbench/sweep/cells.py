@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..results import WITH_DATA
+from ..results.outcomes import MISSING, NOT_FLOWN, WITH_DATA, worst
 from .expand import Cell
 
-NOT_FLOWN_OUTCOMES = ("error", "crashed", "timeout")  # the flight gave no results: the sweep exits 1
+NOT_FLOWN_OUTCOMES = NOT_FLOWN  # the flight gave no results: the sweep exits 1
 
 
 def _machine() -> dict[str, Any]:
@@ -41,7 +41,7 @@ def _parse(task: dict[str, Any]):
 
 
 def _record(outcome, wall_s: float) -> dict[str, Any]:
-    """The plain-data record of one allocator's Outcome (execution.runner) sent back from the worker."""
+    """The plain-data record of one allocator's FlightOutcome (execution.runner) sent back from the worker."""
     record = {"allocator": outcome.allocator, "status": outcome.status, "message": outcome.message}
     run = outcome.run
     if run is not None:
@@ -140,13 +140,13 @@ def cell_folder(out: Path, cell_id: str) -> Path:
 
 
 def _outcome(scenario, r: dict[str, Any], machine: dict | None):
-    """The runner's Outcome (with its Run, for a flight that gave data) of one record of run_cell;
+    """The runner's FlightOutcome (with its Run, for a flight that gave data) of one record of run_cell;
     run.info["worker"] names the machine, process and wall time of the flight."""
-    from ..execution.runner import Outcome
+    from ..execution.runner import FlightOutcome
     from ..sim.loop import Run
 
     if "timeseries" not in r:
-        return Outcome(r["allocator"], r["status"], r.get("message", ""))
+        return FlightOutcome(r["allocator"], r["status"], r.get("message", ""))
     info = dict(r.get("info", {}))
     if machine:
         info["worker"] = {"host": machine["host"], "pid": machine["pid"], "wall_s": round(r.get("wall_s", 0.0), 4)}
@@ -160,7 +160,7 @@ def _outcome(scenario, r: dict[str, Any], machine: dict | None):
         setup_time_s=r.get("setup_time_s", 0.0),
         info=info,
     )
-    return Outcome(run.allocator, run.status, run.message, run)
+    return FlightOutcome(run.allocator, run.status, run.message, run)
 
 
 def write_cell(
@@ -243,15 +243,12 @@ class CellOutcome:
     id: str
     params: dict[str, Any]
     seed: int
-    status: str  # completed | diverged | failed | error | crashed | timeout (worst)
+    status: str  # the worst of `outcomes` (results.outcomes.worst)
     outcomes: dict[str, str] = field(default_factory=dict)  # allocator -> outcome
     messages: dict[str, str] = field(default_factory=dict)
     skipped: bool = False  # resumed: already complete, not flown again
     host: str | None = None
     wall_s: float | None = None
-
-
-_SEVERITY = {"completed": 0, "diverged": 1, "failed": 2, "error": 3, "timeout": 4, "crashed": 5}
 
 
 def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | None = None) -> CellOutcome:
@@ -261,9 +258,9 @@ def _cell_outcome(out: Path, cell: Cell, skipped: bool = False, result: dict | N
         allocs = read_manifest(cell_folder(out, cell.id)).get("allocators", {})
     except ResultsError:
         allocs = {}
-    outcomes = {a: e.get("outcome", "missing") for a, e in allocs.items()}
+    outcomes = {a: e.get("outcome", MISSING) for a, e in allocs.items()}
     messages = {a: e.get("message", "") for a, e in allocs.items() if e.get("message")}
-    status = max(outcomes.values(), key=lambda s: _SEVERITY.get(s, len(_SEVERITY)), default="missing")
+    status = worst(outcomes.values())
     machine = (result or {}).get("machine") or {}
     return CellOutcome(
         cell.id,
@@ -291,7 +288,7 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
     task: {"cells": [run_cell tasks], "allocators": [...], "tolerance": ...}.
     Returns {"batch": [run_cell's result of each cell, in order], "notes": [...], "paths": {allocator:
     the lockstep paths its flights took}}."""
-    from ..execution.runner import Outcome, fly_here
+    from ..execution.runner import FlightOutcome, fly_here
     from ..sim.lockstep import simulate_many
     from ..sim.timing import calibration_ns
 
@@ -317,7 +314,7 @@ def run_batch(task: dict[str, Any]) -> dict[str, Any]:
         paths[name] = sorted({r.info["lockstep"]["path"] for r in runs})
         wall = (time.monotonic() - t0) / max(1, len(runs))
         for i, run in enumerate(runs):
-            per_cell[i].append(_record(Outcome(name, run.status, run.message, run), wall))
+            per_cell[i].append(_record(FlightOutcome(name, run.status, run.message, run), wall))
     machine = _machine()
     wall_s = (time.monotonic() - start) / max(1, len(subs))
     results = []

@@ -194,9 +194,10 @@ def _outcome_lines(df, index: dict) -> list[str]:
 
     point_keys = index["point_keys"]
     lines = ["## Outcomes", ""]
-    outcome_names = ["completed", "diverged", "failed", "error", "crashed", "timeout", "missing"]
+    from ..results.outcomes import display_order
+
     counts = df.groupby(["allocator", "outcome"]).size()
-    present = [o for o in outcome_names if o in set(df["outcome"])]
+    present = display_order(df["outcome"])
     rows = [[a] + [str(int(counts.get((a, o), 0))) for o in present] for a in index["allocators"]]
     lines += [markdown_table(["allocator", *present], rows), ""]
     bad = df[df["outcome"] != "completed"]

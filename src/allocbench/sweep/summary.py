@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..results import WITH_DATA
+from ..results.outcomes import MISSING, WITH_DATA
 from .cells import cell_folder
 from .spec import NO_FAULT
 
@@ -72,7 +72,7 @@ def collect(out: Path, index: dict[str, Any] | None = None):
                 row[k] = v if v is None or isinstance(v, (int, float, str)) else json.dumps(v)
             entry = allocs.get(a, {})
             row["allocator"] = a
-            row["outcome"] = entry.get("outcome", "missing")
+            row["outcome"] = entry.get("outcome", MISSING)
             row["message"] = entry.get("message", "") if entry else absent
             values = by_alloc.get(a, {}) if row["outcome"] in WITH_DATA else {}
             for m, v in values.items():
