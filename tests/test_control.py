@@ -127,6 +127,22 @@ def test_each_kinds_keys_are_read_with_their_declared_limits(circle_data):
         trajectory("hold", 5.0, radius=1.0)
 
 
+def test_a_key_declared_with_an_unknown_reader_is_a_declaration_error(circle_data, monkeypatch):
+    from dataclasses import dataclass, field
+
+    from allocbench.control.trajectories import Key, TrajectoryKind
+
+    @dataclass(frozen=True)
+    class Odd:
+        size: float = field(default=1.0, metadata={"key": Key("matrix")})
+
+    monkeypatch.setitem(TRAJECTORY_KINDS, "odd", TrajectoryKind("odd", TRAJECTORY_KINDS["hold"].path, Odd))
+    d = copy.deepcopy(circle_data)
+    d["trajectory"] = {"kind": "odd", "duration": 5.0}
+    with pytest.raises(ValueError, match="trajectory kind 'odd': key 'size' has no reader 'matrix'"):
+        ab.parse_scenario(dump_toml(d))
+
+
 def test_the_documented_keys_of_each_kind_are_its_declared_keys():
     """docs/scenario-format.md's table of kinds lists exactly each kind's keys besides duration."""
     doc = (ROOT / "docs" / "scenario-format.md").read_text().split("## Trajectory kinds")[1].split("\n## ")[0]

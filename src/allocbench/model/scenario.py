@@ -250,8 +250,10 @@ def _read_kind_params(t: Table, spec: TrajectoryKind) -> object | None:
             values[f.name] = None if x is None else float(x)
         elif key.reader == "choice":
             values[f.name] = t.string(f.name, default, required=required, choices=key.choices)
-        else:
+        elif key.reader == "waypoints":
             values[f.name] = _read_waypoints(t, required=required)
+        else:  # a declaration error of the kind, not of the file
+            raise ValueError(f"trajectory kind {spec.name!r}: key {f.name!r} has no reader {key.reader!r}")
     if "heading_deg" in values and spec.uses_heading_deg(values.get("heading")):
         degrees_check(t, "heading_deg", values["heading_deg"])
     return None if len(t.problems) > n_before else spec.params(**values)
