@@ -216,8 +216,7 @@ def test_compiled_loop_is_the_numpy_loop_with_tangent_heading_substeps_and_waypo
     w = short(circle_data, 3.0)
     w["trajectory"] = {
         "kind": "waypoints",
-        "duration": 3.0,
-        "heading": "fixed",
+        "duration": 3.0,  # heading: the waypoints' own yaw column (the kind takes no heading key)
         "waypoints": [[0, 0, 0, 0], [1.0, 0.5, 0.2, 90], [0.5, -0.5, 0.0, -170]],
     }
     _assert_same_flight(*_fly_both(ab.parse_scenario(dump_toml(w)), "pinv"))

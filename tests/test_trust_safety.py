@@ -335,16 +335,19 @@ def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path)
             "-q",
         ],
         env={**_env(), "TMPDIR": str(tmp)},
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         deadline = time.monotonic() + BOUNDED_S
         # the plug-in creates the file, then writes its pid: wait for the pid, not for the file
         while not _pid_in(pidfile) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        assert _pid_in(pidfile)
+        started = _pid_in(pidfile)
     finally:
         proc.kill()
-        proc.wait()
+        _, stderr = proc.communicate(timeout=60)
+    assert started, f"no pid from the hanging plug-in (the run exited {proc.returncode}): {stderr[-3000:]}"
     assert _wait_dead([int(pidfile.read_text())]) == set()
     assert not list(tmp.rglob("*allocbench-worker-*"))
     folder = tmp_path / "out" / "killed"
