@@ -5,9 +5,11 @@ and no worker, log or hang outlives the run."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -314,12 +316,13 @@ def _pid_in(path) -> bool:
     return path.exists() and path.read_text().strip().isdigit()
 
 
-def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path):
+def test_a_killed_run_leaves_its_worker_log_in_the_results_folder_only(tmp_path, request):
     data, _ = _scenario("killed")
     pidfile = tmp_path / "hang.pid"
     (tmp_path / "killed.toml").write_text(_hang_writes(data, pidfile))
-    tmp = tmp_path / "tmp"
-    tmp.mkdir()
+    # a short TMPDIR of its own: the fork server's socket path must fit 107 bytes (tmp_path may not)
+    tmp = Path(tempfile.mkdtemp(prefix="abk", dir="/tmp"))
+    request.addfinalizer(lambda: shutil.rmtree(tmp, ignore_errors=True))
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -408,3 +411,25 @@ def test_the_watchdog_ends_a_helper_whose_parent_died(tmp_path):
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=BOUNDED_S)
     child = int(proc.stdout.strip())
     assert _wait_dead([child], 10.0) == set()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="AF_UNIX path limit of Linux")
+def test_a_temp_folder_too_long_for_the_workers_socket_is_a_clear_error(tmp_path):
+    data, _ = _scenario("longtmp")
+    (tmp_path / "s.toml").write_text(dump_toml(data))
+    deep = tmp_path / ("d" * 100)
+    deep.mkdir()
+    env = {**_env(), "TMPDIR": str(deep)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "allocbench.cli", "run", tmp_path / "s.toml", "-a", "pinv", "-a", "wls"]
+        + ["--isolate", "--out", tmp_path / "out", "-q"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=BOUNDED_S,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines()[-1] == (
+        f"error: {deep}: too long a path for the flight workers' socket (multiprocessing adds about 32 characters; "
+        "a socket path holds 107 bytes): set TMPDIR to a shorter folder, or fly with --no-isolate"
+    )

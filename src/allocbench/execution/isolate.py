@@ -31,6 +31,7 @@ stderr, "warning: <allocator>: <message>".
 from __future__ import annotations
 
 import contextlib
+import errno
 import faulthandler
 import math
 import multiprocessing as mp
@@ -94,6 +95,18 @@ def context(method: str | None = None):
     if method == "forkserver":
         ctx.set_forkserver_preload(preload_modules())
     return ctx
+
+
+def _socket_path_error(exc: OSError) -> OSError:
+    """The fork server's socket lives at <temp dir>/pymp-*/listener-* (about 32 characters more), and an
+    AF_UNIX path holds at most 107 bytes: a long TMPDIR cannot host it. Say so, with what to do."""
+    if "AF_UNIX path too long" not in str(exc):
+        return exc
+    why = (
+        "too long a path for the flight workers' socket (multiprocessing adds about 32 characters; a socket "
+        "path holds 107 bytes): set TMPDIR to a shorter folder, or fly with --no-isolate"
+    )
+    return OSError(errno.ENAMETOOLONG, why, tempfile.gettempdir())
 
 
 def preload_modules() -> list[str]:
@@ -401,7 +414,10 @@ def fly_many(
         from multiprocessing import forkserver
 
         with _sigint_ignored(True), _helper_env():
-            forkserver.ensure_running()
+            try:
+                forkserver.ensure_running()
+            except OSError as exc:
+                raise _socket_path_error(exc) from None
     queue = list(allocators)
     active: list[_Flight] = []
     try:
