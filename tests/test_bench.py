@@ -456,3 +456,17 @@ def test_a_raising_batch_fails_every_row_and_per_call_allocators_are_untouched(p
     assert set(bad["error"]) == {"solve_batch raised RuntimeError: batch boom"}
     liar = df[df["allocator"] == "liar"]
     assert (liar["mode"] == "call").all() and liar["usable"].all()
+
+
+def test_bench_without_a_list_leaves_out_the_mixers_of_another_frame_and_says_so(monkeypatch):
+    """As `run` does: on the Heavy (8 thrusters) ArduSub's VECTORED mixer (6 motors) is not benched, and
+    the notes say why; the Heavy's own mixer is."""
+    import allocbench.bench.scenario as bench_scenario_module
+
+    monkeypatch.setattr(bench_scenario_module, "available_allocators", lambda: ["pinv", "ardusub", "ardusub-vectored"])
+    df, _, meta = bench.bench_scenario(CIRCLE, samples=5, smooth_steps=5)
+    assert sorted(set(df["allocator"])) == ["ardusub", "pinv"]
+    assert meta["allocators"] == ["pinv", "ardusub"]
+    assert meta["notes"][0] == (
+        "ardusub-vectored left out: the VECTORED frame has 6 motors; this vehicle has 8 thrusters"
+    )

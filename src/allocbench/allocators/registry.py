@@ -96,6 +96,13 @@ def available_allocators() -> list[str]:
     return [name for name, spec in specs().items() if availability(spec)[0]]
 
 
+def frame_mismatches(problem: AllocationProblem) -> list[tuple[str, str]]:
+    """(name, why) of each available built-in mixer registered with extra["fits"] (a check that returns
+    why its frame does not match, "" when it does) whose frame is not the problem's vehicle's."""
+    checks = [(name, specs()[name].extra["fits"]) for name in available_allocators() if "fits" in specs()[name].extra]
+    return [(name, why) for name, fits in checks if (why := fits(problem))]
+
+
 def _entry_points() -> dict[str, metadata.EntryPoint]:
     return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
 

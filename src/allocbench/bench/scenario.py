@@ -10,7 +10,7 @@ from typing import Any
 import pandas as pd
 
 from ..allocators.base import TOLERANCE_PRESETS, AllocatorError
-from ..allocators.registry import available_allocators, resolve
+from ..allocators.registry import available_allocators, frame_mismatches, resolve
 from .report import bench_meta, write_bench
 from .run import DEFAULT_MAX_STEPS, Progress, run_bench, step_cap
 from .summary import summarise
@@ -59,8 +59,9 @@ def bench_scenario(
 
     Raises ScenarioError for a bad scenario and AllocatorError for an unknown or unavailable
     allocator name or preset (bad input: checked before anything runs). Allocators default to
-    `available_allocators()`; each is used with its own defaults for the
-    preset (the scenario's [allocation.options] tables are not applied: the bench compares presets,
+    `available_allocators()` less the firmware mixers whose frame does not match the vehicle (named in
+    the notes); each is used with its own defaults for the preset (the scenario's [allocation.options]
+    tables are not applied: the bench compares presets,
     and admm's "default" preset already is the paper's setting). `max_steps` defaults to
     `DEFAULT_MAX_STEPS` (pass {} to run every allocator on every step); the caps that applied are
     listed in the report's notes.
@@ -71,7 +72,8 @@ def bench_scenario(
 
     sc = load_scenario(scenario_path)
     problem = allocation_problem(sc)
-    names = list(allocators) if allocators else available_allocators()
+    left_out = [] if allocators else frame_mismatches(problem)
+    names = list(allocators) if allocators else [n for n in available_allocators() if n not in dict(left_out)]
     for name in names:  # a typo or an unavailable backend is bad input, not a failed row
         resolve(name)
     for tol in tolerances:
@@ -104,7 +106,8 @@ def bench_scenario(
         allocators=names,
         calibration_ns=calibration,
         command=command,
-        notes=_notes(df, summary, max_steps, samples, smooth_steps),
+        notes=[f"{name} left out: {why}" for name, why in left_out]
+        + _notes(df, summary, max_steps, samples, smooth_steps),
     )
     meta["wall_time_s"] = wall
     meta["batch"] = batch

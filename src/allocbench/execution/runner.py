@@ -86,16 +86,12 @@ def left_out_allocators(scenario: Scenario) -> list[tuple[str, str]]:
     """(name, why) of each available built-in that a run without an allocator list leaves out: a
     mixer registered with extra["fits"] (the reason its frame does not match, "" when it does) on a
     vehicle not of its frame. [] when the scenario lists its allocators."""
-    from ..allocators.registry import available_allocators, specs
+    from ..allocators.registry import frame_mismatches
     from ..model.thrusters import allocation_problem
 
     if scenario.allocation.allocators:
         return []
-    checks = [(name, specs()[name].extra["fits"]) for name in available_allocators() if "fits" in specs()[name].extra]
-    if not checks:
-        return []
-    problem = allocation_problem(scenario)
-    return [(name, why) for name, fits in checks if (why := fits(problem))]
+    return frame_mismatches(allocation_problem(scenario))
 
 
 def run_folder(out: Path, scenario: Scenario) -> Path:
