@@ -60,7 +60,6 @@ Steps without bounds, or with a NaN voltage, use ``power_model`` for every thrus
 from __future__ import annotations
 
 import math
-import os
 from collections import OrderedDict
 from functools import lru_cache
 from typing import Any, ClassVar
@@ -69,6 +68,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model.scenario import PowerModel
+from ._common import compiled_kernels
 from .base import Allocation, AllocationProblem, AllocatorError, AllocatorSpec, StepBounds, new_allocation
 from .native import clarabel_setup
 from .registry import register
@@ -149,8 +149,8 @@ def _table(rows: list[tuple[np.ndarray, np.ndarray]]) -> _Table:
 
 def _power_kernel() -> Any:
     """The module allocators.compiled_power, or None when the compiled kernels are off
-    (ALLOCBENCH_JIT=0 / false / no / off): every step is then solved by Clarabel."""
-    if os.environ.get("ALLOCBENCH_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+    (_common.compiled_kernels: ALLOCBENCH_JIT=0, or numba missing): every step is then Clarabel's."""
+    if compiled_kernels() is None:
         return None
     from . import compiled_power
 
@@ -259,8 +259,8 @@ class PowerOptimalAllocator:
         self._main = self._program(E, rows, b, cones, cost, 2 * n if _power_law(power_model) else 0)
         self._t200 = np.array([m == "t200" for m in problem.thruster_models] or [False] * n)
         self._programs: OrderedDict[float, _Program] = OrderedDict()  # per rounded voltage
-        main = _pwl_rows(power_model)
-        self._pwl_main = None if main is None else _table([main] * n)
+        self._main_rows = _pwl_rows(power_model)  # None: the smooth power law
+        self._pwl_main = None if self._main_rows is None else _table([self._main_rows] * n)
         self._tables: OrderedDict[float, _Table | None] = OrderedDict()  # per rounded voltage
         self._any_t200 = bool(self._t200.any())
         self._law = _smooth_law(power_model)
@@ -377,9 +377,8 @@ class PowerOptimalAllocator:
         v = rounded_voltage(voltage)
         if v in self._tables:
             return self._tables[v]
-        env = _t200_rows(v) if self._kernel is not None else _pwl_rows(t200_envelope(v))
-        main = _pwl_rows(self.power_model)
-        rows = [r for r in (env if t else main for t in self._t200) if r is not None]
+        env = _t200_rows(v)
+        rows = [r for r in (env if t else self._main_rows for t in self._t200) if r is not None]
         table = _table(rows) if len(rows) == self._n else None  # None: a smooth power law
         self._tables[v] = table
         if len(self._tables) > PROGRAMS_KEPT:
@@ -390,10 +389,12 @@ class PowerOptimalAllocator:
         """The active-set kernel where every power term of the step is piecewise linear, the Newton
         kernel where every one is the smooth power law (Clarabel if either fails, counted in
         ``fallbacks``); Clarabel (``solve_clarabel``) for a step mixing both."""
+        if self._kernel is None:
+            return self.solve_clarabel(tau, bounds)
         lo, hi, v = (self._lo, self._hi, math.nan) if bounds is None else bounds
         table = self._table_for(v)  # None: a smooth power term on some thruster
         law = None if self._any_t200 and math.isfinite(v) else self._law  # every thruster on the law
-        if self._kernel is None or table is None and law is None:
+        if table is None and law is None:
             return self.solve_clarabel(tau, bounds)
         out, tau, Kc, w, y = np.empty(self._n), _f64(tau), self._Kc, self._w, self._y
         if table is not None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 
-from .common import err
+from .common import progress_line, progress_lines
 
 EVERY_S = 5.0
 
@@ -15,7 +15,7 @@ class CellLines:
     """on(done, total): 'cells: 0 of 48 to fly' at first, then 'cells: 12 of 48 flown (25 %), 41 s'."""
 
     def __init__(self, quiet: bool):
-        self.enabled = not quiet and not err.is_terminal
+        self.enabled = progress_lines(quiet)
         self.start = time.monotonic()
         self.last = -float("inf")
 
@@ -24,10 +24,10 @@ class CellLines:
             return
         now = time.monotonic()
         if done == 0:
-            err.print(f"cells: {total} to fly", highlight=False)
+            progress_line(f"cells: {total} to fly")
         elif done == total or now - self.last >= EVERY_S:
             pct = 100 * done / total if total else 100.0
-            err.print(f"cells: {done} of {total} flown ({pct:.0f} %), {now - self.start:.0f} s", highlight=False)
+            progress_line(f"cells: {done} of {total} flown ({pct:.0f} %), {now - self.start:.0f} s")
         else:
             return
         self.last = now

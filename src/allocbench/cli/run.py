@@ -84,13 +84,13 @@ def run(
         raise InputError(["--jobs: flying allocators at once needs worker processes; drop --no-isolate"])
     progress = progress_bar(28, TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(), quiet=quiet)
     flight = dict(tolerance=tolerance, resume=resume, force=force, isolate=isolate, timeout=timeout, jobs=jobs)
-    flight["lines"] = progress_lines(quiet)  # no terminal: a line per finished flight instead of the bar
+    lines = progress_lines(quiet)  # no terminal: a line per finished flight instead of the bar
     failed = False
     sc = None
     try:
         with progress:
             for sc in loaded:
-                failed |= not _fly_one(sc, allocator, out_dir, progress, flight, report)
+                failed |= not _fly_one(sc, allocator, out_dir, progress, flight, report, lines)
     except KeyboardInterrupt:
         if sc is None:
             raise
@@ -130,7 +130,7 @@ def _checked_inputs(scenarios: list[Path], allocator, out_dir: Path, tolerance: 
     return loaded
 
 
-def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool) -> bool:
+def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool, lines: bool) -> bool:
     """Fly one scenario into its folder, print its table, warnings and report line; False if it failed."""
     from ..analysis.report_data import flight_saturation_note
     from ..execution.runner import fly, run_folder
@@ -138,7 +138,7 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
 
     if not allocator:
         say_left_out(sc)
-    on_start, on_progress, on_done = progress_callbacks(progress, lines=flight["lines"])
+    on_start, on_progress, on_done = progress_callbacks(progress, lines=lines)
     with folder_lock(run_folder(out_dir, sc)):
         result = fly(
             sc,
@@ -148,7 +148,7 @@ def _fly_one(sc, allocator, out_dir: Path, progress, flight: dict, report: bool)
             on_start=on_start,
             on_progress=on_progress,
             on_done=on_done,
-            **{k: v for k, v in flight.items() if k != "lines"},
+            **flight,
         )
         print_outside(progress, run_table(result))
         note = flight_saturation_note(result.outcomes)
