@@ -57,11 +57,9 @@ from typing import Any
 
 import numpy as np
 
-from ..allocators.base import accepts_bounds
 from ..allocators.registry import allocator_name
 from ..dynamics.layout import LOOP_COLS, LOOP_TACT, LOOP_TALLOC, LOOP_TDES
 from ..model.scenario import Scenario
-from ..model.thrusters import DegradedProblem
 from .loop import (
     DIVERGENCE_PITCH_RAD,
     DIVERGENCE_POSITION_ERROR_M,
@@ -72,7 +70,6 @@ from .loop import (
     _segment_vector,
     allocator_options,
     divergence_why,
-    faults_told,
     finished_run,
     simulate,
 )
@@ -109,7 +106,6 @@ class _AllocatorPool:
         self.allocator = allocator
         self.share = share  # False: every lane its own instance (per-flight calls keep their own state)
         self.shared: dict[bytes, tuple[Any, Any, float]] = {}
-        self.lanes: bool | None = None  # does the allocator have compiled lanes? (known after one build)
 
     def get(self, problem, tolerance: str, options: dict) -> tuple[Any, Any, float]:
         """(allocator, LaneSpec or None, setup seconds of the build)."""
@@ -121,8 +117,6 @@ class _AllocatorPool:
         alloc, setup = _build(self.allocator, problem, tolerance, options)
         lane_spec = getattr(alloc, "lane_spec", None)
         spec = lane_spec() if callable(lane_spec) else None
-        if self.lanes is None:
-            self.lanes = spec is not None
         if spec is not None and self.share:
             self.shared[key] = (alloc, spec, setup)
         return alloc, spec, setup
@@ -135,16 +129,11 @@ class _LaneFlight(_FlightState):
         self.pool = pool
         super().__init__(*args)
 
-    def switch(self, t: float) -> None:
-        """sim.loop._FlightState.switch with the allocator from the pool."""
-        seg = DegradedProblem.build(self.nominal, faults_told(self.scenario, self.allocator, t))
-        self.segments.append(seg)
-        self.check = _ResultCheck(seg.problem)
-        self.alloc, self.spec, extra = self.pool.get(seg.problem, self.tolerance, self.options)
-        self.takes_bounds = accepts_bounds(self.alloc)
-        self.setup_time += extra
-        self.f_prev = np.clip(np.zeros(seg.problem.n), seg.problem.f_min, seg.problem.f_max)
+    def _allocator_for(self, problem) -> tuple[Any, float]:
+        """The pool's allocator for the segment's problem, its LaneSpec and a copy of its cold workspace."""
+        alloc, self.spec, extra = self.pool.get(problem, self.tolerance, self.options)
         self.ws = None if self.spec is None else self.spec.ws.copy()
+        return alloc, extra
 
 
 def simulate_many(

@@ -235,10 +235,14 @@ class _FlightState:
         seg = DegradedProblem.build(self.nominal, faults_told(self.scenario, self.allocator, t))
         self.segments.append(seg)
         self.check = _ResultCheck(seg.problem)
-        self.alloc, extra = _build(self.allocator, seg.problem, self.tolerance, self.options)
+        self.alloc, extra = self._allocator_for(seg.problem)
         self.takes_bounds = accepts_bounds(self.alloc)
         self.setup_time += extra
         self.f_prev = np.clip(np.zeros(seg.problem.n), seg.problem.f_min, seg.problem.f_max)
+
+    def _allocator_for(self, problem: AllocationProblem) -> tuple[Any, float]:
+        """(a fresh allocator for the segment's problem, its setup seconds)."""
+        return _build(self.allocator, problem, self.tolerance, self.options)
 
     def switch_due(self, t: float) -> bool:
         if self.next_switch and t + 1e-12 >= self.next_switch[0]:

@@ -128,8 +128,8 @@ def clear_cells(out: Path) -> None:
         cells.rmdir()
 
 
-def _baseline_and_folder(spec: SweepSpec, baseline: str | None, out: str | Path | None) -> tuple[str, Path, Path]:
-    """Check --baseline and --out (SweepError); return (baseline, the sweep folder, its sweep.json)."""
+def _baseline_and_folder(spec: SweepSpec, baseline: str | None, out: str | Path | None) -> tuple[str, Path]:
+    """Check --baseline and --out (SweepError); return (baseline, the sweep folder)."""
     if baseline is not None and baseline not in spec.allocators:
         raise SweepError(
             [f"--baseline: {baseline!r} is not one of the sweep's allocators ({', '.join(spec.allocators)})"],
@@ -137,7 +137,7 @@ def _baseline_and_folder(spec: SweepSpec, baseline: str | None, out: str | Path 
         )
     baseline = baseline or spec.baseline or spec.allocators[0]
     out = Path(out) if out is not None else Path("results") / f"sweep-{spec.name}"
-    return baseline, out, out / "sweep.json"
+    return baseline, out
 
 
 def _check_folder(out: Path) -> None:
@@ -395,7 +395,7 @@ def run_sweep(
     t_start = time.monotonic()
     _check_options(executor, scheduler, workers, timeout)
     spec, cells, scenarios = prepare(path)  # raises before anything runs
-    baseline, out, _ = _baseline_and_folder(spec, baseline, out)
+    baseline, out = _baseline_and_folder(spec, baseline, out)
     _check_folder(out)  # before the lock creates the folder
     how = {"executor": executor, "scheduler": scheduler, "workers": workers, "timeout": timeout}
     with folder_lock(out):  # a second sweep into `out` fails at once (FolderInUse)
