@@ -109,41 +109,29 @@ def px4_mix(K: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return N, used
 
 
-def px4_gain(a: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """PX4's computeDesaturationGain: k_min + k_max over the actuators outside [lo, hi], |d_i| >= 0.2."""
-    k_min = k_max = 0.0
-    for i in range(a.shape[0]):
-        if abs(d[i]) < PX4_WEAK:
-            continue
-        if a[i] < lo[i]:
-            k = (lo[i] - a[i]) / d[i]
-            k_min, k_max = min(k_min, k), max(k_max, k)
-        if a[i] > hi[i]:
-            k = (hi[i] - a[i]) / d[i]
-            k_min, k_max = min(k_min, k), max(k_max, k)
-    return k_min + k_max
-
-
-def px4_desaturate(a: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, increase_only: bool = False) -> None:
-    """PX4's desaturateActuators (in place): a += k d, then a += (k' / 2) d; none if increase_only and k < 0."""
-    k = px4_gain(a, d, lo, hi)
-    if increase_only and k < 0.0:
-        return
-    a += k * d
-    a += (0.5 * px4_gain(a, d, lo, hi)) * d
-
-
-def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """The 6-DOF generalisation's gain: k_min + k_max over the thrusters outside [lo, hi], |d_i| >= FLT_EPSILON."""
+def desaturation_gain(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, weak: float = FLT_EPSILON) -> float:
+    """PX4's computeDesaturationGain: k_min + k_max over the thrusters outside [lo, hi] whose |d_i| >= weak
+    (PX4 today: PX4_WEAK; the 6-DOF generalisation, as PX4's older releases: FLT_EPSILON)."""
     k_min = k_max = 0.0
     for i in range(f.shape[0]):
-        if abs(d[i]) < FLT_EPSILON:  # this thruster cannot help
+        if abs(d[i]) < weak:  # this thruster cannot help
             continue
         for bound, out in ((lo[i], f[i] < lo[i]), (hi[i], f[i] > hi[i])):
             if out:
                 k = (bound - f[i]) / d[i]
                 k_min, k_max = min(k_min, k), max(k_max, k)
     return k_min + k_max
+
+
+def desaturate(
+    a: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, weak: float = FLT_EPSILON, increase_only: bool = False
+) -> None:
+    """PX4's desaturateActuators (in place): a += k d, then a += (k' / 2) d; none if increase_only and k < 0."""
+    k = desaturation_gain(a, d, lo, hi, weak)
+    if increase_only and k < 0.0:
+        return
+    a += k * d
+    a += (0.5 * desaturation_gain(a, d, lo, hi, weak)) * d
 
 
 class PX4SequentialAllocator(_CompiledMixer):
@@ -171,12 +159,12 @@ class PX4SequentialAllocator(_CompiledMixer):
         """The actuator setpoint a (clipped into [lo, hi]) for the body wrench tau."""
         N, u = self.mix, self.scale * np.asarray(tau, dtype=float)
         a = N[:, ROLL] * u[ROLL] + N[:, PITCH] * u[PITCH] + N[:, X] * u[X] + N[:, Y] * u[Y] + N[:, Z] * u[Z]
-        px4_desaturate(a, N[:, Z], lo, hi, increase_only=True)
-        px4_desaturate(a, N[:, ROLL], lo, hi)
-        px4_desaturate(a, N[:, PITCH], lo, hi)
+        desaturate(a, N[:, Z], lo, hi, PX4_WEAK, increase_only=True)
+        desaturate(a, N[:, ROLL], lo, hi, PX4_WEAK)
+        desaturate(a, N[:, PITCH], lo, hi, PX4_WEAK)
         a += N[:, YAW] * u[YAW]  # mixYaw
-        px4_desaturate(a, N[:, YAW], lo, hi + (hi - lo) * PX4_YAW_MARGIN)
-        px4_desaturate(a, N[:, Z], lo, hi, increase_only=True)
+        desaturate(a, N[:, YAW], lo, hi + (hi - lo) * PX4_YAW_MARGIN, PX4_WEAK)
+        desaturate(a, N[:, Z], lo, hi, PX4_WEAK, increase_only=True)
         return np.clip(a, lo, hi)
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
@@ -208,8 +196,7 @@ class SequentialDesaturation6DOFAllocator(_CompiledMixer):
 
     @staticmethod
     def _desaturate(f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-        f += desaturation_gain(f, d, lo, hi) * d
-        f += 0.5 * desaturation_gain(f, d, lo, hi) * d
+        desaturate(f, d, lo, hi)
 
     def solve(self, tau: np.ndarray, bounds: StepBounds | None = None) -> Allocation:
         if bounds is None and (f_box := self._solve_box(tau)) is not None:
