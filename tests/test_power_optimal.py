@@ -346,16 +346,18 @@ def test_newton_kernel_equals_clarabel_on_the_power_law(circle):
 
 
 def test_the_compiled_t200_rows_equal_the_envelopes_segments():
-    """The kernel's T200 rows (compiled hull) are the breakpoints and slopes of t200_envelope(v),
-    bit for bit, at every 0.01 V from 9.9 V to 20.1 V (clamped outside 10-20 V)."""
+    """The kernel's T200 rows (compiled hull) are the breakpoints and slopes of t200_envelope(v) (the same
+    vertices; values to 1e-12: two code paths, compared to a tolerance on any CPU), at every 0.01 V from
+    9.9 V to 20.1 V (clamped outside 10-20 V)."""
     from allocbench.allocators.power import _pwl_rows, _t200_rows, rounded_voltage, t200_envelope
 
     for v in np.arange(990, 2011) / 100.0:
         v = rounded_voltage(v)
         got, want = _t200_rows(v), _pwl_rows(t200_envelope(v))
         assert want is not None
-        np.testing.assert_array_equal(got[0], want[0])
-        np.testing.assert_array_equal(got[1], want[1])
+        for g, w in zip(got, want):
+            assert g.shape == w.shape
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
 
 
 def test_kernel_equals_clarabel_along_the_t200_circle_flight(t200, monkeypatch):

@@ -51,8 +51,8 @@ rounded voltage, cached), the ideal thrusters keep ``power_model``. The envelope
 constraint matrix, so each rounded voltage has its own Clarabel program, built on first use (a
 few ms) and cached (the last ``PROGRAMS_KEPT`` = 64 voltages); its bounds are then updated in
 place like the main program's. The kernel takes each rounded voltage's envelope as a table of
-breakpoints and slopes (``_t200_rows``: the envelope's hull computed by a compiled twin, equal bit
-for bit, ~0.1 ms), cached likewise; the step's box is applied inside the kernel.
+breakpoints and slopes (``_t200_rows``: the envelope's hull computed by a compiled twin: the same
+vertices, values to 1e-12, ~0.1 ms), cached likewise; the step's box is applied inside the kernel.
 ``power_cost(f, voltage)`` / ``objective(f, tau, voltage)`` evaluate the same per-thruster terms.
 Steps without bounds, or with a NaN voltage, use ``power_model`` for every thruster, as before.
 """
